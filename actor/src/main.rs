@@ -1,0 +1,110 @@
+//! `reed-actor`: the acting role. For now it offers `rollout`, which replays a task from a
+//! seed or a given physics state and prints every observation and reward as JSON lines.
+
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use reed_envs::{NumpyRandomState, PhysicsState, TaskName};
+
+#[derive(Parser)]
+#[command(name = "reed-actor", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Reset a task (from a seed or a physics state), step it, print JSON lines:
+    /// `{"obs":[...]}` after the reset, then `{"obs":[...],"reward":r}` per step (past an
+    /// episode's end, a line without a reward starts the next episode).
+    Rollout(RolloutArgs),
+}
+
+#[derive(clap::Args)]
+#[command(group = clap::ArgGroup::new("start").required(true).args(["seed", "init"]))]
+struct RolloutArgs {
+    /// walker-walk, cheetah-run or quadruped-walk.
+    #[arg(long)]
+    task: TaskName,
+    /// Random reset with this seed (the same initial state as dm_control's `random=SEED`).
+    #[arg(long)]
+    seed: Option<u32>,
+    /// JSON file `{"qpos":[...],"qvel":[...],"act":[...]}`: start from this physics state.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// JSON file with an array of action arrays; random uniform actions when absent.
+    #[arg(long)]
+    actions: Option<PathBuf>,
+    /// Control steps (default: all given actions, or one episode).
+    #[arg(long)]
+    steps: Option<usize>,
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &PathBuf, what: &str) -> Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {what} file {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {what} file {}", path.display()))
+}
+
+fn rollout(args: RolloutArgs) -> Result<()> {
+    let mut env = reed_envs::make(args.task, args.seed.unwrap_or(0))?;
+    let spec = env.spec().clone();
+    let actions: Option<Vec<Vec<f64>>> = args.actions.as_ref().map(|p| read_json(p, "actions")).transpose()?;
+    if let Some((i, a)) = actions.iter().flatten().enumerate().find(|(_, a)| a.len() != spec.action_dim()) {
+        bail!("action {i} has {} values, {} takes {}", a.len(), spec.task, spec.action_dim());
+    }
+    let steps = args.steps.unwrap_or(actions.as_ref().map_or(spec.episode_len, Vec::len));
+    if let Some(a) = &actions
+        && a.len() < steps
+    {
+        bail!("--steps {steps} but the actions file has only {} actions", a.len());
+    }
+
+    let mut out = BufWriter::new(std::io::stdout().lock());
+    let obs = match &args.init {
+        Some(path) => {
+            let state: PhysicsState = read_json(path, "init")?;
+            env.set_physics_state(&state)?
+        }
+        None => env.reset(args.seed)?,
+    };
+    serde_json::to_writer(&mut out, &serde_json::json!({ "obs": obs }))?;
+    writeln!(out)?;
+
+    // Random actions come from their own stream, so a seed's reset matches dm_control's.
+    let mut rng = NumpyRandomState::new(args.seed.unwrap_or(0).wrapping_add(1));
+    let mut action = vec![0.0; spec.action_dim()];
+    for t in 0..steps {
+        match &actions {
+            Some(a) => action.copy_from_slice(&a[t]),
+            None => {
+                for (i, x) in action.iter_mut().enumerate() {
+                    *x = rng.uniform(spec.action_low[i], spec.action_high[i]);
+                }
+            }
+        }
+        if env.steps() >= spec.episode_len {
+            // Episode truncated: a line without a reward marks the next episode's start.
+            let obs = env.reset(None)?;
+            serde_json::to_writer(&mut out, &serde_json::json!({ "obs": obs }))?;
+            writeln!(out)?;
+        }
+        let step = env.step(&action).with_context(|| format!("step {t}"))?;
+        serde_json::to_writer(&mut out, &serde_json::json!({ "obs": env.obs(), "reward": step.reward }))?;
+        writeln!(out)?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .init();
+    match Cli::parse().command {
+        Command::Rollout(args) => rollout(args),
+    }
+}

@@ -1,0 +1,76 @@
+//! zenoh key expressions, all under `reed/<run>/`.
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum KeyError {
+    #[error("run name '{0}' must be 1-64 characters of [A-Za-z0-9_-]")]
+    BadRunName(String),
+    #[error("actor id '{0}' must be 1-64 characters of [A-Za-z0-9_-]")]
+    BadActorId(String),
+}
+
+fn valid_segment(s: &str) -> bool {
+    (1..=64).contains(&s.len()) && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+}
+
+/// The key expressions of one run. Names are restricted so that no run or actor id can carry
+/// zenoh wildcards (`*`, `$*`) or separators into another run's keys.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunKeys {
+    prefix: String,
+}
+
+impl RunKeys {
+    pub fn new(run: &str) -> Result<RunKeys, KeyError> {
+        if !valid_segment(run) {
+            return Err(KeyError::BadRunName(run.to_string()));
+        }
+        Ok(RunKeys { prefix: format!("reed/{run}") })
+    }
+
+    /// One actor's transition stream.
+    pub fn transitions(&self, actor: &str) -> Result<String, KeyError> {
+        if !valid_segment(actor) {
+            return Err(KeyError::BadActorId(actor.to_string()));
+        }
+        Ok(format!("{}/transitions/{actor}", self.prefix))
+    }
+    /// Every actor's transitions (the learner's subscription).
+    pub fn all_transitions(&self) -> String {
+        format!("{}/transitions/*", self.prefix)
+    }
+    pub fn policy(&self) -> String {
+        format!("{}/policy", self.prefix)
+    }
+    pub fn pace(&self) -> String {
+        format!("{}/pace", self.prefix)
+    }
+    pub fn teacher_query(&self) -> String {
+        format!("{}/teacher/query", self.prefix)
+    }
+    pub fn eval(&self) -> String {
+        format!("{}/eval", self.prefix)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_live_under_the_run() {
+        let k = RunKeys::new("walker-1").unwrap();
+        assert_eq!(k.transitions("a0").unwrap(), "reed/walker-1/transitions/a0");
+        assert_eq!(k.all_transitions(), "reed/walker-1/transitions/*");
+        assert_eq!(k.policy(), "reed/walker-1/policy");
+        assert_eq!(k.teacher_query(), "reed/walker-1/teacher/query");
+    }
+
+    #[test]
+    fn wildcards_and_separators_are_refused() {
+        for bad in ["", "a/b", "*", "run$*", "x y", &"r".repeat(65)] {
+            assert_eq!(RunKeys::new(bad), Err(KeyError::BadRunName(bad.to_string())));
+        }
+        let k = RunKeys::new("r").unwrap();
+        assert!(k.transitions("**").is_err());
+    }
+}

@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# Fetches what reed needs from package registries into third_party/ (git-ignored).
+# Idempotent: a finished step is skipped, so a second run takes well under a second.
+#
+#   deploy/setup.sh                   MuJoCo library + dm_control suite XMLs
+#   deploy/setup.sh --python-anchors  also a venv with dm_control/mujoco (benchmarks, fixtures)
+set -euo pipefail
+
+MUJOCO_VERSION=3.17.0
+DM_CONTROL_VERSION=1.0.50
+
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+tp="$root/third_party"
+python=${PYTHON:-python3}
+want_anchors=0
+for arg in "$@"; do
+  case "$arg" in
+    --python-anchors) want_anchors=1 ;;
+    -h|--help) sed -n '2,7p' "$0"; exit 0 ;;
+    *) echo "setup.sh: unknown argument '$arg'" >&2; exit 2 ;;
+  esac
+done
+
+say() { echo "[setup] $*" >&2; }
+need() { command -v "$1" >/dev/null 2>&1 || { echo "setup.sh: '$1' is required but not installed" >&2; exit 1; }; }
+need "$python"
+need cargo
+
+# extract WHEEL DEST MEMBER_REGEX [STRIP_PREFIX]: copy matching members of a wheel into DEST.
+extract() {
+  "$python" - "$@" <<'PY'
+import re, sys, zipfile, os
+wheel, dest, pattern, strip = sys.argv[1], sys.argv[2], re.compile(sys.argv[3]), sys.argv[4]
+n = 0
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        if pattern.fullmatch(name):
+            rel = name[len(strip):] if name.startswith(strip) else name
+            out = os.path.join(dest, rel)
+            os.makedirs(os.path.dirname(out), exist_ok=True)
+            with z.open(name) as src, open(out + ".part", "wb") as dst:
+                dst.write(src.read())
+            os.replace(out + ".part", out)
+            n += 1
+if n == 0:
+    sys.exit(f"no member of {wheel} matches {pattern.pattern}")
+print(n)
+PY
+}
+
+fetch_wheel() { # fetch_wheel SPEC DIR: download one wheel (no deps) for this platform
+  "$python" -m pip download --quiet --no-deps --only-binary=:all: "$1" -d "$2" >&2
+}
+
+mkdir -p "$tp"
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+
+# 1. libmujoco from the official PyPI wheel.
+mj_lib="$tp/mujoco/lib/libmujoco.so.$MUJOCO_VERSION"
+if [ ! -f "$mj_lib" ] || [ ! -L "$tp/mujoco/lib/libmujoco.so" ]; then
+  say "fetching mujoco==$MUJOCO_VERSION wheel from PyPI"
+  fetch_wheel "mujoco==$MUJOCO_VERSION" "$tmp/mj"
+  extract "$tmp"/mj/mujoco-*.whl "$tp/mujoco/lib" "mujoco/libmujoco\.so\.$MUJOCO_VERSION" "mujoco/" >/dev/null
+  ln -sfn "libmujoco.so.$MUJOCO_VERSION" "$tp/mujoco/lib/libmujoco.so"
+  say "libmujoco -> $tp/mujoco/lib"
+fi
+
+# 2. dm_control suite XMLs (walker, cheetah, quadruped and the shared common/ includes).
+dmc="$tp/dm_control"
+if [ ! -f "$dmc/.version-$DM_CONTROL_VERSION" ]; then
+  say "fetching dm_control==$DM_CONTROL_VERSION wheel from PyPI"
+  fetch_wheel "dm_control==$DM_CONTROL_VERSION" "$tmp/dmc"
+  rm -rf "$dmc"
+  extract "$tmp"/dmc/dm_control-*.whl "$dmc" \
+    "dm_control/suite/(walker|cheetah|quadruped)\.xml|dm_control/suite/common/[a-z_]+\.xml" "dm_control/" >/dev/null
+  touch "$dmc/.version-$DM_CONTROL_VERSION"
+  say "dm_control suite XMLs -> $dmc/suite"
+fi
+
+# 3. Optional: the Python anchors (dm_control itself) for benchmarks and fixture generation.
+if [ "$want_anchors" = 1 ]; then
+  venv="$tp/venv"
+  if [ ! -f "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION" ]; then
+    say "creating $venv with dm_control==$DM_CONTROL_VERSION mujoco==$MUJOCO_VERSION"
+    "$python" -m venv "$venv"
+    "$venv/bin/pip" install --quiet "dm_control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION" >&2
+    touch "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION"
+  fi
+fi

@@ -1,0 +1,154 @@
+//! MuJoCo environments for reed, exact to the reference implementations.
+//!
+//! The DeepMind Control tasks `walker-walk`, `cheetah-run` and `quadruped-walk` reproduce
+//! dm_control 1.0.50: the same flattened observation, reward, reset distribution (driven by a
+//! NumPy-compatible [`NumpyRandomState`], so a seed gives dm_control's own initial state) and
+//! legacy stepping. Golden rollouts generated from dm_control pin this down in `tests/`.
+//!
+//! This crate knows nothing of transport or learning: it steps physics and nothing else.
+
+mod assets;
+mod dmc;
+mod physics;
+pub mod rewards;
+mod rng;
+
+use serde::{Deserialize, Serialize};
+
+pub use dmc::{Cheetah, DmcEnv, DmcTask, Quadruped, Walker};
+pub use physics::{Physics, PhysicsError};
+pub use rng::NumpyRandomState;
+
+/// The tasks reed knows, by their command-line names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum TaskName {
+    #[serde(rename = "walker-walk")]
+    WalkerWalk,
+    #[serde(rename = "cheetah-run")]
+    CheetahRun,
+    #[serde(rename = "quadruped-walk")]
+    QuadrupedWalk,
+}
+
+impl TaskName {
+    pub const ALL: [TaskName; 3] = [TaskName::WalkerWalk, TaskName::CheetahRun, TaskName::QuadrupedWalk];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TaskName::WalkerWalk => "walker-walk",
+            TaskName::CheetahRun => "cheetah-run",
+            TaskName::QuadrupedWalk => "quadruped-walk",
+        }
+    }
+}
+
+impl std::fmt::Display for TaskName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for TaskName {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        TaskName::ALL
+            .into_iter()
+            .find(|t| t.as_str() == s)
+            .ok_or_else(|| EnvError::UnknownTask(s.to_string()))
+    }
+}
+
+/// Shapes and bounds of a task, fixed for its lifetime.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvSpec {
+    pub task: TaskName,
+    pub obs_dim: usize,
+    /// Per-dimension action bounds (the actuators' `ctrlrange`).
+    pub action_low: Vec<f64>,
+    pub action_high: Vec<f64>,
+    /// Control steps per episode; the episode is truncated (not terminated) after this many.
+    pub episode_len: usize,
+    /// Physics substeps per control step.
+    pub substeps: usize,
+    /// Sizes of the physics state: `qpos`, `qvel`, `act`.
+    pub nq: usize,
+    pub nv: usize,
+    pub na: usize,
+}
+
+impl EnvSpec {
+    pub fn action_dim(&self) -> usize {
+        self.action_low.len()
+    }
+}
+
+/// The physics state that determines the future: enough to render a frame (`qpos`) or to
+/// restart a trajectory from where it was (`qpos`, `qvel`, `act`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhysicsState {
+    pub qpos: Vec<f64>,
+    pub qvel: Vec<f64>,
+    #[serde(default)]
+    pub act: Vec<f64>,
+}
+
+/// What one control step returns besides the observation (read it with [`Env::obs`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    pub reward: f64,
+    /// The time limit was reached: the episode ends, but not because of the state.
+    pub truncated: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("unknown task '{0}' (known: walker-walk, cheetah-run, quadruped-walk)")]
+    UnknownTask(String),
+    #[error("action has {got} dimensions, {task} takes {want}")]
+    ActionDim { task: TaskName, want: usize, got: usize },
+    #[error("action[{index}] is {value}, not a finite number")]
+    ActionNotFinite { index: usize, value: f64 },
+    #[error("{field} has {got} values, {task} has {want}")]
+    StateDim { task: TaskName, field: &'static str, want: usize, got: usize },
+    #[error("the episode is over (truncated at {0} steps): call reset first")]
+    NeedsReset(usize),
+    #[error(transparent)]
+    Physics(#[from] PhysicsError),
+    #[error("{0}")]
+    Reset(String),
+}
+
+/// A control environment: reset to a seeded start state, then step with actions.
+pub trait Env {
+    fn spec(&self) -> &EnvSpec;
+
+    /// Starts an episode. `Some(seed)` reseeds the task's random stream first (like
+    /// `suite.load(..., task_kwargs={"random": seed})` followed by `reset()`); `None` continues
+    /// the stream, as dm_control's consecutive resets do.
+    fn reset(&mut self, seed: Option<u32>) -> Result<&[f64], EnvError>;
+
+    /// One control step. Actions are clipped to the spec's bounds.
+    fn step(&mut self, action: &[f64]) -> Result<Step, EnvError>;
+
+    /// The current observation (after `reset` or `step`).
+    fn obs(&self) -> &[f64];
+
+    /// The current physics state.
+    fn physics_state(&self) -> PhysicsState;
+
+    /// Starts an episode from a given physics state instead of a random one: sets the state
+    /// the way dm_control's `reset_context` does (reset, set, then `mj_forward`).
+    fn set_physics_state(&mut self, state: &PhysicsState) -> Result<&[f64], EnvError>;
+
+    /// Control steps taken in the current episode.
+    fn steps(&self) -> usize;
+}
+
+/// Builds a task's environment with the given initial seed (the first `reset(None)` uses it).
+pub fn make(task: TaskName, seed: u32) -> Result<Box<dyn Env + Send>, EnvError> {
+    Ok(match task {
+        TaskName::WalkerWalk => Box::new(DmcEnv::new(Walker::walk(), seed)?),
+        TaskName::CheetahRun => Box::new(DmcEnv::new(Cheetah::run(), seed)?),
+        TaskName::QuadrupedWalk => Box::new(DmcEnv::new(Quadruped::walk(), seed)?),
+    })
+}

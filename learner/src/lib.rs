@@ -1,0 +1,1 @@
+//! The learning role (SAC, PEBBLE, REED); arrives with the learner issues.

@@ -1,0 +1,1 @@
+//! Scripted B-Pref teachers and the human labelling client.
