@@ -67,7 +67,7 @@ mod tests {
     #[test]
     fn quadruped_edits_leave_no_removed_element() {
         let xml = super::quadruped_model(10.0).unwrap();
-        for gone in ["wall_px", "wall_ny", "name=\"ball\"", "name=\"target\"", "name=\"terrain\" type", "<rangefinder"] {
+        for gone in ["wall_px", "wall_ny", "<body name=\"ball\"", "ball_root", "name=\"target\"", "name=\"terrain\" type", "<rangefinder"] {
             assert!(!xml.contains(gone), "{gone} still present");
         }
         assert!(xml.contains("name=\"floor\" type=\"plane\" size=\"10.0 10.0 .5\""));
