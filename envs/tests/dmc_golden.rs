@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use reed_envs::{Env, NumpyRandomState, PhysicsState, TaskName};
+use reed_envs::{NumpyRandomState, PhysicsState, TaskName};
 use serde::Deserialize;
 
 /// The contract: dm_control's numbers to 1e-6. (What we reach is printed; see the README.)
