@@ -21,6 +21,16 @@ enum Command {
     /// `{"obs":[...]}` after the reset, then `{"obs":[...],"reward":r}` per step (past an
     /// episode's end, a line without a reward starts the next episode).
     Rollout(RolloutArgs),
+    /// Run whole episodes with uniform random actions; print each episode's return and the
+    /// throughput (a random-policy baseline and a smoke test of a task).
+    Random {
+        #[arg(long)]
+        task: TaskName,
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        #[arg(long, default_value_t = 2)]
+        episodes: usize,
+    },
 }
 
 #[derive(clap::Args)]
@@ -99,6 +109,35 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     Ok(())
 }
 
+fn random(task: TaskName, seed: u32, episodes: usize) -> Result<()> {
+    let mut env = reed_envs::make(task, seed)?;
+    let spec = env.spec().clone();
+    let mut rng = NumpyRandomState::new(seed.wrapping_add(1));
+    let mut action = vec![0.0; spec.action_dim()];
+    let start = std::time::Instant::now();
+    let mut total_steps = 0usize;
+    for ep in 0..episodes {
+        env.reset(None)?;
+        let (mut ret, t0) = (0.0, std::time::Instant::now());
+        loop {
+            for (i, x) in action.iter_mut().enumerate() {
+                *x = rng.uniform(spec.action_low[i], spec.action_high[i]);
+            }
+            let step = env.step(&action)?;
+            ret += step.reward;
+            if step.truncated {
+                break;
+            }
+        }
+        total_steps += env.steps();
+        let rate = env.steps() as f64 / t0.elapsed().as_secs_f64();
+        println!("{task} episode {}/{episodes}: return {ret:7.2} over {} steps, {rate:.0} steps/s", ep + 1, env.steps());
+    }
+    let rate = total_steps as f64 / start.elapsed().as_secs_f64();
+    println!("{task}: {total_steps} steps in {:.2}s, {rate:.0} steps/s (resets included)", start.elapsed().as_secs_f64());
+    Ok(())
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -106,5 +145,6 @@ fn main() -> Result<()> {
         .init();
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),
+        Command::Random { task, seed, episodes } => random(task, seed, episodes),
     }
 }
