@@ -1,1 +1,9 @@
-//! Scripted B-Pref teachers and the human labelling client.
+//! Teachers answer segment-pair queries with preference labels. The teacher sees only
+//! segments (their per-step true rewards), never the learner's internals.
+//!
+//! [`ScriptedTeacher`] implements B-Pref's simulated teachers (Lee et al., 2021,
+//! `reward_model.get_label`): oracle, mistake, noisy, skip, myopic and equal.
+
+mod scripted;
+
+pub use scripted::{ScriptedTeacher, TeacherError, TeacherKind, TeacherParams, Thresholds};

@@ -1,0 +1,76 @@
+//! `reed-teacher`: answers segment-pair queries. `label` tries a scripted teacher offline.
+
+use std::io::Read;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use reed_common::Label;
+use reed_teacher::{ScriptedTeacher, TeacherKind, Thresholds};
+use serde::Deserialize;
+
+#[derive(Parser)]
+#[command(name = "reed-teacher", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Read a JSON array of pairs `{"r1":[...],"r2":[...]}` (per-step true rewards) on stdin;
+    /// print a JSON array with one label per pair: 0 (first preferred), 1 (second), "equal"
+    /// or "skip".
+    Label {
+        /// oracle, mistake, noisy, skip, myopic or equal.
+        #[arg(long)]
+        kind: TeacherKind,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Drop pairs whose larger segment return is ≤ this (the skip teacher needs it).
+        #[arg(long)]
+        thres_skip: Option<f64>,
+        /// Label Equal when the segment returns differ by less than this (the equal teacher needs it).
+        #[arg(long)]
+        thres_equal: Option<f64>,
+    },
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Pair {
+    r1: Vec<f64>,
+    r2: Vec<f64>,
+}
+
+fn label(kind: TeacherKind, seed: u64, thres_skip: Option<f64>, thres_equal: Option<f64>) -> Result<()> {
+    if kind == TeacherKind::Skip && thres_skip.is_none() {
+        bail!("the skip teacher needs --thres-skip (B-Pref: 0.1 × mean episode return × segment / episode length)");
+    }
+    if kind == TeacherKind::Equal && thres_equal.is_none() {
+        bail!("the equal teacher needs --thres-equal (B-Pref: 0.1 × mean episode return × segment / episode length)");
+    }
+    let mut input = String::new();
+    std::io::stdin().read_to_string(&mut input).context("reading stdin")?;
+    let pairs: Vec<Pair> = serde_json::from_str(&input).context("stdin must be a JSON array of {\"r1\":[...],\"r2\":[...]}")?;
+    let mut teacher = ScriptedTeacher::new(kind, seed);
+    teacher.set_thresholds(Thresholds { skip: thres_skip.unwrap_or(0.0), equal: thres_equal.unwrap_or(0.0) });
+    let pairs: Vec<(Vec<f64>, Vec<f64>)> = pairs.into_iter().map(|p| (p.r1, p.r2)).collect();
+    let labels: Vec<serde_json::Value> = teacher
+        .label_all(&pairs)?
+        .into_iter()
+        .map(|l| match l {
+            Label::PreferFirst => 0.into(),
+            Label::PreferSecond => 1.into(),
+            Label::Equal => "equal".into(),
+            Label::Skip => "skip".into(),
+        })
+        .collect();
+    println!("{}", serde_json::Value::Array(labels));
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Label { kind, seed, thres_skip, thres_equal } => label(kind, seed, thres_skip, thres_equal),
+    }
+}
