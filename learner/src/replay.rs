@@ -1,0 +1,309 @@
+//! The replay buffer: transitions in a ring, with the true reward and the reward model's
+//! prediction side by side, and episode boundaries kept so that preference segments can be
+//! cut from whole episodes.
+//!
+//! SAC trains on `pred_reward` once a reward model exists (on `true_reward` before, or in the
+//! true-reward baseline); relabelling rewrites `pred_reward` for every stored transition.
+
+use std::collections::VecDeque;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{field} has {got} values, the buffer stores {want}")]
+    Dim { field: &'static str, want: usize, got: usize },
+    #[error("relabelling needs {want} rewards (one per stored transition), got {got}")]
+    RelabelLen { want: usize, got: usize },
+    #[error("segment [{start}, {start}+{len}) does not fit episode {episode} of {episode_len} steps")]
+    Segment { episode: u64, start: usize, len: usize, episode_len: usize },
+    #[error("episode {0} is no longer (or not yet entirely) in the buffer")]
+    EpisodeGone(u64),
+}
+
+/// One transition as an actor reports it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub next_obs: &'a [f32],
+    pub true_reward: f32,
+    /// The state ended the episode (not a time limit): no bootstrapping past it.
+    pub terminal: bool,
+    /// The episode ended here, by termination or time limit.
+    pub episode_end: bool,
+    /// The physics `qpos` before the step, for rendering segments.
+    pub qpos: &'a [f32],
+}
+
+/// A whole episode still entirely in the buffer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeSpan {
+    pub id: u64,
+    /// Global index (count of transitions ever added) of its first step.
+    pub first: u64,
+    pub len: usize,
+}
+
+/// A segment cut from one episode: `len` consecutive steps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    pub episode: u64,
+    pub start: usize,
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub true_rewards: Vec<f32>,
+    pub qpos: Vec<f32>,
+}
+
+#[derive(Debug, Clone)]
+pub struct ReplayBuffer {
+    capacity: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    qpos_dim: usize,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    action: Vec<f32>,
+    true_reward: Vec<f32>,
+    pred_reward: Vec<f32>,
+    not_terminal: Vec<f32>,
+    qpos: Vec<f32>,
+    /// Transitions ever added; slot of global index g is g % capacity.
+    added: u64,
+    /// Completed episodes whose every step is still stored, oldest first.
+    episodes: VecDeque<EpisodeSpan>,
+    /// Start (global index) of the episode being added.
+    open_first: u64,
+    next_episode: u64,
+}
+
+impl ReplayBuffer {
+    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, qpos_dim: usize) -> ReplayBuffer {
+        assert!(capacity > 0);
+        ReplayBuffer {
+            capacity,
+            obs_dim,
+            act_dim,
+            qpos_dim,
+            obs: vec![0.0; capacity * obs_dim],
+            next_obs: vec![0.0; capacity * obs_dim],
+            action: vec![0.0; capacity * act_dim],
+            true_reward: vec![0.0; capacity],
+            pred_reward: vec![0.0; capacity],
+            not_terminal: vec![0.0; capacity],
+            qpos: vec![0.0; capacity * qpos_dim],
+            added: 0,
+            episodes: VecDeque::new(),
+            open_first: 0,
+            next_episode: 0,
+        }
+    }
+
+    /// Transitions stored now (at most `capacity`).
+    pub fn len(&self) -> usize {
+        (self.added as usize).min(self.capacity)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.added == 0
+    }
+
+    /// Transitions ever added.
+    pub fn total_added(&self) -> u64 {
+        self.added
+    }
+
+    fn check(field: &'static str, want: usize, got: usize) -> Result<(), ReplayError> {
+        if want == got { Ok(()) } else { Err(ReplayError::Dim { field, want, got }) }
+    }
+
+    /// Appends a transition. Its predicted reward starts as its true reward, so SAC's column is
+    /// meaningful before any reward model exists.
+    pub fn push(&mut self, t: &Transition) -> Result<(), ReplayError> {
+        Self::check("obs", self.obs_dim, t.obs.len())?;
+        Self::check("next_obs", self.obs_dim, t.next_obs.len())?;
+        Self::check("action", self.act_dim, t.action.len())?;
+        Self::check("qpos", self.qpos_dim, t.qpos.len())?;
+        let i = (self.added % self.capacity as u64) as usize;
+        self.obs[i * self.obs_dim..][..self.obs_dim].copy_from_slice(t.obs);
+        self.next_obs[i * self.obs_dim..][..self.obs_dim].copy_from_slice(t.next_obs);
+        self.action[i * self.act_dim..][..self.act_dim].copy_from_slice(t.action);
+        self.qpos[i * self.qpos_dim..][..self.qpos_dim].copy_from_slice(t.qpos);
+        self.true_reward[i] = t.true_reward;
+        self.pred_reward[i] = t.true_reward;
+        self.not_terminal[i] = if t.terminal { 0.0 } else { 1.0 };
+        self.added += 1;
+        // Episodes whose first step was just overwritten are no longer whole.
+        let oldest_kept = self.added.saturating_sub(self.capacity as u64);
+        while self.episodes.front().is_some_and(|e| e.first < oldest_kept) {
+            self.episodes.pop_front();
+        }
+        if t.episode_end {
+            let len = (self.added - self.open_first) as usize;
+            if self.open_first >= oldest_kept {
+                self.episodes.push_back(EpisodeSpan { id: self.next_episode, first: self.open_first, len });
+            }
+            self.next_episode += 1;
+            self.open_first = self.added;
+        }
+        Ok(())
+    }
+
+    /// Completed episodes entirely in the buffer, oldest first.
+    pub fn episodes(&self) -> impl DoubleEndedIterator<Item = &EpisodeSpan> + ExactSizeIterator {
+        self.episodes.iter()
+    }
+
+    /// The last `n` completed episodes (fewer if fewer exist), oldest first.
+    pub fn last_episodes(&self, n: usize) -> impl Iterator<Item = &EpisodeSpan> {
+        self.episodes.iter().skip(self.episodes.len().saturating_sub(n))
+    }
+
+    fn slot(&self, global: u64) -> usize {
+        (global % self.capacity as u64) as usize
+    }
+
+    /// `len` consecutive steps of episode `episode` from its step `start`.
+    pub fn segment(&self, episode: u64, start: usize, len: usize) -> Result<Segment, ReplayError> {
+        let span = *self.episodes.iter().find(|e| e.id == episode).ok_or(ReplayError::EpisodeGone(episode))?;
+        if len == 0 || start + len > span.len {
+            return Err(ReplayError::Segment { episode, start, len, episode_len: span.len });
+        }
+        let mut s = Segment {
+            episode,
+            start,
+            obs: Vec::with_capacity(len * self.obs_dim),
+            actions: Vec::with_capacity(len * self.act_dim),
+            true_rewards: Vec::with_capacity(len),
+            qpos: Vec::with_capacity(len * self.qpos_dim),
+        };
+        for k in 0..len {
+            let i = self.slot(span.first + (start + k) as u64);
+            s.obs.extend_from_slice(&self.obs[i * self.obs_dim..][..self.obs_dim]);
+            s.actions.extend_from_slice(&self.action[i * self.act_dim..][..self.act_dim]);
+            s.true_rewards.push(self.true_reward[i]);
+            s.qpos.extend_from_slice(&self.qpos[i * self.qpos_dim..][..self.qpos_dim]);
+        }
+        Ok(s)
+    }
+
+    /// Rewrites the predicted reward of every stored transition, oldest first.
+    pub fn relabel(&mut self, predicted: &[f32]) -> Result<(), ReplayError> {
+        let n = self.len();
+        if predicted.len() != n {
+            return Err(ReplayError::RelabelLen { want: n, got: predicted.len() });
+        }
+        let oldest = self.added - n as u64;
+        for (k, &r) in predicted.iter().enumerate() {
+            let i = self.slot(oldest + k as u64);
+            self.pred_reward[i] = r;
+        }
+        Ok(())
+    }
+
+    /// Stored (obs, action) pairs oldest first, as relabelling feeds them to the reward model.
+    pub fn for_each_stored(&self, mut f: impl FnMut(&[f32], &[f32])) {
+        let n = self.len();
+        let oldest = self.added - n as u64;
+        for k in 0..n as u64 {
+            let i = self.slot(oldest + k);
+            f(&self.obs[i * self.obs_dim..][..self.obs_dim], &self.action[i * self.act_dim..][..self.act_dim]);
+        }
+    }
+
+    /// Row `k` of the stored transitions, oldest first: `(obs, action, next_obs, pred_reward,
+    /// true_reward, not_terminal)`. Batches for SAC are gathered from these rows.
+    pub fn row(&self, k: usize) -> (&[f32], &[f32], &[f32], f32, f32, f32) {
+        assert!(k < self.len());
+        let i = self.slot(self.added - self.len() as u64 + k as u64);
+        (
+            &self.obs[i * self.obs_dim..][..self.obs_dim],
+            &self.action[i * self.act_dim..][..self.act_dim],
+            &self.next_obs[i * self.obs_dim..][..self.obs_dim],
+            self.pred_reward[i],
+            self.true_reward[i],
+            self.not_terminal[i],
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Pushes `episodes` episodes of `len` steps; step t of episode e has obs [e, t] and reward e·100 + t.
+    fn fill(buf: &mut ReplayBuffer, first_episode: usize, episodes: usize, len: usize) {
+        for e in first_episode..first_episode + episodes {
+            for t in 0..len {
+                let (o, n) = ([e as f32, t as f32], [e as f32, t as f32 + 1.0]);
+                buf.push(&Transition {
+                    obs: &o,
+                    action: &[t as f32],
+                    next_obs: &n,
+                    true_reward: (e * 100 + t) as f32,
+                    terminal: false,
+                    episode_end: t + 1 == len,
+                    qpos: &[e as f32],
+                })
+                .unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn segments_come_from_whole_episodes_only() {
+        let mut buf = ReplayBuffer::new(25, 2, 1, 1);
+        fill(&mut buf, 0, 3, 10); // 30 transitions into 25 slots: episode 0 is partly overwritten
+        let ids: Vec<u64> = buf.episodes().map(|e| e.id).collect();
+        assert_eq!(ids, [1, 2]);
+        assert_eq!(buf.segment(0, 0, 3), Err(ReplayError::EpisodeGone(0)));
+        let s = buf.segment(2, 4, 3).unwrap();
+        assert_eq!(s.true_rewards, [204.0, 205.0, 206.0]);
+        assert_eq!(s.obs, [2.0, 4.0, 2.0, 5.0, 2.0, 6.0]);
+        assert_eq!(s.actions, [4.0, 5.0, 6.0]);
+        assert_eq!(s.qpos, [2.0, 2.0, 2.0]);
+        assert!(matches!(buf.segment(2, 8, 3), Err(ReplayError::Segment { .. })));
+        assert_eq!(buf.last_episodes(1).map(|e| e.id).collect::<Vec<_>>(), [2]);
+    }
+
+    #[test]
+    fn relabel_rewrites_predicted_rewards_in_age_order_and_leaves_true_ones() {
+        let mut buf = ReplayBuffer::new(8, 2, 1, 1);
+        fill(&mut buf, 0, 2, 6); // 12 pushes: the ring wrapped
+        let pred: Vec<f32> = (0..8).map(|k| -(k as f32)).collect();
+        buf.relabel(&pred).unwrap();
+        for k in 0..8 {
+            let (obs, _, _, p, r, not_terminal) = buf.row(k);
+            assert_eq!(p, -(k as f32));
+            // Oldest stored is global index 4: episode 0, step 4.
+            let g = 4 + k;
+            assert_eq!(r, ((g / 6) * 100 + g % 6) as f32);
+            assert_eq!(obs, [(g / 6) as f32, (g % 6) as f32]);
+            assert_eq!(not_terminal, 1.0);
+        }
+        assert_eq!(buf.relabel(&[0.0; 3]), Err(ReplayError::RelabelLen { want: 8, got: 3 }));
+        let mut seen = 0;
+        buf.for_each_stored(|o, _| {
+            assert_eq!(o[1], ((4 + seen) % 6) as f32);
+            seen += 1;
+        });
+        assert_eq!(seen, 8);
+    }
+
+    #[test]
+    fn wrong_sizes_are_refused() {
+        let mut buf = ReplayBuffer::new(4, 2, 1, 1);
+        let err = buf
+            .push(&Transition {
+                obs: &[0.0; 3],
+                action: &[0.0],
+                next_obs: &[0.0; 2],
+                true_reward: 0.0,
+                terminal: false,
+                episode_end: false,
+                qpos: &[0.0],
+            })
+            .unwrap_err();
+        assert_eq!(err.to_string(), "obs has 3 values, the buffer stores 2");
+        assert!(buf.is_empty());
+    }
+}
