@@ -2,14 +2,8 @@
 //! rpath to libmujoco on this crate's tests (dependents read `DEP_REED_MUJOCO_LIBDIR`).
 use std::path::PathBuf;
 
-const SUITE_FILES: &[&str] = &[
-    "walker.xml",
-    "cheetah.xml",
-    "quadruped.xml",
-    "common/materials.xml",
-    "common/skybox.xml",
-    "common/visual.xml",
-];
+const SUITE_FILES: &[&str] =
+    &["walker.xml", "cheetah.xml", "quadruped.xml", "common/materials.xml", "common/skybox.xml", "common/visual.xml"];
 
 fn main() {
     println!("cargo::rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");

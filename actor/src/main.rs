@@ -131,10 +131,17 @@ fn random(task: TaskName, seed: u32, episodes: usize) -> Result<()> {
         }
         total_steps += env.steps();
         let rate = env.steps() as f64 / t0.elapsed().as_secs_f64();
-        println!("{task} episode {}/{episodes}: return {ret:7.2} over {} steps, {rate:.0} steps/s", ep + 1, env.steps());
+        println!(
+            "{task} episode {}/{episodes}: return {ret:7.2} over {} steps, {rate:.0} steps/s",
+            ep + 1,
+            env.steps()
+        );
     }
     let rate = total_steps as f64 / start.elapsed().as_secs_f64();
-    println!("{task}: {total_steps} steps in {:.2}s, {rate:.0} steps/s (resets included)", start.elapsed().as_secs_f64());
+    println!(
+        "{task}: {total_steps} steps in {:.2}s, {rate:.0} steps/s (resets included)",
+        start.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 

@@ -35,7 +35,13 @@ fn init_reproduces_a_dm_control_trajectory() {
         std::fs::write(&init, r["init"].to_string()).unwrap();
         std::fs::write(&acts, r["actions"].to_string()).unwrap();
         let out = lines(&actor(&[
-            "rollout", "--task", task, "--init", init.to_str().unwrap(), "--actions", acts.to_str().unwrap(),
+            "rollout",
+            "--task",
+            task,
+            "--init",
+            init.to_str().unwrap(),
+            "--actions",
+            acts.to_str().unwrap(),
         ]));
         let want_obs = r["obs"].as_array().unwrap();
         assert_eq!(out.len(), want_obs.len() + 1, "{task}: one line after reset, one per step");

@@ -87,7 +87,8 @@ fn python_rates(python: &str, tasks: &[TaskName], steps: usize, repeats: usize) 
     let mut cmd = Command::new(python);
     cmd.arg(script).arg(steps.to_string()).arg(repeats.to_string());
     cmd.args(tasks.iter().map(|t| t.as_str()));
-    let out = cmd.output().with_context(|| format!("running {python} (deploy/setup.sh --python-anchors installs it)"))?;
+    let out =
+        cmd.output().with_context(|| format!("running {python} (deploy/setup.sh --python-anchors installs it)"))?;
     if !out.status.success() {
         bail!("dm_control side failed:\n{}", String::from_utf8_lossy(&out.stderr));
     }
@@ -128,7 +129,9 @@ fn env_throughput(steps: usize, repeats: usize, python: &str, tasks: &[TaskName]
         ));
     }
     println!();
-    println!("| task | substeps | reed steps/s | dm_control steps/s | reed / dm_control | raw mj_step limit (control steps/s) | reed / limit |");
+    println!(
+        "| task | substeps | reed steps/s | dm_control steps/s | reed / dm_control | raw mj_step limit (control steps/s) | reed / limit |"
+    );
     println!("|---|---:|---:|---:|---:|---:|---:|");
     rows.iter().for_each(|r| println!("{r}"));
     Ok(())

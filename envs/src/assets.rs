@@ -38,10 +38,7 @@ pub fn quadruped_model(floor_size: f64) -> Result<String, String> {
     let doc = roxmltree::Document::parse(text).map_err(|e| format!("quadruped.xml: {e}"))?;
     let mut edits = Vec::new();
     let floor = find(&doc, "geom", "floor")?;
-    let size = floor
-        .attributes()
-        .find(|a| a.name() == "size")
-        .ok_or("quadruped.xml: floor geom has no size")?;
+    let size = floor.attributes().find(|a| a.name() == "size").ok_or("quadruped.xml: floor geom has no size")?;
     // Python formats the float with repr, e.g. 10.0 -> "10.0".
     edits.push(Edit { range: size.range_value(), with: format!("{floor_size:?} {floor_size:?} .5") });
     let mut remove = |n: roxmltree::Node| edits.push(Edit { range: n.range(), with: String::new() });
@@ -67,7 +64,15 @@ mod tests {
     #[test]
     fn quadruped_edits_leave_no_removed_element() {
         let xml = super::quadruped_model(10.0).unwrap();
-        for gone in ["wall_px", "wall_ny", "<body name=\"ball\"", "ball_root", "name=\"target\"", "name=\"terrain\" type", "<rangefinder"] {
+        for gone in [
+            "wall_px",
+            "wall_ny",
+            "<body name=\"ball\"",
+            "ball_root",
+            "name=\"target\"",
+            "name=\"terrain\" type",
+            "<rangefinder",
+        ] {
             assert!(!xml.contains(gone), "{gone} still present");
         }
         assert!(xml.contains("name=\"floor\" type=\"plane\" size=\"10.0 10.0 .5\""));

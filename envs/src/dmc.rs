@@ -39,9 +39,7 @@ fn suite_files<'a>(main: (&'a str, &'a [u8])) -> Vec<(&'a str, &'a [u8])> {
 }
 
 fn id(physics: &Physics, kind: mjtObj, name: &str) -> Result<usize, EnvError> {
-    physics
-        .name_to_id(kind, name)
-        .ok_or_else(|| EnvError::Reset(format!("model has no {kind:?} named '{name}'")))
+    physics.name_to_id(kind, name).ok_or_else(|| EnvError::Reset(format!("model has no {kind:?} named '{name}'")))
 }
 
 /// `x / np.linalg.norm(x)`.
@@ -331,7 +329,8 @@ impl DmcTask for Quadruped {
     fn reward(&self, p: &Physics) -> f64 {
         // _upright_reward(deviation_angle=0): cos(0) = 1.
         let deviation = 1.0;
-        let upright = tolerance(p.xmat(self.torso)[8], (deviation, f64::INFINITY), 1.0 + deviation, Sigmoid::Linear, 0.0);
+        let upright =
+            tolerance(p.xmat(self.torso)[8], (deviation, f64::INFINITY), 1.0 + deviation, Sigmoid::Linear, 0.0);
         let move_reward = tolerance(
             p.sensordata()[self.velocimeter.start],
             (self.desired_speed, f64::INFINITY),

@@ -51,10 +51,7 @@ impl std::fmt::Display for TaskName {
 impl std::str::FromStr for TaskName {
     type Err = EnvError;
     fn from_str(s: &str) -> Result<Self, EnvError> {
-        TaskName::ALL
-            .into_iter()
-            .find(|t| t.as_str() == s)
-            .ok_or_else(|| EnvError::UnknownTask(s.to_string()))
+        TaskName::ALL.into_iter().find(|t| t.as_str() == s).ok_or_else(|| EnvError::UnknownTask(s.to_string()))
     }
 }
 

@@ -96,15 +96,8 @@ impl Physics {
         let before = self.warning_counts();
         f(self);
         let after = self.warning_counts();
-        let new: Vec<&str> = (0..before.len())
-            .filter(|&i| after[i] > before[i])
-            .map(|i| WARNING_NAMES[i])
-            .collect();
-        if new.is_empty() {
-            Ok(())
-        } else {
-            Err(PhysicsError::Warning(new.join(", "), self.data().time))
-        }
+        let new: Vec<&str> = (0..before.len()).filter(|&i| after[i] > before[i]).map(|i| WARNING_NAMES[i]).collect();
+        if new.is_empty() { Ok(()) } else { Err(PhysicsError::Warning(new.join(", "), self.data().time)) }
     }
 
     /// `mj_forward` with actuation disabled, as dm_control's `reset`/`after_reset` do

@@ -73,9 +73,11 @@ fn replay(task: TaskName) -> Errors {
         };
         if r.kind != "init" {
             let s = env.physics_state();
-            let err = max_err(&s.qpos, &r.init.qpos, &ctx)
-                .max(max_err(&s.qvel, &r.init.qvel, &ctx))
-                .max(max_err(&s.act, &r.init.act, &ctx));
+            let err = max_err(&s.qpos, &r.init.qpos, &ctx).max(max_err(&s.qvel, &r.init.qvel, &ctx)).max(max_err(
+                &s.act,
+                &r.init.act,
+                &ctx,
+            ));
             assert!(err <= TOL, "{ctx}: initial physics state differs by {err:e}");
             e.reset_state = e.reset_state.max(err);
         }

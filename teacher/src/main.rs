@@ -51,7 +51,8 @@ fn label(kind: TeacherKind, seed: u64, thres_skip: Option<f64>, thres_equal: Opt
     }
     let mut input = String::new();
     std::io::stdin().read_to_string(&mut input).context("reading stdin")?;
-    let pairs: Vec<Pair> = serde_json::from_str(&input).context("stdin must be a JSON array of {\"r1\":[...],\"r2\":[...]}")?;
+    let pairs: Vec<Pair> =
+        serde_json::from_str(&input).context("stdin must be a JSON array of {\"r1\":[...],\"r2\":[...]}")?;
     let mut teacher = ScriptedTeacher::new(kind, seed);
     teacher.set_thresholds(Thresholds { skip: thres_skip.unwrap_or(0.0), equal: thres_equal.unwrap_or(0.0) });
     let pairs: Vec<(Vec<f64>, Vec<f64>)> = pairs.into_iter().map(|p| (p.r1, p.r2)).collect();

@@ -148,7 +148,8 @@ impl ScriptedTeacher {
         let equal = (sum1 - sum2).abs() < self.thresholds.equal;
 
         let h = r1.len();
-        let discounted = |r: &[f64]| -> f64 { r.iter().enumerate().map(|(t, x)| p.gamma.powi((h - 1 - t) as i32) * x).sum() };
+        let discounted =
+            |r: &[f64]| -> f64 { r.iter().enumerate().map(|(t, x)| p.gamma.powi((h - 1 - t) as i32) * x).sum() };
         let (s1, s2) = (discounted(r1), discounted(r2));
         let mut label = match p.beta {
             Some(beta) if beta > 0.0 => {

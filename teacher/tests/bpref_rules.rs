@@ -113,7 +113,8 @@ fn the_label_command_reads_pairs_and_prints_labels() {
         child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
         child.wait_with_output().unwrap()
     };
-    let input = r#"[{"r1":[1,2],"r2":[0,0]},{"r1":[0,0],"r2":[1,1]},{"r1":[0.1,0],"r2":[0,0]},{"r1":[1,1],"r2":[1,1.05]}]"#;
+    let input =
+        r#"[{"r1":[1,2],"r2":[0,0]},{"r1":[0,0],"r2":[1,1]},{"r1":[0.1,0],"r2":[0,0]},{"r1":[1,1],"r2":[1,1.05]}]"#;
     let out = run(&["label", "--kind", "oracle"], input);
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "[0,1,0,1]");
     let out = run(&["label", "--kind", "skip", "--thres-skip", "0.5"], input);
