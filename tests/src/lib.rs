@@ -1,1 +1,1 @@
-//! Integration tests live in `tests/`; this crate has no library code.
+//! Integration tests live in `tests/`: they run reed's real scripts and binaries as separate processes.
