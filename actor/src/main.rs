@@ -148,7 +148,13 @@ fn random(task: TaskName, seed: u32, episodes: usize) -> Result<()> {
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        // MuJoCo's own warnings are compile-time notes (a deprecated attribute in cheetah.xml)
+        // or runtime warnings that `reed-envs` already turns into errors: keep them quiet
+        // unless RUST_LOG asks.
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,mujoco=error")),
+        )
         .init();
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),

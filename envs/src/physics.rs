@@ -33,7 +33,14 @@ static LOG_HOOK: Once = Once::new();
 
 fn route_mujoco_log_to_tracing() {
     fn handler(msg: &mujoco_rs::prelude::MjLogMessage) {
-        tracing::warn!(target: "mujoco", "{} {}", msg.subject(), msg.body().unwrap_or(""));
+        use mujoco_rs::mujoco_c::mjtLogLevel as L;
+        let (subject, body) = (msg.subject(), msg.body().unwrap_or(""));
+        match msg.level() {
+            L::mjLOG_DEBUG => tracing::debug!(target: "mujoco", "{subject} {body}"),
+            L::mjLOG_INFO => tracing::info!(target: "mujoco", "{subject} {body}"),
+            L::mjLOG_WARNING => tracing::warn!(target: "mujoco", "{subject} {body}"),
+            L::mjLOG_ERROR => tracing::error!(target: "mujoco", "{subject} {body}"),
+        }
     }
     // SAFETY: `Once` makes this the only call; it runs before this process's first model exists.
     LOG_HOOK.call_once(|| unsafe { mujoco_rs::logging::set_log_handler(handler) });
