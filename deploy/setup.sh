@@ -2,12 +2,13 @@
 # Fetches what reed needs from package registries into third_party/ (git-ignored).
 # Idempotent: a finished step is skipped, so a second run takes well under a second.
 #
-#   deploy/setup.sh                   MuJoCo library + dm_control suite XMLs
+#   deploy/setup.sh                   MuJoCo library, dm_control suite XMLs, libtorch (torch wheel)
 #   deploy/setup.sh --python-anchors  also a venv with dm_control/mujoco (benchmarks, fixtures)
 set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
 DM_CONTROL_VERSION=1.0.50
+TORCH_VERSION=2.13.0
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tp="$root/third_party"
@@ -78,7 +79,23 @@ if [ ! -f "$dmc/.version-$DM_CONTROL_VERSION" ]; then
   say "dm_control suite XMLs -> $dmc/suite"
 fi
 
-# 3. Optional: the Python anchors (dm_control itself) for benchmarks and fixture generation.
+# 3. libtorch for the learner (tch 0.26.0 needs exactly 2.13.0): the PyPI wheel in a venv
+#    (~4.7 GB with the CUDA libraries it ships; libtorch_cpu loads without a GPU).
+tv="$tp/torch"
+if [ ! -f "$tv/.ready-$TORCH_VERSION" ]; then
+  say "installing torch==$TORCH_VERSION into $tv (about 1-2 minutes)"
+  rm -rf "$tv"
+  "$python" -m venv "$tv"
+  "$tv/bin/pip" install --quiet "torch==$TORCH_VERSION" numpy >&2
+  touch "$tv/.ready-$TORCH_VERSION"
+fi
+if [ ! -e "$tp/libtorch/lib/libtorch_cpu.so" ]; then
+  torch_dir=$(ls -d "$tv"/lib/python3*/site-packages/torch | head -n 1)
+  ln -sfn "$torch_dir" "$tp/libtorch"
+  say "libtorch -> $torch_dir"
+fi
+
+# 4. Optional: the Python anchors (dm_control itself) for benchmarks and fixture generation.
 if [ "$want_anchors" = 1 ]; then
   venv="$tp/venv"
   if [ ! -f "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION" ]; then
