@@ -2,4 +2,5 @@
 //! environment (actors do) and sees transitions only as data.
 
 pub mod nets;
+pub mod sac;
 pub mod replay;

@@ -1,12 +1,188 @@
-//! Smoke file replaced below.
-pub fn cpu_ok() -> bool {
-    let t = tch::Tensor::from_slice(&[1.0f32, 2.0]);
-    (t.sum(tch::Kind::Float).double_value(&[]) - 3.0).abs() < 1e-6
+//! The networks of SAC as B-Pref's `pytorch_sac` builds them, on libtorch through tch.
+//!
+//! Parameter names follow PyTorch's own (`trunk.0.weight`, `Q1.2.bias`, ...) so weights move
+//! between reed and the Python reference unchanged.
+
+use std::f64::consts::LN_2;
+
+use tch::nn::{self, Init, LinearConfig, Module};
+use tch::{Kind, Tensor};
+
+/// How a linear layer's parameters start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinearInit {
+    /// B-Pref's `utils.weight_init`: orthogonal weights, zero bias (SAC actor and critics).
+    Orthogonal,
+    /// PyTorch's `nn.Linear` default: weight and bias ~ U(−1/√fan_in, 1/√fan_in). (tch's own
+    /// default Kaiming-uniform is √6 ≈ 2.45× wider.)
+    TorchDefault,
 }
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn libtorch_loads() {
-        assert!(super::cpu_ok());
+
+pub fn linear(p: nn::Path, input: i64, output: i64, init: LinearInit) -> nn::Linear {
+    let cfg = match init {
+        LinearInit::Orthogonal => {
+            LinearConfig { ws_init: Init::Orthogonal { gain: 1.0 }, bs_init: Some(Init::Const(0.0)), bias: true }
+        }
+        LinearInit::TorchDefault => {
+            let b = 1.0 / (input as f64).sqrt();
+            LinearConfig { ws_init: Init::Uniform { lo: -b, up: b }, bs_init: Some(Init::Uniform { lo: -b, up: b }), bias: true }
+        }
+    };
+    nn::linear(p, input, output, cfg)
+}
+
+/// B-Pref's `utils.mlp`: `hidden_depth` hidden layers of `hidden` units with ReLU, then a linear
+/// output. Layer k is named `2k`, as in PyTorch's `nn.Sequential` (ReLUs take the odd indices).
+#[derive(Debug)]
+pub struct Mlp {
+    layers: Vec<nn::Linear>,
+}
+
+impl Mlp {
+    pub fn new(p: &nn::Path, input: i64, hidden: i64, output: i64, hidden_depth: usize, init: LinearInit) -> Mlp {
+        let mut dims = vec![input];
+        dims.extend(std::iter::repeat_n(hidden, hidden_depth));
+        dims.push(output);
+        let layers = dims.windows(2).enumerate().map(|(k, d)| linear(p / (2 * k).to_string(), d[0], d[1], init)).collect();
+        Mlp { layers }
     }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let mut h = self.layers[0].forward(x);
+        for layer in &self.layers[1..] {
+            h = layer.forward(&h.relu());
+        }
+        h
+    }
+}
+
+/// `DiagGaussianActor`: a tanh-squashed diagonal Gaussian whose log-std is squashed into
+/// `log_std_bounds` (−5, 2 in B-Pref).
+#[derive(Debug)]
+pub struct Actor {
+    trunk: Mlp,
+    log_std_bounds: (f64, f64),
+}
+
+/// An action drawn from the actor, with its log-probability under the squashed Gaussian.
+pub struct ActionSample {
+    pub action: Tensor,
+    /// `[batch, 1]`: Σ over action dimensions.
+    pub log_prob: Tensor,
+}
+
+impl Actor {
+    pub fn new(p: &nn::Path, obs_dim: i64, act_dim: i64, hidden: i64, depth: usize, log_std_bounds: (f64, f64)) -> Actor {
+        Actor { trunk: Mlp::new(&(p / "trunk"), obs_dim, hidden, 2 * act_dim, depth, LinearInit::Orthogonal), log_std_bounds }
+    }
+
+    /// The pre-squash Gaussian: mean and log-std, `[batch, act_dim]` each.
+    pub fn gaussian(&self, obs: &Tensor) -> (Tensor, Tensor) {
+        let out = self.trunk.forward(obs).chunk(2, -1);
+        let (lo, hi) = self.log_std_bounds;
+        let log_std = (out[1].tanh() + 1.0) * (0.5 * (hi - lo)) + lo;
+        (out[0].shallow_clone(), log_std)
+    }
+
+    /// The deterministic action used for evaluation: tanh of the mean.
+    pub fn mean_action(&self, obs: &Tensor) -> Tensor {
+        self.gaussian(obs).0.tanh()
+    }
+
+    /// A reparameterised sample `tanh(μ + σ·ε)` for the given standard-normal `noise` ε.
+    /// `log_prob` is `Normal(μ, σ).log_prob(x) − log|d tanh(x)/dx|` with PyTorch's stable form
+    /// `2·(ln 2 − x − softplus(−2x))`, summed over dimensions.
+    pub fn sample_with_noise(&self, obs: &Tensor, noise: &Tensor) -> ActionSample {
+        let (mu, log_std) = self.gaussian(obs);
+        let x = &mu + log_std.exp() * noise;
+        let normal_lp = -(noise * noise) * 0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let log_det = ((-&x * 2.0).softplus() + &x - LN_2) * -2.0;
+        let log_prob = (normal_lp - log_det).sum_dim_intlist(-1, true, None);
+        ActionSample { action: x.tanh(), log_prob }
+    }
+
+    /// `dist.rsample()` with its log-probability.
+    pub fn sample(&self, obs: &Tensor) -> ActionSample {
+        let (mu, _) = self.gaussian(obs);
+        self.sample_with_noise(obs, &mu.randn_like())
+    }
+}
+
+/// `DoubleQCritic`: two independent Q networks on concat(obs, action).
+#[derive(Debug)]
+pub struct DoubleQ {
+    q1: Mlp,
+    q2: Mlp,
+}
+
+impl DoubleQ {
+    pub fn new(p: &nn::Path, obs_dim: i64, act_dim: i64, hidden: i64, depth: usize) -> DoubleQ {
+        let input = obs_dim + act_dim;
+        DoubleQ {
+            q1: Mlp::new(&(p / "Q1"), input, hidden, 1, depth, LinearInit::Orthogonal),
+            q2: Mlp::new(&(p / "Q2"), input, hidden, 1, depth, LinearInit::Orthogonal),
+        }
+    }
+
+    pub fn forward(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
+        let x = Tensor::cat(&[obs, action], -1);
+        (self.q1.forward(&x), self.q2.forward(&x))
+    }
+}
+
+/// `target ← τ·source + (1 − τ)·target` for every parameter, matched by name.
+pub fn soft_update(source: &nn::VarStore, target: &mut nn::VarStore, tau: f64) {
+    let src = source.variables();
+    tch::no_grad(|| {
+        for (name, mut t) in target.variables() {
+            let s = &src[&name];
+            t.copy_(&(s * tau + &t * (1.0 - tau)));
+        }
+    });
+}
+
+/// Every parameter of `vs` as safetensors bytes (f32, names sorted), the format actors load.
+pub fn to_safetensors(vs: &nn::VarStore) -> Result<Vec<u8>, safetensors::SafeTensorError> {
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let data: Vec<(String, Vec<usize>, Vec<u8>)> = vars
+        .iter()
+        .map(|(name, t)| {
+            let t = t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous();
+            let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
+            let values: Vec<f32> = Vec::try_from(t.flatten(0, -1)).expect("f32 tensor");
+            (name.clone(), shape, values.iter().flat_map(|v| v.to_le_bytes()).collect())
+        })
+        .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView)> = data
+        .iter()
+        .map(|(n, shape, bytes)| {
+            (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes).unwrap())
+        })
+        .collect();
+    safetensors::serialize(views, None)
+}
+
+/// Loads safetensors bytes written by [`to_safetensors`] (or by PyTorch) into `vs`.
+pub fn load_safetensors(vs: &mut nn::VarStore, bytes: &[u8]) -> Result<(), String> {
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    let vars = vs.variables();
+    if st.len() != vars.len() {
+        return Err(format!("{} tensors given, the network has {}", st.len(), vars.len()));
+    }
+    tch::no_grad(|| {
+        for (name, mut var) in vars {
+            let view = st.tensor(&name).map_err(|_| format!("missing tensor '{name}'"))?;
+            let want: Vec<usize> = var.size().iter().map(|&d| d as usize).collect();
+            if view.shape() != want.as_slice() || view.dtype() != safetensors::Dtype::F32 {
+                return Err(format!("'{name}': {:?} {:?}, want F32 {:?}", view.dtype(), view.shape(), want));
+            }
+            let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let shape: Vec<i64> = want.iter().map(|&d| d as i64).collect();
+            var.copy_(&Tensor::from_slice(&values).view(shape.as_slice()).to_kind(var.kind()).to_device(var.device()));
+        }
+        Ok(())
+    })
 }

@@ -1,0 +1,229 @@
+//! Soft Actor-Critic as in B-Pref's `agent/sac.py` (Haarnoja et al. 2018; hyper-parameters of
+//! the REED paper's Table 4): clipped double-Q, learned temperature with target entropy −|A|,
+//! the critic target updated every 2 steps by Polyak averaging.
+//!
+//! One update, for a batch (s, a, r, s', d) with d = 1 unless the episode *terminated*:
+//!
+//!   a' ~ π(·|s'),            V(s') = min(Q̄₁, Q̄₂)(s', a') − α·log π(a'|s')
+//!   y = r + γ·d·V(s')        L_Q = ‖Q₁(s, a) − y‖² + ‖Q₂(s, a) − y‖²        (MSE, each)
+//!   ã ~ π(·|s),              L_π = mean(α·log π(ã|s) − min(Q₁, Q₂)(s, ã))   (every `actor_update_frequency`)
+//!                            L_α = mean(α·(−log π(ã|s) − H̄))               (H̄ = −|A|)
+//!   every `critic_target_update_frequency` steps: θ̄ ← τ·θ + (1 − τ)·θ̄
+
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::nets::{Actor, DoubleQ, to_safetensors};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SacConfig {
+    pub obs_dim: i64,
+    pub act_dim: i64,
+    /// Hidden width and depth of actor and critics: 1024 × 2 (DMC), 256 × 3 (Meta-World).
+    pub hidden_dim: i64,
+    pub hidden_depth: usize,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// B-Pref keeps its default 1e-4 here whatever the task's actor/critic rate.
+    pub alpha_lr: f64,
+    pub betas: (f64, f64),
+    pub batch_size: usize,
+    pub discount: f64,
+    pub tau: f64,
+    pub critic_target_update_frequency: u64,
+    pub actor_update_frequency: u64,
+    pub init_temperature: f64,
+    pub learnable_temperature: bool,
+    pub log_std_bounds: (f64, f64),
+}
+
+impl SacConfig {
+    /// Table 4's SAC for a DMC task with the given learning rate (walker 5e-4, cheetah 1e-3,
+    /// quadruped 1e-4).
+    pub fn dmc(obs_dim: i64, act_dim: i64, lr: f64) -> SacConfig {
+        SacConfig {
+            obs_dim,
+            act_dim,
+            hidden_dim: 1024,
+            hidden_depth: 2,
+            actor_lr: lr,
+            critic_lr: lr,
+            alpha_lr: 1e-4,
+            betas: (0.9, 0.999),
+            batch_size: 512,
+            discount: 0.99,
+            tau: 5e-3,
+            critic_target_update_frequency: 2,
+            actor_update_frequency: 1,
+            init_temperature: 0.1,
+            learnable_temperature: true,
+            log_std_bounds: (-5.0, 2.0),
+        }
+    }
+}
+
+/// A batch of transitions as `[batch, ·]` tensors on the learner's device.
+pub struct Batch {
+    pub obs: Tensor,
+    pub action: Tensor,
+    /// `[batch, 1]`: the reward SAC trains on (predicted, or true for the baseline).
+    pub reward: Tensor,
+    pub next_obs: Tensor,
+    /// `[batch, 1]`: 0 where the episode terminated, 1 otherwise (time limits bootstrap).
+    pub not_done: Tensor,
+}
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    pub actor_loss: Option<f64>,
+    pub alpha_loss: Option<f64>,
+    pub alpha: f64,
+    pub entropy: Option<f64>,
+}
+
+pub struct Sac {
+    pub cfg: SacConfig,
+    device: Device,
+    pub actor_vs: nn::VarStore,
+    pub actor: Actor,
+    pub critic_vs: nn::VarStore,
+    pub critic: DoubleQ,
+    pub target_vs: nn::VarStore,
+    pub critic_target: DoubleQ,
+    pub alpha_vs: nn::VarStore,
+    pub log_alpha: Tensor,
+    actor_opt: nn::Optimizer,
+    critic_opt: nn::Optimizer,
+    alpha_opt: nn::Optimizer,
+    target_entropy: f64,
+}
+
+fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> nn::Optimizer {
+    nn::Adam { beta1: betas.0, beta2: betas.1, wd: 0.0, eps: 1e-8, amsgrad: false }.build(vs, lr).expect("Adam")
+}
+
+impl Sac {
+    pub fn new(cfg: SacConfig, device: Device) -> Sac {
+        let actor_vs = nn::VarStore::new(device);
+        let actor = Actor::new(&actor_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth, cfg.log_std_bounds);
+        let (critic_vs, critic, target_vs, critic_target) = Self::fresh_critics(&cfg, device);
+        let alpha_vs = nn::VarStore::new(device);
+        let log_alpha = alpha_vs.root().var("log_alpha", &[], nn::Init::Const(cfg.init_temperature.ln()));
+        let actor_opt = adam(&actor_vs, cfg.actor_lr, cfg.betas);
+        let critic_opt = adam(&critic_vs, cfg.critic_lr, cfg.betas);
+        let alpha_opt = adam(&alpha_vs, cfg.alpha_lr, cfg.betas);
+        let target_entropy = -(cfg.act_dim as f64);
+        Sac {
+            cfg,
+            device,
+            actor_vs,
+            actor,
+            critic_vs,
+            critic,
+            target_vs,
+            critic_target,
+            alpha_vs,
+            log_alpha,
+            actor_opt,
+            critic_opt,
+            alpha_opt,
+            target_entropy,
+        }
+    }
+
+    fn fresh_critics(cfg: &SacConfig, device: Device) -> (nn::VarStore, DoubleQ, nn::VarStore, DoubleQ) {
+        let critic_vs = nn::VarStore::new(device);
+        let critic = DoubleQ::new(&critic_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth);
+        let mut target_vs = nn::VarStore::new(device);
+        let critic_target = DoubleQ::new(&target_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth);
+        target_vs.copy(&critic_vs).expect("same architecture");
+        target_vs.freeze();
+        (critic_vs, critic, target_vs, critic_target)
+    }
+
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    pub fn alpha(&self) -> Tensor {
+        self.log_alpha.exp()
+    }
+
+    /// PEBBLE resets the critic (and its target and optimiser) after the first feedback round,
+    /// keeping the actor and the temperature.
+    pub fn reset_critic(&mut self) {
+        let (critic_vs, critic, target_vs, critic_target) = Self::fresh_critics(&self.cfg, self.device);
+        self.critic_opt = adam(&critic_vs, self.cfg.critic_lr, self.cfg.betas);
+        (self.critic_vs, self.critic, self.target_vs, self.critic_target) = (critic_vs, critic, target_vs, critic_target);
+    }
+
+    /// The critic loss for next-action noise `noise` (`[batch, act_dim]` standard normal).
+    pub fn critic_loss(&self, b: &Batch, noise: &Tensor) -> Tensor {
+        let target_q = tch::no_grad(|| {
+            let next = self.actor.sample_with_noise(&b.next_obs, noise);
+            let (q1, q2) = self.critic_target.forward(&b.next_obs, &next.action);
+            let target_v = q1.minimum(&q2) - self.alpha() * next.log_prob;
+            &b.reward + &b.not_done * self.cfg.discount * target_v
+        });
+        let (q1, q2) = self.critic.forward(&b.obs, &b.action);
+        q1.mse_loss(&target_q, tch::Reduction::Mean) + q2.mse_loss(&target_q, tch::Reduction::Mean)
+    }
+
+    /// The actor loss and the temperature loss, for action noise `noise`. The actor loss
+    /// reaches the critic's parameters too; the critic's optimiser zeroes those before its step.
+    pub fn actor_and_alpha_loss(&self, obs: &Tensor, noise: &Tensor) -> (Tensor, Tensor, Tensor) {
+        let s = self.actor.sample_with_noise(obs, noise);
+        let (q1, q2) = self.critic.forward(obs, &s.action);
+        let alpha = self.alpha();
+        let actor_loss = (alpha.detach() * &s.log_prob - q1.minimum(&q2)).mean(None);
+        let alpha_loss = (&alpha * (-&s.log_prob - self.target_entropy).detach()).mean(None);
+        (actor_loss, alpha_loss, s.log_prob)
+    }
+
+    /// One SAC update at environment step `step` (B-Pref's `update` with gradient_update = 1).
+    pub fn update(&mut self, b: &Batch, step: u64) -> UpdateStats {
+        let noise = Tensor::randn([b.obs.size()[0], self.cfg.act_dim], (Kind::Float, self.device));
+        let critic_loss = self.critic_loss(b, &noise);
+        self.critic_opt.zero_grad();
+        critic_loss.backward();
+        self.critic_opt.step();
+        let mut stats = UpdateStats { critic_loss: critic_loss.double_value(&[]), ..Default::default() };
+
+        if step.is_multiple_of(self.cfg.actor_update_frequency) {
+            let noise = noise.randn_like();
+            let (actor_loss, alpha_loss, log_prob) = self.actor_and_alpha_loss(&b.obs, &noise);
+            self.actor_opt.zero_grad();
+            actor_loss.backward();
+            self.actor_opt.step();
+            stats.actor_loss = Some(actor_loss.double_value(&[]));
+            stats.entropy = Some(-log_prob.mean(None).double_value(&[]));
+            if self.cfg.learnable_temperature {
+                self.alpha_opt.zero_grad();
+                alpha_loss.backward();
+                self.alpha_opt.step();
+                stats.alpha_loss = Some(alpha_loss.double_value(&[]));
+            }
+        }
+        if step.is_multiple_of(self.cfg.critic_target_update_frequency) {
+            crate::nets::soft_update(&self.critic_vs, &mut self.target_vs, self.cfg.tau);
+        }
+        stats.alpha = self.alpha().double_value(&[]);
+        stats
+    }
+
+    /// The actor's weights as safetensors bytes, for actors' pure-Rust inference.
+    pub fn actor_weights(&self) -> Vec<u8> {
+        to_safetensors(&self.actor_vs).expect("serialising f32 tensors")
+    }
+
+    /// Acting for one observation: the tanh-mean (`sample = false`) or a sample.
+    pub fn act(&self, obs: &[f32], sample: bool) -> Vec<f32> {
+        tch::no_grad(|| {
+            let o = Tensor::from_slice(obs).to_device(self.device).view([1, self.cfg.obs_dim]);
+            let a = if sample { self.actor.sample(&o).action } else { self.actor.mean_action(&o) };
+            Vec::<f32>::try_from(a.view([-1]).to_device(Device::Cpu)).expect("f32 action")
+        })
+    }
+}
