@@ -1,10 +1,11 @@
 //! What every reed process shares: wire types, key expressions, run configuration.
 //!
-//! So far: the key layout and the preference label. The message types arrive with the
+//! So far: the key layout, the preference label and the policy forward pass actors use. The message types arrive with the
 //! distributed runtime. Everything that crosses a process boundary is defined in this crate.
 
 pub mod keys;
 mod label;
+pub mod policy;
 
 pub use label::Label;
 

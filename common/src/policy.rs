@@ -1,0 +1,136 @@
+//! The SAC actor's forward pass in plain Rust, for actors: they act with the weights the
+//! learner broadcasts (safetensors bytes) and never link libtorch.
+//!
+//! The network is B-Pref's `DiagGaussianActor`: an MLP `trunk.0, trunk.2, ...` with ReLU
+//! between layers, whose output splits into the mean μ and a raw log-std squashed into
+//! `log_std_bounds`; the action is `tanh(μ)` (deterministic) or `tanh(μ + σ·ε)`.
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PolicyError {
+    #[error("policy weights are not valid safetensors: {0}")]
+    Format(String),
+    #[error("policy weights have no '{0}'")]
+    Missing(String),
+    #[error("'{name}' has shape {got:?}, expected {want}")]
+    Shape { name: String, got: Vec<usize>, want: String },
+    #[error("'{0}' is not f32")]
+    Dtype(String),
+    #[error("{what} has {got} values, expected {want}")]
+    Len { what: &'static str, want: usize, got: usize },
+}
+
+#[derive(Debug, Clone)]
+struct Layer {
+    /// `[output, input]`, row-major, as PyTorch stores `nn.Linear.weight`.
+    w: Vec<f32>,
+    b: Vec<f32>,
+    input: usize,
+    output: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct Policy {
+    layers: Vec<Layer>,
+    log_std_bounds: (f32, f32),
+}
+
+fn f32s(view: &safetensors::tensor::TensorView, name: &str) -> Result<Vec<f32>, PolicyError> {
+    if view.dtype() != safetensors::Dtype::F32 {
+        return Err(PolicyError::Dtype(name.to_string()));
+    }
+    Ok(view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+}
+
+impl Policy {
+    /// Reads `trunk.{0,2,4,...}.{weight,bias}` from safetensors bytes.
+    pub fn from_safetensors(bytes: &[u8], log_std_bounds: (f32, f32)) -> Result<Policy, PolicyError> {
+        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
+        let mut layers: Vec<Layer> = Vec::new();
+        for k in 0.. {
+            let (wn, bn) = (format!("trunk.{}.weight", 2 * k), format!("trunk.{}.bias", 2 * k));
+            let Ok(w) = st.tensor(&wn) else { break };
+            let b = st.tensor(&bn).map_err(|_| PolicyError::Missing(bn.clone()))?;
+            let &[output, input] = w.shape() else {
+                return Err(PolicyError::Shape { name: wn, got: w.shape().to_vec(), want: "[out, in]".into() });
+            };
+            if let Some(prev) = layers.last()
+                && prev.output != input
+            {
+                return Err(PolicyError::Shape { name: wn, got: w.shape().to_vec(), want: format!("[_, {}]", prev.output) });
+            }
+            if b.shape() != [output] {
+                return Err(PolicyError::Shape { name: bn, got: b.shape().to_vec(), want: format!("[{output}]") });
+            }
+            layers.push(Layer { w: f32s(&w, &wn)?, b: f32s(&b, &bn)?, input, output });
+        }
+        match layers.last() {
+            None => Err(PolicyError::Missing("trunk.0.weight".into())),
+            Some(l) if l.output % 2 != 0 => Err(PolicyError::Shape {
+                name: format!("trunk.{}.weight", 2 * (layers.len() - 1)),
+                got: vec![l.output, l.input],
+                want: "an even output (mean and log-std)".into(),
+            }),
+            Some(_) => Ok(Policy { layers, log_std_bounds }),
+        }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.layers[0].input
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.output / 2)
+    }
+
+    /// Actions for `n = obs.len() / obs_dim` observations (row-major) into `out` (`n × act_dim`):
+    /// `tanh(μ)` without noise, `tanh(μ + σ·ε)` with standard-normal `noise` (`n × act_dim`).
+    pub fn act(&self, obs: &[f32], noise: Option<&[f32]>, out: &mut [f32]) -> Result<(), PolicyError> {
+        let (od, ad) = (self.obs_dim(), self.act_dim());
+        if obs.len() % od != 0 {
+            return Err(PolicyError::Len { what: "observations", want: od * (obs.len() / od + 1), got: obs.len() });
+        }
+        let n = obs.len() / od;
+        if out.len() != n * ad {
+            return Err(PolicyError::Len { what: "action buffer", want: n * ad, got: out.len() });
+        }
+        if let Some(e) = noise
+            && e.len() != n * ad
+        {
+            return Err(PolicyError::Len { what: "noise", want: n * ad, got: e.len() });
+        }
+        let mut h = obs.to_vec();
+        for (i, l) in self.layers.iter().enumerate() {
+            let mut next: Vec<f32> = (0..n).flat_map(|_| l.b.iter().copied()).collect();
+            // next (n × out) += h (n × in) · Wᵀ (in × out); Wᵀ[i][j] = W[j][i].
+            // SAFETY: the slices hold exactly the sizes and strides given.
+            unsafe {
+                matrixmultiply::sgemm(
+                    n, l.input, l.output, 1.0,
+                    h.as_ptr(), l.input as isize, 1,
+                    l.w.as_ptr(), 1, l.input as isize,
+                    1.0, next.as_mut_ptr(), l.output as isize, 1,
+                );
+            }
+            if i + 1 < self.layers.len() {
+                next.iter_mut().for_each(|x| *x = x.max(0.0));
+            }
+            h = next;
+        }
+        let (lo, hi) = self.log_std_bounds;
+        for r in 0..n {
+            let row = &h[r * 2 * ad..(r + 1) * 2 * ad];
+            for j in 0..ad {
+                let mu = row[j];
+                let x = match noise {
+                    None => mu,
+                    Some(e) => {
+                        let log_std = lo + 0.5 * (hi - lo) * (row[ad + j].tanh() + 1.0);
+                        mu + log_std.exp() * e[r * ad + j]
+                    }
+                };
+                out[r * ad + j] = x.tanh();
+            }
+        }
+        Ok(())
+    }
+}
