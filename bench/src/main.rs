@@ -79,6 +79,7 @@ fn rust_rates(task: TaskName, steps: usize, repeats: usize, raw: bool) -> Result
         TaskName::WalkerWalk => rates(Walker::walk(), steps, repeats, raw),
         TaskName::CheetahRun => rates(Cheetah::run(), steps, repeats, raw),
         TaskName::QuadrupedWalk => rates(Quadruped::walk(), steps, repeats, raw),
+        TaskName::PointMassReach => bail!("point-mass-reach has no MuJoCo physics and no dm_control counterpart"),
     }
 }
 

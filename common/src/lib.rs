@@ -3,6 +3,7 @@
 //! So far: the key layout, the preference label and the policy forward pass actors use. The message types arrive with the
 //! distributed runtime. Everything that crosses a process boundary is defined in this crate.
 
+pub mod config;
 pub mod keys;
 mod label;
 pub mod policy;

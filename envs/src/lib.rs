@@ -10,6 +10,7 @@
 mod assets;
 mod dmc;
 mod physics;
+mod point_mass;
 pub mod rewards;
 mod rng;
 
@@ -17,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 pub use dmc::{Cheetah, DmcEnv, DmcTask, Quadruped, Walker};
 pub use physics::{Physics, PhysicsError};
+pub use point_mass::PointMassReach;
 pub use rng::NumpyRandomState;
 
 /// The tasks reed knows, by their command-line names.
@@ -28,16 +30,23 @@ pub enum TaskName {
     CheetahRun,
     #[serde(rename = "quadruped-walk")]
     QuadrupedWalk,
+    /// reed's own 2-D reaching task, for learning tests that must run in seconds.
+    #[serde(rename = "point-mass-reach")]
+    PointMassReach,
 }
 
 impl TaskName {
-    pub const ALL: [TaskName; 3] = [TaskName::WalkerWalk, TaskName::CheetahRun, TaskName::QuadrupedWalk];
+    /// The DeepMind Control tasks, exact to dm_control.
+    pub const DMC: [TaskName; 3] = [TaskName::WalkerWalk, TaskName::CheetahRun, TaskName::QuadrupedWalk];
+    pub const ALL: [TaskName; 4] =
+        [TaskName::WalkerWalk, TaskName::CheetahRun, TaskName::QuadrupedWalk, TaskName::PointMassReach];
 
     pub fn as_str(self) -> &'static str {
         match self {
             TaskName::WalkerWalk => "walker-walk",
             TaskName::CheetahRun => "cheetah-run",
             TaskName::QuadrupedWalk => "quadruped-walk",
+            TaskName::PointMassReach => "point-mass-reach",
         }
     }
 }
@@ -99,7 +108,7 @@ pub struct Step {
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("unknown task '{0}' (known: walker-walk, cheetah-run, quadruped-walk)")]
+    #[error("unknown task '{0}' (known: walker-walk, cheetah-run, quadruped-walk, point-mass-reach)")]
     UnknownTask(String),
     #[error("action has {got} dimensions, {task} takes {want}")]
     ActionDim { task: TaskName, want: usize, got: usize },
@@ -147,5 +156,6 @@ pub fn make(task: TaskName, seed: u32) -> Result<Box<dyn Env + Send>, EnvError> 
         TaskName::WalkerWalk => Box::new(DmcEnv::new(Walker::walk(), seed)?),
         TaskName::CheetahRun => Box::new(DmcEnv::new(Cheetah::run(), seed)?),
         TaskName::QuadrupedWalk => Box::new(DmcEnv::new(Quadruped::walk(), seed)?),
+        TaskName::PointMassReach => Box::new(PointMassReach::new(seed)),
     })
 }

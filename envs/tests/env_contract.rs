@@ -4,7 +4,7 @@ use reed_envs::{EnvError, PhysicsError, PhysicsState, TaskName};
 
 #[test]
 fn episodes_truncate_after_1000_control_steps() {
-    for task in TaskName::ALL {
+    for task in TaskName::DMC {
         let mut env = reed_envs::make(task, 3).unwrap();
         env.reset(None).unwrap();
         let zero = vec![0.0; env.spec().action_dim()];

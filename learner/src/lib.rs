@@ -3,4 +3,5 @@
 
 pub mod nets;
 pub mod sac;
+pub mod train;
 pub mod replay;

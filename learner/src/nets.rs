@@ -6,6 +6,7 @@
 use std::f64::consts::LN_2;
 
 use tch::nn::{self, Init, LinearConfig, Module};
+use reed_common::config::Precision;
 use tch::{Kind, Tensor};
 
 /// How a linear layer's parameters start.
@@ -36,23 +37,47 @@ pub fn linear(p: nn::Path, input: i64, output: i64, init: LinearInit) -> nn::Lin
 #[derive(Debug)]
 pub struct Mlp {
     layers: Vec<nn::Linear>,
+    precision: Precision,
 }
 
 impl Mlp {
-    pub fn new(p: &nn::Path, input: i64, hidden: i64, output: i64, hidden_depth: usize, init: LinearInit) -> Mlp {
+    pub fn new(
+        p: &nn::Path,
+        input: i64,
+        hidden: i64,
+        output: i64,
+        hidden_depth: usize,
+        init: LinearInit,
+        precision: Precision,
+    ) -> Mlp {
         let mut dims = vec![input];
         dims.extend(std::iter::repeat_n(hidden, hidden_depth));
         dims.push(output);
         let layers = dims.windows(2).enumerate().map(|(k, d)| linear(p / (2 * k).to_string(), d[0], d[1], init)).collect();
-        Mlp { layers }
+        Mlp { layers, precision }
+    }
+
+    fn layer(&self, l: &nn::Linear, x: &Tensor) -> Tensor {
+        match self.precision {
+            Precision::F32 => l.forward(x),
+            // Weights stay f32 (and so do their gradients and Adam's moments); only the
+            // product runs in bfloat16.
+            Precision::Bf16Matmul => {
+                let y = x.to_kind(Kind::BFloat16).matmul(&l.ws.to_kind(Kind::BFloat16).tr()).to_kind(x.kind());
+                match &l.bs {
+                    Some(b) => y + b,
+                    None => y,
+                }
+            }
+        }
     }
 }
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Tensor {
-        let mut h = self.layers[0].forward(x);
-        for layer in &self.layers[1..] {
-            h = layer.forward(&h.relu());
+        let mut h = self.layer(&self.layers[0], x);
+        for l in &self.layers[1..] {
+            h = self.layer(l, &h.relu());
         }
         h
     }
@@ -75,7 +100,20 @@ pub struct ActionSample {
 
 impl Actor {
     pub fn new(p: &nn::Path, obs_dim: i64, act_dim: i64, hidden: i64, depth: usize, log_std_bounds: (f64, f64)) -> Actor {
-        Actor { trunk: Mlp::new(&(p / "trunk"), obs_dim, hidden, 2 * act_dim, depth, LinearInit::Orthogonal), log_std_bounds }
+        Self::with_precision(p, obs_dim, act_dim, hidden, depth, log_std_bounds, Precision::F32)
+    }
+
+    pub fn with_precision(
+        p: &nn::Path,
+        obs_dim: i64,
+        act_dim: i64,
+        hidden: i64,
+        depth: usize,
+        log_std_bounds: (f64, f64),
+        precision: Precision,
+    ) -> Actor {
+        let trunk = Mlp::new(&(p / "trunk"), obs_dim, hidden, 2 * act_dim, depth, LinearInit::Orthogonal, precision);
+        Actor { trunk, log_std_bounds }
     }
 
     /// The pre-squash Gaussian: mean and log-std, `[batch, act_dim]` each.
@@ -118,11 +156,11 @@ pub struct DoubleQ {
 }
 
 impl DoubleQ {
-    pub fn new(p: &nn::Path, obs_dim: i64, act_dim: i64, hidden: i64, depth: usize) -> DoubleQ {
+    pub fn new(p: &nn::Path, obs_dim: i64, act_dim: i64, hidden: i64, depth: usize, precision: Precision) -> DoubleQ {
         let input = obs_dim + act_dim;
         DoubleQ {
-            q1: Mlp::new(&(p / "Q1"), input, hidden, 1, depth, LinearInit::Orthogonal),
-            q2: Mlp::new(&(p / "Q2"), input, hidden, 1, depth, LinearInit::Orthogonal),
+            q1: Mlp::new(&(p / "Q1"), input, hidden, 1, depth, LinearInit::Orthogonal, precision),
+            q2: Mlp::new(&(p / "Q2"), input, hidden, 1, depth, LinearInit::Orthogonal, precision),
         }
     }
 

@@ -226,6 +226,53 @@ impl ReplayBuffer {
     }
 }
 
+/// Which reward column a batch carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RewardColumn {
+    True,
+    Predicted,
+}
+
+/// Rows gathered for a training batch, flat and row-major.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BatchRows {
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub not_terminal: Vec<f32>,
+}
+
+impl ReplayBuffer {
+    /// Gathers the stored rows `rows` (0 = oldest) into `out`, reusing its allocations.
+    pub fn gather(&self, rows: &[usize], column: RewardColumn, out: &mut BatchRows) {
+        out.obs.clear();
+        out.action.clear();
+        out.reward.clear();
+        out.next_obs.clear();
+        out.not_terminal.clear();
+        for &k in rows {
+            let (o, a, n, pred, truth, nt) = self.row(k);
+            out.obs.extend_from_slice(o);
+            out.action.extend_from_slice(a);
+            out.next_obs.extend_from_slice(n);
+            out.reward.push(match column {
+                RewardColumn::True => truth,
+                RewardColumn::Predicted => pred,
+            });
+            out.not_terminal.push(nt);
+        }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,6 +13,8 @@
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
+use reed_common::config::Precision;
+
 use crate::nets::{Actor, DoubleQ, to_safetensors};
 
 #[derive(Debug, Clone, PartialEq)]
@@ -35,6 +37,7 @@ pub struct SacConfig {
     pub init_temperature: f64,
     pub learnable_temperature: bool,
     pub log_std_bounds: (f64, f64),
+    pub precision: Precision,
 }
 
 impl SacConfig {
@@ -58,6 +61,7 @@ impl SacConfig {
             init_temperature: 0.1,
             learnable_temperature: true,
             log_std_bounds: (-5.0, 2.0),
+            precision: Precision::F32,
         }
     }
 }
@@ -107,7 +111,15 @@ fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> nn::Optimizer {
 impl Sac {
     pub fn new(cfg: SacConfig, device: Device) -> Sac {
         let actor_vs = nn::VarStore::new(device);
-        let actor = Actor::new(&actor_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth, cfg.log_std_bounds);
+        let actor = Actor::with_precision(
+            &actor_vs.root(),
+            cfg.obs_dim,
+            cfg.act_dim,
+            cfg.hidden_dim,
+            cfg.hidden_depth,
+            cfg.log_std_bounds,
+            cfg.precision,
+        );
         let (critic_vs, critic, target_vs, critic_target) = Self::fresh_critics(&cfg, device);
         let alpha_vs = nn::VarStore::new(device);
         let log_alpha = alpha_vs.root().var("log_alpha", &[], nn::Init::Const(cfg.init_temperature.ln()));
@@ -135,9 +147,10 @@ impl Sac {
 
     fn fresh_critics(cfg: &SacConfig, device: Device) -> (nn::VarStore, DoubleQ, nn::VarStore, DoubleQ) {
         let critic_vs = nn::VarStore::new(device);
-        let critic = DoubleQ::new(&critic_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth);
+        let critic = DoubleQ::new(&critic_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth, cfg.precision);
         let mut target_vs = nn::VarStore::new(device);
-        let critic_target = DoubleQ::new(&target_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth);
+        let critic_target =
+            DoubleQ::new(&target_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth, cfg.precision);
         target_vs.copy(&critic_vs).expect("same architecture");
         target_vs.freeze();
         (critic_vs, critic, target_vs, critic_target)

@@ -1,0 +1,199 @@
+//! The run configuration: one TOML file per run, every key known (an unknown or misspelt key
+//! fails at start, naming it), defaults from the paper's tables.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config: {0}")]
+    Parse(#[from] toml::de::Error),
+    #[error("config: `{field}`: {reason}")]
+    Invalid { field: &'static str, reason: String },
+    #[error("reading config {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+/// Which reward SAC trains on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardSource {
+    /// The environment's own reward: the normaliser of the paper's normalised return.
+    True,
+    /// The reward model learned from preferences (PEBBLE / REED).
+    Learned,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceKind {
+    Cpu,
+    Cuda,
+    /// CUDA when present, else CPU.
+    Auto,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Precision {
+    #[serde(rename = "f32")]
+    F32,
+    /// f32 weights and optimiser state; matrix products in bfloat16 (fast on AMX CPUs).
+    #[serde(rename = "bf16-matmul")]
+    Bf16Matmul,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceConfig {
+    #[serde(default = "DeviceConfig::default_kind")]
+    pub kind: DeviceKind,
+    /// Threads for libtorch's CPU kernels.
+    #[serde(default = "DeviceConfig::default_threads")]
+    pub threads: usize,
+    #[serde(default = "DeviceConfig::default_precision")]
+    pub precision: Precision,
+}
+
+impl DeviceConfig {
+    fn default_kind() -> DeviceKind {
+        DeviceKind::Cpu
+    }
+    fn default_threads() -> usize {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
+    fn default_precision() -> Precision {
+        Precision::F32
+    }
+}
+
+impl Default for DeviceConfig {
+    fn default() -> Self {
+        DeviceConfig { kind: Self::default_kind(), threads: Self::default_threads(), precision: Self::default_precision() }
+    }
+}
+
+/// SAC settings; absent keys take the paper's Table 4 value for the task.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SacSection {
+    /// Actor and critic learning rate (Table 4: walker 5e-4, cheetah 1e-3, quadruped 1e-4).
+    pub lr: Option<f64>,
+    pub alpha_lr: Option<f64>,
+    pub batch_size: Option<usize>,
+    pub hidden_dim: Option<i64>,
+    pub hidden_depth: Option<usize>,
+    pub discount: Option<f64>,
+    pub tau: Option<f64>,
+    pub init_temperature: Option<f64>,
+    pub critic_target_update_frequency: Option<u64>,
+    pub actor_update_frequency: Option<u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The run directory's name: `runs/<name>/`.
+    pub name: String,
+    /// walker-walk, cheetah-run, quadruped-walk or point-mass-reach.
+    pub task: String,
+    #[serde(default)]
+    pub seed: u32,
+    pub reward: RewardSource,
+    pub num_train_steps: u64,
+    /// Uniform random actions before SAC acts (B-Pref's `num_seed_steps`).
+    #[serde(default = "RunConfig::default_seed_steps")]
+    pub num_seed_steps: u64,
+    #[serde(default = "RunConfig::default_eval_frequency")]
+    pub eval_frequency: u64,
+    #[serde(default = "RunConfig::default_eval_episodes")]
+    pub num_eval_episodes: usize,
+    /// Replay capacity in transitions; absent: the whole run fits (B-Pref's choice).
+    pub replay_capacity: Option<usize>,
+    #[serde(default)]
+    pub sac: SacSection,
+    #[serde(default)]
+    pub device: DeviceConfig,
+}
+
+impl RunConfig {
+    fn default_seed_steps() -> u64 {
+        5000
+    }
+    fn default_eval_frequency() -> u64 {
+        10_000
+    }
+    fn default_eval_episodes() -> usize {
+        10
+    }
+
+    pub fn from_toml(text: &str) -> Result<RunConfig, ConfigError> {
+        let cfg: RunConfig = toml::from_str(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn from_file(path: &std::path::Path) -> Result<RunConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        Self::from_toml(&text)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a RunConfig always serialises")
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field, reason: &str| Err(ConfigError::Invalid { field, reason: reason.to_string() });
+        if crate::keys::RunKeys::new(&self.name).is_err() {
+            return bad("name", "1-64 characters of [A-Za-z0-9_-]");
+        }
+        if self.num_train_steps == 0 {
+            return bad("num_train_steps", "must be positive");
+        }
+        if self.eval_frequency == 0 {
+            return bad("eval_frequency", "must be positive");
+        }
+        if self.device.threads == 0 {
+            return bad("device.threads", "must be positive");
+        }
+        if self.sac.batch_size == Some(0) {
+            return bad("sac.batch_size", "must be positive");
+        }
+        if let Some(lr) = self.sac.lr
+            && !(lr > 0.0 && lr.is_finite())
+        {
+            return bad("sac.lr", "must be a positive number");
+        }
+        if self.replay_capacity == Some(0) {
+            return bad("replay_capacity", "must be positive");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = "name = \"r1\"\ntask = \"cheetah-run\"\nreward = \"true\"\nnum_train_steps = 1000\n";
+
+    #[test]
+    fn defaults_fill_what_is_absent() {
+        let c = RunConfig::from_toml(MINIMAL).unwrap();
+        assert_eq!((c.num_seed_steps, c.eval_frequency, c.num_eval_episodes), (5000, 10_000, 10));
+        assert_eq!(c.device.precision, Precision::F32);
+        assert_eq!(RunConfig::from_toml(&c.to_toml()).unwrap(), c, "the resolved config round-trips");
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_name_the_field() {
+        let e = RunConfig::from_toml(&format!("{MINIMAL}num_trian_steps = 5\n")).unwrap_err().to_string();
+        assert!(e.contains("num_trian_steps"), "{e}");
+        let e = RunConfig::from_toml(&format!("{MINIMAL}[sac]\nlearning_rate = 1.0\n")).unwrap_err().to_string();
+        assert!(e.contains("learning_rate"), "{e}");
+        let e = RunConfig::from_toml(&format!("{MINIMAL}[sac]\nlr = -1.0\n")).unwrap_err().to_string();
+        assert_eq!(e, "config: `sac.lr`: must be a positive number");
+        let e = RunConfig::from_toml(&MINIMAL.replace("\"true\"", "\"human\"")).unwrap_err().to_string();
+        assert!(e.contains("human"), "{e}");
+        let e = RunConfig::from_toml(&MINIMAL.replace("r1", "a/b")).unwrap_err().to_string();
+        assert!(e.contains("`name`"), "{e}");
+    }
+}
