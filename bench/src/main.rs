@@ -1,6 +1,8 @@
 //! `reed-bench`: benchmarks that run reed and its Python anchor in the same invocation and
 //! print ratios. Timings live here, never in tests.
 
+mod nn;
+
 use std::process::Command;
 use std::time::Instant;
 
@@ -30,6 +32,37 @@ enum Cmd {
         python: String,
         #[arg(long, value_delimiter = ',', default_value = "walker-walk,cheetah-run,quadruped-walk")]
         tasks: Vec<TaskName>,
+    },
+    /// The learner's four network workloads in tch and in PyTorch, as ratios; and bf16-matmul.
+    Nn {
+        #[arg(long, default_value_t = 20)]
+        iters: usize,
+        #[arg(long, default_value_t = 2)]
+        threads: i32,
+        /// Python with torch==2.13.0 (deploy/setup.sh installs it); empty to skip PyTorch.
+        #[arg(long, default_value = "third_party/torch/bin/python")]
+        python: String,
+    },
+    /// Milliseconds of one full SAC update (critic + actor + temperature + target).
+    SacUpdate {
+        #[arg(long, default_value_t = 24)]
+        obs: i64,
+        #[arg(long, default_value_t = 6)]
+        act: i64,
+        #[arg(long, default_value_t = 1024)]
+        hidden: i64,
+        #[arg(long, default_value_t = 512)]
+        batch: i64,
+        #[arg(long, default_value_t = 20)]
+        iters: usize,
+        #[arg(long, default_value_t = 2)]
+        threads: i32,
+        /// f32 or bf16-matmul.
+        #[arg(long, default_value = "f32")]
+        precision: String,
+        /// Python with torch==2.13.0; empty to skip PyTorch.
+        #[arg(long, default_value = "third_party/torch/bin/python")]
+        python: String,
     },
 }
 
@@ -138,8 +171,92 @@ fn env_throughput(steps: usize, repeats: usize, python: &str, tasks: &[TaskName]
     Ok(())
 }
 
+fn python_json_lines(python: &str, script: &str, args: &[String]) -> Result<Vec<serde_json::Value>> {
+    let path = format!("{}/{script}", env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new(python).arg(&path).args(args).output().with_context(|| format!("running {python} {script}"))?;
+    if !out.status.success() {
+        bail!("{script} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    }
+    String::from_utf8(out.stdout)?.lines().map(|l| Ok(serde_json::from_str(l)?)).collect()
+}
+
+fn nn_bench(iters: usize, threads: i32, python: &str) -> Result<()> {
+    use reed_common::config::Precision::{Bf16Matmul, F32};
+    tch::set_num_threads(threads);
+    eprintln!("nn: medians of {iters} iterations, {threads} threads, f32 unless noted");
+    let torch: std::collections::HashMap<String, f64> = if python.is_empty() {
+        Default::default()
+    } else {
+        eprintln!("  PyTorch side: {python} bench/nn.py ...");
+        python_json_lines(python, "nn.py", &[iters.to_string(), threads.to_string()])?
+            .into_iter()
+            .map(|v| (v["workload"].as_str().unwrap_or("").to_string(), v["ms"].as_f64().unwrap_or(f64::NAN)))
+            .collect()
+    };
+    eprintln!("  tch side ...");
+    let ens_iters = (iters / 4).max(5);
+    let rows: Vec<(&str, &str, f64, f64)> = vec![
+        ("critic-1024", "SAC critic step, 30→1024→1024→1, batch 512, fwd+bwd+Adam",
+            nn::train_step(1, 30, 1024, 2, 512, F32, iters), nn::train_step(1, 30, 1024, 2, 512, Bf16Matmul, iters)),
+        ("critic-256", "same, 256 wide",
+            nn::train_step(1, 30, 256, 2, 512, F32, iters), nn::train_step(1, 30, 256, 2, 512, Bf16Matmul, iters)),
+        ("reward-ensemble", "reward ensemble step, 3 × (30→256×3→1), 12 800 rows",
+            nn::train_step(3, 30, 256, 3, 12_800, F32, ens_iters), nn::train_step(3, 30, 256, 3, 12_800, Bf16Matmul, ens_iters)),
+    ];
+    let (policy_tch, policy_rust) = nn::policy_forward(iters * 10);
+    let fmt_ms = |s: f64| if s < 1e-3 { format!("{:.0} µs", s * 1e6) } else { format!("{:.2} ms", s * 1e3) };
+    let ratio = |a: f64, b: Option<&f64>| b.map_or("-".to_string(), |b| format!("{:.2}", a * 1e3 / b));
+    println!();
+    println!("| workload | PyTorch | tch | tch / PyTorch | tch bf16-matmul | bf16 / f32 |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    for (key, label, f32_s, bf16_s) in &rows {
+        let py = torch.get(*key);
+        println!(
+            "| {label} | {} | {} | {} | {} | {:.2} |",
+            py.map_or("-".into(), |m| fmt_ms(m / 1e3)), fmt_ms(*f32_s), ratio(*f32_s, py), fmt_ms(*bf16_s), bf16_s / f32_s
+        );
+    }
+    let py = torch.get("policy-1row");
+    println!(
+        "| single-row policy forward, 24→1024→1024→12 | {} | {} | {} | pure Rust (actors): {} | Rust / PyTorch {} |",
+        py.map_or("-".into(), |m| fmt_ms(m / 1e3)), fmt_ms(policy_tch), ratio(policy_tch, py), fmt_ms(policy_rust), ratio(policy_rust, py)
+    );
+    Ok(())
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
         Cmd::EnvThroughput { steps, repeats, python, tasks } => env_throughput(steps, repeats, &python, &tasks),
+        Cmd::Nn { iters, threads, python } => nn_bench(iters, threads, &python),
+        Cmd::SacUpdate { obs, act, hidden, batch, iters, threads, precision, python } => {
+            tch::set_num_threads(threads);
+            let p = match precision.as_str() {
+                "f32" => reed_common::config::Precision::F32,
+                "bf16-matmul" => reed_common::config::Precision::Bf16Matmul,
+                p => bail!("--precision {p}: expected f32 or bf16-matmul"),
+            };
+            eprintln!("sac_update: one full SAC update (critic + actor + temperature + target), {obs}→{hidden}×2→{act}, batch {batch}, {threads} threads, median of {iters}");
+            let torch_ms = if python.is_empty() {
+                None
+            } else {
+                let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string());
+                let path = format!("{}/sac_update.py", env!("CARGO_MANIFEST_DIR"));
+                let out = Command::new(&python).arg(&path).args(&args).output().with_context(|| format!("running {python}"))?;
+                if !out.status.success() {
+                    bail!("sac_update.py failed:\n{}", String::from_utf8_lossy(&out.stderr));
+                }
+                Some(String::from_utf8(out.stdout)?.trim().parse::<f64>()?)
+            };
+            let ms = nn::sac_update(obs, act, hidden, batch, p, iters) * 1e3;
+            println!();
+            println!("| shapes | PyTorch (f32) | tch ({precision}) | tch / PyTorch |");
+            println!("|---|---:|---:|---:|");
+            println!(
+                "| {obs}→{hidden}×2→{act}, batch {batch} | {} | {ms:.2} ms | {} |",
+                torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
+                torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t))
+            );
+            Ok(())
+        }
     }
 }

@@ -1,6 +1,7 @@
 //! The learning role. The learner owns the replay buffer and every model; it never steps an
 //! environment (actors do) and sees transitions only as data.
 
+pub mod curves;
 pub mod nets;
 pub mod sac;
 pub mod train;

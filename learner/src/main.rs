@@ -30,6 +30,16 @@ enum Command {
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
     },
+    /// Learning curves of finished runs: a markdown table on stdout and an SVG plot.
+    Plot {
+        /// Run directories (each with a metrics.jsonl).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "SAC, true reward")]
+        title: String,
+    },
 }
 
 fn main() -> Result<()> {
@@ -51,7 +61,23 @@ fn main() -> Result<()> {
             for (step, r) in &summary.evals {
                 println!("| {step} | {r:.1} |");
             }
-            println!("{}: {} steps in {:.0}s; metrics in {}", cfg.name, summary.steps, summary.wall_s, out.join("metrics.jsonl").display());
+            let curve = reed_learner::curves::read_run(&out)?;
+            reed_learner::curves::plot_svg(&[curve], &format!("{} ({})", cfg.name, cfg.task), &out.join("curve.svg"))?;
+            println!(
+                "{}: {} steps in {:.0}s; metrics in {}, plot in {}",
+                cfg.name,
+                summary.steps,
+                summary.wall_s,
+                out.join("metrics.jsonl").display(),
+                out.join("curve.svg").display()
+            );
+            Ok(())
+        }
+        Command::Plot { runs, out, title } => {
+            let curves = runs.iter().map(|r| reed_learner::curves::read_run(r)).collect::<Result<Vec<_>, _>>()?;
+            print!("{}", reed_learner::curves::table(&curves));
+            reed_learner::curves::plot_svg(&curves, &title, &out)?;
+            eprintln!("plot: {}", out.display());
             Ok(())
         }
     }

@@ -1,0 +1,92 @@
+//! Timings of the learner's neural-network workloads on tch, for `bench/nn.sh` and
+//! `bench/sac_update.sh` (which time the same workloads in PyTorch in the same run).
+
+use std::time::Instant;
+
+use reed_common::config::Precision;
+use reed_learner::sac::{Batch, Sac, SacConfig};
+use tch::{Device, Kind, Tensor};
+
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median seconds of `f` over `iters` runs after `warmup` runs.
+pub fn time(warmup: usize, iters: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..warmup {
+        f();
+    }
+    median(
+        (0..iters)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
+pub fn random_batch(n: i64, obs: i64, act: i64) -> Batch {
+    let d = (Kind::Float, Device::Cpu);
+    Batch {
+        obs: Tensor::randn([n, obs], d),
+        action: Tensor::rand([n, act], d) * 2.0 - 1.0,
+        reward: Tensor::rand([n, 1], d),
+        next_obs: Tensor::randn([n, obs], d),
+        not_done: Tensor::ones([n, 1], d),
+    }
+}
+
+/// One full SAC update (critic, actor, temperature, target) at the given shapes.
+pub fn sac_update(obs: i64, act: i64, hidden: i64, batch: i64, precision: Precision, iters: usize) -> f64 {
+    tch::manual_seed(0);
+    let mut sac = Sac::new(SacConfig { hidden_dim: hidden, precision, ..SacConfig::dmc(obs, act, 5e-4) }, Device::Cpu);
+    let b = random_batch(batch, obs, act);
+    let mut step = 0u64;
+    time(3, iters, || {
+        step += 1;
+        sac.update(&b, step);
+    })
+}
+
+use reed_learner::nets::{LinearInit, Mlp};
+use tch::nn::{Module, OptimizerConfig, VarStore};
+
+/// fwd + bwd + Adam of `members` MLPs (`inp → hidden^depth → 1`, PyTorch-default init) on
+/// `rows` random rows with an MSE loss: the critic step (1 member) and the reward-ensemble step
+/// (3 members, one Adam over all).
+pub fn train_step(members: usize, inp: i64, hidden: i64, depth: usize, rows: i64, precision: Precision, iters: usize) -> f64 {
+    tch::manual_seed(0);
+    let vs = VarStore::new(Device::Cpu);
+    let nets: Vec<Mlp> = (0..members)
+        .map(|m| Mlp::new(&(vs.root() / m.to_string()), inp, hidden, 1, depth, LinearInit::TorchDefault, precision))
+        .collect();
+    let mut opt = tch::nn::Adam::default().build(&vs, 3e-4).unwrap();
+    let x = Tensor::randn([rows, inp], (Kind::Float, Device::Cpu));
+    let y = Tensor::randn([rows, 1], (Kind::Float, Device::Cpu));
+    time(3, iters, || {
+        let loss = nets.iter().map(|n| n.forward(&x).mse_loss(&y, tch::Reduction::Mean)).fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |a, b| a + b);
+        opt.zero_grad();
+        loss.backward();
+        opt.step();
+    })
+}
+
+/// Single-row deterministic action of a 24 → 1024 → 1024 → 2·12 actor: tch and pure Rust.
+pub fn policy_forward(iters: usize) -> (f64, f64) {
+    tch::manual_seed(0);
+    let sac = Sac::new(SacConfig::dmc(24, 12, 1e-4), Device::Cpu);
+    let obs: Vec<f32> = (0..24).map(|i| (i as f32 * 0.37).sin()).collect();
+    let tch_s = time(20, iters, || {
+        std::hint::black_box(sac.act(&obs, false));
+    });
+    let policy = reed_common::policy::Policy::from_safetensors(&sac.actor_weights(), (-5.0, 2.0)).unwrap();
+    let mut out = vec![0.0; 12];
+    let rust_s = time(20, iters, || {
+        policy.act(&obs, None, &mut out).unwrap();
+        std::hint::black_box(&out);
+    });
+    (tch_s, rust_s)
+}
