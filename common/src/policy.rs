@@ -19,6 +19,46 @@ pub enum PolicyError {
     Len { what: &'static str, want: usize, got: usize },
 }
 
+/// Up to this many rows, the forward pass uses dot products instead of a GEMM.
+const SMALL_BATCH: usize = 4;
+
+/// Σ a·b with 16 independent accumulators, so the compiler vectorises it; AVX2+FMA when the
+/// CPU has it (detected at run time: actor binaries stay portable across hosts).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the features were just detected.
+            return unsafe { dot_avx2(a, b) };
+        }
+    }
+    dot_portable(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    dot_kernel::<true>(a, b)
+}
+
+fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
+    dot_kernel::<false>(a, b)
+}
+
+/// `FMA` only where the hardware has it: elsewhere `mul_add` would be a slow library call.
+#[inline(always)]
+fn dot_kernel<const FMA: bool>(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..16 {
+            acc[k] = if FMA { x[k].mul_add(y[k], acc[k]) } else { acc[k] + x[k] * y[k] };
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 #[derive(Debug, Clone)]
 struct Layer {
     /// `[output, input]`, row-major, as PyTorch stores `nn.Linear.weight`.
@@ -101,15 +141,25 @@ impl Policy {
         let mut h = obs.to_vec();
         for (i, l) in self.layers.iter().enumerate() {
             let mut next: Vec<f32> = (0..n).flat_map(|_| l.b.iter().copied()).collect();
-            // next (n × out) += h (n × in) · Wᵀ (in × out); Wᵀ[i][j] = W[j][i].
-            // SAFETY: the slices hold exactly the sizes and strides given.
-            unsafe {
-                matrixmultiply::sgemm(
-                    n, l.input, l.output, 1.0,
-                    h.as_ptr(), l.input as isize, 1,
-                    l.w.as_ptr(), 1, l.input as isize,
-                    1.0, next.as_mut_ptr(), l.output as isize, 1,
-                );
+            if n <= SMALL_BATCH {
+                // A few rows: dot products along W's contiguous rows beat a packed GEMM.
+                for r in 0..n {
+                    let x = &h[r * l.input..(r + 1) * l.input];
+                    for (j, y) in next[r * l.output..(r + 1) * l.output].iter_mut().enumerate() {
+                        *y += dot(&l.w[j * l.input..(j + 1) * l.input], x);
+                    }
+                }
+            } else {
+                // next (n × out) += h (n × in) · Wᵀ (in × out); Wᵀ[i][j] = W[j][i].
+                // SAFETY: the slices hold exactly the sizes and strides given.
+                unsafe {
+                    matrixmultiply::sgemm(
+                        n, l.input, l.output, 1.0,
+                        h.as_ptr(), l.input as isize, 1,
+                        l.w.as_ptr(), 1, l.input as isize,
+                        1.0, next.as_mut_ptr(), l.output as isize, 1,
+                    );
+                }
             }
             if i + 1 < self.layers.len() {
                 next.iter_mut().for_each(|x| *x = x.max(0.0));
