@@ -173,7 +173,8 @@ fn env_throughput(steps: usize, repeats: usize, python: &str, tasks: &[TaskName]
 
 fn python_json_lines(python: &str, script: &str, args: &[String]) -> Result<Vec<serde_json::Value>> {
     let path = format!("{}/{script}", env!("CARGO_MANIFEST_DIR"));
-    let out = Command::new(python).arg(&path).args(args).output().with_context(|| format!("running {python} {script}"))?;
+    let out =
+        Command::new(python).arg(&path).args(args).output().with_context(|| format!("running {python} {script}"))?;
     if !out.status.success() {
         bail!("{script} failed:\n{}", String::from_utf8_lossy(&out.stderr));
     }
@@ -196,12 +197,24 @@ fn nn_bench(iters: usize, threads: i32, python: &str) -> Result<()> {
     eprintln!("  tch side ...");
     let ens_iters = (iters / 4).max(5);
     let rows: Vec<(&str, &str, f64, f64)> = vec![
-        ("critic-1024", "SAC critic step, 30→1024→1024→1, batch 512, fwd+bwd+Adam",
-            nn::train_step(1, 30, 1024, 2, 512, F32, iters), nn::train_step(1, 30, 1024, 2, 512, Bf16Matmul, iters)),
-        ("critic-256", "same, 256 wide",
-            nn::train_step(1, 30, 256, 2, 512, F32, iters), nn::train_step(1, 30, 256, 2, 512, Bf16Matmul, iters)),
-        ("reward-ensemble", "reward ensemble step, 3 × (30→256×3→1), 12 800 rows",
-            nn::train_step(3, 30, 256, 3, 12_800, F32, ens_iters), nn::train_step(3, 30, 256, 3, 12_800, Bf16Matmul, ens_iters)),
+        (
+            "critic-1024",
+            "SAC critic step, 30→1024→1024→1, batch 512, fwd+bwd+Adam",
+            nn::train_step(1, 30, 1024, 2, 512, F32, iters),
+            nn::train_step(1, 30, 1024, 2, 512, Bf16Matmul, iters),
+        ),
+        (
+            "critic-256",
+            "same, 256 wide",
+            nn::train_step(1, 30, 256, 2, 512, F32, iters),
+            nn::train_step(1, 30, 256, 2, 512, Bf16Matmul, iters),
+        ),
+        (
+            "reward-ensemble",
+            "reward ensemble step, 3 × (30→256×3→1), 12 800 rows",
+            nn::train_step(3, 30, 256, 3, 12_800, F32, ens_iters),
+            nn::train_step(3, 30, 256, 3, 12_800, Bf16Matmul, ens_iters),
+        ),
     ];
     let (policy_tch, policy_rust) = nn::policy_forward(iters * 10);
     let fmt_ms = |s: f64| if s < 1e-3 { format!("{:.0} µs", s * 1e6) } else { format!("{:.2} ms", s * 1e3) };
@@ -213,13 +226,21 @@ fn nn_bench(iters: usize, threads: i32, python: &str) -> Result<()> {
         let py = torch.get(*key);
         println!(
             "| {label} | {} | {} | {} | {} | {:.2} |",
-            py.map_or("-".into(), |m| fmt_ms(m / 1e3)), fmt_ms(*f32_s), ratio(*f32_s, py), fmt_ms(*bf16_s), bf16_s / f32_s
+            py.map_or("-".into(), |m| fmt_ms(m / 1e3)),
+            fmt_ms(*f32_s),
+            ratio(*f32_s, py),
+            fmt_ms(*bf16_s),
+            bf16_s / f32_s
         );
     }
     let py = torch.get("policy-1row");
     println!(
         "| single-row policy forward, 24→1024→1024→12 | {} | {} | {} | pure Rust (actors): {} | Rust / PyTorch {} |",
-        py.map_or("-".into(), |m| fmt_ms(m / 1e3)), fmt_ms(policy_tch), ratio(policy_tch, py), fmt_ms(policy_rust), ratio(policy_rust, py)
+        py.map_or("-".into(), |m| fmt_ms(m / 1e3)),
+        fmt_ms(policy_tch),
+        ratio(policy_tch, py),
+        fmt_ms(policy_rust),
+        ratio(policy_rust, py)
     );
     Ok(())
 }
@@ -235,13 +256,19 @@ fn main() -> Result<()> {
                 "bf16-matmul" => reed_common::config::Precision::Bf16Matmul,
                 p => bail!("--precision {p}: expected f32 or bf16-matmul"),
             };
-            eprintln!("sac_update: one full SAC update (critic + actor + temperature + target), {obs}→{hidden}×2→{act}, batch {batch}, {threads} threads, median of {iters}");
+            eprintln!(
+                "sac_update: one full SAC update (critic + actor + temperature + target), {obs}→{hidden}×2→{act}, batch {batch}, {threads} threads, median of {iters}"
+            );
             let torch_ms = if python.is_empty() {
                 None
             } else {
                 let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string());
                 let path = format!("{}/sac_update.py", env!("CARGO_MANIFEST_DIR"));
-                let out = Command::new(&python).arg(&path).args(&args).output().with_context(|| format!("running {python}"))?;
+                let out = Command::new(&python)
+                    .arg(&path)
+                    .args(&args)
+                    .output()
+                    .with_context(|| format!("running {python}"))?;
                 if !out.status.success() {
                     bail!("sac_update.py failed:\n{}", String::from_utf8_lossy(&out.stderr));
                 }

@@ -57,7 +57,15 @@ use tch::nn::{Module, OptimizerConfig, VarStore};
 /// fwd + bwd + Adam of `members` MLPs (`inp → hidden^depth → 1`, PyTorch-default init) on
 /// `rows` random rows with an MSE loss: the critic step (1 member) and the reward-ensemble step
 /// (3 members, one Adam over all).
-pub fn train_step(members: usize, inp: i64, hidden: i64, depth: usize, rows: i64, precision: Precision, iters: usize) -> f64 {
+pub fn train_step(
+    members: usize,
+    inp: i64,
+    hidden: i64,
+    depth: usize,
+    rows: i64,
+    precision: Precision,
+    iters: usize,
+) -> f64 {
     tch::manual_seed(0);
     let vs = VarStore::new(Device::Cpu);
     let nets: Vec<Mlp> = (0..members)
@@ -67,7 +75,10 @@ pub fn train_step(members: usize, inp: i64, hidden: i64, depth: usize, rows: i64
     let x = Tensor::randn([rows, inp], (Kind::Float, Device::Cpu));
     let y = Tensor::randn([rows, 1], (Kind::Float, Device::Cpu));
     time(3, iters, || {
-        let loss = nets.iter().map(|n| n.forward(&x).mse_loss(&y, tch::Reduction::Mean)).fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |a, b| a + b);
+        let loss = nets
+            .iter()
+            .map(|n| n.forward(&x).mse_loss(&y, tch::Reduction::Mean))
+            .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |a, b| a + b);
         opt.zero_grad();
         loss.backward();
         opt.step();

@@ -67,7 +67,11 @@ impl DeviceConfig {
 
 impl Default for DeviceConfig {
     fn default() -> Self {
-        DeviceConfig { kind: Self::default_kind(), threads: Self::default_threads(), precision: Self::default_precision() }
+        DeviceConfig {
+            kind: Self::default_kind(),
+            threads: Self::default_threads(),
+            precision: Self::default_precision(),
+        }
     }
 }
 
@@ -132,7 +136,8 @@ impl RunConfig {
     }
 
     pub fn from_file(path: &std::path::Path) -> Result<RunConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
         Self::from_toml(&text)
     }
 

@@ -96,7 +96,11 @@ impl Policy {
             if let Some(prev) = layers.last()
                 && prev.output != input
             {
-                return Err(PolicyError::Shape { name: wn, got: w.shape().to_vec(), want: format!("[_, {}]", prev.output) });
+                return Err(PolicyError::Shape {
+                    name: wn,
+                    got: w.shape().to_vec(),
+                    want: format!("[_, {}]", prev.output),
+                });
             }
             if b.shape() != [output] {
                 return Err(PolicyError::Shape { name: bn, got: b.shape().to_vec(), want: format!("[{output}]") });
@@ -126,7 +130,7 @@ impl Policy {
     /// `tanh(μ)` without noise, `tanh(μ + σ·ε)` with standard-normal `noise` (`n × act_dim`).
     pub fn act(&self, obs: &[f32], noise: Option<&[f32]>, out: &mut [f32]) -> Result<(), PolicyError> {
         let (od, ad) = (self.obs_dim(), self.act_dim());
-        if obs.len() % od != 0 {
+        if !obs.len().is_multiple_of(od) {
             return Err(PolicyError::Len { what: "observations", want: od * (obs.len() / od + 1), got: obs.len() });
         }
         let n = obs.len() / od;
@@ -154,10 +158,20 @@ impl Policy {
                 // SAFETY: the slices hold exactly the sizes and strides given.
                 unsafe {
                     matrixmultiply::sgemm(
-                        n, l.input, l.output, 1.0,
-                        h.as_ptr(), l.input as isize, 1,
-                        l.w.as_ptr(), 1, l.input as isize,
-                        1.0, next.as_mut_ptr(), l.output as isize, 1,
+                        n,
+                        l.input,
+                        l.output,
+                        1.0,
+                        h.as_ptr(),
+                        l.input as isize,
+                        1,
+                        l.w.as_ptr(),
+                        1,
+                        l.input as isize,
+                        1.0,
+                        next.as_mut_ptr(),
+                        l.output as isize,
+                        1,
                     );
                 }
             }

@@ -83,8 +83,8 @@ impl Env for PointMassReach {
         if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
             return Err(EnvError::ActionNotFinite { index, value });
         }
-        for i in 0..2 {
-            let f = action[i].clamp(-1.0, 1.0) * FORCE;
+        for (i, a) in action.iter().enumerate() {
+            let f = a.clamp(-1.0, 1.0) * FORCE;
             self.vel[i] += DT * (f - DAMPING * self.vel[i]);
             self.pos[i] = (self.pos[i] + DT * self.vel[i]).clamp(-BOUND, BOUND);
         }

@@ -32,11 +32,18 @@ pub fn read_run(dir: &Path) -> Result<Curve, CurveError> {
     let mut points = Vec::new();
     let mut wall_s = 0.0;
     for (i, line) in text.lines().enumerate() {
-        let v: serde_json::Value = serde_json::from_str(line)
-            .map_err(|e| CurveError::Parse { path: path.clone(), line: i + 1, reason: e.to_string() })?;
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| CurveError::Parse {
+            path: path.clone(),
+            line: i + 1,
+            reason: e.to_string(),
+        })?;
         if v["kind"] == "eval" {
             let (Some(step), Some(r)) = (v["step"].as_u64(), v["eval_return"].as_f64()) else {
-                return Err(CurveError::Parse { path: path.clone(), line: i + 1, reason: "eval without step/eval_return".into() });
+                return Err(CurveError::Parse {
+                    path: path.clone(),
+                    line: i + 1,
+                    reason: "eval without step/eval_return".into(),
+                });
             };
             points.push((step, r));
             wall_s = v["wall_s"].as_f64().unwrap_or(wall_s);
@@ -54,7 +61,11 @@ pub fn table(curves: &[Curve]) -> String {
     let mut steps: Vec<u64> = curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)).collect();
     steps.sort_unstable();
     steps.dedup();
-    let mut out = format!("| step | {} |\n|---:|{}\n", curves.iter().map(|c| c.label.as_str()).collect::<Vec<_>>().join(" | "), "---:|".repeat(curves.len()));
+    let mut out = format!(
+        "| step | {} |\n|---:|{}\n",
+        curves.iter().map(|c| c.label.as_str()).collect::<Vec<_>>().join(" | "),
+        "---:|".repeat(curves.len())
+    );
     for s in steps {
         let cells: Vec<String> = curves
             .iter()
@@ -131,7 +142,11 @@ mod tests {
         let svg = dir.join("c.svg");
         plot_svg(&[c], "test", &svg).unwrap();
         let text = std::fs::read_to_string(&svg).unwrap();
-        assert!(text.starts_with("<svg") && text.contains("run-a") && text.contains("<polyline"), "{}", &text[..200.min(text.len())]);
+        assert!(
+            text.starts_with("<svg") && text.contains("run-a") && text.contains("<polyline"),
+            "{}",
+            &text[..200.min(text.len())]
+        );
         std::fs::write(run.join("metrics.jsonl"), "not json\n").unwrap();
         assert!(matches!(read_run(&run), Err(CurveError::Parse { line: 1, .. })));
         std::fs::remove_dir_all(dir).ok();

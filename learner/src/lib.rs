@@ -3,6 +3,6 @@
 
 pub mod curves;
 pub mod nets;
+pub mod replay;
 pub mod sac;
 pub mod train;
-pub mod replay;

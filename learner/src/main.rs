@@ -55,7 +55,13 @@ fn main() -> Result<()> {
             // Re-validate after overrides (a bad --name is refused like a bad config).
             let cfg = RunConfig::from_toml(&cfg.to_toml())?;
             let out = runs_dir.join(&cfg.name);
-            eprintln!("[{}] {} SAC on the true reward, {} steps -> {}", cfg.name, cfg.task, cfg.num_train_steps, out.display());
+            eprintln!(
+                "[{}] {} SAC on the true reward, {} steps -> {}",
+                cfg.name,
+                cfg.task,
+                cfg.num_train_steps,
+                out.display()
+            );
             let summary = reed_learner::train::train(&cfg, &out, true).context("training")?;
             println!("| step | eval return |\n|---:|---:|");
             for (step, r) in &summary.evals {

@@ -5,8 +5,8 @@
 
 use std::f64::consts::LN_2;
 
-use tch::nn::{self, Init, LinearConfig, Module};
 use reed_common::config::Precision;
+use tch::nn::{self, Init, LinearConfig, Module};
 use tch::{Kind, Tensor};
 
 /// How a linear layer's parameters start.
@@ -26,7 +26,11 @@ pub fn linear(p: nn::Path, input: i64, output: i64, init: LinearInit) -> nn::Lin
         }
         LinearInit::TorchDefault => {
             let b = 1.0 / (input as f64).sqrt();
-            LinearConfig { ws_init: Init::Uniform { lo: -b, up: b }, bs_init: Some(Init::Uniform { lo: -b, up: b }), bias: true }
+            LinearConfig {
+                ws_init: Init::Uniform { lo: -b, up: b },
+                bs_init: Some(Init::Uniform { lo: -b, up: b }),
+                bias: true,
+            }
         }
     };
     nn::linear(p, input, output, cfg)
@@ -53,7 +57,8 @@ impl Mlp {
         let mut dims = vec![input];
         dims.extend(std::iter::repeat_n(hidden, hidden_depth));
         dims.push(output);
-        let layers = dims.windows(2).enumerate().map(|(k, d)| linear(p / (2 * k).to_string(), d[0], d[1], init)).collect();
+        let layers =
+            dims.windows(2).enumerate().map(|(k, d)| linear(p / (2 * k).to_string(), d[0], d[1], init)).collect();
         Mlp { layers, precision }
     }
 
@@ -99,7 +104,14 @@ pub struct ActionSample {
 }
 
 impl Actor {
-    pub fn new(p: &nn::Path, obs_dim: i64, act_dim: i64, hidden: i64, depth: usize, log_std_bounds: (f64, f64)) -> Actor {
+    pub fn new(
+        p: &nn::Path,
+        obs_dim: i64,
+        act_dim: i64,
+        hidden: i64,
+        depth: usize,
+        log_std_bounds: (f64, f64),
+    ) -> Actor {
         Self::with_precision(p, obs_dim, act_dim, hidden, depth, log_std_bounds, Precision::F32)
     }
 
@@ -217,7 +229,8 @@ pub fn load_safetensors(vs: &mut nn::VarStore, bytes: &[u8]) -> Result<(), Strin
             if view.shape() != want.as_slice() || view.dtype() != safetensors::Dtype::F32 {
                 return Err(format!("'{name}': {:?} {:?}, want F32 {:?}", view.dtype(), view.shape(), want));
             }
-            let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let values: Vec<f32> =
+                view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
             let shape: Vec<i64> = want.iter().map(|&d| d as i64).collect();
             var.copy_(&Tensor::from_slice(&values).view(shape.as_slice()).to_kind(var.kind()).to_device(var.device()));
         }

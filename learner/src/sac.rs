@@ -147,7 +147,8 @@ impl Sac {
 
     fn fresh_critics(cfg: &SacConfig, device: Device) -> (nn::VarStore, DoubleQ, nn::VarStore, DoubleQ) {
         let critic_vs = nn::VarStore::new(device);
-        let critic = DoubleQ::new(&critic_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth, cfg.precision);
+        let critic =
+            DoubleQ::new(&critic_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth, cfg.precision);
         let mut target_vs = nn::VarStore::new(device);
         let critic_target =
             DoubleQ::new(&target_vs.root(), cfg.obs_dim, cfg.act_dim, cfg.hidden_dim, cfg.hidden_depth, cfg.precision);
@@ -169,7 +170,8 @@ impl Sac {
     pub fn reset_critic(&mut self) {
         let (critic_vs, critic, target_vs, critic_target) = Self::fresh_critics(&self.cfg, self.device);
         self.critic_opt = adam(&critic_vs, self.cfg.critic_lr, self.cfg.betas);
-        (self.critic_vs, self.critic, self.target_vs, self.critic_target) = (critic_vs, critic, target_vs, critic_target);
+        (self.critic_vs, self.critic, self.target_vs, self.critic_target) =
+            (critic_vs, critic, target_vs, critic_target);
     }
 
     /// The critic loss for next-action noise `noise` (`[batch, act_dim]` standard normal).

@@ -174,7 +174,9 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     for step in 0..cfg.num_train_steps {
         if step > 0 && step % cfg.eval_frequency == 0 {
             let r = evaluate(&sac, eval_env.as_mut(), cfg.num_eval_episodes)?;
-            metrics.write(json!({"kind": "eval", "step": step, "eval_return": r, "wall_s": start.elapsed().as_secs_f64()}))?;
+            metrics.write(
+                json!({"kind": "eval", "step": step, "eval_return": r, "wall_s": start.elapsed().as_secs_f64()}),
+            )?;
             evals.push((step, r));
             last_eval = Some((step, r));
         }

@@ -9,7 +9,8 @@ const THRESHOLD: f64 = 75.0;
 
 #[test]
 fn sac_reaches_the_target_on_three_seeds() {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-sac.toml")).unwrap();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-sac.toml")).unwrap();
     let base = RunConfig::from_toml(&text).unwrap();
     let dir = std::env::temp_dir().join(format!("reed-sac-learns-{}", std::process::id()));
     let mut finals = Vec::new();
@@ -31,7 +32,8 @@ fn sac_reaches_the_target_on_three_seeds() {
 
 #[test]
 fn learned_reward_is_refused_until_it_exists() {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-sac.toml")).unwrap();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-sac.toml")).unwrap();
     let cfg = RunConfig::from_toml(&text.replace("reward = \"true\"", "reward = \"learned\"")).unwrap();
     let err = reed_learner::train::train(&cfg, &std::env::temp_dir().join("reed-never"), false).unwrap_err();
     assert!(err.to_string().contains("`reward`"), "{err}");

@@ -52,7 +52,10 @@ fn check_gradients(name: &str, params: &[Tensor], loss: &dyn Fn() -> Tensor) {
             let fd = (at(orig + h) - at(orig - h)) / (2.0 * h);
             at(orig);
             let ag = g.double_value(&[i]);
-            assert!((fd - ag).abs() <= 1e-6 * ag.abs().max(1.0), "{name}: param entry {i}: autograd {ag:e}, finite difference {fd:e}");
+            assert!(
+                (fd - ag).abs() <= 1e-6 * ag.abs().max(1.0),
+                "{name}: param entry {i}: autograd {ag:e}, finite difference {fd:e}"
+            );
             checked += 1;
         }
     }
@@ -131,10 +134,7 @@ fn soft_update_moves_the_target_by_tau() {
 
 #[test]
 fn target_updates_on_even_steps_only_and_reset_renews_the_critic_alone() {
-    let mut sac = Sac::new(
-        SacConfig { hidden_dim: 16, batch_size: 8, ..SacConfig::dmc(5, 3, 1e-3) },
-        Device::Cpu,
-    );
+    let mut sac = Sac::new(SacConfig { hidden_dim: 16, batch_size: 8, ..SacConfig::dmc(5, 3, 1e-3) }, Device::Cpu);
     let d = (Kind::Float, Device::Cpu);
     let b = Batch {
         obs: Tensor::randn([8, 5], d),
@@ -172,7 +172,8 @@ fn actor_weights_round_trip_through_safetensors() {
     let obs = Tensor::randn([4, 5], (Kind::Float, Device::Cpu));
     let diff = (actor.mean_action(&obs) - sac.actor.mean_action(&obs)).abs().max().double_value(&[]);
     assert_eq!(diff, 0.0);
-    let names: Vec<String> = safetensors::SafeTensors::deserialize(&bytes).unwrap().names().into_iter().map(String::from).collect();
+    let names: Vec<String> =
+        safetensors::SafeTensors::deserialize(&bytes).unwrap().names().into_iter().map(String::from).collect();
     assert!(names.contains(&"trunk.0.weight".to_string()) && names.contains(&"trunk.4.bias".to_string()), "{names:?}");
     let wrong = Sac::new(SacConfig { hidden_dim: 8, ..SacConfig::dmc(5, 3, 1e-3) }, Device::Cpu).actor_weights();
     assert!(load_safetensors(&mut vs, &wrong).unwrap_err().contains("want F32"));
