@@ -6,16 +6,9 @@ import sys
 import time
 
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
 
-
-def mlp(i, h, o, depth):
-    layers = [nn.Linear(i, h), nn.ReLU()]
-    for _ in range(depth - 1):
-        layers += [nn.Linear(h, h), nn.ReLU()]
-    layers.append(nn.Linear(h, o))
-    return nn.Sequential(*layers)
+from bpref_torch import mlp
 
 
 def timed(f, warmup, iters):
