@@ -4,5 +4,6 @@
 pub mod curves;
 pub mod nets;
 pub mod replay;
+pub mod reward;
 pub mod sac;
 pub mod train;
