@@ -3,6 +3,7 @@
 
 pub mod curves;
 pub mod nets;
+pub mod query;
 pub mod replay;
 pub mod reward;
 pub mod sac;

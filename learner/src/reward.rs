@@ -208,13 +208,14 @@ impl RewardEnsemble {
         let (mut right, mut loss_sum, mut steps) = (vec![0i64; self.members.len()], 0.0, 0);
         for start in (0..n).step_by(self.cfg.batch_size) {
             let end = (start + self.cfg.batch_size).min(n);
-            let mut loss = Tensor::zeros([], (Kind::Float, self.device));
+            let mut losses = Vec::with_capacity(self.members.len());
             for (m, net) in self.members.iter().enumerate() {
                 let b = self.batch(data, &orders[m][start..end]);
                 let (l, r) = bradley_terry_loss(net, &b);
-                loss = loss + l;
+                losses.push(l);
                 right[m] += r;
             }
+            let loss = Tensor::stack(&losses, 0).sum(None);
             self.opt.zero_grad();
             loss.backward();
             self.opt.step();

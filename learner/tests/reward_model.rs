@@ -114,7 +114,10 @@ fn oracle_labels_of_a_known_reward_are_learned_to_ninety_percent_held_out() {
             right += usize::from((ret(1) > ret(0)) == (p.label == Label::PreferSecond));
         }
         let acc = right as f64 / held_out.len() as f64;
-        eprintln!("{arch:?}: train accuracy {:.3} after {} epochs, held-out accuracy {acc:.3}", stats.accuracy, stats.epochs);
+        eprintln!(
+            "{arch:?}: train accuracy {:.3} after {} epochs, held-out accuracy {acc:.3}",
+            stats.accuracy, stats.epochs
+        );
         assert!(acc >= 0.90, "{arch:?}: held-out accuracy {acc}");
     }
 }
@@ -135,8 +138,7 @@ fn prediction_is_the_ensemble_mean_and_equal_labels_train() {
     }
     // A dataset of Equal labels alone trains (toward equal returns) and reports no strict pairs right.
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let data: Vec<Preference> =
-        (0..8).map(|_| Preference { label: Label::Equal, ..random_pair(&mut rng).0 }).collect();
+    let data: Vec<Preference> = (0..8).map(|_| Preference { label: Label::Equal, ..random_pair(&mut rng).0 }).collect();
     let s = ens.train(&data, &mut rng);
     assert!(s.loss.is_finite() && s.epochs >= 1);
 }
