@@ -92,6 +92,100 @@ pub struct SacSection {
     pub actor_update_frequency: Option<u64>,
 }
 
+/// B-Pref's query samplers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sampler {
+    Uniform,
+    Disagreement,
+    Entropy,
+}
+
+/// The reward network architecture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardNet {
+    /// PEBBLE's net on concat(s, a).
+    Base,
+    /// The paper's state-action fusion net (separate state and action encoders).
+    Saf,
+}
+
+/// PEBBLE's preference schedule (paper Table 5; B-Pref's names in parentheses).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PebbleSection {
+    /// SAC on the k-NN state-entropy reward after the seed steps (`num_unsup_steps`).
+    #[serde(default = "PebbleSection::default_unsup")]
+    pub num_unsup_steps: u64,
+    /// Steps between feedback rounds, K (`num_interact`).
+    pub num_interact: u64,
+    /// Labels in total (`max_feedback`).
+    pub max_feedback: usize,
+    /// Pairs per round, M (`reward_batch`).
+    pub reward_batch: usize,
+    /// Segment length (`segment`): 50 DMC, 25 Meta-World.
+    #[serde(default = "PebbleSection::default_segment")]
+    pub segment: usize,
+    #[serde(default = "PebbleSection::default_sampler")]
+    pub sampler: Sampler,
+    #[serde(default = "PebbleSection::default_net")]
+    pub reward_net: RewardNet,
+    /// SAF state and action embedding sizes.
+    #[serde(default = "PebbleSection::default_embed")]
+    pub embed: (i64, i64),
+    /// Agent updates right after the first round's critic reset (`reset_update`).
+    #[serde(default = "PebbleSection::default_reset_update")]
+    pub reset_update: u64,
+    /// Epochs of reward training per round at most (`reward_update`).
+    #[serde(default = "PebbleSection::default_reward_update")]
+    pub reward_update: usize,
+    #[serde(default = "PebbleSection::default_reward_lr")]
+    pub reward_lr: f64,
+    /// k of the k-nearest-neighbour state entropy (`topK`).
+    #[serde(default = "PebbleSection::default_k")]
+    pub knn_k: usize,
+    /// oracle, mistake, noisy, skip, myopic or equal.
+    #[serde(default = "PebbleSection::default_teacher")]
+    pub teacher: String,
+    /// B-Pref applies ε twice to the skip/equal thresholds after the first round.
+    #[serde(default)]
+    pub bpref_eps_squared: bool,
+}
+
+impl PebbleSection {
+    fn default_unsup() -> u64 {
+        9000
+    }
+    fn default_segment() -> usize {
+        50
+    }
+    fn default_sampler() -> Sampler {
+        Sampler::Disagreement
+    }
+    fn default_net() -> RewardNet {
+        RewardNet::Base
+    }
+    fn default_embed() -> (i64, i64) {
+        (20, 10)
+    }
+    fn default_reset_update() -> u64 {
+        100
+    }
+    fn default_reward_update() -> usize {
+        200
+    }
+    fn default_reward_lr() -> f64 {
+        3e-4
+    }
+    fn default_k() -> usize {
+        5
+    }
+    fn default_teacher() -> String {
+        "oracle".into()
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
@@ -114,6 +208,8 @@ pub struct RunConfig {
     pub replay_capacity: Option<usize>,
     #[serde(default)]
     pub sac: SacSection,
+    /// Required when `reward = "learned"`.
+    pub pebble: Option<PebbleSection>,
     #[serde(default)]
     pub device: DeviceConfig,
 }
@@ -170,6 +266,24 @@ impl RunConfig {
         if self.replay_capacity == Some(0) {
             return bad("replay_capacity", "must be positive");
         }
+        match (&self.reward, &self.pebble) {
+            (RewardSource::Learned, None) => return bad("pebble", "reward = \"learned\" needs a [pebble] section"),
+            (_, Some(p)) => {
+                if p.reward_batch == 0 || p.max_feedback == 0 {
+                    return bad("pebble.reward_batch", "reward_batch and max_feedback must be positive");
+                }
+                if p.segment < 2 {
+                    return bad("pebble.segment", "must be at least 2");
+                }
+                if p.num_interact == 0 {
+                    return bad("pebble.num_interact", "must be positive");
+                }
+                if p.knn_k == 0 {
+                    return bad("pebble.knn_k", "must be positive");
+                }
+            }
+            _ => {}
+        }
         Ok(())
     }
 }
@@ -200,5 +314,11 @@ mod tests {
         assert!(e.contains("human"), "{e}");
         let e = RunConfig::from_toml(&MINIMAL.replace("r1", "a/b")).unwrap_err().to_string();
         assert!(e.contains("`name`"), "{e}");
+        let e = RunConfig::from_toml(&MINIMAL.replace("\"true\"", "\"learned\"")).unwrap_err().to_string();
+        assert!(e.contains("`pebble`"), "{e}");
+        let pebble = "[pebble]\nnum_interact = 20000\nmax_feedback = 100\nreward_batch = 10\nsampler = \"entropy\"\n";
+        let c = RunConfig::from_toml(&format!("{}{pebble}", MINIMAL.replace("\"true\"", "\"learned\""))).unwrap();
+        let p = c.pebble.unwrap();
+        assert_eq!((p.num_unsup_steps, p.segment, p.reset_update, p.sampler), (9000, 50, 100, Sampler::Entropy));
     }
 }

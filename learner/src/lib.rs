@@ -3,6 +3,7 @@
 
 pub mod curves;
 pub mod nets;
+pub mod pebble;
 pub mod query;
 pub mod replay;
 pub mod reward;

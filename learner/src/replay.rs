@@ -32,6 +32,9 @@ pub struct Transition<'a> {
     pub episode_end: bool,
     /// The physics `qpos` before the step, for rendering segments.
     pub qpos: &'a [f32],
+    /// The reward model's r̂(s, a) when one exists; `None` stores the true reward in the
+    /// predicted column too.
+    pub predicted_reward: Option<f32>,
 }
 
 /// A whole episode still entirely in the buffer.
@@ -129,7 +132,7 @@ impl ReplayBuffer {
         self.action[i * self.act_dim..][..self.act_dim].copy_from_slice(t.action);
         self.qpos[i * self.qpos_dim..][..self.qpos_dim].copy_from_slice(t.qpos);
         self.true_reward[i] = t.true_reward;
-        self.pred_reward[i] = t.true_reward;
+        self.pred_reward[i] = t.predicted_reward.unwrap_or(t.true_reward);
         self.not_terminal[i] = if t.terminal { 0.0 } else { 1.0 };
         self.added += 1;
         // Episodes whose first step was just overwritten are no longer whole.
@@ -290,6 +293,7 @@ mod tests {
                     terminal: false,
                     episode_end: t + 1 == len,
                     qpos: &[e as f32],
+                    predicted_reward: None,
                 })
                 .unwrap();
             }
@@ -348,6 +352,7 @@ mod tests {
                 terminal: false,
                 episode_end: false,
                 qpos: &[0.0],
+                predicted_reward: None,
             })
             .unwrap_err();
         assert_eq!(err.to_string(), "obs has 3 values, the buffer stores 2");

@@ -2,9 +2,17 @@
 //! transport. Tests and benchmarks use it; the distributed runtime replaces the env stepping
 //! with actors over zenoh and keeps the rest.
 //!
-//! It follows B-Pref's `train_SAC.py`: `num_seed_steps` uniform random actions, then one SAC
-//! update per environment step (update-to-data ratio 1) before the step is taken; evaluation
-//! every `eval_frequency` steps with the deterministic policy on the true reward.
+//! It follows B-Pref's `train_SAC.py` and `train_PEBBLE.py`: `num_seed_steps` uniform random
+//! actions, then one SAC update per environment step (update-to-data ratio 1) before the step
+//! is taken; evaluation every `eval_frequency` steps with the deterministic policy on the true
+//! reward. With `reward = "learned"` (PEBBLE):
+//!
+//! 1. steps (seed, seed + unsup): SAC on the k-NN state-entropy reward, normalised by its
+//!    running std;
+//! 2. step seed + unsup: the first feedback round (uniform pairs), relabel the buffer, reset the
+//!    critic and run `reset_update` updates;
+//! 3. every `num_interact` steps after, while labels remain: a round with the configured
+//!    sampler, then relabel; SAC trains on the predicted reward.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -17,15 +25,20 @@ use reed_envs::{Env, TaskName};
 use serde_json::json;
 use tch::{Device, Tensor};
 
+use crate::pebble::{Feedback, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin};
+use crate::query::{QuerySpec, SamplerKind};
 use crate::replay::{BatchRows, ReplayBuffer, RewardColumn, Transition};
+use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use crate::sac::{Batch, Sac, SacConfig};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     #[error("config: `task`: {0}")]
     Task(#[from] reed_envs::EnvError),
-    #[error("config: `reward`: \"learned\" needs the preference pipeline, which this build does not have yet")]
-    LearnedRewardUnavailable,
+    #[error("config: `pebble.teacher`: {0}")]
+    Teacher(#[from] reed_teacher::TeacherError),
+    #[error("feedback round: {0}")]
+    Round(#[from] crate::pebble::RoundError),
     #[error("config: `device.kind` is \"cuda\" but libtorch sees no CUDA device")]
     NoCuda,
     #[error("{context}: {source}")]
@@ -134,15 +147,106 @@ pub struct TrainSummary {
     pub wall_s: f64,
     /// `(step, mean eval return)`, in order.
     pub evals: Vec<(u64, f64)>,
+    /// Labels asked of the teacher (PEBBLE), and the steps of the feedback rounds.
+    pub labels: usize,
+    pub round_steps: Vec<u64>,
     pub out_dir: PathBuf,
 }
 
-/// Trains SAC on the true reward as `cfg` says, writing `out_dir/{config.toml, metrics.jsonl,
-/// actor.safetensors}`, printing progress to stderr when `progress` is set.
-pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, TrainError> {
-    if cfg.reward == RewardSource::Learned {
-        return Err(TrainError::LearnedRewardUnavailable);
+/// The preference side of a PEBBLE run.
+struct Pebble {
+    cfg: reed_common::config::PebbleSection,
+    ens: RewardEnsemble,
+    teacher: reed_teacher::ScriptedTeacher,
+    feedback: Feedback,
+    entropy_stats: RunningMeanStd,
+    interact: u64,
+    round_steps: Vec<u64>,
+}
+
+impl Pebble {
+    fn new(
+        cfg: &RunConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        device: Device,
+        out_dir: &Path,
+    ) -> Result<Option<Pebble>, TrainError> {
+        let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
+        let arch = match p.reward_net {
+            reed_common::config::RewardNet::Base => RewardArch::Base,
+            reed_common::config::RewardNet::Saf => RewardArch::Saf { state_embed: p.embed.0, action_embed: p.embed.1 },
+        };
+        let rcfg = RewardConfig {
+            lr: p.reward_lr,
+            max_epochs: p.reward_update,
+            ..RewardConfig::pebble(obs_dim as i64, act_dim as i64, arch)
+        };
+        let kind: reed_teacher::TeacherKind = p.teacher.parse()?;
+        let log = out_dir.join("labels.log");
+        let feedback = Feedback::create(&log).map_err(io(format!("opening {}", log.display())))?;
+        Ok(Some(Pebble {
+            ens: RewardEnsemble::new(rcfg, device),
+            teacher: reed_teacher::ScriptedTeacher::new(kind, cfg.seed as u64 + 7),
+            feedback,
+            entropy_stats: RunningMeanStd::default(),
+            interact: 0,
+            round_steps: Vec::new(),
+            cfg: p,
+        }))
     }
+
+    fn labels_left(&self) -> usize {
+        self.cfg.max_feedback.saturating_sub(self.feedback.asked)
+    }
+
+    /// A feedback round at `step`: M pairs (fewer if the budget ends), labels, reward training,
+    /// relabelling. The first round samples uniformly.
+    fn round(
+        &mut self,
+        step: u64,
+        replay: &mut ReplayBuffer,
+        recent_returns: &[f64],
+        episode_len: usize,
+        rng: &mut ChaCha8Rng,
+        metrics: &mut Metrics,
+    ) -> Result<(), TrainError> {
+        let first = self.feedback.rounds == 0;
+        let sampler = match (first, self.cfg.sampler) {
+            (true, _) | (_, reed_common::config::Sampler::Uniform) => SamplerKind::Uniform,
+            (_, reed_common::config::Sampler::Disagreement) => SamplerKind::Disagreement,
+            (_, reed_common::config::Sampler::Entropy) => SamplerKind::Entropy,
+        };
+        let q = QuerySpec {
+            sampler,
+            pairs: self.cfg.reward_batch.min(self.labels_left()),
+            segment_len: self.cfg.segment,
+            episodes: 100,
+            large_batch: 10,
+        };
+        let margin = teacher_margin(recent_returns, self.cfg.segment, episode_len);
+        let t = reed_teacher::Thresholds::from_margin(
+            self.teacher.params(),
+            margin,
+            self.feedback.rounds,
+            self.cfg.bpref_eps_squared,
+        );
+        self.teacher.set_thresholds(t);
+        let stats = self.feedback.round(&q, &mut self.ens, replay, &mut self.teacher, step, rng)?;
+        relabel(replay, &self.ens);
+        self.round_steps.push(step);
+        metrics.write(json!({
+            "kind": "feedback_round", "step": step, "round": self.feedback.rounds - 1, "asked": stats.asked,
+            "labelled": stats.labelled, "labels_total": self.feedback.asked, "reward_epochs": stats.train.epochs,
+            "reward_train_accuracy": stats.train.accuracy, "reward_loss": stats.train.loss,
+        }))
+    }
+}
+
+/// Trains SAC as `cfg` says — on the true reward, or PEBBLE on a learned one — writing
+/// `out_dir/{config.toml, metrics.jsonl, actor.safetensors}` (and `labels.log` for PEBBLE),
+/// printing progress to stderr when `progress` is set.
+pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, TrainError> {
     let task: TaskName = cfg.task.parse()?;
     let device = device(cfg)?;
     tch::manual_seed(cfg.seed as i64);
@@ -159,6 +263,10 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let mut metrics = Metrics::create(&out_dir.join("metrics.jsonl"))?;
     let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
     let mut replay = ReplayBuffer::new(capacity, obs_dim, act_dim, spec.nq);
+    let mut pebble = Pebble::new(cfg, obs_dim, act_dim, device, out_dir)?;
+    // Before the first round SAC's reward is the true one (seed steps only matter for PEBBLE:
+    // its unsupervised phase replaces the reward), after it the ensemble's.
+    let unsup_end = cfg.num_seed_steps + pebble.as_ref().map_or(0, |p| p.cfg.num_unsup_steps);
 
     let start = Instant::now();
     let mut evals = Vec::new();
@@ -167,9 +275,18 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let mut qpos: Vec<f32> = env.physics_state().qpos.iter().map(|&x| x as f32).collect();
     let (mut action, mut action32) = (vec![0.0f64; act_dim], vec![0.0f32; act_dim]);
     let (mut episode_return, mut episode) = (0.0, 0u64);
+    let mut recent_returns: Vec<f64> = Vec::new();
     let (mut last_critic_loss, mut last_alpha) = (f64::NAN, sac_cfg.init_temperature);
     let mut last_eval: Option<(u64, f64)> = None;
     let mut window = (Instant::now(), 0u64);
+
+    let sample_batch =
+        |replay: &ReplayBuffer, rng: &mut ChaCha8Rng, rows: &mut BatchRows, idx: &mut Vec<usize>, column| {
+            idx.clear();
+            idx.extend((0..sac_cfg.batch_size).map(|_| rng.random_range(0..replay.len())));
+            replay.gather(idx, column, rows);
+            to_batch(rows, obs_dim, act_dim, device)
+        };
 
     for step in 0..cfg.num_train_steps {
         if step > 0 && step % cfg.eval_frequency == 0 {
@@ -189,16 +306,50 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
                 *a = x as f64;
             }
         }
-        if step >= cfg.num_seed_steps && !replay.is_empty() {
-            idx.clear();
-            idx.extend((0..sac_cfg.batch_size).map(|_| rng.random_range(0..replay.len())));
-            replay.gather(&idx, RewardColumn::True, &mut rows);
-            let stats = sac.update(&to_batch(&rows, obs_dim, act_dim, device), step);
-            (last_critic_loss, last_alpha) = (stats.critic_loss, stats.alpha);
+
+        match pebble.as_mut() {
+            None if step >= cfg.num_seed_steps && !replay.is_empty() => {
+                let b = sample_batch(&replay, &mut rng, &mut rows, &mut idx, RewardColumn::True);
+                let stats = sac.update(&b, step);
+                (last_critic_loss, last_alpha) = (stats.critic_loss, stats.alpha);
+            }
+            None => {}
+            Some(p) if step == unsup_end => {
+                // First feedback: then a fresh critic learns the new reward from scratch.
+                p.round(step, &mut replay, &recent_returns, spec.episode_len, &mut rng, &mut metrics)?;
+                sac.reset_critic();
+                for _ in 0..p.cfg.reset_update {
+                    let b = sample_batch(&replay, &mut rng, &mut rows, &mut idx, RewardColumn::Predicted);
+                    last_critic_loss = sac.update(&b, step).critic_loss;
+                }
+                p.interact = 0;
+            }
+            Some(p) if step > unsup_end => {
+                if p.labels_left() > 0 && p.interact == p.cfg.num_interact {
+                    p.round(step, &mut replay, &recent_returns, spec.episode_len, &mut rng, &mut metrics)?;
+                    p.interact = 0;
+                }
+                let b = sample_batch(&replay, &mut rng, &mut rows, &mut idx, RewardColumn::Predicted);
+                let stats = sac.update(&b, step);
+                (last_critic_loss, last_alpha) = (stats.critic_loss, stats.alpha);
+            }
+            Some(p) if step > cfg.num_seed_steps => {
+                // Unsupervised pre-training: the reward is the state entropy of the batch.
+                let mut b = sample_batch(&replay, &mut rng, &mut rows, &mut idx, RewardColumn::True);
+                b.reward =
+                    intrinsic_reward(&b.obs, &all_observations(&replay, device), p.cfg.knn_k, &mut p.entropy_stats);
+                let stats = sac.update(&b, step);
+                (last_critic_loss, last_alpha) = (stats.critic_loss, stats.alpha);
+            }
+            Some(_) => {}
         }
+
         let s = env.step(&action)?;
         let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
         action32.iter_mut().zip(&action).for_each(|(d, &a)| *d = a as f32);
+        // Once a reward model exists, new transitions carry its prediction (B-Pref's r_hat at add).
+        let predicted_reward =
+            pebble.as_ref().filter(|p| p.feedback.rounds > 0).map(|p| p.ens.predict(&obs, &action32)[0]);
         replay
             .push(&Transition {
                 obs: &obs,
@@ -208,8 +359,12 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
                 terminal: false, // DMC tasks never terminate; time limits bootstrap
                 episode_end: s.truncated,
                 qpos: &qpos,
+                predicted_reward,
             })
             .expect("shapes come from the env's own spec");
+        if let Some(p) = pebble.as_mut() {
+            p.interact += 1;
+        }
         episode_return += s.reward;
         obs = next_obs;
         qpos.clear();
@@ -219,22 +374,27 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
             let done = step + 1;
             let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64();
             window = (Instant::now(), done);
+            let labels = pebble.as_ref().map(|p| p.feedback.asked);
             metrics.write(json!({
                 "kind": "train_episode", "step": done, "episode": episode, "episode_return": episode_return,
-                "steps_per_s": rate, "critic_loss": last_critic_loss, "alpha": last_alpha,
+                "steps_per_s": rate, "critic_loss": last_critic_loss, "alpha": last_alpha, "labels": labels,
                 "wall_s": start.elapsed().as_secs_f64(),
             }))?;
             if progress {
                 let eta = (cfg.num_train_steps - done) as f64 / rate.max(1e-9);
                 let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
+                let labels = pebble
+                    .as_ref()
+                    .map_or(String::new(), |p| format!(" | labels {}/{}", p.feedback.asked, p.cfg.max_feedback));
                 eprintln!(
-                    "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {episode_return:.1} | eval {eval} | ETA {}",
+                    "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {episode_return:.1} | eval {eval}{labels} | ETA {}",
                     cfg.name,
                     cfg.num_train_steps,
                     100.0 * done as f64 / cfg.num_train_steps as f64,
                     fmt_duration(eta)
                 );
             }
+            recent_returns.push(episode_return);
             episode += 1;
             episode_return = 0.0;
             obs = env.reset(None)?.iter().map(|&x| x as f32).collect();
@@ -247,5 +407,13 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     metrics.write(json!({"kind": "eval", "step": steps, "eval_return": r, "wall_s": start.elapsed().as_secs_f64()}))?;
     evals.push((steps, r));
     std::fs::write(out_dir.join("actor.safetensors"), sac.actor_weights()).map_err(io("writing actor.safetensors"))?;
-    Ok(TrainSummary { steps, wall_s: start.elapsed().as_secs_f64(), evals, out_dir: out_dir.to_path_buf() })
+    let (labels, round_steps) = pebble.map_or((0, vec![]), |p| (p.feedback.asked, p.round_steps));
+    Ok(TrainSummary {
+        steps,
+        wall_s: start.elapsed().as_secs_f64(),
+        evals,
+        labels,
+        round_steps,
+        out_dir: out_dir.to_path_buf(),
+    })
 }

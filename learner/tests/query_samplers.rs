@@ -42,6 +42,7 @@ fn buffer(episodes: usize, len: usize) -> ReplayBuffer {
                 terminal: false,
                 episode_end: t + 1 == len,
                 qpos: &[0.0],
+                predicted_reward: None,
             })
             .unwrap();
         }
@@ -56,6 +57,7 @@ fn buffer(episodes: usize, len: usize) -> ReplayBuffer {
             terminal: false,
             episode_end: false,
             qpos: &[0.0],
+            predicted_reward: None,
         })
         .unwrap();
     }

@@ -31,10 +31,9 @@ fn sac_reaches_the_target_on_three_seeds() {
 }
 
 #[test]
-fn learned_reward_is_refused_until_it_exists() {
+fn a_learned_reward_needs_its_pebble_section() {
     let text =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-sac.toml")).unwrap();
-    let cfg = RunConfig::from_toml(&text.replace("reward = \"true\"", "reward = \"learned\"")).unwrap();
-    let err = reed_learner::train::train(&cfg, &std::env::temp_dir().join("reed-never"), false).unwrap_err();
-    assert!(err.to_string().contains("`reward`"), "{err}");
+    let err = RunConfig::from_toml(&text.replace("reward = \"true\"", "reward = \"learned\"")).unwrap_err();
+    assert!(err.to_string().contains("`pebble`"), "{err}");
 }

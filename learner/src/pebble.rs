@@ -1,0 +1,179 @@
+//! PEBBLE's pieces (Lee et al. 2021, B-Pref's `train_PEBBLE.py`): unsupervised pre-training on a
+//! k-NN state-entropy reward, and feedback rounds — query the teacher, log the labels, train
+//! the reward ensemble, relabel the replay buffer.
+
+use std::io::Write;
+
+use rand::Rng;
+use reed_common::Label;
+use reed_teacher::ScriptedTeacher;
+use tch::{Device, Kind, Tensor};
+
+use crate::query::{QueryError, QuerySpec, select_pairs};
+use crate::replay::ReplayBuffer;
+use crate::reward::{Preference, RewardEnsemble, RewardTrainStats};
+
+/// Distance from each row of `obs` (`[B, d]`) to its k-th nearest neighbour among `all`
+/// (`[N, d]`), the row itself included as the 0-th (B-Pref's `compute_state_entropy`:
+/// `kthvalue(k + 1)`): `[B, 1]`.
+pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize) -> Tensor {
+    tch::no_grad(|| {
+        let n = all.size()[0];
+        let chunk = 10_000;
+        let dists: Vec<Tensor> = (0..n)
+            .step_by(chunk as usize)
+            .map(|s| Tensor::cdist(obs, &all.narrow(0, s, chunk.min(n - s)), 2.0, None::<i64>))
+            .collect();
+        let d = Tensor::cat(&dists, 1);
+        let k1 = (k as i64 + 1).min(d.size()[1]);
+        d.kthvalue(k1, 1, false).0.unsqueeze(1)
+    })
+}
+
+/// Running mean and variance of a scalar stream, batch by batch (B-Pref's
+/// `TorchRunningMeanStd`, which starts with a count of 1e-4).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunningMeanStd {
+    pub mean: f64,
+    pub var: f64,
+    count: f64,
+}
+
+impl Default for RunningMeanStd {
+    fn default() -> Self {
+        RunningMeanStd { mean: 0.0, var: 1.0, count: 1e-4 }
+    }
+}
+
+impl RunningMeanStd {
+    pub fn update(&mut self, x: &[f64]) {
+        let n = x.len() as f64;
+        if n == 0.0 {
+            return;
+        }
+        let bm = x.iter().sum::<f64>() / n;
+        let bv = x.iter().map(|v| (v - bm).powi(2)).sum::<f64>() / n;
+        let delta = bm - self.mean;
+        let tot = self.count + n;
+        self.mean += delta * n / tot;
+        let m2 = self.var * self.count + bv * n + delta * delta * self.count * n / tot;
+        self.var = m2 / tot;
+        self.count = tot;
+    }
+
+    pub fn std(&self) -> f64 {
+        self.var.sqrt()
+    }
+}
+
+/// Every stored observation as one `[N, obs]` tensor (the unsupervised phase's neighbours).
+pub fn all_observations(replay: &ReplayBuffer, device: Device) -> Tensor {
+    let mut v = Vec::with_capacity(replay.len() * replay.obs_dim());
+    replay.for_each_stored(|o, _| v.extend_from_slice(o));
+    Tensor::from_slice(&v).view([replay.len() as i64, replay.obs_dim() as i64]).to_device(device)
+}
+
+/// Rewrites the predicted-reward column of the whole buffer with the ensemble mean.
+pub fn relabel(replay: &mut ReplayBuffer, ens: &RewardEnsemble) {
+    const CHUNK: usize = 8192;
+    let (mut obs, mut act) = (Vec::new(), Vec::new());
+    replay.for_each_stored(|o, a| {
+        obs.extend_from_slice(o);
+        act.extend_from_slice(a);
+    });
+    let (od, ad) = (replay.obs_dim(), replay.act_dim());
+    let mut pred = Vec::with_capacity(replay.len());
+    for start in (0..replay.len()).step_by(CHUNK) {
+        let end = (start + CHUNK).min(replay.len());
+        pred.extend(ens.predict(&obs[start * od..end * od], &act[start * ad..end * ad]));
+    }
+    replay.relabel(&pred).expect("one prediction per stored transition");
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RoundError {
+    #[error(transparent)]
+    Query(#[from] QueryError),
+    #[error(transparent)]
+    Teacher(#[from] reed_teacher::TeacherError),
+    #[error("writing the label log: {0}")]
+    LabelLog(std::io::Error),
+}
+
+/// What a feedback round did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoundStats {
+    pub asked: usize,
+    /// Labels that were not Skip (they join the dataset).
+    pub labelled: usize,
+    pub train: RewardTrainStats,
+}
+
+/// The preference dataset and the append-only label log it is rebuilt from.
+pub struct Feedback {
+    pub dataset: Vec<Preference>,
+    log: std::fs::File,
+    pub rounds: usize,
+    pub asked: usize,
+}
+
+impl Feedback {
+    pub fn create(path: &std::path::Path) -> std::io::Result<Feedback> {
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+        Ok(Feedback { dataset: Vec::new(), log, rounds: 0, asked: 0 })
+    }
+
+    /// One round: pick pairs, ask the teacher (its thresholds set by the caller), write every
+    /// label to the log (fsync) before it is used, train the reward ensemble.
+    pub fn round(
+        &mut self,
+        q: &QuerySpec,
+        ens: &mut RewardEnsemble,
+        replay: &ReplayBuffer,
+        teacher: &mut ScriptedTeacher,
+        step: u64,
+        rng: &mut impl Rng,
+    ) -> Result<RoundStats, RoundError> {
+        let pairs = select_pairs(q, ens, replay, rng)?;
+        let asked = pairs.len();
+        let mut labelled = 0;
+        let mut lines = String::new();
+        let mut fresh = Vec::with_capacity(pairs.len());
+        for (i, (a, b)) in pairs.into_iter().enumerate() {
+            let r = |s: &crate::replay::Segment| s.true_rewards.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+            let label = teacher.label(i, &r(&a), &r(&b))?;
+            lines += &format!(
+                "{{\"round\":{},\"step\":{step},\"pair\":{i},\"episodes\":[{},{}],\"starts\":[{},{}],\"label\":\"{label:?}\"}}\n",
+                self.rounds, a.episode, b.episode, a.start, b.start
+            );
+            if label != Label::Skip {
+                labelled += 1;
+                fresh.push(Preference { obs: [a.obs, b.obs], act: [a.actions, b.actions], label });
+            }
+        }
+        self.log.write_all(lines.as_bytes()).and_then(|_| self.log.sync_data()).map_err(RoundError::LabelLog)?;
+        self.dataset.extend(fresh);
+        self.rounds += 1;
+        self.asked += asked;
+        let train = ens.train(&self.dataset, rng);
+        Ok(RoundStats { asked, labelled, train })
+    }
+}
+
+/// B-Pref's teacher margin: mean of the last (up to) 10 training-episode true returns, scaled
+/// to a segment.
+pub fn teacher_margin(recent_returns: &[f64], segment: usize, episode_len: usize) -> f64 {
+    let last: Vec<f64> = recent_returns.iter().rev().take(10).copied().collect();
+    if last.is_empty() {
+        return 0.0;
+    }
+    last.iter().sum::<f64>() / last.len() as f64 * segment as f64 / episode_len as f64
+}
+
+/// `[B, 1]` normalised state-entropy rewards for `obs`, updating the running statistics.
+pub fn intrinsic_reward(obs: &Tensor, all: &Tensor, k: usize, stats: &mut RunningMeanStd) -> Tensor {
+    let ent = state_entropy(obs, all, k);
+    let v: Vec<f64> = Vec::try_from(ent.to_kind(Kind::Double).view([-1]).to_device(Device::Cpu)).expect("f64");
+    stats.update(&v);
+    ent / stats.std().max(1e-8)
+}

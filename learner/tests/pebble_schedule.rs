@@ -1,0 +1,80 @@
+//! The PEBBLE schedule: rounds at the right steps, exactly `max_feedback` labels, every label
+//! on disk, and relabelling that writes the ensemble mean.
+
+use reed_common::config::RunConfig;
+use reed_learner::pebble::{RunningMeanStd, relabel, state_entropy, teacher_margin};
+use reed_learner::replay::{ReplayBuffer, Transition};
+use reed_learner::reward::{RewardArch, RewardConfig, RewardEnsemble};
+use tch::{Device, Tensor};
+
+fn preset() -> RunConfig {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
+    RunConfig::from_file(std::path::Path::new(path)).unwrap()
+}
+
+#[test]
+fn rounds_come_at_the_schedule_and_spend_exactly_the_budget() {
+    let cfg = preset();
+    let dir = std::env::temp_dir().join(format!("reed-pebble-{}", std::process::id()));
+    let s = reed_learner::train::train(&cfg, &dir, false).unwrap();
+    // Seed 500 + unsup 500 = 1000: first round; then every 500 steps until 25 labels (10 + 10 + 5).
+    assert_eq!(s.round_steps, [1000, 1500, 2000]);
+    assert_eq!(s.labels, 25);
+    let log = std::fs::read_to_string(dir.join("labels.log")).unwrap();
+    assert_eq!(log.lines().count(), 25, "one line per label, written before use");
+    assert!(log.lines().all(|l| l.contains("\"label\":\"Prefer")), "the oracle never skips: {log}");
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    let rounds: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|v: &serde_json::Value| v["kind"] == "feedback_round")
+        .collect();
+    assert_eq!(rounds.iter().map(|r| r["asked"].as_u64().unwrap()).collect::<Vec<_>>(), [10, 10, 5]);
+    assert_eq!(rounds.last().unwrap()["labels_total"], 25);
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn relabelling_writes_the_ensemble_mean_for_every_stored_transition() {
+    tch::set_num_threads(1);
+    let mut buf = ReplayBuffer::new(50, 3, 2, 1);
+    for t in 0..70 {
+        let o = [t as f32 * 0.1, (t as f32).sin(), 1.0];
+        buf.push(&Transition {
+            obs: &o,
+            action: &[0.2, -0.4],
+            next_obs: &o,
+            true_reward: 9.0,
+            terminal: false,
+            episode_end: t % 10 == 9,
+            qpos: &[0.0],
+            predicted_reward: None,
+        })
+        .unwrap();
+    }
+    let ens =
+        RewardEnsemble::new(RewardConfig { hidden: 16, ..RewardConfig::pebble(3, 2, RewardArch::Base) }, Device::Cpu);
+    relabel(&mut buf, &ens);
+    for k in 0..buf.len() {
+        let (o, a, _, pred, truth, _) = buf.row(k);
+        assert_eq!(truth, 9.0);
+        // Batched and single-row products round differently in the last bits.
+        assert!((pred - ens.predict(o, a)[0]).abs() < 1e-6, "row {k}");
+    }
+}
+
+#[test]
+fn state_entropy_is_the_distance_to_the_kth_neighbour() {
+    // Points on a line at 0, 1, 2, ..., 9: the 2nd neighbour of 0 (itself excluded) is 2.
+    let all = Tensor::from_slice(&(0..10).map(|i| i as f32).collect::<Vec<_>>()).view([10, 1]);
+    let q = Tensor::from_slice(&[0.0f32, 5.0]).view([2, 1]);
+    let e: Vec<f32> = Vec::try_from(state_entropy(&q, &all, 2).view([-1])).unwrap();
+    assert_eq!(e, [2.0, 1.0]);
+
+    let mut rms = RunningMeanStd::default();
+    rms.update(&[1.0, 2.0, 3.0]);
+    rms.update(&[4.0, 5.0]);
+    // Matches the mean and population variance of all five (to the 1e-4 prior count).
+    assert!((rms.mean - 3.0).abs() < 1e-3 && (rms.var - 2.0).abs() < 1e-3, "{rms:?}");
+    assert_eq!(teacher_margin(&[100.0, 300.0], 50, 1000), 10.0);
+}
