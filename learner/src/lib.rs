@@ -5,6 +5,7 @@ pub mod curves;
 pub mod nets;
 pub mod pebble;
 pub mod query;
+pub mod reed;
 pub mod replay;
 pub mod reward;
 pub mod sac;
