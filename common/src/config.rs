@@ -186,6 +186,35 @@ impl PebbleSection {
     }
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SprObjective {
+    Simsiam,
+    Contrastive,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SprOptimizer {
+    Sgd,
+    Adam,
+}
+
+/// REED's SPR task (paper Table 6); absent keys take the task's value from that table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReedSection {
+    pub objective: SprObjective,
+    /// NT-Xent temperature (0.5 DMC, 0.1 Meta-World).
+    pub temperature: Option<f64>,
+    pub optimizer: Option<SprOptimizer>,
+    pub lr: Option<f64>,
+    pub epochs: Option<usize>,
+    pub batch_size: Option<usize>,
+    /// Gradient steps per update at most; absent (the paper): no cap.
+    pub max_steps_per_update: Option<usize>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
@@ -210,6 +239,8 @@ pub struct RunConfig {
     pub sac: SacSection,
     /// Required when `reward = "learned"`.
     pub pebble: Option<PebbleSection>,
+    /// REED on top of PEBBLE (needs `pebble.reward_net = "saf"`).
+    pub reed: Option<ReedSection>,
     #[serde(default)]
     pub device: DeviceConfig,
 }
@@ -283,6 +314,14 @@ impl RunConfig {
                 }
             }
             _ => {}
+        }
+        if self.reed.is_some() && self.pebble.as_ref().is_none_or(|p| p.reward_net != RewardNet::Saf) {
+            return bad("reed", "REED shares the SAF reward net's encoders: set pebble.reward_net = \"saf\"");
+        }
+        if let Some(r) = &self.reed
+            && (r.batch_size == Some(0) || r.epochs == Some(0))
+        {
+            return bad("reed.batch_size", "batch_size and epochs must be positive");
         }
         Ok(())
     }

@@ -59,7 +59,13 @@ pub fn nt_xent(y_hat: &Tensor, y: &Tensor, temperature: f64) -> Tensor {
     // A vector is not its own candidate.
     let eye = Tensor::eye(2 * b, (Kind::Bool, y_hat.device()));
     let sim = sim.masked_fill(&eye, f64::NEG_INFINITY);
-    let partner = Tensor::cat(&[Tensor::arange_start(b, 2 * b, (Kind::Int64, y_hat.device())), Tensor::arange(b, (Kind::Int64, y_hat.device()))], 0);
+    let partner = Tensor::cat(
+        &[
+            Tensor::arange_start(b, 2 * b, (Kind::Int64, y_hat.device())),
+            Tensor::arange(b, (Kind::Int64, y_hat.device())),
+        ],
+        0,
+    );
     // (tch's `cross_entropy_for_logits` would compute in f32 whatever the input.)
     -sim.log_softmax(-1, None).gather(1, &partner.unsqueeze(1), false).mean(None)
 }
@@ -101,7 +107,8 @@ impl SprNet {
 
     /// ŷ = h_pre(h_pro(g_d(f_sa([f_s(s), f_a(a)])))).
     pub fn predict(&self, s: &Tensor, a: &Tensor) -> Tensor {
-        let z = Tensor::cat(&[self.state_encoder.forward(s).leaky_relu(), self.action_encoder.forward(a).leaky_relu()], -1);
+        let z =
+            Tensor::cat(&[self.state_encoder.forward(s).leaky_relu(), self.action_encoder.forward(a).leaky_relu()], -1);
         let z_sa = self.trunk.iter().fold(z, |h, l| l.forward(&h).leaky_relu());
         self.head.forward(&self.projector.forward(&self.predictor.forward(&z_sa)))
     }
@@ -190,17 +197,29 @@ impl Reed {
     /// Copies each SPR net's state encoder, action encoder and trunk into the matching reward
     /// member (same parameter names); returns how many tensors were copied.
     pub fn copy_into(&self, ens: &mut RewardEnsemble) -> usize {
-        let dst = ens.vs.variables();
-        let mut copied = 0;
-        tch::no_grad(|| {
-            for (name, src) in self.vs.variables() {
-                let shared = ["state_encoder", "action_encoder", "trunk"].iter().any(|p| name.split('.').nth(1) == Some(p));
-                if let (true, Some(d)) = (shared, dst.get(&name)) {
-                    d.shallow_clone().copy_(&src);
-                    copied += 1;
-                }
-            }
-        });
-        copied
+        copy_shared(&self.vs, &ens.vs)
     }
+
+    /// The other way: the reward members' (fine-tuned) shared layers into the SPR nets, so the
+    /// next SPR update continues from them — together the two copies act as one shared module.
+    pub fn copy_from(&mut self, ens: &RewardEnsemble) -> usize {
+        copy_shared(&ens.vs, &self.vs)
+    }
+}
+
+/// Copies the tensors named `member<m>.{state_encoder,action_encoder,trunk}.*` from `src` to
+/// the same names in `dst`.
+fn copy_shared(src: &nn::VarStore, dst: &nn::VarStore) -> usize {
+    let dst = dst.variables();
+    let mut copied = 0;
+    tch::no_grad(|| {
+        for (name, s) in src.variables() {
+            let shared = ["state_encoder", "action_encoder", "trunk"].iter().any(|p| name.split('.').nth(1) == Some(p));
+            if let (true, Some(d)) = (shared, dst.get(&name)) {
+                d.shallow_clone().copy_(&s);
+                copied += 1;
+            }
+        }
+    });
+    copied
 }

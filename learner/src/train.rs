@@ -27,6 +27,7 @@ use tch::{Device, Tensor};
 
 use crate::pebble::{Feedback, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin};
 use crate::query::{QuerySpec, SamplerKind};
+use crate::reed::{Reed, ReedConfig, SprObjective, SprOptimizer};
 use crate::replay::{BatchRows, ReplayBuffer, RewardColumn, Transition};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use crate::sac::{Batch, Sac, SacConfig};
@@ -153,10 +154,36 @@ pub struct TrainSummary {
     pub out_dir: PathBuf,
 }
 
+/// REED's settings for `task`: the config's, else the paper's Table 6.
+pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> ReedConfig {
+    use reed_common::config::{SprObjective as O, SprOptimizer as Opt};
+    // (optimizer, lr, epochs, batch)
+    let (opt, lr, epochs, batch) = match task {
+        TaskName::WalkerWalk | TaskName::CheetahRun => (Opt::Sgd, 1e-3, 20, 12),
+        TaskName::QuadrupedWalk | TaskName::PointMassReach => (Opt::Adam, 1e-4, 20, 128),
+    };
+    let objective = match r.objective {
+        O::Simsiam => SprObjective::SimSiam,
+        O::Contrastive => SprObjective::Contrastive { temperature: r.temperature.unwrap_or(0.5) },
+    };
+    ReedConfig {
+        objective,
+        optimizer: match r.optimizer.unwrap_or(opt) {
+            Opt::Sgd => SprOptimizer::Sgd,
+            Opt::Adam => SprOptimizer::Adam,
+        },
+        lr: r.lr.unwrap_or(lr),
+        epochs: r.epochs.unwrap_or(epochs),
+        batch_size: r.batch_size.unwrap_or(batch),
+        max_steps_per_update: r.max_steps_per_update,
+    }
+}
+
 /// The preference side of a PEBBLE run.
 struct Pebble {
     cfg: reed_common::config::PebbleSection,
     ens: RewardEnsemble,
+    reed: Option<Reed>,
     teacher: reed_teacher::ScriptedTeacher,
     feedback: Feedback,
     entropy_stats: RunningMeanStd,
@@ -183,10 +210,13 @@ impl Pebble {
             ..RewardConfig::pebble(obs_dim as i64, act_dim as i64, arch)
         };
         let kind: reed_teacher::TeacherKind = p.teacher.parse()?;
+        let task: TaskName = cfg.task.parse()?;
+        let reed = cfg.reed.as_ref().map(|r| Reed::new(reed_config(r, task), &rcfg, device));
         let log = out_dir.join("labels.log");
         let feedback = Feedback::create(&log).map_err(io(format!("opening {}", log.display())))?;
         Ok(Some(Pebble {
             ens: RewardEnsemble::new(rcfg, device),
+            reed,
             teacher: reed_teacher::ScriptedTeacher::new(kind, cfg.seed as u64 + 7),
             feedback,
             entropy_stats: RunningMeanStd::default(),
@@ -224,6 +254,14 @@ impl Pebble {
             episodes: 100,
             large_batch: 10,
         };
+        // REED: the SPR task over every transition, then its encoders seed the reward net.
+        let reed_stats = self.reed.as_mut().map(|r| {
+            let t0 = Instant::now();
+            r.copy_from(&self.ens);
+            let st = r.train(replay, rng);
+            r.copy_into(&mut self.ens);
+            (st, t0.elapsed().as_secs_f64() * 1e3)
+        });
         let margin = teacher_margin(recent_returns, self.cfg.segment, episode_len);
         let t = reed_teacher::Thresholds::from_margin(
             self.teacher.params(),
@@ -239,6 +277,8 @@ impl Pebble {
             "kind": "feedback_round", "step": step, "round": self.feedback.rounds - 1, "asked": stats.asked,
             "labelled": stats.labelled, "labels_total": self.feedback.asked, "reward_epochs": stats.train.epochs,
             "reward_train_accuracy": stats.train.accuracy, "reward_loss": stats.train.loss,
+            "reed_steps": reed_stats.map(|(s, _)| s.steps), "reed_loss_first": reed_stats.map(|(s, _)| s.first_loss),
+            "reed_loss_last": reed_stats.map(|(s, _)| s.last_loss), "reed_ms": reed_stats.map(|(_, ms)| ms),
         }))
     }
 }

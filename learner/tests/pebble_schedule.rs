@@ -35,6 +35,30 @@ fn rounds_come_at_the_schedule_and_spend_exactly_the_budget() {
 }
 
 #[test]
+fn reed_trains_before_every_round() {
+    let mut text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml"))
+            .unwrap();
+    text = text.replace("teacher = \"oracle\"", "teacher = \"oracle\"\nreward_net = \"saf\"\nembed = [8, 4]");
+    text += "\n[reed]\nobjective = \"contrastive\"\nmax_steps_per_update = 30\n";
+    let cfg = RunConfig::from_toml(&text).unwrap();
+    let dir = std::env::temp_dir().join(format!("reed-pebble-reed-{}", std::process::id()));
+    let s = reed_learner::train::train(&cfg, &dir, false).unwrap();
+    assert_eq!((s.labels, s.round_steps.len()), (25, 3));
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    let rounds: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|v: &serde_json::Value| v["kind"] == "feedback_round")
+        .collect();
+    assert!(rounds.iter().all(|r| r["reed_steps"] == 30), "the budget caps each REED update: {rounds:?}");
+    std::fs::remove_dir_all(dir).ok();
+
+    let bad = RunConfig::from_toml(&text.replace("reward_net = \"saf\"", "reward_net = \"base\"")).unwrap_err();
+    assert!(bad.to_string().contains("`reed`"), "{bad}");
+}
+
+#[test]
 fn relabelling_writes_the_ensemble_mean_for_every_stored_transition() {
     tch::set_num_threads(1);
     let mut buf = ReplayBuffer::new(50, 3, 2, 1);

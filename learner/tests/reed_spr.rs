@@ -45,7 +45,14 @@ fn reward_cfg() -> RewardConfig {
 }
 
 fn reed(objective: SprObjective) -> Reed {
-    let cfg = ReedConfig { objective, optimizer: SprOptimizer::Adam, lr: 1e-3, epochs: 3, batch_size: 32, max_steps_per_update: None };
+    let cfg = ReedConfig {
+        objective,
+        optimizer: SprOptimizer::Adam,
+        lr: 1e-3,
+        epochs: 3,
+        batch_size: 32,
+        max_steps_per_update: None,
+    };
     Reed::new(cfg, &reward_cfg(), Device::Cpu)
 }
 
@@ -115,5 +122,9 @@ fn training_lowers_the_loss_and_the_shared_layers_reach_the_reward_net() {
     for name in ["member0.state_encoder.weight", "member2.trunk.2.bias", "member1.action_encoder.weight"] {
         assert_eq!((&src[name] - &dst[name]).abs().max().double_value(&[]), 0.0, "{name}");
     }
-    assert_eq!((&dst["member1.head.weight"] - head_before).abs().max().double_value(&[]), 0.0, "the reward head is the reward net's own");
+    assert_eq!(
+        (&dst["member1.head.weight"] - head_before).abs().max().double_value(&[]),
+        0.0,
+        "the reward head is the reward net's own"
+    );
 }
