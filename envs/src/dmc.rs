@@ -418,13 +418,7 @@ impl<T: DmcTask> Env for DmcEnv<T> {
         if !self.running {
             return Err(EnvError::NeedsReset(self.steps));
         }
-        let spec = &self.spec;
-        if action.len() != spec.action_dim() {
-            return Err(EnvError::ActionDim { task: T::TASK, want: spec.action_dim(), got: action.len() });
-        }
-        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            return Err(EnvError::ActionNotFinite { index, value });
-        }
+        crate::check_action(T::TASK, self.spec.action_dim(), action)?;
         let ctrl = self.physics.ctrl_mut();
         for (i, c) in ctrl.iter_mut().enumerate() {
             *c = action[i].clamp(self.spec.action_low[i], self.spec.action_high[i]);

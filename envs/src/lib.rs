@@ -124,6 +124,17 @@ pub enum EnvError {
     Reset(String),
 }
 
+/// Refuses an action of the wrong size or with a non-finite value, naming what is wrong.
+pub fn check_action(task: TaskName, want: usize, action: &[f64]) -> Result<(), EnvError> {
+    if action.len() != want {
+        return Err(EnvError::ActionDim { task, want, got: action.len() });
+    }
+    match action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+        Some((index, &value)) => Err(EnvError::ActionNotFinite { index, value }),
+        None => Ok(()),
+    }
+}
+
 /// A control environment: reset to a seeded start state, then step with actions.
 pub trait Env {
     fn spec(&self) -> &EnvSpec;

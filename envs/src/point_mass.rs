@@ -77,12 +77,7 @@ impl Env for PointMassReach {
         if !self.running {
             return Err(EnvError::NeedsReset(self.steps));
         }
-        if action.len() != 2 {
-            return Err(EnvError::ActionDim { task: TaskName::PointMassReach, want: 2, got: action.len() });
-        }
-        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            return Err(EnvError::ActionNotFinite { index, value });
-        }
+        crate::check_action(TaskName::PointMassReach, 2, action)?;
         for (i, a) in action.iter().enumerate() {
             let f = a.clamp(-1.0, 1.0) * FORCE;
             self.vel[i] += DT * (f - DAMPING * self.vel[i]);

@@ -7,6 +7,16 @@ use reed_learner::replay::{ReplayBuffer, Transition};
 use reed_learner::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use tch::{Device, Tensor};
 
+/// The `feedback_round` lines of a run's metrics.
+fn feedback_rounds(dir: &std::path::Path) -> Vec<serde_json::Value> {
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|v: &serde_json::Value| v["kind"] == "feedback_round")
+        .collect()
+}
+
 fn preset() -> RunConfig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
     RunConfig::from_file(std::path::Path::new(path)).unwrap()
@@ -23,12 +33,7 @@ fn rounds_come_at_the_schedule_and_spend_exactly_the_budget() {
     let log = std::fs::read_to_string(dir.join("labels.log")).unwrap();
     assert_eq!(log.lines().count(), 25, "one line per label, written before use");
     assert!(log.lines().all(|l| l.contains("\"label\":\"Prefer")), "the oracle never skips: {log}");
-    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
-    let rounds: Vec<serde_json::Value> = metrics
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .filter(|v: &serde_json::Value| v["kind"] == "feedback_round")
-        .collect();
+    let rounds = feedback_rounds(&dir);
     assert_eq!(rounds.iter().map(|r| r["asked"].as_u64().unwrap()).collect::<Vec<_>>(), [10, 10, 5]);
     assert_eq!(rounds.last().unwrap()["labels_total"], 25);
     std::fs::remove_dir_all(dir).ok();
@@ -45,12 +50,7 @@ fn reed_trains_before_every_round() {
     let dir = std::env::temp_dir().join(format!("reed-pebble-reed-{}", std::process::id()));
     let s = reed_learner::train::train(&cfg, &dir, false).unwrap();
     assert_eq!((s.labels, s.round_steps.len()), (25, 3));
-    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
-    let rounds: Vec<serde_json::Value> = metrics
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .filter(|v: &serde_json::Value| v["kind"] == "feedback_round")
-        .collect();
+    let rounds = feedback_rounds(&dir);
     assert!(rounds.iter().all(|r| r["reed_steps"] == 30), "the budget caps each REED update: {rounds:?}");
     std::fs::remove_dir_all(dir).ok();
 
