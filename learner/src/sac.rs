@@ -66,6 +66,13 @@ impl SacConfig {
     }
 }
 
+impl SacConfig {
+    /// Table 4's SAC for Meta-World: 3 × 256 networks, batch 1024, lr 3e-4.
+    pub fn metaworld(obs_dim: i64, act_dim: i64) -> SacConfig {
+        SacConfig { hidden_dim: 256, hidden_depth: 3, batch_size: 1024, ..SacConfig::dmc(obs_dim, act_dim, 3e-4) }
+    }
+}
+
 /// A batch of transitions as `[batch, ·]` tensors on the learner's device.
 pub struct Batch {
     pub obs: Tensor,

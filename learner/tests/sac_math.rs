@@ -147,3 +147,13 @@ fn actor_weights_round_trip_through_safetensors() {
     let wrong = Sac::new(SacConfig { hidden_dim: 8, ..SacConfig::dmc(5, 3, 1e-3) }, Device::Cpu).actor_weights();
     assert!(load_safetensors(&mut vs, &wrong).unwrap_err().contains("want F32"));
 }
+
+#[test]
+fn presets_carry_table_4() {
+    let d = SacConfig::dmc(24, 6, 5e-4);
+    assert_eq!((d.hidden_dim, d.hidden_depth, d.batch_size, d.actor_lr, d.critic_lr), (1024, 2, 512, 5e-4, 5e-4));
+    assert_eq!((d.discount, d.tau, d.critic_target_update_frequency, d.init_temperature), (0.99, 5e-3, 2, 0.1));
+    assert_eq!((d.betas, d.log_std_bounds), ((0.9, 0.999), (-5.0, 2.0)));
+    let m = SacConfig::metaworld(39, 4);
+    assert_eq!((m.hidden_dim, m.hidden_depth, m.batch_size, m.actor_lr), (256, 3, 1024, 3e-4));
+}
