@@ -92,13 +92,21 @@ pub struct SacSection {
     pub actor_update_frequency: Option<u64>,
 }
 
-/// B-Pref's query samplers.
+/// B-Pref's six query samplers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
 pub enum Sampler {
+    #[serde(rename = "uniform")]
     Uniform,
+    #[serde(rename = "disagreement")]
     Disagreement,
+    #[serde(rename = "entropy")]
     Entropy,
+    #[serde(rename = "kcenter")]
+    KCenter,
+    #[serde(rename = "kcenter-disagreement")]
+    KCenterDisagreement,
+    #[serde(rename = "kcenter-entropy")]
+    KCenterEntropy,
 }
 
 /// The reward network architecture.

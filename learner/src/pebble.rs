@@ -134,7 +134,7 @@ impl Feedback {
         step: u64,
         rng: &mut impl Rng,
     ) -> Result<RoundStats, RoundError> {
-        let pairs = select_pairs(q, ens, replay, rng)?;
+        let pairs = select_pairs(q, ens, replay, &self.dataset, rng)?;
         let asked = pairs.len();
         let mut labelled = 0;
         let mut lines = String::new();

@@ -9,7 +9,7 @@ use rand::Rng;
 use tch::{Device, Kind, Tensor};
 
 use crate::replay::{ReplayBuffer, Segment};
-use crate::reward::RewardEnsemble;
+use crate::reward::{Preference, RewardEnsemble};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SamplerKind {
@@ -18,6 +18,13 @@ pub enum SamplerKind {
     Disagreement,
     /// Largest mean across members of the entropy of (P[σ0 ≻ σ1], P[σ1 ≻ σ0]).
     Entropy,
+    /// k-center greedy on the pairs' states: each pick is the candidate farthest from the
+    /// labelled pairs and the picks so far.
+    KCenter,
+    /// The more uncertain half of the candidates by disagreement, then k-center among them.
+    KCenterDisagreement,
+    /// The more uncertain half by entropy, then k-center.
+    KCenterEntropy,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -74,10 +81,10 @@ pub fn preference_probabilities(ens: &RewardEnsemble, pairs: &[(Segment, Segment
 /// How unsure the ensemble is about each pair, from `[members, pairs]` probabilities.
 pub fn uncertainty(kind: SamplerKind, probs: &Tensor) -> Vec<f64> {
     let score = match kind {
-        SamplerKind::Uniform => probs.zeros_like().select(0, 0),
+        SamplerKind::Uniform | SamplerKind::KCenter => probs.zeros_like().select(0, 0),
         // Population std (÷ members), as numpy's std in B-Pref.
-        SamplerKind::Disagreement => probs.std_correction(0, 0, false),
-        SamplerKind::Entropy => {
+        SamplerKind::Disagreement | SamplerKind::KCenterDisagreement => probs.std_correction(0, 0, false),
+        SamplerKind::Entropy | SamplerKind::KCenterEntropy => {
             let p = probs.clamp(1e-12, 1.0 - 1e-12);
             let q = -&p + 1.0;
             (-(&p * p.log()) - &q * q.log()).mean_dim(0, false, None)
@@ -108,22 +115,82 @@ pub struct QuerySpec {
     pub large_batch: usize,
 }
 
-/// M pairs to send to the teacher.
+/// B-Pref's `KCenterGreedy`: `k` rows of `candidates` (`[N, F]`), each the one farthest (L2)
+/// from `existing` (`[M, F]`, may be empty) and from the rows already picked.
+pub fn kcenter_greedy(candidates: &Tensor, existing: &Tensor, k: usize) -> Vec<usize> {
+    tch::no_grad(|| {
+        let n = candidates.size()[0];
+        let mut min_dist = if existing.size()[0] == 0 {
+            Tensor::full([n], f64::INFINITY, (Kind::Double, Device::Cpu))
+        } else {
+            Tensor::cdist(candidates, existing, 2.0, None::<i64>).min_dim(1, false).0.to_kind(Kind::Double)
+        };
+        let mut picked = Vec::with_capacity(k);
+        for _ in 0..k.min(n as usize) {
+            let i = min_dist.argmax(0, false).int64_value(&[]);
+            picked.push(i as usize);
+            let d = Tensor::cdist(candidates, &candidates.narrow(0, i, 1), 2.0, None::<i64>)
+                .view([-1])
+                .to_kind(Kind::Double);
+            min_dist = min_dist.minimum(&d);
+            let _ = min_dist.get(i).fill_(f64::NEG_INFINITY);
+        }
+        picked
+    })
+}
+
+/// The k-center features of a pair: both segments' states, flattened (B-Pref drops actions).
+fn state_features<'a>(pairs: impl Iterator<Item = (&'a [f32], &'a [f32])>) -> (Vec<f32>, i64) {
+    let mut v = Vec::new();
+    let mut n = 0;
+    for (a, b) in pairs {
+        v.extend_from_slice(a);
+        v.extend_from_slice(b);
+        n += 1;
+    }
+    (v, n)
+}
+
+/// M pairs to send to the teacher; `labelled` are the pairs labelled so far (k-center keeps
+/// new queries away from them).
 pub fn select_pairs(
     q: &QuerySpec,
     ens: &RewardEnsemble,
     replay: &ReplayBuffer,
+    labelled: &[Preference],
     rng: &mut impl Rng,
 ) -> Result<Vec<(Segment, Segment)>, QueryError> {
     let (kind, m, len, episodes) = (q.sampler, q.pairs, q.segment_len, q.episodes);
     let n = if kind == SamplerKind::Uniform { m } else { m * q.large_batch };
     let first = sample_segments(replay, rng, n, len, episodes)?;
     let second = sample_segments(replay, rng, n, len, episodes)?;
-    let pairs: Vec<(Segment, Segment)> = first.into_iter().zip(second).collect();
-    if kind == SamplerKind::Uniform {
-        return Ok(pairs);
+    let mut pairs: Vec<(Segment, Segment)> = first.into_iter().zip(second).collect();
+    let take = |pairs: Vec<(Segment, Segment)>, keep: Vec<usize>| -> Vec<(Segment, Segment)> {
+        let mut slots: Vec<Option<(Segment, Segment)>> = pairs.into_iter().map(Some).collect();
+        keep.into_iter().map(|i| slots[i].take().expect("distinct indices")).collect()
+    };
+    match kind {
+        SamplerKind::Uniform => return Ok(pairs),
+        SamplerKind::Disagreement | SamplerKind::Entropy => {
+            let keep = top_m(&uncertainty(kind, &preference_probabilities(ens, &pairs)), m);
+            return Ok(take(pairs, keep));
+        }
+        SamplerKind::KCenterDisagreement | SamplerKind::KCenterEntropy => {
+            let half = (n / 2).max(m);
+            let keep = top_m(&uncertainty(kind, &preference_probabilities(ens, &pairs)), half);
+            pairs = take(pairs, keep);
+        }
+        SamplerKind::KCenter => {}
     }
-    let keep = top_m(&uncertainty(kind, &preference_probabilities(ens, &pairs)), m);
-    let mut slots: Vec<Option<(Segment, Segment)>> = pairs.into_iter().map(Some).collect();
-    Ok(keep.into_iter().map(|i| slots[i].take().expect("distinct indices")).collect())
+    let (cand, nc) = state_features(pairs.iter().map(|(a, b)| (a.obs.as_slice(), b.obs.as_slice())));
+    let (old, no) = state_features(labelled.iter().map(|p| (p.obs[0].as_slice(), p.obs[1].as_slice())));
+    let cand = Tensor::from_slice(&cand).view([nc, -1]);
+    let width = cand.size()[1];
+    let old = if no == 0 {
+        Tensor::zeros([0, width], (Kind::Float, Device::Cpu))
+    } else {
+        Tensor::from_slice(&old).view([no, width])
+    };
+    let keep = kcenter_greedy(&cand, &old, m);
+    Ok(take(pairs, keep))
 }

@@ -246,6 +246,9 @@ impl Pebble {
             (true, _) | (_, reed_common::config::Sampler::Uniform) => SamplerKind::Uniform,
             (_, reed_common::config::Sampler::Disagreement) => SamplerKind::Disagreement,
             (_, reed_common::config::Sampler::Entropy) => SamplerKind::Entropy,
+            (_, reed_common::config::Sampler::KCenter) => SamplerKind::KCenter,
+            (_, reed_common::config::Sampler::KCenterDisagreement) => SamplerKind::KCenterDisagreement,
+            (_, reed_common::config::Sampler::KCenterEntropy) => SamplerKind::KCenterEntropy,
         };
         let q = QuerySpec {
             sampler,

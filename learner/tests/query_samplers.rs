@@ -3,7 +3,7 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reed_learner::query::{QuerySpec, SamplerKind, sample_segments, select_pairs, top_m, uncertainty};
+use reed_learner::query::{QuerySpec, SamplerKind, kcenter_greedy, sample_segments, select_pairs, top_m, uncertainty};
 use reed_learner::replay::{ReplayBuffer, Transition};
 use reed_learner::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use tch::{Device, Tensor};
@@ -90,10 +90,31 @@ fn samplers_return_m_pairs() {
     let ens =
         RewardEnsemble::new(RewardConfig { hidden: 8, ..RewardConfig::pebble(2, 1, RewardArch::Base) }, Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    for kind in [SamplerKind::Uniform, SamplerKind::Disagreement, SamplerKind::Entropy] {
+    for kind in [
+        SamplerKind::Uniform,
+        SamplerKind::Disagreement,
+        SamplerKind::Entropy,
+        SamplerKind::KCenter,
+        SamplerKind::KCenterDisagreement,
+        SamplerKind::KCenterEntropy,
+    ] {
         let q = QuerySpec { sampler: kind, pairs: 4, segment_len: 10, episodes: 100, large_batch: 10 };
-        let pairs = select_pairs(&q, &ens, &buf, &mut rng).unwrap();
+        let pairs = select_pairs(&q, &ens, &buf, &[], &mut rng).unwrap();
         assert_eq!(pairs.len(), 4, "{kind:?}");
         assert!(pairs.iter().all(|(a, b)| a.true_rewards.len() == 10 && b.true_rewards.len() == 10));
     }
+}
+
+#[test]
+fn kcenter_picks_the_farthest_point_each_time() {
+    // Labelled: the origin. Candidates on a line and one just off it.
+    let existing = Tensor::from_slice(&[0.0f32, 0.0]).view([1, 2]);
+    let cands = Tensor::from_slice(&[1.0f32, 0.0, 5.0, 0.0, 2.0, 0.0, 5.0, 1.0]).view([4, 2]);
+    // (5,1) is farthest from the origin; then (2,0) is farthest from {origin, (5,1)}
+    // (its distance 2 beats (1,0)'s 1 and (5,0)'s 1); then (1,0) and (5,0) tie at 1: lower index.
+    assert_eq!(kcenter_greedy(&cands, &existing, 2), [3, 2]);
+    assert_eq!(kcenter_greedy(&cands, &existing, 4), [3, 2, 0, 1]);
+    // With nothing labelled the first pick is the first candidate (all at infinity).
+    let none = Tensor::zeros([0, 2], (tch::Kind::Float, Device::Cpu));
+    assert_eq!(kcenter_greedy(&cands, &none, 2), [0, 3]);
 }
