@@ -43,6 +43,33 @@ enum Cmd {
         #[arg(long, default_value = "third_party/torch/bin/python")]
         python: String,
     },
+    /// One REED SPR step and one REED update of `round-steps` steps, tch vs PyTorch, at a
+    /// task's Table 6 settings (default: cheetah — SGD 1e-3, batch 12, contrastive).
+    ReedUpdate {
+        #[arg(long, default_value_t = 17)]
+        obs: i64,
+        #[arg(long, default_value_t = 6)]
+        act: i64,
+        #[arg(long, default_value_t = 12)]
+        batch: i64,
+        /// simsiam or contrastive.
+        #[arg(long, default_value = "contrastive")]
+        objective: String,
+        /// sgd or adam.
+        #[arg(long, default_value = "sgd")]
+        optimizer: String,
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        #[arg(long, default_value_t = 300)]
+        iters: usize,
+        /// Steps in one REED update, for the per-round figure (the quick presets cap at 5000).
+        #[arg(long, default_value_t = 5000)]
+        round_steps: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: i32,
+        #[arg(long, default_value = "third_party/torch/bin/python")]
+        python: String,
+    },
     /// Milliseconds of one full SAC update (critic + actor + temperature + target).
     SacUpdate {
         #[arg(long, default_value_t = 24)]
@@ -249,6 +276,67 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Cmd::EnvThroughput { steps, repeats, python, tasks } => env_throughput(steps, repeats, &python, &tasks),
         Cmd::Nn { iters, threads, python } => nn_bench(iters, threads, &python),
+        Cmd::ReedUpdate { obs, act, batch, objective, optimizer, lr, iters, round_steps, threads, python } => {
+            use reed_learner::reed::{ReedConfig, SprObjective, SprOptimizer};
+            tch::set_num_threads(threads);
+            let obj = match objective.as_str() {
+                "simsiam" => SprObjective::SimSiam,
+                "contrastive" => SprObjective::Contrastive { temperature: 0.5 },
+                o => bail!("--objective {o}: expected simsiam or contrastive"),
+            };
+            let opt = match optimizer.as_str() {
+                "sgd" => SprOptimizer::Sgd,
+                "adam" => SprOptimizer::Adam,
+                o => bail!("--optimizer {o}: expected sgd or adam"),
+            };
+            let embed = (20, 10);
+            eprintln!(
+                "reed_update: 3 SPR members, SAF embed {embed:?}, trunk 3×256, {objective}, {optimizer} lr {lr}, batch {batch}, {threads} thread(s), median of {iters}"
+            );
+            let torch_ms = if python.is_empty() {
+                None
+            } else {
+                let args: Vec<String> = [obs, act, embed.0, embed.1, 256, 3, batch, iters as i64]
+                    .iter()
+                    .map(|v| v.to_string())
+                    .chain([objective.clone(), optimizer.clone(), lr.to_string(), threads.to_string()])
+                    .collect();
+                let path = format!("{}/reed_update.py", env!("CARGO_MANIFEST_DIR"));
+                let out = Command::new(&python)
+                    .arg(&path)
+                    .args(&args)
+                    .output()
+                    .with_context(|| format!("running {python}"))?;
+                if !out.status.success() {
+                    bail!("reed_update.py failed:\n{}", String::from_utf8_lossy(&out.stderr));
+                }
+                Some(String::from_utf8(out.stdout)?.trim().parse::<f64>()?)
+            };
+            let cfg = ReedConfig {
+                objective: obj,
+                optimizer: opt,
+                lr,
+                epochs: 1,
+                batch_size: batch as usize,
+                max_steps_per_update: None,
+            };
+            let ms = nn::reed_step(obs, act, embed, batch, cfg, iters) * 1e3;
+            println!();
+            println!("| | PyTorch | tch | tch / PyTorch |");
+            println!("|---|---:|---:|---:|");
+            let py = |f: f64| torch_ms.map_or("-".into(), |t| format!("{:.3}", t * f));
+            println!(
+                "| one SPR step | {} ms | {ms:.3} ms | {} |",
+                py(1.0),
+                torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t))
+            );
+            println!(
+                "| one REED update ({round_steps} steps) | {} s | {:.2} s | |",
+                py(round_steps as f64 / 1e3),
+                ms * round_steps as f64 / 1e3
+            );
+            Ok(())
+        }
         Cmd::SacUpdate { obs, act, hidden, batch, iters, threads, precision, python } => {
             tch::set_num_threads(threads);
             let p = match precision.as_str() {

@@ -101,3 +101,31 @@ pub fn policy_forward(iters: usize) -> (f64, f64) {
     });
     (tch_s, rust_s)
 }
+
+/// Median seconds of one REED SPR step (3 members, losses summed, one optimiser step) on a
+/// random batch of (s, a, s′).
+pub fn reed_step(
+    obs: i64,
+    act: i64,
+    embed: (i64, i64),
+    batch: i64,
+    cfg: reed_learner::reed::ReedConfig,
+    iters: usize,
+) -> f64 {
+    use reed_learner::reward::{RewardArch, RewardConfig};
+    tch::manual_seed(0);
+    let rcfg = RewardConfig::pebble(obs, act, RewardArch::Saf { state_embed: embed.0, action_embed: embed.1 });
+    let mut reed = reed_learner::reed::Reed::new(cfg, &rcfg, Device::Cpu);
+    let d = (Kind::Float, Device::Cpu);
+    let data: Vec<(Tensor, Tensor, Tensor)> = (0..16)
+        .map(|_| {
+            (Tensor::randn([batch, obs], d), Tensor::rand([batch, act], d) * 2.0 - 1.0, Tensor::randn([batch, obs], d))
+        })
+        .collect();
+    let mut i = 0;
+    time(20, iters, || {
+        let (s, a, s2) = &data[i % 16];
+        i += 1;
+        reed.step(s, a, s2);
+    })
+}

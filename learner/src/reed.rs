@@ -159,6 +159,16 @@ impl Reed {
         self.objective(&net.predict(s, a), &net.target(s_next))
     }
 
+    /// One optimiser step on a batch: every member's loss, summed. Returns the mean loss.
+    pub fn step(&mut self, s: &Tensor, a: &Tensor, s_next: &Tensor) -> f64 {
+        let losses: Vec<Tensor> = self.nets.iter().map(|net| self.loss(net, s, a, s_next)).collect();
+        let loss = Tensor::stack(&losses, 0).sum(None);
+        self.opt.zero_grad();
+        loss.backward();
+        self.opt.step();
+        loss.double_value(&[]) / self.nets.len() as f64
+    }
+
     /// `epochs` passes over every stored (s, a, s′) (one shuffle per epoch, all members on the
     /// same minibatch, their losses summed into one step), capped by `max_steps_per_update`.
     pub fn train(&mut self, replay: &ReplayBuffer, rng: &mut impl Rng) -> ReedStats {
@@ -178,12 +188,7 @@ impl Reed {
                 let b = chunk.len() as i64;
                 let t = |v: &[f32], d: i64| Tensor::from_slice(v).view([b, d]).to_device(self.device);
                 let (s, a, s2) = (t(&rows.obs, od), t(&rows.action, ad), t(&rows.next_obs, od));
-                let losses: Vec<Tensor> = self.nets.iter().map(|net| self.loss(net, &s, &a, &s2)).collect();
-                let loss = Tensor::stack(&losses, 0).sum(None);
-                self.opt.zero_grad();
-                loss.backward();
-                self.opt.step();
-                let l = loss.double_value(&[]) / self.nets.len() as f64;
+                let l = self.step(&s, &a, &s2);
                 if stats.steps == 0 {
                     stats.first_loss = l;
                 }
