@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """PyTorch's side of bench/reed-update: REED's SPR update (the paper's build_spr_network and
 spr_forward; 3 members, losses summed, one optimiser step) on random (s, a, s') batches.
-Args: obs act state_embed action_embed hidden layers batch steps objective(simsiam|contrastive)
-optimizer(sgd|adam) lr threads. Prints the median ms per step."""
+Args: obs act state_embed action_embed hidden layers batch steps comparison_dim
+objective(simsiam|contrastive) optimizer(sgd|adam) lr threads. Prints the median ms per step.
+The projector is the bottleneck state_embed -> comparison_dim (the paper's text and Table 8)."""
 import sys
 import time
 
@@ -12,7 +13,7 @@ import torch.nn.functional as F
 
 
 class Spr(nn.Module):
-    def __init__(s, obs, act, se, ae, hidden, layers):
+    def __init__(s, obs, act, se, ae, hidden, layers, cu):
         super().__init__()
         s.state_encoder = nn.Sequential(nn.Linear(obs, se), nn.LeakyReLU(1e-2))
         s.action_encoder = nn.Sequential(nn.Linear(act, ae), nn.LeakyReLU(1e-2))
@@ -22,8 +23,8 @@ class Spr(nn.Module):
             w = hidden
         s.state_action_encoder = nn.Sequential(*trunk)
         s.next_state_predictor = nn.Linear(hidden, se)
-        s.next_state_projector = nn.Linear(se, se)
-        s.consistency_predictor = nn.Linear(se, se)
+        s.next_state_projector = nn.Linear(se, cu)
+        s.consistency_predictor = nn.Linear(cu, cu)
 
     def forward(s, st, a, st2):
         z = s.state_action_encoder(torch.cat([s.state_encoder(st), s.action_encoder(a)], -1))
@@ -42,10 +43,10 @@ def nt_xent(p, y, tau):
     return F.cross_entropy(sim, target)
 
 
-def main(obs, act, se, ae, hidden, layers, batch, steps, objective, optimizer, lr, threads):
+def main(obs, act, se, ae, hidden, layers, batch, steps, cu, objective, optimizer, lr, threads):
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    nets = [Spr(obs, act, se, ae, hidden, layers) for _ in range(3)]
+    nets = [Spr(obs, act, se, ae, hidden, layers, cu) for _ in range(3)]
     params = [p for n in nets for p in n.parameters()]
     opt = torch.optim.SGD(params, lr=lr) if optimizer == "sgd" else torch.optim.Adam(params, lr=lr)
     data = [(torch.randn(batch, obs), torch.rand(batch, act) * 2 - 1, torch.randn(batch, obs)) for _ in range(16)]
@@ -74,4 +75,4 @@ def main(obs, act, se, ae, hidden, layers, batch, steps, objective, optimizer, l
 
 if __name__ == "__main__":
     a = sys.argv[1:]
-    main(*[int(x) for x in a[:8]], a[8], a[9], float(a[10]), int(a[11]))
+    main(*[int(x) for x in a[:9]], a[9], a[10], float(a[11]), int(a[12]))

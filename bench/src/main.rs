@@ -52,6 +52,13 @@ enum Cmd {
         act: i64,
         #[arg(long, default_value_t = 12)]
         batch: i64,
+        /// SAF state and action embedding sizes and comparison units (Table 8; cheetah's).
+        #[arg(long, default_value_t = 17)]
+        state_embed: i64,
+        #[arg(long, default_value_t = 6)]
+        action_embed: i64,
+        #[arg(long, default_value_t = 4)]
+        comparison: i64,
         /// simsiam or contrastive.
         #[arg(long, default_value = "contrastive")]
         objective: String,
@@ -276,7 +283,21 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Cmd::EnvThroughput { steps, repeats, python, tasks } => env_throughput(steps, repeats, &python, &tasks),
         Cmd::Nn { iters, threads, python } => nn_bench(iters, threads, &python),
-        Cmd::ReedUpdate { obs, act, batch, objective, optimizer, lr, iters, round_steps, threads, python } => {
+        Cmd::ReedUpdate {
+            obs,
+            act,
+            batch,
+            state_embed,
+            action_embed,
+            comparison,
+            objective,
+            optimizer,
+            lr,
+            iters,
+            round_steps,
+            threads,
+            python,
+        } => {
             use reed_learner::reed::{ReedConfig, SprObjective, SprOptimizer};
             tch::set_num_threads(threads);
             let obj = match objective.as_str() {
@@ -289,14 +310,14 @@ fn main() -> Result<()> {
                 "adam" => SprOptimizer::Adam,
                 o => bail!("--optimizer {o}: expected sgd or adam"),
             };
-            let embed = (20, 10);
+            let embed = (state_embed, action_embed);
             eprintln!(
                 "reed_update: 3 SPR members, SAF embed {embed:?}, trunk 3×256, {objective}, {optimizer} lr {lr}, batch {batch}, {threads} thread(s), median of {iters}"
             );
             let torch_ms = if python.is_empty() {
                 None
             } else {
-                let args: Vec<String> = [obs, act, embed.0, embed.1, 256, 3, batch, iters as i64]
+                let args: Vec<String> = [obs, act, embed.0, embed.1, 256, 3, batch, iters as i64, comparison]
                     .iter()
                     .map(|v| v.to_string())
                     .chain([objective.clone(), optimizer.clone(), lr.to_string(), threads.to_string()])
@@ -318,6 +339,7 @@ fn main() -> Result<()> {
                 lr,
                 epochs: 1,
                 batch_size: batch as usize,
+                comparison_dim: comparison,
                 max_steps_per_update: None,
             };
             let ms = nn::reed_step(obs, act, embed, batch, cfg, iters) * 1e3;

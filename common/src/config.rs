@@ -139,9 +139,9 @@ pub struct PebbleSection {
     pub sampler: Sampler,
     #[serde(default = "PebbleSection::default_net")]
     pub reward_net: RewardNet,
-    /// SAF state and action embedding sizes.
-    #[serde(default = "PebbleSection::default_embed")]
-    pub embed: (i64, i64),
+    /// SAF state and action embedding sizes; absent: Table 8's for the task (walker 20/10,
+    /// cheetah 17/6, quadruped 78/12).
+    pub embed: Option<(i64, i64)>,
     /// Agent updates right after the first round's critic reset (`reset_update`).
     #[serde(default = "PebbleSection::default_reset_update")]
     pub reset_update: u64,
@@ -173,9 +173,6 @@ impl PebbleSection {
     }
     fn default_net() -> RewardNet {
         RewardNet::Base
-    }
-    fn default_embed() -> (i64, i64) {
-        (20, 10)
     }
     fn default_reset_update() -> u64 {
         100
@@ -219,6 +216,8 @@ pub struct ReedSection {
     pub lr: Option<f64>,
     pub epochs: Option<usize>,
     pub batch_size: Option<usize>,
+    /// Projection bottleneck width; absent: Table 8 (walker 5, cheetah 4, quadruped 10).
+    pub comparison_dim: Option<i64>,
     /// Gradient steps per update at most; absent (the paper): no cap.
     pub max_steps_per_update: Option<usize>,
 }

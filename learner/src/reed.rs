@@ -2,7 +2,8 @@
 //! action encoder and trunk the SAF reward net then starts from (paper §3, appendix B).
 //!
 //!   z_s = f_s(s), z_a = f_a(a), z_sa = f_sa([z_s, z_a])          (shared with the reward net)
-//!   ŷ = h_pre(h_pro(g_d(z_sa)))                                  (g_d, h_pro, h_pre: linear)
+//!   ŷ = h_pre(h_pro(g_d(z_sa)))                                  (g_d, h_pro, h_pre: linear;
+//!                                                                 h_pro a bottleneck)
 //!   y = sg(h_pro(f_s(s')))                                       (target: no gradient)
 //!   SimSiam:     L = −cos(ŷ, y)
 //!   Contrastive: NT-Xent over the 2B L2-normalised {ŷ_i, y_i}, the positive of ŷ_i being y_i.
@@ -39,6 +40,9 @@ pub struct ReedConfig {
     pub lr: f64,
     pub epochs: usize,
     pub batch_size: usize,
+    /// Width of the projection bottleneck where ŷ and y are compared (Table 8's "comparison
+    /// units": 5 walker, 4 cheetah, 10 quadruped, 5 Meta-World).
+    pub comparison_dim: i64,
     /// Gradient steps per update at most (off in the paper presets: 20 epochs over a 500k
     /// buffer at batch 12 is ~800k steps).
     pub max_steps_per_update: Option<usize>,
@@ -82,7 +86,7 @@ pub struct SprNet {
 }
 
 impl SprNet {
-    pub fn new(p: &nn::Path, cfg: &RewardConfig) -> SprNet {
+    pub fn new(p: &nn::Path, cfg: &RewardConfig, comparison_dim: i64) -> SprNet {
         let RewardArch::Saf { state_embed, action_embed } = cfg.arch else {
             panic!("REED shares the SAF reward net's encoders: the reward net must be SAF")
         };
@@ -100,8 +104,9 @@ impl SprNet {
             action_encoder: linear(p / "action_encoder", cfg.act_dim, action_embed, init),
             trunk,
             predictor: linear(p / "next_state_predictor", cfg.hidden, state_embed, init),
-            projector: linear(p / "next_state_projector", state_embed, state_embed, init),
-            head: linear(p / "consistency_predictor", state_embed, state_embed, init),
+            // The paper's text: a bottleneck projection, then a prediction head on it.
+            projector: linear(p / "next_state_projector", state_embed, comparison_dim, init),
+            head: linear(p / "consistency_predictor", comparison_dim, comparison_dim, init),
         }
     }
 
@@ -138,7 +143,9 @@ pub struct Reed {
 impl Reed {
     pub fn new(cfg: ReedConfig, reward: &RewardConfig, device: Device) -> Reed {
         let vs = nn::VarStore::new(device);
-        let nets = (0..reward.members).map(|m| SprNet::new(&(vs.root() / format!("member{m}")), reward)).collect();
+        let nets = (0..reward.members)
+            .map(|m| SprNet::new(&(vs.root() / format!("member{m}")), reward, cfg.comparison_dim))
+            .collect();
         let opt = match cfg.optimizer {
             SprOptimizer::Sgd => nn::Sgd::default().build(&vs, cfg.lr),
             SprOptimizer::Adam => nn::Adam::default().build(&vs, cfg.lr),

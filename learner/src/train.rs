@@ -162,6 +162,12 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         TaskName::WalkerWalk | TaskName::CheetahRun => (Opt::Sgd, 1e-3, 20, 12),
         TaskName::QuadrupedWalk | TaskName::PointMassReach => (Opt::Adam, 1e-4, 20, 128),
     };
+    // Table 8's comparison units.
+    let comparison = match task {
+        TaskName::WalkerWalk => 5,
+        TaskName::CheetahRun | TaskName::PointMassReach => 4,
+        TaskName::QuadrupedWalk => 10,
+    };
     let objective = match r.objective {
         O::Simsiam => SprObjective::SimSiam,
         O::Contrastive => SprObjective::Contrastive { temperature: r.temperature.unwrap_or(0.5) },
@@ -175,6 +181,7 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         lr: r.lr.unwrap_or(lr),
         epochs: r.epochs.unwrap_or(epochs),
         batch_size: r.batch_size.unwrap_or(batch),
+        comparison_dim: r.comparison_dim.unwrap_or(comparison),
         max_steps_per_update: r.max_steps_per_update,
     }
 }
@@ -202,7 +209,17 @@ impl Pebble {
         let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
         let arch = match p.reward_net {
             reed_common::config::RewardNet::Base => RewardArch::Base,
-            reed_common::config::RewardNet::Saf => RewardArch::Saf { state_embed: p.embed.0, action_embed: p.embed.1 },
+            reed_common::config::RewardNet::Saf => {
+                // Table 8's SAF embedding sizes.
+                let task: TaskName = cfg.task.parse()?;
+                let (state_embed, action_embed) = p.embed.unwrap_or(match task {
+                    TaskName::WalkerWalk => (20, 10),
+                    TaskName::CheetahRun => (17, 6),
+                    TaskName::QuadrupedWalk => (78, 12),
+                    TaskName::PointMassReach => (4, 2),
+                });
+                RewardArch::Saf { state_embed, action_embed }
+            }
         };
         let rcfg = RewardConfig {
             lr: p.reward_lr,

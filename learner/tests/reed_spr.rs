@@ -51,6 +51,7 @@ fn reed(objective: SprObjective) -> Reed {
         lr: 1e-3,
         epochs: 3,
         batch_size: 32,
+        comparison_dim: 4,
         max_steps_per_update: None,
     };
     Reed::new(cfg, &reward_cfg(), Device::Cpu)
