@@ -151,18 +151,10 @@ fn rust_rates(task: TaskName, steps: usize, repeats: usize, raw: bool) -> Result
 }
 
 fn python_rates(python: &str, tasks: &[TaskName], steps: usize, repeats: usize) -> Result<Vec<Option<f64>>> {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/env_throughput.py");
-    let mut cmd = Command::new(python);
-    cmd.arg(script).arg(steps.to_string()).arg(repeats.to_string());
-    cmd.args(tasks.iter().map(|t| t.as_str()));
-    let out =
-        cmd.output().with_context(|| format!("running {python} (deploy/setup.sh --python-anchors installs it)"))?;
-    if !out.status.success() {
-        bail!("dm_control side failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    }
+    let mut args = vec![steps.to_string(), repeats.to_string()];
+    args.extend(tasks.iter().map(|t| t.to_string()));
     let mut by_task = vec![None; tasks.len()];
-    for line in String::from_utf8(out.stdout)?.lines() {
-        let v: serde_json::Value = serde_json::from_str(line)?;
+    for v in python_json_lines(python, "env_throughput.py", &args)? {
         let task: TaskName = v["task"].as_str().unwrap_or("").parse()?;
         let r: Vec<f64> = serde_json::from_value(v["steps_per_s"].clone())?;
         if let Some(i) = tasks.iter().position(|t| *t == task) {
@@ -205,14 +197,27 @@ fn env_throughput(steps: usize, repeats: usize, python: &str, tasks: &[TaskName]
     Ok(())
 }
 
-fn python_json_lines(python: &str, script: &str, args: &[String]) -> Result<Vec<serde_json::Value>> {
+/// Runs one of bench/'s Python anchors and returns its stdout.
+fn run_python(python: &str, script: &str, args: &[String]) -> Result<String> {
     let path = format!("{}/{script}", env!("CARGO_MANIFEST_DIR"));
-    let out =
-        Command::new(python).arg(&path).args(args).output().with_context(|| format!("running {python} {script}"))?;
+    let out = Command::new(python)
+        .arg(&path)
+        .args(args)
+        .output()
+        .with_context(|| format!("running {python} {script} (deploy/setup.sh installs the anchors)"))?;
     if !out.status.success() {
         bail!("{script} failed:\n{}", String::from_utf8_lossy(&out.stderr));
     }
-    String::from_utf8(out.stdout)?.lines().map(|l| Ok(serde_json::from_str(l)?)).collect()
+    Ok(String::from_utf8(out.stdout)?)
+}
+
+fn python_json_lines(python: &str, script: &str, args: &[String]) -> Result<Vec<serde_json::Value>> {
+    run_python(python, script, args)?.lines().map(|l| Ok(serde_json::from_str(l)?)).collect()
+}
+
+/// A script that prints one number: the median milliseconds.
+fn python_ms(python: &str, script: &str, args: &[String]) -> Result<f64> {
+    Ok(run_python(python, script, args)?.trim().parse::<f64>()?)
 }
 
 fn nn_bench(iters: usize, threads: i32, python: &str) -> Result<()> {
@@ -322,16 +327,7 @@ fn main() -> Result<()> {
                     .map(|v| v.to_string())
                     .chain([objective.clone(), optimizer.clone(), lr.to_string(), threads.to_string()])
                     .collect();
-                let path = format!("{}/reed_update.py", env!("CARGO_MANIFEST_DIR"));
-                let out = Command::new(&python)
-                    .arg(&path)
-                    .args(&args)
-                    .output()
-                    .with_context(|| format!("running {python}"))?;
-                if !out.status.success() {
-                    bail!("reed_update.py failed:\n{}", String::from_utf8_lossy(&out.stderr));
-                }
-                Some(String::from_utf8(out.stdout)?.trim().parse::<f64>()?)
+                Some(python_ms(&python, "reed_update.py", &args)?)
             };
             let cfg = ReedConfig {
                 objective: obj,
@@ -372,17 +368,8 @@ fn main() -> Result<()> {
             let torch_ms = if python.is_empty() {
                 None
             } else {
-                let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string());
-                let path = format!("{}/sac_update.py", env!("CARGO_MANIFEST_DIR"));
-                let out = Command::new(&python)
-                    .arg(&path)
-                    .args(&args)
-                    .output()
-                    .with_context(|| format!("running {python}"))?;
-                if !out.status.success() {
-                    bail!("sac_update.py failed:\n{}", String::from_utf8_lossy(&out.stderr));
-                }
-                Some(String::from_utf8(out.stdout)?.trim().parse::<f64>()?)
+                let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string()).to_vec();
+                Some(python_ms(&python, "sac_update.py", &args)?)
             };
             let ms = nn::sac_update(obs, act, hidden, batch, p, iters) * 1e3;
             println!();
