@@ -26,7 +26,9 @@ pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize) -> Tensor {
             .collect();
         let d = Tensor::cat(&dists, 1);
         let k1 = (k as i64 + 1).min(d.size()[1]);
-        d.kthvalue(k1, 1, false).0.unsqueeze(1)
+        // The k1 smallest, sorted: the last is the k1-th value. (Same value as `kthvalue`,
+        // which is ~4× slower on CPU and was the unsupervised phase's bottleneck.)
+        d.topk(k1, 1, false, true).0.select(1, k1 - 1).unsqueeze(1)
     })
 }
 
