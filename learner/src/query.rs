@@ -11,21 +11,11 @@ use tch::{Device, Kind, Tensor};
 use crate::replay::{ReplayBuffer, Segment};
 use crate::reward::{Preference, RewardEnsemble};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SamplerKind {
-    Uniform,
-    /// Largest std across members of P[σ1 ≻ σ0].
-    Disagreement,
-    /// Largest mean across members of the entropy of (P[σ0 ≻ σ1], P[σ1 ≻ σ0]).
-    Entropy,
-    /// k-center greedy on the pairs' states: each pick is the candidate farthest from the
-    /// labelled pairs and the picks so far.
-    KCenter,
-    /// The more uncertain half of the candidates by disagreement, then k-center among them.
-    KCenterDisagreement,
-    /// The more uncertain half by entropy, then k-center.
-    KCenterEntropy,
-}
+/// B-Pref's six samplers, as the run config names them: uniform; disagreement (largest std
+/// across members of P[σ1 ≻ σ0]); entropy (largest mean entropy of that preference); k-center
+/// greedy on the pairs' states (each pick farthest from the labelled pairs and the picks so
+/// far), alone or on the more uncertain half by disagreement or entropy.
+pub use reed_common::config::Sampler as SamplerKind;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum QueryError {

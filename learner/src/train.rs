@@ -259,14 +259,7 @@ impl Pebble {
         metrics: &mut Metrics,
     ) -> Result<(), TrainError> {
         let first = self.feedback.rounds == 0;
-        let sampler = match (first, self.cfg.sampler) {
-            (true, _) | (_, reed_common::config::Sampler::Uniform) => SamplerKind::Uniform,
-            (_, reed_common::config::Sampler::Disagreement) => SamplerKind::Disagreement,
-            (_, reed_common::config::Sampler::Entropy) => SamplerKind::Entropy,
-            (_, reed_common::config::Sampler::KCenter) => SamplerKind::KCenter,
-            (_, reed_common::config::Sampler::KCenterDisagreement) => SamplerKind::KCenterDisagreement,
-            (_, reed_common::config::Sampler::KCenterEntropy) => SamplerKind::KCenterEntropy,
-        };
+        let sampler = if first { SamplerKind::Uniform } else { self.cfg.sampler };
         let q = QuerySpec {
             sampler,
             pairs: self.cfg.reward_batch.min(self.labels_left()),

@@ -78,7 +78,7 @@ fn true_reward(s: &[f32], a: &[f32]) -> f32 {
     s[0] - 0.5 * s[1] * s[1] + 0.3 * a[0] * s[2] - 0.2 * a[1]
 }
 
-fn random_pair(rng: &mut ChaCha8Rng) -> (Preference, [f32; 2]) {
+fn random_pair(rng: &mut ChaCha8Rng) -> Preference {
     let mut obs = [vec![], vec![]];
     let mut act = [vec![], vec![]];
     let mut ret = [0.0f32; 2];
@@ -92,7 +92,7 @@ fn random_pair(rng: &mut ChaCha8Rng) -> (Preference, [f32; 2]) {
         }
     }
     let label = if ret[1] > ret[0] { Label::PreferSecond } else { Label::PreferFirst };
-    (Preference { obs, act, label }, ret)
+    Preference { obs, act, label }
 }
 
 #[test]
@@ -100,16 +100,16 @@ fn oracle_labels_of_a_known_reward_are_learned_to_ninety_percent_held_out() {
     for arch in [RewardArch::Base, SAF] {
         tch::manual_seed(2);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
-        let train: Vec<Preference> = (0..2000).map(|_| random_pair(&mut rng).0).collect();
-        let held_out: Vec<(Preference, [f32; 2])> = (0..500).map(|_| random_pair(&mut rng)).collect();
+        let train: Vec<Preference> = (0..2000).map(|_| random_pair(&mut rng)).collect();
+        let held_out: Vec<Preference> = (0..500).map(|_| random_pair(&mut rng)).collect();
         let mut ens = RewardEnsemble::new(small(arch), Device::Cpu);
         let stats = ens.train(&train, &mut rng);
         // Predict every held-out step at once, then sum per segment.
-        let obs: Vec<f32> = held_out.iter().flat_map(|(p, _)| p.obs.concat()).collect();
-        let act: Vec<f32> = held_out.iter().flat_map(|(p, _)| p.act.concat()).collect();
+        let obs: Vec<f32> = held_out.iter().flat_map(|p| p.obs.concat()).collect();
+        let act: Vec<f32> = held_out.iter().flat_map(|p| p.act.concat()).collect();
         let r = ens.predict(&obs, &act);
         let mut right = 0;
-        for (i, (p, _)) in held_out.iter().enumerate() {
+        for (i, p) in held_out.iter().enumerate() {
             let ret = |k: usize| -> f32 { r[(2 * i + k) * LEN..(2 * i + k + 1) * LEN].iter().sum() };
             right += usize::from((ret(1) > ret(0)) == (p.label == Label::PreferSecond));
         }
@@ -138,7 +138,7 @@ fn prediction_is_the_ensemble_mean_and_equal_labels_train() {
     }
     // A dataset of Equal labels alone trains (toward equal returns) and reports no strict pairs right.
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let data: Vec<Preference> = (0..8).map(|_| Preference { label: Label::Equal, ..random_pair(&mut rng).0 }).collect();
+    let data: Vec<Preference> = (0..8).map(|_| Preference { label: Label::Equal, ..random_pair(&mut rng) }).collect();
     let s = ens.train(&data, &mut rng);
     assert!(s.loss.is_finite() && s.epochs >= 1);
 }
