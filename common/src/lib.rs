@@ -7,6 +7,7 @@ pub mod config;
 pub mod keys;
 mod label;
 pub mod policy;
+pub mod presets;
 
 pub use label::Label;
 

@@ -7,6 +7,7 @@ pub mod pebble;
 pub mod query;
 pub mod reed;
 pub mod replay;
+pub mod report;
 pub mod reward;
 pub mod sac;
 pub mod train;

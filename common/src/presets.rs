@@ -1,0 +1,312 @@
+//! Named run presets: every configuration of the paper's DMC experiments, and quick versions
+//! of the same that fit a 2-core CPU.
+//!
+//! A preset is named `SCALE/TASK/METHOD[/FEEDBACK/TEACHER]`, e.g.
+//! `paper/walker-walk/reed-contrastive/100/oracle` or `quick/cheetah-run/sac`. The SAC
+//! baseline takes no feedback amount or teacher. `reed-learner presets` lists them all and
+//! `reed-learner preset NAME` prints one as TOML to copy and edit.
+//!
+//! What the paper fixes (appendix Tables 4–6) and what is left to the per-task defaults the
+//! learner already applies (SAC's learning rate, REED's optimiser/lr/epochs/batch, SAF's
+//! embedding sizes) stays absent here, so there is one source for each number.
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::config::{
+    DeviceConfig, PebbleSection, ReedSection, RewardNet, RewardSource, RunConfig, SacSection, Sampler, SprObjective,
+};
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PresetError {
+    #[error(
+        "preset `{0}`: expected SCALE/TASK/METHOD[/FEEDBACK/TEACHER], e.g. quick/cheetah-run/reed-contrastive/100/oracle"
+    )]
+    Shape(String),
+    #[error("preset `{name}`: unknown {what} `{value}` (one of: {choices})")]
+    Unknown { name: String, what: &'static str, value: String, choices: String },
+    #[error("preset `{0}`: the SAC baseline trains on the true reward and takes no feedback amount or teacher")]
+    SacWithFeedback(String),
+}
+
+/// How long and how large a run is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Scale {
+    /// The paper's settings (500k steps walker/cheetah, 1M quadruped, SAC 2×1024 batch 512).
+    Paper,
+    /// 30k steps, SAC 2×256 batch 256, K = 5k, five feedback rounds: one seed of one method in
+    /// about 6 minutes on one core here.
+    Quick,
+}
+
+/// What trains the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Method {
+    /// SAC on the true reward: the normalising baseline.
+    Sac,
+    /// PEBBLE with its base reward net.
+    Pebble,
+    /// PEBBLE with the SAF reward net and no REED: the architecture ablation.
+    PebbleSaf,
+    /// PEBBLE + REED, SimSiam objective.
+    ReedSimsiam,
+    /// PEBBLE + REED, contrastive (NT-Xent) objective.
+    ReedContrastive,
+}
+
+pub const SCALES: [(&str, Scale); 2] = [("paper", Scale::Paper), ("quick", Scale::Quick)];
+pub const TASKS: [&str; 3] = ["walker-walk", "cheetah-run", "quadruped-walk"];
+pub const METHODS: [(&str, Method); 5] = [
+    ("sac", Method::Sac),
+    ("pebble", Method::Pebble),
+    ("pebble-saf", Method::PebbleSaf),
+    ("reed-simsiam", Method::ReedSimsiam),
+    ("reed-contrastive", Method::ReedContrastive),
+];
+/// Table 5's DMC feedback amounts.
+pub const FEEDBACK: [usize; 5] = [1000, 500, 200, 100, 50];
+/// B-Pref's six scripted teachers.
+pub const TEACHERS: [&str; 6] = ["oracle", "mistake", "noisy", "skip", "myopic", "equal"];
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        METHODS.iter().find(|(_, m)| *m == self).map(|(n, _)| *n).expect("every method is listed")
+    }
+
+    /// The method a config runs, whatever its origin (preset or hand-written TOML).
+    pub fn of(cfg: &RunConfig) -> Method {
+        match (&cfg.reward, &cfg.pebble, &cfg.reed) {
+            (RewardSource::True, _, _) | (_, None, _) => Method::Sac,
+            (_, _, Some(r)) if r.objective == SprObjective::Simsiam => Method::ReedSimsiam,
+            (_, _, Some(_)) => Method::ReedContrastive,
+            (_, Some(p), None) if p.reward_net == RewardNet::Saf => Method::PebbleSaf,
+            _ => Method::Pebble,
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Preset {
+    pub scale: Scale,
+    pub task: &'static str,
+    pub method: Method,
+    /// `(feedback amount, teacher)`; `None` for SAC.
+    pub feedback: Option<(usize, &'static str)>,
+}
+
+fn pick<T: Copy>(name: &str, what: &'static str, value: &str, table: &[(&'static str, T)]) -> Result<T, PresetError> {
+    table.iter().find(|(n, _)| *n == value).map(|(_, t)| *t).ok_or_else(|| PresetError::Unknown {
+        name: name.to_string(),
+        what,
+        value: value.to_string(),
+        choices: table.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+    })
+}
+
+impl FromStr for Preset {
+    type Err = PresetError;
+    fn from_str(name: &str) -> Result<Preset, PresetError> {
+        let parts: Vec<&str> = name.split('/').collect();
+        if parts.len() != 3 && parts.len() != 5 {
+            return Err(PresetError::Shape(name.to_string()));
+        }
+        let scale = pick(name, "scale", parts[0], &SCALES)?;
+        let task = pick(name, "task", parts[1], &TASKS.map(|t| (t, t)))?;
+        let method = pick(name, "method", parts[2], &METHODS)?;
+        let feedback = match (&parts[3..], method) {
+            ([], Method::Sac) => None,
+            ([], _) => return Err(PresetError::Shape(name.to_string())),
+            (_, Method::Sac) => return Err(PresetError::SacWithFeedback(name.to_string())),
+            ([amount, teacher], _) => {
+                let amount =
+                    amount.parse().ok().filter(|a| FEEDBACK.contains(a)).ok_or_else(|| PresetError::Unknown {
+                        name: name.to_string(),
+                        what: "feedback amount",
+                        value: amount.to_string(),
+                        choices: FEEDBACK.map(|a| a.to_string()).join(", "),
+                    })?;
+                Some((amount, pick(name, "teacher", teacher, &TEACHERS.map(|t| (t, t)))?))
+            }
+            _ => unreachable!("length checked above"),
+        };
+        Ok(Preset { scale, task, method, feedback })
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let scale = SCALES.iter().find(|(_, s)| *s == self.scale).map(|(n, _)| *n).expect("listed");
+        write!(f, "{scale}/{}/{}", self.task, self.method)?;
+        if let Some((amount, teacher)) = self.feedback {
+            write!(f, "/{amount}/{teacher}")?;
+        }
+        Ok(())
+    }
+}
+
+impl Preset {
+    /// Every preset: 2 scales × 3 tasks × (SAC + 4 methods × 5 amounts × 6 teachers).
+    pub fn all() -> Vec<Preset> {
+        let mut out = Vec::new();
+        for (_, scale) in SCALES {
+            for task in TASKS {
+                for (_, method) in METHODS {
+                    if method == Method::Sac {
+                        out.push(Preset { scale, task, method, feedback: None });
+                        continue;
+                    }
+                    for amount in FEEDBACK {
+                        for teacher in TEACHERS {
+                            out.push(Preset { scale, task, method, feedback: Some((amount, teacher)) });
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The run directory name: the preset's path with `-` for `/`.
+    pub fn run_name(&self) -> String {
+        self.to_string().replace('/', "-")
+    }
+
+    pub fn config(&self) -> RunConfig {
+        let quadruped = self.task == "quadruped-walk";
+        let (num_train_steps, num_seed_steps, num_unsup_steps, num_interact, rounds, eval_frequency, episodes, sac) =
+            match self.scale {
+                // Table 4 (SAC's lr is the learner's per-task default), Table 5's K; B-Pref's
+                // 1000 seed steps and 9000 unsupervised steps, evaluation every 10k over 10
+                // episodes. M: Table 5 pairs each amount with M = amount / 10.
+                Scale::Paper => (
+                    if quadruped { 1_000_000 } else { 500_000 },
+                    1000,
+                    9000,
+                    if quadruped { 30_000 } else { 20_000 },
+                    10,
+                    10_000,
+                    10,
+                    SacSection::default(),
+                ),
+                // Every number scaled to 30k steps; M = amount / 5 so the budget is spent in
+                // five rounds (5k … 25k) and the last 5k steps train on the final reward.
+                Scale::Quick => (
+                    30_000,
+                    1000,
+                    4000,
+                    5000,
+                    5,
+                    2500,
+                    5,
+                    SacSection {
+                        hidden_dim: Some(256),
+                        hidden_depth: Some(2),
+                        batch_size: Some(256),
+                        ..Default::default()
+                    },
+                ),
+            };
+        let pebble = self.feedback.map(|(amount, teacher)| PebbleSection {
+            num_unsup_steps,
+            num_interact,
+            max_feedback: amount,
+            reward_batch: amount / rounds,
+            segment: 50,
+            sampler: Sampler::Disagreement,
+            reward_net: if self.method == Method::Pebble { RewardNet::Base } else { RewardNet::Saf },
+            embed: None,
+            reset_update: 100,
+            reward_update: 200,
+            reward_lr: 3e-4,
+            knn_k: 5,
+            teacher: teacher.to_string(),
+            bpref_eps_squared: false,
+        });
+        let objective = match self.method {
+            Method::ReedSimsiam => Some(SprObjective::Simsiam),
+            Method::ReedContrastive => Some(SprObjective::Contrastive),
+            _ => None,
+        };
+        let reed = objective.map(|objective| ReedSection {
+            objective,
+            temperature: None,
+            optimizer: None,
+            lr: None,
+            epochs: None,
+            batch_size: None,
+            comparison_dim: None,
+            // Table 6's 20 epochs over a 30k buffer at batch 12 is 50k SGD steps per round;
+            // the quick preset caps it at 5000 (about 10 s) so REED costs what a round of
+            // reward training does. The paper preset has no cap.
+            max_steps_per_update: (self.scale == Scale::Quick).then_some(5000),
+        });
+        RunConfig {
+            name: self.run_name(),
+            task: self.task.to_string(),
+            seed: 0,
+            reward: if self.feedback.is_some() { RewardSource::Learned } else { RewardSource::True },
+            num_train_steps,
+            num_seed_steps,
+            eval_frequency,
+            num_eval_episodes: episodes,
+            replay_capacity: None,
+            sac,
+            pebble,
+            reed,
+            device: DeviceConfig { threads: 1, ..Default::default() },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_round_trips_and_validates() {
+        let all = Preset::all();
+        assert_eq!(all.len(), 2 * 3 * (1 + 4 * 5 * 6));
+        for p in all {
+            let parsed: Preset = p.to_string().parse().unwrap();
+            assert_eq!(parsed, p);
+            let cfg = p.config();
+            RunConfig::from_toml(&cfg.to_toml()).unwrap_or_else(|e| panic!("{p}: {e}"));
+            assert_eq!(Method::of(&cfg), p.method, "{p}");
+            if let Some(pb) = &cfg.pebble {
+                let first = cfg.num_seed_steps + pb.num_unsup_steps;
+                let rounds = pb.max_feedback.div_ceil(pb.reward_batch) as u64;
+                let last = first + (rounds - 1) * pb.num_interact;
+                assert!(last < cfg.num_train_steps, "{p}: the budget is not spent before the run ends");
+            }
+        }
+    }
+
+    #[test]
+    fn paper_preset_carries_table_5() {
+        let p: Preset = "paper/quadruped-walk/reed-simsiam/50/mistake".parse().unwrap();
+        let cfg = p.config();
+        assert_eq!(cfg.num_train_steps, 1_000_000);
+        let pb = cfg.pebble.unwrap();
+        assert_eq!((pb.num_interact, pb.max_feedback, pb.reward_batch, pb.segment), (30_000, 50, 5, 50));
+        assert_eq!(pb.teacher, "mistake");
+        assert_eq!(cfg.reed.unwrap().max_steps_per_update, None);
+    }
+
+    #[test]
+    fn bad_names_say_what_is_wrong() {
+        let err = "quick/cheetah-run/reed".parse::<Preset>().unwrap_err().to_string();
+        assert!(err.contains("unknown method `reed`") && err.contains("reed-contrastive"), "{err}");
+        let err = "quick/cheetah-run/sac/100/oracle".parse::<Preset>().unwrap_err();
+        assert!(matches!(err, PresetError::SacWithFeedback(_)));
+        let err = "quick/cheetah-run/pebble".parse::<Preset>().unwrap_err();
+        assert!(matches!(err, PresetError::Shape(_)));
+        let err = "quick/cheetah-run/pebble/300/oracle".parse::<Preset>().unwrap_err().to_string();
+        assert!(err.contains("feedback amount `300`"), "{err}");
+    }
+}
