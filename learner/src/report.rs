@@ -82,8 +82,11 @@ pub fn mean_std(xs: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// `(step, mean, std)` per evaluation step.
+pub type Band = Vec<(u64, f64, f64)>;
+
 /// Per-step mean ± std of several curves, over the steps all of them evaluated at.
-pub fn band(curves: &[&Curve]) -> Vec<(u64, f64, f64)> {
+pub fn band(curves: &[&Curve]) -> Band {
     let Some(first) = curves.first() else { return Vec::new() };
     first
         .points
@@ -192,7 +195,7 @@ pub fn plot(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportErr
     root.fill(&WHITE).map_err(|e| draw_err(e.to_string()))?;
     let root = root.titled(title, ("sans-serif", 22)).map_err(|e| draw_err(e.to_string()))?;
     for (area, (task, methods)) in root.split_evenly((1, groups.len())).iter().zip(&groups) {
-        let bands: Vec<(Method, Vec<(u64, f64, f64)>)> = methods.iter().map(|(m, cs)| (*m, band(cs))).collect();
+        let bands: Vec<(Method, Band)> = methods.iter().map(|(m, cs)| (*m, band(cs))).collect();
         let max_step = bands.iter().flat_map(|(_, b)| b.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
         let max_r = bands.iter().flat_map(|(_, b)| b.iter().map(|p| p.1 + p.2)).fold(1.0f64, f64::max) * 1.05;
         let seeds = methods.values().map(Vec::len).min().unwrap_or(0);
