@@ -29,11 +29,11 @@ while [[ $# -gt 0 ]]; do
 done
 
 deploy/setup.sh
-cargo build --release -q -p reed-learner
+cargo build --release -q -p reed-local -p reed-learner
 # The bench runs its own copy of the binary, so rebuilding the tree mid-bench changes nothing.
 mkdir -p "$out/bin" "$out/logs"
-cp target/release/reed-learner "$out/bin/reed-learner"
-bin="$out/bin/reed-learner"
+cp target/release/reed-local "$out/bin/reed-local"
+bin="$out/bin/reed-local"
 
 # Seed-major order: after the first pass every method has one seed on every task.
 runs=()

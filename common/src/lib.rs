@@ -1,13 +1,16 @@
 //! What every reed process shares: wire types, key expressions, run configuration.
 //!
-//! So far: the key layout, the preference label and the policy forward pass actors use. The message types arrive with the
-//! distributed runtime. Everything that crosses a process boundary is defined in this crate.
+//! The key layout, the wire messages and their encoding, the one way to open a zenoh session,
+//! run configs and presets, the preference label, and the policy forward pass actors use.
+//! Everything that crosses a process boundary is defined in this crate.
 
 pub mod config;
 pub mod keys;
 mod label;
 pub mod policy;
 pub mod presets;
+pub mod session;
+pub mod wire;
 
 pub use label::Label;
 

@@ -1,7 +1,9 @@
 //! The learning role. The learner owns the replay buffer and every model; it never steps an
 //! environment (actors do) and sees transitions only as data.
 
+pub mod core;
 pub mod curves;
+pub mod metrics;
 pub mod nets;
 pub mod pebble;
 pub mod query;
@@ -10,4 +12,4 @@ pub mod replay;
 pub mod report;
 pub mod reward;
 pub mod sac;
-pub mod train;
+pub mod task_defaults;

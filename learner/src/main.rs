@@ -1,10 +1,10 @@
-//! `reed-learner`: the learning role. `train` runs the single-process loop from a config.
+//! `reed-learner`: the learning role (the zenoh service arrives with the distributed runtime),
+//! plus the presets and the reports over finished runs.
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
-use reed_common::config::RunConfig;
 use reed_common::presets::Preset;
 
 #[derive(Parser)]
@@ -16,25 +16,6 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train in one process (envs + SAC, no transport); writes runs/<name>/.
-    Train {
-        /// A run config (TOML); see deploy/configs/.
-        #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
-        config: Option<PathBuf>,
-        /// A named preset instead of a config, e.g. quick/cheetah-run/reed-contrastive/100/oracle
-        /// (`reed-learner presets` lists them).
-        #[arg(long)]
-        preset: Option<Preset>,
-        /// Overrides the config's `name`.
-        #[arg(long)]
-        name: Option<String>,
-        /// Overrides the config's `seed`.
-        #[arg(long)]
-        seed: Option<u32>,
-        /// Where run directories go.
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-    },
     /// List every preset name, one per line.
     Presets,
     /// Print one preset as a TOML config (to copy and edit).
@@ -71,47 +52,6 @@ fn main() -> Result<()> {
         }
         Command::Preset { name } => {
             print!("{}", name.config().to_toml());
-            Ok(())
-        }
-        Command::Train { config, preset, name, seed, runs_dir } => {
-            let mut cfg = match (config, preset) {
-                (Some(path), _) => RunConfig::from_file(&path)?,
-                (None, Some(p)) => p.config(),
-                (None, None) => unreachable!("clap requires one of --config, --preset"),
-            };
-            if let Some(n) = name {
-                cfg.name = n;
-            }
-            if let Some(s) = seed {
-                cfg.seed = s;
-            }
-            // Re-validate after overrides (a bad --name is refused like a bad config).
-            let cfg = RunConfig::from_toml(&cfg.to_toml())?;
-            let out = runs_dir.join(&cfg.name);
-            eprintln!(
-                "[{}] {} {}, seed {}, {} steps -> {}",
-                cfg.name,
-                cfg.task,
-                reed_common::presets::Method::of(&cfg),
-                cfg.seed,
-                cfg.num_train_steps,
-                out.display()
-            );
-            let summary = reed_learner::train::train(&cfg, &out, true).context("training")?;
-            println!("| step | eval return |\n|---:|---:|");
-            for (step, r) in &summary.evals {
-                println!("| {step} | {r:.1} |");
-            }
-            let curve = reed_learner::curves::read_run(&out)?;
-            reed_learner::curves::plot_svg(&[curve], &format!("{} ({})", cfg.name, cfg.task), &out.join("curve.svg"))?;
-            println!(
-                "{}: {} steps in {:.0}s; metrics in {}, plot in {}",
-                cfg.name,
-                summary.steps,
-                summary.wall_s,
-                out.join("metrics.jsonl").display(),
-                out.join("curve.svg").display()
-            );
             Ok(())
         }
         Command::Report { dir, out, title } => {

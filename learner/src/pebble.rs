@@ -6,11 +6,11 @@ use std::io::Write;
 
 use rand::Rng;
 use reed_common::Label;
-use reed_teacher::ScriptedTeacher;
+use reed_common::wire::{QuerySegment, TeacherQuery};
 use tch::{Device, Kind, Tensor};
 
 use crate::query::{QueryError, QuerySpec, select_pairs};
-use crate::replay::ReplayBuffer;
+use crate::replay::{ReplayBuffer, Segment};
 use crate::reward::{Preference, RewardEnsemble, RewardTrainStats};
 
 /// Distance from each row of `obs` (`[B, d]`) to its k-th nearest neighbour among `all`
@@ -96,10 +96,10 @@ pub fn relabel(replay: &mut ReplayBuffer, ens: &RewardEnsemble) {
 pub enum RoundError {
     #[error(transparent)]
     Query(#[from] QueryError),
-    #[error(transparent)]
-    Teacher(#[from] reed_teacher::TeacherError),
     #[error("writing the label log: {0}")]
     LabelLog(std::io::Error),
+    #[error("query {id}: {got} labels for {want} pairs")]
+    LabelCount { id: u64, got: usize, want: usize },
 }
 
 /// What a feedback round did.
@@ -111,11 +111,38 @@ pub struct RoundStats {
     pub train: RewardTrainStats,
 }
 
+/// A round whose pairs are out with the teacher.
+#[derive(Debug, Clone)]
+pub struct PendingRound {
+    /// The query id: the round's index, so a resent query carries the same id.
+    pub id: u64,
+    /// The learner step the round began at.
+    pub step: u64,
+    pub pairs: Vec<(Segment, Segment)>,
+}
+
+impl PendingRound {
+    /// The wire query: per-step true rewards and physics positions of both segments.
+    pub fn query(&self, task: &str, margin: f64, qpos_dim: usize) -> TeacherQuery {
+        let seg = |s: &Segment| QuerySegment { rewards: s.true_rewards.clone(), qpos: s.qpos.clone() };
+        TeacherQuery {
+            id: self.id,
+            task: task.to_string(),
+            round: self.id as u32,
+            margin,
+            qpos_dim: qpos_dim as u32,
+            pairs: self.pairs.iter().map(|(a, b)| (seg(a), seg(b))).collect(),
+        }
+    }
+}
+
 /// The preference dataset and the append-only label log it is rebuilt from.
 pub struct Feedback {
     pub dataset: Vec<Preference>,
     log: std::fs::File,
+    /// Rounds answered.
     pub rounds: usize,
+    /// Labels asked for in answered rounds.
     pub asked: usize,
 }
 
@@ -125,35 +152,45 @@ impl Feedback {
         Ok(Feedback { dataset: Vec::new(), log, rounds: 0, asked: 0 })
     }
 
-    /// One round: pick pairs, ask the teacher (its thresholds set by the caller), write every
-    /// label to the log (fsync) before it is used, train the reward ensemble.
-    pub fn round(
-        &mut self,
+    /// Picks the round's pairs (`q.sampler`; k-center keeps away from the labelled ones).
+    pub fn begin(
+        &self,
         q: &QuerySpec,
-        ens: &mut RewardEnsemble,
+        ens: &RewardEnsemble,
         replay: &ReplayBuffer,
-        teacher: &mut ScriptedTeacher,
         step: u64,
         rng: &mut impl Rng,
-    ) -> Result<RoundStats, RoundError> {
+    ) -> Result<PendingRound, RoundError> {
         let pairs = select_pairs(q, ens, replay, &self.dataset, rng)?;
-        let asked = pairs.len();
-        let mut labelled = 0;
+        Ok(PendingRound { id: self.rounds as u64, step, pairs })
+    }
+
+    /// The teacher's answer: every label goes to the log (fsync) before it is used, then the
+    /// non-skipped ones join the dataset and the ensemble trains on all of it.
+    pub fn finish(
+        &mut self,
+        round: PendingRound,
+        labels: &[Label],
+        ens: &mut RewardEnsemble,
+        rng: &mut impl Rng,
+    ) -> Result<RoundStats, RoundError> {
+        let asked = round.pairs.len();
+        if labels.len() != asked {
+            return Err(RoundError::LabelCount { id: round.id, got: labels.len(), want: asked });
+        }
         let mut lines = String::new();
-        let mut fresh = Vec::with_capacity(pairs.len());
-        for (i, (a, b)) in pairs.into_iter().enumerate() {
-            let r = |s: &crate::replay::Segment| s.true_rewards.iter().map(|&x| x as f64).collect::<Vec<f64>>();
-            let label = teacher.label(i, &r(&a), &r(&b))?;
+        let mut fresh = Vec::with_capacity(asked);
+        for (i, ((a, b), &label)) in round.pairs.into_iter().zip(labels).enumerate() {
             lines += &format!(
-                "{{\"round\":{},\"step\":{step},\"pair\":{i},\"episodes\":[{},{}],\"starts\":[{},{}],\"label\":\"{label:?}\"}}\n",
-                self.rounds, a.episode, b.episode, a.start, b.start
+                "{{\"query\":{},\"step\":{},\"pair\":{i},\"episodes\":[{},{}],\"starts\":[{},{}],\"label\":\"{label:?}\"}}\n",
+                round.id, round.step, a.episode, b.episode, a.start, b.start
             );
             if label != Label::Skip {
-                labelled += 1;
                 fresh.push(Preference { obs: [a.obs, b.obs], act: [a.actions, b.actions], label });
             }
         }
         self.log.write_all(lines.as_bytes()).and_then(|_| self.log.sync_data()).map_err(RoundError::LabelLog)?;
+        let labelled = fresh.len();
         self.dataset.extend(fresh);
         self.rounds += 1;
         self.asked += asked;

@@ -127,6 +127,18 @@ impl ScriptedTeacher {
         self.thresholds
     }
 
+    /// Answers a learner's query: thresholds from its margin and round (B-Pref's rule), then
+    /// one label per pair. The single-process driver and the teacher service both call this.
+    pub fn answer(
+        &mut self,
+        q: &reed_common::wire::TeacherQuery,
+        bpref_eps_squared: bool,
+    ) -> Result<Vec<Label>, TeacherError> {
+        self.thresholds = Thresholds::from_margin(&self.params, q.margin, q.round as usize, bpref_eps_squared);
+        let r = |s: &reed_common::wire::QuerySegment| s.rewards.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+        q.pairs.iter().enumerate().map(|(i, (a, b))| self.label(i, &r(a), &r(b))).collect()
+    }
+
     /// One label per pair `(r1, r2)` of per-step true rewards.
     pub fn label_all(&mut self, pairs: &[(Vec<f64>, Vec<f64>)]) -> Result<Vec<Label>, TeacherError> {
         pairs.iter().enumerate().map(|(i, (a, b))| self.label(i, a, b)).collect()

@@ -16,7 +16,7 @@ fn sac_reaches_the_target_on_three_seeds() {
     let mut finals = Vec::new();
     for seed in 0..3 {
         let cfg = RunConfig { seed, num_train_steps: 5000, name: format!("pm-{seed}"), ..base.clone() };
-        let s = reed_learner::train::train(&cfg, &dir.join(&cfg.name), false).unwrap();
+        let s = reed_local::train(&cfg, &dir.join(&cfg.name), false).unwrap();
         let (_, last) = *s.evals.last().unwrap();
         finals.push(last);
         // What the run leaves behind.

@@ -7,13 +7,13 @@ use reed_learner::replay::{ReplayBuffer, Transition};
 use reed_learner::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use tch::{Device, Tensor};
 
-/// The `feedback_round` lines of a run's metrics.
-fn feedback_rounds(dir: &std::path::Path) -> Vec<serde_json::Value> {
+/// The lines of one kind (`query`: a round begins; `feedback_round`: its answer is applied).
+fn lines_of(dir: &std::path::Path, kind: &str) -> Vec<serde_json::Value> {
     let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     metrics
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
-        .filter(|v: &serde_json::Value| v["kind"] == "feedback_round")
+        .filter(|v: &serde_json::Value| v["kind"] == kind)
         .collect()
 }
 
@@ -26,14 +26,18 @@ fn preset() -> RunConfig {
 fn rounds_come_at_the_schedule_and_spend_exactly_the_budget() {
     let cfg = preset();
     let dir = std::env::temp_dir().join(format!("reed-pebble-{}", std::process::id()));
-    let s = reed_learner::train::train(&cfg, &dir, false).unwrap();
+    let s = reed_local::train(&cfg, &dir, false).unwrap();
     // Seed 500 + unsup 500 = 1000: first round; then every 500 steps until 25 labels (10 + 10 + 5).
     assert_eq!(s.round_steps, [1000, 1500, 2000]);
     assert_eq!(s.labels, 25);
     let log = std::fs::read_to_string(dir.join("labels.log")).unwrap();
     assert_eq!(log.lines().count(), 25, "one line per label, written before use");
     assert!(log.lines().all(|l| l.contains("\"label\":\"Prefer")), "the oracle never skips: {log}");
-    let rounds = feedback_rounds(&dir);
+    let rounds = lines_of(&dir, "feedback_round");
+    // In one process every answer is applied at the step its query went out.
+    let steps = |v: &[serde_json::Value], k: &str| v.iter().map(|r| r[k].as_u64().unwrap()).collect::<Vec<_>>();
+    assert_eq!(steps(&rounds, "step"), steps(&lines_of(&dir, "query"), "step"));
+    assert_eq!(steps(&rounds, "step"), [1000, 1500, 2000]);
     assert_eq!(rounds.iter().map(|r| r["asked"].as_u64().unwrap()).collect::<Vec<_>>(), [10, 10, 5]);
     assert_eq!(rounds.last().unwrap()["labels_total"], 25);
     std::fs::remove_dir_all(dir).ok();
@@ -48,9 +52,10 @@ fn reed_trains_before_every_round() {
     text += "\n[reed]\nobjective = \"contrastive\"\nmax_steps_per_update = 30\n";
     let cfg = RunConfig::from_toml(&text).unwrap();
     let dir = std::env::temp_dir().join(format!("reed-pebble-reed-{}", std::process::id()));
-    let s = reed_learner::train::train(&cfg, &dir, false).unwrap();
+    let s = reed_local::train(&cfg, &dir, false).unwrap();
     assert_eq!((s.labels, s.round_steps.len()), (25, 3));
-    let rounds = feedback_rounds(&dir);
+    let rounds = lines_of(&dir, "query");
+    assert_eq!(rounds.len(), 3);
     assert!(rounds.iter().all(|r| r["reed_steps"] == 30), "the budget caps each REED update: {rounds:?}");
     std::fs::remove_dir_all(dir).ok();
 

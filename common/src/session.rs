@@ -1,0 +1,220 @@
+//! The one place a zenoh session is opened, and the publishing/subscribing rules every role
+//! follows.
+//!
+//! Rules (DESIGN.md §2, measured on loopback): data goes out with congestion control `Block`
+//! (`Drop`, the default, loses messages while `put()` returns Ok); a subscriber that stalls
+//! longer than `wait_before_close` gets its link closed, so it is raised to ten minutes —
+//! longer than any REED update or checkpoint; transitions arrive through a FIFO channel that
+//! absorbs bursts; the actor's policy subscription is a ring of one (only the newest matters).
+//! Multicast scouting is off: endpoints are explicit.
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use serde::{Deserialize, Serialize};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+use crate::wire::{Message, WireError, decode, encode};
+
+pub use zenoh::Session;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("transport config `{field}`: {reason}")]
+    Config { field: &'static str, reason: String },
+    #[error("opening the zenoh session: {0}")]
+    Open(String),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> SessionError {
+    SessionError::Zenoh(e.to_string())
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    #[default]
+    Peer,
+    Client,
+    Router,
+}
+
+/// How a process joins the zenoh network (`[transport]` in a run config; each binary can
+/// override it with `--listen`, `--connect`, `--mode` and `--zenoh-config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransportConfig {
+    #[serde(default)]
+    pub mode: Mode,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (the learner, or a router).
+    #[serde(default)]
+    pub connect: Vec<String>,
+    #[serde(default)]
+    pub multicast_scouting: bool,
+    /// A zenoh JSON5 config file applied first (TLS certificates, user/password auth); the
+    /// keys above override it.
+    pub zenoh_config: Option<String>,
+    /// Microseconds a `Block` publisher waits on a stalled link before zenoh closes it.
+    #[serde(default = "TransportConfig::default_wait_before_close")]
+    pub wait_before_close_us: u64,
+}
+
+impl Default for TransportConfig {
+    fn default() -> Self {
+        TransportConfig {
+            mode: Mode::Peer,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            multicast_scouting: false,
+            zenoh_config: None,
+            wait_before_close_us: Self::default_wait_before_close(),
+        }
+    }
+}
+
+impl TransportConfig {
+    fn default_wait_before_close() -> u64 {
+        600_000_000
+    }
+
+    pub fn zenoh(&self) -> Result<zenoh::Config, SessionError> {
+        let mut c = match &self.zenoh_config {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| SessionError::Config { field: "zenoh_config", reason: format!("{path}: {e}") })?,
+            None => zenoh::Config::default(),
+        };
+        let json = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
+        let mode = match self.mode {
+            Mode::Peer => "\"peer\"",
+            Mode::Client => "\"client\"",
+            Mode::Router => "\"router\"",
+        };
+        let set = |c: &mut zenoh::Config, field: &'static str, key: &str, value: String| {
+            c.insert_json5(key, &value).map_err(|e| SessionError::Config { field, reason: e.to_string() })
+        };
+        set(&mut c, "mode", "mode", mode.to_string())?;
+        if !self.listen.is_empty() || self.zenoh_config.is_none() {
+            set(&mut c, "listen", "listen/endpoints", json(&self.listen))?;
+        }
+        if !self.connect.is_empty() {
+            set(&mut c, "connect", "connect/endpoints", json(&self.connect))?;
+        }
+        set(&mut c, "multicast_scouting", "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        set(
+            &mut c,
+            "wait_before_close_us",
+            "transport/link/tx/queue/congestion_control/block/wait_before_close",
+            self.wait_before_close_us.to_string(),
+        )?;
+        Ok(c)
+    }
+
+    pub fn open(&self) -> Result<Session, SessionError> {
+        zenoh::open(self.zenoh()?).wait().map_err(|e| SessionError::Open(e.to_string()))
+    }
+}
+
+/// Messages dropped on receipt, by key and kind; each (key, kind) is logged once.
+#[derive(Debug, Default)]
+pub struct DropCounter {
+    counts: Mutex<BTreeMap<(String, &'static str), u64>>,
+    total: AtomicU64,
+}
+
+impl DropCounter {
+    pub fn record(&self, key: &str, err: &WireError) {
+        self.total.fetch_add(1, Ordering::Relaxed);
+        let mut c = self.counts.lock().expect("no panics while counting");
+        let n = c.entry((key.to_string(), err.kind())).or_insert(0);
+        if *n == 0 {
+            tracing::warn!(
+                key,
+                kind = err.kind(),
+                "dropping a bad message: {err} (further drops of this kind are counted, not logged)"
+            );
+        }
+        *n += 1;
+    }
+    pub fn total(&self) -> u64 {
+        self.total.load(Ordering::Relaxed)
+    }
+    /// `"key kind=n, ..."`, for summaries.
+    pub fn summary(&self) -> BTreeMap<String, u64> {
+        let c = self.counts.lock().expect("no panics while counting");
+        c.iter().map(|((k, kind), n)| (format!("{k} {kind}"), *n)).collect()
+    }
+}
+
+/// Decodes a sample's payload, counting it in `drops` if it is bad.
+pub fn decode_sample<M: Message>(sample: &zenoh::sample::Sample, drops: &DropCounter) -> Option<M> {
+    let bytes = sample.payload().to_bytes();
+    match decode::<M>(&bytes) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            drops.record(sample.key_expr().as_str(), &e);
+            None
+        }
+    }
+}
+
+/// A blocking publisher (zenoh's default reliability is reliable): nothing is dropped under congestion.
+pub fn data_publisher(session: &Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>, SessionError> {
+    session.declare_publisher(key).congestion_control(CongestionControl::Block).wait().map_err(zerr)
+}
+
+pub fn put<M: Message>(publisher: &zenoh::pubsub::Publisher<'_>, msg: &M) -> Result<(), SessionError> {
+    publisher.put(encode(msg)).wait().map_err(zerr)
+}
+
+/// A FIFO subscription of `capacity` samples (when full, zenoh's receive path waits, which
+/// pushes back on `Block` publishers instead of losing data).
+pub fn fifo_subscriber(
+    session: &Session,
+    key: String,
+    capacity: usize,
+) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>, SessionError> {
+    session.declare_subscriber(key).with(zenoh::handlers::FifoChannel::new(capacity)).wait().map_err(zerr)
+}
+
+/// A subscription that keeps only the newest sample.
+pub fn latest_subscriber(
+    session: &Session,
+    key: String,
+) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::RingChannelHandler<zenoh::sample::Sample>>, SessionError> {
+    session.declare_subscriber(key).with(zenoh::handlers::RingChannel::new(1)).wait().map_err(zerr)
+}
+
+/// Announces this process under `key` for as long as the token lives.
+pub fn liveliness_token(session: &Session, key: String) -> Result<zenoh::liveliness::LivelinessToken, SessionError> {
+    session.liveliness().declare_token(key).wait().map_err(zerr)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn config_sets_the_rules() {
+        let t = TransportConfig { listen: vec!["tcp/127.0.0.1:0".into()], ..Default::default() };
+        let c = t.zenoh().unwrap();
+        let get = |k: &str| c.get_json(k).unwrap();
+        assert_eq!(get("mode"), "\"peer\"");
+        assert_eq!(get("scouting/multicast/enabled"), "false");
+        assert_eq!(get("transport/link/tx/queue/congestion_control/block/wait_before_close"), "600000000");
+        assert!(get("listen/endpoints").contains("tcp/127.0.0.1:0"), "{}", get("listen/endpoints"));
+    }
+
+    #[test]
+    fn a_bad_endpoint_names_the_field() {
+        let t = TransportConfig { connect: vec!["not an endpoint".into()], ..Default::default() };
+        let err = t.zenoh().unwrap_err().to_string();
+        assert!(err.contains("`connect`"), "{err}");
+    }
+}

@@ -1,0 +1,308 @@
+//! The messages processes exchange, and their one encoding.
+//!
+//! Every payload is `b"RD"`, the protocol version (u16, little-endian), then the bincode 2
+//! encoding (standard config) of one message. [`decode`] refuses anything else with a
+//! [`WireError`] naming what was wrong — a payload over [`MAX_PAYLOAD`], a foreign or
+//! truncated header, another version, bytes bincode cannot read, bytes left over, or
+//! columns whose lengths disagree with the declared sizes — so a receiver can count and
+//! drop it without guessing.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::{Label, PROTOCOL_VERSION};
+
+const MAGIC: [u8; 2] = *b"RD";
+/// The largest payload accepted: a policy of 2×1024 units is ~8 MB of f32s; 64 MiB leaves room
+/// and still stops a hostile length prefix from allocating the machine away.
+pub const MAX_PAYLOAD: usize = 64 << 20;
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WireError {
+    #[error("payload of {0} bytes is over the {MAX_PAYLOAD}-byte limit")]
+    Oversized(usize),
+    #[error("payload of {0} bytes is shorter than the 4-byte header")]
+    Truncated(usize),
+    #[error("not a reed message (magic {0:02x?})")]
+    Magic([u8; 2]),
+    #[error("protocol version {got}, this build speaks {PROTOCOL_VERSION}")]
+    Version { got: u16 },
+    #[error("undecodable body: {0}")]
+    Body(String),
+    #[error("{0} bytes after the message")]
+    Trailing(usize),
+    #[error("inconsistent message: {0}")]
+    Shape(String),
+}
+
+impl WireError {
+    /// A short stable name for counting drops by kind.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            WireError::Oversized(_) => "oversized",
+            WireError::Truncated(_) => "truncated",
+            WireError::Magic(_) => "foreign",
+            WireError::Version { .. } => "version",
+            WireError::Body(_) => "malformed",
+            WireError::Trailing(_) => "trailing",
+            WireError::Shape(_) => "shape",
+        }
+    }
+}
+
+/// A message type on the wire; `validate` checks what bincode cannot (column lengths).
+pub trait Message: Serialize + DeserializeOwned {
+    fn validate(&self) -> Result<(), WireError> {
+        Ok(())
+    }
+}
+
+pub fn encode<M: Message>(msg: &M) -> Vec<u8> {
+    let mut out = Vec::with_capacity(256);
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+    bincode::serde::encode_into_std_write(msg, &mut out, bincode_config()).expect("writing to a Vec cannot fail");
+    out
+}
+
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, WireError> {
+    if bytes.len() > MAX_PAYLOAD {
+        return Err(WireError::Oversized(bytes.len()));
+    }
+    if bytes.len() < 4 {
+        return Err(WireError::Truncated(bytes.len()));
+    }
+    if bytes[..2] != MAGIC {
+        return Err(WireError::Magic([bytes[0], bytes[1]]));
+    }
+    let got = u16::from_le_bytes([bytes[2], bytes[3]]);
+    if got != PROTOCOL_VERSION {
+        return Err(WireError::Version { got });
+    }
+    let (msg, used): (M, usize) =
+        bincode::serde::decode_from_slice(&bytes[4..], bincode_config()).map_err(|e| WireError::Body(e.to_string()))?;
+    if used != bytes.len() - 4 {
+        return Err(WireError::Trailing(bytes.len() - 4 - used));
+    }
+    msg.validate()?;
+    Ok(msg)
+}
+
+fn bincode_config() -> impl bincode::config::Config {
+    // The limit keeps a corrupt length prefix from asking for gigabytes.
+    bincode::config::standard().with_limit::<MAX_PAYLOAD>()
+}
+
+fn check_len(what: &str, got: usize, want: usize) -> Result<(), WireError> {
+    if got == want { Ok(()) } else { Err(WireError::Shape(format!("{what}: {got} values, expected {want}"))) }
+}
+
+/// An actor joining (or re-joining) a run: who it is and what its envs look like. The learner
+/// answers with pacing credits; a mismatch with the run's task is refused by the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Join {
+    pub actor: String,
+    /// Random per actor process: a restarted actor is a new incarnation of the same id.
+    pub incarnation: u64,
+    pub task: String,
+    pub obs_dim: u32,
+    pub act_dim: u32,
+    pub qpos_dim: u32,
+}
+impl Message for Join {}
+
+/// Consecutive environment steps of one actor, column by column (row-major `n × dim`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransitionBatch {
+    pub actor: String,
+    pub incarnation: u64,
+    /// The batch's position in this incarnation's stream (0, 1, …): the learner detects gaps.
+    pub seq: u64,
+    /// The policy the actions came from (0: uniform random, before the first policy).
+    pub policy_version: u64,
+    pub obs_dim: u32,
+    pub act_dim: u32,
+    pub qpos_dim: u32,
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub terminal: Vec<bool>,
+    /// The step ended its episode (time limit or terminal).
+    pub episode_end: Vec<bool>,
+    /// Physics positions at `obs`, for rendering segments to a human.
+    pub qpos: Vec<f32>,
+}
+
+impl TransitionBatch {
+    pub fn len(&self) -> usize {
+        self.reward.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.reward.is_empty()
+    }
+}
+
+impl Message for TransitionBatch {
+    fn validate(&self) -> Result<(), WireError> {
+        let n = self.reward.len();
+        let (o, a, q) = (self.obs_dim as usize, self.act_dim as usize, self.qpos_dim as usize);
+        check_len("obs", self.obs.len(), n * o)?;
+        check_len("next_obs", self.next_obs.len(), n * o)?;
+        check_len("action", self.action.len(), n * a)?;
+        check_len("qpos", self.qpos.len(), n * q)?;
+        check_len("terminal", self.terminal.len(), n)?;
+        check_len("episode_end", self.episode_end.len(), n)
+    }
+}
+
+/// Pacing: the total number of steps `actor`'s incarnation may have sent so far. Cumulative,
+/// so a lost or repeated message changes nothing. `u64::MAX`: unpaced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Pace {
+    pub actor: String,
+    pub incarnation: u64,
+    pub granted: u64,
+}
+impl Message for Pace {}
+
+/// The learner's newest policy: the actor network as safetensors bytes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyUpdate {
+    pub version: u64,
+    /// Learner steps when it was taken.
+    pub step: u64,
+    pub weights: Vec<u8>,
+}
+impl Message for PolicyUpdate {}
+
+/// Asks one actor for `episodes` deterministic evaluation episodes with a given policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalRequest {
+    pub id: u64,
+    pub actor: String,
+    pub step: u64,
+    pub episodes: u32,
+    pub policy: PolicyUpdate,
+}
+impl Message for EvalRequest {}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalResult {
+    pub id: u64,
+    pub actor: String,
+    pub step: u64,
+    pub policy_version: u64,
+    /// True-reward return of each episode.
+    pub returns: Vec<f64>,
+}
+impl Message for EvalResult {}
+
+/// One segment of a query pair: what a scripted teacher needs (per-step true rewards) and
+/// what a human needs (the physics positions to render).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct QuerySegment {
+    pub rewards: Vec<f32>,
+    /// `rewards.len() × qpos_dim`, row-major.
+    pub qpos: Vec<f32>,
+}
+
+/// A feedback round's pairs. Idempotent by `id`: the learner may send it again (timeout,
+/// teacher restart) and uses the first answer only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TeacherQuery {
+    pub id: u64,
+    pub task: String,
+    /// The feedback round (0 first): B-Pref's thresholds depend on it.
+    pub round: u32,
+    /// B-Pref's teacher margin (mean recent episode return scaled to a segment).
+    pub margin: f64,
+    pub qpos_dim: u32,
+    pub pairs: Vec<(QuerySegment, QuerySegment)>,
+}
+
+impl Message for TeacherQuery {
+    fn validate(&self) -> Result<(), WireError> {
+        for (i, (a, b)) in self.pairs.iter().enumerate() {
+            for (which, s) in [("first", a), ("second", b)] {
+                check_len(
+                    &format!("pair {i} {which} segment qpos"),
+                    s.qpos.len(),
+                    s.rewards.len() * self.qpos_dim as usize,
+                )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One label per pair of query `id`, in order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TeacherAnswer {
+    pub id: u64,
+    pub teacher: String,
+    pub labels: Vec<Label>,
+}
+impl Message for TeacherAnswer {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch() -> TransitionBatch {
+        TransitionBatch {
+            actor: "a0".into(),
+            incarnation: 7,
+            seq: 3,
+            policy_version: 2,
+            obs_dim: 2,
+            act_dim: 1,
+            qpos_dim: 1,
+            obs: vec![1.0, 2.0, 3.0, 4.0],
+            action: vec![0.5, -0.5],
+            next_obs: vec![3.0, 4.0, 5.0, 6.0],
+            reward: vec![0.1, 0.2],
+            terminal: vec![false, false],
+            episode_end: vec![false, true],
+            qpos: vec![0.0, 1.0],
+        }
+    }
+
+    #[test]
+    fn round_trips() {
+        let b = batch();
+        assert_eq!(decode::<TransitionBatch>(&encode(&b)).unwrap(), b);
+        let q = TeacherAnswer { id: 9, teacher: "oracle".into(), labels: vec![Label::Equal, Label::Skip] };
+        assert_eq!(decode::<TeacherAnswer>(&encode(&q)).unwrap(), q);
+    }
+
+    #[test]
+    fn every_way_of_being_wrong_is_named() {
+        let good = encode(&batch());
+        assert_eq!(decode::<TransitionBatch>(&good[..3]).unwrap_err().kind(), "truncated");
+        assert_eq!(decode::<TransitionBatch>(b"XXXXXXXX").unwrap_err().kind(), "foreign");
+        let mut v = good.clone();
+        v[2] = 99;
+        assert_eq!(decode::<TransitionBatch>(&v).unwrap_err(), WireError::Version { got: 99 });
+        assert_eq!(decode::<TransitionBatch>(&good[..good.len() - 5]).unwrap_err().kind(), "malformed");
+        let mut v = good.clone();
+        v.push(0);
+        assert_eq!(decode::<TransitionBatch>(&v).unwrap_err(), WireError::Trailing(1));
+        let mut b = batch();
+        b.qpos.pop();
+        let err = decode::<TransitionBatch>(&encode(&b)).unwrap_err();
+        assert_eq!(err, WireError::Shape("qpos: 1 values, expected 2".into()));
+        assert_eq!(decode::<TransitionBatch>(&vec![0u8; MAX_PAYLOAD + 1]).unwrap_err().kind(), "oversized");
+        // A message of another type is not silently accepted as this one.
+        let pace = encode(&Pace { actor: "a0".into(), incarnation: 1, granted: 5 });
+        assert!(decode::<TransitionBatch>(&pace).is_err());
+    }
+
+    #[test]
+    fn a_huge_length_prefix_does_not_allocate() {
+        // A header, then a Vec length of u64::MAX in bincode's varint form.
+        let mut v = encode(&Pace { actor: String::new(), incarnation: 0, granted: 0 })[..4].to_vec();
+        v.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff]);
+        assert_eq!(decode::<TransitionBatch>(&v).unwrap_err().kind(), "malformed");
+    }
+}

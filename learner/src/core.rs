@@ -1,0 +1,462 @@
+//! The learner's schedule without any transport or environment: transitions come in, SAC
+//! updates and feedback rounds happen, queries go out and answers come back. The
+//! single-process driver (`reed-local`) and the zenoh learner (`reed-learner serve`) both
+//! drive this one type.
+//!
+//! It follows B-Pref's `train_SAC.py` and `train_PEBBLE.py` step for step. For the `t`-th
+//! environment step (`t` = transitions received so far), [`LearnerCore::due_round`] and
+//! [`LearnerCore::update`] run what B-Pref runs before `env.step`, then
+//! [`LearnerCore::push`] stores the transition:
+//!
+//! 1. `t < num_seed_steps`: nothing (actions are uniform random);
+//! 2. SAC on the true reward (`reward = "true"`), or for PEBBLE:
+//!    - `(seed, seed + unsup)`: SAC on the k-NN state-entropy reward, normalised by its
+//!      running std;
+//!    - `t = seed + unsup`: the first feedback round (uniform pairs). When its answer comes
+//!      back the buffer is relabelled, the critic reset and `reset_update` updates run;
+//!    - every `num_interact` steps after the previous round began, while labels remain:
+//!      (REED) → pairs with the configured sampler → teacher → reward training → relabel;
+//!    - SAC trains on the predicted reward once the first answer is in.
+//!
+//! A round's query is out while SAC goes on (a human takes minutes); its answer is applied
+//! whenever it arrives, by id, once.
+
+use std::path::Path;
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use reed_common::Label;
+use reed_common::config::{PebbleSection, RewardNet, RewardSource, RunConfig};
+use reed_common::wire::TeacherQuery;
+use reed_envs::TaskName;
+use serde_json::json;
+use tch::{Device, Tensor};
+
+use crate::metrics::Metrics;
+use crate::pebble::{
+    Feedback, PendingRound, RoundError, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin,
+};
+use crate::query::{QuerySpec, SamplerKind};
+use crate::reed::Reed;
+use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
+use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
+use crate::sac::{Batch, Sac};
+use crate::task_defaults::{reed_config, sac_config};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CoreError {
+    #[error("config: `task`: {0}")]
+    Task(#[from] reed_envs::EnvError),
+    #[error("feedback round: {0}")]
+    Round(#[from] RoundError),
+    #[error("transition: {0}")]
+    Replay(#[from] ReplayError),
+    #[error("config: `device.kind` is \"cuda\" but libtorch sees no CUDA device")]
+    NoCuda,
+    #[error("{context}: {source}")]
+    Io { context: String, source: std::io::Error },
+}
+
+pub(crate) fn io(context: impl Into<String>) -> impl FnOnce(std::io::Error) -> CoreError {
+    let context = context.into();
+    move |source| CoreError::Io { context, source }
+}
+
+/// The sizes of the run's environment, as actors report them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvDims {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub qpos_dim: usize,
+    pub episode_len: usize,
+}
+
+pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
+    use reed_common::config::DeviceKind;
+    tch::set_num_threads(cfg.device.threads as i32);
+    match cfg.device.kind {
+        DeviceKind::Cpu => Ok(Device::Cpu),
+        DeviceKind::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+        DeviceKind::Cuda => Err(CoreError::NoCuda),
+        DeviceKind::Auto => Ok(Device::cuda_if_available()),
+    }
+}
+
+/// The preference side of a PEBBLE run.
+struct Pebble {
+    cfg: PebbleSection,
+    ens: RewardEnsemble,
+    reed: Option<Reed>,
+    feedback: Feedback,
+    entropy_stats: RunningMeanStd,
+    /// Steps since the last round began.
+    interact: u64,
+    /// Rounds begun (answered or not) and labels asked in them.
+    begun: usize,
+    asked: usize,
+    pending: Option<PendingRound>,
+    /// Its margin, kept so a resent query is byte-identical.
+    pending_query: Option<TeacherQuery>,
+    round_steps: Vec<u64>,
+}
+
+impl Pebble {
+    fn new(
+        cfg: &RunConfig,
+        task: TaskName,
+        dims: EnvDims,
+        device: Device,
+        out_dir: &Path,
+    ) -> Result<Option<Pebble>, CoreError> {
+        let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
+        let arch = match p.reward_net {
+            RewardNet::Base => RewardArch::Base,
+            RewardNet::Saf => {
+                // Table 8's SAF embedding sizes.
+                let (state_embed, action_embed) = p.embed.unwrap_or(match task {
+                    TaskName::WalkerWalk => (20, 10),
+                    TaskName::CheetahRun => (17, 6),
+                    TaskName::QuadrupedWalk => (78, 12),
+                    TaskName::PointMassReach => (4, 2),
+                });
+                RewardArch::Saf { state_embed, action_embed }
+            }
+        };
+        let rcfg = RewardConfig {
+            lr: p.reward_lr,
+            max_epochs: p.reward_update,
+            ..RewardConfig::pebble(dims.obs_dim as i64, dims.act_dim as i64, arch)
+        };
+        let reed = cfg.reed.as_ref().map(|r| Reed::new(reed_config(r, task), &rcfg, device));
+        let log = out_dir.join("labels.log");
+        let feedback = Feedback::create(&log).map_err(io(format!("opening {}", log.display())))?;
+        Ok(Some(Pebble {
+            ens: RewardEnsemble::new(rcfg, device),
+            reed,
+            feedback,
+            entropy_stats: RunningMeanStd::default(),
+            interact: 0,
+            begun: 0,
+            asked: 0,
+            pending: None,
+            pending_query: None,
+            round_steps: Vec::new(),
+            cfg: p,
+        }))
+    }
+
+    fn labels_left(&self) -> usize {
+        self.cfg.max_feedback.saturating_sub(self.asked)
+    }
+}
+
+/// Where the run stands, for progress lines and metrics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    pub step: u64,
+    pub labels: Option<(usize, usize)>,
+    pub critic_loss: f64,
+    pub alpha: f64,
+}
+
+pub struct LearnerCore {
+    cfg: RunConfig,
+    task: TaskName,
+    dims: EnvDims,
+    device: Device,
+    sac: Sac,
+    replay: ReplayBuffer,
+    pebble: Option<Pebble>,
+    rng: ChaCha8Rng,
+    metrics: Metrics,
+    /// Transitions received: the index of the next environment step.
+    step: u64,
+    unsup_end: u64,
+    /// The step at which the first answer reset the critic.
+    reset_at: Option<u64>,
+    rows: BatchRows,
+    idx: Vec<usize>,
+    critic_loss: f64,
+    alpha: f64,
+    episode_return: f64,
+    recent_returns: Vec<f64>,
+    episodes: u64,
+    start: Instant,
+    window: (Instant, u64),
+}
+
+impl LearnerCore {
+    /// Writes `out_dir/config.toml` and opens `metrics.jsonl` (and `labels.log` for PEBBLE).
+    pub fn new(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
+        let task: TaskName = cfg.task.parse()?;
+        let device = device(cfg)?;
+        tch::manual_seed(cfg.seed as i64);
+        let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
+        std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
+        std::fs::write(out_dir.join("config.toml"), cfg.to_toml()).map_err(io("writing config.toml"))?;
+        let metrics = Metrics::create(&out_dir.join("metrics.jsonl"))?;
+        let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+        let pebble = Pebble::new(cfg, task, dims, device, out_dir)?;
+        // Before the first round SAC's reward is the true one (seed steps only matter for
+        // PEBBLE: its unsupervised phase replaces the reward), after it the ensemble's.
+        let unsup_end = cfg.num_seed_steps + pebble.as_ref().map_or(0, |p| p.cfg.num_unsup_steps);
+        Ok(LearnerCore {
+            cfg: cfg.clone(),
+            task,
+            dims,
+            device,
+            alpha: sac_cfg.init_temperature,
+            idx: Vec::with_capacity(sac_cfg.batch_size),
+            sac: Sac::new(sac_cfg, device),
+            replay: ReplayBuffer::new(capacity, dims.obs_dim, dims.act_dim, dims.qpos_dim),
+            pebble,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64),
+            metrics,
+            step: 0,
+            unsup_end,
+            reset_at: None,
+            rows: BatchRows::default(),
+            critic_loss: f64::NAN,
+            episode_return: 0.0,
+            recent_returns: Vec::new(),
+            episodes: 0,
+            start: Instant::now(),
+            window: (Instant::now(), 0),
+        })
+    }
+
+    pub fn config(&self) -> &RunConfig {
+        &self.cfg
+    }
+    pub fn task(&self) -> TaskName {
+        self.task
+    }
+    pub fn dims(&self) -> EnvDims {
+        self.dims
+    }
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+    pub fn done(&self) -> bool {
+        self.step >= self.cfg.num_train_steps
+    }
+    pub fn sac(&self) -> &Sac {
+        &self.sac
+    }
+    pub fn wall_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+    /// The next step's action comes from the policy (not uniform random).
+    pub fn policy_acts(&self) -> bool {
+        self.step >= self.cfg.num_seed_steps
+    }
+    /// The reward model's r̂(s, a) once it has been trained.
+    pub fn predicted_reward(&self, obs: &[f32], action: &[f32]) -> Option<f32> {
+        self.pebble.as_ref().filter(|p| p.feedback.rounds > 0).map(|p| p.ens.predict(obs, action)[0])
+    }
+    pub fn progress(&self) -> Progress {
+        Progress {
+            step: self.step,
+            labels: self.pebble.as_ref().map(|p| (p.feedback.asked, p.cfg.max_feedback)),
+            critic_loss: self.critic_loss,
+            alpha: self.alpha,
+        }
+    }
+    /// Labels answered so far and the budget.
+    pub fn labels(&self) -> Option<(usize, usize)> {
+        self.progress().labels
+    }
+    /// Steps at which feedback rounds began.
+    pub fn round_steps(&self) -> &[u64] {
+        self.pebble.as_ref().map_or(&[], |p| &p.round_steps)
+    }
+    /// The query out with the teacher, if any (to resend it).
+    pub fn pending_query(&self) -> Option<&TeacherQuery> {
+        self.pebble.as_ref().and_then(|p| p.pending_query.as_ref())
+    }
+    pub fn metrics(&mut self) -> &mut Metrics {
+        &mut self.metrics
+    }
+
+    fn batch(&mut self, column: RewardColumn) -> Batch {
+        self.idx.clear();
+        let n = self.replay.len();
+        let bs = self.idx.capacity();
+        for _ in 0..bs {
+            self.idx.push(self.rng.random_range(0..n));
+        }
+        self.replay.gather(&self.idx, column, &mut self.rows);
+        let rows = &self.rows;
+        let m = rows.reward.len() as i64;
+        let t = |v: &[f32], d: usize| Tensor::from_slice(v).view([m, d as i64]).to_device(self.device);
+        Batch {
+            obs: t(&rows.obs, self.dims.obs_dim),
+            action: t(&rows.action, self.dims.act_dim),
+            reward: t(&rows.reward, 1),
+            next_obs: t(&rows.next_obs, self.dims.obs_dim),
+            not_done: t(&rows.not_terminal, 1),
+        }
+    }
+
+    fn sac_update(&mut self, column: RewardColumn) {
+        let b = self.batch(column);
+        let stats = self.sac.update(&b, self.step);
+        (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
+    }
+
+    /// Whether a feedback round begins at this step: if so its pairs are chosen (after REED)
+    /// and the query to send is returned. Call before [`LearnerCore::update`].
+    pub fn due_round(&mut self) -> Result<Option<TeacherQuery>, CoreError> {
+        let step = self.step;
+        let Some(p) = self.pebble.as_ref() else { return Ok(None) };
+        let due = p.pending.is_none()
+            && p.labels_left() > 0
+            && (step == self.unsup_end || (p.begun > 0 && p.interact >= p.cfg.num_interact));
+        if !due || self.replay.is_empty() {
+            return Ok(None);
+        }
+        self.begin_round().map(Some)
+    }
+
+    /// The agent update B-Pref runs before the `step()`-th environment step.
+    pub fn update(&mut self) {
+        let step = self.step;
+        if step < self.cfg.num_seed_steps || self.replay.is_empty() || self.reset_at == Some(step) {
+            // (After the first answer the critic reset's updates were this step's.)
+            return;
+        }
+        let Some(p) = self.pebble.as_ref() else {
+            self.sac_update(RewardColumn::True);
+            return;
+        };
+        if p.feedback.rounds > 0 {
+            self.sac_update(RewardColumn::Predicted);
+        } else if step > self.cfg.num_seed_steps {
+            // Unsupervised pre-training (and its continuation while the first answer is out):
+            // the reward is the state entropy of the batch.
+            let mut b = self.batch(RewardColumn::True);
+            let p = self.pebble.as_mut().expect("checked");
+            let all = all_observations(&self.replay, self.device);
+            b.reward = intrinsic_reward(&b.obs, &all, p.cfg.knn_k, &mut p.entropy_stats);
+            let stats = self.sac.update(&b, step);
+            (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
+        }
+    }
+
+    /// REED (if on), then the round's pairs; the first round samples uniformly.
+    fn begin_round(&mut self) -> Result<TeacherQuery, CoreError> {
+        let step = self.step;
+        let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
+        let sampler = if p.begun == 0 { SamplerKind::Uniform } else { p.cfg.sampler };
+        let q = QuerySpec {
+            sampler,
+            pairs: p.cfg.reward_batch.min(p.labels_left()),
+            segment_len: p.cfg.segment,
+            episodes: 100,
+            large_batch: 10,
+        };
+        // REED: the SPR task over every transition, then its encoders seed the reward net.
+        let reed_stats = p.reed.as_mut().map(|r| {
+            let t0 = Instant::now();
+            r.copy_from(&p.ens);
+            let st = r.train(&self.replay, &mut self.rng);
+            r.copy_into(&mut p.ens);
+            (st, t0.elapsed().as_secs_f64() * 1e3)
+        });
+        let round = p.feedback.begin(&q, &p.ens, &self.replay, step, &mut self.rng)?;
+        let margin = teacher_margin(&self.recent_returns, p.cfg.segment, self.dims.episode_len);
+        let query = round.query(self.task.as_str(), margin, self.dims.qpos_dim);
+        p.begun += 1;
+        p.asked += round.pairs.len();
+        p.interact = 0;
+        p.round_steps.push(step);
+        self.metrics.write(json!({
+            "kind": "query", "step": step, "query": round.id, "pairs": round.pairs.len(), "margin": margin,
+            "reed_steps": reed_stats.map(|(s, _)| s.steps), "reed_loss_first": reed_stats.map(|(s, _)| s.first_loss),
+            "reed_loss_last": reed_stats.map(|(s, _)| s.last_loss), "reed_ms": reed_stats.map(|(_, ms)| ms),
+        }))?;
+        p.pending = Some(round);
+        p.pending_query = Some(query.clone());
+        Ok(query)
+    }
+
+    /// The teacher's labels for query `id`. Returns false (and changes nothing) for an answer
+    /// to a query that is not out — a duplicate or a stale one.
+    pub fn answer(&mut self, id: u64, labels: &[Label]) -> Result<bool, CoreError> {
+        let Some(p) = self.pebble.as_mut() else { return Ok(false) };
+        if p.pending.as_ref().is_none_or(|r| r.id != id) {
+            return Ok(false);
+        }
+        let round = p.pending.take().expect("checked");
+        let (round_id, round_step) = (round.id, round.step);
+        let want = round.pairs.len();
+        if labels.len() != want {
+            p.pending = Some(round);
+            return Err(RoundError::LabelCount { id, got: labels.len(), want }.into());
+        }
+        p.pending_query = None;
+        let first = p.feedback.rounds == 0;
+        let stats = p.feedback.finish(round, labels, &mut p.ens, &mut self.rng)?;
+        relabel(&mut self.replay, &p.ens);
+        let reset_update = p.cfg.reset_update;
+        self.metrics.write(json!({
+            "kind": "feedback_round", "step": self.step, "query_step": round_step, "round": round_id,
+            "asked": stats.asked, "labelled": stats.labelled, "labels_total": p.feedback.asked,
+            "reward_epochs": stats.train.epochs, "reward_train_accuracy": stats.train.accuracy,
+            "reward_loss": stats.train.loss,
+        }))?;
+        if first {
+            // First feedback: a fresh critic learns the new reward from scratch.
+            self.sac.reset_critic();
+            self.reset_at = Some(self.step);
+            for _ in 0..reset_update {
+                let b = self.batch(RewardColumn::Predicted);
+                self.critic_loss = self.sac.update(&b, self.step).critic_loss;
+            }
+        }
+        Ok(true)
+    }
+
+    /// Stores the `step()`-th transition and advances the step. Transitions arriving after a
+    /// reward model exists carry its prediction (B-Pref's r̂ at insertion).
+    pub fn push(&mut self, t: &Transition) -> Result<(), CoreError> {
+        let predicted_reward = t.predicted_reward.or_else(|| self.predicted_reward(t.obs, t.action));
+        self.replay.push(&Transition { predicted_reward, ..t.clone() })?;
+        self.step += 1;
+        if let Some(p) = self.pebble.as_mut() {
+            p.interact += 1;
+        }
+        self.episode_return += t.true_reward as f64;
+        if t.episode_end {
+            let done = self.step;
+            let rate = (done - self.window.1) as f64 / self.window.0.elapsed().as_secs_f64().max(1e-9);
+            self.window = (Instant::now(), done);
+            let labels = self.labels().map(|l| l.0);
+            let episode_return = self.episode_return;
+            self.metrics.write(json!({
+                "kind": "train_episode", "step": done, "episode": self.episodes, "episode_return": episode_return,
+                "steps_per_s": rate, "critic_loss": self.critic_loss, "alpha": self.alpha, "labels": labels,
+                "wall_s": self.wall_s(),
+            }))?;
+            self.recent_returns.push(episode_return);
+            self.episodes += 1;
+            self.episode_return = 0.0;
+        }
+        Ok(())
+    }
+
+    /// The last finished training episode's return and the recent steps/s.
+    pub fn last_episode(&self) -> Option<f64> {
+        self.recent_returns.last().copied()
+    }
+
+    pub fn record_eval(&mut self, step: u64, eval_return: f64) -> Result<(), CoreError> {
+        let wall_s = self.wall_s();
+        self.metrics.write(json!({"kind": "eval", "step": step, "eval_return": eval_return, "wall_s": wall_s}))
+    }
+
+    pub fn actor_weights(&self) -> Vec<u8> {
+        self.sac.actor_weights()
+    }
+}

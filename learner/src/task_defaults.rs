@@ -1,0 +1,65 @@
+//! The paper's per-task numbers (appendix Tables 4 and 6) with a config's overrides applied.
+//! Presets leave these keys absent, so each number lives here only.
+
+use reed_common::config::RunConfig;
+use reed_envs::TaskName;
+
+use crate::reed::{ReedConfig, SprObjective, SprOptimizer};
+use crate::sac::SacConfig;
+
+/// Table 4's SAC for `task`, with the config's overrides applied.
+pub fn sac_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usize) -> SacConfig {
+    let lr = match task {
+        TaskName::WalkerWalk => 5e-4,
+        TaskName::CheetahRun => 1e-3,
+        TaskName::QuadrupedWalk => 1e-4,
+        TaskName::PointMassReach => 1e-3,
+    };
+    let s = &cfg.sac;
+    let base = SacConfig::dmc(obs_dim as i64, act_dim as i64, s.lr.unwrap_or(lr));
+    SacConfig {
+        alpha_lr: s.alpha_lr.unwrap_or(base.alpha_lr),
+        batch_size: s.batch_size.unwrap_or(base.batch_size),
+        hidden_dim: s.hidden_dim.unwrap_or(base.hidden_dim),
+        hidden_depth: s.hidden_depth.unwrap_or(base.hidden_depth),
+        discount: s.discount.unwrap_or(base.discount),
+        tau: s.tau.unwrap_or(base.tau),
+        init_temperature: s.init_temperature.unwrap_or(base.init_temperature),
+        critic_target_update_frequency: s.critic_target_update_frequency.unwrap_or(base.critic_target_update_frequency),
+        actor_update_frequency: s.actor_update_frequency.unwrap_or(base.actor_update_frequency),
+        precision: cfg.device.precision,
+        ..base
+    }
+}
+
+/// REED's settings for `task`: the config's, else the paper's Table 6.
+pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> ReedConfig {
+    use reed_common::config::{SprObjective as O, SprOptimizer as Opt};
+    // (optimizer, lr, epochs, batch)
+    let (opt, lr, epochs, batch) = match task {
+        TaskName::WalkerWalk | TaskName::CheetahRun => (Opt::Sgd, 1e-3, 20, 12),
+        TaskName::QuadrupedWalk | TaskName::PointMassReach => (Opt::Adam, 1e-4, 20, 128),
+    };
+    // Table 8's comparison units.
+    let comparison = match task {
+        TaskName::WalkerWalk => 5,
+        TaskName::CheetahRun | TaskName::PointMassReach => 4,
+        TaskName::QuadrupedWalk => 10,
+    };
+    let objective = match r.objective {
+        O::Simsiam => SprObjective::SimSiam,
+        O::Contrastive => SprObjective::Contrastive { temperature: r.temperature.unwrap_or(0.5) },
+    };
+    ReedConfig {
+        objective,
+        optimizer: match r.optimizer.unwrap_or(opt) {
+            Opt::Sgd => SprOptimizer::Sgd,
+            Opt::Adam => SprOptimizer::Adam,
+        },
+        lr: r.lr.unwrap_or(lr),
+        epochs: r.epochs.unwrap_or(epochs),
+        batch_size: r.batch_size.unwrap_or(batch),
+        comparison_dim: r.comparison_dim.unwrap_or(comparison),
+        max_steps_per_update: r.max_steps_per_update,
+    }
+}

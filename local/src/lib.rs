@@ -1,0 +1,169 @@
+//! The single-process driver: an environment, the learner core and a scripted teacher in one
+//! loop, no transport. Tests and benchmarks use it; the distributed runtime replaces the env
+//! stepping with actors and the teacher with a service, over zenoh, and drives the same
+//! [`LearnerCore`].
+//!
+//! Per step, in B-Pref's order: evaluate if due; pick the action (uniform random during the
+//! seed steps, else the stochastic policy); a feedback round if due (answered on the spot);
+//! one agent update; the environment step; the transition into the core.
+
+use std::path::{Path, PathBuf};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use reed_common::config::{RewardSource, RunConfig};
+use reed_envs::{Env, TaskName};
+use reed_learner::core::{CoreError, EnvDims, LearnerCore};
+use reed_learner::metrics::fmt_duration;
+use reed_learner::replay::Transition;
+use reed_learner::sac::Sac;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LocalError {
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    #[error("environment: {0}")]
+    Env(#[from] reed_envs::EnvError),
+    #[error("config: `pebble.teacher`: {0}")]
+    Teacher(#[from] reed_teacher::TeacherError),
+    #[error("writing {path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+}
+
+/// Mean true return of `episodes` deterministic-policy episodes.
+pub fn evaluate(sac: &Sac, env: &mut dyn Env, episodes: usize) -> Result<f64, LocalError> {
+    let mut total = 0.0;
+    let mut obs32 = Vec::new();
+    let mut action = vec![0.0; env.spec().action_dim()];
+    for _ in 0..episodes {
+        env.reset(None)?;
+        loop {
+            obs32.clear();
+            obs32.extend(env.obs().iter().map(|&x| x as f32));
+            for (a, x) in action.iter_mut().zip(sac.act(&obs32, false)) {
+                *a = x as f64;
+            }
+            let step = env.step(&action)?;
+            total += step.reward;
+            if step.truncated {
+                break;
+            }
+        }
+    }
+    Ok(total / episodes as f64)
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub steps: u64,
+    pub wall_s: f64,
+    /// `(step, mean eval return)`, in order.
+    pub evals: Vec<(u64, f64)>,
+    /// Labels answered (PEBBLE), and the steps at which feedback rounds began.
+    pub labels: usize,
+    pub round_steps: Vec<u64>,
+    pub out_dir: PathBuf,
+}
+
+/// Trains as `cfg` says — SAC on the true reward, or PEBBLE (+REED) with the config's scripted
+/// teacher — writing `out_dir/{config.toml, metrics.jsonl, actor.safetensors}` (and
+/// `labels.log`), printing a progress line per episode to stderr when `progress` is set.
+pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
+    let task: TaskName = cfg.task.parse()?;
+    let mut env = reed_envs::make(task, cfg.seed)?;
+    let mut eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
+    let spec = env.spec().clone();
+    let dims =
+        EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
+    let mut core = LearnerCore::new(cfg, dims, out_dir)?;
+    let mut teacher = match (&cfg.reward, &cfg.pebble) {
+        (RewardSource::Learned, Some(p)) => {
+            Some((reed_teacher::ScriptedTeacher::new(p.teacher.parse()?, cfg.seed as u64 + 7), p.bpref_eps_squared))
+        }
+        _ => None,
+    };
+    // Uniform random actions of the seed steps come from their own stream.
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x5eed);
+
+    let mut evals = Vec::new();
+    let mut obs: Vec<f32> = env.reset(None)?.iter().map(|&x| x as f32).collect();
+    let mut qpos: Vec<f32> = env.physics_state().qpos.iter().map(|&x| x as f32).collect();
+    let (mut action, mut action32) = (vec![0.0f64; dims.act_dim], vec![0.0f32; dims.act_dim]);
+    let mut last_eval: Option<(u64, f64)> = None;
+    let mut window = (std::time::Instant::now(), 0u64);
+
+    for step in 0..cfg.num_train_steps {
+        if step > 0 && step % cfg.eval_frequency == 0 {
+            let r = evaluate(core.sac(), eval_env.as_mut(), cfg.num_eval_episodes)?;
+            core.record_eval(step, r)?;
+            evals.push((step, r));
+            last_eval = Some((step, r));
+        }
+        if core.policy_acts() {
+            for (a, x) in action.iter_mut().zip(core.sac().act(&obs, true)) {
+                *a = x as f64;
+            }
+        } else {
+            for (i, a) in action.iter_mut().enumerate() {
+                *a = rng.random_range(spec.action_low[i]..spec.action_high[i]);
+            }
+        }
+        if let Some(query) = core.due_round()? {
+            let (t, eps_squared) = teacher.as_mut().expect("rounds happen only with a teacher");
+            let labels = t.answer(&query, *eps_squared)?;
+            core.answer(query.id, &labels)?;
+        }
+        core.update();
+
+        let s = env.step(&action)?;
+        let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
+        action32.iter_mut().zip(&action).for_each(|(d, &a)| *d = a as f32);
+        core.push(&Transition {
+            obs: &obs,
+            action: &action32,
+            next_obs: &next_obs,
+            true_reward: s.reward as f32,
+            terminal: false, // DMC tasks never terminate; time limits bootstrap
+            episode_end: s.truncated,
+            qpos: &qpos,
+            predicted_reward: None,
+        })?;
+        obs = next_obs;
+        if s.truncated {
+            if progress {
+                let done = step + 1;
+                let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
+                window = (std::time::Instant::now(), done);
+                let eta = (cfg.num_train_steps - done) as f64 / rate.max(1e-9);
+                let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
+                let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
+                eprintln!(
+                    "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {:.1} | eval {eval}{labels} | ETA {}",
+                    cfg.name,
+                    cfg.num_train_steps,
+                    100.0 * done as f64 / cfg.num_train_steps as f64,
+                    core.last_episode().unwrap_or(f64::NAN),
+                    fmt_duration(eta)
+                );
+            }
+            obs = env.reset(None)?.iter().map(|&x| x as f32).collect();
+        }
+        qpos.clear();
+        qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
+    }
+    let r = evaluate(core.sac(), eval_env.as_mut(), cfg.num_eval_episodes)?;
+    let steps = cfg.num_train_steps;
+    core.record_eval(steps, r)?;
+    evals.push((steps, r));
+    let path = out_dir.join("actor.safetensors");
+    std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
+    Ok(TrainSummary {
+        steps,
+        wall_s: core.wall_s(),
+        evals,
+        labels: core.labels().map_or(0, |l| l.0),
+        round_steps: core.round_steps().to_vec(),
+        out_dir: out_dir.to_path_buf(),
+    })
+}
