@@ -8,6 +8,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use reed_envs::{NumpyRandomState, PhysicsState, TaskName};
 
+mod service;
+
 #[derive(Parser)]
 #[command(name = "reed-actor", version, about)]
 struct Cli {
@@ -30,6 +32,29 @@ enum Command {
         seed: u32,
         #[arg(long, default_value_t = 2)]
         episodes: usize,
+    },
+    /// Join a run over zenoh: step envs with the learner's newest policy, publish transitions,
+    /// answer evaluation requests, until the learner finishes the run.
+    Run {
+        /// The run to join (keys under reed/<run>/).
+        #[arg(long)]
+        run: String,
+        #[arg(long)]
+        task: TaskName,
+        /// This actor's id (unique in the run).
+        #[arg(long, default_value = "a0")]
+        id: String,
+        /// Environments stepped in lockstep (one batched policy forward per step).
+        #[arg(long, default_value_t = 1)]
+        envs: usize,
+        /// Env i is seeded seed + i; give each actor its own range.
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        /// Steps per published batch, per env.
+        #[arg(long, default_value_t = 50)]
+        batch: usize,
+        #[command(flatten)]
+        transport: reed_common::session::TransportArgs,
     },
 }
 
@@ -146,18 +171,21 @@ fn random(task: TaskName, seed: u32, episodes: usize) -> Result<()> {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        // MuJoCo's own warnings are compile-time notes (a deprecated attribute in cheetah.xml)
-        // or runtime warnings that `reed-envs` already turns into errors: keep them quiet
-        // unless RUST_LOG asks.
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,mujoco=error")),
-        )
-        .init();
+    reed_common::init_logging();
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),
         Command::Random { task, seed, episodes } => random(task, seed, episodes),
+        Command::Run { run, task, id, envs, seed, batch, transport } => {
+            anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
+            let keys = reed_common::keys::RunKeys::new(&run)?;
+            let session = transport.apply(&Default::default())?.open()?;
+            let cfg = service::ActorConfig { id, task, envs, seed, batch };
+            let s = service::run(&session, &keys, &cfg)?;
+            eprintln!(
+                "actor {}: {} steps in {} batches, {} evaluations, last policy v{}, {} bad messages dropped",
+                cfg.id, s.steps, s.batches, s.evals, s.policy_version, s.dropped
+            );
+            Ok(())
+        }
     }
 }

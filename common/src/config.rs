@@ -250,6 +250,9 @@ pub struct RunConfig {
     pub reed: Option<ReedSection>,
     #[serde(default)]
     pub device: DeviceConfig,
+    /// How the distributed runtime's processes reach each other (unused by `reed-local`).
+    #[serde(default)]
+    pub transport: crate::session::TransportConfig,
 }
 
 impl RunConfig {

@@ -47,8 +47,35 @@ impl RunKeys {
     pub fn teacher_query(&self) -> String {
         format!("{}/teacher/query", self.prefix)
     }
+    /// Evaluation results (actors publish).
     pub fn eval(&self) -> String {
         format!("{}/eval", self.prefix)
+    }
+    /// Evaluation requests (the learner publishes, the addressed actor answers on `eval`).
+    pub fn eval_request(&self) -> String {
+        format!("{}/eval/request", self.prefix)
+    }
+    /// Actors announce themselves here; the learner answers on `pace`.
+    pub fn join(&self) -> String {
+        format!("{}/join", self.prefix)
+    }
+    pub fn teacher_labels(&self) -> String {
+        format!("{}/teacher/labels", self.prefix)
+    }
+    /// A process's liveliness token: `alive/<role>/<id>`.
+    pub fn alive(&self, role: &str, id: &str) -> Result<String, KeyError> {
+        if !valid_segment(id) {
+            return Err(KeyError::BadActorId(id.to_string()));
+        }
+        Ok(format!("{}/alive/{role}/{id}", self.prefix))
+    }
+    /// Every liveliness token of a role.
+    pub fn alive_all(&self, role: &str) -> String {
+        format!("{}/alive/{role}/*", self.prefix)
+    }
+    /// Every key of the run (for tests that listen to or flood all of it).
+    pub fn everything(&self) -> String {
+        format!("{}/**", self.prefix)
     }
 }
 

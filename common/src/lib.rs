@@ -14,5 +14,14 @@ pub mod wire;
 
 pub use label::Label;
 
+/// Logs to stderr for every binary: `info`, with zenoh's chatter at `warn` and MuJoCo's at
+/// `error` (its warnings are compile-time notes — a deprecated attribute in cheetah.xml — or
+/// runtime ones `reed-envs` already turns into errors), unless `RUST_LOG` says otherwise.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,mujoco=error"));
+    let _ = tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(filter).try_init();
+}
+
 /// Version of the wire protocol; every message carries it and a mismatch is rejected.
 pub const PROTOCOL_VERSION: u16 = 1;

@@ -37,6 +37,9 @@ pub enum Scale {
     /// 30k steps, SAC 2×256 batch 256, K = 5k, five feedback rounds: one seed of one method in
     /// about 6 minutes on one core here.
     Quick,
+    /// 4000 steps, SAC 2×64 batch 128, K = 300, five rounds: a smoke run of the whole system
+    /// (tests, `run_local.sh --preset tiny`) in well under a minute of learning.
+    Tiny,
 }
 
 /// What trains the policy.
@@ -54,7 +57,7 @@ pub enum Method {
     ReedContrastive,
 }
 
-pub const SCALES: [(&str, Scale); 2] = [("paper", Scale::Paper), ("quick", Scale::Quick)];
+pub const SCALES: [(&str, Scale); 3] = [("paper", Scale::Paper), ("quick", Scale::Quick), ("tiny", Scale::Tiny)];
 pub const TASKS: [&str; 3] = ["walker-walk", "cheetah-run", "quadruped-walk"];
 pub const METHODS: [(&str, Method); 5] = [
     ("sac", Method::Sac),
@@ -151,7 +154,7 @@ impl fmt::Display for Preset {
 }
 
 impl Preset {
-    /// Every preset: 2 scales × 3 tasks × (SAC + 4 methods × 5 amounts × 6 teachers).
+    /// Every preset: 3 scales × 3 tasks × (SAC + 4 methods × 5 amounts × 6 teachers).
     pub fn all() -> Vec<Preset> {
         let mut out = Vec::new();
         for (_, scale) in SCALES {
@@ -211,6 +214,23 @@ impl Preset {
                         ..Default::default()
                     },
                 ),
+                // The first round at 2000 steps: by then two actors have each finished an
+                // episode (segments come from whole episodes); rounds 2000 … 3200.
+                Scale::Tiny => (
+                    4000,
+                    500,
+                    1500,
+                    300,
+                    5,
+                    1000,
+                    2,
+                    SacSection {
+                        hidden_dim: Some(64),
+                        hidden_depth: Some(2),
+                        batch_size: Some(128),
+                        ..Default::default()
+                    },
+                ),
             };
         let pebble = self.feedback.map(|(amount, teacher)| PebbleSection {
             num_unsup_steps,
@@ -244,7 +264,11 @@ impl Preset {
             // Table 6's 20 epochs over a 30k buffer at batch 12 is 50k SGD steps per round;
             // the quick preset caps it at 5000 (about 10 s) so REED costs what a round of
             // reward training does. The paper preset has no cap.
-            max_steps_per_update: (self.scale == Scale::Quick).then_some(5000),
+            max_steps_per_update: match self.scale {
+                Scale::Paper => None,
+                Scale::Quick => Some(5000),
+                Scale::Tiny => Some(200),
+            },
         });
         RunConfig {
             name: self.run_name(),
@@ -260,6 +284,7 @@ impl Preset {
             pebble,
             reed,
             device: DeviceConfig { threads: 1, ..Default::default() },
+            transport: Default::default(),
         }
     }
 }
@@ -271,7 +296,7 @@ mod tests {
     #[test]
     fn every_preset_round_trips_and_validates() {
         let all = Preset::all();
-        assert_eq!(all.len(), 2 * 3 * (1 + 4 * 5 * 6));
+        assert_eq!(all.len(), 3 * 3 * (1 + 4 * 5 * 6));
         for p in all {
             let parsed: Preset = p.to_string().parse().unwrap();
             assert_eq!(parsed, p);

@@ -121,6 +121,52 @@ impl TransportConfig {
     }
 }
 
+/// The transport flags every binary takes; they override the run config's `[transport]`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct TransportArgs {
+    /// Endpoint(s) to listen on, e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Endpoint(s) to connect to (the learner, or a router), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// peer (default), client or router.
+    #[arg(long)]
+    pub mode: Option<String>,
+    /// A zenoh JSON5 config (TLS, user/password auth); see deploy/multihost/.
+    #[arg(long)]
+    pub zenoh_config: Option<String>,
+}
+
+impl TransportArgs {
+    pub fn apply(&self, base: &TransportConfig) -> Result<TransportConfig, SessionError> {
+        let mut t = base.clone();
+        if !self.listen.is_empty() {
+            t.listen = self.listen.clone();
+        }
+        if !self.connect.is_empty() {
+            t.connect = self.connect.clone();
+        }
+        if let Some(m) = &self.mode {
+            t.mode = match m.as_str() {
+                "peer" => Mode::Peer,
+                "client" => Mode::Client,
+                "router" => Mode::Router,
+                other => {
+                    return Err(SessionError::Config {
+                        field: "mode",
+                        reason: format!("`{other}` is not peer, client or router"),
+                    });
+                }
+            };
+        }
+        if self.zenoh_config.is_some() {
+            t.zenoh_config = self.zenoh_config.clone();
+        }
+        Ok(t)
+    }
+}
+
 /// Messages dropped on receipt, by key and kind; each (key, kind) is logged once.
 #[derive(Debug, Default)]
 pub struct DropCounter {

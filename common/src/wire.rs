@@ -108,6 +108,8 @@ pub struct Join {
     pub obs_dim: u32,
     pub act_dim: u32,
     pub qpos_dim: u32,
+    /// Steps it asks to run ahead of the learner (its envs × batch × 2 covers what it buffers).
+    pub window: u64,
 }
 impl Message for Join {}
 
@@ -118,6 +120,8 @@ pub struct TransitionBatch {
     pub incarnation: u64,
     /// The batch's position in this incarnation's stream (0, 1, …): the learner detects gaps.
     pub seq: u64,
+    /// Which of the actor's envs the steps come from (their episodes are consecutive).
+    pub env: u32,
     /// The policy the actions came from (0: uniform random, before the first policy).
     pub policy_version: u64,
     pub obs_dim: u32,
@@ -163,6 +167,8 @@ pub struct Pace {
     pub actor: String,
     pub incarnation: u64,
     pub granted: u64,
+    /// The run is over: stop.
+    pub finished: bool,
 }
 impl Message for Pace {}
 
@@ -254,6 +260,7 @@ mod tests {
             actor: "a0".into(),
             incarnation: 7,
             seq: 3,
+            env: 0,
             policy_version: 2,
             obs_dim: 2,
             act_dim: 1,
@@ -294,14 +301,14 @@ mod tests {
         assert_eq!(err, WireError::Shape("qpos: 1 values, expected 2".into()));
         assert_eq!(decode::<TransitionBatch>(&vec![0u8; MAX_PAYLOAD + 1]).unwrap_err().kind(), "oversized");
         // A message of another type is not silently accepted as this one.
-        let pace = encode(&Pace { actor: "a0".into(), incarnation: 1, granted: 5 });
+        let pace = encode(&Pace { actor: "a0".into(), incarnation: 1, granted: 5, finished: false });
         assert!(decode::<TransitionBatch>(&pace).is_err());
     }
 
     #[test]
     fn a_huge_length_prefix_does_not_allocate() {
         // A header, then a Vec length of u64::MAX in bincode's varint form.
-        let mut v = encode(&Pace { actor: String::new(), incarnation: 0, granted: 0 })[..4].to_vec();
+        let mut v = encode(&Pace { actor: String::new(), incarnation: 0, granted: 0, finished: false })[..4].to_vec();
         v.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff]);
         assert_eq!(decode::<TransitionBatch>(&v).unwrap_err().kind(), "malformed");
     }

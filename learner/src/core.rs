@@ -179,7 +179,8 @@ pub struct LearnerCore {
     idx: Vec<usize>,
     critic_loss: f64,
     alpha: f64,
-    episode_return: f64,
+    /// The running return of each stream's open episode.
+    episode_returns: std::collections::BTreeMap<u32, f64>,
     recent_returns: Vec<f64>,
     episodes: u64,
     start: Instant,
@@ -218,7 +219,7 @@ impl LearnerCore {
             reset_at: None,
             rows: BatchRows::default(),
             critic_loss: f64::NAN,
-            episode_return: 0.0,
+            episode_returns: Default::default(),
             recent_returns: Vec::new(),
             episodes: 0,
             start: Instant::now(),
@@ -312,8 +313,11 @@ impl LearnerCore {
         let Some(p) = self.pebble.as_ref() else { return Ok(None) };
         let due = p.pending.is_none()
             && p.labels_left() > 0
-            && (step == self.unsup_end || (p.begun > 0 && p.interact >= p.cfg.num_interact));
-        if !due || self.replay.is_empty() {
+            && if p.begun == 0 { step >= self.unsup_end } else { p.interact >= p.cfg.num_interact };
+        // Segments come from whole episodes: with several actors the first ones may still be
+        // open when the schedule says "now", and the round waits for one.
+        let segment = p.cfg.segment;
+        if !due || !self.replay.last_episodes(100).any(|e| e.len > segment) {
             return Ok(None);
         }
         self.begin_round().map(Some)
@@ -418,22 +422,24 @@ impl LearnerCore {
         Ok(true)
     }
 
-    /// Stores the `step()`-th transition and advances the step. Transitions arriving after a
+    /// Stores the `step()`-th transition, from `stream` (one per env of each actor; episodes
+    /// of different streams interleave), and advances the step. Transitions arriving after a
     /// reward model exists carry its prediction (B-Pref's r̂ at insertion).
-    pub fn push(&mut self, t: &Transition) -> Result<(), CoreError> {
+    pub fn push(&mut self, stream: u32, t: &Transition) -> Result<(), CoreError> {
         let predicted_reward = t.predicted_reward.or_else(|| self.predicted_reward(t.obs, t.action));
-        self.replay.push(&Transition { predicted_reward, ..t.clone() })?;
+        self.replay.push_from(stream, &Transition { predicted_reward, ..t.clone() })?;
         self.step += 1;
         if let Some(p) = self.pebble.as_mut() {
             p.interact += 1;
         }
-        self.episode_return += t.true_reward as f64;
+        let episode_return = self.episode_returns.entry(stream).or_insert(0.0);
+        *episode_return += t.true_reward as f64;
         if t.episode_end {
+            let episode_return = self.episode_returns.remove(&stream).unwrap_or(0.0);
             let done = self.step;
             let rate = (done - self.window.1) as f64 / self.window.0.elapsed().as_secs_f64().max(1e-9);
             self.window = (Instant::now(), done);
             let labels = self.labels().map(|l| l.0);
-            let episode_return = self.episode_return;
             self.metrics.write(json!({
                 "kind": "train_episode", "step": done, "episode": self.episodes, "episode_return": episode_return,
                 "steps_per_s": rate, "critic_loss": self.critic_loss, "alpha": self.alpha, "labels": labels,
@@ -441,7 +447,6 @@ impl LearnerCore {
             }))?;
             self.recent_returns.push(episode_return);
             self.episodes += 1;
-            self.episode_return = 0.0;
         }
         Ok(())
     }

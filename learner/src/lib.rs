@@ -12,4 +12,5 @@ pub mod replay;
 pub mod report;
 pub mod reward;
 pub mod sac;
+pub mod service;
 pub mod task_defaults;

@@ -3,8 +3,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use reed_common::config::RunConfig;
 use reed_common::presets::Preset;
 
 #[derive(Parser)]
@@ -16,6 +17,30 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The learner process of a distributed run: listens for actors and a teacher over zenoh,
+    /// trains, and writes runs/<name>/ (metrics, labels, the actor's weights, a plot).
+    Serve {
+        /// A run config (TOML); see deploy/configs/.
+        #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
+        config: Option<PathBuf>,
+        /// A named preset instead of a config (`reed-learner presets` lists them).
+        #[arg(long)]
+        preset: Option<Preset>,
+        #[arg(long)]
+        name: Option<String>,
+        #[arg(long)]
+        seed: Option<u32>,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Let actors run free (no update-to-data pacing), for throughput measurements.
+        #[arg(long)]
+        no_pace: bool,
+        /// Resend an unanswered query after this many seconds.
+        #[arg(long, default_value_t = 30.0)]
+        query_timeout_s: f64,
+        #[command(flatten)]
+        transport: reed_common::session::TransportArgs,
+    },
     /// List every preset name, one per line.
     Presets,
     /// Print one preset as a TOML config (to copy and edit).
@@ -44,6 +69,60 @@ enum Command {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Command::Serve { config, preset, name, seed, runs_dir, no_pace, query_timeout_s, transport } => {
+            reed_common::init_logging();
+            let mut cfg = match (config, preset) {
+                (Some(path), _) => RunConfig::from_file(&path)?,
+                (None, Some(p)) => p.config(),
+                (None, None) => unreachable!("clap requires one of --config, --preset"),
+            };
+            if let Some(n) = name {
+                cfg.name = n;
+            }
+            if let Some(s) = seed {
+                cfg.seed = s;
+            }
+            let cfg = RunConfig::from_toml(&cfg.to_toml())?;
+            let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
+            // The learner reads the task's sizes; it never steps an env.
+            let spec = reed_envs::make(task, 0)?.spec().clone();
+            let dims = reed_learner::core::EnvDims {
+                obs_dim: spec.obs_dim,
+                act_dim: spec.action_dim(),
+                qpos_dim: spec.nq,
+                episode_len: spec.episode_len,
+            };
+            let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
+            let session = transport.apply(&cfg.transport)?.open()?;
+            let out = runs_dir.join(&cfg.name);
+            let opts = reed_learner::service::ServeOptions {
+                pace: !no_pace,
+                query_timeout: std::time::Duration::from_secs_f64(query_timeout_s),
+                ..Default::default()
+            };
+            let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;
+            let curve = reed_learner::curves::read_run(&out)?;
+            reed_learner::curves::plot_svg(&[curve], &format!("{} ({})", cfg.name, cfg.task), &out.join("curve.svg"))?;
+            println!("| step | eval return |\n|---:|---:|");
+            for (step, r) in &s.evals {
+                println!("| {step} | {r:.1} |");
+            }
+            println!(
+                "{}: {} steps in {:.0}s, {} labels, {} batches ({:.1} MB) in, transport {:.1}% of the loop, {} bad messages dropped {:?}; plot in {}",
+                cfg.name,
+                s.steps,
+                s.wall_s,
+                s.labels,
+                s.batches,
+                s.bytes_in as f64 / 1e6,
+                100.0 * s.transport_s / s.wall_s.max(1e-9),
+                s.dropped.values().sum::<u64>(),
+                s.dropped,
+                out.join("curve.svg").display()
+            );
+            let _ = zenoh::Wait::wait(session.close());
+            Ok(())
+        }
         Command::Presets => {
             for p in Preset::all() {
                 println!("{p}");

@@ -31,15 +31,16 @@ pub fn sample_segments(
     len: usize,
     episodes: usize,
 ) -> Result<Vec<Segment>, QueryError> {
-    let eligible: Vec<_> = replay.last_episodes(episodes).filter(|e| e.len > len).copied().collect();
+    let eligible: Vec<(u64, usize)> =
+        replay.last_episodes(episodes).filter(|e| e.len > len).map(|e| (e.id, e.len)).collect();
     if eligible.is_empty() {
         return Err(QueryError::NoEpisodes { len });
     }
     Ok((0..n)
         .map(|_| {
-            let e = eligible[rng.random_range(0..eligible.len())];
-            let start = rng.random_range(0..e.len - len);
-            replay.segment(e.id, start, len).expect("eligible episodes are whole and long enough")
+            let (id, ep_len) = eligible[rng.random_range(0..eligible.len())];
+            let start = rng.random_range(0..ep_len - len);
+            replay.segment(id, start, len).expect("eligible episodes are whole and long enough")
         })
         .collect())
 }

@@ -38,12 +38,21 @@ pub struct Transition<'a> {
 }
 
 /// A whole episode still entirely in the buffer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EpisodeSpan {
     pub id: u64,
     /// Global index (count of transitions ever added) of its first step.
     pub first: u64,
     pub len: usize,
+    /// Global indices of its steps when they are not consecutive (episodes of several
+    /// streams — actors, envs — interleaved); `None`: `first..first + len`.
+    steps: Option<Vec<u64>>,
+}
+
+impl EpisodeSpan {
+    fn global(&self, k: usize) -> u64 {
+        self.steps.as_ref().map_or(self.first + k as u64, |s| s[k])
+    }
 }
 
 /// A segment cut from one episode: `len` consecutive steps.
@@ -72,10 +81,10 @@ pub struct ReplayBuffer {
     qpos: Vec<f32>,
     /// Transitions ever added; slot of global index g is g % capacity.
     added: u64,
-    /// Completed episodes whose every step is still stored, oldest first.
+    /// Completed episodes whose every step is still stored, in order of completion.
     episodes: VecDeque<EpisodeSpan>,
-    /// Start (global index) of the episode being added.
-    open_first: u64,
+    /// The episode being added, per stream: the global indices of its steps so far.
+    open: std::collections::BTreeMap<u32, Vec<u64>>,
     next_episode: u64,
 }
 
@@ -96,7 +105,7 @@ impl ReplayBuffer {
             qpos: vec![0.0; capacity * qpos_dim],
             added: 0,
             episodes: VecDeque::new(),
-            open_first: 0,
+            open: Default::default(),
             next_episode: 0,
         }
     }
@@ -122,6 +131,12 @@ impl ReplayBuffer {
     /// Appends a transition. Its predicted reward starts as its true reward, so SAC's column is
     /// meaningful before any reward model exists.
     pub fn push(&mut self, t: &Transition) -> Result<(), ReplayError> {
+        self.push_from(0, t)
+    }
+
+    /// Appends a transition of `stream` (one per env of each actor): episodes of different
+    /// streams may interleave; each stream's steps arrive in order.
+    pub fn push_from(&mut self, stream: u32, t: &Transition) -> Result<(), ReplayError> {
         Self::check("obs", self.obs_dim, t.obs.len())?;
         Self::check("next_obs", self.obs_dim, t.next_obs.len())?;
         Self::check("action", self.act_dim, t.action.len())?;
@@ -134,19 +149,24 @@ impl ReplayBuffer {
         self.true_reward[i] = t.true_reward;
         self.pred_reward[i] = t.predicted_reward.unwrap_or(t.true_reward);
         self.not_terminal[i] = if t.terminal { 0.0 } else { 1.0 };
+        let global = self.added;
         self.added += 1;
         // Episodes whose first step was just overwritten are no longer whole.
         let oldest_kept = self.added.saturating_sub(self.capacity as u64);
-        while self.episodes.front().is_some_and(|e| e.first < oldest_kept) {
-            self.episodes.pop_front();
+        if self.added > self.capacity as u64 {
+            self.episodes.retain(|e| e.first >= oldest_kept);
         }
+        let open = self.open.entry(stream).or_default();
+        open.push(global);
         if t.episode_end {
-            let len = (self.added - self.open_first) as usize;
-            if self.open_first >= oldest_kept {
-                self.episodes.push_back(EpisodeSpan { id: self.next_episode, first: self.open_first, len });
+            let steps = std::mem::take(open);
+            let (first, len) = (steps[0], steps.len());
+            let consecutive = steps[len - 1] - first == len as u64 - 1;
+            if first >= oldest_kept {
+                let steps = (!consecutive).then_some(steps);
+                self.episodes.push_back(EpisodeSpan { id: self.next_episode, first, len, steps });
             }
             self.next_episode += 1;
-            self.open_first = self.added;
         }
         Ok(())
     }
@@ -167,7 +187,7 @@ impl ReplayBuffer {
 
     /// `len` consecutive steps of episode `episode` from its step `start`.
     pub fn segment(&self, episode: u64, start: usize, len: usize) -> Result<Segment, ReplayError> {
-        let span = *self.episodes.iter().find(|e| e.id == episode).ok_or(ReplayError::EpisodeGone(episode))?;
+        let span = self.episodes.iter().find(|e| e.id == episode).ok_or(ReplayError::EpisodeGone(episode))?;
         if len == 0 || start + len > span.len {
             return Err(ReplayError::Segment { episode, start, len, episode_len: span.len });
         }
@@ -180,7 +200,7 @@ impl ReplayBuffer {
             qpos: Vec::with_capacity(len * self.qpos_dim),
         };
         for k in 0..len {
-            let i = self.slot(span.first + (start + k) as u64);
+            let i = self.slot(span.global(start + k));
             s.obs.extend_from_slice(&self.obs[i * self.obs_dim..][..self.obs_dim]);
             s.actions.extend_from_slice(&self.action[i * self.act_dim..][..self.act_dim]);
             s.true_rewards.push(self.true_reward[i]);
@@ -279,6 +299,31 @@ impl ReplayBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn interleaved_streams_keep_their_episodes_whole() {
+        let mut b = ReplayBuffer::new(100, 1, 1, 1);
+        for t in 0..6 {
+            for stream in 0..2u32 {
+                let v = [stream as f32 * 100.0 + t as f32];
+                let tr = Transition {
+                    obs: &v,
+                    action: &v,
+                    next_obs: &v,
+                    true_reward: v[0],
+                    terminal: false,
+                    episode_end: t == 5,
+                    qpos: &v,
+                    predicted_reward: None,
+                };
+                b.push_from(stream, &tr).unwrap();
+            }
+        }
+        let eps: Vec<_> = b.episodes().map(|e| (e.id, e.first, e.len)).collect();
+        assert_eq!(eps, [(0, 0, 6), (1, 1, 6)]);
+        assert_eq!(b.segment(1, 2, 3).unwrap().true_rewards, [102.0, 103.0, 104.0]);
+        assert_eq!(b.segment(0, 0, 6).unwrap().true_rewards, [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
 
     /// Pushes `episodes` episodes of `len` steps; step t of episode e has obs [e, t] and reward e·100 + t.
     fn fill(buf: &mut ReplayBuffer, first_episode: usize, episodes: usize, len: usize) {

@@ -119,16 +119,19 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         let s = env.step(&action)?;
         let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
         action32.iter_mut().zip(&action).for_each(|(d, &a)| *d = a as f32);
-        core.push(&Transition {
-            obs: &obs,
-            action: &action32,
-            next_obs: &next_obs,
-            true_reward: s.reward as f32,
-            terminal: false, // DMC tasks never terminate; time limits bootstrap
-            episode_end: s.truncated,
-            qpos: &qpos,
-            predicted_reward: None,
-        })?;
+        core.push(
+            0,
+            &Transition {
+                obs: &obs,
+                action: &action32,
+                next_obs: &next_obs,
+                true_reward: s.reward as f32,
+                terminal: false, // DMC tasks never terminate; time limits bootstrap
+                episode_end: s.truncated,
+                qpos: &qpos,
+                predicted_reward: None,
+            },
+        )?;
         obs = next_obs;
         if s.truncated {
             if progress {

@@ -5,5 +5,6 @@
 //! `reward_model.get_label`): oracle, mistake, noisy, skip, myopic and equal.
 
 mod scripted;
+pub mod service;
 
 pub use scripted::{ScriptedTeacher, TeacherError, TeacherKind, TeacherParams, Thresholds};

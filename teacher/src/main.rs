@@ -33,6 +33,25 @@ enum Command {
         #[arg(long)]
         thres_equal: Option<f64>,
     },
+    /// Answer a run's queries over zenoh until stopped.
+    Serve {
+        /// The run to serve (its keys are under reed/<run>/).
+        #[arg(long)]
+        run: String,
+        /// oracle, mistake, noisy, skip, myopic or equal.
+        #[arg(long)]
+        kind: TeacherKind,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// B-Pref's ε² skip/equal thresholds after the first round (compatibility).
+        #[arg(long)]
+        bpref_eps_squared: bool,
+        /// This teacher's id.
+        #[arg(long, default_value = "scripted")]
+        id: String,
+        #[command(flatten)]
+        transport: reed_common::session::TransportArgs,
+    },
 }
 
 #[derive(Deserialize)]
@@ -73,5 +92,12 @@ fn label(kind: TeacherKind, seed: u64, thres_skip: Option<f64>, thres_equal: Opt
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Label { kind, seed, thres_skip, thres_equal } => label(kind, seed, thres_skip, thres_equal),
+        Command::Serve { run, kind, seed, bpref_eps_squared, id, transport } => {
+            reed_common::init_logging();
+            let keys = reed_common::keys::RunKeys::new(&run)?;
+            let session = transport.apply(&Default::default())?.open()?;
+            reed_teacher::service::TeacherService { kind, seed, bpref_eps_squared, id }.serve(&session, &keys)?;
+            Ok(())
+        }
     }
 }

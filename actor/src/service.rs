@@ -1,0 +1,295 @@
+//! The actor role over zenoh: N environments stepped with the newest policy it has, transition
+//! batches out, pacing credits and evaluation requests in.
+//!
+//! Joining: it announces itself on `join` (again every second until the learner grants
+//! credits) and asks the learner's `policy` queryable for the newest weights, so an actor that
+//! starts late or restarts acts with the current policy at once. Until any policy exists it
+//! acts uniformly at random (the seed steps). It never steps past its credit: the learner
+//! grants `received + window`, so it runs at most `window` steps ahead of the updates.
+
+use std::time::{Duration, Instant};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use reed_common::keys::RunKeys;
+use reed_common::policy::Policy;
+use reed_common::session::{
+    DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, latest_subscriber,
+    liveliness_token, put,
+};
+use reed_common::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TransitionBatch};
+use reed_envs::{Env, TaskName};
+use zenoh::Wait;
+
+/// SAC's log-std clamp (B-Pref's `log_std_bounds`).
+const LOG_STD_BOUNDS: (f32, f32) = (-5.0, 2.0);
+
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error(transparent)]
+    Keys(#[from] reed_common::keys::KeyError),
+    #[error("environment: {0}")]
+    Env(#[from] reed_envs::EnvError),
+}
+
+#[derive(Debug, Clone)]
+pub struct ActorConfig {
+    pub id: String,
+    pub task: TaskName,
+    pub envs: usize,
+    pub seed: u32,
+    /// Steps per published batch (per env).
+    pub batch: usize,
+}
+
+/// What the actor did, printed when it stops.
+#[derive(Debug, Clone, Default)]
+pub struct ActorSummary {
+    pub steps: u64,
+    pub batches: u64,
+    pub evals: u64,
+    pub policy_version: u64,
+    pub dropped: u64,
+}
+
+struct Slot {
+    env: Box<dyn Env + Send>,
+    obs: Vec<f32>,
+    qpos: Vec<f32>,
+    batch: TransitionBatch,
+}
+
+fn f32s(x: &[f64]) -> Vec<f32> {
+    x.iter().map(|&v| v as f32).collect()
+}
+
+/// A standard normal draw (Box–Muller; one of the pair is enough here).
+fn normal(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+fn load_policy(update: &PolicyUpdate, obs_dim: usize, act_dim: usize) -> Option<Policy> {
+    match Policy::from_safetensors(&update.weights, LOG_STD_BOUNDS) {
+        Ok(p) if p.obs_dim() == obs_dim && p.act_dim() == act_dim => Some(p),
+        Ok(p) => {
+            tracing::warn!(
+                version = update.version,
+                "policy for {}→{} does not fit this task's {obs_dim}→{act_dim}: ignored",
+                p.obs_dim(),
+                p.act_dim()
+            );
+            None
+        }
+        Err(e) => {
+            tracing::warn!(version = update.version, "unreadable policy: {e}");
+            None
+        }
+    }
+}
+
+/// Mean true return of `episodes` episodes of the deterministic policy.
+fn evaluate(policy: &Policy, env: &mut dyn Env, episodes: u32) -> Result<Vec<f64>, ActorError> {
+    let act_dim = env.spec().action_dim();
+    let (mut a32, mut a64) = (vec![0.0f32; act_dim], vec![0.0f64; act_dim]);
+    let mut returns = Vec::new();
+    for _ in 0..episodes {
+        env.reset(None)?;
+        let mut total = 0.0;
+        loop {
+            policy.act(&f32s(env.obs()), None, &mut a32).expect("sizes checked at load");
+            a64.iter_mut().zip(&a32).for_each(|(d, &s)| *d = s as f64);
+            let s = env.step(&a64)?;
+            total += s.reward;
+            if s.truncated {
+                break;
+            }
+        }
+        returns.push(total);
+    }
+    Ok(returns)
+}
+
+pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<ActorSummary, ActorError> {
+    let incarnation = {
+        let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        (t.as_nanos() as u64) ^ ((std::process::id() as u64) << 32)
+    };
+    let _alive = liveliness_token(session, keys.alive("actor", &cfg.id)?)?;
+    let pace_sub = fifo_subscriber(session, keys.pace(), 1024)?;
+    let policy_sub = latest_subscriber(session, keys.policy())?;
+    let eval_sub = fifo_subscriber(session, keys.eval_request(), 16)?;
+    let tx = data_publisher(session, keys.transitions(&cfg.id)?)?;
+    let join_pub = data_publisher(session, keys.join())?;
+    let eval_pub = data_publisher(session, keys.eval())?;
+    let drops = DropCounter::default();
+
+    let mut slots = Vec::with_capacity(cfg.envs);
+    for i in 0..cfg.envs {
+        let mut env = reed_envs::make(cfg.task, cfg.seed.wrapping_add(i as u32))?;
+        let obs = f32s(env.reset(None)?);
+        let qpos = f32s(&env.physics_state().qpos);
+        let batch = empty_batch(cfg, incarnation, i as u32, env.spec());
+        slots.push(Slot { env, obs, qpos, batch });
+    }
+    let spec = slots[0].env.spec().clone();
+    let (obs_dim, act_dim) = (spec.obs_dim, spec.action_dim());
+    let mut eval_env = reed_envs::make(cfg.task, cfg.seed.wrapping_add(10_000))?;
+    let join = Join {
+        actor: cfg.id.clone(),
+        incarnation,
+        task: cfg.task.as_str().to_string(),
+        obs_dim: obs_dim as u32,
+        act_dim: act_dim as u32,
+        qpos_dim: spec.nq as u32,
+        window: (2 * cfg.envs * cfg.batch) as u64,
+    };
+
+    // The newest policy, if the learner already has one.
+    let mut policy: Option<(u64, Policy)> = None;
+    if let Ok(replies) = session.get(keys.policy()).timeout(Duration::from_secs(2)).wait() {
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result()
+                && let Some(u) = decode_sample::<PolicyUpdate>(sample, &drops)
+                && let Some(p) = load_policy(&u, obs_dim, act_dim)
+            {
+                tracing::info!(version = u.version, "fetched the learner's policy");
+                policy = Some((u.version, p));
+            }
+        }
+    }
+
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ incarnation);
+    let mut summary = ActorSummary::default();
+    let (mut granted, mut sent, mut seq) = (0u64, 0u64, 0u64);
+    let mut last_join: Option<Instant> = None;
+    let (mut obs_all, mut act_all, mut noise) = (Vec::new(), vec![0.0f32; cfg.envs * act_dim], Vec::new());
+    let mut action64 = vec![0.0f64; act_dim];
+    tracing::info!(id = %cfg.id, envs = cfg.envs, task = cfg.task.as_str(), "actor joining {}", keys.join());
+    loop {
+        // Pacing (cumulative, so only the largest grant matters). Out of credit, wait for it.
+        let out_of_credit = sent + cfg.envs as u64 > granted;
+        let mut paces = Vec::new();
+        if out_of_credit && let Ok(Some(s)) = pace_sub.recv_timeout(Duration::from_millis(20)) {
+            paces.push(s);
+        }
+        while let Ok(Some(s)) = pace_sub.try_recv() {
+            paces.push(s);
+        }
+        for s in paces {
+            if let Some(p) = decode_sample::<Pace>(&s, &drops)
+                && p.actor == cfg.id
+                && p.incarnation == incarnation
+            {
+                if p.finished {
+                    tracing::info!(steps = summary.steps, "the learner finished the run");
+                    summary.dropped = drops.total();
+                    let _ = session.close().wait();
+                    return Ok(summary);
+                }
+                granted = granted.max(p.granted);
+            }
+        }
+        if granted == 0 && last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+            put(&join_pub, &join)?;
+            last_join = Some(Instant::now());
+        }
+        if let Ok(Some(s)) = policy_sub.try_recv()
+            && let Some(u) = decode_sample::<PolicyUpdate>(&s, &drops)
+            && policy.as_ref().is_none_or(|(v, _)| u.version > *v)
+            && let Some(p) = load_policy(&u, obs_dim, act_dim)
+        {
+            policy = Some((u.version, p));
+        }
+        while let Ok(Some(s)) = eval_sub.try_recv() {
+            let Some(req) = decode_sample::<EvalRequest>(&s, &drops) else { continue };
+            if req.actor != cfg.id {
+                continue;
+            }
+            let Some(p) = load_policy(&req.policy, obs_dim, act_dim) else { continue };
+            let returns = evaluate(&p, eval_env.as_mut(), req.episodes)?;
+            summary.evals += 1;
+            put(
+                &eval_pub,
+                &EvalResult {
+                    id: req.id,
+                    actor: cfg.id.clone(),
+                    step: req.step,
+                    policy_version: req.policy.version,
+                    returns,
+                },
+            )?;
+        }
+        if sent + cfg.envs as u64 > granted {
+            continue;
+        }
+
+        // One step of every env: actions in one batched forward pass.
+        let version = policy.as_ref().map_or(0, |(v, _)| *v);
+        match &policy {
+            Some((_, p)) => {
+                obs_all.clear();
+                slots.iter().for_each(|s| obs_all.extend_from_slice(&s.obs));
+                noise.clear();
+                noise.extend((0..cfg.envs * act_dim).map(|_| normal(&mut rng)));
+                p.act(&obs_all, Some(&noise), &mut act_all).expect("sizes checked at load");
+            }
+            None => {
+                for (k, a) in act_all.iter_mut().enumerate() {
+                    let i = k % act_dim;
+                    *a = rng.random_range(spec.action_low[i]..spec.action_high[i]) as f32;
+                }
+            }
+        }
+        for (i, slot) in slots.iter_mut().enumerate() {
+            let a = &act_all[i * act_dim..][..act_dim];
+            action64.iter_mut().zip(a).for_each(|(d, &s)| *d = s as f64);
+            let st = slot.env.step(&action64)?;
+            let next_obs = f32s(slot.env.obs());
+            let b = &mut slot.batch;
+            b.obs.extend_from_slice(&slot.obs);
+            b.action.extend_from_slice(a);
+            b.next_obs.extend_from_slice(&next_obs);
+            b.reward.push(st.reward as f32);
+            b.terminal.push(false); // DMC tasks never terminate
+            b.episode_end.push(st.truncated);
+            b.qpos.extend_from_slice(&slot.qpos);
+            b.policy_version = version;
+            slot.obs = if st.truncated { f32s(slot.env.reset(None)?) } else { next_obs };
+            slot.qpos = f32s(&slot.env.physics_state().qpos);
+            if b.len() >= cfg.batch {
+                let full = std::mem::replace(b, empty_batch(cfg, incarnation, i as u32, &spec));
+                let full = TransitionBatch { seq, ..full };
+                seq += 1;
+                put(&tx, &full)?;
+                summary.batches += 1;
+            }
+        }
+        sent += cfg.envs as u64;
+        summary.steps += cfg.envs as u64;
+        summary.policy_version = version;
+    }
+}
+
+fn empty_batch(cfg: &ActorConfig, incarnation: u64, env: u32, spec: &reed_envs::EnvSpec) -> TransitionBatch {
+    TransitionBatch {
+        actor: cfg.id.clone(),
+        incarnation,
+        seq: 0,
+        env,
+        policy_version: 0,
+        obs_dim: spec.obs_dim as u32,
+        act_dim: spec.action_dim() as u32,
+        qpos_dim: spec.nq as u32,
+        obs: Vec::new(),
+        action: Vec::new(),
+        next_obs: Vec::new(),
+        reward: Vec::new(),
+        terminal: Vec::new(),
+        episode_end: Vec::new(),
+        qpos: Vec::new(),
+    }
+}

@@ -1,0 +1,508 @@
+//! The learner role over zenoh: transitions in from any number of actors, the schedule of
+//! [`LearnerCore`] run on them, queries out to the teacher and labels back, pacing credits,
+//! policies and evaluation requests out.
+//!
+//! One thread owns the core; everything else is message handling around it, never blocking
+//! on a peer: SAC steps go on while a query is out; an unanswered query is sent again after
+//! `query_timeout` and whenever a teacher appears (liveliness); the first answer to a query
+//! id is used, later ones are ignored. Every received label is on disk (`labels.log`,
+//! fsync) before the reward model sees it. Bad messages are counted and dropped.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use reed_common::config::RunConfig;
+use reed_common::keys::RunKeys;
+use reed_common::session::{
+    DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, liveliness_token, put,
+};
+use reed_common::wire::{
+    EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TeacherQuery, TransitionBatch, WireError, encode,
+};
+use serde_json::json;
+use zenoh::Wait;
+use zenoh::sample::SampleKind;
+
+use crate::core::{CoreError, EnvDims, LearnerCore};
+use crate::metrics::fmt_duration;
+use crate::replay::Transition;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error(transparent)]
+    Keys(#[from] reed_common::keys::KeyError),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> ServeError {
+    ServeError::Zenoh(e.to_string())
+}
+
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// Grant credits (update-to-data ratio 1); off: actors run free (scaling measurements).
+    pub pace: bool,
+    /// Resend an unanswered query after this long.
+    pub query_timeout: Duration,
+    /// Publish the policy every this many steps (and when the seed steps end).
+    pub policy_every: u64,
+    /// Ask another actor when an evaluation has not come back after this long.
+    pub eval_timeout: Duration,
+    /// Print a progress line this often.
+    pub progress_every: Duration,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        ServeOptions {
+            pace: true,
+            query_timeout: Duration::from_secs(30),
+            policy_every: 250,
+            eval_timeout: Duration::from_secs(120),
+            progress_every: Duration::from_secs(10),
+        }
+    }
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone, Default)]
+pub struct ServeSummary {
+    pub steps: u64,
+    pub wall_s: f64,
+    pub evals: Vec<(u64, f64)>,
+    pub labels: usize,
+    pub queries_sent: u64,
+    pub answers_ignored: u64,
+    pub dropped: BTreeMap<String, u64>,
+    /// Seconds spent decoding, encoding and publishing (the transport's share of the loop).
+    pub transport_s: f64,
+    pub batches: u64,
+    pub bytes_in: u64,
+}
+
+struct ActorState {
+    incarnation: u64,
+    window: u64,
+    received: u64,
+    next_seq: u64,
+    /// Replay stream of each of its envs.
+    streams: HashMap<u32, u32>,
+}
+
+struct OutQuery {
+    query: TeacherQuery,
+    sent_at: Instant,
+}
+
+struct OutEval {
+    req: EvalRequest,
+    sent_at: Instant,
+}
+
+pub struct LearnerService<'a> {
+    session: &'a Session,
+    keys: RunKeys,
+    opts: ServeOptions,
+    drops: Arc<DropCounter>,
+    summary: ServeSummary,
+    actors: BTreeMap<String, ActorState>,
+    next_stream: u32,
+    latest_policy: Arc<Mutex<Option<Vec<u8>>>>,
+    policy_version: u64,
+    policy_step: Option<u64>,
+    out_query: Option<OutQuery>,
+    out_evals: Vec<OutEval>,
+    next_eval_id: u64,
+    last_eval: Option<(u64, f64)>,
+}
+
+impl<'a> LearnerService<'a> {
+    pub fn new(session: &'a Session, keys: RunKeys, opts: ServeOptions) -> Self {
+        LearnerService {
+            session,
+            keys,
+            opts,
+            drops: Arc::new(DropCounter::default()),
+            summary: ServeSummary::default(),
+            actors: BTreeMap::new(),
+            next_stream: 0,
+            latest_policy: Arc::new(Mutex::new(None)),
+            policy_version: 0,
+            policy_step: None,
+            out_query: None,
+            out_evals: Vec::new(),
+            next_eval_id: 0,
+            last_eval: None,
+        }
+    }
+
+    /// Runs `cfg` to its last step with whatever actors and teacher join, then tells the
+    /// actors to stop. `dims` are the task's (the learner reads them; it steps no env).
+    pub fn run(mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<ServeSummary, ServeError> {
+        let mut core = LearnerCore::new(cfg, dims, out_dir)?;
+        let s = self.session;
+        let k = &self.keys;
+        let _alive = liveliness_token(s, k.alive("learner", "learner")?)?;
+        let joins = fifo_subscriber(s, k.join(), 256)?;
+        let transitions = fifo_subscriber(s, k.all_transitions(), 1024)?;
+        let answers = fifo_subscriber(s, k.teacher_labels(), 64)?;
+        let evals = fifo_subscriber(s, k.eval(), 64)?;
+        let teachers = s
+            .liveliness()
+            .declare_subscriber(k.alive_all("teacher"))
+            .history(true)
+            .with(zenoh::handlers::FifoChannel::new(64))
+            .wait()
+            .map_err(zerr)?;
+        let actors_alive = s
+            .liveliness()
+            .declare_subscriber(k.alive_all("actor"))
+            .history(true)
+            .with(zenoh::handlers::FifoChannel::new(256))
+            .wait()
+            .map_err(zerr)?;
+        let pace = data_publisher(s, k.pace())?;
+        let policy_pub = data_publisher(s, k.policy())?;
+        let query_pub = data_publisher(s, k.teacher_query())?;
+        let eval_pub = data_publisher(s, k.eval_request())?;
+        let latest = self.latest_policy.clone();
+        let policy_key = k.policy();
+        let _queryable = s
+            .declare_queryable(k.policy())
+            .callback(move |q| {
+                let bytes = latest.lock().expect("no panics holding the policy").clone();
+                if let Some(b) = bytes {
+                    let _ = q.reply(policy_key.clone(), b).wait();
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        let mut live_actors: BTreeMap<String, ()> = BTreeMap::new();
+        let (n, eval_every) = (cfg.num_train_steps, cfg.eval_frequency);
+        let mut last_progress = Instant::now();
+        let mut window = (Instant::now(), 0u64);
+        tracing::info!(run = %cfg.name, task = %cfg.task, steps = n, "learner waiting for actors on {}", k.join());
+
+        while !core.done() {
+            // Membership and control messages first: they are small and never wait.
+            while let Ok(Some(sample)) = actors_alive.try_recv() {
+                let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                match sample.kind() {
+                    SampleKind::Put => {
+                        live_actors.insert(id, ());
+                    }
+                    SampleKind::Delete => {
+                        live_actors.remove(&id);
+                        tracing::warn!(actor = %id, "actor left");
+                    }
+                }
+            }
+            while let Ok(Some(sample)) = joins.try_recv() {
+                if let Some(j) = self.decode::<Join>(&sample) {
+                    self.join(&core, j, &pace)?;
+                }
+            }
+            while let Ok(Some(sample)) = answers.try_recv() {
+                if let Some(a) = self.decode::<TeacherAnswer>(&sample) {
+                    self.answer(&mut core, a)?;
+                }
+            }
+            while let Ok(Some(sample)) = teachers.try_recv() {
+                if sample.kind() == SampleKind::Put
+                    && let Some(out) = &mut self.out_query
+                {
+                    tracing::info!(query = out.query.id, "a teacher appeared: sending the open query");
+                    Self::send(&mut self.summary, &query_pub, &out.query)?;
+                    out.sent_at = Instant::now();
+                }
+            }
+            if let Some(out) = &mut self.out_query
+                && out.sent_at.elapsed() > self.opts.query_timeout
+            {
+                tracing::warn!(query = out.query.id, "no answer after {:?}: sending it again", self.opts.query_timeout);
+                Self::send(&mut self.summary, &query_pub, &out.query)?;
+                out.sent_at = Instant::now();
+            }
+            while let Ok(Some(sample)) = evals.try_recv() {
+                if let Some(r) = self.decode::<EvalResult>(&sample) {
+                    self.eval_result(&mut core, r)?;
+                }
+            }
+            self.retry_evals(&live_actors, &eval_pub)?;
+
+            // Then data.
+            let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(20)) else { continue };
+            let bytes = sample.payload().len() as u64;
+            let Some(batch) = self.decode::<TransitionBatch>(&sample) else { continue };
+            let Some(actor) = self.actors.get_mut(&batch.actor).filter(|a| a.incarnation == batch.incarnation) else {
+                // A batch of an incarnation that never joined, or one that has been replaced.
+                self.drops.record(sample.key_expr().as_str(), &WireError::Shape("unknown actor incarnation".into()));
+                continue;
+            };
+            if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize)
+                != (dims.obs_dim, dims.act_dim, dims.qpos_dim)
+            {
+                self.drops
+                    .record(sample.key_expr().as_str(), &WireError::Shape("dimensions differ from the task's".into()));
+                continue;
+            }
+            if batch.seq != actor.next_seq {
+                tracing::warn!(actor = %batch.actor, "batch {} after {}: {} missing", batch.seq, actor.next_seq, batch.seq.saturating_sub(actor.next_seq));
+            }
+            actor.next_seq = batch.seq + 1;
+            let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
+                self.next_stream += 1;
+                self.next_stream - 1
+            });
+            self.summary.batches += 1;
+            self.summary.bytes_in += bytes;
+            let (o, a, q) = (dims.obs_dim, dims.act_dim, dims.qpos_dim);
+            for i in 0..batch.len() {
+                if core.done() {
+                    break;
+                }
+                let step = core.step();
+                if step > 0 && step % eval_every == 0 {
+                    self.request_eval(&core, step, &live_actors, &eval_pub)?;
+                }
+                if let Some(query) = core.due_round()? {
+                    tracing::info!(query = query.id, pairs = query.pairs.len(), step, "feedback round: query out");
+                    Self::send(&mut self.summary, &query_pub, &query)?;
+                    self.out_query = Some(OutQuery { query, sent_at: Instant::now() });
+                }
+                core.update();
+                core.push(
+                    stream,
+                    &Transition {
+                        obs: &batch.obs[i * o..][..o],
+                        action: &batch.action[i * a..][..a],
+                        next_obs: &batch.next_obs[i * o..][..o],
+                        true_reward: batch.reward[i],
+                        terminal: batch.terminal[i],
+                        episode_end: batch.episode_end[i],
+                        qpos: &batch.qpos[i * q..][..q],
+                        predicted_reward: None,
+                    },
+                )?;
+                if core.policy_acts() && self.policy_step.is_none_or(|p| core.step() >= p + self.opts.policy_every) {
+                    self.publish_policy(&core, &policy_pub)?;
+                }
+            }
+            let actor = self.actors.get_mut(&batch.actor).expect("looked up above");
+            actor.received += batch.len() as u64;
+            let grant = Pace {
+                actor: batch.actor.clone(),
+                incarnation: actor.incarnation,
+                granted: if self.opts.pace { actor.received + actor.window } else { u64::MAX },
+                finished: false,
+            };
+            let t0 = Instant::now();
+            put(&pace, &grant)?;
+            self.summary.transport_s += t0.elapsed().as_secs_f64();
+
+            if last_progress.elapsed() >= self.opts.progress_every {
+                last_progress = Instant::now();
+                let done = core.step();
+                let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
+                window = (Instant::now(), done);
+                let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
+                let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
+                let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
+                eprintln!(
+                    "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {} actors | eval {eval}{labels}{waiting} | ETA {}",
+                    cfg.name,
+                    100.0 * done as f64 / n as f64,
+                    self.actors.len(),
+                    fmt_duration((n - done) as f64 / rate.max(1e-9))
+                );
+            }
+        }
+
+        // The final evaluation, then stop the actors.
+        self.publish_policy(&core, &policy_pub)?;
+        self.request_eval(&core, n, &live_actors, &eval_pub)?;
+        let deadline = Instant::now() + self.opts.eval_timeout;
+        while !self.out_evals.is_empty() && Instant::now() < deadline {
+            if let Ok(Some(sample)) = evals.recv_timeout(Duration::from_millis(50))
+                && let Some(r) = self.decode::<EvalResult>(&sample)
+            {
+                self.eval_result(&mut core, r)?;
+            }
+            while let Ok(Some(sample)) = actors_alive.try_recv() {
+                let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                if sample.kind() == SampleKind::Delete {
+                    live_actors.remove(&id);
+                } else {
+                    live_actors.insert(id, ());
+                }
+            }
+            self.retry_evals(&live_actors, &eval_pub)?;
+        }
+        for (id, a) in &self.actors {
+            put(&pace, &Pace { actor: id.clone(), incarnation: a.incarnation, granted: a.received, finished: true })?;
+        }
+        let path = out_dir.join("actor.safetensors");
+        std::fs::write(&path, core.actor_weights()).map_err(crate::core::io(format!("writing {}", path.display())))?;
+        self.summary.steps = core.step();
+        self.summary.wall_s = core.wall_s();
+        self.summary.labels = core.labels().map_or(0, |l| l.0);
+        self.summary.dropped = self.drops.summary();
+        core.metrics().write(json!({
+            "kind": "summary", "step": self.summary.steps, "wall_s": self.summary.wall_s,
+            "labels": self.summary.labels, "queries_sent": self.summary.queries_sent,
+            "answers_ignored": self.summary.answers_ignored, "dropped": self.drops.total(),
+            "transport_s": self.summary.transport_s, "batches": self.summary.batches, "bytes_in": self.summary.bytes_in,
+        }))?;
+        Ok(self.summary)
+    }
+
+    fn decode<M: reed_common::wire::Message>(&mut self, sample: &zenoh::sample::Sample) -> Option<M> {
+        let t0 = Instant::now();
+        let m = decode_sample::<M>(sample, &self.drops);
+        self.summary.transport_s += t0.elapsed().as_secs_f64();
+        m
+    }
+
+    fn send(
+        summary: &mut ServeSummary,
+        publisher: &zenoh::pubsub::Publisher<'_>,
+        q: &TeacherQuery,
+    ) -> Result<(), ServeError> {
+        put(publisher, q)?;
+        summary.queries_sent += 1;
+        Ok(())
+    }
+
+    fn join(&mut self, core: &LearnerCore, j: Join, pace: &zenoh::pubsub::Publisher<'_>) -> Result<(), ServeError> {
+        let d = core.dims();
+        if j.task != core.task().as_str()
+            || (j.obs_dim as usize, j.act_dim as usize, j.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.qpos_dim)
+        {
+            tracing::error!(
+                actor = %j.actor,
+                "refusing an actor of task {} ({}/{}/{} obs/act/qpos): this run is {} ({}/{}/{})",
+                j.task, j.obs_dim, j.act_dim, j.qpos_dim, core.task().as_str(), d.obs_dim, d.act_dim, d.qpos_dim
+            );
+            return Ok(());
+        }
+        let known = self.actors.get(&j.actor).is_some_and(|a| a.incarnation == j.incarnation);
+        if !known {
+            tracing::info!(actor = %j.actor, window = j.window, "actor joined");
+            self.actors.insert(
+                j.actor.clone(),
+                ActorState {
+                    incarnation: j.incarnation,
+                    window: j.window,
+                    received: 0,
+                    next_seq: 0,
+                    streams: HashMap::new(),
+                },
+            );
+        }
+        let a = &self.actors[&j.actor];
+        let granted = if self.opts.pace { a.received + a.window } else { u64::MAX };
+        put(pace, &Pace { actor: j.actor, incarnation: j.incarnation, granted, finished: false })?;
+        Ok(())
+    }
+
+    fn answer(&mut self, core: &mut LearnerCore, a: TeacherAnswer) -> Result<(), ServeError> {
+        match core.answer(a.id, &a.labels) {
+            Ok(true) => {
+                self.out_query = None;
+                let (used, max) = core.labels().unwrap_or((0, 0));
+                tracing::info!(query = a.id, teacher = %a.teacher, "labels in: {used}/{max} used");
+            }
+            Ok(false) => self.summary.answers_ignored += 1,
+            Err(CoreError::Round(e)) => {
+                // A wrong-sized answer: drop it, the query stays out and will be resent.
+                tracing::warn!(query = a.id, teacher = %a.teacher, "bad answer dropped: {e}");
+                self.summary.answers_ignored += 1;
+            }
+            Err(e) => return Err(e.into()),
+        }
+        Ok(())
+    }
+
+    fn publish_policy(
+        &mut self,
+        core: &LearnerCore,
+        publisher: &zenoh::pubsub::Publisher<'_>,
+    ) -> Result<(), ServeError> {
+        self.policy_version += 1;
+        self.policy_step = Some(core.step());
+        let update = PolicyUpdate { version: self.policy_version, step: core.step(), weights: core.actor_weights() };
+        let t0 = Instant::now();
+        let bytes = encode(&update);
+        *self.latest_policy.lock().expect("no panics holding the policy") = Some(bytes.clone());
+        publisher.put(bytes).wait().map_err(zerr)?;
+        self.summary.transport_s += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn current_policy(&self, core: &LearnerCore) -> PolicyUpdate {
+        PolicyUpdate { version: self.policy_version, step: core.step(), weights: core.actor_weights() }
+    }
+
+    fn request_eval(
+        &mut self,
+        core: &LearnerCore,
+        step: u64,
+        live: &BTreeMap<String, ()>,
+        publisher: &zenoh::pubsub::Publisher<'_>,
+    ) -> Result<(), ServeError> {
+        let actor = live.keys().find(|a| self.actors.contains_key(*a)).or_else(|| self.actors.keys().next());
+        let Some(actor) = actor.cloned() else { return Ok(()) };
+        let req = EvalRequest {
+            id: self.next_eval_id,
+            actor,
+            step,
+            episodes: core.config().num_eval_episodes as u32,
+            policy: self.current_policy(core),
+        };
+        self.next_eval_id += 1;
+        put(publisher, &req)?;
+        self.out_evals.push(OutEval { req, sent_at: Instant::now() });
+        Ok(())
+    }
+
+    /// An evaluation whose actor left or has not answered goes to another live actor.
+    fn retry_evals(
+        &mut self,
+        live: &BTreeMap<String, ()>,
+        publisher: &zenoh::pubsub::Publisher<'_>,
+    ) -> Result<(), ServeError> {
+        for out in &mut self.out_evals {
+            let gone = !live.contains_key(&out.req.actor);
+            if gone || out.sent_at.elapsed() > self.opts.eval_timeout {
+                let other = live.keys().find(|a| self.actors.contains_key(*a) && (gone || **a != out.req.actor));
+                if let Some(other) = other {
+                    tracing::warn!(step = out.req.step, "evaluation moved from {} to {other}", out.req.actor);
+                    out.req.actor = other.clone();
+                    put(publisher, &out.req)?;
+                    out.sent_at = Instant::now();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn eval_result(&mut self, core: &mut LearnerCore, r: EvalResult) -> Result<(), ServeError> {
+        let Some(i) = self.out_evals.iter().position(|o| o.req.id == r.id) else { return Ok(()) };
+        let out = self.out_evals.remove(i);
+        if r.returns.is_empty() {
+            return Ok(());
+        }
+        let mean = r.returns.iter().sum::<f64>() / r.returns.len() as f64;
+        core.record_eval(out.req.step, mean)?;
+        self.summary.evals.push((out.req.step, mean));
+        self.last_eval = Some((out.req.step, mean));
+        Ok(())
+    }
+}
