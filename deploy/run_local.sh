@@ -1,23 +1,107 @@
 #!/usr/bin/env bash
-# Sets up what is missing, builds, and runs the default job on this machine.
+# Sets up what is missing, builds, and runs a distributed job on this machine: the learner,
+# a scripted teacher and N actors as separate processes talking over zenoh on loopback.
 #
-# Today's default job: one random-policy episode of every task (walker-walk, cheetah-run,
-# quadruped-walk), printing each episode's return and the steps/s. The learner, teacher and
-# actor processes replace it as they land (see ARCHITECTURE.md).
-#   deploy/run_local.sh [--episodes N]
+#   deploy/run_local.sh [CONFIG.toml] [--preset NAME] [--actors N] [--name NAME] [--seed S]
+#                       [--port P] [--runs-dir DIR]
+#
+# Default job: preset quick/cheetah-run/reed-contrastive/100/oracle with one actor (about 7
+# minutes here). `--preset tiny` is tiny/cheetah-run/reed-contrastive/50/oracle (well under 5
+# minutes). `reed-learner presets` lists every preset. The run ends with a table of
+# evaluation returns and a summary; runs/<name>/ keeps metrics.jsonl, labels.log,
+# actor.safetensors, curve.svg and every process's log (logs/). Ctrl-C stops all processes.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
-episodes=1
+
+config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs
 while [ $# -gt 0 ]; do
   case "$1" in
-    --episodes) episodes=$2; shift 2 ;;
-    -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
-    *) echo "run_local.sh: unknown argument '$1'" >&2; exit 2 ;;
+    --preset) preset=$2; shift 2 ;;
+    --actors) actors=$2; shift 2 ;;
+    --name) name=$2; shift 2 ;;
+    --seed) seed=$2; shift 2 ;;
+    --port) port=$2; shift 2 ;;
+    --runs-dir) runs_dir=$2; shift 2 ;;
+    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    -*) echo "run_local.sh: unknown argument '$1'" >&2; exit 2 ;;
+    *) config=$1; shift ;;
   esac
 done
+if [ -n "$config" ] && [ -n "$preset" ]; then
+  echo "run_local.sh: give a CONFIG or a --preset, not both" >&2; exit 2
+fi
+case "$preset" in
+  "") [ -z "$config" ] && preset=quick/cheetah-run/reed-contrastive/100/oracle ;;
+  tiny) preset=tiny/cheetah-run/reed-contrastive/50/oracle ;;
+  quick) preset=quick/cheetah-run/reed-contrastive/100/oracle ;;
+esac
+[[ "$actors" =~ ^[1-9][0-9]*$ ]] || { echo "run_local.sh: --actors must be a positive integer" >&2; exit 2; }
+
 deploy/setup.sh
-cargo build --release --locked -q -p reed-actor
-for task in walker-walk cheetah-run quadruped-walk; do
-  target/release/reed-actor random --task "$task" --seed 0 --episodes "$episodes"
+cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher
+bin=target/release
+
+# Resolve the config once (the learner validates it and names any bad field).
+resolved=$(mktemp)
+trap 'rm -f "$resolved"' EXIT
+if [ -n "$preset" ]; then
+  "$bin/reed-learner" preset "$preset" >"$resolved"
+else
+  cp "$config" "$resolved"
+fi
+field() { sed -n "s/^$1 *= *\"\{0,1\}\([^\"]*\)\"\{0,1\} *$/\1/p" "$resolved" | head -1; }
+name=${name:-$(field name)}
+seed=${seed:-$(field seed)}
+seed=${seed:-0}
+task=$(field task)
+teacher=$(field teacher)
+reward=$(field reward)
+
+if [ -z "$port" ]; then
+  # A free loopback port.
+  for _ in $(seq 50); do
+    port=$((20000 + RANDOM % 20000))
+    (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null || break
+  done
+fi
+endpoint="tcp/127.0.0.1:$port"
+run_dir="$runs_dir/$name"
+mkdir -p "$run_dir/logs"
+
+pids=()
+stop_all() {
+  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+  for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
+}
+trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130' INT TERM
+
+echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
+"$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" \
+  --listen "$endpoint" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
+learner=$!
+pids+=("$learner")
+if [ "$reward" = learned ]; then
+  "$bin/reed-teacher" serve --run "$name" --kind "$teacher" --seed $((seed + 7)) --connect "$endpoint" \
+    2>"$run_dir/logs/teacher.log" &
+  pids+=($!)
+fi
+for ((i = 0; i < actors; i++)); do
+  "$bin/reed-actor" run --run "$name" --task "$task" --id "a$i" --seed $((seed * 1000 + 100 * i)) \
+    --connect "$endpoint" 2>"$run_dir/logs/actor-$i.log" &
+  pids+=($!)
 done
+
+status=0
+wait "$learner" || status=$?
+# The learner tells actors to stop; the teacher serves until told.
+sleep 1
+stop_all
+if [ "$status" -ne 0 ]; then
+  echo "run_local.sh: the learner failed (exit $status); its log:" >&2
+  tail -n 20 "$run_dir/logs/learner.log" >&2
+  exit "$status"
+fi
+cat "$run_dir/logs/learner.out"
+labels=$( [ -f "$run_dir/labels.log" ] && wc -l <"$run_dir/labels.log" || echo 0)
+echo "run_local.sh: done; labels on disk: $labels; metrics: $run_dir/metrics.jsonl; plot: $run_dir/curve.svg"

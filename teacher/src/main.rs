@@ -49,6 +49,9 @@ enum Command {
         /// This teacher's id.
         #[arg(long, default_value = "scripted")]
         id: String,
+        /// Answer each new query this many seconds after it arrives (a slow teacher).
+        #[arg(long, default_value_t = 0.0)]
+        delay_s: f64,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -92,11 +95,18 @@ fn label(kind: TeacherKind, seed: u64, thres_skip: Option<f64>, thres_equal: Opt
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Label { kind, seed, thres_skip, thres_equal } => label(kind, seed, thres_skip, thres_equal),
-        Command::Serve { run, kind, seed, bpref_eps_squared, id, transport } => {
+        Command::Serve { run, kind, seed, bpref_eps_squared, id, delay_s, transport } => {
             reed_common::init_logging();
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let session = transport.apply(&Default::default())?.open()?;
-            reed_teacher::service::TeacherService { kind, seed, bpref_eps_squared, id }.serve(&session, &keys)?;
+            reed_teacher::service::TeacherService {
+                kind,
+                seed,
+                bpref_eps_squared,
+                id,
+                delay: std::time::Duration::from_secs_f64(delay_s.max(0.0)),
+            }
+            .serve(&session, &keys)?;
             Ok(())
         }
     }

@@ -29,6 +29,8 @@ pub struct TeacherService {
     pub bpref_eps_squared: bool,
     /// This teacher's id in liveliness tokens and answers.
     pub id: String,
+    /// Wait this long before answering a new query (a slow teacher, as a human is).
+    pub delay: std::time::Duration,
 }
 
 impl TeacherService {
@@ -46,6 +48,8 @@ impl TeacherService {
         while let Ok(sample) = queries.recv() {
             let Some(q) = decode_sample::<TeacherQuery>(&sample, &drops) else { continue };
             if let std::collections::hash_map::Entry::Vacant(slot) = answered.entry(q.id) {
+                tracing::info!(query = q.id, pairs = q.pairs.len(), "query received");
+                std::thread::sleep(self.delay);
                 match teacher.answer(&q, self.bpref_eps_squared) {
                     Ok(labels) => {
                         tracing::info!(query = q.id, pairs = labels.len(), "answered");

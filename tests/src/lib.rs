@@ -1,1 +1,192 @@
-//! Integration tests live in `tests/`: they run reed's real scripts and binaries as separate processes.
+//! Integration tests live in `tests/`: they run reed's real scripts and binaries as separate
+//! processes. This is their harness: where the binaries are, a free loopback port, processes
+//! that are killed when a test ends however it ends, and polling with a deadline.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// A workspace binary of the profile the tests were built with (`deploy/test.sh` builds every
+/// target first).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().parent().unwrap();
+    let p = dir.join(name);
+    assert!(p.exists(), "{} is not built: run `cargo build --workspace` (deploy/test.sh does)", p.display());
+    p
+}
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A scratch directory for one test.
+pub fn scratch(test: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("reed-it-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A child process whose stderr goes to `log`; killed (SIGKILL) when dropped.
+pub struct Proc {
+    pub name: String,
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl Proc {
+    pub fn spawn(name: &str, program: &Path, args: &[String], log_dir: &Path) -> Proc {
+        let log = log_dir.join(format!("{name}.log"));
+        let out = log_dir.join(format!("{name}.out"));
+        let child = Command::new(program)
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn,mujoco=error")
+            .stdout(Stdio::from(std::fs::File::create(&out).unwrap()))
+            .stderr(Stdio::from(std::fs::File::create(&log).unwrap()))
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
+        Proc { name: name.to_string(), child, log }
+    }
+
+    /// SIGKILL, as a crash would.
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    pub fn stdout_text(&self) -> String {
+        std::fs::read_to_string(self.log.with_extension("out")).unwrap_or_default()
+    }
+
+    /// Waits for the process to exit; panics with its log if it takes longer than `timeout`.
+    pub fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            if Instant::now() > end {
+                let tail: String = self.log_text().lines().rev().take(30).collect::<Vec<_>>().join("\n");
+                panic!("{} still running after {timeout:?}; its log (last lines first):\n{tail}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    pub fn running(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Polls `f` every 100 ms until it returns true; panics with `what` after `timeout`.
+pub fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let end = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < end, "timed out after {timeout:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// One distributed run on loopback: a learner listening on a free port, and the processes
+/// that join it.
+pub struct Cluster {
+    pub run: String,
+    pub dir: PathBuf,
+    pub endpoint: String,
+}
+
+impl Cluster {
+    pub fn new(test: &str) -> Cluster {
+        let dir = scratch(test);
+        Cluster { run: test.replace('_', "-"), dir, endpoint: format!("tcp/127.0.0.1:{}", free_port()) }
+    }
+
+    pub fn run_dir(&self) -> PathBuf {
+        self.dir.join(&self.run)
+    }
+
+    pub fn learner(&self, preset: &str, extra: &[&str]) -> Proc {
+        let mut args: Vec<String> = ["serve", "--preset", preset, "--name", &self.run, "--listen", &self.endpoint]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        args.extend(["--runs-dir".to_string(), self.dir.display().to_string()]);
+        args.extend(extra.iter().map(|s| s.to_string()));
+        Proc::spawn("learner", &bin("reed-learner"), &args, &self.dir)
+    }
+
+    pub fn teacher(&self, name: &str, extra: &[&str]) -> Proc {
+        let mut args: Vec<String> =
+            ["serve", "--run", &self.run, "--kind", "oracle", "--connect", &self.endpoint, "--id", name]
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
+        args.extend(extra.iter().map(|s| s.to_string()));
+        Proc::spawn(name, &bin("reed-teacher"), &args, &self.dir)
+    }
+
+    pub fn actor(&self, id: &str, seed: u32, log_name: &str) -> Proc {
+        let args: Vec<String> = [
+            "run",
+            "--run",
+            &self.run,
+            "--task",
+            "cheetah-run",
+            "--id",
+            id,
+            "--seed",
+            &seed.to_string(),
+            "--connect",
+            &self.endpoint,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        Proc::spawn(log_name, &bin("reed-actor"), &args, &self.dir)
+    }
+
+    /// The run's metrics lines so far.
+    pub fn metrics(&self) -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(self.run_dir().join("metrics.jsonl")).unwrap_or_default();
+        text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+    }
+
+    /// The label log's lines.
+    pub fn labels(&self) -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(self.run_dir().join("labels.log")).unwrap_or_default();
+        text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("labels.log line {l}: {e}"))).collect()
+    }
+
+    /// Steps the learner has reached, by its latest metrics line.
+    pub fn step(&self) -> u64 {
+        self.metrics().iter().filter_map(|v| v["step"].as_u64()).max().unwrap_or(0)
+    }
+}
+
+/// Every (query, pair) appears once and each query has `per_query` pairs.
+pub fn assert_labels_exact(labels: &[serde_json::Value], queries: u64, per_query: u64) {
+    let mut seen = std::collections::BTreeSet::new();
+    for l in labels {
+        let key = (l["query"].as_u64().unwrap(), l["pair"].as_u64().unwrap());
+        assert!(seen.insert(key), "label for query {} pair {} twice", key.0, key.1);
+    }
+    let want: std::collections::BTreeSet<(u64, u64)> =
+        (0..queries).flat_map(|q| (0..per_query).map(move |p| (q, p))).collect();
+    assert_eq!(seen, want, "every label exactly once");
+}

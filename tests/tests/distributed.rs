@@ -1,0 +1,198 @@
+//! The distributed runtime as separate processes over real zenoh sessions on 127.0.0.1:
+//! a whole tiny run, an actor and a teacher killed with SIGKILL mid-run, and garbage on
+//! every key.
+
+use std::time::Duration;
+
+use rand::{Rng, SeedableRng};
+use reed_common::wire::{self, Join, Pace, TeacherAnswer, TransitionBatch};
+use reed_tests::{Cluster, assert_labels_exact, wait_until};
+use zenoh::Wait;
+
+const PRESET: &str = "tiny/cheetah-run/reed-contrastive/50/oracle";
+const RUN_LIMIT: Duration = Duration::from_secs(300);
+
+fn evals(c: &Cluster) -> Vec<u64> {
+    c.metrics().iter().filter(|v| v["kind"] == "eval").map(|v| v["step"].as_u64().unwrap()).collect()
+}
+
+#[test]
+fn two_actors_finish_a_run_with_the_exact_label_budget() {
+    let c = Cluster::new("two_actors");
+    let mut learner = c.learner(PRESET, &[]);
+    let _teacher = c.teacher("teacher", &[]);
+    let mut a0 = c.actor("a0", 100, "a0");
+    let mut a1 = c.actor("a1", 200, "a1");
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    assert_eq!(evals(&c), [1000, 2000, 3000, 4000]);
+    let m = c.metrics();
+    let summary = m.iter().find(|v| v["kind"] == "summary").expect("a summary line");
+    assert_eq!((summary["step"].as_u64(), summary["labels"].as_u64()), (Some(4000), Some(50)));
+    assert_eq!(summary["dropped"], 0);
+    let rounds: Vec<u64> = m.iter().filter(|v| v["kind"] == "query").map(|v| v["step"].as_u64().unwrap()).collect();
+    assert_eq!(rounds, [2000, 2300, 2600, 2900, 3200], "the tiny preset's schedule");
+    assert!(c.run_dir().join("actor.safetensors").exists() && c.run_dir().join("curve.svg").exists());
+    // The learner told both actors to stop; each stepped its share.
+    for a in [&mut a0, &mut a1] {
+        assert!(a.wait_exit(Duration::from_secs(20)).success(), "{}", a.log_text());
+        assert!(a.stdout_text().is_empty() && a.log_text().contains("the learner finished the run"));
+    }
+}
+
+#[test]
+fn a_killed_actor_rejoins_with_the_newest_policy_and_the_run_finishes() {
+    let c = Cluster::new("actor_fault");
+    let mut learner = c.learner(PRESET, &[]);
+    let _teacher = c.teacher("teacher", &[]);
+    let _a0 = c.actor("a0", 100, "a0");
+    let mut a1 = c.actor("a1", 200, "a1");
+    // Past the seed steps: policies are out.
+    wait_until("step 1500", RUN_LIMIT, || c.step() >= 1500);
+    a1.kill9();
+    let a1_again = c.actor("a1", 300, "a1-restarted");
+    wait_until("the restarted actor to fetch a policy", Duration::from_secs(60), || {
+        a1_again.log_text().contains("fetched the learner's policy")
+    });
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    assert_eq!(evals(&c).last(), Some(&4000));
+    let log = learner.log_text();
+    assert!(log.matches("actor joined").count() >= 3, "a0, a1 and a1's second incarnation joined:\n{log}");
+}
+
+#[test]
+fn a_teacher_killed_with_a_query_out_is_replaced_and_no_label_is_lost_or_doubled() {
+    let c = Cluster::new("teacher_fault");
+    let mut learner = c.learner(PRESET, &[]);
+    // A slow teacher: it holds the first query for a minute.
+    let mut slow = c.teacher("teacher-slow", &["--delay-s", "60"]);
+    let _a0 = c.actor("a0", 100, "a0");
+    let _a1 = c.actor("a1", 200, "a1");
+    wait_until("the first query to go out", RUN_LIMIT, || learner.log_text().contains("feedback round: query out"));
+    wait_until("the slow teacher to receive it", Duration::from_secs(30), || {
+        slow.log_text().contains("query received")
+    });
+    slow.kill9();
+    assert!(c.labels().is_empty(), "nothing answered yet");
+    let _fresh = c.teacher("teacher-fresh", &[]);
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    assert!(learner.log_text().contains("a teacher appeared: sending the open query"));
+}
+
+/// Random bytes, truncated and version-bumped real messages, and well-formed messages that
+/// do not fit, published on every key of a live run.
+#[test]
+fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
+    let c = Cluster::new("fuzz");
+    let mut learner = c.learner(PRESET, &[]);
+    let teacher = c.teacher("teacher", &[]);
+    let mut a0 = c.actor("a0", 100, "a0");
+    let mut a1 = c.actor("a1", 200, "a1");
+    wait_until("the run to start", RUN_LIMIT, || c.step() >= 200);
+
+    // Peers relay nothing, so the intruder listens too: the learner's gossip tells the actors
+    // and the teacher about it and they connect to it, as they would to any new peer.
+    let session = reed_common::session::TransportConfig {
+        connect: vec![c.endpoint.clone()],
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        ..Default::default()
+    }
+    .open()
+    .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
+    let targets = [
+        keys.join(),
+        keys.transitions("a0").unwrap(),
+        keys.transitions("intruder").unwrap(),
+        keys.pace(),
+        keys.policy(),
+        keys.teacher_query(),
+        keys.teacher_labels(),
+        keys.eval(),
+        keys.eval_request(),
+    ];
+    let real = [
+        wire::encode(&Join {
+            actor: "x".into(),
+            incarnation: 1,
+            task: "walker-walk".into(),
+            obs_dim: 24,
+            act_dim: 6,
+            qpos_dim: 9,
+            window: 10,
+        }),
+        wire::encode(&Pace { actor: "a0".into(), incarnation: 0, granted: 5, finished: true }),
+        wire::encode(&TeacherAnswer { id: 0, teacher: "x".into(), labels: vec![] }),
+        wire::encode(&TransitionBatch {
+            actor: "a0".into(),
+            incarnation: 0,
+            seq: 0,
+            env: 0,
+            policy_version: 0,
+            obs_dim: 17,
+            act_dim: 6,
+            qpos_dim: 9,
+            obs: vec![0.0; 17],
+            action: vec![0.0; 6],
+            next_obs: vec![0.0; 17],
+            reward: vec![0.0],
+            terminal: vec![false],
+            episode_end: vec![false],
+            qpos: vec![0.0; 9],
+        }),
+    ];
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let mut sent = 0;
+    for round in 0..300 {
+        for key in &targets {
+            let payload: Vec<u8> = match round % 5 {
+                0 => (0..rng.random_range(0..200)).map(|_| rng.random()).collect(),
+                1 => {
+                    let r = &real[rng.random_range(0..real.len())];
+                    r[..rng.random_range(0..r.len())].to_vec()
+                }
+                2 => {
+                    let mut r = real[rng.random_range(0..real.len())].clone();
+                    r[2] = r[2].wrapping_add(1); // another protocol version
+                    r
+                }
+                3 => real[rng.random_range(0..real.len())].clone(), // well-formed, wrong here
+                _ => {
+                    let mut r = b"RD".to_vec();
+                    r.extend_from_slice(&reed_common::PROTOCOL_VERSION.to_le_bytes());
+                    r.extend((0..rng.random_range(0..64)).map(|_| rng.random::<u8>()));
+                    r
+                }
+            };
+            session.put(key.as_str(), payload).wait().unwrap();
+            sent += 1;
+        }
+    }
+    assert!(sent >= 2700);
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    let m = c.metrics();
+    let summary = m.iter().find(|v| v["kind"] == "summary").unwrap();
+    assert!(summary["dropped"].as_u64().unwrap() > 100, "the learner counted the garbage: {summary}");
+    for a in [&mut a0, &mut a1] {
+        assert!(a.wait_exit(Duration::from_secs(20)).success(), "{}", a.log_text());
+        let out = a.stderr_summary();
+        assert!(!out.contains(" 0 bad messages dropped"), "the actor counted garbage too: {out}");
+    }
+    let log = learner.log_text();
+    assert!(log.contains("dropping a bad message"), "drops are logged (once per kind)");
+    assert!(teacher.log_text().contains("dropping a bad message"), "the teacher saw and dropped garbage");
+}
+
+trait Summary {
+    fn stderr_summary(&self) -> String;
+}
+
+impl Summary for reed_tests::Proc {
+    fn stderr_summary(&self) -> String {
+        self.log_text().lines().filter(|l| l.contains("bad messages dropped")).collect()
+    }
+}
