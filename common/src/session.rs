@@ -44,75 +44,71 @@ pub enum Mode {
 }
 
 /// How a process joins the zenoh network (`[transport]` in a run config; each binary can
-/// override it with `--listen`, `--connect`, `--mode` and `--zenoh-config`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// override it with `--listen`, `--connect`, `--mode` and `--zenoh-config`). What is absent
+/// here comes from the `zenoh_config` file if one is given, else from reed's defaults: peer
+/// mode, no multicast scouting, `wait_before_close` of ten minutes.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TransportConfig {
-    #[serde(default)]
-    pub mode: Mode,
+    pub mode: Option<Mode>,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
     #[serde(default)]
     pub listen: Vec<String>,
     /// Endpoints to connect to (the learner, or a router).
     #[serde(default)]
     pub connect: Vec<String>,
-    #[serde(default)]
-    pub multicast_scouting: bool,
-    /// A zenoh JSON5 config file applied first (TLS certificates, user/password auth); the
-    /// keys above override it.
+    pub multicast_scouting: Option<bool>,
+    /// A zenoh JSON5 config file applied first (TLS certificates, user/password auth; see
+    /// `deploy/multihost/`); the keys above override it.
     pub zenoh_config: Option<String>,
     /// Microseconds a `Block` publisher waits on a stalled link before zenoh closes it.
-    #[serde(default = "TransportConfig::default_wait_before_close")]
-    pub wait_before_close_us: u64,
-}
-
-impl Default for TransportConfig {
-    fn default() -> Self {
-        TransportConfig {
-            mode: Mode::Peer,
-            listen: Vec::new(),
-            connect: Vec::new(),
-            multicast_scouting: false,
-            zenoh_config: None,
-            wait_before_close_us: Self::default_wait_before_close(),
-        }
-    }
+    pub wait_before_close_us: Option<u64>,
 }
 
 impl TransportConfig {
-    fn default_wait_before_close() -> u64 {
-        600_000_000
-    }
+    const WAIT_BEFORE_CLOSE_US: u64 = 600_000_000;
 
     pub fn zenoh(&self) -> Result<zenoh::Config, SessionError> {
+        let file = self.zenoh_config.is_some();
         let mut c = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path)
                 .map_err(|e| SessionError::Config { field: "zenoh_config", reason: format!("{path}: {e}") })?,
             None => zenoh::Config::default(),
         };
         let json = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
-        let mode = match self.mode {
-            Mode::Peer => "\"peer\"",
-            Mode::Client => "\"client\"",
-            Mode::Router => "\"router\"",
-        };
         let set = |c: &mut zenoh::Config, field: &'static str, key: &str, value: String| {
             c.insert_json5(key, &value).map_err(|e| SessionError::Config { field, reason: e.to_string() })
         };
-        set(&mut c, "mode", "mode", mode.to_string())?;
-        if !self.listen.is_empty() || self.zenoh_config.is_none() {
+        let mode = match (self.mode, file) {
+            (Some(m), _) => Some(m),
+            (None, false) => Some(Mode::Peer),
+            (None, true) => None,
+        };
+        if let Some(mode) = mode {
+            let m = match mode {
+                Mode::Peer => "\"peer\"",
+                Mode::Client => "\"client\"",
+                Mode::Router => "\"router\"",
+            };
+            set(&mut c, "mode", "mode", m.to_string())?;
+        }
+        if !self.listen.is_empty() || !file {
             set(&mut c, "listen", "listen/endpoints", json(&self.listen))?;
         }
         if !self.connect.is_empty() {
             set(&mut c, "connect", "connect/endpoints", json(&self.connect))?;
         }
-        set(&mut c, "multicast_scouting", "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
-        set(
-            &mut c,
-            "wait_before_close_us",
-            "transport/link/tx/queue/congestion_control/block/wait_before_close",
-            self.wait_before_close_us.to_string(),
-        )?;
+        if let Some(m) = self.multicast_scouting.or((!file).then_some(false)) {
+            set(&mut c, "multicast_scouting", "scouting/multicast/enabled", m.to_string())?;
+        }
+        if let Some(w) = self.wait_before_close_us.or((!file).then_some(Self::WAIT_BEFORE_CLOSE_US)) {
+            set(
+                &mut c,
+                "wait_before_close_us",
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                w.to_string(),
+            )?;
+        }
         Ok(c)
     }
 
@@ -148,7 +144,7 @@ impl TransportArgs {
             t.connect = self.connect.clone();
         }
         if let Some(m) = &self.mode {
-            t.mode = match m.as_str() {
+            t.mode = Some(match m.as_str() {
                 "peer" => Mode::Peer,
                 "client" => Mode::Client,
                 "router" => Mode::Router,
@@ -158,7 +154,7 @@ impl TransportArgs {
                         reason: format!("`{other}` is not peer, client or router"),
                     });
                 }
-            };
+            });
         }
         if self.zenoh_config.is_some() {
             t.zenoh_config = self.zenoh_config.clone();
@@ -255,6 +251,19 @@ mod tests {
         assert_eq!(get("scouting/multicast/enabled"), "false");
         assert_eq!(get("transport/link/tx/queue/congestion_control/block/wait_before_close"), "600000000");
         assert!(get("listen/endpoints").contains("tcp/127.0.0.1:0"), "{}", get("listen/endpoints"));
+    }
+
+    #[test]
+    fn a_zenoh_config_file_keeps_what_the_flags_do_not_set() {
+        let f = std::env::temp_dir().join(format!("reed-zcfg-{}.json5", std::process::id()));
+        std::fs::write(&f, "{ mode: \"client\", scouting: { multicast: { enabled: true } } }").unwrap();
+        let t = TransportConfig { zenoh_config: Some(f.display().to_string()), ..Default::default() };
+        let c = t.zenoh().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"client\"");
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "true");
+        let t = TransportConfig { mode: Some(Mode::Router), ..t };
+        assert_eq!(t.zenoh().unwrap().get_json("mode").unwrap(), "\"router\"");
+        std::fs::remove_file(f).ok();
     }
 
     #[test]

@@ -41,6 +41,11 @@ enum Command {
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
+    /// A zenoh router for multi-host runs (see deploy/multihost/): serves until stopped.
+    Router {
+        #[command(flatten)]
+        transport: reed_common::session::TransportArgs,
+    },
     /// List every preset name, one per line.
     Presets,
     /// Print one preset as a TOML config (to copy and edit).
@@ -122,6 +127,16 @@ fn main() -> Result<()> {
             );
             let _ = zenoh::Wait::wait(session.close());
             Ok(())
+        }
+        Command::Router { transport } => {
+            reed_common::init_logging();
+            let mut t = transport.apply(&Default::default())?;
+            t.mode.get_or_insert(reed_common::session::Mode::Router);
+            let session = t.open()?;
+            eprintln!("router {} up; Ctrl-C stops it", session.zid());
+            loop {
+                std::thread::park();
+            }
         }
         Command::Presets => {
             for p in Preset::all() {
