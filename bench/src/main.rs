@@ -2,6 +2,7 @@
 //! print ratios. Timings live here, never in tests.
 
 mod nn;
+mod transport;
 
 use std::process::Command;
 use std::time::Instant;
@@ -20,6 +21,26 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Control steps/s of each task in Rust and in dm_control, and raw mj_step/s as the limit.
+    /// Transition batches actor→learner and policy broadcasts over loopback zenoh.
+    Transport {
+        #[arg(long, default_value_t = 7531)]
+        port: u16,
+        #[arg(long, default_value_t = 20000)]
+        batches: u64,
+        #[arg(long, default_value_t = 50)]
+        steps_per_batch: usize,
+    },
+    /// Stand in for a run's learner: unlimited credit for every actor, count env steps/s.
+    ActorSink {
+        #[arg(long)]
+        run: String,
+        #[arg(long)]
+        listen: String,
+        #[arg(long, default_value_t = 5.0)]
+        warmup_s: f64,
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+    },
     EnvThroughput {
         /// Control steps per measurement (resets excluded from the timing).
         #[arg(long, default_value_t = 10_000)]
@@ -286,6 +307,8 @@ fn nn_bench(iters: usize, threads: i32, python: &str) -> Result<()> {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Cmd::Transport { port, batches, steps_per_batch } => transport::transport(port, batches, steps_per_batch),
+        Cmd::ActorSink { run, listen, warmup_s, seconds } => transport::actor_sink(&run, &listen, warmup_s, seconds),
         Cmd::EnvThroughput { steps, repeats, python, tasks } => env_throughput(steps, repeats, &python, &tasks),
         Cmd::Nn { iters, threads, python } => nn_bench(iters, threads, &python),
         Cmd::ReedUpdate {
