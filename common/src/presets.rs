@@ -289,6 +289,48 @@ impl Preset {
     }
 }
 
+/// The flags that pick a run: a config file or a preset, and overrides of its name and seed.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunSelection {
+    /// A run config (TOML); see deploy/configs/.
+    #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
+    pub config: Option<std::path::PathBuf>,
+    /// A named preset instead of a config, e.g. quick/cheetah-run/reed-contrastive/100/oracle
+    /// (`reed-learner presets` lists them).
+    #[arg(long)]
+    pub preset: Option<Preset>,
+    /// Overrides the config's `name`.
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Overrides the config's `seed`.
+    #[arg(long)]
+    pub seed: Option<u32>,
+}
+
+impl RunSelection {
+    /// The config, overrides applied and validated again (a bad `--name` is refused like a
+    /// bad config).
+    pub fn resolve(&self) -> Result<RunConfig, crate::config::ConfigError> {
+        let mut cfg = match (&self.config, &self.preset) {
+            (Some(path), _) => RunConfig::from_file(path)?,
+            (None, Some(p)) => p.config(),
+            (None, None) => {
+                return Err(crate::config::ConfigError::Invalid {
+                    field: "config",
+                    reason: "give --config FILE or --preset NAME".into(),
+                });
+            }
+        };
+        if let Some(n) = &self.name {
+            cfg.name = n.clone();
+        }
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        RunConfig::from_toml(&cfg.to_toml())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

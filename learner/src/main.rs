@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use reed_common::config::RunConfig;
 use reed_common::presets::Preset;
 
 #[derive(Parser)]
@@ -20,16 +19,8 @@ enum Command {
     /// The learner process of a distributed run: listens for actors and a teacher over zenoh,
     /// trains, and writes runs/<name>/ (metrics, labels, the actor's weights, a plot).
     Serve {
-        /// A run config (TOML); see deploy/configs/.
-        #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
-        config: Option<PathBuf>,
-        /// A named preset instead of a config (`reed-learner presets` lists them).
-        #[arg(long)]
-        preset: Option<Preset>,
-        #[arg(long)]
-        name: Option<String>,
-        #[arg(long)]
-        seed: Option<u32>,
+        #[command(flatten)]
+        run: reed_common::presets::RunSelection,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
         /// Let actors run free (no update-to-data pacing), for throughput measurements.
@@ -74,20 +65,9 @@ enum Command {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Serve { config, preset, name, seed, runs_dir, no_pace, query_timeout_s, transport } => {
+        Command::Serve { run, runs_dir, no_pace, query_timeout_s, transport } => {
             reed_common::init_logging();
-            let mut cfg = match (config, preset) {
-                (Some(path), _) => RunConfig::from_file(&path)?,
-                (None, Some(p)) => p.config(),
-                (None, None) => unreachable!("clap requires one of --config, --preset"),
-            };
-            if let Some(n) = name {
-                cfg.name = n;
-            }
-            if let Some(s) = seed {
-                cfg.seed = s;
-            }
-            let cfg = RunConfig::from_toml(&cfg.to_toml())?;
+            let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
             // The learner reads the task's sizes; it never steps an env.
             let spec = reed_envs::make(task, 0)?.spec().clone();

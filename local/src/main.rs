@@ -5,27 +5,15 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use reed_common::config::RunConfig;
-use reed_common::presets::{Method, Preset};
+use reed_common::presets::Method;
 
 #[derive(Parser)]
 #[command(name = "reed-local", version, about)]
 enum Cli {
     /// Train in one process; writes runs/<name>/.
     Train {
-        /// A run config (TOML); see deploy/configs/.
-        #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
-        config: Option<PathBuf>,
-        /// A named preset instead of a config, e.g. quick/cheetah-run/reed-contrastive/100/oracle
-        /// (`reed-learner presets` lists them).
-        #[arg(long)]
-        preset: Option<Preset>,
-        /// Overrides the config's `name`.
-        #[arg(long)]
-        name: Option<String>,
-        /// Overrides the config's `seed`.
-        #[arg(long)]
-        seed: Option<u32>,
+        #[command(flatten)]
+        run: reed_common::presets::RunSelection,
         /// Where run directories go.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
@@ -33,20 +21,8 @@ enum Cli {
 }
 
 fn main() -> Result<()> {
-    let Cli::Train { config, preset, name, seed, runs_dir } = Cli::parse();
-    let mut cfg = match (config, preset) {
-        (Some(path), _) => RunConfig::from_file(&path)?,
-        (None, Some(p)) => p.config(),
-        (None, None) => unreachable!("clap requires one of --config, --preset"),
-    };
-    if let Some(n) = name {
-        cfg.name = n;
-    }
-    if let Some(s) = seed {
-        cfg.seed = s;
-    }
-    // Re-validate after overrides (a bad --name is refused like a bad config).
-    let cfg = RunConfig::from_toml(&cfg.to_toml())?;
+    let Cli::Train { run, runs_dir } = Cli::parse();
+    let cfg = run.resolve()?;
     let out = runs_dir.join(&cfg.name);
     eprintln!(
         "[{}] {} {}, seed {}, {} steps -> {}",
