@@ -5,6 +5,7 @@ pub mod core;
 pub mod curves;
 pub mod metrics;
 pub mod nets;
+pub mod optim;
 pub mod pebble;
 pub mod query;
 pub mod reed;

@@ -14,10 +14,11 @@
 
 use rand::Rng;
 use rand::seq::SliceRandom;
-use tch::nn::{self, Module, OptimizerConfig};
+use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::nets::{LinearInit, linear};
+use crate::optim::Optim;
 use crate::replay::{BatchRows, ReplayBuffer, RewardColumn};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
 
@@ -136,7 +137,7 @@ pub struct Reed {
     pub cfg: ReedConfig,
     pub vs: nn::VarStore,
     pub nets: Vec<SprNet>,
-    opt: nn::Optimizer,
+    pub opt: Optim,
     device: Device,
 }
 
@@ -147,10 +148,9 @@ impl Reed {
             .map(|m| SprNet::new(&(vs.root() / format!("member{m}")), reward, cfg.comparison_dim))
             .collect();
         let opt = match cfg.optimizer {
-            SprOptimizer::Sgd => nn::Sgd::default().build(&vs, cfg.lr),
-            SprOptimizer::Adam => nn::Adam::default().build(&vs, cfg.lr),
-        }
-        .expect("optimiser");
+            SprOptimizer::Sgd => Optim::sgd(&vs, cfg.lr),
+            SprOptimizer::Adam => Optim::adam(&vs, cfg.lr, (0.9, 0.999)),
+        };
         Reed { cfg, vs, nets, opt, device }
     }
 

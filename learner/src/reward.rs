@@ -10,10 +10,11 @@
 use rand::Rng;
 use rand::seq::SliceRandom;
 use reed_common::Label;
-use tch::nn::{self, Module, OptimizerConfig};
+use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::nets::{LinearInit, linear};
+use crate::optim::Optim;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RewardArch {
@@ -145,7 +146,7 @@ pub struct RewardEnsemble {
     pub cfg: RewardConfig,
     pub vs: nn::VarStore,
     pub members: Vec<RewardNet>,
-    opt: nn::Optimizer,
+    pub opt: Optim,
     device: Device,
 }
 
@@ -154,7 +155,7 @@ impl RewardEnsemble {
         let vs = nn::VarStore::new(device);
         let members = (0..cfg.members).map(|m| RewardNet::new(&(vs.root() / format!("member{m}")), &cfg)).collect();
         // One Adam over every member's parameters, as PEBBLE's reward model has.
-        let opt = nn::Adam::default().build(&vs, cfg.lr).expect("Adam");
+        let opt = Optim::adam(&vs, cfg.lr, (0.9, 0.999));
         RewardEnsemble { cfg, vs, members, opt, device }
     }
 

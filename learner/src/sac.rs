@@ -10,12 +10,13 @@
 //!                            L_α = mean(α·(−log π(ã|s) − H̄))               (H̄ = −|A|)
 //!   every `critic_target_update_frequency` steps: θ̄ ← τ·θ + (1 − τ)·θ̄
 
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use reed_common::config::Precision;
 
 use crate::nets::{Actor, DoubleQ, to_safetensors};
+use crate::optim::Optim;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SacConfig {
@@ -105,14 +106,14 @@ pub struct Sac {
     pub critic_target: DoubleQ,
     pub alpha_vs: nn::VarStore,
     pub log_alpha: Tensor,
-    actor_opt: nn::Optimizer,
-    critic_opt: nn::Optimizer,
-    alpha_opt: nn::Optimizer,
+    pub actor_opt: Optim,
+    pub critic_opt: Optim,
+    pub alpha_opt: Optim,
     target_entropy: f64,
 }
 
-fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> nn::Optimizer {
-    nn::Adam { beta1: betas.0, beta2: betas.1, wd: 0.0, eps: 1e-8, amsgrad: false }.build(vs, lr).expect("Adam")
+fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> Optim {
+    Optim::adam(vs, lr, betas)
 }
 
 impl Sac {

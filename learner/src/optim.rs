@@ -1,0 +1,176 @@
+//! Adam and SGD over a `VarStore`, with their state readable and restorable — checkpoints need
+//! the moment estimates, which tch's optimiser wrapper does not expose.
+//!
+//! The update is `torch.optim.Adam`'s single-tensor path (what PyTorch uses on CPU), term for
+//! term: `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
+//! `p ← p − (lr / (1−β₁ᵗ)) · m / (√v / √(1−β₂ᵗ) + ε)`, with ε = 1e-8 and no weight decay.
+
+use tch::{Kind, Tensor, nn};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Rule {
+    Adam { betas: (f64, f64), eps: f64 },
+    Sgd,
+}
+
+pub struct Optim {
+    rule: Rule,
+    lr: f64,
+    /// The VarStore's trainable variables, by name (sorted: a stable order for the state).
+    params: Vec<(String, Tensor)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    /// Steps taken (Adam's t).
+    t: i64,
+}
+
+impl Optim {
+    pub fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> Optim {
+        Optim::new(vs, lr, Rule::Adam { betas, eps: 1e-8 })
+    }
+
+    pub fn sgd(vs: &nn::VarStore, lr: f64) -> Optim {
+        Optim::new(vs, lr, Rule::Sgd)
+    }
+
+    fn new(vs: &nn::VarStore, lr: f64, rule: Rule) -> Optim {
+        let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        params.sort_by(|a, b| a.0.cmp(&b.0));
+        let zeros = |p: &Tensor| p.zeros_like().set_requires_grad(false);
+        let (m, v) = match rule {
+            Rule::Adam { .. } => {
+                (params.iter().map(|(_, p)| zeros(p)).collect(), params.iter().map(|(_, p)| zeros(p)).collect())
+            }
+            Rule::Sgd => (Vec::new(), Vec::new()),
+        };
+        Optim { rule, lr, params, m, v, t: 0 }
+    }
+
+    pub fn zero_grad(&mut self) {
+        for (_, p) in &mut self.params {
+            p.zero_grad();
+        }
+    }
+
+    pub fn step(&mut self) {
+        self.t += 1;
+        let t = self.t as f64;
+        tch::no_grad(|| match self.rule {
+            Rule::Sgd => {
+                for (_, p) in &mut self.params {
+                    let g = p.grad();
+                    if g.defined() {
+                        *p -= g * self.lr;
+                    }
+                }
+            }
+            Rule::Adam { betas: (b1, b2), eps } => {
+                let (bc1, bc2) = (1.0 - b1.powf(t), 1.0 - b2.powf(t));
+                for (i, (_, p)) in self.params.iter_mut().enumerate() {
+                    let g = p.grad();
+                    if !g.defined() {
+                        continue;
+                    }
+                    let (m, v) = (&mut self.m[i], &mut self.v[i]);
+                    *m *= b1;
+                    *m += &g * (1.0 - b1);
+                    *v *= b2;
+                    *v += &g * &g * (1.0 - b2);
+                    let denom = v.sqrt() / bc2.sqrt() + eps;
+                    *p -= (&*m / denom) * (self.lr / bc1);
+                }
+            }
+        });
+    }
+
+    pub fn backward_step(&mut self, loss: &Tensor) {
+        self.zero_grad();
+        loss.backward();
+        self.step();
+    }
+
+    /// `(name, tensor)` pairs to save: `m.<param>`, `v.<param>` and `t`.
+    pub fn state(&self) -> Vec<(String, Tensor)> {
+        let mut out = vec![("t".to_string(), Tensor::from_slice(&[self.t]))];
+        for (i, (name, _)) in self.params.iter().enumerate() {
+            if let Rule::Adam { .. } = self.rule {
+                out.push((format!("m.{name}"), self.m[i].shallow_clone()));
+                out.push((format!("v.{name}"), self.v[i].shallow_clone()));
+            }
+        }
+        out
+    }
+
+    /// Restores what [`Optim::state`] produced; a missing or misshapen entry is an error.
+    pub fn load_state(&mut self, state: &[(String, Tensor)]) -> Result<(), String> {
+        let get = |k: &str| state.iter().find(|(n, _)| n == k).map(|(_, t)| t).ok_or_else(|| format!("no `{k}`"));
+        self.t = get("t")?.to_kind(Kind::Int64).int64_value(&[0]);
+        if let Rule::Adam { .. } = self.rule {
+            for (i, (name, p)) in self.params.iter().enumerate() {
+                for (store, prefix) in [(&mut self.m, "m"), (&mut self.v, "v")] {
+                    let src = get(&format!("{prefix}.{name}"))?;
+                    if src.size() != p.size() {
+                        return Err(format!("`{prefix}.{name}` is {:?}, the parameter {:?}", src.size(), p.size()));
+                    }
+                    tch::no_grad(|| store[i].copy_(&src.to_device(p.device()).to_kind(p.kind())));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::nn::OptimizerConfig;
+
+    fn net(seed: i64) -> (nn::VarStore, nn::Linear) {
+        tch::manual_seed(seed);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let l = nn::linear(vs.root() / "l", 4, 3, Default::default());
+        (vs, l)
+    }
+
+    fn loss(l: &nn::Linear) -> Tensor {
+        let x = Tensor::from_slice(&[0.5f32, -1.0, 2.0, 0.25, 1.0, 0.0, -0.5, 3.0]).view([2, 4]);
+        use tch::nn::Module;
+        l.forward(&x).pow_tensor_scalar(2).sum(Kind::Float)
+    }
+
+    #[test]
+    fn adam_matches_libtorchs_adam() {
+        let (vs_a, la) = net(3);
+        let (mut vs_b, lb) = net(4);
+        vs_b.copy(&vs_a).unwrap();
+        let mut ours = Optim::adam(&vs_a, 1e-2, (0.9, 0.999));
+        let mut theirs = nn::Adam::default().build(&vs_b, 1e-2).unwrap();
+        for _ in 0..20 {
+            ours.backward_step(&loss(&la));
+            theirs.backward_step(&loss(&lb));
+        }
+        let d = (&la.ws - &lb.ws).abs().max().double_value(&[]);
+        assert!(d < 1e-6, "weights differ by {d}");
+    }
+
+    #[test]
+    fn state_round_trips_so_training_continues_identically() {
+        let (vs_a, la) = net(5);
+        let mut a = Optim::adam(&vs_a, 1e-2, (0.9, 0.999));
+        for _ in 0..5 {
+            a.backward_step(&loss(&la));
+        }
+        let (mut vs_b, lb) = net(6);
+        vs_b.copy(&vs_a).unwrap();
+        let mut b = Optim::adam(&vs_b, 1e-2, (0.9, 0.999));
+        b.load_state(&a.state()).unwrap();
+        for _ in 0..5 {
+            a.backward_step(&loss(&la));
+            b.backward_step(&loss(&lb));
+        }
+        assert_eq!((&la.ws - &lb.ws).abs().max().double_value(&[]), 0.0);
+        let (vs_c, _) = net(1);
+        let mut c = Optim::adam(&vs_c, 1e-2, (0.9, 0.999));
+        assert!(c.load_state(&[]).is_err());
+    }
+}
