@@ -146,7 +146,17 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
         act_dim: act_dim as u32,
         qpos_dim: spec.nq as u32,
         window: (2 * cfg.envs * cfg.batch) as u64,
+        sent: 0,
+        next_seq: 0,
     };
+    // A learner that restarts (`--resume`) is joined again.
+    let learners = session
+        .liveliness()
+        .declare_subscriber(keys.alive_all("learner"))
+        .history(true)
+        .with(zenoh::handlers::FifoChannel::new(16))
+        .wait()
+        .map_err(|e| SessionError::Zenoh(e.to_string()))?;
 
     // The newest policy, if the learner already has one.
     let mut policy: Option<(u64, Policy)> = None;
@@ -166,6 +176,7 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
     let mut summary = ActorSummary::default();
     let (mut granted, mut sent, mut seq) = (0u64, 0u64, 0u64);
     let mut last_join: Option<Instant> = None;
+    let mut joined = false;
     let (mut obs_all, mut act_all, mut noise) = (Vec::new(), vec![0.0f32; cfg.envs * act_dim], Vec::new());
     let mut action64 = vec![0.0f64; act_dim];
     tracing::info!(id = %cfg.id, envs = cfg.envs, task = cfg.task.as_str(), "actor joining {}", keys.join());
@@ -191,10 +202,20 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                     return Ok(summary);
                 }
                 granted = granted.max(p.granted);
+                joined = true;
             }
         }
-        if granted == 0 && last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
-            put(&join_pub, &join)?;
+        while let Ok(Some(s)) = learners.try_recv() {
+            if s.kind() == zenoh::sample::SampleKind::Delete {
+                tracing::warn!("the learner left: pausing until one is back");
+                // Credits were the old learner's; wait for the next one's.
+                (joined, granted) = (false, sent);
+            } else if joined {
+                joined = false;
+            }
+        }
+        if !joined && last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+            put(&join_pub, &Join { sent, next_seq: seq, ..join.clone() })?;
             last_join = Some(Instant::now());
         }
         if let Ok(Some(s)) = policy_sub.try_recv()

@@ -110,6 +110,10 @@ pub struct Join {
     pub qpos_dim: u32,
     /// Steps it asks to run ahead of the learner (its envs × batch × 2 covers what it buffers).
     pub window: u64,
+    /// Steps it has sent so far and the seq of its next batch (non-zero when it re-joins a
+    /// restarted learner).
+    pub sent: u64,
+    pub next_seq: u64,
 }
 impl Message for Join {}
 

@@ -56,6 +56,70 @@ pub enum CoreError {
     NoCuda,
     #[error("{context}: {source}")]
     Io { context: String, source: std::io::Error },
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint { path: std::path::PathBuf, reason: String },
+}
+
+fn ckpt_err(path: &Path, reason: impl std::fmt::Display) -> CoreError {
+    CoreError::Checkpoint { path: path.to_path_buf(), reason: reason.to_string() }
+}
+
+/// Everything of a [`LearnerCore`] that is not a tensor, as it goes into `state.bin`.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct CoreState {
+    config: String,
+    step: u64,
+    reset_at: Option<u64>,
+    critic_loss: f64,
+    alpha: f64,
+    episode_returns: std::collections::BTreeMap<u32, f64>,
+    recent_returns: Vec<f64>,
+    episodes: u64,
+    rng: ChaCha8Rng,
+    replay: ReplayBuffer,
+    pebble: Option<PebbleState>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PebbleState {
+    dataset: Vec<crate::reward::Preference>,
+    rounds: usize,
+    answered_labels: usize,
+    entropy_stats: RunningMeanStd,
+    interact: u64,
+    begun: usize,
+    asked: usize,
+    pending: Option<PendingRound>,
+    pending_query: Option<TeacherQuery>,
+    round_steps: Vec<u64>,
+}
+
+/// Variables of a VarStore under `prefix.`.
+fn vars(prefix: &str, vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
+    vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
+}
+
+fn load_vars(prefix: &str, vs: &mut tch::nn::VarStore, all: &[(String, Tensor)]) -> Result<(), String> {
+    tch::no_grad(|| {
+        for (name, mut var) in vs.variables() {
+            let key = format!("{prefix}.{name}");
+            let src = all.iter().find(|(n, _)| *n == key).map(|(_, t)| t).ok_or(format!("no `{key}`"))?;
+            if src.size() != var.size() {
+                return Err(format!("`{key}` is {:?}, the network's {:?}", src.size(), var.size()));
+            }
+            var.copy_(&src.to_device(var.device()));
+        }
+        Ok(())
+    })
+}
+
+fn with_prefix(prefix: &str, state: Vec<(String, Tensor)>) -> Vec<(String, Tensor)> {
+    state.into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
+}
+
+fn strip_prefix(prefix: &str, all: &[(String, Tensor)]) -> Vec<(String, Tensor)> {
+    let p = format!("{prefix}.");
+    all.iter().filter_map(|(n, t)| n.strip_prefix(&p).map(|k| (k.to_string(), t.shallow_clone()))).collect()
 }
 
 pub(crate) fn io(context: impl Into<String>) -> impl FnOnce(std::io::Error) -> CoreError {
@@ -190,13 +254,18 @@ pub struct LearnerCore {
 impl LearnerCore {
     /// Writes `out_dir/config.toml` and opens `metrics.jsonl` (and `labels.log` for PEBBLE).
     pub fn new(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
+        Self::build(cfg, dims, out_dir, false)
+    }
+
+    fn build(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, resuming: bool) -> Result<LearnerCore, CoreError> {
         let task: TaskName = cfg.task.parse()?;
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
         let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
         std::fs::write(out_dir.join("config.toml"), cfg.to_toml()).map_err(io("writing config.toml"))?;
-        let metrics = Metrics::create(&out_dir.join("metrics.jsonl"))?;
+        let path = out_dir.join("metrics.jsonl");
+        let metrics = if resuming { Metrics::append(&path)? } else { Metrics::create(&path)? };
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
         let pebble = Pebble::new(cfg, task, dims, device, out_dir)?;
         // Before the first round SAC's reward is the true one (seed steps only matter for
@@ -388,6 +457,10 @@ impl LearnerCore {
     /// The teacher's labels for query `id`. Returns false (and changes nothing) for an answer
     /// to a query that is not out — a duplicate or a stale one.
     pub fn answer(&mut self, id: u64, labels: &[Label]) -> Result<bool, CoreError> {
+        self.apply_answer(id, labels, true)
+    }
+
+    fn apply_answer(&mut self, id: u64, labels: &[Label], write_log: bool) -> Result<bool, CoreError> {
         let Some(p) = self.pebble.as_mut() else { return Ok(false) };
         if p.pending.as_ref().is_none_or(|r| r.id != id) {
             return Ok(false);
@@ -401,7 +474,11 @@ impl LearnerCore {
         }
         p.pending_query = None;
         let first = p.feedback.rounds == 0;
-        let stats = p.feedback.finish(round, labels, &mut p.ens, &mut self.rng)?;
+        let stats = if write_log {
+            p.feedback.finish(round, labels, &mut p.ens, &mut self.rng)?
+        } else {
+            p.feedback.apply(round, labels, &mut p.ens, &mut self.rng)?
+        };
         relabel(&mut self.replay, &p.ens);
         let reset_update = p.cfg.reset_update;
         self.metrics.write(json!({
@@ -463,5 +540,152 @@ impl LearnerCore {
 
     pub fn actor_weights(&self) -> Vec<u8> {
         self.sac.actor_weights()
+    }
+
+    /// Writes `out_dir/checkpoint/` — every network and optimiser state (`models.pt`), the
+    /// replay buffer, the preference dataset, the open query and every counter and RNG
+    /// (`state.bin`) — through a temporary directory renamed into place, so a crash leaves
+    /// the previous checkpoint whole.
+    pub fn checkpoint(&self, out_dir: &Path) -> Result<(), CoreError> {
+        let dir = out_dir.join("checkpoint");
+        let tmp = out_dir.join("checkpoint.tmp");
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(io(format!("creating {}", tmp.display())))?;
+        let sac = &self.sac;
+        let mut tensors = vars("sac.actor", &sac.actor_vs);
+        tensors.extend(vars("sac.critic", &sac.critic_vs));
+        tensors.extend(vars("sac.target", &sac.target_vs));
+        tensors.extend(vars("sac.alpha", &sac.alpha_vs));
+        tensors.extend(with_prefix("opt.actor", sac.actor_opt.state()));
+        tensors.extend(with_prefix("opt.critic", sac.critic_opt.state()));
+        tensors.extend(with_prefix("opt.alpha", sac.alpha_opt.state()));
+        let pebble = self.pebble.as_ref().map(|p| {
+            tensors.extend(vars("ens", &p.ens.vs));
+            tensors.extend(with_prefix("opt.ens", p.ens.opt.state()));
+            if let Some(r) = &p.reed {
+                tensors.extend(vars("reed", &r.vs));
+                tensors.extend(with_prefix("opt.reed", r.opt.state()));
+            }
+            PebbleState {
+                dataset: p.feedback.dataset.clone(),
+                rounds: p.feedback.rounds,
+                answered_labels: p.feedback.asked,
+                entropy_stats: p.entropy_stats.clone(),
+                interact: p.interact,
+                begun: p.begun,
+                asked: p.asked,
+                pending: p.pending.clone(),
+                pending_query: p.pending_query.clone(),
+                round_steps: p.round_steps.clone(),
+            }
+        });
+        let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+        let models = tmp.join("models.pt");
+        Tensor::save_multi(&named, &models).map_err(|e| ckpt_err(&models, e))?;
+        let state = CoreState {
+            config: self.cfg.to_toml(),
+            step: self.step,
+            reset_at: self.reset_at,
+            critic_loss: self.critic_loss,
+            alpha: self.alpha,
+            episode_returns: self.episode_returns.clone(),
+            recent_returns: self.recent_returns.clone(),
+            episodes: self.episodes,
+            rng: self.rng.clone(),
+            replay: self.replay.clone(),
+            pebble,
+        };
+        let path = tmp.join("state.bin");
+        let mut f =
+            std::io::BufWriter::new(std::fs::File::create(&path).map_err(io(format!("creating {}", path.display())))?);
+        bincode::serde::encode_into_std_write(&state, &mut f, bincode::config::standard())
+            .map_err(|e| ckpt_err(&path, e))?;
+        let f = f.into_inner().map_err(|e| ckpt_err(&path, e))?;
+        f.sync_all().map_err(io("syncing state.bin"))?;
+        let old = out_dir.join("checkpoint.old");
+        let _ = std::fs::remove_dir_all(&old);
+        if dir.exists() {
+            std::fs::rename(&dir, &old).map_err(io("moving the previous checkpoint aside"))?;
+        }
+        std::fs::rename(&tmp, &dir).map_err(io("putting the checkpoint in place"))?;
+        let _ = std::fs::remove_dir_all(&old);
+        Ok(())
+    }
+
+    /// The core as `out_dir/checkpoint/` left it; metrics continue in `metrics.jsonl` and
+    /// labels in `labels.log`. If the log holds the open query's labels (the process died
+    /// between writing them and the next checkpoint), they are used from disk, not asked
+    /// again.
+    pub fn resume(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
+        let dir = out_dir.join("checkpoint");
+        let path = dir.join("state.bin");
+        let bytes = std::fs::read(&path)
+            .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
+        let (state, _): (CoreState, usize) =
+            bincode::serde::decode_from_slice(&bytes, bincode::config::standard()).map_err(|e| ckpt_err(&path, e))?;
+        let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(&path, e))?;
+        if saved != *cfg {
+            return Err(ckpt_err(&path, "the checkpoint was written by another config; resume with the same one"));
+        }
+        let mut core = LearnerCore::build(cfg, dims, out_dir, true)?;
+        let models = dir.join("models.pt");
+        let all = Tensor::load_multi(&models).map_err(|e| ckpt_err(&models, e))?;
+        let e = |r: Result<(), String>| r.map_err(|e| ckpt_err(&models, e));
+        if state.reset_at.is_some() {
+            // The critic was reset once; its optimiser is the one made then.
+            core.sac.reset_critic();
+        }
+        let sac = &mut core.sac;
+        e(load_vars("sac.actor", &mut sac.actor_vs, &all))?;
+        e(load_vars("sac.critic", &mut sac.critic_vs, &all))?;
+        e(load_vars("sac.target", &mut sac.target_vs, &all))?;
+        e(load_vars("sac.alpha", &mut sac.alpha_vs, &all))?;
+        e(sac.actor_opt.load_state(&strip_prefix("opt.actor", &all)))?;
+        e(sac.critic_opt.load_state(&strip_prefix("opt.critic", &all)))?;
+        e(sac.alpha_opt.load_state(&strip_prefix("opt.alpha", &all)))?;
+        core.step = state.step;
+        core.reset_at = state.reset_at;
+        (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
+        core.episode_returns = state.episode_returns;
+        core.recent_returns = state.recent_returns;
+        core.episodes = state.episodes;
+        core.rng = state.rng;
+        core.replay = state.replay;
+        match (core.pebble.as_mut(), state.pebble) {
+            (Some(p), Some(ps)) => {
+                e(load_vars("ens", &mut p.ens.vs, &all))?;
+                e(p.ens.opt.load_state(&strip_prefix("opt.ens", &all)))?;
+                if let Some(r) = p.reed.as_mut() {
+                    e(load_vars("reed", &mut r.vs, &all))?;
+                    e(r.opt.load_state(&strip_prefix("opt.reed", &all)))?;
+                }
+                p.feedback.dataset = ps.dataset;
+                p.feedback.rounds = ps.rounds;
+                p.feedback.asked = ps.answered_labels;
+                p.entropy_stats = ps.entropy_stats;
+                p.interact = ps.interact;
+                p.begun = ps.begun;
+                p.asked = ps.asked;
+                p.pending = ps.pending;
+                p.pending_query = ps.pending_query;
+                p.round_steps = ps.round_steps;
+            }
+            (None, None) => {}
+            _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
+        }
+        // Labels on disk for the open query are used as they are.
+        let mut from_log = 0;
+        if let Some((id, pairs)) = core.pebble.as_ref().and_then(|p| p.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
+        {
+            let log = std::fs::read_to_string(out_dir.join("labels.log")).unwrap_or_default();
+            if let Some(labels) = crate::pebble::logged_labels(&log, id, pairs) {
+                core.apply_answer(id, &labels, false)?;
+                from_log = pairs;
+            }
+        }
+        let step = core.step;
+        let labels = core.labels().map(|l| l.0);
+        core.metrics.write(json!({"kind": "resume", "step": step, "labels": labels, "labels_from_log": from_log}))?;
+        Ok(core)
     }
 }

@@ -29,6 +29,13 @@ enum Command {
         /// Resend an unanswered query after this many seconds.
         #[arg(long, default_value_t = 30.0)]
         query_timeout_s: f64,
+        /// Checkpoint every this many steps (absent: every `eval_frequency`), and after every
+        /// answered query.
+        #[arg(long)]
+        checkpoint_every: Option<u64>,
+        /// Continue the run from runs/<name>/checkpoint/ (same config).
+        #[arg(long)]
+        resume: bool,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -65,7 +72,7 @@ enum Command {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Serve { run, runs_dir, no_pace, query_timeout_s, transport } => {
+        Command::Serve { run, runs_dir, no_pace, query_timeout_s, checkpoint_every, resume, transport } => {
             reed_common::init_logging();
             let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
@@ -83,6 +90,8 @@ fn main() -> Result<()> {
             let opts = reed_learner::service::ServeOptions {
                 pace: !no_pace,
                 query_timeout: std::time::Duration::from_secs_f64(query_timeout_s),
+                checkpoint_every: checkpoint_every.unwrap_or(cfg.eval_frequency).max(1),
+                resume,
                 ..Default::default()
             };
             let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;

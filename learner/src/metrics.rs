@@ -15,6 +15,15 @@ impl Metrics {
         let file = std::fs::File::create(path).map_err(io(format!("creating {}", path.display())))?;
         Ok(Metrics { file })
     }
+    /// Continues an existing `metrics.jsonl` (a resumed run).
+    pub fn append(path: &Path) -> Result<Metrics, CoreError> {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io(format!("opening {}", path.display())))?;
+        Ok(Metrics { file })
+    }
     pub fn write(&mut self, v: serde_json::Value) -> Result<(), CoreError> {
         writeln!(self.file, "{v}").and_then(|_| self.file.flush()).map_err(io("writing metrics.jsonl"))
     }

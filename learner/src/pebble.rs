@@ -34,7 +34,7 @@ pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize) -> Tensor {
 
 /// Running mean and variance of a scalar stream, batch by batch (B-Pref's
 /// `TorchRunningMeanStd`, which starts with a count of 1e-4).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RunningMeanStd {
     pub mean: f64,
     pub var: f64,
@@ -112,7 +112,7 @@ pub struct RoundStats {
 }
 
 /// A round whose pairs are out with the teacher.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct PendingRound {
     /// The query id: the round's index, so a resent query carries the same id.
     pub id: u64,
@@ -179,17 +179,34 @@ impl Feedback {
             return Err(RoundError::LabelCount { id: round.id, got: labels.len(), want: asked });
         }
         let mut lines = String::new();
-        let mut fresh = Vec::with_capacity(asked);
-        for (i, ((a, b), &label)) in round.pairs.into_iter().zip(labels).enumerate() {
+        for (i, ((a, b), &label)) in round.pairs.iter().zip(labels).enumerate() {
             lines += &format!(
                 "{{\"query\":{},\"step\":{},\"pair\":{i},\"episodes\":[{},{}],\"starts\":[{},{}],\"label\":\"{label:?}\"}}\n",
                 round.id, round.step, a.episode, b.episode, a.start, b.start
             );
+        }
+        self.log.write_all(lines.as_bytes()).and_then(|_| self.log.sync_data()).map_err(RoundError::LabelLog)?;
+        self.apply(round, labels, ens, rng)
+    }
+
+    /// Uses labels already on disk (the log): they join the dataset and the ensemble trains.
+    pub fn apply(
+        &mut self,
+        round: PendingRound,
+        labels: &[Label],
+        ens: &mut RewardEnsemble,
+        rng: &mut impl Rng,
+    ) -> Result<RoundStats, RoundError> {
+        let asked = round.pairs.len();
+        if labels.len() != asked {
+            return Err(RoundError::LabelCount { id: round.id, got: labels.len(), want: asked });
+        }
+        let mut fresh = Vec::with_capacity(asked);
+        for ((a, b), &label) in round.pairs.into_iter().zip(labels) {
             if label != Label::Skip {
                 fresh.push(Preference { obs: [a.obs, b.obs], act: [a.actions, b.actions], label });
             }
         }
-        self.log.write_all(lines.as_bytes()).and_then(|_| self.log.sync_data()).map_err(RoundError::LabelLog)?;
         let labelled = fresh.len();
         self.dataset.extend(fresh);
         self.rounds += 1;
@@ -197,6 +214,28 @@ impl Feedback {
         let train = ens.train(&self.dataset, rng);
         Ok(RoundStats { asked, labelled, train })
     }
+}
+
+/// The labels of query `id` in a label log, in pair order, if all `pairs` of them are there.
+pub fn logged_labels(log: &str, id: u64, pairs: usize) -> Option<Vec<Label>> {
+    let mut found: Vec<Option<Label>> = vec![None; pairs];
+    for line in log.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
+        if v["query"].as_u64() != Some(id) {
+            continue;
+        }
+        let label = match v["label"].as_str() {
+            Some("PreferFirst") => Label::PreferFirst,
+            Some("PreferSecond") => Label::PreferSecond,
+            Some("Equal") => Label::Equal,
+            Some("Skip") => Label::Skip,
+            _ => continue,
+        };
+        if let Some(slot) = v["pair"].as_u64().and_then(|p| found.get_mut(p as usize)) {
+            *slot = Some(label);
+        }
+    }
+    found.into_iter().collect()
 }
 
 /// B-Pref's teacher margin: mean of the last (up to) 10 training-episode true returns, scaled

@@ -38,7 +38,7 @@ pub struct Transition<'a> {
 }
 
 /// A whole episode still entirely in the buffer.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeSpan {
     pub id: u64,
     /// Global index (count of transitions ever added) of its first step.
@@ -56,7 +56,7 @@ impl EpisodeSpan {
 }
 
 /// A segment cut from one episode: `len` consecutive steps.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Segment {
     pub episode: u64,
     pub start: usize,
@@ -66,7 +66,7 @@ pub struct Segment {
     pub qpos: Vec<f32>,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ReplayBuffer {
     capacity: usize,
     obs_dim: usize,

@@ -103,7 +103,7 @@ impl RewardNet {
 }
 
 /// A labelled segment pair, as stored in the preference dataset.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Preference {
     /// `[len × obs_dim]` and `[len × act_dim]`, row-major, for σ0 and σ1.
     pub obs: [Vec<f32>; 2],

@@ -57,6 +57,10 @@ pub struct ServeOptions {
     pub eval_timeout: Duration,
     /// Print a progress line this often.
     pub progress_every: Duration,
+    /// Write a checkpoint every this many steps (and after every answered query).
+    pub checkpoint_every: u64,
+    /// Continue from `runs/<name>/checkpoint/` instead of starting afresh.
+    pub resume: bool,
 }
 
 impl Default for ServeOptions {
@@ -67,6 +71,8 @@ impl Default for ServeOptions {
             policy_every: 250,
             eval_timeout: Duration::from_secs(120),
             progress_every: Duration::from_secs(10),
+            checkpoint_every: 10_000,
+            resume: false,
         }
     }
 }
@@ -146,7 +152,18 @@ impl<'a> LearnerService<'a> {
     /// Runs `cfg` to its last step with whatever actors and teacher join, then tells the
     /// actors to stop. `dims` are the task's (the learner reads them; it steps no env).
     pub fn run(mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<ServeSummary, ServeError> {
-        let mut core = LearnerCore::new(cfg, dims, out_dir)?;
+        let mut core = if self.opts.resume {
+            let core = LearnerCore::resume(cfg, dims, out_dir)?;
+            tracing::info!(step = core.step(), labels = ?core.labels(), "resumed from {}", out_dir.join("checkpoint").display());
+            core
+        } else {
+            LearnerCore::new(cfg, dims, out_dir)?
+        };
+        if let Some(q) = core.pending_query() {
+            // A resumed run's open query goes out again (same id: a teacher that answered it
+            // answers the same).
+            self.out_query = Some(OutQuery { query: q.clone(), sent_at: Instant::now() - self.opts.query_timeout });
+        }
         let s = self.session;
         let k = &self.keys;
         let _alive = liveliness_token(s, k.alive("learner", "learner")?)?;
@@ -210,8 +227,11 @@ impl<'a> LearnerService<'a> {
                 }
             }
             while let Ok(Some(sample)) = answers.try_recv() {
-                if let Some(a) = self.decode::<TeacherAnswer>(&sample) {
-                    self.answer(&mut core, a)?;
+                if let Some(a) = self.decode::<TeacherAnswer>(&sample)
+                    && self.answer(&mut core, a)?
+                {
+                    // The dataset changed: keep the checkpoint and labels.log in step.
+                    core.checkpoint(out_dir)?;
                 }
             }
             while let Ok(Some(sample)) = teachers.try_recv() {
@@ -273,6 +293,9 @@ impl<'a> LearnerService<'a> {
                     self.request_eval(&core, step, &live_actors, &eval_pub)?;
                 }
                 if let Some(query) = core.due_round()? {
+                    // The round's pairs are in a checkpoint before anyone can answer them: a
+                    // learner that dies after their labels are on disk resumes with both.
+                    core.checkpoint(out_dir)?;
                     tracing::info!(query = query.id, pairs = query.pairs.len(), step, "feedback round: query out");
                     Self::send(&mut self.summary, &query_pub, &query)?;
                     self.out_query = Some(OutQuery { query, sent_at: Instant::now() });
@@ -293,6 +316,9 @@ impl<'a> LearnerService<'a> {
                 )?;
                 if core.policy_acts() && self.policy_step.is_none_or(|p| core.step() >= p + self.opts.policy_every) {
                     self.publish_policy(&core, &policy_pub)?;
+                }
+                if core.step() % self.opts.checkpoint_every == 0 {
+                    core.checkpoint(out_dir)?;
                 }
             }
             let actor = self.actors.get_mut(&batch.actor).expect("looked up above");
@@ -400,8 +426,10 @@ impl<'a> LearnerService<'a> {
                 ActorState {
                     incarnation: j.incarnation,
                     window: j.window,
-                    received: 0,
-                    next_seq: 0,
+                    // Credits count in the actor's own steps (it may have joined an earlier
+                    // learner process of this run).
+                    received: j.sent,
+                    next_seq: j.next_seq,
                     streams: HashMap::new(),
                 },
             );
@@ -412,22 +440,27 @@ impl<'a> LearnerService<'a> {
         Ok(())
     }
 
-    fn answer(&mut self, core: &mut LearnerCore, a: TeacherAnswer) -> Result<(), ServeError> {
+    /// Whether the answer was used.
+    fn answer(&mut self, core: &mut LearnerCore, a: TeacherAnswer) -> Result<bool, ServeError> {
         match core.answer(a.id, &a.labels) {
             Ok(true) => {
                 self.out_query = None;
                 let (used, max) = core.labels().unwrap_or((0, 0));
                 tracing::info!(query = a.id, teacher = %a.teacher, "labels in: {used}/{max} used");
+                Ok(true)
             }
-            Ok(false) => self.summary.answers_ignored += 1,
+            Ok(false) => {
+                self.summary.answers_ignored += 1;
+                Ok(false)
+            }
             Err(CoreError::Round(e)) => {
                 // A wrong-sized answer: drop it, the query stays out and will be resent.
                 tracing::warn!(query = a.id, teacher = %a.teacher, "bad answer dropped: {e}");
                 self.summary.answers_ignored += 1;
+                Ok(false)
             }
-            Err(e) => return Err(e.into()),
+            Err(e) => Err(e.into()),
         }
-        Ok(())
     }
 
     fn publish_policy(
@@ -435,7 +468,8 @@ impl<'a> LearnerService<'a> {
         core: &LearnerCore,
         publisher: &zenoh::pubsub::Publisher<'_>,
     ) -> Result<(), ServeError> {
-        self.policy_version += 1;
+        // Versions follow the step, so they keep increasing across a resume.
+        self.policy_version = self.policy_version.max(core.step() + 1);
         self.policy_step = Some(core.step());
         let update = PolicyUpdate { version: self.policy_version, step: core.step(), weights: core.actor_weights() };
         let t0 = Instant::now();

@@ -122,13 +122,18 @@ impl Cluster {
     }
 
     pub fn learner(&self, preset: &str, extra: &[&str]) -> Proc {
+        self.learner_as("learner", preset, extra)
+    }
+
+    /// A learner whose log is `<log_name>.log` (a restarted one keeps the first one's log).
+    pub fn learner_as(&self, log_name: &str, preset: &str, extra: &[&str]) -> Proc {
         let mut args: Vec<String> = ["serve", "--preset", preset, "--name", &self.run, "--listen", &self.endpoint]
             .iter()
             .map(|s| s.to_string())
             .collect();
         args.extend(["--runs-dir".to_string(), self.dir.display().to_string()]);
         args.extend(extra.iter().map(|s| s.to_string()));
-        Proc::spawn("learner", &bin("reed-learner"), &args, &self.dir)
+        Proc::spawn(log_name, &bin("reed-learner"), &args, &self.dir)
     }
 
     pub fn teacher(&self, name: &str, extra: &[&str]) -> Proc {

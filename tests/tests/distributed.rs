@@ -81,6 +81,34 @@ fn a_teacher_killed_with_a_query_out_is_replaced_and_no_label_is_lost_or_doubled
     assert!(learner.log_text().contains("a teacher appeared: sending the open query"));
 }
 
+#[test]
+fn a_killed_learner_resumes_from_its_checkpoint_with_its_steps_labels_and_dataset() {
+    let c = Cluster::new("learner_fault");
+    let mut learner = c.learner(PRESET, &["--checkpoint-every", "500"]);
+    let _teacher = c.teacher("teacher", &[]);
+    let _a0 = c.actor("a0", 100, "a0");
+    let _a1 = c.actor("a1", 200, "a1");
+    wait_until("two answered rounds", RUN_LIMIT, || c.labels().len() >= 20);
+    learner.kill9();
+    let at_kill = c.labels().len();
+    assert!(c.run_dir().join("checkpoint/state.bin").exists(), "a checkpoint was written");
+    let mut resumed = c.learner_as("learner-resumed", PRESET, &["--checkpoint-every", "500", "--resume"]);
+    assert!(resumed.wait_exit(RUN_LIMIT).success(), "{}", resumed.log_text());
+    let m = c.metrics();
+    let resume = m.iter().find(|v| v["kind"] == "resume").expect("a resume line");
+    let (step, labels) = (resume["step"].as_u64().unwrap(), resume["labels"].as_u64().unwrap());
+    assert!(step >= 2300, "resumed from a checkpoint after the second answer, at step {step}");
+    assert!(labels as usize >= 20 && labels as usize <= at_kill, "labels continue from the checkpoint: {labels}");
+    // The steps before the checkpoint are not done twice: training-episode lines after the
+    // resume line start past it.
+    let i = m.iter().position(|v| v["kind"] == "resume").unwrap();
+    assert!(m[i + 1..].iter().filter(|v| v["kind"] == "train_episode").all(|v| v["step"].as_u64().unwrap() > step));
+    let summary = m.iter().find(|v| v["kind"] == "summary").unwrap();
+    assert_eq!((summary["step"].as_u64(), summary["labels"].as_u64()), (Some(4000), Some(50)));
+    assert_labels_exact(&c.labels(), 5, 10);
+    assert!(resumed.log_text().contains("resumed from"));
+}
+
 /// Random bytes, truncated and version-bumped real messages, and well-formed messages that
 /// do not fit, published on every key of a live run.
 #[test]
@@ -123,6 +151,8 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
             act_dim: 6,
             qpos_dim: 9,
             window: 10,
+            sent: 0,
+            next_seq: 0,
         }),
         wire::encode(&Pace { actor: "a0".into(), incarnation: 0, granted: 5, finished: true }),
         wire::encode(&TeacherAnswer { id: 0, teacher: "x".into(), labels: vec![] }),
