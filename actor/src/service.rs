@@ -32,6 +32,8 @@ pub enum ActorError {
     Keys(#[from] reed_common::keys::KeyError),
     #[error("environment: {0}")]
     Env(#[from] reed_envs::EnvError),
+    #[error("the learner refused this actor: {0}")]
+    Refused(String),
 }
 
 #[derive(Debug, Clone)]
@@ -195,6 +197,10 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 && p.actor == cfg.id
                 && p.incarnation == incarnation
             {
+                if let Some(why) = p.refused {
+                    let _ = session.close().wait();
+                    return Err(ActorError::Refused(why));
+                }
                 if p.finished {
                     tracing::info!(steps = summary.steps, "the learner finished the run");
                     summary.dropped = drops.total();

@@ -150,7 +150,13 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
             if let Some(j) = decode_sample::<Join>(&s, &drops) {
                 put(
                     &pace,
-                    &Pace { actor: j.actor.clone(), incarnation: j.incarnation, granted: u64::MAX, finished: false },
+                    &Pace {
+                        actor: j.actor.clone(),
+                        incarnation: j.incarnation,
+                        granted: u64::MAX,
+                        finished: false,
+                        refused: None,
+                    },
                 )?;
                 if !actors.contains(&(j.actor.clone(), j.incarnation)) {
                     actors.push((j.actor, j.incarnation));
@@ -177,7 +183,7 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
             let rate = steps as f64 / c.elapsed().as_secs_f64();
             println!("{} actors: {rate:.0} env steps/s", actors.len());
             for (a, inc) in &actors {
-                put(&pace, &Pace { actor: a.clone(), incarnation: *inc, granted: 0, finished: true })?;
+                put(&pace, &Pace { actor: a.clone(), incarnation: *inc, granted: 0, finished: true, refused: None })?;
             }
             std::thread::sleep(Duration::from_millis(300));
             return Ok(());

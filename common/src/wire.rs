@@ -173,6 +173,8 @@ pub struct Pace {
     pub granted: u64,
     /// The run is over: stop.
     pub finished: bool,
+    /// The learner will not take this actor (another task or sizes): why, naming the field.
+    pub refused: Option<String>,
 }
 impl Message for Pace {}
 
@@ -305,14 +307,16 @@ mod tests {
         assert_eq!(err, WireError::Shape("qpos: 1 values, expected 2".into()));
         assert_eq!(decode::<TransitionBatch>(&vec![0u8; MAX_PAYLOAD + 1]).unwrap_err().kind(), "oversized");
         // A message of another type is not silently accepted as this one.
-        let pace = encode(&Pace { actor: "a0".into(), incarnation: 1, granted: 5, finished: false });
+        let pace = encode(&Pace { actor: "a0".into(), incarnation: 1, granted: 5, finished: false, refused: None });
         assert!(decode::<TransitionBatch>(&pace).is_err());
     }
 
     #[test]
     fn a_huge_length_prefix_does_not_allocate() {
         // A header, then a Vec length of u64::MAX in bincode's varint form.
-        let mut v = encode(&Pace { actor: String::new(), incarnation: 0, granted: 0, finished: false })[..4].to_vec();
+        let mut v = encode(&Pace { actor: String::new(), incarnation: 0, granted: 0, finished: false, refused: None })
+            [..4]
+            .to_vec();
         v.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff]);
         assert_eq!(decode::<TransitionBatch>(&v).unwrap_err().kind(), "malformed");
     }

@@ -328,6 +328,7 @@ impl<'a> LearnerService<'a> {
                 incarnation: actor.incarnation,
                 granted: if self.opts.pace { actor.received + actor.window } else { u64::MAX },
                 finished: false,
+                refused: None,
             };
             let t0 = Instant::now();
             put(&pace, &grant)?;
@@ -372,7 +373,16 @@ impl<'a> LearnerService<'a> {
             self.retry_evals(&live_actors, &eval_pub)?;
         }
         for (id, a) in &self.actors {
-            put(&pace, &Pace { actor: id.clone(), incarnation: a.incarnation, granted: a.received, finished: true })?;
+            put(
+                &pace,
+                &Pace {
+                    actor: id.clone(),
+                    incarnation: a.incarnation,
+                    granted: a.received,
+                    finished: true,
+                    refused: None,
+                },
+            )?;
         }
         let path = out_dir.join("actor.safetensors");
         std::fs::write(&path, core.actor_weights()).map_err(crate::core::io(format!("writing {}", path.display())))?;
@@ -411,11 +421,22 @@ impl<'a> LearnerService<'a> {
         if j.task != core.task().as_str()
             || (j.obs_dim as usize, j.act_dim as usize, j.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.qpos_dim)
         {
-            tracing::error!(
-                actor = %j.actor,
-                "refusing an actor of task {} ({}/{}/{} obs/act/qpos): this run is {} ({}/{}/{})",
-                j.task, j.obs_dim, j.act_dim, j.qpos_dim, core.task().as_str(), d.obs_dim, d.act_dim, d.qpos_dim
+            let why = format!(
+                "`--task {}` ({}/{}/{} obs/act/qpos) does not fit this run: `task = \"{}\"` ({}/{}/{})",
+                j.task,
+                j.obs_dim,
+                j.act_dim,
+                j.qpos_dim,
+                core.task().as_str(),
+                d.obs_dim,
+                d.act_dim,
+                d.qpos_dim
             );
+            tracing::error!(actor = %j.actor, "refusing an actor: {why}");
+            put(
+                pace,
+                &Pace { actor: j.actor, incarnation: j.incarnation, granted: 0, finished: true, refused: Some(why) },
+            )?;
             return Ok(());
         }
         let known = self.actors.get(&j.actor).is_some_and(|a| a.incarnation == j.incarnation);
@@ -436,7 +457,7 @@ impl<'a> LearnerService<'a> {
         }
         let a = &self.actors[&j.actor];
         let granted = if self.opts.pace { a.received + a.window } else { u64::MAX };
-        put(pace, &Pace { actor: j.actor, incarnation: j.incarnation, granted, finished: false })?;
+        put(pace, &Pace { actor: j.actor, incarnation: j.incarnation, granted, finished: false, refused: None })?;
         Ok(())
     }
 

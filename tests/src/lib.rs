@@ -147,12 +147,16 @@ impl Cluster {
     }
 
     pub fn actor(&self, id: &str, seed: u32, log_name: &str) -> Proc {
+        self.actor_of("cheetah-run", id, seed, log_name)
+    }
+
+    pub fn actor_of(&self, task: &str, id: &str, seed: u32, log_name: &str) -> Proc {
         let args: Vec<String> = [
             "run",
             "--run",
             &self.run,
             "--task",
-            "cheetah-run",
+            task,
             "--id",
             id,
             "--seed",

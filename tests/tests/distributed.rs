@@ -109,6 +109,36 @@ fn a_killed_learner_resumes_from_its_checkpoint_with_its_steps_labels_and_datase
     assert!(resumed.log_text().contains("resumed from"));
 }
 
+#[test]
+fn bad_configs_and_misfit_actors_are_refused_naming_the_field() {
+    let c = Cluster::new("refusals");
+    let run = |cfg: &str| {
+        let path = c.dir.join("bad.toml");
+        std::fs::write(&path, cfg).unwrap();
+        let out = std::process::Command::new(reed_tests::bin("reed-learner"))
+            .args(["serve", "--config", path.to_str().unwrap(), "--runs-dir", c.dir.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let good = "name = \"r\"\ntask = \"cheetah-run\"\nreward = \"true\"\nnum_train_steps = 100\n";
+    let err = run(&format!("{good}num_train_step = 5\n"));
+    assert!(err.contains("num_train_step"), "unknown key named: {err}");
+    let err = run(&good.replace("cheetah-run", "cheetah-walk"));
+    assert!(err.contains("task") && err.contains("cheetah-walk"), "bad task named: {err}");
+    let err = run(&format!("{good}[sac]\nbatch_size = 0\n"));
+    assert!(err.contains("sac.batch_size"), "bad value named: {err}");
+
+    let mut learner = c.learner(PRESET, &[]);
+    let mut walker = c.actor_of("walker-walk", "w0", 1, "walker");
+    let status = walker.wait_exit(Duration::from_secs(60));
+    assert!(!status.success());
+    let log = walker.log_text();
+    assert!(log.contains("refused") && log.contains("`task = \"cheetah-run\"`"), "{log}");
+    assert!(learner.running(), "the learner goes on");
+}
+
 /// Random bytes, truncated and version-bumped real messages, and well-formed messages that
 /// do not fit, published on every key of a live run.
 #[test]
@@ -154,7 +184,7 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
             sent: 0,
             next_seq: 0,
         }),
-        wire::encode(&Pace { actor: "a0".into(), incarnation: 0, granted: 5, finished: true }),
+        wire::encode(&Pace { actor: "a0".into(), incarnation: 0, granted: 5, finished: true, refused: None }),
         wire::encode(&TeacherAnswer { id: 0, teacher: "x".into(), labels: vec![] }),
         wire::encode(&TransitionBatch {
             actor: "a0".into(),
