@@ -32,7 +32,7 @@ deploy/setup.sh
 cargo build --release -q -p reed-local -p reed-learner
 # The bench runs its own copy of the binary, so rebuilding the tree mid-bench changes nothing.
 mkdir -p "$out/bin" "$out/logs"
-cp target/release/reed-local "$out/bin/reed-local"
+cp "${CARGO_TARGET_DIR:-target}/release/reed-local" "$out/bin/reed-local"
 bin="$out/bin/reed-local"
 
 # Seed-major order: after the first pass every method has one seed on every task.
@@ -73,5 +73,5 @@ echo "pebble_vs_reed: all runs in $(( $(date +%s) - start ))s"
 
 # The report reads files only; build it from the tree as it is now.
 cargo build --release -q -p reed-learner
-target/release/reed-learner report "$out" --out "$out/pebble_vs_reed.svg" | tee "$out/report.md"
+"${CARGO_TARGET_DIR:-target}/release/reed-learner" report "$out" --out "$out/pebble_vs_reed.svg" | tee "$out/report.md"
 exit $failed

@@ -22,7 +22,7 @@ while [[ $# -gt 0 ]]; do
 done
 deploy/setup.sh
 cargo build --release --locked -q -p reed-bench -p reed-actor -p reed-learner -p reed-teacher
-bin=target/release
+bin="${CARGO_TARGET_DIR:-target}/release"
 port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 
 "$bin/reed-bench" transport --port "$(port)" --batches "$batches"

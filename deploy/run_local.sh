@@ -40,7 +40,7 @@ esac
 
 deploy/setup.sh
 cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher
-bin=target/release
+bin="${CARGO_TARGET_DIR:-target}/release"
 
 # Resolve the config once (the learner validates it and names any bad field).
 resolved=$(mktemp)
