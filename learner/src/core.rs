@@ -87,8 +87,6 @@ struct PebbleState {
     answered_labels: usize,
     entropy_stats: RunningMeanStd,
     interact: u64,
-    begun: usize,
-    asked: usize,
     pending: Option<PendingRound>,
     pending_query: Option<TeacherQuery>,
     round_steps: Vec<u64>,
@@ -156,9 +154,6 @@ struct Pebble {
     entropy_stats: RunningMeanStd,
     /// Steps since the last round began.
     interact: u64,
-    /// Rounds begun (answered or not) and labels asked in them.
-    begun: usize,
-    asked: usize,
     pending: Option<PendingRound>,
     /// Its margin, kept so a resent query is byte-identical.
     pending_query: Option<TeacherQuery>,
@@ -201,8 +196,6 @@ impl Pebble {
             feedback,
             entropy_stats: RunningMeanStd::default(),
             interact: 0,
-            begun: 0,
-            asked: 0,
             pending: None,
             pending_query: None,
             round_steps: Vec::new(),
@@ -210,8 +203,15 @@ impl Pebble {
         }))
     }
 
+    /// Rounds begun, answered or not.
+    fn begun(&self) -> usize {
+        self.feedback.rounds + usize::from(self.pending.is_some())
+    }
+
+    /// Labels the budget has left once the open query is answered.
     fn labels_left(&self) -> usize {
-        self.cfg.max_feedback.saturating_sub(self.asked)
+        let asked = self.feedback.asked + self.pending.as_ref().map_or(0, |r| r.pairs.len());
+        self.cfg.max_feedback.saturating_sub(asked)
     }
 }
 
@@ -382,7 +382,7 @@ impl LearnerCore {
         let Some(p) = self.pebble.as_ref() else { return Ok(None) };
         let due = p.pending.is_none()
             && p.labels_left() > 0
-            && if p.begun == 0 { step >= self.unsup_end } else { p.interact >= p.cfg.num_interact };
+            && if p.begun() == 0 { step >= self.unsup_end } else { p.interact >= p.cfg.num_interact };
         // Segments come from whole episodes: with several actors the first ones may still be
         // open when the schedule says "now", and the round waits for one.
         let segment = p.cfg.segment;
@@ -421,7 +421,7 @@ impl LearnerCore {
     fn begin_round(&mut self) -> Result<TeacherQuery, CoreError> {
         let step = self.step;
         let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
-        let sampler = if p.begun == 0 { SamplerKind::Uniform } else { p.cfg.sampler };
+        let sampler = if p.begun() == 0 { SamplerKind::Uniform } else { p.cfg.sampler };
         let q = QuerySpec {
             sampler,
             pairs: p.cfg.reward_batch.min(p.labels_left()),
@@ -440,8 +440,6 @@ impl LearnerCore {
         let round = p.feedback.begin(&q, &p.ens, &self.replay, step, &mut self.rng)?;
         let margin = teacher_margin(&self.recent_returns, p.cfg.segment, self.dims.episode_len);
         let query = round.query(self.task.as_str(), margin, self.dims.qpos_dim);
-        p.begun += 1;
-        p.asked += round.pairs.len();
         p.interact = 0;
         p.round_steps.push(step);
         self.metrics.write(json!({
@@ -465,13 +463,10 @@ impl LearnerCore {
         if p.pending.as_ref().is_none_or(|r| r.id != id) {
             return Ok(false);
         }
+        // A wrong-sized answer leaves the query open.
+        p.pending.as_ref().expect("checked").check_count(labels)?;
         let round = p.pending.take().expect("checked");
         let (round_id, round_step) = (round.id, round.step);
-        let want = round.pairs.len();
-        if labels.len() != want {
-            p.pending = Some(round);
-            return Err(RoundError::LabelCount { id, got: labels.len(), want }.into());
-        }
         p.pending_query = None;
         let first = p.feedback.rounds == 0;
         let stats = if write_log {
@@ -572,8 +567,6 @@ impl LearnerCore {
                 answered_labels: p.feedback.asked,
                 entropy_stats: p.entropy_stats.clone(),
                 interact: p.interact,
-                begun: p.begun,
-                asked: p.asked,
                 pending: p.pending.clone(),
                 pending_query: p.pending_query.clone(),
                 round_steps: p.round_steps.clone(),
@@ -664,8 +657,6 @@ impl LearnerCore {
                 p.feedback.asked = ps.answered_labels;
                 p.entropy_stats = ps.entropy_stats;
                 p.interact = ps.interact;
-                p.begun = ps.begun;
-                p.asked = ps.asked;
                 p.pending = ps.pending;
                 p.pending_query = ps.pending_query;
                 p.round_steps = ps.round_steps;

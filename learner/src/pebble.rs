@@ -122,6 +122,15 @@ pub struct PendingRound {
 }
 
 impl PendingRound {
+    /// One label per pair, or the error naming the query; the number of pairs.
+    pub fn check_count(&self, labels: &[Label]) -> Result<usize, RoundError> {
+        let want = self.pairs.len();
+        if labels.len() != want {
+            return Err(RoundError::LabelCount { id: self.id, got: labels.len(), want });
+        }
+        Ok(want)
+    }
+
     /// The wire query: per-step true rewards and physics positions of both segments.
     pub fn query(&self, task: &str, margin: f64, qpos_dim: usize) -> TeacherQuery {
         let seg = |s: &Segment| QuerySegment { rewards: s.true_rewards.clone(), qpos: s.qpos.clone() };
@@ -174,10 +183,7 @@ impl Feedback {
         ens: &mut RewardEnsemble,
         rng: &mut impl Rng,
     ) -> Result<RoundStats, RoundError> {
-        let asked = round.pairs.len();
-        if labels.len() != asked {
-            return Err(RoundError::LabelCount { id: round.id, got: labels.len(), want: asked });
-        }
+        round.check_count(labels)?;
         let mut lines = String::new();
         for (i, ((a, b), &label)) in round.pairs.iter().zip(labels).enumerate() {
             lines += &format!(
@@ -197,10 +203,7 @@ impl Feedback {
         ens: &mut RewardEnsemble,
         rng: &mut impl Rng,
     ) -> Result<RoundStats, RoundError> {
-        let asked = round.pairs.len();
-        if labels.len() != asked {
-            return Err(RoundError::LabelCount { id: round.id, got: labels.len(), want: asked });
-        }
+        let asked = round.check_count(labels)?;
         let mut fresh = Vec::with_capacity(asked);
         for ((a, b), &label) in round.pairs.into_iter().zip(labels) {
             if label != Label::Skip {
