@@ -53,6 +53,10 @@ enum Command {
         /// Steps per published batch, per env.
         #[arg(long, default_value_t = 50)]
         batch: usize,
+        /// Fault injection for tests: abort the process (no goodbye, like a crash) after this
+        /// many steps.
+        #[arg(long, hide = true)]
+        crash_after: Option<u64>,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -175,11 +179,11 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),
         Command::Random { task, seed, episodes } => random(task, seed, episodes),
-        Command::Run { run, task, id, envs, seed, batch, transport } => {
+        Command::Run { run, task, id, envs, seed, batch, crash_after, transport } => {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let session = transport.apply(&Default::default())?.open()?;
-            let cfg = service::ActorConfig { id, task, envs, seed, batch };
+            let cfg = service::ActorConfig { id, task, envs, seed, batch, crash_after };
             let s = service::run(&session, &keys, &cfg)?;
             eprintln!(
                 "actor {}: {} steps in {} batches, {} evaluations, last policy v{}, {} bad messages dropped",

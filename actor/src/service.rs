@@ -6,6 +6,11 @@
 //! starts late or restarts acts with the current policy at once. Until any policy exists it
 //! acts uniformly at random (the seed steps). It never steps past its credit: the learner
 //! grants `received + window`, so it runs at most `window` steps ahead of the updates.
+//!
+//! PPO: credit comes a round at a time (`envs × rollout` steps) with the policy version those
+//! steps must use; the actor fetches that policy if it has not arrived, sends each step's
+//! Gaussian draw with the clipped action, and flushes its batches when the credit is spent
+//! so the round's last steps reach the learner at once.
 
 use std::time::{Duration, Instant};
 
@@ -44,6 +49,8 @@ pub struct ActorConfig {
     pub seed: u32,
     /// Steps per published batch (per env).
     pub batch: usize,
+    /// Abort after this many steps (fault-injection for tests).
+    pub crash_after: Option<u64>,
 }
 
 /// What the actor did, printed when it stops.
@@ -147,6 +154,7 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
         obs_dim: obs_dim as u32,
         act_dim: act_dim as u32,
         qpos_dim: spec.nq as u32,
+        envs: cfg.envs as u32,
         window: (2 * cfg.envs * cfg.batch) as u64,
         sent: 0,
         next_seq: 0,
@@ -179,7 +187,11 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
     let (mut granted, mut sent, mut seq) = (0u64, 0u64, 0u64);
     let mut last_join: Option<Instant> = None;
     let mut joined = false;
+    // The policy version the granted steps must act with (PPO rounds), and when it was last
+    // asked for.
+    let (mut required_version, mut last_fetch) = (0u64, None::<Instant>);
     let (mut obs_all, mut act_all, mut noise) = (Vec::new(), vec![0.0f32; cfg.envs * act_dim], Vec::new());
+    let mut draw_all = vec![0.0f32; cfg.envs * act_dim];
     let mut action64 = vec![0.0f64; act_dim];
     tracing::info!(id = %cfg.id, envs = cfg.envs, task = cfg.task.as_str(), "actor joining {}", keys.join());
     loop {
@@ -206,6 +218,9 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                     summary.dropped = drops.total();
                     let _ = session.close().wait();
                     return Ok(summary);
+                }
+                if p.granted > granted {
+                    required_version = required_version.max(p.policy_version);
                 }
                 granted = granted.max(p.granted);
                 joined = true;
@@ -251,6 +266,33 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
             )?;
         }
         if sent + cfg.envs as u64 > granted {
+            // Out of credit: what is buffered goes out now (a PPO round waits for it).
+            for slot in slots.iter_mut().filter(|s| !s.batch.is_empty()) {
+                let env = slot.batch.env;
+                let full = std::mem::replace(&mut slot.batch, empty_batch(cfg, incarnation, env, &spec));
+                put(&tx, &TransitionBatch { seq, ..full })?;
+                seq += 1;
+                summary.batches += 1;
+            }
+            continue;
+        }
+        if policy.as_ref().map_or(0, |(v, _)| *v) < required_version {
+            // The round's policy has not arrived on the subscription: ask for it.
+            if last_fetch.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+                last_fetch = Some(Instant::now());
+                if let Ok(replies) = session.get(keys.policy()).timeout(Duration::from_secs(1)).wait() {
+                    while let Ok(reply) = replies.recv() {
+                        if let Ok(sample) = reply.result()
+                            && let Some(u) = decode_sample::<PolicyUpdate>(sample, &drops)
+                            && u.version >= required_version
+                            && let Some(p) = load_policy(&u, obs_dim, act_dim)
+                        {
+                            policy = Some((u.version, p));
+                        }
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(2));
             continue;
         }
 
@@ -262,7 +304,12 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 slots.iter().for_each(|s| obs_all.extend_from_slice(&s.obs));
                 noise.clear();
                 noise.extend((0..cfg.envs * act_dim).map(|_| normal(&mut rng)));
-                p.act(&obs_all, Some(&noise), &mut act_all).expect("sizes checked at load");
+                if p.is_ppo() {
+                    p.draw(&obs_all, Some(&noise), &mut draw_all).expect("sizes checked at load");
+                    act_all.iter_mut().zip(&draw_all).for_each(|(a, &d)| *a = d.clamp(-1.0, 1.0));
+                } else {
+                    p.act(&obs_all, Some(&noise), &mut act_all).expect("sizes checked at load");
+                }
             }
             None => {
                 for (k, a) in act_all.iter_mut().enumerate() {
@@ -271,8 +318,12 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 }
             }
         }
+        let ppo = policy.as_ref().is_some_and(|(_, p)| p.is_ppo());
         for (i, slot) in slots.iter_mut().enumerate() {
             let a = &act_all[i * act_dim..][..act_dim];
+            if ppo {
+                slot.batch.sample.extend_from_slice(&draw_all[i * act_dim..][..act_dim]);
+            }
             action64.iter_mut().zip(a).for_each(|(d, &s)| *d = s as f64);
             let st = slot.env.step(&action64)?;
             let next_obs = f32s(slot.env.obs());
@@ -297,6 +348,10 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
         }
         sent += cfg.envs as u64;
         summary.steps += cfg.envs as u64;
+        if cfg.crash_after.is_some_and(|n| summary.steps >= n) {
+            tracing::error!(steps = summary.steps, "--crash-after reached: aborting");
+            std::process::abort();
+        }
         summary.policy_version = version;
     }
 }
@@ -313,6 +368,7 @@ fn empty_batch(cfg: &ActorConfig, incarnation: u64, env: u32, spec: &reed_envs::
         qpos_dim: spec.nq as u32,
         obs: Vec::new(),
         action: Vec::new(),
+        sample: Vec::new(),
         next_obs: Vec::new(),
         reward: Vec::new(),
         terminal: Vec::new(),

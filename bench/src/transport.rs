@@ -31,6 +31,7 @@ fn batch(n: usize, seq: u64) -> TransitionBatch {
         qpos_dim: q as u32,
         obs: (0..n * o).map(|i| i as f32 * 0.001).collect(),
         action: vec![0.1; n * a],
+        sample: vec![],
         next_obs: (0..n * o).map(|i| i as f32 * 0.002).collect(),
         reward: vec![0.5; n],
         terminal: vec![false; n],
@@ -154,6 +155,7 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
                         actor: j.actor.clone(),
                         incarnation: j.incarnation,
                         granted: u64::MAX,
+                        policy_version: 0,
                         finished: false,
                         refused: None,
                     },
@@ -183,7 +185,17 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
             let rate = steps as f64 / c.elapsed().as_secs_f64();
             println!("{} actors: {rate:.0} env steps/s", actors.len());
             for (a, inc) in &actors {
-                put(&pace, &Pace { actor: a.clone(), incarnation: *inc, granted: 0, finished: true, refused: None })?;
+                put(
+                    &pace,
+                    &Pace {
+                        actor: a.clone(),
+                        incarnation: *inc,
+                        granted: 0,
+                        policy_version: 0,
+                        finished: true,
+                        refused: None,
+                    },
+                )?;
             }
             std::thread::sleep(Duration::from_millis(300));
             return Ok(());

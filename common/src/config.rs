@@ -222,6 +222,52 @@ pub struct ReedSection {
     pub max_steps_per_update: Option<usize>,
 }
 
+/// What trains the policy.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// Off-policy, from the replay buffer (SAC; PEBBLE with a learned reward).
+    #[default]
+    Sac,
+    /// On-policy rollout rounds (PPO; PrefPPO with a learned reward).
+    Ppo,
+}
+
+/// PPO settings (paper Table 4; stable-baselines3's defaults where the paper is silent);
+/// absent keys take the task's value.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PpoSection {
+    /// Adam's learning rate (5e-5 DMC).
+    pub lr: Option<f64>,
+    /// Minibatch size (512 cheetah, 128 the others).
+    pub batch_size: Option<usize>,
+    /// Environments stepped per round, over all actors (16 cheetah/quadruped, 32 walker).
+    pub n_envs: Option<usize>,
+    /// Steps per environment per round (500 DMC).
+    pub rollout: Option<usize>,
+    /// Passes over each round's rollout (SB3: 10).
+    pub epochs: Option<usize>,
+    /// Passes over each rollout during the unsupervised phase (B-Pref's `unsuper_n_epochs`, 50).
+    pub unsup_epochs: Option<usize>,
+    /// Surrogate clip range (0.2).
+    pub clip: Option<f64>,
+    /// GAE λ (0.92).
+    pub gae_lambda: Option<f64>,
+    pub discount: Option<f64>,
+    /// Entropy bonus coefficient (0).
+    pub ent_coef: Option<f64>,
+    /// Value-loss coefficient (SB3: 0.5).
+    pub vf_coef: Option<f64>,
+    /// Gradient-norm clip (SB3: 0.5).
+    pub max_grad_norm: Option<f64>,
+    /// Policy and value MLPs: layers × units (Table 8: 3 × 256).
+    pub hidden_dim: Option<i64>,
+    pub hidden_depth: Option<usize>,
+    /// Running mean/std observation normalisation, as B-Pref's `VecNormalize` (on).
+    pub normalize_obs: Option<bool>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
@@ -232,10 +278,13 @@ pub struct RunConfig {
     #[serde(default)]
     pub seed: u32,
     pub reward: RewardSource,
+    /// sac (SAC, PEBBLE) or ppo (PPO, PrefPPO).
+    #[serde(default)]
+    pub algorithm: Algorithm,
     pub num_train_steps: u64,
-    /// Uniform random actions before SAC acts (B-Pref's `num_seed_steps`).
-    #[serde(default = "RunConfig::default_seed_steps")]
-    pub num_seed_steps: u64,
+    /// Uniform random actions before SAC acts (B-Pref's `num_seed_steps`); absent: 5000 for
+    /// SAC, and PPO has none (its policy acts from the first step).
+    pub num_seed_steps: Option<u64>,
     #[serde(default = "RunConfig::default_eval_frequency")]
     pub eval_frequency: u64,
     #[serde(default = "RunConfig::default_eval_episodes")]
@@ -244,6 +293,9 @@ pub struct RunConfig {
     pub replay_capacity: Option<usize>,
     #[serde(default)]
     pub sac: SacSection,
+    #[serde(default)]
+    pub ppo: PpoSection,
+    /// The preference schedule — PEBBLE's, and PrefPPO's, which is the same (Table 5).
     /// Required when `reward = "learned"`.
     pub pebble: Option<PebbleSection>,
     /// REED on top of PEBBLE (needs `pebble.reward_net = "saf"`).
@@ -256,8 +308,12 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
-    fn default_seed_steps() -> u64 {
-        5000
+    /// Uniform random steps before the policy acts.
+    pub fn seed_steps(&self) -> u64 {
+        self.num_seed_steps.unwrap_or(match self.algorithm {
+            Algorithm::Sac => 5000,
+            Algorithm::Ppo => 0,
+        })
     }
     fn default_eval_frequency() -> u64 {
         10_000
@@ -304,6 +360,38 @@ impl RunConfig {
         {
             return bad("sac.lr", "must be a positive number");
         }
+        if self.algorithm == Algorithm::Ppo {
+            if self.num_seed_steps.is_some_and(|n| n > 0) {
+                return bad("num_seed_steps", "PPO acts with its policy from the first step: leave it out or set 0");
+            }
+            let p = &self.ppo;
+            for (field, v) in [
+                ("ppo.batch_size", p.batch_size),
+                ("ppo.n_envs", p.n_envs),
+                ("ppo.rollout", p.rollout),
+                ("ppo.epochs", p.epochs),
+                ("ppo.unsup_epochs", p.unsup_epochs),
+            ] {
+                if v == Some(0) {
+                    return bad(field, "must be positive");
+                }
+            }
+            if let Some(lr) = p.lr
+                && !(lr > 0.0 && lr.is_finite())
+            {
+                return bad("ppo.lr", "must be a positive number");
+            }
+            if let Some(c) = p.clip
+                && !(c > 0.0 && c < 1.0)
+            {
+                return bad("ppo.clip", "must be in (0, 1)");
+            }
+            if let Some(l) = p.gae_lambda
+                && !(0.0..=1.0).contains(&l)
+            {
+                return bad("ppo.gae_lambda", "must be in [0, 1]");
+            }
+        }
         if self.replay_capacity == Some(0) {
             return bad("replay_capacity", "must be positive");
         }
@@ -346,7 +434,8 @@ mod tests {
     #[test]
     fn defaults_fill_what_is_absent() {
         let c = RunConfig::from_toml(MINIMAL).unwrap();
-        assert_eq!((c.num_seed_steps, c.eval_frequency, c.num_eval_episodes), (5000, 10_000, 10));
+        assert_eq!((c.seed_steps(), c.eval_frequency, c.num_eval_episodes), (5000, 10_000, 10));
+        assert_eq!(c.algorithm, Algorithm::Sac);
         assert_eq!(c.device.precision, Precision::F32);
         assert_eq!(RunConfig::from_toml(&c.to_toml()).unwrap(), c, "the resolved config round-trips");
     }
@@ -365,6 +454,14 @@ mod tests {
         assert!(e.contains("`name`"), "{e}");
         let e = RunConfig::from_toml(&MINIMAL.replace("\"true\"", "\"learned\"")).unwrap_err().to_string();
         assert!(e.contains("`pebble`"), "{e}");
+        let ppo = MINIMAL.replace("reward", "algorithm = \"ppo\"\nreward");
+        assert_eq!(RunConfig::from_toml(&ppo).unwrap().seed_steps(), 0, "PPO has no seed steps");
+        let e = RunConfig::from_toml(&format!("{ppo}num_seed_steps = 100\n")).unwrap_err().to_string();
+        assert!(e.contains("`num_seed_steps`") && e.contains("PPO"), "{e}");
+        let e = RunConfig::from_toml(&format!("{ppo}[ppo]\nclip = 2.0\n")).unwrap_err().to_string();
+        assert_eq!(e, "config: `ppo.clip`: must be in (0, 1)");
+        let e = RunConfig::from_toml(&format!("{ppo}[ppo]\nrollut = 5\n")).unwrap_err().to_string();
+        assert!(e.contains("rollut"), "{e}");
         let pebble = "[pebble]\nnum_interact = 20000\nmax_feedback = 100\nreward_batch = 10\nsampler = \"entropy\"\n";
         let c = RunConfig::from_toml(&format!("{}{pebble}", MINIMAL.replace("\"true\"", "\"learned\""))).unwrap();
         let p = c.pebble.unwrap();

@@ -1,9 +1,12 @@
-//! The SAC actor's forward pass in plain Rust, for actors: they act with the weights the
-//! learner broadcasts (safetensors bytes) and never link libtorch.
+//! The policy's forward pass in plain Rust, for actors: they act with the weights the learner
+//! broadcasts (safetensors bytes) and never link libtorch.
 //!
-//! The network is B-Pref's `DiagGaussianActor`: an MLP `trunk.0, trunk.2, ...` with ReLU
+//! SAC's network is B-Pref's `DiagGaussianActor`: an MLP `trunk.0, trunk.2, ...` with ReLU
 //! between layers, whose output splits into the mean μ and a raw log-std squashed into
 //! `log_std_bounds`; the action is `tanh(μ)` (deterministic) or `tanh(μ + σ·ε)`.
+//! PPO's is stable-baselines3's `MlpPolicy` actor: observations normalised by the learner's
+//! running statistics, an MLP `pi.0, pi.2, ...` with tanh between layers giving μ, a
+//! state-independent `log_std`; the env gets `clip(μ + σ·ε, −1, 1)`.
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PolicyError {
@@ -68,10 +71,35 @@ struct Layer {
     output: usize,
 }
 
+/// What the network's output means.
+#[derive(Debug, Clone)]
+enum Head {
+    /// SAC: the output is `[μ, raw log-std]`; the log-std is squashed into the bounds and the
+    /// action is `tanh` of the draw.
+    TanhGaussian { log_std_bounds: (f32, f32) },
+    /// PPO: the output is μ; the log-std is a learned vector of its own, and the env gets the
+    /// draw clipped into [−1, 1].
+    ClippedGaussian { log_std: Vec<f32> },
+}
+
+/// VecNormalize's observation transform: `clip((o − μ) / √(σ² + ε), ±10)`.
+#[derive(Debug, Clone)]
+struct ObsNorm {
+    mean: Vec<f32>,
+    inv_std: Vec<f32>,
+}
+
+/// Stable-baselines3's `VecNormalize` constants.
+pub const OBS_NORM_EPS: f32 = 1e-8;
+pub const OBS_NORM_CLIP: f32 = 10.0;
+
 #[derive(Debug, Clone)]
 pub struct Policy {
     layers: Vec<Layer>,
-    log_std_bounds: (f32, f32),
+    /// Between hidden layers: ReLU (SAC) or tanh (PPO).
+    tanh_hidden: bool,
+    head: Head,
+    obs_norm: Option<ObsNorm>,
 }
 
 fn f32s(view: &safetensors::tensor::TensorView, name: &str) -> Result<Vec<f32>, PolicyError> {
@@ -81,41 +109,79 @@ fn f32s(view: &safetensors::tensor::TensorView, name: &str) -> Result<Vec<f32>, 
     Ok(view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
 
+/// Layers `{prefix}.{0,2,4,...}.{weight,bias}`, each input the previous output.
+fn read_layers(st: &safetensors::SafeTensors, prefix: &str) -> Result<Vec<Layer>, PolicyError> {
+    let mut layers: Vec<Layer> = Vec::new();
+    for k in 0.. {
+        let (wn, bn) = (format!("{prefix}.{}.weight", 2 * k), format!("{prefix}.{}.bias", 2 * k));
+        let Ok(w) = st.tensor(&wn) else { break };
+        let b = st.tensor(&bn).map_err(|_| PolicyError::Missing(bn.clone()))?;
+        let &[output, input] = w.shape() else {
+            return Err(PolicyError::Shape { name: wn, got: w.shape().to_vec(), want: "[out, in]".into() });
+        };
+        if let Some(prev) = layers.last()
+            && prev.output != input
+        {
+            return Err(PolicyError::Shape {
+                name: wn,
+                got: w.shape().to_vec(),
+                want: format!("[_, {}]", prev.output),
+            });
+        }
+        if b.shape() != [output] {
+            return Err(PolicyError::Shape { name: bn, got: b.shape().to_vec(), want: format!("[{output}]") });
+        }
+        layers.push(Layer { w: f32s(&w, &wn)?, b: f32s(&b, &bn)?, input, output });
+    }
+    if layers.is_empty() {
+        return Err(PolicyError::Missing(format!("{prefix}.0.weight")));
+    }
+    Ok(layers)
+}
+
+fn vector(st: &safetensors::SafeTensors, name: &str, len: usize) -> Result<Vec<f32>, PolicyError> {
+    let t = st.tensor(name).map_err(|_| PolicyError::Missing(name.to_string()))?;
+    if t.shape() != [len] {
+        return Err(PolicyError::Shape { name: name.to_string(), got: t.shape().to_vec(), want: format!("[{len}]") });
+    }
+    f32s(&t, name)
+}
+
 impl Policy {
-    /// Reads `trunk.{0,2,4,...}.{weight,bias}` from safetensors bytes.
+    /// Reads a SAC actor (`trunk.{0,2,4,...}`) or a PPO policy (`pi.{0,2,...}`, `log_std`, and
+    /// `obs_norm.mean`/`obs_norm.var` when it normalises observations) from safetensors bytes.
+    /// `log_std_bounds` is SAC's clamp.
     pub fn from_safetensors(bytes: &[u8], log_std_bounds: (f32, f32)) -> Result<Policy, PolicyError> {
         let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
-        let mut layers: Vec<Layer> = Vec::new();
-        for k in 0.. {
-            let (wn, bn) = (format!("trunk.{}.weight", 2 * k), format!("trunk.{}.bias", 2 * k));
-            let Ok(w) = st.tensor(&wn) else { break };
-            let b = st.tensor(&bn).map_err(|_| PolicyError::Missing(bn.clone()))?;
-            let &[output, input] = w.shape() else {
-                return Err(PolicyError::Shape { name: wn, got: w.shape().to_vec(), want: "[out, in]".into() });
+        if st.tensor("pi.0.weight").is_ok() {
+            let layers = read_layers(&st, "pi")?;
+            let (od, ad) = (layers[0].input, layers.last().expect("non-empty").output);
+            let log_std = vector(&st, "log_std", ad)?;
+            let obs_norm = match st.tensor("obs_norm.mean") {
+                Err(_) => None,
+                Ok(_) => {
+                    let mean = vector(&st, "obs_norm.mean", od)?;
+                    let var = vector(&st, "obs_norm.var", od)?;
+                    Some(ObsNorm { mean, inv_std: var.iter().map(|v| 1.0 / (v + OBS_NORM_EPS).sqrt()).collect() })
+                }
             };
-            if let Some(prev) = layers.last()
-                && prev.output != input
-            {
-                return Err(PolicyError::Shape {
-                    name: wn,
-                    got: w.shape().to_vec(),
-                    want: format!("[_, {}]", prev.output),
-                });
-            }
-            if b.shape() != [output] {
-                return Err(PolicyError::Shape { name: bn, got: b.shape().to_vec(), want: format!("[{output}]") });
-            }
-            layers.push(Layer { w: f32s(&w, &wn)?, b: f32s(&b, &bn)?, input, output });
+            return Ok(Policy { layers, tanh_hidden: true, head: Head::ClippedGaussian { log_std }, obs_norm });
         }
-        match layers.last() {
-            None => Err(PolicyError::Missing("trunk.0.weight".into())),
-            Some(l) if l.output % 2 != 0 => Err(PolicyError::Shape {
+        let layers = read_layers(&st, "trunk")?;
+        let l = layers.last().expect("non-empty");
+        if l.output % 2 != 0 {
+            return Err(PolicyError::Shape {
                 name: format!("trunk.{}.weight", 2 * (layers.len() - 1)),
                 got: vec![l.output, l.input],
                 want: "an even output (mean and log-std)".into(),
-            }),
-            Some(_) => Ok(Policy { layers, log_std_bounds }),
+            });
         }
+        Ok(Policy { layers, tanh_hidden: false, head: Head::TanhGaussian { log_std_bounds }, obs_norm: None })
+    }
+
+    /// A PPO policy: its actions are clipped Gaussian draws, and the learner needs the draws.
+    pub fn is_ppo(&self) -> bool {
+        matches!(self.head, Head::ClippedGaussian { .. })
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -123,12 +189,23 @@ impl Policy {
     }
 
     pub fn act_dim(&self) -> usize {
-        self.layers.last().map_or(0, |l| l.output / 2)
+        let out = self.layers.last().map_or(0, |l| l.output);
+        if self.is_ppo() { out } else { out / 2 }
     }
 
     /// Actions for `n = obs.len() / obs_dim` observations (row-major) into `out` (`n × act_dim`):
-    /// `tanh(μ)` without noise, `tanh(μ + σ·ε)` with standard-normal `noise` (`n × act_dim`).
+    /// without noise the mean action, with standard-normal `noise` (`n × act_dim`) a draw —
+    /// `tanh(μ)`/`tanh(μ + σ·ε)` for SAC, `clip(μ + σ·ε, ±1)` for PPO.
     pub fn act(&self, obs: &[f32], noise: Option<&[f32]>, out: &mut [f32]) -> Result<(), PolicyError> {
+        self.draw(obs, noise, out)?;
+        let ppo = self.is_ppo();
+        out.iter_mut().for_each(|x| *x = if ppo { x.clamp(-1.0, 1.0) } else { x.tanh() });
+        Ok(())
+    }
+
+    /// The Gaussian draw `μ + σ·ε` (μ without noise) before squashing or clipping: what PPO's
+    /// log-probability is of.
+    pub fn draw(&self, obs: &[f32], noise: Option<&[f32]>, out: &mut [f32]) -> Result<(), PolicyError> {
         let (od, ad) = (self.obs_dim(), self.act_dim());
         if !obs.len().is_multiple_of(od) {
             return Err(PolicyError::Len { what: "observations", want: od * (obs.len() / od + 1), got: obs.len() });
@@ -143,6 +220,13 @@ impl Policy {
             return Err(PolicyError::Len { what: "noise", want: n * ad, got: e.len() });
         }
         let mut h = obs.to_vec();
+        if let Some(norm) = &self.obs_norm {
+            for row in h.chunks_exact_mut(od) {
+                for ((x, m), s) in row.iter_mut().zip(&norm.mean).zip(&norm.inv_std) {
+                    *x = ((*x - m) * s).clamp(-OBS_NORM_CLIP, OBS_NORM_CLIP);
+                }
+            }
+        }
         for (i, l) in self.layers.iter().enumerate() {
             let mut next: Vec<f32> = (0..n).flat_map(|_| l.b.iter().copied()).collect();
             if n <= SMALL_BATCH {
@@ -176,23 +260,27 @@ impl Policy {
                 }
             }
             if i + 1 < self.layers.len() {
-                next.iter_mut().for_each(|x| *x = x.max(0.0));
+                if self.tanh_hidden {
+                    next.iter_mut().for_each(|x| *x = x.tanh());
+                } else {
+                    next.iter_mut().for_each(|x| *x = x.max(0.0));
+                }
             }
             h = next;
         }
-        let (lo, hi) = self.log_std_bounds;
+        let width = h.len() / n.max(1);
         for r in 0..n {
-            let row = &h[r * 2 * ad..(r + 1) * 2 * ad];
+            let row = &h[r * width..(r + 1) * width];
             for j in 0..ad {
                 let mu = row[j];
-                let x = match noise {
-                    None => mu,
-                    Some(e) => {
+                out[r * ad + j] = match (noise, &self.head) {
+                    (None, _) => mu,
+                    (Some(e), Head::TanhGaussian { log_std_bounds: (lo, hi) }) => {
                         let log_std = lo + 0.5 * (hi - lo) * (row[ad + j].tanh() + 1.0);
                         mu + log_std.exp() * e[r * ad + j]
                     }
+                    (Some(e), Head::ClippedGaussian { log_std }) => mu + log_std[j].exp() * e[r * ad + j],
                 };
-                out[r * ad + j] = x.tanh();
             }
         }
         Ok(())

@@ -14,7 +14,8 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::config::{
-    DeviceConfig, PebbleSection, ReedSection, RewardNet, RewardSource, RunConfig, SacSection, Sampler, SprObjective,
+    Algorithm, DeviceConfig, PebbleSection, PpoSection, ReedSection, RewardNet, RewardSource, RunConfig, SacSection,
+    Sampler, SprObjective,
 };
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -25,7 +26,7 @@ pub enum PresetError {
     Shape(String),
     #[error("preset `{name}`: unknown {what} `{value}` (one of: {choices})")]
     Unknown { name: String, what: &'static str, value: String, choices: String },
-    #[error("preset `{0}`: the SAC baseline trains on the true reward and takes no feedback amount or teacher")]
+    #[error("preset `{0}`: the SAC and PPO baselines train on the true reward and take no feedback amount or teacher")]
     SacWithFeedback(String),
 }
 
@@ -55,16 +56,28 @@ pub enum Method {
     ReedSimsiam,
     /// PEBBLE + REED, contrastive (NT-Xent) objective.
     ReedContrastive,
+    /// PPO on the true reward: PrefPPO's normalising baseline.
+    Ppo,
+    /// PrefPPO with its base reward net.
+    PrefPpo,
+    /// PrefPPO + REED, SimSiam objective.
+    PrefPpoSimsiam,
+    /// PrefPPO + REED, contrastive objective.
+    PrefPpoContrastive,
 }
 
 pub const SCALES: [(&str, Scale); 3] = [("paper", Scale::Paper), ("quick", Scale::Quick), ("tiny", Scale::Tiny)];
 pub const TASKS: [&str; 3] = ["walker-walk", "cheetah-run", "quadruped-walk"];
-pub const METHODS: [(&str, Method); 5] = [
+pub const METHODS: [(&str, Method); 9] = [
     ("sac", Method::Sac),
     ("pebble", Method::Pebble),
     ("pebble-saf", Method::PebbleSaf),
     ("reed-simsiam", Method::ReedSimsiam),
     ("reed-contrastive", Method::ReedContrastive),
+    ("ppo", Method::Ppo),
+    ("prefppo", Method::PrefPpo),
+    ("prefppo-simsiam", Method::PrefPpoSimsiam),
+    ("prefppo-contrastive", Method::PrefPpoContrastive),
 ];
 /// Table 5's DMC feedback amounts.
 pub const FEEDBACK: [usize; 5] = [1000, 500, 200, 100, 50];
@@ -78,13 +91,41 @@ impl Method {
 
     /// The method a config runs, whatever its origin (preset or hand-written TOML).
     pub fn of(cfg: &RunConfig) -> Method {
-        match (&cfg.reward, &cfg.pebble, &cfg.reed) {
+        let sac = match (&cfg.reward, &cfg.pebble, &cfg.reed) {
             (RewardSource::True, _, _) | (_, None, _) => Method::Sac,
             (_, _, Some(r)) if r.objective == SprObjective::Simsiam => Method::ReedSimsiam,
             (_, _, Some(_)) => Method::ReedContrastive,
             (_, Some(p), None) if p.reward_net == RewardNet::Saf => Method::PebbleSaf,
             _ => Method::Pebble,
+        };
+        match (cfg.algorithm, sac) {
+            (Algorithm::Sac, m) => m,
+            (Algorithm::Ppo, Method::Sac) => Method::Ppo,
+            (Algorithm::Ppo, Method::ReedSimsiam) => Method::PrefPpoSimsiam,
+            (Algorithm::Ppo, Method::ReedContrastive) => Method::PrefPpoContrastive,
+            (Algorithm::Ppo, _) => Method::PrefPpo,
         }
+    }
+
+    /// The policy learner behind the method.
+    pub fn algorithm(self) -> Algorithm {
+        match self {
+            Method::Ppo | Method::PrefPpo | Method::PrefPpoSimsiam | Method::PrefPpoContrastive => Algorithm::Ppo,
+            _ => Algorithm::Sac,
+        }
+    }
+
+    /// The true-reward baseline its normalised return is measured against (SAC or PPO).
+    pub fn baseline(self) -> Method {
+        match self.algorithm() {
+            Algorithm::Sac => Method::Sac,
+            Algorithm::Ppo => Method::Ppo,
+        }
+    }
+
+    /// Trains on the true reward (a baseline: no feedback amount, no teacher).
+    pub fn is_baseline(self) -> bool {
+        self == self.baseline()
     }
 }
 
@@ -122,10 +163,10 @@ impl FromStr for Preset {
         let scale = pick(name, "scale", parts[0], &SCALES)?;
         let task = pick(name, "task", parts[1], &TASKS.map(|t| (t, t)))?;
         let method = pick(name, "method", parts[2], &METHODS)?;
-        let feedback = match (&parts[3..], method) {
-            ([], Method::Sac) => None,
-            ([], _) => return Err(PresetError::Shape(name.to_string())),
-            (_, Method::Sac) => return Err(PresetError::SacWithFeedback(name.to_string())),
+        let feedback = match (&parts[3..], method.is_baseline()) {
+            ([], true) => None,
+            ([], false) => return Err(PresetError::Shape(name.to_string())),
+            (_, true) => return Err(PresetError::SacWithFeedback(name.to_string())),
             ([amount, teacher], _) => {
                 let amount =
                     amount.parse().ok().filter(|a| FEEDBACK.contains(a)).ok_or_else(|| PresetError::Unknown {
@@ -154,13 +195,13 @@ impl fmt::Display for Preset {
 }
 
 impl Preset {
-    /// Every preset: 3 scales × 3 tasks × (SAC + 4 methods × 5 amounts × 6 teachers).
+    /// Every preset: 3 scales × 3 tasks × (2 baselines + 7 methods × 5 amounts × 6 teachers).
     pub fn all() -> Vec<Preset> {
         let mut out = Vec::new();
         for (_, scale) in SCALES {
             for task in TASKS {
                 for (_, method) in METHODS {
-                    if method == Method::Sac {
+                    if method.is_baseline() {
                         out.push(Preset { scale, task, method, feedback: None });
                         continue;
                     }
@@ -181,6 +222,9 @@ impl Preset {
     }
 
     pub fn config(&self) -> RunConfig {
+        if self.method.algorithm() == Algorithm::Ppo {
+            return self.ppo_config();
+        }
         let quadruped = self.task == "quadruped-walk";
         let (num_train_steps, num_seed_steps, num_unsup_steps, num_interact, rounds, eval_frequency, episodes, sac) =
             match self.scale {
@@ -239,7 +283,7 @@ impl Preset {
             reward_batch: amount / rounds,
             segment: 50,
             sampler: Sampler::Disagreement,
-            reward_net: if self.method == Method::Pebble { RewardNet::Base } else { RewardNet::Saf },
+            reward_net: self.reward_net(),
             embed: None,
             reset_update: 100,
             reward_update: 200,
@@ -248,12 +292,40 @@ impl Preset {
             teacher: teacher.to_string(),
             bpref_eps_squared: false,
         });
+        RunConfig {
+            name: self.run_name(),
+            task: self.task.to_string(),
+            seed: 0,
+            reward: if self.feedback.is_some() { RewardSource::Learned } else { RewardSource::True },
+            algorithm: Algorithm::Sac,
+            num_train_steps,
+            num_seed_steps: Some(num_seed_steps),
+            eval_frequency,
+            num_eval_episodes: episodes,
+            replay_capacity: None,
+            sac,
+            ppo: PpoSection::default(),
+            pebble,
+            reed: self.reed(),
+            device: DeviceConfig { threads: 1, ..Default::default() },
+            transport: Default::default(),
+        }
+    }
+
+    fn reward_net(&self) -> RewardNet {
+        match self.method {
+            Method::Pebble | Method::PrefPpo => RewardNet::Base,
+            _ => RewardNet::Saf,
+        }
+    }
+
+    fn reed(&self) -> Option<ReedSection> {
         let objective = match self.method {
-            Method::ReedSimsiam => Some(SprObjective::Simsiam),
-            Method::ReedContrastive => Some(SprObjective::Contrastive),
+            Method::ReedSimsiam | Method::PrefPpoSimsiam => Some(SprObjective::Simsiam),
+            Method::ReedContrastive | Method::PrefPpoContrastive => Some(SprObjective::Contrastive),
             _ => None,
         };
-        let reed = objective.map(|objective| ReedSection {
+        objective.map(|objective| ReedSection {
             objective,
             temperature: None,
             optimizer: None,
@@ -269,20 +341,80 @@ impl Preset {
                 Scale::Quick => Some(5000),
                 Scale::Tiny => Some(200),
             },
+        })
+    }
+
+    /// PPO and PrefPPO: Table 4's PPO (the learner's per-task defaults) and Table 5's schedule
+    /// with PrefPPO's reward learning rate (5e-4 DMC); B-Pref's PrefPPO pre-trains on the
+    /// state entropy for 32k steps.
+    fn ppo_config(&self) -> RunConfig {
+        let quadruped = self.task == "quadruped-walk";
+        let (num_train_steps, num_unsup_steps, num_interact, rounds, eval_frequency, episodes, ppo) = match self.scale {
+            Scale::Paper => (
+                if quadruped { 1_000_000 } else { 500_000 },
+                32_000,
+                if quadruped { 30_000 } else { 20_000 },
+                10,
+                10_000,
+                10,
+                PpoSection::default(),
+            ),
+            // PPO is cheap here (~4000 steps/s on one core): the paper's schedule (32k
+            // unsupervised steps, K = 20k, M = amount / 10) over 300k steps, five evaluation
+            // episodes, and REED capped like the SAC quick preset.
+            Scale::Quick => (300_000, 32_000, 20_000, 10, 10_000, 5, PpoSection::default()),
+            // Two envs × 250 steps a round: the first episodes end at 2000 steps, the rounds
+            // at 2000 … 3200.
+            Scale::Tiny => (
+                4000,
+                2000,
+                300,
+                5,
+                1000,
+                2,
+                PpoSection {
+                    n_envs: Some(2),
+                    rollout: Some(250),
+                    batch_size: Some(125),
+                    hidden_dim: Some(64),
+                    hidden_depth: Some(2),
+                    unsup_epochs: Some(4),
+                    epochs: Some(4),
+                    ..Default::default()
+                },
+            ),
+        };
+        let pebble = self.feedback.map(|(amount, teacher)| PebbleSection {
+            num_unsup_steps,
+            num_interact,
+            max_feedback: amount,
+            reward_batch: amount / rounds,
+            segment: 50,
+            sampler: Sampler::Disagreement,
+            reward_net: self.reward_net(),
+            embed: None,
+            reset_update: 100,
+            reward_update: 200,
+            reward_lr: 5e-4,
+            knn_k: 5,
+            teacher: teacher.to_string(),
+            bpref_eps_squared: false,
         });
         RunConfig {
             name: self.run_name(),
             task: self.task.to_string(),
             seed: 0,
             reward: if self.feedback.is_some() { RewardSource::Learned } else { RewardSource::True },
+            algorithm: Algorithm::Ppo,
             num_train_steps,
-            num_seed_steps,
+            num_seed_steps: None,
             eval_frequency,
             num_eval_episodes: episodes,
             replay_capacity: None,
-            sac,
+            sac: SacSection::default(),
+            ppo,
             pebble,
-            reed,
+            reed: self.reed(),
             device: DeviceConfig { threads: 1, ..Default::default() },
             transport: Default::default(),
         }
@@ -338,7 +470,7 @@ mod tests {
     #[test]
     fn every_preset_round_trips_and_validates() {
         let all = Preset::all();
-        assert_eq!(all.len(), 3 * 3 * (1 + 4 * 5 * 6));
+        assert_eq!(all.len(), 3 * 3 * (2 + 7 * 5 * 6));
         for p in all {
             let parsed: Preset = p.to_string().parse().unwrap();
             assert_eq!(parsed, p);
@@ -346,7 +478,7 @@ mod tests {
             RunConfig::from_toml(&cfg.to_toml()).unwrap_or_else(|e| panic!("{p}: {e}"));
             assert_eq!(Method::of(&cfg), p.method, "{p}");
             if let Some(pb) = &cfg.pebble {
-                let first = cfg.num_seed_steps + pb.num_unsup_steps;
+                let first = cfg.seed_steps() + pb.num_unsup_steps;
                 let rounds = pb.max_feedback.div_ceil(pb.reward_batch) as u64;
                 let last = first + (rounds - 1) * pb.num_interact;
                 assert!(last < cfg.num_train_steps, "{p}: the budget is not spent before the run ends");
@@ -363,6 +495,13 @@ mod tests {
         assert_eq!((pb.num_interact, pb.max_feedback, pb.reward_batch, pb.segment), (30_000, 50, 5, 50));
         assert_eq!(pb.teacher, "mistake");
         assert_eq!(cfg.reed.unwrap().max_steps_per_update, None);
+        let cfg = "paper/cheetah-run/prefppo-contrastive/100/oracle".parse::<Preset>().unwrap().config();
+        assert_eq!((cfg.algorithm, cfg.seed_steps(), cfg.num_train_steps), (Algorithm::Ppo, 0, 500_000));
+        let pb = cfg.pebble.unwrap();
+        assert_eq!((pb.num_unsup_steps, pb.num_interact, pb.reward_batch, pb.reward_lr), (32_000, 20_000, 10, 5e-4));
+        assert_eq!(cfg.ppo, PpoSection::default(), "Table 4's PPO comes from the learner's per-task defaults");
+        let err = "quick/cheetah-run/ppo/100/oracle".parse::<Preset>().unwrap_err();
+        assert!(matches!(err, PresetError::SacWithFeedback(_)));
     }
 
     #[test]

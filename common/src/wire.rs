@@ -108,6 +108,8 @@ pub struct Join {
     pub obs_dim: u32,
     pub act_dim: u32,
     pub qpos_dim: u32,
+    /// Environments it steps (a PPO round asks each for `envs × rollout` steps).
+    pub envs: u32,
     /// Steps it asks to run ahead of the learner (its envs × batch × 2 covers what it buffers).
     pub window: u64,
     /// Steps it has sent so far and the seq of its next batch (non-zero when it re-joins a
@@ -132,7 +134,11 @@ pub struct TransitionBatch {
     pub act_dim: u32,
     pub qpos_dim: u32,
     pub obs: Vec<f32>,
+    /// The action the env was given (clipped or squashed into its bounds).
     pub action: Vec<f32>,
+    /// PPO: the policy's Gaussian draw before clipping, whose log-probability PPO's ratio
+    /// needs (`n × act_dim`); empty for SAC.
+    pub sample: Vec<f32>,
     pub next_obs: Vec<f32>,
     pub reward: Vec<f32>,
     pub terminal: Vec<bool>,
@@ -158,6 +164,9 @@ impl Message for TransitionBatch {
         check_len("obs", self.obs.len(), n * o)?;
         check_len("next_obs", self.next_obs.len(), n * o)?;
         check_len("action", self.action.len(), n * a)?;
+        if !self.sample.is_empty() {
+            check_len("sample", self.sample.len(), n * a)?;
+        }
         check_len("qpos", self.qpos.len(), n * q)?;
         check_len("terminal", self.terminal.len(), n)?;
         check_len("episode_end", self.episode_end.len(), n)
@@ -171,6 +180,9 @@ pub struct Pace {
     pub actor: String,
     pub incarnation: u64,
     pub granted: u64,
+    /// The granted steps must act with this policy version or a newer one (a PPO round's
+    /// policy); 0: whatever policy the actor has.
+    pub policy_version: u64,
     /// The run is over: stop.
     pub finished: bool,
     /// The learner will not take this actor (another task or sizes): why, naming the field.
@@ -273,6 +285,7 @@ mod tests {
             qpos_dim: 1,
             obs: vec![1.0, 2.0, 3.0, 4.0],
             action: vec![0.5, -0.5],
+            sample: vec![],
             next_obs: vec![3.0, 4.0, 5.0, 6.0],
             reward: vec![0.1, 0.2],
             terminal: vec![false, false],
@@ -305,17 +318,36 @@ mod tests {
         b.qpos.pop();
         let err = decode::<TransitionBatch>(&encode(&b)).unwrap_err();
         assert_eq!(err, WireError::Shape("qpos: 1 values, expected 2".into()));
+        let mut b = batch();
+        b.sample = vec![0.6];
+        let err = decode::<TransitionBatch>(&encode(&b)).unwrap_err();
+        assert_eq!(err, WireError::Shape("sample: 1 values, expected 2".into()));
+        b.sample = vec![0.6, -1.7];
+        assert!(decode::<TransitionBatch>(&encode(&b)).is_ok(), "a PPO batch carries its draws");
         assert_eq!(decode::<TransitionBatch>(&vec![0u8; MAX_PAYLOAD + 1]).unwrap_err().kind(), "oversized");
         // A message of another type is not silently accepted as this one.
-        let pace = encode(&Pace { actor: "a0".into(), incarnation: 1, granted: 5, finished: false, refused: None });
+        let pace = encode(&Pace {
+            actor: "a0".into(),
+            incarnation: 1,
+            granted: 5,
+            policy_version: 0,
+            finished: false,
+            refused: None,
+        });
         assert!(decode::<TransitionBatch>(&pace).is_err());
     }
 
     #[test]
     fn a_huge_length_prefix_does_not_allocate() {
         // A header, then a Vec length of u64::MAX in bincode's varint form.
-        let mut v = encode(&Pace { actor: String::new(), incarnation: 0, granted: 0, finished: false, refused: None })
-            [..4]
+        let mut v = encode(&Pace {
+            actor: String::new(),
+            incarnation: 0,
+            granted: 0,
+            policy_version: 0,
+            finished: false,
+            refused: None,
+        })[..4]
             .to_vec();
         v.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff]);
         assert_eq!(decode::<TransitionBatch>(&v).unwrap_err().kind(), "malformed");

@@ -27,7 +27,7 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reed_common::Label;
-use reed_common::config::{PebbleSection, RewardNet, RewardSource, RunConfig};
+use reed_common::config::{Algorithm, PebbleSection, RewardNet, RewardSource, RunConfig};
 use reed_common::wire::TeacherQuery;
 use reed_envs::TaskName;
 use serde_json::json;
@@ -37,12 +37,13 @@ use crate::metrics::Metrics;
 use crate::pebble::{
     Feedback, PendingRound, RoundError, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin,
 };
+use crate::ppo::{FlatRollout, Ppo, PpoConfig, PpoStats, Rollout, StreamSteps};
 use crate::query::{QuerySpec, SamplerKind};
 use crate::reed::Reed;
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use crate::sac::{Batch, Sac};
-use crate::task_defaults::{reed_config, sac_config};
+use crate::task_defaults::{ppo_config, reed_config, sac_config};
 
 #[derive(Debug, thiserror::Error)]
 pub enum CoreError {
@@ -78,6 +79,9 @@ struct CoreState {
     rng: ChaCha8Rng,
     replay: ReplayBuffer,
     pebble: Option<PebbleState>,
+    /// PPO's observation statistics (the open round's rollout is not kept: a resumed run
+    /// starts a fresh round).
+    ppo_obs_norm: Option<crate::ppo::ObsNormalizer>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -224,12 +228,25 @@ pub struct Progress {
     pub alpha: f64,
 }
 
+/// What trains the policy.
+enum Agent {
+    Sac(Box<Sac>),
+    Ppo(Box<PpoAgent>),
+}
+
+struct PpoAgent {
+    ppo: Ppo,
+    /// The open round's steps.
+    rollout: Rollout,
+    updates: u64,
+}
+
 pub struct LearnerCore {
     cfg: RunConfig,
     task: TaskName,
     dims: EnvDims,
     device: Device,
-    sac: Sac,
+    agent: Agent,
     replay: ReplayBuffer,
     pebble: Option<Pebble>,
     rng: ChaCha8Rng,
@@ -262,6 +279,14 @@ impl LearnerCore {
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
         let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
+        let agent = match cfg.algorithm {
+            Algorithm::Sac => Agent::Sac(Box::new(Sac::new(sac_cfg.clone(), device))),
+            Algorithm::Ppo => Agent::Ppo(Box::new(PpoAgent {
+                ppo: Ppo::new(ppo_config(cfg, task, dims.obs_dim, dims.act_dim), device),
+                rollout: Rollout::default(),
+                updates: 0,
+            })),
+        };
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
         std::fs::write(out_dir.join("config.toml"), cfg.to_toml()).map_err(io("writing config.toml"))?;
         let path = out_dir.join("metrics.jsonl");
@@ -270,7 +295,7 @@ impl LearnerCore {
         let pebble = Pebble::new(cfg, task, dims, device, out_dir)?;
         // Before the first round SAC's reward is the true one (seed steps only matter for
         // PEBBLE: its unsupervised phase replaces the reward), after it the ensemble's.
-        let unsup_end = cfg.num_seed_steps + pebble.as_ref().map_or(0, |p| p.cfg.num_unsup_steps);
+        let unsup_end = cfg.seed_steps() + pebble.as_ref().map_or(0, |p| p.cfg.num_unsup_steps);
         Ok(LearnerCore {
             cfg: cfg.clone(),
             task,
@@ -278,7 +303,7 @@ impl LearnerCore {
             device,
             alpha: sac_cfg.init_temperature,
             idx: Vec::with_capacity(sac_cfg.batch_size),
-            sac: Sac::new(sac_cfg, device),
+            agent,
             replay: ReplayBuffer::new(capacity, dims.obs_dim, dims.act_dim, dims.qpos_dim),
             pebble,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64),
@@ -311,15 +336,33 @@ impl LearnerCore {
     pub fn done(&self) -> bool {
         self.step >= self.cfg.num_train_steps
     }
-    pub fn sac(&self) -> &Sac {
-        &self.sac
+    /// The SAC agent (`None` in a PPO run).
+    pub fn sac(&self) -> Option<&Sac> {
+        match &self.agent {
+            Agent::Sac(s) => Some(s),
+            Agent::Ppo(_) => None,
+        }
+    }
+    /// PPO's settings (`None` in a SAC run).
+    pub fn ppo_config(&self) -> Option<&PpoConfig> {
+        match &self.agent {
+            Agent::Sac(_) => None,
+            Agent::Ppo(p) => Some(&p.ppo.cfg),
+        }
+    }
+    /// Steps in the open PPO round's rollout.
+    pub fn rollout_len(&self) -> usize {
+        match &self.agent {
+            Agent::Sac(_) => 0,
+            Agent::Ppo(p) => p.rollout.len(),
+        }
     }
     pub fn wall_s(&self) -> f64 {
         self.start.elapsed().as_secs_f64()
     }
     /// The next step's action comes from the policy (not uniform random).
     pub fn policy_acts(&self) -> bool {
-        self.step >= self.cfg.num_seed_steps
+        self.step >= self.cfg.seed_steps()
     }
     /// The reward model's r̂(s, a) once it has been trained.
     pub fn predicted_reward(&self, obs: &[f32], action: &[f32]) -> Option<f32> {
@@ -371,7 +414,8 @@ impl LearnerCore {
 
     fn sac_update(&mut self, column: RewardColumn) {
         let b = self.batch(column);
-        let stats = self.sac.update(&b, self.step);
+        let Agent::Sac(sac) = &mut self.agent else { return };
+        let stats = sac.update(&b, self.step);
         (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
     }
 
@@ -392,10 +436,16 @@ impl LearnerCore {
         self.begin_round().map(Some)
     }
 
-    /// The agent update B-Pref runs before the `step()`-th environment step.
+    /// The agent update B-Pref runs before the `step()`-th environment step (SAC; PPO updates
+    /// once per round, [`LearnerCore::ppo_update`]).
     pub fn update(&mut self) {
         let step = self.step;
-        if step < self.cfg.num_seed_steps || self.replay.is_empty() || self.reset_at == Some(step) {
+        let seed_steps = self.cfg.seed_steps();
+        if matches!(self.agent, Agent::Ppo(_))
+            || step < seed_steps
+            || self.replay.is_empty()
+            || self.reset_at == Some(step)
+        {
             // (After the first answer the critic reset's updates were this step's.)
             return;
         }
@@ -405,16 +455,53 @@ impl LearnerCore {
         };
         if p.feedback.rounds > 0 {
             self.sac_update(RewardColumn::Predicted);
-        } else if step > self.cfg.num_seed_steps {
+        } else if step > seed_steps {
             // Unsupervised pre-training (and its continuation while the first answer is out):
             // the reward is the state entropy of the batch.
             let mut b = self.batch(RewardColumn::True);
             let p = self.pebble.as_mut().expect("checked");
             let all = all_observations(&self.replay, self.device);
             b.reward = intrinsic_reward(&b.obs, &all, p.cfg.knn_k, &mut p.entropy_stats);
-            let stats = self.sac.update(&b, step);
+            let Agent::Sac(sac) = &mut self.agent else { return };
+            let stats = sac.update(&b, step);
             (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
         }
+    }
+
+    /// PPO's update at the end of a round, on the rollout pushed since the last one: the
+    /// reward is the true one (`reward = "true"`), else the k-NN state entropy until the first
+    /// answer is in (PrefPPO's unsupervised phase, with `unsup_epochs` passes), then the
+    /// reward ensemble's mean prediction. `None` in a SAC run or with an empty rollout.
+    pub fn ppo_update(&mut self) -> Result<Option<PpoStats>, CoreError> {
+        let Agent::Ppo(agent) = &mut self.agent else { return Ok(None) };
+        if agent.rollout.is_empty() {
+            return Ok(None);
+        }
+        let t0 = Instant::now();
+        let flat = agent.rollout.flatten();
+        agent.rollout.clear();
+        let cfg = &agent.ppo.cfg;
+        let (rewards, source, epochs) = match self.pebble.as_mut() {
+            None => (flat.true_reward.clone(), "true", cfg.epochs),
+            Some(p) if p.feedback.rounds > 0 => (predicted_rewards(&p.ens, &flat), "predicted", cfg.epochs),
+            Some(p) => {
+                let all = all_observations(&self.replay, self.device);
+                let ent = rollout_state_entropy(&flat, &all, p.cfg.knn_k, &mut p.entropy_stats, self.device);
+                (ent, "state_entropy", cfg.unsup_epochs)
+            }
+        };
+        let stats = agent.ppo.update(&flat, &rewards, epochs, &mut self.rng);
+        agent.updates += 1;
+        self.critic_loss = stats.value_loss;
+        self.metrics.write(json!({
+            "kind": "ppo_update", "step": self.step, "update": agent.updates, "samples": stats.samples,
+            "streams": flat.spans.len(), "reward": source, "epochs": epochs, "minibatches": stats.minibatches,
+            "policy_loss": stats.policy_loss, "value_loss": stats.value_loss, "entropy": stats.entropy,
+            "approx_kl": stats.approx_kl, "clip_fraction": stats.clip_fraction,
+            "explained_variance": stats.explained_variance, "mean_reward": stats.mean_reward,
+            "update_ms": t0.elapsed().as_secs_f64() * 1e3,
+        }))?;
+        Ok(Some(stats))
     }
 
     /// REED (if on), then the round's pairs; the first round samples uniformly.
@@ -482,13 +569,17 @@ impl LearnerCore {
             "reward_epochs": stats.train.epochs, "reward_train_accuracy": stats.train.accuracy,
             "reward_loss": stats.train.loss,
         }))?;
-        if first {
+        if first && let Agent::Sac(_) = self.agent {
             // First feedback: a fresh critic learns the new reward from scratch.
-            self.sac.reset_critic();
+            if let Agent::Sac(sac) = &mut self.agent {
+                sac.reset_critic();
+            }
             self.reset_at = Some(self.step);
             for _ in 0..reset_update {
                 let b = self.batch(RewardColumn::Predicted);
-                self.critic_loss = self.sac.update(&b, self.step).critic_loss;
+                if let Agent::Sac(sac) = &mut self.agent {
+                    self.critic_loss = sac.update(&b, self.step).critic_loss;
+                }
             }
         }
         Ok(true)
@@ -498,6 +589,29 @@ impl LearnerCore {
     /// of different streams interleave), and advances the step. Transitions arriving after a
     /// reward model exists carry its prediction (B-Pref's r̂ at insertion).
     pub fn push(&mut self, stream: u32, t: &Transition) -> Result<(), CoreError> {
+        self.push_drawn(stream, t, None)
+    }
+
+    /// [`LearnerCore::push`] for PPO, with the policy's Gaussian draw behind the action: the
+    /// step joins the open round's rollout too.
+    pub fn push_drawn(&mut self, stream: u32, t: &Transition, sample: Option<&[f32]>) -> Result<(), CoreError> {
+        if let Agent::Ppo(agent) = &mut self.agent {
+            let Some(sample) = sample.filter(|s| s.len() == self.dims.act_dim) else {
+                return Err(CoreError::Replay(ReplayError::Dim {
+                    field: "sample (PPO's Gaussian draw)",
+                    want: self.dims.act_dim,
+                    got: sample.map_or(0, |s| s.len()),
+                }));
+            };
+            let s: &mut StreamSteps = agent.rollout.streams.entry(stream).or_default();
+            s.obs.extend_from_slice(t.obs);
+            s.sample.extend_from_slice(sample);
+            s.action.extend_from_slice(t.action);
+            s.next_obs.extend_from_slice(t.next_obs);
+            s.true_reward.push(t.true_reward);
+            s.terminal.push(t.terminal);
+            s.episode_end.push(t.episode_end);
+        }
         let predicted_reward = t.predicted_reward.or_else(|| self.predicted_reward(t.obs, t.action));
         self.replay.push_from(stream, &Transition { predicted_reward, ..t.clone() })?;
         self.step += 1;
@@ -533,8 +647,12 @@ impl LearnerCore {
         self.metrics.write(json!({"kind": "eval", "step": step, "eval_return": eval_return, "wall_s": wall_s}))
     }
 
+    /// The policy actors act with, as safetensors bytes (`reed_common::policy::Policy` reads it).
     pub fn actor_weights(&self) -> Vec<u8> {
-        self.sac.actor_weights()
+        match &self.agent {
+            Agent::Sac(sac) => sac.actor_weights(),
+            Agent::Ppo(p) => p.ppo.policy_weights(),
+        }
     }
 
     /// Writes `out_dir/checkpoint/` — every network and optimiser state (`models.pt`), the
@@ -546,14 +664,22 @@ impl LearnerCore {
         let tmp = out_dir.join("checkpoint.tmp");
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(io(format!("creating {}", tmp.display())))?;
-        let sac = &self.sac;
-        let mut tensors = vars("sac.actor", &sac.actor_vs);
-        tensors.extend(vars("sac.critic", &sac.critic_vs));
-        tensors.extend(vars("sac.target", &sac.target_vs));
-        tensors.extend(vars("sac.alpha", &sac.alpha_vs));
-        tensors.extend(with_prefix("opt.actor", sac.actor_opt.state()));
-        tensors.extend(with_prefix("opt.critic", sac.critic_opt.state()));
-        tensors.extend(with_prefix("opt.alpha", sac.alpha_opt.state()));
+        let mut tensors = Vec::new();
+        match &self.agent {
+            Agent::Sac(sac) => {
+                tensors.extend(vars("sac.actor", &sac.actor_vs));
+                tensors.extend(vars("sac.critic", &sac.critic_vs));
+                tensors.extend(vars("sac.target", &sac.target_vs));
+                tensors.extend(vars("sac.alpha", &sac.alpha_vs));
+                tensors.extend(with_prefix("opt.actor", sac.actor_opt.state()));
+                tensors.extend(with_prefix("opt.critic", sac.critic_opt.state()));
+                tensors.extend(with_prefix("opt.alpha", sac.alpha_opt.state()));
+            }
+            Agent::Ppo(p) => {
+                tensors.extend(vars("ppo", &p.ppo.vs));
+                tensors.extend(with_prefix("opt.ppo", p.ppo.opt.state()));
+            }
+        }
         let pebble = self.pebble.as_ref().map(|p| {
             tensors.extend(vars("ens", &p.ens.vs));
             tensors.extend(with_prefix("opt.ens", p.ens.opt.state()));
@@ -587,6 +713,10 @@ impl LearnerCore {
             rng: self.rng.clone(),
             replay: self.replay.clone(),
             pebble,
+            ppo_obs_norm: match &self.agent {
+                Agent::Sac(_) => None,
+                Agent::Ppo(p) => Some(p.ppo.obs_norm.clone()),
+            },
         };
         let path = tmp.join("state.bin");
         let mut f =
@@ -624,18 +754,26 @@ impl LearnerCore {
         let models = dir.join("models.pt");
         let all = Tensor::load_multi(&models).map_err(|e| ckpt_err(&models, e))?;
         let e = |r: Result<(), String>| r.map_err(|e| ckpt_err(&models, e));
-        if state.reset_at.is_some() {
-            // The critic was reset once; its optimiser is the one made then.
-            core.sac.reset_critic();
+        match &mut core.agent {
+            Agent::Sac(sac) => {
+                if state.reset_at.is_some() {
+                    // The critic was reset once; its optimiser is the one made then.
+                    sac.reset_critic();
+                }
+                e(load_vars("sac.actor", &mut sac.actor_vs, &all))?;
+                e(load_vars("sac.critic", &mut sac.critic_vs, &all))?;
+                e(load_vars("sac.target", &mut sac.target_vs, &all))?;
+                e(load_vars("sac.alpha", &mut sac.alpha_vs, &all))?;
+                e(sac.actor_opt.load_state(&strip_prefix("opt.actor", &all)))?;
+                e(sac.critic_opt.load_state(&strip_prefix("opt.critic", &all)))?;
+                e(sac.alpha_opt.load_state(&strip_prefix("opt.alpha", &all)))?;
+            }
+            Agent::Ppo(p) => {
+                e(load_vars("ppo", &mut p.ppo.vs, &all))?;
+                e(p.ppo.opt.load_state(&strip_prefix("opt.ppo", &all)))?;
+                p.ppo.obs_norm = state.ppo_obs_norm.ok_or_else(|| ckpt_err(&path, "no PPO observation statistics"))?;
+            }
         }
-        let sac = &mut core.sac;
-        e(load_vars("sac.actor", &mut sac.actor_vs, &all))?;
-        e(load_vars("sac.critic", &mut sac.critic_vs, &all))?;
-        e(load_vars("sac.target", &mut sac.target_vs, &all))?;
-        e(load_vars("sac.alpha", &mut sac.alpha_vs, &all))?;
-        e(sac.actor_opt.load_state(&strip_prefix("opt.actor", &all)))?;
-        e(sac.critic_opt.load_state(&strip_prefix("opt.critic", &all)))?;
-        e(sac.alpha_opt.load_state(&strip_prefix("opt.alpha", &all)))?;
         core.step = state.step;
         core.reset_at = state.reset_at;
         (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
@@ -679,4 +817,38 @@ impl LearnerCore {
         core.metrics.write(json!({"kind": "resume", "step": step, "labels": labels, "labels_from_log": from_log}))?;
         Ok(core)
     }
+}
+
+/// The ensemble's mean r̂(s, a) for every row of a rollout.
+fn predicted_rewards(ens: &RewardEnsemble, r: &FlatRollout) -> Vec<f32> {
+    const CHUNK: usize = 8192;
+    let (od, ad) = (r.obs.len() / r.len().max(1), r.action.len() / r.len().max(1));
+    let mut out = Vec::with_capacity(r.len());
+    for start in (0..r.len()).step_by(CHUNK) {
+        let end = (start + CHUNK).min(r.len());
+        out.extend(ens.predict(&r.obs[start * od..end * od], &r.action[start * ad..end * ad]));
+    }
+    out
+}
+
+/// PrefPPO's unsupervised reward for every row of a rollout: the k-NN state entropy of its
+/// observation among every stored one, normalised by the running std (in row chunks, so the
+/// distance matrix stays small).
+fn rollout_state_entropy(
+    r: &FlatRollout,
+    all: &Tensor,
+    k: usize,
+    stats: &mut RunningMeanStd,
+    device: Device,
+) -> Vec<f32> {
+    const CHUNK: usize = 1024;
+    let od = r.obs.len() / r.len().max(1);
+    let mut out = Vec::with_capacity(r.len());
+    for start in (0..r.len()).step_by(CHUNK) {
+        let end = (start + CHUNK).min(r.len());
+        let obs = Tensor::from_slice(&r.obs[start * od..end * od]).view([-1, od as i64]).to_device(device);
+        let ent = intrinsic_reward(&obs, all, k, stats);
+        out.extend(Vec::<f32>::try_from(ent.to_kind(tch::Kind::Float).view([-1]).to_device(Device::Cpu)).expect("f32"));
+    }
+    out
 }

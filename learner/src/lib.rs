@@ -7,6 +7,7 @@ pub mod metrics;
 pub mod nets;
 pub mod optim;
 pub mod pebble;
+pub mod ppo;
 pub mod query;
 pub mod reed;
 pub mod replay;

@@ -36,6 +36,9 @@ enum Command {
         /// Continue the run from runs/<name>/checkpoint/ (same config).
         #[arg(long)]
         resume: bool,
+        /// PPO: a round goes on without an actor that has sent nothing for this many seconds.
+        #[arg(long, default_value_t = 30.0)]
+        round_timeout_s: f64,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -72,7 +75,16 @@ enum Command {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Serve { run, runs_dir, no_pace, query_timeout_s, checkpoint_every, resume, transport } => {
+        Command::Serve {
+            run,
+            runs_dir,
+            no_pace,
+            query_timeout_s,
+            checkpoint_every,
+            resume,
+            round_timeout_s,
+            transport,
+        } => {
             reed_common::init_logging();
             let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
@@ -92,6 +104,7 @@ fn main() -> Result<()> {
                 query_timeout: std::time::Duration::from_secs_f64(query_timeout_s),
                 checkpoint_every: checkpoint_every.unwrap_or(cfg.eval_frequency).max(1),
                 resume,
+                round_timeout: std::time::Duration::from_secs_f64(round_timeout_s),
                 ..Default::default()
             };
             let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;

@@ -195,7 +195,11 @@ pub fn soft_update(source: &nn::VarStore, target: &mut nn::VarStore, tau: f64) {
 
 /// Every parameter of `vs` as safetensors bytes (f32, names sorted), the format actors load.
 pub fn to_safetensors(vs: &nn::VarStore) -> Result<Vec<u8>, safetensors::SafeTensorError> {
-    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    tensors_to_safetensors(vs.variables().into_iter().collect())
+}
+
+/// Named tensors as safetensors bytes (f32, names sorted).
+pub fn tensors_to_safetensors(mut vars: Vec<(String, Tensor)>) -> Result<Vec<u8>, safetensors::SafeTensorError> {
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let data: Vec<(String, Vec<usize>, Vec<u8>)> = vars
         .iter()

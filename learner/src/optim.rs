@@ -29,6 +29,11 @@ impl Optim {
         Optim::new(vs, lr, Rule::Adam { betas, eps: 1e-8 })
     }
 
+    /// Adam with another ε (stable-baselines3's PPO uses 1e-5).
+    pub fn adam_eps(vs: &nn::VarStore, lr: f64, betas: (f64, f64), eps: f64) -> Optim {
+        Optim::new(vs, lr, Rule::Adam { betas, eps })
+    }
+
     pub fn sgd(vs: &nn::VarStore, lr: f64) -> Optim {
         Optim::new(vs, lr, Rule::Sgd)
     }
@@ -81,6 +86,26 @@ impl Optim {
                 }
             }
         });
+    }
+
+    /// Scales the gradients so their global L2 norm is at most `max_norm`
+    /// (`torch.nn.utils.clip_grad_norm_`); returns the norm before clipping.
+    pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        tch::no_grad(|| {
+            let grads: Vec<Tensor> = self.params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).collect();
+            if grads.is_empty() {
+                return 0.0;
+            }
+            let sq: Vec<Tensor> = grads.iter().map(|g| g.pow_tensor_scalar(2).sum(Kind::Float)).collect();
+            let norm = Tensor::stack(&sq, 0).sum(Kind::Float).sqrt().double_value(&[]);
+            let coef = max_norm / (norm + 1e-6);
+            if coef < 1.0 {
+                for mut g in grads {
+                    let _ = g.g_mul_scalar_(coef);
+                }
+            }
+            norm
+        })
     }
 
     pub fn backward_step(&mut self, loss: &Tensor) {

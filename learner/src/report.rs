@@ -28,8 +28,8 @@ pub enum ReportError {
     Config { path: PathBuf, source: reed_common::config::ConfigError },
     #[error("no finished runs under {0}")]
     Empty(PathBuf),
-    #[error("{task}: no finished SAC (true reward) run to normalise by")]
-    NoBaseline { task: String },
+    #[error("{task}: no finished {baseline} (true reward) run to normalise by")]
+    NoBaseline { task: String, baseline: &'static str },
 }
 
 /// One finished run.
@@ -133,11 +133,21 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
     }
     let mut table = Table::new();
     for (task, methods) in groups {
-        let Some(sac) = methods.get(&Method::Sac) else { return Err(ReportError::NoBaseline { task }) };
-        let baseline = band(&sac.iter().map(|r| &r.curve).collect::<Vec<_>>());
+        let mut baselines = BTreeMap::new();
+        for method in methods.keys() {
+            let base = method.baseline();
+            if !baselines.contains_key(&base) {
+                let Some(runs) = methods.get(&base) else {
+                    return Err(ReportError::NoBaseline { task, baseline: base.name() });
+                };
+                baselines.insert(base, band(&runs.iter().map(|r| &r.curve).collect::<Vec<_>>()));
+            }
+        }
         let row = table.entry(task).or_default();
         for (method, rs) in &methods {
-            let norm: Vec<f64> = rs.iter().map(|r| normalised_return(&r.curve, &baseline)).collect();
+            // SAC-based methods against SAC, PPO-based ones against PPO (the paper's eq. 3).
+            let baseline = &baselines[&method.baseline()];
+            let norm: Vec<f64> = rs.iter().map(|r| normalised_return(&r.curve, baseline)).collect();
             let last: Vec<f64> = rs.iter().map(|r| r.curve.points.last().expect("finished").1).collect();
             let wall: Vec<f64> = rs.iter().map(|r| r.curve.wall_s).collect();
             row.insert(
@@ -181,6 +191,10 @@ fn method_color(m: Method) -> RGBColor {
         Method::PebbleSaf => RGBColor(140, 86, 180),
         Method::ReedSimsiam => RGBColor(44, 160, 44),
         Method::ReedContrastive => RGBColor(214, 39, 40),
+        Method::Ppo => RGBColor(127, 127, 127),
+        Method::PrefPpo => RGBColor(23, 190, 207),
+        Method::PrefPpoSimsiam => RGBColor(188, 189, 34),
+        Method::PrefPpoContrastive => RGBColor(255, 127, 14),
     }
 }
 

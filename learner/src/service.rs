@@ -61,6 +61,11 @@ pub struct ServeOptions {
     pub checkpoint_every: u64,
     /// Continue from `runs/<name>/checkpoint/` instead of starting afresh.
     pub resume: bool,
+    /// PPO: a round gives up on an actor that has sent nothing for this long (one that leaves
+    /// — its liveliness token gone — is given up on at once).
+    pub round_timeout: Duration,
+    /// PPO: how long the first round waits for actors to bring the configured number of envs.
+    pub join_grace: Duration,
 }
 
 impl Default for ServeOptions {
@@ -73,6 +78,8 @@ impl Default for ServeOptions {
             progress_every: Duration::from_secs(10),
             checkpoint_every: 10_000,
             resume: false,
+            round_timeout: Duration::from_secs(30),
+            join_grace: Duration::from_secs(5),
         }
     }
 }
@@ -91,15 +98,28 @@ pub struct ServeSummary {
     pub transport_s: f64,
     pub batches: u64,
     pub bytes_in: u64,
+    /// PPO rounds completed, and those that went on without an actor.
+    pub rounds: u64,
+    pub short_rounds: u64,
 }
 
 struct ActorState {
     incarnation: u64,
+    envs: u64,
     window: u64,
     received: u64,
     next_seq: u64,
     /// Replay stream of each of its envs.
     streams: HashMap<u32, u32>,
+}
+
+/// An open PPO round: every participant runs its envs `rollout` steps with policy `version`.
+struct Round {
+    version: u64,
+    /// Participant → the `received` count at which its share is in, and when it last sent.
+    targets: BTreeMap<String, (u64, Instant)>,
+    started: Instant,
+    actors_at_start: usize,
 }
 
 struct OutQuery {
@@ -127,6 +147,10 @@ pub struct LearnerService<'a> {
     out_evals: Vec<OutEval>,
     next_eval_id: u64,
     last_eval: Option<(u64, f64)>,
+    round: Option<Round>,
+    /// Actors whose liveliness token went away (PPO rounds do not wait for them).
+    departed: std::collections::BTreeSet<String>,
+    first_join: Option<Instant>,
 }
 
 impl<'a> LearnerService<'a> {
@@ -146,6 +170,9 @@ impl<'a> LearnerService<'a> {
             out_evals: Vec::new(),
             next_eval_id: 0,
             last_eval: None,
+            round: None,
+            departed: Default::default(),
+            first_join: None,
         }
     }
 
@@ -203,6 +230,8 @@ impl<'a> LearnerService<'a> {
             .map_err(zerr)?;
         let mut live_actors: BTreeMap<String, ()> = BTreeMap::new();
         let (n, eval_every) = (cfg.num_train_steps, cfg.eval_frequency);
+        // PPO: on-policy rounds instead of SAC's sliding credit window.
+        let ppo = core.ppo_config().map(|p| (p.n_envs as u64, p.rollout as u64));
         let mut last_progress = Instant::now();
         let mut window = (Instant::now(), 0u64);
         tracing::info!(run = %cfg.name, task = %cfg.task, steps = n, "learner waiting for actors on {}", k.join());
@@ -213,11 +242,13 @@ impl<'a> LearnerService<'a> {
                 let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
                 match sample.kind() {
                     SampleKind::Put => {
+                        self.departed.remove(&id);
                         live_actors.insert(id, ());
                     }
                     SampleKind::Delete => {
                         live_actors.remove(&id);
                         tracing::warn!(actor = %id, "actor left");
+                        self.departed.insert(id);
                     }
                 }
             }
@@ -225,6 +256,9 @@ impl<'a> LearnerService<'a> {
                 if let Some(j) = self.decode::<Join>(&sample) {
                     self.join(&core, j, &pace)?;
                 }
+            }
+            if let Some((n_envs, rollout)) = ppo {
+                self.drive_round(&mut core, n_envs, rollout, false, &pace, &policy_pub)?;
             }
             while let Ok(Some(sample)) = answers.try_recv() {
                 if let Some(a) = self.decode::<TeacherAnswer>(&sample)
@@ -258,7 +292,13 @@ impl<'a> LearnerService<'a> {
             self.retry_evals(&live_actors, &eval_pub)?;
 
             // Then data.
-            let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(20)) else { continue };
+            let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(20)) else {
+                if let Some((n_envs, rollout)) = ppo {
+                    // Nothing queued: a silent participant is really silent.
+                    self.drive_round(&mut core, n_envs, rollout, true, &pace, &policy_pub)?;
+                }
+                continue;
+            };
             let bytes = sample.payload().len() as u64;
             let Some(batch) = self.decode::<TransitionBatch>(&sample) else { continue };
             let Some(actor) = self.actors.get_mut(&batch.actor).filter(|a| a.incarnation == batch.incarnation) else {
@@ -272,6 +312,23 @@ impl<'a> LearnerService<'a> {
                 self.drops
                     .record(sample.key_expr().as_str(), &WireError::Shape("dimensions differ from the task's".into()));
                 continue;
+            }
+            if ppo.is_some() {
+                let in_round = self
+                    .round
+                    .as_ref()
+                    .is_some_and(|r| r.version == batch.policy_version && r.targets.contains_key(&batch.actor));
+                if !in_round || batch.sample.len() != batch.action.len() {
+                    // A late batch of a round given up on, or one without PPO's draws.
+                    let why = if in_round { "a PPO batch without its draws" } else { "not of the open round" };
+                    self.drops.record(sample.key_expr().as_str(), &WireError::Shape(why.into()));
+                    continue;
+                }
+                if let Some(r) = self.round.as_mut()
+                    && let Some(t) = r.targets.get_mut(&batch.actor)
+                {
+                    t.1 = Instant::now();
+                }
             }
             if batch.seq != actor.next_seq {
                 tracing::warn!(actor = %batch.actor, "batch {} after {}: {} missing", batch.seq, actor.next_seq, batch.seq.saturating_sub(actor.next_seq));
@@ -301,7 +358,8 @@ impl<'a> LearnerService<'a> {
                     self.out_query = Some(OutQuery { query, sent_at: Instant::now() });
                 }
                 core.update();
-                core.push(
+                let draw = (!batch.sample.is_empty()).then(|| &batch.sample[i * a..][..a]);
+                core.push_drawn(
                     stream,
                     &Transition {
                         obs: &batch.obs[i * o..][..o],
@@ -313,8 +371,12 @@ impl<'a> LearnerService<'a> {
                         qpos: &batch.qpos[i * q..][..q],
                         predicted_reward: None,
                     },
+                    draw,
                 )?;
-                if core.policy_acts() && self.policy_step.is_none_or(|p| core.step() >= p + self.opts.policy_every) {
+                if ppo.is_none()
+                    && core.policy_acts()
+                    && self.policy_step.is_none_or(|p| core.step() >= p + self.opts.policy_every)
+                {
                     self.publish_policy(&core, &policy_pub)?;
                 }
                 if core.step() % self.opts.checkpoint_every == 0 {
@@ -323,16 +385,19 @@ impl<'a> LearnerService<'a> {
             }
             let actor = self.actors.get_mut(&batch.actor).expect("looked up above");
             actor.received += batch.len() as u64;
-            let grant = Pace {
-                actor: batch.actor.clone(),
-                incarnation: actor.incarnation,
-                granted: if self.opts.pace { actor.received + actor.window } else { u64::MAX },
-                finished: false,
-                refused: None,
-            };
-            let t0 = Instant::now();
-            put(&pace, &grant)?;
-            self.summary.transport_s += t0.elapsed().as_secs_f64();
+            if ppo.is_none() {
+                let grant = Pace {
+                    actor: batch.actor.clone(),
+                    incarnation: actor.incarnation,
+                    granted: if self.opts.pace { actor.received + actor.window } else { u64::MAX },
+                    policy_version: 0,
+                    finished: false,
+                    refused: None,
+                };
+                let t0 = Instant::now();
+                put(&pace, &grant)?;
+                self.summary.transport_s += t0.elapsed().as_secs_f64();
+            }
 
             if last_progress.elapsed() >= self.opts.progress_every {
                 last_progress = Instant::now();
@@ -352,7 +417,11 @@ impl<'a> LearnerService<'a> {
             }
         }
 
-        // The final evaluation, then stop the actors.
+        // The final evaluation, then stop the actors. (PPO: the last round's steps train the
+        // evaluated policy, however many came in.)
+        if ppo.is_some() && core.ppo_update()?.is_some() {
+            self.summary.rounds += 1;
+        }
         self.publish_policy(&core, &policy_pub)?;
         self.request_eval(&core, n, &live_actors, &eval_pub)?;
         let deadline = Instant::now() + self.opts.eval_timeout;
@@ -379,6 +448,7 @@ impl<'a> LearnerService<'a> {
                     actor: id.clone(),
                     incarnation: a.incarnation,
                     granted: a.received,
+                    policy_version: 0,
                     finished: true,
                     refused: None,
                 },
@@ -395,6 +465,7 @@ impl<'a> LearnerService<'a> {
             "labels": self.summary.labels, "queries_sent": self.summary.queries_sent,
             "answers_ignored": self.summary.answers_ignored, "dropped": self.drops.total(),
             "transport_s": self.summary.transport_s, "batches": self.summary.batches, "bytes_in": self.summary.bytes_in,
+            "rounds": self.summary.rounds, "short_rounds": self.summary.short_rounds,
         }))?;
         Ok(self.summary)
     }
@@ -435,7 +506,14 @@ impl<'a> LearnerService<'a> {
             tracing::error!(actor = %j.actor, "refusing an actor: {why}");
             put(
                 pace,
-                &Pace { actor: j.actor, incarnation: j.incarnation, granted: 0, finished: true, refused: Some(why) },
+                &Pace {
+                    actor: j.actor,
+                    incarnation: j.incarnation,
+                    granted: 0,
+                    policy_version: 0,
+                    finished: true,
+                    refused: Some(why),
+                },
             )?;
             return Ok(());
         }
@@ -446,6 +524,7 @@ impl<'a> LearnerService<'a> {
                 j.actor.clone(),
                 ActorState {
                     incarnation: j.incarnation,
+                    envs: j.envs.max(1) as u64,
                     window: j.window,
                     // Credits count in the actor's own steps (it may have joined an earlier
                     // learner process of this run).
@@ -455,9 +534,117 @@ impl<'a> LearnerService<'a> {
                 },
             );
         }
+        self.first_join.get_or_insert_with(Instant::now);
         let a = &self.actors[&j.actor];
-        let granted = if self.opts.pace { a.received + a.window } else { u64::MAX };
-        put(pace, &Pace { actor: j.actor, incarnation: j.incarnation, granted, finished: false, refused: None })?;
+        let (granted, policy_version) = match (core.ppo_config(), &self.round) {
+            // PPO: credit comes with a round; a re-sent join of a participant gets its share again.
+            (Some(_), Some(r)) if r.targets.contains_key(&j.actor) => (r.targets[&j.actor].0, r.version),
+            (Some(_), _) => (a.received, 0),
+            (None, _) if self.opts.pace => (a.received + a.window, 0),
+            (None, _) => (u64::MAX, 0),
+        };
+        put(
+            pace,
+            &Pace {
+                actor: j.actor,
+                incarnation: j.incarnation,
+                granted,
+                policy_version,
+                finished: false,
+                refused: None,
+            },
+        )?;
+        Ok(())
+    }
+
+    /// PPO's rounds: opens the first once the actors joined bring `n_envs` envs (or the join
+    /// grace is over); closes the open one when every participant's share is in, or it left,
+    /// or (`idle`: nothing is queued) it has been silent for `round_timeout`; then updates
+    /// and opens the next with the new policy.
+    fn drive_round(
+        &mut self,
+        core: &mut LearnerCore,
+        n_envs: u64,
+        rollout: u64,
+        idle: bool,
+        pace: &zenoh::pubsub::Publisher<'_>,
+        policy_pub: &zenoh::pubsub::Publisher<'_>,
+    ) -> Result<(), ServeError> {
+        if core.done() {
+            return Ok(());
+        }
+        if let Some(r) = &mut self.round {
+            let departed = &self.departed;
+            let timeout = self.opts.round_timeout;
+            let actors = &self.actors;
+            r.targets.retain(|id, (target, heard)| {
+                let have = actors.get(id).map_or(0, |a| a.received);
+                if have >= *target {
+                    return true;
+                }
+                let gone = departed.contains(id);
+                let silent = idle && heard.elapsed() > timeout;
+                if gone || silent {
+                    let why = if gone { "left" } else { "went silent" };
+                    tracing::warn!(actor = %id, round = r.version, "actor {why} mid-round: going on without its remaining {} steps", *target - have);
+                }
+                !(gone || silent)
+            });
+            let complete =
+                r.targets.iter().all(|(id, (target, _))| actors.get(id).is_some_and(|a| a.received >= *target));
+            if !complete {
+                return Ok(());
+            }
+            let r = self.round.take().expect("checked");
+            self.summary.rounds += 1;
+            if r.targets.len() < r.actors_at_start {
+                self.summary.short_rounds += 1;
+            }
+            let steps = core.rollout_len();
+            if let Some(st) = core.ppo_update()? {
+                tracing::debug!(
+                    version = r.version,
+                    steps,
+                    actors = r.targets.len(),
+                    kl = st.approx_kl,
+                    "PPO round done in {:.2?}",
+                    r.started.elapsed()
+                );
+            }
+            if core.done() {
+                return Ok(());
+            }
+        }
+        let alive: Vec<String> = self.actors.keys().filter(|id| !self.departed.contains(*id)).cloned().collect();
+        let envs: u64 = alive.iter().map(|id| self.actors[id].envs).sum();
+        let grace_over = self.first_join.is_some_and(|t| t.elapsed() > self.opts.join_grace);
+        if alive.is_empty() || (self.summary.rounds == 0 && envs < n_envs && !grace_over) {
+            return Ok(());
+        }
+        if self.summary.rounds == 0 && envs != n_envs {
+            tracing::warn!("PPO rounds with {envs} envs over {} actors; the config asks for {n_envs}", alive.len());
+        }
+        self.publish_policy(core, policy_pub)?;
+        let version = self.policy_version;
+        let mut targets = BTreeMap::new();
+        for id in alive {
+            let a = &self.actors[&id];
+            let target = a.received + a.envs * rollout;
+            put(
+                pace,
+                &Pace {
+                    actor: id.clone(),
+                    incarnation: a.incarnation,
+                    granted: target,
+                    policy_version: version,
+                    finished: false,
+                    refused: None,
+                },
+            )?;
+            targets.insert(id, (target, Instant::now()));
+        }
+        let actors_at_start = targets.len();
+        self.round = Some(Round { version, targets, started: Instant::now(), actors_at_start });
         Ok(())
     }
 

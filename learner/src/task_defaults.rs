@@ -4,6 +4,7 @@
 use reed_common::config::RunConfig;
 use reed_envs::TaskName;
 
+use crate::ppo::PpoConfig;
 use crate::reed::{ReedConfig, SprObjective, SprOptimizer};
 use crate::sac::SacConfig;
 
@@ -29,6 +30,38 @@ pub fn sac_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usiz
         actor_update_frequency: s.actor_update_frequency.unwrap_or(base.actor_update_frequency),
         precision: cfg.device.precision,
         ..base
+    }
+}
+
+/// Table 4's PPO for `task` (and SB3's defaults where it is silent), with the config's
+/// overrides applied.
+pub fn ppo_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usize) -> PpoConfig {
+    // (batch, envs): Table 4 — batch 512 cheetah, 128 the others; 16 envs cheetah and
+    // quadruped, 32 walker.
+    let (batch, envs) = match task {
+        TaskName::CheetahRun => (512, 16),
+        TaskName::WalkerWalk => (128, 32),
+        TaskName::QuadrupedWalk | TaskName::PointMassReach => (128, 16),
+    };
+    let p = &cfg.ppo;
+    PpoConfig {
+        obs_dim: obs_dim as i64,
+        act_dim: act_dim as i64,
+        lr: p.lr.unwrap_or(5e-5),
+        batch_size: p.batch_size.unwrap_or(batch),
+        n_envs: p.n_envs.unwrap_or(envs),
+        rollout: p.rollout.unwrap_or(500),
+        epochs: p.epochs.unwrap_or(10),
+        unsup_epochs: p.unsup_epochs.unwrap_or(50),
+        clip: p.clip.unwrap_or(0.2),
+        gae_lambda: p.gae_lambda.unwrap_or(0.92),
+        discount: p.discount.unwrap_or(0.99),
+        ent_coef: p.ent_coef.unwrap_or(0.0),
+        vf_coef: p.vf_coef.unwrap_or(0.5),
+        max_grad_norm: p.max_grad_norm.unwrap_or(0.5),
+        hidden_dim: p.hidden_dim.unwrap_or(256),
+        hidden_depth: p.hidden_depth.unwrap_or(3),
+        normalize_obs: p.normalize_obs.unwrap_or(true),
     }
 }
 

@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use reed_common::config::{RewardSource, RunConfig};
+use reed_common::config::{Algorithm, RewardSource, RunConfig};
+use reed_common::policy::Policy;
 use reed_envs::{Env, TaskName};
 use reed_learner::core::{CoreError, EnvDims, LearnerCore};
 use reed_learner::metrics::fmt_duration;
@@ -70,6 +71,9 @@ pub struct TrainSummary {
 /// teacher — writing `out_dir/{config.toml, metrics.jsonl, actor.safetensors}` (and
 /// `labels.log`), printing a progress line per episode to stderr when `progress` is set.
 pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
+    if cfg.algorithm == Algorithm::Ppo {
+        return train_ppo(cfg, out_dir, progress);
+    }
     let task: TaskName = cfg.task.parse()?;
     let mut env = reed_envs::make(task, cfg.seed)?;
     let mut eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
@@ -77,12 +81,7 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let dims =
         EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
     let mut core = LearnerCore::new(cfg, dims, out_dir)?;
-    let mut teacher = match (&cfg.reward, &cfg.pebble) {
-        (RewardSource::Learned, Some(p)) => {
-            Some((reed_teacher::ScriptedTeacher::new(p.teacher.parse()?, cfg.seed as u64 + 7), p.bpref_eps_squared))
-        }
-        _ => None,
-    };
+    let mut teacher = scripted_teacher(cfg)?;
     // Uniform random actions of the seed steps come from their own stream.
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x5eed);
 
@@ -95,13 +94,13 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
 
     for step in 0..cfg.num_train_steps {
         if step > 0 && step % cfg.eval_frequency == 0 {
-            let r = evaluate(core.sac(), eval_env.as_mut(), cfg.num_eval_episodes)?;
+            let r = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
             core.record_eval(step, r)?;
             evals.push((step, r));
             last_eval = Some((step, r));
         }
         if core.policy_acts() {
-            for (a, x) in action.iter_mut().zip(core.sac().act(&obs, true)) {
+            for (a, x) in action.iter_mut().zip(core.sac().expect("a SAC run").act(&obs, true)) {
                 *a = x as f64;
             }
         } else {
@@ -109,11 +108,7 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
                 *a = rng.random_range(spec.action_low[i]..spec.action_high[i]);
             }
         }
-        if let Some(query) = core.due_round()? {
-            let (t, eps_squared) = teacher.as_mut().expect("rounds happen only with a teacher");
-            let labels = t.answer(&query, *eps_squared)?;
-            core.answer(query.id, &labels)?;
-        }
+        answer_due_round(&mut core, &mut teacher)?;
         core.update();
 
         let s = env.step(&action)?;
@@ -155,8 +150,175 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         qpos.clear();
         qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
     }
-    let r = evaluate(core.sac(), eval_env.as_mut(), cfg.num_eval_episodes)?;
+    let r = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
     let steps = cfg.num_train_steps;
+    core.record_eval(steps, r)?;
+    evals.push((steps, r));
+    let path = out_dir.join("actor.safetensors");
+    std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
+    Ok(TrainSummary {
+        steps,
+        wall_s: core.wall_s(),
+        evals,
+        labels: core.labels().map_or(0, |l| l.0),
+        round_steps: core.round_steps().to_vec(),
+        out_dir: out_dir.to_path_buf(),
+    })
+}
+
+type Teacher = Option<(reed_teacher::ScriptedTeacher, bool)>;
+
+fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
+    Ok(match (&cfg.reward, &cfg.pebble) {
+        (RewardSource::Learned, Some(p)) => {
+            Some((reed_teacher::ScriptedTeacher::new(p.teacher.parse()?, cfg.seed as u64 + 7), p.bpref_eps_squared))
+        }
+        _ => None,
+    })
+}
+
+/// A feedback round if one is due, answered on the spot by the scripted teacher.
+fn answer_due_round(core: &mut LearnerCore, teacher: &mut Teacher) -> Result<(), LocalError> {
+    if let Some(query) = core.due_round()? {
+        let (t, eps_squared) = teacher.as_mut().expect("rounds happen only with a teacher");
+        let labels = t.answer(&query, *eps_squared)?;
+        core.answer(query.id, &labels)?;
+    }
+    Ok(())
+}
+
+/// Mean true return of `episodes` episodes of a policy's mean action (the actors' code path).
+pub fn evaluate_policy(policy: &Policy, env: &mut dyn Env, episodes: usize) -> Result<f64, LocalError> {
+    let act_dim = env.spec().action_dim();
+    let (mut obs32, mut a32, mut a64) = (Vec::new(), vec![0.0f32; act_dim], vec![0.0f64; act_dim]);
+    let mut total = 0.0;
+    for _ in 0..episodes {
+        env.reset(None)?;
+        loop {
+            obs32.clear();
+            obs32.extend(env.obs().iter().map(|&x| x as f32));
+            policy.act(&obs32, None, &mut a32).expect("the policy fits the task");
+            a64.iter_mut().zip(&a32).for_each(|(d, &s)| *d = s as f64);
+            let step = env.step(&a64)?;
+            total += step.reward;
+            if step.truncated {
+                break;
+            }
+        }
+    }
+    Ok(total / episodes as f64)
+}
+
+/// A standard normal draw (Box–Muller).
+fn normal(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+/// PPO / PrefPPO in one process: `n_envs` envs stepped `rollout` steps each with the round's
+/// policy (the same pure-Rust forward pass actors run), then one PPO update; feedback rounds
+/// answered on the spot; evaluation every `eval_frequency` steps.
+fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
+    let task: TaskName = cfg.task.parse()?;
+    let mut eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
+    let spec = eval_env.spec().clone();
+    let dims =
+        EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
+    let mut core = LearnerCore::new(cfg, dims, out_dir)?;
+    let (n_envs, rollout) = {
+        let p = core.ppo_config().expect("a PPO run");
+        (p.n_envs, p.rollout)
+    };
+    let mut teacher = scripted_teacher(cfg)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x9907);
+    let (od, ad) = (dims.obs_dim, dims.act_dim);
+    let mut envs = Vec::with_capacity(n_envs);
+    let mut obs = Vec::with_capacity(n_envs * od);
+    let mut qpos = Vec::with_capacity(n_envs * dims.qpos_dim);
+    for i in 0..n_envs {
+        let mut env = reed_envs::make(task, cfg.seed.wrapping_add(i as u32))?;
+        obs.extend(env.reset(None)?.iter().map(|&x| x as f32));
+        qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
+        envs.push(env);
+    }
+    let (mut draw, mut noise, mut action64) = (vec![0.0f32; n_envs * ad], vec![0.0f32; n_envs * ad], vec![0.0f64; ad]);
+    let mut evals = Vec::new();
+    let mut last_eval: Option<(u64, f64)> = None;
+    let mut window = (std::time::Instant::now(), 0u64);
+    let mut last_line = std::time::Instant::now();
+    let policy_of =
+        |core: &LearnerCore| Policy::from_safetensors(&core.actor_weights(), (0.0, 0.0)).expect("PPO weights");
+
+    'run: while !core.done() {
+        let policy = policy_of(&core);
+        for _ in 0..rollout {
+            noise.iter_mut().for_each(|e| *e = normal(&mut rng));
+            policy.draw(&obs, Some(&noise), &mut draw).expect("the policy fits the task");
+            for (i, env) in envs.iter_mut().enumerate() {
+                let step = core.step();
+                if step > 0 && step % cfg.eval_frequency == 0 {
+                    let r = evaluate_policy(&policy, eval_env.as_mut(), cfg.num_eval_episodes)?;
+                    core.record_eval(step, r)?;
+                    evals.push((step, r));
+                    last_eval = Some((step, r));
+                }
+                answer_due_round(&mut core, &mut teacher)?;
+                let sample = &draw[i * ad..][..ad];
+                let action32: Vec<f32> = sample.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+                action64.iter_mut().zip(&action32).for_each(|(d, &a)| *d = a as f64);
+                let s = env.step(&action64)?;
+                let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
+                let o = &mut obs[i * od..][..od];
+                let q = &mut qpos[i * dims.qpos_dim..][..dims.qpos_dim];
+                core.push_drawn(
+                    i as u32,
+                    &Transition {
+                        obs: o,
+                        action: &action32,
+                        next_obs: &next_obs,
+                        true_reward: s.reward as f32,
+                        terminal: false, // DMC tasks never terminate; time limits bootstrap
+                        episode_end: s.truncated,
+                        qpos: q,
+                        predicted_reward: None,
+                    },
+                    Some(sample),
+                )?;
+                if s.truncated {
+                    o.iter_mut().zip(env.reset(None)?).for_each(|(d, &x)| *d = x as f32);
+                } else {
+                    o.copy_from_slice(&next_obs);
+                }
+                q.iter_mut().zip(&env.physics_state().qpos).for_each(|(d, &x)| *d = x as f32);
+                if core.done() {
+                    break 'run;
+                }
+            }
+        }
+        core.ppo_update()?;
+        if progress && last_line.elapsed().as_secs_f64() >= 5.0 {
+            last_line = std::time::Instant::now();
+            let done = core.step();
+            let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
+            window = (std::time::Instant::now(), done);
+            let eta = (cfg.num_train_steps - done) as f64 / rate.max(1e-9);
+            let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
+            let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
+            eprintln!(
+                "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {:.1} | eval {eval}{labels} | ETA {}",
+                cfg.name,
+                cfg.num_train_steps,
+                100.0 * done as f64 / cfg.num_train_steps as f64,
+                core.last_episode().unwrap_or(f64::NAN),
+                fmt_duration(eta)
+            );
+        }
+    }
+    // The steps of a cut-short last round still train the policy that is evaluated.
+    core.ppo_update()?;
+    let r = evaluate_policy(&policy_of(&core), eval_env.as_mut(), cfg.num_eval_episodes)?;
+    let steps = core.step();
     core.record_eval(steps, r)?;
     evals.push((steps, r));
     let path = out_dir.join("actor.safetensors");
