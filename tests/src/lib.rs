@@ -151,7 +151,12 @@ impl Cluster {
     }
 
     pub fn actor_of(&self, task: &str, id: &str, seed: u32, log_name: &str) -> Proc {
-        let args: Vec<String> = [
+        self.actor_with(task, id, seed, log_name, &[])
+    }
+
+    /// An actor with extra flags (`--envs 2`, `--crash-after 600`, ...).
+    pub fn actor_with(&self, task: &str, id: &str, seed: u32, log_name: &str, extra: &[&str]) -> Proc {
+        let mut args: Vec<String> = [
             "run",
             "--run",
             &self.run,
@@ -167,6 +172,7 @@ impl Cluster {
         .iter()
         .map(|s| s.to_string())
         .collect();
+        args.extend(extra.iter().map(|s| s.to_string()));
         Proc::spawn(log_name, &bin("reed-actor"), &args, &self.dir)
     }
 
