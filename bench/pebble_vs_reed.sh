@@ -4,6 +4,7 @@
 #
 #   bench/pebble_vs_reed.sh [--scale quick] [--tasks "cheetah-run walker-walk"] [--seeds 3]
 #                           [--feedback 100] [--teacher oracle] [--jobs 2] [--out runs/pebble_vs_reed]
+#                           [--methods "sac pebble ..."] [--title "PEBBLE vs REED"]
 #
 # Runs go to OUT/<preset-name>-s<seed>/ and each one's log to OUT/logs/. A finished run (its
 # OUT/<run>.done marker) is not run again, so an interrupted bench continues where it stopped.
@@ -13,6 +14,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
 scale=quick tasks="cheetah-run walker-walk" seeds=3 feedback=100 teacher=oracle jobs=2 out=runs/pebble_vs_reed
+title="PEBBLE vs REED"
 methods="sac pebble pebble-saf reed-simsiam reed-contrastive"
 while [[ $# -gt 0 ]]; do
   case "$1" in
@@ -24,6 +26,7 @@ while [[ $# -gt 0 ]]; do
     --methods) methods=$2; shift 2 ;;
     --jobs) jobs=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
+    --title) title=$2; shift 2 ;;
     *) echo "pebble_vs_reed.sh: unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -40,7 +43,8 @@ runs=()
 for ((s = 0; s < seeds; s++)); do
   for task in $tasks; do
     for m in $methods; do
-      if [[ $m == sac ]]; then p="$scale/$task/sac"; else p="$scale/$task/$m/$feedback/$teacher"; fi
+      # The true-reward baselines take no feedback amount or teacher.
+      if [[ $m == sac || $m == ppo ]]; then p="$scale/$task/$m"; else p="$scale/$task/$m/$feedback/$teacher"; fi
       runs+=("$p $s")
     done
   done
@@ -62,16 +66,17 @@ run_one() {
   fi
 }
 
-echo "pebble_vs_reed: ${#runs[@]} runs, $jobs at a time -> $out"
+echo "$title: ${#runs[@]} runs, $jobs at a time -> $out"
 failed=0
 for r in "${runs[@]}"; do
   while (( $(jobs -rp | wc -l) >= jobs )); do wait -n || failed=1; done
   run_one $r &
 done
 while (( $(jobs -rp | wc -l) > 0 )); do wait -n || failed=1; done
-echo "pebble_vs_reed: all runs in $(( $(date +%s) - start ))s"
+echo "$title: all runs in $(( $(date +%s) - start ))s"
 
 # The report reads files only; build it from the tree as it is now.
 cargo build --release -q -p reed-learner
-"${CARGO_TARGET_DIR:-target}/release/reed-learner" report "$out" --out "$out/pebble_vs_reed.svg" | tee "$out/report.md"
+"${CARGO_TARGET_DIR:-target}/release/reed-learner" report "$out" --title "$title" --out "$out/$(basename "$out").svg" |
+  tee "$out/report.md"
 exit $failed

@@ -57,6 +57,14 @@ seed=${seed:-0}
 task=$(field task)
 teacher=$(field teacher)
 reward=$(field reward)
+# PPO rounds step `n_envs` envs in all: each actor takes its share.
+"$bin/reed-learner" resolve --config "$resolved" >"$resolved.full"
+n_envs=$(sed -n 's/^n_envs *= *\([0-9]*\) *$/\1/p' "$resolved.full" | head -1)
+rm -f "$resolved.full"
+n_envs=${n_envs:-$actors}
+if [ "$n_envs" -lt "$actors" ]; then
+  echo "run_local.sh: the run steps $n_envs envs per round; --actors $actors leaves some without one" >&2; exit 2
+fi
 
 if [ -z "$port" ]; then
   # A free loopback port.
@@ -76,7 +84,7 @@ stop_all() {
 }
 trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130' INT TERM
 
-echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
+echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $n_envs env(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
 "$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" \
   --listen "$endpoint" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
 learner=$!
@@ -87,7 +95,8 @@ if [ "$reward" = learned ]; then
   pids+=($!)
 fi
 for ((i = 0; i < actors; i++)); do
-  "$bin/reed-actor" run --run "$name" --task "$task" --id "a$i" --seed $((seed * 1000 + 100 * i)) \
+  envs=$((n_envs / actors + (i < n_envs % actors ? 1 : 0)))
+  "$bin/reed-actor" run --run "$name" --task "$task" --id "a$i" --envs "$envs" --seed $((seed * 1000 + 100 * i)) \
     --connect "$endpoint" 2>"$run_dir/logs/actor-$i.log" &
   pids+=($!)
 done

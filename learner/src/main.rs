@@ -51,7 +51,13 @@ enum Command {
     Presets,
     /// Print one preset as a TOML config (to copy and edit).
     Preset { name: Preset },
-    /// Compare methods over seeds: normalised returns (vs SAC on the true reward) as a
+    /// Print a run's config with its `[sac]` or `[ppo]` section filled with the numbers the
+    /// run will use (the task's defaults from the paper's tables where the config is silent).
+    Resolve {
+        #[command(flatten)]
+        run: reed_common::presets::RunSelection,
+    },
+    /// Compare methods over seeds: normalised returns (vs SAC, or PPO for PrefPPO, on the true reward) as a
     /// markdown table on stdout, mean ± std learning curves per task as an SVG.
     Report {
         /// A directory of run directories (e.g. runs/pebble_vs_reed).
@@ -148,6 +154,14 @@ fn main() -> Result<()> {
         }
         Command::Preset { name } => {
             print!("{}", name.config().to_toml());
+            Ok(())
+        }
+        Command::Resolve { run } => {
+            let cfg = run.resolve()?;
+            let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
+            let spec = reed_envs::make(task, 0)?.spec().clone();
+            let full = reed_learner::task_defaults::resolved(&cfg, task, spec.obs_dim, spec.action_dim());
+            print!("{}", full.to_toml());
             Ok(())
         }
         Command::Report { dir, out, title } => {

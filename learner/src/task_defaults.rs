@@ -1,7 +1,7 @@
 //! The paper's per-task numbers (appendix Tables 4 and 6) with a config's overrides applied.
 //! Presets leave these keys absent, so each number lives here only.
 
-use reed_common::config::RunConfig;
+use reed_common::config::{Algorithm, PpoSection, RunConfig, SacSection};
 use reed_envs::TaskName;
 
 use crate::ppo::PpoConfig;
@@ -95,4 +95,49 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         comparison_dim: r.comparison_dim.unwrap_or(comparison),
         max_steps_per_update: r.max_steps_per_update,
     }
+}
+
+/// `cfg` with its policy learner's section (`[sac]` or `[ppo]`) filled with the numbers the
+/// run will use (the task's defaults where the config leaves a key absent): what
+/// `reed-learner resolve` prints.
+pub fn resolved(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usize) -> RunConfig {
+    let mut out = cfg.clone();
+    match cfg.algorithm {
+        Algorithm::Sac => {
+            let s = sac_config(cfg, task, obs_dim, act_dim);
+            out.sac = SacSection {
+                lr: Some(s.actor_lr),
+                alpha_lr: Some(s.alpha_lr),
+                batch_size: Some(s.batch_size),
+                hidden_dim: Some(s.hidden_dim),
+                hidden_depth: Some(s.hidden_depth),
+                discount: Some(s.discount),
+                tau: Some(s.tau),
+                init_temperature: Some(s.init_temperature),
+                critic_target_update_frequency: Some(s.critic_target_update_frequency),
+                actor_update_frequency: Some(s.actor_update_frequency),
+            };
+        }
+        Algorithm::Ppo => {
+            let p = ppo_config(cfg, task, obs_dim, act_dim);
+            out.ppo = PpoSection {
+                lr: Some(p.lr),
+                batch_size: Some(p.batch_size),
+                n_envs: Some(p.n_envs),
+                rollout: Some(p.rollout),
+                epochs: Some(p.epochs),
+                unsup_epochs: Some(p.unsup_epochs),
+                clip: Some(p.clip),
+                gae_lambda: Some(p.gae_lambda),
+                discount: Some(p.discount),
+                ent_coef: Some(p.ent_coef),
+                vf_coef: Some(p.vf_coef),
+                max_grad_norm: Some(p.max_grad_norm),
+                hidden_dim: Some(p.hidden_dim),
+                hidden_depth: Some(p.hidden_depth),
+                normalize_obs: Some(p.normalize_obs),
+            };
+        }
+    }
+    out
 }
