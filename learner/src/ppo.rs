@@ -330,6 +330,19 @@ impl Ppo {
         tensors_to_safetensors(named).expect("serialising f32 tensors")
     }
 
+    /// The policy's mean μ(s) of raw observations (before clipping), without gradient.
+    pub fn mean_action(&self, raw_obs: &[f32]) -> Vec<f32> {
+        tch::no_grad(|| {
+            let m = self.pi.forward(&self.observe(raw_obs)).view([-1]).to_device(Device::Cpu);
+            Vec::<f32>::try_from(m).expect("f32")
+        })
+    }
+
+    /// The log-std vector.
+    pub fn log_std(&self) -> Vec<f32> {
+        Vec::<f32>::try_from(self.log_std.detach().to_device(Device::Cpu)).expect("f32")
+    }
+
     /// V(s) of raw observations, without gradient.
     pub fn values(&self, raw_obs: &[f32]) -> Vec<f32> {
         tch::no_grad(|| {

@@ -136,11 +136,11 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
         let mut baselines = BTreeMap::new();
         for method in methods.keys() {
             let base = method.baseline();
-            if !baselines.contains_key(&base) {
+            if let std::collections::btree_map::Entry::Vacant(e) = baselines.entry(base) {
                 let Some(runs) = methods.get(&base) else {
                     return Err(ReportError::NoBaseline { task, baseline: base.name() });
                 };
-                baselines.insert(base, band(&runs.iter().map(|r| &r.curve).collect::<Vec<_>>()));
+                e.insert(band(&runs.iter().map(|r| &r.curve).collect::<Vec<_>>()));
             }
         }
         let row = table.entry(task).or_default();
@@ -287,8 +287,25 @@ mod tests {
     }
 
     #[test]
-    fn a_task_without_sac_is_an_error() {
+    fn a_task_without_its_baseline_is_an_error() {
         let err = summarise(&[run(Method::Pebble, 0, &[1.0])]).unwrap_err();
-        assert!(matches!(err, ReportError::NoBaseline { .. }));
+        assert!(matches!(err, ReportError::NoBaseline { baseline: "sac", .. }));
+        // SAC does not normalise PrefPPO: PPO does.
+        let err = summarise(&[run(Method::Sac, 0, &[1.0]), run(Method::PrefPpo, 0, &[1.0])]).unwrap_err();
+        assert_eq!(err.to_string(), "cheetah-run: no finished ppo (true reward) run to normalise by");
+    }
+
+    #[test]
+    fn prefppo_is_normalised_by_ppo_and_pebble_by_sac() {
+        let runs = [
+            run(Method::Sac, 0, &[2.0, 2.0]),
+            run(Method::Pebble, 0, &[1.0, 1.0]),
+            run(Method::Ppo, 0, &[1.0, 3.0]),
+            run(Method::PrefPpoContrastive, 0, &[1.0, 1.0]),
+        ];
+        let t = summarise(&runs).unwrap();
+        assert!((t["cheetah-run"][&Method::Pebble].normalised.0 - 0.5).abs() < 1e-12);
+        assert!((t["cheetah-run"][&Method::PrefPpoContrastive].normalised.0 - 0.5).abs() < 1e-12);
+        assert!((t["cheetah-run"][&Method::Ppo].normalised.0 - 1.0).abs() < 1e-12);
     }
 }

@@ -1,6 +1,9 @@
-//! Actors' pure-Rust policy (`reed_common::policy`) equals the tch actor it was exported from.
+//! Actors' pure-Rust policy (`reed_common::policy`) equals the tch actor it was exported from:
+//! SAC's tanh-Gaussian and PPO's clipped Gaussian with its observation normalisation.
 
 use reed_common::policy::Policy;
+use rand::{Rng, SeedableRng};
+use reed_learner::ppo::{Ppo, PpoConfig, Rollout, StreamSteps};
 use reed_learner::sac::{Sac, SacConfig};
 use tch::{Device, Kind, Tensor};
 
@@ -38,4 +41,70 @@ fn malformed_weights_are_refused() {
     let mut out = vec![0.0; 2];
     assert!(p.act(&[0.0; 5], None, &mut out).is_err(), "5 values are not whole observations of 4");
     assert!(p.act(&[0.0; 4], Some(&[0.0; 3]), &mut out).is_err());
+}
+
+#[test]
+fn pure_rust_ppo_policy_equals_tch_forward_with_the_same_normalisation() {
+    tch::manual_seed(5);
+    let (od, ad) = (17usize, 6usize);
+    let cfg = PpoConfig {
+        obs_dim: od as i64,
+        act_dim: ad as i64,
+        lr: 1e-3,
+        batch_size: 64,
+        n_envs: 1,
+        rollout: 256,
+        epochs: 2,
+        unsup_epochs: 2,
+        clip: 0.2,
+        gae_lambda: 0.92,
+        discount: 0.99,
+        ent_coef: 0.0,
+        vf_coef: 0.5,
+        max_grad_norm: 0.5,
+        hidden_dim: 256,
+        hidden_depth: 3,
+        normalize_obs: true,
+    };
+    let mut ppo = Ppo::new(cfg, Device::Cpu);
+    // One update on observations far from N(0, 1): the statistics and the weights move.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut s = StreamSteps::default();
+    for _ in 0..256 {
+        let o: Vec<f32> = (0..od).map(|j| 5.0 + j as f32 + rng.random_range(-3.0..3.0)).collect();
+        s.obs.extend_from_slice(&o);
+        s.next_obs.extend_from_slice(&o);
+        let a: Vec<f32> = (0..ad).map(|_| rng.random_range(-1.5..1.5)).collect();
+        s.action.extend(a.iter().map(|x| x.clamp(-1.0, 1.0)));
+        s.sample.extend_from_slice(&a);
+        s.true_reward.push(rng.random_range(0.0..1.0));
+        s.terminal.push(false);
+        s.episode_end.push(false);
+    }
+    let mut r = Rollout::default();
+    r.streams.insert(0, s);
+    let flat = r.flatten();
+    ppo.update(&flat, &flat.true_reward.clone(), 2, &mut rng);
+    assert!(ppo.obs_norm.mean[0] > 4.0, "the statistics took the rollout in");
+
+    let policy = Policy::from_safetensors(&ppo.policy_weights(), (0.0, 0.0)).unwrap();
+    assert!(policy.is_ppo());
+    assert_eq!((policy.obs_dim(), policy.act_dim()), (od, ad));
+    let obs = &flat.obs[..8 * od];
+    let want = ppo.mean_action(obs);
+    let mut got = vec![0.0; 8 * ad];
+    policy.draw(obs, None, &mut got).unwrap();
+    let err = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(err <= 1e-5, "mean: {err:e}");
+    // A draw is μ + σ·ε with the learner's σ, and the env gets it clipped.
+    let noise: Vec<f32> = (0..8 * ad).map(|_| rng.random_range(-2.0..2.0)).collect();
+    policy.draw(obs, Some(&noise), &mut got).unwrap();
+    let log_std = ppo.log_std();
+    for (k, g) in got.iter().enumerate() {
+        let w = want[k] + log_std[k % ad].exp() * noise[k];
+        assert!((g - w).abs() <= 1e-5, "draw {k}: {g} vs {w}");
+    }
+    let mut acted = vec![0.0; 8 * ad];
+    policy.act(obs, Some(&noise), &mut acted).unwrap();
+    assert!(acted.iter().zip(&got).all(|(a, d)| *a == d.clamp(-1.0, 1.0)));
 }
