@@ -8,6 +8,7 @@ set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
 DM_CONTROL_VERSION=1.0.50
+METAWORLD_VERSION=3.1.1
 TORCH_VERSION=2.13.0
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -79,6 +80,19 @@ if [ ! -f "$dmc/.version-$DM_CONTROL_VERSION" ]; then
   say "dm_control suite XMLs -> $dmc/suite"
 fi
 
+# 2b. The Meta-World models of button-press-v3 and sweep-into-v3 (PyPI's metaworld ships only
+#     the v3 tasks): their two XMLs and the 31 includes, meshes and textures they pull in.
+mw="$tp/metaworld"
+if [ ! -f "$mw/.version-$METAWORLD_VERSION" ]; then
+  say "fetching metaworld==$METAWORLD_VERSION wheel from PyPI"
+  fetch_wheel "metaworld==$METAWORLD_VERSION" "$tmp/mw"
+  rm -rf "$mw"
+  extract "$tmp"/mw/metaworld-*.whl "$mw" \
+    "metaworld/assets/sawyer_xyz/(sawyer_button_press|sawyer_table_with_hole)\.xml|metaworld/assets/scene/basic_scene(_b)?\.xml|metaworld/assets/objects/assets/(block_dependencies|buttonbox|buttonbox_dependencies|xyz_base|xyz_base_dependencies)\.xml|metaworld/assets/objects/meshes/(block/block|buttonbox/stop(bot|button|buttonrim|buttonrod|top)|table/table(body|top)|xyz_base/(base|eGripperBase|head|l[0-6]|pedestal))\.stl|metaworld/assets/textures/(floor2|metal|metal1|wood2|wood4)\.png" \
+    "metaworld/" >/dev/null
+  touch "$mw/.version-$METAWORLD_VERSION"
+  say "Meta-World models -> $mw/assets"
+fi
 # 3. libtorch for the learner (tch 0.26.0 needs exactly 2.13.0): the PyPI wheel in a venv
 #    (~4.7 GB with the CUDA libraries it ships; libtorch_cpu loads without a GPU).
 tv="$tp/torch"
@@ -98,10 +112,15 @@ fi
 # 4. Optional: the Python anchors (dm_control itself) for benchmarks and fixture generation.
 if [ "$want_anchors" = 1 ]; then
   venv="$tp/venv"
-  if [ ! -f "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION" ]; then
+  if [ ! -f "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION-mw$METAWORLD_VERSION" ]; then
     say "creating $venv with dm_control==$DM_CONTROL_VERSION mujoco==$MUJOCO_VERSION"
+    rm -rf "$venv" # (a stale one, or a dangling link to one)
     "$python" -m venv "$venv"
-    "$venv/bin/pip" install --quiet "dm_control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION" >&2
-    touch "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION"
+    "$venv/bin/pip" install --quiet "dm_control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION" \
+      gymnasium scipy imageio packaging >&2
+    # metaworld pins mujoco 3.3.0; reed's fixtures are from the MuJoCo reed links (see
+    # scripts/make_metaworld_golden.py).
+    "$venv/bin/pip" install --quiet --no-deps "metaworld==$METAWORLD_VERSION" >&2
+    touch "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION-mw$METAWORLD_VERSION"
   fi
 fi

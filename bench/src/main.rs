@@ -9,7 +9,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use reed_envs::{Cheetah, DmcEnv, DmcTask, Env, NumpyRandomState, Quadruped, TaskName, Walker};
+use reed_envs::{
+    Cheetah, DmcEnv, MetaWorldEnv, MetaWorldTask, NumpyRandomState, PhysicsEnv, Quadruped, TaskName, Walker,
+};
 
 #[derive(Parser)]
 #[command(name = "reed-bench", about)]
@@ -51,7 +53,11 @@ enum Cmd {
         /// Python with dm_control installed (`deploy/setup.sh --python-anchors`); empty to skip.
         #[arg(long, default_value = "third_party/venv/bin/python")]
         python: String,
-        #[arg(long, value_delimiter = ',', default_value = "walker-walk,cheetah-run,quadruped-walk")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "walker-walk,cheetah-run,quadruped-walk,button-press,sweep-into"
+        )]
         tasks: Vec<TaskName>,
     },
     /// The learner's four network workloads in tch and in PyTorch, as ratios; and bf16-matmul.
@@ -129,8 +135,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Runs `steps` control steps `repeats` times from seed 0, resetting every episode (untimed).
 /// `raw` replaces `env.step` by plain `mj_step` × substeps on the same controls: no observation,
 /// no reward, no warning check — the most any wrapper of this MuJoCo build can do.
-fn rates<T: DmcTask>(task: T, steps: usize, repeats: usize, raw: bool) -> Result<Vec<f64>> {
-    let mut env = DmcEnv::new(task, 0)?;
+fn rates(mut env: impl PhysicsEnv, steps: usize, repeats: usize, raw: bool) -> Result<Vec<f64>> {
     let spec = env.spec().clone();
     let mut rng = NumpyRandomState::new(1);
     let actions: Vec<Vec<f64>> = (0..steps)
@@ -164,10 +169,12 @@ fn rates<T: DmcTask>(task: T, steps: usize, repeats: usize, raw: bool) -> Result
 
 fn rust_rates(task: TaskName, steps: usize, repeats: usize, raw: bool) -> Result<Vec<f64>> {
     match task {
-        TaskName::WalkerWalk => rates(Walker::walk(), steps, repeats, raw),
-        TaskName::CheetahRun => rates(Cheetah::run(), steps, repeats, raw),
-        TaskName::QuadrupedWalk => rates(Quadruped::walk(), steps, repeats, raw),
-        TaskName::PointMassReach => bail!("point-mass-reach has no MuJoCo physics and no dm_control counterpart"),
+        TaskName::WalkerWalk => rates(DmcEnv::new(Walker::walk(), 0)?, steps, repeats, raw),
+        TaskName::CheetahRun => rates(DmcEnv::new(Cheetah::run(), 0)?, steps, repeats, raw),
+        TaskName::QuadrupedWalk => rates(DmcEnv::new(Quadruped::walk(), 0)?, steps, repeats, raw),
+        TaskName::ButtonPress => rates(MetaWorldEnv::new(MetaWorldTask::ButtonPress, 0)?, steps, repeats, raw),
+        TaskName::SweepInto => rates(MetaWorldEnv::new(MetaWorldTask::SweepInto, 0)?, steps, repeats, raw),
+        TaskName::PointMassReach => bail!("point-mass-reach has no MuJoCo physics and no Python counterpart"),
     }
 }
 
@@ -211,7 +218,7 @@ fn env_throughput(steps: usize, repeats: usize, python: &str, tasks: &[TaskName]
     }
     println!();
     println!(
-        "| task | substeps | reed steps/s | dm_control steps/s | reed / dm_control | raw mj_step limit (control steps/s) | reed / limit |"
+        "| task | substeps | reed steps/s | Python (dm_control / metaworld) steps/s | reed / Python | raw mj_step limit (control steps/s) | reed / limit |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|");
     rows.iter().for_each(|r| println!("{r}"));

@@ -434,7 +434,7 @@ impl<T: DmcTask> Env for DmcEnv<T> {
         if truncated {
             self.running = false;
         }
-        Ok(Step { reward, truncated })
+        Ok(Step { reward, truncated, success: None })
     }
 
     fn obs(&self) -> &[f64] {

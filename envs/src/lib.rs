@@ -9,6 +9,7 @@
 
 mod assets;
 mod dmc;
+mod metaworld;
 mod physics;
 mod point_mass;
 pub mod rewards;
@@ -17,9 +18,10 @@ mod rng;
 use serde::{Deserialize, Serialize};
 
 pub use dmc::{Cheetah, DmcEnv, DmcTask, Quadruped, Walker};
+pub use metaworld::{MetaWorldEnv, MetaWorldTask};
 pub use physics::{Physics, PhysicsError};
 pub use point_mass::PointMassReach;
-pub use rng::NumpyRandomState;
+pub use rng::{NumpyRandomState, Pcg64};
 
 /// The tasks reed knows, by their command-line names.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -33,13 +35,31 @@ pub enum TaskName {
     /// reed's own 2-D reaching task, for learning tests that must run in seconds.
     #[serde(rename = "point-mass-reach")]
     PointMassReach,
+    /// Meta-World's button-press (v3, metaworld 3.1.1).
+    #[serde(rename = "button-press")]
+    ButtonPress,
+    /// Meta-World's sweep-into (v3, metaworld 3.1.1).
+    #[serde(rename = "sweep-into")]
+    SweepInto,
 }
 
 impl TaskName {
     /// The DeepMind Control tasks, exact to dm_control.
     pub const DMC: [TaskName; 3] = [TaskName::WalkerWalk, TaskName::CheetahRun, TaskName::QuadrupedWalk];
-    pub const ALL: [TaskName; 4] =
-        [TaskName::WalkerWalk, TaskName::CheetahRun, TaskName::QuadrupedWalk, TaskName::PointMassReach];
+    /// The Meta-World tasks, exact to metaworld 3.1.1.
+    pub const METAWORLD: [TaskName; 2] = [TaskName::ButtonPress, TaskName::SweepInto];
+    pub const ALL: [TaskName; 6] = [
+        TaskName::WalkerWalk,
+        TaskName::CheetahRun,
+        TaskName::QuadrupedWalk,
+        TaskName::PointMassReach,
+        TaskName::ButtonPress,
+        TaskName::SweepInto,
+    ];
+
+    pub fn is_metaworld(self) -> bool {
+        Self::METAWORLD.contains(&self)
+    }
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -47,6 +67,8 @@ impl TaskName {
             TaskName::CheetahRun => "cheetah-run",
             TaskName::QuadrupedWalk => "quadruped-walk",
             TaskName::PointMassReach => "point-mass-reach",
+            TaskName::ButtonPress => "button-press",
+            TaskName::SweepInto => "sweep-into",
         }
     }
 }
@@ -104,11 +126,16 @@ pub struct Step {
     pub reward: f64,
     /// The time limit was reached: the episode ends, but not because of the state.
     pub truncated: bool,
+    /// Whether the task's success condition holds (Meta-World's `info["success"]`); `None`
+    /// for tasks without one.
+    pub success: Option<bool>,
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("unknown task '{0}' (known: walker-walk, cheetah-run, quadruped-walk, point-mass-reach)")]
+    #[error(
+        "unknown task '{0}' (known: walker-walk, cheetah-run, quadruped-walk, point-mass-reach, button-press, sweep-into)"
+    )]
     UnknownTask(String),
     #[error("action has {got} dimensions, {task} takes {want}")]
     ActionDim { task: TaskName, want: usize, got: usize },
@@ -161,6 +188,23 @@ pub trait Env {
     fn steps(&self) -> usize;
 }
 
+/// An environment on MuJoCo physics (benchmarks drive its raw `mj_step` as the limit).
+pub trait PhysicsEnv: Env {
+    fn physics_mut(&mut self) -> &mut Physics;
+}
+
+impl<T: DmcTask> PhysicsEnv for DmcEnv<T> {
+    fn physics_mut(&mut self) -> &mut Physics {
+        DmcEnv::physics_mut(self)
+    }
+}
+
+impl PhysicsEnv for MetaWorldEnv {
+    fn physics_mut(&mut self) -> &mut Physics {
+        &mut self.physics
+    }
+}
+
 /// Builds a task's environment with the given initial seed (the first `reset(None)` uses it).
 pub fn make(task: TaskName, seed: u32) -> Result<Box<dyn Env + Send>, EnvError> {
     Ok(match task {
@@ -168,5 +212,7 @@ pub fn make(task: TaskName, seed: u32) -> Result<Box<dyn Env + Send>, EnvError> 
         TaskName::CheetahRun => Box::new(DmcEnv::new(Cheetah::run(), seed)?),
         TaskName::QuadrupedWalk => Box::new(DmcEnv::new(Quadruped::walk(), seed)?),
         TaskName::PointMassReach => Box::new(PointMassReach::new(seed)),
+        TaskName::ButtonPress => Box::new(MetaWorldEnv::new(MetaWorldTask::ButtonPress, seed)?),
+        TaskName::SweepInto => Box::new(MetaWorldEnv::new(MetaWorldTask::SweepInto, seed)?),
     })
 }

@@ -93,6 +93,14 @@ impl Physics {
         self.model.ffi()
     }
 
+    /// The raw model and data, for tasks that edit the model per episode (Meta-World moves
+    /// bodies and sites) or use arrays this type has no accessor for.
+    pub(crate) fn raw(&mut self) -> (*mut mjModel, *mut mjData) {
+        // SAFETY: the pointers are valid while `self` lives; `&mut self` makes their use
+        // exclusive for the borrow.
+        (unsafe { self.model.ffi_mut() } as *mut mjModel, self.data)
+    }
+
     fn warning_counts(&self) -> [i32; WARNING_NAMES.len()] {
         std::array::from_fn(|i| self.data().warning[i].number)
     }

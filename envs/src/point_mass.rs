@@ -87,7 +87,7 @@ impl Env for PointMassReach {
         self.refresh();
         let truncated = self.steps >= EPISODE_LEN;
         self.running = !truncated;
-        Ok(Step { reward: self.reward(), truncated })
+        Ok(Step { reward: self.reward(), truncated, success: None })
     }
 
     fn obs(&self) -> &[f64] {

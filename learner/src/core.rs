@@ -182,6 +182,7 @@ impl Pebble {
                     TaskName::CheetahRun => (17, 6),
                     TaskName::QuadrupedWalk => (78, 12),
                     TaskName::PointMassReach => (4, 2),
+                    TaskName::ButtonPress | TaskName::SweepInto => (30, 4),
                 });
                 RewardArch::Saf { state_embed, action_embed }
             }

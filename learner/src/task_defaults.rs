@@ -15,9 +15,14 @@ pub fn sac_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usiz
         TaskName::CheetahRun => 1e-3,
         TaskName::QuadrupedWalk => 1e-4,
         TaskName::PointMassReach => 1e-3,
+        TaskName::ButtonPress | TaskName::SweepInto => 3e-4,
     };
     let s = &cfg.sac;
-    let base = SacConfig::dmc(obs_dim as i64, act_dim as i64, s.lr.unwrap_or(lr));
+    let mut base = SacConfig::dmc(obs_dim as i64, act_dim as i64, s.lr.unwrap_or(lr));
+    if task.is_metaworld() {
+        // Table 4/8: 3 × 256 networks, batch 1024 for Meta-World.
+        (base.hidden_dim, base.hidden_depth, base.batch_size) = (256, 3, 1024);
+    }
     SacConfig {
         alpha_lr: s.alpha_lr.unwrap_or(base.alpha_lr),
         batch_size: s.batch_size.unwrap_or(base.batch_size),
@@ -42,15 +47,21 @@ pub fn ppo_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usiz
         TaskName::CheetahRun => (512, 16),
         TaskName::WalkerWalk => (128, 32),
         TaskName::QuadrupedWalk | TaskName::PointMassReach => (128, 16),
+        // Table 4 lists sweep-into under both 8 and 32 envs and button-press under neither: we
+        // take 8 for sweep-into and the common 16 for button-press.
+        TaskName::SweepInto => (128, 8),
+        TaskName::ButtonPress => (128, 16),
     };
+    // Meta-World: lr 3e-4, 250-step rollouts.
+    let (lr, rollout) = if task.is_metaworld() { (3e-4, 250) } else { (5e-5, 500) };
     let p = &cfg.ppo;
     PpoConfig {
         obs_dim: obs_dim as i64,
         act_dim: act_dim as i64,
-        lr: p.lr.unwrap_or(5e-5),
+        lr: p.lr.unwrap_or(lr),
         batch_size: p.batch_size.unwrap_or(batch),
         n_envs: p.n_envs.unwrap_or(envs),
-        rollout: p.rollout.unwrap_or(500),
+        rollout: p.rollout.unwrap_or(rollout),
         epochs: p.epochs.unwrap_or(10),
         unsup_epochs: p.unsup_epochs.unwrap_or(50),
         clip: p.clip.unwrap_or(0.2),
@@ -72,16 +83,22 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
     let (opt, lr, epochs, batch) = match task {
         TaskName::WalkerWalk | TaskName::CheetahRun => (Opt::Sgd, 1e-3, 20, 12),
         TaskName::QuadrupedWalk | TaskName::PointMassReach => (Opt::Adam, 1e-4, 20, 128),
+        TaskName::ButtonPress => (Opt::Adam, 1e-4, 10, 128),
+        TaskName::SweepInto => (Opt::Adam, 5e-5, 5, 256),
     };
     // Table 8's comparison units.
     let comparison = match task {
         TaskName::WalkerWalk => 5,
         TaskName::CheetahRun | TaskName::PointMassReach => 4,
         TaskName::QuadrupedWalk => 10,
+        TaskName::ButtonPress | TaskName::SweepInto => 5,
     };
     let objective = match r.objective {
         O::Simsiam => SprObjective::SimSiam,
-        O::Contrastive => SprObjective::Contrastive { temperature: r.temperature.unwrap_or(0.5) },
+        // NT-Xent temperature: 0.5 DMC, 0.1 Meta-World.
+        O::Contrastive => SprObjective::Contrastive {
+            temperature: r.temperature.unwrap_or(if task.is_metaworld() { 0.1 } else { 0.5 }),
+        },
     };
     ReedConfig {
         objective,

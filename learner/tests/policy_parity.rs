@@ -1,8 +1,8 @@
 //! Actors' pure-Rust policy (`reed_common::policy`) equals the tch actor it was exported from:
 //! SAC's tanh-Gaussian and PPO's clipped Gaussian with its observation normalisation.
 
-use reed_common::policy::Policy;
 use rand::{Rng, SeedableRng};
+use reed_common::policy::Policy;
 use reed_learner::ppo::{Ppo, PpoConfig, Rollout, StreamSteps};
 use reed_learner::sac::{Sac, SacConfig};
 use tch::{Device, Kind, Tensor};
