@@ -100,26 +100,31 @@ fn load_policy(update: &PolicyUpdate, obs_dim: usize, act_dim: usize) -> Option<
     }
 }
 
-/// Mean true return of `episodes` episodes of the deterministic policy.
-fn evaluate(policy: &Policy, env: &mut dyn Env, episodes: u32) -> Result<Vec<f64>, ActorError> {
+/// True returns of `episodes` episodes of the deterministic policy, and whether each met the
+/// task's success condition at some step (empty for tasks without one).
+fn evaluate(policy: &Policy, env: &mut dyn Env, episodes: u32) -> Result<(Vec<f64>, Vec<bool>), ActorError> {
     let act_dim = env.spec().action_dim();
     let (mut a32, mut a64) = (vec![0.0f32; act_dim], vec![0.0f64; act_dim]);
-    let mut returns = Vec::new();
+    let (mut returns, mut successes) = (Vec::new(), Vec::new());
     for _ in 0..episodes {
         env.reset(None)?;
-        let mut total = 0.0;
+        let (mut total, mut success) = (0.0, None::<bool>);
         loop {
             policy.act(&f32s(env.obs()), None, &mut a32).expect("sizes checked at load");
             a64.iter_mut().zip(&a32).for_each(|(d, &s)| *d = s as f64);
             let s = env.step(&a64)?;
             total += s.reward;
+            if let Some(now) = s.success {
+                success = Some(success.unwrap_or(false) || now);
+            }
             if s.truncated {
                 break;
             }
         }
         returns.push(total);
+        successes.extend(success);
     }
-    Ok(returns)
+    Ok((returns, successes))
 }
 
 pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<ActorSummary, ActorError> {
@@ -252,7 +257,7 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 continue;
             }
             let Some(p) = load_policy(&req.policy, obs_dim, act_dim) else { continue };
-            let returns = evaluate(&p, eval_env.as_mut(), req.episodes)?;
+            let (returns, successes) = evaluate(&p, eval_env.as_mut(), req.episodes)?;
             summary.evals += 1;
             put(
                 &eval_pub,
@@ -262,6 +267,7 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                     step: req.step,
                     policy_version: req.policy.version,
                     returns,
+                    successes,
                 },
             )?;
         }

@@ -67,7 +67,9 @@ pub enum Method {
 }
 
 pub const SCALES: [(&str, Scale); 3] = [("paper", Scale::Paper), ("quick", Scale::Quick), ("tiny", Scale::Tiny)];
-pub const TASKS: [&str; 3] = ["walker-walk", "cheetah-run", "quadruped-walk"];
+pub const TASKS: [&str; 5] = ["walker-walk", "cheetah-run", "quadruped-walk", "button-press", "sweep-into"];
+/// The Meta-World tasks among them.
+pub const METAWORLD_TASKS: [&str; 2] = ["button-press", "sweep-into"];
 pub const METHODS: [(&str, Method); 9] = [
     ("sac", Method::Sac),
     ("pebble", Method::Pebble),
@@ -81,6 +83,13 @@ pub const METHODS: [(&str, Method); 9] = [
 ];
 /// Table 5's DMC feedback amounts.
 pub const FEEDBACK: [usize; 5] = [1000, 500, 200, 100, 50];
+/// Table 5's Meta-World feedback amounts.
+pub const FEEDBACK_METAWORLD: [usize; 4] = [20_000, 10_000, 5000, 2500];
+
+/// The feedback amounts a task's presets offer.
+pub fn feedback_amounts(task: &str) -> &'static [usize] {
+    if METAWORLD_TASKS.contains(&task) { &FEEDBACK_METAWORLD } else { &FEEDBACK }
+}
 /// B-Pref's six scripted teachers.
 pub const TEACHERS: [&str; 6] = ["oracle", "mistake", "noisy", "skip", "myopic", "equal"];
 
@@ -168,13 +177,14 @@ impl FromStr for Preset {
             ([], false) => return Err(PresetError::Shape(name.to_string())),
             (_, true) => return Err(PresetError::SacWithFeedback(name.to_string())),
             ([amount, teacher], _) => {
-                let amount =
-                    amount.parse().ok().filter(|a| FEEDBACK.contains(a)).ok_or_else(|| PresetError::Unknown {
+                let amount = amount.parse().ok().filter(|a| feedback_amounts(task).contains(a)).ok_or_else(|| {
+                    PresetError::Unknown {
                         name: name.to_string(),
                         what: "feedback amount",
                         value: amount.to_string(),
-                        choices: FEEDBACK.map(|a| a.to_string()).join(", "),
-                    })?;
+                        choices: feedback_amounts(task).iter().map(|a| a.to_string()).collect::<Vec<_>>().join(", "),
+                    }
+                })?;
                 Some((amount, pick(name, "teacher", teacher, &TEACHERS.map(|t| (t, t)))?))
             }
             _ => unreachable!("length checked above"),
@@ -195,7 +205,8 @@ impl fmt::Display for Preset {
 }
 
 impl Preset {
-    /// Every preset: 3 scales × 3 tasks × (2 baselines + 7 methods × 5 amounts × 6 teachers).
+    /// Every preset: 3 scales × (3 DMC tasks × (2 baselines + 7 methods × 5 amounts × 6
+    /// teachers) + 2 Meta-World tasks × (2 + 7 × 4 × 6)).
     pub fn all() -> Vec<Preset> {
         let mut out = Vec::new();
         for (_, scale) in SCALES {
@@ -205,7 +216,7 @@ impl Preset {
                         out.push(Preset { scale, task, method, feedback: None });
                         continue;
                     }
-                    for amount in FEEDBACK {
+                    for &amount in feedback_amounts(task) {
                         for teacher in TEACHERS {
                             out.push(Preset { scale, task, method, feedback: Some((amount, teacher)) });
                         }
@@ -225,18 +236,19 @@ impl Preset {
         if self.method.algorithm() == Algorithm::Ppo {
             return self.ppo_config();
         }
-        let quadruped = self.task == "quadruped-walk";
+        let mw = self.metaworld();
         let (num_train_steps, num_seed_steps, num_unsup_steps, num_interact, rounds, eval_frequency, episodes, sac) =
             match self.scale {
-                // Table 4 (SAC's lr is the learner's per-task default), Table 5's K; B-Pref's
-                // 1000 seed steps and 9000 unsupervised steps, evaluation every 10k over 10
-                // episodes. M: Table 5 pairs each amount with M = amount / 10.
+                // Table 4 (SAC's lr and Meta-World's 3 × 256 / batch 1024 are the learner's
+                // per-task defaults), Table 5's K; B-Pref's 1000 seed steps and 9000
+                // unsupervised steps, evaluation every 10k over 10 episodes. M: Table 5 pairs
+                // each amount with M = amount / 10 (DMC) or amount / 200 (Meta-World).
                 Scale::Paper => (
-                    if quadruped { 1_000_000 } else { 500_000 },
+                    self.paper_steps(),
                     1000,
                     9000,
-                    if quadruped { 30_000 } else { 20_000 },
-                    10,
+                    self.paper_interact(),
+                    if mw { 200 } else { 10 },
                     10_000,
                     10,
                     SacSection::default(),
@@ -253,7 +265,7 @@ impl Preset {
                     5,
                     SacSection {
                         hidden_dim: Some(256),
-                        hidden_depth: Some(2),
+                        hidden_depth: Some(if mw { 3 } else { 2 }),
                         batch_size: Some(256),
                         ..Default::default()
                     },
@@ -281,7 +293,7 @@ impl Preset {
             num_interact,
             max_feedback: amount,
             reward_batch: amount / rounds,
-            segment: 50,
+            segment: self.segment(),
             sampler: Sampler::Disagreement,
             reward_net: self.reward_net(),
             embed: None,
@@ -310,6 +322,29 @@ impl Preset {
             device: DeviceConfig { threads: 1, ..Default::default() },
             transport: Default::default(),
         }
+    }
+
+    fn metaworld(&self) -> bool {
+        METAWORLD_TASKS.contains(&self.task)
+    }
+
+    /// Table 4's total steps: 1M for quadruped and sweep-into, 500k the others.
+    fn paper_steps(&self) -> u64 {
+        if matches!(self.task, "quadruped-walk" | "sweep-into") { 1_000_000 } else { 500_000 }
+    }
+
+    /// Table 5's K: 30k quadruped, 5k Meta-World, 20k walker and cheetah.
+    fn paper_interact(&self) -> u64 {
+        match self.task {
+            "quadruped-walk" => 30_000,
+            t if METAWORLD_TASKS.contains(&t) => 5000,
+            _ => 20_000,
+        }
+    }
+
+    /// Table 5's segment length: 50 DMC, 25 Meta-World.
+    fn segment(&self) -> usize {
+        if self.metaworld() { 25 } else { 50 }
     }
 
     fn reward_net(&self) -> RewardNet {
@@ -348,13 +383,13 @@ impl Preset {
     /// with PrefPPO's reward learning rate (5e-4 DMC); B-Pref's PrefPPO pre-trains on the
     /// state entropy for 32k steps.
     fn ppo_config(&self) -> RunConfig {
-        let quadruped = self.task == "quadruped-walk";
+        let mw = self.metaworld();
         let (num_train_steps, num_unsup_steps, num_interact, rounds, eval_frequency, episodes, ppo) = match self.scale {
             Scale::Paper => (
-                if quadruped { 1_000_000 } else { 500_000 },
+                self.paper_steps(),
                 32_000,
-                if quadruped { 30_000 } else { 20_000 },
-                10,
+                self.paper_interact(),
+                if mw { 200 } else { 10 },
                 10_000,
                 10,
                 PpoSection::default(),
@@ -362,7 +397,7 @@ impl Preset {
             // PPO is cheap here (~4000 steps/s on one core): the paper's schedule (32k
             // unsupervised steps, K = 20k, M = amount / 10) over 300k steps, five evaluation
             // episodes, and REED capped like the SAC quick preset.
-            Scale::Quick => (300_000, 32_000, 20_000, 10, 10_000, 5, PpoSection::default()),
+            Scale::Quick => (300_000, 32_000, self.paper_interact().min(20_000), 10, 10_000, 5, PpoSection::default()),
             // Two envs × 250 steps a round: the first episodes end at 2000 steps, the rounds
             // at 2000 … 3200.
             Scale::Tiny => (
@@ -389,13 +424,14 @@ impl Preset {
             num_interact,
             max_feedback: amount,
             reward_batch: amount / rounds,
-            segment: 50,
+            segment: self.segment(),
             sampler: Sampler::Disagreement,
             reward_net: self.reward_net(),
             embed: None,
             reset_update: 100,
             reward_update: 200,
-            reward_lr: 5e-4,
+            // Table 5: PrefPPO's reward learning rate, 5e-4 DMC, 3e-4 Meta-World.
+            reward_lr: if mw { 3e-4 } else { 5e-4 },
             knn_k: 5,
             teacher: teacher.to_string(),
             bpref_eps_squared: false,
@@ -470,14 +506,16 @@ mod tests {
     #[test]
     fn every_preset_round_trips_and_validates() {
         let all = Preset::all();
-        assert_eq!(all.len(), 3 * 3 * (2 + 7 * 5 * 6));
+        assert_eq!(all.len(), 3 * (3 * (2 + 7 * 5 * 6) + 2 * (2 + 7 * 4 * 6)));
         for p in all {
             let parsed: Preset = p.to_string().parse().unwrap();
             assert_eq!(parsed, p);
             let cfg = p.config();
             RunConfig::from_toml(&cfg.to_toml()).unwrap_or_else(|e| panic!("{p}: {e}"));
             assert_eq!(Method::of(&cfg), p.method, "{p}");
-            if let Some(pb) = &cfg.pebble {
+            // The paper's Meta-World schedule (K = 5k, M = amount / 200) does not spend its budget
+            // within the run's steps; every other preset does.
+            if let Some(pb) = cfg.pebble.as_ref().filter(|_| !(p.metaworld() && p.scale == Scale::Paper)) {
                 let first = cfg.seed_steps() + pb.num_unsup_steps;
                 let rounds = pb.max_feedback.div_ceil(pb.reward_batch) as u64;
                 let last = first + (rounds - 1) * pb.num_interact;
@@ -500,6 +538,11 @@ mod tests {
         let pb = cfg.pebble.unwrap();
         assert_eq!((pb.num_unsup_steps, pb.num_interact, pb.reward_batch, pb.reward_lr), (32_000, 20_000, 10, 5e-4));
         assert_eq!(cfg.ppo, PpoSection::default(), "Table 4's PPO comes from the learner's per-task defaults");
+        let cfg = "paper/sweep-into/reed-contrastive/2500/oracle".parse::<Preset>().unwrap().config();
+        assert_eq!(cfg.num_train_steps, 1_000_000);
+        let pb = cfg.pebble.unwrap();
+        assert_eq!((pb.num_interact, pb.reward_batch, pb.segment), (5000, 12, 25));
+        assert!("quick/button-press/pebble/100/oracle".parse::<Preset>().is_err(), "DMC amounts are not Meta-World's");
         let err = "quick/cheetah-run/ppo/100/oracle".parse::<Preset>().unwrap_err();
         assert!(matches!(err, PresetError::SacWithFeedback(_)));
     }

@@ -219,6 +219,9 @@ pub struct EvalResult {
     pub policy_version: u64,
     /// True-reward return of each episode.
     pub returns: Vec<f64>,
+    /// Whether each episode met the task's success condition at some step (Meta-World);
+    /// empty for tasks without one.
+    pub successes: Vec<bool>,
 }
 impl Message for EvalResult {}
 

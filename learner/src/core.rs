@@ -643,9 +643,13 @@ impl LearnerCore {
         self.recent_returns.last().copied()
     }
 
-    pub fn record_eval(&mut self, step: u64, eval_return: f64) -> Result<(), CoreError> {
+    /// An evaluation's mean true return (and, for tasks with a success condition, the fraction
+    /// of episodes that met it).
+    pub fn record_eval(&mut self, step: u64, eval_return: f64, success_rate: Option<f64>) -> Result<(), CoreError> {
         let wall_s = self.wall_s();
-        self.metrics.write(json!({"kind": "eval", "step": step, "eval_return": eval_return, "wall_s": wall_s}))
+        self.metrics.write(json!({
+            "kind": "eval", "step": step, "eval_return": eval_return, "success_rate": success_rate, "wall_s": wall_s,
+        }))
     }
 
     /// The policy actors act with, as safetensors bytes (`reed_common::policy::Policy` reads it).

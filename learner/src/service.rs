@@ -148,6 +148,7 @@ pub struct LearnerService<'a> {
     next_eval_id: u64,
     last_eval: Option<(u64, f64)>,
     round: Option<Round>,
+    last_success: Option<f64>,
     /// Actors whose liveliness token went away (PPO rounds do not wait for them).
     departed: std::collections::BTreeSet<String>,
     first_join: Option<Instant>,
@@ -171,6 +172,7 @@ impl<'a> LearnerService<'a> {
             next_eval_id: 0,
             last_eval: None,
             round: None,
+            last_success: None,
             departed: Default::default(),
             first_join: None,
         }
@@ -404,7 +406,8 @@ impl<'a> LearnerService<'a> {
                 let done = core.step();
                 let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
                 window = (Instant::now(), done);
-                let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
+                let success = self.last_success.map_or(String::new(), |s| format!(" (success {:.0}%)", 100.0 * s));
+                let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1}{success} @{st}"));
                 let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
                 let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
                 eprintln!(
@@ -742,7 +745,10 @@ impl<'a> LearnerService<'a> {
             return Ok(());
         }
         let mean = r.returns.iter().sum::<f64>() / r.returns.len() as f64;
-        core.record_eval(out.req.step, mean)?;
+        let success_rate = (!r.successes.is_empty())
+            .then(|| r.successes.iter().filter(|&&s| s).count() as f64 / r.successes.len() as f64);
+        core.record_eval(out.req.step, mean, success_rate)?;
+        self.last_success = success_rate;
         self.summary.evals.push((out.req.step, mean));
         self.last_eval = Some((out.req.step, mean));
         Ok(())

@@ -31,27 +31,51 @@ pub enum LocalError {
     Write { path: PathBuf, source: std::io::Error },
 }
 
-/// Mean true return of `episodes` deterministic-policy episodes.
-pub fn evaluate(sac: &Sac, env: &mut dyn Env, episodes: usize) -> Result<f64, LocalError> {
-    let mut total = 0.0;
+/// An evaluation: the mean true return over its episodes, and for tasks with a success
+/// condition the fraction of episodes that met it at some step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evaluation {
+    pub mean_return: f64,
+    pub success_rate: Option<f64>,
+}
+
+/// `episodes` episodes acting with `act` (observation → action).
+fn evaluate_with(
+    env: &mut dyn Env,
+    episodes: usize,
+    mut act: impl FnMut(&[f32], &mut [f64]),
+) -> Result<Evaluation, LocalError> {
+    let (mut total, mut successes, mut has_success) = (0.0, 0usize, false);
     let mut obs32 = Vec::new();
     let mut action = vec![0.0; env.spec().action_dim()];
     for _ in 0..episodes {
         env.reset(None)?;
+        let mut success = false;
         loop {
             obs32.clear();
             obs32.extend(env.obs().iter().map(|&x| x as f32));
-            for (a, x) in action.iter_mut().zip(sac.act(&obs32, false)) {
-                *a = x as f64;
-            }
+            act(&obs32, &mut action);
             let step = env.step(&action)?;
             total += step.reward;
+            has_success |= step.success.is_some();
+            success |= step.success == Some(true);
             if step.truncated {
                 break;
             }
         }
+        successes += usize::from(success);
     }
-    Ok(total / episodes as f64)
+    let n = episodes as f64;
+    Ok(Evaluation { mean_return: total / n, success_rate: has_success.then_some(successes as f64 / n) })
+}
+
+/// `episodes` episodes of SAC's deterministic (tanh-mean) policy.
+pub fn evaluate(sac: &Sac, env: &mut dyn Env, episodes: usize) -> Result<Evaluation, LocalError> {
+    evaluate_with(env, episodes, |obs, action| {
+        for (a, x) in action.iter_mut().zip(sac.act(obs, false)) {
+            *a = x as f64;
+        }
+    })
 }
 
 /// What a finished run reports.
@@ -94,8 +118,9 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
 
     for step in 0..cfg.num_train_steps {
         if step > 0 && step % cfg.eval_frequency == 0 {
-            let r = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
-            core.record_eval(step, r)?;
+            let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
+            let r = e.mean_return;
+            core.record_eval(step, r, e.success_rate)?;
             evals.push((step, r));
             last_eval = Some((step, r));
         }
@@ -150,9 +175,9 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         qpos.clear();
         qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
     }
-    let r = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
-    let steps = cfg.num_train_steps;
-    core.record_eval(steps, r)?;
+    let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
+    let (r, steps) = (e.mean_return, cfg.num_train_steps);
+    core.record_eval(steps, r, e.success_rate)?;
     evals.push((steps, r));
     let path = out_dir.join("actor.safetensors");
     std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
@@ -187,26 +212,13 @@ fn answer_due_round(core: &mut LearnerCore, teacher: &mut Teacher) -> Result<(),
     Ok(())
 }
 
-/// Mean true return of `episodes` episodes of a policy's mean action (the actors' code path).
-pub fn evaluate_policy(policy: &Policy, env: &mut dyn Env, episodes: usize) -> Result<f64, LocalError> {
-    let act_dim = env.spec().action_dim();
-    let (mut obs32, mut a32, mut a64) = (Vec::new(), vec![0.0f32; act_dim], vec![0.0f64; act_dim]);
-    let mut total = 0.0;
-    for _ in 0..episodes {
-        env.reset(None)?;
-        loop {
-            obs32.clear();
-            obs32.extend(env.obs().iter().map(|&x| x as f32));
-            policy.act(&obs32, None, &mut a32).expect("the policy fits the task");
-            a64.iter_mut().zip(&a32).for_each(|(d, &s)| *d = s as f64);
-            let step = env.step(&a64)?;
-            total += step.reward;
-            if step.truncated {
-                break;
-            }
-        }
-    }
-    Ok(total / episodes as f64)
+/// `episodes` episodes of a policy's mean action (the actors' code path).
+pub fn evaluate_policy(policy: &Policy, env: &mut dyn Env, episodes: usize) -> Result<Evaluation, LocalError> {
+    let mut a32 = vec![0.0f32; env.spec().action_dim()];
+    evaluate_with(env, episodes, |obs, action| {
+        policy.act(obs, None, &mut a32).expect("the policy fits the task");
+        action.iter_mut().zip(&a32).for_each(|(d, &s)| *d = s as f64);
+    })
 }
 
 /// A standard normal draw (Box–Muller).
@@ -258,8 +270,9 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
             for (i, env) in envs.iter_mut().enumerate() {
                 let step = core.step();
                 if step > 0 && step % cfg.eval_frequency == 0 {
-                    let r = evaluate_policy(&policy, eval_env.as_mut(), cfg.num_eval_episodes)?;
-                    core.record_eval(step, r)?;
+                    let e = evaluate_policy(&policy, eval_env.as_mut(), cfg.num_eval_episodes)?;
+                    let r = e.mean_return;
+                    core.record_eval(step, r, e.success_rate)?;
                     evals.push((step, r));
                     last_eval = Some((step, r));
                 }
@@ -317,9 +330,9 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     }
     // The steps of a cut-short last round still train the policy that is evaluated.
     core.ppo_update()?;
-    let r = evaluate_policy(&policy_of(&core), eval_env.as_mut(), cfg.num_eval_episodes)?;
-    let steps = core.step();
-    core.record_eval(steps, r)?;
+    let e = evaluate_policy(&policy_of(&core), eval_env.as_mut(), cfg.num_eval_episodes)?;
+    let (r, steps) = (e.mean_return, core.step());
+    core.record_eval(steps, r, e.success_rate)?;
     evals.push((steps, r));
     let path = out_dir.join("actor.safetensors");
     std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;

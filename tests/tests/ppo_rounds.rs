@@ -75,3 +75,20 @@ fn an_actor_that_dies_mid_round_does_not_stall_the_round() {
     assert_eq!(summary["short_rounds"].as_u64(), Some(1));
     assert_eq!(summary["step"].as_u64(), Some(4000));
 }
+
+#[test]
+fn a_meta_world_run_reports_success_rates_next_to_returns() {
+    let c = Cluster::new("ppo_button_press");
+    let mut learner = c.learner("tiny/button-press/ppo", &[]);
+    let _a0 = c.actor_of("button-press", "a0", 100, "a0");
+    let _a1 = c.actor_of("button-press", "a1", 200, "a1");
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    let evals = of_kind(&c, "eval");
+    assert_eq!(evals.iter().map(|v| v["step"].as_u64().unwrap()).collect::<Vec<_>>(), [1000, 2000, 3000, 4000]);
+    for e in &evals {
+        let rate = e["success_rate"].as_f64().unwrap_or_else(|| panic!("no success rate in {e}"));
+        assert!((0.0..=1.0).contains(&rate) && e["eval_return"].as_f64().unwrap().is_finite(), "{e}");
+    }
+    // The 39-d observation and 4-d action made it through as Meta-World's.
+    assert_eq!(of_kind(&c, "summary")[0]["dropped"], 0);
+}
