@@ -151,9 +151,7 @@ fn rates(mut env: impl PhysicsEnv, steps: usize, repeats: usize, raw: bool) -> R
             let t0 = Instant::now();
             for a in &actions[done..done + n] {
                 if raw {
-                    let p = env.physics_mut();
-                    p.ctrl_mut().copy_from_slice(a);
-                    p.raw_steps(spec.substeps);
+                    env.raw_step(a);
                 } else {
                     std::hint::black_box(env.step(a)?);
                 }

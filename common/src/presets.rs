@@ -1,5 +1,5 @@
-//! Named run presets: every configuration of the paper's DMC experiments, and quick versions
-//! of the same that fit a 2-core CPU.
+//! Named run presets: every configuration of the paper's DMC and Meta-World experiments (SAC /
+//! PEBBLE and PPO / PrefPPO, with and without REED), and quick versions that fit a 2-core CPU.
 //!
 //! A preset is named `SCALE/TASK/METHOD[/FEEDBACK/TEACHER]`, e.g.
 //! `paper/walker-walk/reed-contrastive/100/oracle` or `quick/cheetah-run/sac`. The SAC

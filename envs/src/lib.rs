@@ -3,7 +3,9 @@
 //! The DeepMind Control tasks `walker-walk`, `cheetah-run` and `quadruped-walk` reproduce
 //! dm_control 1.0.50: the same flattened observation, reward, reset distribution (driven by a
 //! NumPy-compatible [`NumpyRandomState`], so a seed gives dm_control's own initial state) and
-//! legacy stepping. Golden rollouts generated from dm_control pin this down in `tests/`.
+//! legacy stepping. Meta-World's `button-press` and `sweep-into` reproduce metaworld 3.1.1's v3
+//! tasks under MT1 seeding. Golden rollouts generated from dm_control and metaworld pin this
+//! down in `tests/`.
 //!
 //! This crate knows nothing of transport or learning: it steps physics and nothing else.
 
@@ -188,20 +190,27 @@ pub trait Env {
     fn steps(&self) -> usize;
 }
 
-/// An environment on MuJoCo physics (benchmarks drive its raw `mj_step` as the limit).
+/// An environment on MuJoCo physics: benchmarks measure its raw `mj_step` as the limit.
 pub trait PhysicsEnv: Env {
-    fn physics_mut(&mut self) -> &mut Physics;
+    /// The action's actuator controls, then plain `mj_step` × substeps: no observation, no
+    /// reward, no checks — the most any wrapper of this MuJoCo build can do.
+    fn raw_step(&mut self, action: &[f64]);
 }
 
 impl<T: DmcTask> PhysicsEnv for DmcEnv<T> {
-    fn physics_mut(&mut self) -> &mut Physics {
-        DmcEnv::physics_mut(self)
+    fn raw_step(&mut self, action: &[f64]) {
+        let n = self.spec().substeps;
+        let p = self.physics_mut();
+        p.ctrl_mut().copy_from_slice(action);
+        p.raw_steps(n);
     }
 }
 
 impl PhysicsEnv for MetaWorldEnv {
-    fn physics_mut(&mut self) -> &mut Physics {
-        &mut self.physics
+    fn raw_step(&mut self, action: &[f64]) {
+        // The gripper's two actuators (the arm follows the mocap body, which this leaves).
+        self.physics.ctrl_mut().copy_from_slice(&[action[3], -action[3]]);
+        self.physics.raw_steps(self.spec().substeps);
     }
 }
 
