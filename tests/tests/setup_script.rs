@@ -31,6 +31,8 @@ fn a_second_run_changes_nothing() {
         tp.join("dm_control/suite/cheetah.xml"),
         tp.join("dm_control/suite/quadruped.xml"),
         tp.join("dm_control/suite/common/materials.xml"),
+        tp.join("metaworld/assets/sawyer_xyz/sawyer_button_press.xml"),
+        tp.join("metaworld/assets/objects/meshes/xyz_base/pedestal.stl"),
     ];
     let before: Vec<SystemTime> = files.iter().map(|f| mtime(f)).collect();
     let second = setup(&[]);
