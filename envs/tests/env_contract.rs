@@ -84,8 +84,10 @@ fn a_seed_gives_the_same_start_every_time() {
     for task in TaskName::ALL {
         let mut env = reed_envs::make(task, 0).unwrap();
         let first = env.reset(Some(11)).unwrap().to_vec();
-        let next = env.reset(None).unwrap().to_vec();
-        assert_ne!(first, next, "{task}: consecutive resets continue the random stream");
+        // (Meta-World picks each reset's start among a seed's 50 tasks: two in a row may
+        // coincide, five may not.)
+        let next: Vec<Vec<f64>> = (0..5).map(|_| env.reset(None).unwrap().to_vec()).collect();
+        assert!(next.iter().any(|n| *n != first), "{task}: consecutive resets continue the random stream");
         assert_eq!(env.reset(Some(11)).unwrap(), first.as_slice());
     }
 }
