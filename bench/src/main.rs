@@ -365,6 +365,7 @@ fn main() -> Result<()> {
                 batch_size: batch as usize,
                 comparison_dim: comparison,
                 max_steps_per_update: None,
+                k_step: 1,
             };
             let ms = nn::reed_step(obs, act, embed, batch, cfg, iters) * 1e3;
             println!();

@@ -220,6 +220,8 @@ pub struct ReedSection {
     pub comparison_dim: Option<i64>,
     /// Gradient steps per update at most; absent (the paper): no cap.
     pub max_steps_per_update: Option<usize>,
+    /// The SPR target's distance in steps, k; absent: the task's (10 sweep-into, else 1).
+    pub k_step: Option<usize>,
 }
 
 /// What trains the policy.
@@ -417,9 +419,9 @@ impl RunConfig {
             return bad("reed", "REED shares the SAF reward net's encoders: set pebble.reward_net = \"saf\"");
         }
         if let Some(r) = &self.reed
-            && (r.batch_size == Some(0) || r.epochs == Some(0))
+            && (r.batch_size == Some(0) || r.epochs == Some(0) || r.k_step == Some(0))
         {
-            return bad("reed.batch_size", "batch_size and epochs must be positive");
+            return bad("reed.batch_size", "batch_size, epochs and k_step must be positive");
         }
         Ok(())
     }

@@ -371,6 +371,7 @@ impl Preset {
             // Table 6's 20 epochs over a 30k buffer at batch 12 is 50k SGD steps per round;
             // the quick preset caps it at 5000 (about 10 s) so REED costs what a round of
             // reward training does. The paper preset has no cap.
+            k_step: None,
             max_steps_per_update: match self.scale {
                 Scale::Paper => None,
                 Scale::Quick => Some(5000),

@@ -47,6 +47,9 @@ pub struct ReedConfig {
     /// Gradient steps per update at most (off in the paper presets: 20 epochs over a 500k
     /// buffer at batch 12 is ~800k steps).
     pub max_steps_per_update: Option<usize>,
+    /// How far ahead the target is: y = sg(h_pro(f_s(s_{t+k}))) (1: the next state; sweep-into
+    /// 10). Pairs with k > 1 come from completed episodes.
+    pub k_step: usize,
 }
 
 /// −cos(ŷ, y) averaged over the batch (y is a target: detach it first).
@@ -176,25 +179,37 @@ impl Reed {
         loss.double_value(&[]) / self.nets.len() as f64
     }
 
-    /// `epochs` passes over every stored (s, a, s′) (one shuffle per epoch, all members on the
-    /// same minibatch, their losses summed into one step), capped by `max_steps_per_update`.
+    /// `epochs` passes over every stored (s_t, a_t, s_{t+k}) (one shuffle per epoch, all
+    /// members on the same minibatch, their losses summed into one step), capped by
+    /// `max_steps_per_update`.
     pub fn train(&mut self, replay: &ReplayBuffer, rng: &mut impl Rng) -> ReedStats {
-        let n = replay.len();
         let (od, ad) = (replay.obs_dim() as i64, replay.act_dim() as i64);
         let cap = self.cfg.max_steps_per_update.unwrap_or(usize::MAX);
         let mut stats = ReedStats { steps: 0, first_loss: f64::NAN, last_loss: f64::NAN };
-        let mut rows = BatchRows::default();
-        let mut order: Vec<usize> = (0..n).collect();
+        let (mut rows, mut later_rows) = (BatchRows::default(), BatchRows::default());
+        let mut order = replay.k_step_pairs(self.cfg.k_step);
+        let (mut firsts, mut laters) = (Vec::new(), Vec::new());
         'epochs: for _ in 0..self.cfg.epochs {
             order.shuffle(rng);
             for chunk in order.chunks(self.cfg.batch_size) {
                 if stats.steps >= cap {
                     break 'epochs;
                 }
-                replay.gather(chunk, RewardColumn::True, &mut rows);
+                firsts.clear();
+                laters.clear();
+                firsts.extend(chunk.iter().map(|p| p.0));
+                laters.extend(chunk.iter().map(|p| p.1));
+                replay.gather(&firsts, RewardColumn::True, &mut rows);
+                // s_{t+k} is the next observation of the row k − 1 steps later (itself for k = 1).
+                let targets = if self.cfg.k_step == 1 {
+                    &rows.next_obs
+                } else {
+                    replay.gather(&laters, RewardColumn::True, &mut later_rows);
+                    &later_rows.next_obs
+                };
                 let b = chunk.len() as i64;
                 let t = |v: &[f32], d: i64| Tensor::from_slice(v).view([b, d]).to_device(self.device);
-                let (s, a, s2) = (t(&rows.obs, od), t(&rows.action, ad), t(&rows.next_obs, od));
+                let (s, a, s2) = (t(&rows.obs, od), t(&rows.action, ad), t(targets, od));
                 let l = self.step(&s, &a, &s2);
                 if stats.steps == 0 {
                     stats.first_loss = l;

@@ -176,6 +176,28 @@ impl ReplayBuffer {
         self.episodes.iter()
     }
 
+    /// Pairs `(row, later)` of stored rows (oldest first, as [`ReplayBuffer::row`] counts)
+    /// where `later` is `k − 1` steps after `row` in the same completed episode: `later`'s
+    /// next observation is `s_{t+k}` for `row`'s `s_t`. `k = 1` pairs every stored row with
+    /// itself (open episodes included).
+    pub fn k_step_pairs(&self, k: usize) -> Vec<(usize, usize)> {
+        assert!(k >= 1, "k-step pairs need k ≥ 1");
+        let oldest = self.added - self.len() as u64;
+        if k == 1 {
+            return (0..self.len()).map(|r| (r, r)).collect();
+        }
+        let mut out = Vec::new();
+        for e in &self.episodes {
+            for j in 0..e.len.saturating_sub(k - 1) {
+                let (a, b) = (e.global(j), e.global(j + k - 1));
+                if a >= oldest {
+                    out.push(((a - oldest) as usize, (b - oldest) as usize));
+                }
+            }
+        }
+        out
+    }
+
     /// The last `n` completed episodes (fewer if fewer exist), oldest first.
     pub fn last_episodes(&self, n: usize) -> impl Iterator<Item = &EpisodeSpan> {
         self.episodes.iter().skip(self.episodes.len().saturating_sub(n))
@@ -323,6 +345,16 @@ mod tests {
         assert_eq!(eps, [(0, 0, 6), (1, 1, 6)]);
         assert_eq!(b.segment(1, 2, 3).unwrap().true_rewards, [102.0, 103.0, 104.0]);
         assert_eq!(b.segment(0, 0, 6).unwrap().true_rewards, [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+        // k = 3: s_t's s_{t+3} is the next obs of the row 2 steps later in the same stream
+        // (rows interleave: stream 0 at even rows), never across streams or episodes.
+        let pairs = b.k_step_pairs(3);
+        assert_eq!(pairs.len(), 2 * 4);
+        for (r, later) in pairs {
+            let (o, _, _, _, _, _) = b.row(r);
+            let (_, _, n, _, _, _) = b.row(later);
+            assert_eq!(o[0] + 2.0, n[0], "row {r} → {later}");
+        }
+        assert_eq!(b.k_step_pairs(1).len(), 12);
     }
 
     /// Pushes `episodes` episodes of `len` steps; step t of episode e has obs [e, t] and reward e·100 + t.

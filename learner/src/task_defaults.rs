@@ -111,6 +111,7 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         batch_size: r.batch_size.unwrap_or(batch),
         comparison_dim: r.comparison_dim.unwrap_or(comparison),
         max_steps_per_update: r.max_steps_per_update,
+        k_step: r.k_step.unwrap_or(if task == TaskName::SweepInto { 10 } else { 1 }),
     }
 }
 

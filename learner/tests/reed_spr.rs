@@ -53,6 +53,7 @@ fn reed(objective: SprObjective) -> Reed {
         batch_size: 32,
         comparison_dim: 4,
         max_steps_per_update: None,
+        k_step: 1,
     };
     Reed::new(cfg, &reward_cfg(), Device::Cpu)
 }
@@ -111,6 +112,12 @@ fn training_lowers_the_loss_and_the_shared_layers_reach_the_reward_net() {
         assert_eq!(stats.steps, 3 * 2000usize.div_ceil(32));
         assert!(stats.last_loss < stats.first_loss, "{objective:?}: {stats:?}");
     }
+    // k = 10 (sweep-into): pairs only within episodes, 91 of each 100-step episode.
+    let mut r = reed(SprObjective::Contrastive { temperature: 0.1 });
+    r.cfg.k_step = 10;
+    let stats = r.train(&buf, &mut rng);
+    assert_eq!(stats.steps, 3 * (20 * 91usize).div_ceil(32));
+    assert!(stats.last_loss < stats.first_loss, "k = 10: {stats:?}");
     let mut r = reed(SprObjective::SimSiam);
     r.cfg.max_steps_per_update = Some(5);
     assert_eq!(r.train(&buf, &mut rng).steps, 5, "the budget caps the steps");
