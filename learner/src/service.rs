@@ -536,6 +536,13 @@ impl<'a> LearnerService<'a> {
                     streams: HashMap::new(),
                 },
             );
+            // A restarted participant's share of the open round was its old incarnation's
+            // (whose steps are gone with it): the new one waits for the next round.
+            if let Some(r) = self.round.as_mut()
+                && r.targets.remove(&j.actor).is_some()
+            {
+                tracing::warn!(actor = %j.actor, round = r.version, "actor restarted mid-round: going on without it");
+            }
         }
         self.first_join.get_or_insert_with(Instant::now);
         let a = &self.actors[&j.actor];
