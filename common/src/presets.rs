@@ -298,7 +298,7 @@ impl Preset {
             reward_net: self.reward_net(),
             embed: None,
             reset_update: 100,
-            reward_update: 200,
+            reward_update: self.reward_update(),
             reward_lr: 3e-4,
             knn_k: 5,
             teacher: teacher.to_string(),
@@ -322,6 +322,12 @@ impl Preset {
             device: DeviceConfig { threads: 1, ..Default::default() },
             transport: Default::default(),
         }
+    }
+
+    /// Reward-training epochs per round at most (B-Pref's 200; the tiny smoke scale stops at
+    /// 20, which its small label sets reach anyway and Meta-World's 2500 would not).
+    fn reward_update(&self) -> usize {
+        if self.scale == Scale::Tiny { 20 } else { 200 }
     }
 
     fn metaworld(&self) -> bool {
@@ -430,7 +436,7 @@ impl Preset {
             reward_net: self.reward_net(),
             embed: None,
             reset_update: 100,
-            reward_update: 200,
+            reward_update: self.reward_update(),
             // Table 5: PrefPPO's reward learning rate, 5e-4 DMC, 3e-4 Meta-World.
             reward_lr: if mw { 3e-4 } else { 5e-4 },
             knn_k: 5,
