@@ -219,12 +219,15 @@ struct Ids {
     site_r: usize,
     site_l: usize,
     mocap: usize,
-    /// button-press: the box body, the button body, the `hole` and `buttonStart` sites;
-    /// sweep-into: the object body, its geom, the goal site (and `d` unused).
-    a: usize,
-    b: usize,
-    c: usize,
-    d: usize,
+    objects: Objects,
+}
+
+/// What each task's own code reads and moves.
+enum Objects {
+    /// The box body (placed per episode), the button body, the `hole` and `buttonStart` sites.
+    Button { box_body: usize, button: usize, hole: usize, start: usize },
+    /// The object body and its geom, the goal site.
+    Sweep { obj: usize, obj_geom: usize, goal: usize },
 }
 
 pub struct MetaWorldEnv {
@@ -270,35 +273,29 @@ impl MetaWorldEnv {
         let mocap_body = id(&physics, body, "mocap")?;
         // SAFETY: valid model; `mocap_body` is a body id.
         let mocap = unsafe { *physics.model().body_mocapid.add(mocap_body) } as usize;
-        let ids = match task {
-            MetaWorldTask::ButtonPress => Ids {
-                a: id(&physics, body, "box")?,
-                b: id(&physics, body, "button")?,
-                c: id(&physics, site, "hole")?,
-                d: id(&physics, site, "buttonStart")?,
-                hand: id(&physics, body, "hand")?,
-                rclaw: id(&physics, body, "rightclaw")?,
-                lclaw: id(&physics, body, "leftclaw")?,
-                lpad: id(&physics, body, "leftpad")?,
-                rpad: id(&physics, body, "rightpad")?,
-                site_r: id(&physics, site, "rightEndEffector")?,
-                site_l: id(&physics, site, "leftEndEffector")?,
-                mocap,
+        let objects = match task {
+            MetaWorldTask::ButtonPress => Objects::Button {
+                box_body: id(&physics, body, "box")?,
+                button: id(&physics, body, "button")?,
+                hole: id(&physics, site, "hole")?,
+                start: id(&physics, site, "buttonStart")?,
             },
-            MetaWorldTask::SweepInto => Ids {
-                a: id(&physics, body, "obj")?,
-                b: id(&physics, geom, "objGeom")?,
-                c: id(&physics, site, "goal")?,
-                d: 0,
-                hand: id(&physics, body, "hand")?,
-                rclaw: id(&physics, body, "rightclaw")?,
-                lclaw: id(&physics, body, "leftclaw")?,
-                lpad: id(&physics, body, "leftpad")?,
-                rpad: id(&physics, body, "rightpad")?,
-                site_r: id(&physics, site, "rightEndEffector")?,
-                site_l: id(&physics, site, "leftEndEffector")?,
-                mocap,
+            MetaWorldTask::SweepInto => Objects::Sweep {
+                obj: id(&physics, body, "obj")?,
+                obj_geom: id(&physics, geom, "objGeom")?,
+                goal: id(&physics, site, "goal")?,
             },
+        };
+        let ids = Ids {
+            hand: id(&physics, body, "hand")?,
+            rclaw: id(&physics, body, "rightclaw")?,
+            lclaw: id(&physics, body, "leftclaw")?,
+            lpad: id(&physics, body, "leftpad")?,
+            rpad: id(&physics, body, "rightpad")?,
+            site_r: id(&physics, site, "rightEndEffector")?,
+            site_l: id(&physics, site, "leftEndEffector")?,
+            mocap,
+            objects,
         };
         // `reset_mocap_welds`: the first 11 fields of each weld (anchor, relative pose,
         // torque scale); the 12th, unused by welds, keeps its compiled value.
@@ -399,17 +396,17 @@ impl MetaWorldEnv {
         let (rc, lc) = (self.xpos(self.ids.rclaw), self.xpos(self.ids.lclaw));
         let grip = (norm3(sub3(&rc, &lc)) / 0.1).clamp(0.0, 1.0);
         let (_, d) = self.physics.raw();
-        let (pos, quat) = match self.task {
-            MetaWorldTask::ButtonPress => {
-                let p = self.physics.xpos(self.ids.b);
+        let (pos, quat) = match self.ids.objects {
+            Objects::Button { button, .. } => {
+                let p = self.physics.xpos(button);
                 // SAFETY: valid body id.
-                let q = unsafe { std::slice::from_raw_parts((*d).xquat.add(4 * self.ids.b), 4) };
+                let q = unsafe { std::slice::from_raw_parts((*d).xquat.add(4 * button), 4) };
                 ([p[0] + 0.0, p[1] + -0.193, p[2] + 0.0], [q[0], q[1], q[2], q[3]])
             }
-            MetaWorldTask::SweepInto => {
-                let p = *self.physics.xpos(self.ids.a);
+            Objects::Sweep { obj, obj_geom, .. } => {
+                let p = *self.physics.xpos(obj);
                 // SAFETY: valid geom id.
-                let m = unsafe { std::slice::from_raw_parts((*d).geom_xmat.add(9 * self.ids.b), 9) };
+                let m = unsafe { std::slice::from_raw_parts((*d).geom_xmat.add(9 * obj_geom), 9) };
                 (p, quat_xyzw(m))
             }
         };
@@ -443,32 +440,32 @@ impl MetaWorldEnv {
     fn reset_model(&mut self, rv: &[f64]) -> Result<(), EnvError> {
         self.reset_hand()?;
         let (m, d) = self.physics.raw();
-        match self.task {
-            MetaWorldTask::ButtonPress => {
+        match self.ids.objects {
+            Objects::Button { box_body, hole, start, .. } => {
                 // SAFETY: valid body and site ids; qpos/qvel have ≥ 10 entries (checked below).
-                unsafe { set((*m).body_pos, self.ids.a, [rv[0], rv[1], rv[2]]) };
+                unsafe { set((*m).body_pos, box_body, [rv[0], rv[1], rv[2]]) };
                 self.obj_init_pos = [rv[0], rv[1], rv[2]];
                 self.physics.qpos_mut()[9] = 0.0;
                 self.physics.qvel_mut()[9] = 0.0;
                 self.forward()?;
                 let (_, d) = self.physics.raw();
                 // SAFETY: as above.
-                let (hole, start) = unsafe { (get3((*d).site_xpos, self.ids.c), get3((*d).site_xpos, self.ids.d)) };
+                let (hole, start) = unsafe { (get3((*d).site_xpos, hole), get3((*d).site_xpos, start)) };
                 self.target_pos = hole;
                 self.obj_to_target_init = (hole[1] - start[1]).abs();
             }
-            MetaWorldTask::SweepInto => {
+            Objects::Sweep { obj, goal, .. } => {
                 self.target_pos = SWEEP_GOAL;
                 // The object's height as `_reset_hand` left it (not re-read after a forward).
                 // SAFETY: valid body id.
-                let z = unsafe { get3((*d).xpos, self.ids.a)[2] };
+                let z = unsafe { get3((*d).xpos, obj)[2] };
                 self.obj_init_pos = [rv[0], rv[1], z];
                 self.physics.qpos_mut()[9..12].copy_from_slice(&self.obj_init_pos);
                 self.physics.qvel_mut()[9..15].fill(0.0);
                 self.forward()?;
                 let (m, _) = self.physics.raw();
                 // SAFETY: valid site id.
-                unsafe { set((*m).site_pos, self.ids.c, SWEEP_GOAL) };
+                unsafe { set((*m).site_pos, goal, SWEEP_GOAL) };
             }
         }
         self.observe();
