@@ -155,20 +155,7 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         obs = next_obs;
         if s.truncated {
             if progress {
-                let done = step + 1;
-                let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
-                window = (std::time::Instant::now(), done);
-                let eta = (cfg.num_train_steps - done) as f64 / rate.max(1e-9);
-                let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
-                let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
-                eprintln!(
-                    "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {:.1} | eval {eval}{labels} | ETA {}",
-                    cfg.name,
-                    cfg.num_train_steps,
-                    100.0 * done as f64 / cfg.num_train_steps as f64,
-                    core.last_episode().unwrap_or(f64::NAN),
-                    fmt_duration(eta)
-                );
+                progress_line(cfg, &core, step + 1, &mut window, last_eval);
             }
             obs = env.reset(None)?.iter().map(|&x| x as f32).collect();
         }
@@ -192,6 +179,30 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
 }
 
 type Teacher = Option<(reed_teacher::ScriptedTeacher, bool)>;
+
+/// One progress line on stderr: steps, steps/s since the last line (`window`), the last
+/// episode's return, the last evaluation, labels used and the ETA.
+fn progress_line(
+    cfg: &RunConfig,
+    core: &LearnerCore,
+    done: u64,
+    window: &mut (std::time::Instant, u64),
+    last_eval: Option<(u64, f64)>,
+) {
+    let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
+    *window = (std::time::Instant::now(), done);
+    let eta = (cfg.num_train_steps - done) as f64 / rate.max(1e-9);
+    let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
+    let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
+    eprintln!(
+        "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {:.1} | eval {eval}{labels} | ETA {}",
+        cfg.name,
+        cfg.num_train_steps,
+        100.0 * done as f64 / cfg.num_train_steps as f64,
+        core.last_episode().unwrap_or(f64::NAN),
+        fmt_duration(eta)
+    );
+}
 
 fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
     Ok(match (&cfg.reward, &cfg.pebble) {
@@ -312,20 +323,7 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         core.ppo_update()?;
         if progress && last_line.elapsed().as_secs_f64() >= 5.0 {
             last_line = std::time::Instant::now();
-            let done = core.step();
-            let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
-            window = (std::time::Instant::now(), done);
-            let eta = (cfg.num_train_steps - done) as f64 / rate.max(1e-9);
-            let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
-            let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
-            eprintln!(
-                "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {:.1} | eval {eval}{labels} | ETA {}",
-                cfg.name,
-                cfg.num_train_steps,
-                100.0 * done as f64 / cfg.num_train_steps as f64,
-                core.last_episode().unwrap_or(f64::NAN),
-                fmt_duration(eta)
-            );
+            progress_line(cfg, &core, core.step(), &mut window, last_eval);
         }
     }
     // The steps of a cut-short last round still train the policy that is evaluated.
