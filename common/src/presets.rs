@@ -288,22 +288,7 @@ impl Preset {
                     },
                 ),
             };
-        let pebble = self.feedback.map(|(amount, teacher)| PebbleSection {
-            num_unsup_steps,
-            num_interact,
-            max_feedback: amount,
-            reward_batch: amount / rounds,
-            segment: self.segment(),
-            sampler: Sampler::Disagreement,
-            reward_net: self.reward_net(),
-            embed: None,
-            reset_update: 100,
-            reward_update: self.reward_update(),
-            reward_lr: 3e-4,
-            knn_k: 5,
-            teacher: teacher.to_string(),
-            bpref_eps_squared: false,
-        });
+        let pebble = self.pebble(num_unsup_steps, num_interact, rounds, 3e-4);
         RunConfig {
             name: self.run_name(),
             task: self.task.to_string(),
@@ -322,6 +307,27 @@ impl Preset {
             device: DeviceConfig { threads: 1, ..Default::default() },
             transport: Default::default(),
         }
+    }
+
+    /// The preference schedule, PEBBLE's and PrefPPO's alike (Table 5; they differ in the
+    /// reward learning rate): the budget spread over `rounds` rounds of M = amount / rounds.
+    fn pebble(&self, num_unsup_steps: u64, num_interact: u64, rounds: usize, reward_lr: f64) -> Option<PebbleSection> {
+        self.feedback.map(|(amount, teacher)| PebbleSection {
+            num_unsup_steps,
+            num_interact,
+            max_feedback: amount,
+            reward_batch: amount / rounds,
+            segment: self.segment(),
+            sampler: Sampler::Disagreement,
+            reward_net: self.reward_net(),
+            embed: None,
+            reset_update: 100,
+            reward_update: self.reward_update(),
+            reward_lr,
+            knn_k: 5,
+            teacher: teacher.to_string(),
+            bpref_eps_squared: false,
+        })
     }
 
     /// Reward-training epochs per round at most (B-Pref's 200; the tiny smoke scale stops at
@@ -426,23 +432,8 @@ impl Preset {
                 },
             ),
         };
-        let pebble = self.feedback.map(|(amount, teacher)| PebbleSection {
-            num_unsup_steps,
-            num_interact,
-            max_feedback: amount,
-            reward_batch: amount / rounds,
-            segment: self.segment(),
-            sampler: Sampler::Disagreement,
-            reward_net: self.reward_net(),
-            embed: None,
-            reset_update: 100,
-            reward_update: self.reward_update(),
-            // Table 5: PrefPPO's reward learning rate, 5e-4 DMC, 3e-4 Meta-World.
-            reward_lr: if mw { 3e-4 } else { 5e-4 },
-            knn_k: 5,
-            teacher: teacher.to_string(),
-            bpref_eps_squared: false,
-        });
+        // Table 5: PrefPPO's reward learning rate, 5e-4 DMC, 3e-4 Meta-World.
+        let pebble = self.pebble(num_unsup_steps, num_interact, rounds, if mw { 3e-4 } else { 5e-4 });
         RunConfig {
             name: self.run_name(),
             task: self.task.to_string(),
