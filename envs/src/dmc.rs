@@ -390,10 +390,6 @@ impl<T: DmcTask> DmcEnv<T> {
         self.obs.clear();
         self.task.observation(&self.physics, &mut self.obs);
     }
-
-    fn check_len(&self, field: &'static str, want: usize, got: usize) -> Result<(), EnvError> {
-        if want == got { Ok(()) } else { Err(EnvError::StateDim { task: T::TASK, field, want, got }) }
-    }
 }
 
 impl<T: DmcTask> Env for DmcEnv<T> {
@@ -442,22 +438,14 @@ impl<T: DmcTask> Env for DmcEnv<T> {
     }
 
     fn physics_state(&self) -> PhysicsState {
-        PhysicsState {
-            qpos: self.physics.qpos().to_vec(),
-            qvel: self.physics.qvel().to_vec(),
-            act: self.physics.act().to_vec(),
-        }
+        self.physics.state()
     }
 
     fn set_physics_state(&mut self, s: &PhysicsState) -> Result<&[f64], EnvError> {
-        self.check_len("qpos", self.spec.nq, s.qpos.len())?;
-        self.check_len("qvel", self.spec.nv, s.qvel.len())?;
-        self.check_len("act", self.spec.na, s.act.len())?;
+        s.check(&self.spec)?;
         self.running = false;
         self.physics.reset_context(|p| -> Result<(), PhysicsError> {
-            p.qpos_mut().copy_from_slice(&s.qpos);
-            p.qvel_mut().copy_from_slice(&s.qvel);
-            p.act_mut().copy_from_slice(&s.act);
+            p.write_state(s);
             Ok(())
         })?;
         self.steps = 0;

@@ -122,6 +122,20 @@ pub struct PhysicsState {
     pub act: Vec<f64>,
 }
 
+impl PhysicsState {
+    /// Refuses a state whose sizes are not `spec`'s, naming the field.
+    pub fn check(&self, spec: &EnvSpec) -> Result<(), EnvError> {
+        for (field, want, got) in
+            [("qpos", spec.nq, self.qpos.len()), ("qvel", spec.nv, self.qvel.len()), ("act", spec.na, self.act.len())]
+        {
+            if want != got {
+                return Err(EnvError::StateDim { task: spec.task, field, want, got });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What one control step returns besides the observation (read it with [`Env::obs`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Step {

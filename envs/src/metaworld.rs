@@ -604,29 +604,14 @@ impl Env for MetaWorldEnv {
     }
 
     fn physics_state(&self) -> PhysicsState {
-        PhysicsState {
-            qpos: self.physics.qpos().to_vec(),
-            qvel: self.physics.qvel().to_vec(),
-            act: self.physics.act().to_vec(),
-        }
+        self.physics.state()
     }
 
     /// Sets `qpos`/`qvel`/`act` on the current episode's model (its object and goal placement
     /// and the mocap target stay) and recomputes the observation; the step count restarts.
     fn set_physics_state(&mut self, state: &PhysicsState) -> Result<&[f64], EnvError> {
-        let task = self.spec.task;
-        for (field, want, got) in [
-            ("qpos", self.spec.nq, state.qpos.len()),
-            ("qvel", self.spec.nv, state.qvel.len()),
-            ("act", self.spec.na, state.act.len()),
-        ] {
-            if want != got {
-                return Err(EnvError::StateDim { task, field, want, got });
-            }
-        }
-        self.physics.qpos_mut().copy_from_slice(&state.qpos);
-        self.physics.qvel_mut().copy_from_slice(&state.qvel);
-        self.physics.act_mut().copy_from_slice(&state.act);
+        state.check(&self.spec)?;
+        self.physics.write_state(state);
         self.forward()?;
         self.observe();
         self.steps = 0;

@@ -202,6 +202,18 @@ impl Physics {
         let n = self.na();
         self.slice_mut(self.data().act, n)
     }
+    /// `qpos`, `qvel`, `act` as they are now.
+    pub fn state(&self) -> crate::PhysicsState {
+        crate::PhysicsState { qpos: self.qpos().to_vec(), qvel: self.qvel().to_vec(), act: self.act().to_vec() }
+    }
+
+    /// Writes `qpos`, `qvel`, `act` (sizes checked by [`crate::PhysicsState::check`]).
+    pub fn write_state(&mut self, s: &crate::PhysicsState) {
+        self.qpos_mut().copy_from_slice(&s.qpos);
+        self.qvel_mut().copy_from_slice(&s.qvel);
+        self.act_mut().copy_from_slice(&s.act);
+    }
+
     pub fn ctrl_mut(&mut self) -> &mut [f64] {
         let n = self.nu();
         self.slice_mut(self.data().ctrl, n)
