@@ -483,7 +483,7 @@ impl LearnerCore {
         agent.rollout.clear();
         let cfg = &agent.ppo.cfg;
         let (rewards, source, epochs) = match self.pebble.as_mut() {
-            None => (flat.true_reward.clone(), "true", cfg.epochs),
+            None => (flat.steps.true_reward.clone(), "true", cfg.epochs),
             Some(p) if p.feedback.rounds > 0 => (predicted_rewards(&p.ens, &flat), "predicted", cfg.epochs),
             Some(p) => {
                 let all = all_observations(&self.replay, self.device);
@@ -827,11 +827,11 @@ impl LearnerCore {
 /// The ensemble's mean r̂(s, a) for every row of a rollout.
 fn predicted_rewards(ens: &RewardEnsemble, r: &FlatRollout) -> Vec<f32> {
     const CHUNK: usize = 8192;
-    let (od, ad) = (r.obs.len() / r.len().max(1), r.action.len() / r.len().max(1));
+    let (od, ad) = (r.steps.obs.len() / r.len().max(1), r.steps.action.len() / r.len().max(1));
     let mut out = Vec::with_capacity(r.len());
     for start in (0..r.len()).step_by(CHUNK) {
         let end = (start + CHUNK).min(r.len());
-        out.extend(ens.predict(&r.obs[start * od..end * od], &r.action[start * ad..end * ad]));
+        out.extend(ens.predict(&r.steps.obs[start * od..end * od], &r.steps.action[start * ad..end * ad]));
     }
     out
 }
@@ -847,11 +847,11 @@ fn rollout_state_entropy(
     device: Device,
 ) -> Vec<f32> {
     const CHUNK: usize = 1024;
-    let od = r.obs.len() / r.len().max(1);
+    let od = r.steps.obs.len() / r.len().max(1);
     let mut out = Vec::with_capacity(r.len());
     for start in (0..r.len()).step_by(CHUNK) {
         let end = (start + CHUNK).min(r.len());
-        let obs = Tensor::from_slice(&r.obs[start * od..end * od]).view([-1, od as i64]).to_device(device);
+        let obs = Tensor::from_slice(&r.steps.obs[start * od..end * od]).view([-1, od as i64]).to_device(device);
         let ent = intrinsic_reward(&obs, all, k, stats);
         out.extend(Vec::<f32>::try_from(ent.to_kind(tch::Kind::Float).view([-1]).to_device(Device::Cpu)).expect("f32"));
     }

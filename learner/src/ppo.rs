@@ -184,29 +184,42 @@ pub struct Rollout {
 /// A rollout laid out flat: streams in order, each stream's steps consecutive.
 #[derive(Debug, Clone, Default)]
 pub struct FlatRollout {
-    pub obs: Vec<f32>,
-    pub sample: Vec<f32>,
-    pub action: Vec<f32>,
-    pub next_obs: Vec<f32>,
-    pub true_reward: Vec<f32>,
-    pub terminal: Vec<bool>,
-    pub episode_end: Vec<bool>,
+    /// Every stream's steps, one stream after another.
+    pub steps: StreamSteps,
     /// `(first row, rows)` of each stream.
     pub spans: Vec<(usize, usize)>,
 }
 
-impl FlatRollout {
+impl StreamSteps {
     pub fn len(&self) -> usize {
         self.true_reward.len()
     }
     pub fn is_empty(&self) -> bool {
         self.true_reward.is_empty()
     }
+    fn append(&mut self, other: &StreamSteps) {
+        self.obs.extend_from_slice(&other.obs);
+        self.sample.extend_from_slice(&other.sample);
+        self.action.extend_from_slice(&other.action);
+        self.next_obs.extend_from_slice(&other.next_obs);
+        self.true_reward.extend_from_slice(&other.true_reward);
+        self.terminal.extend_from_slice(&other.terminal);
+        self.episode_end.extend_from_slice(&other.episode_end);
+    }
+}
+
+impl FlatRollout {
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
 }
 
 impl Rollout {
     pub fn len(&self) -> usize {
-        self.streams.values().map(|s| s.true_reward.len()).sum()
+        self.streams.values().map(StreamSteps::len).sum()
     }
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -218,14 +231,8 @@ impl Rollout {
     pub fn flatten(&self) -> FlatRollout {
         let mut f = FlatRollout::default();
         for s in self.streams.values() {
-            f.spans.push((f.len(), s.true_reward.len()));
-            f.obs.extend_from_slice(&s.obs);
-            f.sample.extend_from_slice(&s.sample);
-            f.action.extend_from_slice(&s.action);
-            f.next_obs.extend_from_slice(&s.next_obs);
-            f.true_reward.extend_from_slice(&s.true_reward);
-            f.terminal.extend_from_slice(&s.terminal);
-            f.episode_end.extend_from_slice(&s.episode_end);
+            f.spans.push((f.len(), s.len()));
+            f.steps.append(s);
         }
         f
     }
@@ -356,8 +363,8 @@ impl Ppo {
     pub fn update(&mut self, r: &FlatRollout, rewards: &[f32], epochs: usize, rng: &mut impl Rng) -> PpoStats {
         let n = r.len();
         let ad = self.cfg.act_dim;
-        let obs = self.observe(&r.obs);
-        let (values, next_values) = (self.values(&r.obs), self.values(&r.next_obs));
+        let obs = self.observe(&r.steps.obs);
+        let (values, next_values) = (self.values(&r.steps.obs), self.values(&r.steps.next_obs));
         let (mut adv, mut ret) = (Vec::with_capacity(n), Vec::with_capacity(n));
         for &(s, len) in &r.spans {
             let e = s + len;
@@ -365,8 +372,8 @@ impl Ppo {
                 &rewards[s..e],
                 &values[s..e],
                 &next_values[s..e],
-                &r.terminal[s..e],
-                &r.episode_end[s..e],
+                &r.steps.terminal[s..e],
+                &r.steps.episode_end[s..e],
                 self.cfg.discount,
                 self.cfg.gae_lambda,
             );
@@ -374,7 +381,7 @@ impl Ppo {
             ret.extend(g);
         }
         let explained_variance = explained_variance(&values, &ret);
-        let sample = self.rows(&r.sample, ad);
+        let sample = self.rows(&r.steps.sample, ad);
         let old_logp = tch::no_grad(|| gaussian_log_prob(&self.pi.forward(&obs), &self.log_std, &sample));
         let (adv_t, ret_t) =
             (Tensor::from_slice(&adv).to_device(self.device), Tensor::from_slice(&ret).to_device(self.device));
@@ -412,7 +419,7 @@ impl Ppo {
             }
         }
         if self.cfg.normalize_obs {
-            self.obs_norm.update(&r.obs);
+            self.obs_norm.update(&r.steps.obs);
         }
         let m = batches.max(1) as f64;
         PpoStats {
@@ -554,7 +561,7 @@ mod tests {
         let mut r = Rollout::default();
         r.streams.insert(0, s);
         let flat = r.flatten();
-        let stats = ppo.update(&flat, &flat.true_reward.clone(), 10, &mut rng);
+        let stats = ppo.update(&flat, &flat.steps.true_reward.clone(), 10, &mut rng);
         assert_eq!(stats.minibatches, 40);
         let policy = reed_common::policy::Policy::from_safetensors(&ppo.policy_weights(), (0.0, 0.0)).unwrap();
         let mut mean1 = [0.0f32];

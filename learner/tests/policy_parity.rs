@@ -84,13 +84,13 @@ fn pure_rust_ppo_policy_equals_tch_forward_with_the_same_normalisation() {
     let mut r = Rollout::default();
     r.streams.insert(0, s);
     let flat = r.flatten();
-    ppo.update(&flat, &flat.true_reward.clone(), 2, &mut rng);
+    ppo.update(&flat, &flat.steps.true_reward.clone(), 2, &mut rng);
     assert!(ppo.obs_norm.mean[0] > 4.0, "the statistics took the rollout in");
 
     let policy = Policy::from_safetensors(&ppo.policy_weights(), (0.0, 0.0)).unwrap();
     assert!(policy.is_ppo());
     assert_eq!((policy.obs_dim(), policy.act_dim()), (od, ad));
-    let obs = &flat.obs[..8 * od];
+    let obs = &flat.steps.obs[..8 * od];
     let want = ppo.mean_action(obs);
     let mut got = vec![0.0; 8 * ad];
     policy.draw(obs, None, &mut got).unwrap();
