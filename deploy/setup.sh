@@ -51,7 +51,7 @@ PY
 }
 
 fetch_wheel() { # fetch_wheel SPEC DIR: download one wheel (no deps) for this platform
-  "$python" -m pip download --quiet --no-deps --only-binary=:all: "$1" -d "$2" >&2
+  "$python" -m pip download --quiet --no-cache-dir --no-deps --only-binary=:all: "$1" -d "$2" >&2
 }
 
 mkdir -p "$tp"
@@ -100,7 +100,9 @@ if [ ! -f "$tv/.ready-$TORCH_VERSION" ]; then
   say "installing torch==$TORCH_VERSION into $tv (about 1-2 minutes)"
   rm -rf "$tv"
   "$python" -m venv "$tv"
-  "$tv/bin/pip" install --quiet "torch==$TORCH_VERSION" numpy >&2
+  "$tv/bin/pip" install --quiet --no-cache-dir "torch==$TORCH_VERSION" numpy >&2
+  # triton (~0.7 GB) serves torch.compile in Python only; libtorch never loads it.
+  "$tv/bin/pip" uninstall --quiet --yes triton >&2
   touch "$tv/.ready-$TORCH_VERSION"
 fi
 if [ ! -e "$tp/libtorch/lib/libtorch_cpu.so" ]; then
@@ -116,11 +118,11 @@ if [ "$want_anchors" = 1 ]; then
     say "creating $venv with dm_control==$DM_CONTROL_VERSION mujoco==$MUJOCO_VERSION"
     rm -rf "$venv" # (a stale one, or a dangling link to one)
     "$python" -m venv "$venv"
-    "$venv/bin/pip" install --quiet "dm_control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION" \
+    "$venv/bin/pip" install --quiet --no-cache-dir "dm_control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION" \
       gymnasium scipy imageio packaging >&2
     # metaworld pins mujoco 3.3.0; reed's fixtures are from the MuJoCo reed links (see
     # scripts/make_metaworld_golden.py).
-    "$venv/bin/pip" install --quiet --no-deps "metaworld==$METAWORLD_VERSION" >&2
+    "$venv/bin/pip" install --quiet --no-cache-dir --no-deps "metaworld==$METAWORLD_VERSION" >&2
     touch "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION-mw$METAWORLD_VERSION"
   fi
 fi
