@@ -3,7 +3,11 @@
 # a scripted teacher and N actors as separate processes talking over zenoh on loopback.
 #
 #   deploy/run_local.sh [CONFIG.toml] [--preset NAME] [--actors N] [--name NAME] [--seed S]
-#                       [--port P] [--runs-dir DIR]
+#                       [--port P] [--runs-dir DIR] [--human [--page-port P]]
+#
+# `--human`: people answer the queries in a browser instead of the scripted teacher; the
+# URL (with its access token) is printed at start. The labelling page is on loopback, port
+# 8737 unless `--page-port` says otherwise; labels are kept in runs/<name>/human/.
 #
 # Default job: preset quick/cheetah-run/reed-contrastive/100/oracle with one actor (about 7
 # minutes here). `--preset tiny` is tiny/cheetah-run/reed-contrastive/50/oracle (well under 5
@@ -14,7 +18,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs
+config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 page_port=8737
 while [ $# -gt 0 ]; do
   case "$1" in
     --preset) preset=$2; shift 2 ;;
@@ -23,7 +27,9 @@ while [ $# -gt 0 ]; do
     --seed) seed=$2; shift 2 ;;
     --port) port=$2; shift 2 ;;
     --runs-dir) runs_dir=$2; shift 2 ;;
-    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    --human) human=1; shift ;;
+    --page-port) page_port=$2; shift 2 ;;
+    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     -*) echo "run_local.sh: unknown argument '$1'" >&2; exit 2 ;;
     *) config=$1; shift ;;
   esac
@@ -57,6 +63,9 @@ seed=${seed:-0}
 task=$(field task)
 teacher=$(field teacher)
 reward=$(field reward)
+if [ "$human" = 1 ] && [ "$reward" != learned ]; then
+  echo "run_local.sh: --human needs a run that learns its reward (this one uses the true reward)" >&2; exit 2
+fi
 # PPO rounds step `n_envs` envs in all: each actor takes its share.
 "$bin/reed-learner" resolve --config "$resolved" >"$resolved.full"
 n_envs=$(sed -n 's/^n_envs *= *\([0-9]*\) *$/\1/p' "$resolved.full" | head -1)
@@ -84,12 +93,24 @@ stop_all() {
 }
 trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130' INT TERM
 
+[ "$human" = 1 ] && teacher=human
 echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $n_envs env(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
 "$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" \
   --listen "$endpoint" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
 learner=$!
 pids+=("$learner")
-if [ "$reward" = learned ]; then
+if [ "$reward" = learned ] && [ "$human" = 1 ]; then
+  "$bin/reed-teacher" serve --run "$name" --human --page "127.0.0.1:$page_port" --state-dir "$run_dir/human" \
+    --connect "$endpoint" >"$run_dir/logs/teacher.out" 2>"$run_dir/logs/teacher.log" &
+  pids+=($!)
+  for _ in $(seq 100); do
+    grep -q '^label at ' "$run_dir/logs/teacher.out" 2>/dev/null && break
+    kill -0 "${pids[-1]}" 2>/dev/null || { echo "run_local.sh: the human teacher failed:" >&2; tail -n 5 "$run_dir/logs/teacher.log" >&2; stop_all; exit 1; }
+    sleep 0.1
+  done
+  echo "run_local.sh: open this page to label (queries appear as the learner asks):"
+  echo "  $(sed -n 's/^label at //p' "$run_dir/logs/teacher.out" | head -1)"
+elif [ "$reward" = learned ]; then
   "$bin/reed-teacher" serve --run "$name" --kind "$teacher" --seed $((seed + 7)) --connect "$endpoint" \
     2>"$run_dir/logs/teacher.log" &
   pids+=($!)

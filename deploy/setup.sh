@@ -4,6 +4,8 @@
 #
 #   deploy/setup.sh                   MuJoCo library, dm_control suite XMLs, libtorch (torch wheel)
 #   deploy/setup.sh --python-anchors  also a venv with dm_control/mujoco (benchmarks, fixtures)
+#   deploy/setup.sh --browser         also Debian's chromium and chromium-driver (the labelling
+#                                     page's browser tests; apt-get, needs root)
 set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
@@ -14,11 +16,12 @@ TORCH_VERSION=2.13.0
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tp="$root/third_party"
 python=${PYTHON:-python3}
-want_anchors=0
+want_anchors=0 want_browser=0
 for arg in "$@"; do
   case "$arg" in
     --python-anchors) want_anchors=1 ;;
-    -h|--help) sed -n '2,7p' "$0"; exit 0 ;;
+    --browser) want_browser=1 ;;
+    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
     *) echo "setup.sh: unknown argument '$arg'" >&2; exit 2 ;;
   esac
 done
@@ -125,4 +128,13 @@ if [ "$want_anchors" = 1 ]; then
     "$venv/bin/pip" install --quiet --no-cache-dir --no-deps "metaworld==$METAWORLD_VERSION" >&2
     touch "$venv/.ready-$DM_CONTROL_VERSION-$MUJOCO_VERSION-mw$METAWORLD_VERSION"
   fi
+fi
+
+# 5. Optional: a headless browser for the labelling page's tests (Debian's packages).
+if [ "$want_browser" = 1 ] && ! { [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; }; then
+  say "installing Debian's chromium and chromium-driver (browser tests)"
+  sudo=""
+  [ "$(id -u)" = 0 ] || sudo="sudo"
+  $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq >&2
+  $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium chromium-driver >&2
 fi

@@ -4,6 +4,6 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
-deploy/setup.sh
+deploy/setup.sh --browser
 cargo build --workspace --all-targets --locked
 cargo test --workspace --locked "$@"

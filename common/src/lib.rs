@@ -25,4 +25,4 @@ pub fn init_logging() {
 }
 
 /// Version of the wire protocol; every message carries it and a mismatch is rejected.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;

@@ -245,6 +245,10 @@ pub struct TeacherQuery {
     /// B-Pref's teacher margin (mean recent episode return scaled to a segment).
     pub margin: f64,
     pub qpos_dim: u32,
+    /// Labels asked for in the run's earlier rounds, and the run's whole budget (a person
+    /// labelling wants to see how far along they are).
+    pub asked_before: u32,
+    pub budget: u32,
     pub pairs: Vec<(QuerySegment, QuerySegment)>,
 }
 

@@ -386,6 +386,10 @@ impl<T: DmcTask> DmcEnv<T> {
         &mut self.physics
     }
 
+    pub(crate) fn into_physics(self) -> Physics {
+        self.physics
+    }
+
     fn refresh_obs(&mut self) {
         self.obs.clear();
         self.task.observation(&self.physics, &mut self.obs);

@@ -11,6 +11,7 @@
 
 mod assets;
 mod dmc;
+mod kinematics;
 mod metaworld;
 mod physics;
 mod point_mass;
@@ -20,6 +21,7 @@ mod rng;
 use serde::{Deserialize, Serialize};
 
 pub use dmc::{Cheetah, DmcEnv, DmcTask, Quadruped, Walker};
+pub use kinematics::{Camera, Frame, Kinematics, Scene, SceneGeom, Shape};
 pub use metaworld::{MetaWorldEnv, MetaWorldTask};
 pub use physics::{Physics, PhysicsError};
 pub use point_mass::PointMassReach;

@@ -259,6 +259,16 @@ unsafe fn set<const K: usize>(p: *mut f64, i: usize, v: [f64; K]) {
 }
 
 impl MetaWorldEnv {
+    pub fn physics(&self) -> &Physics {
+        &self.physics
+    }
+
+    /// The model after the first reset (its objects where that episode put them).
+    pub(crate) fn into_physics(mut self) -> Physics {
+        let _ = self.reset(None);
+        self.physics
+    }
+
     pub fn new(task: MetaWorldTask, seed: u32) -> Result<MetaWorldEnv, EnvError> {
         let main = match task {
             MetaWorldTask::ButtonPress => "button",

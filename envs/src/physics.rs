@@ -229,6 +229,17 @@ impl Physics {
     pub fn xmat(&self, body: usize) -> &[f64; 9] {
         self.row(self.data().xmat, body)
     }
+    pub fn ngeom(&self) -> usize {
+        self.model().ngeom as usize
+    }
+    /// Geom positions as last posed (`mj_kinematics`, also run by every step), `ngeom × 3`.
+    pub fn geom_xpos(&self, geom: usize) -> &[f64; 3] {
+        self.row_of(self.data().geom_xpos, geom, self.ngeom())
+    }
+    /// Geom orientations, `ngeom × 9`, row-major.
+    pub fn geom_xmat(&self, geom: usize) -> &[f64; 9] {
+        self.row_of(self.data().geom_xmat, geom, self.ngeom())
+    }
     pub fn ncon(&self) -> usize {
         self.data().ncon as usize
     }
@@ -300,8 +311,12 @@ impl Physics {
         unsafe { std::slice::from_raw_parts_mut(p, n) }
     }
     fn row<const K: usize>(&self, p: *const mjtNum, i: usize) -> &[f64; K] {
-        assert!(i < self.nbody());
-        // SAFETY: `p` holds nbody rows of K values.
+        self.row_of(p, i, self.nbody())
+    }
+
+    fn row_of<const K: usize>(&self, p: *const mjtNum, i: usize, rows: usize) -> &[f64; K] {
+        assert!(i < rows);
+        // SAFETY: `p` holds `rows` rows of K values.
         unsafe { &*(p.add(i * K) as *const [f64; K]) }
     }
 }

@@ -527,7 +527,7 @@ impl LearnerCore {
         });
         let round = p.feedback.begin(&q, &p.ens, &self.replay, step, &mut self.rng)?;
         let margin = teacher_margin(&self.recent_returns, p.cfg.segment, self.dims.episode_len);
-        let query = round.query(self.task.as_str(), margin, self.dims.qpos_dim);
+        let query = round.query(self.task.as_str(), margin, self.dims.qpos_dim, p.feedback.asked, p.cfg.max_feedback);
         p.interact = 0;
         p.round_steps.push(step);
         self.metrics.write(json!({

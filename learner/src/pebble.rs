@@ -132,7 +132,8 @@ impl PendingRound {
     }
 
     /// The wire query: per-step true rewards and physics positions of both segments.
-    pub fn query(&self, task: &str, margin: f64, qpos_dim: usize) -> TeacherQuery {
+    /// `asked_before` labels were asked for in earlier rounds, of `budget` in all.
+    pub fn query(&self, task: &str, margin: f64, qpos_dim: usize, asked_before: usize, budget: usize) -> TeacherQuery {
         let seg = |s: &Segment| QuerySegment { rewards: s.true_rewards.clone(), qpos: s.qpos.clone() };
         TeacherQuery {
             id: self.id,
@@ -140,6 +141,8 @@ impl PendingRound {
             round: self.id as u32,
             margin,
             qpos_dim: qpos_dim as u32,
+            asked_before: asked_before as u32,
+            budget: budget as u32,
             pairs: self.pairs.iter().map(|(a, b)| (seg(a), seg(b))).collect(),
         }
     }

@@ -2,8 +2,10 @@
 //! segments (their per-step true rewards), never the learner's internals.
 //!
 //! [`ScriptedTeacher`] implements B-Pref's simulated teachers (Lee et al., 2021,
-//! `reward_model.get_label`): oracle, mistake, noisy, skip, myopic and equal.
+//! `reward_model.get_label`): oracle, mistake, noisy, skip, myopic and equal. [`human`]
+//! serves a labelling page and answers with the labels people give.
 
+pub mod human;
 mod scripted;
 pub mod service;
 

@@ -33,14 +33,31 @@ enum Command {
         #[arg(long)]
         thres_equal: Option<f64>,
     },
-    /// Answer a run's queries over zenoh until stopped.
+    /// Answer a run's queries over zenoh until stopped: with a scripted teacher (`--kind`)
+    /// or with people labelling in a browser (`--human`).
     Serve {
         /// The run to serve (its keys are under reed/<run>/).
         #[arg(long)]
         run: String,
         /// oracle, mistake, noisy, skip, myopic or equal.
+        #[arg(long, required_unless_present = "human", conflicts_with = "human")]
+        kind: Option<TeacherKind>,
+        /// Serve a labelling page and answer with the labels people give there.
         #[arg(long)]
-        kind: TeacherKind,
+        human: bool,
+        /// Where the labelling page is served (--human; `--listen` is zenoh's).
+        #[arg(long, default_value = "127.0.0.1:8737", requires = "human")]
+        page: std::net::SocketAddr,
+        /// Allow --page on an address other than loopback.
+        #[arg(long, requires = "human")]
+        allow_remote: bool,
+        /// Keeps the label log (labels.jsonl) and the page's token (--human; default
+        /// reed-human/<run>).
+        #[arg(long, requires = "human")]
+        state_dir: Option<std::path::PathBuf>,
+        /// Seconds a round's last label can still be undone before it is sent (--human).
+        #[arg(long, default_value_t = 3.0, requires = "human")]
+        undo_grace_s: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// B-Pref's ε² skip/equal thresholds after the first round (compatibility).
@@ -95,10 +112,36 @@ fn label(kind: TeacherKind, seed: u64, thres_skip: Option<f64>, thres_equal: Opt
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Label { kind, seed, thres_skip, thres_equal } => label(kind, seed, thres_skip, thres_equal),
-        Command::Serve { run, kind, seed, bpref_eps_squared, id, delay_s, transport } => {
+        Command::Serve {
+            run,
+            kind,
+            human,
+            page,
+            allow_remote,
+            state_dir,
+            undo_grace_s,
+            seed,
+            bpref_eps_squared,
+            id,
+            delay_s,
+            transport,
+        } => {
             reed_common::init_logging();
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let session = transport.apply(&Default::default())?.open()?;
+            if human {
+                let opts = reed_teacher::human::HumanOptions {
+                    listen: page,
+                    allow_remote,
+                    state_dir: state_dir.unwrap_or_else(|| std::path::Path::new("reed-human").join(&run)),
+                    id: if id == "scripted" { "human".to_string() } else { id },
+                    undo_grace: std::time::Duration::from_secs_f64(undo_grace_s.max(0.0)),
+                    lease: std::time::Duration::from_secs(60),
+                };
+                reed_teacher::human::serve(&session, &keys, &opts)?;
+                return Ok(());
+            }
+            let kind = kind.expect("clap requires --kind without --human");
             reed_teacher::service::TeacherService {
                 kind,
                 seed,
@@ -109,5 +152,14 @@ fn main() -> Result<()> {
             .serve(&session, &keys)?;
             Ok(())
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_command_line_is_well_formed() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
     }
 }

@@ -2,6 +2,8 @@
 //! processes. This is their harness: where the binaries are, a free loopback port, processes
 //! that are killed when a test ends however it ends, and polling with a deadline.
 
+pub mod browser;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};

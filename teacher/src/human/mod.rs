@@ -1,0 +1,251 @@
+//! The human teacher: a labelling page served over HTTP, answering the learner's queries
+//! over zenoh with the labels people give (the protocol: `docs/teacher-protocol.md`).
+//!
+//! Two threads share one [`Hub`]: the zenoh loop takes queries in (posing every segment's
+//! geoms with MuJoCo kinematics once, as it arrives) and sends answers out; the HTTP server
+//! hands pairs to pages and takes labels back. Every request needs the run's access token;
+//! the server binds loopback unless told otherwise.
+
+mod book;
+mod http;
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+pub use book::{BookError, LabelBook, Progress, fingerprint};
+use reed_common::keys::RunKeys;
+use reed_common::session::{
+    DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, liveliness_token, put,
+};
+use reed_common::wire::TeacherQuery;
+use reed_envs::{Kinematics, TaskName};
+use serde_json::json;
+use zenoh::Wait;
+
+#[derive(Debug, thiserror::Error)]
+pub enum HumanError {
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error("run name: {0}")]
+    Keys(#[from] reed_common::keys::KeyError),
+    #[error(transparent)]
+    Book(#[from] BookError),
+    #[error("{0}")]
+    Listen(String),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+}
+
+pub struct HumanOptions {
+    /// Where the page is served.
+    pub listen: SocketAddr,
+    /// Serve on a non-loopback address (anyone who can reach it and has the token labels).
+    pub allow_remote: bool,
+    /// Holds `labels.jsonl` (every label, on disk before it is sent) and `token`.
+    pub state_dir: PathBuf,
+    /// This teacher's id in answers and liveliness.
+    pub id: String,
+    /// How long a round's last label can be undone before the round is answered.
+    pub undo_grace: Duration,
+    /// How long a pair stays with a page that stopped asking.
+    pub lease: Duration,
+}
+
+/// What both threads share.
+pub(crate) struct Hub {
+    pub state: Mutex<HubState>,
+    /// Notified when there is something new to hand out (a query, an undone pair).
+    pub changed: Condvar,
+    pub token: String,
+}
+
+pub(crate) struct HubState {
+    pub book: LabelBook,
+    /// Per (query, pair): the JSON a page draws it from (no rewards: a person judges the
+    /// motion only).
+    pub pairs: HashMap<(u64, usize), Arc<String>>,
+    pub stats: Stats,
+}
+
+#[derive(Default)]
+pub(crate) struct Stats {
+    /// Query arrival to its first pair shown on a page, per query.
+    pub show_latency_ms: Vec<f64>,
+    /// When each label of this process arrived.
+    pub label_times: Vec<Instant>,
+}
+
+impl Stats {
+    pub fn labels_per_minute(&self) -> Option<f64> {
+        let (first, last) = (self.label_times.first()?, self.label_times.last()?);
+        let span = last.duration_since(*first).as_secs_f64();
+        (self.label_times.len() >= 2 && span > 0.0).then(|| (self.label_times.len() - 1) as f64 * 60.0 / span)
+    }
+}
+
+/// The token in `state_dir/token`, made (random, 128 bits) on first use: a restarted
+/// teacher keeps its URL, so open pages go on working.
+fn load_or_make_token(dir: &std::path::Path) -> Result<String, HumanError> {
+    let path = dir.join("token");
+    let io = |source| HumanError::Io { path: path.clone(), source };
+    if let Ok(t) = std::fs::read_to_string(&path) {
+        let t = t.trim().to_string();
+        if t.len() >= 16 && t.chars().all(|c| c.is_ascii_hexdigit()) {
+            return Ok(t);
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let token = format!("{:032x}", rand::random::<u128>());
+    std::fs::write(&path, &token).map_err(io)?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(io)?;
+    }
+    Ok(token)
+}
+
+/// Poses both segments of every pair: the page's JSON for each.
+fn pair_payloads(q: &TeacherQuery, kin: &mut Kinematics) -> Result<Vec<Arc<String>>, reed_envs::EnvError> {
+    let nq = q.qpos_dim as usize;
+    let round4 = |x: f64| (x * 1e4).round() / 1e4;
+    let scene = serde_json::to_value(kin.scene()).expect("a scene serialises");
+    let mut segment = |s: &reed_common::wire::QuerySegment| -> Result<serde_json::Value, reed_envs::EnvError> {
+        let mut frames = Vec::with_capacity(s.rewards.len());
+        let mut follow = Vec::with_capacity(s.rewards.len());
+        let mut qpos = vec![0.0; nq];
+        for row in s.qpos.chunks_exact(nq) {
+            for (d, &v) in qpos.iter_mut().zip(row) {
+                *d = v as f64;
+            }
+            let f = kin.frame(&qpos)?;
+            frames.push(f.poses.into_iter().map(round4).collect::<Vec<f64>>());
+            follow.push(f.follow.map(round4));
+        }
+        Ok(json!({ "frames": frames, "follow": follow }))
+    };
+    let mut out = Vec::with_capacity(q.pairs.len());
+    for (i, (a, b)) in q.pairs.iter().enumerate() {
+        let v = json!({
+            "query": q.id, "pair": i, "round": q.round, "task": q.task, "scene": scene.clone(),
+            "segments": [segment(a)?, segment(b)?],
+        });
+        out.push(Arc::new(v.to_string()));
+    }
+    Ok(out)
+}
+
+/// Serves the page and the run's queries until the session closes.
+pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(), HumanError> {
+    if !opts.listen.ip().is_loopback() && !opts.allow_remote {
+        return Err(HumanError::Listen(format!(
+            "{} is not a loopback address: anyone who reaches it (and has the token) can label; pass \
+             --allow-remote to serve it anyway",
+            opts.listen
+        )));
+    }
+    let token = load_or_make_token(&opts.state_dir)?;
+    let book = LabelBook::open(&opts.state_dir.join("labels.jsonl"), &opts.id, opts.lease)?;
+    let logged = book.logged_labels();
+    let hub = Arc::new(Hub {
+        state: Mutex::new(HubState { book, pairs: HashMap::new(), stats: Stats::default() }),
+        changed: Condvar::new(),
+        token,
+    });
+    let server = tiny_http::Server::http(opts.listen)
+        .map_err(|e| HumanError::Listen(format!("cannot serve on {}: {e}", opts.listen)))?;
+    let addr = server.server_addr().to_ip().map_or(opts.listen, |a| a);
+    let url = format!("http://{addr}/?token={}", hub.token);
+    // The one line a person needs, on stdout (logs go to stderr).
+    println!("label at {url}");
+    tracing::info!(%url, logged, "labelling page ready ({} labels in the log)", logged);
+    let http_hub = hub.clone();
+    std::thread::Builder::new()
+        .name("http".into())
+        .spawn(move || http::run(server, http_hub))
+        .map_err(|e| HumanError::Listen(e.to_string()))?;
+
+    let _alive = liveliness_token(session, keys.alive("teacher", &opts.id)?)?;
+    let queries = fifo_subscriber(session, keys.teacher_query(), 64)?;
+    let answers = data_publisher(session, keys.teacher_labels())?;
+    let drops = DropCounter::default();
+    let mut kinematics: HashMap<TaskName, Kinematics> = HashMap::new();
+    tracing::info!(id = %opts.id, "human teacher ready on {}", keys.teacher_query());
+    loop {
+        match queries.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(sample)) => {
+                if let Some(q) = decode_sample::<TeacherQuery>(&sample, &drops) {
+                    accept(&hub, q, &mut kinematics, &answers)?;
+                }
+            }
+            Ok(None) => {}
+            Err(_) => break,
+        }
+        let due = hub.state.lock().expect("hub lock").book.due_answers(Instant::now(), opts.undo_grace);
+        for a in due {
+            tracing::info!(query = a.id, labels = a.labels.len(), "round labelled: answering");
+            put(&answers, &a)?;
+            hub.changed.notify_all();
+        }
+    }
+    let _ = session.close().wait();
+    Ok(())
+}
+
+/// A query from the learner: a new round to label, or a resend (answered again if done).
+fn accept(
+    hub: &Hub,
+    q: TeacherQuery,
+    kinematics: &mut HashMap<TaskName, Kinematics>,
+    answers: &zenoh::pubsub::Publisher<'_>,
+) -> Result<(), HumanError> {
+    let arrived = Instant::now();
+    {
+        let st = hub.state.lock().expect("hub lock");
+        if st.book.query(q.id).is_some_and(|held| fingerprint(held) == fingerprint(&q)) {
+            if let Some(a) = st.book.sent_answer(q.id) {
+                tracing::info!(query = q.id, "query resent: answering again");
+                put(answers, a)?;
+            }
+            return Ok(());
+        }
+    }
+    let task: TaskName = match q.task.parse() {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::warn!(query = q.id, "cannot show this query: {e}");
+            return Ok(());
+        }
+    };
+    let kin = match kinematics.entry(task) {
+        std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+        std::collections::hash_map::Entry::Vacant(v) => match Kinematics::new(task) {
+            Ok(k) => v.insert(k),
+            Err(e) => {
+                tracing::warn!(query = q.id, "cannot show {task}: {e}");
+                return Ok(());
+            }
+        },
+    };
+    let payloads = match pair_payloads(&q, kin) {
+        Ok(p) => p,
+        Err(e) => {
+            tracing::warn!(query = q.id, "cannot pose this query's segments: {e}");
+            return Ok(());
+        }
+    };
+    let (id, n) = (q.id, q.pairs.len());
+    let mut st = hub.state.lock().expect("hub lock");
+    st.pairs.retain(|(qid, _), _| *qid != id);
+    for (i, p) in payloads.into_iter().enumerate() {
+        st.pairs.insert((id, i), p);
+    }
+    st.book.offer(q, arrived);
+    tracing::info!(query = id, pairs = n, "query received: pairs ready to label");
+    drop(st);
+    hub.changed.notify_all();
+    Ok(())
+}
