@@ -9,7 +9,7 @@
 //! loses no given label and shows only the pairs still unanswered.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -121,13 +121,21 @@ impl LabelBook {
         }
         let mut history = Vec::new();
         if path.exists() {
-            let f = std::fs::File::open(path).map_err(io)?;
-            for (i, line) in std::io::BufReader::new(f).lines().enumerate() {
-                let line = line.map_err(io)?;
+            let text = std::fs::read_to_string(path).map_err(io)?;
+            // A line without its newline was being written when the teacher died: its label
+            // was never acknowledged (that happens after the fsync), so it goes.
+            let whole = text.rfind('\n').map_or(0, |i| i + 1);
+            if whole < text.len() {
+                tracing::warn!(path = %path.display(), "dropping a torn last line of the label log: {:?}", &text[whole..]);
+                let f = std::fs::OpenOptions::new().write(true).open(path).map_err(io)?;
+                f.set_len(whole as u64).map_err(io)?;
+                f.sync_data().map_err(io)?;
+            }
+            for (i, line) in text[..whole].lines().enumerate() {
                 if line.trim().is_empty() {
                     continue;
                 }
-                let parsed: LogLine = serde_json::from_str(&line).map_err(|e| BookError::Corrupt {
+                let parsed: LogLine = serde_json::from_str(line).map_err(|e| BookError::Corrupt {
                     path: path.to_path_buf(),
                     line: i + 1,
                     why: e.to_string(),
@@ -480,6 +488,26 @@ mod tests {
         q.pairs[0].0.rewards[0] = 7.0;
         other.offer(q, t);
         assert_eq!(other.progress(4).unwrap().labelled, 0);
+    }
+
+    #[test]
+    fn a_torn_last_line_is_dropped_and_the_log_stays_appendable() {
+        let dir = scratch("torn");
+        let t = Instant::now();
+        {
+            let mut b = book(&dir);
+            b.offer(query(1, 2), t);
+            b.label("a", 1, 0, Label::PreferSecond, t).unwrap();
+        }
+        let path = dir.join("labels.jsonl");
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        text.push_str("{\"query\":1,\"fingerp");
+        std::fs::write(&path, text).unwrap();
+        let mut b = book(&dir);
+        b.offer(query(1, 2), t);
+        assert_eq!(b.progress(1).unwrap().labelled, 1);
+        b.label("a", 1, 1, Label::Equal, t).unwrap();
+        assert_eq!(book(&dir).logged_labels(), 2, "the next line starts on a line of its own");
     }
 
     #[test]

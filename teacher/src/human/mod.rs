@@ -161,7 +161,8 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
     let url = format!("http://{addr}/?token={}", hub.token);
     // The one line a person needs, on stdout (logs go to stderr).
     println!("label at {url}");
-    tracing::info!(%url, logged, "labelling page ready ({} labels in the log)", logged);
+    // (The token stays out of the log files.)
+    tracing::info!(%addr, logged, "labelling page ready on http://{addr}/ ({logged} labels in the log)");
     let http_hub = hub.clone();
     std::thread::Builder::new()
         .name("http".into())
