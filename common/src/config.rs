@@ -21,6 +21,9 @@ pub enum RewardSource {
     True,
     /// The reward model learned from preferences (PEBBLE / REED).
     Learned,
+    /// A finished run's reward model, frozen (`reward_model` names the run): a fresh policy
+    /// trained on a reward learned before, with no feedback.
+    Model,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -280,6 +283,10 @@ pub struct RunConfig {
     #[serde(default)]
     pub seed: u32,
     pub reward: RewardSource,
+    /// With `reward = "model"`: the run directory whose `reward_model.pt` (and the `[pebble]`
+    /// section of its `config.toml`, for the net's shape) gives the reward.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward_model: Option<std::path::PathBuf>,
     /// sac (SAC, PEBBLE) or ppo (PPO, PrefPPO).
     #[serde(default)]
     pub algorithm: Algorithm,
@@ -334,6 +341,34 @@ impl RunConfig {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
         Self::from_toml(&text)
+    }
+
+    /// A fresh SAC run on the reward model this finished learned-reward run left in
+    /// `run_dir`: the same task and schedule, the reward frozen, no feedback.
+    pub fn reusing_reward_of(
+        &self,
+        run_dir: &std::path::Path,
+        seed: u32,
+        name: String,
+    ) -> Result<RunConfig, ConfigError> {
+        if self.reward != RewardSource::Learned {
+            return Err(ConfigError::Invalid {
+                field: "reward",
+                reason: format!("{} trained on the true reward: it learned no reward model to reuse", self.name),
+            });
+        }
+        let cfg = RunConfig {
+            name,
+            seed,
+            reward: RewardSource::Model,
+            reward_model: Some(run_dir.to_path_buf()),
+            algorithm: Algorithm::Sac,
+            num_seed_steps: None,
+            pebble: None,
+            reed: None,
+            ..self.clone()
+        };
+        Self::from_toml(&cfg.to_toml())
     }
 
     pub fn to_toml(&self) -> String {
@@ -396,6 +431,21 @@ impl RunConfig {
         }
         if self.replay_capacity == Some(0) {
             return bad("replay_capacity", "must be positive");
+        }
+        match (&self.reward, &self.reward_model) {
+            (RewardSource::Model, None) => {
+                return bad("reward_model", "reward = \"model\" needs reward_model = \"<a finished run's directory>\"");
+            }
+            (RewardSource::Model, Some(_)) if self.pebble.is_some() || self.reed.is_some() => {
+                return bad("pebble", "a reused reward model asks for no feedback: drop [pebble] and [reed]");
+            }
+            (RewardSource::Model, Some(_)) if self.algorithm == Algorithm::Ppo => {
+                return bad("algorithm", "a reused reward model trains SAC only (for now)");
+            }
+            (RewardSource::True | RewardSource::Learned, Some(_)) => {
+                return bad("reward_model", "only reward = \"model\" reads a reward model");
+            }
+            _ => {}
         }
         match (&self.reward, &self.pebble) {
             (RewardSource::Learned, None) => return bad("pebble", "reward = \"learned\" needs a [pebble] section"),

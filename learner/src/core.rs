@@ -33,6 +33,7 @@ use reed_envs::TaskName;
 use serde_json::json;
 use tch::{Device, Tensor};
 
+use crate::diagnostics::{StabilityProbe, preference_accuracy, replay_correlation};
 use crate::metrics::Metrics;
 use crate::pebble::{
     Feedback, PendingRound, RoundError, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin,
@@ -59,6 +60,12 @@ pub enum CoreError {
     Io { context: String, source: std::io::Error },
     #[error("checkpoint {path}: {reason}")]
     Checkpoint { path: std::path::PathBuf, reason: String },
+    #[error("config: `reward_model`: {path}: {reason}")]
+    RewardModel { path: std::path::PathBuf, reason: String },
+}
+
+fn model_err(path: &Path, reason: impl std::fmt::Display) -> CoreError {
+    CoreError::RewardModel { path: path.to_path_buf(), reason: reason.to_string() }
 }
 
 fn ckpt_err(path: &Path, reason: impl std::fmt::Display) -> CoreError {
@@ -94,6 +101,8 @@ struct PebbleState {
     pending: Option<PendingRound>,
     pending_query: Option<TeacherQuery>,
     round_steps: Vec<u64>,
+    #[serde(default)]
+    probe: Option<StabilityProbe>,
 }
 
 /// Variables of a VarStore under `prefix.`.
@@ -150,6 +159,9 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
 }
 
 /// The preference side of a PEBBLE run.
+/// Replay transitions the reward model's stability is measured on.
+const STABILITY_PROBE: usize = 2000;
+
 struct Pebble {
     cfg: PebbleSection,
     ens: RewardEnsemble,
@@ -162,6 +174,8 @@ struct Pebble {
     /// Its margin, kept so a resent query is byte-identical.
     pending_query: Option<TeacherQuery>,
     round_steps: Vec<u64>,
+    /// Drawn when the first round is answered; measures every later update.
+    probe: Option<StabilityProbe>,
 }
 
 impl Pebble {
@@ -173,25 +187,7 @@ impl Pebble {
         out_dir: &Path,
     ) -> Result<Option<Pebble>, CoreError> {
         let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
-        let arch = match p.reward_net {
-            RewardNet::Base => RewardArch::Base,
-            RewardNet::Saf => {
-                // Table 8's SAF embedding sizes.
-                let (state_embed, action_embed) = p.embed.unwrap_or(match task {
-                    TaskName::WalkerWalk => (20, 10),
-                    TaskName::CheetahRun => (17, 6),
-                    TaskName::QuadrupedWalk => (78, 12),
-                    TaskName::PointMassReach => (4, 2),
-                    TaskName::ButtonPress | TaskName::SweepInto => (30, 4),
-                });
-                RewardArch::Saf { state_embed, action_embed }
-            }
-        };
-        let rcfg = RewardConfig {
-            lr: p.reward_lr,
-            max_epochs: p.reward_update,
-            ..RewardConfig::pebble(dims.obs_dim as i64, dims.act_dim as i64, arch)
-        };
+        let rcfg = reward_config(&p, task, dims);
         let reed = cfg.reed.as_ref().map(|r| Reed::new(reed_config(r, task), &rcfg, device));
         let log = out_dir.join("labels.log");
         let feedback = Feedback::create(&log).map_err(io(format!("opening {}", log.display())))?;
@@ -204,6 +200,7 @@ impl Pebble {
             pending: None,
             pending_query: None,
             round_steps: Vec::new(),
+            probe: None,
             cfg: p,
         }))
     }
@@ -250,6 +247,8 @@ pub struct LearnerCore {
     agent: Agent,
     replay: ReplayBuffer,
     pebble: Option<Pebble>,
+    /// `reward = "model"`: another run's reward model, frozen.
+    frozen: Option<RewardEnsemble>,
     rng: ChaCha8Rng,
     metrics: Metrics,
     /// Transitions received: the index of the next environment step.
@@ -294,6 +293,10 @@ impl LearnerCore {
         let metrics = if resuming { Metrics::append(&path)? } else { Metrics::create(&path)? };
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
         let pebble = Pebble::new(cfg, task, dims, device, out_dir)?;
+        let frozen = match (&cfg.reward, &cfg.reward_model) {
+            (RewardSource::Model, Some(dir)) => Some(load_reward_model(dir, task, dims, device)?),
+            _ => None,
+        };
         // Before the first round SAC's reward is the true one (seed steps only matter for
         // PEBBLE: its unsupervised phase replaces the reward), after it the ensemble's.
         let unsup_end = cfg.seed_steps() + pebble.as_ref().map_or(0, |p| p.cfg.num_unsup_steps);
@@ -307,6 +310,7 @@ impl LearnerCore {
             agent,
             replay: ReplayBuffer::new(capacity, dims.obs_dim, dims.act_dim, dims.qpos_dim),
             pebble,
+            frozen,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64),
             metrics,
             step: 0,
@@ -367,7 +371,8 @@ impl LearnerCore {
     }
     /// The reward model's r̂(s, a) once it has been trained.
     pub fn predicted_reward(&self, obs: &[f32], action: &[f32]) -> Option<f32> {
-        self.pebble.as_ref().filter(|p| p.feedback.rounds > 0).map(|p| p.ens.predict(obs, action)[0])
+        let ens = self.pebble.as_ref().filter(|p| p.feedback.rounds > 0).map(|p| &p.ens).or(self.frozen.as_ref());
+        ens.map(|e| e.predict(obs, action)[0])
     }
     pub fn progress(&self) -> Progress {
         Progress {
@@ -451,7 +456,7 @@ impl LearnerCore {
             return;
         }
         let Some(p) = self.pebble.as_ref() else {
-            self.sac_update(RewardColumn::True);
+            self.sac_update(if self.frozen.is_some() { RewardColumn::Predicted } else { RewardColumn::True });
             return;
         };
         if p.feedback.rounds > 0 {
@@ -557,18 +562,25 @@ impl LearnerCore {
         let (round_id, round_step) = (round.id, round.step);
         p.pending_query = None;
         let first = p.feedback.rounds == 0;
+        // Before the model sees these labels: how well it already orders them.
+        let heldout = preference_accuracy(|o, a| p.ens.predict(o, a), &round.pairs, labels);
         let stats = if write_log {
             p.feedback.finish(round, labels, &mut p.ens, &mut self.rng)?
         } else {
             p.feedback.apply(round, labels, &mut p.ens, &mut self.rng)?
         };
         relabel(&mut self.replay, &p.ens);
+        let probe = p.probe.get_or_insert_with(|| StabilityProbe::draw(&self.replay, STABILITY_PROBE));
+        let change = probe.observe(|o, a| p.ens.predict(o, a));
         let reset_update = p.cfg.reset_update;
         self.metrics.write(json!({
             "kind": "feedback_round", "step": self.step, "query_step": round_step, "round": round_id,
             "asked": stats.asked, "labelled": stats.labelled, "labels_total": p.feedback.asked,
             "reward_epochs": stats.train.epochs, "reward_train_accuracy": stats.train.accuracy,
             "reward_loss": stats.train.loss,
+            "heldout_accuracy": heldout.map(|h| h.0), "heldout_pairs": heldout.map_or(0, |h| h.1),
+            "reward_true_corr": replay_correlation(&self.replay),
+            "reward_update_mean_sq": change.map(|c| c.mean_sq), "reward_update_relative": change.map(|c| c.relative),
         }))?;
         if first && let Agent::Sac(_) = self.agent {
             // First feedback: a fresh critic learns the new reward from scratch.
@@ -660,6 +672,18 @@ impl LearnerCore {
         }
     }
 
+    /// Writes the learned reward model to `out_dir/reward_model.pt` (for `reward = "model"`
+    /// runs that reuse it); `None` if this run learns no reward.
+    pub fn save_reward_model(&self, out_dir: &Path) -> Result<Option<std::path::PathBuf>, CoreError> {
+        let Some(p) = &self.pebble else { return Ok(None) };
+        let path = out_dir.join(REWARD_MODEL_FILE);
+        // The checkpoint's format and names (`ens.*`), so one loader reads both.
+        let tensors = vars("ens", &p.ens.vs);
+        let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+        Tensor::save_multi(&named, &path).map_err(|e| model_err(&path, e))?;
+        Ok(Some(path))
+    }
+
     /// Writes `out_dir/checkpoint/` — every network and optimiser state (`models.pt`), the
     /// replay buffer, the preference dataset, the open query and every counter and RNG
     /// (`state.bin`) — through a temporary directory renamed into place, so a crash leaves
@@ -701,6 +725,7 @@ impl LearnerCore {
                 pending: p.pending.clone(),
                 pending_query: p.pending_query.clone(),
                 round_steps: p.round_steps.clone(),
+                probe: p.probe.clone(),
             }
         });
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
@@ -803,6 +828,7 @@ impl LearnerCore {
                 p.pending = ps.pending;
                 p.pending_query = ps.pending_query;
                 p.round_steps = ps.round_steps;
+                p.probe = ps.probe;
             }
             (None, None) => {}
             _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
@@ -825,6 +851,56 @@ impl LearnerCore {
 }
 
 /// The ensemble's mean r̂(s, a) for every row of a rollout.
+/// The reward ensemble's shape and training as a `[pebble]` section and the task say.
+fn reward_config(p: &PebbleSection, task: TaskName, dims: EnvDims) -> RewardConfig {
+    let arch = match p.reward_net {
+        RewardNet::Base => RewardArch::Base,
+        RewardNet::Saf => {
+            // Table 8's SAF embedding sizes.
+            let (state_embed, action_embed) = p.embed.unwrap_or(match task {
+                TaskName::WalkerWalk => (20, 10),
+                TaskName::CheetahRun => (17, 6),
+                TaskName::QuadrupedWalk => (78, 12),
+                TaskName::PointMassReach => (4, 2),
+                TaskName::ButtonPress | TaskName::SweepInto => (30, 4),
+            });
+            RewardArch::Saf { state_embed, action_embed }
+        }
+    };
+    RewardConfig {
+        lr: p.reward_lr,
+        max_epochs: p.reward_update,
+        ..RewardConfig::pebble(dims.obs_dim as i64, dims.act_dim as i64, arch)
+    }
+}
+
+/// The file a finished learned-reward run leaves its reward model in.
+pub const REWARD_MODEL_FILE: &str = "reward_model.pt";
+
+/// A finished run's reward model, as `reward = "model"` trains on it: the net's shape from
+/// the run's `config.toml`, its weights from `reward_model.pt`.
+pub fn load_reward_model(
+    run_dir: &Path,
+    task: TaskName,
+    dims: EnvDims,
+    device: Device,
+) -> Result<RewardEnsemble, CoreError> {
+    let cfg_path = run_dir.join("config.toml");
+    let src = RunConfig::from_file(&cfg_path).map_err(|e| model_err(&cfg_path, e))?;
+    let Some(p) = src.pebble.as_ref().filter(|_| src.reward == RewardSource::Learned) else {
+        return Err(model_err(&cfg_path, "that run learned no reward model (no [pebble] with reward = \"learned\")"));
+    };
+    if src.task != task.as_str() {
+        return Err(model_err(&cfg_path, format!("its reward model is for {}, this run is {task}", src.task)));
+    }
+    let mut ens = RewardEnsemble::new(reward_config(p, task, dims), device);
+    let weights = run_dir.join(REWARD_MODEL_FILE);
+    let all = Tensor::load_multi(&weights).map_err(|e| model_err(&weights, e))?;
+    load_vars("ens", &mut ens.vs, &all).map_err(|e| model_err(&weights, e))?;
+    ens.vs.freeze();
+    Ok(ens)
+}
+
 fn predicted_rewards(ens: &RewardEnsemble, r: &FlatRollout) -> Vec<f32> {
     const CHUNK: usize = 8192;
     let (od, ad) = (r.steps.obs.len() / r.len().max(1), r.steps.action.len() / r.len().max(1));

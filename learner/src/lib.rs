@@ -3,6 +3,7 @@
 
 pub mod core;
 pub mod curves;
+pub mod diagnostics;
 pub mod metrics;
 pub mod nets;
 pub mod optim;

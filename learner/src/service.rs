@@ -459,6 +459,7 @@ impl<'a> LearnerService<'a> {
         }
         let path = out_dir.join("actor.safetensors");
         std::fs::write(&path, core.actor_weights()).map_err(crate::core::io(format!("writing {}", path.display())))?;
+        core.save_reward_model(out_dir)?;
         self.summary.steps = core.step();
         self.summary.wall_s = core.wall_s();
         self.summary.labels = core.labels().map_or(0, |l| l.0);

@@ -168,6 +168,7 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     evals.push((steps, r));
     let path = out_dir.join("actor.safetensors");
     std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
+    core.save_reward_model(out_dir)?;
     Ok(TrainSummary {
         steps,
         wall_s: core.wall_s(),
@@ -334,6 +335,7 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     evals.push((steps, r));
     let path = out_dir.join("actor.safetensors");
     std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
+    core.save_reward_model(out_dir)?;
     Ok(TrainSummary {
         steps,
         wall_s: core.wall_s(),

@@ -1,5 +1,6 @@
 //! `reed-local train`: one run in one process (envs + learner core + scripted teacher, no
-//! transport); writes runs/<name>/ with metrics, labels, the actor's weights and a plot.
+//! transport); writes runs/<name>/ with metrics, labels, the actor's weights, the reward
+//! model and a plot. `reed-local reuse` trains a fresh policy on a finished run's reward.
 
 use std::path::PathBuf;
 
@@ -18,11 +19,33 @@ enum Cli {
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
     },
+    /// Train a fresh SAC policy on a finished run's reward model (frozen, no feedback):
+    /// does the learned reward teach a new policy as well as it taught its own?
+    Reuse {
+        /// The finished learned-reward run (its directory, with reward_model.pt).
+        #[arg(long)]
+        from: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        /// The new run's name (default: <from's name>-reuse-s<seed>).
+        #[arg(long)]
+        name: Option<String>,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+    },
 }
 
 fn main() -> Result<()> {
-    let Cli::Train { run, runs_dir } = Cli::parse();
-    let cfg = run.resolve()?;
+    let (cfg, runs_dir) = match Cli::parse() {
+        Cli::Train { run, runs_dir } => (run.resolve()?, runs_dir),
+        Cli::Reuse { from, seed, name, runs_dir } => {
+            let src_path = from.join("config.toml");
+            let src = reed_common::config::RunConfig::from_file(&src_path)
+                .with_context(|| format!("{} is not a run directory", from.display()))?;
+            let name = name.unwrap_or_else(|| format!("{}-reuse-s{seed}", src.name));
+            (src.reusing_reward_of(&from, seed, name)?, runs_dir)
+        }
+    };
     let out = runs_dir.join(&cfg.name);
     eprintln!(
         "[{}] {} {}, seed {}, {} steps -> {}",

@@ -40,7 +40,51 @@ fn rounds_come_at_the_schedule_and_spend_exactly_the_budget() {
     assert_eq!(steps(&rounds, "step"), [1000, 1500, 2000]);
     assert_eq!(rounds.iter().map(|r| r["asked"].as_u64().unwrap()).collect::<Vec<_>>(), [10, 10, 5]);
     assert_eq!(rounds.last().unwrap()["labels_total"], 25);
+    // The reward model's diagnostics, every round: accuracy on the round's labels before
+    // training on them, predicted-vs-true correlation, and (from the second round on) how
+    // far the update moved the predictions.
+    for (i, r) in rounds.iter().enumerate() {
+        let acc = r["heldout_accuracy"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&acc) && r["heldout_pairs"].as_u64() == r["asked"].as_u64(), "{r}");
+        let corr = r["reward_true_corr"].as_f64().unwrap();
+        assert!((-1.0..=1.0).contains(&corr), "{r}");
+        assert_eq!(r["reward_update_mean_sq"].is_null(), i == 0, "{r}");
+        assert_eq!(r["reward_update_relative"].is_null(), i == 0, "{r}");
+    }
+    assert!(dir.join("reward_model.pt").exists(), "the learned reward is kept for reuse");
+    reuse_trains_a_fresh_policy_on_the_frozen_model(&cfg, &dir);
     std::fs::remove_dir_all(dir).ok();
+}
+
+/// `reed-local reuse`'s config: the source's task and schedule, its reward model frozen.
+fn reuse_trains_a_fresh_policy_on_the_frozen_model(src: &RunConfig, src_dir: &std::path::Path) {
+    use reed_envs::TaskName;
+    use reed_learner::core::{EnvDims, LearnerCore, load_reward_model};
+    let cfg = src.reusing_reward_of(src_dir, 3, "reuse".into()).unwrap();
+    assert!(cfg.pebble.is_none() && cfg.reward_model.as_deref() == Some(src_dir));
+    let env = reed_envs::make(TaskName::PointMassReach, 0).unwrap();
+    let spec = env.spec();
+    let dims =
+        EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
+    let dir = src_dir.join("reuse");
+    let core = LearnerCore::new(&cfg, dims, &dir).unwrap();
+    let model = load_reward_model(src_dir, TaskName::PointMassReach, dims, Device::Cpu).unwrap();
+    let (obs, act) = (vec![0.3f32; dims.obs_dim], vec![-0.2f32; dims.act_dim]);
+    assert_eq!(core.predicted_reward(&obs, &act), Some(model.predict(&obs, &act)[0]), "the frozen model's r̂");
+    drop(core);
+    let s = reed_local::train(&RunConfig { num_train_steps: 1500, ..cfg.clone() }, &dir, false).unwrap();
+    assert_eq!((s.labels, s.round_steps.len()), (0, 0), "no feedback");
+    assert!(!dir.join("reward_model.pt").exists(), "nothing learned to save");
+    // A true-reward run has no model to lend; a model run takes no feedback section.
+    let sac = RunConfig { reward: reed_common::config::RewardSource::True, pebble: None, reed: None, ..src.clone() };
+    assert!(sac.reusing_reward_of(src_dir, 0, "x".into()).unwrap_err().to_string().contains("no reward model"));
+    let text = cfg.to_toml();
+    assert!(
+        RunConfig::from_toml(&text.replace("reward_model =", "# ")).unwrap_err().to_string().contains("reward_model")
+    );
+    let missing = RunConfig { reward_model: Some(dir.join("nowhere")), ..cfg };
+    let err = LearnerCore::new(&missing, dims, &src_dir.join("reuse2")).err().unwrap().to_string();
+    assert!(err.contains("reward_model") && err.contains("nowhere"), "{err}");
 }
 
 #[test]
