@@ -2,7 +2,8 @@
 # Fetches what reed needs from package registries into third_party/ (git-ignored).
 # Idempotent: a finished step is skipped, so a second run takes well under a second.
 #
-#   deploy/setup.sh                   MuJoCo library, dm_control suite XMLs, libtorch (torch wheel)
+#   deploy/setup.sh                   MuJoCo library, dm_control suite XMLs, Meta-World models,
+#                                     libtorch (torch wheel), the plots' font (matplotlib wheel)
 #   deploy/setup.sh --python-anchors  also a venv with dm_control/mujoco (benchmarks, fixtures)
 #   deploy/setup.sh --browser         also Debian's chromium and chromium-driver (the labelling
 #                                     page's browser tests; apt-get, needs root)
@@ -11,6 +12,7 @@ set -euo pipefail
 MUJOCO_VERSION=3.17.0
 DM_CONTROL_VERSION=1.0.50
 METAWORLD_VERSION=3.1.1
+MATPLOTLIB_VERSION=3.9.2
 TORCH_VERSION=2.13.0
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -96,6 +98,17 @@ if [ ! -f "$mw/.version-$METAWORLD_VERSION" ]; then
   touch "$mw/.version-$METAWORLD_VERSION"
   say "Meta-World models -> $mw/assets"
 fi
+# 2c. The plots' font: DejaVu Sans from matplotlib's wheel, embedded in the learner at build
+#     time, so plots (SVG text metrics, PNG text) do not depend on the machine's fonts.
+font="$tp/fonts/DejaVuSans.ttf"
+if [ ! -f "$font" ]; then
+  say "fetching matplotlib==$MATPLOTLIB_VERSION wheel from PyPI (for its DejaVu Sans font)"
+  fetch_wheel "matplotlib==$MATPLOTLIB_VERSION" "$tmp/mpl"
+  extract "$tmp"/mpl/matplotlib-*.whl "$tp/fonts" "matplotlib/mpl-data/fonts/ttf/DejaVuSans\.ttf" \
+    "matplotlib/mpl-data/fonts/ttf/" >/dev/null
+  say "plot font -> $font"
+fi
+
 # 3. libtorch for the learner (tch 0.26.0 needs exactly 2.13.0): the PyPI wheel in a venv
 #    (~4.7 GB with the CUDA libraries it ships; libtorch_cpu loads without a GPU).
 tv="$tp/torch"

@@ -76,8 +76,22 @@ pub fn table(curves: &[Curve]) -> String {
     out
 }
 
+/// DejaVu Sans (from matplotlib's wheel, `deploy/setup.sh`): plots lay text out and draw it
+/// with this font whatever fonts the machine has.
+static FONT: &[u8] = include_bytes!(env!("REED_PLOT_FONT"));
+
+/// Makes the font plotters' "sans-serif"; every plot calls it first.
+pub(crate) fn use_plot_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+            .unwrap_or_else(|_| panic!("the embedded plot font is not a TrueType font"));
+    });
+}
+
 /// Evaluation return against environment steps, one line per run.
 pub fn plot_svg(curves: &[Curve], title: &str, out: &Path) -> Result<(), CurveError> {
+    use_plot_font();
     let draw_err = |e: String| CurveError::Draw { path: out.to_path_buf(), reason: e };
     let max_step = curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
     let max_r = curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)).fold(1.0f64, f64::max) * 1.05;

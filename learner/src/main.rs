@@ -57,11 +57,14 @@ enum Command {
         #[command(flatten)]
         run: reed_common::presets::RunSelection,
     },
-    /// Compare methods over seeds: normalised returns (vs SAC, or PPO for PrefPPO, on the true reward) as a
-    /// markdown table on stdout, mean ± std learning curves per task as an SVG.
+    /// Compare methods over seeds: normalised returns (eq. 3, matched by seed, against SAC, or PPO
+    /// for PrefPPO, on the true reward) in a Table-1-shaped markdown table on stdout with every
+    /// cell's details and the reward model's diagnostics; mean ± std learning curves per task and
+    /// feedback amount as SVG and PNG; every evaluation as CSV.
     Report {
         /// A directory of run directories (e.g. runs/pebble_vs_reed).
         dir: PathBuf,
+        /// The SVG plot; the PNG and the CSV of every evaluation go beside it.
         #[arg(long)]
         out: PathBuf,
         #[arg(long, default_value = "PEBBLE vs REED")]
@@ -165,14 +168,25 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Report { dir, out, title } => {
-            let (runs, unfinished) = reed_learner::report::collect(&dir)?;
-            if !unfinished.is_empty() {
-                eprintln!("left out (unfinished): {}", unfinished.join(", "));
+            use reed_learner::report;
+            let c = report::collect(&dir)?;
+            if !c.unfinished.is_empty() {
+                eprintln!("left out (unfinished): {}", c.unfinished.join(", "));
             }
-            let table = reed_learner::report::summarise(&runs)?;
-            print!("{}", reed_learner::report::markdown(&table));
-            reed_learner::report::plot(&runs, &title, &out)?;
-            eprintln!("plot: {}", out.display());
+            if !c.reused.is_empty() {
+                eprintln!("left out (on a reused reward model): {}", c.reused.join(", "));
+            }
+            let table = report::summarise(&c.runs)?;
+            print!("{}", report::markdown(&table));
+            if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+            }
+            report::plot(&c.runs, &title, &out)?;
+            let csv = out.with_extension("csv");
+            std::fs::write(&csv, report::csv(&c.runs)).with_context(|| format!("writing {}", csv.display()))?;
+            let png = out.with_extension("png");
+            report::plot_png(&c.runs, &title, &png)?;
+            eprintln!("plots: {} and {}; every point: {}", out.display(), png.display(), csv.display());
             Ok(())
         }
         Command::Plot { runs, out, title } => {
