@@ -29,6 +29,8 @@ pub enum LocalError {
     Teacher(#[from] reed_teacher::TeacherError),
     #[error("writing {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
+    #[error("resuming a PPO run is not supported yet: start it again")]
+    PpoResume,
 }
 
 /// An evaluation: the mean true return over its episodes, and for tasks with a success
@@ -95,7 +97,22 @@ pub struct TrainSummary {
 /// teacher — writing `out_dir/{config.toml, metrics.jsonl, actor.safetensors}` (and
 /// `labels.log`), printing a progress line per episode to stderr when `progress` is set.
 pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
+    train_from(cfg, out_dir, progress, false)
+}
+
+/// [`train`] from the checkpoint a stopped SAC run left in `out_dir/checkpoint/` (written
+/// after every evaluation). The run goes on from the checkpoint's step with a fresh episode
+/// on a stream of its own, so the interrupted episode is never cut into segments; metrics
+/// and labels append to the files the run began.
+pub fn resume(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
+    train_from(cfg, out_dir, progress, true)
+}
+
+fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -> Result<TrainSummary, LocalError> {
     if cfg.algorithm == Algorithm::Ppo {
+        if resuming {
+            return Err(LocalError::PpoResume);
+        }
         return train_ppo(cfg, out_dir, progress);
     }
     let task: TaskName = cfg.task.parse()?;
@@ -104,10 +121,16 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let spec = env.spec().clone();
     let dims =
         EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
-    let mut core = LearnerCore::new(cfg, dims, out_dir)?;
+    let mut core =
+        if resuming { LearnerCore::resume(cfg, dims, out_dir)? } else { LearnerCore::new(cfg, dims, out_dir)? };
+    let start = core.step();
+    let stream = start as u32;
+    if resuming {
+        env = reed_envs::make(task, cfg.seed ^ (start as u32))?;
+    }
     let mut teacher = scripted_teacher(cfg)?;
     // Uniform random actions of the seed steps come from their own stream.
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x5eed);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x5eed ^ start);
 
     let mut evals = Vec::new();
     let mut obs: Vec<f32> = env.reset(None)?.iter().map(|&x| x as f32).collect();
@@ -116,13 +139,14 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let mut last_eval: Option<(u64, f64)> = None;
     let mut window = (std::time::Instant::now(), 0u64);
 
-    for step in 0..cfg.num_train_steps {
-        if step > 0 && step % cfg.eval_frequency == 0 {
+    for step in start..cfg.num_train_steps {
+        if step > start && step % cfg.eval_frequency == 0 {
             let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
             let r = e.mean_return;
             core.record_eval(step, r, e.success_rate)?;
             evals.push((step, r));
             last_eval = Some((step, r));
+            core.checkpoint(out_dir)?;
         }
         if core.policy_acts() {
             for (a, x) in action.iter_mut().zip(core.sac().expect("a SAC run").act(&obs, true)) {
@@ -140,7 +164,7 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
         action32.iter_mut().zip(&action).for_each(|(d, &a)| *d = a as f32);
         core.push(
-            0,
+            stream,
             &Transition {
                 obs: &obs,
                 action: &action32,
@@ -169,6 +193,8 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let path = out_dir.join("actor.safetensors");
     std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
     core.save_reward_model(out_dir)?;
+    // Finished: what a resume would need is not needed any more.
+    let _ = std::fs::remove_dir_all(out_dir.join("checkpoint"));
     Ok(TrainSummary {
         steps,
         wall_s: core.wall_s(),

@@ -18,6 +18,9 @@ enum Cli {
         /// Where run directories go.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
+        /// Go on from the checkpoint a stopped run left in runs/<name>/checkpoint/.
+        #[arg(long)]
+        resume: bool,
     },
     /// Train a fresh SAC policy on a finished run's reward model (frozen, no feedback):
     /// does the learned reward teach a new policy as well as it taught its own?
@@ -36,14 +39,14 @@ enum Cli {
 }
 
 fn main() -> Result<()> {
-    let (cfg, runs_dir) = match Cli::parse() {
-        Cli::Train { run, runs_dir } => (run.resolve()?, runs_dir),
+    let (cfg, runs_dir, resume) = match Cli::parse() {
+        Cli::Train { run, runs_dir, resume } => (run.resolve()?, runs_dir, resume),
         Cli::Reuse { from, seed, name, runs_dir } => {
             let src_path = from.join("config.toml");
             let src = reed_common::config::RunConfig::from_file(&src_path)
                 .with_context(|| format!("{} is not a run directory", from.display()))?;
             let name = name.unwrap_or_else(|| format!("{}-reuse-s{seed}", src.name));
-            (src.reusing_reward_of(&from, seed, name)?, runs_dir)
+            (src.reusing_reward_of(&from, seed, name)?, runs_dir, false)
         }
     };
     let out = runs_dir.join(&cfg.name);
@@ -56,7 +59,11 @@ fn main() -> Result<()> {
         cfg.num_train_steps,
         out.display()
     );
-    let summary = reed_local::train(&cfg, &out, true).context("training")?;
+    let summary = if resume {
+        reed_local::resume(&cfg, &out, true).context("resuming")?
+    } else {
+        reed_local::train(&cfg, &out, true).context("training")?
+    };
     println!("| step | eval return |\n|---:|---:|");
     for (step, r) in &summary.evals {
         println!("| {step} | {r:.1} |");

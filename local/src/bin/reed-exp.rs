@@ -1,0 +1,280 @@
+//! `reed-exp`: runs a matrix of presets (tasks × methods × feedback amounts × teachers ×
+//! seeds) as `reed-local train` processes, a few at a time, then the report.
+//!
+//!   reed-exp run MATRIX.toml [--jobs 2] [--dry-run]
+//!   reed-exp status MATRIX.toml
+//!
+//! Each run lives in `<out>/<preset>-s<seed>/` and logs to `<out>/logs/`. A run that finished
+//! (its `.done` marker) is skipped; one that stopped with a checkpoint goes on from it
+//! (`--resume`); one that stopped before its first checkpoint starts again. The matrix file:
+//!
+//! ```toml
+//! out = "runs/exp"              # where the runs go
+//! scale = "quick"               # tiny, quick or paper
+//! tasks = ["walker-walk", "cheetah-run"]
+//! methods = ["pebble", "reed-simsiam", "reed-contrastive"]   # the baselines join by themselves
+//! feedback = [50, 100]
+//! teachers = ["oracle"]
+//! seeds = 5                     # seeds 0..5
+//! ```
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use reed_common::presets::{METHODS, Method, Preset};
+use serde::Deserialize;
+
+#[derive(Parser)]
+#[command(name = "reed-exp", version, about = "Runs a matrix of reed experiments, resumably, then the report")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run what is not finished, `--jobs` at a time (one thread each), then the report.
+    Run {
+        matrix: PathBuf,
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        /// List the runs and what would happen to each; run nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// How far the matrix is: finished, resumable, not started.
+    Status { matrix: PathBuf },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Matrix {
+    out: PathBuf,
+    scale: String,
+    tasks: Vec<String>,
+    methods: Vec<String>,
+    #[serde(default)]
+    feedback: Vec<usize>,
+    #[serde(default = "Matrix::default_teachers")]
+    teachers: Vec<String>,
+    seeds: u32,
+}
+
+impl Matrix {
+    fn default_teachers() -> Vec<String> {
+        vec!["oracle".into()]
+    }
+
+    fn load(path: &Path) -> Result<Matrix> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let m: Matrix = toml::from_str(&text).with_context(|| format!("{} is not a matrix file", path.display()))?;
+        if m.seeds == 0 || m.tasks.is_empty() || m.methods.is_empty() {
+            bail!("{}: tasks, methods and seeds must not be empty", path.display());
+        }
+        Ok(m)
+    }
+
+    /// Every run, seed-major: after the first pass every cell has one seed.
+    fn runs(&self) -> Result<Vec<Job>> {
+        let mut methods: Vec<Method> = Vec::new();
+        for name in &self.methods {
+            let Some(&(_, m)) = METHODS.iter().find(|(n, _)| n == name) else {
+                let choices: Vec<&str> = METHODS.iter().map(|(n, _)| *n).collect();
+                bail!("method {name}: not one of {}", choices.join(", "));
+            };
+            for m in [m.baseline(), m] {
+                if !methods.contains(&m) {
+                    methods.push(m);
+                }
+            }
+        }
+        let mut out = Vec::new();
+        for seed in 0..self.seeds {
+            for task in &self.tasks {
+                for &m in &methods {
+                    let presets: Vec<String> = if m.is_baseline() {
+                        vec![format!("{}/{task}/{m}", self.scale)]
+                    } else {
+                        if self.feedback.is_empty() {
+                            bail!("method {m} learns its reward: give `feedback` amounts");
+                        }
+                        self.feedback
+                            .iter()
+                            .flat_map(|f| {
+                                self.teachers.iter().map(move |t| format!("{}/{task}/{m}/{f}/{t}", self.scale))
+                            })
+                            .collect()
+                    };
+                    for p in presets {
+                        // Parsing names any bad scale, task, amount or teacher now, not mid-run.
+                        let preset: Preset = p.parse().map_err(|e| anyhow::anyhow!("preset {p}: {e}"))?;
+                        out.push(Job {
+                            name: format!("{}-s{seed}", p.replace('/', "-")),
+                            preset: preset.to_string(),
+                            seed,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+struct Job {
+    name: String,
+    preset: String,
+    seed: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum State {
+    Done,
+    Resumable,
+    Fresh,
+}
+
+fn state(out: &Path, job: &Job) -> State {
+    if out.join(format!("{}.done", job.name)).exists() {
+        State::Done
+    } else if out.join(&job.name).join("checkpoint/state.bin").exists() {
+        State::Resumable
+    } else {
+        State::Fresh
+    }
+}
+
+fn fmt_s(s: f64) -> String {
+    let s = s.max(0.0) as u64;
+    if s >= 3600 { format!("{}h{:02}m", s / 3600, s % 3600 / 60) } else { format!("{}m{:02}s", s / 60, s % 60) }
+}
+
+fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
+    let m = Matrix::load(matrix)?;
+    let all = m.runs()?;
+    let out = &m.out;
+    std::fs::create_dir_all(out.join("logs")).with_context(|| format!("creating {}", out.display()))?;
+    // Each run uses its own copy of reed-local, so rebuilding the tree mid-matrix changes
+    // nothing of a running experiment.
+    let here = std::env::current_exe()?.parent().context("reed-exp's directory")?.join("reed-local");
+    let bin = out.join("bin/reed-local");
+    if !dry_run {
+        std::fs::create_dir_all(out.join("bin"))?;
+        std::fs::copy(&here, &bin).with_context(|| format!("copying {} (build it first)", here.display()))?;
+    }
+    let mut queue: VecDeque<(&Job, State)> =
+        all.iter().map(|j| (j, state(out, j))).filter(|(_, s)| *s != State::Done).collect();
+    let done_before = all.len() - queue.len();
+    println!(
+        "reed-exp: {} runs in {}: {done_before} finished, {} to resume, {} to start; {jobs} at a time",
+        all.len(),
+        out.display(),
+        queue.iter().filter(|(_, s)| *s == State::Resumable).count(),
+        queue.iter().filter(|(_, s)| *s == State::Fresh).count()
+    );
+    if dry_run {
+        for (j, s) in &queue {
+            println!("  {:?}: {} (preset {}, seed {})", s, j.name, j.preset, j.seed);
+        }
+        return Ok(());
+    }
+    let start = Instant::now();
+    let mut running: Vec<(Child, &Job, Instant)> = Vec::new();
+    let (mut finished, mut failed) = (0usize, Vec::new());
+    let mut walls: Vec<f64> = Vec::new();
+    while !queue.is_empty() || !running.is_empty() {
+        while running.len() < jobs.max(1)
+            && let Some((job, st)) = queue.pop_front()
+        {
+            let run_dir = out.join(&job.name);
+            if st == State::Fresh {
+                // A run that stopped before its first checkpoint starts again from nothing.
+                let _ = std::fs::remove_dir_all(&run_dir);
+            }
+            let log = std::fs::File::create(out.join("logs").join(format!("{}.log", job.name)))?;
+            let mut cmd = Command::new("nice");
+            cmd.args(["-n", "10"]).arg(&bin).args(["train", "--preset", &job.preset, "--seed"]);
+            cmd.arg(job.seed.to_string()).args(["--name", &job.name]).arg("--runs-dir").arg(out);
+            if st == State::Resumable {
+                cmd.arg("--resume");
+            }
+            let child = cmd.stdout(Stdio::null()).stderr(log).spawn().context("starting reed-local")?;
+            println!("start  {}{}", job.name, if st == State::Resumable { " (resuming)" } else { "" });
+            running.push((child, job, Instant::now()));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let mut i = 0;
+        while i < running.len() {
+            if let Some(status) = running[i].0.try_wait()? {
+                let (_, job, t0) = running.swap_remove(i);
+                let wall = t0.elapsed().as_secs_f64();
+                if status.success() {
+                    std::fs::write(out.join(format!("{}.done", job.name)), "")?;
+                    finished += 1;
+                    walls.push(wall);
+                } else {
+                    failed.push(job.name.clone());
+                }
+                let left = queue.len() + running.len();
+                let mean = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
+                let eta = if walls.is_empty() { "?".into() } else { fmt_s(mean * left as f64 / jobs.max(1) as f64) };
+                println!(
+                    "{} {} in {} | {}/{} finished | {left} left | ETA {eta}",
+                    if status.success() { "done  " } else { "FAILED" },
+                    job.name,
+                    fmt_s(wall),
+                    done_before + finished,
+                    all.len()
+                );
+            } else {
+                i += 1;
+            }
+        }
+    }
+    println!("reed-exp: {finished} runs in {}", fmt_s(start.elapsed().as_secs_f64()));
+    if !failed.is_empty() {
+        bail!("{} runs failed (logs in {}): {}", failed.len(), out.join("logs").display(), failed.join(", "));
+    }
+    report(out)
+}
+
+/// `<out>/report.md` (the tables), `report.svg`/`.png` (the curves), `report.csv`.
+fn report(out: &Path) -> Result<()> {
+    use reed_learner::report as r;
+    let c = r::collect(out)?;
+    let md = r::markdown(&r::summarise(&c.runs)?);
+    std::fs::write(out.join("report.md"), &md)?;
+    let title = format!("{} ({} runs)", out.display(), c.runs.len());
+    r::plot(&c.runs, &title, &out.join("report.svg"))?;
+    r::plot_png(&c.runs, &title, &out.join("report.png"))?;
+    std::fs::write(out.join("report.csv"), r::csv(&c.runs))?;
+    print!("{md}");
+    println!("report: {0}/report.md, {0}/report.png, {0}/report.svg, {0}/report.csv", out.display());
+    Ok(())
+}
+
+fn status(matrix: &Path) -> Result<()> {
+    let m = Matrix::load(matrix)?;
+    let all = m.runs()?;
+    let count = |s| all.iter().filter(|j| state(&m.out, j) == s).count();
+    println!(
+        "{}: {} runs: {} finished, {} resumable, {} not started",
+        m.out.display(),
+        all.len(),
+        count(State::Done),
+        count(State::Resumable),
+        count(State::Fresh)
+    );
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Cmd::Run { matrix, jobs, dry_run } => run(&matrix, jobs, dry_run),
+        Cmd::Status { matrix } => status(&matrix),
+    }
+}

@@ -1,0 +1,60 @@
+//! `reed-exp`: a matrix runs (its baseline joining by itself), the report follows, a second
+//! invocation skips what finished, a stopped run with a checkpoint is resumed, and a bad
+//! matrix is refused naming what is wrong.
+
+use std::process::Command;
+
+fn exp(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_reed-exp")).args(args).output().unwrap();
+    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+}
+
+#[test]
+fn a_matrix_runs_resumably_and_ends_with_the_report() {
+    let dir = std::env::temp_dir().join(format!("reed-exp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("runs");
+    let matrix = dir.join("m.toml");
+    std::fs::write(
+        &matrix,
+        format!(
+            "out = {:?}\nscale = \"tiny\"\ntasks = [\"cheetah-run\"]\nmethods = [\"pebble\"]\nfeedback = [50]\nseeds = 1\n",
+            out.display().to_string()
+        ),
+    )
+    .unwrap();
+    let m = matrix.to_str().unwrap();
+    let (ok, text) = exp(&["run", m, "--jobs", "2"]);
+    assert!(ok, "{text}");
+    assert!(text.contains("2 runs in") && text.contains("0 finished, 0 to resume, 2 to start"), "{text}");
+    for run in ["tiny-cheetah-run-sac-s0", "tiny-cheetah-run-pebble-50-oracle-s0"] {
+        assert!(out.join(format!("{run}.done")).exists(), "{run} finished: {text}");
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("| cheetah-run | 50 | oracle |"), "{report}");
+    for f in ["report.png", "report.svg", "report.csv"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+
+    // Again: nothing to do.
+    let (ok, text) = exp(&["run", m]);
+    assert!(ok && text.contains("2 finished, 0 to resume, 0 to start"), "{text}");
+    // A run that stopped with a checkpoint is resumed; one without starts again.
+    std::fs::remove_file(out.join("tiny-cheetah-run-pebble-50-oracle-s0.done")).unwrap();
+    std::fs::remove_file(out.join("tiny-cheetah-run-sac-s0.done")).unwrap();
+    let ckpt = out.join("tiny-cheetah-run-pebble-50-oracle-s0/checkpoint");
+    std::fs::create_dir_all(&ckpt).unwrap();
+    std::fs::write(ckpt.join("state.bin"), b"").unwrap();
+    let (ok, text) = exp(&["run", m, "--dry-run"]);
+    assert!(ok, "{text}");
+    assert!(text.contains("Resumable: tiny-cheetah-run-pebble-50-oracle-s0"), "{text}");
+    assert!(text.contains("Fresh: tiny-cheetah-run-sac-s0"), "{text}");
+    let (ok, text) = exp(&["status", m]);
+    assert!(ok && text.contains("2 runs: 0 finished, 1 resumable, 1 not started"), "{text}");
+
+    std::fs::write(&matrix, std::fs::read_to_string(&matrix).unwrap().replace("\"pebble\"", "\"peble\"")).unwrap();
+    let (ok, text) = exp(&["status", m]);
+    assert!(!ok && text.contains("method peble: not one of sac, pebble"), "{text}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,0 +1,50 @@
+//! A stopped `reed-local train` goes on from its checkpoint: SIGKILL after the first
+//! checkpoint, `--resume`, and the run finishes with every evaluation once and exactly its
+//! label budget, no label asked twice.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn lines(path: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path).unwrap_or_default().lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+}
+
+#[test]
+fn a_killed_run_resumes_from_its_checkpoint_and_finishes_exactly() {
+    let bin = env!("CARGO_BIN_EXE_reed-local");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
+    let dir = std::env::temp_dir().join(format!("reed-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = dir.join("r");
+    let args = ["train", "--config", config, "--name", "r", "--runs-dir", dir.to_str().unwrap()];
+    let mut child = Command::new(bin).args(args).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let end = Instant::now() + Duration::from_secs(120);
+    while !run.join("checkpoint/state.bin").exists() {
+        assert!(Instant::now() < end && child.try_wait().unwrap().is_none(), "no checkpoint before the run ended");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let evals_before: Vec<u64> = lines(&run.join("metrics.jsonl"))
+        .iter()
+        .filter(|v| v["kind"] == "eval")
+        .map(|v| v["step"].as_u64().unwrap())
+        .collect();
+    assert!(evals_before.last().is_some_and(|&s| s < 3000), "stopped mid-run: {evals_before:?}");
+
+    let out = Command::new(bin).args(args).arg("--resume").output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let metrics = lines(&run.join("metrics.jsonl"));
+    let evals: Vec<u64> = metrics.iter().filter(|v| v["kind"] == "eval").map(|v| v["step"].as_u64().unwrap()).collect();
+    assert_eq!(evals, [1000, 2000, 3000], "every evaluation once");
+    assert_eq!(metrics.iter().filter(|v| v["kind"] == "resume").count(), 1);
+    let labels = lines(&run.join("labels.log"));
+    let mut seen = std::collections::BTreeSet::new();
+    for l in &labels {
+        assert!(seen.insert((l["query"].as_u64(), l["pair"].as_u64())), "a label asked twice: {l}");
+    }
+    assert_eq!(labels.len(), 25, "exactly the budget");
+    assert!(!run.join("checkpoint").exists(), "a finished run drops its checkpoint");
+    assert!(run.join("reward_model.pt").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
