@@ -19,4 +19,26 @@ fn main() {
     }
     println!("cargo::rerun-if-changed={}", font.display());
     println!("cargo::rustc-env=REED_PLOT_FONT={}", font.display());
+    println!("cargo::rustc-env=REED_COMMIT={}", commit());
+}
+
+/// The commit this build is from (`-dirty` with uncommitted changes), for every run's
+/// metrics: results name the code that made them.
+fn commit() -> String {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for f in [".git/HEAD", ".git/index"] {
+        println!("cargo::rerun-if-changed={}", root.join(f).display());
+    }
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .current_dir(&root)
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let Some(head) = git(&["rev-parse", "--short=12", "HEAD"]) else { return "unknown".into() };
+    let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+    if dirty { format!("{head}-dirty") } else { head }
 }

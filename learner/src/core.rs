@@ -159,6 +159,9 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
 }
 
 /// The preference side of a PEBBLE run.
+/// The commit the learner was built from (`-dirty`: with uncommitted changes).
+pub const BUILD_COMMIT: &str = env!("REED_COMMIT");
+
 /// Replay transitions the reward model's stability is measured on.
 const STABILITY_PROBE: usize = 2000;
 
@@ -290,7 +293,11 @@ impl LearnerCore {
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
         std::fs::write(out_dir.join("config.toml"), cfg.to_toml()).map_err(io("writing config.toml"))?;
         let path = out_dir.join("metrics.jsonl");
-        let metrics = if resuming { Metrics::append(&path)? } else { Metrics::create(&path)? };
+        let mut metrics = if resuming { Metrics::append(&path)? } else { Metrics::create(&path)? };
+        // Which code made this run (and, after a resume, which code went on with it).
+        metrics.write(json!({
+            "kind": if resuming { "resume_build" } else { "start" }, "commit": BUILD_COMMIT, "name": cfg.name,
+        }))?;
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
         let pebble = Pebble::new(cfg, task, dims, device, out_dir)?;
         let frozen = match (&cfg.reward, &cfg.reward_model) {

@@ -59,6 +59,8 @@ pub struct RunResult {
     pub seed: u32,
     pub curve: Curve,
     pub diagnostics: RunDiagnostics,
+    /// The commit that started the run (its metrics' `start` line; older runs have none).
+    pub commit: Option<String>,
 }
 
 /// What a directory of runs holds.
@@ -71,22 +73,23 @@ pub struct Collected {
     pub reused: Vec<String>,
 }
 
-fn diagnostics_of(run: &Path) -> RunDiagnostics {
+/// The run's reward diagnostics and the commit that started it.
+fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>) {
     let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap_or_default();
-    let rounds: Vec<serde_json::Value> = text
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["kind"] == "feedback_round")
-        .collect();
+    let lines: Vec<serde_json::Value> =
+        text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).collect();
+    let commit = lines.iter().find(|v| v["kind"] == "start").and_then(|v| v["commit"].as_str()).map(String::from);
+    let rounds: Vec<&serde_json::Value> = lines.iter().filter(|v| v["kind"] == "feedback_round").collect();
     let mean = |key: &str| {
         let xs: Vec<f64> = rounds.iter().filter_map(|r| r[key].as_f64()).filter(|x| x.is_finite()).collect();
         (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
     };
-    RunDiagnostics {
+    let d = RunDiagnostics {
         heldout_accuracy: mean("heldout_accuracy"),
         reward_true_corr: rounds.iter().rev().find_map(|r| r["reward_true_corr"].as_f64()),
         update_relative: mean("reward_update_relative"),
-    }
+    };
+    (d, commit)
 }
 
 /// The runs in the subdirectories of `dir` (each with a `config.toml`).
@@ -119,6 +122,7 @@ pub fn collect(dir: &Path) -> Result<Collected, ReportError> {
         }
         let learned = cfg.reward == RewardSource::Learned;
         let pebble = cfg.pebble.as_ref().filter(|_| learned);
+        let (diagnostics, commit) = run_meta(&run);
         out.runs.push(RunResult {
             name: cfg.name.clone(),
             task: cfg.task.clone(),
@@ -127,7 +131,8 @@ pub fn collect(dir: &Path) -> Result<Collected, ReportError> {
             teacher: pebble.map(|p| p.teacher.clone()),
             seed: cfg.seed,
             curve,
-            diagnostics: diagnostics_of(&run),
+            diagnostics,
+            commit,
         });
     }
     if out.runs.is_empty() {
@@ -207,6 +212,8 @@ pub struct Cell {
     pub final_return: (f64, f64),
     pub wall_s: f64,
     pub diagnostics: RunDiagnostics,
+    /// The distinct commits of its runs ("?" for runs from before commits were recorded).
+    pub commits: Vec<String>,
 }
 
 pub type Table = BTreeMap<RowKey, BTreeMap<Method, Cell>>;
@@ -258,6 +265,12 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
                         heldout_accuracy: mean_of(rs.iter().map(|r| r.diagnostics.heldout_accuracy)),
                         reward_true_corr: mean_of(rs.iter().map(|r| r.diagnostics.reward_true_corr)),
                         update_relative: mean_of(rs.iter().map(|r| r.diagnostics.update_relative)),
+                    },
+                    commits: {
+                        let mut c: Vec<String> = rs.iter().map(|r| r.commit.clone().unwrap_or("?".into())).collect();
+                        c.sort();
+                        c.dedup();
+                        c
                     },
                 },
             );
@@ -329,11 +342,11 @@ pub fn markdown(table: &Table) -> String {
         }
         out += "\n";
     }
-    out += "\n### Every cell\n\n| row | method | seeds | seed-matched | normalised return | final return | wall per run |\n|---|---|---:|---:|---:|---:|---:|\n";
+    out += "\n### Every cell\n\n| row | method | seeds | seed-matched | normalised return | final return | wall per run | commits |\n|---|---|---:|---:|---:|---:|---:|---|\n";
     for (key, row) in table {
         for (method, c) in row {
             out += &format!(
-                "| {} | {method} | {} | {} | {:.2} ± {:.2} | {:.1} ± {:.1} | {:.1} min |\n",
+                "| {} | {method} | {} | {} | {:.2} ± {:.2} | {:.1} ± {:.1} | {:.1} min | {} |\n",
                 key.label(),
                 c.seeds,
                 c.matched,
@@ -341,7 +354,8 @@ pub fn markdown(table: &Table) -> String {
                 c.normalised.1,
                 c.final_return.0,
                 c.final_return.1,
-                c.wall_s / 60.0
+                c.wall_s / 60.0,
+                c.commits.join(", ")
             );
         }
     }
@@ -508,6 +522,7 @@ mod tests {
             seed,
             curve: Curve { label: "x".into(), points, wall_s: 60.0 },
             diagnostics: RunDiagnostics { heldout_accuracy: Some(0.5 + seed as f64 / 10.0), ..Default::default() },
+            commit: (seed == 0).then(|| "abc".to_string()),
         }
     }
 
