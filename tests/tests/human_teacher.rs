@@ -250,7 +250,9 @@ fn tabs_share_a_round_and_a_restarted_teacher_keeps_every_label() {
         serde_json::from_str(&b).unwrap()
     };
     let label = |who: &str, pair: &Value, l: &str| -> u16 {
-        let body = json!({ "labeller": who, "query": pair["query"], "pair": pair["pair"], "label": l });
+        let body = json!({
+            "labeller": who, "query": pair["query"], "fingerprint": pair["fingerprint"], "pair": pair["pair"], "label": l,
+        });
         http("POST", &addr, "/api/label", &auth, Some(&body.to_string())).0
     };
     let (x, y) = (next("tab-x")["pair"].clone(), next("tab-y")["pair"].clone());
@@ -267,6 +269,12 @@ fn tabs_share_a_round_and_a_restarted_teacher_keeps_every_label() {
     assert_eq!(ids.len(), 3, "three labellers hold three different pairs: {held:?}");
     // The page's prefetched pair is the fourth: nothing is left for a fourth labeller.
     assert!(next("tab-z")["idle"].as_bool().unwrap_or(false), "the page prefetched the last pair");
+    let mut stale = x.clone();
+    stale["fingerprint"] = json!("0000000000000000");
+    assert_eq!(label("tab-x", &stale, "left"), 409, "a pair of other pairs under the same query id");
+    let big = format!("{{\"labeller\":\"{}\"}}", "x".repeat(20_000));
+    assert_eq!(http("POST", &addr, "/api/hold", &auth, Some(&big)).0, 413);
+    assert_eq!(http("POST", &addr, "/api/hold", &auth, Some(r#"{"labeller":"tab-x"}"#)).0, 200);
     assert_eq!(label("tab-x", &x, "left"), 200);
     assert_eq!(label("tab-y", &x, "right"), 409, "a labelled pair cannot be labelled again");
     assert_eq!(label("tab-y", &y, "equal"), 200);

@@ -32,6 +32,8 @@ pub enum BookError {
     Taken { query: u64, pair: usize },
     #[error("nothing of yours to undo in an open round")]
     NothingToUndo,
+    #[error("query {0} was asked again with other pairs: this pair is gone")]
+    Stale(u64),
 }
 
 /// One line of the label log: a label, or the undoing of one.
@@ -168,10 +170,15 @@ impl LabelBook {
         live.len()
     }
 
-    /// A query arrived. Returns false if it is one this book holds already (a resend).
-    /// A new one gets the log's labels for it; it may be complete at once.
-    pub fn offer(&mut self, q: TeacherQuery, now: Instant) -> bool {
-        let fp = fingerprint(&q);
+    /// The fingerprint of the round held under query `id`.
+    pub fn fingerprint_of(&self, id: u64) -> Option<&str> {
+        self.rounds.get(&id).map(|r| r.fingerprint.as_str())
+    }
+
+    /// A query arrived (`fp`: its [`fingerprint`]). Returns false if it is one this book
+    /// holds already (a resend). A new one gets the log's labels for it; it may be complete
+    /// at once.
+    pub fn offer(&mut self, q: TeacherQuery, fp: String, now: Instant) -> bool {
         if let Some(r) = self.rounds.get(&q.id) {
             if r.fingerprint == fp {
                 return false;
@@ -226,15 +233,21 @@ impl LabelBook {
         self.rounds.get(&id).and_then(|r| r.answer.as_ref())
     }
 
-    /// The next pair for `labeller`, leased to it: first one it holds a lease on but is not
-    /// showing (`holding` lists what its page has), then a free one. Renews its leases.
-    pub fn next(&mut self, labeller: &str, holding: &[(u64, usize)], now: Instant) -> Option<(u64, usize)> {
+    /// Extends every lease `labeller` holds: its page is still open.
+    pub fn renew(&mut self, labeller: &str, now: Instant) {
         let until = now + self.lease;
         for r in self.rounds.values_mut().filter(|r| r.answer.is_none()) {
             for lease in r.leases.iter_mut().flatten().filter(|l| l.labeller == labeller) {
                 lease.until = until;
             }
         }
+    }
+
+    /// The next pair for `labeller`, leased to it: first one it holds a lease on but is not
+    /// showing (`holding` lists what its page has), then a free one. Renews its leases.
+    pub fn next(&mut self, labeller: &str, holding: &[(u64, usize)], now: Instant) -> Option<(u64, usize)> {
+        self.renew(labeller, now);
+        let until = now + self.lease;
         let mut free = None;
         for (&id, r) in self.rounds.iter().filter(|(_, r)| r.answer.is_none()) {
             for pair in 0..r.labels.len() {
@@ -259,16 +272,20 @@ impl LabelBook {
         Some((id, pair))
     }
 
-    /// Records a label: on disk (fsync) first, then in the round.
+    /// Records a label for pair `pair` of the round `id` with fingerprint `fp` (as the page
+    /// was shown it): on disk (fsync) first, then in the round.
     pub fn label(
         &mut self,
         labeller: &str,
-        id: u64,
+        (id, fp): (u64, &str),
         pair: usize,
         label: Label,
         now: Instant,
     ) -> Result<Progress, BookError> {
         let r = self.rounds.get(&id).filter(|r| r.answer.is_none()).ok_or(BookError::NotOpen(id))?;
+        if r.fingerprint != fp {
+            return Err(BookError::Stale(id));
+        }
         if pair >= r.labels.len() {
             return Err(BookError::NoPair { query: id, pair });
         }
@@ -403,6 +420,17 @@ mod tests {
         }
     }
 
+    fn offer(b: &mut LabelBook, q: TeacherQuery, t: Instant) -> bool {
+        let fp = fingerprint(&q);
+        b.offer(q, fp, t)
+    }
+
+    /// Labels pair `pair` of query `id` as held in `b`.
+    fn give(b: &mut LabelBook, who: &str, id: u64, pair: usize, l: Label, t: Instant) -> Result<Progress, BookError> {
+        let fp = b.fingerprint_of(id).unwrap_or("").to_string();
+        b.label(who, (id, &fp), pair, l, t)
+    }
+
     fn book(dir: &Path) -> LabelBook {
         LabelBook::open(&dir.join("labels.jsonl"), "human", Duration::from_secs(60)).unwrap()
     }
@@ -418,8 +446,8 @@ mod tests {
         let dir = scratch("two");
         let mut b = book(&dir);
         let t = Instant::now();
-        assert!(b.offer(query(0, 3), t));
-        assert!(!b.offer(query(0, 3), t), "a resend is not a new round");
+        assert!(offer(&mut b, query(0, 3), t));
+        assert!(!offer(&mut b, query(0, 3), t), "a resend is not a new round");
         let a = b.next("a", &[], t).unwrap();
         let c = b.next("c", &[], t).unwrap();
         assert_ne!(a, c);
@@ -427,10 +455,10 @@ mod tests {
         let a2 = b.next("a", &[a], t).unwrap();
         assert!(a2 != a && a2 != c);
         assert_eq!(b.next("c", &[c], t), None);
-        b.label("a", a.0, a.1, Label::PreferFirst, t).unwrap();
-        assert!(matches!(b.label("c", a.0, a.1, Label::PreferSecond, t), Err(BookError::Taken { .. })));
-        b.label("c", c.0, c.1, Label::Equal, t).unwrap();
-        let p = b.label("a", a2.0, a2.1, Label::Skip, t).unwrap();
+        give(&mut b, "a", a.0, a.1, Label::PreferFirst, t).unwrap();
+        assert!(matches!(give(&mut b, "c", a.0, a.1, Label::PreferSecond, t), Err(BookError::Taken { .. })));
+        give(&mut b, "c", c.0, c.1, Label::Equal, t).unwrap();
+        let p = give(&mut b, "a", a2.0, a2.1, Label::Skip, t).unwrap();
         assert_eq!((p.labelled, p.requested, p.run_labelled, p.budget), (3, 3, 3, 50));
         let grace = Duration::from_secs(2);
         assert!(b.due_answers(t + Duration::from_secs(1), grace).is_empty(), "still undoable");
@@ -440,7 +468,7 @@ mod tests {
         want[a.1] = Label::PreferFirst;
         want[c.1] = Label::Equal;
         assert_eq!(answers[0].labels, want);
-        assert!(matches!(b.label("a", 0, 0, Label::Equal, t), Err(BookError::NotOpen(0))));
+        assert!(matches!(give(&mut b, "a", 0, 0, Label::Equal, t), Err(BookError::NotOpen(0))));
         assert_eq!(b.sent_answer(0), Some(&answers[0]));
     }
 
@@ -449,7 +477,7 @@ mod tests {
         let dir = scratch("lease");
         let mut b = book(&dir);
         let t = Instant::now();
-        b.offer(query(0, 2), t);
+        offer(&mut b, query(0, 2), t);
         let a = b.next("a", &[], t).unwrap();
         // The page reloaded (it holds nothing now): it is shown its own pair again.
         assert_eq!(b.next("a", &[], t + Duration::from_secs(30)), Some(a));
@@ -465,10 +493,10 @@ mod tests {
         let t = Instant::now();
         {
             let mut b = book(&dir);
-            b.offer(query(4, 3), t);
-            b.label("a", 4, 0, Label::PreferFirst, t).unwrap();
-            b.label("a", 4, 1, Label::PreferSecond, t).unwrap();
-            b.label("c", 4, 2, Label::Equal, t).unwrap();
+            offer(&mut b, query(4, 3), t);
+            give(&mut b, "a", 4, 0, Label::PreferFirst, t).unwrap();
+            give(&mut b, "a", 4, 1, Label::PreferSecond, t).unwrap();
+            give(&mut b, "c", 4, 2, Label::Equal, t).unwrap();
             assert_eq!(b.undo("a", t).unwrap(), (4, 1));
             assert_eq!(b.next("a", &[], t), Some((4, 1)), "the undone pair goes back to its labeller");
             assert!(b.due_answers(t + Duration::from_secs(9), Duration::ZERO).is_empty(), "no longer complete");
@@ -476,18 +504,21 @@ mod tests {
         }
         // A restart: the same query comes again and keeps pairs 0 and 2.
         let mut b = book(&dir);
-        b.offer(query(4, 3), t);
+        offer(&mut b, query(4, 3), t);
         assert_eq!(b.progress(4).unwrap().labelled, 2);
         assert_eq!(b.next("z", &[], t), Some((4, 1)));
-        b.label("z", 4, 1, Label::PreferFirst, t).unwrap();
+        give(&mut b, "z", 4, 1, Label::PreferFirst, t).unwrap();
         let a = b.due_answers(t, Duration::ZERO);
         assert_eq!(a[0].labels, [Label::PreferFirst, Label::PreferFirst, Label::Equal]);
         // Another query under the same id (other pairs) inherits nothing.
         let mut other = book(&dir);
         let mut q = query(4, 3);
         q.pairs[0].0.rewards[0] = 7.0;
-        other.offer(q, t);
+        offer(&mut other, q, t);
         assert_eq!(other.progress(4).unwrap().labelled, 0);
+        // A page still showing the old pairs cannot label the new ones by index.
+        let old = fingerprint(&query(4, 3));
+        assert!(matches!(other.label("a", (4, &old), 0, Label::Equal, t), Err(BookError::Stale(4))));
     }
 
     #[test]
@@ -496,17 +527,17 @@ mod tests {
         let t = Instant::now();
         {
             let mut b = book(&dir);
-            b.offer(query(1, 2), t);
-            b.label("a", 1, 0, Label::PreferSecond, t).unwrap();
+            offer(&mut b, query(1, 2), t);
+            give(&mut b, "a", 1, 0, Label::PreferSecond, t).unwrap();
         }
         let path = dir.join("labels.jsonl");
         let mut text = std::fs::read_to_string(&path).unwrap();
         text.push_str("{\"query\":1,\"fingerp");
         std::fs::write(&path, text).unwrap();
         let mut b = book(&dir);
-        b.offer(query(1, 2), t);
+        offer(&mut b, query(1, 2), t);
         assert_eq!(b.progress(1).unwrap().labelled, 1);
-        b.label("a", 1, 1, Label::Equal, t).unwrap();
+        give(&mut b, "a", 1, 1, Label::Equal, t).unwrap();
         assert_eq!(book(&dir).logged_labels(), 2, "the next line starts on a line of its own");
     }
 

@@ -1,18 +1,20 @@
 //! The labelling page's HTTP API. Every route needs the token (`?token=` or the
 //! `X-Reed-Token` header); bodies and answers are JSON. Each request gets its own thread, so
-//! a page's long poll for the next pair blocks nobody.
+//! a page's long poll for the next pair blocks nobody (at most 64 at once).
 //!
 //! | route | what |
 //! |---|---|
 //! | `GET /` | the page |
 //! | `GET /api/next?labeller=L&holding=Q:P,..&wait_ms=N` | a pair leased to L (or `idle` after the wait) |
-//! | `POST /api/label` `{labeller,query,pair,label}` | label is `left`, `right`, `equal` or `skip` |
+//! | `POST /api/label` `{labeller,query,fingerprint,pair,label}` | label is `left`, `right`, `equal` or `skip` |
 //! | `POST /api/undo` `{labeller}` | takes back L's latest label of an open round; returns that pair |
 //! | `POST /api/shown` `{labeller,query,pair}` | the page drew a pair (latency is measured to the first) |
+//! | `POST /api/hold` `{labeller}` | a heartbeat: L's leased pairs stay L's |
 //! | `GET /api/status` | progress, latency, labels per minute |
 
 use std::io::Read;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use reed_common::Label;
@@ -27,15 +29,59 @@ const PAGE: &str = include_str!("page.html");
 const MAX_WAIT: Duration = Duration::from_secs(20);
 /// A labeller id: what a page makes up for itself.
 const MAX_ID: usize = 64;
+/// Request bodies are a few ids; anything longer is refused.
+const MAX_BODY: usize = 1 << 14;
+
+/// Requests handled at once; more get 503 (a page makes at most two at a time).
+const MAX_REQUESTS: usize = 64;
 
 pub(crate) fn run(server: Server, hub: Arc<Hub>) {
+    let busy = Arc::new(AtomicUsize::new(0));
     for request in server.incoming_requests() {
-        let hub = hub.clone();
-        let spawned = std::thread::Builder::new().name("http-request".into()).spawn(move || handle(request, &hub));
+        // The token is checked here, before anything is spent on the request.
+        let url = request.url().to_string();
+        let (path, query) = url.split_once('?').unwrap_or((&url, ""));
+        if !authorised(&request, query, &hub.token) {
+            let reply = if path == "/" {
+                Reply {
+                    status: 401,
+                    body: "reed: this page needs the token the teacher printed (…/?token=…)\n".into(),
+                    content_type: "text/plain; charset=utf-8",
+                }
+            } else {
+                error(401, "missing or wrong token")
+            };
+            respond(request, reply);
+            continue;
+        }
+        if busy.load(Ordering::SeqCst) >= MAX_REQUESTS {
+            respond(request, error(503, "too many requests at once"));
+            continue;
+        }
+        busy.fetch_add(1, Ordering::SeqCst);
+        let (hub, done) = (hub.clone(), busy.clone());
+        let spawned = std::thread::Builder::new().name("http-request".into()).spawn(move || {
+            handle(request, &hub);
+            done.fetch_sub(1, Ordering::SeqCst);
+        });
         if let Err(e) = spawned {
+            busy.fetch_sub(1, Ordering::SeqCst);
             tracing::warn!("cannot serve a request: {e}");
         }
     }
+}
+
+fn authorised(request: &Request, query: &str, token: &str) -> bool {
+    let header = request.headers().iter().find(|h| h.field.equiv("x-reed-token")).map(|h| h.value.as_str().to_string());
+    header.or_else(|| param(query, "token")).is_some_and(|t| same(&t, token))
+}
+
+fn respond(request: Request, reply: Reply) {
+    let response = Response::from_string(reply.body)
+        .with_status_code(reply.status)
+        .with_header(Header::from_bytes("Content-Type", reply.content_type).expect("a valid header"))
+        .with_header(Header::from_bytes("Cache-Control", "no-store").expect("a valid header"));
+    let _ = request.respond(response);
 }
 
 struct Reply {
@@ -55,40 +101,23 @@ fn error(status: u16, why: impl std::fmt::Display) -> Reply {
 fn handle(mut request: Request, hub: &Hub) {
     let url = request.url().to_string();
     let (path, query) = url.split_once('?').unwrap_or((&url, ""));
-    let header_token =
-        request.headers().iter().find(|h| h.field.equiv("x-reed-token")).map(|h| h.value.as_str().to_string());
-    let token = header_token.or_else(|| param(query, "token"));
-    let reply = if !token.is_some_and(|t| same(&t, &hub.token)) {
-        if path == "/" {
-            Reply {
-                status: 401,
-                body: "reed: this page needs the token the teacher printed (…/?token=…)\n".into(),
-                content_type: "text/plain; charset=utf-8",
-            }
-        } else {
-            error(401, "missing or wrong token")
+    let mut body = String::new();
+    let read = request.as_reader().take(MAX_BODY as u64 + 1).read_to_string(&mut body);
+    let reply = match (request.method(), path, read) {
+        (_, _, Err(e)) => error(400, format!("unreadable body: {e}")),
+        (_, _, Ok(n)) if n > MAX_BODY => error(413, format!("a body over {MAX_BODY} bytes")),
+        (Method::Get, "/", _) => {
+            Reply { status: 200, body: PAGE.to_string(), content_type: "text/html; charset=utf-8" }
         }
-    } else {
-        let mut body = String::new();
-        let read = request.as_reader().take(1 << 16).read_to_string(&mut body);
-        match (request.method(), path, read) {
-            (_, _, Err(e)) => error(400, format!("unreadable body: {e}")),
-            (Method::Get, "/", _) => {
-                Reply { status: 200, body: PAGE.to_string(), content_type: "text/html; charset=utf-8" }
-            }
-            (Method::Get, "/api/next", _) => next(hub, query),
-            (Method::Get, "/api/status", _) => status(hub),
-            (Method::Post, "/api/label", _) => label(hub, &body),
-            (Method::Post, "/api/undo", _) => undo(hub, &body),
-            (Method::Post, "/api/shown", _) => shown(hub, &body),
-            _ => error(404, format!("no route {} {path}", request.method())),
-        }
+        (Method::Get, "/api/next", _) => next(hub, query),
+        (Method::Get, "/api/status", _) => status(hub),
+        (Method::Post, "/api/label", _) => label(hub, &body),
+        (Method::Post, "/api/undo", _) => undo(hub, &body),
+        (Method::Post, "/api/shown", _) => shown(hub, &body),
+        (Method::Post, "/api/hold", _) => hold(hub, &body),
+        _ => error(404, format!("no route {} {path}", request.method())),
     };
-    let response = Response::from_string(reply.body)
-        .with_status_code(reply.status)
-        .with_header(Header::from_bytes("Content-Type", reply.content_type).expect("a valid header"));
-    let response = response.with_header(Header::from_bytes("Cache-Control", "no-store").expect("a valid header"));
-    let _ = request.respond(response);
+    respond(request, reply);
 }
 
 /// Compares without stopping at the first difference.
@@ -145,6 +174,9 @@ fn next(hub: &Hub, query: &str) -> Reply {
 struct LabelBody {
     labeller: String,
     query: u64,
+    /// The round's fingerprint as the pair was served: a query id asked again with other
+    /// pairs does not take this label.
+    fingerprint: String,
     pair: usize,
     label: String,
 }
@@ -152,7 +184,7 @@ struct LabelBody {
 fn label(hub: &Hub, body: &str) -> Reply {
     let b: LabelBody = match serde_json::from_str(body) {
         Ok(b) => b,
-        Err(e) => return error(400, format!("body must be {{labeller, query, pair, label}}: {e}")),
+        Err(e) => return error(400, format!("body must be {{labeller, query, fingerprint, pair, label}}: {e}")),
     };
     let label = match b.label.as_str() {
         "left" => Label::PreferFirst,
@@ -166,13 +198,13 @@ fn label(hub: &Hub, body: &str) -> Reply {
     }
     let mut st = hub.state.lock().expect("hub lock");
     let now = Instant::now();
-    match st.book.label(&b.labeller, b.query, b.pair, label, now) {
+    match st.book.label(&b.labeller, (b.query, &b.fingerprint), b.pair, label, now) {
         Ok(p) => {
             st.stats.label_times.push(now);
             tracing::info!(query = b.query, pair = b.pair, ?label, labeller = %b.labeller, "labelled ({}/{})", p.labelled, p.requested);
             json_reply(200, json!({ "progress": p }).to_string())
         }
-        Err(e @ (BookError::NotOpen(_) | BookError::Taken { .. })) => error(409, e),
+        Err(e @ (BookError::NotOpen(_) | BookError::Taken { .. } | BookError::Stale(_))) => error(409, e),
         Err(e @ BookError::NoPair { .. }) => error(400, e),
         Err(e) => {
             tracing::error!("label not recorded: {e}");
@@ -183,12 +215,12 @@ fn label(hub: &Hub, body: &str) -> Reply {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct UndoBody {
+struct LabellerBody {
     labeller: String,
 }
 
 fn undo(hub: &Hub, body: &str) -> Reply {
-    let b: UndoBody = match serde_json::from_str(body) {
+    let b: LabellerBody = match serde_json::from_str(body) {
         Ok(b) => b,
         Err(e) => return error(400, format!("body must be {{labeller}}: {e}")),
     };
@@ -203,6 +235,16 @@ fn undo(hub: &Hub, body: &str) -> Reply {
         Err(e @ BookError::NothingToUndo) => error(409, e),
         Err(e) => error(500, e),
     }
+}
+
+/// A page's heartbeat while a person looks at its pairs: its leases stay its own.
+fn hold(hub: &Hub, body: &str) -> Reply {
+    let b: LabellerBody = match serde_json::from_str(body) {
+        Ok(b) => b,
+        Err(e) => return error(400, format!("body must be {{labeller}}: {e}")),
+    };
+    hub.state.lock().expect("hub lock").book.renew(&b.labeller, Instant::now());
+    json_reply(200, "{}".into())
 }
 
 #[derive(Deserialize)]
@@ -236,7 +278,7 @@ fn status(hub: &Hub) -> Reply {
             "labels": st.stats.label_times.len(),
             "logged": st.book.logged_labels(),
             "labels_per_minute": st.stats.labels_per_minute(),
-            "show_latency_ms": st.stats.show_latency_ms,
+            "show_latency_ms": st.stats.show_latency_ms.iter().rev().take(100).rev().collect::<Vec<_>>(),
         })
         .to_string(),
     )

@@ -99,17 +99,16 @@ fn load_or_make_token(dir: &std::path::Path) -> Result<String, HumanError> {
     }
     std::fs::create_dir_all(dir).map_err(io)?;
     let token = format!("{:032x}", rand::random::<u128>());
-    std::fs::write(&path, &token).map_err(io)?;
+    let mut open = std::fs::OpenOptions::new();
+    open.write(true).create(true).truncate(true);
     #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(io)?;
-    }
+    std::os::unix::fs::OpenOptionsExt::mode(&mut open, 0o600);
+    std::io::Write::write_all(&mut open.open(&path).map_err(io)?, token.as_bytes()).map_err(io)?;
     Ok(token)
 }
 
 /// Poses both segments of every pair: the page's JSON for each.
-fn pair_payloads(q: &TeacherQuery, kin: &mut Kinematics) -> Result<Vec<Arc<String>>, reed_envs::EnvError> {
+fn pair_payloads(q: &TeacherQuery, fp: &str, kin: &mut Kinematics) -> Result<Vec<Arc<String>>, reed_envs::EnvError> {
     let nq = q.qpos_dim as usize;
     let round4 = |x: f64| (x * 1e4).round() / 1e4;
     let scene = serde_json::to_value(kin.scene()).expect("a scene serialises");
@@ -130,7 +129,7 @@ fn pair_payloads(q: &TeacherQuery, kin: &mut Kinematics) -> Result<Vec<Arc<Strin
     let mut out = Vec::with_capacity(q.pairs.len());
     for (i, (a, b)) in q.pairs.iter().enumerate() {
         let v = json!({
-            "query": q.id, "pair": i, "round": q.round, "task": q.task, "scene": scene.clone(),
+            "query": q.id, "fingerprint": fp, "pair": i, "round": q.round, "task": q.task, "scene": scene.clone(),
             "segments": [segment(a)?, segment(b)?],
         });
         out.push(Arc::new(v.to_string()));
@@ -174,18 +173,25 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
     let answers = data_publisher(session, keys.teacher_labels())?;
     let drops = DropCounter::default();
     let mut kinematics: HashMap<TaskName, Kinematics> = HashMap::new();
+    let mut refused = std::collections::HashSet::new();
     tracing::info!(id = %opts.id, "human teacher ready on {}", keys.teacher_query());
     loop {
         match queries.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(sample)) => {
                 if let Some(q) = decode_sample::<TeacherQuery>(&sample, &drops) {
-                    accept(&hub, q, &mut kinematics, &answers)?;
+                    accept(&hub, q, &mut kinematics, &mut refused, &answers)?;
                 }
             }
             Ok(None) => {}
             Err(_) => break,
         }
-        let due = hub.state.lock().expect("hub lock").book.due_answers(Instant::now(), opts.undo_grace);
+        let due = {
+            let mut st = hub.state.lock().expect("hub lock");
+            let due = st.book.due_answers(Instant::now(), opts.undo_grace);
+            // An answered round is never shown again: its frames go.
+            st.pairs.retain(|(q, _), _| !due.iter().any(|a| a.id == *q));
+            due
+        };
         for a in due {
             tracing::info!(query = a.id, labels = a.labels.len(), "round labelled: answering");
             put(&answers, &a)?;
@@ -196,17 +202,26 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
     Ok(())
 }
 
+/// A query this teacher cannot show: said once (the learner resends it every 30 s), and left
+/// unanswered for another teacher.
+fn refuse(q: &TeacherQuery, why: impl std::fmt::Display) -> Result<(), HumanError> {
+    tracing::warn!(query = q.id, task = %q.task, "cannot show this query: {why}");
+    Ok(())
+}
+
 /// A query from the learner: a new round to label, or a resend (answered again if done).
 fn accept(
     hub: &Hub,
     q: TeacherQuery,
     kinematics: &mut HashMap<TaskName, Kinematics>,
+    refused: &mut std::collections::HashSet<(u64, String)>,
     answers: &zenoh::pubsub::Publisher<'_>,
 ) -> Result<(), HumanError> {
     let arrived = Instant::now();
+    let fp = fingerprint(&q);
     {
         let st = hub.state.lock().expect("hub lock");
-        if st.book.query(q.id).is_some_and(|held| fingerprint(held) == fingerprint(&q)) {
+        if st.book.fingerprint_of(q.id) == Some(fp.as_str()) {
             if let Some(a) = st.book.sent_answer(q.id) {
                 tracing::info!(query = q.id, "query resent: answering again");
                 put(answers, a)?;
@@ -214,37 +229,37 @@ fn accept(
             return Ok(());
         }
     }
-    let task: TaskName = match q.task.parse() {
-        Ok(t) => t,
-        Err(e) => {
-            tracing::warn!(query = q.id, "cannot show this query: {e}");
-            return Ok(());
-        }
-    };
-    let kin = match kinematics.entry(task) {
-        std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-        std::collections::hash_map::Entry::Vacant(v) => match Kinematics::new(task) {
-            Ok(k) => v.insert(k),
-            Err(e) => {
-                tracing::warn!(query = q.id, "cannot show {task}: {e}");
-                return Ok(());
-            }
+    if !refused.insert((q.id, fp.clone())) {
+        return Ok(()); // refused before, and said why then
+    }
+    let kin = match q.task.parse::<TaskName>() {
+        Err(e) => return refuse(&q, e),
+        Ok(task) => match kinematics.entry(task) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(v) => match Kinematics::new(task) {
+                Ok(k) => v.insert(k),
+                Err(e) => return refuse(&q, e),
+            },
         },
     };
-    let payloads = match pair_payloads(&q, kin) {
+    if q.qpos_dim as usize != kin.nq() {
+        return refuse(&q, format!("qpos_dim {} but {} has {} positions", q.qpos_dim, q.task, kin.nq()));
+    }
+    if q.pairs.is_empty() || q.pairs.iter().any(|(a, b)| a.rewards.is_empty() || b.rewards.is_empty()) {
+        return refuse(&q, "a query with no pairs, or an empty segment");
+    }
+    let payloads = match pair_payloads(&q, &fp, kin) {
         Ok(p) => p,
-        Err(e) => {
-            tracing::warn!(query = q.id, "cannot pose this query's segments: {e}");
-            return Ok(());
-        }
+        Err(e) => return refuse(&q, e),
     };
+    refused.remove(&(q.id, fp.clone()));
     let (id, n) = (q.id, q.pairs.len());
     let mut st = hub.state.lock().expect("hub lock");
     st.pairs.retain(|(qid, _), _| *qid != id);
     for (i, p) in payloads.into_iter().enumerate() {
         st.pairs.insert((id, i), p);
     }
-    st.book.offer(q, arrived);
+    st.book.offer(q, fp, arrived);
     tracing::info!(query = id, pairs = n, "query received: pairs ready to label");
     drop(st);
     hub.changed.notify_all();
