@@ -103,13 +103,19 @@ if [ "$reward" = learned ] && [ "$human" = 1 ]; then
   "$bin/reed-teacher" serve --run "$name" --human --page "127.0.0.1:$page_port" --state-dir "$run_dir/human" \
     --connect "$endpoint" >"$run_dir/logs/teacher.out" 2>"$run_dir/logs/teacher.log" &
   pids+=($!)
-  for _ in $(seq 100); do
+  for _ in $(seq 300); do
     grep -q '^label at ' "$run_dir/logs/teacher.out" 2>/dev/null && break
     kill -0 "${pids[-1]}" 2>/dev/null || { echo "run_local.sh: the human teacher failed:" >&2; tail -n 5 "$run_dir/logs/teacher.log" >&2; stop_all; exit 1; }
     sleep 0.1
   done
+  url=$(sed -n 's/^label at //p' "$run_dir/logs/teacher.out" | head -1)
+  if [ -z "$url" ]; then
+    echo "run_local.sh: the human teacher printed no URL in 30 s; its log:" >&2
+    tail -n 5 "$run_dir/logs/teacher.log" >&2; stop_all; exit 1
+  fi
+  chmod 600 "$run_dir/logs/teacher.out" # it holds the page's token
   echo "run_local.sh: open this page to label (queries appear as the learner asks):"
-  echo "  $(sed -n 's/^label at //p' "$run_dir/logs/teacher.out" | head -1)"
+  echo "  $url"
 elif [ "$reward" = learned ]; then
   "$bin/reed-teacher" serve --run "$name" --kind "$teacher" --seed $((seed + 7)) --connect "$endpoint" \
     2>"$run_dir/logs/teacher.log" &

@@ -26,7 +26,9 @@ fn main() {
 /// metrics: results name the code that made them.
 fn commit() -> String {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    for f in [".git/HEAD", ".git/index"] {
+    // A commit or `git add` moves HEAD or the index; an edit not yet added moves only the
+    // sources: any of them makes the stamp be taken again.
+    for f in [".git/HEAD", ".git/index", "common/src", "envs/src", "learner/src", "local/src", "teacher/src"] {
         println!("cargo::rerun-if-changed={}", root.join(f).display());
     }
     let git = |args: &[&str]| {

@@ -363,7 +363,8 @@ impl RunConfig {
             reward: RewardSource::Model,
             reward_model: Some(run_dir.to_path_buf()),
             algorithm: Algorithm::Sac,
-            num_seed_steps: None,
+            // A PPO source has no seed steps; SAC needs its own then.
+            num_seed_steps: if self.algorithm == Algorithm::Sac { Some(self.seed_steps()) } else { None },
             pebble: None,
             reed: None,
             ..self.clone()

@@ -64,6 +64,20 @@ pub enum CoreError {
     RewardModel { path: std::path::PathBuf, reason: String },
 }
 
+fn file_len(path: &Path) -> u64 {
+    std::fs::metadata(path).map_or(0, |m| m.len())
+}
+
+/// Cuts `path` back to `len` bytes (if it is longer).
+fn truncate(path: &Path, len: u64) -> Result<(), CoreError> {
+    if file_len(path) > len {
+        let f =
+            std::fs::OpenOptions::new().write(true).open(path).map_err(io(format!("opening {}", path.display())))?;
+        f.set_len(len).map_err(io(format!("truncating {}", path.display())))?;
+    }
+    Ok(())
+}
+
 fn model_err(path: &Path, reason: impl std::fmt::Display) -> CoreError {
     CoreError::RewardModel { path: path.to_path_buf(), reason: reason.to_string() }
 }
@@ -89,6 +103,10 @@ struct CoreState {
     /// PPO's observation statistics (the open round's rollout is not kept: a resumed run
     /// starts a fresh round).
     ppo_obs_norm: Option<crate::ppo::ObsNormalizer>,
+    /// `metrics.jsonl` and `labels.log` lengths when the checkpoint was written: what came
+    /// after is the future a resume makes again.
+    #[serde(default)]
+    log_lens: Option<(u64, u64)>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -158,13 +176,13 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
     }
 }
 
-/// The preference side of a PEBBLE run.
 /// The commit the learner was built from (`-dirty`: with uncommitted changes).
 pub const BUILD_COMMIT: &str = env!("REED_COMMIT");
 
 /// Replay transitions the reward model's stability is measured on.
 const STABILITY_PROBE: usize = 2000;
 
+/// The preference side of a PEBBLE run.
 struct Pebble {
     cfg: PebbleSection,
     ens: RewardEnsemble,
@@ -569,8 +587,9 @@ impl LearnerCore {
         let (round_id, round_step) = (round.id, round.step);
         p.pending_query = None;
         let first = p.feedback.rounds == 0;
-        // Before the model sees these labels: how well it already orders them.
-        let heldout = preference_accuracy(|o, a| p.ens.predict(o, a), &round.pairs, labels);
+        // Before the model sees these labels: how well it already orders them (not in the
+        // first round: the model is its random initialisation then).
+        let heldout = if first { None } else { preference_accuracy(|o, a| p.ens.predict(o, a), &round.pairs, labels) };
         let stats = if write_log {
             p.feedback.finish(round, labels, &mut p.ens, &mut self.rng)?
         } else {
@@ -754,6 +773,7 @@ impl LearnerCore {
                 Agent::Sac(_) => None,
                 Agent::Ppo(p) => Some(p.ppo.obs_norm.clone()),
             },
+            log_lens: Some((file_len(&out_dir.join("metrics.jsonl")), file_len(&out_dir.join("labels.log")))),
         };
         let path = tmp.join("state.bin");
         let mut f =
@@ -772,12 +792,33 @@ impl LearnerCore {
         Ok(())
     }
 
-    /// The core as `out_dir/checkpoint/` left it; metrics continue in `metrics.jsonl` and
-    /// labels in `labels.log`. If the log holds the open query's labels (the process died
+    /// The core as `out_dir/checkpoint/` left it (or `checkpoint.old/`, if a crash came
+    /// between the two renames of [`LearnerCore::checkpoint`]). Metrics continue in
+    /// `metrics.jsonl`, cut back to where the checkpoint was (what came after is made again),
+    /// and labels in `labels.log`: if it holds the open query's labels (the process died
     /// between writing them and the next checkpoint), they are used from disk, not asked
     /// again.
     pub fn resume(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
-        let dir = out_dir.join("checkpoint");
+        Self::resume_with(cfg, dims, out_dir, false)
+    }
+
+    /// [`LearnerCore::resume`] for a run whose teacher answers the same way again (scripted,
+    /// in-process): `labels.log` is cut back to the checkpoint too, so the rounds begun
+    /// after it are asked afresh and no query id appears twice.
+    pub fn resume_discarding_later_labels(
+        cfg: &RunConfig,
+        dims: EnvDims,
+        out_dir: &Path,
+    ) -> Result<LearnerCore, CoreError> {
+        Self::resume_with(cfg, dims, out_dir, true)
+    }
+
+    fn resume_with(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, cut_labels: bool) -> Result<LearnerCore, CoreError> {
+        let dir = ["checkpoint", "checkpoint.old"]
+            .map(|d| out_dir.join(d))
+            .into_iter()
+            .find(|d| d.join("state.bin").exists())
+            .unwrap_or_else(|| out_dir.join("checkpoint"));
         let path = dir.join("state.bin");
         let bytes = std::fs::read(&path)
             .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
@@ -786,6 +827,12 @@ impl LearnerCore {
         let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(&path, e))?;
         if saved != *cfg {
             return Err(ckpt_err(&path, "the checkpoint was written by another config; resume with the same one"));
+        }
+        if let Some((metrics, labels)) = state.log_lens {
+            truncate(&out_dir.join("metrics.jsonl"), metrics)?;
+            if cut_labels {
+                truncate(&out_dir.join("labels.log"), labels)?;
+            }
         }
         let mut core = LearnerCore::build(cfg, dims, out_dir, true)?;
         let models = dir.join("models.pt");
@@ -857,7 +904,6 @@ impl LearnerCore {
     }
 }
 
-/// The ensemble's mean r̂(s, a) for every row of a rollout.
 /// The reward ensemble's shape and training as a `[pebble]` section and the task say.
 fn reward_config(p: &PebbleSection, task: TaskName, dims: EnvDims) -> RewardConfig {
     let arch = match p.reward_net {
@@ -908,6 +954,7 @@ pub fn load_reward_model(
     Ok(ens)
 }
 
+/// The ensemble's mean r̂(s, a) for every row of a rollout.
 fn predicted_rewards(ens: &RewardEnsemble, r: &FlatRollout) -> Vec<f32> {
     const CHUNK: usize = 8192;
     let (od, ad) = (r.steps.obs.len() / r.len().max(1), r.steps.action.len() / r.len().max(1));

@@ -64,7 +64,8 @@ enum Command {
     Report {
         /// A directory of run directories (e.g. runs/pebble_vs_reed).
         dir: PathBuf,
-        /// The SVG plot; the PNG and the CSV of every evaluation go beside it.
+        /// The SVG plot (its extension made .svg); the PNG and the CSV of every evaluation go
+        /// beside it.
         #[arg(long)]
         out: PathBuf,
         #[arg(long, default_value = "PEBBLE vs REED")]
@@ -168,25 +169,21 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Report { dir, out, title } => {
-            use reed_learner::report;
-            let c = report::collect(&dir)?;
+            let (c, md) = reed_learner::report::write(&dir, &out, &title)?;
             if !c.unfinished.is_empty() {
                 eprintln!("left out (unfinished): {}", c.unfinished.join(", "));
             }
             if !c.reused.is_empty() {
                 eprintln!("left out (on a reused reward model): {}", c.reused.join(", "));
             }
-            let table = report::summarise(&c.runs)?;
-            print!("{}", report::markdown(&table));
-            if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-                std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-            }
-            report::plot(&c.runs, &title, &out)?;
-            let csv = out.with_extension("csv");
-            std::fs::write(&csv, report::csv(&c.runs)).with_context(|| format!("writing {}", csv.display()))?;
-            let png = out.with_extension("png");
-            report::plot_png(&c.runs, &title, &png)?;
-            eprintln!("plots: {} and {}; every point: {}", out.display(), png.display(), csv.display());
+            print!("{md}");
+            let svg = out.with_extension("svg");
+            eprintln!(
+                "plots: {} and {}; every point: {}",
+                svg.display(),
+                svg.with_extension("png").display(),
+                svg.with_extension("csv").display()
+            );
             Ok(())
         }
         Command::Plot { runs, out, title } => {

@@ -25,7 +25,11 @@ impl Metrics {
         Ok(Metrics { file })
     }
     pub fn write(&mut self, v: serde_json::Value) -> Result<(), CoreError> {
-        writeln!(self.file, "{v}").and_then(|_| self.file.flush()).map_err(io("writing metrics.jsonl"))
+        // One write per line, so a kill leaves whole lines (a resume cuts back to the
+        // checkpoint's length in any case).
+        let mut line = v.to_string();
+        line.push('\n');
+        self.file.write_all(line.as_bytes()).map_err(io("writing metrics.jsonl"))
     }
 }
 

@@ -59,7 +59,8 @@ pub struct RunResult {
     pub seed: u32,
     pub curve: Curve,
     pub diagnostics: RunDiagnostics,
-    /// The commit that started the run (its metrics' `start` line; older runs have none).
+    /// The commit that made the run (`a+b` when a resume went on with another; from its
+    /// metrics' `start`/`resume_build` lines: older runs have none).
     pub commit: Option<String>,
 }
 
@@ -78,7 +79,14 @@ fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>) {
     let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap_or_default();
     let lines: Vec<serde_json::Value> =
         text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).collect();
-    let commit = lines.iter().find(|v| v["kind"] == "start").and_then(|v| v["commit"].as_str()).map(String::from);
+    // The commit that started it and those that went on with it after a resume.
+    let mut commits: Vec<&str> = lines
+        .iter()
+        .filter(|v| v["kind"] == "start" || v["kind"] == "resume_build")
+        .filter_map(|v| v["commit"].as_str())
+        .collect();
+    commits.dedup();
+    let commit = (!commits.is_empty()).then(|| commits.join("+"));
     let rounds: Vec<&serde_json::Value> = lines.iter().filter(|v| v["kind"] == "feedback_round").collect();
     let mean = |key: &str| {
         let xs: Vec<f64> = rounds.iter().filter_map(|r| r[key].as_f64()).filter(|x| x.is_finite()).collect();
@@ -110,7 +118,8 @@ pub fn collect(dir: &Path) -> Result<Collected, ReportError> {
         }
         let curve = match read_run(&run) {
             Ok(c) => c,
-            Err(CurveError::Empty(_)) => {
+            // A run being written (or killed mid-line) is not finished; it spoils no report.
+            Err(CurveError::Empty(_) | CurveError::Parse { .. }) => {
                 out.unfinished.push(cfg.name);
                 continue;
             }
@@ -171,6 +180,7 @@ pub fn band(curves: &[&Curve]) -> Band {
 
 /// A curve's normalised return against a baseline curve: the ratio of the two curves' sums
 /// over the evaluations both have.
+/// (NaN when they share no evaluation step, or the baseline's sum is 0: shown as such.)
 pub fn normalised_return(curve: &Curve, baseline: &[(u64, f64)]) -> f64 {
     let (mut num, mut den) = (0.0, 0.0);
     for &(step, r) in &curve.points {
@@ -179,7 +189,7 @@ pub fn normalised_return(curve: &Curve, baseline: &[(u64, f64)]) -> f64 {
             den += b;
         }
     }
-    num / den
+    if den == 0.0 { f64::NAN } else { num / den }
 }
 
 /// A row of the table: a task at one feedback amount and teacher (`None`: the baselines).
@@ -496,6 +506,25 @@ pub fn plot(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportErr
     let (cols, w, h) = grid(p.len());
     draw_panels(SVGBackend::new(out, (w, h)).into_drawing_area(), &p, title, cols)
         .map_err(|reason| CurveError::Draw { path: out.to_path_buf(), reason }.into())
+}
+
+/// The whole report of the runs under `dir`: its markdown (returned, with what was
+/// collected), `out` (SVG) and beside it the PNG and the CSV of every evaluation.
+pub fn write(dir: &Path, out: &Path, title: &str) -> Result<(Collected, String), ReportError> {
+    let c = collect(dir)?;
+    let md = markdown(&summarise(&c.runs)?);
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| ReportError::Read { path, source }
+    };
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(io(parent))?;
+    }
+    let (png, csv_path) = (out.with_extension("png"), out.with_extension("csv"));
+    plot(&c.runs, title, &out.with_extension("svg"))?;
+    plot_png(&c.runs, title, &png)?;
+    std::fs::write(&csv_path, csv(&c.runs)).map_err(io(&csv_path))?;
+    Ok((c, md))
 }
 
 /// The learning curves as PNG.

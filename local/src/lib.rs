@@ -100,8 +100,11 @@ pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     train_from(cfg, out_dir, progress, false)
 }
 
-/// [`train`] from the checkpoint a stopped SAC run left in `out_dir/checkpoint/` (written
-/// after every evaluation). The run goes on from the checkpoint's step with a fresh episode
+/// How often a SAC run checkpoints (at its next evaluation after this long).
+pub const CHECKPOINT_EVERY: std::time::Duration = std::time::Duration::from_secs(120);
+
+/// [`train`] from the checkpoint a stopped SAC run left in `out_dir/checkpoint/` (written at
+/// the first evaluation and then at most every [`CHECKPOINT_EVERY`]). The run goes on from the checkpoint's step with a fresh episode
 /// on a stream of its own, so the interrupted episode is never cut into segments; metrics
 /// and labels append to the files the run began.
 pub fn resume(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
@@ -121,8 +124,12 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
     let spec = env.spec().clone();
     let dims =
         EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
-    let mut core =
-        if resuming { LearnerCore::resume(cfg, dims, out_dir)? } else { LearnerCore::new(cfg, dims, out_dir)? };
+    // The scripted teacher answers again: labels after the checkpoint are asked afresh.
+    let mut core = if resuming {
+        LearnerCore::resume_discarding_later_labels(cfg, dims, out_dir)?
+    } else {
+        LearnerCore::new(cfg, dims, out_dir)?
+    };
     let start = core.step();
     let stream = start as u32;
     if resuming {
@@ -138,6 +145,7 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
     let (mut action, mut action32) = (vec![0.0f64; dims.act_dim], vec![0.0f32; dims.act_dim]);
     let mut last_eval: Option<(u64, f64)> = None;
     let mut window = (std::time::Instant::now(), 0u64);
+    let mut last_checkpoint: Option<std::time::Instant> = None;
 
     for step in start..cfg.num_train_steps {
         if step > start && step % cfg.eval_frequency == 0 {
@@ -146,7 +154,12 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
             core.record_eval(step, r, e.success_rate)?;
             evals.push((step, r));
             last_eval = Some((step, r));
-            core.checkpoint(out_dir)?;
+            // At an evaluation, at most every CHECKPOINT_EVERY: a paper-scale replay buffer is
+            // hundreds of MB to write.
+            if last_checkpoint.is_none_or(|t| t.elapsed() >= CHECKPOINT_EVERY) {
+                core.checkpoint(out_dir)?;
+                last_checkpoint = Some(std::time::Instant::now());
+            }
         }
         if core.policy_acts() {
             for (a, x) in action.iter_mut().zip(core.sac().expect("a SAC run").act(&obs, true)) {

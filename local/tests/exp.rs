@@ -40,9 +40,16 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     // Again: nothing to do.
     let (ok, text) = exp(&["run", m]);
     assert!(ok && text.contains("2 finished, 0 to resume, 0 to start"), "{text}");
-    // A run that stopped with a checkpoint is resumed; one without starts again.
-    std::fs::remove_file(out.join("tiny-cheetah-run-pebble-50-oracle-s0.done")).unwrap();
+    // A run that finished while reed-exp was gone (no marker) is finished all the same.
     std::fs::remove_file(out.join("tiny-cheetah-run-sac-s0.done")).unwrap();
+    let (ok, text) = exp(&["run", m]);
+    assert!(ok && text.contains("2 finished, 0 to resume, 0 to start"), "{text}");
+    assert!(out.join("tiny-cheetah-run-sac-s0.done").exists());
+    // A run that stopped with a checkpoint is resumed; one without starts again.
+    for run in ["tiny-cheetah-run-pebble-50-oracle-s0", "tiny-cheetah-run-sac-s0"] {
+        std::fs::remove_file(out.join(format!("{run}.done"))).unwrap();
+        std::fs::remove_file(out.join(run).join("actor.safetensors")).unwrap();
+    }
     let ckpt = out.join("tiny-cheetah-run-pebble-50-oracle-s0/checkpoint");
     std::fs::create_dir_all(&ckpt).unwrap();
     std::fs::write(ckpt.join("state.bin"), b"").unwrap();

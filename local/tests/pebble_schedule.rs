@@ -44,8 +44,13 @@ fn rounds_come_at_the_schedule_and_spend_exactly_the_budget() {
     // training on them, predicted-vs-true correlation, and (from the second round on) how
     // far the update moved the predictions.
     for (i, r) in rounds.iter().enumerate() {
-        let acc = r["heldout_accuracy"].as_f64().unwrap();
-        assert!((0.0..=1.0).contains(&acc) && r["heldout_pairs"].as_u64() == r["asked"].as_u64(), "{r}");
+        // (None in the first round: the model is untrained then.)
+        if i == 0 {
+            assert!(r["heldout_accuracy"].is_null() && r["heldout_pairs"] == 0, "{r}");
+        } else {
+            let acc = r["heldout_accuracy"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&acc) && r["heldout_pairs"].as_u64() == r["asked"].as_u64(), "{r}");
+        }
         let corr = r["reward_true_corr"].as_f64().unwrap();
         assert!((-1.0..=1.0).contains(&corr), "{r}");
         assert_eq!(r["reward_update_mean_sq"].is_null(), i == 0, "{r}");

@@ -1,6 +1,6 @@
-//! A stopped `reed-local train` goes on from its checkpoint: SIGKILL after the first
-//! checkpoint, `--resume`, and the run finishes with every evaluation once and exactly its
-//! label budget, no label asked twice.
+//! A stopped `reed-local train` goes on from its checkpoint: SIGKILL two feedback rounds
+//! after it, `--resume`, and the run finishes with every evaluation once and exactly its
+//! label budget, no query's labels twice in the log.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -19,9 +19,12 @@ fn a_killed_run_resumes_from_its_checkpoint_and_finishes_exactly() {
     let args = ["train", "--config", config, "--name", "r", "--runs-dir", dir.to_str().unwrap()];
     let mut child = Command::new(bin).args(args).stderr(std::process::Stdio::null()).spawn().unwrap();
     let end = Instant::now() + Duration::from_secs(120);
-    while !run.join("checkpoint/state.bin").exists() {
-        assert!(Instant::now() < end && child.try_wait().unwrap().is_none(), "no checkpoint before the run ended");
-        std::thread::sleep(Duration::from_millis(10));
+    // Killed after two rounds were answered past the checkpoint (step 1000): their labels
+    // and metrics are on disk, and the resume must make them again, not twice.
+    let labelled = || std::fs::read_to_string(run.join("labels.log")).map_or(0, |t| t.lines().count());
+    while !(run.join("checkpoint/state.bin").exists() && labelled() >= 20) {
+        assert!(Instant::now() < end && child.try_wait().unwrap().is_none(), "the run ended before it was killed");
+        std::thread::sleep(Duration::from_millis(5));
     }
     child.kill().unwrap();
     child.wait().unwrap();

@@ -135,7 +135,7 @@ fn main() -> Result<()> {
                     allow_remote,
                     state_dir: state_dir.unwrap_or_else(|| std::path::Path::new("reed-human").join(&run)),
                     id: if id == "scripted" { "human".to_string() } else { id },
-                    undo_grace: std::time::Duration::from_secs_f64(undo_grace_s.max(0.0)),
+                    undo_grace: std::time::Duration::from_secs_f64(undo_grace_s.clamp(0.0, 3600.0)),
                     lease: std::time::Duration::from_secs(60),
                 };
                 reed_teacher::human::serve(&session, &keys, &opts)?;

@@ -26,6 +26,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use reed_common::presets::{METHODS, Method, Preset};
+use reed_learner::metrics::fmt_duration;
 use serde::Deserialize;
 
 #[derive(Parser)]
@@ -139,18 +140,16 @@ enum State {
 }
 
 fn state(out: &Path, job: &Job) -> State {
-    if out.join(format!("{}.done", job.name)).exists() {
+    let run = out.join(&job.name);
+    // `actor.safetensors` is written when a run ends: a run that finished while reed-exp was
+    // gone (before it wrote the marker) is finished all the same.
+    if out.join(format!("{}.done", job.name)).exists() || run.join("actor.safetensors").exists() {
         State::Done
-    } else if out.join(&job.name).join("checkpoint/state.bin").exists() {
+    } else if ["checkpoint", "checkpoint.old"].iter().any(|c| run.join(c).join("state.bin").exists()) {
         State::Resumable
     } else {
         State::Fresh
     }
-}
-
-fn fmt_s(s: f64) -> String {
-    let s = s.max(0.0) as u64;
-    if s >= 3600 { format!("{}h{:02}m", s / 3600, s % 3600 / 60) } else { format!("{}m{:02}s", s / 60, s % 60) }
 }
 
 fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
@@ -164,7 +163,17 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
     let bin = out.join("bin/reed-local");
     if !dry_run {
         std::fs::create_dir_all(out.join("bin"))?;
-        std::fs::copy(&here, &bin).with_context(|| format!("copying {} (build it first)", here.display()))?;
+        // Copied beside and renamed over: a reed-local still running from an earlier
+        // invocation keeps its own file.
+        let tmp = out.join("bin/reed-local.new");
+        std::fs::copy(&here, &tmp).with_context(|| format!("copying {} (build it first)", here.display()))?;
+        std::fs::rename(&tmp, &bin)?;
+        for (j, s) in all.iter().map(|j| (j, state(out, j))) {
+            // Finished while no reed-exp watched: mark it.
+            if s == State::Done && !out.join(format!("{}.done", j.name)).exists() {
+                std::fs::write(out.join(format!("{}.done", j.name)), "")?;
+            }
+        }
     }
     let mut queue: VecDeque<(&Job, State)> =
         all.iter().map(|j| (j, state(out, j))).filter(|(_, s)| *s != State::Done).collect();
@@ -195,7 +204,11 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
                 // A run that stopped before its first checkpoint starts again from nothing.
                 let _ = std::fs::remove_dir_all(&run_dir);
             }
-            let log = std::fs::File::create(out.join("logs").join(format!("{}.log", job.name)))?;
+            // Appended: a resumed run's log keeps the stopped attempt's.
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(out.join("logs").join(format!("{}.log", job.name)))?;
             let mut cmd = Command::new("nice");
             cmd.args(["-n", "10"]).arg(&bin).args(["train", "--preset", &job.preset, "--seed"]);
             cmd.arg(job.seed.to_string()).args(["--name", &job.name]).arg("--runs-dir").arg(out);
@@ -221,12 +234,13 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
                 }
                 let left = queue.len() + running.len();
                 let mean = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
-                let eta = if walls.is_empty() { "?".into() } else { fmt_s(mean * left as f64 / jobs.max(1) as f64) };
+                let eta =
+                    if walls.is_empty() { "?".into() } else { fmt_duration(mean * left as f64 / jobs.max(1) as f64) };
                 println!(
                     "{} {} in {} | {}/{} finished | {left} left | ETA {eta}",
                     if status.success() { "done  " } else { "FAILED" },
                     job.name,
-                    fmt_s(wall),
+                    fmt_duration(wall),
                     done_before + finished,
                     all.len()
                 );
@@ -235,7 +249,7 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
             }
         }
     }
-    println!("reed-exp: {finished} runs in {}", fmt_s(start.elapsed().as_secs_f64()));
+    println!("reed-exp: {finished} runs in {}", fmt_duration(start.elapsed().as_secs_f64()));
     if !failed.is_empty() {
         bail!("{} runs failed (logs in {}): {}", failed.len(), out.join("logs").display(), failed.join(", "));
     }
@@ -244,15 +258,13 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
 
 /// `<out>/report.md` (the tables), `report.svg`/`.png` (the curves), `report.csv`.
 fn report(out: &Path) -> Result<()> {
-    use reed_learner::report as r;
-    let c = r::collect(out)?;
-    let md = r::markdown(&r::summarise(&c.runs)?);
+    let title = format!("{}", out.display());
+    let (c, md) = reed_learner::report::write(out, &out.join("report.svg"), &title)?;
     std::fs::write(out.join("report.md"), &md)?;
-    let title = format!("{} ({} runs)", out.display(), c.runs.len());
-    r::plot(&c.runs, &title, &out.join("report.svg"))?;
-    r::plot_png(&c.runs, &title, &out.join("report.png"))?;
-    std::fs::write(out.join("report.csv"), r::csv(&c.runs))?;
     print!("{md}");
+    if !c.unfinished.is_empty() {
+        println!("left out (unfinished): {}", c.unfinished.join(", "));
+    }
     println!("report: {0}/report.md, {0}/report.png, {0}/report.svg, {0}/report.csv", out.display());
     Ok(())
 }
