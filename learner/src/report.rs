@@ -92,8 +92,14 @@ fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>) {
         let xs: Vec<f64> = rounds.iter().filter_map(|r| r[key].as_f64()).filter(|x| x.is_finite()).collect();
         (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
     };
+    // Round 0's model is untrained (runs before that was left out wrote its accuracy too).
+    let heldout: Vec<f64> = rounds
+        .iter()
+        .filter(|r| r["round"].as_u64().is_some_and(|k| k > 0))
+        .filter_map(|r| r["heldout_accuracy"].as_f64())
+        .collect();
     let d = RunDiagnostics {
-        heldout_accuracy: mean("heldout_accuracy"),
+        heldout_accuracy: (!heldout.is_empty()).then(|| heldout.iter().sum::<f64>() / heldout.len() as f64),
         reward_true_corr: rounds.iter().rev().find_map(|r| r["reward_true_corr"].as_f64()),
         update_relative: mean("reward_update_relative"),
     };
