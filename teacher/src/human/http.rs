@@ -130,6 +130,11 @@ fn param(query: &str, key: &str) -> Option<String> {
     query.split('&').filter_map(|kv| kv.split_once('=')).find(|(k, _)| *k == key).map(|(_, v)| v.to_string())
 }
 
+/// A JSON body of the shape `shape` names, or the 400 reply saying so.
+fn parse<T: serde::de::DeserializeOwned>(body: &str, shape: &str) -> Result<T, Reply> {
+    serde_json::from_str(body).map_err(|e| error(400, format!("body must be {shape}: {e}")))
+}
+
 fn labeller_ok(l: &str) -> bool {
     !l.is_empty() && l.len() <= MAX_ID && l.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
@@ -182,9 +187,9 @@ struct LabelBody {
 }
 
 fn label(hub: &Hub, body: &str) -> Reply {
-    let b: LabelBody = match serde_json::from_str(body) {
+    let b: LabelBody = match parse(body, "{labeller, query, fingerprint, pair, label}") {
         Ok(b) => b,
-        Err(e) => return error(400, format!("body must be {{labeller, query, fingerprint, pair, label}}: {e}")),
+        Err(reply) => return reply,
     };
     let label = match b.label.as_str() {
         "left" => Label::PreferFirst,
@@ -220,9 +225,9 @@ struct LabellerBody {
 }
 
 fn undo(hub: &Hub, body: &str) -> Reply {
-    let b: LabellerBody = match serde_json::from_str(body) {
+    let b: LabellerBody = match parse(body, "{labeller}") {
         Ok(b) => b,
-        Err(e) => return error(400, format!("body must be {{labeller}}: {e}")),
+        Err(reply) => return reply,
     };
     let mut st = hub.state.lock().expect("hub lock");
     match st.book.undo(&b.labeller, Instant::now()) {
@@ -239,9 +244,9 @@ fn undo(hub: &Hub, body: &str) -> Reply {
 
 /// A page's heartbeat while a person looks at its pairs: its leases stay its own.
 fn hold(hub: &Hub, body: &str) -> Reply {
-    let b: LabellerBody = match serde_json::from_str(body) {
+    let b: LabellerBody = match parse(body, "{labeller}") {
         Ok(b) => b,
-        Err(e) => return error(400, format!("body must be {{labeller}}: {e}")),
+        Err(reply) => return reply,
     };
     hub.state.lock().expect("hub lock").book.renew(&b.labeller, Instant::now());
     json_reply(200, "{}".into())
@@ -256,9 +261,9 @@ struct ShownBody {
 }
 
 fn shown(hub: &Hub, body: &str) -> Reply {
-    let b: ShownBody = match serde_json::from_str(body) {
+    let b: ShownBody = match parse(body, "{labeller, query, pair}") {
         Ok(b) => b,
-        Err(e) => return error(400, format!("body must be {{labeller, query, pair}}: {e}")),
+        Err(reply) => return reply,
     };
     let mut st = hub.state.lock().expect("hub lock");
     if let Some(latency) = st.book.shown(b.query, Instant::now()) {
