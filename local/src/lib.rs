@@ -96,6 +96,9 @@ pub struct TrainSummary {
 /// Trains as `cfg` says — SAC on the true reward, or PEBBLE (+REED) with the config's scripted
 /// teacher — writing `out_dir/{config.toml, metrics.jsonl, actor.safetensors}` (and
 /// `labels.log`), printing a progress line per episode to stderr when `progress` is set.
+///
+/// A seed makes one run, step for step (`tests/seeded_runs.rs`), as long as no other run
+/// goes on in the same process at the same time: libtorch's generator is process-global.
 pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
     train_from(cfg, out_dir, progress, false)
 }
