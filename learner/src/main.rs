@@ -62,8 +62,9 @@ enum Command {
     /// cell's details and the reward model's diagnostics; mean ± std learning curves per task and
     /// feedback amount as SVG and PNG; every evaluation as CSV.
     Report {
-        /// A directory of run directories (e.g. runs/pebble_vs_reed).
-        dir: PathBuf,
+        /// Directories of run directories (e.g. runs/pebble_vs_reed), reported as one.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
         /// The SVG plot (its extension made .svg); the PNG and the CSV of every evaluation go
         /// beside it.
         #[arg(long)]
@@ -168,8 +169,8 @@ fn main() -> Result<()> {
             print!("{}", full.to_toml());
             Ok(())
         }
-        Command::Report { dir, out, title } => {
-            let (c, md) = reed_learner::report::write(&dir, &out, &title)?;
+        Command::Report { dirs, out, title } => {
+            let (c, md) = reed_learner::report::write(&dirs, &out, &title)?;
             if !c.unfinished.is_empty() {
                 eprintln!("left out (unfinished): {}", c.unfinished.join(", "));
             }

@@ -1,5 +1,6 @@
 //! A comparison of methods over seeds, as the paper reports it: normalised returns
-//! (mean ± std) in a markdown table shaped like its Table 1, learning curves (mean with a
+//! (mean ± std) in a markdown table shaped like its Table 1 (and, over several teachers,
+//! one shaped like its Table 9), learning curves (mean with a
 //! ±1 std band, one panel per task and feedback amount) as SVG and PNG, a CSV of every
 //! evaluation, and the reward model's diagnostics per method.
 //!
@@ -12,7 +13,7 @@
 //! ≈ 0 (cheetah: 0.1 at 5k steps) and a per-step ratio there is unbounded noise, while the
 //! ratio of the areas under the two curves weights every evaluation by what is at stake.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use plotters::coord::Shift;
@@ -31,7 +32,9 @@ pub enum ReportError {
     #[error("{path}: {source}")]
     Config { path: PathBuf, source: reed_common::config::ConfigError },
     #[error("no finished runs under {0}")]
-    Empty(PathBuf),
+    Empty(String),
+    #[error("run {name} is in both {} and {}: a seed would count twice", first.display(), second.display())]
+    Duplicate { name: String, first: PathBuf, second: PathBuf },
     #[error("{task}: no finished {baseline} (true reward) run to normalise by")]
     NoBaseline { task: String, baseline: &'static str },
 }
@@ -106,18 +109,28 @@ fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>) {
     (d, commit)
 }
 
-/// The runs in the subdirectories of `dir` (each with a `config.toml`).
-pub fn collect(dir: &Path) -> Result<Collected, ReportError> {
-    let entries = std::fs::read_dir(dir).map_err(|source| ReportError::Read { path: dir.to_path_buf(), source })?;
-    let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
-    paths.sort();
+/// The runs in the subdirectories of `dirs` (each run a directory with a `config.toml`). A
+/// run name found in two of them is an error: the same seed counted twice would narrow
+/// every std.
+pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
+    let mut paths: Vec<PathBuf> = Vec::new();
+    for dir in dirs {
+        let entries = std::fs::read_dir(dir).map_err(|source| ReportError::Read { path: dir.to_path_buf(), source })?;
+        let mut here: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+        here.sort();
+        paths.extend(here);
+    }
     let mut out = Collected::default();
+    let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
     for run in paths {
         let config = run.join("config.toml");
         if !config.exists() {
             continue;
         }
         let cfg = RunConfig::from_file(&config).map_err(|source| ReportError::Config { path: config, source })?;
+        if let Some(first) = seen.insert(cfg.name.clone(), run.clone()) {
+            return Err(ReportError::Duplicate { name: cfg.name, first, second: run });
+        }
         if cfg.reward == RewardSource::Model {
             out.reused.push(cfg.name);
             continue;
@@ -151,7 +164,7 @@ pub fn collect(dir: &Path) -> Result<Collected, ReportError> {
         });
     }
     if out.runs.is_empty() {
-        return Err(ReportError::Empty(dir.to_path_buf()));
+        return Err(ReportError::Empty(dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")));
     }
     Ok(out)
 }
@@ -314,9 +327,10 @@ fn opt(x: Option<f64>, digits: usize) -> String {
     x.map_or("–".into(), |v| format!("{v:.digits$}"))
 }
 
-/// Three markdown tables: normalised returns shaped like the paper's Table 1 (rows task ×
+/// The markdown tables: normalised returns shaped like the paper's Table 1 (rows task ×
 /// feedback × teacher, a column per learned-reward method, the best of each family in
-/// bold), every cell's details, and the reward model's diagnostics.
+/// bold), over several teachers the same shaped like its Table 9, every cell's details,
+/// and the reward model's diagnostics.
 pub fn markdown(table: &Table) -> String {
     let learned: Vec<Method> = {
         let mut ms: Vec<Method> =
@@ -358,6 +372,7 @@ pub fn markdown(table: &Table) -> String {
         }
         out += "\n";
     }
+    out += &by_teacher(table, &learned);
     out += "\n### Every cell\n\n| row | method | seeds | seed-matched | normalised return | final return | wall per run | commits |\n|---|---|---:|---:|---:|---:|---:|---|\n";
     for (key, row) in table {
         for (method, c) in row {
@@ -389,6 +404,61 @@ pub fn markdown(table: &Table) -> String {
                 opt(d.reward_true_corr, 2),
                 opt(d.update_relative, 3)
             );
+        }
+    }
+    out
+}
+
+/// The paper's Table 9 column order for the B-Pref teachers; any other teacher (a person)
+/// follows them.
+const TEACHER_COLUMNS: [&str; 6] = ["oracle", "mistake", "equal", "skip", "myopic", "noisy"];
+
+/// Normalised returns shaped like the paper's Table 9: a row per task × feedback × method, a
+/// column per teacher, and their mean. Empty unless the runs span more than one teacher,
+/// where Table 1's shape (a row per teacher) makes the teachers hard to compare.
+fn by_teacher(table: &Table, learned: &[Method]) -> String {
+    let mut teachers: Vec<&str> = table.keys().filter_map(|k| k.teacher.as_deref()).collect();
+    teachers.sort_by_key(|t| (TEACHER_COLUMNS.iter().position(|c| c == t).unwrap_or(TEACHER_COLUMNS.len()), *t));
+    teachers.dedup();
+    if teachers.len() < 2 {
+        return String::new();
+    }
+    let mut out = String::from(
+        "\n### Normalised return by teacher (the paper's Table 9), mean (std) over seeds\n\n| task | feedback | method |",
+    );
+    for t in &teachers {
+        out += &format!(" {t} |");
+    }
+    out += " mean |\n|---|---:|---|";
+    out += &"---:|".repeat(teachers.len() + 1);
+    out += "\n";
+    let groups: BTreeSet<(&str, usize)> =
+        table.keys().filter_map(|k| k.feedback.map(|f| (k.task.as_str(), f))).collect();
+    for (task, feedback) in &groups {
+        for m in learned {
+            let cells: Vec<Option<&Cell>> = teachers
+                .iter()
+                .map(|t| {
+                    let key =
+                        RowKey { task: task.to_string(), feedback: Some(*feedback), teacher: Some(t.to_string()) };
+                    table.get(&key).and_then(|row| row.get(m))
+                })
+                .collect();
+            if cells.iter().all(Option::is_none) {
+                continue;
+            }
+            out += &format!("| {task} | {feedback} | {} |", column(*m));
+            for c in &cells {
+                out += &match c {
+                    Some(c) => format!(" {:.2} ({:.2}) n={} |", c.normalised.0, c.normalised.1, c.seeds),
+                    None => " – |".into(),
+                };
+            }
+            // The paper's Mean is over all six teachers; over fewer it would mislead.
+            out += &match cells.iter().map(|c| c.map(|c| c.normalised.0)).collect::<Option<Vec<f64>>>() {
+                Some(means) => format!(" {:.2} |\n", means.iter().sum::<f64>() / means.len() as f64),
+                None => " – |\n".into(),
+            };
         }
     }
     out
@@ -516,8 +586,8 @@ pub fn plot(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportErr
 
 /// The whole report of the runs under `dir`: its markdown (returned, with what was
 /// collected), `out` (SVG) and beside it the PNG and the CSV of every evaluation.
-pub fn write(dir: &Path, out: &Path, title: &str) -> Result<(Collected, String), ReportError> {
-    let c = collect(dir)?;
+pub fn write(dirs: &[PathBuf], out: &Path, title: &str) -> Result<(Collected, String), ReportError> {
+    let c = collect(dirs)?;
     let md = markdown(&summarise(&c.runs)?);
     let io = |path: &Path| {
         let path = path.to_path_buf();
@@ -616,6 +686,30 @@ mod tests {
         ];
         let md = markdown(&summarise(&runs).unwrap());
         assert!(md.contains("| 0.50 ± 0.00 (1) | **1.00 ± 0.00 (1)** |"), "{md}");
+    }
+
+    #[test]
+    fn several_teachers_give_table_9s_shape() {
+        let with_teacher = |method, seed, teacher: &str, returns: &[f64]| RunResult {
+            teacher: Some(teacher.to_string()),
+            name: format!("{method}-{teacher}-s{seed}"),
+            ..run(method, seed, returns)
+        };
+        let runs = [
+            run(Method::Sac, 0, &[2.0, 2.0]),
+            with_teacher(Method::Pebble, 0, "noisy", &[1.0, 1.0]),
+            with_teacher(Method::Pebble, 0, "oracle", &[2.0, 2.0]),
+            with_teacher(Method::ReedContrastive, 0, "oracle", &[1.0, 3.0]),
+        ];
+        let md = markdown(&summarise(&runs).unwrap());
+        // Columns in the paper's order (oracle before noisy), the mean over both teachers, and
+        // a dash, not a mean, where a teacher has no run.
+        assert!(md.contains("| task | feedback | method | oracle | noisy | mean |"), "{md}");
+        assert!(md.contains("| cheetah-run | 100 | PEBBLE | 1.00 (0.00) n=1 | 0.50 (0.00) n=1 | 0.75 |"), "{md}");
+        assert!(md.contains("| cheetah-run | 100 | PEBBLE +Contrast. | 1.00 (0.00) n=1 | – | – |"), "{md}");
+        // One teacher: Table 1's shape alone.
+        let md = markdown(&summarise(&runs[..2]).unwrap());
+        assert!(!md.contains("by teacher"), "{md}");
     }
 
     #[test]

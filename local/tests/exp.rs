@@ -1,6 +1,6 @@
 //! `reed-exp`: a matrix runs (its baseline joining by itself), the report follows, a second
-//! invocation skips what finished, a stopped run with a checkpoint is resumed, and a bad
-//! matrix is refused naming what is wrong.
+//! invocation skips what finished, a stopped run with a checkpoint is resumed, a report
+//! reads several directories as one, and a bad matrix is refused naming what is wrong.
 
 use std::process::Command;
 
@@ -36,6 +36,18 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     for f in ["report.png", "report.svg", "report.csv"] {
         assert!(out.join(f).exists(), "{f}");
     }
+    // A report over several directories reads them as one (the baseline in one, the learned
+    // run in the other), and refuses a run that is in two of them.
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    for (to, run) in [(&a, "tiny-cheetah-run-sac-s0"), (&b, "tiny-cheetah-run-pebble-50-oracle-s0")] {
+        std::fs::create_dir_all(to).unwrap();
+        assert!(Command::new("cp").arg("-r").arg(out.join(run)).arg(to).status().unwrap().success());
+    }
+    let both = reed_learner::report::collect(&[a.clone(), b.clone()]).unwrap();
+    let table = reed_learner::report::summarise(&both.runs).unwrap();
+    assert_eq!(table.len(), 2, "the baseline's row and the learned row: {table:?}");
+    let err = reed_learner::report::collect(&[out.clone(), b.clone()]).unwrap_err().to_string();
+    assert!(err.starts_with("run tiny-cheetah-run-pebble-50-oracle-s0 is in both"), "{err}");
 
     // Again: nothing to do.
     let (ok, text) = exp(&["run", m]);

@@ -192,7 +192,7 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
         return Ok(());
     }
     let start = Instant::now();
-    let mut running: Vec<(Child, &Job, Instant)> = Vec::new();
+    let mut running: Vec<(Child, &Job, State, Instant)> = Vec::new();
     let (mut finished, mut failed) = (0usize, Vec::new());
     let mut walls: Vec<f64> = Vec::new();
     while !queue.is_empty() || !running.is_empty() {
@@ -217,18 +217,21 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
             }
             let child = cmd.stdout(Stdio::null()).stderr(log).spawn().context("starting reed-local")?;
             println!("start  {}{}", job.name, if st == State::Resumable { " (resuming)" } else { "" });
-            running.push((child, job, Instant::now()));
+            running.push((child, job, st, Instant::now()));
         }
         std::thread::sleep(Duration::from_millis(500));
         let mut i = 0;
         while i < running.len() {
             if let Some(status) = running[i].0.try_wait()? {
-                let (_, job, t0) = running.swap_remove(i);
+                let (_, job, st, t0) = running.swap_remove(i);
                 let wall = t0.elapsed().as_secs_f64();
                 if status.success() {
                     std::fs::write(out.join(format!("{}.done", job.name)), "")?;
                     finished += 1;
-                    walls.push(wall);
+                    // A resumed run took only its remainder: it would make the ETA too short.
+                    if st == State::Fresh {
+                        walls.push(wall);
+                    }
                 } else {
                     failed.push(job.name.clone());
                 }
@@ -259,7 +262,7 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
 /// `<out>/report.md` (the tables), `report.svg`/`.png` (the curves), `report.csv`.
 fn report(out: &Path) -> Result<()> {
     let title = format!("{}", out.display());
-    let (c, md) = reed_learner::report::write(out, &out.join("report.svg"), &title)?;
+    let (c, md) = reed_learner::report::write(&[out.to_path_buf()], &out.join("report.svg"), &title)?;
     std::fs::write(out.join("report.md"), &md)?;
     print!("{md}");
     if !c.unfinished.is_empty() {
