@@ -58,9 +58,10 @@ enum Command {
         run: reed_common::presets::RunSelection,
     },
     /// Compare methods over seeds: normalised returns (eq. 3, matched by seed, against SAC, or PPO
-    /// for PrefPPO, on the true reward) in a Table-1-shaped markdown table on stdout with every
-    /// cell's details and the reward model's diagnostics; mean ± std learning curves per task and
-    /// feedback amount as SVG and PNG; every evaluation as CSV.
+    /// for PrefPPO, on the true reward) in a Table-1-shaped markdown table on stdout (and a
+    /// Table-9-shaped one when the runs span several teachers) with every cell's details and the
+    /// reward model's diagnostics; mean ± std learning curves per task and feedback amount as SVG
+    /// and PNG; every evaluation as CSV.
     Report {
         /// Directories of run directories (e.g. runs/pebble_vs_reed), reported as one.
         #[arg(required = true)]
