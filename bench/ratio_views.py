@@ -2,9 +2,12 @@
 """Three readings of a report's CSV (reed-learner report ... writes it beside the plot):
 eq. 3 over every evaluation (what the report prints, recomputed here as a check), eq. 3 from
 a given step on (leaving out the evaluations before feedback began), and the final
-evaluation's ratio, each matched by seed against the true-reward baseline.
+evaluation's ratio, each matched by seed against the true-reward baseline. Then each method
+against a reference method (PEBBLE) seed by seed: the ratio of their summed evaluation
+returns, which no baseline enters (a poor baseline seed inflates every eq. 3 ratio of that
+seed alike), and on how many seeds the method is ahead.
 
-    bench/ratio_views.py docs/results/low_feedback.csv [--from 7500] [--baseline sac]
+    bench/ratio_views.py docs/results/low_feedback.csv [--from 7500] [--baseline sac] [--against pebble]
 """
 import argparse
 import csv
@@ -15,6 +18,7 @@ ap = argparse.ArgumentParser()
 ap.add_argument("csv")
 ap.add_argument("--from", dest="start", type=int, default=7500)
 ap.add_argument("--baseline", default="sac")
+ap.add_argument("--against", default="pebble")
 args = ap.parse_args()
 
 curves, meta = defaultdict(dict), {}
@@ -48,3 +52,19 @@ print(f"| task | feedback | teacher | method | eq. 3 | eq. 3 from step {args.sta
 print("|---|---:|---|---|---:|---:|---:|")
 for (t, f, teacher, m), views in sorted(cells.items()):
     print(f"| {t} | {f} | {teacher} | {m} | " + " | ".join(fmt(v) for v in views) + " |")
+
+# Seed by seed against the reference method, in the same row (task, feedback, teacher).
+ref = {(t, f, teacher, s): curves[run] for run, (t, m, f, teacher, s) in meta.items() if m == args.against}
+paired = defaultdict(list)
+for run, (t, m, f, teacher, s) in meta.items():
+    if m in (args.baseline, args.against) or (t, f, teacher, s) not in ref:
+        continue
+    paired[(t, f, teacher, m)].append(ratio(curves[run], ref[(t, f, teacher, s)], 0))
+print()
+# The median and range, not the mean: a ratio over a seed where the reference barely moved
+# (cheetah PEBBLE at 50 labels: 0.10 of SAC) would dominate a mean.
+print(f"| task | feedback | teacher | method | over {args.against}, same seed: median (range) | seeds ahead |")
+print("|---|---:|---|---|---:|---:|")
+for (t, f, teacher, m), v in sorted(paired.items()):
+    spread = f"{statistics.median(v):.2f} ({min(v):.2f}–{max(v):.2f})"
+    print(f"| {t} | {f} | {teacher} | {m} | {spread} | {sum(x > 1 for x in v)} of {len(v)} |")
