@@ -323,6 +323,11 @@ fn column(m: Method) -> &'static str {
     }
 }
 
+/// `mean ± std`, or the mean alone over one seed: its std is not 0 but unknown.
+fn pm((mean, std): (f64, f64), seeds: usize, digits: usize) -> String {
+    if seeds > 1 { format!("{mean:.digits$} ± {std:.digits$}") } else { format!("{mean:.digits$}") }
+}
+
 fn opt(x: Option<f64>, digits: usize) -> String {
     x.map_or("–".into(), |v| format!("{v:.digits$}"))
 }
@@ -360,7 +365,7 @@ pub fn markdown(table: &Table) -> String {
         for m in &learned {
             out += &match row.get(m) {
                 Some(c) => {
-                    let text = format!("{:.2} ± {:.2} ({})", c.normalised.0, c.normalised.1, c.seeds);
+                    let text = format!("{} ({})", pm(c.normalised, c.seeds, 2), c.seeds);
                     if c.normalised.0 == best(m.algorithm()) && row.len() > 1 {
                         format!(" **{text}** |")
                     } else {
@@ -377,14 +382,12 @@ pub fn markdown(table: &Table) -> String {
     for (key, row) in table {
         for (method, c) in row {
             out += &format!(
-                "| {} | {method} | {} | {} | {:.2} ± {:.2} | {:.1} ± {:.1} | {:.1} min | {} |\n",
+                "| {} | {method} | {} | {} | {} | {} | {:.1} min | {} |\n",
                 key.label(),
                 c.seeds,
                 c.matched,
-                c.normalised.0,
-                c.normalised.1,
-                c.final_return.0,
-                c.final_return.1,
+                pm(c.normalised, c.seeds, 2),
+                pm(c.final_return, c.seeds, 1),
                 c.wall_s / 60.0,
                 c.commits.join(", ")
             );
@@ -450,7 +453,10 @@ fn by_teacher(table: &Table, learned: &[Method]) -> String {
             out += &format!("| {task} | {feedback} | {} |", column(*m));
             for c in &cells {
                 out += &match c {
-                    Some(c) => format!(" {:.2} ({:.2}) n={} |", c.normalised.0, c.normalised.1, c.seeds),
+                    Some(c) if c.seeds > 1 => {
+                        format!(" {:.2} ({:.2}) n={} |", c.normalised.0, c.normalised.1, c.seeds)
+                    }
+                    Some(c) => format!(" {:.2} n=1 |", c.normalised.0),
                     None => " – |".into(),
                 };
             }
@@ -685,7 +691,8 @@ mod tests {
             run(Method::ReedContrastive, 0, &[1.0, 3.0]),
         ];
         let md = markdown(&summarise(&runs).unwrap());
-        assert!(md.contains("| 0.50 ± 0.00 (1) | **1.00 ± 0.00 (1)** |"), "{md}");
+        // One seed has no std to print (not ± 0.00).
+        assert!(md.contains("| 0.50 (1) | **1.00 (1)** |"), "{md}");
     }
 
     #[test]
@@ -705,8 +712,8 @@ mod tests {
         // Columns in the paper's order (oracle before noisy), the mean over both teachers, and
         // a dash, not a mean, where a teacher has no run.
         assert!(md.contains("| task | feedback | method | oracle | noisy | mean |"), "{md}");
-        assert!(md.contains("| cheetah-run | 100 | PEBBLE | 1.00 (0.00) n=1 | 0.50 (0.00) n=1 | 0.75 |"), "{md}");
-        assert!(md.contains("| cheetah-run | 100 | PEBBLE +Contrast. | 1.00 (0.00) n=1 | – | – |"), "{md}");
+        assert!(md.contains("| cheetah-run | 100 | PEBBLE | 1.00 n=1 | 0.50 n=1 | 0.75 |"), "{md}");
+        assert!(md.contains("| cheetah-run | 100 | PEBBLE +Contrast. | 1.00 n=1 | – | – |"), "{md}");
         // One teacher: Table 1's shape alone.
         let md = markdown(&summarise(&runs[..2]).unwrap());
         assert!(!md.contains("by teacher"), "{md}");
