@@ -590,7 +590,7 @@ pub fn plot(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportErr
         .map_err(|reason| CurveError::Draw { path: out.to_path_buf(), reason }.into())
 }
 
-/// The whole report of the runs under `dir`: its markdown (returned, with what was
+/// The whole report of the runs under `dirs`: its markdown (returned, with what was
 /// collected), `out` (SVG) and beside it the PNG and the CSV of every evaluation.
 pub fn write(dirs: &[PathBuf], out: &Path, title: &str) -> Result<(Collected, String), ReportError> {
     let c = collect(dirs)?;
