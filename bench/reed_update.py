@@ -2,8 +2,12 @@
 """PyTorch's side of bench/reed-update: REED's SPR update (the paper's build_spr_network and
 spr_forward; 3 members, losses summed, one optimiser step) on random (s, a, s') batches.
 Args: obs act state_embed action_embed hidden layers batch steps comparison_dim
-objective(simsiam|contrastive) optimizer(sgd|adam) lr threads. Prints the median ms per step.
-The projector is the bottleneck state_embed -> comparison_dim (the paper's text and Table 8)."""
+objective(simsiam|contrastive) optimizer(sgd|adam) lr threads heads(paper|official). Prints the
+median ms per step. heads=paper: the projector is the bottleneck state_embed -> comparison_dim
+and a linear head (the paper's text and Table 8); heads=official: apple/ml-reed's
+StateActionSelfPredictiveRepresentationsNetwork (projector to comparison_dim; SimSiam's head
+Linear(no bias) -> BatchNorm1d -> ReLU -> Linear through comparison_dim / 8; contrastive none).
+Each member steps on its own batch, as ml-reed's per-member loaders give it."""
 import sys
 import time
 
@@ -13,7 +17,7 @@ import torch.nn.functional as F
 
 
 class Spr(nn.Module):
-    def __init__(s, obs, act, se, ae, hidden, layers, cu):
+    def __init__(s, obs, act, se, ae, hidden, layers, cu, heads, objective):
         super().__init__()
         s.state_encoder = nn.Sequential(nn.Linear(obs, se), nn.LeakyReLU(1e-2))
         s.action_encoder = nn.Sequential(nn.Linear(act, ae), nn.LeakyReLU(1e-2))
@@ -24,7 +28,14 @@ class Spr(nn.Module):
         s.state_action_encoder = nn.Sequential(*trunk)
         s.next_state_predictor = nn.Linear(hidden, se)
         s.next_state_projector = nn.Linear(se, cu)
-        s.consistency_predictor = nn.Linear(cu, cu)
+        if heads == "paper":
+            s.consistency_predictor = nn.Linear(cu, cu)
+        elif objective == "simsiam":
+            h = cu // 8 if cu > 16 else cu
+            s.consistency_predictor = nn.Sequential(
+                nn.Linear(cu, h, bias=False), nn.BatchNorm1d(h), nn.ReLU(inplace=True), nn.Linear(h, cu))
+        else:
+            s.consistency_predictor = nn.Identity()
 
     def forward(s, st, a, st2):
         z = s.state_action_encoder(torch.cat([s.state_encoder(st), s.action_encoder(a)], -1))
@@ -43,19 +54,20 @@ def nt_xent(p, y, tau):
     return F.cross_entropy(sim, target)
 
 
-def main(obs, act, se, ae, hidden, layers, batch, steps, cu, objective, optimizer, lr, threads):
+def main(obs, act, se, ae, hidden, layers, batch, steps, cu, objective, optimizer, lr, threads, heads):
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    nets = [Spr(obs, act, se, ae, hidden, layers, cu) for _ in range(3)]
+    nets = [Spr(obs, act, se, ae, hidden, layers, cu, heads, objective) for _ in range(3)]
     params = [p for n in nets for p in n.parameters()]
     opt = torch.optim.SGD(params, lr=lr) if optimizer == "sgd" else torch.optim.Adam(params, lr=lr)
-    data = [(torch.randn(batch, obs), torch.rand(batch, act) * 2 - 1, torch.randn(batch, obs)) for _ in range(16)]
+    data = [(torch.randn(3, batch, obs), torch.rand(3, batch, act) * 2 - 1, torch.randn(3, batch, obs))
+            for _ in range(16)]
 
     def step(i):
         s, a, s2 = data[i % 16]
         losses = []
-        for n in nets:
-            p, y = n(s, a, s2)
+        for m, n in enumerate(nets):
+            p, y = n(s[m], a[m], s2[m])
             losses.append(-F.cosine_similarity(p, y, dim=1).mean() if objective == "simsiam" else nt_xent(p, y, 0.5))
         loss = torch.stack(losses).sum()
         opt.zero_grad()
@@ -75,4 +87,4 @@ def main(obs, act, se, ae, hidden, layers, batch, steps, cu, objective, optimize
 
 if __name__ == "__main__":
     a = sys.argv[1:]
-    main(*[int(x) for x in a[:9]], a[9], a[10], float(a[11]), int(a[12]))
+    main(*[int(x) for x in a[:9]], a[9], a[10], float(a[11]), int(a[12]), a[13] if len(a) > 13 else "paper")

@@ -117,8 +117,11 @@ if [ "$reward" = learned ] && [ "$human" = 1 ]; then
   echo "run_local.sh: open this page to label (queries appear as the learner asks):"
   echo "  $url"
 elif [ "$reward" = learned ]; then
-  "$bin/reed-teacher" serve --run "$name" --kind "$teacher" --seed $((seed + 7)) --connect "$endpoint" \
-    2>"$run_dir/logs/teacher.log" &
+  # The threshold rule the config names (B-Pref's ε² after the first round for PEBBLE).
+  eps_squared=()
+  [ "$(field bpref_eps_squared)" = true ] && eps_squared=(--bpref-eps-squared)
+  "$bin/reed-teacher" serve --run "$name" --kind "$teacher" --seed $((seed + 7)) "${eps_squared[@]}" \
+    --connect "$endpoint" 2>"$run_dir/logs/teacher.log" &
   pids+=($!)
 fi
 for ((i = 0; i < actors; i++)); do

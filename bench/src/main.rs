@@ -79,13 +79,18 @@ enum Cmd {
         act: i64,
         #[arg(long, default_value_t = 12)]
         batch: i64,
-        /// SAF state and action embedding sizes and comparison units (Table 8; cheetah's).
+        /// SAF state and action embedding sizes (Table 8; cheetah's).
         #[arg(long, default_value_t = 17)]
         state_embed: i64,
         #[arg(long, default_value_t = 6)]
         action_embed: i64,
-        #[arg(long, default_value_t = 4)]
-        comparison: i64,
+        /// paper (a linear bottleneck and head) or official (ml-reed's heads).
+        #[arg(long, default_value = "official")]
+        heads: String,
+        /// Comparison units; default: 4 (Table 8, cheetah) with the paper's heads, 256 with
+        /// the official.
+        #[arg(long)]
+        comparison: Option<i64>,
         /// simsiam or contrastive.
         #[arg(long, default_value = "contrastive")]
         objective: String,
@@ -322,6 +327,7 @@ fn main() -> Result<()> {
             batch,
             state_embed,
             action_embed,
+            heads,
             comparison,
             objective,
             optimizer,
@@ -338,6 +344,13 @@ fn main() -> Result<()> {
                 "contrastive" => SprObjective::Contrastive { temperature: 0.5 },
                 o => bail!("--objective {o}: expected simsiam or contrastive"),
             };
+            let spr_heads = match heads.as_str() {
+                "paper" => reed_common::config::SprHeads::Paper,
+                "official" => reed_common::config::SprHeads::Official,
+                h => bail!("--heads {h}: expected paper or official"),
+            };
+            let comparison =
+                comparison.unwrap_or(if spr_heads == reed_common::config::SprHeads::Paper { 4 } else { 256 });
             let opt = match optimizer.as_str() {
                 "sgd" => SprOptimizer::Sgd,
                 "adam" => SprOptimizer::Adam,
@@ -345,7 +358,7 @@ fn main() -> Result<()> {
             };
             let embed = (state_embed, action_embed);
             eprintln!(
-                "reed_update: 3 SPR members, SAF embed {embed:?}, trunk 3×256, {objective}, {optimizer} lr {lr}, batch {batch}, {threads} thread(s), median of {iters}"
+                "reed_update: 3 SPR members, SAF embed {embed:?}, trunk 3×256, {heads} heads ({comparison} units), {objective}, {optimizer} lr {lr}, batch {batch}, {threads} thread(s), median of {iters}"
             );
             let torch_ms = if python.is_empty() {
                 None
@@ -353,7 +366,7 @@ fn main() -> Result<()> {
                 let args: Vec<String> = [obs, act, embed.0, embed.1, 256, 3, batch, iters as i64, comparison]
                     .iter()
                     .map(|v| v.to_string())
-                    .chain([objective.clone(), optimizer.clone(), lr.to_string(), threads.to_string()])
+                    .chain([objective.clone(), optimizer.clone(), lr.to_string(), threads.to_string(), heads.clone()])
                     .collect();
                 Some(python_ms(&python, "reed_update.py", &args)?)
             };
@@ -364,6 +377,7 @@ fn main() -> Result<()> {
                 epochs: 1,
                 batch_size: batch as usize,
                 comparison_dim: comparison,
+                heads: spr_heads,
                 max_steps_per_update: None,
                 k_step: 1,
             };

@@ -115,17 +115,24 @@ pub fn reed_step(
     use reed_learner::reward::{RewardArch, RewardConfig};
     tch::manual_seed(0);
     let rcfg = RewardConfig::pebble(obs, act, RewardArch::Saf { state_embed: embed.0, action_embed: embed.1 });
-    let mut reed = reed_learner::reed::Reed::new(cfg, &rcfg, Device::Cpu);
+    let reed = reed_learner::reed::Reed::new(cfg, &rcfg, Device::Cpu);
+    let mut opt = reed.optimizer();
     let d = (Kind::Float, Device::Cpu);
+    let e = rcfg.members as i64;
+    // Every member on its own batch, as REED trains.
     let data: Vec<(Tensor, Tensor, Tensor)> = (0..16)
         .map(|_| {
-            (Tensor::randn([batch, obs], d), Tensor::rand([batch, act], d) * 2.0 - 1.0, Tensor::randn([batch, obs], d))
+            (
+                Tensor::randn([e, batch, obs], d),
+                Tensor::rand([e, batch, act], d) * 2.0 - 1.0,
+                Tensor::randn([e, batch, obs], d),
+            )
         })
         .collect();
     let mut i = 0;
     time(20, iters, || {
         let (s, a, s2) = &data[i % 16];
         i += 1;
-        reed.step(s, a, s2);
+        reed.step(&mut opt, s, a, s2);
     })
 }

@@ -11,6 +11,10 @@ pub enum ConfigError {
     Invalid { field: &'static str, reason: String },
     #[error("reading config {path}: {source}")]
     Io { path: String, source: std::io::Error },
+    #[error("--set {0}: expected KEY=VALUE with a dotted key, e.g. sac.batch_size=128")]
+    Override(String),
+    #[error("--set {key}: {reason}")]
+    OverrideInvalid { key: String, reason: String },
 }
 
 /// Which reward SAC trains on.
@@ -151,6 +155,12 @@ pub struct PebbleSection {
     /// Epochs of reward training per round at most (`reward_update`).
     #[serde(default = "PebbleSection::default_reward_update")]
     pub reward_update: usize,
+    /// The reward model's training minibatch; absent: M (`reward_batch`), as the paper's §5.1
+    /// says ("the batch size for training on the preference dataset is M") and ml-reed's
+    /// `run_preference_experiment.py` sets (`reward_train_batch = max_feedback / num_updates`).
+    /// B-Pref's `RewardModel` uses 128.
+    #[serde(default)]
+    pub reward_train_batch: Option<usize>,
     #[serde(default = "PebbleSection::default_reward_lr")]
     pub reward_lr: f64,
     /// k of the k-nearest-neighbour state entropy (`topK`).
@@ -208,6 +218,20 @@ pub enum SprOptimizer {
     Adam,
 }
 
+/// The SPR task's projection and prediction heads.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SprHeads {
+    /// The paper's text and Table 8: a linear projection to the "comparison units" (4–10)
+    /// and a linear prediction head on it, for both objectives.
+    Paper,
+    /// apple/ml-reed's code: a linear projection to 256 units; SimSiam's prediction head is
+    /// Linear → BatchNorm → ReLU → Linear through a 32-unit bottleneck; contrastive has none.
+    /// The paper's listing contradicts its own text here, so the official code decides.
+    #[default]
+    Official,
+}
+
 /// REED's SPR task (paper Table 6); absent keys take the task's value from that table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -219,8 +243,12 @@ pub struct ReedSection {
     pub lr: Option<f64>,
     pub epochs: Option<usize>,
     pub batch_size: Option<usize>,
-    /// Projection bottleneck width; absent: Table 8 (walker 5, cheetah 4, quadruped 10).
+    /// Projection width; absent: Table 8's (walker 5, cheetah 4, quadruped 10) with the
+    /// paper's heads, 256 with the official ones.
     pub comparison_dim: Option<i64>,
+    /// `paper` or `official` (default) projection and prediction heads.
+    #[serde(default)]
+    pub heads: Option<SprHeads>,
     /// Gradient steps per update at most; absent (the paper): no cap.
     pub max_steps_per_update: Option<usize>,
     /// The SPR target's distance in steps, k; absent: the task's (10 sweep-into, else 1).
@@ -372,6 +400,40 @@ impl RunConfig {
         Self::from_toml(&cfg.to_toml())
     }
 
+    /// The config with `key=value` overrides applied (dotted TOML paths, e.g.
+    /// `reed.heads=paper` or `sac.batch_size=128`), parsed and validated like the file: an
+    /// unknown key or a bad value fails naming it. A value that is not TOML is a string.
+    pub fn with_overrides(&self, sets: &[String]) -> Result<RunConfig, ConfigError> {
+        if sets.is_empty() {
+            return Ok(self.clone());
+        }
+        let mut root: toml::Table = toml::from_str(&self.to_toml())?;
+        for set in sets {
+            let Some((key, value)) = set.split_once('=') else { return Err(ConfigError::Override(set.clone())) };
+            let key = key.trim();
+            let path: Vec<&str> = key.split('.').collect();
+            if path.iter().any(|p| p.is_empty()) {
+                return Err(ConfigError::Override(set.clone()));
+            }
+            let value = value.trim();
+            let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(value.to_string()));
+            let mut table = &mut root;
+            for part in &path[..path.len() - 1] {
+                let entry = table.entry(part.to_string()).or_insert_with(|| toml::Value::Table(Default::default()));
+                table = entry.as_table_mut().ok_or_else(|| ConfigError::OverrideInvalid {
+                    key: key.to_string(),
+                    reason: format!("`{part}` is a value, not a section"),
+                })?;
+            }
+            table.insert(path[path.len() - 1].to_string(), value);
+        }
+        let text = toml::to_string(&root).expect("a TOML table serialises");
+        Self::from_toml(&text).map_err(|e| ConfigError::OverrideInvalid { key: sets.join(" "), reason: e.to_string() })
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a RunConfig always serialises")
     }
@@ -463,6 +525,9 @@ impl RunConfig {
                 if p.knn_k == 0 {
                     return bad("pebble.knn_k", "must be positive");
                 }
+                if p.reward_train_batch == Some(0) {
+                    return bad("pebble.reward_train_batch", "must be positive");
+                }
             }
             _ => {}
         }
@@ -483,6 +548,23 @@ mod tests {
     use super::*;
 
     const MINIMAL: &str = "name = \"r1\"\ntask = \"cheetah-run\"\nreward = \"true\"\nnum_train_steps = 1000\n";
+
+    #[test]
+    fn overrides_take_effect_and_a_bad_key_fails_naming_it() {
+        let pebble = "[pebble]\nnum_interact = 20000\nmax_feedback = 100\nreward_batch = 10\n";
+        let c = RunConfig::from_toml(&format!("{}{pebble}", MINIMAL.replace("\"true\"", "\"learned\""))).unwrap();
+        let sets = ["sac.batch_size=128", "pebble.max_feedback = 60", "pebble.teacher=mistake"].map(String::from);
+        let o = c.with_overrides(&sets).unwrap();
+        assert_eq!(o.sac.batch_size, Some(128));
+        let p = o.pebble.unwrap();
+        assert_eq!((p.max_feedback, p.teacher.as_str()), (60, "mistake"));
+        let e = c.with_overrides(&["sac.nope=1".into()]).unwrap_err().to_string();
+        assert!(e.contains("sac.nope") && e.contains("nope"), "{e}");
+        let e = c.with_overrides(&["sac.batch_size=-3".into()]).unwrap_err().to_string();
+        assert!(e.contains("sac.batch_size"), "{e}");
+        assert!(c.with_overrides(&["sac".into()]).is_err());
+        assert!(c.with_overrides(&["seed.x=1".into()]).unwrap_err().to_string().contains("not a section"));
+    }
 
     #[test]
     fn defaults_fill_what_is_absent() {

@@ -243,9 +243,11 @@ impl Preset {
                 // per-task defaults), Table 5's K; B-Pref's 1000 seed steps and 9000
                 // unsupervised steps, evaluation every 10k over 10 episodes. M: Table 5 pairs
                 // each amount with M = amount / 10 (DMC) or amount / 200 (Meta-World).
+                // The SAC baseline's seed steps are B-Pref's `train_SAC.py` (`config/train.yaml`:
+                // `num_seed_steps: 5000`); PEBBLE's are `train_PEBBLE.yaml`'s 1000.
                 Scale::Paper => (
                     self.paper_steps(),
-                    1000,
+                    if self.method == Method::Sac { 5000 } else { 1000 },
                     9000,
                     self.paper_interact(),
                     if mw { 200 } else { 10 },
@@ -255,6 +257,9 @@ impl Preset {
                 ),
                 // Every number scaled to 30k steps; M = amount / 5 so the budget is spent in
                 // five rounds (5k … 25k) and the last 5k steps train on the final reward.
+                // The SAC baseline keeps PEBBLE's 1000 seed steps, not `train_SAC.py`'s 5000:
+                // those are 1 % of the paper's 500k-step run but would be 17 % of this one,
+                // a handicap on the divisor that would inflate every normalised return.
                 Scale::Quick => (
                     30_000,
                     1000,
@@ -324,17 +329,32 @@ impl Preset {
             embed: None,
             reset_update: 100,
             reward_update: self.reward_update(),
+            reward_train_batch: None,
             reward_lr,
             knn_k: 5,
             teacher: teacher.to_string(),
-            bpref_eps_squared: false,
+            // The code behind the paper's Table 9: B-Pref's `train_PEBBLE.py` (and ml-reed's
+            // `reed/algorithms/pebble.py`) pass ε·margin to setters that multiply by ε again,
+            // so rounds after the first use ε²·margin; B-Pref's `train_PrefPPO.py` uses
+            // ε·margin every round.
+            bpref_eps_squared: self.method.algorithm() == Algorithm::Sac,
         })
     }
 
-    /// Reward-training epochs per round at most (B-Pref's 200; the tiny smoke scale stops at
-    /// 20, which its small label sets reach anyway and Meta-World's 2500 would not).
+    /// Reward-training epochs per round at most, as the experiments behind the paper ran them
+    /// (not `train_PEBBLE.yaml`'s default 200, which no experiment script uses): B-Pref's
+    /// `scripts/*/run_PEBBLE.sh` and ml-reed's task configs set `reward_update` 50 (DMC) and
+    /// 10 (Meta-World); B-Pref's `scripts/*/run_PrefPPO.sh` set `--re-update` 100 (DMC) and
+    /// 50 (Meta-World). Every round still stops early at 97 % train accuracy. The tiny smoke
+    /// scale stops at 20 at most.
     fn reward_update(&self) -> usize {
-        if self.scale == Scale::Tiny { 20 } else { 200 }
+        let epochs = match (self.method.algorithm(), self.metaworld()) {
+            (Algorithm::Sac, false) => 50,
+            (Algorithm::Sac, true) => 10,
+            (Algorithm::Ppo, false) => 100,
+            (Algorithm::Ppo, true) => 50,
+        };
+        if self.scale == Scale::Tiny { epochs.min(20) } else { epochs }
     }
 
     fn metaworld(&self) -> bool {
@@ -378,18 +398,16 @@ impl Preset {
             temperature: None,
             optimizer: None,
             lr: None,
-            epochs: None,
+            // Table 6's epochs at the paper and quick scales alike, with no step cap: a cap
+            // in steps starves the later rounds (at quick, 5000 steps was 12 epochs in the
+            // first round and 2.4 in the fifth) and PEBBLE loses nothing to it. The tiny
+            // smoke scale trains 1 epoch a round, the same in every round.
+            epochs: if self.scale == Scale::Tiny { Some(1) } else { None },
             batch_size: None,
             comparison_dim: None,
-            // Table 6's 20 epochs over a 30k buffer at batch 12 is 50k SGD steps per round;
-            // the quick preset caps it at 5000 (about 10 s) so REED costs what a round of
-            // reward training does. The paper preset has no cap.
+            heads: None,
             k_step: None,
-            max_steps_per_update: match self.scale {
-                Scale::Paper => None,
-                Scale::Quick => Some(5000),
-                Scale::Tiny => Some(200),
-            },
+            max_steps_per_update: None,
         })
     }
 
@@ -410,7 +428,7 @@ impl Preset {
             ),
             // PPO is cheap here (~4000 steps/s on one core): the paper's schedule (32k
             // unsupervised steps, K = 20k, M = amount / 10) over 300k steps, five evaluation
-            // episodes, and REED capped like the SAC quick preset.
+            // episodes, and REED at Table 6's epochs like the SAC quick preset.
             Scale::Quick => (300_000, 32_000, self.paper_interact().min(20_000), 10, 10_000, 5, PpoSection::default()),
             // Two envs × 250 steps a round: the first episodes end at 2000 steps, the rounds
             // at 2000 … 3200.
@@ -473,6 +491,10 @@ pub struct RunSelection {
     /// Overrides the config's `seed`.
     #[arg(long)]
     pub seed: Option<u32>,
+    /// Overrides one key of the config: `--set reed.heads=paper`, `--set sac.batch_size=128`
+    /// (dotted TOML paths; repeatable). Checked like the config file.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 impl RunSelection {
@@ -495,7 +517,7 @@ impl RunSelection {
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
-        RunConfig::from_toml(&cfg.to_toml())
+        RunConfig::from_toml(&cfg.with_overrides(&self.set)?.to_toml())
     }
 }
 
@@ -545,6 +567,34 @@ mod tests {
         assert!("quick/button-press/pebble/100/oracle".parse::<Preset>().is_err(), "DMC amounts are not Meta-World's");
         let err = "quick/cheetah-run/ppo/100/oracle".parse::<Preset>().unwrap_err();
         assert!(matches!(err, PresetError::SacWithFeedback(_)));
+    }
+
+    #[test]
+    fn presets_train_reward_and_reed_as_the_code_behind_the_paper() {
+        let cfg = |name: &str| name.parse::<Preset>().unwrap().config();
+        for scale in ["paper", "quick"] {
+            // REED at Table 6's epochs in every round, no step cap (quick capped 5000 steps).
+            let c = cfg(&format!("{scale}/walker-walk/reed-contrastive/100/oracle"));
+            let r = c.reed.unwrap();
+            assert_eq!((r.epochs, r.max_steps_per_update, r.heads), (None, None, None));
+            // Reward training: minibatch M (absent = reward_batch), 50 epochs DMC; thresholds
+            // ε²·margin after the first round (B-Pref's and ml-reed's PEBBLE).
+            let p = c.pebble.unwrap();
+            assert_eq!((p.reward_train_batch, p.reward_update, p.bpref_eps_squared), (None, 50, true));
+            let p = cfg(&format!("{scale}/button-press/pebble/5000/oracle")).pebble.unwrap();
+            assert_eq!(p.reward_update, 10);
+            // PrefPPO: B-Pref's `--re-update` 100 DMC / 50 Meta-World and ε·margin.
+            let p = cfg(&format!("{scale}/cheetah-run/prefppo/100/skip")).pebble.unwrap();
+            assert_eq!((p.reward_update, p.bpref_eps_squared), (100, false));
+            assert_eq!(cfg(&format!("{scale}/sweep-into/prefppo/5000/oracle")).pebble.unwrap().reward_update, 50);
+        }
+        // The SAC baseline's seed steps: train_SAC.py's 5000 at the paper's scale.
+        assert_eq!(cfg("paper/walker-walk/sac").seed_steps(), 5000);
+        assert_eq!(cfg("paper/walker-walk/pebble/100/oracle").seed_steps(), 1000);
+        assert_eq!(cfg("quick/walker-walk/sac").seed_steps(), 1000);
+        // The smoke scale bounds REED in epochs, the same in every round.
+        let r = cfg("tiny/walker-walk/reed-simsiam/50/oracle").reed.unwrap();
+        assert_eq!((r.epochs, r.max_steps_per_update), (Some(1), None));
     }
 
     #[test]

@@ -564,6 +564,8 @@ impl LearnerCore {
             "kind": "query", "step": step, "query": round.id, "pairs": round.pairs.len(), "margin": margin,
             "reed_steps": reed_stats.map(|(s, _)| s.steps), "reed_loss_first": reed_stats.map(|(s, _)| s.first_loss),
             "reed_loss_last": reed_stats.map(|(s, _)| s.last_loss), "reed_ms": reed_stats.map(|(_, ms)| ms),
+            "reed_loss_valid": reed_stats.map(|(s, _)| s.valid_loss),
+            "reed_projection_spread": reed_stats.map(|(s, _)| s.projection_spread),
         }))?;
         p.pending = Some(round);
         p.pending_query = Some(query.clone());
@@ -614,10 +616,15 @@ impl LearnerCore {
                 sac.reset_critic();
             }
             self.reset_at = Some(self.step);
+            let mut batches = Vec::with_capacity(reset_update as usize);
             for _ in 0..reset_update {
-                let b = self.batch(RewardColumn::Predicted);
-                if let Agent::Sac(sac) = &mut self.agent {
-                    self.critic_loss = sac.update(&b, self.step).critic_loss;
+                batches.push(self.batch(RewardColumn::Predicted));
+            }
+            if let Agent::Sac(sac) = &mut self.agent {
+                let mut batches = batches.into_iter();
+                let (last, _) = sac.update_after_reset(reset_update, || batches.next().expect("one batch per update"));
+                if reset_update > 0 {
+                    self.critic_loss = last.critic_loss;
                 }
             }
         }
@@ -739,8 +746,8 @@ impl LearnerCore {
             tensors.extend(vars("ens", &p.ens.vs));
             tensors.extend(with_prefix("opt.ens", p.ens.opt.state()));
             if let Some(r) = &p.reed {
+                // (No optimiser state: every SPR round starts a fresh one.)
                 tensors.extend(vars("reed", &r.vs));
-                tensors.extend(with_prefix("opt.reed", r.opt.state()));
             }
             PebbleState {
                 dataset: p.feedback.dataset.clone(),
@@ -872,7 +879,6 @@ impl LearnerCore {
                 e(p.ens.opt.load_state(&strip_prefix("opt.ens", &all)))?;
                 if let Some(r) = p.reed.as_mut() {
                     e(load_vars("reed", &mut r.vs, &all))?;
-                    e(r.opt.load_state(&strip_prefix("opt.reed", &all)))?;
                 }
                 p.feedback.dataset = ps.dataset;
                 p.feedback.rounds = ps.rounds;
@@ -923,6 +929,7 @@ fn reward_config(p: &PebbleSection, task: TaskName, dims: EnvDims) -> RewardConf
     RewardConfig {
         lr: p.reward_lr,
         max_epochs: p.reward_update,
+        batch_size: p.reward_train_batch.unwrap_or(p.reward_batch),
         ..RewardConfig::pebble(dims.obs_dim as i64, dims.act_dim as i64, arch)
     }
 }

@@ -2,22 +2,33 @@
 //! action encoder and trunk the SAF reward net then starts from (paper §3, appendix B).
 //!
 //!   z_s = f_s(s), z_a = f_a(a), z_sa = f_sa([z_s, z_a])          (shared with the reward net)
-//!   ŷ = h_pre(h_pro(g_d(z_sa)))                                  (g_d, h_pro, h_pre: linear;
-//!                                                                 h_pro a bottleneck)
+//!   ŷ = h_pre(h_pro(g_d(z_sa)))                                  (g_d: linear, to z_s's size)
 //!   y = sg(h_pro(f_s(s')))                                       (target: no gradient)
 //!   SimSiam:     L = −cos(ŷ, y)
 //!   Contrastive: NT-Xent over the 2B L2-normalised {ŷ_i, y_i}, the positive of ŷ_i being y_i.
 //!
-//! One SPR net per ensemble member. Before each feedback round the SPR nets train on
-//! (s, a, s′) from the whole replay buffer; their shared layers are then copied into the
-//! reward members, which preference training fine-tunes.
+//! The heads h_pro and h_pre come in two forms (`reed.heads`). The paper's text and Table 8:
+//! h_pro a linear bottleneck of 4–10 "comparison units", h_pre linear on it, for both
+//! objectives. apple/ml-reed (`reed/models/self_predictive_representations_model.py`,
+//! `StateActionSelfPredictiveRepresentationsNetwork`): h_pro = Linear(z_s → 256); SimSiam's
+//! h_pre = Linear(256, 32, no bias) → BatchNorm → ReLU → Linear(32, 256); contrastive has no
+//! h_pre (`with_consistency_prediction_head = not contrastive_sfc`, `reed/algorithms/reed.py`).
+//! The paper's listing contradicts its text, so the official code is the default.
+//!
+//! One SPR net per ensemble member, held as one stacked network: every layer is `[E, out, in]`
+//! weights applied with one batched matmul, so E members cost one op per layer. Each round, as
+//! ml-reed's `train_reward_on_environment_dynamics` does: a fresh optimiser; the transitions
+//! split 80/20 at random (`training_split_size: 0.8`, `train_REED.yaml`), the 20 % only
+//! evaluated; every member its own shuffle of the training part
+//! (`EnvironmentTransitionEnsembleDataLoader`); member losses summed into one step. The
+//! shared layers are then copied into the reward members, which preference training fine-tunes.
 
 use rand::Rng;
 use rand::seq::SliceRandom;
-use tch::nn::{self, Module};
+use reed_common::config::SprHeads;
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
-use crate::nets::{LinearInit, linear};
 use crate::optim::Optim;
 use crate::replay::{BatchRows, ReplayBuffer, RewardColumn};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
@@ -41,90 +52,192 @@ pub struct ReedConfig {
     pub lr: f64,
     pub epochs: usize,
     pub batch_size: usize,
-    /// Width of the projection bottleneck where ŷ and y are compared (Table 8's "comparison
-    /// units": 5 walker, 4 cheetah, 10 quadruped, 5 Meta-World).
+    /// Width of the space where ŷ and y are compared: Table 8's "comparison units" (5 walker,
+    /// 4 cheetah, 10 quadruped, 5 Meta-World) with the paper's heads, 256 with the official.
     pub comparison_dim: i64,
-    /// Gradient steps per update at most (off in the paper presets: 20 epochs over a 500k
-    /// buffer at batch 12 is ~800k steps).
+    pub heads: SprHeads,
+    /// Gradient steps per update at most (no preset sets one: a cap in steps starves the
+    /// later, larger rounds).
     pub max_steps_per_update: Option<usize>,
     /// How far ahead the target is: y = sg(h_pro(f_s(s_{t+k}))) (1: the next state; sweep-into
     /// 10). Pairs with k > 1 come from completed episodes.
     pub k_step: usize,
 }
 
-/// −cos(ŷ, y) averaged over the batch (y is a target: detach it first).
+/// The share of a round's transitions SPR trains on; the rest is only evaluated.
+pub const TRAIN_SPLIT: f64 = 0.8;
+
+/// −cos(ŷ, y) averaged over the batch, summed over members: `[B, d]` (one member) or
+/// `[E, B, d]`. y is a target: detach it first.
 pub fn negative_cosine(y_hat: &Tensor, y: &Tensor) -> Tensor {
-    -Tensor::cosine_similarity(y_hat, y, 1, 1e-8).mean(None)
+    let d = y_hat.dim() as i64 - 1;
+    -Tensor::cosine_similarity(y_hat, y, d, 1e-8).mean_dim(-1, false, None).sum(None)
 }
 
-/// NT-Xent (SimCLR) over the 2B L2-normalised vectors [ŷ; y]: for every vector, softmax over
-/// the 2B − 1 others with temperature τ, the positive being its partner (ŷ_i ↔ y_i).
+/// NT-Xent (SimCLR) over the 2B L2-normalised vectors [ŷ; y] of each member: for every vector,
+/// softmax over the 2B − 1 others with temperature τ, the positive being its partner
+/// (ŷ_i ↔ y_i); the mean over the 2B rows, summed over members. `[B, d]` or `[E, B, d]`.
 pub fn nt_xent(y_hat: &Tensor, y: &Tensor, temperature: f64) -> Tensor {
-    let b = y_hat.size()[0];
-    let z = Tensor::cat(&[y_hat, y], 0);
-    let z = &z / z.norm_scalaropt_dim(2, [1], true).clamp_min(1e-8);
-    let sim = z.matmul(&z.tr()) / temperature;
+    let (y_hat, y) = if y_hat.dim() == 2 {
+        (y_hat.unsqueeze(0), y.unsqueeze(0))
+    } else {
+        (y_hat.shallow_clone(), y.shallow_clone())
+    };
+    let (e, b) = (y_hat.size()[0], y_hat.size()[1]);
+    let dev = y_hat.device();
+    let z = Tensor::cat(&[&y_hat, &y], 1);
+    let z = &z / z.norm_scalaropt_dim(2, [2], true).clamp_min(1e-8);
+    let sim = z.bmm(&z.transpose(1, 2)) / temperature;
     // A vector is not its own candidate.
-    let eye = Tensor::eye(2 * b, (Kind::Bool, y_hat.device()));
+    let eye = Tensor::eye(2 * b, (Kind::Bool, dev));
     let sim = sim.masked_fill(&eye, f64::NEG_INFINITY);
-    let partner = Tensor::cat(
-        &[
-            Tensor::arange_start(b, 2 * b, (Kind::Int64, y_hat.device())),
-            Tensor::arange(b, (Kind::Int64, y_hat.device())),
-        ],
-        0,
-    );
+    let partner =
+        Tensor::cat(&[Tensor::arange_start(b, 2 * b, (Kind::Int64, dev)), Tensor::arange(b, (Kind::Int64, dev))], 0);
+    let partner = partner.view([1, 2 * b, 1]).expand([e, 2 * b, 1], false);
     // (tch's `cross_entropy_for_logits` would compute in f32 whatever the input.)
-    -sim.log_softmax(-1, None).gather(1, &partner.unsqueeze(1), false).mean(None)
+    -sim.log_softmax(-1, None).gather(2, &partner, false).mean_dim(1, false, None).sum(None)
 }
 
-/// One SPR network; its `state_encoder`, `action_encoder` and `trunk` mirror a SAF member's.
+/// E linear layers stacked: weights `[E, out, in]`, bias `[E, 1, out]`; `[E, B, in]` →
+/// `[E, B, out]` in one batched matmul. Each member starts as PyTorch's `nn.Linear` does:
+/// weight and bias ~ U(−1/√in, 1/√in).
 #[derive(Debug)]
-pub struct SprNet {
-    state_encoder: nn::Linear,
-    action_encoder: nn::Linear,
-    trunk: Vec<nn::Linear>,
-    predictor: nn::Linear,
-    projector: nn::Linear,
-    head: nn::Linear,
+pub struct StackedLinear {
+    pub ws: Tensor,
+    pub bs: Option<Tensor>,
 }
 
-impl SprNet {
-    pub fn new(p: &nn::Path, cfg: &RewardConfig, comparison_dim: i64) -> SprNet {
+impl StackedLinear {
+    pub fn new(p: nn::Path, members: i64, input: i64, output: i64, bias: bool) -> StackedLinear {
+        let bound = 1.0 / (input as f64).sqrt();
+        let init = nn::Init::Uniform { lo: -bound, up: bound };
+        let ws = p.var("weight", &[members, output, input], init);
+        let bs = bias.then(|| p.var("bias", &[members, 1, output], init));
+        StackedLinear { ws, bs }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let w = self.ws.transpose(1, 2);
+        match &self.bs {
+            Some(b) => b.baddbmm(x, &w, 1, 1),
+            None => x.bmm(&w),
+        }
+    }
+}
+
+/// BatchNorm1d in training mode over the batch axis of `[E, B, d]`, one per member (biased
+/// variance, ε = 1e-5, affine; PyTorch's). SPR is only ever run in training mode, so no
+/// running statistics are kept.
+#[derive(Debug)]
+pub struct StackedBatchNorm {
+    pub gamma: Tensor,
+    pub beta: Tensor,
+}
+
+impl StackedBatchNorm {
+    pub fn new(p: nn::Path, members: i64, dim: i64) -> StackedBatchNorm {
+        StackedBatchNorm {
+            gamma: p.var("weight", &[members, 1, dim], nn::Init::Const(1.0)),
+            beta: p.var("bias", &[members, 1, dim], nn::Init::Const(0.0)),
+        }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let mean = x.mean_dim(1, true, None);
+        let var = x.var_correction(&[1i64][..], 0, true);
+        (x - mean) / (var + 1e-5).sqrt() * &self.gamma + &self.beta
+    }
+}
+
+/// The prediction head h_pre.
+#[derive(Debug)]
+pub enum PredictionHead {
+    /// The paper's: one linear layer.
+    Linear(StackedLinear),
+    /// ml-reed's SimSiam predictor: Linear(no bias) → BatchNorm → ReLU → Linear.
+    Bottleneck(StackedLinear, StackedBatchNorm, StackedLinear),
+    /// ml-reed's contrastive variant has none.
+    None,
+}
+
+/// The E SPR networks; `state_encoder`, `action_encoder` and `trunk` mirror the SAF members'.
+#[derive(Debug)]
+pub struct SprNets {
+    pub members: i64,
+    state_encoder: StackedLinear,
+    action_encoder: StackedLinear,
+    trunk: Vec<StackedLinear>,
+    predictor: StackedLinear,
+    projector: StackedLinear,
+    head: PredictionHead,
+}
+
+impl SprNets {
+    pub fn new(p: &nn::Path, cfg: &RewardConfig, reed: &ReedConfig) -> SprNets {
         let RewardArch::Saf { state_embed, action_embed } = cfg.arch else {
             panic!("REED shares the SAF reward net's encoders: the reward net must be SAF")
         };
-        let init = LinearInit::TorchDefault;
+        let e = cfg.members as i64;
         let mut width = state_embed + action_embed;
         let trunk = (0..cfg.layers)
             .map(|i| {
-                let l = linear(p / "trunk" / i.to_string(), width, cfg.hidden, init);
+                let l = StackedLinear::new(p / "trunk" / i.to_string(), e, width, cfg.hidden, true);
                 width = cfg.hidden;
                 l
             })
             .collect();
-        SprNet {
-            state_encoder: linear(p / "state_encoder", cfg.obs_dim, state_embed, init),
-            action_encoder: linear(p / "action_encoder", cfg.act_dim, action_embed, init),
+        let c = reed.comparison_dim;
+        let head = match (reed.heads, reed.objective) {
+            (SprHeads::Paper, _) => {
+                PredictionHead::Linear(StackedLinear::new(p / "consistency_predictor", e, c, c, true))
+            }
+            (SprHeads::Official, SprObjective::Contrastive { .. }) => PredictionHead::None,
+            (SprHeads::Official, SprObjective::SimSiam) => {
+                // ml-reed: `int(dim / 8) if dim > 8 * 2 else dim` hidden units.
+                let h = if c > 16 { c / 8 } else { c };
+                let p = p / "consistency_predictor";
+                PredictionHead::Bottleneck(
+                    StackedLinear::new(&p / "0", e, c, h, false),
+                    StackedBatchNorm::new(&p / "1", e, h),
+                    StackedLinear::new(&p / "3", e, h, c, true),
+                )
+            }
+        };
+        SprNets {
+            members: e,
+            state_encoder: StackedLinear::new(p / "state_encoder", e, cfg.obs_dim, state_embed, true),
+            action_encoder: StackedLinear::new(p / "action_encoder", e, cfg.act_dim, action_embed, true),
             trunk,
-            predictor: linear(p / "next_state_predictor", cfg.hidden, state_embed, init),
-            // The paper's text: a bottleneck projection, then a prediction head on it.
-            projector: linear(p / "next_state_projector", state_embed, comparison_dim, init),
-            head: linear(p / "consistency_predictor", comparison_dim, comparison_dim, init),
+            predictor: StackedLinear::new(p / "next_state_predictor", e, cfg.hidden, state_embed, true),
+            projector: StackedLinear::new(p / "next_state_projector", e, state_embed, c, true),
+            head,
         }
     }
 
-    /// ŷ = h_pre(h_pro(g_d(f_sa([f_s(s), f_a(a)])))).
+    /// ŷ = h_pre(h_pro(g_d(f_sa([f_s(s), f_a(a)])))) for `[E, B, obs]` and `[E, B, act]`.
     pub fn predict(&self, s: &Tensor, a: &Tensor) -> Tensor {
         let z =
             Tensor::cat(&[self.state_encoder.forward(s).leaky_relu(), self.action_encoder.forward(a).leaky_relu()], -1);
         let z_sa = self.trunk.iter().fold(z, |h, l| l.forward(&h).leaky_relu());
-        self.head.forward(&self.projector.forward(&self.predictor.forward(&z_sa)))
+        let projected = self.projector.forward(&self.predictor.forward(&z_sa));
+        match &self.head {
+            PredictionHead::Linear(l) => l.forward(&projected),
+            PredictionHead::Bottleneck(l1, bn, l2) => l2.forward(&bn.forward(&l1.forward(&projected)).relu()),
+            PredictionHead::None => projected,
+        }
     }
 
     /// y = sg(h_pro(f_s(s′))): computed without gradient.
     pub fn target(&self, s_next: &Tensor) -> Tensor {
         tch::no_grad(|| self.projector.forward(&self.state_encoder.forward(s_next).leaky_relu()))
+    }
+
+    /// The layers shared with the reward net, by the reward net's layer names.
+    fn shared(&self) -> Vec<(String, &StackedLinear)> {
+        let mut out =
+            vec![("state_encoder".to_string(), &self.state_encoder), ("action_encoder".into(), &self.action_encoder)];
+        out.extend(self.trunk.iter().enumerate().map(|(i, l)| (format!("trunk.{i}"), l)));
+        out
     }
 }
 
@@ -134,30 +247,29 @@ pub struct ReedStats {
     pub steps: usize,
     pub first_loss: f64,
     pub last_loss: f64,
+    /// The objective on the held-out 20 % after training (mean per member and batch).
+    pub valid_loss: f64,
+    /// A collapse diagnostic: the std across held-out transitions of the L2-normalised
+    /// targets y, per dimension, averaged, times √d — about 1 for spread-out projections, 0
+    /// for a collapsed representation (SimSiam's paper, §4.1).
+    pub projection_spread: f64,
 }
 
 pub struct Reed {
     pub cfg: ReedConfig,
     pub vs: nn::VarStore,
-    pub nets: Vec<SprNet>,
-    pub opt: Optim,
+    pub nets: SprNets,
     device: Device,
 }
 
 impl Reed {
     pub fn new(cfg: ReedConfig, reward: &RewardConfig, device: Device) -> Reed {
         let vs = nn::VarStore::new(device);
-        let nets = (0..reward.members)
-            .map(|m| SprNet::new(&(vs.root() / format!("member{m}")), reward, cfg.comparison_dim))
-            .collect();
-        let opt = match cfg.optimizer {
-            SprOptimizer::Sgd => Optim::sgd(&vs, cfg.lr),
-            SprOptimizer::Adam => Optim::adam(&vs, cfg.lr, (0.9, 0.999)),
-        };
-        Reed { cfg, vs, nets, opt, device }
+        let nets = SprNets::new(&vs.root(), reward, &cfg);
+        Reed { cfg, vs, nets, device }
     }
 
-    /// The configured objective between predictions ŷ and targets y.
+    /// The configured objective between predictions ŷ and targets y, summed over members.
     pub fn objective(&self, y_hat: &Tensor, y: &Tensor) -> Tensor {
         match self.cfg.objective {
             SprObjective::SimSiam => negative_cosine(y_hat, y),
@@ -165,52 +277,81 @@ impl Reed {
         }
     }
 
-    pub fn loss(&self, net: &SprNet, s: &Tensor, a: &Tensor, s_next: &Tensor) -> Tensor {
-        self.objective(&net.predict(s, a), &net.target(s_next))
+    pub fn loss(&self, s: &Tensor, a: &Tensor, s_next: &Tensor) -> Tensor {
+        self.objective(&self.nets.predict(s, a), &self.nets.target(s_next))
     }
 
-    /// One optimiser step on a batch: every member's loss, summed. Returns the mean loss.
-    pub fn step(&mut self, s: &Tensor, a: &Tensor, s_next: &Tensor) -> f64 {
-        let losses: Vec<Tensor> = self.nets.iter().map(|net| self.loss(net, s, a, s_next)).collect();
-        let loss = Tensor::stack(&losses, 0).sum(None);
-        self.opt.zero_grad();
-        loss.backward();
-        self.opt.step();
-        loss.double_value(&[]) / self.nets.len() as f64
+    /// A fresh optimiser over every SPR parameter (each round starts one, as ml-reed builds a
+    /// new trainer per update).
+    pub fn optimizer(&self) -> Optim {
+        match self.cfg.optimizer {
+            SprOptimizer::Sgd => Optim::sgd(&self.vs, self.cfg.lr),
+            SprOptimizer::Adam => Optim::adam(&self.vs, self.cfg.lr, (0.9, 0.999)),
+        }
     }
 
-    /// `epochs` passes over every stored (s_t, a_t, s_{t+k}) (one shuffle per epoch, all
-    /// members on the same minibatch, their losses summed into one step), capped by
-    /// `max_steps_per_update`.
-    pub fn train(&mut self, replay: &ReplayBuffer, rng: &mut impl Rng) -> ReedStats {
+    /// One optimiser step on `[E, B, d]` batches (member m on its own rows): the members'
+    /// losses summed. Returns the mean loss per member.
+    pub fn step(&self, opt: &mut Optim, s: &Tensor, a: &Tensor, s_next: &Tensor) -> f64 {
+        let loss = self.loss(s, a, s_next);
+        opt.backward_step(&loss);
+        loss.double_value(&[]) / self.nets.members as f64
+    }
+
+    /// `[E, B, d]` tensors of the rows `idx` (member-major: E × B indices) of the buffer, and
+    /// of their targets `later` (the next observation k − 1 rows on; itself for k = 1).
+    fn gather(&self, replay: &ReplayBuffer, idx: &[usize], later: &[usize], rows: &mut [BatchRows; 2]) -> [Tensor; 3] {
         let (od, ad) = (replay.obs_dim() as i64, replay.act_dim() as i64);
+        let (e, b) = (self.nets.members, (idx.len() as i64) / self.nets.members);
+        replay.gather(idx, RewardColumn::True, &mut rows[0]);
+        let targets = if self.cfg.k_step == 1 {
+            &rows[0].next_obs
+        } else {
+            replay.gather(later, RewardColumn::True, &mut rows[1]);
+            &rows[1].next_obs
+        };
+        let t = |v: &[f32], d: i64| Tensor::from_slice(v).view([e, b, d]).to_device(self.device);
+        [t(&rows[0].obs, od), t(&rows[0].action, ad), t(targets, od)]
+    }
+
+    /// A round of SPR: `epochs` passes over 80 % of every stored (s_t, a_t, s_{t+k}), each
+    /// member on its own shuffle, their losses summed into one step of a fresh optimiser;
+    /// then the objective and the projections' spread on the other 20 %.
+    pub fn train(&mut self, replay: &ReplayBuffer, rng: &mut impl Rng) -> ReedStats {
         let cap = self.cfg.max_steps_per_update.unwrap_or(usize::MAX);
-        let mut stats = ReedStats { steps: 0, first_loss: f64::NAN, last_loss: f64::NAN };
-        let (mut rows, mut later_rows) = (BatchRows::default(), BatchRows::default());
-        let mut order = replay.k_step_pairs(self.cfg.k_step);
-        let (mut firsts, mut laters) = (Vec::new(), Vec::new());
+        let mut stats = ReedStats {
+            steps: 0,
+            first_loss: f64::NAN,
+            last_loss: f64::NAN,
+            valid_loss: f64::NAN,
+            projection_spread: f64::NAN,
+        };
+        let mut pairs = replay.k_step_pairs(self.cfg.k_step);
+        pairs.shuffle(rng);
+        let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
+        let (train, valid) = pairs.split_at(n_train);
+        let mut opt = self.optimizer();
+        let e = self.nets.members as usize;
+        let mut orders: Vec<Vec<(usize, usize)>> = vec![train.to_vec(); e];
+        let mut rows = [BatchRows::default(), BatchRows::default()];
+        let (mut idx, mut later) = (Vec::new(), Vec::new());
         'epochs: for _ in 0..self.cfg.epochs {
-            order.shuffle(rng);
-            for chunk in order.chunks(self.cfg.batch_size) {
+            for o in &mut orders {
+                o.shuffle(rng);
+            }
+            for start in (0..train.len()).step_by(self.cfg.batch_size) {
                 if stats.steps >= cap {
                     break 'epochs;
                 }
-                firsts.clear();
-                laters.clear();
-                firsts.extend(chunk.iter().map(|p| p.0));
-                laters.extend(chunk.iter().map(|p| p.1));
-                replay.gather(&firsts, RewardColumn::True, &mut rows);
-                // s_{t+k} is the next observation of the row k − 1 steps later (itself for k = 1).
-                let targets = if self.cfg.k_step == 1 {
-                    &rows.next_obs
-                } else {
-                    replay.gather(&laters, RewardColumn::True, &mut later_rows);
-                    &later_rows.next_obs
-                };
-                let b = chunk.len() as i64;
-                let t = |v: &[f32], d: i64| Tensor::from_slice(v).view([b, d]).to_device(self.device);
-                let (s, a, s2) = (t(&rows.obs, od), t(&rows.action, ad), t(targets, od));
-                let l = self.step(&s, &a, &s2);
+                let end = (start + self.cfg.batch_size).min(train.len());
+                idx.clear();
+                later.clear();
+                for o in &orders {
+                    idx.extend(o[start..end].iter().map(|p| p.0));
+                    later.extend(o[start..end].iter().map(|p| p.1));
+                }
+                let [s, a, s2] = self.gather(replay, &idx, &later, &mut rows);
+                let l = self.step(&mut opt, &s, &a, &s2);
                 if stats.steps == 0 {
                     stats.first_loss = l;
                 }
@@ -218,35 +359,79 @@ impl Reed {
                 stats.steps += 1;
             }
         }
+        if !valid.is_empty() {
+            let (valid_loss, spread) = self.evaluate(replay, valid, &mut rows);
+            (stats.valid_loss, stats.projection_spread) = (valid_loss, spread);
+        }
         stats
     }
 
-    /// Copies each SPR net's state encoder, action encoder and trunk into the matching reward
-    /// member (same parameter names); returns how many tensors were copied.
+    /// The objective on `pairs` in minibatches of the training size (every member on the
+    /// same ones), and the projections' spread over up to 1024 of them.
+    fn evaluate(&self, replay: &ReplayBuffer, pairs: &[(usize, usize)], rows: &mut [BatchRows; 2]) -> (f64, f64) {
+        let e = self.nets.members as usize;
+        let repeat = |ps: &[(usize, usize)], f: fn(&(usize, usize)) -> usize| -> Vec<usize> {
+            (0..e).flat_map(|_| ps.iter().map(f)).collect()
+        };
+        tch::no_grad(|| {
+            let (mut sum, mut batches) = (0.0, 0);
+            for chunk in pairs.chunks(self.cfg.batch_size) {
+                let [s, a, s2] = self.gather(replay, &repeat(chunk, |p| p.0), &repeat(chunk, |p| p.1), rows);
+                sum += self.loss(&s, &a, &s2).double_value(&[]) / e as f64;
+                batches += 1;
+            }
+            let some = &pairs[..pairs.len().min(1024)];
+            let [_, _, s2] = self.gather(replay, &repeat(some, |p| p.0), &repeat(some, |p| p.1), rows);
+            (sum / batches as f64, projection_spread(&self.nets.target(&s2)))
+        })
+    }
+
+    /// Copies the SPR nets' state encoder, action encoder and trunk into the reward members
+    /// (member m's slice into `member<m>.<layer>`); returns how many tensors were copied.
     pub fn copy_into(&self, ens: &mut RewardEnsemble) -> usize {
-        copy_shared(&self.vs, &ens.vs)
+        let dst = ens.vs.variables();
+        let mut copied = 0;
+        tch::no_grad(|| {
+            for (layer, l) in self.nets.shared() {
+                for m in 0..self.nets.members {
+                    dst[&format!("member{m}.{layer}.weight")].shallow_clone().copy_(&l.ws.get(m));
+                    if let Some(b) = &l.bs {
+                        dst[&format!("member{m}.{layer}.bias")].shallow_clone().copy_(&b.get(m).squeeze_dim(0));
+                        copied += 1;
+                    }
+                    copied += 1;
+                }
+            }
+        });
+        copied
     }
 
     /// The other way: the reward members' (fine-tuned) shared layers into the SPR nets, so the
     /// next SPR update continues from them — together the two copies act as one shared module.
     pub fn copy_from(&mut self, ens: &RewardEnsemble) -> usize {
-        copy_shared(&ens.vs, &self.vs)
+        let src = ens.vs.variables();
+        let mut copied = 0;
+        tch::no_grad(|| {
+            for (layer, l) in self.nets.shared() {
+                for m in 0..self.nets.members {
+                    l.ws.get(m).copy_(&src[&format!("member{m}.{layer}.weight")]);
+                    if let Some(b) = &l.bs {
+                        b.get(m).copy_(&src[&format!("member{m}.{layer}.bias")].unsqueeze(0));
+                        copied += 1;
+                    }
+                    copied += 1;
+                }
+            }
+        });
+        copied
     }
 }
 
-/// Copies the tensors named `member<m>.{state_encoder,action_encoder,trunk}.*` from `src` to
-/// the same names in `dst`.
-fn copy_shared(src: &nn::VarStore, dst: &nn::VarStore) -> usize {
-    let dst = dst.variables();
-    let mut copied = 0;
-    tch::no_grad(|| {
-        for (name, s) in src.variables() {
-            let shared = ["state_encoder", "action_encoder", "trunk"].iter().any(|p| name.split('.').nth(1) == Some(p));
-            if let (true, Some(d)) = (shared, dst.get(&name)) {
-                d.shallow_clone().copy_(&s);
-                copied += 1;
-            }
-        }
-    });
-    copied
+/// √d · mean over dimensions of the std across the batch of the L2-normalised rows of
+/// `[E, B, d]` (mean over members too).
+pub fn projection_spread(y: &Tensor) -> f64 {
+    let d = y.size()[2];
+    let z = y / y.norm_scalaropt_dim(2, [2], true).clamp_min(1e-8);
+    let std = z.std_correction(&[1i64][..], 0, false);
+    std.mean(None).double_value(&[]) * (d as f64).sqrt()
 }

@@ -93,6 +93,8 @@ pub struct UpdateStats {
     pub alpha_loss: Option<f64>,
     pub alpha: f64,
     pub entropy: Option<f64>,
+    /// Whether this update soft-updated the target critic.
+    pub target_updated: bool,
 }
 
 pub struct Sac {
@@ -231,9 +233,23 @@ impl Sac {
         }
         if step.is_multiple_of(self.cfg.critic_target_update_frequency) {
             crate::nets::soft_update(&self.critic_vs, &mut self.target_vs, self.cfg.tau);
+            stats.target_updated = true;
         }
         stats.alpha = self.alpha().double_value(&[]);
         stats
+    }
+
+    /// B-Pref's `update_after_reset`: `n` updates on batches from `batch`, counted by their own
+    /// index rather than the env step — the actor and α every `actor_update_frequency`-th,
+    /// the target every `critic_target_update_frequency`-th (`index % 2 == 0`: 50 of 100).
+    /// Returns the last update's stats and how many soft-updated the target.
+    pub fn update_after_reset(&mut self, n: u64, mut batch: impl FnMut() -> Batch) -> (UpdateStats, u64) {
+        let (mut last, mut target_updates) = (UpdateStats::default(), 0);
+        for index in 0..n {
+            last = self.update(&batch(), index);
+            target_updates += u64::from(last.target_updated);
+        }
+        (last, target_updates)
     }
 
     /// The actor's weights as safetensors bytes, for actors' pure-Rust inference.

@@ -86,8 +86,11 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         TaskName::ButtonPress => (Opt::Adam, 1e-4, 10, 128),
         TaskName::SweepInto => (Opt::Adam, 5e-5, 5, 256),
     };
-    // Table 8's comparison units.
+    let heads = r.heads.unwrap_or_default();
+    // Table 8's comparison units with the paper's heads; ml-reed's 256
+    // (`self_future_consistency_comparison_hidden_size`, `train_REED.yaml`) with the official.
     let comparison = match task {
+        _ if heads == reed_common::config::SprHeads::Official => 256,
         TaskName::WalkerWalk => 5,
         TaskName::CheetahRun | TaskName::PointMassReach => 4,
         TaskName::QuadrupedWalk => 10,
@@ -110,14 +113,15 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         epochs: r.epochs.unwrap_or(epochs),
         batch_size: r.batch_size.unwrap_or(batch),
         comparison_dim: r.comparison_dim.unwrap_or(comparison),
+        heads,
         max_steps_per_update: r.max_steps_per_update,
         k_step: r.k_step.unwrap_or(if task == TaskName::SweepInto { 10 } else { 1 }),
     }
 }
 
-/// `cfg` with its policy learner's section (`[sac]` or `[ppo]`) filled with the numbers the
-/// run will use (the task's defaults where the config leaves a key absent): what
-/// `reed-learner resolve` prints.
+/// `cfg` with its policy learner's section (`[sac]` or `[ppo]`), its `[reed]` section and the
+/// reward model's minibatch filled with the numbers the run will use (the task's defaults
+/// where the config leaves a key absent): what `reed-learner resolve` prints.
 pub fn resolved(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usize) -> RunConfig {
     let mut out = cfg.clone();
     match cfg.algorithm {
@@ -156,6 +160,31 @@ pub fn resolved(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usize)
                 normalize_obs: Some(p.normalize_obs),
             };
         }
+    }
+    if let Some(p) = out.pebble.as_mut() {
+        p.reward_train_batch = Some(p.reward_train_batch.unwrap_or(p.reward_batch));
+    }
+    if let Some(r) = &cfg.reed {
+        use reed_common::config::SprOptimizer as Opt;
+        let c = reed_config(r, task);
+        out.reed = Some(reed_common::config::ReedSection {
+            objective: r.objective,
+            temperature: match c.objective {
+                SprObjective::Contrastive { temperature } => Some(temperature),
+                SprObjective::SimSiam => None,
+            },
+            optimizer: Some(match c.optimizer {
+                SprOptimizer::Sgd => Opt::Sgd,
+                SprOptimizer::Adam => Opt::Adam,
+            }),
+            lr: Some(c.lr),
+            epochs: Some(c.epochs),
+            batch_size: Some(c.batch_size),
+            comparison_dim: Some(c.comparison_dim),
+            heads: Some(c.heads),
+            max_steps_per_update: c.max_steps_per_update,
+            k_step: Some(c.k_step),
+        });
     }
     out
 }

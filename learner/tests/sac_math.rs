@@ -128,6 +128,17 @@ fn target_updates_on_even_steps_only_and_reset_renews_the_critic_alone() {
     assert_eq!(snapshot(&sac.target_vs), snapshot(&sac.critic_vs), "a fresh target starts as the fresh critic");
     let stats = sac.update(&b, 3);
     assert!(stats.critic_loss.is_finite());
+    // B-Pref's `update_after_reset` counts its own updates: 50 of 100 soft-update the target,
+    // whichever env step the first round falls on (before, every one at an even step did).
+    let (last, target_updates) = sac.update_after_reset(100, || Batch {
+        obs: b.obs.shallow_clone(),
+        action: b.action.shallow_clone(),
+        reward: b.reward.shallow_clone(),
+        next_obs: b.next_obs.shallow_clone(),
+        not_done: b.not_done.shallow_clone(),
+    });
+    assert_eq!(target_updates, 50);
+    assert!(last.actor_loss.is_some(), "the actor updates too");
 }
 
 #[test]

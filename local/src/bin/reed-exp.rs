@@ -16,7 +16,13 @@
 //! feedback = [50, 100]
 //! teachers = ["oracle"]
 //! seeds = 5                     # seeds 0..5
+//! overrides = ["reed.heads=paper"]   # optional: `--set`s for every learned-reward run
 //! ```
+//!
+//! `overrides` make an ablation: they apply to the learned-reward runs only (the true-reward
+//! baselines are the divisor and stay as the preset has them), so give an ablation its own
+//! `out` — the report keys cells on every config key in which runs differ, so runs of two
+//! settings are never pooled as seeds either way.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -63,6 +69,8 @@ struct Matrix {
     #[serde(default = "Matrix::default_teachers")]
     teachers: Vec<String>,
     seeds: u32,
+    #[serde(default)]
+    overrides: Vec<String>,
 }
 
 impl Matrix {
@@ -113,10 +121,14 @@ impl Matrix {
                     for p in presets {
                         // Parsing names any bad scale, task, amount or teacher now, not mid-run.
                         let preset: Preset = p.parse().map_err(|e| anyhow::anyhow!("preset {p}: {e}"))?;
+                        let sets = if m.is_baseline() { Vec::new() } else { self.overrides.clone() };
+                        // A bad override fails now, naming the key, not in every run.
+                        preset.config().with_overrides(&sets).map_err(|e| anyhow::anyhow!("preset {p}: {e}"))?;
                         out.push(Job {
                             name: format!("{}-s{seed}", p.replace('/', "-")),
                             preset: preset.to_string(),
                             seed,
+                            sets,
                         });
                     }
                 }
@@ -130,6 +142,7 @@ struct Job {
     name: String,
     preset: String,
     seed: u32,
+    sets: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -212,6 +225,9 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
             let mut cmd = Command::new("nice");
             cmd.args(["-n", "10"]).arg(&bin).args(["train", "--preset", &job.preset, "--seed"]);
             cmd.arg(job.seed.to_string()).args(["--name", &job.name]).arg("--runs-dir").arg(out);
+            for set in &job.sets {
+                cmd.args(["--set", set]);
+            }
             if st == State::Resumable {
                 cmd.arg("--resume");
             }
