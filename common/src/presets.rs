@@ -136,6 +136,14 @@ impl Method {
     pub fn is_baseline(self) -> bool {
         self == self.baseline()
     }
+
+    /// Trains its reward model's encoders with REED's SPR task.
+    pub fn uses_reed(self) -> bool {
+        matches!(
+            self,
+            Method::ReedSimsiam | Method::ReedContrastive | Method::PrefPpoSimsiam | Method::PrefPpoContrastive
+        )
+    }
 }
 
 impl fmt::Display for Method {

@@ -57,11 +57,13 @@ enum Command {
         #[command(flatten)]
         run: reed_common::presets::RunSelection,
     },
-    /// Compare methods over seeds: normalised returns (eq. 3, matched by seed, against SAC, or PPO
-    /// for PrefPPO, on the true reward) in a Table-1-shaped markdown table on stdout (and a
-    /// Table-9-shaped one when the runs span several teachers) with every cell's details and the
-    /// reward model's diagnostics; mean ± std learning curves per task and feedback amount as SVG
-    /// and PNG; every evaluation as CSV.
+    /// Compare methods over seeds: normalised returns (the area ratio and eq. 3 literally, each
+    /// divided by the mean curve of SAC, or PPO for PrefPPO, on the true reward) with 95 %
+    /// bootstrap intervals in a Table-1-shaped markdown table on stdout, REED − PEBBLE with an
+    /// interval and a verdict, a Table-9-shaped table when the runs span several teachers,
+    /// every cell's details (IQM, seed-matched ratio) and the diagnostics; mean ± std learning
+    /// curves per task and feedback amount as SVG and PNG; every evaluation as CSV. Runs whose
+    /// configs differ (other than name and seed) are never pooled as seeds.
     Report {
         /// Directories of run directories (e.g. runs/pebble_vs_reed), reported as one.
         #[arg(required = true)]

@@ -1,17 +1,31 @@
-//! A comparison of methods over seeds, as the paper reports it: normalised returns
-//! (mean ± std) in a markdown table shaped like its Table 1 (and, over several teachers,
-//! one shaped like its Table 9), learning curves (mean with a
-//! ±1 std band, one panel per task and feedback amount) as SVG and PNG, a CSV of every
-//! evaluation, and the reward model's diagnostics per method.
+//! A comparison of methods over seeds: normalised returns in a markdown table shaped like the
+//! paper's Table 1 (and, over several teachers, one shaped like its Table 9), each cell with a
+//! 95 % bootstrap interval; REED − PEBBLE per task and feedback amount with its interval and
+//! a verdict the interval supports; learning curves (mean with a ±1 std band, one panel per
+//! task and feedback amount) as SVG and PNG; a CSV of every evaluation; the reward model's
+//! and REED's diagnostics per method.
 //!
-//! The normalised return follows the paper (its eq. 3, after B-Pref) and DESIGN.md §6: the
-//! learned-reward policy's true return divided by that of the true-reward baseline (SAC for
-//! PEBBLE-family methods, PPO for PrefPPO-family ones), averaged over training, **matched by
-//! seed**: seed s is divided by the baseline's seed s; a seed the baseline lacks is divided
-//! by the baseline seeds' mean curve (the table counts how many were matched). We divide the
-//! averages, not average the per-evaluation ratios: early in a run the baseline's return is
-//! ≈ 0 (cheetah: 0.1 at 5k steps) and a per-step ratio there is unbounded noise, while the
-//! ratio of the areas under the two curves weights every evaluation by what is at stake.
+//! Two normalised returns, named for what they are. Both divide by the true-reward
+//! baseline's **mean curve over its seeds** (SAC for PEBBLE-family methods, PPO for
+//! PrefPPO-family ones): the paper gives no pairing, and seed s of a learned-reward run and of
+//! the baseline share only their random-action steps, so dividing seed by seed adds the
+//! baseline seed's noise to every ratio rather than removing any.
+//! - **area ratio**: Σ_t R(t) / Σ_t R̄_base(t) over the evaluations both have — every
+//!   evaluation weighted by what is at stake (the primary statistic);
+//! - **eq. 3**, literally: (1/T) Σ_t R(t) / R̄_base(t) — the mean of per-evaluation ratios,
+//!   which early evaluations with R̄_base ≈ 0 dominate (evaluations where it is exactly 0
+//!   are left out).
+//!
+//! The seed-matched area ratio (seed s ÷ the baseline's seed s) is kept as a secondary column.
+//! Intervals are percentile bootstraps (10 000 resamples, a fixed seed) that resample the
+//! method's seeds and the baseline's seeds independently, rliable-style stratified by run
+//! group; cells of ≥ 5 seeds also give the interquartile mean (IQM). A difference's interval
+//! resamples both methods and the baseline. With 5 seeds a percentile interval is itself
+//! rough: it tends to be too narrow, which makes "no difference shown" the cautious verdict.
+//!
+//! Cells are keyed on everything that differs between runs: runs of one task, method,
+//! feedback amount and teacher whose resolved configs (minus name and seed) differ are never
+//! pooled as seeds; each setting gets its own column, named by the keys that differ.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -48,6 +62,9 @@ pub struct RunDiagnostics {
     pub reward_true_corr: Option<f64>,
     /// Mean over updates of the relative change of predictions on the probe.
     pub update_relative: Option<f64>,
+    /// REED: the spread of the SPR projections on held-out transitions after the last
+    /// round's training (about 1 spread out, 0 collapsed).
+    pub projection_spread: Option<f64>,
 }
 
 /// One finished run.
@@ -65,6 +82,9 @@ pub struct RunResult {
     /// The commit that made the run (`a+b` when a resume went on with another; from its
     /// metrics' `start`/`resume_build` lines: older runs have none).
     pub commit: Option<String>,
+    /// The config minus `name` and `seed`, flattened to dotted keys: what must agree for two
+    /// runs to be seeds of one cell.
+    pub config: BTreeMap<String, String>,
 }
 
 /// What a directory of runs holds.
@@ -75,6 +95,31 @@ pub struct Collected {
     pub unfinished: Vec<String>,
     /// Runs on a reused reward model (`reward = "model"`): not a method of the table.
     pub reused: Vec<String>,
+    /// Runs found in more than one directory as the same run (same config, same
+    /// evaluations: a copy), counted once.
+    pub copies: Vec<String>,
+}
+
+/// `cfg` minus `name` and `seed` as `dotted.key → value` (absent options left out).
+pub fn flat_config(cfg: &RunConfig) -> BTreeMap<String, String> {
+    fn walk(prefix: &str, v: &serde_json::Value, out: &mut BTreeMap<String, String>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, v) in m {
+                    walk(&if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") }, v, out);
+                }
+            }
+            serde_json::Value::Null => {}
+            v => {
+                out.insert(prefix.to_string(), v.to_string().trim_matches('"').to_string());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk("", &serde_json::to_value(cfg).expect("a RunConfig serialises"), &mut out);
+    out.remove("name");
+    out.remove("seed");
+    out
 }
 
 /// The run's reward diagnostics and the commit that started it.
@@ -105,13 +150,19 @@ fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>) {
         heldout_accuracy: (!heldout.is_empty()).then(|| heldout.iter().sum::<f64>() / heldout.len() as f64),
         reward_true_corr: rounds.iter().rev().find_map(|r| r["reward_true_corr"].as_f64()),
         update_relative: mean("reward_update_relative"),
+        projection_spread: lines
+            .iter()
+            .rev()
+            .filter(|v| v["kind"] == "query")
+            .find_map(|v| v["reed_projection_spread"].as_f64()),
     };
     (d, commit)
 }
 
 /// The runs in the subdirectories of `dirs` (each run a directory with a `config.toml`). A
-/// run name found in two of them is an error: the same seed counted twice would narrow
-/// every std.
+/// run name found in two of them is counted once if both are the same run (a copy: same
+/// config and evaluations), and is an error otherwise: the same seed counted twice would
+/// narrow every interval.
 pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
     let mut paths: Vec<PathBuf> = Vec::new();
     for dir in dirs {
@@ -122,15 +173,25 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
     }
     let mut out = Collected::default();
     let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
+    let same_run = |a: &Path, b: &Path| {
+        let cfg = |p: &Path| RunConfig::from_file(&p.join("config.toml")).ok().map(|c| flat_config(&c));
+        let curve = |p: &Path| read_run(p).ok().map(|c| c.points);
+        cfg(a).is_some() && cfg(a) == cfg(b) && curve(a).is_some() && curve(a) == curve(b)
+    };
     for run in paths {
         let config = run.join("config.toml");
         if !config.exists() {
             continue;
         }
         let cfg = RunConfig::from_file(&config).map_err(|source| ReportError::Config { path: config, source })?;
-        if let Some(first) = seen.insert(cfg.name.clone(), run.clone()) {
-            return Err(ReportError::Duplicate { name: cfg.name, first, second: run });
+        if let Some(first) = seen.get(&cfg.name) {
+            if same_run(first, &run) {
+                out.copies.push(cfg.name);
+                continue;
+            }
+            return Err(ReportError::Duplicate { name: cfg.name, first: first.clone(), second: run });
         }
+        seen.insert(cfg.name.clone(), run.clone());
         if cfg.reward == RewardSource::Model {
             out.reused.push(cfg.name);
             continue;
@@ -161,6 +222,7 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
             curve,
             diagnostics,
             commit,
+            config: flat_config(&cfg),
         });
     }
     if out.runs.is_empty() {
@@ -197,18 +259,127 @@ pub fn band(curves: &[&Curve]) -> Band {
         .collect()
 }
 
-/// A curve's normalised return against a baseline curve: the ratio of the two curves' sums
-/// over the evaluations both have.
-/// (NaN when they share no evaluation step, or the baseline's sum is 0: shown as such.)
-pub fn normalised_return(curve: &Curve, baseline: &[(u64, f64)]) -> f64 {
+/// `(step, return)` evaluations of one run.
+pub type Points = [(u64, f64)];
+
+/// The mean curve of several runs over the steps all of them evaluated at.
+pub fn mean_curve(curves: &[&Points]) -> Vec<(u64, f64)> {
+    let Some(first) = curves.first() else { return Vec::new() };
+    first
+        .iter()
+        .filter_map(|&(step, _)| {
+            let mut sum = 0.0;
+            for c in curves {
+                sum += c.iter().find(|p| p.0 == step)?.1;
+            }
+            Some((step, sum / curves.len() as f64))
+        })
+        .collect()
+}
+
+/// The area ratio: Σ_t R(t) / Σ_t R_base(t) over the evaluations both have (NaN when they
+/// share none, or the baseline's sum is 0: shown as such).
+pub fn area_ratio(curve: &Points, baseline: &Points) -> f64 {
     let (mut num, mut den) = (0.0, 0.0);
-    for &(step, r) in &curve.points {
+    for &(step, r) in curve {
         if let Some(&(_, b)) = baseline.iter().find(|p| p.0 == step) {
             num += r;
             den += b;
         }
     }
     if den == 0.0 { f64::NAN } else { num / den }
+}
+
+/// The paper's eq. 3 as written: the mean over shared evaluations of R(t) / R_base(t)
+/// (evaluations where the baseline is exactly 0 are left out).
+pub fn eq3_ratio(curve: &Points, baseline: &Points) -> f64 {
+    let ratios: Vec<f64> = curve
+        .iter()
+        .filter_map(|&(step, r)| baseline.iter().find(|p| p.0 == step && p.1 != 0.0).map(|&(_, b)| r / b))
+        .collect();
+    if ratios.is_empty() { f64::NAN } else { ratios.iter().sum::<f64>() / ratios.len() as f64 }
+}
+
+/// The interquartile mean (rliable's IQM: `scipy.stats.trim_mean(x, 0.25)`, which drops
+/// ⌊n/4⌋ values from each end).
+pub fn iqm(xs: &[f64]) -> f64 {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let k = v.len() / 4;
+    mean_std(&v[k..v.len() - k]).0
+}
+
+/// The q-quantile of sorted values, interpolated linearly (numpy's default).
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// Bootstrap resamples of every interval.
+pub const BOOTSTRAP: usize = 10_000;
+
+/// A normalised return of one run against a baseline curve.
+pub type Ratio = fn(&Points, &Points) -> f64;
+
+/// The 95 % percentile interval of `statistic` (of the groups' normalised returns, each
+/// group's runs divided by the baseline's mean curve) over `BOOTSTRAP` resamples that draw
+/// every group's runs and the baseline's runs with replacement, independently.
+pub fn bootstrap(
+    groups: &[&[&Points]],
+    baseline: &[&Points],
+    ratio: Ratio,
+    statistic: &dyn Fn(&[Vec<f64>]) -> f64,
+) -> (f64, f64) {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
+    let mut stats = Vec::with_capacity(BOOTSTRAP);
+    let pick = |n: usize, rng: &mut rand_chacha::ChaCha8Rng| (0..n).map(|_| rng.random_range(0..n)).collect::<Vec<_>>();
+    for _ in 0..BOOTSTRAP {
+        let base: Vec<&Points> = pick(baseline.len(), &mut rng).into_iter().map(|i| baseline[i]).collect();
+        let base = mean_curve(&base);
+        let values: Vec<Vec<f64>> =
+            groups.iter().map(|g| pick(g.len(), &mut rng).into_iter().map(|i| ratio(g[i], &base)).collect()).collect();
+        let v = statistic(&values);
+        if v.is_finite() {
+            stats.push(v);
+        }
+    }
+    if stats.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    stats.sort_by(f64::total_cmp);
+    (quantile(&stats, 0.025), quantile(&stats, 0.975))
+}
+
+/// A normalised return over a cell's seeds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stat {
+    pub mean: f64,
+    pub std: f64,
+    /// The 95 % bootstrap interval of the mean.
+    pub ci: (f64, f64),
+    /// The interquartile mean, where the cell has ≥ 5 seeds.
+    pub iqm: Option<f64>,
+}
+
+impl Stat {
+    fn of(runs: &[&Points], baseline: &[&Points], ratio: Ratio) -> Stat {
+        let base = mean_curve(baseline);
+        let values: Vec<f64> = runs.iter().map(|r| ratio(r, &base)).collect();
+        let (mean, std) = mean_std(&values);
+        let ci = bootstrap(&[runs], baseline, ratio, &|v| mean_std(&v[0]).0);
+        Stat { mean, std, ci, iqm: (values.len() >= 5).then(|| iqm(&values)) }
+    }
+
+    /// `mean [lo, hi]`, or the mean alone over one seed (no interval to give).
+    fn show(&self, seeds: usize) -> String {
+        if seeds > 1 {
+            format!("{:.2} [{:.2}, {:.2}]", self.mean, self.ci.0, self.ci.1)
+        } else {
+            format!("{:.2}", self.mean)
+        }
+    }
 }
 
 /// A row of the table: a task at one feedback amount and teacher (`None`: the baselines).
@@ -229,71 +400,148 @@ impl RowKey {
             _ => format!("{} · true reward", self.task),
         }
     }
+    fn baseline(&self) -> RowKey {
+        RowKey { task: self.task.clone(), feedback: None, teacher: None }
+    }
 }
 
-/// One (row, method) cell.
+/// A column: a method, and where runs of that method in one row differ in their configs, the
+/// setting (`key=value, …` over the keys that differ; empty where none do).
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Column {
+    pub method: Method,
+    pub variant: String,
+}
+
+impl Column {
+    fn plain(method: Method) -> Column {
+        Column { method, variant: String::new() }
+    }
+
+    /// The paper's column head, and the setting where there is one.
+    fn head(&self) -> String {
+        let name = match self.method {
+            Method::Pebble => "PEBBLE",
+            Method::PebbleSaf => "PEBBLE (SAF net)",
+            Method::ReedSimsiam => "PEBBLE +SimSiam",
+            Method::ReedContrastive => "PEBBLE +Contrast.",
+            Method::PrefPpo => "PrefPPO",
+            Method::PrefPpoSimsiam => "PrefPPO +SimSiam",
+            Method::PrefPpoContrastive => "PrefPPO +Contrast.",
+            Method::Sac => "SAC",
+            Method::Ppo => "PPO",
+        };
+        if self.variant.is_empty() { name.to_string() } else { format!("{name} [{}]", self.variant) }
+    }
+
+    fn label(&self) -> String {
+        if self.variant.is_empty() { self.method.to_string() } else { format!("{} [{}]", self.method, self.variant) }
+    }
+}
+
+/// One (row, column) cell.
 #[derive(Debug, Clone)]
 pub struct Cell {
     pub seeds: usize,
-    /// Seeds divided by the baseline's same seed (the rest by its mean curve).
+    /// The area ratio against the baseline's mean curve (the primary statistic).
+    pub area: Stat,
+    /// Eq. 3 literally, against the baseline's mean curve.
+    pub eq3: Stat,
+    /// Seeds with a baseline run of the same seed, and the area ratio of those seeds against
+    /// that run (mean ± std; a secondary column).
     pub matched: usize,
-    pub normalised: (f64, f64),
+    pub area_matched: Option<(f64, f64)>,
     pub final_return: (f64, f64),
     pub wall_s: f64,
     pub diagnostics: RunDiagnostics,
     /// The distinct commits of its runs ("?" for runs from before commits were recorded).
     pub commits: Vec<String>,
+    /// Every seed's evaluations, and the baseline's it is divided by (for differences).
+    pub curves: Vec<Vec<(u64, f64)>>,
+    pub baseline: Vec<Vec<(u64, f64)>>,
 }
 
-pub type Table = BTreeMap<RowKey, BTreeMap<Method, Cell>>;
+pub type Table = BTreeMap<RowKey, BTreeMap<Column, Cell>>;
 
 fn mean_of(xs: impl Iterator<Item = Option<f64>>) -> Option<f64> {
     let v: Vec<f64> = xs.flatten().collect();
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
+/// Each run's column: its method, and the config keys in which the runs of its row and
+/// method differ (so different settings are never pooled as seeds).
+fn columns(runs: &[RunResult]) -> Vec<Column> {
+    let mut groups: BTreeMap<(RowKey, Method), Vec<usize>> = BTreeMap::new();
+    for (i, r) in runs.iter().enumerate() {
+        groups.entry((RowKey::of(r), r.method)).or_default().push(i);
+    }
+    let mut out = vec![Column::plain(Method::Sac); runs.len()];
+    for ((_, method), idx) in groups {
+        let keys: BTreeSet<&String> = idx.iter().flat_map(|&i| runs[i].config.keys()).collect();
+        let differing: Vec<&String> = keys
+            .into_iter()
+            .filter(|k| {
+                let first = runs[idx[0]].config.get(*k);
+                idx.iter().any(|&i| runs[i].config.get(*k) != first)
+            })
+            .collect();
+        for &i in &idx {
+            let variant = differing
+                .iter()
+                .map(|k| format!("{k}={}", runs[i].config.get(*k).map_or("(none)", String::as_str)))
+                .collect::<Vec<_>>()
+                .join(", ");
+            out[i] = Column { method, variant };
+        }
+    }
+    out
+}
+
 pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
-    let mut groups: BTreeMap<RowKey, BTreeMap<Method, Vec<&RunResult>>> = BTreeMap::new();
-    for r in runs {
-        groups.entry(RowKey::of(r)).or_default().entry(r.method).or_default().push(r);
+    let cols = columns(runs);
+    let mut groups: BTreeMap<RowKey, BTreeMap<Column, Vec<&RunResult>>> = BTreeMap::new();
+    for (r, c) in runs.iter().zip(cols) {
+        groups.entry(RowKey::of(r)).or_default().entry(c).or_default().push(r);
     }
     let mut table = Table::new();
-    for (key, methods) in &groups {
+    for (key, row_columns) in &groups {
         let row = table.entry(key.clone()).or_default();
-        for (method, rs) in methods {
+        for (col, rs) in row_columns {
             // SAC-based methods against SAC, PPO-based ones against PPO (the paper's eq. 3).
-            let base = method.baseline();
-            let base_key = RowKey { task: key.task.clone(), feedback: None, teacher: None };
-            let Some(base_runs) = groups.get(&base_key).and_then(|m| m.get(&base)) else {
+            let base = col.method.baseline();
+            let base_runs: Vec<&RunResult> = groups
+                .get(&key.baseline())
+                .into_iter()
+                .flat_map(|m| m.iter().filter(|(c, _)| c.method == base).flat_map(|(_, rs)| rs.iter().copied()))
+                .collect();
+            if base_runs.is_empty() {
                 return Err(ReportError::NoBaseline { task: key.task.clone(), baseline: base.name() });
-            };
-            let mean_curve: Vec<(u64, f64)> =
-                band(&base_runs.iter().map(|r| &r.curve).collect::<Vec<_>>()).iter().map(|p| (p.0, p.1)).collect();
-            let mut matched = 0;
-            let norm: Vec<f64> = rs
+            }
+            let curves: Vec<&Points> = rs.iter().map(|r| r.curve.points.as_slice()).collect();
+            let base_curves: Vec<&Points> = base_runs.iter().map(|r| r.curve.points.as_slice()).collect();
+            let matched: Vec<f64> = rs
                 .iter()
-                .map(|r| match base_runs.iter().find(|b| b.seed == r.seed) {
-                    Some(b) => {
-                        matched += 1;
-                        normalised_return(&r.curve, &b.curve.points)
-                    }
-                    None => normalised_return(&r.curve, &mean_curve),
+                .filter_map(|r| {
+                    base_runs.iter().find(|b| b.seed == r.seed).map(|b| area_ratio(&r.curve.points, &b.curve.points))
                 })
                 .collect();
             let last: Vec<f64> = rs.iter().map(|r| r.curve.points.last().expect("finished").1).collect();
             let wall: Vec<f64> = rs.iter().map(|r| r.curve.wall_s).collect();
             row.insert(
-                *method,
+                col.clone(),
                 Cell {
                     seeds: rs.len(),
-                    matched,
-                    normalised: mean_std(&norm),
+                    area: Stat::of(&curves, &base_curves, area_ratio),
+                    eq3: Stat::of(&curves, &base_curves, eq3_ratio),
+                    matched: matched.len(),
+                    area_matched: (!matched.is_empty()).then(|| mean_std(&matched)),
                     final_return: mean_std(&last),
                     wall_s: mean_std(&wall).0,
                     diagnostics: RunDiagnostics {
                         heldout_accuracy: mean_of(rs.iter().map(|r| r.diagnostics.heldout_accuracy)),
                         reward_true_corr: mean_of(rs.iter().map(|r| r.diagnostics.reward_true_corr)),
                         update_relative: mean_of(rs.iter().map(|r| r.diagnostics.update_relative)),
+                        projection_spread: mean_of(rs.iter().map(|r| r.diagnostics.projection_spread)),
                     },
                     commits: {
                         let mut c: Vec<String> = rs.iter().map(|r| r.commit.clone().unwrap_or("?".into())).collect();
@@ -301,6 +549,8 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
                         c.dedup();
                         c
                     },
+                    curves: curves.iter().map(|c| c.to_vec()).collect(),
+                    baseline: base_curves.iter().map(|c| c.to_vec()).collect(),
                 },
             );
         }
@@ -308,19 +558,63 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
     Ok(table)
 }
 
-/// The paper's column heads for the methods of its Table 1.
-fn column(m: Method) -> &'static str {
-    match m {
-        Method::Pebble => "PEBBLE",
-        Method::PebbleSaf => "PEBBLE (SAF net)",
-        Method::ReedSimsiam => "PEBBLE +SimSiam",
-        Method::ReedContrastive => "PEBBLE +Contrast.",
-        Method::PrefPpo => "PrefPPO",
-        Method::PrefPpoSimsiam => "PrefPPO +SimSiam",
-        Method::PrefPpoContrastive => "PrefPPO +Contrast.",
-        Method::Sac => "SAC",
-        Method::Ppo => "PPO",
+/// What an interval on a difference supports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// The interval lies above 0.
+    Ahead,
+    /// The interval holds 0.
+    NoDifference,
+    /// The interval lies below 0.
+    Behind,
+}
+
+/// A REED method against the same family's method without REED, in one row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Difference {
+    pub reed: Column,
+    pub without: Column,
+    /// Mean area ratio of REED minus that of the method without it, and its 95 % interval.
+    pub mean: f64,
+    pub ci: (f64, f64),
+    pub verdict: Verdict,
+}
+
+/// REED − PEBBLE (and PrefPPO+REED − PrefPPO) in every row that has both, on the area ratio:
+/// the interval resamples both methods' seeds and the baseline's.
+pub fn differences(row: &BTreeMap<Column, Cell>) -> Vec<Difference> {
+    let mut out = Vec::new();
+    for (reed, r) in row.iter().filter(|(c, _)| c.method.uses_reed()) {
+        let plain = if reed.method.algorithm() == reed_common::config::Algorithm::Sac {
+            Method::Pebble
+        } else {
+            Method::PrefPpo
+        };
+        for (without, w) in row.iter().filter(|(c, _)| c.method == plain) {
+            if r.seeds < 2 || w.seeds < 2 {
+                continue;
+            }
+            let rc: Vec<&Points> = r.curves.iter().map(Vec::as_slice).collect();
+            let wc: Vec<&Points> = w.curves.iter().map(Vec::as_slice).collect();
+            let bc: Vec<&Points> = r.baseline.iter().map(Vec::as_slice).collect();
+            let ci = bootstrap(&[&rc, &wc], &bc, area_ratio, &|v| mean_std(&v[0]).0 - mean_std(&v[1]).0);
+            let verdict = if ci.0 > 0.0 {
+                Verdict::Ahead
+            } else if ci.1 < 0.0 {
+                Verdict::Behind
+            } else {
+                Verdict::NoDifference
+            };
+            out.push(Difference {
+                reed: reed.clone(),
+                without: without.clone(),
+                mean: r.area.mean - w.area.mean,
+                ci,
+                verdict,
+            });
+        }
     }
+    out
 }
 
 /// `mean ± std`, or the mean alone over one seed: its std is not 0 but unknown.
@@ -332,21 +626,12 @@ fn opt(x: Option<f64>, digits: usize) -> String {
     x.map_or("–".into(), |v| format!("{v:.digits$}"))
 }
 
-/// The markdown tables: normalised returns shaped like the paper's Table 1 (rows task ×
-/// feedback × teacher, a column per learned-reward method, the best of each family in
-/// bold), over several teachers the same shaped like its Table 9, every cell's details,
-/// and the reward model's diagnostics.
-pub fn markdown(table: &Table) -> String {
-    let learned: Vec<Method> = {
-        let mut ms: Vec<Method> =
-            table.values().flat_map(|row| row.keys().copied()).filter(|m| !m.is_baseline()).collect();
-        ms.sort();
-        ms.dedup();
-        ms
-    };
-    let mut out = String::from("### Normalised return (eq. 3), mean ± std over seeds\n\n| task | feedback | teacher |");
-    for m in &learned {
-        out += &format!(" {} |", column(*m));
+/// A Table-1-shaped table of one statistic: rows task × feedback × teacher, a column per
+/// learned-reward method (and setting), the best mean of each family in bold.
+fn table_1(table: &Table, learned: &[Column], stat: fn(&Cell) -> Stat) -> String {
+    let mut out = String::from("| task | feedback | teacher |");
+    for c in learned {
+        out += &format!(" {} |", c.head());
     }
     out += "\n|---|---:|---|";
     out += &"---:|".repeat(learned.len());
@@ -360,13 +645,13 @@ pub fn markdown(table: &Table) -> String {
         );
         // Bold: the best mean of each family (the paper's PEBBLE and PrefPPO halves).
         let best = |alg| {
-            row.iter().filter(|(m, _)| m.algorithm() == alg).map(|(_, c)| c.normalised.0).fold(f64::NAN, f64::max)
+            row.iter().filter(|(c, _)| c.method.algorithm() == alg).map(|(_, c)| stat(c).mean).fold(f64::NAN, f64::max)
         };
-        for m in &learned {
-            out += &match row.get(m) {
+        for col in learned {
+            out += &match row.get(col) {
                 Some(c) => {
-                    let text = format!("{} ({})", pm(c.normalised, c.seeds, 2), c.seeds);
-                    if c.normalised.0 == best(m.algorithm()) && row.len() > 1 {
+                    let text = format!("{} ({})", stat(c).show(c.seeds), c.seeds);
+                    if stat(c).mean == best(col.method.algorithm()) && row.len() > 1 {
                         format!(" **{text}** |")
                     } else {
                         format!(" {text} |")
@@ -377,35 +662,92 @@ pub fn markdown(table: &Table) -> String {
         }
         out += "\n";
     }
-    out += &by_teacher(table, &learned);
-    out += "\n### Every cell\n\n| row | method | seeds | seed-matched | normalised return | final return | wall per run | commits |\n|---|---|---:|---:|---:|---:|---:|---|\n";
-    for (key, row) in table {
-        for (method, c) in row {
+    out
+}
+
+/// The markdown tables: the area ratio shaped like the paper's Table 1, REED − PEBBLE with
+/// verdicts, eq. 3 literally, over several teachers the paper's Table 9 shape, every cell's
+/// details, and the reward model's and REED's diagnostics.
+pub fn markdown(table: &Table) -> String {
+    let learned: Vec<Column> = {
+        let mut cs: Vec<Column> =
+            table.values().flat_map(|row| row.keys().cloned()).filter(|c| !c.method.is_baseline()).collect();
+        cs.sort();
+        cs.dedup();
+        cs
+    };
+    let mut out = String::from(
+        "### Normalised return: area ratio (÷ the baseline's mean curve), mean [95 % bootstrap interval] (seeds)\n\n",
+    );
+    out += &table_1(table, &learned, |c| c.area);
+    let diffs: Vec<(&RowKey, Difference)> =
+        table.iter().flat_map(|(k, row)| differences(row).into_iter().map(move |d| (k, d))).collect();
+    if !diffs.is_empty() {
+        out += "\n### REED − the same method without REED (area ratio), with a 95 % bootstrap interval\n\n\
+                | task | feedback | teacher | REED | without | difference | interval | verdict |\n\
+                |---|---:|---|---|---|---:|---|---|\n";
+        for (key, d) in &diffs {
+            let verdict = match d.verdict {
+                Verdict::Ahead => "REED ahead (interval excludes 0)",
+                Verdict::NoDifference => "no difference shown",
+                Verdict::Behind => "REED behind (interval excludes 0)",
+            };
             out += &format!(
-                "| {} | {method} | {} | {} | {} | {} | {:.1} min | {} |\n",
+                "| {} | {} | {} | {} | {} | {:+.2} | [{:+.2}, {:+.2}] | {verdict} |\n",
+                key.task,
+                key.feedback.unwrap_or(0),
+                key.teacher.as_deref().unwrap_or(""),
+                d.reed.head(),
+                d.without.head(),
+                d.mean,
+                d.ci.0,
+                d.ci.1
+            );
+        }
+    }
+    out += "\n### Eq. 3 literally: the mean of per-evaluation ratios (÷ the baseline's mean curve), mean [95 % interval]\n\n";
+    out += &table_1(table, &learned, |c| c.eq3);
+    out += &by_teacher(table, &learned);
+    out += "\n### Every cell\n\nArea ratio ÷ the baseline's mean curve; IQM where ≥ 5 seeds; seed-matched: the area ratio of each seed \
+            against the baseline's run of the same seed (a secondary reading: the two share only their random-action steps).\n\n\
+            | row | method | seeds | area ratio | interval | IQM | eq. 3 | seed-matched (seeds) | final return | wall per run | commits |\n\
+            |---|---|---:|---:|---|---:|---:|---:|---:|---:|---|\n";
+    for (key, row) in table {
+        for (col, c) in row {
+            out += &format!(
+                "| {} | {} | {} | {} | [{:.2}, {:.2}] | {} | {} | {} | {} | {:.1} min | {} |\n",
                 key.label(),
+                col.label(),
                 c.seeds,
-                c.matched,
-                pm(c.normalised, c.seeds, 2),
+                pm((c.area.mean, c.area.std), c.seeds, 2),
+                c.area.ci.0,
+                c.area.ci.1,
+                opt(c.area.iqm, 2),
+                c.eq3.show(c.seeds),
+                c.area_matched.map_or("–".into(), |m| format!("{} ({})", pm(m, c.matched, 2), c.matched)),
                 pm(c.final_return, c.seeds, 1),
                 c.wall_s / 60.0,
                 c.commits.join(", ")
             );
         }
     }
-    out += "\n### Reward model, mean over seeds\n\nHeld-out accuracy: each round's strict labels, before the model trains on them. Correlation: \
+    out += "\n### Reward model and REED, mean over seeds\n\nHeld-out accuracy: each round's strict labels, before the model trains on them. Correlation: \
             predicted vs true reward over replay after the last round. Update change: mean squared change of predictions on a fixed \
-            probe per update, over their variance (lower is steadier).\n\n\
-            | row | method | held-out accuracy | reward correlation | update change |\n|---|---|---:|---:|---:|\n";
+            probe per update, over their variance (lower is steadier). Projection spread: REED's SPR projections of held-out \
+            transitions after the last round, √d × the mean per-dimension std of the L2-normalised vectors (about 1 spread out, 0 \
+            collapsed).\n\n\
+            | row | method | held-out accuracy | reward correlation | update change | projection spread |\n|---|---|---:|---:|---:|---:|\n";
     for (key, row) in table.iter().filter(|(k, _)| k.feedback.is_some()) {
-        for (method, c) in row {
+        for (col, c) in row {
             let d = c.diagnostics;
             out += &format!(
-                "| {} | {method} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} |\n",
                 key.label(),
+                col.label(),
                 opt(d.heldout_accuracy, 2),
                 opt(d.reward_true_corr, 2),
-                opt(d.update_relative, 3)
+                opt(d.update_relative, 3),
+                opt(d.projection_spread, 2)
             );
         }
     }
@@ -416,10 +758,10 @@ pub fn markdown(table: &Table) -> String {
 /// follows them.
 const TEACHER_COLUMNS: [&str; 6] = ["oracle", "mistake", "equal", "skip", "myopic", "noisy"];
 
-/// Normalised returns shaped like the paper's Table 9: a row per task × feedback × method, a
-/// column per teacher, and their mean. Empty unless the runs span more than one teacher,
-/// where Table 1's shape (a row per teacher) makes the teachers hard to compare.
-fn by_teacher(table: &Table, learned: &[Method]) -> String {
+/// Area ratios shaped like the paper's Table 9: a row per task × feedback × method, a column
+/// per teacher, and their mean. Empty unless the runs span more than one teacher, where
+/// Table 1's shape (a row per teacher) makes the teachers hard to compare.
+fn by_teacher(table: &Table, learned: &[Column]) -> String {
     let mut teachers: Vec<&str> = table.keys().filter_map(|k| k.teacher.as_deref()).collect();
     teachers.sort_by_key(|t| (TEACHER_COLUMNS.iter().position(|c| c == t).unwrap_or(TEACHER_COLUMNS.len()), *t));
     teachers.dedup();
@@ -427,7 +769,7 @@ fn by_teacher(table: &Table, learned: &[Method]) -> String {
         return String::new();
     }
     let mut out = String::from(
-        "\n### Normalised return by teacher (the paper's Table 9), mean (std) over seeds\n\n| task | feedback | method |",
+        "\n### Area ratio by teacher (the paper's Table 9 shape), mean (std) over seeds\n\n| task | feedback | method |",
     );
     for t in &teachers {
         out += &format!(" {t} |");
@@ -438,30 +780,28 @@ fn by_teacher(table: &Table, learned: &[Method]) -> String {
     let groups: BTreeSet<(&str, usize)> =
         table.keys().filter_map(|k| k.feedback.map(|f| (k.task.as_str(), f))).collect();
     for (task, feedback) in &groups {
-        for m in learned {
+        for col in learned {
             let cells: Vec<Option<&Cell>> = teachers
                 .iter()
                 .map(|t| {
                     let key =
                         RowKey { task: task.to_string(), feedback: Some(*feedback), teacher: Some(t.to_string()) };
-                    table.get(&key).and_then(|row| row.get(m))
+                    table.get(&key).and_then(|row| row.get(col))
                 })
                 .collect();
             if cells.iter().all(Option::is_none) {
                 continue;
             }
-            out += &format!("| {task} | {feedback} | {} |", column(*m));
+            out += &format!("| {task} | {feedback} | {} |", col.head());
             for c in &cells {
                 out += &match c {
-                    Some(c) if c.seeds > 1 => {
-                        format!(" {:.2} ({:.2}) n={} |", c.normalised.0, c.normalised.1, c.seeds)
-                    }
-                    Some(c) => format!(" {:.2} n=1 |", c.normalised.0),
+                    Some(c) if c.seeds > 1 => format!(" {:.2} ({:.2}) n={} |", c.area.mean, c.area.std, c.seeds),
+                    Some(c) => format!(" {:.2} n=1 |", c.area.mean),
                     None => " – |".into(),
                 };
             }
             // The paper's Mean is over all six teachers; over fewer it would mislead.
-            out += &match cells.iter().map(|c| c.map(|c| c.normalised.0)).collect::<Option<Vec<f64>>>() {
+            out += &match cells.iter().map(|c| c.map(|c| c.area.mean)).collect::<Option<Vec<f64>>>() {
                 Some(means) => format!(" {:.2} |\n", means.iter().sum::<f64>() / means.len() as f64),
                 None => " – |\n".into(),
             };
@@ -503,23 +843,24 @@ pub fn method_color(m: Method) -> RGBColor {
     }
 }
 
-/// The panels: one per task and feedback amount/teacher, each with that row's methods and
+/// The panels: one per task and feedback amount/teacher, each with that row's columns and
 /// the task's baselines.
-fn panels(runs: &[RunResult]) -> Vec<(String, BTreeMap<Method, Vec<&Curve>>)> {
-    let mut rows: BTreeMap<RowKey, BTreeMap<Method, Vec<&Curve>>> = BTreeMap::new();
-    for r in runs.iter().filter(|r| r.feedback.is_some()) {
-        rows.entry(RowKey::of(r)).or_default().entry(r.method).or_default().push(&r.curve);
+fn panels(runs: &[RunResult]) -> Vec<(String, BTreeMap<Column, Vec<&Curve>>)> {
+    let cols = columns(runs);
+    let mut rows: BTreeMap<RowKey, BTreeMap<Column, Vec<&Curve>>> = BTreeMap::new();
+    for (r, c) in runs.iter().zip(&cols).filter(|(r, _)| r.feedback.is_some()) {
+        rows.entry(RowKey::of(r)).or_default().entry(c.clone()).or_default().push(&r.curve);
     }
     if rows.is_empty() {
         // Baselines only: one panel per task.
-        for r in runs {
-            rows.entry(RowKey::of(r)).or_default().entry(r.method).or_default().push(&r.curve);
+        for (r, c) in runs.iter().zip(&cols) {
+            rows.entry(RowKey::of(r)).or_default().entry(c.clone()).or_default().push(&r.curve);
         }
         return rows.into_iter().map(|(k, m)| (k.label(), m)).collect();
     }
     for (key, methods) in rows.iter_mut() {
-        for r in runs.iter().filter(|r| r.feedback.is_none() && r.task == key.task) {
-            methods.entry(r.method).or_default().push(&r.curve);
+        for (r, c) in runs.iter().zip(&cols).filter(|(r, _)| r.feedback.is_none() && r.task == key.task) {
+            methods.entry(c.clone()).or_default().push(&r.curve);
         }
     }
     rows.into_iter().map(|(k, m)| (k.label(), m)).collect()
@@ -527,7 +868,7 @@ fn panels(runs: &[RunResult]) -> Vec<(String, BTreeMap<Method, Vec<&Curve>>)> {
 
 fn draw_panels<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
-    panels: &[(String, BTreeMap<Method, Vec<&Curve>>)],
+    panels: &[(String, BTreeMap<Column, Vec<&Curve>>)],
     title: &str,
     cols: usize,
 ) -> Result<(), String> {
@@ -537,7 +878,7 @@ fn draw_panels<DB: DrawingBackend>(
     let root = root.titled(title, ("sans-serif", 24)).map_err(e)?;
     let rows = panels.len().div_ceil(cols);
     for (area, (caption, methods)) in root.split_evenly((rows, cols)).iter().zip(panels) {
-        let bands: Vec<(Method, Band, usize)> = methods.iter().map(|(m, cs)| (*m, band(cs), cs.len())).collect();
+        let bands: Vec<(&Column, Band, usize)> = methods.iter().map(|(c, cs)| (c, band(cs), cs.len())).collect();
         let max_step = bands.iter().flat_map(|(_, b, _)| b.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
         let max_r = bands.iter().flat_map(|(_, b, _)| b.iter().map(|p| p.1 + p.2)).fold(1.0f64, f64::max) * 1.05;
         let mut chart = ChartBuilder::on(area)
@@ -553,15 +894,19 @@ fn draw_panels<DB: DrawingBackend>(
             .y_desc("evaluation return (true reward)")
             .draw()
             .map_err(e)?;
-        for (method, b, seeds) in &bands {
-            let color = method_color(*method);
+        for (col, b, seeds) in &bands {
+            // A second setting of a method: the same colour, darker.
+            let color = {
+                let RGBColor(r, g, b) = method_color(col.method);
+                if col.variant.is_empty() { RGBColor(r, g, b) } else { RGBColor(r / 2, g / 2, b / 2) }
+            };
             let mut outline: Vec<(u64, f64)> = b.iter().map(|p| (p.0, p.1 + p.2)).collect();
             outline.extend(b.iter().rev().map(|p| (p.0, (p.1 - p.2).max(0.0))));
             chart.draw_series(std::iter::once(Polygon::new(outline, color.mix(0.15)))).map_err(e)?;
             chart
                 .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))
                 .map_err(e)?
-                .label(format!("{method} ({seeds})"))
+                .label(format!("{} ({seeds})", col.label()))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
         }
         chart
@@ -634,13 +979,19 @@ mod tests {
             curve: Curve { label: "x".into(), points, wall_s: 60.0 },
             diagnostics: RunDiagnostics { heldout_accuracy: Some(0.5 + seed as f64 / 10.0), ..Default::default() },
             commit: (seed == 0).then(|| "abc".to_string()),
+            config: BTreeMap::from([("task".to_string(), "cheetah-run".to_string())]),
         }
     }
 
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-9
+    }
+
     #[test]
-    fn normalises_each_seed_by_the_baselines_same_seed() {
-        // SAC seed 0 sums to 8, seed 1 to 12. PEBBLE seed 0 sums to 5 (÷8), seed 1 to 15 (÷12);
-        // seed 2 has no SAC seed: ÷ the SAC mean curve's sum, 10.
+    fn normalises_by_the_baselines_mean_curve_with_an_interval() {
+        // SAC's mean curve is [1, 3, 6] (sum 10). PEBBLE's seeds sum to 5, 15 and 10: area
+        // ratios 0.5, 1.5, 1.0. Eq. 3 literally: the mean of the per-evaluation ratios.
+        // Seed-matched (secondary): seed 0 ÷ SAC seed 0 (sum 8), seed 1 ÷ SAC seed 1 (12).
         let runs = [
             run(Method::Sac, 0, &[0.0, 2.0, 6.0]),
             run(Method::Sac, 1, &[2.0, 4.0, 6.0]),
@@ -650,21 +1001,26 @@ mod tests {
         ];
         let t = summarise(&runs).unwrap();
         let base = RowKey { task: "cheetah-run".into(), feedback: None, teacher: None };
-        let sac = &t[&base][&Method::Sac];
-        assert_eq!((sac.normalised.0, sac.matched), (1.0, 2));
+        let sac = &t[&base][&Column::plain(Method::Sac)];
+        assert!(close(sac.area.mean, 1.0) && sac.matched == 2);
         let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
-        let p = &t[&key][&Method::Pebble];
-        let want = mean_std(&[5.0 / 8.0, 15.0 / 12.0, 10.0 / 10.0]);
-        assert!((p.normalised.0 - want.0).abs() < 1e-12 && (p.normalised.1 - want.1).abs() < 1e-12, "{p:?}");
-        assert_eq!((p.seeds, p.matched), (3, 2));
+        let p = &t[&key][&Column::plain(Method::Pebble)];
+        assert!(close(p.area.mean, 1.0) && close(p.area.std, 0.5), "{:?}", p.area);
+        let eq3 = [(1.0 + 1.0 / 3.0 + 0.5) / 3.0, (3.0 + 5.0 / 3.0 + 7.0 / 6.0) / 3.0, (2.0 + 1.0 + 5.0 / 6.0) / 3.0];
+        assert!(close(p.eq3.mean, mean_std(&eq3).0), "{:?}", p.eq3);
+        let m = p.area_matched.unwrap();
+        assert!(close(m.0, (5.0 / 8.0 + 15.0 / 12.0) / 2.0) && p.matched == 2, "{m:?}");
+        // The interval holds the mean, is not a point, and is the same every time.
+        let (lo, hi) = p.area.ci;
+        // (Resampling SAC too: a draw of SAC seed 0 twice divides by 8, not 10.)
+        assert!(lo < 1.0 && 1.0 < hi && lo >= 0.5 && hi <= 15.0 / 8.0, "{lo} {hi}");
+        assert_eq!(summarise(&runs).unwrap()[&key][&Column::plain(Method::Pebble)].area.ci, (lo, hi));
+        assert!(p.area.iqm.is_none(), "no IQM under 5 seeds");
         assert!((p.diagnostics.heldout_accuracy.unwrap() - 0.6).abs() < 1e-12);
         let md = markdown(&t);
         assert!(md.contains("| task | feedback | teacher | PEBBLE |"), "{md}");
-        assert!(md.contains("| cheetah-run | 100 | oracle | 0.96 ± 0.31 (3) |"), "{md}");
-        assert!(
-            md.contains("| cheetah-run · 100 oracle labels | pebble | 3 | 2 | 0.96 ± 0.31 | 5.0 ± 2.0 | 1.0 min |"),
-            "{md}"
-        );
+        assert!(md.contains(&format!("| cheetah-run | 100 | oracle | 1.00 [{lo:.2}, {hi:.2}] (3) |")), "{md}");
+        assert!(md.contains("| cheetah-run · 100 oracle labels | pebble | 3 | 1.00 ± 0.50 |"), "{md}");
         let c = csv(&runs);
         assert_eq!(c.lines().count(), 1 + 5 * 3);
         assert!(c.contains("\npebble-s2,cheetah-run,pebble,100,oracle,2,3000,5\n"), "{c}");
@@ -684,6 +1040,65 @@ mod tests {
     }
 
     #[test]
+    fn iqm_is_scipys_trim_mean_at_a_quarter() {
+        assert!(close(iqm(&[100.0, 2.0, 1.0, 4.0, 3.0]), 3.0));
+        assert!(close(iqm(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]), 4.5));
+        assert!(close(quantile(&[0.0, 10.0], 0.25), 2.5));
+    }
+
+    #[test]
+    fn a_difference_gets_the_verdict_its_interval_supports() {
+        let sac: Vec<RunResult> = (0..5).map(|s| run(Method::Sac, s, &[1.0, 2.0, 3.0 + s as f64 * 0.1])).collect();
+        let pebble: Vec<RunResult> =
+            (0..5).map(|s| run(Method::Pebble, s, &[1.0, 1.0 + s as f64 * 0.1, 2.0])).collect();
+        let ahead: Vec<RunResult> =
+            (0..5).map(|s| run(Method::ReedContrastive, s, &[2.0, 3.0 + s as f64 * 0.1, 4.0])).collect();
+        let level: Vec<RunResult> =
+            (0..5).map(|s| run(Method::ReedSimsiam, s, &[1.0, 1.0 + (4 - s) as f64 * 0.1, 2.0])).collect();
+        let runs: Vec<RunResult> = [sac, pebble, ahead, level].concat();
+        let t = summarise(&runs).unwrap();
+        let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
+        let d = differences(&t[&key]);
+        let of = |m| d.iter().find(|d| d.reed.method == m).unwrap();
+        assert_eq!(of(Method::ReedContrastive).verdict, Verdict::Ahead);
+        assert!(of(Method::ReedContrastive).ci.0 > 0.0);
+        assert_eq!(of(Method::ReedSimsiam).verdict, Verdict::NoDifference, "{:?}", of(Method::ReedSimsiam));
+        assert!(t[&key][&Column::plain(Method::Pebble)].area.iqm.is_some(), "5 seeds give an IQM");
+        let md = markdown(&t);
+        assert!(
+            md.contains("| PEBBLE +Contrast. | PEBBLE | +") && md.contains("REED ahead (interval excludes 0)"),
+            "{md}"
+        );
+        assert!(md.contains("no difference shown"), "{md}");
+    }
+
+    #[test]
+    fn runs_of_other_settings_are_never_pooled_as_seeds() {
+        let with = |seed, lr: &str, returns: &[f64]| {
+            let mut r = run(Method::Pebble, seed, returns);
+            r.name = format!("pebble-{lr}-s{seed}");
+            r.config.insert("sac.lr".into(), lr.into());
+            r
+        };
+        let runs = [
+            run(Method::Sac, 0, &[2.0, 2.0]),
+            with(0, "0.001", &[1.0, 1.0]),
+            with(1, "0.001", &[1.0, 1.0]),
+            with(0, "0.0005", &[2.0, 2.0]),
+        ];
+        let t = summarise(&runs).unwrap();
+        let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
+        let cols: Vec<&Column> = t[&key].keys().collect();
+        assert_eq!(cols.len(), 2, "{cols:?}");
+        let a = &t[&key][&Column { method: Method::Pebble, variant: "sac.lr=0.001".into() }];
+        let b = &t[&key][&Column { method: Method::Pebble, variant: "sac.lr=0.0005".into() }];
+        assert_eq!((a.seeds, b.seeds), (2, 1));
+        assert!(close(a.area.mean, 0.5) && close(b.area.mean, 1.0));
+        let md = markdown(&t);
+        assert!(md.contains("PEBBLE [sac.lr=0.001]") && md.contains("PEBBLE [sac.lr=0.0005]"), "{md}");
+    }
+
+    #[test]
     fn the_best_of_each_family_is_bold() {
         let runs = [
             run(Method::Sac, 0, &[2.0, 2.0]),
@@ -691,7 +1106,7 @@ mod tests {
             run(Method::ReedContrastive, 0, &[1.0, 3.0]),
         ];
         let md = markdown(&summarise(&runs).unwrap());
-        // One seed has no std to print (not ± 0.00).
+        // One seed has no interval to print.
         assert!(md.contains("| 0.50 (1) | **1.00 (1)** |"), "{md}");
     }
 
@@ -738,9 +1153,9 @@ mod tests {
         ];
         let t = summarise(&runs).unwrap();
         let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
-        assert!((t[&key][&Method::Pebble].normalised.0 - 0.5).abs() < 1e-12);
-        assert!((t[&key][&Method::PrefPpoContrastive].normalised.0 - 0.5).abs() < 1e-12);
+        assert!(close(t[&key][&Column::plain(Method::Pebble)].area.mean, 0.5));
+        assert!(close(t[&key][&Column::plain(Method::PrefPpoContrastive)].area.mean, 0.5));
         let base = RowKey { task: "cheetah-run".into(), feedback: None, teacher: None };
-        assert!((t[&base][&Method::Ppo].normalised.0 - 1.0).abs() < 1e-12);
+        assert!(close(t[&base][&Column::plain(Method::Ppo)].area.mean, 1.0));
     }
 }

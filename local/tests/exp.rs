@@ -1,6 +1,7 @@
 //! `reed-exp`: a matrix runs (its baseline joining by itself), the report follows, a second
 //! invocation skips what finished, a stopped run with a checkpoint is resumed, a report
-//! reads several directories as one, and a bad matrix is refused naming what is wrong.
+//! reads several directories as one (a copied run counted once), overrides make an
+//! ablation, and a bad matrix is refused naming what is wrong.
 
 use std::process::Command;
 
@@ -46,6 +47,15 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     let both = reed_learner::report::collect(&[a.clone(), b.clone()]).unwrap();
     let table = reed_learner::report::summarise(&both.runs).unwrap();
     assert_eq!(table.len(), 2, "the baseline's row and the learned row: {table:?}");
+    // A copy of a run in two directories is one run, counted once ...
+    let copies = reed_learner::report::collect(&[out.clone(), b.clone()]).unwrap();
+    assert_eq!((copies.runs.len(), copies.copies.len()), (2, 1), "{:?}", copies.copies);
+    // ... and two different runs under one name are refused.
+    let metrics = b.join("tiny-cheetah-run-pebble-50-oracle-s0/metrics.jsonl");
+    let text = std::fs::read_to_string(&metrics).unwrap();
+    let (at, _) = text.match_indices("\"eval_return\":").last().unwrap();
+    let changed = format!("{}\"eval_return\":12345.0,\"was\":{}", &text[..at], &text[at + 14..]);
+    std::fs::write(&metrics, changed).unwrap();
     let err = reed_learner::report::collect(&[out.clone(), b.clone()]).unwrap_err().to_string();
     assert!(err.starts_with("run tiny-cheetah-run-pebble-50-oracle-s0 is in both"), "{err}");
 
@@ -75,5 +85,18 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     std::fs::write(&matrix, std::fs::read_to_string(&matrix).unwrap().replace("\"pebble\"", "\"peble\"")).unwrap();
     let (ok, text) = exp(&["status", m]);
     assert!(!ok && text.contains("method peble: not one of sac, pebble"), "{text}");
+    // An ablation's overrides reach the learned-reward runs; a bad one is refused naming it.
+    let text = std::fs::read_to_string(&matrix).unwrap().replace("\"peble\"", "\"pebble\"");
+    std::fs::write(&matrix, format!("{text}overrides = [\"pebble.reward_update=7\"]\n")).unwrap();
+    let (ok, text) = exp(&["run", m, "--dry-run"]);
+    assert!(ok, "{text}");
+    assert!(
+        text.contains("seed 0, --set pebble.reward_update=7)")
+            && text.contains("(preset tiny/cheetah-run/sac, seed 0)"),
+        "{text}"
+    );
+    std::fs::write(&matrix, std::fs::read_to_string(&matrix).unwrap().replace("reward_update=7", "nope=1")).unwrap();
+    let (ok, text) = exp(&["status", m]);
+    assert!(!ok && text.contains("--set pebble.nope=1") && text.contains("unknown field `nope`"), "{text}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -200,7 +200,8 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
     );
     if dry_run {
         for (j, s) in &queue {
-            println!("  {:?}: {} (preset {}, seed {})", s, j.name, j.preset, j.seed);
+            let sets: String = j.sets.iter().map(|s| format!(", --set {s}")).collect();
+            println!("  {:?}: {} (preset {}, seed {}{sets})", s, j.name, j.preset, j.seed);
         }
         return Ok(());
     }
