@@ -35,6 +35,10 @@ pub enum PresetError {
 pub enum Scale {
     /// The paper's settings (500k steps walker/cheetah, 1M quadruped, SAC 2×1024 batch 512).
     Paper,
+    /// 100k steps, SAC 2×256 batch 256, the paper's schedule shape (ten rounds of M =
+    /// amount / 10, K = 6k from 10k on, so every round is over by 64k, before 2/3 of the
+    /// run): a scale at which walker's SAC baseline learns to walk.
+    Long,
     /// 30k steps, SAC 2×256 batch 256, K = 5k, five feedback rounds: one seed of one method in
     /// about 6 minutes on one core here.
     Quick,
@@ -66,7 +70,8 @@ pub enum Method {
     PrefPpoContrastive,
 }
 
-pub const SCALES: [(&str, Scale); 3] = [("paper", Scale::Paper), ("quick", Scale::Quick), ("tiny", Scale::Tiny)];
+pub const SCALES: [(&str, Scale); 4] =
+    [("paper", Scale::Paper), ("long", Scale::Long), ("quick", Scale::Quick), ("tiny", Scale::Tiny)];
 pub const TASKS: [&str; 5] = ["walker-walk", "cheetah-run", "quadruped-walk", "button-press", "sweep-into"];
 /// The Meta-World tasks among them.
 pub const METAWORLD_TASKS: [&str; 2] = ["button-press", "sweep-into"];
@@ -213,7 +218,7 @@ impl fmt::Display for Preset {
 }
 
 impl Preset {
-    /// Every preset: 3 scales × (3 DMC tasks × (2 baselines + 7 methods × 5 amounts × 6
+    /// Every preset: 4 scales × (3 DMC tasks × (2 baselines + 7 methods × 5 amounts × 6
     /// teachers) + 2 Meta-World tasks × (2 + 7 × 4 × 6)).
     pub fn all() -> Vec<Preset> {
         let mut out = Vec::new();
@@ -262,6 +267,23 @@ impl Preset {
                     10_000,
                     10,
                     SacSection::default(),
+                ),
+                // 1000 seed and 9000 unsupervised steps as the paper's; ten rounds at 10k, 16k …
+                // 64k; evaluation every 5k over 10 episodes.
+                Scale::Long => (
+                    100_000,
+                    1000,
+                    9000,
+                    6000,
+                    10,
+                    5000,
+                    10,
+                    SacSection {
+                        hidden_dim: Some(256),
+                        hidden_depth: Some(if mw { 3 } else { 2 }),
+                        batch_size: Some(256),
+                        ..Default::default()
+                    },
                 ),
                 // Every number scaled to 30k steps; M = amount / 5 so the budget is spent in
                 // five rounds (5k … 25k) and the last 5k steps train on the final reward.
@@ -438,6 +460,11 @@ impl Preset {
             // unsupervised steps, K = 20k, M = amount / 10) over 300k steps, five evaluation
             // episodes, and REED at Table 6's epochs like the SAC quick preset.
             Scale::Quick => (300_000, 32_000, self.paper_interact().min(20_000), 10, 10_000, 5, PpoSection::default()),
+            // PPO's quick scale is already the paper's schedule shape; its long one is the
+            // paper's length (500k, 1M) with that schedule.
+            Scale::Long => {
+                (self.paper_steps(), 32_000, self.paper_interact().min(20_000), 10, 10_000, 5, PpoSection::default())
+            }
             // Two envs × 250 steps a round: the first episodes end at 2000 steps, the rounds
             // at 2000 … 3200.
             Scale::Tiny => (
@@ -536,7 +563,7 @@ mod tests {
     #[test]
     fn every_preset_round_trips_and_validates() {
         let all = Preset::all();
-        assert_eq!(all.len(), 3 * (3 * (2 + 7 * 5 * 6) + 2 * (2 + 7 * 4 * 6)));
+        assert_eq!(all.len(), 4 * (3 * (2 + 7 * 5 * 6) + 2 * (2 + 7 * 4 * 6)));
         for p in all {
             let parsed: Preset = p.to_string().parse().unwrap();
             assert_eq!(parsed, p);
@@ -600,6 +627,16 @@ mod tests {
         assert_eq!(cfg("paper/walker-walk/sac").seed_steps(), 5000);
         assert_eq!(cfg("paper/walker-walk/pebble/100/oracle").seed_steps(), 1000);
         assert_eq!(cfg("quick/walker-walk/sac").seed_steps(), 1000);
+        // The long scale: the paper's schedule shape over 100k steps, every round before 2/3.
+        let c = cfg("long/walker-walk/reed-contrastive/100/oracle");
+        let p = c.pebble.as_ref().unwrap();
+        assert_eq!((c.num_train_steps, c.seed_steps(), p.num_unsup_steps), (100_000, 1000, 9000));
+        assert_eq!(
+            (p.num_interact, p.reward_batch, c.sac.hidden_dim, c.sac.batch_size),
+            (6000, 10, Some(256), Some(256))
+        );
+        let last = c.seed_steps() + p.num_unsup_steps + (p.max_feedback / p.reward_batch - 1) as u64 * p.num_interact;
+        assert!(last * 3 <= c.num_train_steps * 2, "the last round at {last}");
         // The smoke scale bounds REED in epochs, the same in every round.
         let r = cfg("tiny/walker-walk/reed-simsiam/50/oracle").reed.unwrap();
         assert_eq!((r.epochs, r.max_steps_per_update), (Some(1), None));
