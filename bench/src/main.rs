@@ -101,8 +101,9 @@ enum Cmd {
         lr: f64,
         #[arg(long, default_value_t = 300)]
         iters: usize,
-        /// Steps in one REED update, for the per-round figure (the quick presets cap at 5000).
-        #[arg(long, default_value_t = 5000)]
+        /// Steps in one REED update, for the per-round figure (the quick preset's fifth round:
+        /// 20 epochs over 80 % of 25k transitions at batch 12).
+        #[arg(long, default_value_t = 33_334)]
         round_steps: usize,
         #[arg(long, default_value_t = 1)]
         threads: i32,
@@ -381,20 +382,24 @@ fn main() -> Result<()> {
                 max_steps_per_update: None,
                 k_step: 1,
             };
-            let ms = nn::reed_step(obs, act, embed, batch, cfg, iters) * 1e3;
+            let (tch_s, cpu_s) = nn::reed_step(obs, act, embed, batch, cfg, iters);
+            let (tch_ms, cpu_ms) = (tch_s * 1e3, cpu_s * 1e3);
             println!();
-            println!("| | PyTorch | tch | tch / PyTorch |");
-            println!("|---|---:|---:|---:|");
+            println!("| | PyTorch | tch | reed CPU step | tch / PyTorch | reed CPU / PyTorch |");
+            println!("|---|---:|---:|---:|---:|---:|");
+            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
             let py = |f: f64| torch_ms.map_or("-".into(), |t| format!("{:.3}", t * f));
             println!(
-                "| one SPR step | {} ms | {ms:.3} ms | {} |",
+                "| one SPR step | {} ms | {tch_ms:.3} ms | {cpu_ms:.3} ms | {} | {} |",
                 py(1.0),
-                torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t))
+                ratio(tch_ms),
+                ratio(cpu_ms)
             );
             println!(
-                "| one REED update ({round_steps} steps) | {} s | {:.2} s | |",
+                "| one REED update ({round_steps} steps) | {} s | {:.2} s | {:.2} s | | |",
                 py(round_steps as f64 / 1e3),
-                ms * round_steps as f64 / 1e3
+                tch_ms * round_steps as f64 / 1e3,
+                cpu_ms * round_steps as f64 / 1e3
             );
             Ok(())
         }

@@ -104,6 +104,8 @@ pub fn policy_forward(iters: usize) -> (f64, f64) {
 
 /// Median seconds of one REED SPR step (3 members, losses summed, one optimiser step) on a
 /// random batch of (s, a, s′).
+/// Seconds per SPR step: through libtorch (`Reed::step`, what a GPU runs) and through the
+/// libtorch-free CPU step (`CpuSpr`, what REED trains with on the CPU), on the same batches.
 pub fn reed_step(
     obs: i64,
     act: i64,
@@ -111,7 +113,7 @@ pub fn reed_step(
     batch: i64,
     cfg: reed_learner::reed::ReedConfig,
     iters: usize,
-) -> f64 {
+) -> (f64, f64) {
     use reed_learner::reward::{RewardArch, RewardConfig};
     tch::manual_seed(0);
     let rcfg = RewardConfig::pebble(obs, act, RewardArch::Saf { state_embed: embed.0, action_embed: embed.1 });
@@ -130,9 +132,19 @@ pub fn reed_step(
         })
         .collect();
     let mut i = 0;
-    time(20, iters, || {
+    let tch_s = time(20, iters, || {
         let (s, a, s2) = &data[i % 16];
         i += 1;
         reed.step(&mut opt, s, a, s2);
-    })
+    });
+    let flat = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32");
+    let rows: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> =
+        data.iter().map(|(s, a, s2)| (flat(s), flat(a), flat(s2))).collect();
+    let mut cpu = reed_learner::reed_cpu::CpuSpr::load(&reed);
+    let cpu_s = time(20, iters, || {
+        let (s, a, s2) = &rows[i % 16];
+        i += 1;
+        cpu.step(s, a, s2, batch as usize);
+    });
+    (tch_s, cpu_s)
 }

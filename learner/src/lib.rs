@@ -11,6 +11,7 @@ pub mod pebble;
 pub mod ppo;
 pub mod query;
 pub mod reed;
+pub mod reed_cpu;
 pub mod replay;
 pub mod report;
 pub mod reward;

@@ -30,6 +30,7 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::optim::Optim;
+use crate::reed_cpu::CpuSpr;
 use crate::replay::{BatchRows, ReplayBuffer, RewardColumn};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
 
@@ -245,6 +246,7 @@ impl SprNets {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReedStats {
     pub steps: usize,
+    /// The mean loss (per member) over the first and over the last epoch's minibatches.
     pub first_loss: f64,
     pub last_loss: f64,
     /// The objective on the held-out 20 % after training (mean per member and batch).
@@ -330,15 +332,20 @@ impl Reed {
         pairs.shuffle(rng);
         let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
         let (train, valid) = pairs.split_at(n_train);
+        // On the CPU the step runs without libtorch (`reed_cpu`: the same function, ~3× faster
+        // at these sizes); on a GPU through it.
+        let mut cpu = (self.device == Device::Cpu).then(|| CpuSpr::load(self));
         let mut opt = self.optimizer();
         let e = self.nets.members as usize;
         let mut orders: Vec<Vec<(usize, usize)>> = vec![train.to_vec(); e];
         let mut rows = [BatchRows::default(), BatchRows::default()];
         let (mut idx, mut later) = (Vec::new(), Vec::new());
-        'epochs: for _ in 0..self.cfg.epochs {
+        let (mut epoch_sum, mut epoch_steps) = (0.0, 0);
+        'epochs: for epoch in 0..self.cfg.epochs {
             for o in &mut orders {
                 o.shuffle(rng);
             }
+            (epoch_sum, epoch_steps) = (0.0, 0);
             for start in (0..train.len()).step_by(self.cfg.batch_size) {
                 if stats.steps >= cap {
                     break 'epochs;
@@ -350,14 +357,37 @@ impl Reed {
                     idx.extend(o[start..end].iter().map(|p| p.0));
                     later.extend(o[start..end].iter().map(|p| p.1));
                 }
-                let [s, a, s2] = self.gather(replay, &idx, &later, &mut rows);
-                let l = self.step(&mut opt, &s, &a, &s2);
-                if stats.steps == 0 {
-                    stats.first_loss = l;
-                }
-                stats.last_loss = l;
+                let l = match cpu.as_mut() {
+                    Some(cpu) => {
+                        replay.gather(&idx, RewardColumn::True, &mut rows[0]);
+                        if self.cfg.k_step > 1 {
+                            replay.gather(&later, RewardColumn::True, &mut rows[1]);
+                        }
+                        let targets = if self.cfg.k_step == 1 { &rows[0].next_obs } else { &rows[1].next_obs };
+                        cpu.step(&rows[0].obs, &rows[0].action, targets, end - start)
+                    }
+                    None => {
+                        let [s, a, s2] = self.gather(replay, &idx, &later, &mut rows);
+                        self.step(&mut opt, &s, &a, &s2)
+                    }
+                };
+                epoch_sum += l;
+                epoch_steps += 1;
                 stats.steps += 1;
             }
+            if epoch == 0 {
+                stats.first_loss = epoch_sum / epoch_steps.max(1) as f64;
+            }
+        }
+        // (A capped round's last epoch is the part it ran.)
+        if epoch_steps > 0 {
+            stats.last_loss = epoch_sum / epoch_steps as f64;
+        }
+        if stats.first_loss.is_nan() {
+            stats.first_loss = stats.last_loss;
+        }
+        if let Some(cpu) = cpu {
+            cpu.store(self);
         }
         if !valid.is_empty() {
             let (valid_loss, spread) = self.evaluate(replay, valid, &mut rows);
