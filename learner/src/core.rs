@@ -39,6 +39,7 @@ use crate::pebble::{
     Feedback, PendingRound, RoundError, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin,
 };
 use crate::ppo::{FlatRollout, Ppo, PpoConfig, PpoStats, Rollout, StreamSteps};
+use crate::profile::{Phase, Profile};
 use crate::query::{QuerySpec, SamplerKind};
 use crate::reed::Reed;
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
@@ -287,6 +288,8 @@ pub struct LearnerCore {
     episodes: u64,
     start: Instant,
     window: (Instant, u64),
+    /// Where the wall time goes, by phase (the driver adds its own: env, act, evaluation).
+    pub profile: Profile,
 }
 
 impl LearnerCore {
@@ -348,6 +351,7 @@ impl LearnerCore {
             episodes: 0,
             start: Instant::now(),
             window: (Instant::now(), 0),
+            profile: Profile::default(),
         })
     }
 
@@ -480,12 +484,15 @@ impl LearnerCore {
             // (After the first answer the critic reset's updates were this step's.)
             return;
         }
+        let t0 = Instant::now();
         let Some(p) = self.pebble.as_ref() else {
             self.sac_update(if self.frozen.is_some() { RewardColumn::Predicted } else { RewardColumn::True });
+            self.profile.add(Phase::Sac, t0.elapsed());
             return;
         };
         if p.feedback.rounds > 0 {
             self.sac_update(RewardColumn::Predicted);
+            self.profile.add(Phase::Sac, t0.elapsed());
         } else if step > seed_steps {
             // Unsupervised pre-training (and its continuation while the first answer is out):
             // the reward is the state entropy of the batch.
@@ -496,6 +503,7 @@ impl LearnerCore {
             let Agent::Sac(sac) = &mut self.agent else { return };
             let stats = sac.update(&b, step);
             (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
+            self.profile.add(Phase::StateEntropy, t0.elapsed());
         }
     }
 
@@ -553,9 +561,12 @@ impl LearnerCore {
             r.copy_from(&p.ens);
             let st = r.train(&self.replay, &mut self.rng);
             r.copy_into(&mut p.ens);
+            self.profile.add(Phase::Spr, t0.elapsed());
             (st, t0.elapsed().as_secs_f64() * 1e3)
         });
+        let t0 = Instant::now();
         let round = p.feedback.begin(&q, &p.ens, &self.replay, step, &mut self.rng)?;
+        self.profile.add(Phase::Query, t0.elapsed());
         let margin = teacher_margin(&self.recent_returns, p.cfg.segment, self.dims.episode_len);
         let query = round.query(self.task.as_str(), margin, self.dims.qpos_dim, p.feedback.asked, p.cfg.max_feedback);
         p.interact = 0;
@@ -592,22 +603,27 @@ impl LearnerCore {
         // Before the model sees these labels: how well it already orders them (not in the
         // first round: the model is its random initialisation then).
         let heldout = if first { None } else { preference_accuracy(|o, a| p.ens.predict(o, a), &round.pairs, labels) };
+        let t0 = Instant::now();
         let stats = if write_log {
             p.feedback.finish(round, labels, &mut p.ens, &mut self.rng)?
         } else {
             p.feedback.apply(round, labels, &mut p.ens, &mut self.rng)?
         };
+        self.profile.add(Phase::RewardTraining, t0.elapsed());
+        let t0 = Instant::now();
         relabel(&mut self.replay, &p.ens);
         let probe = p.probe.get_or_insert_with(|| StabilityProbe::draw(&self.replay, STABILITY_PROBE));
         let change = probe.observe(|o, a| p.ens.predict(o, a));
         let reset_update = p.cfg.reset_update;
+        let correlation = replay_correlation(&self.replay);
+        self.profile.add(Phase::Relabel, t0.elapsed());
         self.metrics.write(json!({
             "kind": "feedback_round", "step": self.step, "query_step": round_step, "round": round_id,
             "asked": stats.asked, "labelled": stats.labelled, "labels_total": p.feedback.asked,
             "reward_epochs": stats.train.epochs, "reward_train_accuracy": stats.train.accuracy,
             "reward_loss": stats.train.loss,
             "heldout_accuracy": heldout.map(|h| h.0), "heldout_pairs": heldout.map_or(0, |h| h.1),
-            "reward_true_corr": replay_correlation(&self.replay),
+            "reward_true_corr": correlation,
             "reward_update_mean_sq": change.map(|c| c.mean_sq), "reward_update_relative": change.map(|c| c.relative),
         }))?;
         if first && let Agent::Sac(_) = self.agent {
@@ -620,6 +636,7 @@ impl LearnerCore {
             for _ in 0..reset_update {
                 batches.push(self.batch(RewardColumn::Predicted));
             }
+            let t0 = Instant::now();
             if let Agent::Sac(sac) = &mut self.agent {
                 let mut batches = batches.into_iter();
                 let (last, _) = sac.update_after_reset(reset_update, || batches.next().expect("one batch per update"));
@@ -627,6 +644,7 @@ impl LearnerCore {
                     self.critic_loss = last.critic_loss;
                 }
             }
+            self.profile.add(Phase::Sac, t0.elapsed());
         }
         Ok(true)
     }
@@ -686,6 +704,12 @@ impl LearnerCore {
     /// The last finished training episode's return and the recent steps/s.
     pub fn last_episode(&self) -> Option<f64> {
         self.recent_returns.last().copied()
+    }
+
+    /// Writes where the run's time went (`"kind": "profile"`) and returns it as a table.
+    pub fn record_profile(&mut self) -> Result<String, CoreError> {
+        self.metrics.write(self.profile.json())?;
+        Ok(self.profile.table())
     }
 
     /// An evaluation's mean true return (and, for tasks with a success condition, the fraction

@@ -9,6 +9,7 @@ pub mod nets;
 pub mod optim;
 pub mod pebble;
 pub mod ppo;
+pub mod profile;
 pub mod query;
 pub mod reed;
 pub mod reed_cpu;

@@ -8,6 +8,7 @@
 //! one agent update; the environment step; the transition into the core.
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -16,6 +17,7 @@ use reed_common::policy::Policy;
 use reed_envs::{Env, TaskName};
 use reed_learner::core::{CoreError, EnvDims, LearnerCore};
 use reed_learner::metrics::fmt_duration;
+use reed_learner::profile::Phase;
 use reed_learner::replay::Transition;
 use reed_learner::sac::Sac;
 
@@ -91,6 +93,8 @@ pub struct TrainSummary {
     pub labels: usize,
     pub round_steps: Vec<u64>,
     pub out_dir: PathBuf,
+    /// Where the wall time went, by phase (a markdown table; SAC runs).
+    pub profile: Option<String>,
 }
 
 /// Trains as `cfg` says — SAC on the true reward, or PEBBLE (+REED) with the config's scripted
@@ -152,7 +156,9 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
 
     for step in start..cfg.num_train_steps {
         if step > start && step % cfg.eval_frequency == 0 {
+            let t0 = Instant::now();
             let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
+            core.profile.add(Phase::Evaluation, t0.elapsed());
             let r = e.mean_return;
             core.record_eval(step, r, e.success_rate)?;
             evals.push((step, r));
@@ -160,14 +166,18 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
             // At an evaluation, at most every CHECKPOINT_EVERY: a paper-scale replay buffer is
             // hundreds of MB to write.
             if last_checkpoint.is_none_or(|t| t.elapsed() >= CHECKPOINT_EVERY) {
+                let t0 = Instant::now();
                 core.checkpoint(out_dir)?;
+                core.profile.add(Phase::Checkpoint, t0.elapsed());
                 last_checkpoint = Some(std::time::Instant::now());
             }
         }
         if core.policy_acts() {
+            let t0 = Instant::now();
             for (a, x) in action.iter_mut().zip(core.sac().expect("a SAC run").act(&obs, true)) {
                 *a = x as f64;
             }
+            core.profile.add(Phase::Act, t0.elapsed());
         } else {
             for (i, a) in action.iter_mut().enumerate() {
                 *a = rng.random_range(spec.action_low[i]..spec.action_high[i]);
@@ -176,8 +186,10 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
         answer_due_round(&mut core, &mut teacher)?;
         core.update();
 
+        let t0 = Instant::now();
         let s = env.step(&action)?;
         let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
+        core.profile.add(Phase::Env, t0.elapsed());
         action32.iter_mut().zip(&action).for_each(|(d, &a)| *d = a as f32);
         core.push(
             stream,
@@ -197,12 +209,16 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
             if progress {
                 progress_line(cfg, &core, step + 1, &mut window, last_eval);
             }
+            let t0 = Instant::now();
             obs = env.reset(None)?.iter().map(|&x| x as f32).collect();
+            core.profile.add(Phase::Env, t0.elapsed());
         }
         qpos.clear();
         qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
     }
+    let t0 = Instant::now();
     let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
+    core.profile.add(Phase::Evaluation, t0.elapsed());
     let (r, steps) = (e.mean_return, cfg.num_train_steps);
     core.record_eval(steps, r, e.success_rate)?;
     evals.push((steps, r));
@@ -211,6 +227,7 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
     core.save_reward_model(out_dir)?;
     // Finished: what a resume would need is not needed any more.
     let _ = std::fs::remove_dir_all(out_dir.join("checkpoint"));
+    let profile = core.record_profile()?;
     Ok(TrainSummary {
         steps,
         wall_s: core.wall_s(),
@@ -218,6 +235,7 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
         labels: core.labels().map_or(0, |l| l.0),
         round_steps: core.round_steps().to_vec(),
         out_dir: out_dir.to_path_buf(),
+        profile: Some(profile),
     })
 }
 
@@ -260,7 +278,9 @@ fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
 fn answer_due_round(core: &mut LearnerCore, teacher: &mut Teacher) -> Result<(), LocalError> {
     if let Some(query) = core.due_round()? {
         let (t, eps_squared) = teacher.as_mut().expect("rounds happen only with a teacher");
+        let t0 = Instant::now();
         let labels = t.answer(&query, *eps_squared)?;
+        core.profile.add(Phase::Teacher, t0.elapsed());
         core.answer(query.id, &labels)?;
     }
     Ok(())
@@ -385,5 +405,6 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         labels: core.labels().map_or(0, |l| l.0),
         round_steps: core.round_steps().to_vec(),
         out_dir: out_dir.to_path_buf(),
+        profile: None,
     })
 }

@@ -68,6 +68,9 @@ fn main() -> Result<()> {
     for (step, r) in &summary.evals {
         println!("| {step} | {r:.1} |");
     }
+    if let Some(profile) = &summary.profile {
+        println!("\nWhere the time went:\n\n{profile}");
+    }
     let curve = reed_learner::curves::read_run(&out)?;
     reed_learner::curves::plot_svg(&[curve], &format!("{} ({})", cfg.name, cfg.task), &out.join("curve.svg"))?;
     println!(

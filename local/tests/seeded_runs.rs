@@ -18,13 +18,17 @@ fn config(preset: &str, seed: u32) -> RunConfig {
     RunConfig { seed, name: format!("{}-s{seed}", cfg.name), ..cfg }
 }
 
-/// `metrics.jsonl` without what measures the machine rather than the run (wall times, rates).
+/// `metrics.jsonl` without what measures the machine rather than the run (wall times, rates,
+/// the profile's seconds per phase).
 fn metrics_without_timings(dir: &std::path::Path) -> Vec<Value> {
     let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     text.lines()
         .map(|l| {
             let mut v: Value = serde_json::from_str(l).unwrap();
-            v.as_object_mut().unwrap().retain(|k, _| !(k == "wall_s" || k == "steps_per_s" || k.ends_with("_ms")));
+            // (`phase_s`: the run's profile, seconds per phase, is a timing too.)
+            v.as_object_mut()
+                .unwrap()
+                .retain(|k, _| !(k == "wall_s" || k == "steps_per_s" || k == "phase_s" || k.ends_with("_ms")));
             v
         })
         .collect()
