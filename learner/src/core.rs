@@ -318,6 +318,7 @@ impl LearnerCore {
         // Which code made this run (and, after a resume, which code went on with it).
         metrics.write(json!({
             "kind": if resuming { "resume_build" } else { "start" }, "commit": BUILD_COMMIT, "name": cfg.name,
+            "device": format!("{device:?}"),
         }))?;
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
         let pebble = Pebble::new(cfg, task, dims, device, out_dir)?;
@@ -1017,4 +1018,25 @@ fn rollout_state_entropy(
         out.extend(Vec::<f32>::try_from(ent.to_kind(tch::Kind::Float).view([-1]).to_device(Device::Cpu)).expect("f32"));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_reward_model_trains_at_minibatch_m_for_the_presets_epochs() {
+        // Paper §5.1 and ml-reed: the preference minibatch is M (B-Pref's 128 before).
+        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+        for (preset, m, epochs) in
+            [("quick/cheetah-run/reed-contrastive/100/oracle", 20, 50), ("paper/cheetah-run/pebble/50/oracle", 5, 50)]
+        {
+            let cfg = preset.parse::<reed_common::presets::Preset>().unwrap().config();
+            let r = reward_config(cfg.pebble.as_ref().unwrap(), TaskName::CheetahRun, dims);
+            assert_eq!((r.batch_size, r.max_epochs), (m, epochs), "{preset}");
+        }
+        let cfg = "quick/cheetah-run/pebble/100/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
+        let cfg = cfg.with_overrides(&["pebble.reward_train_batch=128".into()]).unwrap();
+        assert_eq!(reward_config(cfg.pebble.as_ref().unwrap(), TaskName::CheetahRun, dims).batch_size, 128);
+    }
 }
