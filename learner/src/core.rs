@@ -290,6 +290,7 @@ pub struct LearnerCore {
     window: (Instant, u64),
     /// Where the wall time goes, by phase (the driver adds its own: env, act, evaluation).
     pub profile: Profile,
+    begun: (Instant, u64),
 }
 
 impl LearnerCore {
@@ -353,6 +354,7 @@ impl LearnerCore {
             start: Instant::now(),
             window: (Instant::now(), 0),
             profile: Profile::default(),
+            begun: (Instant::now(), 0),
         })
     }
 
@@ -707,6 +709,12 @@ impl LearnerCore {
         self.recent_returns.last().copied()
     }
 
+    /// When this process's part of the run began, and at which step (0, or where a resume
+    /// went on from).
+    pub fn begun(&self) -> (Instant, u64) {
+        self.begun
+    }
+
     /// Writes where the run's time went (`"kind": "profile"`) and returns it as a table.
     pub fn record_profile(&mut self) -> Result<String, CoreError> {
         self.metrics.write(self.profile.json())?;
@@ -891,6 +899,7 @@ impl LearnerCore {
             }
         }
         core.step = state.step;
+        core.begun = (Instant::now(), state.step);
         core.reset_at = state.reset_at;
         (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
         core.episode_returns = state.episode_returns;

@@ -155,8 +155,15 @@ fn main() -> Result<()> {
             }
         }
         Command::Presets => {
+            use std::io::Write;
+            let mut out = std::io::stdout().lock();
             for p in Preset::all() {
-                println!("{p}");
+                match writeln!(out, "{p}") {
+                    Ok(()) => {}
+                    // `reed-learner presets | head`: the reader has what it wanted.
+                    Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+                    Err(e) => return Err(e.into()),
+                }
             }
             Ok(())
         }

@@ -415,7 +415,12 @@ impl<'a> LearnerService<'a> {
                     cfg.name,
                     100.0 * done as f64 / n as f64,
                     self.actors.len(),
-                    fmt_duration((n - done) as f64 / rate.max(1e-9))
+                    // From the whole run's rate: the last window's swings around a REED round.
+                    fmt_duration({
+                        let (at, from) = core.begun();
+                        let overall = (done - from) as f64 / at.elapsed().as_secs_f64().max(1e-9);
+                        (n - done) as f64 / overall.max(1e-9)
+                    })
                 );
             }
         }

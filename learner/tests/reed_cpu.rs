@@ -31,8 +31,9 @@ fn vec(t: &Tensor) -> Vec<f32> {
 fn assert_close(what: &str, a: &[f32], b: &[f32]) {
     assert_eq!(a.len(), b.len(), "{what}");
     // (A floor: some gradients are 0 in exact arithmetic — the projector's bias under the
-    // official SimSiam head, whose BatchNorm removes every shift — and float noise in both.)
-    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(0.05);
+    // official SimSiam head, whose BatchNorm removes every shift, and the predictor's bias before
+    // it — and float noise in both, ~1e-5 here.)
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(0.25);
     let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
     assert!(worst <= 2e-4 * scale, "{what}: differs by {worst:e} (largest magnitude {scale:e})");
 }

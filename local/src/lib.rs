@@ -252,7 +252,11 @@ fn progress_line(
 ) {
     let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
     *window = (std::time::Instant::now(), done);
-    let eta = (cfg.num_train_steps - done) as f64 / rate.max(1e-9);
+    // The ETA from the whole run's rate so far: the last episode's rate swings tenfold around
+    // a REED round (its SPR training is a minute of no steps).
+    let (begun_at, begun_step) = core.begun();
+    let overall = (done - begun_step) as f64 / begun_at.elapsed().as_secs_f64().max(1e-9);
+    let eta = (cfg.num_train_steps - done) as f64 / overall.max(1e-9);
     let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
     let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
     eprintln!(
