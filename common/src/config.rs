@@ -17,6 +17,17 @@ pub enum ConfigError {
     OverrideInvalid { key: String, reason: String },
 }
 
+/// A command line's duration in seconds (`--query-timeout-s 30`): finite, not negative, at
+/// most a week — as a clap `value_parser`, so a bad value is refused naming the flag instead
+/// of panicking in `Duration::from_secs_f64`.
+pub fn parse_seconds(text: &str) -> Result<f64, String> {
+    let s: f64 = text.trim().parse().map_err(|_| format!("`{text}` is not a number of seconds"))?;
+    if !(s.is_finite() && (0.0..=604_800.0).contains(&s)) {
+        return Err(format!("{text} s: must be a finite number of seconds in [0, 604800]"));
+    }
+    Ok(s)
+}
+
 /// Which reward SAC trains on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -452,13 +463,41 @@ impl RunConfig {
         if self.device.threads == 0 {
             return bad("device.threads", "must be positive");
         }
-        if self.sac.batch_size == Some(0) {
-            return bad("sac.batch_size", "must be positive");
+        // Every number in range and finite, sizes bounded by what this machine could hold:
+        // a NaN rate or a negative temperature otherwise trains on silently, and a huge size
+        // aborts on allocation mid-run.
+        let positive = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v.is_finite());
+        let unit = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v <= 1.0);
+        let within = |x: Option<usize>, hi: usize| x.is_none_or(|v| (1..=hi).contains(&v));
+        let s = &self.sac;
+        for (field, ok) in [
+            ("sac.lr", positive(s.lr)),
+            ("sac.alpha_lr", positive(s.alpha_lr)),
+            ("sac.init_temperature", positive(s.init_temperature)),
+        ] {
+            if !ok {
+                return bad(field, "must be a positive, finite number");
+            }
         }
-        if let Some(lr) = self.sac.lr
-            && !(lr > 0.0 && lr.is_finite())
-        {
-            return bad("sac.lr", "must be a positive number");
+        for (field, ok) in [("sac.discount", unit(s.discount)), ("sac.tau", unit(s.tau))] {
+            if !ok {
+                return bad(field, "must be in (0, 1]");
+            }
+        }
+        if !within(s.batch_size, 1 << 16) {
+            return bad("sac.batch_size", "must be in 1..=65536");
+        }
+        if s.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) {
+            return bad("sac.hidden_dim", "must be in 1..=16384");
+        }
+        if !within(s.hidden_depth, 16) {
+            return bad("sac.hidden_depth", "must be in 1..=16");
+        }
+        if s.critic_target_update_frequency == Some(0) || s.actor_update_frequency == Some(0) {
+            return bad("sac.critic_target_update_frequency", "update frequencies must be positive");
+        }
+        if self.num_eval_episodes > 1000 {
+            return bad("num_eval_episodes", "must be at most 1000");
         }
         if self.algorithm == Algorithm::Ppo {
             if self.num_seed_steps.is_some_and(|n| n > 0) {
@@ -490,6 +529,22 @@ impl RunConfig {
                 && !(0.0..=1.0).contains(&l)
             {
                 return bad("ppo.gae_lambda", "must be in [0, 1]");
+            }
+            let non_negative = |x: Option<f64>| x.is_none_or(|v| v >= 0.0 && v.is_finite());
+            if !non_negative(p.ent_coef) || !non_negative(p.vf_coef) {
+                return bad("ppo.ent_coef", "ent_coef and vf_coef must be finite and not negative");
+            }
+            if !positive(p.max_grad_norm) {
+                return bad("ppo.max_grad_norm", "must be a positive, finite number");
+            }
+            if !unit(p.discount) {
+                return bad("ppo.discount", "must be in (0, 1]");
+            }
+            if !within(p.n_envs, 1024) || !within(p.rollout, 1 << 20) || !within(p.batch_size, 1 << 20) {
+                return bad("ppo.n_envs", "n_envs at most 1024, rollout and batch_size at most 2^20");
+            }
+            if p.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) || !within(p.hidden_depth, 16) {
+                return bad("ppo.hidden_dim", "hidden_dim in 1..=16384, hidden_depth in 1..=16");
             }
         }
         if self.replay_capacity == Some(0) {
@@ -528,16 +583,31 @@ impl RunConfig {
                 if p.reward_train_batch == Some(0) {
                     return bad("pebble.reward_train_batch", "must be positive");
                 }
+                if !positive(Some(p.reward_lr)) {
+                    return bad("pebble.reward_lr", "must be a positive, finite number");
+                }
+                if p.segment > 10_000 {
+                    return bad("pebble.segment", "must be at most 10000 (and at most an episode)");
+                }
+                if p.reward_update == 0 {
+                    return bad("pebble.reward_update", "must be positive");
+                }
             }
             _ => {}
         }
         if self.reed.is_some() && self.pebble.as_ref().is_none_or(|p| p.reward_net != RewardNet::Saf) {
             return bad("reed", "REED shares the SAF reward net's encoders: set pebble.reward_net = \"saf\"");
         }
-        if let Some(r) = &self.reed
-            && (r.batch_size == Some(0) || r.epochs == Some(0) || r.k_step == Some(0))
-        {
-            return bad("reed.batch_size", "batch_size, epochs and k_step must be positive");
+        if let Some(r) = &self.reed {
+            if r.batch_size == Some(0) || r.epochs == Some(0) || r.k_step == Some(0) {
+                return bad("reed.batch_size", "batch_size, epochs and k_step must be positive");
+            }
+            if !positive(r.lr) || !positive(r.temperature) {
+                return bad("reed.lr", "lr and temperature must be positive, finite numbers");
+            }
+            if r.comparison_dim.is_some_and(|c| !(1..=4096).contains(&c)) {
+                return bad("reed.comparison_dim", "must be in 1..=4096");
+            }
         }
         Ok(())
     }
@@ -548,6 +618,41 @@ mod tests {
     use super::*;
 
     const MINIMAL: &str = "name = \"r1\"\ntask = \"cheetah-run\"\nreward = \"true\"\nnum_train_steps = 1000\n";
+
+    #[test]
+    fn durations_are_finite_and_not_negative() {
+        assert_eq!(parse_seconds("2.5"), Ok(2.5));
+        for bad in ["-1", "nan", "inf", "1e9", "soon"] {
+            assert!(parse_seconds(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn numbers_out_of_range_are_refused_naming_the_field() {
+        let text = format!(
+            "{}[pebble]\nnum_interact = 20000\nmax_feedback = 100\nreward_batch = 10\nreward_net = \"saf\"\n\
+             [reed]\nobjective = \"simsiam\"\n",
+            MINIMAL.replace("\"true\"", "\"learned\"")
+        );
+        let base = RunConfig::from_toml(&text).unwrap();
+        for (set, field) in [
+            ("sac.init_temperature=-1", "sac.init_temperature"),
+            ("sac.lr=nan", "sac.lr"),
+            ("sac.alpha_lr=inf", "sac.alpha_lr"),
+            ("sac.tau=0", "sac.tau"),
+            ("sac.discount=1.5", "sac.discount"),
+            ("sac.hidden_dim=-5", "sac.hidden_dim"),
+            ("sac.batch_size=1000000000000", "sac.batch_size"),
+            ("sac.actor_update_frequency=0", "sac.critic_target_update_frequency"),
+            ("pebble.reward_lr=-0.1", "pebble.reward_lr"),
+            ("pebble.segment=100000", "pebble.segment"),
+            ("reed.lr=nan", "reed.lr"),
+            ("reed.temperature=0", "reed.lr"),
+        ] {
+            let e = base.with_overrides(&[set.to_string()]).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{field}`")), "{set}: {e}");
+        }
+    }
 
     #[test]
     fn overrides_take_effect_and_a_bad_key_fails_naming_it() {
@@ -582,7 +687,7 @@ mod tests {
         let e = RunConfig::from_toml(&format!("{MINIMAL}[sac]\nlearning_rate = 1.0\n")).unwrap_err().to_string();
         assert!(e.contains("learning_rate"), "{e}");
         let e = RunConfig::from_toml(&format!("{MINIMAL}[sac]\nlr = -1.0\n")).unwrap_err().to_string();
-        assert_eq!(e, "config: `sac.lr`: must be a positive number");
+        assert_eq!(e, "config: `sac.lr`: must be a positive, finite number");
         let e = RunConfig::from_toml(&MINIMAL.replace("\"true\"", "\"human\"")).unwrap_err().to_string();
         assert!(e.contains("human"), "{e}");
         let e = RunConfig::from_toml(&MINIMAL.replace("r1", "a/b")).unwrap_err().to_string();

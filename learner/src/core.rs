@@ -63,6 +63,8 @@ pub enum CoreError {
     Checkpoint { path: std::path::PathBuf, reason: String },
     #[error("config: `reward_model`: {path}: {reason}")]
     RewardModel { path: std::path::PathBuf, reason: String },
+    #[error("config: `{field}`: {reason}")]
+    Config { field: &'static str, reason: String },
 }
 
 fn file_len(path: &Path) -> u64 {
@@ -301,6 +303,16 @@ impl LearnerCore {
 
     fn build(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, resuming: bool) -> Result<LearnerCore, CoreError> {
         let task: TaskName = cfg.task.parse()?;
+        if let Some(p) = &cfg.pebble
+            && p.segment > dims.episode_len
+        {
+            // Segments come from whole episodes: a longer one could never be cut, and the
+            // run would end with no label asked.
+            return Err(CoreError::Config {
+                field: "pebble.segment",
+                reason: format!("{} steps, longer than {task}'s {}-step episodes", p.segment, dims.episode_len),
+            });
+        }
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
         let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
@@ -1047,5 +1059,16 @@ mod tests {
         let cfg = "quick/cheetah-run/pebble/100/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
         let cfg = cfg.with_overrides(&["pebble.reward_train_batch=128".into()]).unwrap();
         assert_eq!(reward_config(cfg.pebble.as_ref().unwrap(), TaskName::CheetahRun, dims).batch_size, 128);
+    }
+
+    #[test]
+    fn a_segment_longer_than_an_episode_is_refused() {
+        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+        let cfg = "tiny/cheetah-run/pebble/50/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
+        let cfg = cfg.with_overrides(&["pebble.segment=1001".into()]).unwrap();
+        let dir = std::env::temp_dir().join(format!("reed-core-segment-{}", std::process::id()));
+        let err = LearnerCore::new(&cfg, dims, &dir).err().expect("refused").to_string();
+        assert!(err.contains("`pebble.segment`") && err.contains("1000-step episodes"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -27,7 +27,7 @@ enum Command {
         #[arg(long)]
         no_pace: bool,
         /// Resend an unanswered query after this many seconds.
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, value_parser = reed_common::config::parse_seconds)]
         query_timeout_s: f64,
         /// Checkpoint every this many steps (absent: every `eval_frequency`), and after every
         /// answered query.
@@ -37,7 +37,7 @@ enum Command {
         #[arg(long)]
         resume: bool,
         /// PPO: a round goes on without an actor that has sent nothing for this many seconds.
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, value_parser = reed_common::config::parse_seconds)]
         round_timeout_s: f64,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,

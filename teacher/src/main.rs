@@ -56,7 +56,7 @@ enum Command {
         #[arg(long, requires = "human")]
         state_dir: Option<std::path::PathBuf>,
         /// Seconds a round's last label can still be undone before it is sent (--human).
-        #[arg(long, default_value_t = 3.0, requires = "human")]
+        #[arg(long, default_value_t = 3.0, requires = "human", value_parser = reed_common::config::parse_seconds)]
         undo_grace_s: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -67,7 +67,7 @@ enum Command {
         #[arg(long, default_value = "scripted")]
         id: String,
         /// Answer each new query this many seconds after it arrives (a slow teacher).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = reed_common::config::parse_seconds)]
         delay_s: f64,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
