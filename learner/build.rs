@@ -22,8 +22,10 @@ fn main() {
     println!("cargo::rustc-env=REED_COMMIT={}", commit());
 }
 
-/// The commit this build is from (`-dirty` with uncommitted changes), for every run's
-/// metrics: results name the code that made them.
+/// The commit this build is from (`-dirty-<hash>` with uncommitted changes, the hash a
+/// fingerprint of `git diff HEAD`, so two dirty builds of one commit can be told apart and a
+/// later commit of the same tree matched), for every run's metrics: results name the code
+/// that made them.
 fn commit() -> String {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     // A commit or `git add` moves HEAD or the index; an edit not yet added moves only the
@@ -42,5 +44,11 @@ fn commit() -> String {
     };
     let Some(head) = git(&["rev-parse", "--short=12", "HEAD"]) else { return "unknown".into() };
     let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
-    if dirty { format!("{head}-dirty") } else { head }
+    if !dirty {
+        return head;
+    }
+    // FNV-1a over the diff: a fingerprint, not a security measure.
+    let diff = git(&["diff", "HEAD"]).unwrap_or_default();
+    let hash = diff.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
+    format!("{head}-dirty-{:08x}", hash >> 32)
 }

@@ -22,7 +22,7 @@ pub struct Curve {
     pub label: String,
     /// `(step, eval_return)` in step order.
     pub points: Vec<(u64, f64)>,
-    /// Wall seconds at the last evaluation.
+    /// Wall seconds at the last evaluation, summed over a resumed run's attempts.
     pub wall_s: f64,
 }
 
@@ -30,7 +30,7 @@ pub fn read_run(dir: &Path) -> Result<Curve, CurveError> {
     let path = dir.join("metrics.jsonl");
     let text = std::fs::read_to_string(&path).map_err(|source| CurveError::Read { path: path.clone(), source })?;
     let mut points = Vec::new();
-    let mut wall_s = 0.0;
+    let (mut wall_s, mut wall_offset, mut last_wall) = (0.0, 0.0, 0.0);
     for (i, line) in text.lines().enumerate() {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| CurveError::Parse {
             path: path.clone(),
@@ -46,7 +46,14 @@ pub fn read_run(dir: &Path) -> Result<Curve, CurveError> {
                 });
             };
             points.push((step, r));
-            wall_s = v["wall_s"].as_f64().unwrap_or(wall_s);
+            // A resumed run's clock starts again at 0: add what the stopped attempt had run.
+            if let Some(w) = v["wall_s"].as_f64() {
+                if w < last_wall {
+                    wall_offset += last_wall;
+                }
+                last_wall = w;
+                wall_s = wall_offset + w;
+            }
         }
     }
     if points.is_empty() {
@@ -151,6 +158,17 @@ mod tests {
         let c = read_run(&run).unwrap();
         assert_eq!(c.points, [(1000, 5.0), (2000, 50.5)]);
         assert_eq!(c.wall_s, 2.5);
+        // A resumed run's clock starts again: its attempts' times add up.
+        let resumed = dir.join("run-b");
+        std::fs::create_dir_all(&resumed).unwrap();
+        std::fs::write(
+            resumed.join("metrics.jsonl"),
+            "{\"kind\":\"eval\",\"step\":1000,\"eval_return\":5.0,\"wall_s\":100.0}\n\
+             {\"kind\":\"resume\",\"step\":1000}\n\
+             {\"kind\":\"eval\",\"step\":2000,\"eval_return\":6.0,\"wall_s\":30.0}\n",
+        )
+        .unwrap();
+        assert_eq!(read_run(&resumed).unwrap().wall_s, 130.0);
         let t = table(std::slice::from_ref(&c));
         assert!(t.contains("| 2000 | 50.5 |"), "{t}");
         let svg = dir.join("c.svg");
