@@ -129,7 +129,7 @@ fn main() -> Result<()> {
                 println!("| {step} | {r:.1} |");
             }
             println!(
-                "{}: {} steps in {:.0}s, {} labels, {} batches ({:.1} MB) in, transport {:.1}% of the loop, {} bad messages dropped {:?}; plot in {}",
+                "{}: {} steps in {:.0}s, {} labels, {} batches ({:.1} MB) in, transport {:.1}% of the loop, {} bad messages dropped{}; plot in {}",
                 cfg.name,
                 s.steps,
                 s.wall_s,
@@ -138,7 +138,8 @@ fn main() -> Result<()> {
                 s.bytes_in as f64 / 1e6,
                 100.0 * s.transport_s / s.wall_s.max(1e-9),
                 s.dropped.values().sum::<u64>(),
-                s.dropped,
+                // By key and kind, where there were any (an empty map printed a stray `{}`).
+                if s.dropped.is_empty() { String::new() } else { format!(" {:?}", s.dropped) },
                 out.join("curve.svg").display()
             );
             let _ = zenoh::Wait::wait(session.close());
