@@ -27,6 +27,7 @@ use zenoh::sample::SampleKind;
 
 use crate::core::{CoreError, EnvDims, LearnerCore};
 use crate::metrics::fmt_duration;
+use crate::pebble::RoundError;
 use crate::replay::Transition;
 
 #[derive(Debug, thiserror::Error)]
@@ -677,6 +678,10 @@ impl<'a> LearnerService<'a> {
                 self.summary.answers_ignored += 1;
                 Ok(false)
             }
+            // The labels could not be put on disk: using them would break "on disk before
+            // used", and dropping them would lose them. The run stops, saying why (its
+            // checkpoint still holds the open query, so `--resume` asks it again).
+            Err(e @ CoreError::Round(RoundError::LabelLog(_))) => Err(e.into()),
             Err(CoreError::Round(e)) => {
                 // A wrong-sized answer: drop it, the query stays out and will be resent.
                 tracing::warn!(query = a.id, teacher = %a.teacher, "bad answer dropped: {e}");

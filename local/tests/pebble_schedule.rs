@@ -156,3 +156,22 @@ fn state_entropy_is_the_distance_to_the_kth_neighbour() {
     assert!((rms.mean - 3.0).abs() < 1e-3 && (rms.var - 2.0).abs() < 1e-3, "{rms:?}");
     assert_eq!(teacher_margin(&[100.0, 300.0], 50, 1000), 10.0);
 }
+
+#[test]
+fn a_label_log_that_cannot_be_written_stops_the_run_loudly() {
+    // /dev/full takes the open but fails every write (ENOSPC): a full disk under labels.log.
+    // The labels must not be used without being on disk, nor the round dropped quietly: the
+    // run ends with the reason.
+    if !std::path::Path::new("/dev/full").exists() {
+        eprintln!("no /dev/full here: skipped");
+        return;
+    }
+    let cfg = "tiny/cheetah-run/pebble/50/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
+    let dir = std::env::temp_dir().join(format!("reed-full-disk-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::os::unix::fs::symlink("/dev/full", dir.join("labels.log")).unwrap();
+    let err = reed_local::train(&cfg, &dir, false).err().expect("the run fails").to_string();
+    assert!(err.contains("label log"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -265,3 +265,25 @@ impl Summary for reed_tests::Proc {
         self.log_text().lines().filter(|l| l.contains("bad messages dropped")).collect()
     }
 }
+
+#[test]
+fn a_label_log_that_cannot_be_written_stops_the_learner_with_the_reason() {
+    // /dev/full opens but fails every write (ENOSPC): a full disk under labels.log. The
+    // learner must neither use the labels (they are not on disk) nor drop the round as a bad
+    // answer and go on (it did: the run ended "successfully" with 0 of 50 labels).
+    if !std::path::Path::new("/dev/full").exists() {
+        eprintln!("no /dev/full here: skipped");
+        return;
+    }
+    let c = Cluster::new("full_disk");
+    std::fs::create_dir_all(c.run_dir()).unwrap();
+    std::os::unix::fs::symlink("/dev/full", c.run_dir().join("labels.log")).unwrap();
+    let mut learner = c.learner(PRESET, &[]);
+    let _teacher = c.teacher("teacher", &[]);
+    let _a0 = c.actor("a0", 100, "a0");
+    let status = learner.wait_exit(RUN_LIMIT);
+    let log = learner.log_text();
+    assert!(!status.success(), "the learner went on: {log}");
+    assert!(log.contains("writing the label log"), "{log}");
+    assert!(!c.run_dir().join("actor.safetensors").exists(), "the run did not finish as if labelled");
+}
