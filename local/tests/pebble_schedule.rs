@@ -171,7 +171,7 @@ fn a_label_log_that_cannot_be_written_stops_the_run_loudly() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     std::os::unix::fs::symlink("/dev/full", dir.join("labels.log")).unwrap();
-    let err = reed_local::train(&cfg, &dir, false).err().expect("the run fails").to_string();
+    let err = reed_local::train(&cfg, &dir, false).expect_err("the run fails").to_string();
     assert!(err.contains("label log"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
