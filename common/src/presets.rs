@@ -40,7 +40,7 @@ pub enum Scale {
     /// run): a scale at which walker's SAC baseline learns to walk.
     Long,
     /// 30k steps, SAC 2×256 batch 256, K = 5k, five feedback rounds: one seed of one method in
-    /// about 6 minutes on one core here.
+    /// about 6 (SAC, PEBBLE) to 10–14 (REED) minutes on one core here.
     Quick,
     /// 4000 steps, SAC 2×64 batch 128, K = 300, five rounds: a smoke run of the whole system
     /// (tests, `run_local.sh --preset tiny`) in well under a minute of learning.
