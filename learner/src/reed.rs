@@ -300,20 +300,32 @@ impl Reed {
         loss.double_value(&[]) / self.nets.members as f64
     }
 
-    /// `[E, B, d]` tensors of the rows `idx` (member-major: E × B indices) of the buffer, and
-    /// of their targets `later` (the next observation k − 1 rows on; itself for k = 1).
+    /// The rows `idx` (member-major: E × B indices) of the buffer into `rows[0]`, and the
+    /// targets: the next observations of the rows `later` (k − 1 rows on; `idx` itself for
+    /// k = 1, read from `rows[0]`).
+    fn gather_rows<'r>(
+        &self,
+        replay: &ReplayBuffer,
+        idx: &[usize],
+        later: &[usize],
+        rows: &'r mut [BatchRows; 2],
+    ) -> (&'r BatchRows, &'r [f32]) {
+        let [first, later_rows] = rows;
+        replay.gather(idx, RewardColumn::True, first);
+        if self.cfg.k_step == 1 {
+            return (first, &first.next_obs);
+        }
+        replay.gather(later, RewardColumn::True, later_rows);
+        (first, &later_rows.next_obs)
+    }
+
+    /// [`Reed::gather_rows`] as `[E, B, d]` tensors on the nets' device: s, a and the targets.
     fn gather(&self, replay: &ReplayBuffer, idx: &[usize], later: &[usize], rows: &mut [BatchRows; 2]) -> [Tensor; 3] {
         let (od, ad) = (replay.obs_dim() as i64, replay.act_dim() as i64);
         let (e, b) = (self.nets.members, (idx.len() as i64) / self.nets.members);
-        replay.gather(idx, RewardColumn::True, &mut rows[0]);
-        let targets = if self.cfg.k_step == 1 {
-            &rows[0].next_obs
-        } else {
-            replay.gather(later, RewardColumn::True, &mut rows[1]);
-            &rows[1].next_obs
-        };
+        let (r, targets) = self.gather_rows(replay, idx, later, rows);
         let t = |v: &[f32], d: i64| Tensor::from_slice(v).view([e, b, d]).to_device(self.device);
-        [t(&rows[0].obs, od), t(&rows[0].action, ad), t(targets, od)]
+        [t(&r.obs, od), t(&r.action, ad), t(targets, od)]
     }
 
     /// A round of SPR: `epochs` passes over 80 % of every stored (s_t, a_t, s_{t+k}), each
@@ -335,7 +347,7 @@ impl Reed {
         // On the CPU the step runs without libtorch (`reed_cpu`: the same function, ~3× faster
         // at these sizes); on a GPU through it.
         let mut cpu = (self.device == Device::Cpu).then(|| CpuSpr::load(self));
-        let mut opt = self.optimizer();
+        let mut opt = cpu.is_none().then(|| self.optimizer());
         let e = self.nets.members as usize;
         let mut orders: Vec<Vec<(usize, usize)>> = vec![train.to_vec(); e];
         let mut rows = [BatchRows::default(), BatchRows::default()];
@@ -357,19 +369,16 @@ impl Reed {
                     idx.extend(o[start..end].iter().map(|p| p.0));
                     later.extend(o[start..end].iter().map(|p| p.1));
                 }
-                let l = match cpu.as_mut() {
-                    Some(cpu) => {
-                        replay.gather(&idx, RewardColumn::True, &mut rows[0]);
-                        if self.cfg.k_step > 1 {
-                            replay.gather(&later, RewardColumn::True, &mut rows[1]);
-                        }
-                        let targets = if self.cfg.k_step == 1 { &rows[0].next_obs } else { &rows[1].next_obs };
-                        cpu.step(&rows[0].obs, &rows[0].action, targets, end - start)
+                let l = match (cpu.as_mut(), opt.as_mut()) {
+                    (Some(cpu), _) => {
+                        let (r, targets) = self.gather_rows(replay, &idx, &later, &mut rows);
+                        cpu.step(&r.obs, &r.action, targets, end - start)
                     }
-                    None => {
+                    (None, Some(opt)) => {
                         let [s, a, s2] = self.gather(replay, &idx, &later, &mut rows);
-                        self.step(&mut opt, &s, &a, &s2)
+                        self.step(opt, &s, &a, &s2)
                     }
+                    (None, None) => unreachable!("one of the two steps is made above"),
                 };
                 epoch_sum += l;
                 epoch_steps += 1;
@@ -419,37 +428,28 @@ impl Reed {
     /// Copies the SPR nets' state encoder, action encoder and trunk into the reward members
     /// (member m's slice into `member<m>.<layer>`); returns how many tensors were copied.
     pub fn copy_into(&self, ens: &mut RewardEnsemble) -> usize {
-        let dst = ens.vs.variables();
-        let mut copied = 0;
-        tch::no_grad(|| {
-            for (layer, l) in self.nets.shared() {
-                for m in 0..self.nets.members {
-                    dst[&format!("member{m}.{layer}.weight")].shallow_clone().copy_(&l.ws.get(m));
-                    if let Some(b) = &l.bs {
-                        dst[&format!("member{m}.{layer}.bias")].shallow_clone().copy_(&b.get(m).squeeze_dim(0));
-                        copied += 1;
-                    }
-                    copied += 1;
-                }
-            }
-        });
-        copied
+        self.copy_shared(ens, |spr, member| member.shallow_clone().copy_(&spr.view_as(member)))
     }
 
     /// The other way: the reward members' (fine-tuned) shared layers into the SPR nets, so the
     /// next SPR update continues from them — together the two copies act as one shared module.
     pub fn copy_from(&mut self, ens: &RewardEnsemble) -> usize {
-        let src = ens.vs.variables();
+        self.copy_shared(ens, |mut spr, member| spr.copy_(&member.view_as(&spr)))
+    }
+
+    /// `copy(member m's slice of an SPR tensor, the reward member's tensor)` for every tensor
+    /// of the shared layers; returns how many pairs there were.
+    fn copy_shared(&self, ens: &RewardEnsemble, copy: impl Fn(Tensor, &Tensor)) -> usize {
+        let vars = ens.vs.variables();
         let mut copied = 0;
         tch::no_grad(|| {
             for (layer, l) in self.nets.shared() {
                 for m in 0..self.nets.members {
-                    l.ws.get(m).copy_(&src[&format!("member{m}.{layer}.weight")]);
-                    if let Some(b) = &l.bs {
-                        b.get(m).copy_(&src[&format!("member{m}.{layer}.bias")].unsqueeze(0));
+                    let pairs = [("weight", Some(&l.ws)), ("bias", l.bs.as_ref())];
+                    for (kind, spr) in pairs.into_iter().filter_map(|(k, t)| t.map(|t| (k, t))) {
+                        copy(spr.get(m), &vars[&format!("member{m}.{layer}.{kind}")]);
                         copied += 1;
                     }
-                    copied += 1;
                 }
             }
         });
