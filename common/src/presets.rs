@@ -250,6 +250,13 @@ impl Preset {
             return self.ppo_config();
         }
         let mw = self.metaworld();
+        // The long and quick scales' SAC: 2 × 256 (Meta-World 3 × 256), batch 256.
+        let small_sac = SacSection {
+            hidden_dim: Some(256),
+            hidden_depth: Some(if mw { 3 } else { 2 }),
+            batch_size: Some(256),
+            ..Default::default()
+        };
         let (num_train_steps, num_seed_steps, num_unsup_steps, num_interact, rounds, eval_frequency, episodes, sac) =
             match self.scale {
                 // Table 4 (SAC's lr and Meta-World's 3 × 256 / batch 1024 are the learner's
@@ -270,41 +277,13 @@ impl Preset {
                 ),
                 // 1000 seed and 9000 unsupervised steps as the paper's; ten rounds at 10k, 16k …
                 // 64k; evaluation every 5k over 10 episodes.
-                Scale::Long => (
-                    100_000,
-                    1000,
-                    9000,
-                    6000,
-                    10,
-                    5000,
-                    10,
-                    SacSection {
-                        hidden_dim: Some(256),
-                        hidden_depth: Some(if mw { 3 } else { 2 }),
-                        batch_size: Some(256),
-                        ..Default::default()
-                    },
-                ),
+                Scale::Long => (100_000, 1000, 9000, 6000, 10, 5000, 10, small_sac.clone()),
                 // Every number scaled to 30k steps; M = amount / 5 so the budget is spent in
                 // five rounds (5k … 25k) and the last 5k steps train on the final reward.
                 // The SAC baseline keeps PEBBLE's 1000 seed steps, not `train_SAC.py`'s 5000:
                 // those are 1 % of the paper's 500k-step run but would be 17 % of this one,
                 // a handicap on the divisor that would inflate every normalised return.
-                Scale::Quick => (
-                    30_000,
-                    1000,
-                    4000,
-                    5000,
-                    5,
-                    2500,
-                    5,
-                    SacSection {
-                        hidden_dim: Some(256),
-                        hidden_depth: Some(if mw { 3 } else { 2 }),
-                        batch_size: Some(256),
-                        ..Default::default()
-                    },
-                ),
+                Scale::Quick => (30_000, 1000, 4000, 5000, 5, 2500, 5, small_sac.clone()),
                 // The first round at 2000 steps: by then two actors have each finished an
                 // episode (segments come from whole episodes); rounds 2000 … 3200.
                 Scale::Tiny => (

@@ -721,10 +721,13 @@ impl LearnerCore {
         self.recent_returns.last().copied()
     }
 
-    /// When this process's part of the run began, and at which step (0, or where a resume
-    /// went on from).
-    pub fn begun(&self) -> (Instant, u64) {
-        self.begun
+    /// Seconds until `total` steps at this process's rate so far (from its start, or its
+    /// resume): the last progress window's rate swings tenfold around a REED round, whose SPR
+    /// training is a minute of no steps.
+    pub fn eta_s(&self, total: u64) -> f64 {
+        let (at, from) = self.begun;
+        let rate = (self.step - from) as f64 / at.elapsed().as_secs_f64().max(1e-9);
+        total.saturating_sub(self.step) as f64 / rate.max(1e-9)
     }
 
     /// Writes where the run's time went (`"kind": "profile"`) and returns it as a table.

@@ -416,12 +416,7 @@ impl<'a> LearnerService<'a> {
                     cfg.name,
                     100.0 * done as f64 / n as f64,
                     self.actors.len(),
-                    // From the whole run's rate: the last window's swings around a REED round.
-                    fmt_duration({
-                        let (at, from) = core.begun();
-                        let overall = (done - from) as f64 / at.elapsed().as_secs_f64().max(1e-9);
-                        (n - done) as f64 / overall.max(1e-9)
-                    })
+                    fmt_duration(core.eta_s(n))
                 );
             }
         }

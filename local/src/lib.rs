@@ -186,10 +186,8 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
         answer_due_round(&mut core, &mut teacher)?;
         core.update();
 
-        let t0 = Instant::now();
-        let s = env.step(&action)?;
+        let s = core.profile.time(Phase::Env, || env.step(&action))?;
         let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
-        core.profile.add(Phase::Env, t0.elapsed());
         action32.iter_mut().zip(&action).for_each(|(d, &a)| *d = a as f32);
         core.push(
             stream,
@@ -209,9 +207,7 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
             if progress {
                 progress_line(cfg, &core, step + 1, &mut window, last_eval);
             }
-            let t0 = Instant::now();
-            obs = env.reset(None)?.iter().map(|&x| x as f32).collect();
-            core.profile.add(Phase::Env, t0.elapsed());
+            obs = core.profile.time(Phase::Env, || env.reset(None))?.iter().map(|&x| x as f32).collect();
         }
         qpos.clear();
         qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
@@ -252,11 +248,7 @@ fn progress_line(
 ) {
     let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
     *window = (std::time::Instant::now(), done);
-    // The ETA from the whole run's rate so far: the last episode's rate swings tenfold around
-    // a REED round (its SPR training is a minute of no steps).
-    let (begun_at, begun_step) = core.begun();
-    let overall = (done - begun_step) as f64 / begun_at.elapsed().as_secs_f64().max(1e-9);
-    let eta = (cfg.num_train_steps - done) as f64 / overall.max(1e-9);
+    let eta = core.eta_s(cfg.num_train_steps);
     let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
     let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
     eprintln!(
@@ -282,9 +274,7 @@ fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
 fn answer_due_round(core: &mut LearnerCore, teacher: &mut Teacher) -> Result<(), LocalError> {
     if let Some(query) = core.due_round()? {
         let (t, eps_squared) = teacher.as_mut().expect("rounds happen only with a teacher");
-        let t0 = Instant::now();
-        let labels = t.answer(&query, *eps_squared)?;
-        core.profile.add(Phase::Teacher, t0.elapsed());
+        let labels = core.profile.time(Phase::Teacher, || t.answer(&query, *eps_squared))?;
         core.answer(query.id, &labels)?;
     }
     Ok(())
