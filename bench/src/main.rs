@@ -419,14 +419,21 @@ fn main() -> Result<()> {
                 let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string()).to_vec();
                 Some(python_ms(&python, "sac_update.py", &args)?)
             };
-            let ms = nn::sac_update(obs, act, hidden, batch, p, iters) * 1e3;
+            let (tch_s, ours_s) = nn::sac_update(obs, act, hidden, batch, p, iters);
+            let (ms, ours_ms) = (tch_s * 1e3, ours_s * 1e3);
+            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
             println!();
-            println!("| shapes | PyTorch (f32) | tch ({precision}) | tch / PyTorch |");
-            println!("|---|---:|---:|---:|");
+            println!("| shapes | PyTorch (f32) | tch ({precision}) | reed's update | tch / PyTorch | reed / PyTorch |");
+            println!("|---|---:|---:|---:|---:|---:|");
             println!(
-                "| {obs}→{hidden}×2→{act}, batch {batch} | {} | {ms:.2} ms | {} |",
+                "| {obs}→{hidden}×2→{act}, batch {batch} | {} | {ms:.2} ms | {ours_ms:.2} ms | {} | {} |",
                 torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
-                torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t))
+                ratio(ms),
+                ratio(ours_ms)
+            );
+            eprintln!(
+                "(reed's update: `sac_cpu` over {} where the learner is on the CPU in f32, else the libtorch update)",
+                reed_learner::blas::backend()
             );
             Ok(())
         }

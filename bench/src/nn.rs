@@ -39,16 +39,26 @@ pub fn random_batch(n: i64, obs: i64, act: i64) -> Batch {
     }
 }
 
-/// One full SAC update (critic, actor, temperature, target) at the given shapes.
-pub fn sac_update(obs: i64, act: i64, hidden: i64, batch: i64, precision: Precision, iters: usize) -> f64 {
+/// One full SAC update (critic, actor, temperature, target) at the given shapes, in seconds:
+/// through libtorch (`Sac::update_libtorch`) and as a run trains (`Sac::update`: `sac_cpu` on
+/// the CPU in f32, libtorch otherwise).
+pub fn sac_update(obs: i64, act: i64, hidden: i64, batch: i64, precision: Precision, iters: usize) -> (f64, f64) {
+    let cfg = SacConfig { hidden_dim: hidden, precision, ..SacConfig::dmc(obs, act, 5e-4) };
     tch::manual_seed(0);
-    let mut sac = Sac::new(SacConfig { hidden_dim: hidden, precision, ..SacConfig::dmc(obs, act, 5e-4) }, Device::Cpu);
+    let mut sac = Sac::new(cfg.clone(), Device::Cpu);
     let b = random_batch(batch, obs, act);
     let mut step = 0u64;
-    time(3, iters, || {
+    let libtorch = time(3, iters, || {
+        step += 1;
+        sac.update_libtorch(&b, step);
+    });
+    tch::manual_seed(0);
+    let mut sac = Sac::new(cfg, Device::Cpu);
+    let ours = time(3, iters, || {
         step += 1;
         sac.update(&b, step);
-    })
+    });
+    (libtorch, ours)
 }
 
 use reed_learner::nets::{LinearInit, Mlp};

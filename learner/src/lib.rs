@@ -1,6 +1,7 @@
 //! The learning role. The learner owns the replay buffer and every model; it never steps an
 //! environment (actors do) and sees transitions only as data.
 
+pub mod blas;
 pub mod core;
 pub mod curves;
 pub mod diagnostics;
@@ -17,5 +18,6 @@ pub mod replay;
 pub mod report;
 pub mod reward;
 pub mod sac;
+pub mod sac_cpu;
 pub mod service;
 pub mod task_defaults;

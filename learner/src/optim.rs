@@ -88,6 +88,38 @@ impl Optim {
         });
     }
 
+    /// [`Optim::step`] for gradients computed outside libtorch (`sac_cpu`): `grad(name)` is the
+    /// gradient of the parameter `name`, in its layout. Parameters and moments are updated in
+    /// place, with `step`'s arithmetic element by element in f32 (CPU f32 parameters only).
+    pub fn step_with<'g>(&mut self, grad: impl Fn(&str) -> &'g [f32]) {
+        self.t += 1;
+        let t = self.t as f64;
+        for (i, (name, p)) in self.params.iter().enumerate() {
+            let g = grad(name);
+            // SAFETY: the parameter and its moments are distinct tensors, and no libtorch op
+            // runs while these slices live.
+            let p = unsafe { crate::blas::tensor_f32(p) };
+            assert_eq!(g.len(), p.len(), "gradient of `{name}`");
+            match self.rule {
+                Rule::Sgd => {
+                    let lr = self.lr as f32;
+                    p.iter_mut().zip(g).for_each(|(p, g)| *p -= g * lr);
+                }
+                Rule::Adam { betas: (b1, b2), eps } => {
+                    let (bc1, bc2) = (1.0 - b1.powf(t), 1.0 - b2.powf(t));
+                    let (m, v) = unsafe { (crate::blas::tensor_f32(&self.m[i]), crate::blas::tensor_f32(&self.v[i])) };
+                    let (b1f, a1, b2f, a2) = (b1 as f32, (1.0 - b1) as f32, b2 as f32, (1.0 - b2) as f32);
+                    let (sq_bc2, epsf, step) = (bc2.sqrt() as f32, eps as f32, (self.lr / bc1) as f32);
+                    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                        *m = *m * b1f + g * a1;
+                        *v = *v * b2f + g * g * a2;
+                        *p -= (*m / (v.sqrt() / sq_bc2 + epsf)) * step;
+                    }
+                }
+            }
+        }
+    }
+
     /// Scales the gradients so their global L2 norm is at most `max_norm`
     /// (`torch.nn.utils.clip_grad_norm_`); returns the norm before clipping.
     pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {

@@ -1,6 +1,6 @@
 //! REED's SPR step on the CPU without libtorch: the forward pass, the backward pass and the
 //! optimiser step of the stacked SPR networks of `reed.rs`, written out for this one network
-//! shape over `matrixmultiply`'s f32 GEMM.
+//! shape over an f32 GEMM (`blas.rs`: libtorch's MKL, else `matrixmultiply`).
 //!
 //! Why: at REED's batch sizes (12 rows a member for walker and cheetah) a step is ~150
 //! libtorch ops of a few microseconds of arithmetic each, and libtorch's dispatch and autograd
@@ -17,35 +17,8 @@
 
 use reed_common::config::SprHeads;
 
+use crate::blas::gemm;
 use crate::reed::{Reed, SprObjective, SprOptimizer};
-
-/// C (m × n) = op(A) (m × k) · op(B) (k × n) + β·C, row-major; `a_t`: A is stored k × m;
-/// `b_t`: B is stored n × k.
-#[allow(clippy::too_many_arguments)]
-fn gemm(m: usize, k: usize, n: usize, a: &[f32], a_t: bool, b: &[f32], b_t: bool, beta: f32, c: &mut [f32]) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
-    let (rsa, csa) = if a_t { (1, m as isize) } else { (k as isize, 1) };
-    let (rsb, csb) = if b_t { (1, k as isize) } else { (n as isize, 1) };
-    // SAFETY: the asserts above bound every element the strides reach.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            rsa,
-            csa,
-            b.as_ptr(),
-            rsb,
-            csb,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        )
-    }
-}
 
 const SLOPE: f32 = 0.01;
 const BN_EPS: f32 = 1e-5;

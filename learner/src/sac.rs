@@ -207,8 +207,27 @@ impl Sac {
         (actor_loss, alpha_loss, s.log_prob)
     }
 
-    /// One SAC update at environment step `step` (B-Pref's `update` with gradient_update = 1).
+    /// One SAC update at environment step `step` (B-Pref's `update` with gradient_update = 1):
+    /// on the CPU in f32 by `sac_cpu` (the same function without libtorch's per-op overhead),
+    /// elsewhere by [`Sac::update_libtorch`].
     pub fn update(&mut self, b: &Batch, step: u64) -> UpdateStats {
+        if !self.cpu_step() {
+            return self.update_libtorch(b, step);
+        }
+        // The noise is drawn as `update_libtorch` draws it: a seed draws the same stream.
+        let noise = Tensor::randn([b.obs.size()[0], self.cfg.act_dim], (Kind::Float, self.device));
+        let noise_actor = step.is_multiple_of(self.cfg.actor_update_frequency).then(|| noise.randn_like());
+        crate::sac_cpu::update(self, b, step, &noise, noise_actor.as_ref())
+    }
+
+    /// Whether [`Sac::update`] runs `sac_cpu`: a CPU learner in f32, with batch tensors on the
+    /// CPU (bf16 products and CUDA stay libtorch's).
+    fn cpu_step(&self) -> bool {
+        self.device == Device::Cpu && self.cfg.precision == Precision::F32
+    }
+
+    /// [`Sac::update`] through libtorch's autograd and ops.
+    pub fn update_libtorch(&mut self, b: &Batch, step: u64) -> UpdateStats {
         let noise = Tensor::randn([b.obs.size()[0], self.cfg.act_dim], (Kind::Float, self.device));
         let critic_loss = self.critic_loss(b, &noise);
         self.critic_opt.zero_grad();

@@ -1,0 +1,357 @@
+//! SAC's update (`sac.rs`) on the CPU with the forward and backward passes written out: the
+//! same function, term for term, over the same parameter tensors, in place.
+//!
+//! Why: at the quick preset's shapes (2 × 256 networks, batch 256) a libtorch update is ~400
+//! ops, and about half its time is dispatch, allocation, autograd bookkeeping and the
+//! optimiser's ~8 ops per parameter, not arithmetic (`reed-bench sac-update`). Here an update
+//! is ~45 GEMM calls on MKL (the kernel `torch.mm` runs, `blas.rs`) and a few loops. The
+//! parameters, the target critic and Adam's moments stay the VarStores' and `Optim`'s own
+//! tensors, read and written through their data pointers, so acting, checkpoints, the critic
+//! reset and the libtorch path all see one set of weights. `learner/tests/sac_cpu.rs` checks
+//! the losses, every updated parameter and moment against the libtorch update.
+//!
+//! One update, for a batch (s, a, r, s', d) and noise ε, ε̃ (drawn from libtorch's generator
+//! exactly as the libtorch update draws them, so a seed is the same run on either path):
+//!
+//!   a' = tanh(μ(s') + σ(s')·ε),   y = r + γ·d·(min(Q̄₁, Q̄₂)(s', a') − α·log π(a'|s'))
+//!   L_Q = mean((Q₁(s, a) − y)²) + mean((Q₂(s, a) − y)²)                       → Adam on Q
+//!   ã = tanh(μ(s) + σ(s)·ε̃),      L_π = mean(α·log π(ã|s) − min(Q₁, Q₂)(s, ã))  → Adam on π
+//!   L_α = mean(α·(−log π(ã|s) − H̄))                                           → Adam on log α
+//!   θ̄ ← τ·θ + (1 − τ)·θ̄  every `critic_target_update_frequency` steps
+
+use std::f64::consts::LN_2;
+
+use tch::{Tensor, nn};
+
+use crate::blas::{gemm, tensor_f32};
+use crate::sac::{Batch, Sac, UpdateStats};
+
+/// A read-only view of a dense CPU f32 tensor.
+///
+/// SAFETY (for every call below): the update is single-threaded and runs no libtorch op on a
+/// tensor while a view of it lives; writes (`Optim::step_with`, the soft update) happen only
+/// after the views of the step they follow are dropped.
+fn view(t: &Tensor) -> &[f32] {
+    unsafe { tensor_f32(t) }
+}
+
+/// One linear layer of a `nets::Mlp`: `{prefix}.{2k}.weight` (`[out, in]`) and `.bias`.
+struct Layer {
+    w: Tensor,
+    b: Tensor,
+    w_name: String,
+    b_name: String,
+    inp: usize,
+    out: usize,
+}
+
+/// Layer k's weight and bias gradients, in their layout.
+struct LayerGrad {
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+/// A `nets::Mlp` bound to its VarStore's tensors: linear layers with ReLU between them.
+struct Mlp {
+    layers: Vec<Layer>,
+}
+
+/// What a forward pass keeps for its backward pass: each layer's input (the ReLU outputs).
+struct Tape {
+    inputs: Vec<Vec<f32>>,
+}
+
+impl Mlp {
+    fn bind(vs: &nn::VarStore, prefix: &str) -> Mlp {
+        let vars = vs.variables();
+        let layers = (0..)
+            .map_while(|k| {
+                let (w_name, b_name) = (format!("{prefix}.{}.weight", 2 * k), format!("{prefix}.{}.bias", 2 * k));
+                let w = vars.get(&w_name)?.shallow_clone();
+                let b = vars[&b_name].shallow_clone();
+                let size = w.size();
+                Some(Layer { w, b, w_name, b_name, inp: size[1] as usize, out: size[0] as usize })
+            })
+            .collect::<Vec<_>>();
+        assert!(!layers.is_empty(), "no layers `{prefix}.*`");
+        Mlp { layers }
+    }
+
+    /// y (b × out) for x (b × in); with `keep`, the tape for [`Mlp::backward`].
+    fn forward(&self, x: Vec<f32>, b: usize, keep: bool) -> (Vec<f32>, Tape) {
+        let mut tape = Tape { inputs: Vec::with_capacity(if keep { self.layers.len() } else { 0 }) };
+        let mut h = x;
+        for (k, l) in self.layers.iter().enumerate() {
+            // addmm as libtorch's linear runs it: the bias broadcast into the output, then
+            // y ← x·Wᵀ + y.
+            let mut y = Vec::with_capacity(b * l.out);
+            let bias = view(&l.b);
+            for _ in 0..b {
+                y.extend_from_slice(bias);
+            }
+            gemm(b, l.inp, l.out, &h, false, view(&l.w), true, 1.0, &mut y);
+            if k + 1 < self.layers.len() {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            if keep {
+                tape.inputs.push(h);
+            }
+            h = y;
+        }
+        (h, tape)
+    }
+
+    /// Backpropagates dy (b × out): each layer's gradients if `grads`, and dL/dx if `want_dx`.
+    fn backward(
+        &self,
+        tape: &Tape,
+        mut dh: Vec<f32>,
+        b: usize,
+        grads: bool,
+        want_dx: bool,
+    ) -> (Vec<LayerGrad>, Vec<f32>) {
+        let mut out = Vec::new();
+        for (k, l) in self.layers.iter().enumerate().rev() {
+            let x = &tape.inputs[k];
+            if grads {
+                let mut w = vec![0.0; l.out * l.inp];
+                gemm(l.out, b, l.inp, &dh, true, x, false, 0.0, &mut w);
+                let mut bg = vec![0.0; l.out];
+                for row in dh.chunks_exact(l.out) {
+                    bg.iter_mut().zip(row).for_each(|(g, d)| *g += d);
+                }
+                out.push(LayerGrad { w, b: bg });
+            }
+            if k == 0 && !want_dx {
+                return (reversed(out), Vec::new());
+            }
+            let mut dx = vec![0.0; b * l.inp];
+            gemm(b, l.out, l.inp, &dh, false, view(&l.w), false, 0.0, &mut dx);
+            if k > 0 {
+                // Through the ReLU that made this layer's input: zero where it was zero.
+                // (A select, not a branch: it vectorises.)
+                dx.iter_mut().zip(x).for_each(|(d, &v)| *d = if v > 0.0 { *d } else { 0.0 });
+            }
+            dh = dx;
+        }
+        (reversed(out), dh)
+    }
+
+    /// The gradient of parameter `name` in `grads` (from [`Mlp::backward`]), if it is this net's.
+    fn grad_of<'g>(&self, grads: &'g [LayerGrad], name: &str) -> Option<&'g [f32]> {
+        self.layers.iter().zip(grads).find_map(|(l, g)| {
+            if l.w_name == name {
+                Some(g.w.as_slice())
+            } else if l.b_name == name {
+                Some(g.b.as_slice())
+            } else {
+                None
+            }
+        })
+    }
+}
+
+fn reversed(mut v: Vec<LayerGrad>) -> Vec<LayerGrad> {
+    v.reverse();
+    v
+}
+
+/// [s, a] row by row: the critics' input.
+fn concat(s: &[f32], od: usize, a: &[f32], ad: usize, b: usize) -> Vec<f32> {
+    let mut x = Vec::with_capacity(b * (od + ad));
+    for i in 0..b {
+        x.extend_from_slice(&s[i * od..(i + 1) * od]);
+        x.extend_from_slice(&a[i * ad..(i + 1) * ad]);
+    }
+    x
+}
+
+/// torch's softplus (β 1, threshold 20).
+fn softplus(z: f32) -> f32 {
+    if z > 20.0 { z } else { z.exp().ln_1p() }
+}
+
+/// Its derivative, as torch's backward computes it.
+fn softplus_grad(z: f32) -> f32 {
+    if z > 20.0 {
+        1.0
+    } else {
+        let e = z.exp();
+        e / (e + 1.0)
+    }
+}
+
+/// `Actor::sample_with_noise` on the trunk's output `[b, 2A]` (mean, raw log-std), and what
+/// its backward pass needs.
+struct Sample {
+    action: Vec<f32>,
+    log_prob: Vec<f32>,
+    /// Pre-squash x = μ + σ·ε, σ, and tanh of the raw log-std.
+    x: Vec<f32>,
+    std: Vec<f32>,
+    tanh_raw: Vec<f32>,
+}
+
+fn sample(out: &[f32], noise: &[f32], b: usize, ad: usize, (lo, hi): (f64, f64)) -> Sample {
+    let (half_range, lo) = ((0.5 * (hi - lo)) as f32, lo as f32);
+    let half_ln_2pi = (0.5 * (2.0 * std::f64::consts::PI).ln()) as f32;
+    let n = b * ad;
+    let (mut action, mut x, mut std, mut tanh_raw) =
+        (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+    let mut log_prob = Vec::with_capacity(b);
+    for i in 0..b {
+        let (mu, raw) = out[i * 2 * ad..(i + 1) * 2 * ad].split_at(ad);
+        let mut lp = 0.0f32;
+        for j in 0..ad {
+            let e = noise[i * ad + j];
+            let t = raw[j].tanh();
+            let log_std = (t + 1.0) * half_range + lo;
+            let s = log_std.exp();
+            let xj = mu[j] + s * e;
+            let normal_lp = -(e * e) * 0.5 - log_std - half_ln_2pi;
+            let log_det = (softplus(-xj * 2.0) + xj - LN_2 as f32) * -2.0;
+            lp += normal_lp - log_det;
+            action.push(xj.tanh());
+            x.push(xj);
+            std.push(s);
+            tanh_raw.push(t);
+        }
+        log_prob.push(lp);
+    }
+    Sample { action, log_prob, x, std, tanh_raw }
+}
+
+/// dL/d(trunk output) from dL/d(action) and dL/d(log π) (per row).
+fn sample_backward(
+    s: &Sample,
+    noise: &[f32],
+    d_action: &[f32],
+    d_log_prob: &[f32],
+    b: usize,
+    ad: usize,
+    (lo, hi): (f64, f64),
+) -> Vec<f32> {
+    let half_range = (0.5 * (hi - lo)) as f32;
+    let mut d_out = vec![0.0; b * 2 * ad];
+    for i in 0..b {
+        let dlp = d_log_prob[i];
+        for j in 0..ad {
+            let k = i * ad + j;
+            let a = s.action[k];
+            // log π = Σ (−ε²/2 − log σ − ½ln 2π) − Σ −2(softplus(−2x) + x − ln 2)
+            let dlp_dx = 2.0 * (1.0 - 2.0 * softplus_grad(-s.x[k] * 2.0));
+            let dx = d_action[k] * (1.0 - a * a) + dlp * dlp_dx;
+            let d_log_std = -dlp + dx * s.std[k] * noise[k];
+            d_out[i * 2 * ad + j] = dx;
+            d_out[i * 2 * ad + ad + j] = d_log_std * half_range * (1.0 - s.tanh_raw[k] * s.tanh_raw[k]);
+        }
+    }
+    d_out
+}
+
+/// One SAC update on the CPU (`Sac::update` dispatches here); `noise_actor` is `Some` at the
+/// steps the actor updates.
+pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_actor: Option<&Tensor>) -> UpdateStats {
+    let cfg = sac.cfg.clone();
+    let (od, ad) = (cfg.obs_dim as usize, cfg.act_dim as usize);
+    let b = batch.obs.size()[0] as usize;
+    let (s, a, r, s2, not_done) =
+        (view(&batch.obs), view(&batch.action), view(&batch.reward), view(&batch.next_obs), view(&batch.not_done));
+    let actor = Mlp::bind(&sac.actor_vs, "trunk");
+    let critic = [Mlp::bind(&sac.critic_vs, "Q1"), Mlp::bind(&sac.critic_vs, "Q2")];
+    let target = [Mlp::bind(&sac.target_vs, "Q1"), Mlp::bind(&sac.target_vs, "Q2")];
+    let alpha = view(&sac.log_alpha)[0].exp();
+
+    // y = r + γ·d·(min(Q̄₁, Q̄₂)(s', a') − α·log π(a'|s')), a' ~ π(·|s')
+    let eps = view(noise);
+    let (out2, _) = actor.forward(s2.to_vec(), b, false);
+    let next = sample(&out2, eps, b, ad, cfg.log_std_bounds);
+    let x2 = concat(s2, od, &next.action, ad, b);
+    let (q1t, _) = target[0].forward(x2.clone(), b, false);
+    let (q2t, _) = target[1].forward(x2, b, false);
+    let gamma = cfg.discount as f32;
+    let y: Vec<f32> =
+        (0..b).map(|i| r[i] + not_done[i] * gamma * (q1t[i].min(q2t[i]) - alpha * next.log_prob[i])).collect();
+
+    // L_Q = mean((Q₁(s, a) − y)²) + mean((Q₂(s, a) − y)²)
+    let x = concat(s, od, a, ad, b);
+    let mut critic_loss = 0.0f64;
+    let mut critic_grads = Vec::new();
+    for q in &critic {
+        let (qv, tape) = q.forward(x.clone(), b, true);
+        critic_loss += qv.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
+        let dq: Vec<f32> = qv.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
+        critic_grads.push(q.backward(&tape, dq, b, true, false).0);
+    }
+    sac.critic_opt.step_with(|name| {
+        critic.iter().zip(&critic_grads).find_map(|(q, g)| q.grad_of(g, name)).expect("a critic parameter")
+    });
+    let mut stats = UpdateStats { critic_loss, ..Default::default() };
+
+    if let Some(noise_actor) = noise_actor {
+        // L_π = mean(α·log π(ã|s) − min(Q₁, Q₂)(s, ã)), through the critic just stepped.
+        let eps = view(noise_actor);
+        let (out, actor_tape) = actor.forward(s.to_vec(), b, true);
+        let smp = sample(&out, eps, b, ad, cfg.log_std_bounds);
+        let x = concat(s, od, &smp.action, ad, b);
+        let (q1, tape1) = critic[0].forward(x.clone(), b, true);
+        let (q2, tape2) = critic[1].forward(x, b, true);
+        let bf = b as f32;
+        let actor_loss = (0..b).map(|i| f64::from(alpha * smp.log_prob[i] - q1[i].min(q2[i]))).sum::<f64>() / b as f64;
+        // torch.minimum's gradient: to the smaller input, halved between equal ones.
+        let (mut dq1, mut dq2) = (vec![0.0; b], vec![0.0; b]);
+        for i in 0..b {
+            let g = -1.0 / bf;
+            match q1[i].partial_cmp(&q2[i]) {
+                Some(std::cmp::Ordering::Less) => dq1[i] = g,
+                Some(std::cmp::Ordering::Greater) => dq2[i] = g,
+                _ => (dq1[i], dq2[i]) = (g / 2.0, g / 2.0),
+            }
+        }
+        let (_, dx1) = critic[0].backward(&tape1, dq1, b, false, true);
+        let (_, dx2) = critic[1].backward(&tape2, dq2, b, false, true);
+        let d_action: Vec<f32> = (0..b)
+            .flat_map(|i| (od..od + ad).map(move |j| (i, j)))
+            .map(|(i, j)| {
+                let k = i * (od + ad) + j;
+                dx1[k] + dx2[k]
+            })
+            .collect();
+        let d_log_prob = vec![alpha / bf; b];
+        let d_out = sample_backward(&smp, eps, &d_action, &d_log_prob, b, ad, cfg.log_std_bounds);
+        let (actor_grads, _) = actor.backward(&actor_tape, d_out, b, true, false);
+        sac.actor_opt.step_with(|name| actor.grad_of(&actor_grads, name).expect("an actor parameter"));
+        stats.actor_loss = Some(actor_loss);
+        let mean_log_prob = smp.log_prob.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+        stats.entropy = Some(-mean_log_prob);
+        if cfg.learnable_temperature {
+            // L_α = α·mean(−log π − H̄); dL_α/d log α = L_α (α = exp(log α)).
+            let target_entropy = -(cfg.act_dim as f64);
+            let alpha_loss = f64::from(alpha) * (-mean_log_prob - target_entropy);
+            let grad = [alpha_loss as f32];
+            sac.alpha_opt.step_with(|_| &grad);
+            stats.alpha_loss = Some(alpha_loss);
+        }
+    }
+    if step.is_multiple_of(cfg.critic_target_update_frequency) {
+        soft_update(&critic, &target, cfg.tau);
+        stats.target_updated = true;
+    }
+    stats.alpha = f64::from(view(&sac.log_alpha)[0].exp());
+    stats
+}
+
+/// θ̄ ← τ·θ + (1 − τ)·θ̄, as `nets::soft_update` computes it in f32.
+fn soft_update(source: &[Mlp; 2], target: &[Mlp; 2], tau: f64) {
+    let (tau, keep) = (tau as f32, (1.0 - tau) as f32);
+    for (s, t) in source.iter().zip(target) {
+        for (ls, lt) in s.layers.iter().zip(&t.layers) {
+            for (src, dst) in [(&ls.w, &lt.w), (&ls.b, &lt.b)] {
+                // SAFETY: source and target are different VarStores' tensors; no view of the
+                // target is alive here.
+                let dst = unsafe { tensor_f32(dst) };
+                dst.iter_mut().zip(view(src)).for_each(|(t, s)| *t = s * tau + *t * keep);
+            }
+        }
+    }
+}

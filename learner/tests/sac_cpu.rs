@@ -1,0 +1,120 @@
+//! SAC's CPU update (`sac_cpu`) against the libtorch update it replaces: the same losses,
+//! temperature and entropy, and after several updates (actor every step, target every
+//! second) the same critic, target, actor, temperature and Adam moments, for the DMC
+//! networks (2 hidden layers) and Meta-World's (3).
+
+use reed_learner::sac::{Batch, Sac, SacConfig};
+use tch::{Device, Kind, Tensor};
+
+/// libtorch's generator is one per process: the tests take turns with it.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn sac(depth: usize, seed: i64) -> Sac {
+    tch::manual_seed(seed);
+    let cfg = SacConfig { hidden_dim: 32, hidden_depth: depth, batch_size: 16, ..SacConfig::dmc(5, 3, 3e-3) };
+    Sac::new(cfg, Device::Cpu)
+}
+
+fn batch(seed: i64) -> Batch {
+    tch::manual_seed(seed);
+    let opts = (Kind::Float, Device::Cpu);
+    Batch {
+        obs: Tensor::randn([16, 5], opts),
+        action: Tensor::rand([16, 3], opts) * 2.0 - 1.0,
+        reward: Tensor::randn([16, 1], opts),
+        next_obs: Tensor::randn([16, 5], opts),
+        not_done: Tensor::rand([16, 1], opts).gt(0.2).to_kind(Kind::Float),
+    }
+}
+
+/// Every tensor the update changes, by name.
+fn state(s: &Sac) -> Vec<(String, Tensor)> {
+    let mut out = Vec::new();
+    for (prefix, vs) in
+        [("actor", &s.actor_vs), ("critic", &s.critic_vs), ("target", &s.target_vs), ("alpha", &s.alpha_vs)]
+    {
+        out.extend(vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)));
+    }
+    for (prefix, opt) in [("actor_opt", &s.actor_opt), ("critic_opt", &s.critic_opt), ("alpha_opt", &s.alpha_opt)] {
+        out.extend(opt.state().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)));
+    }
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out
+}
+
+fn assert_same_state(a: &Sac, b: &Sac, after: &str) {
+    for ((name, x), (_, y)) in state(a).iter().zip(state(b)) {
+        let (x, y) = (x.to_kind(Kind::Double), y.to_kind(Kind::Double));
+        let scale = y.abs().max().double_value(&[]).max(1e-3);
+        let worst = (&x - &y).abs().max().double_value(&[]);
+        // Sums in another order: a few float ulps of each gradient, which Adam's m/√v maps to
+        // steps that differ by about as little.
+        assert!(worst <= 1e-4 * scale, "{after}: `{name}` differs by {worst:e} (largest magnitude {scale:e})");
+    }
+}
+
+fn check(depth: usize) {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut ours, mut theirs) = (sac(depth, 11), sac(depth, 11));
+    assert_same_state(&ours, &theirs, "construction");
+    for step in 0..6u64 {
+        let b = batch(100 + step as i64);
+        tch::manual_seed(7 + step as i64);
+        let o = ours.update(&b, step);
+        tch::manual_seed(7 + step as i64);
+        let t = theirs.update_libtorch(&b, step);
+        let close = |what: &str, x: f64, y: f64| {
+            assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "step {step}: {what} {x} vs libtorch {y}");
+        };
+        close("critic loss", o.critic_loss, t.critic_loss);
+        close("actor loss", o.actor_loss.unwrap(), t.actor_loss.unwrap());
+        close("alpha loss", o.alpha_loss.unwrap(), t.alpha_loss.unwrap());
+        close("entropy", o.entropy.unwrap(), t.entropy.unwrap());
+        close("alpha", o.alpha, t.alpha);
+        assert_eq!(o.target_updated, t.target_updated);
+        assert_same_state(&ours, &theirs, &format!("update at step {step}"));
+    }
+    // The updates moved the weights (a comparison of two untouched nets would pass too).
+    let fresh = sac(depth, 11);
+    let moved = state(&ours)
+        .iter()
+        .zip(state(&fresh))
+        .filter(|((n, x), (_, y))| n.starts_with("critic.") && (x - y).abs().max().double_value(&[]) > 1e-3)
+        .count();
+    assert!(moved >= 2 * (depth + 1), "only {moved} critic tensors moved");
+}
+
+#[test]
+fn the_cpu_update_is_libtorchs_for_dmc_networks() {
+    check(2);
+}
+
+#[test]
+fn the_cpu_update_is_libtorchs_for_metaworld_networks() {
+    check(3);
+}
+
+#[test]
+fn a_critic_reset_rebinds_the_cpu_update_to_the_new_critic() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut ours, mut theirs) = (sac(2, 3), sac(2, 3));
+    for step in 0..2u64 {
+        let b = batch(step as i64);
+        tch::manual_seed(step as i64);
+        ours.update(&b, step);
+        tch::manual_seed(step as i64);
+        theirs.update_libtorch(&b, step);
+    }
+    tch::manual_seed(9);
+    ours.reset_critic();
+    tch::manual_seed(9);
+    theirs.reset_critic();
+    for step in 0..3u64 {
+        let b = batch(50 + step as i64);
+        tch::manual_seed(step as i64);
+        ours.update(&b, step);
+        tch::manual_seed(step as i64);
+        theirs.update_libtorch(&b, step);
+        assert_same_state(&ours, &theirs, &format!("update {step} after the reset"));
+    }
+}
