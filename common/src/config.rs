@@ -59,6 +59,19 @@ pub enum Precision {
     Bf16Matmul,
 }
 
+/// Who computes a CPU learner's SAC and SPR updates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// reed's hand-written steps (`learner/src/sac_cpu.rs`, `reed_cpu.rs`: the same functions
+    /// without libtorch's per-op overhead) where they apply — a CPU learner in f32 — and
+    /// libtorch elsewhere.
+    Auto,
+    /// libtorch's ops and autograd everywhere: the reference the hand-written steps are
+    /// tested against.
+    Libtorch,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceConfig {
@@ -69,6 +82,8 @@ pub struct DeviceConfig {
     pub threads: usize,
     #[serde(default = "DeviceConfig::default_precision")]
     pub precision: Precision,
+    #[serde(default = "DeviceConfig::default_engine")]
+    pub engine: Engine,
 }
 
 impl DeviceConfig {
@@ -81,6 +96,9 @@ impl DeviceConfig {
     fn default_precision() -> Precision {
         Precision::F32
     }
+    fn default_engine() -> Engine {
+        Engine::Auto
+    }
 }
 
 impl Default for DeviceConfig {
@@ -89,6 +107,7 @@ impl Default for DeviceConfig {
             kind: Self::default_kind(),
             threads: Self::default_threads(),
             precision: Self::default_precision(),
+            engine: Self::default_engine(),
         }
     }
 }

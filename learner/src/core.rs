@@ -41,7 +41,7 @@ use crate::pebble::{
 use crate::ppo::{FlatRollout, Ppo, PpoConfig, PpoStats, Rollout, StreamSteps};
 use crate::profile::{Phase, Profile};
 use crate::query::{QuerySpec, SamplerKind};
-use crate::reed::Reed;
+use crate::reed::{Reed, ReedConfig};
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use crate::sac::{Batch, Sac};
@@ -212,7 +212,10 @@ impl Pebble {
     ) -> Result<Option<Pebble>, CoreError> {
         let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
         let rcfg = reward_config(&p, task, dims);
-        let reed = cfg.reed.as_ref().map(|r| Reed::new(reed_config(r, task), &rcfg, device));
+        let reed = cfg
+            .reed
+            .as_ref()
+            .map(|r| Reed::new(ReedConfig { engine: cfg.device.engine, ..reed_config(r, task) }, &rcfg, device));
         let log = out_dir.join("labels.log");
         let feedback = Feedback::create(&log).map_err(io(format!("opening {}", log.display())))?;
         Ok(Some(Pebble {

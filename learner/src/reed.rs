@@ -25,7 +25,7 @@
 
 use rand::Rng;
 use rand::seq::SliceRandom;
-use reed_common::config::SprHeads;
+use reed_common::config::{Engine, SprHeads};
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
@@ -63,6 +63,8 @@ pub struct ReedConfig {
     /// How far ahead the target is: y = sg(h_pro(f_s(s_{t+k}))) (1: the next state; sweep-into
     /// 10). Pairs with k > 1 come from completed episodes.
     pub k_step: usize,
+    /// `Auto`: on the CPU the SPR step is `reed_cpu`'s.
+    pub engine: Engine,
 }
 
 /// The share of a round's transitions SPR trains on; the rest is only evaluated.
@@ -346,7 +348,7 @@ impl Reed {
         let (train, valid) = pairs.split_at(n_train);
         // On the CPU the step runs without libtorch (`reed_cpu`: the same function, ~3× faster
         // at these sizes); on a GPU through it.
-        let mut cpu = (self.device == Device::Cpu).then(|| CpuSpr::load(self));
+        let mut cpu = (self.device == Device::Cpu && self.cfg.engine == Engine::Auto).then(|| CpuSpr::load(self));
         let mut opt = cpu.is_none().then(|| self.optimizer());
         let e = self.nets.members as usize;
         let mut orders: Vec<Vec<(usize, usize)>> = vec![train.to_vec(); e];

@@ -13,7 +13,7 @@
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
-use reed_common::config::Precision;
+use reed_common::config::{Engine, Precision};
 
 use crate::nets::{Actor, DoubleQ, to_safetensors};
 use crate::optim::Optim;
@@ -39,6 +39,8 @@ pub struct SacConfig {
     pub learnable_temperature: bool,
     pub log_std_bounds: (f64, f64),
     pub precision: Precision,
+    /// `Auto`: [`Sac::update`] runs `sac_cpu` where it applies.
+    pub engine: Engine,
 }
 
 impl SacConfig {
@@ -63,6 +65,7 @@ impl SacConfig {
             learnable_temperature: true,
             log_std_bounds: (-5.0, 2.0),
             precision: Precision::F32,
+            engine: Engine::Auto,
         }
     }
 }
@@ -220,10 +223,10 @@ impl Sac {
         crate::sac_cpu::update(self, b, step, &noise, noise_actor.as_ref())
     }
 
-    /// Whether [`Sac::update`] runs `sac_cpu`: a CPU learner in f32, with batch tensors on the
-    /// CPU (bf16 products and CUDA stay libtorch's).
+    /// Whether [`Sac::update`] runs `sac_cpu`: a CPU learner in f32 with the `auto` engine
+    /// (bf16 products and CUDA stay libtorch's).
     fn cpu_step(&self) -> bool {
-        self.device == Device::Cpu && self.cfg.precision == Precision::F32
+        self.device == Device::Cpu && self.cfg.precision == Precision::F32 && self.cfg.engine == Engine::Auto
     }
 
     /// [`Sac::update`] through libtorch's autograd and ops.

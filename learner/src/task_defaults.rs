@@ -34,6 +34,7 @@ pub fn sac_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usiz
         critic_target_update_frequency: s.critic_target_update_frequency.unwrap_or(base.critic_target_update_frequency),
         actor_update_frequency: s.actor_update_frequency.unwrap_or(base.actor_update_frequency),
         precision: cfg.device.precision,
+        engine: cfg.device.engine,
         ..base
     }
 }
@@ -116,6 +117,8 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         heads,
         max_steps_per_update: r.max_steps_per_update,
         k_step: r.k_step.unwrap_or(if task == TaskName::SweepInto { 10 } else { 1 }),
+        // (`[device]`'s, which the caller sets: `reed_config` sees only `[reed]`.)
+        engine: reed_common::config::Engine::Auto,
     }
 }
 

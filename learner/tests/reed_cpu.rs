@@ -20,6 +20,7 @@ fn reed(objective: SprObjective, heads: SprHeads, optimizer: SprOptimizer) -> Re
         heads,
         max_steps_per_update: None,
         k_step: 1,
+        engine: reed_common::config::Engine::Auto,
     };
     Reed::new(cfg, &reward, Device::Cpu)
 }

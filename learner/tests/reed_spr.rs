@@ -60,6 +60,7 @@ fn reed_with(objective: SprObjective, heads: SprHeads, comparison_dim: i64) -> R
         heads,
         max_steps_per_update: None,
         k_step: 1,
+        engine: reed_common::config::Engine::Auto,
     };
     Reed::new(cfg, &reward_cfg(), Device::Cpu)
 }

@@ -3,6 +3,7 @@
 //! second) the same critic, target, actor, temperature and Adam moments, for the DMC
 //! networks (2 hidden layers) and Meta-World's (3).
 
+use reed_common::config::Engine;
 use reed_learner::sac::{Batch, Sac, SacConfig};
 use tch::{Device, Kind, Tensor};
 
@@ -117,4 +118,30 @@ fn a_critic_reset_rebinds_the_cpu_update_to_the_new_critic() {
         theirs.update_libtorch(&b, step);
         assert_same_state(&ours, &theirs, &format!("update {step} after the reset"));
     }
+}
+
+#[test]
+fn the_libtorch_engine_updates_through_libtorch_bit_for_bit() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let with = |engine| {
+        tch::manual_seed(5);
+        let cfg = SacConfig { hidden_dim: 32, batch_size: 16, engine, ..SacConfig::dmc(5, 3, 3e-3) };
+        Sac::new(cfg, Device::Cpu)
+    };
+    let (mut a, mut b, mut c) = (with(Engine::Libtorch), with(Engine::Libtorch), with(Engine::Auto));
+    let mut auto_differs = false;
+    for step in 0..3u64 {
+        let x = batch(step as i64);
+        tch::manual_seed(step as i64);
+        a.update(&x, step);
+        tch::manual_seed(step as i64);
+        b.update_libtorch(&x, step);
+        tch::manual_seed(step as i64);
+        c.update(&x, step);
+    }
+    for (((name, x), (_, y)), (_, z)) in state(&a).iter().zip(state(&b)).zip(state(&c)) {
+        assert!(x.equal(&y), "`{name}`: the libtorch engine is not the libtorch update");
+        auto_differs |= !x.equal(&z);
+    }
+    assert!(auto_differs, "the auto engine ran the libtorch update too");
 }
