@@ -26,17 +26,79 @@ type FortranSgemm = unsafe extern "C" fn(
     ldc: *const i32,
 );
 
+/// MKL's LP64 `gemm_bf16bf16f32_`: `sgemm_` with bfloat16 A and B (as u16 bits), f32
+/// accumulation and C (AMX tiles where the CPU has them).
+type FortranGemmBf16 = unsafe extern "C" fn(
+    transa: *const u8,
+    transb: *const u8,
+    m: *const i32,
+    n: *const i32,
+    k: *const i32,
+    alpha: *const f32,
+    a: *const u16,
+    lda: *const i32,
+    b: *const u16,
+    ldb: *const i32,
+    beta: *const f32,
+    c: *mut f32,
+    ldc: *const i32,
+);
+
+/// The address of `name` among the process's loaded symbols, if any.
+fn symbol(name: &std::ffi::CStr) -> Option<*mut libc::c_void> {
+    // libtorch_cpu is linked into every binary of this crate; make sure it is loaded before
+    // looking into the process's symbols.
+    let _ = tch::utils::has_mkl();
+    // SAFETY: dlsym with RTLD_DEFAULT and a NUL-terminated name.
+    let f = unsafe { libc::dlsym(libc::RTLD_DEFAULT, name.as_ptr()) };
+    (!f.is_null()).then_some(f)
+}
+
 fn mkl_sgemm() -> Option<FortranSgemm> {
     static SGEMM: OnceLock<Option<FortranSgemm>> = OnceLock::new();
-    *SGEMM.get_or_init(|| {
-        // libtorch_cpu is linked into every binary of this crate; make sure it is loaded
-        // before looking into the process's symbols.
-        let _ = tch::utils::has_mkl();
-        // SAFETY: dlsym with RTLD_DEFAULT and a NUL-terminated name; a non-null result is the
-        // address of MKL's `sgemm_`, whose C signature is `FortranSgemm` (LP64: 32-bit ints).
-        let f = unsafe { libc::dlsym(libc::RTLD_DEFAULT, c"sgemm_".as_ptr()) };
-        (!f.is_null()).then(|| unsafe { std::mem::transmute::<*mut libc::c_void, FortranSgemm>(f) })
-    })
+    // SAFETY: MKL's `sgemm_` has the C signature `FortranSgemm` (LP64: 32-bit ints).
+    *SGEMM.get_or_init(|| symbol(c"sgemm_").map(|f| unsafe { std::mem::transmute::<_, FortranSgemm>(f) }))
+}
+
+fn mkl_gemm_bf16() -> Option<FortranGemmBf16> {
+    static GEMM: OnceLock<Option<FortranGemmBf16>> = OnceLock::new();
+    // SAFETY: MKL's `gemm_bf16bf16f32_` has the C signature `FortranGemmBf16` (LP64).
+    *GEMM.get_or_init(|| symbol(c"gemm_bf16bf16f32_").map(|f| unsafe { std::mem::transmute::<_, FortranGemmBf16>(f) }))
+}
+
+/// f32 → bfloat16 bits, rounding to nearest even as `tensor.to(torch.bfloat16)` does (a NaN
+/// stays a NaN).
+pub fn to_bf16(src: &[f32], dst: &mut Vec<u16>) {
+    dst.clear();
+    dst.resize(src.len(), 0);
+    // (Selects, not branches, over a resized buffer: the loop vectorises.)
+    for (d, &x) in dst.iter_mut().zip(src) {
+        let bits = x.to_bits();
+        let rounded = (bits.wrapping_add(0x7fff + ((bits >> 16) & 1)) >> 16) as u16;
+        let quiet_nan = ((bits >> 16) | 0x40) as u16;
+        *d = if x.is_nan() { quiet_nan } else { rounded };
+    }
+}
+
+/// [`gemm`] with bfloat16 A and B (from [`to_bf16`]) and f32 accumulation and C: MKL's
+/// `gemm_bf16bf16f32`, else the bf16 values widened and [`gemm`].
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_bf16(m: usize, k: usize, n: usize, a: &[u16], a_t: bool, b: &[u16], b_t: bool, beta: f32, c: &mut [f32]) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
+    match mkl_gemm_bf16() {
+        Some(g) if m > 0 && n > 0 && k > 0 && m.max(n).max(k) < i32::MAX as usize => {
+            let (tb, ldb) = if b_t { (b'T', k) } else { (b'N', n) };
+            let (ta, lda) = if a_t { (b'T', m) } else { (b'N', k) };
+            let (mm, nn, kk) = (n as i32, m as i32, k as i32);
+            let (lda, ldb, ldc) = (lda as i32, ldb as i32, n as i32);
+            // SAFETY: as in `gemm`.
+            unsafe { g(&tb, &ta, &mm, &nn, &kk, &1.0, b.as_ptr(), &ldb, a.as_ptr(), &lda, &beta, c.as_mut_ptr(), &ldc) }
+        }
+        _ => {
+            let widen = |v: &[u16]| v.iter().map(|&h| f32::from_bits(u32::from(h) << 16)).collect::<Vec<f32>>();
+            gemm(m, k, n, &widen(a), a_t, &widen(b), b_t, beta, c)
+        }
+    }
 }
 
 /// Which GEMM [`gemm`] runs: `"mkl"` (libtorch's) or `"matrixmultiply"`.
@@ -147,6 +209,41 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_bf16_gemm_is_the_product_of_the_rounded_inputs() {
+        let (m, k, n) = (6, 9, 4);
+        let val = |i: usize| ((i * 29 % 13) as f32 - 6.0) * 0.137;
+        let a: Vec<f32> = (0..m * k).map(val).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| val(i + 2)).collect();
+        let (mut ah, mut bh) = (Vec::new(), Vec::new());
+        to_bf16(&a, &mut ah);
+        to_bf16(&b, &mut bh);
+        let widen = |v: &[u16]| v.iter().map(|&h| f32::from_bits(u32::from(h) << 16)).collect::<Vec<f32>>();
+        for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
+            let mut want = vec![0.0; m * n];
+            gemm(m, k, n, &widen(&ah), a_t, &widen(&bh), b_t, 0.0, &mut want);
+            let mut c = vec![0.0; m * n];
+            gemm_bf16(m, k, n, &ah, a_t, &bh, b_t, 0.0, &mut c);
+            for (x, y) in c.iter().zip(&want) {
+                assert!((x - y).abs() < 1e-4, "a_t {a_t} b_t {b_t}: {x} vs {y}");
+            }
+        }
+        // Round to nearest, ties to even: 1 + 2⁻⁸ is halfway between 1 and 1 + 2⁻⁷.
+        let mut h = Vec::new();
+        to_bf16(&[1.0 + 2f32.powi(-8), 1.0 + 3.0 * 2f32.powi(-8), -2.5, f32::NAN], &mut h);
+        assert_eq!(&h[..3], &[0x3f80, 0x3f82, 0xc020]);
+        assert!(f32::from_bits(u32::from(h[3]) << 16).is_nan());
+        let t = tch::Tensor::from_slice(&a).to_kind(tch::Kind::BFloat16).to_kind(tch::Kind::Float);
+        assert_eq!(
+            widen(&{
+                let mut v = Vec::new();
+                to_bf16(&a, &mut v);
+                v
+            }),
+            Vec::<f32>::try_from(t).unwrap()
+        );
     }
 
     #[test]

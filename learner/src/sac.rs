@@ -211,7 +211,7 @@ impl Sac {
     }
 
     /// One SAC update at environment step `step` (B-Pref's `update` with gradient_update = 1):
-    /// on the CPU in f32 by `sac_cpu` (the same function without libtorch's per-op overhead),
+    /// on the CPU by `sac_cpu` (the same function without libtorch's per-op overhead),
     /// elsewhere by [`Sac::update_libtorch`].
     pub fn update(&mut self, b: &Batch, step: u64) -> UpdateStats {
         if !self.cpu_step() {
@@ -223,10 +223,10 @@ impl Sac {
         crate::sac_cpu::update(self, b, step, &noise, noise_actor.as_ref())
     }
 
-    /// Whether [`Sac::update`] runs `sac_cpu`: a CPU learner in f32 with the `auto` engine
-    /// (bf16 products and CUDA stay libtorch's).
+    /// Whether [`Sac::update`] runs `sac_cpu`: a CPU learner with the `auto` engine (CUDA
+    /// stays libtorch's).
     fn cpu_step(&self) -> bool {
-        self.device == Device::Cpu && self.cfg.precision == Precision::F32 && self.cfg.engine == Engine::Auto
+        self.device == Device::Cpu && self.cfg.engine == Engine::Auto
     }
 
     /// [`Sac::update`] through libtorch's autograd and ops.

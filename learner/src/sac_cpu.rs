@@ -10,6 +10,10 @@
 //! reset and the libtorch path all see one set of weights. `learner/tests/sac_cpu.rs` checks
 //! the losses, every updated parameter and moment against the libtorch update.
 //!
+//! With `device.precision = "bf16-matmul"` every product's inputs are rounded to bfloat16
+//! (weights once per binding) and MKL's `gemm_bf16bf16f32` multiplies them on AMX with f32
+//! accumulation and output; libtorch's bf16 path also rounds each product's output to bf16.
+//!
 //! One update, for a batch (s, a, r, s', d) and noise ε, ε̃ (drawn from libtorch's generator
 //! exactly as the libtorch update draws them, so a seed is the same run on either path):
 //!
@@ -23,7 +27,9 @@ use std::f64::consts::LN_2;
 
 use tch::{Tensor, nn};
 
-use crate::blas::{gemm, tensor_f32};
+use reed_common::config::Precision;
+
+use crate::blas::{gemm, gemm_bf16, tensor_f32, to_bf16};
 use crate::sac::{Batch, Sac, UpdateStats};
 
 /// A read-only view of a dense CPU f32 tensor.
@@ -54,6 +60,45 @@ struct LayerGrad {
 /// A `nets::Mlp` bound to its VarStore's tensors: linear layers with ReLU between them.
 struct Mlp {
     layers: Vec<Layer>,
+    /// `bf16-matmul`: each weight rounded to bfloat16 once at binding (the products' inputs),
+    /// the weights themselves staying f32.
+    w_bf16: Option<Vec<Vec<u16>>>,
+}
+
+/// C = op(A)·op(B) + β·C in the run's precision: f32, or A and B rounded to bfloat16 with f32
+/// accumulation and output (B's rounding given in `b16` when it is cached).
+#[allow(clippy::too_many_arguments)]
+fn product(
+    bf16: bool,
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b16: Option<&[u16]>,
+    b_t: bool,
+    beta: f32,
+    c: &mut [f32],
+) {
+    if !bf16 {
+        return gemm(m, k, n, a, a_t, b, b_t, beta, c);
+    }
+    thread_local! {
+        /// The roundings of A and B, reused from product to product.
+        static SCRATCH: std::cell::RefCell<(Vec<u16>, Vec<u16>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    }
+    SCRATCH.with_borrow_mut(|(a16, b_own)| {
+        to_bf16(a, a16);
+        let b16 = match b16 {
+            Some(b16) => b16,
+            None => {
+                to_bf16(b, b_own);
+                b_own
+            }
+        };
+        gemm_bf16(m, k, n, a16, a_t, b16, b_t, beta, c)
+    })
 }
 
 /// What a forward pass keeps for its backward pass: each layer's input (the ReLU outputs).
@@ -62,7 +107,7 @@ struct Tape {
 }
 
 impl Mlp {
-    fn bind(vs: &nn::VarStore, prefix: &str) -> Mlp {
+    fn bind(vs: &nn::VarStore, prefix: &str, precision: Precision) -> Mlp {
         let vars = vs.variables();
         let layers = (0..)
             .map_while(|k| {
@@ -74,7 +119,21 @@ impl Mlp {
             })
             .collect::<Vec<_>>();
         assert!(!layers.is_empty(), "no layers `{prefix}.*`");
-        Mlp { layers }
+        let w_bf16 = (precision == Precision::Bf16Matmul).then(|| {
+            layers
+                .iter()
+                .map(|l| {
+                    let mut h = Vec::new();
+                    to_bf16(view(&l.w), &mut h);
+                    h
+                })
+                .collect()
+        });
+        Mlp { layers, w_bf16 }
+    }
+
+    fn w16(&self, k: usize) -> Option<&[u16]> {
+        self.w_bf16.as_ref().map(|w| w[k].as_slice())
     }
 
     /// y (b × out) for x (b × in); with `keep`, the tape for [`Mlp::backward`].
@@ -89,7 +148,7 @@ impl Mlp {
             for _ in 0..b {
                 y.extend_from_slice(bias);
             }
-            gemm(b, l.inp, l.out, &h, false, view(&l.w), true, 1.0, &mut y);
+            product(self.w_bf16.is_some(), b, l.inp, l.out, &h, false, view(&l.w), self.w16(k), true, 1.0, &mut y);
             if k + 1 < self.layers.len() {
                 y.iter_mut().for_each(|v| *v = v.max(0.0));
             }
@@ -115,7 +174,7 @@ impl Mlp {
             let x = &tape.inputs[k];
             if grads {
                 let mut w = vec![0.0; l.out * l.inp];
-                gemm(l.out, b, l.inp, &dh, true, x, false, 0.0, &mut w);
+                product(self.w_bf16.is_some(), l.out, b, l.inp, &dh, true, x, None, false, 0.0, &mut w);
                 let mut bg = vec![0.0; l.out];
                 for row in dh.chunks_exact(l.out) {
                     bg.iter_mut().zip(row).for_each(|(g, d)| *g += d);
@@ -126,7 +185,7 @@ impl Mlp {
                 return (reversed(out), Vec::new());
             }
             let mut dx = vec![0.0; b * l.inp];
-            gemm(b, l.out, l.inp, &dh, false, view(&l.w), false, 0.0, &mut dx);
+            product(self.w_bf16.is_some(), b, l.out, l.inp, &dh, false, view(&l.w), self.w16(k), false, 0.0, &mut dx);
             if k > 0 {
                 // Through the ReLU that made this layer's input: zero where it was zero.
                 // (A select, not a branch: it vectorises.)
@@ -257,9 +316,10 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
     let b = batch.obs.size()[0] as usize;
     let (s, a, r, s2, not_done) =
         (view(&batch.obs), view(&batch.action), view(&batch.reward), view(&batch.next_obs), view(&batch.not_done));
-    let actor = Mlp::bind(&sac.actor_vs, "trunk");
-    let critic = [Mlp::bind(&sac.critic_vs, "Q1"), Mlp::bind(&sac.critic_vs, "Q2")];
-    let target = [Mlp::bind(&sac.target_vs, "Q1"), Mlp::bind(&sac.target_vs, "Q2")];
+    let p = cfg.precision;
+    let actor = Mlp::bind(&sac.actor_vs, "trunk", p);
+    let critic = [Mlp::bind(&sac.critic_vs, "Q1", p), Mlp::bind(&sac.critic_vs, "Q2", p)];
+    let target = [Mlp::bind(&sac.target_vs, "Q1", p), Mlp::bind(&sac.target_vs, "Q2", p)];
     let alpha = view(&sac.log_alpha)[0].exp();
 
     // y = r + γ·d·(min(Q̄₁, Q̄₂)(s', a') − α·log π(a'|s')), a' ~ π(·|s')
@@ -288,6 +348,12 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
     });
     let mut stats = UpdateStats { critic_loss, ..Default::default() };
 
+    // The critic just stepped (in bf16 its cached roundings are stale).
+    let critic = if p == Precision::Bf16Matmul {
+        [Mlp::bind(&sac.critic_vs, "Q1", p), Mlp::bind(&sac.critic_vs, "Q2", p)]
+    } else {
+        critic
+    };
     if let Some(noise_actor) = noise_actor {
         // L_π = mean(α·log π(ã|s) − min(Q₁, Q₂)(s, ã)), through the critic just stepped.
         let eps = view(noise_actor);

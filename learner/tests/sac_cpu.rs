@@ -145,3 +145,32 @@ fn the_libtorch_engine_updates_through_libtorch_bit_for_bit() {
     }
     assert!(auto_differs, "the auto engine ran the libtorch update too");
 }
+
+#[test]
+fn bf16_products_stay_near_the_f32_update() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let with = |precision| {
+        tch::manual_seed(8);
+        let cfg = SacConfig { hidden_dim: 64, batch_size: 16, precision, ..SacConfig::dmc(5, 3, 3e-3) };
+        Sac::new(cfg, Device::Cpu)
+    };
+    use reed_common::config::Precision;
+    let (mut f32_, mut bf16) = (with(Precision::F32), with(Precision::Bf16Matmul));
+    for step in 0..3u64 {
+        let x = batch(20 + step as i64);
+        tch::manual_seed(step as i64);
+        let a = f32_.update(&x, step);
+        tch::manual_seed(step as i64);
+        let b = bf16.update(&x, step);
+        // bfloat16 keeps 8 bits of mantissa: products within ~1 % of f32's.
+        for (what, x, y) in [
+            ("critic loss", a.critic_loss, b.critic_loss),
+            ("actor loss", a.actor_loss.unwrap(), b.actor_loss.unwrap()),
+        ] {
+            assert!((x - y).abs() <= 0.03 * x.abs().max(0.1), "step {step}: {what} f32 {x} vs bf16 {y}");
+            if step == 0 {
+                assert_ne!(x, y, "{what}: the bf16 update computed in f32");
+            }
+        }
+    }
+}
