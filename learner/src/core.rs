@@ -21,7 +21,7 @@
 //! A round's query is out while SAC goes on (a human takes minutes); its answer is applied
 //! whenever it arrives, by id, once.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
@@ -44,6 +44,7 @@ use crate::query::{QuerySpec, SamplerKind};
 use crate::reed::{Reed, ReedConfig};
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
+use crate::run_dir::{self, RunLock};
 use crate::sac::{Batch, Sac};
 use crate::task_defaults::{ppo_config, reed_config, sac_config};
 
@@ -65,6 +66,8 @@ pub enum CoreError {
     RewardModel { path: std::path::PathBuf, reason: String },
     #[error("config: `{field}`: {reason}")]
     Config { field: &'static str, reason: String },
+    #[error("run directory: {0}")]
+    Lock(#[from] crate::run_dir::LockError),
 }
 
 fn file_len(path: &Path) -> u64 {
@@ -209,6 +212,7 @@ impl Pebble {
         dims: EnvDims,
         device: Device,
         out_dir: &Path,
+        resuming: bool,
     ) -> Result<Option<Pebble>, CoreError> {
         let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
         let rcfg = reward_config(&p, task, dims);
@@ -217,7 +221,7 @@ impl Pebble {
             .as_ref()
             .map(|r| Reed::new(ReedConfig { engine: cfg.device.engine, ..reed_config(r, task) }, &rcfg, device));
         let log = out_dir.join("labels.log");
-        let feedback = Feedback::create(&log).map_err(io(format!("opening {}", log.display())))?;
+        let feedback = Feedback::open(&log, resuming).map_err(io(format!("opening {}", log.display())))?;
         Ok(Some(Pebble {
             ens: RewardEnsemble::new(rcfg, device),
             reed,
@@ -296,15 +300,23 @@ pub struct LearnerCore {
     /// Where the wall time goes, by phase (the driver adds its own: env, act, evaluation).
     pub profile: Profile,
     begun: (Instant, u64),
+    /// No second learner writes this run's directory while this one lives.
+    _lock: RunLock,
 }
 
 impl LearnerCore {
     /// Writes `out_dir/config.toml` and opens `metrics.jsonl` (and `labels.log` for PEBBLE).
     pub fn new(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
-        Self::build(cfg, dims, out_dir, false)
+        Self::build(cfg, dims, out_dir, RunLock::acquire(out_dir)?, false)
     }
 
-    fn build(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, resuming: bool) -> Result<LearnerCore, CoreError> {
+    fn build(
+        cfg: &RunConfig,
+        dims: EnvDims,
+        out_dir: &Path,
+        lock: RunLock,
+        resuming: bool,
+    ) -> Result<LearnerCore, CoreError> {
         let task: TaskName = cfg.task.parse()?;
         if let Some(p) = &cfg.pebble
             && p.segment > dims.episode_len
@@ -337,7 +349,7 @@ impl LearnerCore {
             "device": format!("{device:?}"),
         }))?;
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
-        let pebble = Pebble::new(cfg, task, dims, device, out_dir)?;
+        let pebble = Pebble::new(cfg, task, dims, device, out_dir, resuming)?;
         let frozen = match (&cfg.reward, &cfg.reward_model) {
             (RewardSource::Model, Some(dir)) => Some(load_reward_model(dir, task, dims, device)?),
             _ => None,
@@ -370,6 +382,7 @@ impl LearnerCore {
             window: (Instant::now(), 0),
             profile: Profile::default(),
             begun: (Instant::now(), 0),
+            _lock: lock,
         })
     }
 
@@ -770,8 +783,11 @@ impl LearnerCore {
 
     /// Writes `out_dir/checkpoint/` — every network and optimiser state (`models.pt`), the
     /// replay buffer, the preference dataset, the open query and every counter and RNG
-    /// (`state.bin`) — through a temporary directory renamed into place, so a crash leaves
-    /// the previous checkpoint whole.
+    /// (`state.bin`), and last a `MANIFEST` of their SHA-256s read back from disk — through a
+    /// temporary directory renamed into place. Files and directories are fsynced before each
+    /// rename and the previous checkpoint (`checkpoint.old/`) is deleted only once the new one
+    /// is durable, so a crash or a power loss leaves one whole checkpoint, and a flipped bit
+    /// is caught on resume.
     pub fn checkpoint(&self, out_dir: &Path) -> Result<(), CoreError> {
         let dir = out_dir.join("checkpoint");
         let tmp = out_dir.join("checkpoint.tmp");
@@ -815,6 +831,7 @@ impl LearnerCore {
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
         let models = tmp.join("models.pt");
         Tensor::save_multi(&named, &models).map_err(|e| ckpt_err(&models, e))?;
+        run_dir::sync_file(&models).map_err(io("syncing models.pt"))?;
         let state = CoreState {
             config: self.cfg.to_toml(),
             step: self.step,
@@ -840,12 +857,17 @@ impl LearnerCore {
             .map_err(|e| ckpt_err(&path, e))?;
         let f = f.into_inner().map_err(|e| ckpt_err(&path, e))?;
         f.sync_all().map_err(io("syncing state.bin"))?;
+        run_dir::write_manifest(&tmp, &["models.pt", "state.bin"]).map_err(io("writing the checkpoint's MANIFEST"))?;
+        run_dir::sync_dir(&tmp).map_err(io("syncing checkpoint.tmp/"))?;
         let old = out_dir.join("checkpoint.old");
         let _ = std::fs::remove_dir_all(&old);
+        let sync_out = || run_dir::sync_dir(out_dir).map_err(io(format!("syncing {}", out_dir.display())));
         if dir.exists() {
             std::fs::rename(&dir, &old).map_err(io("moving the previous checkpoint aside"))?;
+            sync_out()?;
         }
         std::fs::rename(&tmp, &dir).map_err(io("putting the checkpoint in place"))?;
+        sync_out()?;
         let _ = std::fs::remove_dir_all(&old);
         Ok(())
     }
@@ -872,16 +894,17 @@ impl LearnerCore {
     }
 
     fn resume_with(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, cut_labels: bool) -> Result<LearnerCore, CoreError> {
-        let dir = ["checkpoint", "checkpoint.old"]
-            .map(|d| out_dir.join(d))
-            .into_iter()
-            .find(|d| d.join("state.bin").exists())
-            .unwrap_or_else(|| out_dir.join("checkpoint"));
+        let lock = RunLock::acquire(out_dir)?;
+        let dir = Self::whole_checkpoint(out_dir)?;
         let path = dir.join("state.bin");
         let bytes = std::fs::read(&path)
             .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
-        let (state, _): (CoreState, usize) =
+        let (state, used): (CoreState, usize) =
             bincode::serde::decode_from_slice(&bytes, bincode::config::standard()).map_err(|e| ckpt_err(&path, e))?;
+        if used != bytes.len() {
+            return Err(ckpt_err(&path, format!("{} bytes after the state (corrupted)", bytes.len() - used)));
+        }
+        state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(&path, e))?;
         let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(&path, e))?;
         if saved != *cfg {
             return Err(ckpt_err(&path, "the checkpoint was written by another config; resume with the same one"));
@@ -892,7 +915,7 @@ impl LearnerCore {
                 truncate(&out_dir.join("labels.log"), labels)?;
             }
         }
-        let mut core = LearnerCore::build(cfg, dims, out_dir, true)?;
+        let mut core = LearnerCore::build(cfg, dims, out_dir, lock, true)?;
         let models = dir.join("models.pt");
         let all = Tensor::load_multi(&models).map_err(|e| ckpt_err(&models, e))?;
         let e = |r: Result<(), String>| r.map_err(|e| ckpt_err(&models, e));
@@ -957,8 +980,43 @@ impl LearnerCore {
         }
         let step = core.step;
         let labels = core.labels().map(|l| l.0);
-        core.metrics.write(json!({"kind": "resume", "step": step, "labels": labels, "labels_from_log": from_log}))?;
+        core.metrics.write(json!({
+            "kind": "resume", "step": step, "labels": labels, "labels_from_log": from_log,
+            "checkpoint": dir.file_name().map(|n| n.to_string_lossy().into_owned()),
+        }))?;
+        tracing::info!(step, labels = ?labels, "resumed from {}", dir.display());
         Ok(core)
+    }
+
+    /// The checkpoint to resume from: `checkpoint/`, else `checkpoint.old/` (a crash between
+    /// the renames, or a `checkpoint/` that fails its manifest). One written before
+    /// manifests is taken as it is, with a warning.
+    fn whole_checkpoint(out_dir: &Path) -> Result<PathBuf, CoreError> {
+        let mut refused = Vec::new();
+        for dir in ["checkpoint", "checkpoint.old"].map(|d| out_dir.join(d)) {
+            if !dir.join("state.bin").exists() {
+                continue;
+            }
+            match run_dir::verify_manifest(&dir) {
+                Ok(run_dir::Manifest::Verified) => return Ok(dir),
+                Ok(run_dir::Manifest::Absent) => {
+                    tracing::warn!(
+                        "{} has no MANIFEST (written before checkpoints had one): not verified",
+                        dir.display()
+                    );
+                    return Ok(dir);
+                }
+                Err(e) => {
+                    tracing::warn!("{}: {e}; trying the previous checkpoint", dir.display());
+                    refused.push(format!("{}: {e}", dir.display()));
+                }
+            }
+        }
+        if refused.is_empty() {
+            let path = out_dir.join("checkpoint");
+            return Err(ckpt_err(&path, "no checkpoint here (is there a run to resume?)"));
+        }
+        Err(ckpt_err(out_dir, format!("no checkpoint passes its manifest: {}", refused.join("; "))))
     }
 }
 

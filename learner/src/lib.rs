@@ -17,6 +17,7 @@ pub mod reed_cpu;
 pub mod replay;
 pub mod report;
 pub mod reward;
+pub mod run_dir;
 pub mod sac;
 pub mod sac_cpu;
 pub mod service;

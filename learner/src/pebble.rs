@@ -159,8 +159,25 @@ pub struct Feedback {
 }
 
 impl Feedback {
-    pub fn create(path: &std::path::Path) -> std::io::Result<Feedback> {
-        let log = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    /// Opens the label log: emptied for a fresh run (a previous run under the same name must
+    /// not lend this one its labels); for a resumed one kept, with a torn last line (a crash
+    /// mid-write) cut back to the last whole one, so the next record does not join onto it.
+    pub fn open(path: &std::path::Path, resuming: bool) -> std::io::Result<Feedback> {
+        if resuming {
+            let bytes = std::fs::read(path)
+                .or_else(|e| if e.kind() == std::io::ErrorKind::NotFound { Ok(Vec::new()) } else { Err(e) })?;
+            if bytes.last().is_some_and(|&b| b != b'\n') {
+                let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+                tracing::warn!("{}: cutting a torn last line ({} bytes)", path.display(), bytes.len() - whole);
+                let f = std::fs::OpenOptions::new().write(true).open(path)?;
+                f.set_len(whole as u64)?;
+                f.sync_all()?;
+            }
+        }
+        let log = std::fs::OpenOptions::new().create(true).append(true).truncate(false).open(path)?;
+        if !resuming && log.metadata()?.len() > 0 {
+            log.set_len(0)?;
+        }
         Ok(Feedback { dataset: Vec::new(), log, rounds: 0, asked: 0 })
     }
 

@@ -124,6 +124,50 @@ impl ReplayBuffer {
         self.added
     }
 
+    /// Whether a decoded buffer (a checkpoint's) is one `push` could have made for these
+    /// dimensions: every column `capacity` rows long, every kept episode's steps inside the
+    /// stored window. A corrupted file that still decodes fails here, not as an index panic
+    /// or a `% 0` later.
+    pub fn validate(&self, obs_dim: usize, act_dim: usize) -> Result<(), String> {
+        let c = self.capacity;
+        if c == 0 {
+            return Err("the replay buffer's capacity is 0".into());
+        }
+        if (self.obs_dim, self.act_dim) != (obs_dim, act_dim) {
+            return Err(format!(
+                "the replay buffer holds {}-dim observations and {}-dim actions, the task {obs_dim} and {act_dim}",
+                self.obs_dim, self.act_dim
+            ));
+        }
+        let columns = [
+            ("obs", self.obs.len(), obs_dim),
+            ("next_obs", self.next_obs.len(), obs_dim),
+            ("action", self.action.len(), act_dim),
+            ("true_reward", self.true_reward.len(), 1),
+            ("pred_reward", self.pred_reward.len(), 1),
+            ("not_terminal", self.not_terminal.len(), 1),
+            ("qpos", self.qpos.len(), self.qpos_dim),
+        ];
+        for (name, len, width) in columns {
+            if c.checked_mul(width) != Some(len) {
+                return Err(format!("replay column `{name}` has {len} values, not {c} × {width}"));
+            }
+        }
+        let oldest = self.added.saturating_sub(c as u64);
+        for e in &self.episodes {
+            if e.len == 0 || e.steps.as_ref().is_some_and(|s| s.len() != e.len) {
+                return Err(format!("replay episode {} is malformed", e.id));
+            }
+            if (0..e.len).map(|k| e.global(k)).any(|g| g < oldest || g >= self.added) {
+                return Err(format!("replay episode {} reaches outside the stored transitions", e.id));
+            }
+        }
+        if self.open.values().flatten().any(|&g| g >= self.added) {
+            return Err("an open replay episode reaches past the transitions added".into());
+        }
+        Ok(())
+    }
+
     fn check(field: &'static str, want: usize, got: usize) -> Result<(), ReplayError> {
         if want == got { Ok(()) } else { Err(ReplayError::Dim { field, want, got }) }
     }

@@ -184,7 +184,7 @@ impl<'a> LearnerService<'a> {
     pub fn run(mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<ServeSummary, ServeError> {
         let mut core = if self.opts.resume {
             let core = LearnerCore::resume(cfg, dims, out_dir)?;
-            tracing::info!(step = core.step(), labels = ?core.labels(), "resumed from {}", out_dir.join("checkpoint").display());
+            // (`LearnerCore::resume` logged which checkpoint it resumed from.)
             core
         } else {
             LearnerCore::new(cfg, dims, out_dir)?

@@ -51,3 +51,63 @@ fn a_killed_run_resumes_from_its_checkpoint_and_finishes_exactly() {
     assert!(run.join("reward_model.pt").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A checkpoint is trusted only as far as its manifest vouches: a flipped byte is refused,
+/// naming the file; a second learner on the run directory is refused, naming the first's pid;
+/// a torn last line of `labels.log` is cut before the resumed run appends to it.
+#[test]
+fn a_corrupted_checkpoint_a_second_learner_and_a_torn_label_log_are_caught() {
+    let bin = env!("CARGO_BIN_EXE_reed-local");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
+    let dir = std::env::temp_dir().join(format!("reed-resume-guard-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = dir.join("r");
+    let args = ["train", "--config", config, "--name", "r", "--runs-dir", dir.to_str().unwrap()];
+    let mut child = Command::new(bin).args(args).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let end = Instant::now() + Duration::from_secs(120);
+    let labelled = || std::fs::read_to_string(run.join("labels.log")).map_or(0, |t| t.lines().count());
+    while !(run.join("checkpoint/MANIFEST").exists() && labelled() >= 10) {
+        assert!(Instant::now() < end && child.try_wait().unwrap().is_none(), "the run ended before it was killed");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    // One flipped byte in the networks' file.
+    let models = run.join("checkpoint/models.pt");
+    let mut bytes = std::fs::read(&models).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= 0x01;
+    std::fs::write(&models, &bytes).unwrap();
+    let out = Command::new(bin).args(args).arg("--resume").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "resumed from a corrupted checkpoint");
+    assert!(stderr.contains("models.pt") && stderr.contains("SHA-256"), "{stderr}");
+    bytes[at] ^= 0x01;
+    std::fs::write(&models, &bytes).unwrap();
+
+    // A torn record at the end of the label log (a crash mid-write).
+    let log = run.join("labels.log");
+    let mut text = std::fs::read_to_string(&log).unwrap();
+    text.push_str("{\"query\":9,\"step\":");
+    std::fs::write(&log, &text).unwrap();
+
+    let mut first = Command::new(bin).args(args).arg("--resume").stderr(std::process::Stdio::null()).spawn().unwrap();
+    while !lines(&run.join("metrics.jsonl")).iter().any(|v| v["kind"] == "resume_build") {
+        assert!(Instant::now() < end && first.try_wait().unwrap().is_none(), "the resumed run did not start");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let second = Command::new(bin).args(args).arg("--resume").output().unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(!second.status.success(), "a second learner ran on the same directory");
+    assert!(stderr.contains(&format!("in use by another learner (pid {})", first.id())), "{stderr}");
+
+    assert!(first.wait().unwrap().success(), "the resumed run failed");
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.ends_with('\n'));
+    for l in text.lines() {
+        serde_json::from_str::<serde_json::Value>(l).unwrap_or_else(|e| panic!("a torn or joined line {l:?}: {e}"));
+    }
+    assert_eq!(text.lines().count(), 25, "exactly the budget");
+    std::fs::remove_dir_all(&dir).ok();
+}

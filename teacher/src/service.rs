@@ -13,6 +13,7 @@ use reed_common::session::{
 use reed_common::wire::{TeacherAnswer, TeacherQuery};
 use zenoh::Wait;
 
+use crate::human::fingerprint;
 use crate::{ScriptedTeacher, TeacherKind};
 
 #[derive(Debug, thiserror::Error)]
@@ -43,29 +44,87 @@ impl TeacherService {
         let answers = data_publisher(session, keys.teacher_labels())?;
         let drops = DropCounter::default();
         let mut teacher = ScriptedTeacher::new(self.kind, self.seed);
-        let mut answered: HashMap<u64, TeacherAnswer> = HashMap::new();
+        let mut answered = AnswerCache::default();
         tracing::info!(kind = ?self.kind, id = %self.id, "teacher ready on {}", keys.teacher_query());
         while let Ok(sample) = queries.recv() {
             let Some(q) = decode_sample::<TeacherQuery>(&sample, &drops) else { continue };
-            if let std::collections::hash_map::Entry::Vacant(slot) = answered.entry(q.id) {
-                tracing::info!(query = q.id, pairs = q.pairs.len(), "query received");
-                std::thread::sleep(self.delay);
-                match teacher.answer(&q, self.bpref_eps_squared) {
-                    Ok(labels) => {
-                        tracing::info!(query = q.id, pairs = labels.len(), "answered");
-                        slot.insert(TeacherAnswer { id: q.id, teacher: self.id.clone(), labels });
-                    }
-                    Err(e) => {
-                        tracing::warn!(query = q.id, "cannot label this query: {e}");
-                        continue;
+            let key = (q.id, fingerprint(&q));
+            let answer = match answered.get(&key) {
+                Some(a) => {
+                    tracing::info!(query = q.id, "query resent: answering again");
+                    a.clone()
+                }
+                None => {
+                    tracing::info!(query = q.id, pairs = q.pairs.len(), "query received");
+                    std::thread::sleep(self.delay);
+                    match teacher.answer(&q, self.bpref_eps_squared) {
+                        Ok(labels) => {
+                            tracing::info!(query = q.id, pairs = labels.len(), "answered");
+                            let a = TeacherAnswer { id: q.id, teacher: self.id.clone(), labels };
+                            answered.insert(key, a.clone());
+                            a
+                        }
+                        Err(e) => {
+                            tracing::warn!(query = q.id, "cannot label this query: {e}");
+                            continue;
+                        }
                     }
                 }
-            } else {
-                tracing::info!(query = q.id, "query resent: answering again");
-            }
-            put(&answers, &answered[&q.id])?;
+            };
+            put(&answers, &answer)?;
         }
         let _ = session.close().wait();
         Ok(())
+    }
+}
+
+/// The answers already given, by query id *and* content ([`fingerprint`]): a query resent
+/// unchanged gets the same labels again, but another query under a known id (a learner
+/// restarted without `--resume`, or one forged by a peer) is labelled afresh, never answered
+/// with labels for other pairs. Bounded: the oldest answers go first.
+#[derive(Default)]
+struct AnswerCache {
+    answers: HashMap<(u64, String), TeacherAnswer>,
+    order: std::collections::VecDeque<(u64, String)>,
+}
+
+impl AnswerCache {
+    /// More than a run's rounds: a learner resends only its one open query.
+    const CAPACITY: usize = 1024;
+
+    fn get(&self, key: &(u64, String)) -> Option<&TeacherAnswer> {
+        self.answers.get(key)
+    }
+
+    fn insert(&mut self, key: (u64, String), answer: TeacherAnswer) {
+        if self.order.len() >= Self::CAPACITY
+            && let Some(old) = self.order.pop_front()
+        {
+            self.answers.remove(&old);
+        }
+        self.order.push_back(key.clone());
+        self.answers.insert(key, answer);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn answer(id: u64) -> TeacherAnswer {
+        TeacherAnswer { id, teacher: "t".into(), labels: Vec::new() }
+    }
+
+    #[test]
+    fn the_cache_answers_only_the_same_query_and_stays_bounded() {
+        let mut c = AnswerCache::default();
+        c.insert((3, "aaaa".into()), answer(3));
+        assert!(c.get(&(3, "aaaa".into())).is_some(), "the same query resent");
+        assert!(c.get(&(3, "bbbb".into())).is_none(), "other pairs under the same id");
+        for i in 0..AnswerCache::CAPACITY as u64 {
+            c.insert((100 + i, "x".into()), answer(100 + i));
+        }
+        assert!(c.get(&(3, "aaaa".into())).is_none(), "the oldest answer went first");
+        assert_eq!(c.answers.len(), AnswerCache::CAPACITY);
     }
 }

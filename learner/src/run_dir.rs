@@ -1,0 +1,176 @@
+//! What a learner keeps in its run directory safe from a second learner, a crash, a power loss
+//! and a flipped bit: the directory's lock, fsync of files and directories, and the checkpoint's
+//! manifest (SHA-256 and length of every file, written last, checked on resume).
+
+use std::fs::File;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+
+use sha2::{Digest, Sha256};
+
+/// The exclusive lock on a run directory (`flock` on `<dir>/lock`, which holds the holder's
+/// pid), held as long as this value lives; the kernel drops it when the process dies.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: File,
+}
+
+/// Why a run directory could not be locked.
+#[derive(Debug, thiserror::Error)]
+pub enum LockError {
+    #[error("{dir} is in use by another learner (pid {pid}); stop it, or use another run name")]
+    Held { dir: PathBuf, pid: String },
+    #[error("locking {dir}: {source}")]
+    Io { dir: PathBuf, source: std::io::Error },
+}
+
+impl RunLock {
+    pub fn acquire(dir: &Path) -> Result<RunLock, LockError> {
+        let err = |source| LockError::Io { dir: dir.to_path_buf(), source };
+        std::fs::create_dir_all(dir).map_err(err)?;
+        let path = dir.join("lock");
+        let mut file =
+            std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(err)?;
+        // SAFETY: flock on a file descriptor this function owns.
+        if unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&file), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let e = std::io::Error::last_os_error();
+            if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                let mut pid = String::new();
+                let _ = file.read_to_string(&mut pid);
+                let pid = if pid.trim().is_empty() { "unknown".to_string() } else { pid.trim().to_string() };
+                return Err(LockError::Held { dir: dir.to_path_buf(), pid });
+            }
+            return Err(err(e));
+        }
+        file.set_len(0).map_err(err)?;
+        file.write_all(format!("{}\n", std::process::id()).as_bytes()).map_err(err)?;
+        Ok(RunLock { _file: file })
+    }
+}
+
+/// fsync of a file already written (and closed) by someone else's writer.
+pub fn sync_file(path: &Path) -> std::io::Result<()> {
+    File::open(path)?.sync_all()
+}
+
+/// fsync of a directory: makes the renames and creations inside it durable.
+pub fn sync_dir(path: &Path) -> std::io::Result<()> {
+    File::open(path)?.sync_all()
+}
+
+pub const MANIFEST: &str = "MANIFEST";
+
+fn digest(path: &Path) -> std::io::Result<(String, u64)> {
+    let mut f = File::open(path)?;
+    let (mut hasher, mut buf, mut len) = (Sha256::new(), vec![0u8; 1 << 20], 0u64);
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+        len += n as u64;
+    }
+    let hex: String = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
+    Ok((hex, len))
+}
+
+/// Writes `dir/MANIFEST`: `<sha256> <bytes> <name>` for each of `files`, read back from disk
+/// (so it vouches for what the filesystem returns), then fsyncs it.
+pub fn write_manifest(dir: &Path, files: &[&str]) -> std::io::Result<()> {
+    let mut text = String::new();
+    for name in files {
+        let (hex, len) = digest(&dir.join(name))?;
+        text += &format!("{hex} {len} {name}\n");
+    }
+    let path = dir.join(MANIFEST);
+    let mut f = File::create(&path)?;
+    f.write_all(text.as_bytes())?;
+    f.sync_all()
+}
+
+/// What [`verify_manifest`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Manifest {
+    /// Every file listed is there with its length and digest.
+    Verified,
+    /// No manifest: a checkpoint written before reed wrote them.
+    Absent,
+}
+
+/// Checks every file `dir/MANIFEST` lists; the first mismatch, naming the file, is the error.
+pub fn verify_manifest(dir: &Path) -> Result<Manifest, String> {
+    let text = match std::fs::read_to_string(dir.join(MANIFEST)) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Manifest::Absent),
+        Err(e) => return Err(format!("reading {MANIFEST}: {e}")),
+    };
+    let mut listed = 0;
+    for line in text.lines() {
+        let mut parts = line.splitn(3, ' ');
+        let (Some(hex), Some(len), Some(name)) = (parts.next(), parts.next(), parts.next()) else {
+            return Err(format!("{MANIFEST}: malformed line {line:?}"));
+        };
+        let len: u64 = len.parse().map_err(|_| format!("{MANIFEST}: malformed length in {line:?}"))?;
+        if name.contains('/') || name.contains("..") {
+            return Err(format!("{MANIFEST}: names a file outside the checkpoint: {name:?}"));
+        }
+        let (got_hex, got_len) = digest(&dir.join(name)).map_err(|e| format!("{name}: {e}"))?;
+        if got_len != len {
+            return Err(format!("{name} is {got_len} bytes, the manifest says {len}"));
+        }
+        if got_hex != hex {
+            return Err(format!("{name} does not match its SHA-256 in the manifest (corrupted)"));
+        }
+        listed += 1;
+    }
+    if listed == 0 {
+        return Err(format!("{MANIFEST} lists no file"));
+    }
+    Ok(Manifest::Verified)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("reed-run-dir-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_second_lock_on_a_run_directory_is_refused_naming_the_holder() {
+        let d = scratch("lock");
+        let held = RunLock::acquire(&d).unwrap();
+        let err = RunLock::acquire(&d).expect_err("a second learner on the same directory");
+        assert!(err.to_string().contains(&format!("pid {}", std::process::id())), "{err}");
+        drop(held);
+        RunLock::acquire(&d).expect("free again once the holder is gone");
+        std::fs::remove_dir_all(&d).ok();
+    }
+
+    #[test]
+    fn the_manifest_catches_a_flipped_byte_a_truncation_and_trailing_junk() {
+        let d = scratch("manifest");
+        std::fs::write(d.join("a.bin"), vec![7u8; 5000]).unwrap();
+        std::fs::write(d.join("b.bin"), b"state").unwrap();
+        assert_eq!(verify_manifest(&d), Ok(Manifest::Absent));
+        write_manifest(&d, &["a.bin", "b.bin"]).unwrap();
+        assert_eq!(verify_manifest(&d), Ok(Manifest::Verified));
+        let mut bytes = std::fs::read(d.join("a.bin")).unwrap();
+        bytes[2500] ^= 0x10;
+        std::fs::write(d.join("a.bin"), &bytes).unwrap();
+        let e = verify_manifest(&d).unwrap_err();
+        assert!(e.contains("a.bin") && e.contains("SHA-256"), "{e}");
+        bytes[2500] ^= 0x10;
+        std::fs::write(d.join("a.bin"), &bytes[..4000]).unwrap();
+        assert!(verify_manifest(&d).unwrap_err().contains("4000 bytes"));
+        std::fs::write(d.join("a.bin"), &bytes).unwrap();
+        std::fs::write(d.join("b.bin"), b"state+junk").unwrap();
+        assert!(verify_manifest(&d).unwrap_err().contains("b.bin"));
+        std::fs::remove_dir_all(&d).ok();
+    }
+}
