@@ -6,7 +6,7 @@
 #     (`reed_cpu`, what REED trains with on the CPU), each over PyTorch;
 #   - one full SAC update at the quick shapes (17→256×2→6, batch 256, 1 thread) and at the
 #     paper's (24→1024×2→6, batch 512, 2 threads), over PyTorch f32: through libtorch (tch)
-#     in f32 and bf16-matmul, and reed's update (`sac_cpu`, what a CPU run trains with, f32).
+#     and reed's update (`sac_cpu`, what a CPU run trains with), each in f32 and bf16-matmul.
 # Run it on an idle machine: every process beside it moves the numbers.
 #   bench/learner_speed.sh [REPEATS]
 set -euo pipefail
@@ -52,7 +52,6 @@ for scale in ["quick", "paper"]:
         r = rows.get(f"sac-{scale}-{p}", [])
         if r:
             show(f"SAC update, {scale} shapes, {p} (tch)", r, 1)
-            if p == "f32":
-                show(f"SAC update, {scale} shapes, f32 (reed's update, sac_cpu)", r, 2)
+            show(f"SAC update, {scale} shapes, {p} (reed's update, sac_cpu)", r, 2)
 PY
 rm -f "$raw"

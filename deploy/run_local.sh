@@ -3,8 +3,10 @@
 # a scripted teacher and N actors as separate processes talking over zenoh on loopback.
 #
 #   deploy/run_local.sh [CONFIG.toml] [--preset NAME] [--actors N] [--name NAME] [--seed S]
-#                       [--port P] [--runs-dir DIR] [--human [--page-port P]]
+#                       [--port P] [--runs-dir DIR] [--human [--page-port P]] [--force]
 #
+# A run directory that holds a run already (runs/<name>/metrics.jsonl) is refused: give
+# another `--name` (a `--seed` goes into the default name), or `--force` to start it over.
 # `--human`: people answer the queries in a browser instead of the scripted teacher; the
 # URL (with its access token) is printed at start. The labelling page is on loopback, port
 # 8737 unless `--page-port` says otherwise; labels are kept in runs/<name>/human/.
@@ -18,7 +20,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 page_port=8737
+config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 page_port=8737 force=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --preset) preset=$2; shift 2 ;;
@@ -28,6 +30,7 @@ while [ $# -gt 0 ]; do
     --port) port=$2; shift 2 ;;
     --runs-dir) runs_dir=$2; shift 2 ;;
     --human) human=1; shift ;;
+    --force) force=(--force); shift ;;
     --page-port) page_port=$2; shift 2 ;;
     -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     -*) echo "run_local.sh: unknown argument '$1'" >&2; exit 2 ;;
@@ -57,7 +60,11 @@ else
   cp "$config" "$resolved"
 fi
 field() { sed -n "s/^$1 *= *\"\{0,1\}\([^\"]*\)\"\{0,1\} *$/\1/p" "$resolved" | head -1; }
-name=${name:-$(field name)}
+# A seed given here goes into the default name: two seeds never share a run directory.
+if [ -z "$name" ]; then
+  name=$(field name)
+  [ -n "$seed" ] && name="$name-s$seed"
+fi
 seed=${seed:-$(field seed)}
 seed=${seed:-0}
 task=$(field task)
@@ -84,6 +91,10 @@ if [ -z "$port" ]; then
 fi
 endpoint="tcp/127.0.0.1:$port"
 run_dir="$runs_dir/$name"
+if [ -e "$run_dir/metrics.jsonl" ] && [ ${#force[@]} = 0 ]; then
+  echo "run_local.sh: $run_dir holds a run already: give another --name, or --force to start it over" >&2
+  exit 2
+fi
 mkdir -p "$run_dir/logs"
 
 pids=()
@@ -95,7 +106,7 @@ trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130
 
 [ "$human" = 1 ] && teacher=human
 echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $n_envs env(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
-"$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" \
+"$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" "${force[@]}" \
   --listen "$endpoint" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
 learner=$!
 pids+=("$learner")

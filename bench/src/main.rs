@@ -433,7 +433,7 @@ fn main() -> Result<()> {
                 ratio(ours_ms)
             );
             eprintln!(
-                "(reed's update: `sac_cpu` over {} where the learner is on the CPU in f32, else the libtorch update)",
+                "(reed's update: `sac_cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`)",
                 reed_learner::blas::backend()
             );
             Ok(())

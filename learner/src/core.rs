@@ -68,6 +68,11 @@ pub enum CoreError {
     Config { field: &'static str, reason: String },
     #[error("run directory: {0}")]
     Lock(#[from] crate::run_dir::LockError),
+    #[error(
+        "{} holds a run already ({what}): `--resume` goes on with it, `--force` starts it over, or give another `--name`",
+        dir.display()
+    )]
+    RunExists { dir: PathBuf, what: String },
 }
 
 fn file_len(path: &Path) -> u64 {
@@ -306,8 +311,18 @@ pub struct LearnerCore {
 
 impl LearnerCore {
     /// Writes `out_dir/config.toml` and opens `metrics.jsonl` (and `labels.log` for PEBBLE).
+    /// A directory that holds a run already (its metrics or a checkpoint) is refused: a fresh
+    /// start there would truncate that run's record.
     pub fn new(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
-        Self::build(cfg, dims, out_dir, RunLock::acquire(out_dir)?, false)
+        let lock = RunLock::acquire(out_dir)?;
+        let found: Vec<&str> = ["metrics.jsonl", "checkpoint", "checkpoint.old"]
+            .into_iter()
+            .filter(|f| out_dir.join(f).exists())
+            .collect();
+        if !found.is_empty() {
+            return Err(CoreError::RunExists { dir: out_dir.to_path_buf(), what: found.join(", ") });
+        }
+        Self::build(cfg, dims, out_dir, lock, false)
     }
 
     fn build(

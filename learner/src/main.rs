@@ -36,6 +36,10 @@ enum Command {
         /// Continue the run from runs/<name>/checkpoint/ (same config).
         #[arg(long)]
         resume: bool,
+        /// Start over in runs/<name>/ though a run is there (its checkpoints, metrics and
+        /// labels go); without it a fresh run into an existing run's directory is refused.
+        #[arg(long, conflicts_with = "resume")]
+        force: bool,
         /// PPO: a round goes on without an actor that has sent nothing for this many seconds.
         #[arg(long, default_value_t = 30.0, value_parser = reed_common::config::parse_seconds)]
         round_timeout_s: f64,
@@ -96,6 +100,7 @@ fn main() -> Result<()> {
             query_timeout_s,
             checkpoint_every,
             resume,
+            force,
             round_timeout_s,
             transport,
         } => {
@@ -113,6 +118,9 @@ fn main() -> Result<()> {
             let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
             let session = transport.apply(&cfg.transport)?.open()?;
             let out = runs_dir.join(&cfg.name);
+            if force {
+                reed_learner::run_dir::clear_previous_run(&out).context("--force")?;
+            }
             let opts = reed_learner::service::ServeOptions {
                 pace: !no_pace,
                 query_timeout: std::time::Duration::from_secs_f64(query_timeout_s),

@@ -48,6 +48,26 @@ impl RunLock {
     }
 }
 
+/// Clears what a previous run left in `dir` (`--force`): its checkpoints, metrics and label
+/// log, so a fresh run may start there. Refused while a learner holds the directory.
+pub fn clear_previous_run(dir: &Path) -> Result<(), LockError> {
+    let _lock = RunLock::acquire(dir)?;
+    let err = |source| LockError::Io { dir: dir.to_path_buf(), source };
+    for d in ["checkpoint", "checkpoint.old", "checkpoint.tmp"] {
+        match std::fs::remove_dir_all(dir.join(d)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(err(e)),
+            _ => {}
+        }
+    }
+    for f in ["metrics.jsonl", "labels.log"] {
+        match std::fs::remove_file(dir.join(f)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(err(e)),
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 /// fsync of a file already written (and closed) by someone else's writer.
 pub fn sync_file(path: &Path) -> std::io::Result<()> {
     File::open(path)?.sync_all()

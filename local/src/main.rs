@@ -21,6 +21,10 @@ enum Cli {
         /// Go on from the checkpoint a stopped run left in runs/<name>/checkpoint/.
         #[arg(long)]
         resume: bool,
+        /// Start over in runs/<name>/ though a run is there (its checkpoints, metrics and
+        /// labels go); without it a fresh run into an existing run's directory is refused.
+        #[arg(long, conflicts_with = "resume")]
+        force: bool,
     },
     /// Train a fresh SAC policy on a finished run's reward model (frozen, no feedback):
     /// does the learned reward teach a new policy as well as it taught its own?
@@ -35,21 +39,27 @@ enum Cli {
         name: Option<String>,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
+        /// Start over though a run of that name is there.
+        #[arg(long)]
+        force: bool,
     },
 }
 
 fn main() -> Result<()> {
-    let (cfg, runs_dir, resume) = match Cli::parse() {
-        Cli::Train { run, runs_dir, resume } => (run.resolve()?, runs_dir, resume),
-        Cli::Reuse { from, seed, name, runs_dir } => {
+    let (cfg, runs_dir, resume, force) = match Cli::parse() {
+        Cli::Train { run, runs_dir, resume, force } => (run.resolve()?, runs_dir, resume, force),
+        Cli::Reuse { from, seed, name, runs_dir, force } => {
             let src_path = from.join("config.toml");
             let src = reed_common::config::RunConfig::from_file(&src_path)
                 .with_context(|| format!("{} is not a run directory", from.display()))?;
             let name = name.unwrap_or_else(|| format!("{}-reuse-s{seed}", src.name));
-            (src.reusing_reward_of(&from, seed, name)?, runs_dir, false)
+            (src.reusing_reward_of(&from, seed, name)?, runs_dir, false, force)
         }
     };
     let out = runs_dir.join(&cfg.name);
+    if force {
+        reed_learner::run_dir::clear_previous_run(&out).context("--force")?;
+    }
     eprintln!(
         "[{}] {} {}, seed {}, {} steps -> {}",
         cfg.name,

@@ -77,6 +77,8 @@ fn reuse_trains_a_fresh_policy_on_the_frozen_model(src: &RunConfig, src_dir: &st
     let (obs, act) = (vec![0.3f32; dims.obs_dim], vec![-0.2f32; dims.act_dim]);
     assert_eq!(core.predicted_reward(&obs, &act), Some(model.predict(&obs, &act)[0]), "the frozen model's r̂");
     drop(core);
+    // (The core above left its metrics there: a fresh run over them is refused, so clear them.)
+    reed_learner::run_dir::clear_previous_run(&dir).unwrap();
     let s = reed_local::train(&RunConfig { num_train_steps: 1500, ..cfg.clone() }, &dir, false).unwrap();
     assert_eq!((s.labels, s.round_steps.len()), (0, 0), "no feedback");
     assert!(!dir.join("reward_model.pt").exists(), "nothing learned to save");

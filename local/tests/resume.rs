@@ -111,3 +111,32 @@ fn a_corrupted_checkpoint_a_second_learner_and_a_torn_label_log_are_caught() {
     assert_eq!(text.lines().count(), 25, "exactly the budget");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A fresh run into a directory that holds a run is refused (it would truncate that run's
+/// metrics and mix label logs); `--force` starts it over, with nothing of the old run left.
+#[test]
+fn a_fresh_run_over_a_finished_one_is_refused_unless_forced() {
+    let bin = env!("CARGO_BIN_EXE_reed-local");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
+    let dir = std::env::temp_dir().join(format!("reed-force-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = dir.join("r");
+    let args = ["train", "--config", config, "--name", "r", "--runs-dir", dir.to_str().unwrap()];
+    let first = Command::new(bin).args(args).output().unwrap();
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let metrics = std::fs::read(run.join("metrics.jsonl")).unwrap();
+
+    let again = Command::new(bin).args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(!again.status.success(), "a second fresh run over the first");
+    assert!(stderr.contains("holds a run already") && stderr.contains("--force"), "{stderr}");
+    assert_eq!(std::fs::read(run.join("metrics.jsonl")).unwrap(), metrics, "the refused run touched the metrics");
+
+    let forced = Command::new(bin).args(args).arg("--force").output().unwrap();
+    assert!(forced.status.success(), "{}", String::from_utf8_lossy(&forced.stderr));
+    let log = std::fs::read_to_string(run.join("labels.log")).unwrap();
+    assert_eq!(log.lines().count(), 25, "one run's labels, not two runs'");
+    let starts = lines(&run.join("metrics.jsonl")).iter().filter(|v| v["kind"] == "start").count();
+    assert_eq!(starts, 1, "one run's metrics");
+    std::fs::remove_dir_all(&dir).ok();
+}
