@@ -33,6 +33,10 @@ pub enum WireError {
     Trailing(usize),
     #[error("inconsistent message: {0}")]
     Shape(String),
+    /// A NaN or infinity, or an action outside [−1, 1]: one such transition in replay turns
+    /// the critic and α NaN for the rest of the run.
+    #[error("out of range: {0}")]
+    Value(String),
 }
 
 impl WireError {
@@ -46,6 +50,7 @@ impl WireError {
             WireError::Body(_) => "malformed",
             WireError::Trailing(_) => "trailing",
             WireError::Shape(_) => "shape",
+            WireError::Value(_) => "value",
         }
     }
 }
@@ -169,7 +174,25 @@ impl Message for TransitionBatch {
         }
         check_len("qpos", self.qpos.len(), n * q)?;
         check_len("terminal", self.terminal.len(), n)?;
-        check_len("episode_end", self.episode_end.len(), n)
+        check_len("episode_end", self.episode_end.len(), n)?;
+        let columns: [(&str, &[f32]); 6] = [
+            ("obs", &self.obs),
+            ("next_obs", &self.next_obs),
+            ("action", &self.action),
+            ("sample", &self.sample),
+            ("qpos", &self.qpos),
+            ("reward", &self.reward),
+        ];
+        for (what, v) in columns {
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(WireError::Value(format!("{what}[{i}] is {}", v[i])));
+            }
+        }
+        // (Actors clip or squash every action into the env's [−1, 1]; PPO's draws are not.)
+        if let Some(i) = self.action.iter().position(|a| a.abs() > 1.0) {
+            return Err(WireError::Value(format!("action[{i}] is {}, outside [-1, 1]", self.action[i])));
+        }
+        Ok(())
     }
 }
 
@@ -331,6 +354,23 @@ mod tests {
         assert_eq!(err, WireError::Shape("sample: 1 values, expected 2".into()));
         b.sample = vec![0.6, -1.7];
         assert!(decode::<TransitionBatch>(&encode(&b)).is_ok(), "a PPO batch carries its draws");
+        for (column, bad) in [("obs", f32::NAN), ("next_obs", f32::INFINITY), ("reward", f32::NEG_INFINITY)] {
+            let mut b = batch();
+            match column {
+                "obs" => b.obs[3] = bad,
+                "next_obs" => b.next_obs[0] = bad,
+                _ => b.reward[1] = bad,
+            }
+            let err = decode::<TransitionBatch>(&encode(&b)).unwrap_err();
+            assert_eq!(err.kind(), "value", "{column}: {err}");
+            assert!(err.to_string().contains(column), "{err}");
+        }
+        let mut b = batch();
+        b.action[1] = -1.5;
+        assert_eq!(decode::<TransitionBatch>(&encode(&b)).unwrap_err().kind(), "value");
+        b.action[1] = -1.0;
+        b.sample = vec![f32::NAN, 0.0];
+        assert_eq!(decode::<TransitionBatch>(&encode(&b)).unwrap_err().kind(), "value");
         assert_eq!(decode::<TransitionBatch>(&vec![0u8; MAX_PAYLOAD + 1]).unwrap_err().kind(), "oversized");
         // A message of another type is not silently accepted as this one.
         let pace = encode(&Pace {
