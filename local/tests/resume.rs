@@ -9,25 +9,40 @@ fn lines(path: &std::path::Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path).unwrap_or_default().lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
 }
 
-#[test]
-fn a_killed_run_resumes_from_its_checkpoint_and_finishes_exactly() {
-    let bin = env!("CARGO_BIN_EXE_reed-local");
+const BIN: &str = env!("CARGO_BIN_EXE_reed-local");
+
+/// A point-mass PEBBLE run in a scratch directory: `(scratch, runs/r, train's arguments)`.
+fn point_mass_run(tag: &str) -> (std::path::PathBuf, std::path::PathBuf, Vec<String>) {
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
-    let dir = std::env::temp_dir().join(format!("reed-resume-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("reed-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let run = dir.join("r");
     let args = ["train", "--config", config, "--name", "r", "--runs-dir", dir.to_str().unwrap()];
-    let mut child = Command::new(bin).args(args).stderr(std::process::Stdio::null()).spawn().unwrap();
+    (dir.clone(), run, args.map(String::from).to_vec())
+}
+
+/// Starts the run and SIGKILLs it once `ready(run dir)` holds (within two minutes).
+fn kill_when(args: &[String], run: &std::path::Path, ready: impl Fn(&std::path::Path) -> bool) {
+    let mut child = Command::new(BIN).args(args).stderr(std::process::Stdio::null()).spawn().unwrap();
     let end = Instant::now() + Duration::from_secs(120);
-    // Killed after two rounds were answered past the checkpoint (step 1000): their labels
-    // and metrics are on disk, and the resume must make them again, not twice.
-    let labelled = || std::fs::read_to_string(run.join("labels.log")).map_or(0, |t| t.lines().count());
-    while !(run.join("checkpoint/state.bin").exists() && labelled() >= 20) {
+    while !ready(run) {
         assert!(Instant::now() < end && child.try_wait().unwrap().is_none(), "the run ended before it was killed");
         std::thread::sleep(Duration::from_millis(5));
     }
     child.kill().unwrap();
     child.wait().unwrap();
+}
+
+fn labelled(run: &std::path::Path) -> usize {
+    std::fs::read_to_string(run.join("labels.log")).map_or(0, |t| t.lines().count())
+}
+
+#[test]
+fn a_killed_run_resumes_from_its_checkpoint_and_finishes_exactly() {
+    let (dir, run, args) = point_mass_run("resume");
+    // Killed after two rounds were answered past the checkpoint (step 1000): their labels
+    // and metrics are on disk, and the resume must make them again, not twice.
+    kill_when(&args, &run, |r| r.join("checkpoint/state.bin").exists() && labelled(r) >= 20);
     let evals_before: Vec<u64> = lines(&run.join("metrics.jsonl"))
         .iter()
         .filter(|v| v["kind"] == "eval")
@@ -35,7 +50,7 @@ fn a_killed_run_resumes_from_its_checkpoint_and_finishes_exactly() {
         .collect();
     assert!(evals_before.last().is_some_and(|&s| s < 3000), "stopped mid-run: {evals_before:?}");
 
-    let out = Command::new(bin).args(args).arg("--resume").output().unwrap();
+    let out = Command::new(BIN).args(&args).arg("--resume").output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let metrics = lines(&run.join("metrics.jsonl"));
     let evals: Vec<u64> = metrics.iter().filter(|v| v["kind"] == "eval").map(|v| v["step"].as_u64().unwrap()).collect();
@@ -57,21 +72,9 @@ fn a_killed_run_resumes_from_its_checkpoint_and_finishes_exactly() {
 /// a torn last line of `labels.log` is cut before the resumed run appends to it.
 #[test]
 fn a_corrupted_checkpoint_a_second_learner_and_a_torn_label_log_are_caught() {
-    let bin = env!("CARGO_BIN_EXE_reed-local");
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
-    let dir = std::env::temp_dir().join(format!("reed-resume-guard-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let run = dir.join("r");
-    let args = ["train", "--config", config, "--name", "r", "--runs-dir", dir.to_str().unwrap()];
-    let mut child = Command::new(bin).args(args).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let (dir, run, args) = point_mass_run("resume-guard");
+    kill_when(&args, &run, |r| r.join("checkpoint/MANIFEST").exists() && labelled(r) >= 10);
     let end = Instant::now() + Duration::from_secs(120);
-    let labelled = || std::fs::read_to_string(run.join("labels.log")).map_or(0, |t| t.lines().count());
-    while !(run.join("checkpoint/MANIFEST").exists() && labelled() >= 10) {
-        assert!(Instant::now() < end && child.try_wait().unwrap().is_none(), "the run ended before it was killed");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
 
     // One flipped byte in the networks' file.
     let models = run.join("checkpoint/models.pt");
@@ -79,7 +82,7 @@ fn a_corrupted_checkpoint_a_second_learner_and_a_torn_label_log_are_caught() {
     let at = bytes.len() / 2;
     bytes[at] ^= 0x01;
     std::fs::write(&models, &bytes).unwrap();
-    let out = Command::new(bin).args(args).arg("--resume").output().unwrap();
+    let out = Command::new(BIN).args(&args).arg("--resume").output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "resumed from a corrupted checkpoint");
     assert!(stderr.contains("models.pt") && stderr.contains("SHA-256"), "{stderr}");
@@ -92,12 +95,12 @@ fn a_corrupted_checkpoint_a_second_learner_and_a_torn_label_log_are_caught() {
     text.push_str("{\"query\":9,\"step\":");
     std::fs::write(&log, &text).unwrap();
 
-    let mut first = Command::new(bin).args(args).arg("--resume").stderr(std::process::Stdio::null()).spawn().unwrap();
+    let mut first = Command::new(BIN).args(&args).arg("--resume").stderr(std::process::Stdio::null()).spawn().unwrap();
     while !lines(&run.join("metrics.jsonl")).iter().any(|v| v["kind"] == "resume_build") {
         assert!(Instant::now() < end && first.try_wait().unwrap().is_none(), "the resumed run did not start");
         std::thread::sleep(Duration::from_millis(5));
     }
-    let second = Command::new(bin).args(args).arg("--resume").output().unwrap();
+    let second = Command::new(BIN).args(&args).arg("--resume").output().unwrap();
     let stderr = String::from_utf8_lossy(&second.stderr);
     assert!(!second.status.success(), "a second learner ran on the same directory");
     assert!(stderr.contains(&format!("in use by another learner (pid {})", first.id())), "{stderr}");
@@ -116,23 +119,18 @@ fn a_corrupted_checkpoint_a_second_learner_and_a_torn_label_log_are_caught() {
 /// metrics and mix label logs); `--force` starts it over, with nothing of the old run left.
 #[test]
 fn a_fresh_run_over_a_finished_one_is_refused_unless_forced() {
-    let bin = env!("CARGO_BIN_EXE_reed-local");
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/point-mass-pebble.toml");
-    let dir = std::env::temp_dir().join(format!("reed-force-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let run = dir.join("r");
-    let args = ["train", "--config", config, "--name", "r", "--runs-dir", dir.to_str().unwrap()];
-    let first = Command::new(bin).args(args).output().unwrap();
+    let (dir, run, args) = point_mass_run("force");
+    let first = Command::new(BIN).args(&args).output().unwrap();
     assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
     let metrics = std::fs::read(run.join("metrics.jsonl")).unwrap();
 
-    let again = Command::new(bin).args(args).output().unwrap();
+    let again = Command::new(BIN).args(&args).output().unwrap();
     let stderr = String::from_utf8_lossy(&again.stderr);
     assert!(!again.status.success(), "a second fresh run over the first");
     assert!(stderr.contains("holds a run already") && stderr.contains("--force"), "{stderr}");
     assert_eq!(std::fs::read(run.join("metrics.jsonl")).unwrap(), metrics, "the refused run touched the metrics");
 
-    let forced = Command::new(bin).args(args).arg("--force").output().unwrap();
+    let forced = Command::new(BIN).args(&args).arg("--force").output().unwrap();
     assert!(forced.status.success(), "{}", String::from_utf8_lossy(&forced.stderr));
     let log = std::fs::read_to_string(run.join("labels.log")).unwrap();
     assert_eq!(log.lines().count(), 25, "one run's labels, not two runs'");
