@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Learning unchanged by the hand-written CPU steps (issue 17): the quick SAC preset on
-# cheetah-run, seeds 0–2, once with `device.engine = "auto"` (sac_cpu, what a CPU run trains
+# cheetah-run, seeds 0..SEEDS-1 (default 5), once with `device.engine = "auto"` (sac_cpu, what a CPU run trains
 # with) and once with `"libtorch"` (libtorch's ops and autograd), then the curves side by side
 # and each engine's mean evaluation return (over all evaluations, and the last) with a 95 %
-# bootstrap interval of auto − libtorch over seeds. Resumable: a finished run is skipped.
+# bootstrap interval of auto − libtorch over seeds and an exact permutation test (at a few
+# seeds a percentile bootstrap is too narrow). Resumable: a finished run is skipped.
 #   bench/engine_check.sh [OUT]        (default runs/engine_check; runs one at a time, niced)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -13,7 +14,8 @@ mkdir -p "$out/bin"
 # A frozen copy: a rebuild while this runs does not change the binary half-way.
 cp target/release/reed-local target/release/reed-learner "$out/bin/"
 preset=quick/cheetah-run/sac
-for seed in 0 1 2; do
+seeds=${SEEDS:-5}
+for ((seed = 0; seed < seeds; seed++)); do
   for engine in auto libtorch; do
     name="cheetah-sac-$engine-s$seed"
     [ -e "$out/$name.done" ] && continue
@@ -25,30 +27,38 @@ for seed in 0 1 2; do
     touch "$out/$name.done"
   done
 done
-"$out/bin/reed-learner" plot "$out"/cheetah-sac-auto-s* "$out"/cheetah-sac-libtorch-s* --out "$out/curves.svg"
-python3 - "$out" <<'PY'
-import json, random, statistics, sys, pathlib
-out = pathlib.Path(sys.argv[1])
+"$out/bin/reed-learner" plot "$out"/cheetah-sac-auto-s*/ "$out"/cheetah-sac-libtorch-s*/ --out "$out/curves.svg"
+python3 - "$out" "$seeds" <<'PY'
+import itertools, json, random, statistics, sys, pathlib
+out, n = pathlib.Path(sys.argv[1]), int(sys.argv[2])
 def evals(run):
     rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
     return [r["eval_return"] for r in rows if r.get("kind") == "eval"]
 def stat(engine, f):
-    return [f(evals(out / f"cheetah-sac-{engine}-s{s}")) for s in range(3)]
+    return [f(evals(out / f"cheetah-sac-{engine}-s{s}")) for s in range(n)]
 def interval(a, b, n=10000, rng=random.Random(0)):
     d = sorted(statistics.mean(rng.choices(a, k=len(a))) - statistics.mean(rng.choices(b, k=len(b))) for _ in range(n))
     return d[int(0.025 * n)], d[int(0.975 * n) - 1]
+def permutation_p(a, b):
+    """Two-sided exact permutation test of the difference in means."""
+    pooled, k, obs = a + b, len(a), abs(statistics.mean(a) - statistics.mean(b))
+    splits = list(itertools.combinations(range(len(pooled)), k))
+    hits = sum(abs(statistics.mean([pooled[i] for i in c]) - statistics.mean([pooled[i] for i in range(len(pooled)) if i not in c])) >= obs - 1e-12 for c in splits)
+    return hits / len(splits)
 commits = {e: json.loads(open(out / f"cheetah-sac-{e}-s0" / "metrics.jsonl").readline())["commit"] for e in ["auto", "libtorch"]}
-print(f"quick/cheetah-run/sac, seeds 0-2, commit {commits['auto']}\n")
-print("| statistic | auto (sac_cpu) per seed | libtorch per seed | auto − libtorch, 95 % bootstrap | verdict |")
-print("|---|---|---|---:|---|")
+print(f"quick/cheetah-run/sac, seeds 0-{n - 1}, commit {commits['auto']}\n")
+print("| statistic | auto (sac_cpu) per seed | libtorch per seed | auto − libtorch, 95 % bootstrap | permutation p | verdict |")
+print("|---|---|---|---:|---:|---|")
 for label, f in [("mean eval return, all evaluations", statistics.mean), ("last eval return", lambda e: e[-1])]:
     a, b = stat("auto", f), stat("libtorch", f)
     lo, hi = interval(a, b)
-    verdict = "no difference shown" if lo <= 0 <= hi else ("auto ahead" if lo > 0 else "libtorch ahead")
+    p = permutation_p(a, b)
+    # A difference is shown only when both agree: the interval excludes 0 and p < 0.05.
+    verdict = "no difference shown" if (lo <= 0 <= hi or p >= 0.05) else ("auto ahead" if lo > 0 else "libtorch ahead")
     fmt = lambda v: ", ".join(f"{x:.1f}" for x in v)
-    print(f"| {label} | {fmt(a)} | {fmt(b)} | {statistics.mean(a) - statistics.mean(b):+.1f} [{lo:+.1f}, {hi:+.1f}] | {verdict} |")
+    print(f"| {label} | {fmt(a)} | {fmt(b)} | {statistics.mean(a) - statistics.mean(b):+.1f} [{lo:+.1f}, {hi:+.1f}] | {p:.2f} | {verdict} |")
 def wall(run):
     return max(json.loads(l).get("wall_s", 0) for l in open(run / "metrics.jsonl"))
 for e in ["auto", "libtorch"]:
-    print(f"\nwall time per run, {e}: " + ", ".join(f"{wall(out / f'cheetah-sac-{e}-s{s}') / 60:.1f} min" for s in range(3)))
+    print(f"\nwall time per run, {e}: " + ", ".join(f"{wall(out / f'cheetah-sac-{e}-s{s}') / 60:.1f} min" for s in range(n)))
 PY
