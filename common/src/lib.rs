@@ -7,6 +7,7 @@
 pub mod config;
 pub mod keys;
 mod label;
+pub mod label_log;
 pub mod policy;
 pub mod presets;
 pub mod session;

@@ -2,7 +2,6 @@
 //! k-NN state-entropy reward, and feedback rounds — query the teacher, log the labels, train
 //! the reward ensemble, relabel the replay buffer.
 
-use std::io::Write;
 
 use rand::Rng;
 use reed_common::Label;
@@ -211,7 +210,7 @@ impl Feedback {
                 round.id, round.step, a.episode, b.episode, a.start, b.start
             );
         }
-        self.log.write_all(lines.as_bytes()).and_then(|_| self.log.sync_data()).map_err(RoundError::LabelLog)?;
+        reed_common::label_log::append_durably(&mut self.log, lines.as_bytes()).map_err(RoundError::LabelLog)?;
         self.apply(round, labels, ens, rng)
     }
 

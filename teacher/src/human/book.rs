@@ -9,7 +9,6 @@
 //! loses no given label and shows only the pairs still unanswered.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -389,8 +388,8 @@ impl LabelBook {
         let io = |source| BookError::Io { path: self.path.clone(), source };
         let mut text = serde_json::to_string(&line).expect("a log line serialises");
         text.push('\n');
-        self.log.write_all(text.as_bytes()).map_err(io)?;
-        self.log.sync_data().map_err(io)?;
+        // (A failed write is cut back off: the next label does not join a torn line.)
+        reed_common::label_log::append_durably(&mut self.log, text.as_bytes()).map_err(io)?;
         self.history.push(line);
         Ok(())
     }
