@@ -2,7 +2,6 @@
 //! k-NN state-entropy reward, and feedback rounds — query the teacher, log the labels, train
 //! the reward ensemble, relabel the replay buffer.
 
-
 use rand::Rng;
 use reed_common::Label;
 use reed_common::wire::{QuerySegment, TeacherQuery};
