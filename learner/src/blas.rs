@@ -85,20 +85,32 @@ pub fn to_bf16(src: &[f32], dst: &mut Vec<u16>) {
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_bf16(m: usize, k: usize, n: usize, a: &[u16], a_t: bool, b: &[u16], b_t: bool, beta: f32, c: &mut [f32]) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
-    match mkl_gemm_bf16() {
-        Some(g) if m > 0 && n > 0 && k > 0 && m.max(n).max(k) < i32::MAX as usize => {
-            let (tb, ldb) = if b_t { (b'T', k) } else { (b'N', n) };
-            let (ta, lda) = if a_t { (b'T', m) } else { (b'N', k) };
-            let (mm, nn, kk) = (n as i32, m as i32, k as i32);
-            let (lda, ldb, ldc) = (lda as i32, ldb as i32, n as i32);
+    match (mkl_gemm_bf16(), fortran_args(m, k, n, a_t, b_t)) {
+        (Some(g), Some((tb, ta, mm, nn, kk, ldb, lda, ldc))) => {
             // SAFETY: as in `gemm`.
             unsafe { g(&tb, &ta, &mm, &nn, &kk, &1.0, b.as_ptr(), &ldb, a.as_ptr(), &lda, &beta, c.as_mut_ptr(), &ldc) }
         }
-        _ => {
-            let widen = |v: &[u16]| v.iter().map(|&h| f32::from_bits(u32::from(h) << 16)).collect::<Vec<f32>>();
-            gemm(m, k, n, &widen(a), a_t, &widen(b), b_t, beta, c)
-        }
+        _ => gemm(m, k, n, &from_bf16(a), a_t, &from_bf16(b), b_t, beta, c),
     }
+}
+
+/// The column-major arguments of a Fortran GEMM for row-major C (m × n) = op(A)·op(B):
+/// row-major C is column-major Cᵀ = op(B)ᵀ·op(A)ᵀ (a row-major matrix read column-major is
+/// its transpose), so B comes first and keeps its flag. `(transb, transa, m', n', k', ldb,
+/// lda, ldc)`, or `None` where a size does not fit MKL's 32-bit ints or is 0.
+#[allow(clippy::type_complexity)]
+fn fortran_args(m: usize, k: usize, n: usize, a_t: bool, b_t: bool) -> Option<(u8, u8, i32, i32, i32, i32, i32, i32)> {
+    if m == 0 || n == 0 || k == 0 || m.max(n).max(k) >= i32::MAX as usize {
+        return None;
+    }
+    let (tb, ldb) = if b_t { (b'T', k) } else { (b'N', n) };
+    let (ta, lda) = if a_t { (b'T', m) } else { (b'N', k) };
+    Some((tb, ta, n as i32, m as i32, k as i32, ldb as i32, lda as i32, n as i32))
+}
+
+/// bfloat16 bits back to f32 (exact).
+pub fn from_bf16(v: &[u16]) -> Vec<f32> {
+    v.iter().map(|&h| f32::from_bits(u32::from(h) << 16)).collect()
 }
 
 /// Which GEMM [`gemm`] runs: `"mkl"` (libtorch's) or `"matrixmultiply"`.
@@ -118,14 +130,8 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], a_t: bool, b: &[f32], b_t: 
         c[..m * n].iter_mut().for_each(|v| *v *= beta);
         return;
     }
-    match mkl_sgemm() {
-        Some(sgemm) if m.max(n).max(k) < i32::MAX as usize => {
-            // Row-major C = op(A)·op(B) is column-major Cᵀ = op(B)ᵀ·op(A)ᵀ: a row-major
-            // matrix read column-major is its transpose, so B comes first and keeps its flag.
-            let (tb, ldb) = if b_t { (b'T', k) } else { (b'N', n) };
-            let (ta, lda) = if a_t { (b'T', m) } else { (b'N', k) };
-            let (mm, nn, kk) = (n as i32, m as i32, k as i32);
-            let (lda, ldb, ldc) = (lda as i32, ldb as i32, n as i32);
+    match (mkl_sgemm(), fortran_args(m, k, n, a_t, b_t)) {
+        (Some(sgemm), Some((tb, ta, mm, nn, kk, ldb, lda, ldc))) => {
             // SAFETY: the assert above bounds every element the leading dimensions reach; all
             // pointers are valid for the call's duration and C does not alias A or B (&mut).
             unsafe {
@@ -220,10 +226,9 @@ mod tests {
         let (mut ah, mut bh) = (Vec::new(), Vec::new());
         to_bf16(&a, &mut ah);
         to_bf16(&b, &mut bh);
-        let widen = |v: &[u16]| v.iter().map(|&h| f32::from_bits(u32::from(h) << 16)).collect::<Vec<f32>>();
         for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
             let mut want = vec![0.0; m * n];
-            gemm(m, k, n, &widen(&ah), a_t, &widen(&bh), b_t, 0.0, &mut want);
+            gemm(m, k, n, &from_bf16(&ah), a_t, &from_bf16(&bh), b_t, 0.0, &mut want);
             let mut c = vec![0.0; m * n];
             gemm_bf16(m, k, n, &ah, a_t, &bh, b_t, 0.0, &mut c);
             for (x, y) in c.iter().zip(&want) {
@@ -237,7 +242,7 @@ mod tests {
         assert!(f32::from_bits(u32::from(h[3]) << 16).is_nan());
         let t = tch::Tensor::from_slice(&a).to_kind(tch::Kind::BFloat16).to_kind(tch::Kind::Float);
         assert_eq!(
-            widen(&{
+            from_bf16(&{
                 let mut v = Vec::new();
                 to_bf16(&a, &mut v);
                 v

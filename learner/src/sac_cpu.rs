@@ -210,6 +210,11 @@ impl Mlp {
     }
 }
 
+/// `nets::DoubleQ`'s two critics, `Q1` and `Q2`, bound to `vs`.
+fn double_q(vs: &nn::VarStore, precision: Precision) -> [Mlp; 2] {
+    [Mlp::bind(vs, "Q1", precision), Mlp::bind(vs, "Q2", precision)]
+}
+
 fn reversed(mut v: Vec<LayerGrad>) -> Vec<LayerGrad> {
     v.reverse();
     v
@@ -318,8 +323,8 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
         (view(&batch.obs), view(&batch.action), view(&batch.reward), view(&batch.next_obs), view(&batch.not_done));
     let p = cfg.precision;
     let actor = Mlp::bind(&sac.actor_vs, "trunk", p);
-    let critic = [Mlp::bind(&sac.critic_vs, "Q1", p), Mlp::bind(&sac.critic_vs, "Q2", p)];
-    let target = [Mlp::bind(&sac.target_vs, "Q1", p), Mlp::bind(&sac.target_vs, "Q2", p)];
+    let critic = double_q(&sac.critic_vs, p);
+    let target = double_q(&sac.target_vs, p);
     let alpha = view(&sac.log_alpha)[0].exp();
 
     // y = r + γ·d·(min(Q̄₁, Q̄₂)(s', a') − α·log π(a'|s')), a' ~ π(·|s')
@@ -349,11 +354,7 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
     let mut stats = UpdateStats { critic_loss, ..Default::default() };
 
     // The critic just stepped (in bf16 its cached roundings are stale).
-    let critic = if p == Precision::Bf16Matmul {
-        [Mlp::bind(&sac.critic_vs, "Q1", p), Mlp::bind(&sac.critic_vs, "Q2", p)]
-    } else {
-        critic
-    };
+    let critic = if p == Precision::Bf16Matmul { double_q(&sac.critic_vs, p) } else { critic };
     if let Some(noise_actor) = noise_actor {
         // L_π = mean(α·log π(ã|s) − min(Q₁, Q₂)(s, ã)), through the critic just stepped.
         let eps = view(noise_actor);
