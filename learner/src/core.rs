@@ -315,10 +315,7 @@ impl LearnerCore {
     /// start there would truncate that run's record.
     pub fn new(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
         let lock = RunLock::acquire(out_dir)?;
-        let found: Vec<&str> = ["metrics.jsonl", "checkpoint", "checkpoint.old"]
-            .into_iter()
-            .filter(|f| out_dir.join(f).exists())
-            .collect();
+        let found = run_dir::previous_run(out_dir);
         if !found.is_empty() {
             return Err(CoreError::RunExists { dir: out_dir.to_path_buf(), what: found.join(", ") });
         }
@@ -846,7 +843,7 @@ impl LearnerCore {
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
         let models = tmp.join("models.pt");
         Tensor::save_multi(&named, &models).map_err(|e| ckpt_err(&models, e))?;
-        run_dir::sync_file(&models).map_err(io("syncing models.pt"))?;
+        run_dir::sync(&models).map_err(io("syncing models.pt"))?;
         let state = CoreState {
             config: self.cfg.to_toml(),
             step: self.step,
@@ -873,10 +870,10 @@ impl LearnerCore {
         let f = f.into_inner().map_err(|e| ckpt_err(&path, e))?;
         f.sync_all().map_err(io("syncing state.bin"))?;
         run_dir::write_manifest(&tmp, &["models.pt", "state.bin"]).map_err(io("writing the checkpoint's MANIFEST"))?;
-        run_dir::sync_dir(&tmp).map_err(io("syncing checkpoint.tmp/"))?;
+        run_dir::sync(&tmp).map_err(io("syncing checkpoint.tmp/"))?;
         let old = out_dir.join("checkpoint.old");
         let _ = std::fs::remove_dir_all(&old);
-        let sync_out = || run_dir::sync_dir(out_dir).map_err(io(format!("syncing {}", out_dir.display())));
+        let sync_out = || run_dir::sync(out_dir).map_err(io(format!("syncing {}", out_dir.display())));
         if dir.exists() {
             std::fs::rename(&dir, &old).map_err(io("moving the previous checkpoint aside"))?;
             sync_out()?;

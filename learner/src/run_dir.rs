@@ -48,6 +48,11 @@ impl RunLock {
     }
 }
 
+/// What marks `dir` as holding a run already: its metrics or a checkpoint, those present.
+pub fn previous_run(dir: &Path) -> Vec<&'static str> {
+    ["metrics.jsonl", "checkpoint", "checkpoint.old"].into_iter().filter(|f| dir.join(f).exists()).collect()
+}
+
 /// Clears what a previous run left in `dir` (`--force`): its checkpoints, metrics and label
 /// log, so a fresh run may start there. Refused while a learner holds the directory.
 pub fn clear_previous_run(dir: &Path) -> Result<(), LockError> {
@@ -68,13 +73,9 @@ pub fn clear_previous_run(dir: &Path) -> Result<(), LockError> {
     Ok(())
 }
 
-/// fsync of a file already written (and closed) by someone else's writer.
-pub fn sync_file(path: &Path) -> std::io::Result<()> {
-    File::open(path)?.sync_all()
-}
-
-/// fsync of a directory: makes the renames and creations inside it durable.
-pub fn sync_dir(path: &Path) -> std::io::Result<()> {
+/// fsync of a path by name: a file written (and closed) by someone else's writer, or a
+/// directory, which makes the renames and creations inside it durable.
+pub fn sync(path: &Path) -> std::io::Result<()> {
     File::open(path)?.sync_all()
 }
 
