@@ -19,3 +19,17 @@ pub fn append_durably(log: &mut std::fs::File, record: &[u8]) -> std::io::Result
     }
     Ok(())
 }
+
+/// Cuts a label log whose contents are `bytes` back to its last whole line (a line without its
+/// newline was being written when the process died: it was never used or acknowledged) and
+/// returns the length of what is whole. Nothing is written when the log ends in a newline.
+pub fn cut_torn_tail(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<usize> {
+    let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    if whole < bytes.len() {
+        tracing::warn!(path = %path.display(), "dropping a torn last line of the label log: {:?}", String::from_utf8_lossy(&bytes[whole..]));
+        let f = std::fs::OpenOptions::new().write(true).open(path)?;
+        f.set_len(whole as u64)?;
+        f.sync_data()?;
+    }
+    Ok(whole)
+}

@@ -164,13 +164,7 @@ impl Feedback {
         if resuming {
             let bytes = std::fs::read(path)
                 .or_else(|e| if e.kind() == std::io::ErrorKind::NotFound { Ok(Vec::new()) } else { Err(e) })?;
-            if bytes.last().is_some_and(|&b| b != b'\n') {
-                let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-                tracing::warn!("{}: cutting a torn last line ({} bytes)", path.display(), bytes.len() - whole);
-                let f = std::fs::OpenOptions::new().write(true).open(path)?;
-                f.set_len(whole as u64)?;
-                f.sync_all()?;
-            }
+            reed_common::label_log::cut_torn_tail(path, &bytes)?;
         }
         let log = std::fs::OpenOptions::new().create(true).append(true).truncate(false).open(path)?;
         if !resuming && log.metadata()?.len() > 0 {

@@ -125,13 +125,7 @@ impl LabelBook {
             let text = std::fs::read_to_string(path).map_err(io)?;
             // A line without its newline was being written when the teacher died: its label
             // was never acknowledged (that happens after the fsync), so it goes.
-            let whole = text.rfind('\n').map_or(0, |i| i + 1);
-            if whole < text.len() {
-                tracing::warn!(path = %path.display(), "dropping a torn last line of the label log: {:?}", &text[whole..]);
-                let f = std::fs::OpenOptions::new().write(true).open(path).map_err(io)?;
-                f.set_len(whole as u64).map_err(io)?;
-                f.sync_data().map_err(io)?;
-            }
+            let whole = reed_common::label_log::cut_torn_tail(path, text.as_bytes()).map_err(io)?;
             for (i, line) in text[..whole].lines().enumerate() {
                 if line.trim().is_empty() {
                     continue;
