@@ -111,6 +111,8 @@ echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $
 learner=$!
 pids+=("$learner")
 if [ "$reward" = learned ] && [ "$human" = 1 ]; then
+  # teacher.out will hold the page's token: made private before anything is written to it.
+  (umask 077 && : >"$run_dir/logs/teacher.out")
   "$bin/reed-teacher" serve --run "$name" --human --page "127.0.0.1:$page_port" --state-dir "$run_dir/human" \
     --connect "$endpoint" >"$run_dir/logs/teacher.out" 2>"$run_dir/logs/teacher.log" &
   pids+=($!)
@@ -124,7 +126,6 @@ if [ "$reward" = learned ] && [ "$human" = 1 ]; then
     echo "run_local.sh: the human teacher printed no URL in 30 s; its log:" >&2
     tail -n 5 "$run_dir/logs/teacher.log" >&2; stop_all; exit 1
   fi
-  chmod 600 "$run_dir/logs/teacher.out" # it holds the page's token
   echo "run_local.sh: open this page to label (queries appear as the learner asks):"
   echo "  $url"
 elif [ "$reward" = learned ]; then

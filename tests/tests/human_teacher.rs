@@ -275,6 +275,7 @@ fn tabs_share_a_round_and_a_restarted_teacher_keeps_every_label() {
     let big = format!("{{\"labeller\":\"{}\"}}", "x".repeat(20_000));
     assert_eq!(http("POST", &addr, "/api/hold", &auth, Some(&big)).0, 413);
     assert_eq!(http("POST", &addr, "/api/hold", &auth, Some(r#"{"labeller":"tab-x"}"#)).0, 200);
+    assert_eq!(label("tab-y", &x, "left"), 409, "tab-x's pair, while its lease runs");
     assert_eq!(label("tab-x", &x, "left"), 200);
     assert_eq!(label("tab-y", &x, "right"), 409, "a labelled pair cannot be labelled again");
     assert_eq!(label("tab-y", &y, "equal"), 200);

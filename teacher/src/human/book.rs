@@ -10,7 +10,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use reed_common::Label;
@@ -33,7 +32,13 @@ pub enum BookError {
     NothingToUndo,
     #[error("query {0} was asked again with other pairs: this pair is gone")]
     Stale(u64),
+    #[error("pair {pair} of query {query} is another page's (its lease has {left_s:.0} s to run)")]
+    Leased { query: u64, pair: usize, left_s: f64 },
 }
+
+/// Answered rounds kept (to answer a resent query again): the learner resends only its
+/// open one, so a few are plenty, and the book does not grow with the run.
+const ANSWERED_KEPT: usize = 16;
 
 /// One line of the label log: a label, or the undoing of one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -74,8 +79,17 @@ struct Lease {
     until: Instant,
 }
 
+/// What a round needs of its query once its pairs are posed for the page (the segments
+/// themselves are not kept).
+struct Asked {
+    id: u64,
+    round: u32,
+    asked_before: u32,
+    budget: u32,
+}
+
 struct Round {
-    query: Arc<TeacherQuery>,
+    query: Asked,
     fingerprint: String,
     arrived: Instant,
     labels: Vec<Option<Given>>,
@@ -180,7 +194,7 @@ impl LabelBook {
         }
         let n = q.pairs.len();
         let mut round = Round {
-            query: Arc::new(q),
+            query: Asked { id: q.id, round: q.round, asked_before: q.asked_before, budget: q.budget },
             fingerprint: fp,
             arrived: now,
             labels: (0..n).map(|_| None).collect(),
@@ -215,10 +229,6 @@ impl LabelBook {
         }
         self.rounds.insert(round.query.id, round);
         true
-    }
-
-    pub fn query(&self, id: u64) -> Option<&Arc<TeacherQuery>> {
-        self.rounds.get(&id).map(|r| &r.query)
     }
 
     /// The answer already sent for query `id`, to send again to a learner that resent it.
@@ -285,6 +295,10 @@ impl LabelBook {
         if r.labels[pair].is_some() {
             return Err(BookError::Taken { query: id, pair });
         }
+        // A pair is one page's while its lease runs (two people never judge the same pair).
+        if let Some(l) = r.leases[pair].as_ref().filter(|l| l.labeller != labeller && l.until > now) {
+            return Err(BookError::Leased { query: id, pair, left_s: (l.until - now).as_secs_f64() });
+        }
         let line = LogLine {
             query: id,
             fingerprint: r.fingerprint.clone(),
@@ -345,6 +359,10 @@ impl LabelBook {
                 r.answer = Some(a.clone());
                 out.push(a);
             }
+        }
+        let answered: Vec<u64> = self.rounds.iter().filter(|(_, r)| r.answer.is_some()).map(|(&id, _)| id).collect();
+        for id in answered.iter().take(answered.len().saturating_sub(ANSWERED_KEPT)) {
+            self.rounds.remove(id);
         }
         out
     }
@@ -448,6 +466,7 @@ mod tests {
         let a2 = b.next("a", &[a], t).unwrap();
         assert!(a2 != a && a2 != c);
         assert_eq!(b.next("c", &[c], t), None);
+        assert!(matches!(give(&mut b, "c", a.0, a.1, Label::PreferSecond, t), Err(BookError::Leased { .. })));
         give(&mut b, "a", a.0, a.1, Label::PreferFirst, t).unwrap();
         assert!(matches!(give(&mut b, "c", a.0, a.1, Label::PreferSecond, t), Err(BookError::Taken { .. })));
         give(&mut b, "c", c.0, c.1, Label::Equal, t).unwrap();
@@ -466,6 +485,25 @@ mod tests {
     }
 
     #[test]
+    fn answered_rounds_are_let_go_and_a_resend_of_one_is_answered_from_the_log() {
+        let dir = scratch("prune");
+        let mut b = book(&dir);
+        let t = Instant::now();
+        let grace = Duration::ZERO;
+        for id in 0..(ANSWERED_KEPT as u64 + 4) {
+            offer(&mut b, query(id, 1), t);
+            give(&mut b, "a", id, 0, Label::PreferSecond, t).unwrap();
+            assert_eq!(b.due_answers(t, grace).len(), 1);
+        }
+        assert_eq!(b.rounds.len(), ANSWERED_KEPT, "the book keeps a bounded number of answered rounds");
+        assert!(b.sent_answer(0).is_none() && b.sent_answer(ANSWERED_KEPT as u64 + 3).is_some());
+        // The learner resends query 0: it is complete at once from the log, with its label.
+        assert!(offer(&mut b, query(0, 1), t));
+        let again = b.due_answers(t, grace);
+        assert_eq!((again.len(), again[0].id, again[0].labels.clone()), (1, 0, vec![Label::PreferSecond]));
+    }
+
+    #[test]
     fn an_expired_lease_frees_the_pair_and_a_reload_gets_its_own_pairs_back() {
         let dir = scratch("lease");
         let mut b = book(&dir);
@@ -476,8 +514,9 @@ mod tests {
         assert_eq!(b.next("a", &[], t + Duration::from_secs(30)), Some(a));
         let c = b.next("c", &[], t).unwrap();
         assert_ne!(a, c);
-        // "a" went away: after its lease, "c" may take its pair.
+        // "a" went away: after its lease, "c" may take its pair (or label it straight away).
         assert_eq!(b.next("c", &[c], t + Duration::from_secs(100)), Some(a));
+        give(&mut b, "d", c.0, c.1, Label::Equal, t + Duration::from_secs(200)).unwrap();
     }
 
     #[test]

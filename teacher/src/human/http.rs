@@ -1,6 +1,5 @@
-//! The labelling page's HTTP API. Every route needs the token (`?token=` or the
-//! `X-Reed-Token` header); bodies and answers are JSON. Each request gets its own thread, so
-//! a page's long poll for the next pair blocks nobody (at most 64 at once).
+//! The labelling page's HTTP API, on hyper (HTTP/1.1) over tokio. Bodies and answers are
+//! JSON.
 //!
 //! | route | what |
 //! |---|---|
@@ -11,16 +10,42 @@
 //! | `POST /api/shown` `{labeller,query,pair}` | the page drew a pair (latency is measured to the first) |
 //! | `POST /api/hold` `{labeller}` | a heartbeat: L's leased pairs stay L's |
 //! | `GET /api/status` | progress, latency, labels per minute |
+//!
+//! Everything a client sends is bounded before it is authenticated, while it is read (the
+//! reliability review, H1–H6 and H10, is what this answers):
+//! - at most [`MAX_CONNECTIONS`] connections; one more is closed at once (no thread, no
+//!   buffer is spent on it);
+//! - a request head of at most [`MAX_HEAD`] bytes, read within [`HEAD_TIMEOUT`]; a connection
+//!   lives at most [`MAX_CONNECTION_LIFE`], then finishes its request and closes;
+//! - the `Host` header must name this server (DNS rebinding);
+//! - the token: the `X-Reed-Token` header on every API route. `GET /?token=` (the printed
+//!   URL) is the one place it may be in a URL: that visit sets it as an `HttpOnly`,
+//!   `SameSite=Strict` cookie, good for `GET /` only, and the page takes it out of the
+//!   address bar;
+//! - only then a body: routes that take none refuse one, the others at most [`MAX_BODY`]
+//!   bytes of `application/json`, read within [`BODY_TIMEOUT`];
+//! - at most [`MAX_REQUESTS`] authorised requests at once (each on a blocking thread, as a
+//!   long poll and an fsync block); more get 503.
+//!
+//! An `accept` error (out of file descriptors) is counted and retried, never the end of the
+//! loop; if the loop ends anyway, [`super::serve`] ends the process, so the teacher's
+//! liveliness goes with its page.
 
-use std::io::Read;
+use std::convert::Infallible;
+use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use http_body_util::{BodyExt, Full, Limited};
+use hyper::body::{Bytes, Incoming};
+use hyper::header::{self, HeaderMap, HeaderValue};
+use hyper::{Method, Request, Response, StatusCode};
+use hyper_util::rt::{TokioIo, TokioTimer};
 use reed_common::Label;
 use serde::Deserialize;
 use serde_json::json;
-use tiny_http::{Header, Method, Request, Response, Server};
+use tokio::sync::Semaphore;
 
 use super::{BookError, Hub};
 
@@ -30,59 +55,129 @@ const MAX_WAIT: Duration = Duration::from_secs(20);
 /// A labeller id: what a page makes up for itself.
 const MAX_ID: usize = 64;
 /// Request bodies are a few ids; anything longer is refused.
-const MAX_BODY: usize = 1 << 14;
+pub(crate) const MAX_BODY: usize = 1 << 14;
+/// A request line and its headers (hyper's smallest read buffer is 8 KiB).
+pub(crate) const MAX_HEAD: usize = 16 << 10;
+/// Open connections at once: a page keeps one or two.
+pub(crate) const MAX_CONNECTIONS: usize = 256;
+/// Authorised requests handled at once; more get 503 (a page makes at most two at a time).
+pub(crate) const MAX_REQUESTS: usize = 64;
+/// A request head must arrive within this of the connection (or the previous request).
+pub(crate) const HEAD_TIMEOUT: Duration = Duration::from_secs(10);
+/// A body must arrive within this of its head.
+pub(crate) const BODY_TIMEOUT: Duration = Duration::from_secs(10);
+/// After this a connection takes no new request; it closes once the one in hand is answered,
+/// or this again later whatever the client does.
+pub(crate) const MAX_CONNECTION_LIFE: Duration = Duration::from_secs(60);
 
-/// Requests handled at once; more get 503 (a page makes at most two at a time).
-const MAX_REQUESTS: usize = 64;
+/// What the server refused or could not do, by why (`/api/status` shows it).
+#[derive(Default, serde::Serialize)]
+pub(crate) struct Refusals {
+    pub shed: AtomicU64,
+    pub accept_errors: AtomicU64,
+    pub unauthorised: AtomicU64,
+    pub bad_host: AtomicU64,
+    pub bad_body: AtomicU64,
+    pub busy: AtomicU64,
+}
 
-pub(crate) fn run(server: Server, hub: Arc<Hub>) {
-    let busy = Arc::new(AtomicUsize::new(0));
-    for request in server.incoming_requests() {
-        // The token is checked here, before anything is spent on the request.
-        let url = request.url().to_string();
-        let (path, query) = url.split_once('?').unwrap_or((&url, ""));
-        if !authorised(&request, query, &hub.token) {
-            let reply = if path == "/" {
-                Reply {
-                    status: 401,
-                    body: "reed: this page needs the token the teacher printed (…/?token=…)\n".into(),
-                    content_type: "text/plain; charset=utf-8",
+/// The server's fixed facts: who it is, and what it shares with the zenoh loop.
+struct Server {
+    hub: Arc<Hub>,
+    /// `Host` values that name this server.
+    hosts: Vec<String>,
+    /// The token cookie's name: per port, as cookies are not kept apart by port.
+    cookie: String,
+    requests: Arc<Semaphore>,
+}
+
+/// The `Host` values that name a server at `addr`: its own address, and for loopback the
+/// names a browser on this machine uses. An unspecified address (`0.0.0.0`, with
+/// `--allow-remote`) cannot be told from the outside: any host is taken, the token guards.
+fn allowed_hosts(addr: SocketAddr) -> Vec<String> {
+    let port = addr.port();
+    let mut hosts = vec![addr.to_string()];
+    if addr.ip().is_loopback() {
+        hosts.extend(["127.0.0.1", "localhost", "[::1]"].iter().map(|h| format!("{h}:{port}")));
+        if port == 80 {
+            hosts.extend(["127.0.0.1", "localhost", "[::1]"].iter().map(|h| h.to_string()));
+        }
+    }
+    hosts
+}
+
+/// Serves the page on `listener` until the process ends; returns only if the server cannot
+/// go on (its runtime could not start).
+pub(crate) fn run(listener: std::net::TcpListener, hub: Arc<Hub>) -> std::io::Error {
+    let addr = match listener.local_addr() {
+        Ok(a) => a,
+        Err(e) => return e,
+    };
+    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => return e,
+    };
+    let server = Arc::new(Server {
+        hub,
+        hosts: if addr.ip().is_unspecified() { Vec::new() } else { allowed_hosts(addr) },
+        cookie: format!("reed_token_{}", addr.port()),
+        requests: Arc::new(Semaphore::new(MAX_REQUESTS)),
+    });
+    runtime.block_on(accept_loop(listener, server))
+}
+
+async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> std::io::Error {
+    if let Err(e) = listener.set_nonblocking(true) {
+        return e;
+    }
+    let listener = match tokio::net::TcpListener::from_std(listener) {
+        Ok(l) => l,
+        Err(e) => return e,
+    };
+    let connections = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+    let mut last_warning: Option<Instant> = None;
+    loop {
+        let stream = match listener.accept().await {
+            Ok((stream, _)) => stream,
+            Err(e) => {
+                // EMFILE and the like pass: wait a little and take the next one.
+                let n = server.hub.refused.accept_errors.fetch_add(1, Ordering::Relaxed) + 1;
+                if last_warning.is_none_or(|t| t.elapsed() > Duration::from_secs(10)) {
+                    tracing::warn!(errors = n, "labelling page: cannot accept a connection: {e}");
+                    last_warning = Some(Instant::now());
                 }
-            } else {
-                error(401, "missing or wrong token")
-            };
-            respond(request, reply);
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+        };
+        let Ok(permit) = connections.clone().try_acquire_owned() else {
+            server.hub.refused.shed.fetch_add(1, Ordering::Relaxed);
+            drop(stream);
             continue;
-        }
-        if busy.load(Ordering::SeqCst) >= MAX_REQUESTS {
-            respond(request, error(503, "too many requests at once"));
-            continue;
-        }
-        busy.fetch_add(1, Ordering::SeqCst);
-        let (hub, done) = (hub.clone(), busy.clone());
-        let spawned = std::thread::Builder::new().name("http-request".into()).spawn(move || {
-            handle(request, &hub);
-            done.fetch_sub(1, Ordering::SeqCst);
+        };
+        let server = server.clone();
+        tokio::spawn(async move {
+            let _permit = permit;
+            let service = hyper::service::service_fn(move |req| {
+                let server = server.clone();
+                async move { Ok::<_, Infallible>(server.respond(req).await) }
+            });
+            let mut http = hyper::server::conn::http1::Builder::new();
+            http.timer(TokioTimer::new()).header_read_timeout(HEAD_TIMEOUT).max_buf_size(MAX_HEAD);
+            let conn = http.serve_connection(TokioIo::new(stream), service);
+            tokio::pin!(conn);
+            tokio::select! {
+                _ = conn.as_mut() => {}
+                _ = tokio::time::sleep(MAX_CONNECTION_LIFE) => {
+                    conn.as_mut().graceful_shutdown();
+                    let _ = tokio::time::timeout(MAX_CONNECTION_LIFE, conn).await;
+                }
+            }
         });
-        if let Err(e) = spawned {
-            busy.fetch_sub(1, Ordering::SeqCst);
-            tracing::warn!("cannot serve a request: {e}");
-        }
     }
 }
 
-fn authorised(request: &Request, query: &str, token: &str) -> bool {
-    let header = request.headers().iter().find(|h| h.field.equiv("x-reed-token")).map(|h| h.value.as_str().to_string());
-    header.or_else(|| param(query, "token")).is_some_and(|t| same(&t, token))
-}
-
-fn respond(request: Request, reply: Reply) {
-    let response = Response::from_string(reply.body)
-        .with_status_code(reply.status)
-        .with_header(Header::from_bytes("Content-Type", reply.content_type).expect("a valid header"))
-        .with_header(Header::from_bytes("Cache-Control", "no-store").expect("a valid header"));
-    let _ = request.respond(response);
-}
+type Body = Full<Bytes>;
 
 struct Reply {
     status: u16,
@@ -98,26 +193,131 @@ fn error(status: u16, why: impl std::fmt::Display) -> Reply {
     json_reply(status, json!({ "error": why.to_string() }).to_string())
 }
 
-fn handle(mut request: Request, hub: &Hub) {
-    let url = request.url().to_string();
-    let (path, query) = url.split_once('?').unwrap_or((&url, ""));
-    let mut body = String::new();
-    let read = request.as_reader().take(MAX_BODY as u64 + 1).read_to_string(&mut body);
-    let reply = match (request.method(), path, read) {
-        (_, _, Err(e)) => error(400, format!("unreadable body: {e}")),
-        (_, _, Ok(n)) if n > MAX_BODY => error(413, format!("a body over {MAX_BODY} bytes")),
-        (Method::Get, "/", _) => {
-            Reply { status: 200, body: PAGE.to_string(), content_type: "text/html; charset=utf-8" }
+impl Reply {
+    fn into_response(self) -> Response<Body> {
+        let mut r = Response::new(Full::new(Bytes::from(self.body)));
+        *r.status_mut() = StatusCode::from_u16(self.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+        let h = r.headers_mut();
+        h.insert(header::CONTENT_TYPE, HeaderValue::from_static(self.content_type));
+        h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+        h.insert("x-content-type-options", HeaderValue::from_static("nosniff"));
+        r
+    }
+
+    /// A refusal sent before the body is read: the connection closes after it (hyper would
+    /// otherwise have to read the body to reuse the connection).
+    fn closing(self) -> Response<Body> {
+        let mut r = self.into_response();
+        r.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+        r
+    }
+}
+
+impl Server {
+    async fn respond(&self, req: Request<Incoming>) -> Response<Body> {
+        let path = req.uri().path().to_string();
+        let query = req.uri().query().unwrap_or("").to_string();
+        let host = req.headers().get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
+        if !self.hosts.is_empty() && !self.hosts.iter().any(|h| h.eq_ignore_ascii_case(host)) {
+            self.hub.refused.bad_host.fetch_add(1, Ordering::Relaxed);
+            return error(421, format!("Host '{host:.64}' does not name this server")).closing();
         }
-        (Method::Get, "/api/next", _) => next(hub, query),
-        (Method::Get, "/api/status", _) => status(hub),
-        (Method::Post, "/api/label", _) => label(hub, &body),
-        (Method::Post, "/api/undo", _) => undo(hub, &body),
-        (Method::Post, "/api/shown", _) => shown(hub, &body),
-        (Method::Post, "/api/hold", _) => hold(hub, &body),
-        _ => error(404, format!("no route {} {path}", request.method())),
-    };
-    respond(request, reply);
+        // The token, before anything is spent on the request.
+        let page = req.method() == Method::GET && path == "/";
+        let from_url = page.then(|| param(&query, "token")).flatten();
+        let given = req
+            .headers()
+            .get("x-reed-token")
+            .and_then(|v| v.to_str().ok())
+            .map(str::to_string)
+            .or_else(|| from_url.clone())
+            .or_else(|| page.then(|| cookie(req.headers(), &self.cookie)).flatten());
+        if !given.is_some_and(|t| same(&t, &self.hub.token)) {
+            self.hub.refused.unauthorised.fetch_add(1, Ordering::Relaxed);
+            let reply = if page {
+                Reply {
+                    status: 401,
+                    body: "reed: this page needs the token the teacher printed (…/?token=…)\n".into(),
+                    content_type: "text/plain; charset=utf-8",
+                }
+            } else {
+                error(401, "missing or wrong token")
+            };
+            return reply.closing();
+        }
+        let Ok(permit) = self.requests.clone().try_acquire_owned() else {
+            self.hub.refused.busy.fetch_add(1, Ordering::Relaxed);
+            return error(503, "too many requests at once").closing();
+        };
+        let method = req.method().clone();
+        let body = match self.read_body(req).await {
+            Ok(body) => body,
+            Err(reply) => {
+                self.hub.refused.bad_body.fetch_add(1, Ordering::Relaxed);
+                return reply.closing();
+            }
+        };
+        let hub = self.hub.clone();
+        let handled = tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            route(&hub, &method, &path, &query, &body)
+        })
+        .await;
+        let mut response = handled.unwrap_or_else(|e| error(500, format!("the request failed: {e}"))).into_response();
+        if let Some(token) = from_url {
+            // The printed URL's visit: from here on the token travels in a cookie (for `/`)
+            // and in the page's header (for the API), not in the address bar.
+            let c = format!("{}={token}; Path=/; HttpOnly; SameSite=Strict; Max-Age=2592000", self.cookie);
+            if let Ok(v) = HeaderValue::from_str(&c) {
+                response.headers_mut().insert(header::SET_COOKIE, v);
+            }
+        }
+        response
+    }
+
+    /// The body of an authorised request: none where the route takes none, else JSON of at
+    /// most [`MAX_BODY`] bytes, arriving within [`BODY_TIMEOUT`].
+    async fn read_body(&self, req: Request<Incoming>) -> Result<String, Reply> {
+        let declared = req.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).map(str::parse::<u64>);
+        let chunked = req.headers().contains_key(header::TRANSFER_ENCODING);
+        if req.method() != Method::POST {
+            return match (declared, chunked) {
+                (None | Some(Ok(0)), false) => Ok(String::new()),
+                _ => Err(error(400, format!("{} takes no body", req.method()))),
+            };
+        }
+        match declared {
+            Some(Ok(n)) if n > MAX_BODY as u64 => return Err(error(413, format!("a body over {MAX_BODY} bytes"))),
+            Some(Err(_)) => return Err(error(400, "an unreadable Content-Length")),
+            _ => {}
+        }
+        let json =
+            req.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).is_some_and(|t| {
+                t.split(';').next().is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json"))
+            });
+        if !json {
+            return Err(error(415, "a body must be Content-Type: application/json"));
+        }
+        let read = Limited::new(req.into_body(), MAX_BODY).collect();
+        match tokio::time::timeout(BODY_TIMEOUT, read).await {
+            Err(_) => Err(error(408, format!("the body did not arrive within {} s", BODY_TIMEOUT.as_secs()))),
+            Ok(Err(e)) => Err(error(413, format!("a body over {MAX_BODY} bytes, or unreadable: {e}"))),
+            Ok(Ok(b)) => String::from_utf8(b.to_bytes().to_vec()).map_err(|_| error(400, "a body that is not UTF-8")),
+        }
+    }
+}
+
+fn route(hub: &Hub, method: &Method, path: &str, query: &str, body: &str) -> Reply {
+    match (method, path) {
+        (&Method::GET, "/") => Reply { status: 200, body: PAGE.to_string(), content_type: "text/html; charset=utf-8" },
+        (&Method::GET, "/api/next") => next(hub, query),
+        (&Method::GET, "/api/status") => status(hub),
+        (&Method::POST, "/api/label") => label(hub, body),
+        (&Method::POST, "/api/undo") => undo(hub, body),
+        (&Method::POST, "/api/shown") => shown(hub, body),
+        (&Method::POST, "/api/hold") => hold(hub, body),
+        _ => error(404, format!("no route {method} {path:.200}")),
+    }
 }
 
 /// Compares without stopping at the first difference.
@@ -130,13 +330,27 @@ fn param(query: &str, key: &str) -> Option<String> {
     query.split('&').filter_map(|kv| kv.split_once('=')).find(|(k, _)| *k == key).map(|(_, v)| v.to_string())
 }
 
+/// The cookie `name`'s value, if the request carries it.
+fn cookie(headers: &HeaderMap, name: &str) -> Option<String> {
+    headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .filter_map(|kv| kv.trim().split_once('='))
+        .find(|(k, _)| *k == name)
+        .map(|(_, v)| v.to_string())
+}
+
 /// A JSON body of the shape `shape` names, or the 400 reply saying so.
 fn parse<T: serde::de::DeserializeOwned>(body: &str, shape: &str) -> Result<T, Reply> {
     serde_json::from_str(body).map_err(|e| error(400, format!("body must be {shape}: {e}")))
 }
 
-fn labeller_ok(l: &str) -> bool {
-    !l.is_empty() && l.len() <= MAX_ID && l.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+/// A labeller id every handler checks before it is used or logged.
+fn labeller(l: &str) -> Result<&str, Reply> {
+    let ok = !l.is_empty() && l.len() <= MAX_ID && l.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok { Ok(l) } else { Err(error(400, "labeller must be 1-64 letters, digits, '-' or '_'")) }
 }
 
 fn progress_json(p: Option<super::Progress>) -> serde_json::Value {
@@ -144,12 +358,15 @@ fn progress_json(p: Option<super::Progress>) -> serde_json::Value {
 }
 
 fn next(hub: &Hub, query: &str) -> Reply {
-    let Some(labeller) = param(query, "labeller").filter(|l| labeller_ok(l)) else {
-        return error(400, "labeller must be 1-64 letters, digits, '-' or '_'");
+    let given = param(query, "labeller").unwrap_or_default();
+    let labeller = match labeller(&given) {
+        Ok(l) => l,
+        Err(reply) => return reply,
     };
     let holding: Vec<(u64, usize)> = param(query, "holding")
         .unwrap_or_default()
         .split(',')
+        .take(1024)
         .filter_map(|qp| qp.split_once(':'))
         .filter_map(|(q, p)| Some((q.parse().ok()?, p.parse().ok()?)))
         .collect();
@@ -158,7 +375,7 @@ fn next(hub: &Hub, query: &str) -> Reply {
     let mut st = hub.state.lock().expect("hub lock");
     loop {
         let now = Instant::now();
-        if let Some((q, p)) = st.book.next(&labeller, &holding, now) {
+        if let Some((q, p)) = st.book.next(labeller, &holding, now) {
             let pair = st.pairs.get(&(q, p)).cloned();
             let progress = progress_json(st.book.progress(q));
             return match pair {
@@ -196,20 +413,23 @@ fn label(hub: &Hub, body: &str) -> Reply {
         "right" => Label::PreferSecond,
         "equal" => Label::Equal,
         "skip" => Label::Skip,
-        other => return error(400, format!("label '{other}': use left, right, equal or skip")),
+        other => return error(400, format!("label '{other:.32}': use left, right, equal or skip")),
     };
-    if !labeller_ok(&b.labeller) {
-        return error(400, "labeller must be 1-64 letters, digits, '-' or '_'");
-    }
+    let who = match labeller(&b.labeller) {
+        Ok(l) => l,
+        Err(reply) => return reply,
+    };
     let mut st = hub.state.lock().expect("hub lock");
     let now = Instant::now();
-    match st.book.label(&b.labeller, (b.query, &b.fingerprint), b.pair, label, now) {
+    match st.book.label(who, (b.query, &b.fingerprint), b.pair, label, now) {
         Ok(p) => {
             st.stats.label_times.push(now);
-            tracing::info!(query = b.query, pair = b.pair, ?label, labeller = %b.labeller, "labelled ({}/{})", p.labelled, p.requested);
+            tracing::info!(query = b.query, pair = b.pair, ?label, labeller = %who, "labelled ({}/{})", p.labelled, p.requested);
             json_reply(200, json!({ "progress": p }).to_string())
         }
-        Err(e @ (BookError::NotOpen(_) | BookError::Taken { .. } | BookError::Stale(_))) => error(409, e),
+        Err(e @ (BookError::NotOpen(_) | BookError::Taken { .. } | BookError::Stale(_) | BookError::Leased { .. })) => {
+            error(409, e)
+        }
         Err(e @ BookError::NoPair { .. }) => error(400, e),
         Err(e) => {
             tracing::error!("label not recorded: {e}");
@@ -229,10 +449,14 @@ fn undo(hub: &Hub, body: &str) -> Reply {
         Ok(b) => b,
         Err(reply) => return reply,
     };
+    let who = match labeller(&b.labeller) {
+        Ok(l) => l,
+        Err(reply) => return reply,
+    };
     let mut st = hub.state.lock().expect("hub lock");
-    match st.book.undo(&b.labeller, Instant::now()) {
+    match st.book.undo(who, Instant::now()) {
         Ok((q, p)) => {
-            tracing::info!(query = q, pair = p, labeller = %b.labeller, "label undone");
+            tracing::info!(query = q, pair = p, labeller = %who, "label undone");
             let pair = st.pairs.get(&(q, p)).cloned().map_or_else(|| "null".to_string(), |s| s.to_string());
             let progress = progress_json(st.book.progress(q));
             json_reply(200, format!("{{\"progress\":{progress},\"pair\":{pair}}}"))
@@ -248,7 +472,11 @@ fn hold(hub: &Hub, body: &str) -> Reply {
         Ok(b) => b,
         Err(reply) => return reply,
     };
-    hub.state.lock().expect("hub lock").book.renew(&b.labeller, Instant::now());
+    let who = match labeller(&b.labeller) {
+        Ok(l) => l,
+        Err(reply) => return reply,
+    };
+    hub.state.lock().expect("hub lock").book.renew(who, Instant::now());
     json_reply(200, "{}".into())
 }
 
@@ -265,11 +493,15 @@ fn shown(hub: &Hub, body: &str) -> Reply {
         Ok(b) => b,
         Err(reply) => return reply,
     };
+    let who = match labeller(&b.labeller) {
+        Ok(l) => l,
+        Err(reply) => return reply,
+    };
     let mut st = hub.state.lock().expect("hub lock");
     if let Some(latency) = st.book.shown(b.query, Instant::now()) {
         let ms = latency.as_secs_f64() * 1e3;
         st.stats.show_latency_ms.push(ms);
-        tracing::info!(query = b.query, pair = b.pair, labeller = %b.labeller, "first pair shown {ms:.0} ms after the query arrived");
+        tracing::info!(query = b.query, pair = b.pair, labeller = %who, "first pair shown {ms:.0} ms after the query arrived");
     }
     json_reply(200, "{}".into())
 }
@@ -284,7 +516,31 @@ fn status(hub: &Hub) -> Reply {
             "logged": st.book.logged_labels(),
             "labels_per_minute": st.stats.labels_per_minute(),
             "show_latency_ms": st.stats.show_latency_ms.iter().rev().take(100).rev().collect::<Vec<_>>(),
+            "refused": &hub.refused,
         })
         .to_string(),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loopback_hosts_are_the_names_a_local_browser_uses() {
+        let hosts = allowed_hosts("127.0.0.1:8737".parse().unwrap());
+        for h in ["127.0.0.1:8737", "localhost:8737", "[::1]:8737"] {
+            assert!(hosts.iter().any(|x| x == h), "{h} in {hosts:?}");
+        }
+        assert!(!hosts.iter().any(|x| x == "evil.example:8737" || x == "localhost"));
+        assert_eq!(allowed_hosts("10.0.0.5:80".parse().unwrap()), vec!["10.0.0.5:80"]);
+    }
+
+    #[test]
+    fn a_cookie_is_found_by_its_name_among_others() {
+        let mut h = HeaderMap::new();
+        h.insert(header::COOKIE, HeaderValue::from_static("a=1; reed_token_8737=abc; reed_token_9=x"));
+        assert_eq!(cookie(&h, "reed_token_8737").as_deref(), Some("abc"));
+        assert_eq!(cookie(&h, "reed_token_87"), None);
+    }
 }

@@ -22,7 +22,6 @@ use reed_common::session::{
 };
 use reed_common::wire::TeacherQuery;
 use reed_envs::{Kinematics, TaskName};
-use serde_json::json;
 use zenoh::Wait;
 
 #[derive(Debug, thiserror::Error)]
@@ -60,6 +59,8 @@ pub(crate) struct Hub {
     /// Notified when there is something new to hand out (a query, an undone pair).
     pub changed: Condvar,
     pub token: String,
+    /// What the page's server refused, by why (`/api/status` shows it).
+    pub refused: http::Refusals,
 }
 
 pub(crate) struct HubState {
@@ -107,32 +108,61 @@ fn load_or_make_token(dir: &std::path::Path) -> Result<String, HumanError> {
     Ok(token)
 }
 
-/// Poses both segments of every pair: the page's JSON for each.
+/// What posing one query may cost this teacher, in geom poses (steps of every segment ×
+/// geoms): a query's frames are held as JSON until its round is answered. Ten pairs of two
+/// 50-step walker segments are 20 000; this is 50× the largest round the presets ask.
+pub const MAX_QUERY_POSES: usize = 1 << 20;
+
+/// One segment as the page draws it: per step, every geom's pose, and the camera's target.
+#[derive(serde::Serialize)]
+struct SegmentFrames {
+    frames: Vec<Vec<f64>>,
+    follow: Vec<[f64; 3]>,
+}
+
+#[derive(serde::Serialize)]
+struct PairPayload<'a> {
+    query: u64,
+    fingerprint: &'a str,
+    pair: usize,
+    round: u32,
+    task: &'a str,
+    scene: &'a reed_envs::Scene,
+    segments: [SegmentFrames; 2],
+}
+
+/// Poses both segments of every pair: the page's JSON for each (written straight from the
+/// poses, with no JSON tree in between).
 fn pair_payloads(q: &TeacherQuery, fp: &str, kin: &mut Kinematics) -> Result<Vec<Arc<String>>, reed_envs::EnvError> {
     let nq = q.qpos_dim as usize;
     let round4 = |x: f64| (x * 1e4).round() / 1e4;
-    let scene = serde_json::to_value(kin.scene()).expect("a scene serialises");
-    let mut segment = |s: &reed_common::wire::QuerySegment| -> Result<serde_json::Value, reed_envs::EnvError> {
-        let mut frames = Vec::with_capacity(s.rewards.len());
-        let mut follow = Vec::with_capacity(s.rewards.len());
-        let mut qpos = vec![0.0; nq];
-        for row in s.qpos.chunks_exact(nq) {
-            for (d, &v) in qpos.iter_mut().zip(row) {
-                *d = v as f64;
+    let segment =
+        |s: &reed_common::wire::QuerySegment, kin: &mut Kinematics| -> Result<SegmentFrames, reed_envs::EnvError> {
+            let mut out = SegmentFrames { frames: Vec::with_capacity(s.rewards.len()), follow: Vec::new() };
+            let mut qpos = vec![0.0; nq];
+            for row in s.qpos.chunks_exact(nq) {
+                for (d, &v) in qpos.iter_mut().zip(row) {
+                    *d = v as f64;
+                }
+                let f = kin.frame(&qpos)?;
+                out.frames.push(f.poses.into_iter().map(round4).collect());
+                out.follow.push(f.follow.map(round4));
             }
-            let f = kin.frame(&qpos)?;
-            frames.push(f.poses.into_iter().map(round4).collect::<Vec<f64>>());
-            follow.push(f.follow.map(round4));
-        }
-        Ok(json!({ "frames": frames, "follow": follow }))
-    };
+            Ok(out)
+        };
     let mut out = Vec::with_capacity(q.pairs.len());
     for (i, (a, b)) in q.pairs.iter().enumerate() {
-        let v = json!({
-            "query": q.id, "fingerprint": fp, "pair": i, "round": q.round, "task": q.task, "scene": scene.clone(),
-            "segments": [segment(a)?, segment(b)?],
-        });
-        out.push(Arc::new(v.to_string()));
+        let segments = [segment(a, kin)?, segment(b, kin)?];
+        let payload = PairPayload {
+            query: q.id,
+            fingerprint: fp,
+            pair: i,
+            round: q.round,
+            task: &q.task,
+            scene: kin.scene(),
+            segments,
+        };
+        out.push(Arc::new(serde_json::to_string(&payload).expect("poses serialise")));
     }
     Ok(out)
 }
@@ -153,10 +183,11 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
         state: Mutex::new(HubState { book, pairs: HashMap::new(), stats: Stats::default() }),
         changed: Condvar::new(),
         token,
+        refused: http::Refusals::default(),
     });
-    let server = tiny_http::Server::http(opts.listen)
+    let listener = std::net::TcpListener::bind(opts.listen)
         .map_err(|e| HumanError::Listen(format!("cannot serve on {}: {e}", opts.listen)))?;
-    let addr = server.server_addr().to_ip().map_or(opts.listen, |a| a);
+    let addr = listener.local_addr().unwrap_or(opts.listen);
     let url = format!("http://{addr}/?token={}", hub.token);
     // The one line a person needs, on stdout (logs go to stderr).
     println!("label at {url}");
@@ -165,7 +196,16 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
     let http_hub = hub.clone();
     std::thread::Builder::new()
         .name("http".into())
-        .spawn(move || http::run(server, http_hub))
+        .spawn(move || {
+            // The page is half of this teacher: if its server stops (or panics), the process
+            // ends, so its liveliness token goes and the learner does not wait on it.
+            let end = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| http::run(listener, http_hub)));
+            match end {
+                Ok(e) => tracing::error!("the labelling page stopped: {e}"),
+                Err(_) => tracing::error!("the labelling page's server panicked"),
+            }
+            std::process::exit(1);
+        })
         .map_err(|e| HumanError::Listen(e.to_string()))?;
 
     let _alive = liveliness_token(session, keys.alive("teacher", &opts.id)?)?;
@@ -229,6 +269,9 @@ fn accept(
             return Ok(());
         }
     }
+    if refused.len() >= 1024 {
+        refused.clear(); // a peer sending ever new bad queries: say why again rather than grow
+    }
     if !refused.insert((q.id, fp.clone())) {
         return Ok(()); // refused before, and said why then
     }
@@ -242,11 +285,20 @@ fn accept(
             },
         },
     };
-    if q.qpos_dim as usize != kin.nq() {
+    let nq = kin.nq();
+    if q.qpos_dim as usize != nq {
         return refuse(&q, format!("qpos_dim {} but {} has {} positions", q.qpos_dim, q.task, kin.nq()));
     }
     if q.pairs.is_empty() || q.pairs.iter().any(|(a, b)| a.rewards.is_empty() || b.rewards.is_empty()) {
         return refuse(&q, "a query with no pairs, or an empty segment");
+    }
+    let steps: usize = q.pairs.iter().map(|(a, b)| a.qpos.len() / nq + b.qpos.len() / nq).sum();
+    let poses = steps.saturating_mul(kin.scene().geoms.len());
+    if poses > MAX_QUERY_POSES {
+        return refuse(
+            &q,
+            format!("{steps} steps × {} geoms is over {MAX_QUERY_POSES} poses", kin.scene().geoms.len()),
+        );
     }
     let payloads = match pair_payloads(&q, &fp, kin) {
         Ok(p) => p,

@@ -1,0 +1,233 @@
+//! The labelling page's server against hostile and unlucky clients (the reliability review's
+//! H1–H6, H8, H10 and H11, each re-run against the real teacher): nothing sent before the
+//! token can crash, stall or fill it, running out of file descriptors passes, and one query
+//! cannot make the teacher pose more than it may hold.
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
+use reed_common::keys::RunKeys;
+use reed_common::session::TransportConfig;
+use reed_common::wire::{self, QuerySegment, TeacherQuery};
+use reed_tests::browser::http;
+use reed_tests::{Cluster, Proc, bin, free_port, wait_until};
+use serde_json::Value;
+use zenoh::Wait;
+
+/// A human teacher whose page is on `port`, with at most `fds` open files, listening for
+/// zenoh on the cluster's endpoint (the test plays the learner where it needs one).
+fn teacher(c: &Cluster, port: u16, fds: u32) -> Proc {
+    let script = format!("ulimit -n {fds} && exec \"$0\" \"$@\"");
+    let args: Vec<String> = [
+        "-c",
+        &script,
+        &bin("reed-teacher").display().to_string(),
+        "serve",
+        "--run",
+        &c.run,
+        "--human",
+        "--page",
+        &format!("127.0.0.1:{port}"),
+        "--state-dir",
+        &c.dir.join("human").display().to_string(),
+        "--connect",
+        &c.endpoint,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    Proc::spawn("teacher", std::path::Path::new("/bin/sh"), &args, &c.dir)
+}
+
+fn token(t: &Proc) -> String {
+    let mut url = String::new();
+    wait_until("the teacher to print its URL", Duration::from_secs(30), || {
+        url = t.stdout_text().lines().find_map(|l| l.strip_prefix("label at ")).unwrap_or("").to_string();
+        !url.is_empty()
+    });
+    url.split("token=").nth(1).unwrap().to_string()
+}
+
+/// Sends `bytes` as they are and reads the reply's status line; `None` if the server closed
+/// the connection without one (or sent none within `wait`).
+fn raw(addr: &str, bytes: &[u8], wait: Duration) -> Option<u16> {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(wait)).unwrap();
+    s.set_write_timeout(Some(wait)).unwrap();
+    let _ = s.write_all(bytes); // the server may close before it has read everything
+    let mut reply = [0u8; 64];
+    let n = s.read(&mut reply).ok()?;
+    String::from_utf8_lossy(&reply[..n]).split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The teacher's resident memory, in MB.
+fn rss_mb(t: &Proc) -> f64 {
+    let status = std::fs::read_to_string(format!("/proc/{}/status", t.child.id())).unwrap();
+    let kb: f64 =
+        status.lines().find_map(|l| l.strip_prefix("VmRSS:")).unwrap().trim().trim_end_matches(" kB").parse().unwrap();
+    kb / 1024.0
+}
+
+/// `/api/status` with the token, timed: the page is up and answers at once.
+fn status(addr: &str, token: &str) -> (Value, Duration) {
+    let t0 = Instant::now();
+    let (code, body) = http("GET", addr, "/api/status", &[("X-Reed-Token", token)], None);
+    assert_eq!(code, 200, "{body}");
+    (serde_json::from_str(&body).unwrap(), t0.elapsed())
+}
+
+#[test]
+fn nothing_sent_before_the_token_crashes_stalls_or_fills_the_page() {
+    let c = Cluster::new("page_hostile");
+    let port = free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let mut t = teacher(&c, port, 200);
+    let token = token(&t);
+    let head = |extra: &str| format!("POST /api/label HTTP/1.1\r\nHost: {addr}\r\n{extra}\r\n");
+    let rss0 = rss_mb(&t);
+
+    // H1, H3: a huge declared body, no token: refused, nothing allocated, nobody dies.
+    for length in ["1000000000000", "18446744073709551615"] {
+        let code = raw(&addr, head(&format!("Content-Length: {length}\r\n")).as_bytes(), Duration::from_secs(5));
+        assert!(code.is_some_and(|c| (400..500).contains(&c)), "Content-Length {length}: {code:?}");
+        assert!(t.running(), "the teacher died on Content-Length {length}");
+        status(&addr, &token);
+    }
+
+    // H2: a body announced and never sent (with and without the token) stalls nobody.
+    let mut held = Vec::new();
+    for auth in ["", &format!("X-Reed-Token: {token}\r\nContent-Type: application/json\r\n")] {
+        let mut s = TcpStream::connect(&addr).unwrap();
+        s.write_all(head(&format!("{auth}Content-Length: 100\r\nExpect: 100-continue\r\n")).as_bytes()).unwrap();
+        held.push(s);
+    }
+    let (_, took) = status(&addr, &token);
+    assert!(took < Duration::from_secs(2), "status took {took:?} beside two stalled bodies");
+    // The authorised one is given up on: 408 once the body timeout passes.
+    held[1].set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut reply = [0u8; 256];
+    let n = held[1].read(&mut reply).unwrap();
+    let reply = String::from_utf8_lossy(&reply[..n]).to_string();
+    assert!(reply.contains(" 100 ") || reply.contains(" 408 "), "{reply}");
+    drop(held);
+
+    // H5: a header line of 4 MiB is cut off after the head limit, and memory stays flat.
+    let mut big = head("").into_bytes();
+    big.truncate(big.len() - 2);
+    big.extend(b"X-Big: ");
+    big.extend(std::iter::repeat_n(b'a', 4 << 20));
+    let code = raw(&addr, &big, Duration::from_secs(5));
+    assert!(code.is_none_or(|c| c == 431 || c == 400), "a 4 MiB header: {code:?}");
+    assert!(rss_mb(&t) < rss0 + 32.0, "RSS {:.0} MB after a 4 MiB header (from {rss0:.0})", rss_mb(&t));
+
+    // H10: a foreign Host (DNS rebinding) is refused even with the token; the token is not
+    // taken from an API URL; the printed URL's visit sets a cookie that `/` takes.
+    let auth = [("X-Reed-Token", token.as_str())];
+    let r = raw(
+        &addr,
+        format!("GET /api/status HTTP/1.1\r\nHost: evil.example:{port}\r\nX-Reed-Token: {token}\r\n\r\n").as_bytes(),
+        Duration::from_secs(5),
+    );
+    assert_eq!(r, Some(421));
+    assert_eq!(http("GET", &addr, &format!("/api/status?token={token}"), &[], None).0, 401);
+    let mut s = TcpStream::connect(&addr).unwrap();
+    write!(s, "GET /?token={token} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    let mut page = String::new();
+    s.read_to_string(&mut page).unwrap();
+    assert!(page.starts_with("HTTP/1.1 200"), "{:.200}", page);
+    let cookie = page.lines().find_map(|l| l.strip_prefix("set-cookie: ")).expect("a Set-Cookie").to_string();
+    assert!(cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"), "{cookie}");
+    let pair = cookie.split(';').next().unwrap();
+    assert_eq!(http("GET", &addr, "/", &[("Cookie", pair)], None).0, 200, "the cookie serves the page");
+    assert_eq!(http("GET", &addr, "/api/status", &[("Cookie", pair)], None).0, 401, "but not the API");
+    // A body must be JSON (no cross-site form posts), and a GET takes none.
+    let mut s = TcpStream::connect(&addr).unwrap();
+    write!(s, "POST /api/hold HTTP/1.1\r\nHost: {addr}\r\nX-Reed-Token: {token}\r\nContent-Type: text/plain\r\nContent-Length: 17\r\n\r\n{{\"labeller\":\"x\"}}").unwrap();
+    let mut reply = String::new();
+    let _ = s.read_to_string(&mut reply);
+    assert!(reply.starts_with("HTTP/1.1 415"), "{reply:.120}");
+    assert_eq!(http("POST", &addr, "/api/hold", &auth, Some(r#"{"labeller":"x"}"#)).0, 200);
+    // H8: every handler checks the labeller before it logs it.
+    for route in ["/api/shown", "/api/undo", "/api/hold"] {
+        let body = r#"{"labeller":"m\n2030-01-01T00:00:00Z INFO forged","query":0,"pair":0}"#;
+        let body = if route == "/api/shown" { body.to_string() } else { r#"{"labeller":"m\nforged"}"#.to_string() };
+        assert_eq!(http("POST", &addr, route, &auth, Some(&body)).0, 400, "{route}");
+    }
+    assert!(!t.log_text().contains("forged"), "a forged labeller reached the log");
+
+    // H6 and H4: 400 idle sockets, past the connection limit and the 200 files the teacher
+    // may open. The extra ones are shed or fail to be accepted; nothing is spent on them,
+    // and once they go the page serves again.
+    let idle: Vec<TcpStream> = (0..400).filter_map(|_| TcpStream::connect(&addr).ok()).collect();
+    std::thread::sleep(Duration::from_secs(1));
+    let threads = std::fs::read_dir(format!("/proc/{}/task", t.child.id())).unwrap().count();
+    assert!(threads < 40, "{threads} threads with {} idle sockets", idle.len());
+    drop(idle);
+    wait_until("the page to serve again", Duration::from_secs(20), || {
+        std::panic::catch_unwind(|| status(&addr, &token)).is_ok()
+    });
+    let (s, _) = status(&addr, &token);
+    let refused = &s["refused"];
+    eprintln!("refused: {refused}");
+    assert!(refused["shed"].as_u64().unwrap() + refused["accept_errors"].as_u64().unwrap() > 0, "{refused}");
+    assert!(refused["unauthorised"].as_u64().unwrap() >= 2, "{refused}");
+
+    // An idle connection is closed once the head timeout passes.
+    let mut quiet = TcpStream::connect(&addr).unwrap();
+    quiet.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let t0 = Instant::now();
+    let n = quiet.read(&mut [0u8; 64]).unwrap_or(0);
+    let waited = t0.elapsed();
+    assert!(waited < Duration::from_secs(20), "an idle connection was held {waited:?}");
+    eprintln!("an idle connection closed after {:.1} s ({n} bytes)", waited.as_secs_f64());
+    assert!(t.running(), "the teacher is still up: {}", t.log_text());
+}
+
+#[test]
+fn a_costly_query_is_refused_and_connections_past_the_limit_are_shed() {
+    let c = Cluster::new("page_costly");
+    let port = free_port();
+    let session = TransportConfig { listen: vec![c.endpoint.clone()], ..Default::default() }.open().unwrap();
+    let keys = RunKeys::new(&c.run).unwrap();
+    let t = teacher(&c, port, 1024);
+    let token = token(&t);
+    std::thread::sleep(Duration::from_secs(2));
+    let rss0 = rss_mb(&t);
+    // One pair of two 100 000-step walker segments: 200 000 steps × the walker's geoms.
+    let steps = 100_000;
+    let segment = QuerySegment { rewards: vec![0.0; steps], qpos: vec![0.0; steps * 9] };
+    let q = TeacherQuery {
+        id: 0,
+        task: "walker-walk".into(),
+        round: 0,
+        margin: 1.0,
+        qpos_dim: 9,
+        asked_before: 0,
+        budget: 1,
+        pairs: vec![(segment.clone(), segment)],
+    };
+    session.put(keys.teacher_query(), wire::encode(&q)).wait().unwrap();
+    wait_until("the teacher to refuse the query", Duration::from_secs(30), || t.log_text().contains("poses"));
+    let why = t.log_text().lines().find(|l| l.contains("poses")).unwrap().to_string();
+    eprintln!("{why}");
+    assert!(why.contains("cannot show this query"), "{why}");
+    assert!(rss_mb(&t) < rss0 + 64.0, "RSS {:.0} MB after the query (from {rss0:.0})", rss_mb(&t));
+    // Past the connection limit (with files to spare) the extra connections are shed.
+    let addr = format!("127.0.0.1:{port}");
+    let idle: Vec<TcpStream> = (0..300).filter_map(|_| TcpStream::connect(&addr).ok()).collect();
+    std::thread::sleep(Duration::from_secs(1));
+    drop(idle);
+    wait_until("the page to serve again", Duration::from_secs(20), || {
+        std::panic::catch_unwind(|| status(&addr, &token)).is_ok()
+    });
+    let shed = status(&addr, &token).0["refused"]["shed"].as_u64().unwrap();
+    assert!(shed >= 40, "{shed} of 300 connections shed past the limit of 256");
+    // A query of the usual size is taken.
+    let segment = QuerySegment { rewards: vec![0.0; 50], qpos: vec![0.0; 50 * 9] };
+    let q = TeacherQuery { id: 1, pairs: vec![(segment.clone(), segment); 10], budget: 10, ..q };
+    session.put(keys.teacher_query(), wire::encode(&q)).wait().unwrap();
+    wait_until("the usual query to be ready", Duration::from_secs(30), || {
+        status(&addr, &token).0["progress"]["requested"].as_u64() == Some(10)
+    });
+}
