@@ -57,6 +57,10 @@ enum Command {
         /// many steps.
         #[arg(long, hide = true)]
         crash_after: Option<u64>,
+        /// Fault injection for tests: after this many steps, give env 0 a state MuJoCo warns
+        /// about on its next step (an unstable episode, which the actor must survive).
+        #[arg(long, hide = true)]
+        destabilise_at: Option<u64>,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -179,15 +183,15 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),
         Command::Random { task, seed, episodes } => random(task, seed, episodes),
-        Command::Run { run, task, id, envs, seed, batch, crash_after, transport } => {
+        Command::Run { run, task, id, envs, seed, batch, crash_after, destabilise_at, transport } => {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let session = transport.apply(&Default::default())?.open()?;
-            let cfg = service::ActorConfig { id, task, envs, seed, batch, crash_after };
+            let cfg = service::ActorConfig { id, task, envs, seed, batch, crash_after, destabilise_at };
             let s = service::run(&session, &keys, &cfg)?;
             eprintln!(
-                "actor {}: {} steps in {} batches, {} evaluations, last policy v{}, {} bad messages dropped",
-                cfg.id, s.steps, s.batches, s.evals, s.policy_version, s.dropped
+                "actor {}: {} steps in {} batches, {} evaluations, last policy v{}, {} bad messages dropped, {} envs reset after a failure, {} policies refused",
+                cfg.id, s.steps, s.batches, s.evals, s.policy_version, s.dropped, s.env_resets, s.policies_refused
             );
             Ok(())
         }

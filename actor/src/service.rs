@@ -51,7 +51,13 @@ pub struct ActorConfig {
     pub batch: usize,
     /// Abort after this many steps (fault-injection for tests).
     pub crash_after: Option<u64>,
+    /// After this many steps, put env 0 in a state MuJoCo warns about on its next step
+    /// (fault-injection for tests: an unstable episode).
+    pub destabilise_at: Option<u64>,
 }
+
+/// Evaluation episodes one request may ask for (the config allows at most 1000).
+pub const MAX_EVAL_EPISODES: u32 = 1000;
 
 /// What the actor did, printed when it stops.
 #[derive(Debug, Clone, Default)]
@@ -61,6 +67,10 @@ pub struct ActorSummary {
     pub evals: u64,
     pub policy_version: u64,
     pub dropped: u64,
+    /// Episodes cut short: an env failed (a MuJoCo warning) and was reset.
+    pub env_resets: u64,
+    /// Policies refused because they yielded non-finite actions.
+    pub policies_refused: u64,
 }
 
 struct Slot {
@@ -101,18 +111,35 @@ fn load_policy(update: &PolicyUpdate, obs_dim: usize, act_dim: usize) -> Option<
 }
 
 /// True returns of `episodes` episodes of the deterministic policy, and whether each met the
-/// task's success condition at some step (empty for tasks without one).
-fn evaluate(policy: &Policy, env: &mut dyn Env, episodes: u32) -> Result<(Vec<f64>, Vec<bool>), ActorError> {
+/// task's success condition at some step (empty for tasks without one). An episode whose env
+/// fails (a MuJoCo warning) is dropped and one more is run in its place, up to `episodes` such
+/// failures; `resets` counts them.
+fn evaluate(
+    policy: &Policy,
+    env: &mut dyn Env,
+    episodes: u32,
+    resets: &mut u64,
+) -> Result<(Vec<f64>, Vec<bool>), ActorError> {
     let act_dim = env.spec().action_dim();
     let (mut a32, mut a64) = (vec![0.0f32; act_dim], vec![0.0f64; act_dim]);
     let (mut returns, mut successes) = (Vec::new(), Vec::new());
-    for _ in 0..episodes {
+    let mut failures = 0;
+    'episodes: while returns.len() < episodes as usize {
         env.reset(None)?;
         let (mut total, mut success) = (0.0, None::<bool>);
         loop {
             policy.act(&f32s(env.obs()), None, &mut a32).expect("sizes checked at load");
             a64.iter_mut().zip(&a32).for_each(|(d, &s)| *d = s as f64);
-            let s = env.step(&a64)?;
+            let s = match env.step(&a64) {
+                Ok(s) => s,
+                Err(e) if failures < episodes => {
+                    failures += 1;
+                    *resets += 1;
+                    tracing::warn!("evaluation episode failed and is run again: {e}");
+                    continue 'episodes;
+                }
+                Err(e) => return Err(e.into()),
+            };
             total += s.reward;
             if let Some(now) = s.success {
                 success = Some(success.unwrap_or(false) || now);
@@ -125,6 +152,25 @@ fn evaluate(policy: &Policy, env: &mut dyn Env, episodes: u32) -> Result<(Vec<f6
         successes.extend(success);
     }
     Ok((returns, successes))
+}
+
+/// Ends `slot`'s episode after its env failed (a MuJoCo warning, a non-finite action): the
+/// last step it has buffered ends the episode, and the env starts a new one. If that step has
+/// gone out already, the learner sees the episode run past its length and lets it go.
+fn restart_episode(
+    slot: &mut Slot,
+    env_index: usize,
+    why: &reed_envs::EnvError,
+    summary: &mut ActorSummary,
+) -> Result<(), ActorError> {
+    summary.env_resets += 1;
+    if let Some(end) = slot.batch.episode_end.last_mut() {
+        *end = true;
+    }
+    tracing::warn!(env = env_index, resets = summary.env_resets, "env failed mid-episode and was reset: {why}");
+    slot.obs = f32s(slot.env.reset(None)?);
+    slot.qpos = f32s(&slot.env.physics_state().qpos);
+    Ok(())
 }
 
 pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<ActorSummary, ActorError> {
@@ -198,6 +244,11 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
     let (mut obs_all, mut act_all, mut noise) = (Vec::new(), vec![0.0f32; cfg.envs * act_dim], Vec::new());
     let mut draw_all = vec![0.0f32; cfg.envs * act_dim];
     let mut action64 = vec![0.0f64; act_dim];
+    // The policy acting before the current one (kept for when the current one is refused),
+    // and the versions refused.
+    let mut previous: Option<(u64, Policy)> = None;
+    let mut destabilise_at = cfg.destabilise_at;
+    let mut refused_versions = std::collections::BTreeSet::new();
     tracing::info!(id = %cfg.id, envs = cfg.envs, task = cfg.task.as_str(), "actor joining {}", keys.join());
     loop {
         // Pacing (cumulative, so only the largest grant matters). Out of credit, wait for it.
@@ -247,17 +298,25 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
         if let Ok(Some(s)) = policy_sub.try_recv()
             && let Some(u) = decode_sample::<PolicyUpdate>(&s, &drops)
             && policy.as_ref().is_none_or(|(v, _)| u.version > *v)
+            && !refused_versions.contains(&u.version)
             && let Some(p) = load_policy(&u, obs_dim, act_dim)
         {
-            policy = Some((u.version, p));
+            previous = policy.replace((u.version, p)).or(previous);
         }
         while let Ok(Some(s)) = eval_sub.try_recv() {
             let Some(req) = decode_sample::<EvalRequest>(&s, &drops) else { continue };
             if req.actor != cfg.id {
                 continue;
             }
+            if req.episodes > MAX_EVAL_EPISODES {
+                tracing::warn!(
+                    episodes = req.episodes,
+                    "an evaluation request over {MAX_EVAL_EPISODES} episodes: ignored"
+                );
+                continue;
+            }
             let Some(p) = load_policy(&req.policy, obs_dim, act_dim) else { continue };
-            let (returns, successes) = evaluate(&p, eval_env.as_mut(), req.episodes)?;
+            let (returns, successes) = evaluate(&p, eval_env.as_mut(), req.episodes, &mut summary.env_resets)?;
             summary.evals += 1;
             put(
                 &eval_pub,
@@ -291,9 +350,10 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                         if let Ok(sample) = reply.result()
                             && let Some(u) = decode_sample::<PolicyUpdate>(sample, &drops)
                             && u.version >= required_version
+                            && !refused_versions.contains(&u.version)
                             && let Some(p) = load_policy(&u, obs_dim, act_dim)
                         {
-                            policy = Some((u.version, p));
+                            previous = policy.replace((u.version, p)).or(previous);
                         }
                     }
                 }
@@ -316,6 +376,16 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 } else {
                     p.act(&obs_all, Some(&noise), &mut act_all).expect("sizes checked at load");
                 }
+                if act_all.iter().chain(draw_all.iter()).any(|a| !a.is_finite()) {
+                    // Finite weights can still overflow: this policy is refused for good and
+                    // the one before it acts again (none: random actions).
+                    let (v, _) = policy.take().expect("acting with it");
+                    summary.policies_refused += 1;
+                    tracing::warn!(version = v, "policy yields non-finite actions: refused, the previous one acts");
+                    refused_versions.insert(v);
+                    policy = previous.take();
+                    continue;
+                }
             }
             None => {
                 for (k, a) in act_all.iter_mut().enumerate() {
@@ -325,13 +395,28 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
             }
         }
         let ppo = policy.as_ref().is_some_and(|(_, p)| p.is_ppo());
+        if destabilise_at.is_some_and(|n| summary.steps >= n) {
+            destabilise_at = None;
+            let mut state = slots[0].env.physics_state();
+            state.qvel.iter_mut().for_each(|v| *v = 1e300);
+            slots[0].env.set_physics_state(&state)?;
+            tracing::info!(steps = summary.steps, "--destabilise-at: env 0 put in an unstable state");
+        }
+        let mut stepped = 0u64;
         for (i, slot) in slots.iter_mut().enumerate() {
             let a = &act_all[i * act_dim..][..act_dim];
+            action64.iter_mut().zip(a).for_each(|(d, &s)| *d = s as f64);
+            let st = match slot.env.step(&action64) {
+                Ok(st) => st,
+                Err(e) => {
+                    restart_episode(slot, i, &e, &mut summary)?;
+                    continue;
+                }
+            };
+            stepped += 1;
             if ppo {
                 slot.batch.sample.extend_from_slice(&draw_all[i * act_dim..][..act_dim]);
             }
-            action64.iter_mut().zip(a).for_each(|(d, &s)| *d = s as f64);
-            let st = slot.env.step(&action64)?;
             let next_obs = f32s(slot.env.obs());
             let b = &mut slot.batch;
             b.obs.extend_from_slice(&slot.obs);
@@ -352,8 +437,8 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 summary.batches += 1;
             }
         }
-        sent += cfg.envs as u64;
-        summary.steps += cfg.envs as u64;
+        sent += stepped;
+        summary.steps += stepped;
         if cfg.crash_after.is_some_and(|n| summary.steps >= n) {
             tracing::error!(steps = summary.steps, "--crash-after reached: aborting");
             std::process::abort();

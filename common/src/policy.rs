@@ -20,6 +20,8 @@ pub enum PolicyError {
     Dtype(String),
     #[error("{what} has {got} values, expected {want}")]
     Len { what: &'static str, want: usize, got: usize },
+    #[error("'{name}'[{index}] is {value}: policy weights must be finite")]
+    NotFinite { name: String, index: usize, value: f32 },
 }
 
 /// Up to this many rows, the forward pass uses dot products instead of a GEMM.
@@ -106,7 +108,12 @@ fn f32s(view: &safetensors::tensor::TensorView, name: &str) -> Result<Vec<f32>, 
     if view.dtype() != safetensors::Dtype::F32 {
         return Err(PolicyError::Dtype(name.to_string()));
     }
-    Ok(view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+    let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    // A NaN weight would make every action NaN: such a policy is refused whole.
+    if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(PolicyError::NotFinite { name: name.to_string(), index, value });
+    }
+    Ok(values)
 }
 
 /// Layers `{prefix}.{0,2,4,...}.{weight,bias}`, each input the previous output.

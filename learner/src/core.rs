@@ -298,6 +298,9 @@ pub struct LearnerCore {
     alpha: f64,
     /// The running return of each stream's open episode.
     episode_returns: std::collections::BTreeMap<u32, f64>,
+    /// Streams whose open episode was found to be two joined ones (see `push_drawn`); not in
+    /// checkpoints: a resumed stream starts afresh.
+    spliced: std::collections::BTreeSet<u32>,
     recent_returns: Vec<f64>,
     episodes: u64,
     start: Instant,
@@ -388,6 +391,7 @@ impl LearnerCore {
             rows: BatchRows::default(),
             critic_loss: f64::NAN,
             episode_returns: Default::default(),
+            spliced: Default::default(),
             recent_returns: Vec::new(),
             episodes: 0,
             start: Instant::now(),
@@ -720,10 +724,31 @@ impl LearnerCore {
             s.episode_end.push(t.episode_end);
         }
         let predicted_reward = t.predicted_reward.or_else(|| self.predicted_reward(t.obs, t.action));
-        self.replay.push_from(stream, &Transition { predicted_reward, ..t.clone() })?;
+        let spliced = self.spliced.contains(&stream);
+        let stored = Transition { predicted_reward, episode_end: t.episode_end && !spliced, ..t.clone() };
+        self.replay.push_from(stream, &stored)?;
         self.step += 1;
         if let Some(p) = self.pebble.as_mut() {
             p.interact += 1;
+        }
+        // Every episode ends at `episode_len` steps, so a stream past it without an end has two
+        // episodes joined: its env failed mid-episode and the actor reset it after the start
+        // had gone out. Those steps, up to the next end, never make an episode or a return.
+        if spliced || (!t.episode_end && self.replay.open_len(stream) >= self.dims.episode_len) {
+            if self.spliced.insert(stream) {
+                tracing::warn!(
+                    stream,
+                    step = self.step,
+                    "an episode past {} steps without an end (its env was reset mid-episode): its steps are kept for SAC but not as an episode",
+                    self.dims.episode_len
+                );
+            }
+            self.replay.abandon_open(stream);
+            self.episode_returns.remove(&stream);
+            if t.episode_end {
+                self.spliced.remove(&stream);
+            }
+            return Ok(());
         }
         let episode_return = self.episode_returns.entry(stream).or_insert(0.0);
         *episode_return += t.true_reward as f64;
@@ -1145,6 +1170,44 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("reed-core-segment-{}", std::process::id()));
         let err = LearnerCore::new(&cfg, dims, &dir).err().expect("refused").to_string();
         assert!(err.contains("`pebble.segment`") && err.contains("1000-step episodes"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn two_episodes_joined_by_a_reset_mid_episode_make_no_episode_and_no_return() {
+        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
+        let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
+        let dir = std::env::temp_dir().join(format!("reed-core-spliced-{}", std::process::id()));
+        let mut core = LearnerCore::new(&cfg, dims, &dir).unwrap();
+        let push = |core: &mut LearnerCore, stream: u32, end: bool| {
+            let t = Transition {
+                obs: &[0.0, 0.0],
+                action: &[0.0],
+                next_obs: &[0.0, 0.0],
+                true_reward: 1.0,
+                terminal: false,
+                episode_end: end,
+                qpos: &[0.0],
+                predicted_reward: None,
+            };
+            core.push(stream, &t).unwrap();
+        };
+        // Stream 1: 4 steps of an episode whose env failed, then a whole new one (10 steps).
+        for t in 0..14 {
+            push(&mut core, 1, t == 13);
+        }
+        // Stream 2: one whole episode.
+        for t in 0..10 {
+            push(&mut core, 2, t == 9);
+        }
+        assert_eq!(core.replay.episodes().len(), 1, "only stream 2's episode is whole");
+        assert_eq!(core.replay.episodes().next().unwrap().len, 10);
+        assert_eq!(core.recent_returns, [10.0], "no return is reported for the joined steps");
+        // After the end, stream 1 is whole again.
+        for t in 0..10 {
+            push(&mut core, 1, t == 9);
+        }
+        assert_eq!((core.replay.episodes().len(), core.recent_returns.len()), (2, 2));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

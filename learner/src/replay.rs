@@ -215,6 +215,18 @@ impl ReplayBuffer {
         Ok(())
     }
 
+    /// Steps of `stream`'s episode so far (0 between episodes).
+    pub fn open_len(&self, stream: u32) -> usize {
+        self.open.get(&stream).map_or(0, Vec::len)
+    }
+
+    /// Lets go of `stream`'s open episode: its rows stay (SAC samples them) but never form an
+    /// episode (segments, k-step pairs). For an episode that cannot be whole: its start was
+    /// sent without its end (an actor's env failed and was reset mid-episode).
+    pub fn abandon_open(&mut self, stream: u32) {
+        self.open.remove(&stream);
+    }
+
     /// Completed episodes entirely in the buffer, oldest first.
     pub fn episodes(&self) -> impl DoubleEndedIterator<Item = &EpisodeSpan> + ExactSizeIterator {
         self.episodes.iter()

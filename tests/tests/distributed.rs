@@ -287,3 +287,57 @@ fn a_label_log_that_cannot_be_written_stops_the_learner_with_the_reason() {
     assert!(log.contains("writing the label log"), "{log}");
     assert!(!c.run_dir().join("actor.safetensors").exists(), "the run did not finish as if labelled");
 }
+
+/// The learner's policy with every weight replaced by `f(i)` (the safetensors header kept).
+fn forged_policy(session: &zenoh::Session, keys: &reed_common::keys::RunKeys, f: impl Fn(usize) -> f32) -> Vec<u8> {
+    let replies = session.get(keys.policy()).timeout(Duration::from_secs(5)).wait().unwrap();
+    let reply = replies.recv().expect("the learner's policy");
+    let mut update: wire::PolicyUpdate = wire::decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
+    let header = 8 + u64::from_le_bytes(update.weights[..8].try_into().unwrap()) as usize;
+    for (i, w) in update.weights[header..].chunks_exact_mut(4).enumerate() {
+        w.copy_from_slice(&f(i).to_le_bytes());
+    }
+    update.version = 1 << 40;
+    wire::encode(&update)
+}
+
+#[test]
+fn an_actor_survives_an_unstable_episode_and_refuses_a_policy_that_cannot_act() {
+    let c = Cluster::new("actor_recovers");
+    let mut learner = c.learner(PRESET, &[]);
+    let _teacher = c.teacher("teacher", &[]);
+    // a0's env 0 blows up (MuJoCo warns) mid-episode, past the seed steps.
+    let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &["--destabilise-at", "1234"]);
+    let mut a1 = c.actor("a1", 200, "a1");
+    wait_until("step 1500", RUN_LIMIT, || c.step() >= 1500);
+    let session = reed_common::session::TransportConfig {
+        connect: vec![c.endpoint.clone()],
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        ..Default::default()
+    }
+    .open()
+    .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
+    // A policy with NaN weights is refused as it arrives; one whose finite weights overflow
+    // into NaN actions is refused when it acts, and the learner's policy acts again.
+    session.put(keys.policy(), forged_policy(&session, &keys, |_| f32::NAN)).wait().unwrap();
+    std::thread::sleep(Duration::from_secs(1));
+    let huge = |i: usize| if i % 2 == 0 { 3e38 } else { -3e38 };
+    session.put(keys.policy(), forged_policy(&session, &keys, huge)).wait().unwrap();
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    assert_eq!(evals(&c).last(), Some(&4000));
+    for a in [&mut a0, &mut a1] {
+        assert!(a.wait_exit(Duration::from_secs(20)).success(), "{}", a.log_text());
+    }
+    let log = a0.log_text();
+    assert!(log.contains("env failed mid-episode and was reset") && log.contains("BADQACC"), "{log}");
+    assert!(a0.stderr_summary().contains(" 1 envs reset after a failure"), "{}", a0.stderr_summary());
+    for a in [&a0, &a1] {
+        let log = a.log_text();
+        assert!(log.contains("policy weights must be finite"), "the NaN policy refused at load: {log}");
+        assert!(log.contains("policy yields non-finite actions"), "the overflowing policy refused: {log}");
+        assert!(a.stderr_summary().contains(" 1 policies refused"), "{}", a.stderr_summary());
+    }
+}
