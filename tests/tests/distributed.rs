@@ -323,7 +323,7 @@ fn an_actor_survives_an_unstable_episode_and_refuses_a_policy_that_cannot_act() 
     // into NaN actions is refused when it acts, and the learner's policy acts again.
     session.put(keys.policy(), forged_policy(&session, &keys, |_| f32::NAN)).wait().unwrap();
     std::thread::sleep(Duration::from_secs(1));
-    let huge = |i: usize| if i % 2 == 0 { 3e38 } else { -3e38 };
+    let huge = |i: usize| if i.is_multiple_of(2) { 3e38 } else { -3e38 };
     session.put(keys.policy(), forged_policy(&session, &keys, huge)).wait().unwrap();
     assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
