@@ -105,16 +105,20 @@ stop_all() {
 trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130' INT TERM
 
 [ "$human" = 1 ] && teacher=human
+# This run's own zenoh users (docs/trust.md): each role logs in with its own password, the
+# learner accepts only them and lets each publish only its own keys.
+"$bin/reed-learner" credentials --run "$name" --dir "$run_dir/zenoh" >/dev/null
+zc() { echo "--zenoh-config=$run_dir/zenoh/$1.json5"; }
 echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $n_envs env(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
 "$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" "${force[@]}" \
-  --listen "$endpoint" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
+  --listen "$endpoint" "$(zc learner)" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
 learner=$!
 pids+=("$learner")
 if [ "$reward" = learned ] && [ "$human" = 1 ]; then
   # teacher.out will hold the page's token: made private before anything is written to it.
   (umask 077 && : >"$run_dir/logs/teacher.out")
   "$bin/reed-teacher" serve --run "$name" --human --page "127.0.0.1:$page_port" --state-dir "$run_dir/human" \
-    --connect "$endpoint" >"$run_dir/logs/teacher.out" 2>"$run_dir/logs/teacher.log" &
+    --connect "$endpoint" "$(zc teacher)" >"$run_dir/logs/teacher.out" 2>"$run_dir/logs/teacher.log" &
   pids+=($!)
   for _ in $(seq 300); do
     grep -q '^label at ' "$run_dir/logs/teacher.out" 2>/dev/null && break
@@ -133,13 +137,13 @@ elif [ "$reward" = learned ]; then
   eps_squared=()
   [ "$(field bpref_eps_squared)" = true ] && eps_squared=(--bpref-eps-squared)
   "$bin/reed-teacher" serve --run "$name" --kind "$teacher" --seed $((seed + 7)) "${eps_squared[@]}" \
-    --connect "$endpoint" 2>"$run_dir/logs/teacher.log" &
+    --connect "$endpoint" "$(zc teacher)" 2>"$run_dir/logs/teacher.log" &
   pids+=($!)
 fi
 for ((i = 0; i < actors; i++)); do
   envs=$((n_envs / actors + (i < n_envs % actors ? 1 : 0)))
   "$bin/reed-actor" run --run "$name" --task "$task" --id "a$i" --envs "$envs" --seed $((seed * 1000 + 100 * i)) \
-    --connect "$endpoint" 2>"$run_dir/logs/actor-$i.log" &
+    --connect "$endpoint" "$(zc actor)" 2>"$run_dir/logs/actor-$i.log" &
   pids+=($!)
 done
 

@@ -11,6 +11,7 @@ pub mod label_log;
 pub mod policy;
 pub mod presets;
 pub mod session;
+pub mod trust;
 pub mod wire;
 
 pub use label::Label;

@@ -101,6 +101,23 @@ impl TransportConfig {
         if let Some(m) = self.multicast_scouting.or((!file).then_some(false)) {
             set(&mut c, "multicast_scouting", "scouting/multicast/enabled", m.to_string())?;
         }
+        if !file {
+            // Talk to the endpoints given, not to whoever a peer mentions (docs/trust.md).
+            set(&mut c, "connect", "scouting/gossip/autoconnect", "{ router: [], peer: [], client: [] }".into())?;
+        }
+        // reed sends nothing larger; zenoh's 1 GiB default would let a peer fill memory.
+        set(&mut c, "zenoh_config", "transport/link/rx/max_message_size", crate::trust::MAX_MESSAGE_SIZE.to_string())?;
+        if c.get_json("transport/auth/usrpwd/password")
+            .is_ok_and(|p| p.trim_matches('"') == crate::trust::EXAMPLE_PASSWORD)
+        {
+            return Err(SessionError::Config {
+                field: "zenoh_config",
+                reason: format!(
+                    "the password is the example's `{}`: set a password of your own (deploy/multihost/README)",
+                    crate::trust::EXAMPLE_PASSWORD
+                ),
+            });
+        }
         if let Some(w) = self.wait_before_close_us.or((!file).then_some(Self::WAIT_BEFORE_CLOSE_US)) {
             set(
                 &mut c,

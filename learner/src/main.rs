@@ -51,6 +51,15 @@ enum Command {
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
+    /// Write fresh per-role zenoh credentials for run RUN into DIR (mode 0700): learner.json5,
+    /// teacher.json5 and actor.json5 for `--zenoh-config`, and the users the learner accepts
+    /// (docs/trust.md). Prints the three paths.
+    Credentials {
+        #[arg(long)]
+        run: String,
+        #[arg(long)]
+        dir: std::path::PathBuf,
+    },
     /// List every preset name, one per line.
     Presets,
     /// Print one preset as a TOML config (to copy and edit).
@@ -162,6 +171,13 @@ fn main() -> Result<()> {
             loop {
                 std::thread::park();
             }
+        }
+        Command::Credentials { run, dir } => {
+            let keys = reed_common::keys::RunKeys::new(&run)?;
+            for p in reed_common::trust::write_run_credentials(&dir, &keys)? {
+                println!("{}", p.display());
+            }
+            Ok(())
         }
         Command::Presets => {
             use std::io::Write;

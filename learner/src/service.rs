@@ -112,7 +112,16 @@ struct ActorState {
     next_seq: u64,
     /// Replay stream of each of its envs.
     streams: HashMap<u32, u32>,
+    /// When it joined or last sent a batch.
+    last_heard: Instant,
+    /// Its id's liveliness token went away since: this incarnation is gone.
+    gone: bool,
 }
+
+/// An actor id whose incarnation sent data this recently (and whose liveliness is up) is not
+/// given to another incarnation: a second actor started with the same `--id`, or a forged
+/// `Join`, would otherwise evict it.
+const ACTOR_ID_HELD: Duration = Duration::from_secs(5);
 
 /// An open PPO round: every participant runs its envs `rollout` steps with policy `version`.
 struct Round {
@@ -250,6 +259,9 @@ impl<'a> LearnerService<'a> {
                     }
                     SampleKind::Delete => {
                         live_actors.remove(&id);
+                        if let Some(a) = self.actors.get_mut(&id) {
+                            a.gone = true;
+                        }
                         tracing::warn!(actor = %id, "actor left");
                         self.departed.insert(id);
                     }
@@ -257,7 +269,7 @@ impl<'a> LearnerService<'a> {
             }
             while let Ok(Some(sample)) = joins.try_recv() {
                 if let Some(j) = self.decode::<Join>(&sample) {
-                    self.join(&core, j, &pace)?;
+                    self.join(&core, j, &live_actors, &pace)?;
                 }
             }
             if let Some((n_envs, rollout)) = ppo {
@@ -337,6 +349,7 @@ impl<'a> LearnerService<'a> {
                 tracing::warn!(actor = %batch.actor, "batch {} after {}: {} missing", batch.seq, actor.next_seq, batch.seq.saturating_sub(actor.next_seq));
             }
             actor.next_seq = batch.seq + 1;
+            actor.last_heard = Instant::now();
             let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
                 self.next_stream += 1;
                 self.next_stream - 1
@@ -439,6 +452,9 @@ impl<'a> LearnerService<'a> {
                 let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
                 if sample.kind() == SampleKind::Delete {
                     live_actors.remove(&id);
+                    if let Some(a) = self.actors.get_mut(&id) {
+                        a.gone = true;
+                    }
                 } else {
                     live_actors.insert(id, ());
                 }
@@ -492,8 +508,54 @@ impl<'a> LearnerService<'a> {
         Ok(())
     }
 
-    fn join(&mut self, core: &LearnerCore, j: Join, pace: &zenoh::pubsub::Publisher<'_>) -> Result<(), ServeError> {
+    fn join(
+        &mut self,
+        core: &LearnerCore,
+        j: Join,
+        live: &BTreeMap<String, ()>,
+        pace: &zenoh::pubsub::Publisher<'_>,
+    ) -> Result<(), ServeError> {
         let d = core.dims();
+        let refuse = |why: String| {
+            tracing::error!(actor = %j.actor.chars().take(64).collect::<String>(), "refusing an actor: {why}");
+            put(
+                pace,
+                &Pace {
+                    actor: j.actor.clone(),
+                    incarnation: j.incarnation,
+                    granted: 0,
+                    policy_version: 0,
+                    finished: true,
+                    refused: Some(why),
+                },
+            )
+        };
+        if self.keys.transitions(&j.actor).is_err() {
+            self.drops.record(&self.keys.join(), &WireError::Value("an actor id that is not a key segment".into()));
+            return Ok(());
+        }
+        if let Some(a) = self.actors.get(&j.actor)
+            && a.incarnation != j.incarnation
+            && !a.gone
+            && live.contains_key(&j.actor)
+            && a.last_heard.elapsed() < ACTOR_ID_HELD
+        {
+            // Counted (and logged once), not logged each time: a forger may send many.
+            self.drops.record(&self.keys.join(), &WireError::Value("a join under the id of a live actor".into()));
+            let why = format!("actor id {} belongs to a live actor: give this one another --id", j.actor);
+            put(
+                pace,
+                &Pace {
+                    actor: j.actor,
+                    incarnation: j.incarnation,
+                    granted: 0,
+                    policy_version: 0,
+                    finished: true,
+                    refused: Some(why),
+                },
+            )?;
+            return Ok(());
+        }
         if j.task != core.task().as_str()
             || (j.obs_dim as usize, j.act_dim as usize, j.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.qpos_dim)
         {
@@ -508,18 +570,7 @@ impl<'a> LearnerService<'a> {
                 d.act_dim,
                 d.qpos_dim
             );
-            tracing::error!(actor = %j.actor, "refusing an actor: {why}");
-            put(
-                pace,
-                &Pace {
-                    actor: j.actor,
-                    incarnation: j.incarnation,
-                    granted: 0,
-                    policy_version: 0,
-                    finished: true,
-                    refused: Some(why),
-                },
-            )?;
+            refuse(why)?;
             return Ok(());
         }
         let known = self.actors.get(&j.actor).is_some_and(|a| a.incarnation == j.incarnation);
@@ -536,6 +587,8 @@ impl<'a> LearnerService<'a> {
                     received: j.sent,
                     next_seq: j.next_seq,
                     streams: HashMap::new(),
+                    last_heard: Instant::now(),
+                    gone: false,
                 },
             );
             // A restarted participant's share of the open round was its old incarnation's
@@ -752,11 +805,22 @@ impl<'a> LearnerService<'a> {
     }
 
     fn eval_result(&mut self, core: &mut LearnerCore, r: EvalResult) -> Result<(), ServeError> {
+        // Only the addressed actor's answer, for the policy it was sent, with finite returns,
+        // is an evaluation (anything else is counted and dropped; the request stays out).
         let Some(i) = self.out_evals.iter().position(|o| o.req.id == r.id) else { return Ok(()) };
-        let out = self.out_evals.remove(i);
-        if r.returns.is_empty() {
+        let req = &self.out_evals[i].req;
+        let why = if r.actor != req.actor || r.policy_version != req.policy.version || r.step != req.step {
+            Some("an evaluation result that does not answer its request")
+        } else if r.returns.len() != req.episodes as usize || r.returns.iter().any(|x| !x.is_finite()) {
+            Some("an evaluation result without one finite return per episode")
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            self.drops.record(&self.keys.eval(), &WireError::Value(why.into()));
             return Ok(());
         }
+        let out = self.out_evals.remove(i);
         let mean = r.returns.iter().sum::<f64>() / r.returns.len() as f64;
         let success_rate = (!r.successes.is_empty())
             .then(|| r.successes.iter().filter(|&&s| s).count() as f64 / r.successes.len() as f64);

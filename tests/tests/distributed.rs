@@ -144,22 +144,24 @@ fn bad_configs_and_misfit_actors_are_refused_naming_the_field() {
 #[test]
 fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
     let c = Cluster::new("fuzz");
-    let mut learner = c.learner(PRESET, &[]);
-    let teacher = c.teacher("teacher", &[]);
-    let mut a0 = c.actor("a0", 100, "a0");
-    let mut a1 = c.actor("a1", 200, "a1");
-    wait_until("the run to start", RUN_LIMIT, || c.step() >= 200);
-
-    // Peers relay nothing, so the intruder listens too: the learner's gossip tells the actors
-    // and the teacher about it and they connect to it, as they would to any new peer.
+    // Peers relay nothing and do not gossip (docs/trust.md), so here the actors and the
+    // teacher are told to connect to the intruder too: a network where garbage reaches every
+    // role's decoders, as it would on a shared router.
+    let intruder = format!("tcp/127.0.0.1:{}", reed_tests::free_port());
     let session = reed_common::session::TransportConfig {
         connect: vec![c.endpoint.clone()],
-        listen: vec!["tcp/127.0.0.1:0".into()],
+        listen: vec![intruder.clone()],
         ..Default::default()
     }
     .open()
     .unwrap();
-    std::thread::sleep(Duration::from_secs(2));
+    let also = ["--connect", &intruder];
+    let mut learner = c.learner(PRESET, &[]);
+    let teacher = c.teacher("teacher", &also);
+    let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &also);
+    let mut a1 = c.actor_with("cheetah-run", "a1", 200, "a1", &also);
+    wait_until("the run to start", RUN_LIMIT, || c.step() >= 200);
+    std::thread::sleep(Duration::from_secs(1));
     let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
     let targets = [
         keys.join(),
@@ -215,7 +217,8 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
     ];
     let mut rng = rand::rngs::StdRng::seed_from_u64(7);
     let mut sent = 0;
-    for round in 0..300 {
+    // 10 000 malformed or misplaced messages on every key.
+    for round in 0..10_000 {
         for key in &targets {
             let payload: Vec<u8> = match round % 5 {
                 0 => (0..rng.random_range(0..200)).map(|_| rng.random()).collect(),
@@ -240,7 +243,7 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
             sent += 1;
         }
     }
-    assert!(sent >= 2700);
+    assert_eq!(sent, 10_000 * targets.len());
     assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
     let m = c.metrics();
@@ -304,20 +307,22 @@ fn forged_policy(session: &zenoh::Session, keys: &reed_common::keys::RunKeys, f:
 #[test]
 fn an_actor_survives_an_unstable_episode_and_refuses_a_policy_that_cannot_act() {
     let c = Cluster::new("actor_recovers");
-    let mut learner = c.learner(PRESET, &[]);
-    let _teacher = c.teacher("teacher", &[]);
-    // a0's env 0 blows up (MuJoCo warns) mid-episode, past the seed steps.
-    let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &["--destabilise-at", "1234"]);
-    let mut a1 = c.actor("a1", 200, "a1");
-    wait_until("step 1500", RUN_LIMIT, || c.step() >= 1500);
+    // The forger is a peer the actors connect to (no credentials in this test: the trust
+    // model's test shows a forger cannot get this far with them).
+    let intruder = format!("tcp/127.0.0.1:{}", reed_tests::free_port());
     let session = reed_common::session::TransportConfig {
         connect: vec![c.endpoint.clone()],
-        listen: vec!["tcp/127.0.0.1:0".into()],
+        listen: vec![intruder.clone()],
         ..Default::default()
     }
     .open()
     .unwrap();
-    std::thread::sleep(Duration::from_secs(2));
+    let mut learner = c.learner(PRESET, &[]);
+    let _teacher = c.teacher("teacher", &[]);
+    // a0's env 0 blows up (MuJoCo warns) mid-episode, past the seed steps.
+    let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &["--destabilise-at", "1234", "--connect", &intruder]);
+    let mut a1 = c.actor_with("cheetah-run", "a1", 200, "a1", &["--connect", &intruder]);
+    wait_until("step 1500", RUN_LIMIT, || c.step() >= 1500);
     let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
     // A policy with NaN weights is refused as it arrives; one whose finite weights overflow
     // into NaN actions is refused when it acts, and the learner's policy acts again.
