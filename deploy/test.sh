@@ -6,4 +6,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 deploy/setup.sh --browser
 cargo build --workspace --all-targets --locked
+# Every fuzz target (wire messages, configs, label logs, checkpoints, the page's JSON) runs
+# this many seconds; a failure prints the REED_FUZZ_SEED that replays it.
+export REED_FUZZ_S=${REED_FUZZ_S:-10}
 cargo test --workspace --locked "$@"

@@ -5,6 +5,8 @@
 //! Everything that crosses a process boundary is defined in this crate.
 
 pub mod config;
+#[doc(hidden)]
+pub mod fuzz;
 pub mod keys;
 mod label;
 pub mod label_log;

@@ -246,7 +246,14 @@ pub struct EvalResult {
     /// empty for tasks without one.
     pub successes: Vec<bool>,
 }
-impl Message for EvalResult {}
+impl Message for EvalResult {
+    fn validate(&self) -> Result<(), WireError> {
+        if let Some(r) = self.returns.iter().find(|r| !r.is_finite()) {
+            return Err(WireError::Value(format!("an episode return of {r}")));
+        }
+        Ok(())
+    }
+}
 
 /// One segment of a query pair: what a scripted teacher needs (per-step true rewards) and
 /// what a human needs (the physics positions to render).
@@ -277,6 +284,16 @@ pub struct TeacherQuery {
 
 impl Message for TeacherQuery {
     fn validate(&self) -> Result<(), WireError> {
+        if !self.margin.is_finite() {
+            return Err(WireError::Value(format!("margin is {}", self.margin)));
+        }
+        for (i, (a, b)) in self.pairs.iter().enumerate() {
+            for (which, s) in [("first", a), ("second", b)] {
+                if let Some(x) = s.rewards.iter().chain(&s.qpos).find(|x| !x.is_finite()) {
+                    return Err(WireError::Value(format!("pair {i} {which} segment holds {x}")));
+                }
+            }
+        }
         for (i, (a, b)) in self.pairs.iter().enumerate() {
             for (which, s) in [("first", a), ("second", b)] {
                 check_len(

@@ -1009,7 +1009,14 @@ impl LearnerCore {
         let mut from_log = 0;
         if let Some((id, pairs)) = core.pebble.as_ref().and_then(|p| p.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
         {
-            let log = std::fs::read_to_string(out_dir.join("labels.log")).unwrap_or_default();
+            // Bytes read loudly (a missing log holds nothing); lines that do not parse (a
+            // corrupted byte) are skipped by `logged_labels` and asked again.
+            let path = out_dir.join("labels.log");
+            let log = match std::fs::read(&path) {
+                Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+                Err(e) => return Err(io(format!("reading {}", path.display()))(e)),
+            };
             if let Some(labels) = crate::pebble::logged_labels(&log, id, pairs) {
                 core.apply_answer(id, &labels, false)?;
                 from_log = pairs;

@@ -153,6 +153,20 @@ impl ReplayBuffer {
                 return Err(format!("replay column `{name}` has {len} values, not {c} × {width}"));
             }
         }
+        let values: [(&str, &[f32]); 7] = [
+            ("obs", &self.obs),
+            ("next_obs", &self.next_obs),
+            ("action", &self.action),
+            ("true_reward", &self.true_reward),
+            ("pred_reward", &self.pred_reward),
+            ("not_terminal", &self.not_terminal),
+            ("qpos", &self.qpos),
+        ];
+        for (name, v) in values {
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(format!("replay column `{name}` holds {} at {i}", v[i]));
+            }
+        }
         let oldest = self.added.saturating_sub(c as u64);
         for e in &self.episodes {
             if e.len == 0 || e.steps.as_ref().is_some_and(|s| s.len() != e.len) {

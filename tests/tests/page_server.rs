@@ -231,3 +231,54 @@ fn a_costly_query_is_refused_and_connections_past_the_limit_are_shed() {
         status(&addr, &token).0["progress"]["requested"].as_u64() == Some(10)
     });
 }
+
+/// Fuzz target: the page's JSON bodies and query strings. Any body on any route is answered
+/// with a 2xx or 4xx (a refusal naming what is wrong), never a 5xx, a hang or a crash.
+#[test]
+fn every_route_answers_any_body_with_a_reply_or_a_refusal() {
+    let c = Cluster::new("page_fuzz");
+    let port = free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let mut t = teacher(&c, port, 1024);
+    let token = token(&t);
+    let auth = [("X-Reed-Token", token.as_str())];
+    let bodies = [
+        r#"{"labeller":"tab-a","query":0,"fingerprint":"00ff00ff00ff00ff","pair":1,"label":"left"}"#,
+        r#"{"labeller":"tab-a"}"#,
+        r#"{"labeller":"tab-a","query":3,"pair":2}"#,
+    ];
+    let mut f = reed_common::fuzz::Fuzzer::new("page JSON", bodies.iter().map(|b| b.as_bytes().to_vec()).collect())
+        .with_tokens(&[
+            "\"",
+            ":",
+            ",",
+            "{",
+            "}",
+            "[",
+            "]",
+            "null",
+            "1e999",
+            "-1",
+            "18446744073709551616",
+            "\"labeller\"",
+            "\\u0000",
+        ]);
+    let routes = ["/api/label", "/api/undo", "/api/shown", "/api/hold"];
+    let mut codes = std::collections::BTreeMap::<u16, u64>::new();
+    while let Some(input) = f.next_input() {
+        let hint = f.replay_hint();
+        let body = String::from_utf8_lossy(&input).into_owned();
+        let route = routes[f.runs as usize % routes.len()];
+        let (code, reply) = if f.runs.is_multiple_of(5) {
+            // The query string of the long poll, mutated the same way.
+            let q: String = body.chars().filter(|c| c.is_ascii_graphic() && *c != '#').take(200).collect();
+            http("GET", &addr, &format!("/api/next?labeller=tab-a&wait_ms=0&holding={q}"), &auth, None)
+        } else {
+            http("POST", &addr, route, &auth, Some(&body))
+        };
+        assert!(code < 500, "{hint}: {route} answered {code} {reply}");
+        *codes.entry(code).or_default() += 1;
+    }
+    eprintln!("page JSON: {} requests, replies by status {codes:?}", f.runs);
+    assert!(t.running());
+}

@@ -136,15 +136,16 @@ impl LabelBook {
         }
         let mut history = Vec::new();
         if path.exists() {
-            let text = std::fs::read_to_string(path).map_err(io)?;
+            // Bytes, not text: a torn tail may end inside a character (found by the fuzz test).
+            let bytes = std::fs::read(path).map_err(io)?;
             // A line without its newline was being written when the teacher died: its label
             // was never acknowledged (that happens after the fsync), so it goes.
-            let whole = reed_common::label_log::cut_torn_tail(path, text.as_bytes()).map_err(io)?;
-            for (i, line) in text[..whole].lines().enumerate() {
-                if line.trim().is_empty() {
+            let whole = reed_common::label_log::cut_torn_tail(path, &bytes).map_err(io)?;
+            for (i, line) in bytes[..whole].split(|&b| b == b'\n').enumerate() {
+                if line.trim_ascii().is_empty() {
                     continue;
                 }
-                let parsed: LogLine = serde_json::from_str(line).map_err(|e| BookError::Corrupt {
+                let parsed: LogLine = serde_json::from_slice(line).map_err(|e| BookError::Corrupt {
                     path: path.to_path_buf(),
                     line: i + 1,
                     why: e.to_string(),
