@@ -118,6 +118,23 @@ impl TransportConfig {
                 ),
             });
         }
+        if let Ok(users) = c.get_json("transport/auth/usrpwd/dictionary_file") {
+            let path = users.trim_matches('"');
+            if path != "null" {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| SessionError::Config { field: "zenoh_config", reason: format!("{path}: {e}") })?;
+                let example = format!(":{}", crate::trust::EXAMPLE_PASSWORD);
+                if let Some(user) = text.lines().find(|l| l.trim_end().ends_with(&example)) {
+                    return Err(SessionError::Config {
+                        field: "zenoh_config",
+                        reason: format!(
+                            "{path}: `{}` has the example's password: give every user a password of its own",
+                            user.split(':').next().unwrap_or("")
+                        ),
+                    });
+                }
+            }
+        }
         if let Some(w) = self.wait_before_close_us.or((!file).then_some(Self::WAIT_BEFORE_CLOSE_US)) {
             set(
                 &mut c,
@@ -188,19 +205,30 @@ pub struct DropCounter {
 }
 
 impl DropCounter {
+    /// Counts a dropped message under (key, kind), logging the first of each kind. Keys past
+    /// [`DropCounter::MAX_KEYS`] are counted under `"other keys"`: a peer putting garbage on
+    /// ever new keys neither floods the log nor grows the table.
     pub fn record(&self, key: &str, err: &WireError) {
         self.total.fetch_add(1, Ordering::Relaxed);
         let mut c = self.counts.lock().expect("no panics while counting");
-        let n = c.entry((key.to_string(), err.kind())).or_insert(0);
-        if *n == 0 {
+        let first_of_kind = !c.keys().any(|(_, kind)| *kind == err.kind());
+        let key = if c.len() < Self::MAX_KEYS || c.contains_key(&(key.to_string(), err.kind())) {
+            key.to_string()
+        } else {
+            "other keys".to_string()
+        };
+        if first_of_kind {
             tracing::warn!(
                 key,
                 kind = err.kind(),
                 "dropping a bad message: {err} (further drops of this kind are counted, not logged)"
             );
         }
-        *n += 1;
+        *c.entry((key, err.kind())).or_insert(0) += 1;
     }
+
+    /// Distinct (key, kind) counters kept.
+    pub const MAX_KEYS: usize = 64;
     pub fn total(&self) -> u64 {
         self.total.load(Ordering::Relaxed)
     }
@@ -257,6 +285,19 @@ pub fn liveliness_token(session: &Session, key: String) -> Result<zenoh::livelin
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn garbage_on_ever_new_keys_is_counted_in_a_bounded_table() {
+        let d = DropCounter::default();
+        for i in 0..5000 {
+            d.record(&format!("reed/x/transitions/g{i}"), &WireError::Truncated(1));
+        }
+        assert_eq!(d.total(), 5000);
+        let s = d.summary();
+        assert!(s.len() <= DropCounter::MAX_KEYS + 1, "{} counters", s.len());
+        assert_eq!(s.values().sum::<u64>(), 5000);
+        assert_eq!(s["other keys truncated"], 5000 - DropCounter::MAX_KEYS as u64);
+    }
+
     use super::*;
 
     #[test]

@@ -122,7 +122,15 @@ pub struct Join {
     pub sent: u64,
     pub next_seq: u64,
 }
-impl Message for Join {}
+impl Message for Join {
+    fn validate(&self) -> Result<(), WireError> {
+        // Each env becomes a replay stream on the learner.
+        if !(1..=4096).contains(&self.envs) {
+            return Err(WireError::Value(format!("{} envs (1 to 4096)", self.envs)));
+        }
+        Ok(())
+    }
+}
 
 /// Consecutive environment steps of one actor, column by column (row-major `n × dim`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -348,7 +348,12 @@ impl<'a> LearnerService<'a> {
             if batch.seq != actor.next_seq {
                 tracing::warn!(actor = %batch.actor, "batch {} after {}: {} missing", batch.seq, actor.next_seq, batch.seq.saturating_sub(actor.next_seq));
             }
-            actor.next_seq = batch.seq + 1;
+            if u64::from(batch.env) >= actor.envs {
+                // Each env is a replay stream: only the envs the actor joined with.
+                self.drops.record(sample.key_expr().as_str(), &WireError::Shape("an env beyond the actor's".into()));
+                continue;
+            }
+            actor.next_seq = batch.seq.saturating_add(1);
             actor.last_heard = Instant::now();
             let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
                 self.next_stream += 1;
@@ -400,12 +405,12 @@ impl<'a> LearnerService<'a> {
                 }
             }
             let actor = self.actors.get_mut(&batch.actor).expect("looked up above");
-            actor.received += batch.len() as u64;
+            actor.received = actor.received.saturating_add(batch.len() as u64);
             if ppo.is_none() {
                 let grant = Pace {
                     actor: batch.actor.clone(),
                     incarnation: actor.incarnation,
-                    granted: if self.opts.pace { actor.received + actor.window } else { u64::MAX },
+                    granted: if self.opts.pace { actor.received.saturating_add(actor.window) } else { u64::MAX },
                     policy_version: 0,
                     finished: false,
                     refused: None,
@@ -605,7 +610,7 @@ impl<'a> LearnerService<'a> {
             // PPO: credit comes with a round; a re-sent join of a participant gets its share again.
             (Some(_), Some(r)) if r.targets.contains_key(&j.actor) => (r.targets[&j.actor].0, r.version),
             (Some(_), _) => (a.received, 0),
-            (None, _) if self.opts.pace => (a.received + a.window, 0),
+            (None, _) if self.opts.pace => (a.received.saturating_add(a.window), 0),
             (None, _) => (u64::MAX, 0),
         };
         put(
@@ -694,7 +699,7 @@ impl<'a> LearnerService<'a> {
         let mut targets = BTreeMap::new();
         for id in alive {
             let a = &self.actors[&id];
-            let target = a.received + a.envs * rollout;
+            let target = a.received.saturating_add(a.envs.saturating_mul(rollout));
             put(
                 pace,
                 &Pace {

@@ -1,6 +1,7 @@
 //! deploy/multihost/ as the README tells it: certificates from make_certs.sh, a
-//! `reed-learner router` with TLS and a credentials file, clients with client.json5. Data
-//! flows between clients that log in, and a wrong password is refused.
+//! `reed-learner router` with TLS, a credentials file and its access control, clients with
+//! client.json5. Data flows between clients that log in, each role publishes only its own
+//! keys, and a wrong password, the example password and plain tcp are refused.
 
 use std::time::Duration;
 
@@ -29,7 +30,7 @@ fn tls_and_credentials_let_the_right_clients_in() {
         .output()
         .unwrap();
     assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
-    std::fs::write(dir.join("credentials.txt"), "reed:s3cret\n").unwrap();
+    std::fs::write(dir.join("credentials.txt"), "learner:s3cret-l\nactor:s3cret-a\n").unwrap();
     let port = free_port();
     let c = |p: &str| certs.join(p).display().to_string();
     let router_cfg = rewrite(
@@ -42,11 +43,15 @@ fn tls_and_credentials_let_the_right_clients_in() {
             ("deploy/multihost/credentials.txt", dir.join("credentials.txt").display().to_string()),
         ],
     );
-    let client_cfg = |name: &str, password: &str| {
+    let client_cfg = |name: &str, user: &str, password: &str| {
         let p = rewrite(
             "client.json5",
             &dir,
-            &[("deploy/multihost/certs/ca.pem", c("ca.pem")), ("\"change-me\"", format!("\"{password}\""))],
+            &[
+                ("deploy/multihost/certs/ca.pem", c("ca.pem")),
+                ("\"change-me\"", format!("\"{password}\"")),
+                ("user: \"actor\"", format!("user: \"{user}\"")),
+            ],
         );
         let to = dir.join(name);
         std::fs::rename(p, &to).unwrap();
@@ -67,16 +72,30 @@ fn tls_and_credentials_let_the_right_clients_in() {
     });
     assert!(router.running());
 
-    let good = client_cfg("good.json5", "s3cret");
-    let sub_session = good.open().expect("a client with the right password joins");
-    let sub = sub_session.declare_subscriber("reed/mh/x").wait().unwrap();
-    let pub_session = good.open().unwrap();
+    // The learner's and an actor's hosts log in; data flows both ways through the router.
+    let learner = client_cfg("learner.json5", "learner", "s3cret-l").open().expect("the learner logs in");
+    let actor = client_cfg("actor.json5", "actor", "s3cret-a").open().expect("an actor logs in");
+    let at_actor = actor.declare_subscriber("reed/mh/policy").wait().unwrap();
     std::thread::sleep(Duration::from_millis(500));
-    pub_session.put("reed/mh/x", b"over tls".to_vec()).wait().unwrap();
-    let got = sub.recv_timeout(Duration::from_secs(10)).unwrap().expect("the sample arrives through the router");
-    assert_eq!(got.payload().to_bytes().as_ref(), b"over tls");
+    learner.put("reed/mh/policy", b"weights".to_vec()).wait().unwrap();
+    let got = at_actor.recv_timeout(Duration::from_secs(10)).unwrap().expect("the policy arrives through the router");
+    assert_eq!(got.payload().to_bytes().as_ref(), b"weights");
+    // The router's access control: an actor may put transitions, not a policy or labels.
+    let at_learner = learner.declare_subscriber("reed/mh/**").wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    actor.put("reed/mh/policy", b"forged".to_vec()).wait().unwrap();
+    actor.put("reed/mh/teacher/labels", b"forged".to_vec()).wait().unwrap();
+    actor.put("reed/mh/transitions/a0", b"over tls".to_vec()).wait().unwrap();
+    let got = at_learner.recv_timeout(Duration::from_secs(10)).unwrap().expect("the transitions arrive");
+    assert_eq!(
+        (got.key_expr().as_str(), got.payload().to_bytes().as_ref()),
+        ("reed/mh/transitions/a0", &b"over tls"[..])
+    );
+    assert!(at_learner.recv_timeout(Duration::from_secs(2)).unwrap().is_none(), "nothing forged got through");
+    let err = client_cfg("example.json5", "actor", "change-me").open().map(|_| ()).expect_err("the example password");
+    assert!(err.to_string().contains("example"), "{err}");
 
-    let bad = client_cfg("bad.json5", "wrong");
+    let bad = client_cfg("bad.json5", "actor", "wrong");
     assert!(bad.open().is_err(), "a wrong password is refused");
     let plain = TransportConfig {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
