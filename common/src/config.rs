@@ -473,8 +473,11 @@ impl RunConfig {
         if crate::keys::RunKeys::new(&self.name).is_err() {
             return bad("name", "1-64 characters of [A-Za-z0-9_-]");
         }
-        if self.num_train_steps == 0 {
-            return bad("num_train_steps", "must be positive");
+        if !(1..=1_000_000_000).contains(&self.num_train_steps) {
+            return bad("num_train_steps", "must be in 1..=10^9");
+        }
+        if self.replay_capacity.is_some_and(|c| c > 1_000_000_000) {
+            return bad("replay_capacity", "must be at most 10^9 (and fit in memory)");
         }
         if self.eval_frequency == 0 {
             return bad("eval_frequency", "must be positive");

@@ -343,6 +343,24 @@ impl LearnerCore {
                 reason: format!("{} steps, longer than {task}'s {}-step episodes", p.segment, dims.episode_len),
             });
         }
+        // The replay buffer is allocated whole: one that cannot fit is refused by name here,
+        // not by the allocator aborting the process.
+        let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+        let row_bytes = 4 * (2 * dims.obs_dim + dims.act_dim + dims.qpos_dim + 3);
+        let need = capacity.saturating_mul(row_bytes) as u64;
+        if let Some(have) = available_memory()
+            && need > have
+        {
+            let field = if cfg.replay_capacity.is_some() { "replay_capacity" } else { "num_train_steps" };
+            return Err(CoreError::Config {
+                field,
+                reason: format!(
+                    "a replay buffer of {capacity} transitions needs {:.1} GB; this machine has {:.1} GB available",
+                    need as f64 / 1e9,
+                    have as f64 / 1e9
+                ),
+            });
+        }
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
         let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
@@ -363,7 +381,6 @@ impl LearnerCore {
             "kind": if resuming { "resume_build" } else { "start" }, "commit": BUILD_COMMIT, "name": cfg.name,
             "device": format!("{device:?}"),
         }))?;
-        let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
         let pebble = Pebble::new(cfg, task, dims, device, out_dir, resuming)?;
         let frozen = match (&cfg.reward, &cfg.reward_model) {
             (RewardSource::Model, Some(dir)) => Some(load_reward_model(dir, task, dims, device)?),
@@ -1149,6 +1166,20 @@ fn rollout_state_entropy(
     out
 }
 
+/// `MemAvailable` of `/proc/meminfo`, in bytes (None where there is no such file).
+fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kb: u64 = info
+        .lines()
+        .find_map(|l| l.strip_prefix("MemAvailable:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kb * 1024)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1177,6 +1208,17 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("reed-core-segment-{}", std::process::id()));
         let err = LearnerCore::new(&cfg, dims, &dir).err().expect("refused").to_string();
         assert!(err.contains("`pebble.segment`") && err.contains("1000-step episodes"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_replay_buffer_larger_than_the_memory_is_refused_by_name() {
+        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+        let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
+        let cfg = cfg.with_overrides(&["replay_capacity=900000000".into()]).unwrap();
+        let dir = std::env::temp_dir().join(format!("reed-core-memory-{}", std::process::id()));
+        let err = LearnerCore::new(&cfg, dims, &dir).err().expect("refused").to_string();
+        assert!(err.contains("`replay_capacity`") && err.contains("GB available"), "{err}");
         std::fs::remove_dir_all(&dir).ok();
     }
 
