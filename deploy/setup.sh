@@ -7,6 +7,8 @@
 #   deploy/setup.sh --python-anchors  also a venv with dm_control/mujoco (benchmarks, fixtures)
 #   deploy/setup.sh --browser         also Debian's chromium and chromium-driver (the labelling
 #                                     page's browser tests; apt-get, needs root)
+#   deploy/setup.sh --tensorboard     also a venv with TensorBoard (its reader checks reed's
+#                                     event files in the tests; `tensorboard --logdir runs`)
 set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
@@ -14,16 +16,18 @@ DM_CONTROL_VERSION=1.0.50
 METAWORLD_VERSION=3.1.1
 MATPLOTLIB_VERSION=3.9.2
 TORCH_VERSION=2.13.0
+TENSORBOARD_VERSION=2.19.0
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tp="$root/third_party"
 python=${PYTHON:-python3}
-want_anchors=0 want_browser=0
+want_anchors=0 want_browser=0 want_tensorboard=0
 for arg in "$@"; do
   case "$arg" in
     --python-anchors) want_anchors=1 ;;
     --browser) want_browser=1 ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    --tensorboard) want_tensorboard=1 ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
     *) echo "setup.sh: unknown argument '$arg'" >&2; exit 2 ;;
   esac
 done
@@ -143,7 +147,19 @@ if [ "$want_anchors" = 1 ]; then
   fi
 fi
 
-# 5. Optional: a headless browser for the labelling page's tests (Debian's packages).
+# 5. Optional: TensorBoard, whose own reader the tests use on reed's event files.
+if [ "$want_tensorboard" = 1 ]; then
+  tbv="$tp/tb-venv"
+  if [ ! -f "$tbv/.ready-$TENSORBOARD_VERSION" ]; then
+    say "creating $tbv with tensorboard==$TENSORBOARD_VERSION"
+    rm -rf "$tbv"
+    "$python" -m venv "$tbv"
+    "$tbv/bin/pip" install --quiet --no-cache-dir "tensorboard==$TENSORBOARD_VERSION" >&2
+    touch "$tbv/.ready-$TENSORBOARD_VERSION"
+  fi
+fi
+
+# 6. Optional: a headless browser for the labelling page's tests (Debian's packages).
 if [ "$want_browser" = 1 ] && ! { [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; }; then
   say "installing Debian's chromium and chromium-driver (browser tests)"
   sudo=""

@@ -22,3 +22,4 @@ pub mod sac;
 pub mod sac_cpu;
 pub mod service;
 pub mod task_defaults;
+pub mod tensorboard;
