@@ -48,7 +48,7 @@ esac
 [[ "$actors" =~ ^[1-9][0-9]*$ ]] || { echo "run_local.sh: --actors must be a positive integer" >&2; exit 2; }
 
 deploy/setup.sh
-cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher
+cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher -p reed-local
 bin="${CARGO_TARGET_DIR:-target}/release"
 
 # Resolve the config once (the learner validates it and names any bad field).

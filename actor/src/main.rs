@@ -39,8 +39,9 @@ enum Command {
         /// The run to join (keys under reed/<run>/).
         #[arg(long)]
         run: String,
+        /// The run's task; without it the actor asks the run's learner (and waits for one).
         #[arg(long)]
-        task: TaskName,
+        task: Option<TaskName>,
         /// This actor's id (unique in the run).
         #[arg(long, default_value = "a0")]
         id: String,
@@ -187,6 +188,10 @@ fn main() -> Result<()> {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let session = transport.apply(&Default::default())?.open()?;
+            let task = match task {
+                Some(t) => t,
+                None => service::ask_task(&session, &keys, std::time::Duration::from_secs(600))?,
+            };
             let cfg = service::ActorConfig { id, task, envs, seed, batch, crash_after, destabilise_at };
             let s = service::run(&session, &keys, &cfg)?;
             eprintln!(

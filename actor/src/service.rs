@@ -22,7 +22,7 @@ use reed_common::session::{
     DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, latest_subscriber,
     liveliness_token, put,
 };
-use reed_common::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TransitionBatch};
+use reed_common::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, RunInfo, TransitionBatch};
 use reed_envs::{Env, TaskName};
 use zenoh::Wait;
 
@@ -39,6 +39,8 @@ pub enum ActorError {
     Env(#[from] reed_envs::EnvError),
     #[error("the learner refused this actor: {0}")]
     Refused(String),
+    #[error("no learner of this run said its task within {0} s: pass --task, or start the learner")]
+    NoLearner(u64),
 }
 
 #[derive(Debug, Clone)]
@@ -171,6 +173,28 @@ fn restart_episode(
     slot.obs = f32s(slot.env.reset(None)?);
     slot.qpos = f32s(&slot.env.physics_state().qpos);
     Ok(())
+}
+
+/// The run's task, as its learner says (asked every second until one answers, at most `wait`).
+pub fn ask_task(session: &Session, keys: &RunKeys, wait: Duration) -> Result<TaskName, ActorError> {
+    let drops = DropCounter::default();
+    let end = Instant::now() + wait;
+    tracing::info!("no --task: asking the learner of {}", keys.run_info());
+    while Instant::now() < end {
+        if let Ok(replies) = session.get(keys.run_info()).timeout(Duration::from_secs(1)).wait() {
+            while let Ok(reply) = replies.recv() {
+                if let Ok(sample) = reply.result()
+                    && let Some(info) = decode_sample::<RunInfo>(sample, &drops)
+                {
+                    let task = info.task.parse::<TaskName>()?;
+                    tracing::info!(task = task.as_str(), "the learner's task");
+                    return Ok(task);
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_secs(1));
+    }
+    Err(ActorError::NoLearner(wait.as_secs()))
 }
 
 pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<ActorSummary, ActorError> {

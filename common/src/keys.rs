@@ -41,6 +41,10 @@ impl RunKeys {
     pub fn policy(&self) -> String {
         format!("{}/policy", self.prefix)
     }
+    /// The learner's queryable saying what the run is ([`crate::wire::RunInfo`]).
+    pub fn run_info(&self) -> String {
+        format!("{}/run", self.prefix)
+    }
     pub fn pace(&self) -> String {
         format!("{}/pace", self.prefix)
     }

@@ -231,6 +231,16 @@ pub struct PolicyUpdate {
 }
 impl Message for PolicyUpdate {}
 
+/// What a run is, as its learner answers on `run` (an actor started without `--task` asks).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    pub task: String,
+    pub obs_dim: u32,
+    pub act_dim: u32,
+    pub qpos_dim: u32,
+}
+impl Message for RunInfo {}
+
 /// Asks one actor for `episodes` deterministic evaluation episodes with a given policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalRequest {

@@ -240,6 +240,22 @@ impl<'a> LearnerService<'a> {
             })
             .wait()
             .map_err(zerr)?;
+        // What the run is, for actors started without `--task`.
+        let d = core.dims();
+        let info = reed_common::wire::encode(&reed_common::wire::RunInfo {
+            task: core.task().as_str().to_string(),
+            obs_dim: d.obs_dim as u32,
+            act_dim: d.act_dim as u32,
+            qpos_dim: d.qpos_dim as u32,
+        });
+        let info_key = k.run_info();
+        let _run_info = s
+            .declare_queryable(k.run_info())
+            .callback(move |q| {
+                let _ = q.reply(info_key.clone(), info.clone()).wait();
+            })
+            .wait()
+            .map_err(zerr)?;
         let mut live_actors: BTreeMap<String, ()> = BTreeMap::new();
         let (n, eval_every) = (cfg.num_train_steps, cfg.eval_frequency);
         // PPO: on-policy rounds instead of SAC's sliding credit window.

@@ -22,8 +22,12 @@ fn two_actors_finish_a_run_with_the_exact_label_budget() {
     let mut learner = c.learner(PRESET, &[]);
     let _teacher = c.teacher("teacher", &[]);
     let mut a0 = c.actor("a0", 100, "a0");
-    let mut a1 = c.actor("a1", 200, "a1");
+    // a1 is not told the task: it asks the learner.
+    let args: Vec<String> =
+        ["run", "--run", &c.run, "--id", "a1", "--seed", "200", "--connect", &c.endpoint].map(String::from).to_vec();
+    let mut a1 = reed_tests::Proc::spawn("a1", &reed_tests::bin("reed-actor"), &args, &c.dir);
     assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert!(a1.log_text().contains("the learner's task task=\"cheetah-run\""), "{}", a1.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
     assert_eq!(evals(&c), [1000, 2000, 3000, 4000]);
     let m = c.metrics();
