@@ -649,11 +649,13 @@ impl LearnerCore {
 
     /// The teacher's labels for query `id`. Returns false (and changes nothing) for an answer
     /// to a query that is not out — a duplicate or a stale one.
-    pub fn answer(&mut self, id: u64, labels: &[Label]) -> Result<bool, CoreError> {
-        self.apply_answer(id, labels, true)
+    /// `teacher`: who answered (a scripted kind, or `human:<labellers>`), kept with every
+    /// label in `labels.log` and in the round's metrics.
+    pub fn answer(&mut self, id: u64, labels: &[Label], teacher: &str) -> Result<bool, CoreError> {
+        self.apply_answer(id, labels, teacher, true)
     }
 
-    fn apply_answer(&mut self, id: u64, labels: &[Label], write_log: bool) -> Result<bool, CoreError> {
+    fn apply_answer(&mut self, id: u64, labels: &[Label], teacher: &str, write_log: bool) -> Result<bool, CoreError> {
         let Some(p) = self.pebble.as_mut() else { return Ok(false) };
         if p.pending.as_ref().is_none_or(|r| r.id != id) {
             return Ok(false);
@@ -669,7 +671,7 @@ impl LearnerCore {
         let heldout = if first { None } else { preference_accuracy(|o, a| p.ens.predict(o, a), &round.pairs, labels) };
         let t0 = Instant::now();
         let stats = if write_log {
-            p.feedback.finish(round, labels, &mut p.ens, &mut self.rng)?
+            p.feedback.finish(round, labels, teacher, &mut p.ens, &mut self.rng)?
         } else {
             p.feedback.apply(round, labels, &mut p.ens, &mut self.rng)?
         };
@@ -682,7 +684,7 @@ impl LearnerCore {
         let correlation = replay_correlation(&self.replay);
         self.profile.add(Phase::Relabel, t0.elapsed());
         self.metrics.write(json!({
-            "kind": "feedback_round", "step": self.step, "query_step": round_step, "round": round_id,
+            "kind": "feedback_round", "step": self.step, "query_step": round_step, "round": round_id, "teacher": teacher,
             "asked": stats.asked, "labelled": stats.labelled, "labels_total": p.feedback.asked,
             "reward_epochs": stats.train.epochs, "reward_train_accuracy": stats.train.accuracy,
             "reward_loss": stats.train.loss,
@@ -1034,8 +1036,8 @@ impl LearnerCore {
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
                 Err(e) => return Err(io(format!("reading {}", path.display()))(e)),
             };
-            if let Some(labels) = crate::pebble::logged_labels(&log, id, pairs) {
-                core.apply_answer(id, &labels, false)?;
+            if let Some((labels, teacher)) = crate::pebble::logged_labels(&log, id, pairs) {
+                core.apply_answer(id, &labels, teacher.as_deref().unwrap_or("unknown"), false)?;
                 from_log = pairs;
             }
         }

@@ -192,16 +192,19 @@ impl Feedback {
         &mut self,
         round: PendingRound,
         labels: &[Label],
+        teacher: &str,
         ens: &mut RewardEnsemble,
         rng: &mut impl Rng,
     ) -> Result<RoundStats, RoundError> {
         round.check_count(labels)?;
         let mut lines = String::new();
         for (i, ((a, b), &label)) in round.pairs.iter().zip(labels).enumerate() {
-            lines += &format!(
-                "{{\"query\":{},\"step\":{},\"pair\":{i},\"episodes\":[{},{}],\"starts\":[{},{}],\"label\":\"{label:?}\"}}\n",
-                round.id, round.step, a.episode, b.episode, a.start, b.start
-            );
+            let line = serde_json::json!({
+                "query": round.id, "step": round.step, "pair": i, "episodes": [a.episode, b.episode],
+                "starts": [a.start, b.start], "label": format!("{label:?}"), "teacher": teacher,
+            });
+            lines += &line.to_string();
+            lines.push('\n');
         }
         reed_common::label_log::append_durably(&mut self.log, lines.as_bytes()).map_err(RoundError::LabelLog)?;
         self.apply(round, labels, ens, rng)
@@ -231,9 +234,11 @@ impl Feedback {
     }
 }
 
-/// The labels of query `id` in a label log, in pair order, if all `pairs` of them are there.
-pub fn logged_labels(log: &str, id: u64, pairs: usize) -> Option<Vec<Label>> {
+/// The labels of query `id` in a label log, in pair order, if all `pairs` of them are there,
+/// and the teacher the log names for them (none in logs from before provenance).
+pub fn logged_labels(log: &str, id: u64, pairs: usize) -> Option<(Vec<Label>, Option<String>)> {
     let mut found: Vec<Option<Label>> = vec![None; pairs];
+    let mut teacher = None;
     for line in log.lines() {
         let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
         if v["query"].as_u64() != Some(id) {
@@ -248,9 +253,10 @@ pub fn logged_labels(log: &str, id: u64, pairs: usize) -> Option<Vec<Label>> {
         };
         if let Some(slot) = v["pair"].as_u64().and_then(|p| found.get_mut(p as usize)) {
             *slot = Some(label);
+            teacher = v["teacher"].as_str().map(str::to_string).or(teacher);
         }
     }
-    found.into_iter().collect()
+    Some((found.into_iter().collect::<Option<Vec<_>>>()?, teacher))
 }
 
 /// B-Pref's teacher margin: mean of the last (up to) 10 training-episode true returns, scaled

@@ -123,7 +123,9 @@ pub fn flat_config(cfg: &RunConfig) -> BTreeMap<String, String> {
 }
 
 /// The run's reward diagnostics and the commit that started it.
-fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>) {
+/// A run's diagnostics, the code that made it, and the teachers that actually answered its
+/// rounds (by kind: `oracle`, `human`, …; none in runs from before provenance was logged).
+fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>, Option<String>) {
     let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap_or_default();
     let lines: Vec<serde_json::Value> =
         text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).collect();
@@ -156,7 +158,10 @@ fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>) {
             .filter(|v| v["kind"] == "query")
             .find_map(|v| v["reed_projection_spread"].as_f64()),
     };
-    (d, commit)
+    let teachers: std::collections::BTreeSet<&str> =
+        rounds.iter().filter_map(|r| r["teacher"].as_str()).map(|t| t.split(':').next().unwrap_or(t)).collect();
+    let teacher = (!teachers.is_empty()).then(|| teachers.into_iter().collect::<Vec<_>>().join("+"));
+    (d, commit, teacher)
 }
 
 /// The runs in the subdirectories of `dirs` (each run a directory with a `config.toml`). A
@@ -211,13 +216,15 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
         }
         let learned = cfg.reward == RewardSource::Learned;
         let pebble = cfg.pebble.as_ref().filter(|_| learned);
-        let (diagnostics, commit) = run_meta(&run);
+        let (diagnostics, commit, answered_by) = run_meta(&run);
         out.runs.push(RunResult {
             name: cfg.name.clone(),
             task: cfg.task.clone(),
             method: Method::of(&cfg),
             feedback: pebble.map(|p| p.max_feedback),
-            teacher: pebble.map(|p| p.teacher.clone()),
+            // Who answered, where the run says (a `--human` run of an oracle preset is a
+            // person's), else the config's teacher.
+            teacher: pebble.map(|p| answered_by.clone().unwrap_or_else(|| p.teacher.clone())),
             seed: cfg.seed,
             curve,
             diagnostics,
@@ -1096,6 +1103,21 @@ mod tests {
         assert!(close(a.area.mean, 0.5) && close(b.area.mean, 1.0));
         let md = markdown(&t);
         assert!(md.contains("PEBBLE [sac.lr=0.001]") && md.contains("PEBBLE [sac.lr=0.0005]"), "{md}");
+    }
+
+    #[test]
+    fn a_run_is_reported_under_the_teacher_that_answered_it() {
+        let dir = std::env::temp_dir().join(format!("reed-report-teacher-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let rounds = [
+            r#"{"kind":"feedback_round","round":0,"teacher":"human:tab-a,tab-b"}"#,
+            r#"{"kind":"feedback_round","round":1,"teacher":"human:tab-a"}"#,
+        ];
+        std::fs::write(dir.join("metrics.jsonl"), rounds.join("\n")).unwrap();
+        assert_eq!(run_meta(&dir).2.as_deref(), Some("human"));
+        std::fs::write(dir.join("metrics.jsonl"), r#"{"kind":"feedback_round","round":0}"#).unwrap();
+        assert_eq!(run_meta(&dir).2, None, "a run from before provenance: the config's teacher");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -736,7 +736,9 @@ impl<'a> LearnerService<'a> {
 
     /// Whether the answer was used.
     fn answer(&mut self, core: &mut LearnerCore, a: TeacherAnswer) -> Result<bool, ServeError> {
-        match core.answer(a.id, &a.labels) {
+        // (A peer's string: bounded before it goes into every label's line.)
+        let teacher: String = a.teacher.chars().take(256).collect();
+        match core.answer(a.id, &a.labels, &teacher) {
             Ok(true) => {
                 self.out_query = None;
                 let (used, max) = core.labels().unwrap_or((0, 0));

@@ -86,7 +86,7 @@ fn a_label_log_of_any_bytes_gives_a_query_all_its_labels_or_none() {
         let text = String::from_utf8_lossy(&input).into_owned();
         let r = std::panic::catch_unwind(|| reed_learner::pebble::logged_labels(&text, 3, 5))
             .unwrap_or_else(|_| panic!("{hint}: panicked"));
-        if let Some(labels) = r {
+        if let Some((labels, _)) = r {
             assert_eq!(labels.len(), 5, "{hint}");
             complete += 1;
         }

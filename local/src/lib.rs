@@ -235,7 +235,9 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
     })
 }
 
-type Teacher = Option<(reed_teacher::ScriptedTeacher, bool)>;
+/// The in-process scripted teacher, whether it uses B-Pref's ε² thresholds, and its kind's
+/// name (each label's provenance).
+type Teacher = Option<(reed_teacher::ScriptedTeacher, bool, String)>;
 
 /// One progress line on stderr: steps, steps/s since the last line (`window`), the last
 /// episode's return, the last evaluation, labels used and the ETA.
@@ -264,7 +266,8 @@ fn progress_line(
 fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
     Ok(match (&cfg.reward, &cfg.pebble) {
         (RewardSource::Learned, Some(p)) => {
-            Some((reed_teacher::ScriptedTeacher::new(p.teacher.parse()?, cfg.seed as u64 + 7), p.bpref_eps_squared))
+            let kind: reed_teacher::TeacherKind = p.teacher.parse()?;
+            Some((reed_teacher::ScriptedTeacher::new(kind, cfg.seed as u64 + 7), p.bpref_eps_squared, kind.name()))
         }
         _ => None,
     })
@@ -273,9 +276,9 @@ fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
 /// A feedback round if one is due, answered on the spot by the scripted teacher.
 fn answer_due_round(core: &mut LearnerCore, teacher: &mut Teacher) -> Result<(), LocalError> {
     if let Some(query) = core.due_round()? {
-        let (t, eps_squared) = teacher.as_mut().expect("rounds happen only with a teacher");
+        let (t, eps_squared, name) = teacher.as_mut().expect("rounds happen only with a teacher");
         let labels = core.profile.time(Phase::Teacher, || t.answer(&query, *eps_squared))?;
-        core.answer(query.id, &labels)?;
+        core.answer(query.id, &labels, name)?;
     }
     Ok(())
 }

@@ -49,6 +49,13 @@ impl TeacherKind {
     }
 }
 
+impl TeacherKind {
+    /// The name a label's provenance records (`oracle`, `mistake`, …), as configs spell it.
+    pub fn name(self) -> String {
+        format!("{self:?}").to_lowercase()
+    }
+}
+
 impl std::str::FromStr for TeacherKind {
     type Err = TeacherError;
     fn from_str(s: &str) -> Result<Self, TeacherError> {

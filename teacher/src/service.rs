@@ -60,7 +60,8 @@ impl TeacherService {
                     match teacher.answer(&q, self.bpref_eps_squared) {
                         Ok(labels) => {
                             tracing::info!(query = q.id, pairs = labels.len(), "answered");
-                            let a = TeacherAnswer { id: q.id, teacher: self.id.clone(), labels };
+                            // Provenance: the kind that labelled (the learner logs it with every label).
+                            let a = TeacherAnswer { id: q.id, teacher: self.kind.name(), labels };
                             answered.insert(key, a.clone());
                             a
                         }

@@ -30,7 +30,7 @@ fn a_label_log_of_any_bytes_is_read_or_refused_never_a_panic() {
     let path = dir.join("labels.jsonl");
     let t = Instant::now();
     {
-        let mut b = LabelBook::open(&path, "human", Duration::from_secs(60)).unwrap();
+        let mut b = LabelBook::open(&path, Duration::from_secs(60)).unwrap();
         let q = query(0);
         let fp = fingerprint(&q);
         b.offer(q, fp.clone(), t);
@@ -57,7 +57,7 @@ fn a_label_log_of_any_bytes_is_read_or_refused_never_a_panic() {
     while let Some(input) = f.next_input() {
         let hint = f.replay_hint();
         std::fs::write(&path, &input).unwrap();
-        let opened = std::panic::catch_unwind(|| LabelBook::open(&path, "human", Duration::from_secs(60)))
+        let opened = std::panic::catch_unwind(|| LabelBook::open(&path, Duration::from_secs(60)))
             .unwrap_or_else(|_| panic!("{hint}: panicked"));
         match opened {
             Ok(mut b) => {

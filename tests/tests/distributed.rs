@@ -29,6 +29,7 @@ fn two_actors_finish_a_run_with_the_exact_label_budget() {
     assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
     assert!(a1.log_text().contains("the learner's task task=\"cheetah-run\""), "{}", a1.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
+    assert!(c.labels().iter().all(|l| l["teacher"] == "oracle"), "each label names the teacher's kind");
     assert_eq!(evals(&c), [1000, 2000, 3000, 4000]);
     let m = c.metrics();
     let summary = m.iter().find(|v| v["kind"] == "summary").expect("a summary line");

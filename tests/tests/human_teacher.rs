@@ -177,7 +177,13 @@ fn a_browser_labels_with_the_keys_and_the_learner_gets_exactly_those_labels() {
     for l in c.labels().iter().filter(|l| l["query"] == 0) {
         let k = format!("0:{}", l["pair"]);
         assert_eq!(l["label"].as_str(), want.get(&k).copied(), "pair {k}");
+        // Provenance: a person (the page's labeller id), not the preset's oracle.
+        assert!(l["teacher"].as_str().is_some_and(|t| t.starts_with("human:tab-")), "{l}");
     }
+    let rounds = || -> Vec<Value> { c.metrics().into_iter().filter(|m| m["kind"] == "feedback_round").collect() };
+    wait_until("round 0's metrics", LIMIT, || !rounds().is_empty());
+    let rounds = rounds();
+    assert!(rounds[0]["teacher"].as_str().is_some_and(|t| t.starts_with("human:")), "{}", rounds[0]);
     let (_, status) = http("GET", &addr, "/api/status", &[("X-Reed-Token", &token)], None);
     let status: Value = serde_json::from_str(&status).unwrap();
     let lines = std::fs::read_to_string(c.dir.join("human/labels.jsonl")).unwrap();

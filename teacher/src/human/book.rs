@@ -114,7 +114,6 @@ pub struct LabelBook {
     history: Vec<LogLine>,
     rounds: BTreeMap<u64, Round>,
     lease: Duration,
-    teacher_id: String,
 }
 
 /// A 64-bit FNV-1a of the query's wire encoding, as hex.
@@ -129,7 +128,7 @@ pub fn fingerprint(q: &TeacherQuery) -> String {
 
 impl LabelBook {
     /// Opens (or creates) the log at `path` and reads what it holds.
-    pub fn open(path: &Path, teacher_id: &str, lease: Duration) -> Result<LabelBook, BookError> {
+    pub fn open(path: &Path, lease: Duration) -> Result<LabelBook, BookError> {
         let io = |source| BookError::Io { path: path.to_path_buf(), source };
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(io)?;
@@ -154,14 +153,7 @@ impl LabelBook {
             }
         }
         let log = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
-        Ok(LabelBook {
-            path: path.to_path_buf(),
-            log,
-            history,
-            rounds: BTreeMap::new(),
-            lease,
-            teacher_id: teacher_id.to_string(),
-        })
+        Ok(LabelBook { path: path.to_path_buf(), log, history, rounds: BTreeMap::new(), lease })
     }
 
     /// Labels in the log (given and not undone), over every query it has seen.
@@ -356,7 +348,12 @@ impl LabelBook {
         for (&id, r) in self.rounds.iter_mut() {
             if r.answer.is_none() && r.complete_at.is_some_and(|t| now.duration_since(t) >= grace) {
                 let labels = r.labels.iter().map(|g| g.as_ref().expect("complete").label).collect();
-                let a = TeacherAnswer { id, teacher: self.teacher_id.clone(), labels };
+                // Provenance: `human:<labellers>` (which person gave which label is in this
+                // book's log, each line with its labeller).
+                let who: std::collections::BTreeSet<&str> =
+                    r.labels.iter().flatten().map(|g| g.labeller.as_str()).collect();
+                let teacher = format!("human:{}", who.into_iter().collect::<Vec<_>>().join(","));
+                let a = TeacherAnswer { id, teacher, labels };
                 r.answer = Some(a.clone());
                 out.push(a);
             }
@@ -444,7 +441,7 @@ mod tests {
     }
 
     fn book(dir: &Path) -> LabelBook {
-        LabelBook::open(&dir.join("labels.jsonl"), "human", Duration::from_secs(60)).unwrap()
+        LabelBook::open(&dir.join("labels.jsonl"), Duration::from_secs(60)).unwrap()
     }
 
     fn scratch(name: &str) -> PathBuf {
@@ -579,7 +576,7 @@ mod tests {
         let dir = scratch("corrupt");
         std::fs::create_dir_all(&dir).unwrap();
         std::fs::write(dir.join("labels.jsonl"), "{\"query\":1}\n").unwrap();
-        let e = LabelBook::open(&dir.join("labels.jsonl"), "h", Duration::from_secs(1)).err().unwrap();
+        let e = LabelBook::open(&dir.join("labels.jsonl"), Duration::from_secs(1)).err().unwrap();
         assert!(e.to_string().contains("line 1"), "{e}");
     }
 }

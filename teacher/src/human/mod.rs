@@ -177,7 +177,7 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
         )));
     }
     let token = load_or_make_token(&opts.state_dir)?;
-    let book = LabelBook::open(&opts.state_dir.join("labels.jsonl"), &opts.id, opts.lease)?;
+    let book = LabelBook::open(&opts.state_dir.join("labels.jsonl"), opts.lease)?;
     let logged = book.logged_labels();
     let hub = Arc::new(Hub {
         state: Mutex::new(HubState { book, pairs: HashMap::new(), stats: Stats::default() }),
