@@ -3,13 +3,15 @@
 # a scripted teacher and N actors as separate processes talking over zenoh on loopback.
 #
 #   deploy/run_local.sh [CONFIG.toml] [--preset NAME] [--actors N] [--name NAME] [--seed S]
-#                       [--port P] [--runs-dir DIR] [--human [--page-port P]] [--force]
+#                       [--port P] [--runs-dir DIR] [--human [--page-port P] [--no-wait]] [--force]
 #
 # A run directory that holds a run already (runs/<name>/metrics.jsonl) is refused: give
 # another `--name` (a `--seed` goes into the default name), or `--force` to start it over.
 # `--human`: people answer the queries in a browser instead of the scripted teacher; the
 # URL (with its access token) is printed at start. The labelling page is on loopback, port
-# 8737 unless `--page-port` says otherwise; labels are kept in runs/<name>/human/.
+# 8737 unless `--page-port` says otherwise; labels are kept in runs/<name>/human/. The run
+# stands still while a query is out, so a person's labels land where the schedule asked for
+# them (`--no-wait`: SAC goes on meanwhile, as with a scripted teacher).
 #
 # Default job: preset quick/cheetah-run/reed-contrastive/100/oracle with one actor (about 7
 # minutes here). `--preset tiny` is tiny/cheetah-run/reed-contrastive/50/oracle (well under 5
@@ -20,7 +22,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 page_port=8737 force=()
+config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 wait=1 page_port=8737 force=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --preset) preset=$2; shift 2 ;;
@@ -30,6 +32,7 @@ while [ $# -gt 0 ]; do
     --port) port=$2; shift 2 ;;
     --runs-dir) runs_dir=$2; shift 2 ;;
     --human) human=1; shift ;;
+    --no-wait) wait=0; shift ;;
     --force) force=(--force); shift ;;
     --page-port) page_port=$2; shift 2 ;;
     -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
@@ -110,7 +113,10 @@ trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130
 "$bin/reed-learner" credentials --run "$name" --dir "$run_dir/zenoh" >/dev/null
 zc() { echo "--zenoh-config=$run_dir/zenoh/$1.json5"; }
 echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $n_envs env(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
-"$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" "${force[@]}" \
+# A person's labels take minutes: the run stands still while a query is out (unless --no-wait).
+wait_flag=()
+[ "$human" = 1 ] && [ "$wait" = 1 ] && wait_flag=(--wait-for-labels)
+"$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" "${force[@]}" "${wait_flag[@]}" \
   --listen "$endpoint" "$(zc learner)" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
 learner=$!
 pids+=("$learner")

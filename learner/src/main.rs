@@ -43,6 +43,10 @@ enum Command {
         /// PPO: a round goes on without an actor that has sent nothing for this many seconds.
         #[arg(long, default_value_t = 30.0, value_parser = reed_common::config::parse_seconds)]
         round_timeout_s: f64,
+        /// SAC: take no step while a query is out, so a person's slow labels land at the step
+        /// that asked for them (run_local.sh --human sets it; `--no-wait` there does not).
+        #[arg(long)]
+        wait_for_labels: bool,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -111,6 +115,7 @@ fn main() -> Result<()> {
             resume,
             force,
             round_timeout_s,
+            wait_for_labels,
             transport,
         } => {
             reed_common::init_logging();
@@ -136,6 +141,7 @@ fn main() -> Result<()> {
                 checkpoint_every: checkpoint_every.unwrap_or(cfg.eval_frequency).max(1),
                 resume,
                 round_timeout: std::time::Duration::from_secs_f64(round_timeout_s),
+                wait_for_labels,
                 ..Default::default()
             };
             let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;
@@ -146,11 +152,16 @@ fn main() -> Result<()> {
                 println!("| {step} | {r:.1} |");
             }
             println!(
-                "{}: {} steps in {:.0}s, {} labels, {} batches ({:.1} MB) in, transport {:.1}% of the loop, {} bad messages dropped{}; plot in {}",
+                "{}: {} steps in {:.0}s, {} labels{}, {} batches ({:.1} MB) in, transport {:.1}% of the loop, {} bad messages dropped{}; plot in {}",
                 cfg.name,
                 s.steps,
                 s.wall_s,
                 s.labels,
+                if wait_for_labels {
+                    format!(" ({:.0}s of it waiting for them)", s.waited_for_labels_s)
+                } else {
+                    String::new()
+                },
                 s.batches,
                 s.bytes_in as f64 / 1e6,
                 100.0 * s.transport_s / s.wall_s.max(1e-9),

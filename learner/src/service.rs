@@ -67,6 +67,10 @@ pub struct ServeOptions {
     pub round_timeout: Duration,
     /// PPO: how long the first round waits for actors to bring the configured number of envs.
     pub join_grace: Duration,
+    /// SAC: while a query is out, take no step (so no update and no credit) until its
+    /// labels are in — for a person, whose labels take minutes: the run keeps the preset's
+    /// schedule exactly, labels applied at the step that asked for them.
+    pub wait_for_labels: bool,
 }
 
 impl Default for ServeOptions {
@@ -81,6 +85,7 @@ impl Default for ServeOptions {
             resume: false,
             round_timeout: Duration::from_secs(30),
             join_grace: Duration::from_secs(5),
+            wait_for_labels: false,
         }
     }
 }
@@ -102,6 +107,8 @@ pub struct ServeSummary {
     /// PPO rounds completed, and those that went on without an actor.
     pub rounds: u64,
     pub short_rounds: u64,
+    /// Seconds the run stood still waiting for labels (`wait_for_labels`).
+    pub waited_for_labels_s: f64,
 }
 
 struct ActorState {
@@ -154,6 +161,8 @@ pub struct LearnerService<'a> {
     policy_version: u64,
     policy_step: Option<u64>,
     out_query: Option<OutQuery>,
+    /// A batch whose steps from the index on wait for the open query's labels, and its stream.
+    held: Option<(TransitionBatch, usize, u32)>,
     out_evals: Vec<OutEval>,
     next_eval_id: u64,
     last_eval: Option<(u64, f64)>,
@@ -178,6 +187,7 @@ impl<'a> LearnerService<'a> {
             policy_version: 0,
             policy_step: None,
             out_query: None,
+            held: None,
             out_evals: Vec::new(),
             next_eval_id: 0,
             last_eval: None,
@@ -262,6 +272,8 @@ impl<'a> LearnerService<'a> {
         let ppo = core.ppo_config().map(|p| (p.n_envs as u64, p.rollout as u64));
         let mut last_progress = Instant::now();
         let mut window = (Instant::now(), 0u64);
+        // (PPO's rounds already wait for their rollouts; a query there is out between them.)
+        let wait_for_labels = self.opts.wait_for_labels && ppo.is_none();
         tracing::info!(run = %cfg.name, task = %cfg.task, steps = n, "learner waiting for actors on {}", k.join());
 
         while !core.done() {
@@ -322,63 +334,81 @@ impl<'a> LearnerService<'a> {
             }
             self.retry_evals(&live_actors, &eval_pub)?;
 
-            // Then data.
-            let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(20)) else {
-                if let Some((n_envs, rollout)) = ppo {
-                    // Nothing queued: a silent participant is really silent.
-                    self.drive_round(&mut core, n_envs, rollout, true, &pace, &policy_pub)?;
-                }
-                continue;
-            };
-            let bytes = sample.payload().len() as u64;
-            let Some(batch) = self.decode::<TransitionBatch>(&sample) else { continue };
-            let Some(actor) = self.actors.get_mut(&batch.actor).filter(|a| a.incarnation == batch.incarnation) else {
-                // A batch of an incarnation that never joined, or one that has been replaced.
-                self.drops.record(sample.key_expr().as_str(), &WireError::Shape("unknown actor incarnation".into()));
-                continue;
-            };
-            if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize)
-                != (dims.obs_dim, dims.act_dim, dims.qpos_dim)
-            {
-                self.drops
-                    .record(sample.key_expr().as_str(), &WireError::Shape("dimensions differ from the task's".into()));
+            // Then data: the rest of a batch held while a person labels, or the next batch.
+            if wait_for_labels && self.out_query.is_some() {
+                // A person's round: no step, no update, no credit until the labels are in.
+                let t0 = Instant::now();
+                std::thread::sleep(Duration::from_millis(20));
+                self.summary.waited_for_labels_s += t0.elapsed().as_secs_f64();
                 continue;
             }
-            if ppo.is_some() {
-                let in_round = self
-                    .round
-                    .as_ref()
-                    .is_some_and(|r| r.version == batch.policy_version && r.targets.contains_key(&batch.actor));
-                if !in_round || batch.sample.len() != batch.action.len() {
-                    // A late batch of a round given up on, or one without PPO's draws.
-                    let why = if in_round { "a PPO batch without its draws" } else { "not of the open round" };
-                    self.drops.record(sample.key_expr().as_str(), &WireError::Shape(why.into()));
+            let (batch, start, stream) = if let Some(h) = self.held.take() {
+                h
+            } else {
+                let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(20)) else {
+                    if let Some((n_envs, rollout)) = ppo {
+                        // Nothing queued: a silent participant is really silent.
+                        self.drive_round(&mut core, n_envs, rollout, true, &pace, &policy_pub)?;
+                    }
+                    continue;
+                };
+                let bytes = sample.payload().len() as u64;
+                let Some(batch) = self.decode::<TransitionBatch>(&sample) else { continue };
+                let Some(actor) = self.actors.get_mut(&batch.actor).filter(|a| a.incarnation == batch.incarnation)
+                else {
+                    // A batch of an incarnation that never joined, or one that has been replaced.
+                    self.drops
+                        .record(sample.key_expr().as_str(), &WireError::Shape("unknown actor incarnation".into()));
+                    continue;
+                };
+                if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize)
+                    != (dims.obs_dim, dims.act_dim, dims.qpos_dim)
+                {
+                    self.drops.record(
+                        sample.key_expr().as_str(),
+                        &WireError::Shape("dimensions differ from the task's".into()),
+                    );
                     continue;
                 }
-                if let Some(r) = self.round.as_mut()
-                    && let Some(t) = r.targets.get_mut(&batch.actor)
-                {
-                    t.1 = Instant::now();
+                if ppo.is_some() {
+                    let in_round = self
+                        .round
+                        .as_ref()
+                        .is_some_and(|r| r.version == batch.policy_version && r.targets.contains_key(&batch.actor));
+                    if !in_round || batch.sample.len() != batch.action.len() {
+                        // A late batch of a round given up on, or one without PPO's draws.
+                        let why = if in_round { "a PPO batch without its draws" } else { "not of the open round" };
+                        self.drops.record(sample.key_expr().as_str(), &WireError::Shape(why.into()));
+                        continue;
+                    }
+                    if let Some(r) = self.round.as_mut()
+                        && let Some(t) = r.targets.get_mut(&batch.actor)
+                    {
+                        t.1 = Instant::now();
+                    }
                 }
-            }
-            if batch.seq != actor.next_seq {
-                tracing::warn!(actor = %batch.actor, "batch {} after {}: {} missing", batch.seq, actor.next_seq, batch.seq.saturating_sub(actor.next_seq));
-            }
-            if u64::from(batch.env) >= actor.envs {
-                // Each env is a replay stream: only the envs the actor joined with.
-                self.drops.record(sample.key_expr().as_str(), &WireError::Shape("an env beyond the actor's".into()));
-                continue;
-            }
-            actor.next_seq = batch.seq.saturating_add(1);
-            actor.last_heard = Instant::now();
-            let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
-                self.next_stream += 1;
-                self.next_stream - 1
-            });
-            self.summary.batches += 1;
-            self.summary.bytes_in += bytes;
+                if batch.seq != actor.next_seq {
+                    tracing::warn!(actor = %batch.actor, "batch {} after {}: {} missing", batch.seq, actor.next_seq, batch.seq.saturating_sub(actor.next_seq));
+                }
+                if u64::from(batch.env) >= actor.envs {
+                    // Each env is a replay stream: only the envs the actor joined with.
+                    self.drops
+                        .record(sample.key_expr().as_str(), &WireError::Shape("an env beyond the actor's".into()));
+                    continue;
+                }
+                actor.next_seq = batch.seq.saturating_add(1);
+                actor.last_heard = Instant::now();
+                let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
+                    self.next_stream += 1;
+                    self.next_stream - 1
+                });
+                self.summary.batches += 1;
+                self.summary.bytes_in += bytes;
+                (batch, 0, stream)
+            };
             let (o, a, q) = (dims.obs_dim, dims.act_dim, dims.qpos_dim);
-            for i in 0..batch.len() {
+            let mut paused_at = None;
+            for i in start..batch.len() {
                 if core.done() {
                     break;
                 }
@@ -393,6 +423,11 @@ impl<'a> LearnerService<'a> {
                     tracing::info!(query = query.id, pairs = query.pairs.len(), step, "feedback round: query out");
                     Self::send(&mut self.summary, &query_pub, &query)?;
                     self.out_query = Some(OutQuery { query, sent_at: Instant::now() });
+                    if wait_for_labels {
+                        // This step and the batch's rest wait for the labels.
+                        paused_at = Some(i);
+                        break;
+                    }
                 }
                 core.update();
                 let draw = (!batch.sample.is_empty()).then(|| &batch.sample[i * a..][..a]);
@@ -420,7 +455,12 @@ impl<'a> LearnerService<'a> {
                     core.checkpoint(out_dir)?;
                 }
             }
-            let actor = self.actors.get_mut(&batch.actor).expect("looked up above");
+            if let Some(i) = paused_at {
+                self.held = Some((batch, i, stream));
+                continue;
+            }
+            // (The actor may have been replaced while its batch was held.)
+            let Some(actor) = self.actors.get_mut(&batch.actor) else { continue };
             actor.received = actor.received.saturating_add(batch.len() as u64);
             if ppo.is_none() {
                 let grant = Pace {
@@ -508,6 +548,7 @@ impl<'a> LearnerService<'a> {
             "answers_ignored": self.summary.answers_ignored, "dropped": self.drops.total(),
             "transport_s": self.summary.transport_s, "batches": self.summary.batches, "bytes_in": self.summary.bytes_in,
             "rounds": self.summary.rounds, "short_rounds": self.summary.short_rounds,
+            "waited_for_labels_s": self.summary.waited_for_labels_s,
         }))?;
         Ok(self.summary)
     }

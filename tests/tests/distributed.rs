@@ -351,3 +351,29 @@ fn an_actor_survives_an_unstable_episode_and_refuses_a_policy_that_cannot_act() 
         assert!(a.stderr_summary().contains(" 1 policies refused"), "{}", a.stderr_summary());
     }
 }
+
+#[test]
+fn a_run_that_waits_for_labels_applies_each_round_at_the_step_that_asked() {
+    let c = Cluster::new("wait_labels");
+    let mut learner = c.learner(PRESET, &["--wait-for-labels"]);
+    // A slow teacher: each round's labels take 3 s, as a (fast) person's might.
+    let _teacher = c.teacher("teacher", &["--delay-s", "3"]);
+    let _a0 = c.actor("a0", 100, "a0");
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    let m = c.metrics();
+    let rounds: Vec<(u64, u64)> = m
+        .iter()
+        .filter(|v| v["kind"] == "feedback_round")
+        .map(|v| (v["query_step"].as_u64().unwrap(), v["step"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(
+        rounds,
+        [(2000, 2000), (2300, 2300), (2600, 2600), (2900, 2900), (3200, 3200)],
+        "labels at the asking step"
+    );
+    let summary = m.iter().find(|v| v["kind"] == "summary").unwrap();
+    let waited = summary["waited_for_labels_s"].as_f64().unwrap();
+    assert!(waited >= 5.0 * 3.0, "the run stood still for the labels: {summary}");
+    assert!(learner.stdout_text().contains("of it waiting for them"), "{}", learner.stdout_text());
+}
