@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use reed_envs::{NumpyRandomState, PhysicsState, TaskName};
 
+mod eval;
 mod service;
 
 #[derive(Parser)]
@@ -32,6 +33,21 @@ enum Command {
         seed: u32,
         #[arg(long, default_value_t = 2)]
         episodes: usize,
+    },
+    /// Watch and evaluate a trained policy: deterministic episodes of RUN_DIR's
+    /// actor.safetensors, their true returns printed, and with --html a player of them.
+    Eval {
+        /// A run directory (with config.toml and actor.safetensors), e.g. runs/NAME.
+        #[arg(long)]
+        policy: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        episodes: u32,
+        /// The env's seed (episode i is the i-th reset from it).
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        /// Write a self-contained HTML player of the episodes here.
+        #[arg(long)]
+        html: Option<PathBuf>,
     },
     /// Join a run over zenoh: step envs with the learner's newest policy, publish transitions,
     /// answer evaluation requests, until the learner finishes the run.
@@ -184,6 +200,10 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),
         Command::Random { task, seed, episodes } => random(task, seed, episodes),
+        Command::Eval { policy, episodes, seed, html } => {
+            anyhow::ensure!((1..=service::MAX_EVAL_EPISODES).contains(&episodes), "--episodes must be in 1..=1000");
+            eval::eval(&policy, episodes, seed, html.as_deref())
+        }
         Command::Run { run, task, id, envs, seed, batch, crash_after, destabilise_at, transport } => {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
             let keys = reed_common::keys::RunKeys::new(&run)?;

@@ -27,7 +27,7 @@ use reed_envs::{Env, TaskName};
 use zenoh::Wait;
 
 /// SAC's log-std clamp (B-Pref's `log_std_bounds`).
-const LOG_STD_BOUNDS: (f32, f32) = (-5.0, 2.0);
+pub const LOG_STD_BOUNDS: (f32, f32) = (-5.0, 2.0);
 
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
@@ -116,11 +116,14 @@ fn load_policy(update: &PolicyUpdate, obs_dim: usize, act_dim: usize) -> Option<
 /// task's success condition at some step (empty for tasks without one). An episode whose env
 /// fails (a MuJoCo warning) is dropped and one more is run in its place, up to `episodes` such
 /// failures; `resets` counts them.
-fn evaluate(
+/// `on_state(episode, t, env)` sees every state of every kept episode (`t = 0` after the
+/// reset; a failed episode's run again from `t = 0` under the same index).
+pub fn evaluate(
     policy: &Policy,
     env: &mut dyn Env,
     episodes: u32,
     resets: &mut u64,
+    mut on_state: impl FnMut(usize, usize, &dyn Env),
 ) -> Result<(Vec<f64>, Vec<bool>), ActorError> {
     let act_dim = env.spec().action_dim();
     let (mut a32, mut a64) = (vec![0.0f32; act_dim], vec![0.0f64; act_dim]);
@@ -128,8 +131,9 @@ fn evaluate(
     let mut failures = 0;
     'episodes: while returns.len() < episodes as usize {
         env.reset(None)?;
+        on_state(returns.len(), 0, env);
         let (mut total, mut success) = (0.0, None::<bool>);
-        loop {
+        for t in 1.. {
             policy.act(&f32s(env.obs()), None, &mut a32).expect("sizes checked at load");
             a64.iter_mut().zip(&a32).for_each(|(d, &s)| *d = s as f64);
             let s = match env.step(&a64) {
@@ -142,6 +146,7 @@ fn evaluate(
                 }
                 Err(e) => return Err(e.into()),
             };
+            on_state(returns.len(), t, env);
             total += s.reward;
             if let Some(now) = s.success {
                 success = Some(success.unwrap_or(false) || now);
@@ -340,7 +345,8 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 continue;
             }
             let Some(p) = load_policy(&req.policy, obs_dim, act_dim) else { continue };
-            let (returns, successes) = evaluate(&p, eval_env.as_mut(), req.episodes, &mut summary.env_resets)?;
+            let (returns, successes) =
+                evaluate(&p, eval_env.as_mut(), req.episodes, &mut summary.env_resets, |_, _, _| {})?;
             summary.evals += 1;
             put(
                 &eval_pub,

@@ -6,6 +6,10 @@
 //! orientation for one `qpos`. A client draws them however it likes (the labelling page
 //! draws them on a 2D canvas).
 
+/// The canvas renderer of what [`Kinematics`] poses (JavaScript, for pages that draw
+/// segments or episodes: the labelling page and the policy player).
+pub const RENDER_JS: &str = include_str!("render.js");
+
 use mujoco_rs::mujoco_c::{self as mj, mjtGeom, mjtObj};
 use serde::Serialize;
 

@@ -21,7 +21,7 @@ mod rng;
 use serde::{Deserialize, Serialize};
 
 pub use dmc::{Cheetah, DmcEnv, DmcTask, Quadruped, Walker};
-pub use kinematics::{Camera, Frame, Kinematics, Scene, SceneGeom, Shape};
+pub use kinematics::{Camera, Frame, Kinematics, RENDER_JS, Scene, SceneGeom, Shape};
 pub use metaworld::{MetaWorldEnv, MetaWorldTask};
 pub use physics::{Physics, PhysicsError};
 pub use point_mass::PointMassReach;

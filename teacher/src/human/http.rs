@@ -49,7 +49,13 @@ use tokio::sync::Semaphore;
 
 use super::{BookError, Hub};
 
-const PAGE: &str = include_str!("page.html");
+const PAGE_TEMPLATE: &str = include_str!("page.html");
+
+/// The page, with the renderer it shares with the policy player put in.
+fn page() -> &'static str {
+    static PAGE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PAGE.get_or_init(|| PAGE_TEMPLATE.replace("/*RENDER_JS*/", reed_envs::RENDER_JS))
+}
 /// A long poll waits at most this long (pages poll again).
 const MAX_WAIT: Duration = Duration::from_secs(20);
 /// A labeller id: what a page makes up for itself.
@@ -309,7 +315,9 @@ impl Server {
 
 fn route(hub: &Hub, method: &Method, path: &str, query: &str, body: &str) -> Reply {
     match (method, path) {
-        (&Method::GET, "/") => Reply { status: 200, body: PAGE.to_string(), content_type: "text/html; charset=utf-8" },
+        (&Method::GET, "/") => {
+            Reply { status: 200, body: page().to_string(), content_type: "text/html; charset=utf-8" }
+        }
         (&Method::GET, "/api/next") => next(hub, query),
         (&Method::GET, "/api/status") => status(hub),
         (&Method::POST, "/api/label") => label(hub, body),
