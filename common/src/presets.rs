@@ -14,8 +14,8 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::config::{
-    Algorithm, DeviceConfig, PebbleSection, PpoSection, ReedSection, RewardNet, RewardSource, RunConfig, SacSection,
-    Sampler, SprObjective,
+    Algorithm, DeviceConfig, DeviceKind, PebbleSection, PpoSection, ReedSection, RewardNet, RewardSource, RunConfig,
+    SacSection, Sampler, SprObjective,
 };
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -319,7 +319,13 @@ impl Preset {
             ppo: PpoSection::default(),
             pebble,
             reed: self.reed(),
-            device: DeviceConfig { threads: 1, ..Default::default() },
+            // The paper's scale is GPU work where there is a GPU; the smaller ones are sized
+            // for a CPU core.
+            device: DeviceConfig {
+                threads: 1,
+                kind: if self.scale == Scale::Paper { DeviceKind::Auto } else { DeviceKind::Cpu },
+                ..Default::default()
+            },
             transport: Default::default(),
         }
     }
@@ -483,7 +489,11 @@ impl Preset {
             ppo,
             pebble,
             reed: self.reed(),
-            device: DeviceConfig { threads: 1, ..Default::default() },
+            device: DeviceConfig {
+                threads: 1,
+                kind: if self.scale == Scale::Paper { DeviceKind::Auto } else { DeviceKind::Cpu },
+                ..Default::default()
+            },
             transport: Default::default(),
         }
     }

@@ -95,6 +95,24 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
             && text.contains("(preset tiny/cheetah-run/sac, seed 0)"),
         "{text}"
     );
+    // Variants: an axis of named `--set`s, on top of the overrides, learned-reward runs only.
+    let with_variants = format!(
+        "{}\n[variants]\ndefault = []\nlr-half = [\"sac.lr=0.00015\"]\n",
+        std::fs::read_to_string(&matrix).unwrap()
+    );
+    std::fs::write(&matrix, &with_variants).unwrap();
+    let (ok, text) = exp(&["run", m, "--dry-run"]);
+    assert!(ok, "{text}");
+    assert!(text.contains("3 runs in"), "{text}");
+    assert!(
+        text.contains("tiny-cheetah-run-pebble-50-oracle-lr-half-s0 (preset tiny/cheetah-run/pebble/50/oracle, seed 0, --set pebble.reward_update=7, --set sac.lr=0.00015)"),
+        "{text}"
+    );
+    std::fs::write(&matrix, with_variants.replace("sac.lr=0.00015", "sac.lr=-1")).unwrap();
+    let (ok, text) = exp(&["status", m]);
+    assert!(!ok && text.contains("lr-half") && text.contains("sac.lr"), "{text}");
+    std::fs::write(&matrix, with_variants.replace("\n[variants]\ndefault = []\nlr-half = [\"sac.lr=0.00015\"]\n", ""))
+        .unwrap();
     std::fs::write(&matrix, std::fs::read_to_string(&matrix).unwrap().replace("reward_update=7", "nope=1")).unwrap();
     let (ok, text) = exp(&["status", m]);
     assert!(!ok && text.contains("--set pebble.nope=1") && text.contains("unknown field `nope`"), "{text}");

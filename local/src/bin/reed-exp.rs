@@ -17,7 +17,16 @@
 //! teachers = ["oracle"]
 //! seeds = 5                     # seeds 0..5
 //! overrides = ["reed.heads=paper"]   # optional: `--set`s for every learned-reward run
+//!
+//! [variants]                    # optional: one more axis, each a named set of `--set`s
+//! default = []
+//! lr-half = ["sac.lr=0.00015"]
+//! paper-heads = ["reed.heads=paper"]
 //! ```
+//!
+//! `variants` make settings an axis of their own: every learned-reward run of the matrix is
+//! run once per variant (named `…-<variant>-s<seed>`; the variant `default`, or one with
+//! no sets, keeps the plain name), on top of `overrides`.
 //!
 //! `overrides` make an ablation: they apply to the learned-reward runs only (the true-reward
 //! baselines are the divisor and stay as the preset has them), so give an ablation its own
@@ -71,6 +80,8 @@ struct Matrix {
     seeds: u32,
     #[serde(default)]
     overrides: Vec<String>,
+    #[serde(default)]
+    variants: std::collections::BTreeMap<String, Vec<String>>,
 }
 
 impl Matrix {
@@ -83,6 +94,13 @@ impl Matrix {
         let m: Matrix = toml::from_str(&text).with_context(|| format!("{} is not a matrix file", path.display()))?;
         if m.seeds == 0 || m.tasks.is_empty() || m.methods.is_empty() {
             bail!("{}: tasks, methods and seeds must not be empty", path.display());
+        }
+        if let Some(v) = m
+            .variants
+            .keys()
+            .find(|v| v.is_empty() || !v.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
+        {
+            bail!("{}: variant {v:?}: a name of letters, digits, '-' and '_'", path.display());
         }
         Ok(m)
     }
@@ -118,18 +136,36 @@ impl Matrix {
                             })
                             .collect()
                     };
+                    // The variants axis (learned-reward runs only: the baselines are the divisor).
+                    let plain = [(String::new(), Vec::new())];
+                    let variants: Vec<(String, Vec<String>)> = if m.is_baseline() || self.variants.is_empty() {
+                        plain.to_vec()
+                    } else {
+                        self.variants.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
+                    };
                     for p in presets {
                         // Parsing names any bad scale, task, amount or teacher now, not mid-run.
                         let preset: Preset = p.parse().map_err(|e| anyhow::anyhow!("preset {p}: {e}"))?;
-                        let sets = if m.is_baseline() { Vec::new() } else { self.overrides.clone() };
-                        // A bad override fails now, naming the key, not in every run.
-                        preset.config().with_overrides(&sets).map_err(|e| anyhow::anyhow!("preset {p}: {e}"))?;
-                        out.push(Job {
-                            name: format!("{}-s{seed}", p.replace('/', "-")),
-                            preset: preset.to_string(),
-                            seed,
-                            sets,
-                        });
+                        for (variant, extra) in &variants {
+                            let mut sets = if m.is_baseline() { Vec::new() } else { self.overrides.clone() };
+                            sets.extend(extra.iter().cloned());
+                            // A bad override fails now, naming the key, not in every run.
+                            preset
+                                .config()
+                                .with_overrides(&sets)
+                                .map_err(|e| anyhow::anyhow!("preset {p} {variant}: {e}"))?;
+                            let tag = if variant.is_empty() || variant == "default" || extra.is_empty() {
+                                String::new()
+                            } else {
+                                format!("-{variant}")
+                            };
+                            out.push(Job {
+                                name: format!("{}{tag}-s{seed}", p.replace('/', "-")),
+                                preset: preset.to_string(),
+                                seed,
+                                sets,
+                            });
+                        }
                     }
                 }
             }
