@@ -9,6 +9,8 @@
 #                                     page's browser tests; apt-get, needs root)
 #   deploy/setup.sh --tensorboard     also a venv with TensorBoard (its reader checks reed's
 #                                     event files in the tests; `tensorboard --logdir runs`)
+#   deploy/setup.sh --python-client   also a venv with eclipse-zenoh, for Python clients of a
+#                                     run (examples/python_teacher.py and its test)
 set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
@@ -17,17 +19,19 @@ METAWORLD_VERSION=3.1.1
 MATPLOTLIB_VERSION=3.9.2
 TORCH_VERSION=2.13.0
 TENSORBOARD_VERSION=2.19.0
+ZENOH_VERSION=1.10.2
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tp="$root/third_party"
 python=${PYTHON:-python3}
-want_anchors=0 want_browser=0 want_tensorboard=0
+want_anchors=0 want_browser=0 want_tensorboard=0 want_python_client=0
 for arg in "$@"; do
   case "$arg" in
     --python-anchors) want_anchors=1 ;;
     --browser) want_browser=1 ;;
     --tensorboard) want_tensorboard=1 ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    --python-client) want_python_client=1 ;;
+    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
     *) echo "setup.sh: unknown argument '$arg'" >&2; exit 2 ;;
   esac
 done
@@ -159,7 +163,19 @@ if [ "$want_tensorboard" = 1 ]; then
   fi
 fi
 
-# 6. Optional: a headless browser for the labelling page's tests (Debian's packages).
+# 6. Optional: zenoh for Python clients (the version reed links).
+if [ "$want_python_client" = 1 ]; then
+  zv="$tp/zenoh-venv"
+  if [ ! -f "$zv/.ready-$ZENOH_VERSION" ]; then
+    say "creating $zv with eclipse-zenoh==$ZENOH_VERSION"
+    rm -rf "$zv"
+    "$python" -m venv "$zv"
+    "$zv/bin/pip" install --quiet --no-cache-dir "eclipse-zenoh==$ZENOH_VERSION" >&2
+    touch "$zv/.ready-$ZENOH_VERSION"
+  fi
+fi
+
+# 7. Optional: a headless browser for the labelling page's tests (Debian's packages).
 if [ "$want_browser" = 1 ] && ! { [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; }; then
   say "installing Debian's chromium and chromium-driver (browser tests)"
   sudo=""
