@@ -834,6 +834,9 @@ impl LearnerCore {
         let tensors = vars("ens", &p.ens.vs);
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
         Tensor::save_multi(&named, &path).map_err(|e| model_err(&path, e))?;
+        // The same weights for PyTorch and other readers (`examples/reward_model.py`).
+        let st = out_dir.join(REWARD_MODEL_SAFETENSORS);
+        std::fs::write(&st, p.ens.to_safetensors()).map_err(io(format!("writing {}", st.display())))?;
         Ok(Some(path))
     }
 
@@ -1109,6 +1112,8 @@ fn reward_config(p: &PebbleSection, task: TaskName, dims: EnvDims) -> RewardConf
 
 /// The file a finished learned-reward run leaves its reward model in.
 pub const REWARD_MODEL_FILE: &str = "reward_model.pt";
+/// The reward model as safetensors with PyTorch's names ([`RewardEnsemble::to_safetensors`]).
+pub const REWARD_MODEL_SAFETENSORS: &str = "reward_model.safetensors";
 
 /// A finished run's reward model, as `reward = "model"` trains on it: the net's shape from
 /// the run's `config.toml`, its weights from `reward_model.pt`.

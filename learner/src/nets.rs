@@ -195,11 +195,14 @@ pub fn soft_update(source: &nn::VarStore, target: &mut nn::VarStore, tau: f64) {
 
 /// Every parameter of `vs` as safetensors bytes (f32, names sorted), the format actors load.
 pub fn to_safetensors(vs: &nn::VarStore) -> Result<Vec<u8>, safetensors::SafeTensorError> {
-    tensors_to_safetensors(vs.variables().into_iter().collect())
+    tensors_to_safetensors(vs.variables().into_iter().collect(), None)
 }
 
-/// Named tensors as safetensors bytes (f32, names sorted).
-pub fn tensors_to_safetensors(mut vars: Vec<(String, Tensor)>) -> Result<Vec<u8>, safetensors::SafeTensorError> {
+/// Named tensors as safetensors bytes (f32, names sorted), with the header's `__metadata__`.
+pub fn tensors_to_safetensors(
+    mut vars: Vec<(String, Tensor)>,
+    metadata: Option<std::collections::HashMap<String, String>>,
+) -> Result<Vec<u8>, safetensors::SafeTensorError> {
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let data: Vec<(String, Vec<usize>, Vec<u8>)> = vars
         .iter()
@@ -216,7 +219,7 @@ pub fn tensors_to_safetensors(mut vars: Vec<(String, Tensor)>) -> Result<Vec<u8>
             (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes).unwrap())
         })
         .collect();
-    safetensors::serialize(views, None)
+    safetensors::serialize(views, metadata)
 }
 
 /// Loads safetensors bytes written by [`to_safetensors`] (or by PyTorch) into `vs`.

@@ -334,7 +334,7 @@ impl Ppo {
             named.push(("obs_norm.mean".into(), Tensor::from_slice(&mean)));
             named.push(("obs_norm.var".into(), Tensor::from_slice(&var)));
         }
-        tensors_to_safetensors(named).expect("serialising f32 tensors")
+        tensors_to_safetensors(named, None).expect("serialising f32 tensors")
     }
 
     /// The policy's mean μ(s) of raw observations (before clipping), without gradient.

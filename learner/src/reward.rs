@@ -159,6 +159,34 @@ impl RewardEnsemble {
         RewardEnsemble { cfg, vs, members, opt, device }
     }
 
+    /// The ensemble as safetensors, for PyTorch and anything else: PyTorch's names for the
+    /// `nn.Linear`s (`member{m}.state_encoder.weight`, `member{m}.trunk.{i}.bias`,
+    /// `member{m}.head.weight`, …) and the architecture in the header's metadata, so a
+    /// module built from it (`examples/reward_model.py`) loads them with `load_state_dict`
+    /// and predicts what [`RewardEnsemble::predict`] does: per member, LeakyReLU(0.01) after
+    /// every layer but the head, tanh on the head, and the members' mean.
+    pub fn to_safetensors(&self) -> Vec<u8> {
+        let (state_embed, action_embed) = match self.cfg.arch {
+            RewardArch::Base => (0, 0),
+            RewardArch::Saf { state_embed, action_embed } => (state_embed, action_embed),
+        };
+        let meta = [
+            ("format", "reed reward ensemble".to_string()),
+            ("obs_dim", self.cfg.obs_dim.to_string()),
+            ("act_dim", self.cfg.act_dim.to_string()),
+            ("members", self.cfg.members.to_string()),
+            ("layers", self.cfg.layers.to_string()),
+            ("hidden", self.cfg.hidden.to_string()),
+            ("state_embed", state_embed.to_string()),
+            ("action_embed", action_embed.to_string()),
+            ("activation", "leaky_relu(0.01)".to_string()),
+            ("output", "tanh, members averaged".to_string()),
+        ];
+        let meta = meta.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+        crate::nets::tensors_to_safetensors(self.vs.variables().into_iter().collect(), Some(meta))
+            .expect("serialising f32 tensors")
+    }
+
     /// The ensemble mean r̂(s, a) for `n` rows (row-major obs and actions): what relabelling
     /// writes into the replay buffer.
     pub fn predict(&self, obs: &[f32], act: &[f32]) -> Vec<f32> {
