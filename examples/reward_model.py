@@ -21,7 +21,7 @@ import sys
 import torch
 from torch import nn
 
-DTYPES = {"F32": torch.float32, "F64": torch.float64, "BF16": torch.bfloat16}
+DTYPES = {"F32": torch.float32, "F64": torch.float64, "BF16": torch.bfloat16, "U8": torch.uint8}
 
 
 def read_safetensors(path):

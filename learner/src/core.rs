@@ -673,7 +673,7 @@ impl LearnerCore {
         let stats = if write_log {
             p.feedback.finish(round, labels, teacher, &mut p.ens, &mut self.rng)?
         } else {
-            p.feedback.apply(round, labels, &mut p.ens, &mut self.rng)?
+            p.feedback.apply(round, labels, teacher, &mut p.ens, &mut self.rng)?
         };
         self.profile.add(Phase::RewardTraining, t0.elapsed());
         let t0 = Instant::now();

@@ -10,6 +10,7 @@ pub mod nets;
 pub mod optim;
 pub mod pebble;
 pub mod ppo;
+pub mod prefs;
 pub mod profile;
 pub mod query;
 pub mod reed;

@@ -64,6 +64,14 @@ enum Command {
         #[arg(long)]
         dir: std::path::PathBuf,
     },
+    /// Every labelled pair of a run — both segments' observations, actions, qpos and true
+    /// rewards, the label, the teacher, the time — as one safetensors file (learner/src/prefs.rs).
+    ExportPrefs {
+        /// The run directory, e.g. runs/NAME.
+        run: std::path::PathBuf,
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
     /// List every preset name, one per line.
     Presets,
     /// Print one preset as a TOML config (to copy and edit).
@@ -182,6 +190,11 @@ fn main() -> Result<()> {
             loop {
                 std::thread::park();
             }
+        }
+        Command::ExportPrefs { run, out } => {
+            let n = reed_learner::prefs::export(&run, &out).map_err(anyhow::Error::msg)?;
+            eprintln!("{n} labelled pairs of {} in {}", run.display(), out.display());
+            Ok(())
         }
         Command::Credentials { run, dir } => {
             let keys = reed_common::keys::RunKeys::new(&run)?;

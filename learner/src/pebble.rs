@@ -96,6 +96,8 @@ pub enum RoundError {
     Query(#[from] QueryError),
     #[error("writing the label log: {0}")]
     LabelLog(std::io::Error),
+    #[error("writing the round's pairs to prefs/: {0}")]
+    Prefs(std::io::Error),
     #[error("query {id}: {got} labels for {want} pairs")]
     LabelCount { id: u64, got: usize, want: usize },
 }
@@ -150,6 +152,8 @@ impl PendingRound {
 pub struct Feedback {
     pub dataset: Vec<Preference>,
     log: std::fs::File,
+    /// Where each answered round's pairs go whole (`prefs.rs`).
+    prefs: std::path::PathBuf,
     /// Rounds answered.
     pub rounds: usize,
     /// Labels asked for in answered rounds.
@@ -167,10 +171,16 @@ impl Feedback {
             reed_common::label_log::cut_torn_tail(path, &bytes)?;
         }
         let log = std::fs::OpenOptions::new().create(true).append(true).truncate(false).open(path)?;
-        if !resuming && log.metadata()?.len() > 0 {
-            log.set_len(0)?;
+        let prefs = path.parent().unwrap_or(std::path::Path::new(".")).join(crate::prefs::PREFS_DIR);
+        if !resuming {
+            if log.metadata()?.len() > 0 {
+                log.set_len(0)?;
+            }
+            if prefs.exists() {
+                std::fs::remove_dir_all(&prefs)?;
+            }
         }
-        Ok(Feedback { dataset: Vec::new(), log, rounds: 0, asked: 0 })
+        Ok(Feedback { dataset: Vec::new(), log, prefs, rounds: 0, asked: 0 })
     }
 
     /// Picks the round's pairs (`q.sampler`; k-center keeps away from the labelled ones).
@@ -207,7 +217,7 @@ impl Feedback {
             lines.push('\n');
         }
         reed_common::label_log::append_durably(&mut self.log, lines.as_bytes()).map_err(RoundError::LabelLog)?;
-        self.apply(round, labels, ens, rng)
+        self.apply(round, labels, teacher, ens, rng)
     }
 
     /// Uses labels already on disk (the log): they join the dataset and the ensemble trains.
@@ -215,10 +225,15 @@ impl Feedback {
         &mut self,
         round: PendingRound,
         labels: &[Label],
+        teacher: &str,
         ens: &mut RewardEnsemble,
         rng: &mut impl Rng,
     ) -> Result<RoundStats, RoundError> {
         let asked = round.check_count(labels)?;
+        // The round's pairs whole, for export (after a resume, unless written before).
+        if !crate::prefs::round_path(&self.prefs, round.id).exists() {
+            crate::prefs::write_round(&self.prefs, &round, labels, teacher).map_err(RoundError::Prefs)?;
+        }
         let mut fresh = Vec::with_capacity(asked);
         for ((a, b), &label) in round.pairs.into_iter().zip(labels) {
             if label != Label::Skip {

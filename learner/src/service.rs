@@ -793,7 +793,7 @@ impl<'a> LearnerService<'a> {
             // The labels could not be put on disk: using them would break "on disk before
             // used", and dropping them would lose them. The run stops, saying why (its
             // checkpoint still holds the open query, so `--resume` asks it again).
-            Err(e @ CoreError::Round(RoundError::LabelLog(_))) => Err(e.into()),
+            Err(e @ CoreError::Round(RoundError::LabelLog(_) | RoundError::Prefs(_))) => Err(e.into()),
             Err(CoreError::Round(e)) => {
                 // A wrong-sized answer: drop it, the query stays out and will be resent.
                 tracing::warn!(query = a.id, teacher = %a.teacher, "bad answer dropped: {e}");

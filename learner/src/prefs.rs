@@ -1,0 +1,152 @@
+//! The labelled pairs of a run, whole, for use outside it: each answered round's pairs —
+//! both segments' observations, actions, `qpos` and true rewards, the labels, who gave them
+//! and when — in `runs/<name>/prefs/round-NNNNN.safetensors`, and `reed-learner
+//! export-prefs` joining them into one file that Python reads with nothing of this project
+//! (safetensors: a JSON header, raw little-endian tensors; `examples/reward_model.py`'s
+//! `read_safetensors` is one reader).
+//!
+//! Tensors, for N pairs of T-step segments: `obs` `[N, 2, T, obs_dim]`, `actions`
+//! `[N, 2, T, act_dim]`, `qpos` `[N, 2, T, qpos_dim]`, `true_rewards` `[N, 2, T]` (f32), and
+//! `labels` `[N]` (u8: 0 the first segment preferred, 1 the second, 2 equal, 3 skipped). The
+//! metadata's `pairs` is a JSON list, per pair, of its `query`, `pair`, `step`, `teacher`,
+//! `unix_ms`, `episodes` and `starts`.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use reed_common::Label;
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+
+use crate::pebble::PendingRound;
+
+pub const PREFS_DIR: &str = "prefs";
+
+fn label_code(l: Label) -> u8 {
+    match l {
+        Label::PreferFirst => 0,
+        Label::PreferSecond => 1,
+        Label::Equal => 2,
+        Label::Skip => 3,
+    }
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// The file of round `id` in `dir`.
+pub fn round_path(dir: &Path, id: u64) -> PathBuf {
+    dir.join(format!("round-{id:05}.safetensors"))
+}
+
+/// Writes round `round`'s pairs with their `labels` into `dir` (made if needed): a temporary
+/// file, fsynced, renamed into place.
+pub fn write_round(dir: &Path, round: &PendingRound, labels: &[Label], teacher: &str) -> std::io::Result<()> {
+    let n = round.pairs.len();
+    let Some((a0, _)) = round.pairs.first() else { return Ok(()) };
+    let t = a0.true_rewards.len();
+    let (od, ad, qd) = (a0.obs.len() / t.max(1), a0.actions.len() / t.max(1), a0.qpos.len() / t.max(1));
+    let (mut obs, mut act, mut qpos, mut rew) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (a, b) in &round.pairs {
+        for s in [a, b] {
+            obs.extend_from_slice(&s.obs);
+            act.extend_from_slice(&s.actions);
+            qpos.extend_from_slice(&s.qpos);
+            rew.extend_from_slice(&s.true_rewards);
+        }
+    }
+    let unix_ms =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
+    let pairs: Vec<serde_json::Value> = round
+        .pairs
+        .iter()
+        .enumerate()
+        .map(|(i, (a, b))| {
+            serde_json::json!({
+                "query": round.id, "pair": i, "step": round.step, "teacher": teacher, "unix_ms": unix_ms,
+                "episodes": [a.episode, b.episode], "starts": [a.start, b.start],
+            })
+        })
+        .collect();
+    let codes: Vec<u8> = labels.iter().map(|&l| label_code(l)).collect();
+    let bytes = [f32_bytes(&obs), f32_bytes(&act), f32_bytes(&qpos), f32_bytes(&rew)];
+    let shapes = [vec![n, 2, t, od], vec![n, 2, t, ad], vec![n, 2, t, qd], vec![n, 2, t]];
+    let names = ["obs", "actions", "qpos", "true_rewards"];
+    let mut views: Vec<(String, TensorView)> = names
+        .iter()
+        .zip(shapes.iter().zip(&bytes))
+        .map(|(name, (shape, b))| {
+            (name.to_string(), TensorView::new(Dtype::F32, shape.clone(), b).expect("sizes agree"))
+        })
+        .collect();
+    views.push(("labels".into(), TensorView::new(Dtype::U8, vec![n], &codes).expect("sizes agree")));
+    let meta = HashMap::from([("pairs".to_string(), serde_json::Value::from(pairs).to_string())]);
+    let file = safetensors::serialize(views, Some(meta)).map_err(std::io::Error::other)?;
+    std::fs::create_dir_all(dir)?;
+    let (tmp, path) = (dir.join(".round.tmp"), round_path(dir, round.id));
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        std::io::Write::write_all(&mut f, &file)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, &path)?;
+    crate::run_dir::sync(dir)
+}
+
+/// Joins every round of `run_dir/prefs/` into one file at `out`; returns the pairs written.
+pub fn export(run_dir: &Path, out: &Path) -> Result<usize, String> {
+    let dir = run_dir.join(PREFS_DIR);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|e| format!("{}: {e} (a run that learned its reward from preferences has one)", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("round-")))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(format!("{}: no labelled rounds", dir.display()));
+    }
+    let names = ["obs", "actions", "qpos", "true_rewards", "labels"];
+    let mut joined: Vec<Vec<u8>> = vec![Vec::new(); names.len()];
+    let mut shapes: Vec<Vec<usize>> = Vec::new();
+    let mut pairs: Vec<serde_json::Value> = Vec::new();
+    for f in &files {
+        let bytes = std::fs::read(f).map_err(|e| format!("{}: {e}", f.display()))?;
+        let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| format!("{}: {e}", f.display()))?;
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| format!("{}: {e}", f.display()))?;
+        for (k, name) in names.iter().enumerate() {
+            let t = st.tensor(name).map_err(|e| format!("{}: {name}: {e}", f.display()))?;
+            match shapes.get_mut(k) {
+                None => shapes.push(t.shape().to_vec()),
+                Some(s) if s[1..] == t.shape()[1..] => s[0] += t.shape()[0],
+                Some(s) => return Err(format!("{}: {name} is {:?}, earlier rounds' {:?}", f.display(), t.shape(), s)),
+            }
+            joined[k].extend_from_slice(t.data());
+        }
+        let p = meta
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get("pairs"))
+            .ok_or(format!("{}: no pairs metadata", f.display()))?;
+        match serde_json::from_str::<serde_json::Value>(p) {
+            Ok(serde_json::Value::Array(a)) => pairs.extend(a),
+            _ => return Err(format!("{}: unreadable pairs metadata", f.display())),
+        }
+    }
+    let views: Vec<(String, TensorView)> = names
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
+            let dtype = if *name == "labels" { Dtype::U8 } else { Dtype::F32 };
+            (name.to_string(), TensorView::new(dtype, shapes[k].clone(), &joined[k]).expect("sizes agree"))
+        })
+        .collect();
+    let n = pairs.len();
+    let meta = HashMap::from([
+        ("pairs".to_string(), serde_json::Value::from(pairs).to_string()),
+        ("format".to_string(), "reed preferences".to_string()),
+    ]);
+    let file = safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())?;
+    std::fs::write(out, file).map_err(|e| format!("{}: {e}", out.display()))?;
+    Ok(n)
+}
