@@ -202,6 +202,11 @@ pub struct PebbleSection {
     /// B-Pref applies ε twice to the skip/equal thresholds after the first round.
     #[serde(default)]
     pub bpref_eps_squared: bool,
+    /// Labelled pairs to start the preference dataset from: a file `reed-learner
+    /// export-prefs` wrote (another run's labels, a person's). They train the reward model
+    /// with the run's own; they do not count against `max_feedback`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_preferences: Option<String>,
 }
 
 impl PebbleSection {

@@ -353,6 +353,7 @@ impl Preset {
             // so rounds after the first use ε²·margin; B-Pref's `train_PrefPPO.py` uses
             // ε·margin every round.
             bpref_eps_squared: self.method.algorithm() == Algorithm::Sac,
+            initial_preferences: None,
         })
     }
 

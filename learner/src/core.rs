@@ -226,7 +226,15 @@ impl Pebble {
             .as_ref()
             .map(|r| Reed::new(ReedConfig { engine: cfg.device.engine, ..reed_config(r, task) }, &rcfg, device));
         let log = out_dir.join("labels.log");
-        let feedback = Feedback::open(&log, resuming).map_err(io(format!("opening {}", log.display())))?;
+        let mut feedback = Feedback::open(&log, resuming).map_err(io(format!("opening {}", log.display())))?;
+        // Another run's (or a person's) labels to start from; a resumed run has them in its
+        // checkpoint's dataset already.
+        if let Some(path) = p.initial_preferences.as_ref().filter(|_| !resuming) {
+            let (prefs, pairs) = crate::prefs::import(Path::new(path), dims.obs_dim, dims.act_dim, p.segment)
+                .map_err(|reason| CoreError::Config { field: "pebble.initial_preferences", reason })?;
+            tracing::info!(pairs, used = prefs.len(), "preferences from {path} start the dataset");
+            feedback.dataset = prefs;
+        }
         Ok(Some(Pebble {
             ens: RewardEnsemble::new(rcfg, device),
             reed,
@@ -686,6 +694,7 @@ impl LearnerCore {
         self.metrics.write(json!({
             "kind": "feedback_round", "step": self.step, "query_step": round_step, "round": round_id, "teacher": teacher,
             "asked": stats.asked, "labelled": stats.labelled, "labels_total": p.feedback.asked,
+            "dataset": p.feedback.dataset.len(),
             "reward_epochs": stats.train.epochs, "reward_train_accuracy": stats.train.accuracy,
             "reward_loss": stats.train.loss,
             "heldout_accuracy": heldout.map(|h| h.0), "heldout_pairs": heldout.map_or(0, |h| h.1),

@@ -150,3 +150,62 @@ pub fn export(run_dir: &Path, out: &Path) -> Result<usize, String> {
     std::fs::write(out, file).map_err(|e| format!("{}: {e}", out.display()))?;
     Ok(n)
 }
+
+/// The labelled pairs of an exported file as preferences for a run of `obs_dim`, `act_dim`
+/// and `segment`-step segments (skipped pairs left out); how many pairs the file held.
+pub fn import(
+    path: &Path,
+    obs_dim: usize,
+    act_dim: usize,
+    segment: usize,
+) -> Result<(Vec<crate::reward::Preference>, usize), String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+    let tensor = |name: &str, dtype: Dtype, width: Option<usize>| -> Result<(Vec<usize>, &[u8]), String> {
+        let t = st.tensor(name).map_err(|e| format!("{}: {name}: {e}", path.display()))?;
+        let shape = t.shape().to_vec();
+        let want_rank = if width.is_some() { 4 } else { 1 };
+        if t.dtype() != dtype || shape.len() != want_rank || width.is_some_and(|w| shape[1..] != [2, segment, w]) {
+            return Err(format!(
+                "{}: `{name}` is {:?} {shape:?}; this run takes [N, 2, {segment}, {}] ({segment}-step segments)",
+                path.display(),
+                t.dtype(),
+                width.unwrap_or(0)
+            ));
+        }
+        Ok((shape, t.data()))
+    };
+    let (obs_shape, obs) = tensor("obs", Dtype::F32, Some(obs_dim))?;
+    let (act_shape, act) = tensor("actions", Dtype::F32, Some(act_dim))?;
+    let (label_shape, labels) = tensor("labels", Dtype::U8, None)?;
+    let n = obs_shape[0];
+    if act_shape[0] != n || label_shape[0] != n {
+        return Err(format!(
+            "{}: {n} observation pairs, {} action pairs, {} labels",
+            path.display(),
+            act_shape[0],
+            label_shape[0]
+        ));
+    }
+    let floats =
+        |b: &[u8]| -> Vec<f32> { b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect() };
+    let (obs, act) = (floats(obs), floats(act));
+    if let Some(x) = obs.iter().chain(&act).find(|x| !x.is_finite()) {
+        return Err(format!("{}: holds {x}: every value must be finite", path.display()));
+    }
+    let (os, as_) = (segment * obs_dim, segment * act_dim);
+    let mut out = Vec::new();
+    for i in 0..n {
+        let label = match labels[i] {
+            0 => Label::PreferFirst,
+            1 => Label::PreferSecond,
+            2 => Label::Equal,
+            3 => continue,
+            other => return Err(format!("{}: pair {i} has label {other} (0 to 3)", path.display())),
+        };
+        let o = |k: usize| obs[(2 * i + k) * os..][..os].to_vec();
+        let a = |k: usize| act[(2 * i + k) * as_..][..as_].to_vec();
+        out.push(crate::reward::Preference { obs: [o(0), o(1)], act: [a(0), a(1)], label });
+    }
+    Ok((out, n))
+}

@@ -71,5 +71,30 @@ print(json.dumps({
             _ => {}
         }
     }
+    // A second run starts its dataset from the first's pairs: its first round trains on
+    // those (the skipped ones left out) and its own 10.
+    let kept = labels.iter().filter(|&&l| l != 3).count();
+    let second = std::env::temp_dir().join(format!("reed-prefs-import-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&second);
+    let cfg2 = cfg.with_overrides(&[format!("pebble.initial_preferences={:?}", file.display().to_string())]).unwrap();
+    reed_local::train(&cfg2, &second, false).unwrap();
+    let rounds: Vec<serde_json::Value> = std::fs::read_to_string(second.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["kind"] == "feedback_round")
+        .collect();
+    let first = &rounds[0];
+    assert_eq!(
+        first["dataset"].as_u64().unwrap() as usize,
+        kept + first["labelled"].as_u64().unwrap() as usize,
+        "{first}"
+    );
+    assert_eq!(rounds.last().unwrap()["labels_total"], 50, "the run's own budget is unchanged");
+    // A file of other segments (or sizes) is refused naming the key.
+    let cfg3 = cfg2.with_overrides(&["pebble.segment=20".into()]).unwrap();
+    let err = reed_local::train(&cfg3, &second.join("x"), false).err().expect("refused").to_string();
+    assert!(err.contains("pebble.initial_preferences") && err.contains("20-step segments"), "{err}");
     std::fs::remove_dir_all(&out).ok();
+    std::fs::remove_dir_all(&second).ok();
 }
