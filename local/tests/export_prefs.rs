@@ -93,7 +93,7 @@ print(json.dumps({
     assert_eq!(rounds.last().unwrap()["labels_total"], 50, "the run's own budget is unchanged");
     // A file of other segments (or sizes) is refused naming the key.
     let cfg3 = cfg2.with_overrides(&["pebble.segment=20".into()]).unwrap();
-    let err = reed_local::train(&cfg3, &second.join("x"), false).err().expect("refused").to_string();
+    let err = reed_local::train(&cfg3, &second.join("x"), false).map(|_| ()).expect_err("refused").to_string();
     assert!(err.contains("pebble.initial_preferences") && err.contains("20-step segments"), "{err}");
     std::fs::remove_dir_all(&out).ok();
     std::fs::remove_dir_all(&second).ok();
