@@ -309,6 +309,13 @@ pub struct LearnerCore {
     /// Streams whose open episode was found to be two joined ones (see `push_drawn`); not in
     /// checkpoints: a resumed stream starts afresh.
     spliced: std::collections::BTreeSet<u32>,
+    /// Each stream's open episode under the learned reward: Σ r̂ and the steps summed (none
+    /// while no reward model exists). Not in checkpoints: an episode resumed mid-way has no
+    /// predicted return, rather than a partial one.
+    predicted_returns: std::collections::BTreeMap<u32, (f64, usize)>,
+    /// The last actor update's loss and policy entropy (B-Pref logs both).
+    actor_loss: Option<f64>,
+    entropy: Option<f64>,
     recent_returns: Vec<f64>,
     episodes: u64,
     start: Instant,
@@ -417,6 +424,9 @@ impl LearnerCore {
             critic_loss: f64::NAN,
             episode_returns: Default::default(),
             spliced: Default::default(),
+            predicted_returns: Default::default(),
+            actor_loss: None,
+            entropy: None,
             recent_returns: Vec::new(),
             episodes: 0,
             start: Instant::now(),
@@ -524,6 +534,8 @@ impl LearnerCore {
         let Agent::Sac(sac) = &mut self.agent else { return };
         let stats = sac.update(&b, self.step);
         (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
+        self.actor_loss = stats.actor_loss.or(self.actor_loss);
+        self.entropy = stats.entropy.or(self.entropy);
     }
 
     /// Whether a feedback round begins at this step: if so its pairs are chosen (after REED)
@@ -575,6 +587,8 @@ impl LearnerCore {
             let Agent::Sac(sac) = &mut self.agent else { return };
             let stats = sac.update(&b, step);
             (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
+            self.actor_loss = stats.actor_loss.or(self.actor_loss);
+            self.entropy = stats.entropy.or(self.entropy);
             self.profile.add(Phase::StateEntropy, t0.elapsed());
         }
     }
@@ -773,6 +787,7 @@ impl LearnerCore {
             }
             self.replay.abandon_open(stream);
             self.episode_returns.remove(&stream);
+            self.predicted_returns.remove(&stream);
             if t.episode_end {
                 self.spliced.remove(&stream);
             }
@@ -780,8 +795,20 @@ impl LearnerCore {
         }
         let episode_return = self.episode_returns.entry(stream).or_insert(0.0);
         *episode_return += t.true_reward as f64;
+        match predicted_reward {
+            Some(r) => {
+                let p = self.predicted_returns.entry(stream).or_insert((0.0, 0));
+                *p = (p.0 + r as f64, p.1 + 1);
+            }
+            None => {
+                self.predicted_returns.remove(&stream);
+            }
+        }
         if t.episode_end {
             let episode_return = self.episode_returns.remove(&stream).unwrap_or(0.0);
+            // Only an episode the model scored from its first step to its last.
+            let predicted =
+                self.predicted_returns.remove(&stream).filter(|&(_, n)| n == self.dims.episode_len).map(|(r, _)| r);
             let done = self.step;
             let rate = (done - self.window.1) as f64 / self.window.0.elapsed().as_secs_f64().max(1e-9);
             self.window = (Instant::now(), done);
@@ -789,6 +816,7 @@ impl LearnerCore {
             self.metrics.write(json!({
                 "kind": "train_episode", "step": done, "episode": self.episodes, "episode_return": episode_return,
                 "steps_per_s": rate, "critic_loss": self.critic_loss, "alpha": self.alpha, "labels": labels,
+                "episode_predicted_return": predicted, "actor_loss": self.actor_loss, "entropy": self.entropy,
                 "wall_s": self.wall_s(),
             }))?;
             self.recent_returns.push(episode_return);
