@@ -4,7 +4,9 @@
 #
 #   deploy/run_local.sh [CONFIG.toml] [--preset NAME] [--actors N] [--name NAME] [--seed S]
 #                       [--port P] [--runs-dir DIR] [--human [--page-port P] [--no-wait]] [--force]
+#                       [--set KEY=VALUE ...]
 #
+# `--set KEY=VALUE` (repeatable) overrides one key of the config, checked like the file.
 # A run directory that holds a run already (runs/<name>/metrics.jsonl) is refused: give
 # another `--name` (a `--seed` goes into the default name), or `--force` to start it over.
 # `--human`: people answer the queries in a browser instead of the scripted teacher; the
@@ -22,7 +24,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 wait=1 page_port=8737 force=()
+config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 wait=1 page_port=8737 force=() sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --preset) preset=$2; shift 2 ;;
@@ -33,9 +35,10 @@ while [ $# -gt 0 ]; do
     --runs-dir) runs_dir=$2; shift 2 ;;
     --human) human=1; shift ;;
     --no-wait) wait=0; shift ;;
+    --set) sets+=(--set "$2"); shift 2 ;;
     --force) force=(--force); shift ;;
     --page-port) page_port=$2; shift 2 ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
     -*) echo "run_local.sh: unknown argument '$1'" >&2; exit 2 ;;
     *) config=$1; shift ;;
   esac
@@ -61,6 +64,12 @@ if [ -n "$preset" ]; then
   "$bin/reed-learner" preset "$preset" >"$resolved"
 else
   cp "$config" "$resolved"
+fi
+# A person labels: the run's config says so (reports file it under "human").
+[ "$human" = 1 ] && sets+=(--set pebble.teacher=human)
+if [ ${#sets[@]} -gt 0 ]; then
+  "$bin/reed-learner" resolve --config "$resolved" "${sets[@]}" >"$resolved.set"
+  mv "$resolved.set" "$resolved"
 fi
 field() { sed -n "s/^$1 *= *\"\{0,1\}\([^\"]*\)\"\{0,1\} *$/\1/p" "$resolved" | head -1; }
 # A seed given here goes into the default name: two seeds never share a run directory.

@@ -108,6 +108,11 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
         text.contains("tiny-cheetah-run-pebble-50-oracle-lr-half-s0 (preset tiny/cheetah-run/pebble/50/oracle, seed 0, --set pebble.reward_update=7, --set sac.lr=0.00015)"),
         "{text}"
     );
+    // A cell's own settings: by task/method (the baseline too, when named).
+    std::fs::write(&matrix, format!("{with_variants}[cells]\n\"cheetah-run/sac\" = [\"sac.batch_size=64\"]\n"))
+        .unwrap();
+    let (ok, text) = exp(&["run", m, "--dry-run"]);
+    assert!(ok && text.contains("(preset tiny/cheetah-run/sac, seed 0, --set sac.batch_size=64)"), "{text}");
     std::fs::write(&matrix, with_variants.replace("sac.lr=0.00015", "sac.lr=-1")).unwrap();
     let (ok, text) = exp(&["status", m]);
     assert!(!ok && text.contains("lr-half") && text.contains("sac.lr"), "{text}");

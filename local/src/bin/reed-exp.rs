@@ -24,6 +24,10 @@
 //! paper-heads = ["reed.heads=paper"]
 //! ```
 //!
+//! `[cells]` gives some cells settings of their own: a key is a task, a method or
+//! `task/method`, its value `--set`s for those runs (baselines too, if named), e.g.
+//! `"quadruped-walk/reed-contrastive" = ["reed.batch_size=128"]`.
+//!
 //! `variants` make settings an axis of their own: every learned-reward run of the matrix is
 //! run once per variant (named `…-<variant>-s<seed>`; the variant `default`, or one with
 //! no sets, keeps the plain name), on top of `overrides`.
@@ -82,6 +86,8 @@ struct Matrix {
     overrides: Vec<String>,
     #[serde(default)]
     variants: std::collections::BTreeMap<String, Vec<String>>,
+    #[serde(default)]
+    cells: std::collections::BTreeMap<String, Vec<String>>,
 }
 
 impl Matrix {
@@ -146,8 +152,16 @@ impl Matrix {
                     for p in presets {
                         // Parsing names any bad scale, task, amount or teacher now, not mid-run.
                         let preset: Preset = p.parse().map_err(|e| anyhow::anyhow!("preset {p}: {e}"))?;
+                        // This cell's own settings: by task, method, or both.
+                        let cell: Vec<String> = [task.clone(), m.to_string(), format!("{task}/{m}")]
+                            .iter()
+                            .filter_map(|k| self.cells.get(k))
+                            .flatten()
+                            .cloned()
+                            .collect();
                         for (variant, extra) in &variants {
                             let mut sets = if m.is_baseline() { Vec::new() } else { self.overrides.clone() };
+                            sets.extend(cell.iter().cloned());
                             sets.extend(extra.iter().cloned());
                             // A bad override fails now, naming the key, not in every run.
                             preset
