@@ -151,29 +151,24 @@ if [ "$want_anchors" = 1 ]; then
   fi
 fi
 
-# 5. Optional: TensorBoard, whose own reader the tests use on reed's event files.
-if [ "$want_tensorboard" = 1 ]; then
-  tbv="$tp/tb-venv"
-  if [ ! -f "$tbv/.ready-$TENSORBOARD_VERSION" ]; then
-    say "creating $tbv with tensorboard==$TENSORBOARD_VERSION"
-    rm -rf "$tbv"
-    "$python" -m venv "$tbv"
-    "$tbv/bin/pip" install --quiet --no-cache-dir "tensorboard==$TENSORBOARD_VERSION" >&2
-    touch "$tbv/.ready-$TENSORBOARD_VERSION"
+# venv DIR TAG SPEC...: a venv at DIR with SPECs installed, once (DIR/.ready-TAG marks it done).
+venv() {
+  local dir=$1 tag=$2
+  shift 2
+  if [ ! -f "$dir/.ready-$tag" ]; then
+    say "creating $dir with $*"
+    rm -rf "$dir"
+    "$python" -m venv "$dir"
+    "$dir/bin/pip" install --quiet --no-cache-dir "$@" >&2
+    touch "$dir/.ready-$tag"
   fi
-fi
+}
+
+# 5. Optional: TensorBoard, whose own reader the tests use on reed's event files.
+if [ "$want_tensorboard" = 1 ]; then venv "$tp/tb-venv" "$TENSORBOARD_VERSION" "tensorboard==$TENSORBOARD_VERSION"; fi
 
 # 6. Optional: zenoh for Python clients (the version reed links).
-if [ "$want_python_client" = 1 ]; then
-  zv="$tp/zenoh-venv"
-  if [ ! -f "$zv/.ready-$ZENOH_VERSION" ]; then
-    say "creating $zv with eclipse-zenoh==$ZENOH_VERSION"
-    rm -rf "$zv"
-    "$python" -m venv "$zv"
-    "$zv/bin/pip" install --quiet --no-cache-dir "eclipse-zenoh==$ZENOH_VERSION" >&2
-    touch "$zv/.ready-$ZENOH_VERSION"
-  fi
-fi
+if [ "$want_python_client" = 1 ]; then venv "$tp/zenoh-venv" "$ZENOH_VERSION" "eclipse-zenoh==$ZENOH_VERSION"; fi
 
 # 7. Optional: a headless browser for the labelling page's tests (Debian's packages).
 if [ "$want_browser" = 1 ] && ! { [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; }; then

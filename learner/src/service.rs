@@ -342,8 +342,9 @@ impl<'a> LearnerService<'a> {
                 self.summary.waited_for_labels_s += t0.elapsed().as_secs_f64();
                 continue;
             }
-            let (batch, start, stream) = if let Some(h) = self.held.take() {
-                h
+            // (A held batch resumes at the step that asked: its evaluation is out already.)
+            let (batch, start, stream, resumed) = if let Some((b, i, st)) = self.held.take() {
+                (b, i, st, true)
             } else {
                 let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(20)) else {
                     if let Some((n_envs, rollout)) = ppo {
@@ -404,7 +405,7 @@ impl<'a> LearnerService<'a> {
                 });
                 self.summary.batches += 1;
                 self.summary.bytes_in += bytes;
-                (batch, 0, stream)
+                (batch, 0, stream, false)
             };
             let (o, a, q) = (dims.obs_dim, dims.act_dim, dims.qpos_dim);
             let mut paused_at = None;
@@ -413,7 +414,7 @@ impl<'a> LearnerService<'a> {
                     break;
                 }
                 let step = core.step();
-                if step > 0 && step % eval_every == 0 {
+                if step > 0 && step % eval_every == 0 && !(resumed && i == start) {
                     self.request_eval(&core, step, &live_actors, &eval_pub)?;
                 }
                 if let Some(query) = core.due_round()? {

@@ -138,6 +138,15 @@ impl Cluster {
         Proc::spawn(log_name, &bin("reed-learner"), &args, &self.dir)
     }
 
+    /// `reed-teacher`'s arguments for the human teacher of this run, its page on `port` and
+    /// its state in `<dir>/human`.
+    pub fn human_teacher_args(&self, port: u16) -> Vec<String> {
+        let (page, state) = (format!("127.0.0.1:{port}"), self.dir.join("human").display().to_string());
+        ["serve", "--run", &self.run, "--human", "--page", &page, "--state-dir", &state, "--connect", &self.endpoint]
+            .map(String::from)
+            .to_vec()
+    }
+
     pub fn teacher(&self, name: &str, extra: &[&str]) -> Proc {
         let mut args: Vec<String> =
             ["serve", "--run", &self.run, "--kind", "oracle", "--connect", &self.endpoint, "--id", name]

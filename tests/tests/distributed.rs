@@ -152,14 +152,7 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
     // Peers relay nothing and do not gossip (docs/trust.md), so here the actors and the
     // teacher are told to connect to the intruder too: a network where garbage reaches every
     // role's decoders, as it would on a shared router.
-    let intruder = format!("tcp/127.0.0.1:{}", reed_tests::free_port());
-    let session = reed_common::session::TransportConfig {
-        connect: vec![c.endpoint.clone()],
-        listen: vec![intruder.clone()],
-        ..Default::default()
-    }
-    .open()
-    .unwrap();
+    let (session, intruder) = intruder(&c);
     let also = ["--connect", &intruder];
     let mut learner = c.learner(PRESET, &[]);
     let teacher = c.teacher("teacher", &also);
@@ -296,6 +289,18 @@ fn a_label_log_that_cannot_be_written_stops_the_learner_with_the_reason() {
     assert!(!c.run_dir().join("actor.safetensors").exists(), "the run did not finish as if labelled");
 }
 
+/// A peer connected to the learner that listens too (on the endpoint returned): processes
+/// told to connect to it hear whatever it publishes.
+fn intruder(c: &Cluster) -> (zenoh::Session, String) {
+    let endpoint = format!("tcp/127.0.0.1:{}", reed_tests::free_port());
+    let t = reed_common::session::TransportConfig {
+        connect: vec![c.endpoint.clone()],
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    };
+    (t.open().unwrap(), endpoint)
+}
+
 /// The learner's policy with every weight replaced by `f(i)` (the safetensors header kept).
 fn forged_policy(session: &zenoh::Session, keys: &reed_common::keys::RunKeys, f: impl Fn(usize) -> f32) -> Vec<u8> {
     let replies = session.get(keys.policy()).timeout(Duration::from_secs(5)).wait().unwrap();
@@ -314,14 +319,7 @@ fn an_actor_survives_an_unstable_episode_and_refuses_a_policy_that_cannot_act() 
     let c = Cluster::new("actor_recovers");
     // The forger is a peer the actors connect to (no credentials in this test: the trust
     // model's test shows a forger cannot get this far with them).
-    let intruder = format!("tcp/127.0.0.1:{}", reed_tests::free_port());
-    let session = reed_common::session::TransportConfig {
-        connect: vec![c.endpoint.clone()],
-        listen: vec![intruder.clone()],
-        ..Default::default()
-    }
-    .open()
-    .unwrap();
+    let (session, intruder) = intruder(&c);
     let mut learner = c.learner(PRESET, &[]);
     let _teacher = c.teacher("teacher", &[]);
     // a0's env 0 blows up (MuJoCo warns) mid-episode, past the seed steps.
@@ -331,8 +329,13 @@ fn an_actor_survives_an_unstable_episode_and_refuses_a_policy_that_cannot_act() 
     let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
     // A policy with NaN weights is refused as it arrives; one whose finite weights overflow
     // into NaN actions is refused when it acts, and the learner's policy acts again.
-    session.put(keys.policy(), forged_policy(&session, &keys, |_| f32::NAN)).wait().unwrap();
-    std::thread::sleep(Duration::from_secs(1));
+    // (An actor keeps only the newest policy it has not read, so the forgery is sent until
+    // both have read it: a newer one of the learner's may come first.)
+    let nan = forged_policy(&session, &keys, |_| f32::NAN);
+    wait_until("both actors to refuse the NaN policy", Duration::from_secs(60), || {
+        session.put(keys.policy(), nan.clone()).wait().unwrap();
+        [&a0, &a1].iter().all(|a| a.log_text().contains("policy weights must be finite"))
+    });
     let huge = |i: usize| if i.is_multiple_of(2) { 3e38 } else { -3e38 };
     session.put(keys.policy(), forged_policy(&session, &keys, huge)).wait().unwrap();
     assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
@@ -372,6 +375,7 @@ fn a_run_that_waits_for_labels_applies_each_round_at_the_step_that_asked() {
         [(2000, 2000), (2300, 2300), (2600, 2600), (2900, 2900), (3200, 3200)],
         "labels at the asking step"
     );
+    assert_eq!(evals(&c), [1000, 2000, 3000, 4000], "one evaluation a step, though a round paused at 2000");
     let summary = m.iter().find(|v| v["kind"] == "summary").unwrap();
     let waited = summary["waited_for_labels_s"].as_f64().unwrap();
     assert!(waited >= 5.0 * 3.0, "the run stood still for the labels: {summary}");

@@ -19,24 +19,8 @@ use zenoh::Wait;
 const LIMIT: Duration = Duration::from_secs(240);
 
 fn human_teacher(c: &Cluster, name: &str, port: u16, extra: &[&str]) -> Proc {
-    let mut args: Vec<String> = [
-        "serve",
-        "--run",
-        &c.run,
-        "--human",
-        "--page",
-        &format!("127.0.0.1:{port}"),
-        "--state-dir",
-        &c.dir.join("human").display().to_string(),
-        "--connect",
-        &c.endpoint,
-        "--undo-grace-s",
-        "1",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.extend(extra.iter().map(|s| s.to_string()));
+    let mut args = c.human_teacher_args(port);
+    args.extend(["--undo-grace-s", "1"].iter().chain(extra).map(|s| s.to_string()));
     Proc::spawn(name, &bin("reed-teacher"), &args, &c.dir)
 }
 

@@ -19,24 +19,8 @@ use zenoh::Wait;
 /// zenoh on the cluster's endpoint (the test plays the learner where it needs one).
 fn teacher(c: &Cluster, port: u16, fds: u32) -> Proc {
     let script = format!("ulimit -n {fds} && exec \"$0\" \"$@\"");
-    let args: Vec<String> = [
-        "-c",
-        &script,
-        &bin("reed-teacher").display().to_string(),
-        "serve",
-        "--run",
-        &c.run,
-        "--human",
-        "--page",
-        &format!("127.0.0.1:{port}"),
-        "--state-dir",
-        &c.dir.join("human").display().to_string(),
-        "--connect",
-        &c.endpoint,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let mut args = vec!["-c".to_string(), script, bin("reed-teacher").display().to_string()];
+    args.extend(c.human_teacher_args(port));
     Proc::spawn("teacher", std::path::Path::new("/bin/sh"), &args, &c.dir)
 }
 
