@@ -1051,6 +1051,20 @@ impl LearnerCore {
                 if let Some(r) = p.reed.as_mut() {
                     e(load_vars("reed", &mut r.vs, &all))?;
                 }
+                // A dataset or an open round that does not fit the run's segments would fail
+                // (or panic) at its first batch: refused here, naming the file.
+                let (seg, od, ad) = (p.cfg.segment, dims.obs_dim, dims.act_dim);
+                let fits = |obs: &[f32], act: &[f32]| {
+                    obs.len() == seg * od && act.len() == seg * ad && obs.iter().chain(act).all(|x| x.is_finite())
+                };
+                if let Some(i) = ps.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
+                    return Err(ckpt_err(&path, format!("preference {i} does not fit {seg}-step segments (corrupted)")));
+                }
+                if let Some(r) = &ps.pending
+                    && r.pairs.iter().flat_map(|(a, b)| [a, b]).any(|s| !fits(&s.obs, &s.actions))
+                {
+                    return Err(ckpt_err(&path, format!("the open round does not fit {seg}-step segments (corrupted)")));
+                }
                 p.feedback.dataset = ps.dataset;
                 p.feedback.rounds = ps.rounds;
                 p.feedback.asked = ps.answered_labels;
