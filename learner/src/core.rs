@@ -1058,12 +1058,18 @@ impl LearnerCore {
                     obs.len() == seg * od && act.len() == seg * ad && obs.iter().chain(act).all(|x| x.is_finite())
                 };
                 if let Some(i) = ps.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
-                    return Err(ckpt_err(&path, format!("preference {i} does not fit {seg}-step segments (corrupted)")));
+                    return Err(ckpt_err(
+                        &path,
+                        format!("preference {i} does not fit {seg}-step segments (corrupted)"),
+                    ));
                 }
                 if let Some(r) = &ps.pending
                     && r.pairs.iter().flat_map(|(a, b)| [a, b]).any(|s| !fits(&s.obs, &s.actions))
                 {
-                    return Err(ckpt_err(&path, format!("the open round does not fit {seg}-step segments (corrupted)")));
+                    return Err(ckpt_err(
+                        &path,
+                        format!("the open round does not fit {seg}-step segments (corrupted)"),
+                    ));
                 }
                 p.feedback.dataset = ps.dataset;
                 p.feedback.rounds = ps.rounds;
