@@ -121,7 +121,8 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     assert!(learner.wait_exit(Duration::from_secs(10)).success(), "{}", learner.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
     let log = learner.log_text();
-    assert!(!log.contains("teacher=mallory") && log.contains("teacher=teacher"), "labels only from the teacher");
+    assert!(!log.contains("teacher=mallory") && log.contains("teacher=oracle"), "labels only from the teacher");
+    assert!(c.labels().iter().all(|l| l["teacher"] == "oracle"), "every label is the oracle teacher's");
     assert!(log.contains("a join under the id of a live actor"), "the forged join was refused: {log}");
     let evals: Vec<f64> =
         c.metrics().iter().filter(|v| v["kind"] == "eval").filter_map(|v| v["eval_return"].as_f64()).collect();
