@@ -7,6 +7,8 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 jobs=${JOBS:-2}
 cargo build --release --locked -q -p reed-local -p reed-learner
+# Runs finished in earlier sessions, kept in the repository (bench/archive.sh save).
+bench/archive.sh restore
 exp=target/release/reed-exp
 $exp run bench/matrices/faithful.toml --jobs "$jobs"
 # The ablations divide by faithful's SAC runs: a seed makes one run, so copies stand in for

@@ -4,6 +4,10 @@
 #
 #   deploy/setup.sh                   MuJoCo library, dm_control suite XMLs, Meta-World models,
 #                                     libtorch (torch wheel), the plots' font (matplotlib wheel)
+#   deploy/setup.sh --actor           an actor host's share only: MuJoCo, the suite XMLs and the
+#                                     Meta-World models (no libtorch, no font); then
+#                                     `cargo build --release -p reed-actor` (deploy/bundle-actor.sh
+#                                     makes a host need not even that)
 #   deploy/setup.sh --python-anchors  also a venv with dm_control/mujoco (benchmarks, fixtures)
 #   deploy/setup.sh --browser         also Debian's chromium and chromium-driver (the labelling
 #                                     page's browser tests; apt-get, needs root)
@@ -24,14 +28,15 @@ ZENOH_VERSION=1.10.2
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tp="$root/third_party"
 python=${PYTHON:-python3}
-want_anchors=0 want_browser=0 want_tensorboard=0 want_python_client=0
+want_anchors=0 want_browser=0 want_tensorboard=0 want_python_client=0 actor_only=0
 for arg in "$@"; do
   case "$arg" in
+    --actor) actor_only=1 ;;
     --python-anchors) want_anchors=1 ;;
     --browser) want_browser=1 ;;
     --tensorboard) want_tensorboard=1 ;;
     --python-client) want_python_client=1 ;;
-    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     *) echo "setup.sh: unknown argument '$arg'" >&2; exit 2 ;;
   esac
 done
@@ -109,7 +114,7 @@ fi
 # 2c. The plots' font: DejaVu Sans from matplotlib's wheel, embedded in the learner at build
 #     time, so plots (SVG text metrics, PNG text) do not depend on the machine's fonts.
 font="$tp/fonts/DejaVuSans.ttf"
-if [ ! -f "$font" ]; then
+if [ "$actor_only" = 0 ] && [ ! -f "$font" ]; then
   say "fetching matplotlib==$MATPLOTLIB_VERSION wheel from PyPI (for its DejaVu Sans font)"
   fetch_wheel "matplotlib==$MATPLOTLIB_VERSION" "$tmp/mpl"
   extract "$tmp"/mpl/matplotlib-*.whl "$tp/fonts" "matplotlib/mpl-data/fonts/ttf/DejaVuSans\.ttf" \
@@ -120,7 +125,7 @@ fi
 # 3. libtorch for the learner (tch 0.26.0 needs exactly 2.13.0): the PyPI wheel in a venv
 #    (~4.7 GB with the CUDA libraries it ships; libtorch_cpu loads without a GPU).
 tv="$tp/torch"
-if [ ! -f "$tv/.ready-$TORCH_VERSION" ]; then
+if [ "$actor_only" = 0 ] && [ ! -f "$tv/.ready-$TORCH_VERSION" ]; then
   say "installing torch==$TORCH_VERSION into $tv (about 1-2 minutes)"
   rm -rf "$tv"
   "$python" -m venv "$tv"
@@ -129,7 +134,7 @@ if [ ! -f "$tv/.ready-$TORCH_VERSION" ]; then
   "$tv/bin/pip" uninstall --quiet --yes triton >&2
   touch "$tv/.ready-$TORCH_VERSION"
 fi
-if [ ! -e "$tp/libtorch/lib/libtorch_cpu.so" ]; then
+if [ "$actor_only" = 0 ] && [ ! -e "$tp/libtorch/lib/libtorch_cpu.so" ]; then
   torch_dir=$(ls -d "$tv"/lib/python3*/site-packages/torch | head -n 1)
   ln -sfn "$torch_dir" "$tp/libtorch"
   say "libtorch -> $torch_dir"

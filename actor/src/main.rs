@@ -1,5 +1,6 @@
-//! `reed-actor`: the acting role. For now it offers `rollout`, which replays a task from a
-//! seed or a given physics state and prints every observation and reward as JSON lines.
+//! `reed-actor`: the acting role. `run` joins a run over zenoh and steps its envs with the
+//! learner's newest policy; `eval` watches a trained policy; `rollout` and `random` step a
+//! task alone (parity checks, a host's smoke test). Links MuJoCo, not libtorch.
 
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
@@ -86,7 +87,7 @@ enum Command {
 #[derive(clap::Args)]
 #[command(group = clap::ArgGroup::new("start").required(true).args(["seed", "init"]))]
 struct RolloutArgs {
-    /// walker-walk, cheetah-run or quadruped-walk.
+    /// A task: walker-walk, cheetah-run, quadruped-walk, button-press or sweep-into.
     #[arg(long)]
     task: TaskName,
     /// Random reset with this seed (the same initial state as dm_control's `random=SEED`).

@@ -47,6 +47,9 @@ enum Command {
         /// that asked for them (run_local.sh --human sets it; `--no-wait` there does not).
         #[arg(long)]
         wait_for_labels: bool,
+        /// Print a progress line (step, steps/s, actors, eval, labels, ETA) this often.
+        #[arg(long, default_value_t = 10.0, value_parser = reed_common::config::parse_seconds)]
+        progress_every_s: f64,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -123,6 +126,7 @@ fn main() -> Result<()> {
             resume,
             force,
             round_timeout_s,
+            progress_every_s,
             wait_for_labels,
             transport,
         } => {
@@ -150,6 +154,7 @@ fn main() -> Result<()> {
                 resume,
                 round_timeout: std::time::Duration::from_secs_f64(round_timeout_s),
                 wait_for_labels,
+                progress_every: std::time::Duration::from_secs_f64(progress_every_s),
                 ..Default::default()
             };
             let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;

@@ -109,6 +109,17 @@ pub struct ServeSummary {
     pub short_rounds: u64,
     /// Seconds the run stood still waiting for labels (`wait_for_labels`).
     pub waited_for_labels_s: f64,
+    /// What arrived from each actor id (all its incarnations): how a run's data was shared
+    /// out, and whether a slow or cut-off link lost any of it.
+    pub by_actor: BTreeMap<String, ActorTally>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ActorTally {
+    pub batches: u64,
+    pub steps: u64,
+    /// Batches that never came: gaps in an incarnation's sequence numbers.
+    pub missing: u64,
 }
 
 struct ActorState {
@@ -388,8 +399,9 @@ impl<'a> LearnerService<'a> {
                         t.1 = Instant::now();
                     }
                 }
+                let missing = batch.seq.saturating_sub(actor.next_seq);
                 if batch.seq != actor.next_seq {
-                    tracing::warn!(actor = %batch.actor, "batch {} after {}: {} missing", batch.seq, actor.next_seq, batch.seq.saturating_sub(actor.next_seq));
+                    tracing::warn!(actor = %batch.actor, "batch {} after {}: {missing} missing", batch.seq, actor.next_seq);
                 }
                 if u64::from(batch.env) >= actor.envs {
                     // Each env is a replay stream: only the envs the actor joined with.
@@ -405,6 +417,9 @@ impl<'a> LearnerService<'a> {
                 });
                 self.summary.batches += 1;
                 self.summary.bytes_in += bytes;
+                let tally = self.summary.by_actor.entry(batch.actor.clone()).or_default();
+                (tally.batches, tally.steps) = (tally.batches + 1, tally.steps + batch.len() as u64);
+                tally.missing += missing;
                 (batch, 0, stream, false)
             };
             let (o, a, q) = (dims.obs_dim, dims.act_dim, dims.qpos_dim);
@@ -487,10 +502,10 @@ impl<'a> LearnerService<'a> {
                 let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
                 let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
                 eprintln!(
-                    "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {} actors | eval {eval}{labels}{waiting} | ETA {}",
+                    "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {} actors live | eval {eval}{labels}{waiting} | ETA {}",
                     cfg.name,
                     100.0 * done as f64 / n as f64,
-                    self.actors.len(),
+                    live_actors.len(),
                     fmt_duration(core.eta_s(n))
                 );
             }
@@ -549,7 +564,7 @@ impl<'a> LearnerService<'a> {
             "answers_ignored": self.summary.answers_ignored, "dropped": self.drops.total(),
             "transport_s": self.summary.transport_s, "batches": self.summary.batches, "bytes_in": self.summary.bytes_in,
             "rounds": self.summary.rounds, "short_rounds": self.summary.short_rounds,
-            "waited_for_labels_s": self.summary.waited_for_labels_s,
+            "waited_for_labels_s": self.summary.waited_for_labels_s, "actors": self.summary.by_actor,
         }))?;
         Ok(self.summary)
     }

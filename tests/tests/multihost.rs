@@ -1,65 +1,68 @@
-//! deploy/multihost/ as the README tells it: certificates from make_certs.sh, a
-//! `reed-learner router` with TLS, a credentials file and its access control, clients with
-//! client.json5. Data flows between clients that log in, each role publishes only its own
-//! keys, and a wrong password, the example password and plain tcp are refused.
+//! deploy/multihost/ as its README tells it, on loopback: make_certs.sh's CA, certificates,
+//! credentials and role configs, a `reed-learner router` with TLS, mTLS, user/password and
+//! access control, clients logging in with their role's config. Data flows between clients
+//! that log in, each role publishes only its own keys, and these are refused: a wrong
+//! password, the example password, a certificate of another CA, one role's certificate with
+//! another's password, plain tcp. Keys and the credentials are 0600.
 
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use reed_common::session::TransportConfig;
 use reed_tests::{Proc, bin, free_port, root, scratch};
 use zenoh::Wait;
 
-fn rewrite(file: &str, dir: &std::path::Path, replace: &[(&str, String)]) -> std::path::PathBuf {
-    let mut text = std::fs::read_to_string(root().join("deploy/multihost").join(file)).unwrap();
-    for (from, to) in replace {
-        assert!(text.contains(from), "{file} has no `{from}`");
-        text = text.replace(from, to);
-    }
-    let out = dir.join(file);
-    std::fs::write(&out, text).unwrap();
-    out
-}
-
-#[test]
-fn tls_and_credentials_let_the_right_clients_in() {
-    let dir = scratch("multihost");
-    let certs = dir.join("certs");
+fn make_certs(host: &str, out: &Path) {
     let made = std::process::Command::new("bash")
         .arg(root().join("deploy/multihost/make_certs.sh"))
-        .args(["127.0.0.1", certs.to_str().unwrap()])
+        .args([host, out.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
-    std::fs::write(dir.join("credentials.txt"), "learner:s3cret-l\nactor:s3cret-a\n").unwrap();
+}
+
+/// A copy of `from` with each `(a, b)` replaced, `a` required.
+fn rewrite(from: &Path, to: &Path, replace: &[(&str, String)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(from).unwrap();
+    for (a, b) in replace {
+        assert!(text.contains(a), "{} has no `{a}`", from.display());
+        text = text.replace(a, b);
+    }
+    std::fs::write(to, text).unwrap();
+    to.to_path_buf()
+}
+
+#[test]
+fn tls_mtls_and_credentials_let_the_right_clients_in() {
+    let dir = scratch("multihost");
+    let certs = dir.join("certs");
+    make_certs("127.0.0.1", &certs);
+    let mode = |f: &str| std::fs::metadata(certs.join(f)).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode("."), 0o700);
+    for secret in ["ca-key.pem", "router-key.pem", "actor-key.pem", "credentials.txt", "learner.json5", "actor.json5"] {
+        assert_eq!(mode(secret), 0o600, "{secret}");
+    }
+    let users = std::fs::read_to_string(certs.join("credentials.txt")).unwrap();
+    assert_eq!(
+        users.lines().map(|l| l.split(':').next().unwrap()).collect::<Vec<_>>(),
+        ["learner", "teacher", "actor"]
+    );
+    assert!(users.lines().all(|l| l.split(':').nth(1).is_some_and(|p| p.len() == 32)), "random passwords");
+
     let port = free_port();
-    let c = |p: &str| certs.join(p).display().to_string();
     let router_cfg = rewrite(
-        "router.json5",
-        &dir,
+        &root().join("deploy/multihost/router.json5"),
+        &dir.join("router.json5"),
         &[
             ("tls/0.0.0.0:7447", format!("tls/127.0.0.1:{port}")),
-            ("deploy/multihost/certs/router.pem", c("router.pem")),
-            ("deploy/multihost/certs/router-key.pem", c("router-key.pem")),
-            ("deploy/multihost/credentials.txt", dir.join("credentials.txt").display().to_string()),
+            ("deploy/multihost/certs", certs.display().to_string()),
         ],
     );
-    let client_cfg = |name: &str, user: &str, password: &str| {
-        let p = rewrite(
-            "client.json5",
-            &dir,
-            &[
-                ("deploy/multihost/certs/ca.pem", c("ca.pem")),
-                ("\"change-me\"", format!("\"{password}\"")),
-                ("user: \"actor\"", format!("user: \"{user}\"")),
-            ],
-        );
-        let to = dir.join(name);
-        std::fs::rename(p, &to).unwrap();
-        TransportConfig {
-            zenoh_config: Some(to.display().to_string()),
-            connect: vec![format!("tls/127.0.0.1:{port}")],
-            ..Default::default()
-        }
+    let client = |cfg: PathBuf| TransportConfig {
+        zenoh_config: Some(cfg.display().to_string()),
+        connect: vec![format!("tls/127.0.0.1:{port}")],
+        ..Default::default()
     };
     let mut router = Proc::spawn(
         "router",
@@ -68,13 +71,14 @@ fn tls_and_credentials_let_the_right_clients_in() {
         &dir,
     );
     reed_tests::wait_until("the router to listen", Duration::from_secs(20), || {
-        router.log_text().contains("router") && std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
+        router.log_text().contains(" up;") && std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
     });
     assert!(router.running());
 
-    // The learner's and an actor's hosts log in; data flows both ways through the router.
-    let learner = client_cfg("learner.json5", "learner", "s3cret-l").open().expect("the learner logs in");
-    let actor = client_cfg("actor.json5", "actor", "s3cret-a").open().expect("an actor logs in");
+    // The learner's and an actor's hosts log in with make_certs.sh's configs; data flows both
+    // ways through the router.
+    let learner = client(certs.join("learner.json5")).open().expect("the learner logs in");
+    let actor = client(certs.join("actor.json5")).open().expect("an actor logs in");
     let at_actor = actor.declare_subscriber("reed/mh/policy").wait().unwrap();
     std::thread::sleep(Duration::from_millis(500));
     learner.put("reed/mh/policy", b"weights".to_vec()).wait().unwrap();
@@ -91,16 +95,50 @@ fn tls_and_credentials_let_the_right_clients_in() {
         (got.key_expr().as_str(), got.payload().to_bytes().as_ref()),
         ("reed/mh/transitions/a0", &b"over tls"[..])
     );
-    assert!(at_learner.recv_timeout(Duration::from_secs(2)).unwrap().is_none(), "nothing forged got through");
-    let err = client_cfg("example.json5", "actor", "change-me").open().map(|_| ()).expect_err("the example password");
-    assert!(err.to_string().contains("example"), "{err}");
 
-    let bad = client_cfg("bad.json5", "actor", "wrong");
-    assert!(bad.open().is_err(), "a wrong password is refused");
+    // The actor's certificate and key with the learner's password: logged in (both are the
+    // run's), but it is no role's subject, so the router lets it publish nothing.
+    let learner_pw = users.lines().find_map(|l| l.strip_prefix("learner:")).unwrap().to_string();
+    let actor_pw = users.lines().find_map(|l| l.strip_prefix("actor:")).unwrap().to_string();
+    let mixed = rewrite(
+        &certs.join("actor.json5"),
+        &dir.join("mixed.json5"),
+        &[(&format!("\"{actor_pw}\""), format!("\"{learner_pw}\"")), ("user: \"actor\"", "user: \"learner\"".into())],
+    );
+    if let Ok(mixed) = client(mixed).open() {
+        std::thread::sleep(Duration::from_millis(500));
+        mixed.put("reed/mh/policy", b"forged by a mixed login".to_vec()).wait().unwrap();
+        mixed.put("reed/mh/transitions/a0", b"forged by a mixed login".to_vec()).wait().unwrap();
+    }
+    assert!(at_learner.recv_timeout(Duration::from_secs(2)).unwrap().is_none(), "nothing forged got through");
+
+    let refused = |name: &str, replace: &[(&str, String)]| {
+        let cfg = rewrite(&certs.join("actor.json5"), &dir.join(name), replace);
+        client(cfg).open().map(|_| ()).expect_err(name)
+    };
+    let err = refused("example.json5", &[(&format!("\"{actor_pw}\""), "\"change-me\"".into())]);
+    assert!(err.to_string().contains("example"), "{err}");
+    refused("wrong-password.json5", &[(&format!("\"{actor_pw}\""), "\"wrong\"".into())]);
+    // A client certificate of another CA (the router's CA is trusted, the password right).
+    let other = dir.join("other-ca");
+    make_certs("127.0.0.1", &other);
+    refused(
+        "other-ca.json5",
+        &[
+            (&certs.join("actor.pem").display().to_string(), other.join("actor.pem").display().to_string()),
+            (&certs.join("actor-key.pem").display().to_string(), other.join("actor-key.pem").display().to_string()),
+        ],
+    );
+    // A router of another CA is not trusted by the client.
+    refused(
+        "other-router.json5",
+        &[(&certs.join("ca.pem").display().to_string(), other.join("ca.pem").display().to_string())],
+    );
     let plain = TransportConfig {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         mode: Some(reed_common::session::Mode::Client),
         ..Default::default()
     };
     assert!(plain.open().is_err(), "plain tcp to the TLS port is refused");
+    assert!(router.running(), "the router outlives every refusal");
 }
