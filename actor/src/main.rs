@@ -104,6 +104,28 @@ struct RolloutArgs {
     steps: Option<usize>,
 }
 
+/// A fresh session after the router was lost: tried every 2 s for up to 10 minutes.
+fn reopen(transport: &reed_common::session::TransportConfig) -> Result<reed_common::session::Session> {
+    let start = std::time::Instant::now();
+    let mut last_said = None::<std::time::Instant>;
+    loop {
+        match transport.open() {
+            Ok(s) => {
+                tracing::info!(after_s = start.elapsed().as_secs(), "a fresh session to the router");
+                return Ok(s);
+            }
+            Err(e) if start.elapsed() < std::time::Duration::from_secs(600) => {
+                if last_said.is_none_or(|t| t.elapsed() > std::time::Duration::from_secs(30)) {
+                    tracing::warn!("the router cannot be reached yet ({e}): trying every 2 s");
+                    last_said = Some(std::time::Instant::now());
+                }
+                std::thread::sleep(std::time::Duration::from_secs(2));
+            }
+            Err(e) => bail!("the router could not be reached for 10 minutes: {e}"),
+        }
+    }
+}
+
 fn read_json<T: serde::de::DeserializeOwned>(path: &PathBuf, what: &str) -> Result<T> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {what} file {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {what} file {}", path.display()))
@@ -208,13 +230,19 @@ fn main() -> Result<()> {
         Command::Run { run, task, id, envs, seed, batch, crash_after, destabilise_at, transport } => {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
             let keys = reed_common::keys::RunKeys::new(&run)?;
-            let session = transport.apply(&Default::default())?.open()?;
+            let transport = transport.apply(&Default::default())?;
+            let mut session = transport.open()?;
             let task = match task {
                 Some(t) => t,
                 None => service::ask_task(&session, &keys, std::time::Duration::from_secs(600))?,
             };
             let cfg = service::ActorConfig { id, task, envs, seed, batch, crash_after, destabilise_at };
-            let s = service::run(&session, &keys, &cfg)?;
+            let s = loop {
+                match service::run(&session, &keys, &cfg) {
+                    Err(service::ActorError::RouterLost) => session = reopen(&transport)?,
+                    other => break other?,
+                }
+            };
             eprintln!(
                 "actor {}: {} steps in {} batches, {} evaluations, last policy v{}, {} bad messages dropped, {} envs reset after a failure, {} policies refused",
                 cfg.id, s.steps, s.batches, s.evals, s.policy_version, s.dropped, s.env_resets, s.policies_refused

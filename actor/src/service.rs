@@ -41,6 +41,10 @@ pub enum ActorError {
     Refused(String),
     #[error("no learner of this run said its task within {0} s: pass --task, or start the learner")]
     NoLearner(u64),
+    /// The session lost its router (a link down past the lease): the caller opens a fresh
+    /// session and joins again as a new incarnation.
+    #[error("lost the connection to the router")]
+    RouterLost,
 }
 
 #[derive(Debug, Clone)]
@@ -60,6 +64,10 @@ pub struct ActorConfig {
 
 /// Evaluation episodes one request may ask for (the config allows at most 1000).
 pub const MAX_EVAL_EPISODES: u32 = 1000;
+
+/// Out of credit this long with no pace: the grant may have been lost, join again (at most
+/// once a second).
+const PACE_LOST: Duration = Duration::from_secs(2);
 
 /// What the actor did, printed when it stops.
 #[derive(Debug, Clone, Default)]
@@ -202,12 +210,20 @@ pub fn ask_task(session: &Session, keys: &RunKeys, wait: Duration) -> Result<Tas
     Err(ActorError::NoLearner(wait.as_secs()))
 }
 
+/// Whether the session is connected to a zenoh router.
+fn has_router(session: &Session) -> bool {
+    session.info().routers_zid().wait().next().is_some()
+}
+
 pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<ActorSummary, ActorError> {
     let incarnation = {
         let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
         (t.as_nanos() as u64) ^ ((std::process::id() as u64) << 32)
     };
     let _alive = liveliness_token(session, keys.alive("actor", &cfg.id)?)?;
+    // A client of a router (deploy/multihost/) starts over with a fresh session when it
+    // loses it; a peer of the learner waits for it to come back.
+    let routed = has_router(session);
     let pace_sub = fifo_subscriber(session, keys.pace(), 1024)?;
     let policy_sub = latest_subscriber(session, keys.policy())?;
     let eval_sub = fifo_subscriber(session, keys.eval_request(), 16)?;
@@ -266,6 +282,7 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
     let mut summary = ActorSummary::default();
     let (mut granted, mut sent, mut seq) = (0u64, 0u64, 0u64);
     let mut last_join: Option<Instant> = None;
+    let mut last_pace = Instant::now();
     let mut joined = false;
     // The policy version the granted steps must act with (PPO rounds), and when it was last
     // asked for.
@@ -309,9 +326,19 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 }
                 granted = granted.max(p.granted);
                 joined = true;
+                last_pace = Instant::now();
             }
         }
         while let Ok(Some(s)) = learners.try_recv() {
+            if s.kind() == zenoh::sample::SampleKind::Delete && routed && !has_router(session) {
+                // zenoh would reconnect this session by itself, but a client that comes back
+                // to the router it lost re-declares its key expressions under ids the router
+                // still maps to others ("Remapping unsupported!"), and messages then arrive
+                // on the wrong keys (deploy/multihost/README.md §5): a fresh session instead.
+                tracing::warn!("lost the router: leaving this session for a fresh one");
+                let _ = session.close().wait();
+                return Err(ActorError::RouterLost);
+            }
             if s.kind() == zenoh::sample::SampleKind::Delete {
                 tracing::warn!("the learner left: pausing until one is back");
                 // Credits were the old learner's; wait for the next one's.
@@ -320,7 +347,10 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 joined = false;
             }
         }
-        if !joined && last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+        // Paces may be lost under congestion (session.rs): out of credit and unanswered for
+        // a while, join again, and the learner repeats its grant.
+        let stalled = out_of_credit && last_pace.elapsed() > PACE_LOST;
+        if (!joined || stalled) && last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
             put(&join_pub, &Join { sent, next_seq: seq, ..join.clone() })?;
             last_join = Some(Instant::now());
         }

@@ -256,6 +256,22 @@ pub fn data_publisher(session: &Session, key: String) -> Result<zenoh::pubsub::P
     session.declare_publisher(key).congestion_control(CongestionControl::Block).wait().map_err(zerr)
 }
 
+/// A publisher for what the learner sends its actors and teachers, each message resent or
+/// superseded if lost (paces: an actor out of credit joins again; policies: the next one;
+/// evaluation requests and queries: retried on a timeout): zenoh drops it under congestion
+/// instead of waiting. A `Block` message to a host whose link is dead fills that host's
+/// queue at the router, which then stops reading the sender until the dead host's lease
+/// runs out — long enough for the sender's own lease there to expire, and the run stalls
+/// (measured across namespace hosts, deploy/multihost/README.md §5). `priority` keeps small
+/// control messages ahead of policies on the same link.
+pub fn control_publisher(
+    session: &Session,
+    key: String,
+    priority: zenoh::qos::Priority,
+) -> Result<zenoh::pubsub::Publisher<'static>, SessionError> {
+    session.declare_publisher(key).congestion_control(CongestionControl::Drop).priority(priority).wait().map_err(zerr)
+}
+
 pub fn put<M: Message>(publisher: &zenoh::pubsub::Publisher<'_>, msg: &M) -> Result<(), SessionError> {
     publisher.put(encode(msg)).wait().map_err(zerr)
 }

@@ -14,18 +14,24 @@
 #   deploy/multihost/sim.sh del NET HOST         kill HOST's processes and remove it for good
 #   deploy/multihost/sim.sh down NET             kill every process of NET and remove it
 #
+# Each host gives up on a TCP peer after ~13 s (net.ipv4.tcp_retries2=5, README.md §5);
+# SIM_TCP_RETRIES2=15 keeps the kernel's default.
+#
 # Namespaces are named NET-HOST (NET-sw for the switch); HOST is at most 12 characters of
 # [a-z0-9]. A multi-host run on it, as deploy/multihost/ documents (TLS, user/password):
 # tests/tests/netns.rs.
 set -euo pipefail
 
-usage() { sed -n '2,17p' "$0" >&2; exit 2; }
+usage() { sed -n '2,20p' "$0" >&2; exit 2; }
 [ $# -ge 2 ] || usage
 cmd=$1 net=$2
 shift 2
 [[ $net =~ ^[a-z0-9]{1,20}$ ]] || { echo "sim.sh: NET '$net' must be 1-20 characters of [a-z0-9]" >&2; exit 2; }
 sw="$net-sw"
 subnet=10.77.0
+# SIM_TCP_RETRIES2=15 (the kernel's default) shows what a run does without README.md §5's setting.
+tcp_retries2=${SIM_TCP_RETRIES2:-5}
+[[ $tcp_retries2 =~ ^[0-9]{1,2}$ ]] || { echo "sim.sh: SIM_TCP_RETRIES2 must be a small number" >&2; exit 2; }
 
 check_host() {
   [[ $1 =~ ^[a-z0-9]{1,12}$ && $1 != sw ]] || {
@@ -50,6 +56,9 @@ add_host() {
   done
   ip netns add "$net-$host"
   ip -n "$net-$host" link set lo up
+  # As README.md §5 recommends for every host of a run: a TCP connection whose peer is gone
+  # is given up after ~13 s of unanswered retransmissions, not the kernel's ~15 min.
+  ip netns exec "$net-$host" sysctl -qw "net.ipv4.tcp_retries2=$tcp_retries2"
   ip -n "$sw" link add "v-$host" type veth peer name eth0 netns "$net-$host"
   ip -n "$sw" link set "v-$host" master br0 up
   ip -n "$net-$host" addr add "$subnet.$n/24" dev eth0

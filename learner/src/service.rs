@@ -16,13 +16,15 @@ use std::time::{Duration, Instant};
 use reed_common::config::RunConfig;
 use reed_common::keys::RunKeys;
 use reed_common::session::{
-    DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, liveliness_token, put,
+    DropCounter, Session, SessionError, control_publisher, data_publisher, decode_sample, fifo_subscriber,
+    liveliness_token, put,
 };
 use reed_common::wire::{
     EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TeacherQuery, TransitionBatch, WireError, encode,
 };
 use serde_json::json;
 use zenoh::Wait;
+use zenoh::qos::Priority;
 use zenoh::sample::SampleKind;
 
 use crate::core::{CoreError, EnvDims, LearnerCore};
@@ -136,6 +138,9 @@ struct ActorState {
     gone: bool,
 }
 
+/// An actor that sent nothing for this long is not asked to evaluate (its request moves on).
+const ACTOR_SILENT: Duration = Duration::from_secs(15);
+
 /// An actor id whose incarnation sent data this recently (and whose liveliness is up) is not
 /// given to another incarnation: a second actor started with the same `--id`, or a forged
 /// `Join`, would otherwise evict it.
@@ -245,10 +250,13 @@ impl<'a> LearnerService<'a> {
             .with(zenoh::handlers::FifoChannel::new(256))
             .wait()
             .map_err(zerr)?;
-        let pace = data_publisher(s, k.pace())?;
-        let policy_pub = data_publisher(s, k.policy())?;
-        let query_pub = data_publisher(s, k.teacher_query())?;
-        let eval_pub = data_publisher(s, k.eval_request())?;
+        // What goes to actors and teachers may be dropped under congestion (a dead host's link
+        // must not stall the router: session.rs); what ends the run may not.
+        let pace = control_publisher(s, k.pace(), Priority::InteractiveHigh)?;
+        let policy_pub = control_publisher(s, k.policy(), Priority::DataLow)?;
+        let query_pub = control_publisher(s, k.teacher_query(), Priority::Data)?;
+        let eval_pub = control_publisher(s, k.eval_request(), Priority::InteractiveLow)?;
+        let finish_pub = data_publisher(s, k.pace())?;
         let latest = self.latest_policy.clone();
         let policy_key = k.policy();
         let _queryable = s
@@ -288,6 +296,24 @@ impl<'a> LearnerService<'a> {
         tracing::info!(run = %cfg.name, task = %cfg.task, steps = n, "learner waiting for actors on {}", k.join());
 
         while !core.done() {
+            // Progress first, so a run that stands still (no data coming) still says where it is.
+            if last_progress.elapsed() >= self.opts.progress_every {
+                last_progress = Instant::now();
+                let done = core.step();
+                let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
+                window = (Instant::now(), done);
+                let success = self.last_success.map_or(String::new(), |s| format!(" (success {:.0}%)", 100.0 * s));
+                let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1}{success} @{st}"));
+                let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
+                let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
+                eprintln!(
+                    "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {} actors live | eval {eval}{labels}{waiting} | ETA {}",
+                    cfg.name,
+                    100.0 * done as f64 / n as f64,
+                    live_actors.len(),
+                    fmt_duration(core.eta_s(n))
+                );
+            }
             // Membership and control messages first: they are small and never wait.
             while let Ok(Some(sample)) = actors_alive.try_recv() {
                 let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
@@ -492,23 +518,6 @@ impl<'a> LearnerService<'a> {
                 self.summary.transport_s += t0.elapsed().as_secs_f64();
             }
 
-            if last_progress.elapsed() >= self.opts.progress_every {
-                last_progress = Instant::now();
-                let done = core.step();
-                let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
-                window = (Instant::now(), done);
-                let success = self.last_success.map_or(String::new(), |s| format!(" (success {:.0}%)", 100.0 * s));
-                let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1}{success} @{st}"));
-                let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
-                let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
-                eprintln!(
-                    "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {} actors live | eval {eval}{labels}{waiting} | ETA {}",
-                    cfg.name,
-                    100.0 * done as f64 / n as f64,
-                    live_actors.len(),
-                    fmt_duration(core.eta_s(n))
-                );
-            }
         }
 
         // The final evaluation, then stop the actors. (PPO: the last round's steps train the
@@ -540,7 +549,7 @@ impl<'a> LearnerService<'a> {
         }
         for (id, a) in &self.actors {
             put(
-                &pace,
+                &finish_pub,
                 &Pace {
                     actor: id.clone(),
                     incarnation: a.incarnation,
@@ -870,9 +879,16 @@ impl<'a> LearnerService<'a> {
         publisher: &zenoh::pubsub::Publisher<'_>,
     ) -> Result<(), ServeError> {
         for out in &mut self.out_evals {
-            let gone = !live.contains_key(&out.req.actor);
+            // Gone by its liveliness, or silent: a host cut off with data in flight keeps its
+            // token at the router until TCP gives up (deploy/multihost/README.md §5).
+            let silent = self.actors.get(&out.req.actor).is_none_or(|a| a.last_heard.elapsed() > ACTOR_SILENT)
+                && out.sent_at.elapsed() > ACTOR_SILENT;
+            let gone = !live.contains_key(&out.req.actor) || silent;
             if gone || out.sent_at.elapsed() > self.opts.eval_timeout {
-                let other = live.keys().find(|a| self.actors.contains_key(*a) && (gone || **a != out.req.actor));
+                let heard = |a: &String| self.actors.get(a).is_some_and(|s| s.last_heard.elapsed() <= ACTOR_SILENT);
+                let other = live.keys().find(|a| heard(a) && **a != out.req.actor).or_else(|| {
+                    live.keys().find(|a| self.actors.contains_key(*a) && (**a != out.req.actor || !gone))
+                });
                 if let Some(other) = other {
                     tracing::warn!(step = out.req.step, "evaluation moved from {} to {other}", out.req.actor);
                     out.req.actor = other.clone();

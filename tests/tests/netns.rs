@@ -133,9 +133,11 @@ impl Deployment {
         p
     }
 
-    fn learner(&self, net: &Net) -> Proc {
+    /// The learner of a tiny run of `steps` steps (its rounds and budget stay the preset's).
+    fn learner(&self, net: &Net, steps: u64) -> Proc {
         let mut args: Vec<String> =
             ["serve", "--preset", PRESET, "--name", RUN, "--progress-every-s", "0.5"].map(String::from).to_vec();
+        args.extend(["--set".into(), format!("num_train_steps={steps}")]);
         args.extend(["--runs-dir".into(), self.dir.display().to_string(), "--query-timeout-s".into(), "15".into()]);
         args.extend(self.client("learner"));
         net.spawn("learner", "learner", &bin("reed-learner"), &args, &self.dir)
@@ -178,12 +180,11 @@ impl Deployment {
 #[derive(Clone)]
 struct StepClock {
     samples: Arc<Mutex<Vec<(Instant, u64)>>>,
-    start: Instant,
 }
 
 impl StepClock {
     fn watch(log: PathBuf) -> StepClock {
-        let clock = StepClock { samples: Default::default(), start: Instant::now() };
+        let clock = StepClock { samples: Default::default() };
         let samples = clock.samples.clone();
         std::thread::spawn(move || {
             loop {
@@ -251,13 +252,13 @@ fn table(title: &str, faults: &[Fault], d: &Deployment) {
 
 /// The run ended complete: every step, the exact label budget, each label once and from the
 /// teacher; returns its summary line.
-fn finish(d: &Deployment, learner: &mut Proc) -> serde_json::Value {
+fn finish(d: &Deployment, learner: &mut Proc, steps: u64) -> serde_json::Value {
     let status = learner.wait_exit(RUN_LIMIT);
     assert!(status.success(), "{}", learner.log_text());
     assert_labels_exact(&d.labels(), 5, 10);
     assert!(d.labels().iter().all(|l| l["teacher"] == "oracle"), "every label from the teacher");
     let s = d.summary();
-    assert_eq!((s["step"].as_u64(), s["labels"].as_u64()), (Some(4000), Some(50)), "{s}");
+    assert_eq!((s["step"].as_u64(), s["labels"].as_u64()), (Some(steps), Some(50)), "{s}");
     s
 }
 
@@ -290,7 +291,9 @@ fn actor_hosts_cut_off_slowed_added_and_removed() {
     // a2's link is a 2 Mbit/s token bucket from the start, both ways.
     net.sim(&["shape", "a2", "2mbit"]);
     let _router = d.router(&net, "router");
-    let mut learner = d.learner(&net);
+    // Long enough to outlast the faults: 30 000 steps (the preset's 4000 pass in ~25 s here).
+    let run_steps = 30_000;
+    let mut learner = d.learner(&net, run_steps);
     let clock = StepClock::watch(learner.log.clone());
     let _teacher = d.teacher(&net);
     let _a1 = d.actor(&net, "a1", 100);
@@ -300,28 +303,41 @@ fn actor_hosts_cut_off_slowed_added_and_removed() {
     // a1's cable out for 20 s, then back.
     clock.wait_step(1200);
     let (t0, at) = (Instant::now(), clock.step());
+    let left = |p: &Proc| p.log_text().matches("actor left actor=a1").count();
     net.sim(&["link", "a1", "down"]);
-    std::thread::sleep(Duration::from_secs(20));
+    wait_until("the learner to see a1 go", Duration::from_secs(20), || left(&learner) >= 1);
+    let seen_gone = t0.elapsed().as_secs_f64();
+    std::thread::sleep(Duration::from_secs(20).saturating_sub(t0.elapsed()));
     net.sim(&["link", "a1", "up"]);
     let t1 = Instant::now();
     let (stall, steps) = clock.stall(t0, t1);
     assert!(steps > 0, "the learner went on with a2's data while a1 was cut off");
+    let joined = |p: &Proc| p.log_text().matches("actor joined actor=a1").count();
+    wait_until("a1 to join again", Duration::from_secs(60), || joined(&learner) >= 2);
     faults.push(Fault {
         what: "a1's link down 20 s".into(),
         at_step: at,
         stall_s: stall,
         steps_meanwhile: steps,
-        note: "a2 (2 Mbit/s) kept the run going".into(),
+        note: format!(
+            "a2 (2 Mbit/s) kept the run going; a1 seen gone after {seen_gone:.1} s, back in a fresh session {:.1} s after its link",
+            t1.elapsed().as_secs_f64()
+        ),
     });
 
     // a3's host joins; then a1's host goes for good.
-    clock.wait_step(2400);
+    clock.wait_step(12_000);
     let at = clock.step();
     net.sim(&["add", "a3"]);
     let _a3 = d.actor(&net, "a3", 300);
     wait_until("a3 to join", Duration::from_secs(60), || learner.log_text().contains("actor=a3"));
+    // Gone as a host that loses power goes: its cable first (no FIN), then the rest.
     let t0 = Instant::now();
+    net.sim(&["link", "a1", "down"]);
     net.sim(&["del", "a1"]);
+    let before = left(&learner);
+    wait_until("the learner to see a1 go for good", Duration::from_secs(60), || left(&learner) > before);
+    let seen_gone = t0.elapsed().as_secs_f64();
     let after = clock.step();
     wait_until("steps after a1 is gone", Duration::from_secs(60), || clock.step() > after + 200);
     let (stall, steps) = clock.stall(t0, Instant::now());
@@ -330,10 +346,10 @@ fn actor_hosts_cut_off_slowed_added_and_removed() {
         at_step: at,
         stall_s: stall,
         steps_meanwhile: steps,
-        note: "a3 joined and acted; the learner went on without a1".into(),
+        note: format!("a3 joined and acted; a1 seen gone after {seen_gone:.1} s, the run never waited for it"),
     });
 
-    let s = finish(&d, &mut learner);
+    let s = finish(&d, &mut learner, run_steps);
     assert_eq!(s["dropped"], 0, "{s}");
     let tally = |id: &str| s["actors"][id].clone();
     // The slow link's batches arrive whole: none of a2's missing, and it did its share.
@@ -349,7 +365,8 @@ fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
     let dir = scratch("netns_learner");
     let d = Deployment::new(&dir, &net.addr("router"));
     let mut router = d.router(&net, "router");
-    let mut learner = d.learner(&net);
+    let run_steps = 8000;
+    let mut learner = d.learner(&net, run_steps);
     let clock = StepClock::watch(learner.log.clone());
     let _teacher = d.teacher(&net);
     let _a1 = d.actor(&net, "a1", 100);
@@ -373,7 +390,7 @@ fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
     });
 
     // The router killed and started again.
-    clock.wait_step(2700);
+    clock.wait_step(4500);
     let (t0, at) = (Instant::now(), clock.step());
     router.kill9();
     std::thread::sleep(Duration::from_secs(2));
@@ -409,7 +426,7 @@ fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
         eprintln!("no third_party/zenoh-venv (deploy/setup.sh --python-client): the garbage-sending host is left out");
     }
 
-    let s = finish(&d, &mut learner);
+    let s = finish(&d, &mut learner, run_steps);
     if intruder_sent {
         // Its transitions, joins and evaluations reached the learner and were counted and
         // dropped; its labels, policies and paces were stopped by the router.
