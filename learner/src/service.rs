@@ -517,7 +517,6 @@ impl<'a> LearnerService<'a> {
                 put(&pace, &grant)?;
                 self.summary.transport_s += t0.elapsed().as_secs_f64();
             }
-
         }
 
         // The final evaluation, then stop the actors. (PPO: the last round's steps train the
@@ -886,9 +885,10 @@ impl<'a> LearnerService<'a> {
             let gone = !live.contains_key(&out.req.actor) || silent;
             if gone || out.sent_at.elapsed() > self.opts.eval_timeout {
                 let heard = |a: &String| self.actors.get(a).is_some_and(|s| s.last_heard.elapsed() <= ACTOR_SILENT);
-                let other = live.keys().find(|a| heard(a) && **a != out.req.actor).or_else(|| {
-                    live.keys().find(|a| self.actors.contains_key(*a) && (**a != out.req.actor || !gone))
-                });
+                let other = live
+                    .keys()
+                    .find(|a| heard(a) && **a != out.req.actor)
+                    .or_else(|| live.keys().find(|a| self.actors.contains_key(*a) && (**a != out.req.actor || !gone)));
                 if let Some(other) = other {
                     tracing::warn!(step = out.req.step, "evaluation moved from {} to {other}", out.req.actor);
                     out.req.actor = other.clone();
