@@ -33,8 +33,9 @@ case "$cmd" in
           echo "archive.sh: $src is marked done but has no metrics.jsonl or config.toml" >&2
           exit 1
         }
-        grep -q '"kind":"summary"' "$src/metrics.jsonl" || {
-          echo "archive.sh: $src/metrics.jsonl has no summary line: not finished" >&2
+        # (reed-exp's rule: a run that wrote its final weights finished.)
+        [ -f "$src/actor.safetensors" ] || {
+          echo "archive.sh: $src has no actor.safetensors: not finished" >&2
           exit 1
         }
         dst="$store/$dir/$run"
