@@ -1,5 +1,6 @@
-//! `reed-learner`: the learning role (the zenoh service arrives with the distributed runtime),
-//! plus the presets and the reports over finished runs.
+//! `reed-learner`: the learning role — `serve` runs a run's learner over zenoh (SAC/PEBBLE or
+//! PPO/PrefPPO, REED) — plus a zenoh `router` for multi-host runs, per-run `credentials`,
+//! `presets`, and the reports, curves and exports over finished runs.
 
 use std::path::PathBuf;
 

@@ -26,6 +26,12 @@ pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
+/// deploy/multihost/make_certs.sh for a router at `host`, into `out`.
+pub fn make_certs(host: &str, out: &Path) {
+    let made = Command::new("bash").arg(root().join("deploy/multihost/make_certs.sh")).arg(host).arg(out).output().unwrap();
+    assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
+}
+
 /// A scratch directory for one test.
 pub fn scratch(test: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("reed-it-{test}-{}", std::process::id()));

@@ -10,17 +10,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use reed_common::session::TransportConfig;
-use reed_tests::{Proc, bin, free_port, root, scratch};
+use reed_tests::{Proc, bin, free_port, make_certs, root, scratch};
 use zenoh::Wait;
-
-fn make_certs(host: &str, out: &Path) {
-    let made = std::process::Command::new("bash")
-        .arg(root().join("deploy/multihost/make_certs.sh"))
-        .args([host, out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
-}
 
 /// A copy of `from` with each `(a, b)` replaced, `a` required.
 fn rewrite(from: &Path, to: &Path, replace: &[(&str, String)]) -> PathBuf {

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use reed_tests::{Proc, assert_labels_exact, bin, root, scratch, wait_until};
+use reed_tests::{Proc, assert_labels_exact, bin, make_certs, root, scratch, wait_until};
 
 const PRESET: &str = "tiny/cheetah-run/reed-contrastive/50/oracle";
 const RUN: &str = "netns";
@@ -97,12 +97,7 @@ struct Deployment {
 impl Deployment {
     fn new(dir: &Path, router_ip: &str) -> Deployment {
         let certs = dir.join("certs");
-        let made = std::process::Command::new("bash")
-            .arg(root().join("deploy/multihost/make_certs.sh"))
-            .args([router_ip, certs.to_str().unwrap()])
-            .output()
-            .unwrap();
-        assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
+        make_certs(router_ip, &certs);
         let mut text = std::fs::read_to_string(root().join("deploy/multihost/router.json5")).unwrap();
         for (from, to) in [
             ("tls/0.0.0.0:7447", format!("tls/{router_ip}:{ROUTER_PORT}")),
@@ -158,6 +153,16 @@ impl Deployment {
         net.spawn(host, host, &bin("reed-actor"), &args, &self.dir)
     }
 
+    /// The run's processes as deploy/multihost/README.md §3 starts them: the router, the
+    /// learner (its step watched), the teacher, and actors a1 and a2.
+    fn start(&self, net: &Net, steps: u64) -> Run {
+        let router = self.router(net, "router");
+        let learner = self.learner(net, steps);
+        let clock = StepClock::watch(learner.log.clone());
+        let others = vec![self.teacher(net), self.actor(net, "a1", 100), self.actor(net, "a2", 200)];
+        Run { router, learner, clock, _others: others }
+    }
+
     fn run_dir(&self) -> PathBuf {
         self.dir.join(RUN)
     }
@@ -174,6 +179,13 @@ impl Deployment {
             .find(|v| v["kind"] == "summary")
             .expect("a summary line")
     }
+}
+
+struct Run {
+    router: Proc,
+    learner: Proc,
+    clock: StepClock,
+    _others: Vec<Proc>,
 }
 
 /// The learner's step over time, read off its progress lines (`step N/M`, every 0.5 s).
@@ -290,14 +302,9 @@ fn actor_hosts_cut_off_slowed_added_and_removed() {
     let d = Deployment::new(&dir, &net.addr("router"));
     // a2's link is a 2 Mbit/s token bucket from the start, both ways.
     net.sim(&["shape", "a2", "2mbit"]);
-    let _router = d.router(&net, "router");
     // Long enough to outlast the faults: 30 000 steps (the preset's 4000 pass in ~25 s here).
     let run_steps = 30_000;
-    let mut learner = d.learner(&net, run_steps);
-    let clock = StepClock::watch(learner.log.clone());
-    let _teacher = d.teacher(&net);
-    let _a1 = d.actor(&net, "a1", 100);
-    let _a2 = d.actor(&net, "a2", 200);
+    let Run { router: _router, mut learner, clock, _others } = d.start(&net, run_steps);
     let mut faults = Vec::new();
 
     // a1's cable out for 20 s, then back.
@@ -364,13 +371,8 @@ fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
     let Some(net) = Net::up("lrn", &["router", "learner", "teacher", "a1", "a2"]) else { return };
     let dir = scratch("netns_learner");
     let d = Deployment::new(&dir, &net.addr("router"));
-    let mut router = d.router(&net, "router");
     let run_steps = 8000;
-    let mut learner = d.learner(&net, run_steps);
-    let clock = StepClock::watch(learner.log.clone());
-    let _teacher = d.teacher(&net);
-    let _a1 = d.actor(&net, "a1", 100);
-    let _a2 = d.actor(&net, "a2", 200);
+    let Run { mut router, mut learner, clock, _others } = d.start(&net, run_steps);
     let mut faults = Vec::new();
 
     // The learner's cable out for 10 s just after its first query went out.
