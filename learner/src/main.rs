@@ -1,6 +1,6 @@
 //! `reed-learner`: the learning role — `serve` runs a run's learner over zenoh (SAC/PEBBLE or
-//! PPO/PrefPPO, REED) — plus a zenoh `router` for multi-host runs, per-run `credentials`,
-//! `presets`, and the reports, curves and exports over finished runs.
+//! PPO/PrefPPO, REED) — plus per-run `credentials`, `presets`, and the reports, curves and
+//! exports over finished runs. (The router of multi-host runs is `reed-router`, tools/.)
 
 use std::path::PathBuf;
 
@@ -51,11 +51,6 @@ enum Command {
         /// Print a progress line (step, steps/s, actors, eval, labels, ETA) this often.
         #[arg(long, default_value_t = 10.0, value_parser = reed_common::config::parse_seconds)]
         progress_every_s: f64,
-        #[command(flatten)]
-        transport: reed_common::session::TransportArgs,
-    },
-    /// A zenoh router for multi-host runs (see deploy/multihost/): serves until stopped.
-    Router {
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
@@ -186,16 +181,6 @@ fn main() -> Result<()> {
             );
             let _ = zenoh::Wait::wait(session.close());
             Ok(())
-        }
-        Command::Router { transport } => {
-            reed_common::init_logging();
-            let mut t = transport.apply(&Default::default())?;
-            t.mode.get_or_insert(reed_common::session::Mode::Router);
-            let session = t.open()?;
-            eprintln!("router {} up; Ctrl-C stops it", session.zid());
-            loop {
-                std::thread::park();
-            }
         }
         Command::ExportPrefs { run, out } => {
             let n = reed_learner::prefs::export(&run, &out).map_err(anyhow::Error::msg)?;

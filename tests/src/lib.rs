@@ -28,7 +28,8 @@ pub fn free_port() -> u16 {
 
 /// deploy/multihost/make_certs.sh for a router at `host`, into `out`.
 pub fn make_certs(host: &str, out: &Path) {
-    let made = Command::new("bash").arg(root().join("deploy/multihost/make_certs.sh")).arg(host).arg(out).output().unwrap();
+    let made =
+        Command::new("bash").arg(root().join("deploy/multihost/make_certs.sh")).arg(host).arg(out).output().unwrap();
     assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
 }
 

@@ -1,5 +1,5 @@
 //! deploy/multihost/ as its README tells it, on loopback: make_certs.sh's CA, certificates,
-//! credentials and role configs, a `reed-learner router` with TLS, mTLS, user/password and
+//! credentials and role configs, a `reed-router` with TLS, mTLS, user/password and
 //! access control, clients logging in with their role's config. Data flows between clients
 //! that log in, each role publishes only its own keys, and these are refused: a wrong
 //! password, the example password, a certificate of another CA, one role's certificate with
@@ -55,12 +55,8 @@ fn tls_mtls_and_credentials_let_the_right_clients_in() {
         connect: vec![format!("tls/127.0.0.1:{port}")],
         ..Default::default()
     };
-    let mut router = Proc::spawn(
-        "router",
-        &bin("reed-learner"),
-        &["router".into(), "--zenoh-config".into(), router_cfg.display().to_string()],
-        &dir,
-    );
+    let mut router =
+        Proc::spawn("router", &bin("reed-router"), &["--zenoh-config".into(), router_cfg.display().to_string()], &dir);
     reed_tests::wait_until("the router to listen", Duration::from_secs(20), || {
         router.log_text().contains(" up;") && std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
     });

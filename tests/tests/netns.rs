@@ -1,6 +1,6 @@
 //! Actors on other hosts, with hosts as network namespaces (`deploy/multihost/sim.sh`): a
 //! router host, a learner host, a teacher host and actor hosts, each with its own address on
-//! one switch, running a tiny run as deploy/multihost/ documents it (a `reed-learner router`
+//! one switch, running a tiny run as deploy/multihost/ documents it (a `reed-router`
 //! with TLS and user/password, every role logged in as itself), under the faults a real
 //! network has. Each run must end complete, with the exact label budget spent and no (query,
 //! pair) labelled twice; each fault's stall (the longest time the learner's step stood still
@@ -122,8 +122,8 @@ impl Deployment {
     }
 
     fn router(&self, net: &Net, name: &str) -> Proc {
-        let args = vec!["router".to_string(), "--zenoh-config".into(), self.router_cfg.display().to_string()];
-        let p = net.spawn("router", name, &bin("reed-learner"), &args, &self.dir);
+        let args = vec!["--zenoh-config".to_string(), self.router_cfg.display().to_string()];
+        let p = net.spawn("router", name, &bin("reed-router"), &args, &self.dir);
         wait_until("the router to listen", Duration::from_secs(20), || p.log_text().contains(" up;"));
         p
     }

@@ -1,0 +1,26 @@
+//! `reed-router`: the zenoh router of a multi-host run (deploy/multihost/README.md). It links
+//! neither libtorch nor MuJoCo, so a router host needs no set-up but a build of this crate
+//! (`cargo build --release -p reed-tools`).
+
+use anyhow::Result;
+use clap::Parser;
+
+/// A zenoh router for multi-host runs: serves until stopped.
+#[derive(Parser)]
+#[command(name = "reed-router", version, about)]
+struct Cli {
+    #[command(flatten)]
+    transport: reed_common::session::TransportArgs,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    reed_common::init_logging();
+    let mut t = cli.transport.apply(&Default::default())?;
+    t.mode.get_or_insert(reed_common::session::Mode::Router);
+    let session = t.open()?;
+    eprintln!("router {} up; Ctrl-C stops it", session.zid());
+    loop {
+        std::thread::park();
+    }
+}
