@@ -11,7 +11,7 @@ use reed_common::config::RunConfig;
 use reed_common::policy::Policy;
 use reed_envs::{Kinematics, TaskName};
 
-use crate::service::{LOG_STD_BOUNDS, evaluate};
+use crate::service::evaluate;
 
 const PLAYER: &str = include_str!("player.html");
 
@@ -33,7 +33,7 @@ pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>) -> Result
     let task: TaskName = cfg.task.parse()?;
     let weights = run.join("actor.safetensors");
     let bytes = std::fs::read(&weights).with_context(|| format!("reading {}", weights.display()))?;
-    let policy = Policy::from_safetensors(&bytes, LOG_STD_BOUNDS).with_context(|| weights.display().to_string())?;
+    let policy = Policy::from_safetensors(&bytes).with_context(|| weights.display().to_string())?;
     let mut env = reed_envs::make(task, seed)?;
     let spec = env.spec().clone();
     anyhow::ensure!(

@@ -26,9 +26,6 @@ use reed_common::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, RunIn
 use reed_envs::{Env, TaskName};
 use zenoh::Wait;
 
-/// SAC's log-std clamp (B-Pref's `log_std_bounds`).
-pub const LOG_STD_BOUNDS: (f32, f32) = (-5.0, 2.0);
-
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
     #[error(transparent)]
@@ -102,7 +99,7 @@ fn normal(rng: &mut ChaCha8Rng) -> f32 {
 }
 
 fn load_policy(update: &PolicyUpdate, obs_dim: usize, act_dim: usize) -> Option<Policy> {
-    match Policy::from_safetensors(&update.weights, LOG_STD_BOUNDS) {
+    match Policy::from_safetensors(&update.weights) {
         Ok(p) if p.obs_dim() == obs_dim && p.act_dim() == act_dim => Some(p),
         Ok(p) => {
             tracing::warn!(

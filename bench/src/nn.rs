@@ -103,7 +103,7 @@ pub fn policy_forward(iters: usize) -> (f64, f64) {
     let tch_s = time(20, iters, || {
         std::hint::black_box(sac.act(&obs, false));
     });
-    let policy = reed_common::policy::Policy::from_safetensors(&sac.actor_weights(), (-5.0, 2.0)).unwrap();
+    let policy = reed_common::policy::Policy::from_safetensors(&sac.actor_weights()).unwrap();
     let mut out = vec![0.0; 12];
     let rust_s = time(20, iters, || {
         policy.act(&obs, None, &mut out).unwrap();

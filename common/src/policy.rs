@@ -154,11 +154,33 @@ fn vector(st: &safetensors::SafeTensors, name: &str, len: usize) -> Result<Vec<f
     f32s(&t, name)
 }
 
+/// The safetensors header key of a SAC actor's log-std clamp, `"lo,hi"` (the learner writes
+/// its `sac.log_std_bounds`).
+pub const LOG_STD_BOUNDS_KEY: &str = "log_std_bounds";
+
+/// B-Pref's `log_std_bounds`, for SAC actors saved without the key.
+pub const DEFAULT_LOG_STD_BOUNDS: (f32, f32) = (-5.0, 2.0);
+
+/// The clamp in a header, checked: two finite numbers, the first below the second.
+fn log_std_bounds(bytes: &[u8]) -> Result<(f32, f32), PolicyError> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
+    let Some(text) = meta.metadata().as_ref().and_then(|m| m.get(LOG_STD_BOUNDS_KEY)) else {
+        return Ok(DEFAULT_LOG_STD_BOUNDS);
+    };
+    let bad = || PolicyError::Format(format!("`{LOG_STD_BOUNDS_KEY}` = {text:?}: want \"lo,hi\", finite, lo < hi"));
+    let (lo, hi) = text.split_once(',').ok_or_else(bad)?;
+    let (lo, hi): (f32, f32) = (lo.trim().parse().map_err(|_| bad())?, hi.trim().parse().map_err(|_| bad())?);
+    if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+        return Err(bad());
+    }
+    Ok((lo, hi))
+}
+
 impl Policy {
-    /// Reads a SAC actor (`trunk.{0,2,4,...}`) or a PPO policy (`pi.{0,2,...}`, `log_std`, and
-    /// `obs_norm.mean`/`obs_norm.var` when it normalises observations) from safetensors bytes.
-    /// `log_std_bounds` is SAC's clamp.
-    pub fn from_safetensors(bytes: &[u8], log_std_bounds: (f32, f32)) -> Result<Policy, PolicyError> {
+    /// Reads a SAC actor (`trunk.{0,2,4,...}`, its log-std clamp from the header) or a PPO
+    /// policy (`pi.{0,2,...}`, `log_std`, and `obs_norm.mean`/`obs_norm.var` when it
+    /// normalises observations) from safetensors bytes.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Policy, PolicyError> {
         let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
         if st.tensor("pi.0.weight").is_ok() {
             let layers = read_layers(&st, "pi")?;
@@ -183,6 +205,7 @@ impl Policy {
                 want: "an even output (mean and log-std)".into(),
             });
         }
+        let log_std_bounds = log_std_bounds(bytes)?;
         Ok(Policy { layers, tanh_hidden: false, head: Head::TanhGaussian { log_std_bounds }, obs_norm: None })
     }
 

@@ -544,7 +544,7 @@ mod tests {
         };
         let mut ppo = Ppo::new(cfg, Device::Cpu);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let policy = reed_common::policy::Policy::from_safetensors(&ppo.policy_weights(), (0.0, 0.0)).unwrap();
+        let policy = reed_common::policy::Policy::from_safetensors(&ppo.policy_weights()).unwrap();
         let mut mean0 = [0.0f32];
         policy.draw(&[0.5], None, &mut mean0).unwrap();
         let mut s = StreamSteps::default();
@@ -563,7 +563,7 @@ mod tests {
         let flat = r.flatten();
         let stats = ppo.update(&flat, &flat.steps.true_reward.clone(), 10, &mut rng);
         assert_eq!(stats.minibatches, 40);
-        let policy = reed_common::policy::Policy::from_safetensors(&ppo.policy_weights(), (0.0, 0.0)).unwrap();
+        let policy = reed_common::policy::Policy::from_safetensors(&ppo.policy_weights()).unwrap();
         let mut mean1 = [0.0f32];
         policy.draw(&[0.5], None, &mut mean1).unwrap();
         assert!(mean1[0] > mean0[0] + 0.05, "mean {} → {}", mean0[0], mean1[0]);

@@ -15,7 +15,7 @@ use tch::{Device, Kind, Tensor};
 
 use reed_common::config::{Engine, Precision};
 
-use crate::nets::{Actor, DoubleQ, to_safetensors};
+use crate::nets::{Actor, DoubleQ, tensors_to_safetensors};
 use crate::optim::Optim;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -275,8 +275,14 @@ impl Sac {
     }
 
     /// The actor's weights as safetensors bytes, for actors' pure-Rust inference.
+    /// The actor's weights as safetensors, with the log-std clamp it was trained with in the
+    /// header (`reed_common::policy::LOG_STD_BOUNDS_KEY`), so whatever acts with them clamps
+    /// the same.
     pub fn actor_weights(&self) -> Vec<u8> {
-        to_safetensors(&self.actor_vs).expect("serialising f32 tensors")
+        let (lo, hi) = self.cfg.log_std_bounds;
+        let meta = [(reed_common::policy::LOG_STD_BOUNDS_KEY.to_string(), format!("{lo},{hi}"))].into();
+        tensors_to_safetensors(self.actor_vs.variables().into_iter().collect(), Some(meta))
+            .expect("serialising f32 tensors")
     }
 
     /// Acting for one observation: the tanh-mean (`sample = false`) or a sample.

@@ -9,10 +9,14 @@ use tch::{Device, Kind, Tensor};
 
 #[test]
 fn pure_rust_policy_equals_tch_forward() {
-    for (obs_dim, act_dim, hidden) in [(24, 6, 64), (78, 12, 1024)] {
+    // The third clamps far tighter than B-Pref's (−5, 2): the weights' header carries it.
+    for (obs_dim, act_dim, hidden, log_std_bounds) in
+        [(24, 6, 64, (-5.0, 2.0)), (78, 12, 1024, (-5.0, 2.0)), (24, 6, 64, (-0.5, 0.1))]
+    {
         tch::manual_seed(4);
-        let sac = Sac::new(SacConfig { hidden_dim: hidden, ..SacConfig::dmc(obs_dim, act_dim, 1e-3) }, Device::Cpu);
-        let policy = Policy::from_safetensors(&sac.actor_weights(), (-5.0, 2.0)).unwrap();
+        let cfg = SacConfig { hidden_dim: hidden, log_std_bounds, ..SacConfig::dmc(obs_dim, act_dim, 1e-3) };
+        let sac = Sac::new(cfg, Device::Cpu);
+        let policy = Policy::from_safetensors(&sac.actor_weights()).unwrap();
         assert_eq!((policy.obs_dim(), policy.act_dim()), (obs_dim as usize, act_dim as usize));
         let n = 8;
         let obs = Tensor::randn([n, obs_dim], (Kind::Float, Device::Cpu)) * 3.0;
@@ -35,9 +39,16 @@ fn pure_rust_policy_equals_tch_forward() {
 
 #[test]
 fn malformed_weights_are_refused() {
-    assert!(Policy::from_safetensors(b"not safetensors", (-5.0, 2.0)).is_err());
+    assert!(Policy::from_safetensors(b"not safetensors").is_err());
     let sac = Sac::new(SacConfig { hidden_dim: 8, ..SacConfig::dmc(4, 2, 1e-3) }, Device::Cpu);
-    let p = Policy::from_safetensors(&sac.actor_weights(), (-5.0, 2.0)).unwrap();
+    for bad in ["nan,1", "2,-5", "-5", "-5,inf", "a,b"] {
+        let meta = [(reed_common::policy::LOG_STD_BOUNDS_KEY.to_string(), bad.to_string())].into();
+        let vars = sac.actor_vs.variables().into_iter().collect();
+        let bytes = reed_learner::nets::tensors_to_safetensors(vars, Some(meta)).unwrap();
+        let err = Policy::from_safetensors(&bytes).map(|_| ()).expect_err(bad);
+        assert!(err.to_string().contains("log_std_bounds"), "{bad}: {err}");
+    }
+    let p = Policy::from_safetensors(&sac.actor_weights()).unwrap();
     let mut out = vec![0.0; 2];
     assert!(p.act(&[0.0; 5], None, &mut out).is_err(), "5 values are not whole observations of 4");
     assert!(p.act(&[0.0; 4], Some(&[0.0; 3]), &mut out).is_err());
@@ -87,7 +98,7 @@ fn pure_rust_ppo_policy_equals_tch_forward_with_the_same_normalisation() {
     ppo.update(&flat, &flat.steps.true_reward.clone(), 2, &mut rng);
     assert!(ppo.obs_norm.mean[0] > 4.0, "the statistics took the rollout in");
 
-    let policy = Policy::from_safetensors(&ppo.policy_weights(), (0.0, 0.0)).unwrap();
+    let policy = Policy::from_safetensors(&ppo.policy_weights()).unwrap();
     assert!(policy.is_ppo());
     assert_eq!((policy.obs_dim(), policy.act_dim()), (od, ad));
     let obs = &flat.steps.obs[..8 * od];

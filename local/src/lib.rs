@@ -330,8 +330,7 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let mut last_eval: Option<(u64, f64)> = None;
     let mut window = (std::time::Instant::now(), 0u64);
     let mut last_line = std::time::Instant::now();
-    let policy_of =
-        |core: &LearnerCore| Policy::from_safetensors(&core.actor_weights(), (0.0, 0.0)).expect("PPO weights");
+    let policy_of = |core: &LearnerCore| Policy::from_safetensors(&core.actor_weights()).expect("PPO weights");
 
     'run: while !core.done() {
         let policy = policy_of(&core);
