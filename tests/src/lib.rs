@@ -33,6 +33,17 @@ pub fn make_certs(host: &str, out: &Path) {
     assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
 }
 
+/// A copy of `from` with each `(a, b)` replaced, `a` required.
+pub fn rewrite(from: &Path, to: &Path, replace: &[(&str, String)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(from).unwrap();
+    for (a, b) in replace {
+        assert!(text.contains(a), "{} has no `{a}`", from.display());
+        text = text.replace(a, b);
+    }
+    std::fs::write(to, text).unwrap();
+    to.to_path_buf()
+}
+
 /// A scratch directory for one test.
 pub fn scratch(test: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("reed-it-{test}-{}", std::process::id()));

@@ -6,23 +6,12 @@
 //! another's password, plain tcp. Keys and the credentials are 0600.
 
 use std::os::unix::fs::PermissionsExt;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use reed_common::session::TransportConfig;
-use reed_tests::{Proc, bin, free_port, make_certs, root, scratch};
+use reed_tests::{Proc, bin, free_port, make_certs, rewrite, root, scratch};
 use zenoh::Wait;
-
-/// A copy of `from` with each `(a, b)` replaced, `a` required.
-fn rewrite(from: &Path, to: &Path, replace: &[(&str, String)]) -> PathBuf {
-    let mut text = std::fs::read_to_string(from).unwrap();
-    for (a, b) in replace {
-        assert!(text.contains(a), "{} has no `{a}`", from.display());
-        text = text.replace(a, b);
-    }
-    std::fs::write(to, text).unwrap();
-    to.to_path_buf()
-}
 
 #[test]
 fn tls_mtls_and_credentials_let_the_right_clients_in() {

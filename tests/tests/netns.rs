@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use reed_tests::{Proc, assert_labels_exact, bin, make_certs, root, scratch, wait_until};
+use reed_tests::{Proc, assert_labels_exact, bin, make_certs, rewrite, root, scratch, wait_until};
 
 const PRESET: &str = "tiny/cheetah-run/reed-contrastive/50/oracle";
 const RUN: &str = "netns";
@@ -98,16 +98,14 @@ impl Deployment {
     fn new(dir: &Path, router_ip: &str) -> Deployment {
         let certs = dir.join("certs");
         make_certs(router_ip, &certs);
-        let mut text = std::fs::read_to_string(root().join("deploy/multihost/router.json5")).unwrap();
-        for (from, to) in [
-            ("tls/0.0.0.0:7447", format!("tls/{router_ip}:{ROUTER_PORT}")),
-            ("deploy/multihost/certs", certs.display().to_string()),
-        ] {
-            assert!(text.contains(from), "router.json5 has no `{from}`");
-            text = text.replace(from, &to);
-        }
-        let router_cfg = dir.join("router.json5");
-        std::fs::write(&router_cfg, text).unwrap();
+        let router_cfg = rewrite(
+            &root().join("deploy/multihost/router.json5"),
+            &dir.join("router.json5"),
+            &[
+                ("tls/0.0.0.0:7447", format!("tls/{router_ip}:{ROUTER_PORT}")),
+                ("deploy/multihost/certs", certs.display().to_string()),
+            ],
+        );
         Deployment { dir: dir.to_path_buf(), certs, router_cfg, connect: format!("tls/{router_ip}:{ROUTER_PORT}") }
     }
 
