@@ -9,7 +9,7 @@
 #                                  marker, unless that run is there already
 #   bench/archive.sh list          archived runs per matrix
 #
-# A restored run is finished: reed-exp skips it and `reed-learner report` reads it; it has no
+# A restored run is finished: reed-exp skips it and `reed-report report` reads it; it has no
 # checkpoint or weights (`reed-actor eval` needs the run itself).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

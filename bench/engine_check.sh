@@ -9,10 +9,10 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 out=${1:-runs/engine_check}
-cargo build --release --locked -q -p reed-local -p reed-learner
+cargo build --release --locked -q -p reed-local -p reed-tools
 mkdir -p "$out/bin"
 # A frozen copy: a rebuild while this runs does not change the binary half-way.
-cp target/release/reed-local target/release/reed-learner "$out/bin/"
+cp target/release/reed-local target/release/reed-report "$out/bin/"
 preset=quick/cheetah-run/sac
 seeds=${SEEDS:-5}
 for ((seed = 0; seed < seeds; seed++)); do
@@ -27,7 +27,7 @@ for ((seed = 0; seed < seeds; seed++)); do
     touch "$out/$name.done"
   done
 done
-"$out/bin/reed-learner" plot "$out"/cheetah-sac-auto-s*/ "$out"/cheetah-sac-libtorch-s*/ --out "$out/curves.svg"
+"$out/bin/reed-report" plot "$out"/cheetah-sac-auto-s*/ "$out"/cheetah-sac-libtorch-s*/ --out "$out/curves.svg"
 python3 - "$out" "$seeds" <<'PY'
 import itertools, json, random, statistics, sys, pathlib
 out, n = pathlib.Path(sys.argv[1]), int(sys.argv[2])

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 jobs=${JOBS:-2}
-cargo build --release --locked -q -p reed-local -p reed-learner
+cargo build --release --locked -q -p reed-local -p reed-tools
 # Runs finished in earlier sessions, kept in the repository (bench/archive.sh save).
 bench/archive.sh restore
 exp=target/release/reed-exp
@@ -25,10 +25,10 @@ done
 $exp run bench/matrices/quadruped.toml --jobs "$jobs"
 $exp run bench/matrices/long.toml --jobs "$jobs"
 mkdir -p docs/results
-target/release/reed-learner report runs/faithful runs/heads_paper runs/capped \
+target/release/reed-report report runs/faithful runs/heads_paper runs/capped \
   --out docs/results/faithful.svg --title "Faithful REED, quick preset" >docs/results/faithful.md
-target/release/reed-learner report runs/quadruped --out docs/results/quadruped.svg \
+target/release/reed-report report runs/quadruped --out docs/results/quadruped.svg \
   --title "quadruped-walk, quick preset" >docs/results/quadruped.md
-target/release/reed-learner report runs/long --out docs/results/long.svg \
+target/release/reed-report report runs/long --out docs/results/long.svg \
   --title "walker-walk, long preset (100k steps)" >docs/results/long.md
 echo "bench/faithful.sh: reports in docs/results/{faithful,quadruped,long}.md"

@@ -15,5 +15,5 @@ while [[ $# -gt 0 ]]; do
   esac
 done
 deploy/setup.sh
-cargo build --release --locked -q -p reed-local
+cargo build --release --locked -q -p reed-local -p reed-tools
 exec "${CARGO_TARGET_DIR:-target}/release/reed-exp" run "$matrix" --jobs "$jobs"

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # PEBBLE vs REED at low feedback: every method × task × seed of one preset family, then the
-# normalised-returns table and learning-curve plot (`reed-learner report`).
+# normalised-returns table and learning-curve plot (`reed-report report`).
 #
 #   bench/pebble_vs_reed.sh [--scale quick] [--tasks "cheetah-run walker-walk"] [--seeds 3]
 #                           [--feedback 100] [--teacher oracle] [--jobs 2] [--out runs/pebble_vs_reed]
@@ -76,7 +76,7 @@ while (( $(jobs -rp | wc -l) > 0 )); do wait -n || failed=1; done
 echo "$title: all runs in $(( $(date +%s) - start ))s"
 
 # The report reads files only; build it from the tree as it is now.
-cargo build --release -q -p reed-learner
-"${CARGO_TARGET_DIR:-target}/release/reed-learner" report "$out" --title "$title" --out "$out/$(basename "$out").svg" |
+cargo build --release -q -p reed-tools
+"${CARGO_TARGET_DIR:-target}/release/reed-report" report "$out" --title "$title" --out "$out/$(basename "$out").svg" |
   tee "$out/report.md"
 exit $failed

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Three readings of a report's CSV (reed-learner report ... writes it beside the plot):
+"""Three readings of a report's CSV (reed-report report ... writes it beside the plot):
 eq. 3 over every evaluation (what the report prints, recomputed here as a check), eq. 3 from
 a given step on (leaving out the evaluations before feedback began), and the final
 evaluation's ratio, each matched by seed against the true-reward baseline. Then each method

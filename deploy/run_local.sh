@@ -54,7 +54,7 @@ esac
 [[ "$actors" =~ ^[1-9][0-9]*$ ]] || { echo "run_local.sh: --actors must be a positive integer" >&2; exit 2; }
 
 deploy/setup.sh
-cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher -p reed-local
+cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher -p reed-local -p reed-tools
 bin="${CARGO_TARGET_DIR:-target}/release"
 
 # Resolve the config once (the learner validates it and names any bad field).
@@ -173,5 +173,8 @@ if [ "$status" -ne 0 ]; then
   exit "$status"
 fi
 cat "$run_dir/logs/learner.out"
+# The learner writes data only; the plot is reed-report's (tools/, no libtorch).
+"$bin/reed-report" plot "$run_dir" --title "$name ($task)" >/dev/null 2>"$run_dir/logs/plot.log" ||
+  { echo "run_local.sh: plotting failed:" >&2; cat "$run_dir/logs/plot.log" >&2; exit 1; }
 labels=$( [ -f "$run_dir/labels.log" ] && wc -l <"$run_dir/labels.log" || echo 0)
 echo "run_local.sh: done; labels on disk: $labels; metrics: $run_dir/metrics.jsonl; plot: $run_dir/curve.svg"

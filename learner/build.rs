@@ -1,6 +1,5 @@
 // tch's build puts no rpath on the final binaries: add libtorch's (and libmujoco's, for the
-// single-process driver) so `reed-learner` and the tests run without LD_LIBRARY_PATH. And
-// the plots' font, which `deploy/setup.sh` extracts into third_party/fonts/.
+// single-process driver) so `reed-learner` and the tests run without LD_LIBRARY_PATH.
 fn main() {
     for var in ["DEP_TCH_LIBTORCH_LIB", "DEP_REED_MUJOCO_LIBDIR"] {
         println!("cargo::rerun-if-env-changed={var}");
@@ -8,17 +7,6 @@ fn main() {
             println!("cargo::rustc-link-arg=-Wl,-rpath,{dir}");
         }
     }
-    println!("cargo::rerun-if-env-changed=REED_THIRD_PARTY");
-    let third_party = std::env::var("REED_THIRD_PARTY").expect("REED_THIRD_PARTY (set by .cargo/config.toml)");
-    let font = std::path::Path::new(&third_party).join("fonts/DejaVuSans.ttf");
-    if !font.is_file() {
-        panic!(
-            "\n\n  reed-learner: {} is missing.\n  Run `deploy/setup.sh` from the repository root, then build again.\n\n",
-            font.display()
-        );
-    }
-    println!("cargo::rerun-if-changed={}", font.display());
-    println!("cargo::rustc-env=REED_PLOT_FONT={}", font.display());
     println!("cargo::rustc-env=REED_COMMIT={}", commit());
 }
 

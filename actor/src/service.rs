@@ -17,10 +17,10 @@ use std::time::{Duration, Instant};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reed_common::keys::RunKeys;
-use reed_common::policy::Policy;
+use reed_common::policy::{Policy, standard_normal};
 use reed_common::session::{
     DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, latest_subscriber,
-    liveliness_token, put,
+    liveliness_subscriber, liveliness_token, put,
 };
 use reed_common::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, RunInfo, TransitionBatch};
 use reed_envs::{Env, TaskName};
@@ -89,13 +89,6 @@ struct Slot {
 
 fn f32s(x: &[f64]) -> Vec<f32> {
     x.iter().map(|&v| v as f32).collect()
-}
-
-/// A standard normal draw (Box–Muller; one of the pair is enough here).
-fn normal(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random();
-    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
 }
 
 fn load_policy(update: &PolicyUpdate, obs_dim: usize, act_dim: usize) -> Option<Policy> {
@@ -212,156 +205,285 @@ fn has_router(session: &Session) -> bool {
     session.info().routers_zid().wait().next().is_some()
 }
 
+/// Runs the actor until the learner finishes the run (or refuses it, or the router is lost).
+///
+/// Each turn: paces in (a finish or a refusal ends the run), the learner's liveliness (a
+/// restarted learner is joined again), a join if none was granted, the newest policy,
+/// evaluation requests; then, with credit and the round's policy, one step of every env.
 pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<ActorSummary, ActorError> {
-    let incarnation = {
-        let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-        (t.as_nanos() as u64) ^ ((std::process::id() as u64) << 32)
-    };
-    let _alive = liveliness_token(session, keys.alive("actor", &cfg.id)?)?;
-    // A client of a router (deploy/multihost/) starts over with a fresh session when it
-    // loses it; a peer of the learner waits for it to come back.
-    let routed = has_router(session);
-    let pace_sub = fifo_subscriber(session, keys.pace(), 1024)?;
-    let policy_sub = latest_subscriber(session, keys.policy())?;
-    let eval_sub = fifo_subscriber(session, keys.eval_request(), 16)?;
-    let tx = data_publisher(session, keys.transitions(&cfg.id)?)?;
-    let join_pub = data_publisher(session, keys.join())?;
-    let eval_pub = data_publisher(session, keys.eval())?;
-    let drops = DropCounter::default();
-
-    let mut slots = Vec::with_capacity(cfg.envs);
-    for i in 0..cfg.envs {
-        let mut env = reed_envs::make(cfg.task, cfg.seed.wrapping_add(i as u32))?;
-        let obs = f32s(env.reset(None)?);
-        let qpos = f32s(&env.physics_state().qpos);
-        let batch = empty_batch(cfg, incarnation, i as u32, env.spec());
-        slots.push(Slot { env, obs, qpos, batch });
-    }
-    let spec = slots[0].env.spec().clone();
-    let (obs_dim, act_dim) = (spec.obs_dim, spec.action_dim());
-    let mut eval_env = reed_envs::make(cfg.task, cfg.seed.wrapping_add(10_000))?;
-    let join = Join {
-        actor: cfg.id.clone(),
-        incarnation,
-        task: cfg.task.as_str().to_string(),
-        obs_dim: obs_dim as u32,
-        act_dim: act_dim as u32,
-        qpos_dim: spec.nq as u32,
-        envs: cfg.envs as u32,
-        window: (2 * cfg.envs * cfg.batch) as u64,
-        sent: 0,
-        next_seq: 0,
-    };
-    // A learner that restarts (`--resume`) is joined again.
-    let learners = session
-        .liveliness()
-        .declare_subscriber(keys.alive_all("learner"))
-        .history(true)
-        .with(zenoh::handlers::FifoChannel::new(16))
-        .wait()
-        .map_err(|e| SessionError::Zenoh(e.to_string()))?;
-
-    // The newest policy, if the learner already has one.
-    let mut policy: Option<(u64, Policy)> = None;
-    if let Ok(replies) = session.get(keys.policy()).timeout(Duration::from_secs(2)).wait() {
-        while let Ok(reply) = replies.recv() {
-            if let Ok(sample) = reply.result()
-                && let Some(u) = decode_sample::<PolicyUpdate>(sample, &drops)
-                && let Some(p) = load_policy(&u, obs_dim, act_dim)
-            {
-                tracing::info!(version = u.version, "fetched the learner's policy");
-                policy = Some((u.version, p));
-            }
-        }
-    }
-
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ incarnation);
-    let mut summary = ActorSummary::default();
-    let (mut granted, mut sent, mut seq) = (0u64, 0u64, 0u64);
-    let mut last_join: Option<Instant> = None;
-    let mut last_pace = Instant::now();
-    let mut joined = false;
-    // The policy version the granted steps must act with (PPO rounds), and when it was last
-    // asked for.
-    let (mut required_version, mut last_fetch) = (0u64, None::<Instant>);
-    let (mut obs_all, mut act_all, mut noise) = (Vec::new(), vec![0.0f32; cfg.envs * act_dim], Vec::new());
-    let mut draw_all = vec![0.0f32; cfg.envs * act_dim];
-    let mut action64 = vec![0.0f64; act_dim];
-    // The policy acting before the current one (kept for when the current one is refused),
-    // and the versions refused.
-    let mut previous: Option<(u64, Policy)> = None;
-    let mut destabilise_at = cfg.destabilise_at;
-    let mut refused_versions = std::collections::BTreeSet::new();
+    let mut a = ActorLoop::open(session, keys, cfg)?;
     tracing::info!(id = %cfg.id, envs = cfg.envs, task = cfg.task.as_str(), "actor joining {}", keys.join());
     loop {
-        // Pacing (cumulative, so only the largest grant matters). Out of credit, wait for it.
-        let out_of_credit = sent + cfg.envs as u64 > granted;
+        // (Checked before the paces come in: out of credit, the pace subscription is waited on.)
+        let out_of_credit = a.out_of_credit();
+        if let Some(end) = a.drain_paces(out_of_credit)? {
+            return Ok(end);
+        }
+        a.watch_learners()?;
+        a.rejoin(out_of_credit)?;
+        a.take_policy_update();
+        a.serve_evals()?;
+        if a.out_of_credit() {
+            a.flush()?;
+            continue;
+        }
+        if a.policy_version() < a.required_version {
+            a.fetch_required_policy();
+            std::thread::sleep(Duration::from_millis(2));
+            continue;
+        }
+        if a.choose_actions() {
+            a.step_all()?;
+        }
+    }
+}
+
+/// An actor's subscriptions, envs, policy and counters for one incarnation.
+struct ActorLoop<'s> {
+    session: &'s Session,
+    keys: &'s RunKeys,
+    cfg: &'s ActorConfig,
+    incarnation: u64,
+    /// A client of a router (deploy/multihost/) starts over with a fresh session when it
+    /// loses it; a peer of the learner waits for it to come back.
+    routed: bool,
+    _alive: zenoh::liveliness::LivelinessToken,
+    pace_sub: Fifo,
+    policy_sub: zenoh::pubsub::Subscriber<zenoh::handlers::RingChannelHandler<zenoh::sample::Sample>>,
+    eval_sub: Fifo,
+    /// The learner's liveliness: a learner that restarts (`--resume`) is joined again.
+    learners: Fifo,
+    tx: zenoh::pubsub::Publisher<'static>,
+    join_pub: zenoh::pubsub::Publisher<'static>,
+    eval_pub: zenoh::pubsub::Publisher<'static>,
+    drops: DropCounter,
+    slots: Vec<Slot>,
+    spec: reed_envs::EnvSpec,
+    eval_env: Box<dyn Env + Send>,
+    join: Join,
+    /// The policy acting, the one before it (for when the current one is refused), and the
+    /// versions refused.
+    policy: Option<(u64, Policy)>,
+    previous: Option<(u64, Policy)>,
+    refused_versions: std::collections::BTreeSet<u64>,
+    /// The policy version the granted steps must act with (PPO rounds), and when it was
+    /// last asked for.
+    required_version: u64,
+    last_fetch: Option<Instant>,
+    rng: ChaCha8Rng,
+    summary: ActorSummary,
+    granted: u64,
+    sent: u64,
+    seq: u64,
+    last_join: Option<Instant>,
+    last_pace: Instant,
+    joined: bool,
+    destabilise_at: Option<u64>,
+    /// Every env's observation, action, noise and (PPO) draw, for one batched forward pass.
+    obs_all: Vec<f32>,
+    act_all: Vec<f32>,
+    noise: Vec<f32>,
+    draw_all: Vec<f32>,
+    /// One env's action as the env takes it.
+    action64: Vec<f64>,
+}
+
+type Fifo = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+impl<'s> ActorLoop<'s> {
+    fn open(session: &'s Session, keys: &'s RunKeys, cfg: &'s ActorConfig) -> Result<Self, ActorError> {
+        let incarnation = {
+            let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+            (t.as_nanos() as u64) ^ ((std::process::id() as u64) << 32)
+        };
+        let mut slots = Vec::with_capacity(cfg.envs);
+        for i in 0..cfg.envs {
+            let mut env = reed_envs::make(cfg.task, cfg.seed.wrapping_add(i as u32))?;
+            let obs = f32s(env.reset(None)?);
+            let qpos = f32s(&env.physics_state().qpos);
+            let batch = empty_batch(cfg, incarnation, i as u32, env.spec());
+            slots.push(Slot { env, obs, qpos, batch });
+        }
+        let spec = slots[0].env.spec().clone();
+        let act_dim = spec.action_dim();
+        let join = Join {
+            actor: cfg.id.clone(),
+            incarnation,
+            task: cfg.task.as_str().to_string(),
+            obs_dim: spec.obs_dim as u32,
+            act_dim: act_dim as u32,
+            qpos_dim: spec.nq as u32,
+            envs: cfg.envs as u32,
+            window: (2 * cfg.envs * cfg.batch) as u64,
+            sent: 0,
+            next_seq: 0,
+        };
+        let mut a = ActorLoop {
+            session,
+            keys,
+            cfg,
+            incarnation,
+            routed: has_router(session),
+            _alive: liveliness_token(session, keys.alive("actor", &cfg.id)?)?,
+            pace_sub: fifo_subscriber(session, keys.pace(), 1024)?,
+            policy_sub: latest_subscriber(session, keys.policy())?,
+            eval_sub: fifo_subscriber(session, keys.eval_request(), 16)?,
+            tx: data_publisher(session, keys.transitions(&cfg.id)?)?,
+            join_pub: data_publisher(session, keys.join())?,
+            eval_pub: data_publisher(session, keys.eval())?,
+            learners: liveliness_subscriber(session, keys.alive_all("learner"), 16)?,
+            drops: DropCounter::default(),
+            eval_env: reed_envs::make(cfg.task, cfg.seed.wrapping_add(10_000))?,
+            slots,
+            spec,
+            join,
+            policy: None,
+            previous: None,
+            refused_versions: Default::default(),
+            required_version: 0,
+            last_fetch: None,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ incarnation),
+            summary: ActorSummary::default(),
+            granted: 0,
+            sent: 0,
+            seq: 0,
+            last_join: None,
+            last_pace: Instant::now(),
+            joined: false,
+            destabilise_at: cfg.destabilise_at,
+            obs_all: Vec::new(),
+            act_all: vec![0.0; cfg.envs * act_dim],
+            noise: Vec::new(),
+            draw_all: vec![0.0; cfg.envs * act_dim],
+            action64: vec![0.0; act_dim],
+        };
+        // The newest policy, if the learner already has one.
+        a.fetch_policy(0, Duration::from_secs(2));
+        Ok(a)
+    }
+
+    fn out_of_credit(&self) -> bool {
+        self.sent + self.cfg.envs as u64 > self.granted
+    }
+
+    fn policy_version(&self) -> u64 {
+        self.policy.as_ref().map_or(0, |(v, _)| *v)
+    }
+
+    /// Paces for this incarnation (cumulative, so only the largest grant matters); out of
+    /// credit, waits up to 20 ms for one. `Some` when the learner finished the run.
+    fn drain_paces(&mut self, out_of_credit: bool) -> Result<Option<ActorSummary>, ActorError> {
         let mut paces = Vec::new();
-        if out_of_credit && let Ok(Some(s)) = pace_sub.recv_timeout(Duration::from_millis(20)) {
+        if out_of_credit && let Ok(Some(s)) = self.pace_sub.recv_timeout(Duration::from_millis(20)) {
             paces.push(s);
         }
-        while let Ok(Some(s)) = pace_sub.try_recv() {
+        while let Ok(Some(s)) = self.pace_sub.try_recv() {
             paces.push(s);
         }
         for s in paces {
-            if let Some(p) = decode_sample::<Pace>(&s, &drops)
-                && p.actor == cfg.id
-                && p.incarnation == incarnation
-            {
-                if let Some(why) = p.refused {
-                    let _ = session.close().wait();
-                    return Err(ActorError::Refused(why));
-                }
-                if p.finished {
-                    tracing::info!(steps = summary.steps, "the learner finished the run");
-                    summary.dropped = drops.total();
-                    let _ = session.close().wait();
-                    return Ok(summary);
-                }
-                if p.granted > granted {
-                    required_version = required_version.max(p.policy_version);
-                }
-                granted = granted.max(p.granted);
-                joined = true;
-                last_pace = Instant::now();
+            let Some(p) = decode_sample::<Pace>(&s, &self.drops) else { continue };
+            if p.actor != self.cfg.id || p.incarnation != self.incarnation {
+                continue;
             }
+            if let Some(why) = p.refused {
+                let _ = self.session.close().wait();
+                return Err(ActorError::Refused(why));
+            }
+            if p.finished {
+                tracing::info!(steps = self.summary.steps, "the learner finished the run");
+                self.summary.dropped = self.drops.total();
+                let _ = self.session.close().wait();
+                return Ok(Some(self.summary.clone()));
+            }
+            if p.granted > self.granted {
+                self.required_version = self.required_version.max(p.policy_version);
+            }
+            self.granted = self.granted.max(p.granted);
+            self.joined = true;
+            self.last_pace = Instant::now();
         }
-        while let Ok(Some(s)) = learners.try_recv() {
-            if s.kind() == zenoh::sample::SampleKind::Delete && routed && !has_router(session) {
+        Ok(None)
+    }
+
+    /// The learner leaving: pause until one is back (its credits were the old learner's);
+    /// a client whose router is gone leaves for a fresh session.
+    fn watch_learners(&mut self) -> Result<(), ActorError> {
+        while let Ok(Some(s)) = self.learners.try_recv() {
+            if s.kind() == zenoh::sample::SampleKind::Delete && self.routed && !has_router(self.session) {
                 // zenoh would reconnect this session by itself, but a client that comes back
                 // to the router it lost re-declares its key expressions under ids the router
                 // still maps to others ("Remapping unsupported!"), and messages then arrive
                 // on the wrong keys (deploy/multihost/README.md §5): a fresh session instead.
                 tracing::warn!("lost the router: leaving this session for a fresh one");
-                let _ = session.close().wait();
+                let _ = self.session.close().wait();
                 return Err(ActorError::RouterLost);
             }
             if s.kind() == zenoh::sample::SampleKind::Delete {
                 tracing::warn!("the learner left: pausing until one is back");
-                // Credits were the old learner's; wait for the next one's.
-                (joined, granted) = (false, sent);
-            } else if joined {
-                joined = false;
+                (self.joined, self.granted) = (false, self.sent);
+            } else if self.joined {
+                self.joined = false;
             }
         }
-        // Paces may be lost under congestion (session.rs): out of credit and unanswered for
-        // a while, join again, and the learner repeats its grant.
-        let stalled = out_of_credit && last_pace.elapsed() > PACE_LOST;
-        if (!joined || stalled) && last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
-            put(&join_pub, &Join { sent, next_seq: seq, ..join.clone() })?;
-            last_join = Some(Instant::now());
+        Ok(())
+    }
+
+    /// Joins (again at most once a second) while no learner granted credit, or while out of
+    /// credit with no pace for [`PACE_LOST`]: paces may be lost under congestion
+    /// (session.rs), and the learner repeats its grant.
+    fn rejoin(&mut self, out_of_credit: bool) -> Result<(), ActorError> {
+        let stalled = out_of_credit && self.last_pace.elapsed() > PACE_LOST;
+        if (!self.joined || stalled) && self.last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+            put(&self.join_pub, &Join { sent: self.sent, next_seq: self.seq, ..self.join.clone() })?;
+            self.last_join = Some(Instant::now());
         }
-        if let Ok(Some(s)) = policy_sub.try_recv()
-            && let Some(u) = decode_sample::<PolicyUpdate>(&s, &drops)
-            && policy.as_ref().is_none_or(|(v, _)| u.version > *v)
-            && !refused_versions.contains(&u.version)
+        Ok(())
+    }
+
+    /// A newer policy from the subscription (not one refused).
+    fn take_policy_update(&mut self) {
+        let (obs_dim, act_dim) = (self.spec.obs_dim, self.spec.action_dim());
+        if let Ok(Some(s)) = self.policy_sub.try_recv()
+            && let Some(u) = decode_sample::<PolicyUpdate>(&s, &self.drops)
+            && self.policy.as_ref().is_none_or(|(v, _)| u.version > *v)
+            && !self.refused_versions.contains(&u.version)
             && let Some(p) = load_policy(&u, obs_dim, act_dim)
         {
-            previous = policy.replace((u.version, p)).or(previous);
+            self.previous = self.policy.replace((u.version, p)).or(self.previous.take());
         }
-        while let Ok(Some(s)) = eval_sub.try_recv() {
-            let Some(req) = decode_sample::<EvalRequest>(&s, &drops) else { continue };
-            if req.actor != cfg.id {
+    }
+
+    /// Asks the learner's queryable for its policy: one of at least `min_version`, not refused.
+    fn fetch_policy(&mut self, min_version: u64, timeout: Duration) {
+        let (obs_dim, act_dim) = (self.spec.obs_dim, self.spec.action_dim());
+        let Ok(replies) = self.session.get(self.keys.policy()).timeout(timeout).wait() else { return };
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result()
+                && let Some(u) = decode_sample::<PolicyUpdate>(sample, &self.drops)
+                && u.version >= min_version
+                && !self.refused_versions.contains(&u.version)
+                && let Some(p) = load_policy(&u, obs_dim, act_dim)
+            {
+                tracing::info!(version = u.version, "fetched the learner's policy");
+                self.previous = self.policy.replace((u.version, p)).or(self.previous.take());
+            }
+        }
+    }
+
+    /// The round's policy has not arrived on the subscription: ask for it (every 200 ms).
+    fn fetch_required_policy(&mut self) {
+        if self.last_fetch.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+            self.last_fetch = Some(Instant::now());
+            self.fetch_policy(self.required_version, Duration::from_secs(1));
+        }
+    }
+
+    /// Evaluation requests for this actor: the requested policy's episodes, the returns back.
+    fn serve_evals(&mut self) -> Result<(), ActorError> {
+        let (obs_dim, act_dim) = (self.spec.obs_dim, self.spec.action_dim());
+        while let Ok(Some(s)) = self.eval_sub.try_recv() {
+            let Some(req) = decode_sample::<EvalRequest>(&s, &self.drops) else { continue };
+            if req.actor != self.cfg.id {
                 continue;
             }
             if req.episodes > MAX_EVAL_EPISODES {
@@ -373,13 +495,13 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
             }
             let Some(p) = load_policy(&req.policy, obs_dim, act_dim) else { continue };
             let (returns, successes) =
-                evaluate(&p, eval_env.as_mut(), req.episodes, &mut summary.env_resets, |_, _, _| {})?;
-            summary.evals += 1;
+                evaluate(&p, self.eval_env.as_mut(), req.episodes, &mut self.summary.env_resets, |_, _, _| {})?;
+            self.summary.evals += 1;
             put(
-                &eval_pub,
+                &self.eval_pub,
                 &EvalResult {
                     id: req.id,
-                    actor: cfg.id.clone(),
+                    actor: self.cfg.id.clone(),
                     step: req.step,
                     policy_version: req.policy.version,
                     returns,
@@ -387,92 +509,85 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
                 },
             )?;
         }
-        if sent + cfg.envs as u64 > granted {
-            // Out of credit: what is buffered goes out now (a PPO round waits for it).
-            for slot in slots.iter_mut().filter(|s| !s.batch.is_empty()) {
-                let env = slot.batch.env;
-                let full = std::mem::replace(&mut slot.batch, empty_batch(cfg, incarnation, env, &spec));
-                put(&tx, &TransitionBatch { seq, ..full })?;
-                seq += 1;
-                summary.batches += 1;
-            }
-            continue;
-        }
-        if policy.as_ref().map_or(0, |(v, _)| *v) < required_version {
-            // The round's policy has not arrived on the subscription: ask for it.
-            if last_fetch.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
-                last_fetch = Some(Instant::now());
-                if let Ok(replies) = session.get(keys.policy()).timeout(Duration::from_secs(1)).wait() {
-                    while let Ok(reply) = replies.recv() {
-                        if let Ok(sample) = reply.result()
-                            && let Some(u) = decode_sample::<PolicyUpdate>(sample, &drops)
-                            && u.version >= required_version
-                            && !refused_versions.contains(&u.version)
-                            && let Some(p) = load_policy(&u, obs_dim, act_dim)
-                        {
-                            previous = policy.replace((u.version, p)).or(previous);
-                        }
-                    }
-                }
-            }
-            std::thread::sleep(Duration::from_millis(2));
-            continue;
-        }
+        Ok(())
+    }
 
-        // One step of every env: actions in one batched forward pass.
-        let version = policy.as_ref().map_or(0, |(v, _)| *v);
-        match &policy {
+    /// Out of credit: what is buffered goes out now (a PPO round waits for it).
+    fn flush(&mut self) -> Result<(), ActorError> {
+        for slot in self.slots.iter_mut().filter(|s| !s.batch.is_empty()) {
+            let env = slot.batch.env;
+            let full = std::mem::replace(&mut slot.batch, empty_batch(self.cfg, self.incarnation, env, &self.spec));
+            put(&self.tx, &TransitionBatch { seq: self.seq, ..full })?;
+            self.seq += 1;
+            self.summary.batches += 1;
+        }
+        Ok(())
+    }
+
+    /// Every env's action in one batched forward pass (uniform random before any policy).
+    /// False if the policy yielded a non-finite action: it is refused for good and the one
+    /// before it acts again (none: random actions).
+    fn choose_actions(&mut self) -> bool {
+        let act_dim = self.spec.action_dim();
+        match &self.policy {
             Some((_, p)) => {
-                obs_all.clear();
-                slots.iter().for_each(|s| obs_all.extend_from_slice(&s.obs));
-                noise.clear();
-                noise.extend((0..cfg.envs * act_dim).map(|_| normal(&mut rng)));
+                self.obs_all.clear();
+                self.slots.iter().for_each(|s| self.obs_all.extend_from_slice(&s.obs));
+                self.noise.clear();
+                let rng = &mut self.rng;
+                self.noise.extend((0..self.cfg.envs * act_dim).map(|_| standard_normal(rng)));
                 if p.is_ppo() {
-                    p.draw(&obs_all, Some(&noise), &mut draw_all).expect("sizes checked at load");
-                    act_all.iter_mut().zip(&draw_all).for_each(|(a, &d)| *a = d.clamp(-1.0, 1.0));
+                    p.draw(&self.obs_all, Some(&self.noise), &mut self.draw_all).expect("sizes checked at load");
+                    self.act_all.iter_mut().zip(&self.draw_all).for_each(|(a, &d)| *a = d.clamp(-1.0, 1.0));
                 } else {
-                    p.act(&obs_all, Some(&noise), &mut act_all).expect("sizes checked at load");
+                    p.act(&self.obs_all, Some(&self.noise), &mut self.act_all).expect("sizes checked at load");
                 }
-                if act_all.iter().chain(draw_all.iter()).any(|a| !a.is_finite()) {
-                    // Finite weights can still overflow: this policy is refused for good and
-                    // the one before it acts again (none: random actions).
-                    let (v, _) = policy.take().expect("acting with it");
-                    summary.policies_refused += 1;
+                if self.act_all.iter().chain(self.draw_all.iter()).any(|a| !a.is_finite()) {
+                    // Finite weights can still overflow.
+                    let (v, _) = self.policy.take().expect("acting with it");
+                    self.summary.policies_refused += 1;
                     tracing::warn!(version = v, "policy yields non-finite actions: refused, the previous one acts");
-                    refused_versions.insert(v);
-                    policy = previous.take();
-                    continue;
+                    self.refused_versions.insert(v);
+                    self.policy = self.previous.take();
+                    return false;
                 }
             }
             None => {
-                for (k, a) in act_all.iter_mut().enumerate() {
+                for (k, a) in self.act_all.iter_mut().enumerate() {
                     let i = k % act_dim;
-                    *a = rng.random_range(spec.action_low[i]..spec.action_high[i]) as f32;
+                    *a = self.rng.random_range(self.spec.action_low[i]..self.spec.action_high[i]) as f32;
                 }
             }
         }
-        let ppo = policy.as_ref().is_some_and(|(_, p)| p.is_ppo());
-        if destabilise_at.is_some_and(|n| summary.steps >= n) {
-            destabilise_at = None;
-            let mut state = slots[0].env.physics_state();
+        true
+    }
+
+    /// One step of every env with the chosen actions; a full batch goes out.
+    fn step_all(&mut self) -> Result<(), ActorError> {
+        let act_dim = self.spec.action_dim();
+        let version = self.policy_version();
+        let ppo = self.policy.as_ref().is_some_and(|(_, p)| p.is_ppo());
+        if self.destabilise_at.is_some_and(|n| self.summary.steps >= n) {
+            self.destabilise_at = None;
+            let mut state = self.slots[0].env.physics_state();
             state.qvel.iter_mut().for_each(|v| *v = 1e300);
-            slots[0].env.set_physics_state(&state)?;
-            tracing::info!(steps = summary.steps, "--destabilise-at: env 0 put in an unstable state");
+            self.slots[0].env.set_physics_state(&state)?;
+            tracing::info!(steps = self.summary.steps, "--destabilise-at: env 0 put in an unstable state");
         }
         let mut stepped = 0u64;
-        for (i, slot) in slots.iter_mut().enumerate() {
-            let a = &act_all[i * act_dim..][..act_dim];
-            action64.iter_mut().zip(a).for_each(|(d, &s)| *d = s as f64);
-            let st = match slot.env.step(&action64) {
+        for (i, slot) in self.slots.iter_mut().enumerate() {
+            let a = &self.act_all[i * act_dim..][..act_dim];
+            self.action64.iter_mut().zip(a).for_each(|(d, &s)| *d = s as f64);
+            let st = match slot.env.step(&self.action64) {
                 Ok(st) => st,
                 Err(e) => {
-                    restart_episode(slot, i, &e, &mut summary)?;
+                    restart_episode(slot, i, &e, &mut self.summary)?;
                     continue;
                 }
             };
             stepped += 1;
             if ppo {
-                slot.batch.sample.extend_from_slice(&draw_all[i * act_dim..][..act_dim]);
+                slot.batch.sample.extend_from_slice(&self.draw_all[i * act_dim..][..act_dim]);
             }
             let next_obs = f32s(slot.env.obs());
             let b = &mut slot.batch;
@@ -486,21 +601,21 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
             b.policy_version = version;
             slot.obs = if st.truncated { f32s(slot.env.reset(None)?) } else { next_obs };
             slot.qpos = f32s(&slot.env.physics_state().qpos);
-            if b.len() >= cfg.batch {
-                let full = std::mem::replace(b, empty_batch(cfg, incarnation, i as u32, &spec));
-                let full = TransitionBatch { seq, ..full };
-                seq += 1;
-                put(&tx, &full)?;
-                summary.batches += 1;
+            if b.len() >= self.cfg.batch {
+                let full = std::mem::replace(b, empty_batch(self.cfg, self.incarnation, i as u32, &self.spec));
+                put(&self.tx, &TransitionBatch { seq: self.seq, ..full })?;
+                self.seq += 1;
+                self.summary.batches += 1;
             }
         }
-        sent += stepped;
-        summary.steps += stepped;
-        if cfg.crash_after.is_some_and(|n| summary.steps >= n) {
-            tracing::error!(steps = summary.steps, "--crash-after reached: aborting");
+        self.sent += stepped;
+        self.summary.steps += stepped;
+        if self.cfg.crash_after.is_some_and(|n| self.summary.steps >= n) {
+            tracing::error!(steps = self.summary.steps, "--crash-after reached: aborting");
             std::process::abort();
         }
-        summary.policy_version = version;
+        self.summary.policy_version = version;
+        Ok(())
     }
 }
 

@@ -12,6 +12,7 @@ mod label;
 pub mod label_log;
 pub mod policy;
 pub mod presets;
+pub mod runlog;
 pub mod session;
 pub mod trust;
 pub mod wire;
@@ -30,3 +31,9 @@ pub fn init_logging() {
 
 /// Version of the wire protocol; every message carries it and a mismatch is rejected.
 pub const PROTOCOL_VERSION: u16 = 3;
+
+/// `4m05s` / `1h07m`, for ETAs and wall times in progress lines.
+pub fn fmt_duration(secs: f64) -> String {
+    let s = secs.max(0.0) as u64;
+    if s >= 3600 { format!("{}h{:02}m", s / 3600, (s % 3600) / 60) } else { format!("{}m{:02}s", s / 60, s % 60) }
+}

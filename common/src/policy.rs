@@ -316,3 +316,11 @@ impl Policy {
         Ok(())
     }
 }
+
+/// A standard normal draw (Box–Muller; one of the pair is enough): the noise actors and the
+/// single-process driver act with, one definition so both draw alike.
+pub fn standard_normal(rng: &mut impl rand::Rng) -> f32 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}

@@ -286,6 +286,22 @@ pub fn fifo_subscriber(
     session.declare_subscriber(key).with(zenoh::handlers::FifoChannel::new(capacity)).wait().map_err(zerr)
 }
 
+/// Liveliness tokens under `key` as they appear (`Put`) and go (`Delete`), those already up
+/// included, queued FIFO.
+pub fn liveliness_subscriber(
+    session: &Session,
+    key: String,
+    capacity: usize,
+) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>, SessionError> {
+    session
+        .liveliness()
+        .declare_subscriber(key)
+        .history(true)
+        .with(zenoh::handlers::FifoChannel::new(capacity))
+        .wait()
+        .map_err(zerr)
+}
+
 /// A subscription that keeps only the newest sample.
 pub fn latest_subscriber(
     session: &Session,

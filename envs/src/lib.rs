@@ -65,6 +65,21 @@ impl TaskName {
         Self::METAWORLD.contains(&self)
     }
 
+    /// The task's sizes without loading its model: what a learner needs to build its
+    /// networks and replay (it never steps an env). `tests/task_sizes.rs` holds every entry to
+    /// the loaded model's [`EnvSpec`].
+    pub const fn sizes(self) -> TaskSizes {
+        let (obs_dim, act_dim, nq, episode_len) = match self {
+            TaskName::WalkerWalk => (24, 6, 9, 1000),
+            TaskName::CheetahRun => (17, 6, 9, 1000),
+            TaskName::QuadrupedWalk => (78, 12, 23, 1000),
+            TaskName::PointMassReach => (4, 2, 2, 100),
+            TaskName::ButtonPress => (39, 4, 10, 500),
+            TaskName::SweepInto => (39, 4, 16, 500),
+        };
+        TaskSizes { obs_dim, act_dim, nq, episode_len }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             TaskName::WalkerWalk => "walker-walk",
@@ -88,6 +103,15 @@ impl std::str::FromStr for TaskName {
     fn from_str(s: &str) -> Result<Self, EnvError> {
         TaskName::ALL.into_iter().find(|t| t.as_str() == s).ok_or_else(|| EnvError::UnknownTask(s.to_string()))
     }
+}
+
+/// A task's sizes: observation, action, `qpos`, and control steps per episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TaskSizes {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub nq: usize,
+    pub episode_len: usize,
 }
 
 /// Shapes and bounds of a task, fixed for its lifetime.

@@ -4,9 +4,11 @@
 //! drive this one type.
 //!
 //! It follows B-Pref's `train_SAC.py` and `train_PEBBLE.py` step for step. For the `t`-th
-//! environment step (`t` = transitions received so far), [`LearnerCore::due_round`] and
-//! [`LearnerCore::update`] run what B-Pref runs before `env.step`, then
-//! [`LearnerCore::push`] stores the transition:
+//! environment step (`t` = transitions received so far), [`LearnerCore::before_step`] runs
+//! what B-Pref runs before `env.step` — an evaluation every `eval_frequency` steps, a feedback
+//! round when one is due, the update — asking its driver for what only the driver can do
+//! ([`Due`]: evaluate, answer or send a query); then [`LearnerCore::push`] stores the
+//! transition. Both drivers are loops over these two calls:
 //!
 //! 1. `t < num_seed_steps`: nothing (actions are uniform random);
 //! 2. SAC on the true reward (`reward = "true"`), or for PEBBLE:
@@ -21,151 +23,40 @@
 //! A round's query is out while SAC goes on (a human takes minutes); its answer is applied
 //! whenever it arrives, by id, once.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reed_common::Label;
-use reed_common::config::{Algorithm, PebbleSection, RewardNet, RewardSource, RunConfig};
+use reed_common::config::{Algorithm, PebbleSection, RewardSource, RunConfig};
+use reed_common::runlog::{MetricsLine, PpoRewardSource, files};
 use reed_common::wire::TeacherQuery;
 use reed_envs::TaskName;
-use serde_json::json;
 use tch::{Device, Tensor};
 
 use crate::diagnostics::{StabilityProbe, preference_accuracy, replay_correlation};
 use crate::metrics::Metrics;
 use crate::pebble::{
-    Feedback, PendingRound, RoundError, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin,
+    Feedback, PendingRound, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin,
 };
 use crate::ppo::{FlatRollout, Ppo, PpoConfig, PpoStats, Rollout, StreamSteps};
 use crate::profile::{Phase, Profile};
 use crate::query::{QuerySpec, SamplerKind};
 use crate::reed::{Reed, ReedConfig};
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
-use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
+use crate::reward::RewardEnsemble;
 use crate::run_dir::{self, RunLock};
 use crate::sac::{Batch, Sac};
-use crate::task_defaults::{ppo_config, reed_config, sac_config};
+use crate::task_defaults::{ppo_config, reed_config, reward_config, sac_config};
 
-#[derive(Debug, thiserror::Error)]
-pub enum CoreError {
-    #[error("config: `task`: {0}")]
-    Task(#[from] reed_envs::EnvError),
-    #[error("feedback round: {0}")]
-    Round(#[from] RoundError),
-    #[error("transition: {0}")]
-    Replay(#[from] ReplayError),
-    #[error("config: `device.kind` is \"cuda\" but libtorch sees no CUDA device")]
-    NoCuda,
-    #[error("{context}: {source}")]
-    Io { context: String, source: std::io::Error },
-    #[error("checkpoint {path}: {reason}")]
-    Checkpoint { path: std::path::PathBuf, reason: String },
-    #[error("config: `reward_model`: {path}: {reason}")]
-    RewardModel { path: std::path::PathBuf, reason: String },
-    #[error("config: `{field}`: {reason}")]
-    Config { field: &'static str, reason: String },
-    #[error("run directory: {0}")]
-    Lock(#[from] crate::run_dir::LockError),
-    #[error(
-        "{} holds a run already ({what}): `--resume` goes on with it, `--force` starts it over, or give another `--name`",
-        dir.display()
-    )]
-    RunExists { dir: PathBuf, what: String },
-}
+pub use crate::error::CoreError;
+use crate::error::{io, model_err};
 
-fn file_len(path: &Path) -> u64 {
-    std::fs::metadata(path).map_or(0, |m| m.len())
-}
-
-/// Cuts `path` back to `len` bytes (if it is longer).
-fn truncate(path: &Path, len: u64) -> Result<(), CoreError> {
-    if file_len(path) > len {
-        let f =
-            std::fs::OpenOptions::new().write(true).open(path).map_err(io(format!("opening {}", path.display())))?;
-        f.set_len(len).map_err(io(format!("truncating {}", path.display())))?;
-    }
-    Ok(())
-}
-
-fn model_err(path: &Path, reason: impl std::fmt::Display) -> CoreError {
-    CoreError::RewardModel { path: path.to_path_buf(), reason: reason.to_string() }
-}
-
-fn ckpt_err(path: &Path, reason: impl std::fmt::Display) -> CoreError {
-    CoreError::Checkpoint { path: path.to_path_buf(), reason: reason.to_string() }
-}
-
-/// Everything of a [`LearnerCore`] that is not a tensor, as it goes into `state.bin`.
-#[derive(serde::Serialize, serde::Deserialize)]
-struct CoreState {
-    config: String,
-    step: u64,
-    reset_at: Option<u64>,
-    critic_loss: f64,
-    alpha: f64,
-    episode_returns: std::collections::BTreeMap<u32, f64>,
-    recent_returns: Vec<f64>,
-    episodes: u64,
-    rng: ChaCha8Rng,
-    replay: ReplayBuffer,
-    pebble: Option<PebbleState>,
-    /// PPO's observation statistics (the open round's rollout is not kept: a resumed run
-    /// starts a fresh round).
-    ppo_obs_norm: Option<crate::ppo::ObsNormalizer>,
-    /// `metrics.jsonl` and `labels.log` lengths when the checkpoint was written: what came
-    /// after is the future a resume makes again.
-    #[serde(default)]
-    log_lens: Option<(u64, u64)>,
-}
-
-#[derive(serde::Serialize, serde::Deserialize)]
-struct PebbleState {
-    dataset: Vec<crate::reward::Preference>,
-    rounds: usize,
-    answered_labels: usize,
-    entropy_stats: RunningMeanStd,
-    interact: u64,
-    pending: Option<PendingRound>,
-    pending_query: Option<TeacherQuery>,
-    round_steps: Vec<u64>,
-    #[serde(default)]
-    probe: Option<StabilityProbe>,
-}
-
-/// Variables of a VarStore under `prefix.`.
-fn vars(prefix: &str, vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
-    vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
-}
-
-fn load_vars(prefix: &str, vs: &mut tch::nn::VarStore, all: &[(String, Tensor)]) -> Result<(), String> {
-    tch::no_grad(|| {
-        for (name, mut var) in vs.variables() {
-            let key = format!("{prefix}.{name}");
-            let src = all.iter().find(|(n, _)| *n == key).map(|(_, t)| t).ok_or(format!("no `{key}`"))?;
-            if src.size() != var.size() {
-                return Err(format!("`{key}` is {:?}, the network's {:?}", src.size(), var.size()));
-            }
-            var.copy_(&src.to_device(var.device()));
-        }
-        Ok(())
-    })
-}
-
-fn with_prefix(prefix: &str, state: Vec<(String, Tensor)>) -> Vec<(String, Tensor)> {
-    state.into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
-}
-
-fn strip_prefix(prefix: &str, all: &[(String, Tensor)]) -> Vec<(String, Tensor)> {
-    let p = format!("{prefix}.");
-    all.iter().filter_map(|(n, t)| n.strip_prefix(&p).map(|k| (k.to_string(), t.shallow_clone()))).collect()
-}
-
-pub(crate) fn io(context: impl Into<String>) -> impl FnOnce(std::io::Error) -> CoreError {
-    let context = context.into();
-    move |source| CoreError::Io { context, source }
-}
+// The checkpoint of a core, and the `Saveable` trait its components implement; a child of
+// this module (in its own file) so it reads the core's private state.
+#[path = "checkpoint.rs"]
+pub mod checkpoint;
 
 /// The sizes of the run's environment, as actors report them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -174,6 +65,12 @@ pub struct EnvDims {
     pub act_dim: usize,
     pub qpos_dim: usize,
     pub episode_len: usize,
+}
+
+impl From<reed_envs::TaskSizes> for EnvDims {
+    fn from(s: reed_envs::TaskSizes) -> EnvDims {
+        EnvDims { obs_dim: s.obs_dim, act_dim: s.act_dim, qpos_dim: s.nq, episode_len: s.episode_len }
+    }
 }
 
 pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
@@ -225,7 +122,7 @@ impl Pebble {
             .reed
             .as_ref()
             .map(|r| Reed::new(ReedConfig { engine: cfg.device.engine, ..reed_config(r, task) }, &rcfg, device));
-        let log = out_dir.join("labels.log");
+        let log = out_dir.join(files::LABELS);
         let mut feedback = Feedback::open(&log, resuming).map_err(io(format!("opening {}", log.display())))?;
         // Another run's (or a person's) labels to start from; a resumed run has them in its
         // checkpoint's dataset already.
@@ -259,6 +156,22 @@ impl Pebble {
         let asked = self.feedback.asked + self.pending.as_ref().map_or(0, |r| r.pairs.len());
         self.cfg.max_feedback.saturating_sub(asked)
     }
+}
+
+/// What [`LearnerCore::before_step`] asks of its driver, in B-Pref's order.
+#[derive(Debug)]
+pub enum Due {
+    /// Evaluate the current policy as of this step.
+    Eval(u64),
+    /// A feedback round's query, to answer or send.
+    Query(TeacherQuery),
+}
+
+/// Whether a step goes on to its update, or waits (the driver holds it for a query's labels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Proceed {
+    Update,
+    Hold,
 }
 
 /// Where the run stands, for progress lines and metrics.
@@ -300,6 +213,9 @@ pub struct LearnerCore {
     unsup_end: u64,
     /// The step at which the first answer reset the critic.
     reset_at: Option<u64>,
+    /// The step whose evaluation [`LearnerCore::before_step`] last asked for (or that was
+    /// done before a resume): asked once per step, however often the step is begun.
+    evaluated: Option<u64>,
     rows: BatchRows,
     idx: Vec<usize>,
     critic_loss: f64,
@@ -388,14 +304,16 @@ impl LearnerCore {
             })),
         };
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
-        std::fs::write(out_dir.join("config.toml"), cfg.to_toml()).map_err(io("writing config.toml"))?;
-        let path = out_dir.join("metrics.jsonl");
+        std::fs::write(out_dir.join(files::CONFIG), cfg.to_toml()).map_err(io("writing config.toml"))?;
+        let path = out_dir.join(files::METRICS);
         let mut metrics = if resuming { Metrics::append(&path)? } else { Metrics::create(&path)? };
         // Which code made this run (and, after a resume, which code went on with it).
-        metrics.write(json!({
-            "kind": if resuming { "resume_build" } else { "start" }, "commit": BUILD_COMMIT, "name": cfg.name,
-            "device": format!("{device:?}"),
-        }))?;
+        let (commit, name, device_name) = (BUILD_COMMIT.to_string(), cfg.name.clone(), Some(format!("{device:?}")));
+        metrics.write(&if resuming {
+            MetricsLine::ResumeBuild { commit, name, device: device_name }
+        } else {
+            MetricsLine::Start { commit, name, device: device_name }
+        })?;
         let pebble = Pebble::new(cfg, task, dims, device, out_dir, resuming)?;
         let frozen = match (&cfg.reward, &cfg.reward_model) {
             (RewardSource::Model, Some(dir)) => Some(load_reward_model(dir, task, dims, device)?),
@@ -420,6 +338,7 @@ impl LearnerCore {
             step: 0,
             unsup_end,
             reset_at: None,
+            evaluated: None,
             rows: BatchRows::default(),
             critic_loss: f64::NAN,
             episode_returns: Default::default(),
@@ -538,6 +457,45 @@ impl LearnerCore {
         self.entropy = stats.entropy.or(self.entropy);
     }
 
+    /// B-Pref's order before environment step [`LearnerCore::step`] (`train_SAC.py`'s and
+    /// `train_PEBBLE.py`'s loop), written once for every driver:
+    ///
+    /// 1. every `eval_frequency` steps, an evaluation of the current policy
+    ///    ([`Due::Eval`]; asked once per step, however often the step is begun);
+    /// 2. a feedback round, if one is due ([`Due::Query`]: REED has trained and the pairs are
+    ///    chosen); the driver answers it or sends it, and may hold the step
+    ///    ([`Proceed::Hold`]) until its labels are in, beginning it again then;
+    /// 3. the agent's update ([`LearnerCore::update`]).
+    ///
+    /// Then the driver pushes the step's transition ([`LearnerCore::push`]). `driver` does
+    /// what each [`Due`] asks, the way its process can: `reed-local` evaluates and answers in
+    /// process, `reed-learner serve` asks an actor and sends the query to the teacher.
+    pub fn before_step<E: From<CoreError>>(
+        &mut self,
+        mut driver: impl FnMut(&mut LearnerCore, Due) -> Result<Proceed, E>,
+    ) -> Result<Proceed, E> {
+        let step = self.step;
+        if step > 0 && step.is_multiple_of(self.cfg.eval_frequency) && self.evaluated != Some(step) {
+            self.evaluated = Some(step);
+            if driver(self, Due::Eval(step))? == Proceed::Hold {
+                return Ok(Proceed::Hold);
+            }
+        }
+        if let Some(query) = self.due_round()?
+            && driver(self, Due::Query(query))? == Proceed::Hold
+        {
+            return Ok(Proceed::Hold);
+        }
+        self.update();
+        Ok(Proceed::Update)
+    }
+
+    /// The evaluation at the current step is done already (`reed-local` evaluates, then
+    /// checkpoints: a run resumed from that checkpoint does not evaluate the step again).
+    pub fn evaluated_here(&mut self) {
+        self.evaluated = Some(self.step);
+    }
+
     /// Whether a feedback round begins at this step: if so its pairs are chosen (after REED)
     /// and the query to send is returned. Call before [`LearnerCore::update`].
     pub fn due_round(&mut self) -> Result<Option<TeacherQuery>, CoreError> {
@@ -607,25 +565,36 @@ impl LearnerCore {
         agent.rollout.clear();
         let cfg = &agent.ppo.cfg;
         let (rewards, source, epochs) = match self.pebble.as_mut() {
-            None => (flat.steps.true_reward.clone(), "true", cfg.epochs),
-            Some(p) if p.feedback.rounds > 0 => (predicted_rewards(&p.ens, &flat), "predicted", cfg.epochs),
+            None => (flat.steps.true_reward.clone(), PpoRewardSource::True, cfg.epochs),
+            Some(p) if p.feedback.rounds > 0 => {
+                (predicted_rewards(&p.ens, &flat), PpoRewardSource::Predicted, cfg.epochs)
+            }
             Some(p) => {
                 let all = all_observations(&self.replay, self.device);
                 let ent = rollout_state_entropy(&flat, &all, p.cfg.knn_k, &mut p.entropy_stats, self.device);
-                (ent, "state_entropy", cfg.unsup_epochs)
+                (ent, PpoRewardSource::StateEntropy, cfg.unsup_epochs)
             }
         };
         let stats = agent.ppo.update(&flat, &rewards, epochs, &mut self.rng);
         agent.updates += 1;
         self.critic_loss = stats.value_loss;
-        self.metrics.write(json!({
-            "kind": "ppo_update", "step": self.step, "update": agent.updates, "samples": stats.samples,
-            "streams": flat.spans.len(), "reward": source, "epochs": epochs, "minibatches": stats.minibatches,
-            "policy_loss": stats.policy_loss, "value_loss": stats.value_loss, "entropy": stats.entropy,
-            "approx_kl": stats.approx_kl, "clip_fraction": stats.clip_fraction,
-            "explained_variance": stats.explained_variance, "mean_reward": stats.mean_reward,
-            "update_ms": t0.elapsed().as_secs_f64() * 1e3,
-        }))?;
+        self.metrics.write(&MetricsLine::PpoUpdate {
+            step: self.step,
+            update: agent.updates,
+            samples: stats.samples,
+            streams: flat.spans.len(),
+            reward: source,
+            epochs,
+            minibatches: stats.minibatches,
+            policy_loss: stats.policy_loss,
+            value_loss: stats.value_loss,
+            entropy: stats.entropy,
+            approx_kl: stats.approx_kl,
+            clip_fraction: stats.clip_fraction,
+            explained_variance: stats.explained_variance,
+            mean_reward: stats.mean_reward,
+            update_ms: t0.elapsed().as_secs_f64() * 1e3,
+        })?;
         Ok(Some(stats))
     }
 
@@ -657,13 +626,18 @@ impl LearnerCore {
         let query = round.query(self.task.as_str(), margin, self.dims.qpos_dim, p.feedback.asked, p.cfg.max_feedback);
         p.interact = 0;
         p.round_steps.push(step);
-        self.metrics.write(json!({
-            "kind": "query", "step": step, "query": round.id, "pairs": round.pairs.len(), "margin": margin,
-            "reed_steps": reed_stats.map(|(s, _)| s.steps), "reed_loss_first": reed_stats.map(|(s, _)| s.first_loss),
-            "reed_loss_last": reed_stats.map(|(s, _)| s.last_loss), "reed_ms": reed_stats.map(|(_, ms)| ms),
-            "reed_loss_valid": reed_stats.map(|(s, _)| s.valid_loss),
-            "reed_projection_spread": reed_stats.map(|(s, _)| s.projection_spread),
-        }))?;
+        self.metrics.write(&MetricsLine::Query {
+            step,
+            query: round.id,
+            pairs: round.pairs.len(),
+            margin,
+            reed_steps: reed_stats.map(|(s, _)| s.steps),
+            reed_loss_first: reed_stats.map(|(s, _)| s.first_loss),
+            reed_loss_last: reed_stats.map(|(s, _)| s.last_loss),
+            reed_loss_valid: reed_stats.map(|(s, _)| s.valid_loss),
+            reed_ms: reed_stats.map(|(_, ms)| ms),
+            reed_projection_spread: reed_stats.map(|(s, _)| s.projection_spread),
+        })?;
         p.pending = Some(round);
         p.pending_query = Some(query.clone());
         Ok(query)
@@ -705,16 +679,24 @@ impl LearnerCore {
         let reset_update = p.cfg.reset_update;
         let correlation = replay_correlation(&self.replay);
         self.profile.add(Phase::Relabel, t0.elapsed());
-        self.metrics.write(json!({
-            "kind": "feedback_round", "step": self.step, "query_step": round_step, "round": round_id, "teacher": teacher,
-            "asked": stats.asked, "labelled": stats.labelled, "labels_total": p.feedback.asked,
-            "dataset": p.feedback.dataset.len(),
-            "reward_epochs": stats.train.epochs, "reward_train_accuracy": stats.train.accuracy,
-            "reward_loss": stats.train.loss,
-            "heldout_accuracy": heldout.map(|h| h.0), "heldout_pairs": heldout.map_or(0, |h| h.1),
-            "reward_true_corr": correlation,
-            "reward_update_mean_sq": change.map(|c| c.mean_sq), "reward_update_relative": change.map(|c| c.relative),
-        }))?;
+        self.metrics.write(&MetricsLine::FeedbackRound {
+            step: self.step,
+            query_step: round_step,
+            round: round_id,
+            teacher: Some(teacher.to_string()),
+            asked: stats.asked,
+            labelled: stats.labelled,
+            labels_total: p.feedback.asked,
+            dataset: p.feedback.dataset.len(),
+            reward_epochs: stats.train.epochs,
+            reward_train_accuracy: stats.train.accuracy,
+            reward_loss: stats.train.loss,
+            heldout_accuracy: heldout.map(|h| h.0),
+            heldout_pairs: heldout.map_or(0, |h| h.1),
+            reward_true_corr: correlation,
+            reward_update_mean_sq: change.map(|c| c.mean_sq),
+            reward_update_relative: change.map(|c| c.relative),
+        })?;
         if first && let Agent::Sac(_) = self.agent {
             // First feedback: a fresh critic learns the new reward from scratch.
             if let Agent::Sac(sac) = &mut self.agent {
@@ -813,12 +795,19 @@ impl LearnerCore {
             let rate = (done - self.window.1) as f64 / self.window.0.elapsed().as_secs_f64().max(1e-9);
             self.window = (Instant::now(), done);
             let labels = self.labels().map(|l| l.0);
-            self.metrics.write(json!({
-                "kind": "train_episode", "step": done, "episode": self.episodes, "episode_return": episode_return,
-                "steps_per_s": rate, "critic_loss": self.critic_loss, "alpha": self.alpha, "labels": labels,
-                "episode_predicted_return": predicted, "actor_loss": self.actor_loss, "entropy": self.entropy,
-                "wall_s": self.wall_s(),
-            }))?;
+            self.metrics.write(&MetricsLine::TrainEpisode {
+                step: done,
+                episode: self.episodes,
+                episode_return,
+                episode_predicted_return: predicted,
+                steps_per_s: rate,
+                critic_loss: self.critic_loss,
+                alpha: self.alpha,
+                actor_loss: self.actor_loss,
+                entropy: self.entropy,
+                labels,
+                wall_s: self.wall_s(),
+            })?;
             self.recent_returns.push(episode_return);
             self.episodes += 1;
         }
@@ -841,7 +830,7 @@ impl LearnerCore {
 
     /// Writes where the run's time went (`"kind": "profile"`) and returns it as a table.
     pub fn record_profile(&mut self) -> Result<String, CoreError> {
-        self.metrics.write(self.profile.json())?;
+        self.metrics.write(&self.profile.metrics_line())?;
         Ok(self.profile.table())
     }
 
@@ -849,9 +838,7 @@ impl LearnerCore {
     /// of episodes that met it).
     pub fn record_eval(&mut self, step: u64, eval_return: f64, success_rate: Option<f64>) -> Result<(), CoreError> {
         let wall_s = self.wall_s();
-        self.metrics.write(json!({
-            "kind": "eval", "step": step, "eval_return": eval_return, "success_rate": success_rate, "wall_s": wall_s,
-        }))
+        self.metrics.write(&MetricsLine::Eval { step, eval_return, success_rate, wall_s })
     }
 
     /// The policy actors act with, as safetensors bytes (`reed_common::policy::Policy` reads it).
@@ -868,7 +855,7 @@ impl LearnerCore {
         let Some(p) = &self.pebble else { return Ok(None) };
         let path = out_dir.join(REWARD_MODEL_FILE);
         // The checkpoint's format and names (`ens.*`), so one loader reads both.
-        let tensors = vars("ens", &p.ens.vs);
+        let tensors = checkpoint::vars("ens", &p.ens.vs);
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
         Tensor::save_multi(&named, &path).map_err(|e| model_err(&path, e))?;
         // The same weights for PyTorch and other readers (`examples/reward_model.py`).
@@ -876,299 +863,10 @@ impl LearnerCore {
         std::fs::write(&st, p.ens.to_safetensors()).map_err(io(format!("writing {}", st.display())))?;
         Ok(Some(path))
     }
-
-    /// Writes `out_dir/checkpoint/` — every network and optimiser state (`models.pt`), the
-    /// replay buffer, the preference dataset, the open query and every counter and RNG
-    /// (`state.bin`), and last a `MANIFEST` of their SHA-256s read back from disk — through a
-    /// temporary directory renamed into place. Files and directories are fsynced before each
-    /// rename and the previous checkpoint (`checkpoint.old/`) is deleted only once the new one
-    /// is durable, so a crash or a power loss leaves one whole checkpoint, and a flipped bit
-    /// is caught on resume.
-    pub fn checkpoint(&self, out_dir: &Path) -> Result<(), CoreError> {
-        let dir = out_dir.join("checkpoint");
-        let tmp = out_dir.join("checkpoint.tmp");
-        let _ = std::fs::remove_dir_all(&tmp);
-        std::fs::create_dir_all(&tmp).map_err(io(format!("creating {}", tmp.display())))?;
-        let mut tensors = Vec::new();
-        match &self.agent {
-            Agent::Sac(sac) => {
-                tensors.extend(vars("sac.actor", &sac.actor_vs));
-                tensors.extend(vars("sac.critic", &sac.critic_vs));
-                tensors.extend(vars("sac.target", &sac.target_vs));
-                tensors.extend(vars("sac.alpha", &sac.alpha_vs));
-                tensors.extend(with_prefix("opt.actor", sac.actor_opt.state()));
-                tensors.extend(with_prefix("opt.critic", sac.critic_opt.state()));
-                tensors.extend(with_prefix("opt.alpha", sac.alpha_opt.state()));
-            }
-            Agent::Ppo(p) => {
-                tensors.extend(vars("ppo", &p.ppo.vs));
-                tensors.extend(with_prefix("opt.ppo", p.ppo.opt.state()));
-            }
-        }
-        let pebble = self.pebble.as_ref().map(|p| {
-            tensors.extend(vars("ens", &p.ens.vs));
-            tensors.extend(with_prefix("opt.ens", p.ens.opt.state()));
-            if let Some(r) = &p.reed {
-                // (No optimiser state: every SPR round starts a fresh one.)
-                tensors.extend(vars("reed", &r.vs));
-            }
-            PebbleState {
-                dataset: p.feedback.dataset.clone(),
-                rounds: p.feedback.rounds,
-                answered_labels: p.feedback.asked,
-                entropy_stats: p.entropy_stats.clone(),
-                interact: p.interact,
-                pending: p.pending.clone(),
-                pending_query: p.pending_query.clone(),
-                round_steps: p.round_steps.clone(),
-                probe: p.probe.clone(),
-            }
-        });
-        let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
-        let models = tmp.join("models.pt");
-        Tensor::save_multi(&named, &models).map_err(|e| ckpt_err(&models, e))?;
-        run_dir::sync(&models).map_err(io("syncing models.pt"))?;
-        let state = CoreState {
-            config: self.cfg.to_toml(),
-            step: self.step,
-            reset_at: self.reset_at,
-            critic_loss: self.critic_loss,
-            alpha: self.alpha,
-            episode_returns: self.episode_returns.clone(),
-            recent_returns: self.recent_returns.clone(),
-            episodes: self.episodes,
-            rng: self.rng.clone(),
-            replay: self.replay.clone(),
-            pebble,
-            ppo_obs_norm: match &self.agent {
-                Agent::Sac(_) => None,
-                Agent::Ppo(p) => Some(p.ppo.obs_norm.clone()),
-            },
-            log_lens: Some((file_len(&out_dir.join("metrics.jsonl")), file_len(&out_dir.join("labels.log")))),
-        };
-        let path = tmp.join("state.bin");
-        let mut f =
-            std::io::BufWriter::new(std::fs::File::create(&path).map_err(io(format!("creating {}", path.display())))?);
-        bincode::serde::encode_into_std_write(&state, &mut f, bincode::config::standard())
-            .map_err(|e| ckpt_err(&path, e))?;
-        let f = f.into_inner().map_err(|e| ckpt_err(&path, e))?;
-        f.sync_all().map_err(io("syncing state.bin"))?;
-        run_dir::write_manifest(&tmp, &["models.pt", "state.bin"]).map_err(io("writing the checkpoint's MANIFEST"))?;
-        run_dir::sync(&tmp).map_err(io("syncing checkpoint.tmp/"))?;
-        let old = out_dir.join("checkpoint.old");
-        let _ = std::fs::remove_dir_all(&old);
-        let sync_out = || run_dir::sync(out_dir).map_err(io(format!("syncing {}", out_dir.display())));
-        if dir.exists() {
-            std::fs::rename(&dir, &old).map_err(io("moving the previous checkpoint aside"))?;
-            sync_out()?;
-        }
-        std::fs::rename(&tmp, &dir).map_err(io("putting the checkpoint in place"))?;
-        sync_out()?;
-        let _ = std::fs::remove_dir_all(&old);
-        Ok(())
-    }
-
-    /// The core as `out_dir/checkpoint/` left it (or `checkpoint.old/`, if a crash came
-    /// between the two renames of [`LearnerCore::checkpoint`]). Metrics continue in
-    /// `metrics.jsonl`, cut back to where the checkpoint was (what came after is made again),
-    /// and labels in `labels.log`: if it holds the open query's labels (the process died
-    /// between writing them and the next checkpoint), they are used from disk, not asked
-    /// again.
-    pub fn resume(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
-        Self::resume_with(cfg, dims, out_dir, false)
-    }
-
-    /// [`LearnerCore::resume`] for a run whose teacher answers the same way again (scripted,
-    /// in-process): `labels.log` is cut back to the checkpoint too, so the rounds begun
-    /// after it are asked afresh and no query id appears twice.
-    pub fn resume_discarding_later_labels(
-        cfg: &RunConfig,
-        dims: EnvDims,
-        out_dir: &Path,
-    ) -> Result<LearnerCore, CoreError> {
-        Self::resume_with(cfg, dims, out_dir, true)
-    }
-
-    fn resume_with(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, cut_labels: bool) -> Result<LearnerCore, CoreError> {
-        let lock = RunLock::acquire(out_dir)?;
-        let dir = Self::whole_checkpoint(out_dir)?;
-        let path = dir.join("state.bin");
-        let bytes = std::fs::read(&path)
-            .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
-        let (state, used): (CoreState, usize) =
-            bincode::serde::decode_from_slice(&bytes, bincode::config::standard()).map_err(|e| ckpt_err(&path, e))?;
-        if used != bytes.len() {
-            return Err(ckpt_err(&path, format!("{} bytes after the state (corrupted)", bytes.len() - used)));
-        }
-        state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(&path, e))?;
-        let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(&path, e))?;
-        if saved != *cfg {
-            return Err(ckpt_err(&path, "the checkpoint was written by another config; resume with the same one"));
-        }
-        if let Some((metrics, labels)) = state.log_lens {
-            truncate(&out_dir.join("metrics.jsonl"), metrics)?;
-            if cut_labels {
-                truncate(&out_dir.join("labels.log"), labels)?;
-            }
-        }
-        let mut core = LearnerCore::build(cfg, dims, out_dir, lock, true)?;
-        let models = dir.join("models.pt");
-        let all = Tensor::load_multi(&models).map_err(|e| ckpt_err(&models, e))?;
-        let e = |r: Result<(), String>| r.map_err(|e| ckpt_err(&models, e));
-        match &mut core.agent {
-            Agent::Sac(sac) => {
-                if state.reset_at.is_some() {
-                    // The critic was reset once; its optimiser is the one made then.
-                    sac.reset_critic();
-                }
-                e(load_vars("sac.actor", &mut sac.actor_vs, &all))?;
-                e(load_vars("sac.critic", &mut sac.critic_vs, &all))?;
-                e(load_vars("sac.target", &mut sac.target_vs, &all))?;
-                e(load_vars("sac.alpha", &mut sac.alpha_vs, &all))?;
-                e(sac.actor_opt.load_state(&strip_prefix("opt.actor", &all)))?;
-                e(sac.critic_opt.load_state(&strip_prefix("opt.critic", &all)))?;
-                e(sac.alpha_opt.load_state(&strip_prefix("opt.alpha", &all)))?;
-            }
-            Agent::Ppo(p) => {
-                e(load_vars("ppo", &mut p.ppo.vs, &all))?;
-                e(p.ppo.opt.load_state(&strip_prefix("opt.ppo", &all)))?;
-                p.ppo.obs_norm = state.ppo_obs_norm.ok_or_else(|| ckpt_err(&path, "no PPO observation statistics"))?;
-            }
-        }
-        core.step = state.step;
-        core.begun = (Instant::now(), state.step);
-        core.reset_at = state.reset_at;
-        (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
-        core.episode_returns = state.episode_returns;
-        core.recent_returns = state.recent_returns;
-        core.episodes = state.episodes;
-        core.rng = state.rng;
-        core.replay = state.replay;
-        match (core.pebble.as_mut(), state.pebble) {
-            (Some(p), Some(ps)) => {
-                e(load_vars("ens", &mut p.ens.vs, &all))?;
-                e(p.ens.opt.load_state(&strip_prefix("opt.ens", &all)))?;
-                if let Some(r) = p.reed.as_mut() {
-                    e(load_vars("reed", &mut r.vs, &all))?;
-                }
-                // A dataset or an open round that does not fit the run's segments would fail
-                // (or panic) at its first batch: refused here, naming the file.
-                let (seg, od, ad) = (p.cfg.segment, dims.obs_dim, dims.act_dim);
-                let fits = |obs: &[f32], act: &[f32]| {
-                    obs.len() == seg * od && act.len() == seg * ad && obs.iter().chain(act).all(|x| x.is_finite())
-                };
-                if let Some(i) = ps.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
-                    return Err(ckpt_err(
-                        &path,
-                        format!("preference {i} does not fit {seg}-step segments (corrupted)"),
-                    ));
-                }
-                if let Some(r) = &ps.pending
-                    && r.pairs.iter().flat_map(|(a, b)| [a, b]).any(|s| !fits(&s.obs, &s.actions))
-                {
-                    return Err(ckpt_err(
-                        &path,
-                        format!("the open round does not fit {seg}-step segments (corrupted)"),
-                    ));
-                }
-                p.feedback.dataset = ps.dataset;
-                p.feedback.rounds = ps.rounds;
-                p.feedback.asked = ps.answered_labels;
-                p.entropy_stats = ps.entropy_stats;
-                p.interact = ps.interact;
-                p.pending = ps.pending;
-                p.pending_query = ps.pending_query;
-                p.round_steps = ps.round_steps;
-                p.probe = ps.probe;
-            }
-            (None, None) => {}
-            _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
-        }
-        // Labels on disk for the open query are used as they are.
-        let mut from_log = 0;
-        if let Some((id, pairs)) = core.pebble.as_ref().and_then(|p| p.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
-        {
-            // Bytes read loudly (a missing log holds nothing); lines that do not parse (a
-            // corrupted byte) are skipped by `logged_labels` and asked again.
-            let path = out_dir.join("labels.log");
-            let log = match std::fs::read(&path) {
-                Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-                Err(e) => return Err(io(format!("reading {}", path.display()))(e)),
-            };
-            if let Some((labels, teacher)) = crate::pebble::logged_labels(&log, id, pairs) {
-                core.apply_answer(id, &labels, teacher.as_deref().unwrap_or("unknown"), false)?;
-                from_log = pairs;
-            }
-        }
-        let step = core.step;
-        let labels = core.labels().map(|l| l.0);
-        core.metrics.write(json!({
-            "kind": "resume", "step": step, "labels": labels, "labels_from_log": from_log,
-            "checkpoint": dir.file_name().map(|n| n.to_string_lossy().into_owned()),
-        }))?;
-        tracing::info!(step, labels = ?labels, "resumed from {}", dir.display());
-        Ok(core)
-    }
-
-    /// The checkpoint to resume from: `checkpoint/`, else `checkpoint.old/` (a crash between
-    /// the renames, or a `checkpoint/` that fails its manifest). One written before
-    /// manifests is taken as it is, with a warning.
-    fn whole_checkpoint(out_dir: &Path) -> Result<PathBuf, CoreError> {
-        let mut refused = Vec::new();
-        for dir in ["checkpoint", "checkpoint.old"].map(|d| out_dir.join(d)) {
-            if !dir.join("state.bin").exists() {
-                continue;
-            }
-            match run_dir::verify_manifest(&dir) {
-                Ok(run_dir::Manifest::Verified) => return Ok(dir),
-                Ok(run_dir::Manifest::Absent) => {
-                    tracing::warn!(
-                        "{} has no MANIFEST (written before checkpoints had one): not verified",
-                        dir.display()
-                    );
-                    return Ok(dir);
-                }
-                Err(e) => {
-                    tracing::warn!("{}: {e}; trying the previous checkpoint", dir.display());
-                    refused.push(format!("{}: {e}", dir.display()));
-                }
-            }
-        }
-        if refused.is_empty() {
-            let path = out_dir.join("checkpoint");
-            return Err(ckpt_err(&path, "no checkpoint here (is there a run to resume?)"));
-        }
-        Err(ckpt_err(out_dir, format!("no checkpoint passes its manifest: {}", refused.join("; "))))
-    }
-}
-
-/// The reward ensemble's shape and training as a `[pebble]` section and the task say.
-fn reward_config(p: &PebbleSection, task: TaskName, dims: EnvDims) -> RewardConfig {
-    let arch = match p.reward_net {
-        RewardNet::Base => RewardArch::Base,
-        RewardNet::Saf => {
-            // Table 8's SAF embedding sizes.
-            let (state_embed, action_embed) = p.embed.unwrap_or(match task {
-                TaskName::WalkerWalk => (20, 10),
-                TaskName::CheetahRun => (17, 6),
-                TaskName::QuadrupedWalk => (78, 12),
-                TaskName::PointMassReach => (4, 2),
-                TaskName::ButtonPress | TaskName::SweepInto => (30, 4),
-            });
-            RewardArch::Saf { state_embed, action_embed }
-        }
-    };
-    RewardConfig {
-        lr: p.reward_lr,
-        max_epochs: p.reward_update,
-        batch_size: p.reward_train_batch.unwrap_or(p.reward_batch),
-        ..RewardConfig::pebble(dims.obs_dim as i64, dims.act_dim as i64, arch)
-    }
 }
 
 /// The file a finished learned-reward run leaves its reward model in.
-pub const REWARD_MODEL_FILE: &str = "reward_model.pt";
+pub const REWARD_MODEL_FILE: &str = files::REWARD_MODEL;
 /// The reward model as safetensors with PyTorch's names ([`RewardEnsemble::to_safetensors`]).
 pub const REWARD_MODEL_SAFETENSORS: &str = "reward_model.safetensors";
 
@@ -1180,7 +878,7 @@ pub fn load_reward_model(
     dims: EnvDims,
     device: Device,
 ) -> Result<RewardEnsemble, CoreError> {
-    let cfg_path = run_dir.join("config.toml");
+    let cfg_path = run_dir.join(files::CONFIG);
     let src = RunConfig::from_file(&cfg_path).map_err(|e| model_err(&cfg_path, e))?;
     let Some(p) = src.pebble.as_ref().filter(|_| src.reward == RewardSource::Learned) else {
         return Err(model_err(&cfg_path, "that run learned no reward model (no [pebble] with reward = \"learned\")"));
@@ -1191,7 +889,7 @@ pub fn load_reward_model(
     let mut ens = RewardEnsemble::new(reward_config(p, task, dims), device);
     let weights = run_dir.join(REWARD_MODEL_FILE);
     let all = Tensor::load_multi(&weights).map_err(|e| model_err(&weights, e))?;
-    load_vars("ens", &mut ens.vs, &all).map_err(|e| model_err(&weights, e))?;
+    checkpoint::load_vars("ens", &mut ens.vs, &all).map_err(|e| model_err(&weights, e))?;
     ens.vs.freeze();
     Ok(ens)
 }

@@ -3,8 +3,8 @@
 
 pub mod blas;
 pub mod core;
-pub mod curves;
 pub mod diagnostics;
+pub mod error;
 pub mod metrics;
 pub mod nets;
 pub mod optim;
@@ -16,7 +16,6 @@ pub mod query;
 pub mod reed;
 pub mod reed_cpu;
 pub mod replay;
-pub mod report;
 pub mod reward;
 pub mod run_dir;
 pub mod sac;

@@ -1,6 +1,7 @@
 //! `reed-learner`: the learning role — `serve` runs a run's learner over zenoh (SAC/PEBBLE or
-//! PPO/PrefPPO, REED) — plus per-run `credentials`, `presets`, and the reports, curves and
-//! exports over finished runs. (The router of multi-host runs is `reed-router`, tools/.)
+//! PPO/PrefPPO, REED) — plus per-run `credentials`, `presets`, `resolve` and the export of a
+//! finished run's labelled pairs. (Reports and plots are `reed-report`'s and the router of
+//! multi-host runs is `reed-router`'s: tools/, neither links libtorch.)
 
 use std::path::PathBuf;
 
@@ -18,7 +19,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// The learner process of a distributed run: listens for actors and a teacher over zenoh,
-    /// trains, and writes runs/<name>/ (metrics, labels, the actor's weights, a plot).
+    /// trains, and writes runs/<name>/ (metrics, labels, the actor's weights).
     Serve {
         #[command(flatten)]
         run: reed_common::presets::RunSelection,
@@ -81,34 +82,6 @@ enum Command {
         #[command(flatten)]
         run: reed_common::presets::RunSelection,
     },
-    /// Compare methods over seeds: normalised returns (the area ratio and eq. 3 literally, each
-    /// divided by the mean curve of SAC, or PPO for PrefPPO, on the true reward) with 95 %
-    /// bootstrap intervals in a Table-1-shaped markdown table on stdout, REED − PEBBLE with an
-    /// interval and a verdict, a Table-9-shaped table when the runs span several teachers,
-    /// every cell's details (IQM, seed-matched ratio) and the diagnostics; mean ± std learning
-    /// curves per task and feedback amount as SVG and PNG; every evaluation as CSV. Runs whose
-    /// configs differ (other than name and seed) are never pooled as seeds.
-    Report {
-        /// Directories of run directories (e.g. runs/pebble_vs_reed), reported as one.
-        #[arg(required = true)]
-        dirs: Vec<PathBuf>,
-        /// The SVG plot (its extension made .svg); the PNG and the CSV of every evaluation go
-        /// beside it.
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value = "PEBBLE vs REED")]
-        title: String,
-    },
-    /// Learning curves of finished runs: a markdown table on stdout and an SVG plot.
-    Plot {
-        /// Run directories (each with a metrics.jsonl).
-        #[arg(required = true)]
-        runs: Vec<PathBuf>,
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value = "SAC, true reward")]
-        title: String,
-    },
 }
 
 fn main() -> Result<()> {
@@ -129,14 +102,8 @@ fn main() -> Result<()> {
             reed_common::init_logging();
             let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
-            // The learner reads the task's sizes; it never steps an env.
-            let spec = reed_envs::make(task, 0)?.spec().clone();
-            let dims = reed_learner::core::EnvDims {
-                obs_dim: spec.obs_dim,
-                act_dim: spec.action_dim(),
-                qpos_dim: spec.nq,
-                episode_len: spec.episode_len,
-            };
+            // The learner reads the task's sizes (a static table); it never steps an env.
+            let dims = reed_learner::core::EnvDims::from(task.sizes());
             let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
             let session = transport.apply(&cfg.transport)?.open()?;
             let out = runs_dir.join(&cfg.name);
@@ -154,14 +121,12 @@ fn main() -> Result<()> {
                 ..Default::default()
             };
             let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;
-            let curve = reed_learner::curves::read_run(&out)?;
-            reed_learner::curves::plot_svg(&[curve], &format!("{} ({})", cfg.name, cfg.task), &out.join("curve.svg"))?;
             println!("| step | eval return |\n|---:|---:|");
             for (step, r) in &s.evals {
                 println!("| {step} | {r:.1} |");
             }
             println!(
-                "{}: {} steps in {:.0}s, {} labels{}, {} batches ({:.1} MB) in, transport {:.1}% of the loop, {} bad messages dropped{}; plot in {}",
+                "{}: {} steps in {:.0}s, {} labels{}, {} batches ({:.1} MB) in, transport {:.1}% of the loop, {} bad messages dropped{}; metrics in {}",
                 cfg.name,
                 s.steps,
                 s.wall_s,
@@ -177,7 +142,7 @@ fn main() -> Result<()> {
                 s.dropped.values().sum::<u64>(),
                 // By key and kind, where there were any (an empty map printed a stray `{}`).
                 if s.dropped.is_empty() { String::new() } else { format!(" {:?}", s.dropped) },
-                out.join("curve.svg").display()
+                out.join(reed_common::runlog::files::METRICS).display()
             );
             let _ = zenoh::Wait::wait(session.close());
             Ok(())
@@ -214,34 +179,9 @@ fn main() -> Result<()> {
         Command::Resolve { run } => {
             let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
-            let spec = reed_envs::make(task, 0)?.spec().clone();
-            let full = reed_learner::task_defaults::resolved(&cfg, task, spec.obs_dim, spec.action_dim());
+            let sizes = task.sizes();
+            let full = reed_learner::task_defaults::resolved(&cfg, task, sizes.obs_dim, sizes.act_dim);
             print!("{}", full.to_toml());
-            Ok(())
-        }
-        Command::Report { dirs, out, title } => {
-            let (c, md) = reed_learner::report::write(&dirs, &out, &title)?;
-            if !c.unfinished.is_empty() {
-                eprintln!("left out (unfinished): {}", c.unfinished.join(", "));
-            }
-            if !c.reused.is_empty() {
-                eprintln!("left out (on a reused reward model): {}", c.reused.join(", "));
-            }
-            print!("{md}");
-            let svg = out.with_extension("svg");
-            eprintln!(
-                "plots: {} and {}; every point: {}",
-                svg.display(),
-                svg.with_extension("png").display(),
-                svg.with_extension("csv").display()
-            );
-            Ok(())
-        }
-        Command::Plot { runs, out, title } => {
-            let curves = runs.iter().map(|r| reed_learner::curves::read_run(r)).collect::<Result<Vec<_>, _>>()?;
-            print!("{}", reed_learner::curves::table(&curves));
-            reed_learner::curves::plot_svg(&curves, &title, &out)?;
-            eprintln!("plot: {}", out.display());
             Ok(())
         }
     }

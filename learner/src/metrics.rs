@@ -1,10 +1,13 @@
-//! `metrics.jsonl`: one JSON object per line, flushed per line; the same numbers as
-//! TensorBoard scalars in `tb/` beside it (`tensorboard.rs`).
+//! `metrics.jsonl`: one [`MetricsLine`] per line (the schema is `reed_common::runlog`'s),
+//! flushed per line; the same numbers as TensorBoard scalars in `tb/` beside it
+//! (`tensorboard.rs`).
 
 use std::io::Write;
 use std::path::Path;
 
-use crate::core::{CoreError, io};
+use reed_common::runlog::MetricsLine;
+
+use crate::error::{CoreError, io};
 use crate::tensorboard::EventWriter;
 
 /// JSON lines, flushed per line so a crash loses at most the line being written.
@@ -37,18 +40,13 @@ impl Metrics {
             .map_err(io(format!("opening {}", path.display())))?;
         Ok(Metrics { file, tb: event_writer(path, false)? })
     }
-    pub fn write(&mut self, v: serde_json::Value) -> Result<(), CoreError> {
+    pub fn write(&mut self, line: &MetricsLine) -> Result<(), CoreError> {
         // One write per line, so a kill leaves whole lines (a resume cuts back to the
         // checkpoint's length in any case).
-        let mut line = v.to_string();
-        line.push('\n');
-        self.file.write_all(line.as_bytes()).map_err(io("writing metrics.jsonl"))?;
+        let v = serde_json::to_value(line).expect("a metrics line serialises");
+        let mut text = v.to_string();
+        text.push('\n');
+        self.file.write_all(text.as_bytes()).map_err(io("writing metrics.jsonl"))?;
         self.tb.metrics_line(&v).map_err(io("writing TensorBoard events"))
     }
-}
-
-/// `4m05s` / `1h07m`, for ETAs.
-pub fn fmt_duration(secs: f64) -> String {
-    let s = secs.max(0.0) as u64;
-    if s >= 3600 { format!("{}h{:02}m", s / 3600, (s % 3600) / 60) } else { format!("{}m{:02}s", s / 60, s % 60) }
 }

@@ -4,6 +4,7 @@
 
 use rand::Rng;
 use reed_common::Label;
+use reed_common::runlog::LabelLine;
 use reed_common::wire::{QuerySegment, TeacherQuery};
 use tch::{Device, Kind, Tensor};
 
@@ -209,11 +210,16 @@ impl Feedback {
         round.check_count(labels)?;
         let mut lines = String::new();
         for (i, ((a, b), &label)) in round.pairs.iter().zip(labels).enumerate() {
-            let line = serde_json::json!({
-                "query": round.id, "step": round.step, "pair": i, "episodes": [a.episode, b.episode],
-                "starts": [a.start, b.start], "label": format!("{label:?}"), "teacher": teacher,
-            });
-            lines += &line.to_string();
+            let line = LabelLine {
+                query: round.id,
+                step: round.step,
+                pair: i,
+                episodes: [a.episode, b.episode],
+                starts: [a.start, b.start],
+                label,
+                teacher: Some(teacher.to_string()),
+            };
+            lines += &line.to_json();
             lines.push('\n');
         }
         reed_common::label_log::append_durably(&mut self.log, lines.as_bytes()).map_err(RoundError::LabelLog)?;
@@ -254,21 +260,11 @@ impl Feedback {
 pub fn logged_labels(log: &str, id: u64, pairs: usize) -> Option<(Vec<Label>, Option<String>)> {
     let mut found: Vec<Option<Label>> = vec![None; pairs];
     let mut teacher = None;
-    for line in log.lines() {
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
-        if v["query"].as_u64() != Some(id) {
-            continue;
-        }
-        let label = match v["label"].as_str() {
-            Some("PreferFirst") => Label::PreferFirst,
-            Some("PreferSecond") => Label::PreferSecond,
-            Some("Equal") => Label::Equal,
-            Some("Skip") => Label::Skip,
-            _ => continue,
-        };
-        if let Some(slot) = v["pair"].as_u64().and_then(|p| found.get_mut(p as usize)) {
-            *slot = Some(label);
-            teacher = v["teacher"].as_str().map(str::to_string).or(teacher);
+    // Lines that do not parse are left out: their labels are asked again.
+    for line in reed_common::runlog::parse_labels(log).0.into_iter().filter(|l| l.query == id) {
+        if let Some(slot) = found.get_mut(line.pair) {
+            *slot = Some(line.label);
+            teacher = line.teacher.or(teacher);
         }
     }
     Some((found.into_iter().collect::<Option<Vec<_>>>()?, teacher))

@@ -27,6 +27,7 @@ use reed_common::policy::{OBS_NORM_CLIP, OBS_NORM_EPS};
 use tch::nn::{self, Init, LinearConfig, Module};
 use tch::{Device, Kind, Tensor};
 
+use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::tensors_to_safetensors;
 use crate::optim::Optim;
 
@@ -448,6 +449,20 @@ fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
         return f64::NAN;
     }
     1.0 - var(&mut target.iter().zip(pred).map(|(&t, &p)| (t - p) as f64), n) / vt
+}
+
+/// The policy/value network and its optimiser (the observation statistics are not tensors:
+/// the core's state carries them).
+impl Saveable for Ppo {
+    fn save(&self) -> Vec<(String, Tensor)> {
+        let mut t = vars("ppo", &self.vs);
+        t.extend(with_prefix("opt.ppo", self.opt.state()));
+        t
+    }
+    fn restore(&mut self, all: &[(String, Tensor)]) -> Result<(), StateError> {
+        load_vars("ppo", &mut self.vs, all)?;
+        load_optimiser("opt.ppo", &mut self.opt, all)
+    }
 }
 
 #[cfg(test)]

@@ -3,6 +3,8 @@
 
 use std::time::{Duration, Instant};
 
+use reed_common::runlog::MetricsLine;
+
 /// A phase of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Phase {
@@ -101,14 +103,12 @@ impl Profile {
         self.wall().saturating_sub(self.spent.iter().sum())
     }
 
-    /// `{"phase_s": {...}, "wall_s": ...}` for `metrics.jsonl`.
-    pub fn json(&self) -> serde_json::Value {
-        let mut phases = serde_json::Map::new();
-        for p in PHASES {
-            phases.insert(p.name().into(), self.spent(p).as_secs_f64().into());
-        }
-        phases.insert("other".into(), self.other().as_secs_f64().into());
-        serde_json::json!({ "kind": "profile", "wall_s": self.wall().as_secs_f64(), "phase_s": phases })
+    /// The `profile` line of `metrics.jsonl`: seconds per phase, and the rest as `other`.
+    pub fn metrics_line(&self) -> MetricsLine {
+        let mut phase_s: std::collections::BTreeMap<String, f64> =
+            PHASES.iter().map(|p| (p.name().to_string(), self.spent(*p).as_secs_f64())).collect();
+        phase_s.insert("other".into(), self.other().as_secs_f64());
+        MetricsLine::Profile { wall_s: self.wall().as_secs_f64(), phase_s }
     }
 
     /// A markdown table: seconds and share of the wall time per phase, largest first.
@@ -138,9 +138,9 @@ mod tests {
         let x = p.time(Phase::Spr, || 7);
         assert_eq!(x, 7);
         assert_eq!(p.spent(Phase::Sac), Duration::from_millis(50));
-        let j = p.json();
-        assert_eq!(j["phase_s"]["sac"].as_f64(), Some(0.05));
-        assert!(j["phase_s"]["other"].as_f64().unwrap() >= 0.0);
+        let MetricsLine::Profile { phase_s, .. } = p.metrics_line() else { panic!("not a profile line") };
+        assert_eq!(phase_s["sac"], 0.05);
+        assert!(phase_s["other"] >= 0.0);
         let t = p.table();
         assert!(t.starts_with("| phase | seconds | share |") && t.contains("| sac | 0.1 |"), "{t}");
     }

@@ -29,6 +29,7 @@ use reed_common::config::{Engine, SprHeads};
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
+use crate::core::checkpoint::{Saveable, StateError, load_vars, vars};
 use crate::optim::Optim;
 use crate::reed_cpu::CpuSpr;
 use crate::replay::{BatchRows, ReplayBuffer, RewardColumn};
@@ -466,4 +467,15 @@ pub fn projection_spread(y: &Tensor) -> f64 {
     let z = y / y.norm_scalaropt_dim(2, [2], true).clamp_min(1e-8);
     let std = z.std_correction(&[1i64][..], 0, false);
     std.mean(None).double_value(&[]) * (d as f64).sqrt()
+}
+
+/// The SPR networks; no optimiser state: every SPR round starts a fresh one (ml-reed builds
+/// a new trainer per update).
+impl Saveable for Reed {
+    fn save(&self) -> Vec<(String, Tensor)> {
+        vars("reed", &self.vs)
+    }
+    fn restore(&mut self, all: &[(String, Tensor)]) -> Result<(), StateError> {
+        load_vars("reed", &mut self.vs, all)
+    }
 }

@@ -13,6 +13,7 @@ use reed_common::Label;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::{LinearInit, linear};
 use crate::optim::Optim;
 
@@ -270,5 +271,18 @@ impl RewardEnsemble {
             }
         }
         stats
+    }
+}
+
+/// Every member and the ensemble's optimiser.
+impl Saveable for RewardEnsemble {
+    fn save(&self) -> Vec<(String, Tensor)> {
+        let mut t = vars("ens", &self.vs);
+        t.extend(with_prefix("opt.ens", self.opt.state()));
+        t
+    }
+    fn restore(&mut self, all: &[(String, Tensor)]) -> Result<(), StateError> {
+        load_vars("ens", &mut self.vs, all)?;
+        load_optimiser("opt.ens", &mut self.opt, all)
     }
 }

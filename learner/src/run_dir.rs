@@ -2,6 +2,7 @@
 //! and a flipped bit: the directory's lock, fsync of files and directories, and the checkpoint's
 //! manifest (SHA-256 and length of every file, written last, checked on resume).
 
+use reed_common::runlog::files;
 use std::fs::File;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -50,7 +51,7 @@ impl RunLock {
 
 /// What marks `dir` as holding a run already: its metrics or a checkpoint, those present.
 pub fn previous_run(dir: &Path) -> Vec<&'static str> {
-    ["metrics.jsonl", "checkpoint", "checkpoint.old"].into_iter().filter(|f| dir.join(f).exists()).collect()
+    [files::METRICS, files::CHECKPOINT, files::CHECKPOINT_OLD].into_iter().filter(|f| dir.join(f).exists()).collect()
 }
 
 /// Clears what a previous run left in `dir` (`--force`): its checkpoints, metrics and label
@@ -58,13 +59,13 @@ pub fn previous_run(dir: &Path) -> Vec<&'static str> {
 pub fn clear_previous_run(dir: &Path) -> Result<(), LockError> {
     let _lock = RunLock::acquire(dir)?;
     let err = |source| LockError::Io { dir: dir.to_path_buf(), source };
-    for d in ["checkpoint", "checkpoint.old", "checkpoint.tmp"] {
+    for d in [files::CHECKPOINT, files::CHECKPOINT_OLD, "checkpoint.tmp"] {
         match std::fs::remove_dir_all(dir.join(d)) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(err(e)),
             _ => {}
         }
     }
-    for f in ["metrics.jsonl", "labels.log"] {
+    for f in [files::METRICS, files::LABELS] {
         match std::fs::remove_file(dir.join(f)) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(err(e)),
             _ => {}

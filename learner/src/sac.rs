@@ -15,6 +15,7 @@ use tch::{Device, Kind, Tensor};
 
 use reed_common::config::{Engine, Precision};
 
+use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::{Actor, DoubleQ, tensors_to_safetensors};
 use crate::optim::Optim;
 
@@ -292,5 +293,28 @@ impl Sac {
             let a = if sample { self.actor.sample(&o).action } else { self.actor.mean_action(&o) };
             Vec::<f32>::try_from(a.view([-1]).to_device(Device::Cpu)).expect("f32 action")
         })
+    }
+}
+
+/// SAC's four networks and three optimisers, under the names every checkpoint has used.
+impl Saveable for Sac {
+    fn save(&self) -> Vec<(String, Tensor)> {
+        let mut t = vars("sac.actor", &self.actor_vs);
+        t.extend(vars("sac.critic", &self.critic_vs));
+        t.extend(vars("sac.target", &self.target_vs));
+        t.extend(vars("sac.alpha", &self.alpha_vs));
+        t.extend(with_prefix("opt.actor", self.actor_opt.state()));
+        t.extend(with_prefix("opt.critic", self.critic_opt.state()));
+        t.extend(with_prefix("opt.alpha", self.alpha_opt.state()));
+        t
+    }
+    fn restore(&mut self, all: &[(String, Tensor)]) -> Result<(), StateError> {
+        load_vars("sac.actor", &mut self.actor_vs, all)?;
+        load_vars("sac.critic", &mut self.critic_vs, all)?;
+        load_vars("sac.target", &mut self.target_vs, all)?;
+        load_vars("sac.alpha", &mut self.alpha_vs, all)?;
+        load_optimiser("opt.actor", &mut self.actor_opt, all)?;
+        load_optimiser("opt.critic", &mut self.critic_opt, all)?;
+        load_optimiser("opt.alpha", &mut self.alpha_opt, all)
     }
 }

@@ -15,22 +15,22 @@ use std::time::{Duration, Instant};
 
 use reed_common::config::RunConfig;
 use reed_common::keys::RunKeys;
+use reed_common::runlog::{ActorTally, MetricsLine, files};
 use reed_common::session::{
     DropCounter, Session, SessionError, control_publisher, data_publisher, decode_sample, fifo_subscriber,
-    liveliness_token, put,
+    liveliness_subscriber, liveliness_token, put,
 };
 use reed_common::wire::{
     EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TeacherQuery, TransitionBatch, WireError, encode,
 };
-use serde_json::json;
 use zenoh::Wait;
 use zenoh::qos::Priority;
 use zenoh::sample::SampleKind;
 
-use crate::core::{CoreError, EnvDims, LearnerCore};
-use crate::metrics::fmt_duration;
+use crate::core::{CoreError, Due, EnvDims, LearnerCore, Proceed};
 use crate::pebble::RoundError;
 use crate::replay::Transition;
+use reed_common::fmt_duration;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -116,14 +116,6 @@ pub struct ServeSummary {
     pub by_actor: BTreeMap<String, ActorTally>,
 }
 
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
-pub struct ActorTally {
-    pub batches: u64,
-    pub steps: u64,
-    /// Batches that never came: gaps in an incarnation's sequence numbers.
-    pub missing: u64,
-}
-
 struct ActorState {
     incarnation: u64,
     envs: u64,
@@ -163,6 +155,111 @@ struct OutQuery {
 struct OutEval {
     req: EvalRequest,
     sent_at: Instant,
+}
+
+/// How actors are paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pacing {
+    /// SAC: each batch in grants its actor `received + window` steps (cumulative, so a lost
+    /// or repeated grant is harmless).
+    CreditWindow,
+    /// PPO: on-policy rounds; each live actor is granted `n_envs × rollout` steps of one
+    /// policy version, and the update waits for them.
+    Rounds { n_envs: u64, rollout: u64 },
+}
+
+/// The actor ids whose liveliness token is up.
+type LiveActors = std::collections::BTreeSet<String>;
+
+/// A batch to feed from step `start` on (past 0: the rest of one held for labels), on replay
+/// stream `stream`.
+struct NextBatch {
+    batch: TransitionBatch,
+    start: usize,
+    stream: u32,
+}
+
+/// When the last progress line was printed, and the step count then.
+struct Progress {
+    last: Instant,
+    window: (Instant, u64),
+}
+
+type Fifo = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+type Publisher = zenoh::pubsub::Publisher<'static>;
+
+/// What the learner listens on and sends to, declared once for the run (dropped with it).
+struct Endpoints {
+    joins: Fifo,
+    transitions: Fifo,
+    answers: Fifo,
+    evals: Fifo,
+    teachers: Fifo,
+    actors_alive: Fifo,
+    pace: Publisher,
+    policy: Publisher,
+    query: Publisher,
+    eval: Publisher,
+    /// The run's last paces (`Block`: what ends the run may not be dropped).
+    finish: Publisher,
+    _alive: zenoh::liveliness::LivelinessToken,
+    _policy: zenoh::query::Queryable<()>,
+    _run_info: zenoh::query::Queryable<()>,
+}
+
+impl Endpoints {
+    fn declare(
+        s: &Session,
+        k: &RunKeys,
+        core: &LearnerCore,
+        latest: Arc<Mutex<Option<Vec<u8>>>>,
+    ) -> Result<Endpoints, ServeError> {
+        let policy_key = k.policy();
+        let _policy = s
+            .declare_queryable(k.policy())
+            .callback(move |q| {
+                let bytes = latest.lock().expect("no panics holding the policy").clone();
+                if let Some(b) = bytes {
+                    let _ = q.reply(policy_key.clone(), b).wait();
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        // What the run is, for actors started without `--task`.
+        let d = core.dims();
+        let info = reed_common::wire::encode(&reed_common::wire::RunInfo {
+            task: core.task().as_str().to_string(),
+            obs_dim: d.obs_dim as u32,
+            act_dim: d.act_dim as u32,
+            qpos_dim: d.qpos_dim as u32,
+        });
+        let info_key = k.run_info();
+        let _run_info = s
+            .declare_queryable(k.run_info())
+            .callback(move |q| {
+                let _ = q.reply(info_key.clone(), info.clone()).wait();
+            })
+            .wait()
+            .map_err(zerr)?;
+        Ok(Endpoints {
+            _alive: liveliness_token(s, k.alive("learner", "learner")?)?,
+            joins: fifo_subscriber(s, k.join(), 256)?,
+            transitions: fifo_subscriber(s, k.all_transitions(), 1024)?,
+            answers: fifo_subscriber(s, k.teacher_labels(), 64)?,
+            evals: fifo_subscriber(s, k.eval(), 64)?,
+            teachers: liveliness_subscriber(s, k.alive_all("teacher"), 64)?,
+            actors_alive: liveliness_subscriber(s, k.alive_all("actor"), 256)?,
+            // What goes to actors and teachers may be dropped under congestion (a dead host's
+            // link must not stall the router: session.rs); what ends the run may not.
+            pace: control_publisher(s, k.pace(), Priority::InteractiveHigh)?,
+            policy: control_publisher(s, k.policy(), Priority::DataLow)?,
+            query: control_publisher(s, k.teacher_query(), Priority::Data)?,
+            eval: control_publisher(s, k.eval_request(), Priority::InteractiveLow)?,
+            finish: data_publisher(s, k.pace())?,
+            _policy,
+            _run_info,
+        })
+    }
 }
 
 pub struct LearnerService<'a> {
@@ -216,162 +313,26 @@ impl<'a> LearnerService<'a> {
 
     /// Runs `cfg` to its last step with whatever actors and teacher join, then tells the
     /// actors to stop. `dims` are the task's (the learner reads them; it steps no env).
+    ///
+    /// Each turn of the loop: the progress line (so a run that stands still still says where
+    /// it is), membership and control messages (small, never waiting), then at most one batch
+    /// of data through the core's schedule.
     pub fn run(mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<ServeSummary, ServeError> {
-        let mut core = if self.opts.resume {
-            let core = LearnerCore::resume(cfg, dims, out_dir)?;
-            // (`LearnerCore::resume` logged which checkpoint it resumed from.)
-            core
-        } else {
-            LearnerCore::new(cfg, dims, out_dir)?
+        let mut core = self.open_core(cfg, dims, out_dir)?;
+        let ep = Endpoints::declare(self.session, &self.keys, &core, self.latest_policy.clone())?;
+        let pacing = match core.ppo_config() {
+            Some(p) => Pacing::Rounds { n_envs: p.n_envs as u64, rollout: p.rollout as u64 },
+            None => Pacing::CreditWindow,
         };
-        if let Some(q) = core.pending_query() {
-            // A resumed run's open query goes out again (same id: a teacher that answered it
-            // answers the same).
-            self.out_query = Some(OutQuery { query: q.clone(), sent_at: Instant::now() - self.opts.query_timeout });
-        }
-        let s = self.session;
-        let k = &self.keys;
-        let _alive = liveliness_token(s, k.alive("learner", "learner")?)?;
-        let joins = fifo_subscriber(s, k.join(), 256)?;
-        let transitions = fifo_subscriber(s, k.all_transitions(), 1024)?;
-        let answers = fifo_subscriber(s, k.teacher_labels(), 64)?;
-        let evals = fifo_subscriber(s, k.eval(), 64)?;
-        let teachers = s
-            .liveliness()
-            .declare_subscriber(k.alive_all("teacher"))
-            .history(true)
-            .with(zenoh::handlers::FifoChannel::new(64))
-            .wait()
-            .map_err(zerr)?;
-        let actors_alive = s
-            .liveliness()
-            .declare_subscriber(k.alive_all("actor"))
-            .history(true)
-            .with(zenoh::handlers::FifoChannel::new(256))
-            .wait()
-            .map_err(zerr)?;
-        // What goes to actors and teachers may be dropped under congestion (a dead host's link
-        // must not stall the router: session.rs); what ends the run may not.
-        let pace = control_publisher(s, k.pace(), Priority::InteractiveHigh)?;
-        let policy_pub = control_publisher(s, k.policy(), Priority::DataLow)?;
-        let query_pub = control_publisher(s, k.teacher_query(), Priority::Data)?;
-        let eval_pub = control_publisher(s, k.eval_request(), Priority::InteractiveLow)?;
-        let finish_pub = data_publisher(s, k.pace())?;
-        let latest = self.latest_policy.clone();
-        let policy_key = k.policy();
-        let _queryable = s
-            .declare_queryable(k.policy())
-            .callback(move |q| {
-                let bytes = latest.lock().expect("no panics holding the policy").clone();
-                if let Some(b) = bytes {
-                    let _ = q.reply(policy_key.clone(), b).wait();
-                }
-            })
-            .wait()
-            .map_err(zerr)?;
-        // What the run is, for actors started without `--task`.
-        let d = core.dims();
-        let info = reed_common::wire::encode(&reed_common::wire::RunInfo {
-            task: core.task().as_str().to_string(),
-            obs_dim: d.obs_dim as u32,
-            act_dim: d.act_dim as u32,
-            qpos_dim: d.qpos_dim as u32,
-        });
-        let info_key = k.run_info();
-        let _run_info = s
-            .declare_queryable(k.run_info())
-            .callback(move |q| {
-                let _ = q.reply(info_key.clone(), info.clone()).wait();
-            })
-            .wait()
-            .map_err(zerr)?;
-        let mut live_actors: BTreeMap<String, ()> = BTreeMap::new();
-        let (n, eval_every) = (cfg.num_train_steps, cfg.eval_frequency);
-        // PPO: on-policy rounds instead of SAC's sliding credit window.
-        let ppo = core.ppo_config().map(|p| (p.n_envs as u64, p.rollout as u64));
-        let mut last_progress = Instant::now();
-        let mut window = (Instant::now(), 0u64);
         // (PPO's rounds already wait for their rollouts; a query there is out between them.)
-        let wait_for_labels = self.opts.wait_for_labels && ppo.is_none();
-        tracing::info!(run = %cfg.name, task = %cfg.task, steps = n, "learner waiting for actors on {}", k.join());
-
+        let wait_for_labels = self.opts.wait_for_labels && pacing == Pacing::CreditWindow;
+        let mut live = LiveActors::new();
+        let mut progress = Progress { last: Instant::now(), window: (Instant::now(), 0) };
+        tracing::info!(run = %cfg.name, task = %cfg.task, steps = cfg.num_train_steps, "learner waiting for actors on {}", self.keys.join());
         while !core.done() {
-            // Progress first, so a run that stands still (no data coming) still says where it is.
-            if last_progress.elapsed() >= self.opts.progress_every {
-                last_progress = Instant::now();
-                let done = core.step();
-                let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
-                window = (Instant::now(), done);
-                let success = self.last_success.map_or(String::new(), |s| format!(" (success {:.0}%)", 100.0 * s));
-                let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1}{success} @{st}"));
-                let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
-                let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
-                eprintln!(
-                    "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {} actors live | eval {eval}{labels}{waiting} | ETA {}",
-                    cfg.name,
-                    100.0 * done as f64 / n as f64,
-                    live_actors.len(),
-                    fmt_duration(core.eta_s(n))
-                );
-            }
-            // Membership and control messages first: they are small and never wait.
-            while let Ok(Some(sample)) = actors_alive.try_recv() {
-                let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
-                match sample.kind() {
-                    SampleKind::Put => {
-                        self.departed.remove(&id);
-                        live_actors.insert(id, ());
-                    }
-                    SampleKind::Delete => {
-                        live_actors.remove(&id);
-                        if let Some(a) = self.actors.get_mut(&id) {
-                            a.gone = true;
-                        }
-                        tracing::warn!(actor = %id, "actor left");
-                        self.departed.insert(id);
-                    }
-                }
-            }
-            while let Ok(Some(sample)) = joins.try_recv() {
-                if let Some(j) = self.decode::<Join>(&sample) {
-                    self.join(&core, j, &live_actors, &pace)?;
-                }
-            }
-            if let Some((n_envs, rollout)) = ppo {
-                self.drive_round(&mut core, n_envs, rollout, false, &pace, &policy_pub)?;
-            }
-            while let Ok(Some(sample)) = answers.try_recv() {
-                if let Some(a) = self.decode::<TeacherAnswer>(&sample)
-                    && self.answer(&mut core, a)?
-                {
-                    // The dataset changed: keep the checkpoint and labels.log in step.
-                    core.checkpoint(out_dir)?;
-                }
-            }
-            while let Ok(Some(sample)) = teachers.try_recv() {
-                if sample.kind() == SampleKind::Put
-                    && let Some(out) = &mut self.out_query
-                {
-                    tracing::info!(query = out.query.id, "a teacher appeared: sending the open query");
-                    Self::send(&mut self.summary, &query_pub, &out.query)?;
-                    out.sent_at = Instant::now();
-                }
-            }
-            if let Some(out) = &mut self.out_query
-                && out.sent_at.elapsed() > self.opts.query_timeout
-            {
-                tracing::warn!(query = out.query.id, "no answer after {:?}: sending it again", self.opts.query_timeout);
-                Self::send(&mut self.summary, &query_pub, &out.query)?;
-                out.sent_at = Instant::now();
-            }
-            while let Ok(Some(sample)) = evals.try_recv() {
-                if let Some(r) = self.decode::<EvalResult>(&sample) {
-                    self.eval_result(&mut core, r)?;
-                }
-            }
-            self.retry_evals(&live_actors, &eval_pub)?;
-
-            // Then data: the rest of a batch held while a person labels, or the next batch.
+            self.progress(&core, &mut progress, live.len());
+            self.membership(&ep, &mut live);
+            self.control(&mut core, &ep, &live, pacing, out_dir)?;
             if wait_for_labels && self.out_query.is_some() {
                 // A person's round: no step, no update, no credit until the labels are in.
                 let t0 = Instant::now();
@@ -379,176 +340,317 @@ impl<'a> LearnerService<'a> {
                 self.summary.waited_for_labels_s += t0.elapsed().as_secs_f64();
                 continue;
             }
-            // (A held batch resumes at the step that asked: its evaluation is out already.)
-            let (batch, start, stream, resumed) = if let Some((b, i, st)) = self.held.take() {
-                (b, i, st, true)
-            } else {
-                let Ok(Some(sample)) = transitions.recv_timeout(Duration::from_millis(20)) else {
-                    if let Some((n_envs, rollout)) = ppo {
-                        // Nothing queued: a silent participant is really silent.
-                        self.drive_round(&mut core, n_envs, rollout, true, &pace, &policy_pub)?;
-                    }
-                    continue;
-                };
-                let bytes = sample.payload().len() as u64;
-                let Some(batch) = self.decode::<TransitionBatch>(&sample) else { continue };
-                let Some(actor) = self.actors.get_mut(&batch.actor).filter(|a| a.incarnation == batch.incarnation)
-                else {
-                    // A batch of an incarnation that never joined, or one that has been replaced.
-                    self.drops
-                        .record(sample.key_expr().as_str(), &WireError::Shape("unknown actor incarnation".into()));
-                    continue;
-                };
-                if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize)
-                    != (dims.obs_dim, dims.act_dim, dims.qpos_dim)
-                {
-                    self.drops.record(
-                        sample.key_expr().as_str(),
-                        &WireError::Shape("dimensions differ from the task's".into()),
-                    );
-                    continue;
-                }
-                if ppo.is_some() {
-                    let in_round = self
-                        .round
-                        .as_ref()
-                        .is_some_and(|r| r.version == batch.policy_version && r.targets.contains_key(&batch.actor));
-                    if !in_round || batch.sample.len() != batch.action.len() {
-                        // A late batch of a round given up on, or one without PPO's draws.
-                        let why = if in_round { "a PPO batch without its draws" } else { "not of the open round" };
-                        self.drops.record(sample.key_expr().as_str(), &WireError::Shape(why.into()));
-                        continue;
-                    }
-                    if let Some(r) = self.round.as_mut()
-                        && let Some(t) = r.targets.get_mut(&batch.actor)
-                    {
-                        t.1 = Instant::now();
-                    }
-                }
-                let missing = batch.seq.saturating_sub(actor.next_seq);
-                if batch.seq != actor.next_seq {
-                    tracing::warn!(actor = %batch.actor, "batch {} after {}: {missing} missing", batch.seq, actor.next_seq);
-                }
-                if u64::from(batch.env) >= actor.envs {
-                    // Each env is a replay stream: only the envs the actor joined with.
-                    self.drops
-                        .record(sample.key_expr().as_str(), &WireError::Shape("an env beyond the actor's".into()));
-                    continue;
-                }
-                actor.next_seq = batch.seq.saturating_add(1);
-                actor.last_heard = Instant::now();
-                let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
-                    self.next_stream += 1;
-                    self.next_stream - 1
-                });
-                self.summary.batches += 1;
-                self.summary.bytes_in += bytes;
-                let tally = self.summary.by_actor.entry(batch.actor.clone()).or_default();
-                (tally.batches, tally.steps) = (tally.batches + 1, tally.steps + batch.len() as u64);
-                tally.missing += missing;
-                (batch, 0, stream, false)
-            };
-            let (o, a, q) = (dims.obs_dim, dims.act_dim, dims.qpos_dim);
-            let mut paused_at = None;
-            for i in start..batch.len() {
-                if core.done() {
-                    break;
-                }
-                let step = core.step();
-                if step > 0 && step % eval_every == 0 && !(resumed && i == start) {
-                    self.request_eval(&core, step, &live_actors, &eval_pub)?;
-                }
-                if let Some(query) = core.due_round()? {
-                    // The round's pairs are in a checkpoint before anyone can answer them: a
-                    // learner that dies after their labels are on disk resumes with both.
-                    core.checkpoint(out_dir)?;
-                    tracing::info!(query = query.id, pairs = query.pairs.len(), step, "feedback round: query out");
-                    Self::send(&mut self.summary, &query_pub, &query)?;
-                    self.out_query = Some(OutQuery { query, sent_at: Instant::now() });
-                    if wait_for_labels {
-                        // This step and the batch's rest wait for the labels.
-                        paused_at = Some(i);
-                        break;
-                    }
-                }
-                core.update();
-                let draw = (!batch.sample.is_empty()).then(|| &batch.sample[i * a..][..a]);
-                core.push_drawn(
-                    stream,
-                    &Transition {
-                        obs: &batch.obs[i * o..][..o],
-                        action: &batch.action[i * a..][..a],
-                        next_obs: &batch.next_obs[i * o..][..o],
-                        true_reward: batch.reward[i],
-                        terminal: batch.terminal[i],
-                        episode_end: batch.episode_end[i],
-                        qpos: &batch.qpos[i * q..][..q],
-                        predicted_reward: None,
-                    },
-                    draw,
-                )?;
-                if ppo.is_none()
-                    && core.policy_acts()
-                    && self.policy_step.is_none_or(|p| core.step() >= p + self.opts.policy_every)
-                {
-                    self.publish_policy(&core, &policy_pub)?;
-                }
-                if core.step() % self.opts.checkpoint_every == 0 {
-                    core.checkpoint(out_dir)?;
-                }
-            }
-            if let Some(i) = paused_at {
-                self.held = Some((batch, i, stream));
-                continue;
-            }
-            // (The actor may have been replaced while its batch was held.)
-            let Some(actor) = self.actors.get_mut(&batch.actor) else { continue };
-            actor.received = actor.received.saturating_add(batch.len() as u64);
-            if ppo.is_none() {
-                let grant = Pace {
-                    actor: batch.actor.clone(),
-                    incarnation: actor.incarnation,
-                    granted: if self.opts.pace { actor.received.saturating_add(actor.window) } else { u64::MAX },
-                    policy_version: 0,
-                    finished: false,
-                    refused: None,
-                };
-                let t0 = Instant::now();
-                put(&pace, &grant)?;
-                self.summary.transport_s += t0.elapsed().as_secs_f64();
+            if let Some(next) = self.next_batch(&mut core, &ep, pacing)? {
+                self.feed(&mut core, next, &ep, &live, pacing, wait_for_labels, out_dir)?;
             }
         }
+        self.finish(core, &ep, &mut live, pacing, out_dir)
+    }
 
-        // The final evaluation, then stop the actors. (PPO: the last round's steps train the
-        // evaluated policy, however many came in.)
-        if ppo.is_some() && core.ppo_update()?.is_some() {
+    /// A fresh core, or the checkpoint's; a resumed run's open query goes out again (same id:
+    /// a teacher that answered it answers the same).
+    fn open_core(&mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, ServeError> {
+        // (`LearnerCore::resume` logs which checkpoint it resumed from.)
+        let core = if self.opts.resume {
+            LearnerCore::resume(cfg, dims, out_dir)?
+        } else {
+            LearnerCore::new(cfg, dims, out_dir)?
+        };
+        if let Some(q) = core.pending_query() {
+            self.out_query = Some(OutQuery { query: q.clone(), sent_at: Instant::now() - self.opts.query_timeout });
+        }
+        Ok(core)
+    }
+
+    /// Every `progress_every`: step, steps/s, live actors, the last evaluation, labels, ETA.
+    fn progress(&self, core: &LearnerCore, p: &mut Progress, live_actors: usize) {
+        if p.last.elapsed() < self.opts.progress_every {
+            return;
+        }
+        p.last = Instant::now();
+        let (done, n) = (core.step(), core.config().num_train_steps);
+        let rate = (done - p.window.1) as f64 / p.window.0.elapsed().as_secs_f64().max(1e-9);
+        p.window = (Instant::now(), done);
+        let success = self.last_success.map_or(String::new(), |s| format!(" (success {:.0}%)", 100.0 * s));
+        let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1}{success} @{st}"));
+        let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
+        let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
+        eprintln!(
+            "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {live_actors} actors live | eval {eval}{labels}{waiting} | ETA {}",
+            core.config().name,
+            100.0 * done as f64 / n as f64,
+            fmt_duration(core.eta_s(n))
+        );
+    }
+
+    /// Actors' liveliness: who is live, who left (a PPO round stops waiting for it).
+    fn membership(&mut self, ep: &Endpoints, live: &mut LiveActors) {
+        while let Ok(Some(sample)) = ep.actors_alive.try_recv() {
+            let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+            match sample.kind() {
+                SampleKind::Put => {
+                    self.departed.remove(&id);
+                    live.insert(id);
+                }
+                SampleKind::Delete => {
+                    live.remove(&id);
+                    if let Some(a) = self.actors.get_mut(&id) {
+                        a.gone = true;
+                    }
+                    tracing::warn!(actor = %id, "actor left");
+                    self.departed.insert(id);
+                }
+            }
+        }
+    }
+
+    /// Joins, PPO's round, the teacher's answers (checkpointed with the dataset they change),
+    /// a teacher appearing or a query unanswered too long (it goes out again), evaluations
+    /// coming back or overdue.
+    fn control(
+        &mut self,
+        core: &mut LearnerCore,
+        ep: &Endpoints,
+        live: &LiveActors,
+        pacing: Pacing,
+        out_dir: &Path,
+    ) -> Result<(), ServeError> {
+        while let Ok(Some(sample)) = ep.joins.try_recv() {
+            if let Some(j) = self.decode::<Join>(&sample) {
+                self.join(core, j, live, &ep.pace)?;
+            }
+        }
+        if let Pacing::Rounds { n_envs, rollout } = pacing {
+            self.drive_round(core, n_envs, rollout, false, &ep.pace, &ep.policy)?;
+        }
+        while let Ok(Some(sample)) = ep.answers.try_recv() {
+            if let Some(a) = self.decode::<TeacherAnswer>(&sample)
+                && self.answer(core, a)?
+            {
+                // The dataset changed: keep the checkpoint and labels.log in step.
+                core.checkpoint(out_dir)?;
+            }
+        }
+        while let Ok(Some(sample)) = ep.teachers.try_recv() {
+            if sample.kind() == SampleKind::Put
+                && let Some(out) = &mut self.out_query
+            {
+                tracing::info!(query = out.query.id, "a teacher appeared: sending the open query");
+                Self::send(&mut self.summary, &ep.query, &out.query)?;
+                out.sent_at = Instant::now();
+            }
+        }
+        if let Some(out) = &mut self.out_query
+            && out.sent_at.elapsed() > self.opts.query_timeout
+        {
+            tracing::warn!(query = out.query.id, "no answer after {:?}: sending it again", self.opts.query_timeout);
+            Self::send(&mut self.summary, &ep.query, &out.query)?;
+            out.sent_at = Instant::now();
+        }
+        while let Ok(Some(sample)) = ep.evals.try_recv() {
+            if let Some(r) = self.decode::<EvalResult>(&sample) {
+                self.eval_result(core, r)?;
+            }
+        }
+        self.retry_evals(live, &ep.eval)
+    }
+
+    /// The rest of a batch held while a person labels, or the next batch that passes every
+    /// check (a known incarnation, the task's sizes, one of the actor's envs, PPO's open
+    /// round); `None` after 20 ms without one.
+    fn next_batch(
+        &mut self,
+        core: &mut LearnerCore,
+        ep: &Endpoints,
+        pacing: Pacing,
+    ) -> Result<Option<NextBatch>, ServeError> {
+        // (A held batch resumes at the step that asked: its evaluation is out already.)
+        if let Some((batch, start, stream)) = self.held.take() {
+            return Ok(Some(NextBatch { batch, start, stream }));
+        }
+        let Ok(Some(sample)) = ep.transitions.recv_timeout(Duration::from_millis(20)) else {
+            if let Pacing::Rounds { n_envs, rollout } = pacing {
+                // Nothing queued: a silent participant is really silent.
+                self.drive_round(core, n_envs, rollout, true, &ep.pace, &ep.policy)?;
+            }
+            return Ok(None);
+        };
+        let key = sample.key_expr().as_str();
+        let bytes = sample.payload().len() as u64;
+        let Some(batch) = self.decode::<TransitionBatch>(&sample) else { return Ok(None) };
+        let refuse = |drops: &DropCounter, why: &str| {
+            drops.record(key, &WireError::Shape(why.into()));
+            Ok(None)
+        };
+        let Some(actor) = self.actors.get_mut(&batch.actor).filter(|a| a.incarnation == batch.incarnation) else {
+            // A batch of an incarnation that never joined, or one that has been replaced.
+            return refuse(&self.drops, "unknown actor incarnation");
+        };
+        let d = core.dims();
+        if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize)
+            != (d.obs_dim, d.act_dim, d.qpos_dim)
+        {
+            return refuse(&self.drops, "dimensions differ from the task's");
+        }
+        if pacing != Pacing::CreditWindow {
+            let in_round = self
+                .round
+                .as_ref()
+                .is_some_and(|r| r.version == batch.policy_version && r.targets.contains_key(&batch.actor));
+            if !in_round || batch.sample.len() != batch.action.len() {
+                // A late batch of a round given up on, or one without PPO's draws.
+                return refuse(
+                    &self.drops,
+                    if in_round { "a PPO batch without its draws" } else { "not of the open round" },
+                );
+            }
+            if let Some(r) = self.round.as_mut()
+                && let Some(t) = r.targets.get_mut(&batch.actor)
+            {
+                t.1 = Instant::now();
+            }
+        }
+        let missing = batch.seq.saturating_sub(actor.next_seq);
+        if batch.seq != actor.next_seq {
+            tracing::warn!(actor = %batch.actor, "batch {} after {}: {missing} missing", batch.seq, actor.next_seq);
+        }
+        if u64::from(batch.env) >= actor.envs {
+            // Each env is a replay stream: only the envs the actor joined with.
+            return refuse(&self.drops, "an env beyond the actor's");
+        }
+        actor.next_seq = batch.seq.saturating_add(1);
+        actor.last_heard = Instant::now();
+        let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
+            self.next_stream += 1;
+            self.next_stream - 1
+        });
+        self.summary.batches += 1;
+        self.summary.bytes_in += bytes;
+        let tally = self.summary.by_actor.entry(batch.actor.clone()).or_default();
+        (tally.batches, tally.steps) = (tally.batches + 1, tally.steps + batch.len() as u64);
+        tally.missing += missing;
+        Ok(Some(NextBatch { batch, start: 0, stream }))
+    }
+
+    /// A batch's steps through the core in B-Pref's order ([`LearnerCore::before_step`]: an
+    /// evaluation asked of an actor, a round's query sent, the update; then the transition),
+    /// publishing the policy and checkpointing as due; then (SAC) the actor's next credit.
+    /// With `wait_for_labels` a round's query holds the batch's rest until its labels are in.
+    #[allow(clippy::too_many_arguments)]
+    fn feed(
+        &mut self,
+        core: &mut LearnerCore,
+        next: NextBatch,
+        ep: &Endpoints,
+        live: &LiveActors,
+        pacing: Pacing,
+        wait_for_labels: bool,
+        out_dir: &Path,
+    ) -> Result<(), ServeError> {
+        let NextBatch { batch, start, stream } = next;
+        let d = core.dims();
+        let (o, a, q) = (d.obs_dim, d.act_dim, d.qpos_dim);
+        for i in start..batch.len() {
+            if core.done() {
+                break;
+            }
+            // (A held batch begins its step again: the core asks for its evaluation once.)
+            let proceed = core.before_step(|core, due| -> Result<Proceed, ServeError> {
+                match due {
+                    Due::Eval(step) => self.request_eval(core, step, live, &ep.eval)?,
+                    Due::Query(query) => {
+                        // The round's pairs are in a checkpoint before anyone can answer them:
+                        // a learner that dies after their labels are on disk resumes with both.
+                        core.checkpoint(out_dir)?;
+                        let step = core.step();
+                        tracing::info!(query = query.id, pairs = query.pairs.len(), step, "feedback round: query out");
+                        Self::send(&mut self.summary, &ep.query, &query)?;
+                        self.out_query = Some(OutQuery { query, sent_at: Instant::now() });
+                        if wait_for_labels {
+                            return Ok(Proceed::Hold);
+                        }
+                    }
+                }
+                Ok(Proceed::Update)
+            })?;
+            if proceed == Proceed::Hold {
+                // This step and the batch's rest wait for the labels.
+                self.held = Some((batch, i, stream));
+                return Ok(());
+            }
+            let draw = (!batch.sample.is_empty()).then(|| &batch.sample[i * a..][..a]);
+            core.push_drawn(
+                stream,
+                &Transition {
+                    obs: &batch.obs[i * o..][..o],
+                    action: &batch.action[i * a..][..a],
+                    next_obs: &batch.next_obs[i * o..][..o],
+                    true_reward: batch.reward[i],
+                    terminal: batch.terminal[i],
+                    episode_end: batch.episode_end[i],
+                    qpos: &batch.qpos[i * q..][..q],
+                    predicted_reward: None,
+                },
+                draw,
+            )?;
+            if pacing == Pacing::CreditWindow
+                && core.policy_acts()
+                && self.policy_step.is_none_or(|p| core.step() >= p + self.opts.policy_every)
+            {
+                self.publish_policy(core, &ep.policy)?;
+            }
+            if core.step().is_multiple_of(self.opts.checkpoint_every) {
+                core.checkpoint(out_dir)?;
+            }
+        }
+        // (The actor may have been replaced while its batch was held.)
+        let Some(actor) = self.actors.get_mut(&batch.actor) else { return Ok(()) };
+        actor.received = actor.received.saturating_add(batch.len() as u64);
+        if pacing == Pacing::CreditWindow {
+            let grant = Pace {
+                actor: batch.actor.clone(),
+                incarnation: actor.incarnation,
+                granted: if self.opts.pace { actor.received.saturating_add(actor.window) } else { u64::MAX },
+                policy_version: 0,
+                finished: false,
+                refused: None,
+            };
+            let t0 = Instant::now();
+            put(&ep.pace, &grant)?;
+            self.summary.transport_s += t0.elapsed().as_secs_f64();
+        }
+        Ok(())
+    }
+
+    /// The final evaluation (PPO: after the last round's update, however many steps came
+    /// in), the actors told to stop, the final weights and reward model written, the summary.
+    fn finish(
+        mut self,
+        mut core: LearnerCore,
+        ep: &Endpoints,
+        live: &mut LiveActors,
+        pacing: Pacing,
+        out_dir: &Path,
+    ) -> Result<ServeSummary, ServeError> {
+        if pacing != Pacing::CreditWindow && core.ppo_update()?.is_some() {
             self.summary.rounds += 1;
         }
-        self.publish_policy(&core, &policy_pub)?;
-        self.request_eval(&core, n, &live_actors, &eval_pub)?;
+        self.publish_policy(&core, &ep.policy)?;
+        let n = core.config().num_train_steps;
+        self.request_eval(&core, n, live, &ep.eval)?;
         let deadline = Instant::now() + self.opts.eval_timeout;
         while !self.out_evals.is_empty() && Instant::now() < deadline {
-            if let Ok(Some(sample)) = evals.recv_timeout(Duration::from_millis(50))
+            if let Ok(Some(sample)) = ep.evals.recv_timeout(Duration::from_millis(50))
                 && let Some(r) = self.decode::<EvalResult>(&sample)
             {
                 self.eval_result(&mut core, r)?;
             }
-            while let Ok(Some(sample)) = actors_alive.try_recv() {
-                let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
-                if sample.kind() == SampleKind::Delete {
-                    live_actors.remove(&id);
-                    if let Some(a) = self.actors.get_mut(&id) {
-                        a.gone = true;
-                    }
-                } else {
-                    live_actors.insert(id, ());
-                }
-            }
-            self.retry_evals(&live_actors, &eval_pub)?;
+            self.membership(ep, live);
+            self.retry_evals(live, &ep.eval)?;
         }
         for (id, a) in &self.actors {
             put(
-                &finish_pub,
+                &ep.finish,
                 &Pace {
                     actor: id.clone(),
                     incarnation: a.incarnation,
@@ -559,21 +661,29 @@ impl<'a> LearnerService<'a> {
                 },
             )?;
         }
-        let path = out_dir.join("actor.safetensors");
-        std::fs::write(&path, core.actor_weights()).map_err(crate::core::io(format!("writing {}", path.display())))?;
+        let path = out_dir.join(files::ACTOR_WEIGHTS);
+        std::fs::write(&path, core.actor_weights()).map_err(crate::error::io(format!("writing {}", path.display())))?;
         core.save_reward_model(out_dir)?;
         self.summary.steps = core.step();
         self.summary.wall_s = core.wall_s();
         self.summary.labels = core.labels().map_or(0, |l| l.0);
         self.summary.dropped = self.drops.summary();
-        core.metrics().write(json!({
-            "kind": "summary", "step": self.summary.steps, "wall_s": self.summary.wall_s,
-            "labels": self.summary.labels, "queries_sent": self.summary.queries_sent,
-            "answers_ignored": self.summary.answers_ignored, "dropped": self.drops.total(),
-            "transport_s": self.summary.transport_s, "batches": self.summary.batches, "bytes_in": self.summary.bytes_in,
-            "rounds": self.summary.rounds, "short_rounds": self.summary.short_rounds,
-            "waited_for_labels_s": self.summary.waited_for_labels_s, "actors": self.summary.by_actor,
-        }))?;
+        let s = &self.summary;
+        core.metrics().write(&MetricsLine::Summary {
+            step: s.steps,
+            wall_s: s.wall_s,
+            labels: s.labels,
+            queries_sent: s.queries_sent,
+            answers_ignored: s.answers_ignored,
+            dropped: self.drops.total(),
+            transport_s: s.transport_s,
+            batches: s.batches,
+            bytes_in: s.bytes_in,
+            rounds: s.rounds,
+            short_rounds: s.short_rounds,
+            waited_for_labels_s: s.waited_for_labels_s,
+            actors: s.by_actor.clone(),
+        })?;
         Ok(self.summary)
     }
 
@@ -598,7 +708,7 @@ impl<'a> LearnerService<'a> {
         &mut self,
         core: &LearnerCore,
         j: Join,
-        live: &BTreeMap<String, ()>,
+        live: &LiveActors,
         pace: &zenoh::pubsub::Publisher<'_>,
     ) -> Result<(), ServeError> {
         let d = core.dims();
@@ -623,7 +733,7 @@ impl<'a> LearnerService<'a> {
         if let Some(a) = self.actors.get(&j.actor)
             && a.incarnation != j.incarnation
             && !a.gone
-            && live.contains_key(&j.actor)
+            && live.contains(&j.actor)
             && a.last_heard.elapsed() < ACTOR_ID_HELD
         {
             // Counted (and logged once), not logged each time: a forger may send many.
@@ -853,10 +963,10 @@ impl<'a> LearnerService<'a> {
         &mut self,
         core: &LearnerCore,
         step: u64,
-        live: &BTreeMap<String, ()>,
+        live: &LiveActors,
         publisher: &zenoh::pubsub::Publisher<'_>,
     ) -> Result<(), ServeError> {
-        let actor = live.keys().find(|a| self.actors.contains_key(*a)).or_else(|| self.actors.keys().next());
+        let actor = live.iter().find(|a| self.actors.contains_key(*a)).or_else(|| self.actors.keys().next());
         let Some(actor) = actor.cloned() else { return Ok(()) };
         let req = EvalRequest {
             id: self.next_eval_id,
@@ -872,23 +982,19 @@ impl<'a> LearnerService<'a> {
     }
 
     /// An evaluation whose actor left or has not answered goes to another live actor.
-    fn retry_evals(
-        &mut self,
-        live: &BTreeMap<String, ()>,
-        publisher: &zenoh::pubsub::Publisher<'_>,
-    ) -> Result<(), ServeError> {
+    fn retry_evals(&mut self, live: &LiveActors, publisher: &zenoh::pubsub::Publisher<'_>) -> Result<(), ServeError> {
         for out in &mut self.out_evals {
             // Gone by its liveliness, or silent: a host cut off with data in flight keeps its
             // token at the router until TCP gives up (deploy/multihost/README.md §5).
             let silent = self.actors.get(&out.req.actor).is_none_or(|a| a.last_heard.elapsed() > ACTOR_SILENT)
                 && out.sent_at.elapsed() > ACTOR_SILENT;
-            let gone = !live.contains_key(&out.req.actor) || silent;
+            let gone = !live.contains(&out.req.actor) || silent;
             if gone || out.sent_at.elapsed() > self.opts.eval_timeout {
                 let heard = |a: &String| self.actors.get(a).is_some_and(|s| s.last_heard.elapsed() <= ACTOR_SILENT);
                 let other = live
-                    .keys()
+                    .iter()
                     .find(|a| heard(a) && **a != out.req.actor)
-                    .or_else(|| live.keys().find(|a| self.actors.contains_key(*a) && (**a != out.req.actor || !gone)));
+                    .or_else(|| live.iter().find(|a| self.actors.contains_key(*a) && (**a != out.req.actor || !gone)));
                 if let Some(other) = other {
                     tracing::warn!(step = out.req.step, "evaluation moved from {} to {other}", out.req.actor);
                     out.req.actor = other.clone();

@@ -1,11 +1,13 @@
-//! The paper's per-task numbers (appendix Tables 4 and 6) with a config's overrides applied.
+//! The paper's per-task numbers (appendix Tables 4, 6 and 8) with a config's overrides applied.
 //! Presets leave these keys absent, so each number lives here only.
 
-use reed_common::config::{Algorithm, PpoSection, RunConfig, SacSection};
+use reed_common::config::{Algorithm, PebbleSection, PpoSection, RewardNet, RunConfig, SacSection};
 use reed_envs::TaskName;
 
+use crate::core::EnvDims;
 use crate::ppo::PpoConfig;
 use crate::reed::{ReedConfig, SprObjective, SprOptimizer};
+use crate::reward::{RewardArch, RewardConfig};
 use crate::sac::SacConfig;
 
 /// Table 4's SAC for `task`, with the config's overrides applied.
@@ -190,4 +192,28 @@ pub fn resolved(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usize)
         });
     }
     out
+}
+
+/// The reward ensemble's shape and training as a `[pebble]` section and the task say.
+pub fn reward_config(p: &PebbleSection, task: TaskName, dims: EnvDims) -> RewardConfig {
+    let arch = match p.reward_net {
+        RewardNet::Base => RewardArch::Base,
+        RewardNet::Saf => {
+            // Table 8's SAF embedding sizes.
+            let (state_embed, action_embed) = p.embed.unwrap_or(match task {
+                TaskName::WalkerWalk => (20, 10),
+                TaskName::CheetahRun => (17, 6),
+                TaskName::QuadrupedWalk => (78, 12),
+                TaskName::PointMassReach => (4, 2),
+                TaskName::ButtonPress | TaskName::SweepInto => (30, 4),
+            });
+            RewardArch::Saf { state_embed, action_embed }
+        }
+    };
+    RewardConfig {
+        lr: p.reward_lr,
+        max_epochs: p.reward_update,
+        batch_size: p.reward_train_batch.unwrap_or(p.reward_batch),
+        ..RewardConfig::pebble(dims.obs_dim as i64, dims.act_dim as i64, arch)
+    }
 }

@@ -13,10 +13,12 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reed_common::config::{Algorithm, RewardSource, RunConfig};
+use reed_common::fmt_duration;
 use reed_common::policy::Policy;
+use reed_common::runlog::files;
+use reed_common::wire::TeacherQuery;
 use reed_envs::{Env, TaskName};
-use reed_learner::core::{CoreError, EnvDims, LearnerCore};
-use reed_learner::metrics::fmt_duration;
+use reed_learner::core::{CoreError, Due, EnvDims, LearnerCore, Proceed};
 use reed_learner::profile::Phase;
 use reed_learner::replay::Transition;
 use reed_learner::sac::Sac;
@@ -125,105 +127,186 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
         }
         return train_ppo(cfg, out_dir, progress);
     }
-    let task: TaskName = cfg.task.parse()?;
-    let mut env = reed_envs::make(task, cfg.seed)?;
-    let mut eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
-    let spec = env.spec().clone();
-    let dims =
-        EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
-    // The scripted teacher answers again: labels after the checkpoint are asked afresh.
-    let mut core = if resuming {
-        LearnerCore::resume_discarding_later_labels(cfg, dims, out_dir)?
-    } else {
-        LearnerCore::new(cfg, dims, out_dir)?
-    };
-    let start = core.step();
-    let stream = start as u32;
-    if resuming {
-        env = reed_envs::make(task, cfg.seed ^ (start as u32))?;
+    let mut run = SacRun::open(cfg, out_dir, resuming)?;
+    while !run.core.done() {
+        // The action first: the update `before_step` runs changes the actor.
+        run.act();
+        run.before_step()?;
+        run.env_step(progress)?;
     }
-    let mut teacher = scripted_teacher(cfg)?;
-    // Uniform random actions of the seed steps come from their own stream.
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x5eed ^ start);
+    let e = run.evaluate()?;
+    finish(run.core, out_dir, run.evals, e, true)
+}
 
-    let mut evals = Vec::new();
-    let mut obs: Vec<f32> = env.reset(None)?.iter().map(|&x| x as f32).collect();
-    let mut qpos: Vec<f32> = env.physics_state().qpos.iter().map(|&x| x as f32).collect();
-    let (mut action, mut action32) = (vec![0.0f64; dims.act_dim], vec![0.0f32; dims.act_dim]);
-    let mut last_eval: Option<(u64, f64)> = None;
-    let mut window = (std::time::Instant::now(), 0u64);
-    let mut last_checkpoint: Option<std::time::Instant> = None;
+/// A SAC (PEBBLE, REED) run in one process: the training env and its open episode, the
+/// evaluation env, the core, the scripted teacher and what has been evaluated.
+struct SacRun<'a> {
+    cfg: &'a RunConfig,
+    out_dir: &'a Path,
+    core: LearnerCore,
+    env: Box<dyn Env + Send>,
+    eval_env: Box<dyn Env + Send>,
+    spec: reed_envs::EnvSpec,
+    teacher: Teacher,
+    /// The seed steps' uniform random actions (a stream of their own).
+    rng: ChaCha8Rng,
+    /// The replay stream: a resumed run's first fresh episode is on a stream of its own.
+    stream: u32,
+    obs: Vec<f32>,
+    qpos: Vec<f32>,
+    action: Vec<f64>,
+    evals: Vec<(u64, f64)>,
+    window: (Instant, u64),
+    last_checkpoint: Option<Instant>,
+}
 
-    for step in start..cfg.num_train_steps {
-        if step > start && step % cfg.eval_frequency == 0 {
-            let t0 = Instant::now();
-            let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
-            core.profile.add(Phase::Evaluation, t0.elapsed());
-            let r = e.mean_return;
-            core.record_eval(step, r, e.success_rate)?;
-            evals.push((step, r));
-            last_eval = Some((step, r));
-            // At an evaluation, at most every CHECKPOINT_EVERY: a paper-scale replay buffer is
-            // hundreds of MB to write.
-            if last_checkpoint.is_none_or(|t| t.elapsed() >= CHECKPOINT_EVERY) {
-                let t0 = Instant::now();
-                core.checkpoint(out_dir)?;
-                core.profile.add(Phase::Checkpoint, t0.elapsed());
-                last_checkpoint = Some(std::time::Instant::now());
-            }
+impl<'a> SacRun<'a> {
+    fn open(cfg: &'a RunConfig, out_dir: &'a Path, resuming: bool) -> Result<SacRun<'a>, LocalError> {
+        let task: TaskName = cfg.task.parse()?;
+        let dims = EnvDims::from(task.sizes());
+        // The scripted teacher answers again: labels after the checkpoint are asked afresh.
+        let mut core = if resuming {
+            LearnerCore::resume_discarding_later_labels(cfg, dims, out_dir)?
+        } else {
+            LearnerCore::new(cfg, dims, out_dir)?
+        };
+        let start = core.step();
+        if resuming {
+            // The checkpoint was written right after its step's evaluation.
+            core.evaluated_here();
         }
-        if core.policy_acts() {
+        let mut env = reed_envs::make(task, if resuming { cfg.seed ^ (start as u32) } else { cfg.seed })?;
+        let obs = f32s(env.reset(None)?);
+        let qpos = f32s(&env.physics_state().qpos);
+        Ok(SacRun {
+            cfg,
+            out_dir,
+            spec: env.spec().clone(),
+            env,
+            eval_env: reed_envs::make(task, cfg.seed.wrapping_add(10_000))?,
+            teacher: scripted_teacher(cfg)?,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x5eed ^ start),
+            stream: start as u32,
+            obs,
+            qpos,
+            action: vec![0.0; dims.act_dim],
+            evals: Vec::new(),
+            window: (Instant::now(), 0),
+            last_checkpoint: None,
+            core,
+        })
+    }
+
+    /// The policy's sample, or a uniform random action in the seed steps.
+    fn act(&mut self) {
+        if self.core.policy_acts() {
             let t0 = Instant::now();
-            for (a, x) in action.iter_mut().zip(core.sac().expect("a SAC run").act(&obs, true)) {
+            for (a, x) in self.action.iter_mut().zip(self.core.sac().expect("a SAC run").act(&self.obs, true)) {
                 *a = x as f64;
             }
-            core.profile.add(Phase::Act, t0.elapsed());
+            self.core.profile.add(Phase::Act, t0.elapsed());
         } else {
-            for (i, a) in action.iter_mut().enumerate() {
-                *a = rng.random_range(spec.action_low[i]..spec.action_high[i]);
+            for (i, a) in self.action.iter_mut().enumerate() {
+                *a = self.rng.random_range(self.spec.action_low[i]..self.spec.action_high[i]);
             }
         }
-        answer_due_round(&mut core, &mut teacher)?;
-        core.update();
+    }
 
-        let s = core.profile.time(Phase::Env, || env.step(&action))?;
-        let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
-        action32.iter_mut().zip(&action).for_each(|(d, &a)| *d = a as f32);
-        core.push(
-            stream,
+    /// The current policy's evaluation episodes, timed.
+    fn evaluate(&mut self) -> Result<Evaluation, LocalError> {
+        let t0 = Instant::now();
+        let e = evaluate(self.core.sac().expect("a SAC run"), self.eval_env.as_mut(), self.cfg.num_eval_episodes)?;
+        self.core.profile.add(Phase::Evaluation, t0.elapsed());
+        Ok(e)
+    }
+
+    /// The core's order before the step: an evaluation here (then a checkpoint, at most every
+    /// [`CHECKPOINT_EVERY`]: a paper-scale replay buffer is hundreds of MB to write), a round
+    /// answered by the scripted teacher, the update.
+    fn before_step(&mut self) -> Result<(), LocalError> {
+        let (cfg, out_dir) = (self.cfg, self.out_dir);
+        let (eval_env, evals, teacher, last_checkpoint) =
+            (&mut self.eval_env, &mut self.evals, &mut self.teacher, &mut self.last_checkpoint);
+        self.core.before_step(|core, due| -> Result<Proceed, LocalError> {
+            match due {
+                Due::Eval(step) => {
+                    let t0 = Instant::now();
+                    let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
+                    core.profile.add(Phase::Evaluation, t0.elapsed());
+                    core.record_eval(step, e.mean_return, e.success_rate)?;
+                    evals.push((step, e.mean_return));
+                    if last_checkpoint.is_none_or(|t| t.elapsed() >= CHECKPOINT_EVERY) {
+                        let t0 = Instant::now();
+                        core.checkpoint(out_dir)?;
+                        core.profile.add(Phase::Checkpoint, t0.elapsed());
+                        *last_checkpoint = Some(Instant::now());
+                    }
+                }
+                Due::Query(query) => answer(core, teacher, query)?,
+            }
+            Ok(Proceed::Update)
+        })?;
+        Ok(())
+    }
+
+    /// The env's step with the chosen action, pushed; at an episode's end a progress line
+    /// and a reset.
+    fn env_step(&mut self, progress: bool) -> Result<(), LocalError> {
+        let (env, core) = (&mut self.env, &mut self.core);
+        let s = core.profile.time(Phase::Env, || env.step(&self.action))?;
+        let next_obs = f32s(self.env.obs());
+        let action32: Vec<f32> = self.action.iter().map(|&a| a as f32).collect();
+        self.core.push(
+            self.stream,
             &Transition {
-                obs: &obs,
+                obs: &self.obs,
                 action: &action32,
                 next_obs: &next_obs,
                 true_reward: s.reward as f32,
                 terminal: false, // DMC tasks never terminate; time limits bootstrap
                 episode_end: s.truncated,
-                qpos: &qpos,
+                qpos: &self.qpos,
                 predicted_reward: None,
             },
         )?;
-        obs = next_obs;
+        self.obs = next_obs;
         if s.truncated {
             if progress {
-                progress_line(cfg, &core, step + 1, &mut window, last_eval);
+                let last_eval = self.evals.last().copied();
+                progress_line(self.cfg, &self.core, self.core.step(), &mut self.window, last_eval);
             }
-            obs = core.profile.time(Phase::Env, || env.reset(None))?.iter().map(|&x| x as f32).collect();
+            let (env, core) = (&mut self.env, &mut self.core);
+            self.obs = f32s(core.profile.time(Phase::Env, || env.reset(None))?);
         }
-        qpos.clear();
-        qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
+        self.qpos.clear();
+        self.qpos.extend(self.env.physics_state().qpos.iter().map(|&x| x as f32));
+        Ok(())
     }
-    let t0 = Instant::now();
-    let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
-    core.profile.add(Phase::Evaluation, t0.elapsed());
-    let (r, steps) = (e.mean_return, cfg.num_train_steps);
-    core.record_eval(steps, r, e.success_rate)?;
-    evals.push((steps, r));
-    let path = out_dir.join("actor.safetensors");
+}
+
+fn f32s(x: &[f64]) -> Vec<f32> {
+    x.iter().map(|&v| v as f32).collect()
+}
+
+/// The end of a run, SAC's or PPO's: the final evaluation `e` recorded as the last step's,
+/// the final policy and reward model written, the checkpoint (done with) removed, and
+/// (`profile`) where the time went.
+fn finish(
+    mut core: LearnerCore,
+    out_dir: &Path,
+    mut evals: Vec<(u64, f64)>,
+    e: Evaluation,
+    profile: bool,
+) -> Result<TrainSummary, LocalError> {
+    let steps = core.step();
+    core.record_eval(steps, e.mean_return, e.success_rate)?;
+    evals.push((steps, e.mean_return));
+    let path = out_dir.join(files::ACTOR_WEIGHTS);
     std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
     core.save_reward_model(out_dir)?;
     // Finished: what a resume would need is not needed any more.
-    let _ = std::fs::remove_dir_all(out_dir.join("checkpoint"));
-    let profile = core.record_profile()?;
+    let _ = std::fs::remove_dir_all(out_dir.join(files::CHECKPOINT));
+    let profile = if profile { Some(core.record_profile()?) } else { None };
     Ok(TrainSummary {
         steps,
         wall_s: core.wall_s(),
@@ -231,7 +314,7 @@ fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -
         labels: core.labels().map_or(0, |l| l.0),
         round_steps: core.round_steps().to_vec(),
         out_dir: out_dir.to_path_buf(),
-        profile: Some(profile),
+        profile,
     })
 }
 
@@ -273,13 +356,11 @@ fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
     })
 }
 
-/// A feedback round if one is due, answered on the spot by the scripted teacher.
-fn answer_due_round(core: &mut LearnerCore, teacher: &mut Teacher) -> Result<(), LocalError> {
-    if let Some(query) = core.due_round()? {
-        let (t, eps_squared, name) = teacher.as_mut().expect("rounds happen only with a teacher");
-        let labels = core.profile.time(Phase::Teacher, || t.answer(&query, *eps_squared))?;
-        core.answer(query.id, &labels, name)?;
-    }
+/// A feedback round's query, answered on the spot by the scripted teacher.
+fn answer(core: &mut LearnerCore, teacher: &mut Teacher, query: TeacherQuery) -> Result<(), LocalError> {
+    let (t, eps_squared, name) = teacher.as_mut().expect("rounds happen only with a teacher");
+    let labels = core.profile.time(Phase::Teacher, || t.answer(&query, *eps_squared))?;
+    core.answer(query.id, &labels, name)?;
     Ok(())
 }
 
@@ -292,22 +373,13 @@ pub fn evaluate_policy(policy: &Policy, env: &mut dyn Env, episodes: usize) -> R
     })
 }
 
-/// A standard normal draw (Box–Muller).
-fn normal(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random();
-    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
-}
-
 /// PPO / PrefPPO in one process: `n_envs` envs stepped `rollout` steps each with the round's
 /// policy (the same pure-Rust forward pass actors run), then one PPO update; feedback rounds
 /// answered on the spot; evaluation every `eval_frequency` steps.
 fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
     let task: TaskName = cfg.task.parse()?;
     let mut eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
-    let spec = eval_env.spec().clone();
-    let dims =
-        EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
+    let dims = EnvDims::from(task.sizes());
     let mut core = LearnerCore::new(cfg, dims, out_dir)?;
     let (n_envs, rollout) = {
         let p = core.ppo_config().expect("a PPO run");
@@ -327,7 +399,6 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     }
     let (mut draw, mut noise, mut action64) = (vec![0.0f32; n_envs * ad], vec![0.0f32; n_envs * ad], vec![0.0f64; ad]);
     let mut evals = Vec::new();
-    let mut last_eval: Option<(u64, f64)> = None;
     let mut window = (std::time::Instant::now(), 0u64);
     let mut last_line = std::time::Instant::now();
     let policy_of = |core: &LearnerCore| Policy::from_safetensors(&core.actor_weights()).expect("PPO weights");
@@ -335,18 +406,21 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     'run: while !core.done() {
         let policy = policy_of(&core);
         for _ in 0..rollout {
-            noise.iter_mut().for_each(|e| *e = normal(&mut rng));
+            noise.iter_mut().for_each(|e| *e = reed_common::policy::standard_normal(&mut rng));
             policy.draw(&obs, Some(&noise), &mut draw).expect("the policy fits the task");
             for (i, env) in envs.iter_mut().enumerate() {
-                let step = core.step();
-                if step > 0 && step % cfg.eval_frequency == 0 {
-                    let e = evaluate_policy(&policy, eval_env.as_mut(), cfg.num_eval_episodes)?;
-                    let r = e.mean_return;
-                    core.record_eval(step, r, e.success_rate)?;
-                    evals.push((step, r));
-                    last_eval = Some((step, r));
-                }
-                answer_due_round(&mut core, &mut teacher)?;
+                // (PPO's update is `ppo_update`, once a round: `before_step` runs none.)
+                core.before_step(|core, due| -> Result<Proceed, LocalError> {
+                    match due {
+                        Due::Eval(step) => {
+                            let e = evaluate_policy(&policy, eval_env.as_mut(), cfg.num_eval_episodes)?;
+                            core.record_eval(step, e.mean_return, e.success_rate)?;
+                            evals.push((step, e.mean_return));
+                        }
+                        Due::Query(query) => answer(core, &mut teacher, query)?,
+                    }
+                    Ok(Proceed::Update)
+                })?;
                 let sample = &draw[i * ad..][..ad];
                 let action32: Vec<f32> = sample.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
                 action64.iter_mut().zip(&action32).for_each(|(d, &a)| *d = a as f64);
@@ -382,25 +456,11 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         core.ppo_update()?;
         if progress && last_line.elapsed().as_secs_f64() >= 5.0 {
             last_line = std::time::Instant::now();
-            progress_line(cfg, &core, core.step(), &mut window, last_eval);
+            progress_line(cfg, &core, core.step(), &mut window, evals.last().copied());
         }
     }
     // The steps of a cut-short last round still train the policy that is evaluated.
     core.ppo_update()?;
     let e = evaluate_policy(&policy_of(&core), eval_env.as_mut(), cfg.num_eval_episodes)?;
-    let (r, steps) = (e.mean_return, core.step());
-    core.record_eval(steps, r, e.success_rate)?;
-    evals.push((steps, r));
-    let path = out_dir.join("actor.safetensors");
-    std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
-    core.save_reward_model(out_dir)?;
-    Ok(TrainSummary {
-        steps,
-        wall_s: core.wall_s(),
-        evals,
-        labels: core.labels().map_or(0, |l| l.0),
-        round_steps: core.round_steps().to_vec(),
-        out_dir: out_dir.to_path_buf(),
-        profile: None,
-    })
+    finish(core, out_dir, evals, e, false)
 }

@@ -49,7 +49,7 @@ fn main() -> Result<()> {
     let (cfg, runs_dir, resume, force) = match Cli::parse() {
         Cli::Train { run, runs_dir, resume, force } => (run.resolve()?, runs_dir, resume, force),
         Cli::Reuse { from, seed, name, runs_dir, force } => {
-            let src_path = from.join("config.toml");
+            let src_path = from.join(reed_common::runlog::files::CONFIG);
             let src = reed_common::config::RunConfig::from_file(&src_path)
                 .with_context(|| format!("{} is not a run directory", from.display()))?;
             let name = name.unwrap_or_else(|| format!("{}-reuse-s{seed}", src.name));
@@ -81,15 +81,13 @@ fn main() -> Result<()> {
     if let Some(profile) = &summary.profile {
         println!("\nWhere the time went:\n\n{profile}");
     }
-    let curve = reed_learner::curves::read_run(&out)?;
-    reed_learner::curves::plot_svg(&[curve], &format!("{} ({})", cfg.name, cfg.task), &out.join("curve.svg"))?;
     println!(
-        "{}: {} steps in {:.0}s; metrics in {}, plot in {}",
+        "{}: {} steps in {:.0}s; metrics in {} (plot them: reed-report plot {})",
         cfg.name,
         summary.steps,
         summary.wall_s,
-        out.join("metrics.jsonl").display(),
-        out.join("curve.svg").display()
+        out.join(reed_common::runlog::files::METRICS).display(),
+        out.display()
     );
     Ok(())
 }

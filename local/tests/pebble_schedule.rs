@@ -67,10 +67,7 @@ fn reuse_trains_a_fresh_policy_on_the_frozen_model(src: &RunConfig, src_dir: &st
     use reed_learner::core::{EnvDims, LearnerCore, load_reward_model};
     let cfg = src.reusing_reward_of(src_dir, 3, "reuse".into()).unwrap();
     assert!(cfg.pebble.is_none() && cfg.reward_model.as_deref() == Some(src_dir));
-    let env = reed_envs::make(TaskName::PointMassReach, 0).unwrap();
-    let spec = env.spec();
-    let dims =
-        EnvDims { obs_dim: spec.obs_dim, act_dim: spec.action_dim(), qpos_dim: spec.nq, episode_len: spec.episode_len };
+    let dims = EnvDims::from(TaskName::PointMassReach.sizes());
     let dir = src_dir.join("reuse");
     let core = LearnerCore::new(&cfg, dims, &dir).unwrap();
     let model = load_reward_model(src_dir, TaskName::PointMassReach, dims, Device::Cpu).unwrap();

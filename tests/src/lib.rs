@@ -4,6 +4,7 @@
 
 pub mod browser;
 
+use reed_common::runlog::{MetricsLine, files, parse_labels};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -207,14 +208,26 @@ impl Cluster {
 
     /// The run's metrics lines so far.
     pub fn metrics(&self) -> Vec<serde_json::Value> {
-        let text = std::fs::read_to_string(self.run_dir().join("metrics.jsonl")).unwrap_or_default();
-        text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+        let text = std::fs::read_to_string(self.run_dir().join(files::METRICS)).unwrap_or_default();
+        // The whole lines (the learner may be writing the next): each one of the schema's
+        // known kinds, so a writer that drifts from `reed_common::runlog` fails every test.
+        let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+        for l in whole.lines() {
+            match serde_json::from_str::<MetricsLine>(l) {
+                Ok(MetricsLine::Other) => panic!("metrics.jsonl: a kind the schema does not know: {l}"),
+                Ok(_) => {}
+                Err(e) => panic!("metrics.jsonl: not a metrics line ({e}): {l}"),
+            }
+        }
+        whole.lines().map(|l| serde_json::from_str(l).expect("checked above")).collect()
     }
 
-    /// The label log's lines.
+    /// The label log's lines, each a `runlog::LabelLine`.
     pub fn labels(&self) -> Vec<serde_json::Value> {
-        let text = std::fs::read_to_string(self.run_dir().join("labels.log")).unwrap_or_default();
-        text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("labels.log line {l}: {e}"))).collect()
+        let text = std::fs::read_to_string(self.run_dir().join(files::LABELS)).unwrap_or_default();
+        let (_, bad) = parse_labels(&text);
+        assert!(bad.is_empty(), "labels.log lines {bad:?} are not label lines:\n{text}");
+        text.lines().map(|l| serde_json::from_str(l).expect("checked above")).collect()
     }
 
     /// Steps the learner has reached, by its latest metrics line.

@@ -37,7 +37,13 @@ fn two_actors_finish_a_run_with_the_exact_label_budget() {
     assert_eq!(summary["dropped"], 0);
     let rounds: Vec<u64> = m.iter().filter(|v| v["kind"] == "query").map(|v| v["step"].as_u64().unwrap()).collect();
     assert_eq!(rounds, [2000, 2300, 2600, 2900, 3200], "the tiny preset's schedule");
-    assert!(c.run_dir().join("actor.safetensors").exists() && c.run_dir().join("curve.svg").exists());
+    assert!(c.run_dir().join("actor.safetensors").exists());
+    // The learner writes data only; the plot is reed-report's, from what the run wrote.
+    let plot =
+        std::process::Command::new(reed_tests::bin("reed-report")).arg("plot").arg(c.run_dir()).output().unwrap();
+    assert!(plot.status.success(), "{}", String::from_utf8_lossy(&plot.stderr));
+    assert!(String::from_utf8_lossy(&plot.stdout).contains("| 4000 |"), "a row per evaluation");
+    assert!(std::fs::read_to_string(c.run_dir().join("curve.svg")).unwrap().contains("<polyline"));
     // The learner told both actors to stop; each stepped its share.
     for a in [&mut a0, &mut a1] {
         assert!(a.wait_exit(Duration::from_secs(20)).success(), "{}", a.log_text());

@@ -30,10 +30,11 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use plotters::coord::Shift;
-use plotters::prelude::*;
+use plotters::style::RGBColor;
 use reed_common::config::{RewardSource, RunConfig};
 use reed_common::presets::Method;
+
+use reed_common::runlog::{MetricsLine, RunLogError, files};
 
 use crate::curves::{Curve, CurveError, read_run};
 
@@ -126,40 +127,62 @@ pub fn flat_config(cfg: &RunConfig) -> BTreeMap<String, String> {
 /// A run's diagnostics, the code that made it, and the teachers that actually answered its
 /// rounds (by kind: `oracle`, `human`, …; none in runs from before provenance was logged).
 fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>, Option<String>) {
-    let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap_or_default();
-    let lines: Vec<serde_json::Value> =
-        text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).collect();
+    // A run being written may end in half a line: what reads is what it has so far.
+    let text = std::fs::read_to_string(run.join(files::METRICS)).unwrap_or_default();
+    let lines: Vec<MetricsLine> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
     // The commit that started it and those that went on with it after a resume.
     let mut commits: Vec<&str> = lines
         .iter()
-        .filter(|v| v["kind"] == "start" || v["kind"] == "resume_build")
-        .filter_map(|v| v["commit"].as_str())
+        .filter_map(|l| match l {
+            MetricsLine::Start { commit, .. } | MetricsLine::ResumeBuild { commit, .. } => Some(commit.as_str()),
+            _ => None,
+        })
         .collect();
     commits.dedup();
     let commit = (!commits.is_empty()).then(|| commits.join("+"));
-    let rounds: Vec<&serde_json::Value> = lines.iter().filter(|v| v["kind"] == "feedback_round").collect();
-    let mean = |key: &str| {
-        let xs: Vec<f64> = rounds.iter().filter_map(|r| r[key].as_f64()).filter(|x| x.is_finite()).collect();
+    struct Round<'a> {
+        round: u64,
+        teacher: Option<&'a str>,
+        heldout_accuracy: Option<f64>,
+        reward_true_corr: Option<f64>,
+        reward_update_relative: Option<f64>,
+    }
+    let rounds: Vec<Round> = lines
+        .iter()
+        .filter_map(|l| match l {
+            MetricsLine::FeedbackRound {
+                round,
+                teacher,
+                heldout_accuracy,
+                reward_true_corr,
+                reward_update_relative,
+                ..
+            } => Some(Round {
+                round: *round,
+                teacher: teacher.as_deref(),
+                heldout_accuracy: *heldout_accuracy,
+                reward_true_corr: *reward_true_corr,
+                reward_update_relative: *reward_update_relative,
+            }),
+            _ => None,
+        })
+        .collect();
+    let mean = |xs: Vec<f64>| {
+        let xs: Vec<f64> = xs.into_iter().filter(|x| x.is_finite()).collect();
         (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
     };
-    // Round 0's model is untrained (runs before that was left out wrote its accuracy too).
-    let heldout: Vec<f64> = rounds
-        .iter()
-        .filter(|r| r["round"].as_u64().is_some_and(|k| k > 0))
-        .filter_map(|r| r["heldout_accuracy"].as_f64())
-        .collect();
     let d = RunDiagnostics {
-        heldout_accuracy: (!heldout.is_empty()).then(|| heldout.iter().sum::<f64>() / heldout.len() as f64),
-        reward_true_corr: rounds.iter().rev().find_map(|r| r["reward_true_corr"].as_f64()),
-        update_relative: mean("reward_update_relative"),
-        projection_spread: lines
-            .iter()
-            .rev()
-            .filter(|v| v["kind"] == "query")
-            .find_map(|v| v["reed_projection_spread"].as_f64()),
+        // Round 0's model is untrained (runs before that was left out wrote its accuracy too).
+        heldout_accuracy: mean(rounds.iter().filter(|r| r.round > 0).filter_map(|r| r.heldout_accuracy).collect()),
+        reward_true_corr: rounds.iter().rev().find_map(|r| r.reward_true_corr),
+        update_relative: mean(rounds.iter().filter_map(|r| r.reward_update_relative).collect()),
+        projection_spread: lines.iter().rev().find_map(|l| match l {
+            MetricsLine::Query { reed_projection_spread, .. } => *reed_projection_spread,
+            _ => None,
+        }),
     };
     let teachers: std::collections::BTreeSet<&str> =
-        rounds.iter().filter_map(|r| r["teacher"].as_str()).map(|t| t.split(':').next().unwrap_or(t)).collect();
+        rounds.iter().filter_map(|r| r.teacher).map(|t| t.split(':').next().unwrap_or(t)).collect();
     let teacher = (!teachers.is_empty()).then(|| teachers.into_iter().collect::<Vec<_>>().join("+"));
     (d, commit, teacher)
 }
@@ -179,12 +202,12 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
     let mut out = Collected::default();
     let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
     let same_run = |a: &Path, b: &Path| {
-        let cfg = |p: &Path| RunConfig::from_file(&p.join("config.toml")).ok().map(|c| flat_config(&c));
+        let cfg = |p: &Path| RunConfig::from_file(&p.join(files::CONFIG)).ok().map(|c| flat_config(&c));
         let curve = |p: &Path| read_run(p).ok().map(|c| c.points);
         cfg(a).is_some() && cfg(a) == cfg(b) && curve(a).is_some() && curve(a) == curve(b)
     };
     for run in paths {
-        let config = run.join("config.toml");
+        let config = run.join(files::CONFIG);
         if !config.exists() {
             continue;
         }
@@ -204,7 +227,7 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
         let curve = match read_run(&run) {
             Ok(c) => c,
             // A run being written (or killed mid-line) is not finished; it spoils no report.
-            Err(CurveError::Empty(_) | CurveError::Parse { .. }) => {
+            Err(CurveError::Empty(_) | CurveError::Log(RunLogError::Parse { .. })) => {
                 out.unfinished.push(cfg.name);
                 continue;
             }
@@ -873,72 +896,32 @@ fn panels(runs: &[RunResult]) -> Vec<(String, BTreeMap<Column, Vec<&Curve>>)> {
     rows.into_iter().map(|(k, m)| (k.label(), m)).collect()
 }
 
-fn draw_panels<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    panels: &[(String, BTreeMap<Column, Vec<&Curve>>)],
-    title: &str,
-    cols: usize,
-) -> Result<(), String> {
-    crate::curves::use_plot_font();
-    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    root.fill(&WHITE).map_err(e)?;
-    let root = root.titled(title, ("sans-serif", 24)).map_err(e)?;
-    let rows = panels.len().div_ceil(cols);
-    for (area, (caption, methods)) in root.split_evenly((rows, cols)).iter().zip(panels) {
-        let bands: Vec<(&Column, Band, usize)> = methods.iter().map(|(c, cs)| (c, band(cs), cs.len())).collect();
-        let max_step = bands.iter().flat_map(|(_, b, _)| b.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
-        let max_r = bands.iter().flat_map(|(_, b, _)| b.iter().map(|p| p.1 + p.2)).fold(1.0f64, f64::max) * 1.05;
-        let mut chart = ChartBuilder::on(area)
-            .caption(caption, ("sans-serif", 18))
-            .margin(14)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(0u64..max_step, 0f64..max_r)
-            .map_err(e)?;
-        chart
-            .configure_mesh()
-            .x_desc("environment steps")
-            .y_desc("evaluation return (true reward)")
-            .draw()
-            .map_err(e)?;
-        for (col, b, seeds) in &bands {
-            // A second setting of a method: the same colour, darker.
-            let color = {
-                let RGBColor(r, g, b) = method_color(col.method);
-                if col.variant.is_empty() { RGBColor(r, g, b) } else { RGBColor(r / 2, g / 2, b / 2) }
-            };
-            let mut outline: Vec<(u64, f64)> = b.iter().map(|p| (p.0, p.1 + p.2)).collect();
-            outline.extend(b.iter().rev().map(|p| (p.0, (p.1 - p.2).max(0.0))));
-            chart.draw_series(std::iter::once(Polygon::new(outline, color.mix(0.15)))).map_err(e)?;
-            chart
-                .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))
-                .map_err(e)?
-                .label(format!("{} ({seeds})", col.label()))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
-        }
-        chart
-            .configure_series_labels()
-            .border_style(BLACK)
-            .background_style(WHITE.mix(0.9))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()
-            .map_err(e)?;
-    }
-    root.present().map_err(e)?;
-    Ok(())
+/// The panels as the plot module draws them: each method's mean ± std over its seeds.
+fn series(panels: &[(String, BTreeMap<Column, Vec<&Curve>>)]) -> Vec<(String, Vec<crate::plot::Series>)> {
+    panels
+        .iter()
+        .map(|(caption, methods)| {
+            let lines = methods
+                .iter()
+                .map(|(col, curves)| crate::plot::Series {
+                    label: format!("{} ({})", col.label(), curves.len()),
+                    // A second setting of a method: the same colour, darker.
+                    color: {
+                        let RGBColor(r, g, b) = method_color(col.method);
+                        if col.variant.is_empty() { RGBColor(r, g, b) } else { RGBColor(r / 2, g / 2, b / 2) }
+                    },
+                    points: band(curves),
+                    markers: false,
+                })
+                .collect();
+            (caption.clone(), lines)
+        })
+        .collect()
 }
 
-fn grid(n: usize) -> (usize, u32, u32) {
-    let cols = n.clamp(1, 3);
-    let rows = n.div_ceil(cols).max(1);
-    (cols, 560 * cols as u32, 60 + 460 * rows as u32)
-}
-
-/// The learning curves as SVG (no fonts needed to write it).
+/// The learning curves as SVG.
 pub fn plot(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportError> {
-    let p = panels(runs);
-    let (cols, w, h) = grid(p.len());
-    draw_panels(SVGBackend::new(out, (w, h)).into_drawing_area(), &p, title, cols)
+    crate::plot::write(&series(&panels(runs)), title, out)
         .map_err(|reason| CurveError::Draw { path: out.to_path_buf(), reason }.into())
 }
 
@@ -956,17 +939,9 @@ pub fn write(dirs: &[PathBuf], out: &Path, title: &str) -> Result<(Collected, St
     }
     let (png, csv_path) = (out.with_extension("png"), out.with_extension("csv"));
     plot(&c.runs, title, &out.with_extension("svg"))?;
-    plot_png(&c.runs, title, &png)?;
+    plot(&c.runs, title, &png)?;
     std::fs::write(&csv_path, csv(&c.runs)).map_err(io(&csv_path))?;
     Ok((c, md))
-}
-
-/// The learning curves as PNG.
-pub fn plot_png(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportError> {
-    let p = panels(runs);
-    let (cols, w, h) = grid(p.len());
-    draw_panels(BitMapBackend::new(out, (w, h)).into_drawing_area(), &p, title, cols)
-        .map_err(|reason| CurveError::Draw { path: out.to_path_buf(), reason }.into())
 }
 
 #[cfg(test)]
@@ -1040,7 +1015,7 @@ mod tests {
             "{}",
             &text[..200]
         );
-        plot_png(&runs, "test", &dir.join("r.png")).unwrap();
+        plot(&runs, "test", &dir.join("r.png")).unwrap();
         let png = std::fs::read(dir.join("r.png")).unwrap();
         assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000, "{} bytes", png.len());
         std::fs::remove_dir_all(dir).ok();
@@ -1109,13 +1084,31 @@ mod tests {
     fn a_run_is_reported_under_the_teacher_that_answered_it() {
         let dir = std::env::temp_dir().join(format!("reed-report-teacher-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let rounds = [
-            r#"{"kind":"feedback_round","round":0,"teacher":"human:tab-a,tab-b"}"#,
-            r#"{"kind":"feedback_round","round":1,"teacher":"human:tab-a"}"#,
-        ];
+        let round = |round: u64, teacher: Option<&str>| {
+            MetricsLine::FeedbackRound {
+                step: 1000 * (round + 1),
+                query_step: 1000 * (round + 1),
+                round,
+                teacher: teacher.map(str::to_string),
+                asked: 10,
+                labelled: 10,
+                labels_total: 10 * (round as usize + 1),
+                dataset: 10 * (round as usize + 1),
+                reward_epochs: 50,
+                reward_train_accuracy: 0.9,
+                reward_loss: 0.3,
+                heldout_accuracy: None,
+                heldout_pairs: 0,
+                reward_true_corr: None,
+                reward_update_mean_sq: None,
+                reward_update_relative: None,
+            }
+            .to_json()
+        };
+        let rounds = [round(0, Some("human:tab-a,tab-b")), round(1, Some("human:tab-a"))];
         std::fs::write(dir.join("metrics.jsonl"), rounds.join("\n")).unwrap();
         assert_eq!(run_meta(&dir).2.as_deref(), Some("human"));
-        std::fs::write(dir.join("metrics.jsonl"), r#"{"kind":"feedback_round","round":0}"#).unwrap();
+        std::fs::write(dir.join("metrics.jsonl"), round(0, None)).unwrap();
         assert_eq!(run_meta(&dir).2, None, "a run from before provenance: the config's teacher");
         std::fs::remove_dir_all(&dir).ok();
     }

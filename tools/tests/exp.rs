@@ -6,7 +6,12 @@
 use std::process::Command;
 
 fn exp(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_reed-exp")).args(args).output().unwrap();
+    let exe = std::path::Path::new(env!("CARGO_BIN_EXE_reed-exp"));
+    // reed-exp runs the reed-local beside it (a reed-local crate's binary: not a dependency
+    // of this crate, which links no libtorch).
+    let local = exe.with_file_name("reed-local");
+    assert!(local.exists(), "{} is not built: run `cargo build --workspace` (deploy/test.sh does)", local.display());
+    let out = Command::new(exe).args(args).output().unwrap();
     (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
 }
 
@@ -44,11 +49,11 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
         std::fs::create_dir_all(to).unwrap();
         assert!(Command::new("cp").arg("-r").arg(out.join(run)).arg(to).status().unwrap().success());
     }
-    let both = reed_learner::report::collect(&[a.clone(), b.clone()]).unwrap();
-    let table = reed_learner::report::summarise(&both.runs).unwrap();
+    let both = reed_tools::report::collect(&[a.clone(), b.clone()]).unwrap();
+    let table = reed_tools::report::summarise(&both.runs).unwrap();
     assert_eq!(table.len(), 2, "the baseline's row and the learned row: {table:?}");
     // A copy of a run in two directories is one run, counted once ...
-    let copies = reed_learner::report::collect(&[out.clone(), b.clone()]).unwrap();
+    let copies = reed_tools::report::collect(&[out.clone(), b.clone()]).unwrap();
     assert_eq!((copies.runs.len(), copies.copies.len()), (2, 1), "{:?}", copies.copies);
     // ... and two different runs under one name are refused.
     let metrics = b.join("tiny-cheetah-run-pebble-50-oracle-s0/metrics.jsonl");
@@ -56,7 +61,7 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     let (at, _) = text.match_indices("\"eval_return\":").last().unwrap();
     let changed = format!("{}\"eval_return\":12345.0,\"was\":{}", &text[..at], &text[at + 14..]);
     std::fs::write(&metrics, changed).unwrap();
-    let err = reed_learner::report::collect(&[out.clone(), b.clone()]).unwrap_err().to_string();
+    let err = reed_tools::report::collect(&[out.clone(), b.clone()]).unwrap_err().to_string();
     assert!(err.starts_with("run tiny-cheetah-run-pebble-50-oracle-s0 is in both"), "{err}");
 
     // Again: nothing to do.

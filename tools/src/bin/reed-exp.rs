@@ -44,8 +44,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use reed_common::fmt_duration;
 use reed_common::presets::{METHODS, Method, Preset};
-use reed_learner::metrics::fmt_duration;
+use reed_common::runlog::files;
 use serde::Deserialize;
 
 #[derive(Parser)]
@@ -206,9 +207,9 @@ fn state(out: &Path, job: &Job) -> State {
     let run = out.join(&job.name);
     // `actor.safetensors` is written when a run ends: a run that finished while reed-exp was
     // gone (before it wrote the marker) is finished all the same.
-    if out.join(format!("{}.done", job.name)).exists() || run.join("actor.safetensors").exists() {
+    if out.join(format!("{}.done", job.name)).exists() || run.join(files::ACTOR_WEIGHTS).exists() {
         State::Done
-    } else if ["checkpoint", "checkpoint.old"].iter().any(|c| run.join(c).join("state.bin").exists()) {
+    } else if [files::CHECKPOINT, files::CHECKPOINT_OLD].iter().any(|c| run.join(c).join("state.bin").exists()) {
         State::Resumable
     } else {
         State::Fresh
@@ -329,7 +330,7 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
 /// `<out>/report.md` (the tables), `report.svg`/`.png` (the curves), `report.csv`.
 fn report(out: &Path) -> Result<()> {
     let title = format!("{}", out.display());
-    let (c, md) = reed_learner::report::write(&[out.to_path_buf()], &out.join("report.svg"), &title)?;
+    let (c, md) = reed_tools::report::write(&[out.to_path_buf()], &out.join("report.svg"), &title)?;
     std::fs::write(out.join("report.md"), &md)?;
     print!("{md}");
     if !c.unfinished.is_empty() {

@@ -1,0 +1,390 @@
+//! Checkpoints: a run's whole learner state in `runs/NAME/checkpoint/`, written whole or not
+//! at all, and a resume from it.
+//!
+//! Each component saves and restores its own tensors through [`Saveable`] (the way Acme's
+//! `Saveable` works): SAC its four networks and three optimisers, PPO its network and
+//! optimiser, the reward ensemble its members and optimiser, REED its SPR networks. Each
+//! names its tensors itself (`sac.actor.*`, `opt.ens.*`, …), and the names are those of every
+//! earlier checkpoint, so older run directories still resume. What is not a tensor — counters,
+//! RNGs, the replay buffer, the preference dataset, the open query — is the core's
+//! [`CoreState`], bincode in `state.bin`.
+//!
+//! (This module is `crate::core::checkpoint`, a child of the core, so it reads the core's
+//! private state without the core opening its fields to the crate.)
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rand_chacha::ChaCha8Rng;
+use reed_common::config::RunConfig;
+use reed_common::runlog::{MetricsLine, files};
+use reed_common::wire::TeacherQuery;
+use tch::Tensor;
+
+use super::{Agent, EnvDims, LearnerCore};
+use crate::diagnostics::StabilityProbe;
+use crate::error::{CoreError, ckpt_err, io};
+use crate::pebble::{PendingRound, RunningMeanStd};
+use crate::replay::ReplayBuffer;
+use crate::run_dir::{self, RunLock};
+
+/// A component that saves and restores its own tensors.
+pub trait Saveable {
+    /// Every tensor of its state, each under a name unique in the checkpoint.
+    fn save(&self) -> Vec<(String, Tensor)>;
+    /// Its state back from `all` (as [`Saveable::save`] named it), copied into the existing
+    /// networks; a tensor missing or shaped otherwise is refused.
+    fn restore(&mut self, all: &[(String, Tensor)]) -> Result<(), StateError>;
+}
+
+/// Why a component's state could not be restored.
+#[derive(Debug, thiserror::Error)]
+pub enum StateError {
+    #[error("no `{0}`")]
+    Missing(String),
+    #[error("`{key}` is {saved:?}, the network's {network:?}")]
+    Shape { key: String, saved: Vec<i64>, network: Vec<i64> },
+    #[error("optimiser `{prefix}`: {reason}")]
+    Optimiser { prefix: String, reason: String },
+}
+
+/// Variables of a VarStore under `prefix.`.
+pub(crate) fn vars(prefix: &str, vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
+    vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
+}
+
+/// Copies every variable of `vs` from `all`'s `prefix.NAME`: each must be there, shaped as
+/// the network's.
+pub(crate) fn load_vars(prefix: &str, vs: &mut tch::nn::VarStore, all: &[(String, Tensor)]) -> Result<(), StateError> {
+    tch::no_grad(|| {
+        for (name, mut var) in vs.variables() {
+            let key = format!("{prefix}.{name}");
+            let src = all.iter().find(|(n, _)| *n == key).map(|(_, t)| t).ok_or(StateError::Missing(key.clone()))?;
+            if src.size() != var.size() {
+                return Err(StateError::Shape { key, saved: src.size(), network: var.size() });
+            }
+            var.copy_(&src.to_device(var.device()));
+        }
+        Ok(())
+    })
+}
+
+/// `state`'s tensors named `prefix.NAME`.
+pub(crate) fn with_prefix(prefix: &str, state: Vec<(String, Tensor)>) -> Vec<(String, Tensor)> {
+    state.into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
+}
+
+/// The tensors of `all` under `prefix.`, the prefix taken off.
+pub(crate) fn strip_prefix(prefix: &str, all: &[(String, Tensor)]) -> Vec<(String, Tensor)> {
+    let p = format!("{prefix}.");
+    all.iter().filter_map(|(n, t)| n.strip_prefix(&p).map(|k| (k.to_string(), t.shallow_clone()))).collect()
+}
+
+/// An optimiser's state under `prefix.`, back from `all`.
+pub(crate) fn load_optimiser(
+    prefix: &str,
+    opt: &mut crate::optim::Optim,
+    all: &[(String, Tensor)],
+) -> Result<(), StateError> {
+    opt.load_state(&strip_prefix(prefix, all))
+        .map_err(|reason| StateError::Optimiser { prefix: prefix.to_string(), reason })
+}
+
+fn file_len(path: &Path) -> u64 {
+    std::fs::metadata(path).map_or(0, |m| m.len())
+}
+
+/// Cuts `path` back to `len` bytes (if it is longer).
+fn truncate(path: &Path, len: u64) -> Result<(), CoreError> {
+    if file_len(path) > len {
+        let f =
+            std::fs::OpenOptions::new().write(true).open(path).map_err(io(format!("opening {}", path.display())))?;
+        f.set_len(len).map_err(io(format!("truncating {}", path.display())))?;
+    }
+    Ok(())
+}
+
+/// Everything of a [`LearnerCore`] that is not a tensor, as it goes into `state.bin`.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub(super) struct CoreState {
+    config: String,
+    step: u64,
+    reset_at: Option<u64>,
+    critic_loss: f64,
+    alpha: f64,
+    episode_returns: std::collections::BTreeMap<u32, f64>,
+    recent_returns: Vec<f64>,
+    episodes: u64,
+    rng: ChaCha8Rng,
+    replay: ReplayBuffer,
+    pebble: Option<PebbleState>,
+    /// PPO's observation statistics (the open round's rollout is not kept: a resumed run
+    /// starts a fresh round).
+    ppo_obs_norm: Option<crate::ppo::ObsNormalizer>,
+    /// `metrics.jsonl` and `labels.log` lengths when the checkpoint was written: what came
+    /// after is the future a resume makes again.
+    #[serde(default)]
+    log_lens: Option<(u64, u64)>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PebbleState {
+    dataset: Vec<crate::reward::Preference>,
+    rounds: usize,
+    answered_labels: usize,
+    entropy_stats: RunningMeanStd,
+    interact: u64,
+    pending: Option<PendingRound>,
+    pending_query: Option<TeacherQuery>,
+    round_steps: Vec<u64>,
+    #[serde(default)]
+    probe: Option<StabilityProbe>,
+}
+
+impl LearnerCore {
+    /// Writes `out_dir/checkpoint/` — every network and optimiser state (`models.pt`), the
+    /// replay buffer, the preference dataset, the open query and every counter and RNG
+    /// (`state.bin`), and last a `MANIFEST` of their SHA-256s read back from disk — through a
+    /// temporary directory renamed into place. Files and directories are fsynced before each
+    /// rename and the previous checkpoint (`checkpoint.old/`) is deleted only once the new one
+    /// is durable, so a crash or a power loss leaves one whole checkpoint, and a flipped bit
+    /// is caught on resume.
+    pub fn checkpoint(&self, out_dir: &Path) -> Result<(), CoreError> {
+        let dir = out_dir.join(files::CHECKPOINT);
+        let tmp = out_dir.join("checkpoint.tmp");
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(io(format!("creating {}", tmp.display())))?;
+        // Each component names its own tensors.
+        let mut tensors = match &self.agent {
+            Agent::Sac(sac) => sac.save(),
+            Agent::Ppo(p) => p.ppo.save(),
+        };
+        let pebble = self.pebble.as_ref().map(|p| {
+            tensors.extend(p.ens.save());
+            if let Some(r) = &p.reed {
+                tensors.extend(r.save());
+            }
+            PebbleState {
+                dataset: p.feedback.dataset.clone(),
+                rounds: p.feedback.rounds,
+                answered_labels: p.feedback.asked,
+                entropy_stats: p.entropy_stats.clone(),
+                interact: p.interact,
+                pending: p.pending.clone(),
+                pending_query: p.pending_query.clone(),
+                round_steps: p.round_steps.clone(),
+                probe: p.probe.clone(),
+            }
+        });
+        let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+        let models = tmp.join("models.pt");
+        Tensor::save_multi(&named, &models).map_err(|e| ckpt_err(&models, e))?;
+        run_dir::sync(&models).map_err(io("syncing models.pt"))?;
+        let state = CoreState {
+            config: self.cfg.to_toml(),
+            step: self.step,
+            reset_at: self.reset_at,
+            critic_loss: self.critic_loss,
+            alpha: self.alpha,
+            episode_returns: self.episode_returns.clone(),
+            recent_returns: self.recent_returns.clone(),
+            episodes: self.episodes,
+            rng: self.rng.clone(),
+            replay: self.replay.clone(),
+            pebble,
+            ppo_obs_norm: match &self.agent {
+                Agent::Sac(_) => None,
+                Agent::Ppo(p) => Some(p.ppo.obs_norm.clone()),
+            },
+            log_lens: Some((file_len(&out_dir.join(files::METRICS)), file_len(&out_dir.join(files::LABELS)))),
+        };
+        let path = tmp.join("state.bin");
+        let mut f =
+            std::io::BufWriter::new(std::fs::File::create(&path).map_err(io(format!("creating {}", path.display())))?);
+        bincode::serde::encode_into_std_write(&state, &mut f, bincode::config::standard())
+            .map_err(|e| ckpt_err(&path, e))?;
+        let f = f.into_inner().map_err(|e| ckpt_err(&path, e))?;
+        f.sync_all().map_err(io("syncing state.bin"))?;
+        run_dir::write_manifest(&tmp, &["models.pt", "state.bin"]).map_err(io("writing the checkpoint's MANIFEST"))?;
+        run_dir::sync(&tmp).map_err(io("syncing checkpoint.tmp/"))?;
+        let old = out_dir.join(files::CHECKPOINT_OLD);
+        let _ = std::fs::remove_dir_all(&old);
+        let sync_out = || run_dir::sync(out_dir).map_err(io(format!("syncing {}", out_dir.display())));
+        if dir.exists() {
+            std::fs::rename(&dir, &old).map_err(io("moving the previous checkpoint aside"))?;
+            sync_out()?;
+        }
+        std::fs::rename(&tmp, &dir).map_err(io("putting the checkpoint in place"))?;
+        sync_out()?;
+        let _ = std::fs::remove_dir_all(&old);
+        Ok(())
+    }
+
+    /// The core as `out_dir/checkpoint/` left it (or `checkpoint.old/`, if a crash came
+    /// between the two renames of [`LearnerCore::checkpoint`]). Metrics continue in
+    /// `metrics.jsonl`, cut back to where the checkpoint was (what came after is made again),
+    /// and labels in `labels.log`: if it holds the open query's labels (the process died
+    /// between writing them and the next checkpoint), they are used from disk, not asked
+    /// again.
+    pub fn resume(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
+        Self::resume_with(cfg, dims, out_dir, false)
+    }
+
+    /// [`LearnerCore::resume`] for a run whose teacher answers the same way again (scripted,
+    /// in-process): `labels.log` is cut back to the checkpoint too, so the rounds begun
+    /// after it are asked afresh and no query id appears twice.
+    pub fn resume_discarding_later_labels(
+        cfg: &RunConfig,
+        dims: EnvDims,
+        out_dir: &Path,
+    ) -> Result<LearnerCore, CoreError> {
+        Self::resume_with(cfg, dims, out_dir, true)
+    }
+
+    fn resume_with(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, cut_labels: bool) -> Result<LearnerCore, CoreError> {
+        let lock = RunLock::acquire(out_dir)?;
+        let dir = Self::whole_checkpoint(out_dir)?;
+        let path = dir.join("state.bin");
+        let bytes = std::fs::read(&path)
+            .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
+        let (state, used): (CoreState, usize) =
+            bincode::serde::decode_from_slice(&bytes, bincode::config::standard()).map_err(|e| ckpt_err(&path, e))?;
+        if used != bytes.len() {
+            return Err(ckpt_err(&path, format!("{} bytes after the state (corrupted)", bytes.len() - used)));
+        }
+        state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(&path, e))?;
+        let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(&path, e))?;
+        if saved != *cfg {
+            return Err(ckpt_err(&path, "the checkpoint was written by another config; resume with the same one"));
+        }
+        if let Some((metrics, labels)) = state.log_lens {
+            truncate(&out_dir.join(files::METRICS), metrics)?;
+            if cut_labels {
+                truncate(&out_dir.join(files::LABELS), labels)?;
+            }
+        }
+        let mut core = LearnerCore::build(cfg, dims, out_dir, lock, true)?;
+        let models = dir.join("models.pt");
+        let all = Tensor::load_multi(&models).map_err(|e| ckpt_err(&models, e))?;
+        let e = |r: Result<(), StateError>| r.map_err(|e| ckpt_err(&models, e));
+        match &mut core.agent {
+            Agent::Sac(sac) => {
+                if state.reset_at.is_some() {
+                    // The critic was reset once; its optimiser is the one made then.
+                    sac.reset_critic();
+                }
+                e(sac.restore(&all))?;
+            }
+            Agent::Ppo(p) => {
+                e(p.ppo.restore(&all))?;
+                p.ppo.obs_norm = state.ppo_obs_norm.ok_or_else(|| ckpt_err(&path, "no PPO observation statistics"))?;
+            }
+        }
+        core.step = state.step;
+        core.begun = (Instant::now(), state.step);
+        core.reset_at = state.reset_at;
+        (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
+        core.episode_returns = state.episode_returns;
+        core.recent_returns = state.recent_returns;
+        core.episodes = state.episodes;
+        core.rng = state.rng;
+        core.replay = state.replay;
+        match (core.pebble.as_mut(), state.pebble) {
+            (Some(p), Some(ps)) => {
+                e(p.ens.restore(&all))?;
+                if let Some(r) = p.reed.as_mut() {
+                    e(r.restore(&all))?;
+                }
+                // A dataset or an open round that does not fit the run's segments would fail
+                // (or panic) at its first batch: refused here, naming the file.
+                let (seg, od, ad) = (p.cfg.segment, dims.obs_dim, dims.act_dim);
+                let fits = |obs: &[f32], act: &[f32]| {
+                    obs.len() == seg * od && act.len() == seg * ad && obs.iter().chain(act).all(|x| x.is_finite())
+                };
+                if let Some(i) = ps.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
+                    return Err(ckpt_err(
+                        &path,
+                        format!("preference {i} does not fit {seg}-step segments (corrupted)"),
+                    ));
+                }
+                if let Some(r) = &ps.pending
+                    && r.pairs.iter().flat_map(|(a, b)| [a, b]).any(|s| !fits(&s.obs, &s.actions))
+                {
+                    return Err(ckpt_err(
+                        &path,
+                        format!("the open round does not fit {seg}-step segments (corrupted)"),
+                    ));
+                }
+                p.feedback.dataset = ps.dataset;
+                p.feedback.rounds = ps.rounds;
+                p.feedback.asked = ps.answered_labels;
+                p.entropy_stats = ps.entropy_stats;
+                p.interact = ps.interact;
+                p.pending = ps.pending;
+                p.pending_query = ps.pending_query;
+                p.round_steps = ps.round_steps;
+                p.probe = ps.probe;
+            }
+            (None, None) => {}
+            _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
+        }
+        // Labels on disk for the open query are used as they are.
+        let mut from_log = 0;
+        if let Some((id, pairs)) = core.pebble.as_ref().and_then(|p| p.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
+        {
+            // Bytes read loudly (a missing log holds nothing); lines that do not parse (a
+            // corrupted byte) are skipped by `logged_labels` and asked again.
+            let path = out_dir.join(files::LABELS);
+            let log = match std::fs::read(&path) {
+                Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+                Err(e) => return Err(io(format!("reading {}", path.display()))(e)),
+            };
+            if let Some((labels, teacher)) = crate::pebble::logged_labels(&log, id, pairs) {
+                core.apply_answer(id, &labels, teacher.as_deref().unwrap_or("unknown"), false)?;
+                from_log = pairs;
+            }
+        }
+        let step = core.step;
+        let labels = core.labels().map(|l| l.0);
+        core.metrics.write(&MetricsLine::Resume {
+            step,
+            labels,
+            labels_from_log: from_log,
+            checkpoint: dir.file_name().map(|n| n.to_string_lossy().into_owned()),
+        })?;
+        tracing::info!(step, labels = ?labels, "resumed from {}", dir.display());
+        Ok(core)
+    }
+
+    /// The checkpoint to resume from: `checkpoint/`, else `checkpoint.old/` (a crash between
+    /// the renames, or a `checkpoint/` that fails its manifest). One written before
+    /// manifests is taken as it is, with a warning.
+    fn whole_checkpoint(out_dir: &Path) -> Result<PathBuf, CoreError> {
+        let mut refused = Vec::new();
+        for dir in [files::CHECKPOINT, files::CHECKPOINT_OLD].map(|d| out_dir.join(d)) {
+            if !dir.join("state.bin").exists() {
+                continue;
+            }
+            match run_dir::verify_manifest(&dir) {
+                Ok(run_dir::Manifest::Verified) => return Ok(dir),
+                Ok(run_dir::Manifest::Absent) => {
+                    tracing::warn!(
+                        "{} has no MANIFEST (written before checkpoints had one): not verified",
+                        dir.display()
+                    );
+                    return Ok(dir);
+                }
+                Err(e) => {
+                    tracing::warn!("{}: {e}; trying the previous checkpoint", dir.display());
+                    refused.push(format!("{}: {e}", dir.display()));
+                }
+            }
+        }
+        if refused.is_empty() {
+            let path = out_dir.join(files::CHECKPOINT);
+            return Err(ckpt_err(&path, "no checkpoint here (is there a run to resume?)"));
+        }
+        Err(ckpt_err(out_dir, format!("no checkpoint passes its manifest: {}", refused.join("; "))))
+    }
+}

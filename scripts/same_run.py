@@ -1,0 +1,33 @@
+#!/usr/bin/env python3
+"""Whether two run directories are the same run: every metrics line but its timings
+(wall_s, steps_per_s, *_ms, the profile's seconds; the commit and device of `start`),
+labels.log and actor.safetensors byte for byte. For a refactor that must change no number:
+the same preset and seed from the old binary and the new one.
+
+    scripts/same_run.py runs/old/NAME runs/new/NAME
+"""
+import json, pathlib, sys
+
+TIMING = ("wall_s", "steps_per_s", "phase_s", "commit", "device")
+
+def lines(run):
+    out = []
+    for l in (run / "metrics.jsonl").read_text().splitlines():
+        v = json.loads(l)
+        out.append({k: x for k, x in v.items() if k not in TIMING and not k.endswith("_ms")})
+    return out
+
+a, b = map(pathlib.Path, sys.argv[1:3])
+la, lb = lines(a), lines(b)
+ok = True
+if len(la) != len(lb):
+    print(f"metrics: {len(la)} lines vs {len(lb)}"); ok = False
+for i, (x, y) in enumerate(zip(la, lb)):
+    if x != y:
+        print(f"metrics line {i + 1} differs:\n  {x}\n  {y}"); ok = False; break
+for f in ("labels.log", "actor.safetensors"):
+    pa, pb = a / f, b / f
+    if pa.exists() != pb.exists() or (pa.exists() and pa.read_bytes() != pb.read_bytes()):
+        print(f"{f} differs"); ok = False
+print(f"{len(la)} metrics lines, labels.log and actor.safetensors: " + ("the same run" if ok else "NOT the same run"))
+sys.exit(0 if ok else 1)

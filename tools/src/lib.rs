@@ -1,0 +1,8 @@
+//! What reads finished runs and drives many of them, without libtorch or MuJoCo: learning
+//! curves (`curves`), the comparison of methods over seeds (`report`), and the one plotting
+//! module both draw with (`plot`). The binaries: `reed-report` (report, plot), `reed-exp`
+//! (experiment matrices of `reed-local` runs) and `reed-router` (multi-host runs' router).
+
+pub mod curves;
+pub mod plot;
+pub mod report;
