@@ -33,12 +33,14 @@ case "$cmd" in
           echo "archive.sh: $src is marked done but has no metrics.jsonl or config.toml" >&2
           exit 1
         }
-        # (reed-exp's rule: a run that wrote its final weights finished.)
-        [ -f "$src/actor.safetensors" ] || {
+        dst="$store/$dir/$run"
+        # (reed-exp's rule: a run that wrote its final weights finished. One restored from
+        # the archive has none: it is archived already.)
+        if [ ! -f "$src/actor.safetensors" ]; then
+          [ -f "$dst/metrics.jsonl.gz" ] && continue
           echo "archive.sh: $src has no actor.safetensors: not finished" >&2
           exit 1
-        }
-        dst="$store/$dir/$run"
+        fi
         mkdir -p "$dst"
         cp "$src/config.toml" "$dst/config.toml"
         gzip -9 -n -c "$src/metrics.jsonl" >"$dst/metrics.jsonl.gz.part"
