@@ -198,7 +198,7 @@ pub struct PebbleSection {
     pub knn_k: usize,
     /// oracle, mistake, noisy, skip, myopic or equal.
     #[serde(default = "PebbleSection::default_teacher")]
-    pub teacher: String,
+    pub teacher: crate::TeacherKind,
     /// B-Pref applies ε twice to the skip/equal thresholds after the first round.
     #[serde(default)]
     pub bpref_eps_squared: bool,
@@ -234,8 +234,8 @@ impl PebbleSection {
     fn default_k() -> usize {
         5
     }
-    fn default_teacher() -> String {
-        "oracle".into()
+    fn default_teacher() -> crate::TeacherKind {
+        crate::TeacherKind::Oracle
     }
 }
 
@@ -689,7 +689,7 @@ mod tests {
         let o = c.with_overrides(&sets).unwrap();
         assert_eq!(o.sac.batch_size, Some(128));
         let p = o.pebble.unwrap();
-        assert_eq!((p.max_feedback, p.teacher.as_str()), (60, "mistake"));
+        assert_eq!((p.max_feedback, p.teacher), (60, crate::TeacherKind::Mistake));
         let e = c.with_overrides(&["sac.nope=1".into()]).unwrap_err().to_string();
         assert!(e.contains("sac.nope") && e.contains("nope"), "{e}");
         let e = c.with_overrides(&["sac.batch_size=-3".into()]).unwrap_err().to_string();

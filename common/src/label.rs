@@ -48,3 +48,59 @@ mod tests {
         assert_eq!(Label::Equal.flipped(), Label::Equal);
     }
 }
+
+/// B-Pref's six scripted teachers, by the names configs, presets and label logs use. (Their
+/// rules and parameters are `reed_teacher`'s.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TeacherKind {
+    Oracle,
+    Mistake,
+    Noisy,
+    Skip,
+    Myopic,
+    Equal,
+}
+
+impl TeacherKind {
+    pub const ALL: [TeacherKind; 6] = [
+        TeacherKind::Oracle,
+        TeacherKind::Mistake,
+        TeacherKind::Noisy,
+        TeacherKind::Skip,
+        TeacherKind::Myopic,
+        TeacherKind::Equal,
+    ];
+
+    /// The name a config, a preset and a label's provenance spell it with.
+    pub const fn name(self) -> &'static str {
+        match self {
+            TeacherKind::Oracle => "oracle",
+            TeacherKind::Mistake => "mistake",
+            TeacherKind::Noisy => "noisy",
+            TeacherKind::Skip => "skip",
+            TeacherKind::Myopic => "myopic",
+            TeacherKind::Equal => "equal",
+        }
+    }
+}
+
+impl std::fmt::Display for TeacherKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown teacher '{0}' (known: oracle, mistake, noisy, skip, myopic, equal)")]
+pub struct UnknownTeacher(pub String);
+
+impl std::str::FromStr for TeacherKind {
+    type Err = UnknownTeacher;
+    fn from_str(s: &str) -> Result<Self, UnknownTeacher> {
+        TeacherKind::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| UnknownTeacher(s.to_string()))
+    }
+}

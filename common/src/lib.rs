@@ -17,7 +17,7 @@ pub mod session;
 pub mod trust;
 pub mod wire;
 
-pub use label::Label;
+pub use label::{Label, TeacherKind, UnknownTeacher};
 
 /// Logs to stderr for every binary: `info`, with zenoh's chatter at `warn` and MuJoCo's at
 /// `error` (its warnings are compile-time notes — a deprecated attribute in cheetah.xml — or

@@ -96,7 +96,10 @@ pub fn feedback_amounts(task: &str) -> &'static [usize] {
     if METAWORLD_TASKS.contains(&task) { &FEEDBACK_METAWORLD } else { &FEEDBACK }
 }
 /// B-Pref's six scripted teachers.
-pub const TEACHERS: [&str; 6] = ["oracle", "mistake", "noisy", "skip", "myopic", "equal"];
+pub const TEACHERS: [&str; 6] = {
+    let k = crate::TeacherKind::ALL;
+    [k[0].name(), k[1].name(), k[2].name(), k[3].name(), k[4].name(), k[5].name()]
+};
 
 impl Method {
     pub fn name(self) -> &'static str {
@@ -347,7 +350,7 @@ impl Preset {
             reward_train_batch: None,
             reward_lr,
             knn_k: 5,
-            teacher: teacher.to_string(),
+            teacher: teacher.parse().expect("a preset's teacher is one of TeacherKind::ALL"),
             // The code behind the paper's Table 9: B-Pref's `train_PEBBLE.py` (and ml-reed's
             // `reed/algorithms/pebble.py`) pass ε·margin to setters that multiply by ε again,
             // so rounds after the first use ε²·margin; B-Pref's `train_PrefPPO.py` uses
@@ -578,7 +581,7 @@ mod tests {
         assert_eq!(cfg.num_train_steps, 1_000_000);
         let pb = cfg.pebble.unwrap();
         assert_eq!((pb.num_interact, pb.max_feedback, pb.reward_batch, pb.segment), (30_000, 50, 5, 50));
-        assert_eq!(pb.teacher, "mistake");
+        assert_eq!(pb.teacher, crate::TeacherKind::Mistake);
         assert_eq!(cfg.reed.unwrap().max_steps_per_update, None);
         let cfg = "paper/cheetah-run/prefppo-contrastive/100/oracle".parse::<Preset>().unwrap().config();
         assert_eq!((cfg.algorithm, cfg.seed_steps(), cfg.num_train_steps), (Algorithm::Ppo, 0, 500_000));

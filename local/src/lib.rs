@@ -29,7 +29,7 @@ pub enum LocalError {
     Core(#[from] CoreError),
     #[error("environment: {0}")]
     Env(#[from] reed_envs::EnvError),
-    #[error("config: `pebble.teacher`: {0}")]
+    #[error("teacher: {0}")]
     Teacher(#[from] reed_teacher::TeacherError),
     #[error("writing {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
@@ -349,8 +349,12 @@ fn progress_line(
 fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
     Ok(match (&cfg.reward, &cfg.pebble) {
         (RewardSource::Learned, Some(p)) => {
-            let kind: reed_teacher::TeacherKind = p.teacher.parse()?;
-            Some((reed_teacher::ScriptedTeacher::new(kind, cfg.seed as u64 + 7), p.bpref_eps_squared, kind.name()))
+            let kind = p.teacher;
+            Some((
+                reed_teacher::ScriptedTeacher::new(kind, cfg.seed as u64 + 7),
+                p.bpref_eps_squared,
+                kind.name().to_string(),
+            ))
         }
         _ => None,
     })

@@ -9,4 +9,5 @@ pub mod human;
 mod scripted;
 pub mod service;
 
-pub use scripted::{ScriptedTeacher, TeacherError, TeacherKind, TeacherParams, Thresholds};
+pub use reed_common::TeacherKind;
+pub use scripted::{BPrefParams, ScriptedTeacher, TeacherError, TeacherParams, Thresholds};

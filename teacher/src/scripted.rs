@@ -11,32 +11,15 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use reed_common::Label;
+use reed_common::{Label, TeacherKind};
 
-/// The six B-Pref teachers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TeacherKind {
-    Oracle,
-    Mistake,
-    Noisy,
-    Skip,
-    Myopic,
-    Equal,
+/// B-Pref's parameters for each teacher (its `teacher_*` settings).
+pub trait BPrefParams {
+    fn params(self) -> TeacherParams;
 }
 
-impl TeacherKind {
-    pub const ALL: [TeacherKind; 6] = [
-        TeacherKind::Oracle,
-        TeacherKind::Mistake,
-        TeacherKind::Noisy,
-        TeacherKind::Skip,
-        TeacherKind::Myopic,
-        TeacherKind::Equal,
-    ];
-
-    /// B-Pref's parameters for each teacher (its `teacher_*` settings).
-    pub fn params(self) -> TeacherParams {
+impl BPrefParams for TeacherKind {
+    fn params(self) -> TeacherParams {
         let oracle = TeacherParams { beta: None, gamma: 1.0, eps_mistake: 0.0, eps_skip: 0.0, eps_equal: 0.0 };
         match self {
             TeacherKind::Oracle => oracle,
@@ -46,23 +29,6 @@ impl TeacherKind {
             TeacherKind::Myopic => TeacherParams { gamma: 0.9, ..oracle },
             TeacherKind::Equal => TeacherParams { eps_equal: 0.1, ..oracle },
         }
-    }
-}
-
-impl TeacherKind {
-    /// The name a label's provenance records (`oracle`, `mistake`, …), as configs spell it.
-    pub fn name(self) -> String {
-        format!("{self:?}").to_lowercase()
-    }
-}
-
-impl std::str::FromStr for TeacherKind {
-    type Err = TeacherError;
-    fn from_str(s: &str) -> Result<Self, TeacherError> {
-        TeacherKind::ALL
-            .into_iter()
-            .find(|k| format!("{k:?}").eq_ignore_ascii_case(s))
-            .ok_or_else(|| TeacherError::UnknownKind(s.to_string()))
     }
 }
 
@@ -97,8 +63,8 @@ impl Thresholds {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TeacherError {
-    #[error("unknown teacher '{0}' (known: oracle, mistake, noisy, skip, myopic, equal)")]
-    UnknownKind(String),
+    #[error(transparent)]
+    UnknownKind(#[from] reed_common::UnknownTeacher),
     #[error("pair {pair}: segments have {len1} and {len2} steps; both must have the same, non-zero length")]
     SegmentLength { pair: usize, len1: usize, len2: usize },
     #[error("pair {pair}: reward {value} is not a finite number")]

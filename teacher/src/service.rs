@@ -61,7 +61,7 @@ impl TeacherService {
                         Ok(labels) => {
                             tracing::info!(query = q.id, pairs = labels.len(), "answered");
                             // Provenance: the kind that labelled (the learner logs it with every label).
-                            let a = TeacherAnswer { id: q.id, teacher: self.kind.name(), labels };
+                            let a = TeacherAnswer { id: q.id, teacher: self.kind.name().to_string(), labels };
                             answered.insert(key, a.clone());
                             a
                         }

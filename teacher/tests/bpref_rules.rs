@@ -1,7 +1,7 @@
 //! Each teacher on fixed pairs, against B-Pref's definitions (`reward_model.get_label`).
 
 use reed_common::Label;
-use reed_teacher::{ScriptedTeacher, TeacherKind, TeacherParams, Thresholds};
+use reed_teacher::{BPrefParams, ScriptedTeacher, TeacherKind, TeacherParams, Thresholds};
 
 fn labels(kind: TeacherKind, t: Thresholds, pairs: &[(Vec<f64>, Vec<f64>)]) -> Vec<Label> {
     let mut teacher = ScriptedTeacher::new(kind, 7);

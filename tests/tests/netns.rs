@@ -310,7 +310,9 @@ fn actor_hosts_cut_off_slowed_added_and_removed() {
     let (t0, at) = (Instant::now(), clock.step());
     let left = |p: &Proc| p.log_text().matches("actor left actor=a1").count();
     net.sim(&["link", "a1", "down"]);
-    wait_until("the learner to see a1 go", Duration::from_secs(20), || left(&learner) >= 1);
+    // (TCP gives up after ~13 s at tcp_retries2=5, then the router drops the token: 13.7 s
+    // and 16.0 s measured on a loaded 2-core machine, over 20 s once with a build beside it.)
+    wait_until("the learner to see a1 go", Duration::from_secs(40), || left(&learner) >= 1);
     let seen_gone = t0.elapsed().as_secs_f64();
     std::thread::sleep(Duration::from_secs(20).saturating_sub(t0.elapsed()));
     net.sim(&["link", "a1", "up"]);

@@ -247,7 +247,7 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
             feedback: pebble.map(|p| p.max_feedback),
             // Who answered, where the run says (a `--human` run of an oracle preset is a
             // person's), else the config's teacher.
-            teacher: pebble.map(|p| answered_by.clone().unwrap_or_else(|| p.teacher.clone())),
+            teacher: pebble.map(|p| answered_by.clone().unwrap_or_else(|| p.teacher.to_string())),
             seed: cfg.seed,
             curve,
             diagnostics,
