@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Whether two run directories are the same run: every metrics line but its timings
-(wall_s, steps_per_s, *_ms, the profile's seconds; the commit and device of `start`),
-labels.log and actor.safetensors byte for byte. For a refactor that must change no number:
+(wall_s, steps_per_s, *_ms, the profile's seconds; the commit and device of `start`), every
+labels.log line as JSON (a writer may order the keys otherwise), and actor.safetensors byte
+for byte. For a refactor that must change no number:
 the same preset and seed from the old binary and the new one.
 
     scripts/same_run.py runs/old/NAME runs/new/NAME
@@ -25,9 +26,14 @@ if len(la) != len(lb):
 for i, (x, y) in enumerate(zip(la, lb)):
     if x != y:
         print(f"metrics line {i + 1} differs:\n  {x}\n  {y}"); ok = False; break
-for f in ("labels.log", "actor.safetensors"):
-    pa, pb = a / f, b / f
-    if pa.exists() != pb.exists() or (pa.exists() and pa.read_bytes() != pb.read_bytes()):
-        print(f"{f} differs"); ok = False
+def labels(run):
+    p = run / "labels.log"
+    return [json.loads(l) for l in p.read_text().splitlines()] if p.exists() else None
+
+if labels(a) != labels(b):
+    print("labels.log differs"); ok = False
+pa, pb = a / "actor.safetensors", b / "actor.safetensors"
+if pa.exists() != pb.exists() or (pa.exists() and pa.read_bytes() != pb.read_bytes()):
+    print("actor.safetensors differs"); ok = False
 print(f"{len(la)} metrics lines, labels.log and actor.safetensors: " + ("the same run" if ok else "NOT the same run"))
 sys.exit(0 if ok else 1)
