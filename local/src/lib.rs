@@ -155,6 +155,8 @@ struct SacRun<'a> {
     obs: Vec<f32>,
     qpos: Vec<f32>,
     action: Vec<f64>,
+    /// The action as the replay stores it (reused every step).
+    action32: Vec<f32>,
     evals: Vec<(u64, f64)>,
     window: (Instant, u64),
     last_checkpoint: Option<Instant>,
@@ -190,6 +192,7 @@ impl<'a> SacRun<'a> {
             obs,
             qpos,
             action: vec![0.0; dims.act_dim],
+            action32: vec![0.0; dims.act_dim],
             evals: Vec::new(),
             window: (Instant::now(), 0),
             last_checkpoint: None,
@@ -214,10 +217,7 @@ impl<'a> SacRun<'a> {
 
     /// The current policy's evaluation episodes, timed.
     fn evaluate(&mut self) -> Result<Evaluation, LocalError> {
-        let t0 = Instant::now();
-        let e = evaluate(self.core.sac().expect("a SAC run"), self.eval_env.as_mut(), self.cfg.num_eval_episodes)?;
-        self.core.profile.add(Phase::Evaluation, t0.elapsed());
-        Ok(e)
+        timed_evaluation(&mut self.core, self.eval_env.as_mut(), self.cfg.num_eval_episodes)
     }
 
     /// The core's order before the step: an evaluation here (then a checkpoint, at most every
@@ -230,9 +230,7 @@ impl<'a> SacRun<'a> {
         self.core.before_step(|core, due| -> Result<Proceed, LocalError> {
             match due {
                 Due::Eval(step) => {
-                    let t0 = Instant::now();
-                    let e = evaluate(core.sac().expect("a SAC run"), eval_env.as_mut(), cfg.num_eval_episodes)?;
-                    core.profile.add(Phase::Evaluation, t0.elapsed());
+                    let e = timed_evaluation(core, eval_env.as_mut(), cfg.num_eval_episodes)?;
                     core.record_eval(step, e.mean_return, e.success_rate)?;
                     evals.push((step, e.mean_return));
                     if last_checkpoint.is_none_or(|t| t.elapsed() >= CHECKPOINT_EVERY) {
@@ -255,12 +253,12 @@ impl<'a> SacRun<'a> {
         let (env, core) = (&mut self.env, &mut self.core);
         let s = core.profile.time(Phase::Env, || env.step(&self.action))?;
         let next_obs = f32s(self.env.obs());
-        let action32: Vec<f32> = self.action.iter().map(|&a| a as f32).collect();
+        self.action32.iter_mut().zip(&self.action).for_each(|(d, &a)| *d = a as f32);
         self.core.push(
             self.stream,
             &Transition {
                 obs: &self.obs,
-                action: &action32,
+                action: &self.action32,
                 next_obs: &next_obs,
                 true_reward: s.reward as f32,
                 terminal: false, // DMC tasks never terminate; time limits bootstrap
@@ -282,6 +280,14 @@ impl<'a> SacRun<'a> {
         self.qpos.extend(self.env.physics_state().qpos.iter().map(|&x| x as f32));
         Ok(())
     }
+}
+
+/// `episodes` episodes of the core's SAC policy, their time added to the profile.
+fn timed_evaluation(core: &mut LearnerCore, env: &mut dyn Env, episodes: usize) -> Result<Evaluation, LocalError> {
+    let t0 = Instant::now();
+    let e = evaluate(core.sac().expect("a SAC run"), env, episodes)?;
+    core.profile.add(Phase::Evaluation, t0.elapsed());
+    Ok(e)
 }
 
 fn f32s(x: &[f64]) -> Vec<f32> {
