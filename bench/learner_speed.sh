@@ -4,6 +4,10 @@
 #   - one REED SPR step at cheetah's Table 6 settings (SGD, batch 12, contrastive) and at
 #     quadruped's (Adam, batch 128, embed 78/12): tch (`Reed::step`) and reed's CPU step
 #     (`reed_cpu`, what REED trains with on the CPU), each over PyTorch;
+#   - one epoch of reward-ensemble training (3 members, 1 thread) at cheetah's sizes, beside
+#     B-Pref's `train_reward`: 100 pairs in minibatches of M = 20 (the quick preset's round)
+#     and 256 pairs in minibatches of 128 (B-Pref's `train_batch_size`), PEBBLE's base net,
+#     and REED's SAF net at M: tch and reed's CPU step (`reward_cpu`), each over PyTorch;
 #   - one full SAC update at the quick shapes (17→256×2→6, batch 256, 1 thread) and at the
 #     paper's (24→1024×2→6, batch 512, 2 threads), over PyTorch f32: through libtorch (tch)
 #     and reed's update (`sac_cpu`, what a CPU run trains with), each in f32 and bf16-matmul.
@@ -19,6 +23,12 @@ for ((i = 0; i < repeats; i++)); do
   $b reed-update --iters 300 2>/dev/null | sed -n 's/^| one SPR step |/spr-cheetah|/p' >>"$raw"
   $b reed-update --iters 100 --batch 128 --optimizer adam --lr 1e-4 --obs 78 --act 12 \
     --state-embed 78 --action-embed 12 2>/dev/null | sed -n 's/^| one SPR step |/spr-quadruped|/p' >>"$raw"
+  for arch in base saf; do
+    $b reward-epoch --arch $arch --pairs 100 --batch 20 --epochs 10 2>/dev/null |
+      sed -n "s/^| $arch, 100 pairs, minibatch 20 |/reward-M-$arch|/p" >>"$raw"
+  done
+  $b reward-epoch --pairs 256 --batch 128 --epochs 5 2>/dev/null |
+    sed -n 's/^| base, 256 pairs, minibatch 128 |/reward-128-base|/p' >>"$raw"
   for p in f32 bf16-matmul; do
     $b sac-update --obs 17 --act 6 --hidden 256 --batch 256 --threads 1 --precision $p --iters 20 2>/dev/null |
       grep '^| 17' | sed "s/^|/sac-quick-$p|/" >>"$raw"
@@ -47,6 +57,13 @@ for task in ["cheetah", "quadruped"]:
     if r:
         show(f"SPR step, {task} (tch)", r, 1)
         show(f"SPR step, {task} (reed CPU step)", r, 2)
+for key, name in [("reward-M-base", "reward epoch, base net, 100 pairs, minibatch M = 20"),
+                  ("reward-M-saf", "reward epoch, SAF net, 100 pairs, minibatch M = 20"),
+                  ("reward-128-base", "reward epoch, base net, 256 pairs, minibatch 128")]:
+    r = rows.get(key, [])
+    if r:
+        show(f"{name} (tch)", r, 1)
+        show(f"{name} (reed CPU step)", r, 2)
 for scale in ["quick", "paper"]:
     for p in ["f32", "bf16-matmul"]:
         r = rows.get(f"sac-{scale}-{p}", [])

@@ -131,6 +131,36 @@ enum Cmd {
         #[arg(long, default_value = "third_party/torch/bin/python")]
         python: String,
     },
+    /// Milliseconds of one epoch of reward-ensemble training (3 members, every member its own
+    /// shuffle, one Adam step a minibatch), beside B-Pref's `train_reward` in PyTorch.
+    RewardEpoch {
+        #[arg(long, default_value_t = 17)]
+        obs: i64,
+        #[arg(long, default_value_t = 6)]
+        act: i64,
+        /// base (B-Pref's net on [s, a]) or saf (encoders first, as REED runs).
+        #[arg(long, default_value = "base")]
+        arch: String,
+        #[arg(long, default_value_t = 17)]
+        state_embed: i64,
+        #[arg(long, default_value_t = 6)]
+        action_embed: i64,
+        /// Labelled pairs in the dataset.
+        #[arg(long, default_value_t = 100)]
+        pairs: usize,
+        #[arg(long, default_value_t = 50)]
+        segment: usize,
+        /// Pairs per minibatch (M, the round's query count, unless `reward_train_batch` says).
+        #[arg(long, default_value_t = 20)]
+        batch: usize,
+        #[arg(long, default_value_t = 10)]
+        epochs: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: i32,
+        /// Python with torch==2.13.0; empty to skip PyTorch.
+        #[arg(long, default_value = "third_party/torch/bin/python")]
+        python: String,
+    },
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -435,6 +465,56 @@ fn main() -> Result<()> {
             eprintln!(
                 "(reed's update: `sac_cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`)",
                 reed_learner::blas::backend()
+            );
+            Ok(())
+        }
+        Cmd::RewardEpoch {
+            obs,
+            act,
+            arch,
+            state_embed,
+            action_embed,
+            pairs,
+            segment,
+            batch,
+            epochs,
+            threads,
+            python,
+        } => {
+            use reed_learner::reward::RewardArch;
+            tch::set_num_threads(threads);
+            let reward_arch = match arch.as_str() {
+                "base" => RewardArch::Base,
+                "saf" => RewardArch::Saf { state_embed, action_embed },
+                a => bail!("--arch {a}: expected base or saf"),
+            };
+            eprintln!(
+                "reward_epoch: 3 members, {arch} net ({obs}+{act} → 3×256 → 1), {pairs} pairs of {segment} steps, minibatch {batch}, {threads} thread(s), median of {epochs} epochs"
+            );
+            let torch_ms = if python.is_empty() {
+                None
+            } else {
+                let args: Vec<String> = [obs, act]
+                    .iter()
+                    .map(|v| v.to_string())
+                    .chain([arch.clone()])
+                    .chain([state_embed, action_embed].iter().map(|v| v.to_string()))
+                    .chain([pairs, segment, batch, epochs].iter().map(|v| v.to_string()))
+                    .chain([threads.to_string()])
+                    .collect();
+                Some(python_ms(&python, "reward_epoch.py", &args)?)
+            };
+            let (tch_s, ours_s) = nn::reward_epoch(obs, act, reward_arch, pairs, segment, batch, epochs);
+            let (ms, ours_ms) = (tch_s * 1e3, ours_s * 1e3);
+            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
+            println!();
+            println!("| epoch | PyTorch (B-Pref) | tch | reed's step | tch / PyTorch | reed / PyTorch |");
+            println!("|---|---:|---:|---:|---:|---:|");
+            println!(
+                "| {arch}, {pairs} pairs, minibatch {batch} | {} | {ms:.2} ms | {ours_ms:.2} ms | {} | {} |",
+                torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
+                ratio(ms),
+                ratio(ours_ms)
             );
             Ok(())
         }

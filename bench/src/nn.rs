@@ -158,3 +158,40 @@ pub fn reed_step(
     });
     (tch_s, cpu_s)
 }
+
+/// Seconds of one epoch of `RewardEnsemble::train_epoch` (median of `epochs`) through
+/// libtorch's ops and through reed's CPU step (`reward_cpu`), on `pairs` random pairs.
+pub fn reward_epoch(
+    obs: i64,
+    act: i64,
+    arch: reed_learner::reward::RewardArch,
+    pairs: usize,
+    segment: usize,
+    batch: usize,
+    epochs: usize,
+) -> (f64, f64) {
+    use rand::SeedableRng;
+    use reed_common::Label;
+    use reed_common::config::Engine;
+    use reed_learner::reward::{Preference, RewardConfig, RewardEnsemble};
+    tch::manual_seed(0);
+    let seg =
+        |dim: i64| Vec::<f32>::try_from(Tensor::randn([segment as i64 * dim], (Kind::Float, Device::Cpu))).unwrap();
+    let data: Vec<Preference> = (0..pairs)
+        .map(|i| Preference {
+            obs: [seg(obs), seg(obs)],
+            act: [seg(act), seg(act)],
+            label: if i % 2 == 0 { Label::PreferFirst } else { Label::PreferSecond },
+        })
+        .collect();
+    let run = |engine| {
+        tch::manual_seed(0);
+        let cfg = RewardConfig { batch_size: batch, engine, ..RewardConfig::pebble(obs, act, arch) };
+        let mut ens = RewardEnsemble::new(cfg, Device::Cpu);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        time(2, epochs, || {
+            ens.train_epoch(&data, &mut rng);
+        })
+    };
+    (run(Engine::Libtorch), run(Engine::Auto))
+}

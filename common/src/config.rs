@@ -63,8 +63,9 @@ pub enum Precision {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Engine {
-    /// reed's hand-written steps (`learner/src/sac_cpu.rs`, `reed_cpu.rs`: the same functions
-    /// without libtorch's per-op overhead) where they apply — a CPU learner in f32 — and
+    /// reed's hand-written steps (`learner/src/sac_cpu.rs`, `reed_cpu.rs`, `reward_cpu.rs`:
+    /// the same functions without libtorch's per-op overhead) where they apply — a CPU
+    /// learner in f32 (the reward ensemble trains in f32 whatever the precision) — and
     /// libtorch elsewhere.
     Auto,
     /// libtorch's ops and autograd everywhere: the reference the hand-written steps are

@@ -45,7 +45,7 @@ use crate::profile::{Phase, Profile};
 use crate::query::{QuerySpec, SamplerKind};
 use crate::reed::{Reed, ReedConfig};
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
-use crate::reward::RewardEnsemble;
+use crate::reward::{RewardConfig, RewardEnsemble};
 use crate::run_dir::{self, RunLock};
 use crate::sac::{Batch, Sac};
 use crate::task_defaults::{ppo_config, reed_config, reward_config, sac_config};
@@ -117,7 +117,7 @@ impl Pebble {
         resuming: bool,
     ) -> Result<Option<Pebble>, CoreError> {
         let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
-        let rcfg = reward_config(&p, task, dims);
+        let rcfg = RewardConfig { engine: cfg.device.engine, ..reward_config(&p, task, dims) };
         let reed = cfg
             .reed
             .as_ref()

@@ -17,6 +17,7 @@ pub mod reed;
 pub mod reed_cpu;
 pub mod replay;
 pub mod reward;
+pub mod reward_cpu;
 pub mod run_dir;
 pub mod sac;
 pub mod sac_cpu;

@@ -10,12 +10,14 @@
 use rand::Rng;
 use rand::seq::SliceRandom;
 use reed_common::Label;
+use reed_common::config::Engine;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::{LinearInit, linear};
 use crate::optim::Optim;
+use crate::reward_cpu::CpuReward;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RewardArch {
@@ -40,6 +42,8 @@ pub struct RewardConfig {
     pub max_epochs: usize,
     /// Stop a round once mean train accuracy reaches this.
     pub stop_accuracy: f64,
+    /// Who trains a CPU ensemble: reed's step (`reward_cpu.rs`) or libtorch's ops.
+    pub engine: Engine,
 }
 
 impl RewardConfig {
@@ -56,6 +60,7 @@ impl RewardConfig {
             batch_size: 128,
             max_epochs: 200,
             stop_accuracy: 0.97,
+            engine: Engine::Auto,
         }
     }
 }
@@ -235,21 +240,35 @@ impl RewardEnsemble {
             })
             .collect();
         let strict = data.iter().filter(|p| p.label.target() != Some(0.5)).count().max(1);
+        // On the CPU the step runs without libtorch (`reward_cpu`: the same function); on a
+        // GPU through it.
+        let mut cpu = (self.device == Device::Cpu && self.cfg.engine == Engine::Auto).then(|| CpuReward::bind(self));
         let (mut right, mut loss_sum, mut steps) = (vec![0i64; self.members.len()], 0.0, 0);
         for start in (0..n).step_by(self.cfg.batch_size) {
             let end = (start + self.cfg.batch_size).min(n);
-            let mut losses = Vec::with_capacity(self.members.len());
-            for (m, net) in self.members.iter().enumerate() {
-                let b = self.batch(data, &orders[m][start..end]);
-                let (l, r) = bradley_terry_loss(net, &b);
-                losses.push(l);
-                right[m] += r;
-            }
-            let loss = Tensor::stack(&losses, 0).sum(None);
-            self.opt.zero_grad();
-            loss.backward();
-            self.opt.step();
-            loss_sum += loss.double_value(&[]);
+            loss_sum += match cpu.as_mut() {
+                Some(cpu) => {
+                    let order: Vec<&[usize]> = orders.iter().map(|o| &o[start..end]).collect();
+                    let st = cpu.minibatch(data, &order);
+                    right.iter_mut().zip(&st.right).for_each(|(r, s)| *r += s);
+                    self.opt.step_with(|name| cpu.grad(name));
+                    st.loss
+                }
+                None => {
+                    let mut losses = Vec::with_capacity(self.members.len());
+                    for (m, net) in self.members.iter().enumerate() {
+                        let b = self.batch(data, &orders[m][start..end]);
+                        let (l, r) = bradley_terry_loss(net, &b);
+                        losses.push(l);
+                        right[m] += r;
+                    }
+                    let loss = Tensor::stack(&losses, 0).sum(None);
+                    self.opt.zero_grad();
+                    loss.backward();
+                    self.opt.step();
+                    loss.double_value(&[])
+                }
+            };
             steps += 1;
         }
         let acc = right.iter().map(|&r| r as f64 / strict as f64).sum::<f64>() / self.members.len() as f64;
