@@ -114,6 +114,25 @@ pub fn from_bf16(v: &[u16]) -> Vec<f32> {
 }
 
 /// Which GEMM [`gemm`] runs: `"mkl"` (libtorch's) or `"matrixmultiply"`.
+/// Whether this CPU multiplies bfloat16 natively (AVX512-BF16, which every AMX CPU has too; on
+/// ARM, FEAT_BF16). Without it MKL's and libtorch's bfloat16 products are emulated, and slower
+/// than f32 — on an AMD EPYC (Zen 3) here, libtorch's bf16-matmul SAC update took 12.5× its f32
+/// time at the quick shapes and 26× at the paper's (`bench/learner_speed.sh`, 2026-12-19).
+pub fn native_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        std::arch::is_aarch64_feature_detected!("bf16")
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    {
+        false
+    }
+}
+
 pub fn backend() -> &'static str {
     if mkl_sgemm().is_some() { "mkl" } else { "matrixmultiply" }
 }
@@ -256,5 +275,17 @@ mod tests {
         if cfg!(target_arch = "x86_64") && tch::utils::has_mkl() {
             assert_eq!(backend(), "mkl");
         }
+    }
+
+    #[test]
+    fn native_bf16_is_what_the_kernel_reports() {
+        // Linux's view of the CPU: the `avx512_bf16` flag (x86) or `bf16` feature (ARM).
+        let Ok(cpuinfo) = std::fs::read_to_string("/proc/cpuinfo") else { return };
+        let flag = if cfg!(target_arch = "aarch64") { "bf16" } else { "avx512_bf16" };
+        let listed = cpuinfo
+            .lines()
+            .filter(|l| l.starts_with("flags") || l.starts_with("Features"))
+            .any(|l| l.split_whitespace().any(|w| w == flag));
+        assert_eq!(native_bf16(), listed, "native_bf16() against /proc/cpuinfo's `{flag}`");
     }
 }

@@ -76,12 +76,23 @@ impl From<reed_envs::TaskSizes> for EnvDims {
 pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
     use reed_common::config::DeviceKind;
     tch::set_num_threads(cfg.device.threads as i32);
-    match cfg.device.kind {
-        DeviceKind::Cpu => Ok(Device::Cpu),
-        DeviceKind::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-        DeviceKind::Cuda => Err(CoreError::NoCuda),
-        DeviceKind::Auto => Ok(Device::cuda_if_available()),
+    let device = match cfg.device.kind {
+        DeviceKind::Cpu => Device::Cpu,
+        DeviceKind::Cuda if tch::Cuda::is_available() => Device::Cuda(0),
+        DeviceKind::Cuda => return Err(CoreError::NoCuda),
+        DeviceKind::Auto => Device::cuda_if_available(),
+    };
+    if device == Device::Cpu
+        && cfg.device.precision == reed_common::config::Precision::Bf16Matmul
+        && !crate::blas::native_bf16()
+    {
+        // A valid run, but one that is slower than in f32, not faster: say so at the start.
+        tracing::warn!(
+            "device.precision = \"bf16-matmul\" on a CPU without native bfloat16 (AVX512-BF16): its \
+             products are emulated and several times slower than f32; use \"f32\" here"
+        );
     }
+    Ok(device)
 }
 
 /// The commit the learner was built from (`-dirty`: with uncommitted changes).
