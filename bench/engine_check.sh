@@ -6,6 +6,9 @@
 # bootstrap interval of auto − libtorch over seeds and an exact permutation test (at a few
 # seeds a percentile bootstrap is too narrow). Resumable: a finished run is skipped.
 #   bench/engine_check.sh [OUT]        (default runs/engine_check; runs one at a time, niced)
+# PRESET picks another preset (default quick/cheetah-run/sac): a learned-reward one, e.g.
+#   PRESET=quick/cheetah-run/pebble-100/oracle bench/engine_check.sh runs/engine_check_pebble
+# checks SAC's, the reward ensemble's (reward_cpu) and, for REED presets, the SPR step at once.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 out=${1:-runs/engine_check}
@@ -13,11 +16,14 @@ cargo build --release --locked -q -p reed-local -p reed-tools
 mkdir -p "$out/bin"
 # A frozen copy: a rebuild while this runs does not change the binary half-way.
 cp target/release/reed-local target/release/reed-report "$out/bin/"
-preset=quick/cheetah-run/sac
+preset=${PRESET:-quick/cheetah-run/sac}
+# Run names: cheetah-sac-{engine}-s{seed} for the default (as earlier checks named them), else
+# the preset's path with dashes.
+tag=$([ "$preset" = quick/cheetah-run/sac ] && echo cheetah-sac || echo "${preset//\//-}")
 seeds=${SEEDS:-5}
 for ((seed = 0; seed < seeds; seed++)); do
   for engine in auto libtorch; do
-    name="cheetah-sac-$engine-s$seed"
+    name="$tag-$engine-s$seed"
     [ -e "$out/$name.done" ] && continue
     resume=()
     [ -e "$out/$name/checkpoint/state.bin" ] && resume=(--resume)
@@ -27,15 +33,15 @@ for ((seed = 0; seed < seeds; seed++)); do
     touch "$out/$name.done"
   done
 done
-"$out/bin/reed-report" plot "$out"/cheetah-sac-auto-s*/ "$out"/cheetah-sac-libtorch-s*/ --out "$out/curves.svg"
-python3 - "$out" "$seeds" <<'PY'
+"$out/bin/reed-report" plot "$out"/"$tag"-auto-s*/ "$out"/"$tag"-libtorch-s*/ --out "$out/curves.svg"
+python3 - "$out" "$seeds" "$tag" "$preset" <<'PY'
 import itertools, json, random, statistics, sys, pathlib
-out, n = pathlib.Path(sys.argv[1]), int(sys.argv[2])
+out, n, tag, preset = pathlib.Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
 def evals(run):
     rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
     return [r["eval_return"] for r in rows if r.get("kind") == "eval"]
 def stat(engine, f):
-    return [f(evals(out / f"cheetah-sac-{engine}-s{s}")) for s in range(n)]
+    return [f(evals(out / f"{tag}-{engine}-s{s}")) for s in range(n)]
 def interval(a, b, n=10000, rng=random.Random(0)):
     d = sorted(statistics.mean(rng.choices(a, k=len(a))) - statistics.mean(rng.choices(b, k=len(b))) for _ in range(n))
     return d[int(0.025 * n)], d[int(0.975 * n) - 1]
@@ -45,9 +51,9 @@ def permutation_p(a, b):
     splits = list(itertools.combinations(range(len(pooled)), k))
     hits = sum(abs(statistics.mean([pooled[i] for i in c]) - statistics.mean([pooled[i] for i in range(len(pooled)) if i not in c])) >= obs - 1e-12 for c in splits)
     return hits / len(splits)
-commits = {e: json.loads(open(out / f"cheetah-sac-{e}-s0" / "metrics.jsonl").readline())["commit"] for e in ["auto", "libtorch"]}
-print(f"quick/cheetah-run/sac, seeds 0-{n - 1}, commit {commits['auto']}\n")
-print("| statistic | auto (sac_cpu) per seed | libtorch per seed | auto − libtorch, 95 % bootstrap | permutation p | verdict |")
+commits = {e: json.loads(open(out / f"{tag}-{e}-s0" / "metrics.jsonl").readline())["commit"] for e in ["auto", "libtorch"]}
+print(f"{preset}, seeds 0-{n - 1}, commit {commits['auto']}\n")
+print("| statistic | auto (reed's steps) per seed | libtorch per seed | auto − libtorch, 95 % bootstrap | permutation p | verdict |")
 print("|---|---|---|---:|---:|---|")
 for label, f in [("mean eval return, all evaluations", statistics.mean), ("last eval return", lambda e: e[-1])]:
     a, b = stat("auto", f), stat("libtorch", f)
@@ -60,5 +66,5 @@ for label, f in [("mean eval return, all evaluations", statistics.mean), ("last 
 def wall(run):
     return max(json.loads(l).get("wall_s", 0) for l in open(run / "metrics.jsonl"))
 for e in ["auto", "libtorch"]:
-    print(f"\nwall time per run, {e}: " + ", ".join(f"{wall(out / f'cheetah-sac-{e}-s{s}') / 60:.1f} min" for s in range(n)))
+    print(f"\nwall time per run, {e}: " + ", ".join(f"{wall(out / f'{tag}-{e}-s{s}') / 60:.1f} min" for s in range(n)))
 PY
