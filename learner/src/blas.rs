@@ -183,6 +183,15 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], a_t: bool, b: &[f32], b_t: 
     }
 }
 
+/// [`tensor_f32`] read-only, for the hand-written steps' weights and inputs. Each caller holds
+/// the contract below for the whole of its step: it runs no libtorch op on a tensor while a
+/// view of it lives, and writes (the optimisers' `step_with`, the soft update) only after
+/// the views of the step they follow are dropped.
+pub(crate) fn view(t: &tch::Tensor) -> &[f32] {
+    // SAFETY: the callers' contract above.
+    unsafe { tensor_f32(t) }
+}
+
 /// The elements of a dense CPU f32 tensor, for the hand-written steps to read and write in
 /// place (no copy in or out of libtorch).
 ///

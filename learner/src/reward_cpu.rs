@@ -25,7 +25,7 @@ use std::collections::HashMap;
 
 use tch::Tensor;
 
-use crate::blas::{gemm, tensor_f32};
+use crate::blas::{gemm, view};
 use crate::reward::{Preference, RewardEnsemble};
 
 /// LeakyReLU's negative slope (torch's default, B-Pref's `nn.LeakyReLU()`).
@@ -35,13 +35,8 @@ const SLOPE: f32 = 0.01;
 /// activation, so a chunk's few activations stay in this CPU's cache.
 const CHUNK_ROWS: usize = 512;
 
-/// A read-only view of a dense CPU f32 tensor.
-///
-/// SAFETY (for every call below): no libtorch op runs on the ensemble's tensors while a
-/// minibatch is computed, and the optimiser writes them only after it returns.
-fn view(t: &Tensor) -> &[f32] {
-    unsafe { tensor_f32(t) }
-}
+// `view`'s contract holds here: no libtorch op runs on the ensemble's tensors while a
+// minibatch is computed, and the optimiser writes them only after it returns.
 
 /// One `nn::Linear` of a member: `{prefix}.weight` (`[out, in]`) and `{prefix}.bias`.
 struct Layer {

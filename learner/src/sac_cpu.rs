@@ -29,17 +29,12 @@ use tch::{Tensor, nn};
 
 use reed_common::config::Precision;
 
-use crate::blas::{gemm, gemm_bf16, tensor_f32, to_bf16};
+use crate::blas::{gemm, gemm_bf16, tensor_f32, to_bf16, view};
 use crate::sac::{Batch, Sac, UpdateStats};
 
-/// A read-only view of a dense CPU f32 tensor.
-///
-/// SAFETY (for every call below): the update is single-threaded and runs no libtorch op on a
-/// tensor while a view of it lives; writes (`Optim::step_with`, the soft update) happen only
-/// after the views of the step they follow are dropped.
-fn view(t: &Tensor) -> &[f32] {
-    unsafe { tensor_f32(t) }
-}
+// `view`'s contract holds here: the update is single-threaded and runs no libtorch op on a
+// tensor while a view of it lives; `Optim::step_with` and the soft update write only after
+// the views of the step they follow are dropped.
 
 /// One linear layer of a `nets::Mlp`: `{prefix}.{2k}.weight` (`[out, in]`) and `.bias`.
 struct Layer {
