@@ -183,6 +183,29 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], a_t: bool, b: &[f32], b_t: 
     }
 }
 
+/// A linear layer's parameters bound in place for a hand-written step: the VarStore's own
+/// `weight` (`[out, in]`) and `bias` tensors (shallow clones) and their names, by which the
+/// step hands the gradients to `Optim::step_with`.
+pub(crate) struct BoundLinear {
+    pub w: tch::Tensor,
+    pub b: tch::Tensor,
+    pub w_name: String,
+    pub b_name: String,
+    pub inp: usize,
+    pub out: usize,
+}
+
+impl BoundLinear {
+    /// `{prefix}.weight` and `{prefix}.bias` of `vars`, or `None` without that weight.
+    pub fn bind(vars: &std::collections::HashMap<String, tch::Tensor>, prefix: &str) -> Option<BoundLinear> {
+        let (w_name, b_name) = (format!("{prefix}.weight"), format!("{prefix}.bias"));
+        let w = vars.get(&w_name)?.shallow_clone();
+        let b = vars.get(&b_name).unwrap_or_else(|| panic!("`{w_name}` without `{b_name}`")).shallow_clone();
+        let size = w.size();
+        Some(BoundLinear { w, b, w_name, b_name, inp: size[1] as usize, out: size[0] as usize })
+    }
+}
+
 /// [`tensor_f32`] read-only, for the hand-written steps' weights and inputs. Each caller holds
 /// the contract below for the whole of its step: it runs no libtorch op on a tensor while a
 /// view of it lives, and writes (the optimisers' `step_with`, the soft update) only after

@@ -25,7 +25,7 @@ use std::collections::HashMap;
 
 use tch::Tensor;
 
-use crate::blas::{gemm, view};
+use crate::blas::{BoundLinear, gemm, view};
 use crate::reward::{Preference, RewardEnsemble};
 
 /// LeakyReLU's negative slope (torch's default, B-Pref's `nn.LeakyReLU()`).
@@ -38,25 +38,13 @@ const CHUNK_ROWS: usize = 512;
 // `view`'s contract holds here: no libtorch op runs on the ensemble's tensors while a
 // minibatch is computed, and the optimiser writes them only after it returns.
 
-/// One `nn::Linear` of a member: `{prefix}.weight` (`[out, in]`) and `{prefix}.bias`.
-struct Layer {
-    w: Tensor,
-    b: Tensor,
-    w_name: String,
-    b_name: String,
-    inp: usize,
-    out: usize,
+/// `{prefix}.weight` and `.bias` of the ensemble's `vars`.
+fn bind(vars: &HashMap<String, Tensor>, prefix: &str) -> BoundLinear {
+    BoundLinear::bind(vars, prefix).unwrap_or_else(|| panic!("no reward parameter `{prefix}.weight`"))
 }
 
-impl Layer {
-    fn bind(vars: &HashMap<String, Tensor>, prefix: &str) -> Layer {
-        let (w_name, b_name) = (format!("{prefix}.weight"), format!("{prefix}.bias"));
-        let w = vars.get(&w_name).unwrap_or_else(|| panic!("no reward parameter `{w_name}`")).shallow_clone();
-        let b = vars.get(&b_name).unwrap_or_else(|| panic!("no reward parameter `{b_name}`")).shallow_clone();
-        let size = w.size();
-        Layer { w, b, w_name, b_name, inp: size[1] as usize, out: size[0] as usize }
-    }
-
+/// A member's `nn::Linear`s, through which this step's passes run.
+impl BoundLinear {
     /// y (rows × out) = x Wᵀ + b, then LeakyReLU if `lrelu`.
     fn forward(&self, x: &[f32], rows: usize, lrelu: bool, y: &mut Vec<f32>) {
         // addmm as libtorch's linear runs it: the bias broadcast into the output, then
@@ -106,9 +94,9 @@ fn through_lrelu(dy: &mut [f32], y: &[f32]) {
 
 /// One member: its encoders (SAF) or none (base), its trunk and its head.
 struct Member {
-    encoders: Option<[Layer; 2]>,
-    trunk: Vec<Layer>,
-    head: Layer,
+    encoders: Option<[BoundLinear; 2]>,
+    trunk: Vec<BoundLinear>,
+    head: BoundLinear,
 }
 
 /// A chunk's inputs and what its forward pass keeps for the backward pass, reused from chunk
@@ -150,14 +138,11 @@ impl CpuReward {
         let members = (0..ens.cfg.members)
             .map(|m| {
                 let p = format!("member{m}");
-                let encoders = vars.contains_key(&format!("{p}.state_encoder.weight")).then(|| {
-                    [
-                        Layer::bind(&vars, &format!("{p}.state_encoder")),
-                        Layer::bind(&vars, &format!("{p}.action_encoder")),
-                    ]
-                });
-                let trunk = (0..ens.cfg.layers).map(|i| Layer::bind(&vars, &format!("{p}.trunk.{i}"))).collect();
-                Member { encoders, trunk, head: Layer::bind(&vars, &format!("{p}.head")) }
+                let encoders = vars
+                    .contains_key(&format!("{p}.state_encoder.weight"))
+                    .then(|| [bind(&vars, &format!("{p}.state_encoder")), bind(&vars, &format!("{p}.action_encoder"))]);
+                let trunk = (0..ens.cfg.layers).map(|i| bind(&vars, &format!("{p}.trunk.{i}"))).collect();
+                Member { encoders, trunk, head: bind(&vars, &format!("{p}.head")) }
             })
             .collect();
         let grads = vars.iter().map(|(name, t)| (name.clone(), vec![0.0; t.numel()])).collect();

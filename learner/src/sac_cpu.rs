@@ -29,22 +29,12 @@ use tch::{Tensor, nn};
 
 use reed_common::config::Precision;
 
-use crate::blas::{gemm, gemm_bf16, tensor_f32, to_bf16, view};
+use crate::blas::{BoundLinear, gemm, gemm_bf16, tensor_f32, to_bf16, view};
 use crate::sac::{Batch, Sac, UpdateStats};
 
 // `view`'s contract holds here: the update is single-threaded and runs no libtorch op on a
 // tensor while a view of it lives; `Optim::step_with` and the soft update write only after
 // the views of the step they follow are dropped.
-
-/// One linear layer of a `nets::Mlp`: `{prefix}.{2k}.weight` (`[out, in]`) and `.bias`.
-struct Layer {
-    w: Tensor,
-    b: Tensor,
-    w_name: String,
-    b_name: String,
-    inp: usize,
-    out: usize,
-}
 
 /// Layer k's weight and bias gradients, in their layout.
 struct LayerGrad {
@@ -54,7 +44,7 @@ struct LayerGrad {
 
 /// A `nets::Mlp` bound to its VarStore's tensors: linear layers with ReLU between them.
 struct Mlp {
-    layers: Vec<Layer>,
+    layers: Vec<BoundLinear>,
     /// `bf16-matmul`: each weight rounded to bfloat16 once at binding (the products' inputs),
     /// the weights themselves staying f32.
     w_bf16: Option<Vec<Vec<u16>>>,
@@ -106,11 +96,8 @@ impl Mlp {
         let vars = vs.variables();
         let layers = (0..)
             .map_while(|k| {
-                let (w_name, b_name) = (format!("{prefix}.{}.weight", 2 * k), format!("{prefix}.{}.bias", 2 * k));
-                let w = vars.get(&w_name)?.shallow_clone();
-                let b = vars[&b_name].shallow_clone();
-                let size = w.size();
-                Some(Layer { w, b, w_name, b_name, inp: size[1] as usize, out: size[0] as usize })
+                // A `nets::Mlp`'s linear layers are `{prefix}.{2k}`.
+                BoundLinear::bind(&vars, &format!("{prefix}.{}", 2 * k))
             })
             .collect::<Vec<_>>();
         assert!(!layers.is_empty(), "no layers `{prefix}.*`");
