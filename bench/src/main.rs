@@ -161,6 +161,26 @@ enum Cmd {
         #[arg(long, default_value = "third_party/torch/bin/python")]
         python: String,
     },
+    /// Milliseconds of one unsupervised-phase intrinsic reward (the k-NN state entropy of a
+    /// batch against every stored state), beside B-Pref's `compute_state_entropy` in PyTorch
+    StateEntropy {
+        #[arg(long, default_value_t = 256)]
+        batch: i64,
+        /// Stored states (the quick preset's unsupervised phase ends at 5000).
+        #[arg(long, default_value_t = 5000)]
+        n: i64,
+        #[arg(long, default_value_t = 17)]
+        obs: i64,
+        #[arg(long, default_value_t = 5)]
+        k: usize,
+        #[arg(long, default_value_t = 200)]
+        iters: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: i32,
+        /// Python with torch==2.13.0; empty to skip PyTorch.
+        #[arg(long, default_value = "third_party/torch/bin/python")]
+        python: String,
+    },
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -514,6 +534,34 @@ fn main() -> Result<()> {
                 "| {arch}, {pairs} pairs, minibatch {batch} | {} | {ms:.2} ms | {ours_ms:.2} ms | {} | {} |",
                 torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
                 ratio(ms),
+                ratio(ours_ms)
+            );
+            Ok(())
+        }
+        Cmd::StateEntropy { batch, n, obs, k, iters, threads, python } => {
+            tch::set_num_threads(threads);
+            eprintln!(
+                "state_entropy: batch {batch} against {n} states of {obs}, k = {k}, {threads} thread(s), median of {iters}"
+            );
+            let torch_ms = if python.is_empty() {
+                None
+            } else {
+                let args: Vec<String> =
+                    [batch, n, obs, k as i64, iters as i64, threads as i64].iter().map(|v| v.to_string()).collect();
+                Some(python_ms(&python, "state_entropy.py", &args)?)
+            };
+            let (topk_s, ours_s) = nn::state_entropy(batch, n, obs, k, iters);
+            let (topk_ms, ours_ms) = (topk_s * 1e3, ours_s * 1e3);
+            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
+            println!();
+            println!(
+                "| call | PyTorch (B-Pref) | cdist + topk (tch) | reed's | cdist + topk / PyTorch | reed / PyTorch |"
+            );
+            println!("|---|---:|---:|---:|---:|---:|");
+            println!(
+                "| {batch} × {n} states, k = {k} | {} | {topk_ms:.3} ms | {ours_ms:.3} ms | {} | {} |",
+                torch_ms.map_or("-".into(), |t| format!("{t:.3} ms")),
+                ratio(topk_ms),
                 ratio(ours_ms)
             );
             Ok(())

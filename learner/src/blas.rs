@@ -206,6 +206,23 @@ impl BoundLinear {
     }
 }
 
+/// The reward and SPR nets' LeakyReLU's negative slope: torch's default, B-Pref's and
+/// ml-reed's `nn.LeakyReLU()`.
+pub(crate) const LEAKY_SLOPE: f32 = 0.01;
+
+/// LeakyReLU in place.
+pub(crate) fn leaky_relu(v: &mut [f32]) {
+    v.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { LEAKY_SLOPE * *v });
+}
+
+/// d ← d · LeakyReLU′(x) in place, libtorch's `leaky_relu_backward` (`x > 0 ? d : d·slope`);
+/// `x` the pre-activation or the output, which are positive at the same places. A select, not
+/// a branch: a branch kept the loop scalar.
+pub(crate) fn leaky_relu_back(d: &mut [f32], x: &[f32]) {
+    assert_eq!(d.len(), x.len(), "LeakyReLU backward: sizes");
+    d.iter_mut().zip(x).for_each(|(d, &v)| *d = if v > 0.0 { *d } else { LEAKY_SLOPE * *d });
+}
+
 /// [`tensor_f32`] read-only, for the hand-written steps' weights and inputs. Each caller holds
 /// the contract below for the whole of its step: it runs no libtorch op on a tensor while a
 /// view of it lives, and writes (the optimisers' `step_with`, the soft update) only after

@@ -93,7 +93,6 @@ impl Optim {
     /// place, with `step`'s arithmetic element by element in f32 (CPU f32 parameters only).
     pub fn step_with<'g>(&mut self, grad: impl Fn(&str) -> &'g [f32]) {
         self.t += 1;
-        let t = self.t as f64;
         for (i, (name, p)) in self.params.iter().enumerate() {
             let g = grad(name);
             // SAFETY: the parameter and its moments are distinct tensors, and no libtorch op
@@ -101,20 +100,10 @@ impl Optim {
             let p = unsafe { crate::blas::tensor_f32(p) };
             assert_eq!(g.len(), p.len(), "gradient of `{name}`");
             match self.rule {
-                Rule::Sgd => {
-                    let lr = self.lr as f32;
-                    p.iter_mut().zip(g).for_each(|(p, g)| *p -= g * lr);
-                }
-                Rule::Adam { betas: (b1, b2), eps } => {
-                    let (bc1, bc2) = (1.0 - b1.powf(t), 1.0 - b2.powf(t));
+                Rule::Sgd => sgd_update(p, g, self.lr),
+                Rule::Adam { betas, eps } => {
                     let (m, v) = unsafe { (crate::blas::tensor_f32(&self.m[i]), crate::blas::tensor_f32(&self.v[i])) };
-                    let (b1f, a1, b2f, a2) = (b1 as f32, (1.0 - b1) as f32, b2 as f32, (1.0 - b2) as f32);
-                    let (sq_bc2, epsf, step) = (bc2.sqrt() as f32, eps as f32, (self.lr / bc1) as f32);
-                    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                        *m = *m * b1f + g * a1;
-                        *v = *v * b2f + g * g * a2;
-                        *p -= (*m / (v.sqrt() / sq_bc2 + epsf)) * step;
-                    }
+                    AdamStep::new(self.lr, betas, eps, self.t).update(p, g, m, v);
                 }
             }
         }
@@ -174,6 +163,57 @@ impl Optim {
             }
         }
         Ok(())
+    }
+}
+
+/// `p ← p − lr·g` in place: [`Optim`]'s SGD element by element in f32.
+pub(crate) fn sgd_update(p: &mut [f32], g: &[f32], lr: f64) {
+    assert_eq!(p.len(), g.len(), "SGD: parameter and gradient sizes");
+    let lr = lr as f32;
+    p.iter_mut().zip(g).for_each(|(p, g)| *p -= g * lr);
+}
+
+/// Adam's step `t` (from 1) as f32 coefficients: [`Optim`]'s update element by element, for
+/// gradients computed outside libtorch (`Optim::step_with`, `reed_cpu`). The terms are
+/// libtorch's, in its order: `addcdiv(p, m, √v/√(1−β₂ᵗ) + ε, −lr/(1−β₁ᵗ))`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct AdamStep {
+    b1: f32,
+    a1: f32,
+    b2: f32,
+    a2: f32,
+    sq_bc2: f32,
+    eps: f32,
+    step: f32,
+}
+
+impl AdamStep {
+    pub(crate) fn new(lr: f64, (b1, b2): (f64, f64), eps: f64, t: i64) -> AdamStep {
+        assert!(t >= 1, "Adam's steps count from 1");
+        let t = t as f64;
+        let (bc1, bc2) = (1.0 - b1.powf(t), 1.0 - b2.powf(t));
+        AdamStep {
+            b1: b1 as f32,
+            a1: (1.0 - b1) as f32,
+            b2: b2 as f32,
+            a2: (1.0 - b2) as f32,
+            sq_bc2: bc2.sqrt() as f32,
+            eps: eps as f32,
+            step: (lr / bc1) as f32,
+        }
+    }
+
+    /// The parameters `p` and moments `m`, `v` in place from the gradient `g`. Zipped
+    /// slices, so the loop compiles to vector instructions (an indexed loop over four
+    /// buffers stayed scalar, with its pointers reloaded every element).
+    pub(crate) fn update(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        assert!(p.len() == g.len() && p.len() == m.len() && p.len() == v.len(), "Adam: buffer sizes");
+        let AdamStep { b1, a1, b2, a2, sq_bc2, eps, step } = *self;
+        for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = *m * b1 + g * a1;
+            *v = *v * b2 + g * g * a2;
+            *p -= (*m / (v.sqrt() / sq_bc2 + eps)) * step;
+        }
     }
 }
 

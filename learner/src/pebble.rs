@@ -15,20 +15,90 @@ use crate::reward::{Preference, RewardEnsemble, RewardTrainStats};
 /// Distance from each row of `obs` (`[B, d]`) to its k-th nearest neighbour among `all`
 /// (`[N, d]`), the row itself included as the 0-th (B-Pref's `compute_state_entropy`:
 /// `kthvalue(k + 1)`): `[B, 1]`.
+///
+/// The distances are libtorch's `cdist`'s, which past 25 rows goes through a GEMM,
+/// √max(‖x‖² + ‖y‖² − 2x·y, 0), where B-Pref takes `torch.norm(x − y)`: the two differ in the
+/// last bits (a state's distance to itself comes out ~1e-2 rather than 0, still the smallest),
+/// and the GEMM is ~5× faster than the exact differences (`reed-bench state-entropy`).
 pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize) -> Tensor {
     tch::no_grad(|| {
         let n = all.size()[0];
+        // B-Pref's chunks (500 rows there; only memory depends on it).
         let chunk = 10_000;
-        let dists: Vec<Tensor> = (0..n)
-            .step_by(chunk as usize)
-            .map(|s| Tensor::cdist(obs, &all.narrow(0, s, chunk.min(n - s)), 2.0, None::<i64>))
-            .collect();
-        let d = Tensor::cat(&dists, 1);
-        let k1 = (k as i64 + 1).min(d.size()[1]);
-        // The k1 smallest, sorted: the last is the k1-th value. (Same value as `kthvalue`,
-        // which is ~4× slower on CPU and was the unsupervised phase's bottleneck.)
-        d.topk(k1, 1, false, true).0.select(1, k1 - 1).unsqueeze(1)
+        let parts: Vec<Tensor> = (0..n).step_by(chunk as usize).map(|s| all.narrow(0, s, chunk.min(n - s))).collect();
+        let k1 = (k + 1).min(n as usize);
+        if obs.device() == Device::Cpu && obs.kind() == Kind::Float {
+            if obs.size()[0] > 25 {
+                // cdist's GEMM path on every part: select among its squares, then take the
+                // one root. max(·, 0) and √ are monotone, so they commute with the selection,
+                // and √ is correctly rounded: cdist + topk's value to the bit, without a pass
+                // of each over all B × N distances.
+                let squares: Vec<Tensor> = parts.iter().map(|p| cdist_squared(obs, p)).collect();
+                return kth_smallest_per_row(&squares, k1).clamp_min(0.0).sqrt().unsqueeze(1);
+            }
+            let dists: Vec<Tensor> =
+                parts.iter().map(|p| Tensor::cdist(obs, p, 2.0, None::<i64>).contiguous()).collect();
+            return kth_smallest_per_row(&dists, k1).unsqueeze(1);
+        }
+        let d = Tensor::cat(&parts.iter().map(|p| Tensor::cdist(obs, p, 2.0, None::<i64>)).collect::<Vec<_>>(), 1);
+        // The k1 smallest, sorted: the last is the k1-th value (`kthvalue`'s value, ~4× faster).
+        d.topk(k1 as i64, 1, false, true).0.select(1, k1 as i64 - 1).unsqueeze(1)
     })
+}
+
+/// `cdist(x1, x2)` before its last `clamp_min_(0).sqrt_()`, for x1 of more than 25 rows (where
+/// cdist takes this path): ATen's `_euclidean_dist` (`aten/src/ATen/native/Distance.cpp`) op
+/// for op — [−2·x1, ‖x1‖², 1] · [x2, 1, ‖x2‖²]ᵀ — so the same GEMM gives the same bits
+/// (`the_state_entropy_is_cdist_and_topks_to_the_bit` holds it to cdist).
+fn cdist_squared(x1: &Tensor, x2: &Tensor) -> Tensor {
+    let x1_norm = x1.pow_tensor_scalar(2).sum_dim_intlist(-1, true, None::<Kind>);
+    let x2_norm = x2.pow_tensor_scalar(2).sum_dim_intlist(-1, true, None::<Kind>);
+    let x1_ = Tensor::cat(&[x1 * -2.0, x1_norm.shallow_clone(), x1_norm.ones_like()], -1);
+    let x2_ = Tensor::cat(&[x2.shallow_clone(), x2_norm.ones_like(), x2_norm], -1);
+    x1_.matmul(&x2_.tr()).contiguous()
+}
+
+/// The k1-th smallest value (from 1) of each row of the `[B, N_i]` CPU f32 blocks laid side
+/// by side: `topk(k1, largest = false)`'s last value, found in one pass with a sorted list of
+/// the k1 smallest so far (topk over the 256 × 10 000 distances of an unsupervised update took
+/// longer than computing them). A value, not an index, so ties cannot change it; NaN ranks
+/// last, as in `topk`.
+fn kth_smallest_per_row(blocks: &[Tensor], k1: usize) -> Tensor {
+    assert!(k1 >= 1, "k-th of at least one value");
+    let rows = blocks[0].size()[0] as usize;
+    // `view`'s contract: no libtorch op touches a block while these slices live.
+    let blocks: Vec<(&[f32], usize)> = blocks.iter().map(|b| (crate::blas::view(b), b.size()[1] as usize)).collect();
+    fn row((data, width): (&[f32], usize), r: usize) -> &[f32] {
+        &data[r * width..(r + 1) * width]
+    }
+    let mut out = vec![0.0f32; rows];
+    let mut best = vec![f32::INFINITY; k1];
+    for (r, kth) in out.iter_mut().enumerate() {
+        best.fill(f32::INFINITY);
+        // The largest of the k1 kept; NaN is never below it, so NaNs are never kept.
+        let mut worst = f32::INFINITY;
+        for &block in &blocks {
+            for &v in row(block, r) {
+                if v < worst {
+                    // Insert v, keeping `best` ascending: shift the larger ones up by one.
+                    let mut i = k1 - 1;
+                    while i > 0 && best[i - 1] > v {
+                        best[i] = best[i - 1];
+                        i -= 1;
+                    }
+                    best[i] = v;
+                    worst = best[k1 - 1];
+                }
+            }
+        }
+        // An infinite k1-th is either the value or fewer than k1 non-NaN values (then NaN).
+        if worst == f32::INFINITY {
+            let numbers: usize = blocks.iter().map(|&b| row(b, r).iter().filter(|v| !v.is_nan()).count()).sum();
+            worst = if numbers >= k1 { worst } else { f32::NAN };
+        }
+        *kth = worst;
+    }
+    Tensor::from_slice(&out)
 }
 
 /// Running mean and variance of a scalar stream, batch by batch (B-Pref's
@@ -286,4 +356,94 @@ pub fn intrinsic_reward(obs: &Tensor, all: &Tensor, k: usize, stats: &mut Runnin
     let v: Vec<f64> = Vec::try_from(ent.to_kind(Kind::Double).view([-1]).to_device(Device::Cpu)).expect("f64");
     stats.update(&v);
     ent / stats.std().max(1e-8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The libtorch reference: every block side by side, `topk`'s k1-th smallest.
+    fn topk_kth(blocks: &[Tensor], k1: usize) -> Vec<f32> {
+        let d = Tensor::cat(blocks, 1);
+        Vec::try_from(d.topk(k1 as i64, 1, false, true).0.select(1, k1 as i64 - 1)).unwrap()
+    }
+
+    #[test]
+    fn the_kth_smallest_is_topks_to_the_bit() {
+        tch::manual_seed(7);
+        // Values rounded to a coarse grid: many ties, within a row and across blocks.
+        let grid = |r: i64, c: i64| (Tensor::rand([r, c], (Kind::Float, Device::Cpu)) * 16.0).round() / 16.0;
+        for (widths, k1) in [(vec![50], 1), (vec![50], 6), (vec![30, 7, 19], 6), (vec![3, 3], 6), (vec![200, 200], 11)]
+        {
+            let blocks: Vec<Tensor> = widths.iter().map(|&w| grid(9, w)).collect();
+            let ours: Vec<f32> = Vec::try_from(kth_smallest_per_row(&blocks, k1)).unwrap();
+            let want = topk_kth(&blocks, k1);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&ours), bits(&want), "widths {widths:?}, k1 {k1}");
+        }
+    }
+
+    #[test]
+    fn the_state_entropy_is_cdist_and_topks_to_the_bit() {
+        tch::manual_seed(3);
+        let f = (Kind::Float, Device::Cpu);
+        // Batches on both sides of cdist's 25-row switch; stores of one part and of two (the
+        // second of 1 row and of 7); states spread as DMC observations are and clustered.
+        for (rows, n, scale) in
+            [(256, 3000, 3.0), (40, 10_007, 1.0), (26, 10_001, 0.01), (12, 400, 5.0), (28, 30, 1.0), (6, 6, 1.0)]
+        {
+            let all = Tensor::randn([n, 17], f) * scale;
+            let obs = all.narrow(0, 0, rows).copy();
+            for k in [1, 5] {
+                let d = Tensor::cat(
+                    &(0..n)
+                        .step_by(10_000)
+                        .map(|s| Tensor::cdist(&obs, &all.narrow(0, s, 10_000.min(n - s)), 2.0, None::<i64>))
+                        .collect::<Vec<_>>(),
+                    1,
+                );
+                let k1 = (k as i64 + 1).min(n);
+                let want: Vec<f32> = Vec::try_from(d.topk(k1, 1, false, true).0.select(1, k1 - 1)).unwrap();
+                let ours: Vec<f32> = Vec::try_from(state_entropy(&obs, &all, k).view([-1])).unwrap();
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&ours), bits(&want), "{rows} rows against {n}, k {k}");
+            }
+            if rows > 25 {
+                // Every distance, not only the selected ones.
+                let part = all.narrow(0, 0, 10_000.min(n));
+                let d: Vec<f32> = Vec::try_from(Tensor::cdist(&obs, &part, 2.0, None::<i64>).view([-1])).unwrap();
+                let ours: Vec<f32> =
+                    Vec::try_from(cdist_squared(&obs, &part).clamp_min(0.0).sqrt().view([-1])).unwrap();
+                let differ = d.iter().zip(&ours).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+                assert_eq!(differ, 0, "{rows} rows against {n}: distances not cdist's");
+            }
+        }
+    }
+
+    #[test]
+    fn nan_ranks_last_and_infinity_counts() {
+        let nan = f32::NAN;
+        let inf = f32::INFINITY;
+        let block =
+            Tensor::from_slice(&[nan, 1.0, nan, 3.0, /* */ inf, 2.0, nan, 5.0, /* */ nan, nan, 4.0, inf]).view([3, 4]);
+        let kth = |k1| Vec::<f32>::try_from(kth_smallest_per_row(std::slice::from_ref(&block), k1)).unwrap();
+        // Row 0: 1, 3, then NaNs; row 1: 2, 5, ∞, then NaN; row 2: 4, ∞, then NaNs.
+        assert_eq!(kth(2)[..2], [3.0, 5.0]);
+        assert_eq!(kth(2)[2], inf);
+        let third = kth(3);
+        assert!(third[0].is_nan() && third[1] == inf && third[2].is_nan(), "{third:?}");
+        // topk agrees on every row that has k1 numbers.
+        let want = topk_kth(std::slice::from_ref(&block), 2);
+        assert_eq!(want[..2], [3.0, 5.0]);
+        assert_eq!(want[2], inf);
+    }
+
+    #[test]
+    fn state_entropy_counts_the_row_itself_as_the_nearest() {
+        // Points on a line at 0 … 14: the 3rd neighbour of 0 (itself excluded) is 3.
+        let all = Tensor::from_slice(&(0..15).map(|i| i as f32).collect::<Vec<_>>()).view([15, 1]);
+        let q = Tensor::from_slice(&[0.0f32, 7.0, 14.0]).view([3, 1]);
+        let e: Vec<f32> = Vec::try_from(state_entropy(&q, &all, 3).view([-1])).unwrap();
+        assert_eq!(e, [3.0, 2.0, 3.0]);
+    }
 }

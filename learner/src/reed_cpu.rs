@@ -17,10 +17,10 @@
 
 use reed_common::config::SprHeads;
 
-use crate::blas::gemm;
+use crate::blas::{gemm, leaky_relu, leaky_relu_back};
+use crate::optim::{AdamStep, sgd_update};
 use crate::reed::{Reed, SprObjective, SprOptimizer};
 
-const SLOPE: f32 = 0.01;
 const BN_EPS: f32 = 1e-5;
 
 /// One stacked parameter: the E members' values, gradients and Adam moments.
@@ -233,7 +233,6 @@ impl CpuSpr {
     }
 
     fn forward(&self, m: usize, s: &[f32], a: &[f32], s2: &[f32], b: usize, x: &mut Acts) {
-        let lrelu = |v: &mut [f32]| v.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { SLOPE * *v });
         self.linear(self.se, m, s, b, &mut x.hs);
         self.linear(self.ae, m, a, b, &mut x.ha);
         let (es, ea) = (self.se.out, self.ae.out);
@@ -245,14 +244,14 @@ impl CpuSpr {
             z0.extend_from_slice(&x.hs[i * es..(i + 1) * es]);
             z0.extend_from_slice(&x.ha[i * ea..(i + 1) * ea]);
         }
-        lrelu(z0);
+        leaky_relu(z0);
         for (k, &l) in self.trunk.iter().enumerate() {
             let mut h = std::mem::take(&mut x.h[k]);
             self.linear(l, m, &x.z[k], b, &mut h);
             let mut z = std::mem::take(&mut x.z[k + 1]);
             z.clear();
             z.extend_from_slice(&h);
-            lrelu(&mut z);
+            leaky_relu(&mut z);
             x.h[k] = h;
             x.z[k + 1] = z;
         }
@@ -285,18 +284,11 @@ impl CpuSpr {
         }
         // The target, y = proj(lrelu(s′ W_se^T + b_se)), takes no gradient.
         self.linear(self.se, m, s2, b, &mut x.ts);
-        lrelu(&mut x.ts);
+        leaky_relu(&mut x.ts);
         self.linear(self.proj, m, &x.ts, b, &mut x.y);
     }
 
     fn backward(&mut self, m: usize, s: &[f32], a: &[f32], b: usize, x: &Acts, dy: Vec<f32>) {
-        let lrelu_back = |d: &mut [f32], pre: &[f32]| {
-            d.iter_mut().zip(pre).for_each(|(d, p)| {
-                if *p <= 0.0 {
-                    *d *= SLOPE
-                }
-            })
-        };
         let dp = match self.head {
             Head::Linear(l) => self.linear_back(l, m, &x.p, &dy, b, true),
             Head::None => dy,
@@ -339,7 +331,7 @@ impl CpuSpr {
         let top = self.trunk.len();
         let mut dz = self.linear_back(self.pred, m, &x.z[top], &dg, b, true);
         for k in (0..top).rev() {
-            lrelu_back(&mut dz, &x.h[k]);
+            leaky_relu_back(&mut dz, &x.h[k]);
             dz = self.linear_back(self.trunk[k], m, &x.z[k], &dz, b, true);
         }
         // dz is d z0 = [d z_s, d z_a] before their LeakyReLUs.
@@ -349,8 +341,8 @@ impl CpuSpr {
             dhs.extend_from_slice(&row[..es]);
             dha.extend_from_slice(&row[es..]);
         }
-        lrelu_back(&mut dhs, &x.hs);
-        lrelu_back(&mut dha, &x.ha);
+        leaky_relu_back(&mut dhs, &x.hs);
+        leaky_relu_back(&mut dha, &x.ha);
         self.linear_back(self.se, m, s, &dhs, b, false);
         self.linear_back(self.ae, m, a, &dha, b, false);
     }
@@ -358,28 +350,12 @@ impl CpuSpr {
     /// One optimiser step on the gradients (SGD, or Adam as `Optim` computes it).
     fn apply(&mut self) {
         self.t += 1;
-        let lr = self.lr;
         match self.optimizer {
-            SprOptimizer::Sgd => {
-                let lr = lr as f32;
-                for p in &mut self.params {
-                    p.data.iter_mut().zip(&p.grad).for_each(|(w, g)| *w -= lr * g);
-                }
-            }
+            SprOptimizer::Sgd => self.params.iter_mut().for_each(|p| sgd_update(&mut p.data, &p.grad, self.lr)),
             SprOptimizer::Adam => {
-                let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f32);
-                let t = self.t as f64;
-                let (bc1, bc2) = (1.0 - b1.powf(t), 1.0 - b2.powf(t));
-                let (step, sq2) = ((lr / bc1) as f32, bc2.sqrt() as f32);
-                let (b1, b2) = (b1 as f32, b2 as f32);
-                for p in &mut self.params {
-                    for i in 0..p.data.len() {
-                        let g = p.grad[i];
-                        p.m[i] = p.m[i] * b1 + g * (1.0 - b1);
-                        p.v[i] = p.v[i] * b2 + g * g * (1.0 - b2);
-                        p.data[i] -= step * p.m[i] / (p.v[i].sqrt() / sq2 + eps);
-                    }
-                }
+                // `Reed::optimizer`'s Adam: betas (0.9, 0.999), ε 1e-8.
+                let adam = AdamStep::new(self.lr, (0.9, 0.999), 1e-8, self.t);
+                self.params.iter_mut().for_each(|p| adam.update(&mut p.data, &p.grad, &mut p.m, &mut p.v));
             }
         }
     }

@@ -25,11 +25,8 @@ use std::collections::HashMap;
 
 use tch::Tensor;
 
-use crate::blas::{BoundLinear, gemm, view};
+use crate::blas::{BoundLinear, gemm, leaky_relu, leaky_relu_back, view};
 use crate::reward::{Preference, RewardEnsemble};
-
-/// LeakyReLU's negative slope (torch's default, B-Pref's `nn.LeakyReLU()`).
-const SLOPE: f32 = 0.01;
 
 /// About how many rows a chunk holds (whole pairs): 512 rows × 256 units is 512 KB an
 /// activation, so a chunk's few activations stay in this CPU's cache.
@@ -56,7 +53,7 @@ impl BoundLinear {
         }
         gemm(rows, self.inp, self.out, x, false, view(&self.w), true, 1.0, y);
         if lrelu {
-            y.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { SLOPE * *v });
+            leaky_relu(y);
         }
     }
 
@@ -85,11 +82,6 @@ impl BoundLinear {
             gemm(rows, self.out, self.inp, dy, false, view(&self.w), false, 0.0, dx);
         }
     }
-}
-
-/// dy ← dy · lrelu′, from the LeakyReLU's output y (positive exactly where its input was).
-fn through_lrelu(dy: &mut [f32], y: &[f32]) {
-    dy.iter_mut().zip(y).for_each(|(d, &v)| *d = if v > 0.0 { *d } else { SLOPE * *d });
 }
 
 /// One member: its encoders (SAF) or none (base), its trunk and its head.
@@ -250,7 +242,7 @@ impl CpuReward {
         net.head.backward(&sc.h[depth], &sc.r, rows, grads, Some(&mut sc.dh));
         for l in (0..depth).rev() {
             // sc.h[l + 1] is layer l's LeakyReLU output.
-            through_lrelu(&mut sc.dh, &sc.h[l + 1]);
+            leaky_relu_back(&mut sc.dh, &sc.h[l + 1]);
             let want_dx = l > 0 || net.encoders.is_some();
             net.trunk[l].backward(&sc.h[l], &sc.dh, rows, grads, want_dx.then_some(&mut sc.dx));
             if want_dx {
@@ -264,8 +256,8 @@ impl CpuReward {
                 ds.extend_from_slice(&row[..se.out]);
                 da.extend_from_slice(&row[se.out..]);
             }
-            through_lrelu(&mut ds, &sc.hs);
-            through_lrelu(&mut da, &sc.ha);
+            leaky_relu_back(&mut ds, &sc.hs);
+            leaky_relu_back(&mut da, &sc.ha);
             se.backward(&sc.obs, &ds, rows, grads, None);
             ae.backward(&sc.act, &da, rows, grads, None);
         }
