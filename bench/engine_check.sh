@@ -7,7 +7,7 @@
 # seeds a percentile bootstrap is too narrow). Resumable: a finished run is skipped.
 #   bench/engine_check.sh [OUT]        (default runs/engine_check; runs one at a time, niced)
 # PRESET picks another preset (default quick/cheetah-run/sac): a learned-reward one, e.g.
-#   PRESET=quick/cheetah-run/pebble-100/oracle bench/engine_check.sh runs/engine_check_pebble
+#   PRESET=quick/cheetah-run/pebble/100/oracle bench/engine_check.sh runs/engine_check_pebble
 # checks SAC's, the reward ensemble's (reward_cpu) and, for REED presets, the SPR step at once.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
