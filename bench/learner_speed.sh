@@ -10,7 +10,11 @@
 #     and REED's SAF net at M: tch and reed's CPU step (`reward_cpu`), each over PyTorch;
 #   - one full SAC update at the quick shapes (17→256×2→6, batch 256, 1 thread) and at the
 #     paper's (24→1024×2→6, batch 512, 2 threads), over PyTorch f32: through libtorch (tch)
-#     and reed's update (`sac_cpu`, what a CPU run trains with), each in f32 and bf16-matmul.
+#     and reed's update (`sac_cpu`, what a CPU run trains with), each in f32 and bf16-matmul
+#     (PRECISIONS="f32" leaves bf16 out: on a CPU without bfloat16 units libtorch emulates it,
+#     and its paper-shape rows alone take minutes);
+#   - the unsupervised phase's k-NN state entropy (a batch of 256 against 5000 stored states),
+#     beside B-Pref's `compute_state_entropy`: libtorch's cdist + topk, and reed's.
 # Run it on an idle machine: every process beside it moves the numbers.
 #   bench/learner_speed.sh [REPEATS]
 set -euo pipefail
@@ -29,7 +33,8 @@ for ((i = 0; i < repeats; i++)); do
   done
   $b reward-epoch --pairs 256 --batch 128 --epochs 5 2>/dev/null |
     sed -n 's/^| base, 256 pairs, minibatch 128 |/reward-128-base|/p' >>"$raw"
-  for p in f32 bf16-matmul; do
+  $b state-entropy --iters 50 2>/dev/null | grep '^| 256 ×' | sed 's/^|/state-entropy|/' >>"$raw"
+  for p in ${PRECISIONS:-f32 bf16-matmul}; do
     $b sac-update --obs 17 --act 6 --hidden 256 --batch 256 --threads 1 --precision $p --iters 20 2>/dev/null |
       grep '^| 17' | sed "s/^|/sac-quick-$p|/" >>"$raw"
     $b sac-update --obs 24 --act 6 --hidden 1024 --batch 512 --threads 2 --precision $p --iters 10 2>/dev/null |
@@ -64,6 +69,10 @@ for key, name in [("reward-M-base", "reward epoch, base net, 100 pairs, minibatc
     if r:
         show(f"{name} (tch)", r, 1)
         show(f"{name} (reed CPU step)", r, 2)
+r = rows.get("state-entropy", [])
+if r:
+    show("state entropy, 256 × 5000 states, k = 5 (cdist + topk, tch)", r, 1)
+    show("state entropy, 256 × 5000 states, k = 5 (reed's)", r, 2)
 for scale in ["quick", "paper"]:
     for p in ["f32", "bf16-matmul"]:
         r = rows.get(f"sac-{scale}-{p}", [])
