@@ -18,11 +18,13 @@ use crate::reward::{Preference, RewardEnsemble, RewardTrainStats};
 ///
 /// The distances are libtorch's `cdist`'s, which past 25 rows goes through a GEMM,
 /// √max(‖x‖² + ‖y‖² − 2x·y, 0), where B-Pref takes `torch.norm(x − y)`: the two differ in the
-/// last bits (a state's distance to itself comes out ~1e-2 rather than 0, still the smallest),
+/// last bits (a state's distance to itself comes out up to ~1e-2 rather than 0, still the
+/// smallest),
 /// and the GEMM is ~5× faster than the exact differences (`reed-bench state-entropy`).
 pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize) -> Tensor {
     tch::no_grad(|| {
         let n = all.size()[0];
+        assert!(n > 0, "a state entropy needs stored states");
         // B-Pref's chunks (500 rows there; only memory depends on it).
         let chunk = 10_000;
         let parts: Vec<Tensor> = (0..n).step_by(chunk as usize).map(|s| all.narrow(0, s, chunk.min(n - s))).collect();
