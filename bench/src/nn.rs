@@ -196,28 +196,26 @@ pub fn reward_epoch(
     (run(Engine::Libtorch), run(Engine::Auto))
 }
 
-/// Seconds of one k-NN state entropy (median of `iters`): libtorch's `cdist` then `topk` (what
-/// `pebble::state_entropy` ran until the selection was written out), and `state_entropy`.
+/// Seconds of one k-NN state entropy (median of `iters`): libtorch's `cdist` then `topk`
+/// (`pebble::state_entropy` with `Engine::Libtorch`), and reed's (`Engine::Auto`).
 pub fn state_entropy(batch: i64, n: i64, obs: i64, k: usize, iters: usize) -> (f64, f64) {
     tch::manual_seed(0);
     let all = Tensor::randn([n, obs], (Kind::Float, Device::Cpu));
     let batches: Vec<Tensor> =
         (0..8).map(|_| all.index_select(0, &Tensor::randint(n, [batch], (Kind::Int64, Device::Cpu)))).collect();
-    let k1 = (k as i64 + 1).min(n);
     let mut i = 0;
     let mut check = Vec::new();
     let topk_s = time(5, iters, || {
         let b = &batches[i % 8];
         i += 1;
-        let d = tch::no_grad(|| Tensor::cdist(b, &all, 2.0, None::<i64>));
-        check.push(d.topk(k1, 1, false, true).0.select(1, k1 - 1));
+        check.push(reed_learner::pebble::state_entropy(b, &all, k, reed_common::config::Engine::Libtorch).view([-1]));
     });
     let mut ours = Vec::new();
     i = 0;
     let ours_s = time(5, iters, || {
         let b = &batches[i % 8];
         i += 1;
-        ours.push(reed_learner::pebble::state_entropy(b, &all, k).view([-1]));
+        ours.push(reed_learner::pebble::state_entropy(b, &all, k, reed_common::config::Engine::Auto).view([-1]));
     });
     // The same values, call for call.
     for (a, b) in check.iter().zip(&ours) {

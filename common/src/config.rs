@@ -59,14 +59,14 @@ pub enum Precision {
     Bf16Matmul,
 }
 
-/// Who computes a CPU learner's SAC and SPR updates.
+/// Who computes a CPU learner's SAC, SPR and reward updates and its state entropy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Engine {
     /// reed's hand-written steps (`learner/src/sac_cpu.rs`, `reed_cpu.rs`, `reward_cpu.rs`:
-    /// the same functions without libtorch's per-op overhead) where they apply — a CPU
-    /// learner in f32 (the reward ensemble trains in f32 whatever the precision) — and
-    /// libtorch elsewhere.
+    /// the same functions without libtorch's per-op overhead; the k-NN selection of
+    /// `pebble::state_entropy`, the same values) where they apply — a CPU learner in f32 (the
+    /// reward ensemble trains in f32 whatever the precision) — and libtorch elsewhere.
     Auto,
     /// libtorch's ops and autograd everywhere: the reference the hand-written steps are
     /// tested against.

@@ -552,7 +552,7 @@ impl LearnerCore {
             let mut b = self.batch(RewardColumn::True);
             let p = self.pebble.as_mut().expect("checked");
             let all = all_observations(&self.replay, self.device);
-            b.reward = intrinsic_reward(&b.obs, &all, p.cfg.knn_k, &mut p.entropy_stats);
+            b.reward = intrinsic_reward(&b.obs, &all, p.cfg.knn_k, self.cfg.device.engine, &mut p.entropy_stats);
             let Agent::Sac(sac) = &mut self.agent else { return };
             let stats = sac.update(&b, step);
             (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
@@ -582,7 +582,14 @@ impl LearnerCore {
             }
             Some(p) => {
                 let all = all_observations(&self.replay, self.device);
-                let ent = rollout_state_entropy(&flat, &all, p.cfg.knn_k, &mut p.entropy_stats, self.device);
+                let ent = rollout_state_entropy(
+                    &flat,
+                    &all,
+                    p.cfg.knn_k,
+                    self.cfg.device.engine,
+                    &mut p.entropy_stats,
+                    self.device,
+                );
                 (ent, PpoRewardSource::StateEntropy, cfg.unsup_epochs)
             }
         };
@@ -924,6 +931,7 @@ fn rollout_state_entropy(
     r: &FlatRollout,
     all: &Tensor,
     k: usize,
+    engine: reed_common::config::Engine,
     stats: &mut RunningMeanStd,
     device: Device,
 ) -> Vec<f32> {
@@ -933,7 +941,7 @@ fn rollout_state_entropy(
     for start in (0..r.len()).step_by(CHUNK) {
         let end = (start + CHUNK).min(r.len());
         let obs = Tensor::from_slice(&r.steps.obs[start * od..end * od]).view([-1, od as i64]).to_device(device);
-        let ent = intrinsic_reward(&obs, all, k, stats);
+        let ent = intrinsic_reward(&obs, all, k, engine, stats);
         out.extend(Vec::<f32>::try_from(ent.to_kind(tch::Kind::Float).view([-1]).to_device(Device::Cpu)).expect("f32"));
     }
     out

@@ -4,6 +4,7 @@
 
 use rand::Rng;
 use reed_common::Label;
+use reed_common::config::Engine;
 use reed_common::runlog::LabelLine;
 use reed_common::wire::{QuerySegment, TeacherQuery};
 use tch::{Device, Kind, Tensor};
@@ -21,7 +22,10 @@ use crate::reward::{Preference, RewardEnsemble, RewardTrainStats};
 /// last bits (a state's distance to itself comes out up to ~1e-2 rather than 0, still the
 /// smallest),
 /// and the GEMM is ~5× faster than the exact differences (`reed-bench state-entropy`).
-pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize) -> Tensor {
+///
+/// With `Engine::Auto` on the CPU the k-th value is selected by hand (the same value as
+/// libtorch's `topk`, ~3× faster at 5000 states); `Engine::Libtorch` keeps libtorch's ops.
+pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize, engine: Engine) -> Tensor {
     tch::no_grad(|| {
         let n = all.size()[0];
         assert!(n > 0, "a state entropy needs stored states");
@@ -29,7 +33,7 @@ pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize) -> Tensor {
         let chunk = 10_000;
         let parts: Vec<Tensor> = (0..n).step_by(chunk as usize).map(|s| all.narrow(0, s, chunk.min(n - s))).collect();
         let k1 = (k + 1).min(n as usize);
-        if obs.device() == Device::Cpu && obs.kind() == Kind::Float {
+        if engine == Engine::Auto && obs.device() == Device::Cpu && obs.kind() == Kind::Float {
             if obs.size()[0] > 25 {
                 // cdist's GEMM path on every part: select among its squares, then take the
                 // one root. max(·, 0) and √ are monotone, so they commute with the selection,
@@ -353,8 +357,8 @@ pub fn teacher_margin(recent_returns: &[f64], segment: usize, episode_len: usize
 }
 
 /// `[B, 1]` normalised state-entropy rewards for `obs`, updating the running statistics.
-pub fn intrinsic_reward(obs: &Tensor, all: &Tensor, k: usize, stats: &mut RunningMeanStd) -> Tensor {
-    let ent = state_entropy(obs, all, k);
+pub fn intrinsic_reward(obs: &Tensor, all: &Tensor, k: usize, engine: Engine, stats: &mut RunningMeanStd) -> Tensor {
+    let ent = state_entropy(obs, all, k, engine);
     let v: Vec<f64> = Vec::try_from(ent.to_kind(Kind::Double).view([-1]).to_device(Device::Cpu)).expect("f64");
     stats.update(&v);
     ent / stats.std().max(1e-8)
@@ -406,7 +410,7 @@ mod tests {
                 );
                 let k1 = (k as i64 + 1).min(n);
                 let want: Vec<f32> = Vec::try_from(d.topk(k1, 1, false, true).0.select(1, k1 - 1)).unwrap();
-                let ours: Vec<f32> = Vec::try_from(state_entropy(&obs, &all, k).view([-1])).unwrap();
+                let ours: Vec<f32> = Vec::try_from(state_entropy(&obs, &all, k, Engine::Auto).view([-1])).unwrap();
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&ours), bits(&want), "{rows} rows against {n}, k {k}");
             }
@@ -445,7 +449,7 @@ mod tests {
         // Points on a line at 0 … 14: the 3rd neighbour of 0 (itself excluded) is 3.
         let all = Tensor::from_slice(&(0..15).map(|i| i as f32).collect::<Vec<_>>()).view([15, 1]);
         let q = Tensor::from_slice(&[0.0f32, 7.0, 14.0]).view([3, 1]);
-        let e: Vec<f32> = Vec::try_from(state_entropy(&q, &all, 3).view([-1])).unwrap();
+        let e: Vec<f32> = Vec::try_from(state_entropy(&q, &all, 3, Engine::Auto).view([-1])).unwrap();
         assert_eq!(e, [3.0, 2.0, 3.0]);
     }
 }

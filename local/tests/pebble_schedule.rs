@@ -145,7 +145,7 @@ fn state_entropy_is_the_distance_to_the_kth_neighbour() {
     // Points on a line at 0, 1, 2, ..., 9: the 2nd neighbour of 0 (itself excluded) is 2.
     let all = Tensor::from_slice(&(0..10).map(|i| i as f32).collect::<Vec<_>>()).view([10, 1]);
     let q = Tensor::from_slice(&[0.0f32, 5.0]).view([2, 1]);
-    let e: Vec<f32> = Vec::try_from(state_entropy(&q, &all, 2).view([-1])).unwrap();
+    let e: Vec<f32> = Vec::try_from(state_entropy(&q, &all, 2, reed_common::config::Engine::Auto).view([-1])).unwrap();
     assert_eq!(e, [2.0, 1.0]);
 
     let mut rms = RunningMeanStd::default();
