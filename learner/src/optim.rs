@@ -93,17 +93,22 @@ impl Optim {
     /// place, with `step`'s arithmetic element by element in f32 (CPU f32 parameters only).
     pub fn step_with<'g>(&mut self, grad: impl Fn(&str) -> &'g [f32]) {
         self.t += 1;
+        // One step's coefficients for every parameter.
+        let adam = match self.rule {
+            Rule::Adam { betas, eps } => Some(AdamStep::new(self.lr, betas, eps, self.t)),
+            Rule::Sgd => None,
+        };
         for (i, (name, p)) in self.params.iter().enumerate() {
             let g = grad(name);
             // SAFETY: the parameter and its moments are distinct tensors, and no libtorch op
             // runs while these slices live.
             let p = unsafe { crate::blas::tensor_f32(p) };
             assert_eq!(g.len(), p.len(), "gradient of `{name}`");
-            match self.rule {
-                Rule::Sgd => sgd_update(p, g, self.lr),
-                Rule::Adam { betas, eps } => {
+            match adam {
+                None => sgd_update(p, g, self.lr),
+                Some(adam) => {
                     let (m, v) = unsafe { (crate::blas::tensor_f32(&self.m[i]), crate::blas::tensor_f32(&self.v[i])) };
-                    AdamStep::new(self.lr, betas, eps, self.t).update(p, g, m, v);
+                    adam.update(p, g, m, v);
                 }
             }
         }
