@@ -20,8 +20,8 @@ use crate::reward::{Preference, RewardEnsemble, RewardTrainStats};
 /// The distances are libtorch's `cdist`'s, which past 25 rows goes through a GEMM,
 /// √max(‖x‖² + ‖y‖² − 2x·y, 0), where B-Pref takes `torch.norm(x − y)`: the two differ in the
 /// last bits (a state's distance to itself comes out up to ~1e-2 rather than 0, still the
-/// smallest),
-/// and the GEMM is ~5× faster than the exact differences (`reed-bench state-entropy`).
+/// smallest), and the GEMM is ~5× faster than the exact differences (`torch.cdist` with
+/// `compute_mode = "donot_use_mm_for_euclid_dist"`, 256 × 5000 states).
 ///
 /// With `Engine::Auto` on the CPU the k-th value is selected by hand (the same value as
 /// libtorch's `topk`, ~3× faster at 5000 states); `Engine::Libtorch` keeps libtorch's ops.
@@ -39,7 +39,8 @@ pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize, engine: Engine) -> Te
                 // one root. max(·, 0) and √ are monotone, so they commute with the selection,
                 // and √ is correctly rounded: cdist + topk's value to the bit, without a pass
                 // of each over all B × N distances.
-                let squares: Vec<Tensor> = parts.iter().map(|p| cdist_squared(obs, p)).collect();
+                let x1 = cdist_left(obs);
+                let squares: Vec<Tensor> = parts.iter().map(|p| cdist_squared(&x1, p)).collect();
                 return kth_smallest_per_row(&squares, k1).clamp_min(0.0).sqrt().unsqueeze(1);
             }
             let dists: Vec<Tensor> =
@@ -55,13 +56,18 @@ pub fn state_entropy(obs: &Tensor, all: &Tensor, k: usize, engine: Engine) -> Te
 /// `cdist(x1, x2)` before its last `clamp_min_(0).sqrt_()`, for x1 of more than 25 rows (where
 /// cdist takes this path): ATen's `_euclidean_dist` (`aten/src/ATen/native/Distance.cpp`) op
 /// for op — [−2·x1, ‖x1‖², 1] · [x2, 1, ‖x2‖²]ᵀ — so the same GEMM gives the same bits
-/// (`the_state_entropy_is_cdist_and_topks_to_the_bit` holds it to cdist).
-fn cdist_squared(x1: &Tensor, x2: &Tensor) -> Tensor {
-    let x1_norm = x1.pow_tensor_scalar(2).sum_dim_intlist(-1, true, None::<Kind>);
+/// (`the_state_entropy_is_cdist_and_topks_to_the_bit` holds it to cdist). `x1_` is
+/// [`cdist_left`]'s, built once for every part of the store.
+fn cdist_squared(x1_: &Tensor, x2: &Tensor) -> Tensor {
     let x2_norm = x2.pow_tensor_scalar(2).sum_dim_intlist(-1, true, None::<Kind>);
-    let x1_ = Tensor::cat(&[x1 * -2.0, x1_norm.shallow_clone(), x1_norm.ones_like()], -1);
     let x2_ = Tensor::cat(&[x2.shallow_clone(), x2_norm.ones_like(), x2_norm], -1);
     x1_.matmul(&x2_.tr()).contiguous()
+}
+
+/// The left factor of [`cdist_squared`]: [−2·x1, ‖x1‖², 1].
+fn cdist_left(x1: &Tensor) -> Tensor {
+    let x1_norm = x1.pow_tensor_scalar(2).sum_dim_intlist(-1, true, None::<Kind>);
+    Tensor::cat(&[x1 * -2.0, x1_norm.shallow_clone(), x1_norm.ones_like()], -1)
 }
 
 /// The k1-th smallest value (from 1) of each row of the `[B, N_i]` CPU f32 blocks laid side
@@ -419,7 +425,7 @@ mod tests {
                 let part = all.narrow(0, 0, 10_000.min(n));
                 let d: Vec<f32> = Vec::try_from(Tensor::cdist(&obs, &part, 2.0, None::<i64>).view([-1])).unwrap();
                 let ours: Vec<f32> =
-                    Vec::try_from(cdist_squared(&obs, &part).clamp_min(0.0).sqrt().view([-1])).unwrap();
+                    Vec::try_from(cdist_squared(&cdist_left(&obs), &part).clamp_min(0.0).sqrt().view([-1])).unwrap();
                 let differ = d.iter().zip(&ours).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
                 assert_eq!(differ, 0, "{rows} rows against {n}: distances not cdist's");
             }
