@@ -161,6 +161,21 @@ enum Cmd {
         #[arg(long, default_value = "third_party/torch/bin/python")]
         python: String,
     },
+    /// Microseconds of the forward passes of every env step — the sampled action and the
+    /// reward ensemble's r̂ of one row — beside B-Pref's `act` and `r_hat` in PyTorch
+    PerStep {
+        #[arg(long, default_value_t = 17)]
+        obs: i64,
+        #[arg(long, default_value_t = 6)]
+        act: i64,
+        #[arg(long, default_value_t = 256)]
+        hidden: i64,
+        #[arg(long, default_value_t = 3000)]
+        iters: usize,
+        /// Python with torch==2.13.0; empty to skip PyTorch.
+        #[arg(long, default_value = "third_party/torch/bin/python")]
+        python: String,
+    },
     /// Milliseconds of one unsupervised-phase intrinsic reward (the k-NN state entropy of a
     /// batch against every stored state), beside B-Pref's `compute_state_entropy` in PyTorch
     StateEntropy {
@@ -536,6 +551,46 @@ fn main() -> Result<()> {
                 ratio(ms),
                 ratio(ours_ms)
             );
+            Ok(())
+        }
+        Cmd::PerStep { obs, act, hidden, iters, python } => {
+            tch::set_num_threads(1);
+            eprintln!(
+                "per-step: obs {obs}, act {act}, actor {hidden} × 2, reward 3 × 256 × 3, 1 thread, median of {iters}"
+            );
+            let torch: std::collections::HashMap<String, f64> = if python.is_empty() {
+                Default::default()
+            } else {
+                let args: Vec<String> = [obs, act, hidden, iters as i64, 1].iter().map(|v| v.to_string()).collect();
+                python_json_lines(&python, "per_step.py", &args)?
+                    .into_iter()
+                    .map(|v| (v["workload"].as_str().unwrap_or("").to_string(), v["ms"].as_f64().unwrap_or(f64::NAN)))
+                    .collect()
+            };
+            let [act_s, base_s, saf_s] = nn::per_step(obs, act, hidden, iters);
+            println!();
+            println!(
+                "| per env step | PyTorch (B-Pref) | libtorch ops | reed's | libtorch / PyTorch | reed / PyTorch |"
+            );
+            println!("|---|---:|---:|---:|---:|---:|");
+            for (name, key, (before, now)) in [
+                ("sampled action", "act", act_s),
+                ("r̂ of one row, base net", "r_hat", base_s),
+                ("r̂ of one row, SAF net", "r_hat", saf_s),
+            ] {
+                let t = torch.get(key).copied();
+                let us = |s: f64| format!("{:.1} µs", s * 1e6);
+                let ratio = |s: f64| t.map_or("-".into(), |t| format!("{:.2}", s * 1e3 / t));
+                println!(
+                    "| {name} | {} | {} | {} | {} | {} |",
+                    t.map_or("-".into(), |t| us(t / 1e3)),
+                    us(before),
+                    us(now),
+                    ratio(before),
+                    ratio(now)
+                );
+            }
+            println!("(PyTorch's r̂ is B-Pref's base net; the SAF row's ratio is over it too)");
             Ok(())
         }
         Cmd::StateEntropy { batch, n, obs, k, iters, threads, python } => {

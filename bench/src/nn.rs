@@ -223,3 +223,34 @@ pub fn state_entropy(batch: i64, n: i64, obs: i64, k: usize, iters: usize) -> (f
     }
     (topk_s, ours_s)
 }
+
+/// Median seconds of the two forward passes a SAC run makes on every env step, through
+/// libtorch's ops as before and through what a run takes now: the sampled action
+/// (`actor.sample(..).action`, with the log-probability, before; `Sac::act` now) and the
+/// reward ensemble's r̂ of one row (`predict_libtorch`; `predict`, reed's forward on the
+/// CPU), for PEBBLE's base net and REED's SAF net. Asserts each pair gives the same bits.
+pub fn per_step(obs: i64, act: i64, hidden: i64, iters: usize) -> [(f64, f64); 3] {
+    use reed_learner::reward::{RewardArch, RewardConfig, RewardEnsemble};
+    tch::manual_seed(0);
+    let sac = Sac::new(SacConfig { hidden_dim: hidden, ..SacConfig::dmc(obs, act, 1e-3) }, Device::Cpu);
+    let o: Vec<f32> = Vec::try_from(Tensor::randn([obs], (Kind::Float, Device::Cpu))).expect("f32");
+    let a: Vec<f32> = Vec::try_from(Tensor::rand([act], (Kind::Float, Device::Cpu)) * 2.0 - 1.0).expect("f32");
+    let before = || {
+        tch::no_grad(|| {
+            let t = Tensor::from_slice(&o).view([1, obs]);
+            Vec::<f32>::try_from(sac.actor.sample(&t).action.view([-1])).expect("f32")
+        })
+    };
+    tch::manual_seed(1);
+    let want = before();
+    tch::manual_seed(1);
+    assert_eq!(sac.act(&o, true), want, "Sac::act draws actor.sample's action");
+    let act_s = (time(20, iters, || drop(before())), time(20, iters, || drop(sac.act(&o, true))));
+    let saf = RewardArch::Saf { state_embed: 20, action_embed: 4 };
+    let r = [RewardArch::Base, saf].map(|arch| {
+        let ens = RewardEnsemble::new(RewardConfig::pebble(obs, act, arch), Device::Cpu);
+        assert_eq!(ens.predict(&o, &a), ens.predict_libtorch(&o, &a), "reed's r̂ is libtorch's");
+        (time(20, iters, || drop(ens.predict_libtorch(&o, &a))), time(20, iters, || drop(ens.predict(&o, &a))))
+    });
+    [act_s, r[0], r[1]]
+}

@@ -206,6 +206,37 @@ impl BoundLinear {
     }
 }
 
+/// MKL VML's `vmsTanh`: `r[i] = tanh(a[i])` for `n` floats, in accuracy `mode`.
+type VmsTanh = unsafe extern "C" fn(n: i32, a: *const f32, r: *mut f32, mode: i64);
+
+fn mkl_vms_tanh() -> Option<VmsTanh> {
+    static TANH: OnceLock<Option<VmsTanh>> = OnceLock::new();
+    // SAFETY: MKL's `vmsTanh` has the C signature `VmsTanh` (LP64 `MKL_INT` n, `MKL_INT64` mode).
+    *TANH.get_or_init(|| symbol(c"vmsTanh").map(|f| unsafe { std::mem::transmute::<_, VmsTanh>(f) }))
+}
+
+/// tanh in place, as libtorch computes `Tensor::tanh` on the CPU: its float kernel calls MKL
+/// VML's `vmsTanh` in high accuracy (`at::vml::vtanh`: `VML_HA | VML_FTZDAZ_OFF |
+/// VML_ERRMODE_IGNORE`), whose last bit differs from glibc's `tanhf` for ~40 % of inputs
+/// (`reward_cpu`'s test `one_rows_prediction_is_libtorchs_to_the_bit`). Without MKL, `f32::tanh`.
+pub fn tanh(v: &mut [f32]) {
+    const VML_HA: i64 = 0x2;
+    const VML_ERRMODE_IGNORE: i64 = 0x100;
+    const VML_FTZDAZ_OFF: i64 = 0x14_0000;
+    match mkl_vms_tanh() {
+        Some(f) => {
+            for part in v.chunks_mut(i32::MAX as usize) {
+                // SAFETY: `part` holds `part.len()` floats; VML reads and writes them in place
+                // (`a` and `r` may be the same array).
+                unsafe {
+                    f(part.len() as i32, part.as_ptr(), part.as_mut_ptr(), VML_HA | VML_FTZDAZ_OFF | VML_ERRMODE_IGNORE)
+                }
+            }
+        }
+        None => v.iter_mut().for_each(|x| *x = x.tanh()),
+    }
+}
+
 /// The reward and SPR nets' LeakyReLU's negative slope: torch's default, B-Pref's and
 /// ml-reed's `nn.LeakyReLU()`.
 pub(crate) const LEAKY_SLOPE: f32 = 0.01;

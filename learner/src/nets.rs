@@ -153,6 +153,14 @@ impl Actor {
         ActionSample { action: x.tanh(), log_prob }
     }
 
+    /// `dist.rsample()` alone, for acting: [`Actor::sample`]'s action by the same ops on the
+    /// same draw, without the log-probability's eleven ops an env step never reads.
+    pub fn sample_action(&self, obs: &Tensor) -> Tensor {
+        let (mu, log_std) = self.gaussian(obs);
+        let noise = mu.randn_like();
+        (&mu + log_std.exp() * noise).tanh()
+    }
+
     /// `dist.rsample()` with its log-probability.
     pub fn sample(&self, obs: &Tensor) -> ActionSample {
         let (mu, _) = self.gaussian(obs);

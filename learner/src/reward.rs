@@ -17,7 +17,7 @@ use tch::{Device, Kind, Tensor};
 use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::{LinearInit, linear};
 use crate::optim::Optim;
-use crate::reward_cpu::CpuReward;
+use crate::reward_cpu::{BoundEnsemble, CpuReward};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RewardArch {
@@ -154,6 +154,9 @@ pub struct RewardEnsemble {
     pub members: Vec<RewardNet>,
     pub opt: Optim,
     device: Device,
+    /// The members bound for [`RewardEnsemble::predict`] on the CPU (their tensors shared:
+    /// every write to them is in place, `copy_` or the optimiser's, so the binding holds).
+    bound: std::sync::OnceLock<BoundEnsemble>,
 }
 
 impl RewardEnsemble {
@@ -162,7 +165,7 @@ impl RewardEnsemble {
         let members = (0..cfg.members).map(|m| RewardNet::new(&(vs.root() / format!("member{m}")), &cfg)).collect();
         // One Adam over every member's parameters, as PEBBLE's reward model has.
         let opt = Optim::adam(&vs, cfg.lr, (0.9, 0.999));
-        RewardEnsemble { cfg, vs, members, opt, device }
+        RewardEnsemble { cfg, vs, members, opt, device, bound: std::sync::OnceLock::new() }
     }
 
     /// The ensemble as safetensors, for PyTorch and anything else: PyTorch's names for the
@@ -194,8 +197,19 @@ impl RewardEnsemble {
     }
 
     /// The ensemble mean r̂(s, a) for `n` rows (row-major obs and actions): what relabelling
-    /// writes into the replay buffer.
+    /// writes into the replay buffer, and what every step stores. On the CPU it runs without
+    /// libtorch (`BoundEnsemble::predict`: the same calls into MKL, libtorch's values to the bit),
+    /// as the step's ~30 small ops cost far more in dispatch than in arithmetic.
     pub fn predict(&self, obs: &[f32], act: &[f32]) -> Vec<f32> {
+        if self.device == Device::Cpu && self.cfg.engine == Engine::Auto {
+            // Bound once: binding costs more than a one-row prediction.
+            return self.bound.get_or_init(|| BoundEnsemble::bind(&self.vs, &self.cfg)).predict(obs, act);
+        }
+        self.predict_libtorch(obs, act)
+    }
+
+    /// [`RewardEnsemble::predict`] through libtorch's ops.
+    pub fn predict_libtorch(&self, obs: &[f32], act: &[f32]) -> Vec<f32> {
         let n = (obs.len() / self.cfg.obs_dim as usize) as i64;
         tch::no_grad(|| {
             let o = Tensor::from_slice(obs).view([n, self.cfg.obs_dim]).to_device(self.device);

@@ -23,10 +23,10 @@
 
 use std::collections::HashMap;
 
-use tch::Tensor;
+use tch::{Tensor, nn};
 
-use crate::blas::{BoundLinear, gemm, leaky_relu, leaky_relu_back, view};
-use crate::reward::{Preference, RewardEnsemble};
+use crate::blas::{BoundLinear, gemm, leaky_relu, leaky_relu_back, tanh, view};
+use crate::reward::{Preference, RewardConfig, RewardEnsemble};
 
 /// About how many rows a chunk holds (whole pairs): 512 rows × 256 units is 512 KB an
 /// activation, so a chunk's few activations stay in this CPU's cache.
@@ -108,11 +108,17 @@ struct Scratch {
     dx: Vec<f32>,
 }
 
-/// The ensemble's members bound to its tensors, with a gradient buffer per parameter.
-pub struct CpuReward {
+/// The ensemble's members bound to its tensors: the forward passes, for training and for
+/// prediction.
+pub struct BoundEnsemble {
     obs_dim: usize,
     act_dim: usize,
     members: Vec<Member>,
+}
+
+/// The ensemble's members bound to its tensors, with a gradient buffer per parameter.
+pub struct CpuReward {
+    net: BoundEnsemble,
     grads: HashMap<String, Vec<f32>>,
     scratch: Scratch,
 }
@@ -124,27 +130,86 @@ pub struct MinibatchStats {
     pub right: Vec<i64>,
 }
 
-impl CpuReward {
-    pub fn bind(ens: &RewardEnsemble) -> CpuReward {
-        let vars = ens.vs.variables();
-        let members = (0..ens.cfg.members)
+impl BoundEnsemble {
+    /// The members of the ensemble `vs` holds, its tensors shared (not copied): what they hold
+    /// when a pass runs is what it computes with.
+    pub fn bind(vs: &nn::VarStore, cfg: &RewardConfig) -> BoundEnsemble {
+        let vars = vs.variables();
+        let members = (0..cfg.members)
             .map(|m| {
                 let p = format!("member{m}");
                 let encoders = vars
                     .contains_key(&format!("{p}.state_encoder.weight"))
                     .then(|| [bind(&vars, &format!("{p}.state_encoder")), bind(&vars, &format!("{p}.action_encoder"))]);
-                let trunk = (0..ens.cfg.layers).map(|i| bind(&vars, &format!("{p}.trunk.{i}"))).collect();
+                let trunk = (0..cfg.layers).map(|i| bind(&vars, &format!("{p}.trunk.{i}"))).collect();
                 Member { encoders, trunk, head: bind(&vars, &format!("{p}.head")) }
             })
             .collect();
-        let grads = vars.iter().map(|(name, t)| (name.clone(), vec![0.0; t.numel()])).collect();
-        CpuReward {
-            obs_dim: ens.cfg.obs_dim as usize,
-            act_dim: ens.cfg.act_dim as usize,
-            members,
-            grads,
-            scratch: Scratch::default(),
+        BoundEnsemble { obs_dim: cfg.obs_dim as usize, act_dim: cfg.act_dim as usize, members }
+    }
+
+    /// The ensemble mean r̂(s, a) for `obs.len() / obs_dim` rows (row-major), as
+    /// [`RewardEnsemble::predict_libtorch`] computes it, to the bit: every member's forward
+    /// pass through the same MKL calls, libtorch's tanh, the members summed in order and
+    /// divided by their count (`tests/reward_cpu.rs`).
+    pub fn predict(&self, obs: &[f32], act: &[f32]) -> Vec<f32> {
+        let rows = obs.len() / self.obs_dim;
+        assert_eq!(act.len(), rows * self.act_dim, "one action per observation");
+        let mut sc = Scratch { obs: obs.to_vec(), act: act.to_vec(), ..Scratch::default() };
+        let mut sum = vec![0f32; rows];
+        for m in 0..self.members.len() {
+            self.head_input(m, rows, &mut sc);
+            self.members[m].head.forward(&sc.h[self.members[m].trunk.len()], rows, false, &mut sc.r);
+            tanh(&mut sc.r);
+            sum.iter_mut().zip(&sc.r).for_each(|(s, r)| *s += r);
         }
+        let n = self.members.len() as f32;
+        sum.iter_mut().for_each(|s| *s /= n);
+        sum
+    }
+
+    /// r̂ for the chunk's rows into `sc.r`, keeping each layer's input.
+    fn forward(&self, m: usize, rows: usize, sc: &mut Scratch) {
+        self.head_input(m, rows, sc);
+        self.members[m].head.forward(&sc.h[self.members[m].trunk.len()], rows, false, &mut sc.r);
+        // Training's tanh is glibc's, the function that was checked over seeds against
+        // libtorch's step (docs/results.md §7); `predict` takes libtorch's own.
+        sc.r.iter_mut().for_each(|v| *v = v.tanh());
+    }
+
+    /// The head's input for the chunk's rows into `sc.h[depth]`, keeping each layer's input.
+    fn head_input(&self, m: usize, rows: usize, sc: &mut Scratch) {
+        let net = &self.members[m];
+        sc.h.resize(net.trunk.len() + 1, Vec::new());
+        let x0 = &mut sc.h[0];
+        x0.clear();
+        match &net.encoders {
+            Some([se, ae]) => {
+                se.forward(&sc.obs, rows, true, &mut sc.hs);
+                ae.forward(&sc.act, rows, true, &mut sc.ha);
+                for (s, a) in sc.hs.chunks_exact(se.out).zip(sc.ha.chunks_exact(ae.out)) {
+                    x0.extend_from_slice(s);
+                    x0.extend_from_slice(a);
+                }
+            }
+            None => {
+                for (s, a) in sc.obs.chunks_exact(self.obs_dim).zip(sc.act.chunks_exact(self.act_dim)) {
+                    x0.extend_from_slice(s);
+                    x0.extend_from_slice(a);
+                }
+            }
+        }
+        for (l, layer) in net.trunk.iter().enumerate() {
+            let (inp, out) = sc.h.split_at_mut(l + 1);
+            layer.forward(&inp[l], rows, true, &mut out[0]);
+        }
+    }
+}
+
+impl CpuReward {
+    pub fn bind(ens: &RewardEnsemble) -> CpuReward {
+        let grads = ens.vs.variables().iter().map(|(name, t)| (name.clone(), vec![0.0; t.numel()])).collect();
+        CpuReward { net: BoundEnsemble::bind(&ens.vs, &ens.cfg), grads, scratch: Scratch::default() }
     }
 
     /// The gradient of parameter `name` from the last [`CpuReward::minibatch`].
@@ -155,11 +220,11 @@ impl CpuReward {
     /// Member m's loss on pairs `order[m]` of `data` (every member on its own pairs, as
     /// `train_epoch` shuffles them), summed over members, with every gradient filled.
     pub fn minibatch(&mut self, data: &[Preference], order: &[&[usize]]) -> MinibatchStats {
-        assert_eq!(order.len(), self.members.len(), "one order per member");
+        assert_eq!(order.len(), self.net.members.len(), "one order per member");
         self.grads.values_mut().for_each(|g| g.iter_mut().for_each(|v| *v = 0.0));
-        let len = data[order[0][0]].obs[0].len() / self.obs_dim;
+        let len = data[order[0][0]].obs[0].len() / self.net.obs_dim;
         let pairs_per_chunk = (CHUNK_ROWS / (2 * len)).max(1);
-        let mut stats = MinibatchStats { loss: 0.0, right: vec![0; self.members.len()] };
+        let mut stats = MinibatchStats { loss: 0.0, right: vec![0; self.net.members.len()] };
         let mut sc = std::mem::take(&mut self.scratch);
         for (m, idx) in order.iter().enumerate() {
             let b = idx.len() as f64;
@@ -174,7 +239,7 @@ impl CpuReward {
                         sc.act.extend_from_slice(&data[i].act[k]);
                     }
                 }
-                self.forward(m, rows, &mut sc);
+                self.net.forward(m, rows, &mut sc);
                 // Σ_t r̂ per segment, the pair's log-softmax, and ∂L/∂R onto every step; per
                 // pair in f64 (segment returns of tens, where f32 keeps only ~1e-6 of p).
                 for (j, &i) in chunk.iter().enumerate() {
@@ -204,39 +269,9 @@ impl CpuReward {
         stats
     }
 
-    /// r̂ for the chunk's rows into `sc.r`, keeping each layer's input.
-    fn forward(&self, m: usize, rows: usize, sc: &mut Scratch) {
-        let net = &self.members[m];
-        sc.h.resize(net.trunk.len() + 1, Vec::new());
-        let x0 = &mut sc.h[0];
-        x0.clear();
-        match &net.encoders {
-            Some([se, ae]) => {
-                se.forward(&sc.obs, rows, true, &mut sc.hs);
-                ae.forward(&sc.act, rows, true, &mut sc.ha);
-                for (s, a) in sc.hs.chunks_exact(se.out).zip(sc.ha.chunks_exact(ae.out)) {
-                    x0.extend_from_slice(s);
-                    x0.extend_from_slice(a);
-                }
-            }
-            None => {
-                for (s, a) in sc.obs.chunks_exact(self.obs_dim).zip(sc.act.chunks_exact(self.act_dim)) {
-                    x0.extend_from_slice(s);
-                    x0.extend_from_slice(a);
-                }
-            }
-        }
-        for (l, layer) in net.trunk.iter().enumerate() {
-            let (inp, out) = sc.h.split_at_mut(l + 1);
-            layer.forward(&inp[l], rows, true, &mut out[0]);
-        }
-        net.head.forward(&sc.h[net.trunk.len()], rows, false, &mut sc.r);
-        sc.r.iter_mut().for_each(|v| *v = v.tanh());
-    }
-
     /// Accumulates the chunk's gradients from dL/du in `sc.r` (the head's pre-tanh output).
     fn backward(&mut self, m: usize, rows: usize, sc: &mut Scratch) {
-        let net = &self.members[m];
+        let net = &self.net.members[m];
         let grads = &mut self.grads;
         let depth = net.trunk.len();
         net.head.backward(&sc.h[depth], &sc.r, rows, grads, Some(&mut sc.dh));

@@ -290,7 +290,7 @@ impl Sac {
     pub fn act(&self, obs: &[f32], sample: bool) -> Vec<f32> {
         tch::no_grad(|| {
             let o = Tensor::from_slice(obs).to_device(self.device).view([1, self.cfg.obs_dim]);
-            let a = if sample { self.actor.sample(&o).action } else { self.actor.mean_action(&o) };
+            let a = if sample { self.actor.sample_action(&o) } else { self.actor.mean_action(&o) };
             Vec::<f32>::try_from(a.view([-1]).to_device(Device::Cpu)).expect("f32 action")
         })
     }

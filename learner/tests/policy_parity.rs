@@ -7,8 +7,12 @@ use reed_learner::ppo::{Ppo, PpoConfig, Rollout, StreamSteps};
 use reed_learner::sac::{Sac, SacConfig};
 use tch::{Device, Kind, Tensor};
 
+/// libtorch's generator is one per process: the tests take turns with it.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn pure_rust_policy_equals_tch_forward() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // The third clamps far tighter than B-Pref's (−5, 2): the weights' header carries it.
     for (obs_dim, act_dim, hidden, log_std_bounds) in
         [(24, 6, 64, (-5.0, 2.0)), (78, 12, 1024, (-5.0, 2.0)), (24, 6, 64, (-0.5, 0.1))]
@@ -39,6 +43,7 @@ fn pure_rust_policy_equals_tch_forward() {
 
 #[test]
 fn malformed_weights_are_refused() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     assert!(Policy::from_safetensors(b"not safetensors").is_err());
     let sac = Sac::new(SacConfig { hidden_dim: 8, ..SacConfig::dmc(4, 2, 1e-3) }, Device::Cpu);
     for bad in ["nan,1", "2,-5", "-5", "-5,inf", "a,b"] {
@@ -56,6 +61,7 @@ fn malformed_weights_are_refused() {
 
 #[test]
 fn pure_rust_ppo_policy_equals_tch_forward_with_the_same_normalisation() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(5);
     let (od, ad) = (17usize, 6usize);
     let cfg = PpoConfig {
@@ -118,4 +124,28 @@ fn pure_rust_ppo_policy_equals_tch_forward_with_the_same_normalisation() {
     let mut acted = vec![0.0; 8 * ad];
     policy.act(obs, Some(&noise), &mut acted).unwrap();
     assert!(acted.iter().zip(&got).all(|(a, d)| *a == d.clamp(-1.0, 1.0)));
+}
+
+/// The acting path's draw (`Actor::sample_action`, what `Sac::act` takes) is `Actor::sample`'s
+/// action to the bit from the same generator state, and leaves the generator where `sample`
+/// does: a run that acts through it is the same run.
+#[test]
+fn the_acting_draw_is_samples_action_to_the_bit() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    for (obs_dim, act_dim, hidden, n) in [(17, 6, 256, 1), (24, 6, 64, 1), (78, 12, 256, 1), (24, 6, 64, 5)] {
+        tch::manual_seed(7);
+        let sac = Sac::new(SacConfig { hidden_dim: hidden, ..SacConfig::dmc(obs_dim, act_dim, 1e-3) }, Device::Cpu);
+        let obs = Tensor::randn([n, obs_dim], (Kind::Float, Device::Cpu)) * 3.0;
+        for seed in 0..50 {
+            tch::manual_seed(seed);
+            let want: Vec<f32> = Vec::try_from(tch::no_grad(|| sac.actor.sample(&obs).action).view([-1])).unwrap();
+            let next_want = Tensor::randn([1], (Kind::Float, Device::Cpu)).double_value(&[0]);
+            tch::manual_seed(seed);
+            let got: Vec<f32> = Vec::try_from(tch::no_grad(|| sac.actor.sample_action(&obs)).view([-1])).unwrap();
+            let next_got = Tensor::randn([1], (Kind::Float, Device::Cpu)).double_value(&[0]);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "{obs_dim}/{act_dim}, seed {seed}");
+            assert_eq!(next_got.to_bits(), next_want.to_bits(), "the generator moved on alike");
+        }
+    }
 }

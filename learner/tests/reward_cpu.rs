@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use reed_common::Label;
 use reed_common::config::Engine;
 use reed_learner::reward::{Preference, RewardArch, RewardConfig, RewardEnsemble, bradley_terry_loss};
-use reed_learner::reward_cpu::CpuReward;
+use reed_learner::reward_cpu::{BoundEnsemble, CpuReward};
 use tch::{Device, Kind, Tensor};
 
 const OBS: i64 = 5;
@@ -190,5 +190,44 @@ fn epochs_and_a_round_are_libtorchs() {
             sa.loss,
             sb.loss
         );
+    }
+}
+
+/// r̂ for one row (what `LearnerCore::push` stores each step) and for many (relabelling): the
+/// CPU forward gives libtorch's values to the bit, for both architectures, at this file's
+/// sizes and at the presets' (256 units; cheetah's, walker's and quadruped's dimensions).
+#[test]
+fn predictions_are_libtorchs_to_the_bit() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    tch::set_num_threads(1);
+    let small = |arch| ensemble(arch, Engine::Auto);
+    let preset = |obs: i64, act: i64, arch| {
+        tch::manual_seed(obs);
+        RewardEnsemble::new(RewardConfig::pebble(obs, act, arch), Device::Cpu)
+    };
+    let saf = RewardArch::Saf { state_embed: 20, action_embed: 4 };
+    let ensembles = [
+        small(RewardArch::Base),
+        small(SAF),
+        preset(17, 6, RewardArch::Base),
+        preset(17, 6, saf),
+        preset(24, 6, saf),
+        preset(78, 12, RewardArch::Base),
+        preset(78, 12, saf),
+    ];
+    for ens in &ensembles {
+        let cpu = BoundEnsemble::bind(&ens.vs, &ens.cfg);
+        let (od, ad) = (ens.cfg.obs_dim, ens.cfg.act_dim);
+        for seed in 0..200 {
+            let rows = [1, 1, 1, 2, 3, 8, 20, 600][seed % 8] as i64;
+            tch::manual_seed(1000 + seed as i64);
+            let obs = Vec::<f32>::try_from(Tensor::randn([rows * od], (Kind::Float, Device::Cpu))).unwrap();
+            let act = Vec::<f32>::try_from(Tensor::rand([rows * ad], (Kind::Float, Device::Cpu)) * 2.0 - 1.0).unwrap();
+            let theirs = ens.predict_libtorch(&obs, &act);
+            let ours = cpu.predict(&obs, &act);
+            assert_eq!(ens.predict(&obs, &act), ours, "auto's predict is reed's forward");
+            let bad = ours.iter().zip(&theirs).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+            assert_eq!(bad, 0, "{:?} {od}/{ad}, {rows} rows, seed {seed}: {bad} differ", ens.cfg.arch);
+        }
     }
 }
