@@ -218,7 +218,7 @@ fn mkl_vms_tanh() -> Option<VmsTanh> {
 /// tanh in place, as libtorch computes `Tensor::tanh` on the CPU: its float kernel calls MKL
 /// VML's `vmsTanh` in high accuracy (`at::vml::vtanh`: `VML_HA | VML_FTZDAZ_OFF |
 /// VML_ERRMODE_IGNORE`), whose last bit differs from glibc's `tanhf` for ~40 % of inputs
-/// (`reward_cpu`'s test `one_rows_prediction_is_libtorchs_to_the_bit`). Without MKL, `f32::tanh`.
+/// (`tests/reward_cpu.rs`'s `predictions_are_libtorchs_to_the_bit`). Without MKL, `f32::tanh`.
 pub fn tanh(v: &mut [f32]) {
     const VML_HA: i64 = 0x2;
     const VML_ERRMODE_IGNORE: i64 = 0x100;
