@@ -154,7 +154,8 @@ impl Actor {
     }
 
     /// `dist.rsample()` alone, for acting: [`Actor::sample`]'s action by the same ops on the
-    /// same draw, without the log-probability's dozen ops, which an env step never reads.
+    /// same draw, with one trunk pass where `sample` makes two (one for the noise's shape) and
+    /// without the log-probability's dozen ops, which an env step never reads.
     pub fn sample_action(&self, obs: &Tensor) -> Tensor {
         let (mu, log_std) = self.gaussian(obs);
         let noise = mu.randn_like();
