@@ -19,6 +19,11 @@ for m in heads capped; do
   for sac in runs/faithful/quick-*-sac-s*/; do
     name=$(basename "$sac")
     [ -e "$out/$name" ] || cp -r "$sac" "$out/$name"
+    # A run restored from the archive has no weights, and only its marker says it finished:
+    # without the marker reed-exp would run it again.
+    if [ -e "runs/faithful/$name.done" ] && [ ! -e "$out/$name.done" ]; then
+      cp "runs/faithful/$name.done" "$out/$name.done"
+    fi
   done
   $exp run "bench/matrices/$m.toml" --jobs "$jobs"
 done
