@@ -34,6 +34,14 @@ case "$cmd" in
           exit 1
         }
         dst="$store/$dir/$run"
+        # A run archived under another matrix with this config (name and seed included) is
+        # this run: an ablation's SAC baseline, copied from faithful's by bench/faithful.sh.
+        # It is kept there, once.
+        same=0
+        for other in "$store"/runs/*/"$run"/config.toml; do
+          [ -f "$other" ] && [ "$(dirname "$other")" != "$dst" ] && cmp -s "$other" "$src/config.toml" && same=1
+        done
+        [ "$same" = 1 ] && continue
         # (reed-exp's rule: a run that wrote its final weights finished. One restored from
         # the archive has none: it is archived already.)
         if [ ! -f "$src/actor.safetensors" ]; then
