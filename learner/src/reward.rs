@@ -201,11 +201,17 @@ impl RewardEnsemble {
     /// libtorch (`BoundEnsemble::predict`: the same calls into MKL, libtorch's values to the bit),
     /// as the step's ~30 small ops cost far more in dispatch than in arithmetic.
     pub fn predict(&self, obs: &[f32], act: &[f32]) -> Vec<f32> {
-        if self.device == Device::Cpu && self.cfg.engine == Engine::Auto {
+        if self.on_reeds_cpu_step() {
             // Bound once: binding costs more than a one-row prediction.
             return self.bound.get_or_init(|| BoundEnsemble::bind(&self.vs, &self.cfg)).predict(obs, act);
         }
         self.predict_libtorch(obs, act)
+    }
+
+    /// Whether this ensemble trains and predicts through `reward_cpu` (a CPU ensemble under
+    /// `Engine::Auto`) rather than libtorch's ops.
+    fn on_reeds_cpu_step(&self) -> bool {
+        self.device == Device::Cpu && self.cfg.engine == Engine::Auto
     }
 
     /// [`RewardEnsemble::predict`] through libtorch's ops.
@@ -256,7 +262,7 @@ impl RewardEnsemble {
         let strict = data.iter().filter(|p| p.label.target() != Some(0.5)).count().max(1);
         // On the CPU the step runs without libtorch (`reward_cpu`: the same function); on a
         // GPU through it.
-        let mut cpu = (self.device == Device::Cpu && self.cfg.engine == Engine::Auto).then(|| CpuReward::bind(self));
+        let mut cpu = self.on_reeds_cpu_step().then(|| CpuReward::bind(self));
         let (mut right, mut loss_sum, mut steps) = (vec![0i64; self.members.len()], 0.0, 0);
         for start in (0..n).step_by(self.cfg.batch_size) {
             let end = (start + self.cfg.batch_size).min(n);

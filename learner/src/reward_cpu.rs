@@ -134,15 +134,18 @@ impl BoundEnsemble {
     /// The members of the ensemble `vs` holds, its tensors shared (not copied): what they hold
     /// when a pass runs is what it computes with.
     pub fn bind(vs: &nn::VarStore, cfg: &RewardConfig) -> BoundEnsemble {
-        let vars = vs.variables();
+        Self::bind_vars(&vs.variables(), cfg)
+    }
+
+    fn bind_vars(vars: &HashMap<String, Tensor>, cfg: &RewardConfig) -> BoundEnsemble {
         let members = (0..cfg.members)
             .map(|m| {
                 let p = format!("member{m}");
                 let encoders = vars
                     .contains_key(&format!("{p}.state_encoder.weight"))
-                    .then(|| [bind(&vars, &format!("{p}.state_encoder")), bind(&vars, &format!("{p}.action_encoder"))]);
-                let trunk = (0..cfg.layers).map(|i| bind(&vars, &format!("{p}.trunk.{i}"))).collect();
-                Member { encoders, trunk, head: bind(&vars, &format!("{p}.head")) }
+                    .then(|| [bind(vars, &format!("{p}.state_encoder")), bind(vars, &format!("{p}.action_encoder"))]);
+                let trunk = (0..cfg.layers).map(|i| bind(vars, &format!("{p}.trunk.{i}"))).collect();
+                Member { encoders, trunk, head: bind(vars, &format!("{p}.head")) }
             })
             .collect();
         BoundEnsemble { obs_dim: cfg.obs_dim as usize, act_dim: cfg.act_dim as usize, members }
@@ -158,8 +161,7 @@ impl BoundEnsemble {
         let mut sc = Scratch { obs: obs.to_vec(), act: act.to_vec(), ..Scratch::default() };
         let mut sum = vec![0f32; rows];
         for m in 0..self.members.len() {
-            self.head_input(m, rows, &mut sc);
-            self.members[m].head.forward(&sc.h[self.members[m].trunk.len()], rows, false, &mut sc.r);
+            self.pre_tanh(m, rows, &mut sc);
             tanh(&mut sc.r);
             sum.iter_mut().zip(&sc.r).for_each(|(s, r)| *s += r);
         }
@@ -170,15 +172,15 @@ impl BoundEnsemble {
 
     /// r̂ for the chunk's rows into `sc.r`, keeping each layer's input.
     fn forward(&self, m: usize, rows: usize, sc: &mut Scratch) {
-        self.head_input(m, rows, sc);
-        self.members[m].head.forward(&sc.h[self.members[m].trunk.len()], rows, false, &mut sc.r);
+        self.pre_tanh(m, rows, sc);
         // Training's tanh is glibc's, the function that was checked over seeds against
         // libtorch's step (docs/results.md §7); `predict` takes libtorch's own.
         sc.r.iter_mut().for_each(|v| *v = v.tanh());
     }
 
-    /// The head's input for the chunk's rows into `sc.h[depth]`, keeping each layer's input.
-    fn head_input(&self, m: usize, rows: usize, sc: &mut Scratch) {
+    /// The head's output before its tanh for the chunk's rows into `sc.r`, keeping each
+    /// layer's input.
+    fn pre_tanh(&self, m: usize, rows: usize, sc: &mut Scratch) {
         let net = &self.members[m];
         sc.h.resize(net.trunk.len() + 1, Vec::new());
         let x0 = &mut sc.h[0];
@@ -203,13 +205,15 @@ impl BoundEnsemble {
             let (inp, out) = sc.h.split_at_mut(l + 1);
             layer.forward(&inp[l], rows, true, &mut out[0]);
         }
+        net.head.forward(&sc.h[net.trunk.len()], rows, false, &mut sc.r);
     }
 }
 
 impl CpuReward {
     pub fn bind(ens: &RewardEnsemble) -> CpuReward {
-        let grads = ens.vs.variables().iter().map(|(name, t)| (name.clone(), vec![0.0; t.numel()])).collect();
-        CpuReward { net: BoundEnsemble::bind(&ens.vs, &ens.cfg), grads, scratch: Scratch::default() }
+        let vars = ens.vs.variables();
+        let grads = vars.iter().map(|(name, t)| (name.clone(), vec![0.0; t.numel()])).collect();
+        CpuReward { net: BoundEnsemble::bind_vars(&vars, &ens.cfg), grads, scratch: Scratch::default() }
     }
 
     /// The gradient of parameter `name` from the last [`CpuReward::minibatch`].
