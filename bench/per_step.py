@@ -6,24 +6,20 @@ as B-Pref writes them. `act`: `agent/sac.py`'s `SACAgent.act(obs, sample=True)` 
 `sample()`, the clamp, `to_np`). `r_hat`: `reward_model.py`'s `RewardModel.r_hat` on one
 concat(obs, action) row (every member's `gen_net` — Linear + LeakyReLU × 3, Linear, tanh —
 through `torch.from_numpy(x).float()`, `.detach().cpu().numpy()`, then `np.mean`).
-The modules are built here from those files' definitions (B-Pref's own import pulls in gym and
-dmc2gym). Args: obs act hidden iters threads. Prints one JSON line per workload."""
+The trunk is `bpref_torch.mlp` and the reward net `reward_epoch.gen_net` (B-Pref's own import
+pulls in gym and dmc2gym); the actor's `SquashedNormal` is written here, as `act` samples it.
+Args: obs act hidden iters threads. Prints one JSON line per workload."""
 import json
 import sys
-import time
 
 import numpy as np
 import torch
 from torch import distributions as pyd
 from torch import nn
 
-
-def mlp(i, h, o, depth):
-    layers = [nn.Linear(i, h), nn.ReLU(inplace=True)]
-    for _ in range(depth - 1):
-        layers += [nn.Linear(h, h), nn.ReLU(inplace=True)]
-    layers.append(nn.Linear(h, o))
-    return nn.Sequential(*layers)
+from bpref_torch import mlp
+from nn import timed  # bench/nn.py (torch's nn is `nn` here)
+from reward_epoch import gen_net
 
 
 class SquashedNormal(pyd.transformed_distribution.TransformedDistribution):
@@ -58,15 +54,6 @@ def act(actor, obs):
     return action[0].cpu().detach().numpy()  # utils.to_np
 
 
-def gen_net(in_size, out_size, H, n_layers):
-    net = []
-    for _ in range(n_layers):
-        net += [nn.Linear(in_size, H), nn.LeakyReLU()]
-        in_size = H
-    net += [nn.Linear(in_size, out_size), nn.Tanh()]
-    return nn.Sequential(*net)
-
-
 def r_hat(ensemble, x):
     r_hats = []
     for member in ensemble:
@@ -74,27 +61,16 @@ def r_hat(ensemble, x):
     return np.mean(np.array(r_hats))
 
 
-def median_ms(iters, f):
-    for _ in range(20):
-        f()
-    times = []
-    for _ in range(iters):
-        t = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t)
-    return sorted(times)[len(times) // 2] * 1e3
-
-
 def main(obs_dim, act_dim, hidden, iters, threads):
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     actor = DiagGaussianActor(obs_dim, act_dim, hidden, 2, (-5.0, 2.0)).eval()
-    ensemble = [gen_net(obs_dim + act_dim, 1, 256, 3) for _ in range(3)]
+    ensemble = [nn.Sequential(*gen_net(obs_dim + act_dim)) for _ in range(3)]
     obs = np.random.randn(obs_dim).astype(np.float32)
     x = np.random.randn(obs_dim + act_dim).astype(np.float32)
     # Neither runs under no_grad in B-Pref (train_PEBBLE.py: eval_mode only; r_hat detaches).
-    print(json.dumps({"workload": "act", "ms": median_ms(iters, lambda: act(actor, obs))}))
-    print(json.dumps({"workload": "r_hat", "ms": median_ms(iters, lambda: r_hat(ensemble, x))}))
+    print(json.dumps({"workload": "act", "ms": timed(lambda: act(actor, obs), 20, iters)}))
+    print(json.dumps({"workload": "r_hat", "ms": timed(lambda: r_hat(ensemble, x), 20, iters)}))
 
 
 if __name__ == "__main__":
