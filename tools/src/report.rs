@@ -48,7 +48,7 @@ pub enum ReportError {
     Config { path: PathBuf, source: reed_common::config::ConfigError },
     #[error("no finished runs under {0}")]
     Empty(String),
-    #[error("run {name} is in both {} and {}: a seed would count twice", first.display(), second.display())]
+    #[error("run {name} is in both {} and {} with one config and other evaluations: a seed would count twice", first.display(), second.display())]
     Duplicate { name: String, first: PathBuf, second: PathBuf },
     #[error("{task}: no finished {baseline} (true reward) run to normalise by")]
     NoBaseline { task: String, baseline: &'static str },
@@ -187,10 +187,11 @@ fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>, Option<String>) {
     (d, commit, teacher)
 }
 
-/// The runs in the subdirectories of `dirs` (each run a directory with a `config.toml`). A
-/// run name found in two of them is counted once if both are the same run (a copy: same
-/// config and evaluations), and is an error otherwise: the same seed counted twice would
-/// narrow every interval.
+/// The runs in the subdirectories of `dirs` (each run a directory with a `config.toml`). A run
+/// is its name and its config: an ablation's runs share their names with the matrix they
+/// vary (`--set` overrides are not in the name) and are other runs. A run (name and config)
+/// found twice is counted once if both copies have the same evaluations, and is an error
+/// otherwise: the same seed counted twice would narrow every interval.
 pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
     let mut paths: Vec<PathBuf> = Vec::new();
     for dir in dirs {
@@ -200,11 +201,10 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
         paths.extend(here);
     }
     let mut out = Collected::default();
-    let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
-    let same_run = |a: &Path, b: &Path| {
-        let cfg = |p: &Path| RunConfig::from_file(&p.join(files::CONFIG)).ok().map(|c| flat_config(&c));
+    let mut seen: BTreeMap<(String, BTreeMap<String, String>), PathBuf> = BTreeMap::new();
+    let same_curve = |a: &Path, b: &Path| {
         let curve = |p: &Path| read_run(p).ok().map(|c| c.points);
-        cfg(a).is_some() && cfg(a) == cfg(b) && curve(a).is_some() && curve(a) == curve(b)
+        curve(a).is_some() && curve(a) == curve(b)
     };
     for run in paths {
         let config = run.join(files::CONFIG);
@@ -212,14 +212,15 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
             continue;
         }
         let cfg = RunConfig::from_file(&config).map_err(|source| ReportError::Config { path: config, source })?;
-        if let Some(first) = seen.get(&cfg.name) {
-            if same_run(first, &run) {
+        let identity = (cfg.name.clone(), flat_config(&cfg));
+        if let Some(first) = seen.get(&identity) {
+            if same_curve(first, &run) {
                 out.copies.push(cfg.name);
                 continue;
             }
             return Err(ReportError::Duplicate { name: cfg.name, first: first.clone(), second: run });
         }
-        seen.insert(cfg.name.clone(), run.clone());
+        seen.insert(identity, run.clone());
         if cfg.reward == RewardSource::Model {
             out.reused.push(cfg.name);
             continue;
@@ -499,7 +500,8 @@ fn mean_of(xs: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 }
 
 /// Each run's column: its method, and the config keys in which the runs of its row and
-/// method differ (so different settings are never pooled as seeds).
+/// method differ (so different settings are never pooled as seeds; a key one run leaves unset
+/// takes the config's default, shown so).
 fn columns(runs: &[RunResult]) -> Vec<Column> {
     let mut groups: BTreeMap<(RowKey, Method), Vec<usize>> = BTreeMap::new();
     for (i, r) in runs.iter().enumerate() {
@@ -518,7 +520,7 @@ fn columns(runs: &[RunResult]) -> Vec<Column> {
         for &i in &idx {
             let variant = differing
                 .iter()
-                .map(|k| format!("{k}={}", runs[i].config.get(*k).map_or("(none)", String::as_str)))
+                .map(|k| format!("{k}={}", runs[i].config.get(*k).map_or("(unset: the default)", String::as_str)))
                 .collect::<Vec<_>>()
                 .join(", ");
             out[i] = Column { method, variant };

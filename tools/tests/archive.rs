@@ -35,15 +35,20 @@ fn every_archived_run_reads_through_the_schema() {
         assert!(!lines.contains(&MetricsLine::Other), "{}: a kind the schema does not know", run.display());
         assert!(matches!(lines[0], MetricsLine::Start { .. }), "{}", run.display());
         assert!(lines.iter().any(|l| matches!(l, MetricsLine::Eval { .. })), "{}", run.display());
-        let dir = into.join(run.file_name().unwrap());
+        // Laid out as archived, a directory per matrix: an ablation's runs share names with
+        // the matrix they vary.
+        let matrix = run.parent().unwrap().file_name().unwrap();
+        let dir = into.join(matrix).join(run.file_name().unwrap());
         std::fs::create_dir_all(&dir).unwrap();
         std::fs::write(dir.join("metrics.jsonl"), &text).unwrap();
         std::fs::copy(run.join("config.toml"), dir.join("config.toml")).unwrap();
         let curve = reed_tools::curves::read_run(&dir).unwrap();
         assert!(curve.points.len() >= 10, "{}: {} evaluations", run.display(), curve.points.len());
     }
-    // The report collects them all as finished runs.
-    let c = reed_tools::report::collect(&[into]).unwrap();
+    // The report collects them all, over every matrix, as finished runs.
+    let mut matrices: Vec<PathBuf> = std::fs::read_dir(&into).unwrap().map(|e| e.unwrap().path()).collect();
+    matrices.sort();
+    let c = reed_tools::report::collect(&matrices).unwrap();
     assert_eq!((c.runs.len(), c.unfinished.len()), (runs.len(), 0), "{:?}", c.unfinished);
     std::fs::remove_dir_all(&scratch).ok();
 }

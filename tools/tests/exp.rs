@@ -1,7 +1,7 @@
 //! `reed-exp`: a matrix runs (its baseline joining by itself), the report follows, a second
 //! invocation skips what finished, a stopped run with a checkpoint is resumed, a report
-//! reads several directories as one (a copied run counted once), overrides make an
-//! ablation, and a bad matrix is refused naming what is wrong.
+//! reads several directories as one (a copied run counted once, a run of the same name and
+//! another config kept apart), overrides make an ablation, and a bad matrix is refused naming what is wrong.
 
 use std::process::Command;
 
@@ -55,6 +55,29 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     // A copy of a run in two directories is one run, counted once ...
     let copies = reed_tools::report::collect(&[out.clone(), b.clone()]).unwrap();
     assert_eq!((copies.runs.len(), copies.copies.len()), (2, 1), "{:?}", copies.copies);
+    // ... while a run of that name with another config (an ablation's: its overrides are
+    // not in the name) is another run, in a column of its own.
+    let c = dir.join("c");
+    std::fs::create_dir_all(&c).unwrap();
+    assert!(
+        Command::new("cp")
+            .arg("-r")
+            .arg(out.join("tiny-cheetah-run-pebble-50-oracle-s0"))
+            .arg(&c)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let config = c.join("tiny-cheetah-run-pebble-50-oracle-s0/config.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    assert!(text.contains("\nreward_lr = 0.0003\n"), "{text}");
+    std::fs::write(&config, text.replace("\nreward_lr = 0.0003\n", "\nreward_lr = 0.001\n")).unwrap();
+    let ablation = reed_tools::report::collect(&[out.clone(), c.clone()]).unwrap();
+    assert_eq!((ablation.runs.len(), ablation.copies.len()), (3, 0), "{:?}", ablation.copies);
+    let table = reed_tools::report::summarise(&ablation.runs).unwrap();
+    let (_, learned) = table.iter().find(|(key, _)| key.feedback == Some(50)).expect("the learned row");
+    let variants: Vec<&str> = learned.keys().map(|c| c.variant.as_str()).collect();
+    assert_eq!(variants, ["pebble.reward_lr=0.0003", "pebble.reward_lr=0.001"], "{table:?}");
     // ... and two different runs under one name are refused.
     let metrics = b.join("tiny-cheetah-run-pebble-50-oracle-s0/metrics.jsonl");
     let text = std::fs::read_to_string(&metrics).unwrap();
