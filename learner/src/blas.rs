@@ -206,24 +206,23 @@ impl BoundLinear {
     }
 }
 
-/// MKL VML's `vmsTanh`: `r[i] = tanh(a[i])` for `n` floats, in accuracy `mode`.
-type VmsTanh = unsafe extern "C" fn(n: i32, a: *const f32, r: *mut f32, mode: i64);
+/// An MKL VML float function of one argument (`vmsTanh`, `vmsExp`): `r[i] = f(a[i])` for `n`
+/// floats, in accuracy `mode`.
+type VmsUnary = unsafe extern "C" fn(n: i32, a: *const f32, r: *mut f32, mode: i64);
 
-fn mkl_vms_tanh() -> Option<VmsTanh> {
-    static TANH: OnceLock<Option<VmsTanh>> = OnceLock::new();
-    // SAFETY: MKL's `vmsTanh` has the C signature `VmsTanh` (LP64 `MKL_INT` n, `MKL_INT64` mode).
-    *TANH.get_or_init(|| symbol(c"vmsTanh").map(|f| unsafe { std::mem::transmute::<_, VmsTanh>(f) }))
+fn mkl_vms(name: &'static std::ffi::CStr, cache: &'static OnceLock<Option<VmsUnary>>) -> Option<VmsUnary> {
+    // SAFETY: MKL's `vms*` functions of one argument have the C signature `VmsUnary` (LP64
+    // `MKL_INT` n, `MKL_INT64` mode).
+    *cache.get_or_init(|| symbol(name).map(|f| unsafe { std::mem::transmute::<_, VmsUnary>(f) }))
 }
 
-/// tanh in place, as libtorch computes `Tensor::tanh` on the CPU: its float kernel calls MKL
-/// VML's `vmsTanh` in high accuracy (`at::vml::vtanh`: `VML_HA | VML_FTZDAZ_OFF |
-/// VML_ERRMODE_IGNORE`), whose last bit differs from glibc's `tanhf` for ~40 % of inputs
-/// (`tests/reward_cpu.rs`'s `predictions_are_libtorchs_to_the_bit`). Without MKL, `f32::tanh`.
-pub fn tanh(v: &mut [f32]) {
+/// `f` over `v` in place as libtorch's float kernels call VML (`at::vml`: `VML_HA |
+/// VML_FTZDAZ_OFF | VML_ERRMODE_IGNORE`), or `fallback` element by element without MKL.
+fn vml_in_place(f: Option<VmsUnary>, v: &mut [f32], fallback: fn(f32) -> f32) {
     const VML_HA: i64 = 0x2;
     const VML_ERRMODE_IGNORE: i64 = 0x100;
     const VML_FTZDAZ_OFF: i64 = 0x14_0000;
-    match mkl_vms_tanh() {
+    match f {
         Some(f) => {
             for part in v.chunks_mut(i32::MAX as usize) {
                 // SAFETY: `part` holds `part.len()` floats; VML reads and writes them in place
@@ -233,8 +232,25 @@ pub fn tanh(v: &mut [f32]) {
                 }
             }
         }
-        None => v.iter_mut().for_each(|x| *x = x.tanh()),
+        None => v.iter_mut().for_each(|x| *x = fallback(*x)),
     }
+}
+
+/// tanh in place, as libtorch computes `Tensor::tanh` on the CPU: its float kernel calls MKL
+/// VML's `vmsTanh` in high accuracy, whose last bit differs from glibc's `tanhf` for ~40 % of
+/// inputs (`tests/reward_cpu.rs`'s `predictions_are_libtorchs_to_the_bit`). Without MKL,
+/// `f32::tanh`.
+pub fn tanh(v: &mut [f32]) {
+    static TANH: OnceLock<Option<VmsUnary>> = OnceLock::new();
+    vml_in_place(mkl_vms(c"vmsTanh", &TANH), v, f32::tanh)
+}
+
+/// exp in place, as libtorch computes `Tensor::exp` on the CPU (its float kernel calls VML's
+/// `vmsExp`, like tanh's; `tests/policy_parity.rs` holds it to libtorch's). Without MKL,
+/// `f32::exp`.
+pub fn exp(v: &mut [f32]) {
+    static EXP: OnceLock<Option<VmsUnary>> = OnceLock::new();
+    vml_in_place(mkl_vms(c"vmsExp", &EXP), v, f32::exp)
 }
 
 /// The reward and SPR nets' LeakyReLU's negative slope: torch's default, B-Pref's and

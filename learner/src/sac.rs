@@ -116,6 +116,9 @@ pub struct Sac {
     pub critic_opt: Optim,
     pub alpha_opt: Optim,
     target_entropy: f64,
+    /// The actor bound for acting on reed's CPU path (`sac_cpu::ActingPolicy`), bound at the
+    /// first draw: binding costs more than a draw.
+    acting: std::sync::OnceLock<crate::sac_cpu::ActingPolicy>,
 }
 
 fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> Optim {
@@ -156,6 +159,7 @@ impl Sac {
             critic_opt,
             alpha_opt,
             target_entropy,
+            acting: std::sync::OnceLock::new(),
         }
     }
 
@@ -286,8 +290,17 @@ impl Sac {
             .expect("serialising f32 tensors")
     }
 
-    /// Acting for one observation: the tanh-mean (`sample = false`) or a sample.
+    /// Acting for one observation: the tanh-mean (`sample = false`) or a sample. On reed's CPU
+    /// path in f32, `sac_cpu::ActingPolicy`'s draw, libtorch's values to the bit.
     pub fn act(&self, obs: &[f32], sample: bool) -> Vec<f32> {
+        if self.cpu_step() && self.cfg.precision == Precision::F32 {
+            return self.acting.get_or_init(|| crate::sac_cpu::ActingPolicy::bind(self)).act(obs, sample);
+        }
+        self.act_libtorch(obs, sample)
+    }
+
+    /// [`Sac::act`] through libtorch's ops.
+    pub fn act_libtorch(&self, obs: &[f32], sample: bool) -> Vec<f32> {
         tch::no_grad(|| {
             let o = Tensor::from_slice(obs).to_device(self.device).view([1, self.cfg.obs_dim]);
             let a = if sample { self.actor.sample_action(&o) } else { self.actor.mean_action(&o) };

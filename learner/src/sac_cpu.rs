@@ -404,3 +404,56 @@ fn soft_update(source: &[Mlp; 2], target: &[Mlp; 2], tau: f64) {
         }
     }
 }
+
+/// The actor bound once to its tensors for acting: what `Sac::act` runs on the CPU with the
+/// `auto` engine in f32, one env step's draw without libtorch's ~20 ops.
+///
+/// `Actor::sample_action` and `Actor::mean_action` for one observation, their values to the
+/// bit (`tests/policy_parity.rs`): the trunk through the MKL calls libtorch's `addmm` makes,
+/// the tanh and exp VML's as libtorch's float kernels call them (`blas::tanh`, `blas::exp`),
+/// every other elementwise op rounded to f32 where libtorch's is, and the noise drawn from
+/// libtorch's generator as `randn_like` draws it. (One difference outside finite numbers: the
+/// trunk's ReLU maps NaN to 0 where libtorch's keeps it.) The tensors are shared, not copied,
+/// and every write to them is in place (the optimisers, `load_vars`'s `copy_`), so a draw
+/// always acts with the weights they hold.
+pub struct ActingPolicy {
+    trunk: Mlp,
+    obs_dim: usize,
+    act_dim: usize,
+    log_std_bounds: (f64, f64),
+}
+
+impl ActingPolicy {
+    pub fn bind(sac: &Sac) -> ActingPolicy {
+        ActingPolicy {
+            trunk: Mlp::bind(&sac.actor_vs, "trunk", Precision::F32),
+            obs_dim: sac.cfg.obs_dim as usize,
+            act_dim: sac.cfg.act_dim as usize,
+            log_std_bounds: sac.cfg.log_std_bounds,
+        }
+    }
+
+    /// tanh(μ(s) + σ(s)·ε) with ε ~ N(0, 1) from libtorch's generator (`sample`), or tanh(μ(s)).
+    pub fn act(&self, obs: &[f32], sample: bool) -> Vec<f32> {
+        assert_eq!(obs.len(), self.obs_dim, "one observation");
+        let ad = self.act_dim;
+        let (out, _) = self.trunk.forward(obs.to_vec(), 1, false);
+        let (mu, raw) = out.split_at(ad);
+        let mut x = mu.to_vec();
+        if sample {
+            // log σ = lo + ½(hi − lo)·(tanh(raw) + 1), op by op as `Actor::gaussian`.
+            let (lo, hi) = self.log_std_bounds;
+            let (half_range, lo) = ((0.5 * (hi - lo)) as f32, lo as f32);
+            let mut std = raw.to_vec();
+            crate::blas::tanh(&mut std);
+            std.iter_mut().for_each(|v| *v = (*v + 1.0) * half_range + lo);
+            crate::blas::exp(&mut std);
+            let noise =
+                Vec::<f32>::try_from(Tensor::randn([1, ad as i64], (tch::Kind::Float, tch::Device::Cpu)).view([-1]))
+                    .expect("f32 noise");
+            x.iter_mut().zip(std.iter().zip(&noise)).for_each(|(x, (s, e))| *x += s * e);
+        }
+        crate::blas::tanh(&mut x);
+        x
+    }
+}

@@ -149,3 +149,48 @@ fn the_acting_draw_is_samples_action_to_the_bit() {
         }
     }
 }
+
+/// `Sac::act` on reed's CPU path (`sac_cpu::ActingPolicy`) is libtorch's draw and mean action
+/// to the bit, leaves the generator where libtorch's leaves it, and acts with the weights
+/// the actor holds after in-place writes (an optimiser's, a checkpoint's `copy_`) made after
+/// its binding.
+#[test]
+fn the_cpu_acting_draw_is_libtorchs_to_the_bit() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    // The quick preset's cheetah, the paper's walker and quadruped, Meta-World's 3 × 256.
+    let shapes = [(17, 6, 256, 2), (24, 6, 1024, 2), (78, 12, 1024, 2), (39, 4, 256, 3)];
+    for (obs_dim, act_dim, hidden, depth) in shapes {
+        tch::manual_seed(11);
+        let cfg = SacConfig { hidden_dim: hidden, hidden_depth: depth, ..SacConfig::dmc(obs_dim, act_dim, 1e-3) };
+        let sac = Sac::new(cfg, Device::Cpu);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(obs_dim as u64);
+        let compare = |sac: &Sac, rng: &mut rand::rngs::StdRng, what: &str| {
+            for seed in 0..40 {
+                // Observations of every scale an env gives, a few far out.
+                let scale = [0.1, 1.0, 3.0, 30.0][seed as usize % 4];
+                let obs: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-1.0f32..1.0) * scale).collect();
+                tch::manual_seed(seed);
+                let want = sac.act_libtorch(&obs, true);
+                let next_want = Tensor::randn([1], (Kind::Float, Device::Cpu)).double_value(&[0]);
+                tch::manual_seed(seed);
+                let got = sac.act(&obs, true);
+                let next_got = Tensor::randn([1], (Kind::Float, Device::Cpu)).double_value(&[0]);
+                assert_eq!(bits(&got), bits(&want), "{obs_dim}→{hidden}×{depth}→{act_dim} {what}, seed {seed}: sample");
+                assert_eq!(next_got.to_bits(), next_want.to_bits(), "the generator moved on alike");
+                let (got, want) = (sac.act(&obs, false), sac.act_libtorch(&obs, false));
+                assert_eq!(bits(&got), bits(&want), "{obs_dim}→{hidden}×{depth}→{act_dim} {what}, seed {seed}: mean");
+            }
+        };
+        compare(&sac, &mut rng, "at initialisation");
+        // Moved in place after the binding: log-stds spread over the whole of (−5, 2), means
+        // past tanh's linear range.
+        tch::no_grad(|| {
+            for (_, mut t) in sac.actor_vs.variables() {
+                let moved = &t + t.randn_like() * 0.3;
+                t.copy_(&moved);
+            }
+        });
+        compare(&sac, &mut rng, "after in-place writes");
+    }
+}
