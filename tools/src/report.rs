@@ -601,50 +601,73 @@ pub enum Verdict {
     Behind,
 }
 
-/// A REED method against the same family's method without REED, in one row.
+/// One method of a row against another: a REED method against the same family's method
+/// without REED, or one setting of a method against another (an ablation).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Difference {
-    pub reed: Column,
-    pub without: Column,
-    /// Mean area ratio of REED minus that of the method without it, and its 95 % interval.
+    pub this: Column,
+    pub against: Column,
+    /// Mean area ratio of `this` minus that of `against`, and its 95 % interval.
     pub mean: f64,
     pub ci: (f64, f64),
     pub verdict: Verdict,
 }
 
-/// REED − PEBBLE (and PrefPPO+REED − PrefPPO) in every row that has both, on the area ratio:
-/// the interval resamples both methods' seeds and the baseline's.
+/// `this` − `against` on the area ratio, the interval resampling both cells' seeds and the
+/// baseline's; `None` under 2 seeds in either.
+fn difference(this: (&Column, &Cell), against: (&Column, &Cell)) -> Option<Difference> {
+    let ((tc, t), (ac, a)) = (this, against);
+    if t.seeds < 2 || a.seeds < 2 {
+        return None;
+    }
+    fn curves(c: &Cell) -> Vec<&Points> {
+        c.curves.iter().map(Vec::as_slice).collect()
+    }
+    let ci = bootstrap(
+        &[&curves(t), &curves(a)],
+        &t.baseline.iter().map(Vec::as_slice).collect::<Vec<_>>(),
+        area_ratio,
+        &|v| mean_std(&v[0]).0 - mean_std(&v[1]).0,
+    );
+    let verdict = if ci.0 > 0.0 {
+        Verdict::Ahead
+    } else if ci.1 < 0.0 {
+        Verdict::Behind
+    } else {
+        Verdict::NoDifference
+    };
+    Some(Difference { this: tc.clone(), against: ac.clone(), mean: t.area.mean - a.area.mean, ci, verdict })
+}
+
+/// REED − PEBBLE (and PrefPPO+REED − PrefPPO) in every row that has both, on the area ratio.
 pub fn differences(row: &BTreeMap<Column, Cell>) -> Vec<Difference> {
     let mut out = Vec::new();
-    for (reed, r) in row.iter().filter(|(c, _)| c.method.uses_reed()) {
-        let plain = if reed.method.algorithm() == reed_common::config::Algorithm::Sac {
+    for reed in row.iter().filter(|(c, _)| c.method.uses_reed()) {
+        let plain = if reed.0.method.algorithm() == reed_common::config::Algorithm::Sac {
             Method::Pebble
         } else {
             Method::PrefPpo
         };
-        for (without, w) in row.iter().filter(|(c, _)| c.method == plain) {
-            if r.seeds < 2 || w.seeds < 2 {
-                continue;
-            }
-            let rc: Vec<&Points> = r.curves.iter().map(Vec::as_slice).collect();
-            let wc: Vec<&Points> = w.curves.iter().map(Vec::as_slice).collect();
-            let bc: Vec<&Points> = r.baseline.iter().map(Vec::as_slice).collect();
-            let ci = bootstrap(&[&rc, &wc], &bc, area_ratio, &|v| mean_std(&v[0]).0 - mean_std(&v[1]).0);
-            let verdict = if ci.0 > 0.0 {
-                Verdict::Ahead
-            } else if ci.1 < 0.0 {
-                Verdict::Behind
-            } else {
-                Verdict::NoDifference
-            };
-            out.push(Difference {
-                reed: reed.clone(),
-                without: without.clone(),
-                mean: r.area.mean - w.area.mean,
-                ci,
-                verdict,
-            });
+        out.extend(row.iter().filter(|(c, _)| c.method == plain).filter_map(|without| difference(reed, without)));
+    }
+    out
+}
+
+/// An ablation's comparisons: where a row holds one method in several settings, each setting
+/// against the method's first (columns sort a setting the runs leave unset, the default,
+/// first), on the area ratio.
+pub fn setting_differences(row: &BTreeMap<Column, Cell>) -> Vec<Difference> {
+    let mut out = Vec::new();
+    for (i, first) in row.iter().enumerate() {
+        if row.iter().take(i).any(|(c, _)| c.method == first.0.method) {
+            continue;
         }
+        out.extend(
+            row.iter()
+                .skip(i + 1)
+                .filter(|(c, _)| c.method == first.0.method)
+                .filter_map(|setting| difference(setting, first)),
+        );
     }
     out
 }
@@ -714,28 +737,41 @@ pub fn markdown(table: &Table) -> String {
     out += &table_1(table, &learned, |c| c.area);
     let diffs: Vec<(&RowKey, Difference)> =
         table.iter().flat_map(|(k, row)| differences(row).into_iter().map(move |d| (k, d))).collect();
-    if !diffs.is_empty() {
-        out += "\n### REED − the same method without REED (area ratio), with a 95 % bootstrap interval\n\n\
-                | task | feedback | teacher | REED | without | difference | interval | verdict |\n\
-                |---|---:|---|---|---|---:|---|---|\n";
-        for (key, d) in &diffs {
+    let rows = |diffs: &[(&RowKey, Difference)], who: &str| {
+        let mut out = String::new();
+        for (key, d) in diffs {
             let verdict = match d.verdict {
-                Verdict::Ahead => "REED ahead (interval excludes 0)",
-                Verdict::NoDifference => "no difference shown",
-                Verdict::Behind => "REED behind (interval excludes 0)",
+                Verdict::Ahead => format!("{who} ahead (interval excludes 0)"),
+                Verdict::NoDifference => "no difference shown".to_string(),
+                Verdict::Behind => format!("{who} behind (interval excludes 0)"),
             };
             out += &format!(
                 "| {} | {} | {} | {} | {} | {:+.2} | [{:+.2}, {:+.2}] | {verdict} |\n",
                 key.task,
                 key.feedback.unwrap_or(0),
                 key.teacher.as_deref().unwrap_or(""),
-                d.reed.head(),
-                d.without.head(),
+                d.this.head(),
+                d.against.head(),
                 d.mean,
                 d.ci.0,
                 d.ci.1
             );
         }
+        out
+    };
+    if !diffs.is_empty() {
+        out += "\n### REED − the same method without REED (area ratio), with a 95 % bootstrap interval\n\n\
+                | task | feedback | teacher | REED | without | difference | interval | verdict |\n\
+                |---|---:|---|---|---|---:|---|---|\n";
+        out += &rows(&diffs, "REED");
+    }
+    let settings: Vec<(&RowKey, Difference)> =
+        table.iter().flat_map(|(k, row)| setting_differences(row).into_iter().map(move |d| (k, d))).collect();
+    if !settings.is_empty() {
+        out += "\n### One setting of a method − another (area ratio), with a 95 % bootstrap interval\n\n\
+                | task | feedback | teacher | setting | against | difference | interval | verdict |\n\
+                |---|---:|---|---|---|---:|---|---|\n";
+        out += &rows(&settings, "the setting");
     }
     out += "\n### Eq. 3 literally: the mean of per-evaluation ratios (÷ the baseline's mean curve), mean [95 % interval]\n\n";
     out += &table_1(table, &learned, |c| c.eq3);
@@ -1043,7 +1079,7 @@ mod tests {
         let t = summarise(&runs).unwrap();
         let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
         let d = differences(&t[&key]);
-        let of = |m| d.iter().find(|d| d.reed.method == m).unwrap();
+        let of = |m| d.iter().find(|d| d.this.method == m).unwrap();
         assert_eq!(of(Method::ReedContrastive).verdict, Verdict::Ahead);
         assert!(of(Method::ReedContrastive).ci.0 > 0.0);
         assert_eq!(of(Method::ReedSimsiam).verdict, Verdict::NoDifference, "{:?}", of(Method::ReedSimsiam));
@@ -1080,6 +1116,45 @@ mod tests {
         assert!(close(a.area.mean, 0.5) && close(b.area.mean, 1.0));
         let md = markdown(&t);
         assert!(md.contains("PEBBLE [sac.lr=0.001]") && md.contains("PEBBLE [sac.lr=0.0005]"), "{md}");
+    }
+
+    #[test]
+    fn an_ablation_compares_each_setting_with_the_default() {
+        let sac: Vec<RunResult> = (0..5).map(|s| run(Method::Sac, s, &[1.0, 2.0, 3.0 + s as f64 * 0.1])).collect();
+        let pebble: Vec<RunResult> =
+            (0..5).map(|s| run(Method::Pebble, s, &[1.0, 1.0 + s as f64 * 0.1, 2.0])).collect();
+        // The default heads (the key left unset) level with PEBBLE, the paper's well ahead.
+        let official: Vec<RunResult> =
+            (0..5).map(|s| run(Method::ReedContrastive, s, &[1.0, 1.0 + (4 - s) as f64 * 0.1, 2.0])).collect();
+        let paper: Vec<RunResult> = (0..5)
+            .map(|s| {
+                let mut r = run(Method::ReedContrastive, s, &[2.0, 3.0 + s as f64 * 0.1, 4.0]);
+                r.config.insert("reed.heads".into(), "paper".into());
+                r
+            })
+            .collect();
+        let t = summarise(&[sac, pebble, official, paper].concat()).unwrap();
+        let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
+        let d = setting_differences(&t[&key]);
+        assert_eq!(d.len(), 1, "one method in two settings: {d:?}");
+        assert_eq!(
+            (d[0].this.variant.as_str(), d[0].against.variant.as_str()),
+            ("reed.heads=paper", "reed.heads=(unset: the default)")
+        );
+        assert_eq!(d[0].verdict, Verdict::Ahead, "{:?}", d[0]);
+        assert!(d[0].mean > 0.5 && d[0].ci.0 > 0.0);
+        // Both settings still meet PEBBLE.
+        let vs_pebble = differences(&t[&key]);
+        assert_eq!(vs_pebble.len(), 2, "{vs_pebble:?}");
+        let md = markdown(&t);
+        assert!(md.contains("### One setting of a method − another"), "{md}");
+        assert!(
+            md.contains(
+                "| PEBBLE +Contrast. [reed.heads=paper] | PEBBLE +Contrast. [reed.heads=(unset: the default)] | +"
+            ),
+            "{md}"
+        );
+        assert!(md.contains("the setting ahead (interval excludes 0)"), "{md}");
     }
 
     #[test]

@@ -22,7 +22,8 @@ enum Command {
     /// Compare methods over seeds: normalised returns (the area ratio and eq. 3 literally, each
     /// divided by the mean curve of SAC, or PPO for PrefPPO, on the true reward) with 95 %
     /// bootstrap intervals in a Table-1-shaped markdown table on stdout, REED − PEBBLE with an
-    /// interval and a verdict, a Table-9-shaped table when the runs span several teachers,
+    /// interval and a verdict, each setting of a method against its default (ablations) the
+    /// same way, a Table-9-shaped table when the runs span several teachers,
     /// every cell's details (IQM, seed-matched ratio) and the diagnostics; mean ± std learning
     /// curves per task and feedback amount as SVG and PNG; every evaluation as CSV. Runs whose
     /// configs differ (other than name and seed) are never pooled as seeds.
