@@ -212,7 +212,8 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
             continue;
         }
         let cfg = RunConfig::from_file(&config).map_err(|source| ReportError::Config { path: config, source })?;
-        let identity = (cfg.name.clone(), flat_config(&cfg));
+        let config = flat_config(&cfg);
+        let identity = (cfg.name.clone(), config.clone());
         if let Some(first) = seen.get(&identity) {
             if same_curve(first, &run) {
                 out.copies.push(cfg.name);
@@ -253,7 +254,7 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
             curve,
             diagnostics,
             commit,
-            config: flat_config(&cfg),
+            config,
         });
     }
     if out.runs.is_empty() {
