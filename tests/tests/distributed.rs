@@ -342,8 +342,14 @@ fn an_actor_survives_an_unstable_episode_and_refuses_a_policy_that_cannot_act() 
         session.put(keys.policy(), nan.clone()).wait().unwrap();
         [&a0, &a1].iter().all(|a| a.log_text().contains("policy weights must be finite"))
     });
-    let huge = |i: usize| if i.is_multiple_of(2) { 3e38 } else { -3e38 };
-    session.put(keys.policy(), forged_policy(&session, &keys, huge)).wait().unwrap();
+    // The overflowing one likewise until both have acted with it: sent once, a newer policy
+    // of the learner's can replace it unread (CI's debug build lost it so, 2026-12-20). Sent
+    // again after it is refused, it stays refused (its version is), so each counts it once.
+    let huge = forged_policy(&session, &keys, |i| if i.is_multiple_of(2) { 3e38 } else { -3e38 });
+    wait_until("both actors to refuse the overflowing policy", Duration::from_secs(60), || {
+        session.put(keys.policy(), huge.clone()).wait().unwrap();
+        [&a0, &a1].iter().all(|a| a.log_text().contains("policy yields non-finite actions"))
+    });
     assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
     assert_eq!(evals(&c).last(), Some(&4000));
