@@ -912,6 +912,17 @@ pub fn method_color(m: Method) -> RGBColor {
     }
 }
 
+/// The `k`-th setting of a method's colour: itself, then alternately darker and lighter.
+fn setting_shade(RGBColor(r, g, b): RGBColor, k: usize) -> RGBColor {
+    let towards = |c: u8, to: u8, f: f64| (f64::from(c) + (f64::from(to) - f64::from(c)) * f) as u8;
+    let f = 0.55_f64.min(0.3 * k.div_ceil(2) as f64);
+    match k {
+        0 => RGBColor(r, g, b),
+        _ if k % 2 == 1 => RGBColor(towards(r, 0, f + 0.15), towards(g, 0, f + 0.15), towards(b, 0, f + 0.15)),
+        _ => RGBColor(towards(r, 255, f), towards(g, 255, f), towards(b, 255, f)),
+    }
+}
+
 /// The panels: one per task and feedback amount/teacher, each with that row's columns and
 /// the task's baselines.
 fn panels(runs: &[RunResult]) -> Vec<(String, BTreeMap<Column, Vec<&Curve>>)> {
@@ -944,11 +955,13 @@ fn series(panels: &[(String, BTreeMap<Column, Vec<&Curve>>)]) -> Vec<(String, Ve
                 .iter()
                 .map(|(col, curves)| crate::plot::Series {
                     label: format!("{} ({})", col.label(), curves.len()),
-                    // A second setting of a method: the same colour, darker.
-                    color: {
-                        let RGBColor(r, g, b) = method_color(col.method);
-                        if col.variant.is_empty() { RGBColor(r, g, b) } else { RGBColor(r / 2, g / 2, b / 2) }
-                    },
+                    // The method's first setting in its colour (columns sort the default
+                    // first), each other one a shade of it: the settings told apart, the
+                    // method still recognised.
+                    color: setting_shade(
+                        method_color(col.method),
+                        methods.keys().take_while(|c| *c != col).filter(|c| c.method == col.method).count(),
+                    ),
                     points: band(curves),
                     markers: false,
                 })
@@ -1156,6 +1169,36 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("the setting ahead (interval excludes 0)"), "{md}");
+    }
+
+    #[test]
+    fn each_setting_of_a_method_is_drawn_in_a_colour_of_its_own() {
+        let with = |method, seed, heads: Option<&str>| {
+            let mut r = run(method, seed, &[1.0, 2.0]);
+            if let Some(h) = heads {
+                r.config.insert("reed.heads".into(), h.into());
+            }
+            r
+        };
+        let runs = [
+            with(Method::Sac, 0, None),
+            with(Method::Pebble, 0, None),
+            with(Method::ReedContrastive, 0, None),
+            with(Method::ReedContrastive, 0, Some("paper")),
+            with(Method::ReedContrastive, 0, Some("zz-third")),
+        ];
+        let panels = series(&panels(&runs));
+        assert_eq!(panels.len(), 1);
+        let colours: Vec<(String, RGBColor)> = panels[0].1.iter().map(|s| (s.label.clone(), s.color)).collect();
+        let of = |label: &str| colours.iter().find(|(l, _)| l.starts_with(label)).map(|c| c.1).unwrap();
+        // The default keeps the method's colour (and the plain methods theirs).
+        assert_eq!(of("reed-contrastive [reed.heads=(unset"), method_color(Method::ReedContrastive));
+        assert_eq!(of("pebble"), method_color(Method::Pebble));
+        for (i, (a, ca)) in colours.iter().enumerate() {
+            for (b, cb) in &colours[i + 1..] {
+                assert_ne!(ca, cb, "{a} and {b} share a colour: {colours:?}");
+            }
+        }
     }
 
     #[test]
