@@ -90,6 +90,8 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     // Again: nothing to do.
     let (ok, text) = exp(&["run", m]);
     assert!(ok && text.contains("2 finished, 0 to resume, 0 to start"), "{text}");
+    let (ok, text) = exp(&["status", m]);
+    assert!(ok && text.contains("2 runs: 2 finished") && !text.contains("ETA"), "{text}");
     // A run that finished while reed-exp was gone (no marker) is finished all the same.
     std::fs::remove_file(out.join("tiny-cheetah-run-sac-s0.done")).unwrap();
     let (ok, text) = exp(&["run", m]);
@@ -109,6 +111,22 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     assert!(text.contains("Fresh: tiny-cheetah-run-sac-s0"), "{text}");
     let (ok, text) = exp(&["status", m]);
     assert!(ok && text.contains("2 runs: 0 finished, 1 resumable, 1 not started"), "{text}");
+    // Each resumable run's step, by its metrics (PEBBLE's reached its last evaluation), and
+    // the time left: with no run finished, what the part-way one extrapolates to, for the
+    // SAC run that starts again from nothing (PEBBLE's share left is 0).
+    assert!(text.contains("resumable tiny-cheetah-run-pebble-50-oracle-s0: step 4000 of 4000 (100 %)"), "{text}");
+    let pebble_wall = reed_tools::curves::read_run(&out.join("tiny-cheetah-run-pebble-50-oracle-s0")).unwrap().wall_s;
+    let eta = |text: &str, at: &str| {
+        let rest = &text[text.find(at).unwrap_or_else(|| panic!("{at}: {text}")) + at.len()..];
+        let t = rest.split_whitespace().next().unwrap();
+        let (m, s) = t.trim_end_matches('s').split_once('m').unwrap();
+        m.parse::<f64>().unwrap() * 60.0 + s.parse::<f64>().unwrap()
+    };
+    assert!(text.contains("(extrapolated from 1 runs part-way, none finished)"), "{text}");
+    let at2 = eta(&text, "ETA at 2 at a time: ");
+    assert!((at2 - pebble_wall / 2.0).abs() <= 1.0, "{at2} s against PEBBLE's {pebble_wall} s over 2 jobs: {text}");
+    let (ok, text) = exp(&["status", m, "--jobs", "1"]);
+    assert!(ok && (eta(&text, "ETA at 1 at a time: ") - pebble_wall).abs() <= 1.0, "{text}");
 
     std::fs::write(&matrix, std::fs::read_to_string(&matrix).unwrap().replace("\"pebble\"", "\"peble\"")).unwrap();
     let (ok, text) = exp(&["status", m]);

@@ -2,7 +2,7 @@
 //! seeds) as `reed-local train` processes, a few at a time, then the report.
 //!
 //!   reed-exp run MATRIX.toml [--jobs 2] [--dry-run]
-//!   reed-exp status MATRIX.toml
+//!   reed-exp status MATRIX.toml [--jobs 2]   (how far, each resumable run's step, the time left)
 //!
 //! Each run lives in `<out>/<preset>-s<seed>/` and logs to `<out>/logs/`. A run that finished
 //! (its `.done` marker) is skipped; one that stopped with a checkpoint goes on from it
@@ -67,8 +67,14 @@ enum Cmd {
         #[arg(long)]
         dry_run: bool,
     },
-    /// How far the matrix is: finished, resumable, not started.
-    Status { matrix: PathBuf },
+    /// How far the matrix is: finished, resumable (each run's step), not started, and the
+    /// time left.
+    Status {
+        matrix: PathBuf,
+        /// Runs at a time, for the time left.
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+    },
 }
 
 #[derive(Debug, Deserialize)]
@@ -165,10 +171,11 @@ impl Matrix {
                             sets.extend(cell.iter().cloned());
                             sets.extend(extra.iter().cloned());
                             // A bad override fails now, naming the key, not in every run.
-                            preset
+                            let total_steps = preset
                                 .config()
                                 .with_overrides(&sets)
-                                .map_err(|e| anyhow::anyhow!("preset {p} {variant}: {e}"))?;
+                                .map_err(|e| anyhow::anyhow!("preset {p} {variant}: {e}"))?
+                                .num_train_steps;
                             let tag = if variant.is_empty() || variant == "default" || extra.is_empty() {
                                 String::new()
                             } else {
@@ -179,6 +186,7 @@ impl Matrix {
                                 preset: preset.to_string(),
                                 seed,
                                 sets,
+                                total_steps,
                             });
                         }
                     }
@@ -194,6 +202,8 @@ struct Job {
     preset: String,
     seed: u32,
     sets: Vec<String>,
+    /// Environment steps the run trains for (its preset's, after the sets).
+    total_steps: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -214,6 +224,58 @@ fn state(out: &Path, job: &Job) -> State {
     } else {
         State::Fresh
     }
+}
+
+/// How far a run that goes on from its checkpoint got, by its metrics: the last evaluation's
+/// step and the wall to it (summed over its attempts). `None` before its first evaluation.
+fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
+    let curve = reed_tools::curves::read_run(&out.join(&job.name)).ok()?;
+    curve.points.last().map(|&(step, _)| (step, curve.wall_s))
+}
+
+/// Time left for the matrix at `jobs` at a time: each unfinished run's whole wall (the mean
+/// of this matrix's finished runs of its preset and settings, else of all its finished runs,
+/// else what the runs part-way through extrapolate to) times the share of it left. The walls
+/// are the runs' own, read from their metrics, so the estimate holds across sittings and
+/// does not move with whichever run happened to finish last. `None` before any run is timed;
+/// with it, what it rests on, in words.
+fn eta(out: &Path, all: &[&Job], running: &[&str], jobs: usize) -> Option<(f64, String)> {
+    let key = |j: &Job| (j.preset.clone(), j.sets.clone());
+    let all = all.iter().copied();
+    let mut finished: std::collections::BTreeMap<(String, Vec<String>), Vec<f64>> = Default::default();
+    let mut left: Vec<(&Job, f64)> = Vec::new(); // (run, share of it done)
+    let mut extrapolated = Vec::new();
+    for j in all {
+        match state(out, j) {
+            State::Done => {
+                if let Some((_, wall)) = progress(out, j) {
+                    finished.entry(key(j)).or_default().push(wall);
+                }
+            }
+            // A run with no checkpoint starts again from nothing, unless it is running now.
+            s if s == State::Resumable || running.contains(&j.name.as_str()) => {
+                let (step, wall) = progress(out, j).unwrap_or((0, 0.0));
+                let done = (step as f64 / j.total_steps as f64).min(1.0);
+                if done >= 0.1 {
+                    extrapolated.push(wall / done);
+                }
+                left.push((j, done));
+            }
+            _ => left.push((j, 0.0)),
+        }
+    }
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    let every: Vec<f64> = finished.values().flatten().copied().collect();
+    let (fallback, basis) = match (mean(&every), mean(&extrapolated)) {
+        (Some(m), _) => (m, format!("as this matrix's {} finished runs took", every.len())),
+        (None, Some(m)) => (m, format!("extrapolated from {} runs part-way, none finished", extrapolated.len())),
+        (None, None) => return None,
+    };
+    let total: f64 = left
+        .iter()
+        .map(|(j, done)| finished.get(&key(j)).and_then(|w| mean(w)).unwrap_or(fallback) * (1.0 - done))
+        .sum();
+    Some((total / jobs.max(1) as f64, basis))
 }
 
 fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
@@ -259,7 +321,6 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
     let start = Instant::now();
     let mut running: Vec<(Child, &Job, State, Instant)> = Vec::new();
     let (mut finished, mut failed) = (0usize, Vec::new());
-    let mut walls: Vec<f64> = Vec::new();
     while !queue.is_empty() || !running.is_empty() {
         while running.len() < jobs.max(1)
             && let Some((job, st)) = queue.pop_front()
@@ -296,22 +357,23 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
                 if status.success() {
                     std::fs::write(out.join(format!("{}.done", job.name)), "")?;
                     finished += 1;
-                    // A resumed run took only its remainder: it would make the ETA too short.
-                    if st == State::Fresh {
-                        walls.push(wall);
-                    }
                 } else {
                     failed.push(job.name.clone());
                 }
                 let left = queue.len() + running.len();
-                let mean = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
-                let eta =
-                    if walls.is_empty() { "?".into() } else { fmt_duration(mean * left as f64 / jobs.max(1) as f64) };
+                let names: Vec<&str> = running.iter().map(|r| r.1.name.as_str()).collect();
+                let pending: Vec<&Job> = all.iter().filter(|j| !failed.contains(&j.name)).collect();
+                let eta = eta(out, &pending, &names, jobs).map_or("?".into(), |(t, _)| fmt_duration(t));
+                let wall = if st == State::Resumable {
+                    format!("{} (resumed)", fmt_duration(wall))
+                } else {
+                    fmt_duration(wall)
+                };
                 println!(
                     "{} {} in {} | {}/{} finished | {left} left | ETA {eta}",
                     if status.success() { "done  " } else { "FAILED" },
                     job.name,
-                    fmt_duration(wall),
+                    wall,
                     done_before + finished,
                     all.len()
                 );
@@ -340,7 +402,7 @@ fn report(out: &Path) -> Result<()> {
     Ok(())
 }
 
-fn status(matrix: &Path) -> Result<()> {
+fn status(matrix: &Path, jobs: usize) -> Result<()> {
     let m = Matrix::load(matrix)?;
     let all = m.runs()?;
     let count = |s| all.iter().filter(|j| state(&m.out, j) == s).count();
@@ -352,12 +414,31 @@ fn status(matrix: &Path) -> Result<()> {
         count(State::Resumable),
         count(State::Fresh)
     );
+    for j in all.iter().filter(|j| state(&m.out, j) == State::Resumable) {
+        match progress(&m.out, j) {
+            Some((step, wall)) => println!(
+                "  resumable {}: step {step} of {} ({:.0} %), {} of wall so far",
+                j.name,
+                j.total_steps,
+                100.0 * step as f64 / j.total_steps as f64,
+                fmt_duration(wall)
+            ),
+            None => println!("  resumable {}: no evaluation yet", j.name),
+        }
+    }
+    if count(State::Done) < all.len() {
+        let every: Vec<&Job> = all.iter().collect();
+        match eta(&m.out, &every, &[], jobs) {
+            Some((t, basis)) => println!("  ETA at {jobs} at a time: {} ({basis})", fmt_duration(t)),
+            None => println!("  ETA at {jobs} at a time: ? (no run of this matrix timed yet)"),
+        }
+    }
     Ok(())
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
         Cmd::Run { matrix, jobs, dry_run } => run(&matrix, jobs, dry_run),
-        Cmd::Status { matrix } => status(&matrix),
+        Cmd::Status { matrix, jobs } => status(&matrix, jobs),
     }
 }
