@@ -241,11 +241,10 @@ fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
 /// with it, what it rests on, in words.
 fn eta(out: &Path, all: &[&Job], running: &[&str], jobs: usize) -> Option<(f64, String)> {
     let key = |j: &Job| (j.preset.clone(), j.sets.clone());
-    let all = all.iter().copied();
     let mut finished: std::collections::BTreeMap<(String, Vec<String>), Vec<f64>> = Default::default();
     let mut left: Vec<(&Job, f64)> = Vec::new(); // (run, share of it done)
     let mut extrapolated = Vec::new();
-    for j in all {
+    for &j in all {
         match state(out, j) {
             State::Done => {
                 if let Some((_, wall)) = progress(out, j) {
