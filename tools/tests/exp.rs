@@ -31,9 +31,15 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     )
     .unwrap();
     let m = matrix.to_str().unwrap();
-    let (ok, text) = exp(&["run", m, "--jobs", "2"]);
+    let (ok, text) = exp(&["run", m, "--jobs", "2", "--progress-every", "1"]);
     assert!(ok, "{text}");
     assert!(text.contains("2 runs in") && text.contains("0 finished, 0 to resume, 2 to start"), "{text}");
+    // Progress while the runs go: each running run's step of its total (the tiny preset's 4000).
+    assert!(
+        text.lines()
+            .any(|l| l.contains("tiny-cheetah-run-sac-s0 at step ") && l.contains(" of 4000") && l.contains("| ETA")),
+        "{text}"
+    );
     for run in ["tiny-cheetah-run-sac-s0", "tiny-cheetah-run-pebble-50-oracle-s0"] {
         assert!(out.join(format!("{run}.done")).exists(), "{run} finished: {text}");
     }
@@ -113,7 +119,7 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     assert!(ok && text.contains("2 runs: 0 finished, 1 resumable, 1 not started"), "{text}");
     // Each resumable run's step, by its metrics (PEBBLE's reached its last evaluation), and
     // the time left: with no run finished, what the part-way one extrapolates to, for the
-    // SAC run that starts again from nothing (PEBBLE's share left is 0).
+    // SAC run that starts again from nothing (PEBBLE's share left is 0), at 1 or 2 at a time.
     assert!(text.contains("resumable tiny-cheetah-run-pebble-50-oracle-s0: step 4000 of 4000 (100 %)"), "{text}");
     let pebble_wall = reed_tools::curves::read_run(&out.join("tiny-cheetah-run-pebble-50-oracle-s0")).unwrap().wall_s;
     let eta = |text: &str, at: &str| {
@@ -124,7 +130,7 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     };
     assert!(text.contains("(extrapolated from 1 runs part-way, none finished)"), "{text}");
     let at2 = eta(&text, "ETA at 2 at a time: ");
-    assert!((at2 - pebble_wall / 2.0).abs() <= 1.0, "{at2} s against PEBBLE's {pebble_wall} s over 2 jobs: {text}");
+    assert!((at2 - pebble_wall).abs() <= 1.0, "{at2} s against PEBBLE's {pebble_wall} s: {text}");
     let (ok, text) = exp(&["status", m, "--jobs", "1"]);
     assert!(ok && (eta(&text, "ETA at 1 at a time: ") - pebble_wall).abs() <= 1.0, "{text}");
 

@@ -66,6 +66,9 @@ enum Cmd {
         /// List the runs and what would happen to each; run nothing.
         #[arg(long)]
         dry_run: bool,
+        /// Seconds between progress lines (each running run's step, the time left).
+        #[arg(long, default_value_t = 600, value_parser = clap::value_parser!(u64).range(1..=86_400))]
+        progress_every: u64,
     },
     /// How far the matrix is: finished, resumable (each run's step), not started, and the
     /// time left.
@@ -235,7 +238,8 @@ fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
 
 /// Time left for the matrix at `jobs` at a time: each unfinished run's whole wall (the mean
 /// of this matrix's finished runs of its preset and settings, else of all its finished runs,
-/// else what the runs part-way through extrapolate to) times the share of it left. The walls
+/// else what the runs part-way through extrapolate to) times the share of it left, laid on
+/// `jobs` slots as `run` starts them. The walls
 /// are the runs' own, read from their metrics, so the estimate holds across sittings and
 /// does not move with whichever run happened to finish last. `None` before any run is timed;
 /// with it, what it rests on, in words.
@@ -270,14 +274,33 @@ fn eta(out: &Path, all: &[&Job], running: &[&str], jobs: usize) -> Option<(f64, 
         (None, Some(m)) => (m, format!("extrapolated from {} runs part-way, none finished", extrapolated.len())),
         (None, None) => return None,
     };
-    let total: f64 = left
-        .iter()
-        .map(|(j, done)| finished.get(&key(j)).and_then(|w| mean(w)).unwrap_or(fallback) * (1.0 - done))
-        .sum();
-    Some((total / jobs.max(1) as f64, basis))
+    // The runs in flight go on where they are; the rest start, in the matrix's order, as a
+    // slot frees: the time left is when the last slot is done.
+    left.sort_by_key(|(j, _)| !running.contains(&j.name.as_str()));
+    let mut slots = vec![0.0f64; jobs.max(1)];
+    for (j, done) in &left {
+        let whole = finished.get(&key(j)).and_then(|w| mean(w)).unwrap_or(fallback);
+        let first_free = slots.iter_mut().min_by(|a, b| a.total_cmp(b)).expect("one slot at least");
+        *first_free += whole * (1.0 - done);
+    }
+    Some((slots.into_iter().fold(0.0, f64::max), basis))
 }
 
-fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
+/// [`eta`] as `run` prints it: the runs in flight count as part-way, the failed ones are
+/// left out (they will not run again in this invocation); `?` before any run is timed.
+fn eta_while_running(
+    out: &Path,
+    all: &[Job],
+    running: &[(Child, &Job, State, Instant)],
+    failed: &[String],
+    jobs: usize,
+) -> String {
+    let names: Vec<&str> = running.iter().map(|r| r.1.name.as_str()).collect();
+    let pending: Vec<&Job> = all.iter().filter(|j| !failed.contains(&j.name)).collect();
+    eta(out, &pending, &names, jobs).map_or("?".into(), |(t, _)| fmt_duration(t))
+}
+
+fn run(matrix: &Path, jobs: usize, dry_run: bool, progress_every: Duration) -> Result<()> {
     let m = Matrix::load(matrix)?;
     let all = m.runs()?;
     let out = &m.out;
@@ -320,6 +343,7 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
     let start = Instant::now();
     let mut running: Vec<(Child, &Job, State, Instant)> = Vec::new();
     let (mut finished, mut failed) = (0usize, Vec::new());
+    let mut last_progress = Instant::now();
     while !queue.is_empty() || !running.is_empty() {
         while running.len() < jobs.max(1)
             && let Some((job, st)) = queue.pop_front()
@@ -348,6 +372,18 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
             running.push((child, job, st, Instant::now()));
         }
         std::thread::sleep(Duration::from_millis(500));
+        if last_progress.elapsed() >= progress_every {
+            last_progress = Instant::now();
+            let eta = eta_while_running(out, &all, &running, &failed, jobs);
+            let steps: Vec<String> = running
+                .iter()
+                .map(|(_, j, _, _)| match progress(out, j) {
+                    Some((step, _)) => format!("{} at step {step} of {}", j.name, j.total_steps),
+                    None => format!("{} before its first evaluation", j.name),
+                })
+                .collect();
+            println!("       {} | {} left | ETA {eta}", steps.join(", "), queue.len() + running.len());
+        }
         let mut i = 0;
         while i < running.len() {
             if let Some(status) = running[i].0.try_wait()? {
@@ -360,9 +396,7 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool) -> Result<()> {
                     failed.push(job.name.clone());
                 }
                 let left = queue.len() + running.len();
-                let names: Vec<&str> = running.iter().map(|r| r.1.name.as_str()).collect();
-                let pending: Vec<&Job> = all.iter().filter(|j| !failed.contains(&j.name)).collect();
-                let eta = eta(out, &pending, &names, jobs).map_or("?".into(), |(t, _)| fmt_duration(t));
+                let eta = eta_while_running(out, &all, &running, &failed, jobs);
                 let wall = if st == State::Resumable {
                     format!("{} (resumed)", fmt_duration(wall))
                 } else {
@@ -437,7 +471,9 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Cmd::Run { matrix, jobs, dry_run } => run(&matrix, jobs, dry_run),
+        Cmd::Run { matrix, jobs, dry_run, progress_every } => {
+            run(&matrix, jobs, dry_run, Duration::from_secs(progress_every))
+        }
         Cmd::Status { matrix, jobs } => status(&matrix, jobs),
     }
 }
