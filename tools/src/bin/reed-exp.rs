@@ -239,17 +239,17 @@ fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
 /// Time left for the matrix at `jobs` at a time: each unfinished run's whole wall (the mean
 /// of this matrix's finished runs of its preset and settings, else of all its finished runs,
 /// else what the runs part-way through extrapolate to) times the share of it left, laid on
-/// `jobs` slots as `run` starts them. The walls
-/// are the runs' own, read from their metrics, so the estimate holds across sittings and
-/// does not move with whichever run happened to finish last. `None` before any run is timed;
-/// with it, what it rests on, in words.
-fn eta(out: &Path, all: &[&Job], running: &[&str], jobs: usize) -> Option<(f64, String)> {
+/// `jobs` slots as `run` starts them. The walls are the runs' own, read from their metrics,
+/// so the estimate holds across sittings and does not move with whichever run happened to
+/// finish last. `runs` are the runs counted, each with its [`state`]. `None` before any run
+/// is timed; with it, what it rests on, in words.
+fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) -> Option<(f64, String)> {
     let key = |j: &Job| (j.preset.clone(), j.sets.clone());
     let mut finished: std::collections::BTreeMap<(String, Vec<String>), Vec<f64>> = Default::default();
     let mut left: Vec<(&Job, f64)> = Vec::new(); // (run, share of it done)
     let mut extrapolated = Vec::new();
-    for &j in all {
-        match state(out, j) {
+    for &(j, st) in runs {
+        match st {
             State::Done => {
                 if let Some((_, wall)) = progress(out, j) {
                     finished.entry(key(j)).or_default().push(wall);
@@ -296,7 +296,8 @@ fn eta_while_running(
     jobs: usize,
 ) -> String {
     let names: Vec<&str> = running.iter().map(|r| r.1.name.as_str()).collect();
-    let pending: Vec<&Job> = all.iter().filter(|j| !failed.contains(&j.name)).collect();
+    let pending: Vec<(&Job, State)> =
+        all.iter().filter(|j| !failed.contains(&j.name)).map(|j| (j, state(out, j))).collect();
     eta(out, &pending, &names, jobs).map_or("?".into(), |(t, _)| fmt_duration(t))
 }
 
@@ -438,7 +439,9 @@ fn report(out: &Path) -> Result<()> {
 fn status(matrix: &Path, jobs: usize) -> Result<()> {
     let m = Matrix::load(matrix)?;
     let all = m.runs()?;
-    let count = |s| all.iter().filter(|j| state(&m.out, j) == s).count();
+    // Each run's state once: it is read off the disk.
+    let runs: Vec<(&Job, State)> = all.iter().map(|j| (j, state(&m.out, j))).collect();
+    let count = |s| runs.iter().filter(|(_, st)| *st == s).count();
     println!(
         "{}: {} runs: {} finished, {} resumable, {} not started",
         m.out.display(),
@@ -447,7 +450,7 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
         count(State::Resumable),
         count(State::Fresh)
     );
-    for j in all.iter().filter(|j| state(&m.out, j) == State::Resumable) {
+    for (j, _) in runs.iter().filter(|(_, st)| *st == State::Resumable) {
         match progress(&m.out, j) {
             Some((step, wall)) => println!(
                 "  resumable {}: step {step} of {} ({:.0} %), {} of wall so far",
@@ -460,8 +463,7 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
         }
     }
     if count(State::Done) < all.len() {
-        let every: Vec<&Job> = all.iter().collect();
-        match eta(&m.out, &every, &[], jobs) {
+        match eta(&m.out, &runs, &[], jobs) {
             Some((t, basis)) => println!("  ETA at {jobs} at a time: {} ({basis})", fmt_duration(t)),
             None => println!("  ETA at {jobs} at a time: ? (no run of this matrix timed yet)"),
         }
