@@ -124,6 +124,27 @@ pub fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
+/// Calls `put` at once and again every `every` until `done` returns true; panics with `what`
+/// after `timeout`. For a test playing a peer: a zenoh put made before the link to the peer
+/// is up (or before its subscription has reached this session) reaches no one, and a put
+/// made once can be lost so on a loaded machine. The receiver must take a resend as one.
+pub fn put_until(
+    what: &str,
+    timeout: Duration,
+    every: Duration,
+    mut put: impl FnMut(),
+    mut done: impl FnMut() -> bool,
+) {
+    let mut last: Option<Instant> = None;
+    wait_until(what, timeout, || {
+        if last.is_none_or(|at| at.elapsed() >= every) {
+            put();
+            last = Some(Instant::now());
+        }
+        done()
+    });
+}
+
 /// One distributed run on loopback: a learner listening on a free port, and the processes
 /// that join it.
 pub struct Cluster {

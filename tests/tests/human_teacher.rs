@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use reed_common::wire::{self, QuerySegment, TeacherAnswer, TeacherQuery};
 use reed_common::{Label, keys::RunKeys, session::TransportConfig};
 use reed_tests::browser::{Browser, http, keys};
-use reed_tests::{Cluster, Proc, bin, free_port, root, wait_until};
+use reed_tests::{Cluster, Proc, bin, free_port, put_until, root, wait_until};
 use serde_json::{Value, json};
 use zenoh::Wait;
 
@@ -221,8 +221,13 @@ fn tabs_share_a_round_and_a_restarted_teacher_keeps_every_label() {
     let mut teacher = human_teacher(&c, "teacher", port, &[]);
     let url = page_url(&teacher);
     let token = token_of(&url);
-    std::thread::sleep(Duration::from_secs(2));
-    send(&q);
+    put_until(
+        "the teacher to take the query",
+        LIMIT,
+        Duration::from_secs(1),
+        || send(&q),
+        || teacher.log_text().contains("query received"),
+    );
     let browser = Browser::start(&c.dir);
     browser.goto(&url);
     let page_pair = shown(&browser);
@@ -276,11 +281,14 @@ fn tabs_share_a_round_and_a_restarted_teacher_keeps_every_label() {
     teacher.kill9();
     let teacher2 = human_teacher(&c, "teacher2", port, &[]);
     assert_eq!(page_url(&teacher2), url, "the restarted teacher keeps its URL and token");
-    std::thread::sleep(Duration::from_secs(2));
-    send(&q); // the learner resends its open query when a teacher appears
-    wait_until("the new teacher to take the query", Duration::from_secs(20), || {
-        teacher2.log_text().contains("labels recovered from the log")
-    });
+    // The learner resends its open query every 30 s and when a teacher appears; so does this.
+    put_until(
+        "the new teacher to take the query",
+        Duration::from_secs(30),
+        Duration::from_secs(1),
+        || send(&q),
+        || teacher2.log_text().contains("labels recovered from the log"),
+    );
     let last = label_with(&browser, keys::RIGHT);
     let mut want = vec![None; 4];
     let idx = |s: &str| s.split(':').nth(1).unwrap().parse::<usize>().unwrap();

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use reed_common::session::TransportConfig;
-use reed_tests::{Proc, bin, free_port, make_certs, rewrite, root, scratch};
+use reed_tests::{Proc, bin, free_port, make_certs, put_until, rewrite, root, scratch};
 use zenoh::Wait;
 
 #[test]
@@ -56,21 +56,47 @@ fn tls_mtls_and_credentials_let_the_right_clients_in() {
     let learner = client(certs.join("learner.json5")).open().expect("the learner logs in");
     let actor = client(certs.join("actor.json5")).open().expect("an actor logs in");
     let at_actor = actor.declare_subscriber("reed/mh/policy").wait().unwrap();
-    std::thread::sleep(Duration::from_millis(500));
-    learner.put("reed/mh/policy", b"weights".to_vec()).wait().unwrap();
-    let got = at_actor.recv_timeout(Duration::from_secs(10)).unwrap().expect("the policy arrives through the router");
-    assert_eq!(got.payload().to_bytes().as_ref(), b"weights");
+    // Put until it arrives: a put made before the actor's subscription has reached the router
+    // (and the learner) goes to no one.
+    let mut got = None;
+    put_until(
+        "the policy to arrive through the router",
+        Duration::from_secs(20),
+        Duration::from_millis(500),
+        || learner.put("reed/mh/policy", b"weights".to_vec()).wait().unwrap(),
+        || {
+            got = at_actor.try_recv().unwrap();
+            got.is_some()
+        },
+    );
+    assert_eq!(got.unwrap().payload().to_bytes().as_ref(), b"weights");
     // The router's access control: an actor may put transitions, not a policy or labels.
     let at_learner = learner.declare_subscriber("reed/mh/**").wait().unwrap();
-    std::thread::sleep(Duration::from_millis(500));
-    actor.put("reed/mh/policy", b"forged".to_vec()).wait().unwrap();
-    actor.put("reed/mh/teacher/labels", b"forged".to_vec()).wait().unwrap();
-    actor.put("reed/mh/transitions/a0", b"over tls".to_vec()).wait().unwrap();
-    let got = at_learner.recv_timeout(Duration::from_secs(10)).unwrap().expect("the transitions arrive");
+    // Each round puts the forgeries before the transitions, so once the transitions arrive the
+    // forgeries of that round (and all before it) had their chance, and none may have come.
+    let mut got = None;
+    put_until(
+        "the transitions to arrive through the router",
+        Duration::from_secs(20),
+        Duration::from_millis(500),
+        || {
+            actor.put("reed/mh/policy", b"forged".to_vec()).wait().unwrap();
+            actor.put("reed/mh/teacher/labels", b"forged".to_vec()).wait().unwrap();
+            actor.put("reed/mh/transitions/a0", b"over tls".to_vec()).wait().unwrap();
+        },
+        || {
+            got = at_learner.try_recv().unwrap();
+            got.is_some()
+        },
+    );
+    let got = got.unwrap();
     assert_eq!(
         (got.key_expr().as_str(), got.payload().to_bytes().as_ref()),
         ("reed/mh/transitions/a0", &b"over tls"[..])
     );
+    while let Some(more) = at_learner.try_recv().unwrap() {
+        assert_eq!(more.key_expr().as_str(), "reed/mh/transitions/a0", "nothing forged got through");
+    }
 
     // The actor's certificate and key with the learner's password: logged in (both are the
     // run's), but it is no role's subject, so the router lets it publish nothing.
@@ -86,7 +112,16 @@ fn tls_mtls_and_credentials_let_the_right_clients_in() {
         mixed.put("reed/mh/policy", b"forged by a mixed login".to_vec()).wait().unwrap();
         mixed.put("reed/mh/transitions/a0", b"forged by a mixed login".to_vec()).wait().unwrap();
     }
-    assert!(at_learner.recv_timeout(Duration::from_secs(2)).unwrap().is_none(), "nothing forged got through");
+    // Only a late resend of the actor's own transitions may still arrive.
+    let end = std::time::Instant::now() + Duration::from_secs(2);
+    while let Some(s) = at_learner.recv_timeout(end.saturating_duration_since(std::time::Instant::now())).unwrap() {
+        let (key, body) = (s.key_expr().as_str().to_string(), s.payload().to_bytes().to_vec());
+        assert_eq!(
+            (key.as_str(), &body[..]),
+            ("reed/mh/transitions/a0", &b"over tls"[..]),
+            "nothing forged got through"
+        );
+    }
 
     let refused = |name: &str, replace: &[(&str, String)]| {
         let cfg = rewrite(&certs.join("actor.json5"), &dir.join(name), replace);

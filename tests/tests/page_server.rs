@@ -11,7 +11,7 @@ use reed_common::keys::RunKeys;
 use reed_common::session::TransportConfig;
 use reed_common::wire::{self, QuerySegment, TeacherQuery};
 use reed_tests::browser::http;
-use reed_tests::{Cluster, Proc, bin, free_port, wait_until};
+use reed_tests::{Cluster, Proc, bin, free_port, put_until, wait_until};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -191,8 +191,16 @@ fn a_costly_query_is_refused_and_connections_past_the_limit_are_shed() {
         budget: 1,
         pairs: vec![(segment.clone(), segment)],
     };
-    session.put(keys.teacher_query(), wire::encode(&q)).wait().unwrap();
-    wait_until("the teacher to refuse the query", Duration::from_secs(30), || t.log_text().contains("poses"));
+    // Sent until refused (the teacher says why once per query, so the resends add nothing but
+    // the wait; one a second keeps at most a few of these in flight).
+    let costly = wire::encode(&q);
+    put_until(
+        "the teacher to refuse the query",
+        Duration::from_secs(60),
+        Duration::from_secs(1),
+        || session.put(keys.teacher_query(), costly.clone()).wait().unwrap(),
+        || t.log_text().contains("poses"),
+    );
     let why = t.log_text().lines().find(|l| l.contains("poses")).unwrap().to_string();
     eprintln!("{why}");
     assert!(why.contains("cannot show this query"), "{why}");
@@ -210,10 +218,15 @@ fn a_costly_query_is_refused_and_connections_past_the_limit_are_shed() {
     // A query of the usual size is taken.
     let segment = QuerySegment { rewards: vec![0.0; 50], qpos: vec![0.0; 50 * 9] };
     let q = TeacherQuery { id: 1, pairs: vec![(segment.clone(), segment); 10], budget: 10, ..q };
-    session.put(keys.teacher_query(), wire::encode(&q)).wait().unwrap();
-    wait_until("the usual query to be ready", Duration::from_secs(30), || {
-        status(&addr, &token).0["progress"]["requested"].as_u64() == Some(10)
-    });
+    // Resent as the learner does: a resend of a round the teacher holds is taken as one.
+    let usual = wire::encode(&q);
+    put_until(
+        "the usual query to be ready",
+        Duration::from_secs(30),
+        Duration::from_millis(500),
+        || session.put(keys.teacher_query(), usual.clone()).wait().unwrap(),
+        || status(&addr, &token).0["progress"]["requested"].as_u64() == Some(10),
+    );
 }
 
 /// Fuzz target: the page's JSON bodies and query strings. Any body on any route is answered
