@@ -26,16 +26,30 @@ fn credentials(c: &Cluster) -> Vec<PathBuf> {
     String::from_utf8(out.stdout).unwrap().lines().map(PathBuf::from).collect()
 }
 
-/// A session with `config` (or none) connected to the learner; whether it got a link.
-fn intruder(c: &Cluster, config: Option<&PathBuf>) -> (Option<zenoh::Session>, bool) {
+/// How long a refused session is watched for a link.
+const REFUSAL_WAIT: Duration = Duration::from_secs(2);
+
+/// A session with `config` (or none) connected to the learner; whether it got a link within
+/// `wait` (polled, so a link that comes and goes is still seen; a refusal is waited out 2 s,
+/// as long as the run allows, and a welcome up to 20 s, so a loaded machine's slow handshake
+/// is not read as a refusal).
+fn intruder(c: &Cluster, config: Option<&PathBuf>, wait: Duration) -> (Option<zenoh::Session>, bool) {
     let t = TransportConfig {
         connect: vec![c.endpoint.clone()],
         zenoh_config: config.map(|p| p.display().to_string()),
         ..Default::default()
     };
     let Ok(session) = t.open() else { return (None, false) };
-    std::thread::sleep(Duration::from_secs(2));
-    let linked = session.info().peers_zid().wait().next().is_some();
+    let end = Instant::now() + wait;
+    let linked = loop {
+        if session.info().peers_zid().wait().next().is_some() {
+            break true;
+        }
+        if Instant::now() >= end {
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
     (Some(session), linked)
 }
 
@@ -51,13 +65,13 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     wait_until("the run to start", Duration::from_secs(120), || c.step() >= 200);
 
     // No credentials, and a wrong password: no link at all.
-    let (_s, linked) = intruder(&c, None);
+    let (_s, linked) = intruder(&c, None, REFUSAL_WAIT);
     assert!(!linked, "a process without the run's credentials got a link");
     let wrong = c.dir.join("wrong.json5");
     let text = std::fs::read_to_string(actor_cfg).unwrap();
     let pw = text.split("\"password\": \"").nth(1).unwrap().split('"').next().unwrap().to_string();
     std::fs::write(&wrong, text.replace(&pw, "0123456789abcdef0123456789abcdef")).unwrap();
-    let (_s, linked) = intruder(&c, Some(&wrong));
+    let (_s, linked) = intruder(&c, Some(&wrong), REFUSAL_WAIT);
     assert!(!linked, "a wrong password got a link");
     // The example's password is refused before anything is sent.
     let example = c.dir.join("example.json5");
@@ -69,7 +83,7 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     assert!(err.to_string().contains("example"), "{err}");
 
     // A compromised actor host: it gets in, and tries everything an actor may not do.
-    let (session, linked) = intruder(&c, Some(actor_cfg));
+    let (session, linked) = intruder(&c, Some(actor_cfg), Duration::from_secs(20));
     let session = session.unwrap();
     assert!(linked, "the actor's credentials are accepted");
     let keys = RunKeys::new(&c.run).unwrap();
