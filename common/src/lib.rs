@@ -12,6 +12,7 @@ mod label;
 pub mod label_log;
 pub mod policy;
 pub mod presets;
+pub mod run_lock;
 pub mod runlog;
 pub mod session;
 pub mod trust;

@@ -35,6 +35,8 @@ pub mod files {
     /// The latest whole checkpoint, and the one before it.
     pub const CHECKPOINT: &str = "checkpoint";
     pub const CHECKPOINT_OLD: &str = "checkpoint.old";
+    /// The directory's [`crate::run_lock::RunLock`]: the holder's pid.
+    pub const LOCK: &str = "lock";
 }
 
 /// Reads a JSON `null` as NaN: how a non-finite float written by serde_json comes back.

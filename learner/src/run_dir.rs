@@ -1,53 +1,16 @@
 //! What a learner keeps in its run directory safe from a second learner, a crash, a power loss
-//! and a flipped bit: the directory's lock, fsync of files and directories, and the checkpoint's
+//! and a flipped bit: the directory's lock (in `reed_common::run_lock`, where `reed-exp` reads
+//! who holds it), fsync of files and directories, and the checkpoint's
 //! manifest (SHA-256 and length of every file, written last, checked on resume).
 
 use reed_common::runlog::files;
 use std::fs::File;
 use std::io::{Read, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use sha2::{Digest, Sha256};
 
-/// The exclusive lock on a run directory (`flock` on `<dir>/lock`, which holds the holder's
-/// pid), held as long as this value lives; the kernel drops it when the process dies.
-#[derive(Debug)]
-pub struct RunLock {
-    _file: File,
-}
-
-/// Why a run directory could not be locked.
-#[derive(Debug, thiserror::Error)]
-pub enum LockError {
-    #[error("{dir} is in use by another learner (pid {pid}); stop it, or use another run name")]
-    Held { dir: PathBuf, pid: String },
-    #[error("locking {dir}: {source}")]
-    Io { dir: PathBuf, source: std::io::Error },
-}
-
-impl RunLock {
-    pub fn acquire(dir: &Path) -> Result<RunLock, LockError> {
-        let err = |source| LockError::Io { dir: dir.to_path_buf(), source };
-        std::fs::create_dir_all(dir).map_err(err)?;
-        let path = dir.join("lock");
-        let mut file =
-            std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(err)?;
-        // SAFETY: flock on a file descriptor this function owns.
-        if unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&file), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-            let e = std::io::Error::last_os_error();
-            if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
-                let mut pid = String::new();
-                let _ = file.read_to_string(&mut pid);
-                let pid = if pid.trim().is_empty() { "unknown".to_string() } else { pid.trim().to_string() };
-                return Err(LockError::Held { dir: dir.to_path_buf(), pid });
-            }
-            return Err(err(e));
-        }
-        file.set_len(0).map_err(err)?;
-        file.write_all(format!("{}\n", std::process::id()).as_bytes()).map_err(err)?;
-        Ok(RunLock { _file: file })
-    }
-}
+pub use reed_common::run_lock::{LockError, RunLock};
 
 /// What marks `dir` as holding a run already: its metrics or a checkpoint, those present.
 pub fn previous_run(dir: &Path) -> Vec<&'static str> {
@@ -155,23 +118,13 @@ pub fn verify_manifest(dir: &Path) -> Result<Manifest, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::PathBuf;
 
     fn scratch(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("reed-run-dir-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
-    }
-
-    #[test]
-    fn a_second_lock_on_a_run_directory_is_refused_naming_the_holder() {
-        let d = scratch("lock");
-        let held = RunLock::acquire(&d).unwrap();
-        let err = RunLock::acquire(&d).expect_err("a second learner on the same directory");
-        assert!(err.to_string().contains(&format!("pid {}", std::process::id())), "{err}");
-        drop(held);
-        RunLock::acquire(&d).expect("free again once the holder is gone");
-        std::fs::remove_dir_all(&d).ok();
     }
 
     #[test]

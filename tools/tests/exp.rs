@@ -5,6 +5,8 @@
 
 use std::process::Command;
 
+use reed_common::run_lock::RunLock;
+
 fn exp(args: &[&str]) -> (bool, String) {
     let exe = std::path::Path::new(env!("CARGO_BIN_EXE_reed-exp"));
     // reed-exp runs the reed-local beside it (a reed-local crate's binary: not a dependency
@@ -116,7 +118,7 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     assert!(text.contains("Resumable: tiny-cheetah-run-pebble-50-oracle-s0"), "{text}");
     assert!(text.contains("Fresh: tiny-cheetah-run-sac-s0"), "{text}");
     let (ok, text) = exp(&["status", m]);
-    assert!(ok && text.contains("2 runs: 0 finished, 1 resumable, 1 not started"), "{text}");
+    assert!(ok && text.contains("2 runs: 0 finished, 0 running, 1 resumable, 1 not started"), "{text}");
     // Each resumable run's step, by its metrics (PEBBLE's reached its last evaluation), and
     // the time left: with no run finished, what the part-way one extrapolates to, for the
     // SAC run that starts again from nothing (PEBBLE's share left is 0), at 1 or 2 at a time.
@@ -133,6 +135,20 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     assert!((at2 - pebble_wall).abs() <= 1.0, "{at2} s against PEBBLE's {pebble_wall} s: {text}");
     let (ok, text) = exp(&["status", m, "--jobs", "1"]);
     assert!(ok && (eta(&text, "ETA at 1 at a time: ") - pebble_wall).abs() <= 1.0, "{text}");
+    // A run a learner holds now is in flight (a `reed-exp run` elsewhere): it goes on where
+    // its metrics are (SAC's at its last step), not from nothing, so nothing is left.
+    let sac_lock = RunLock::acquire(&out.join("tiny-cheetah-run-sac-s0")).unwrap();
+    let (ok, text) = exp(&["status", m]);
+    assert!(ok && text.contains("2 runs: 0 finished, 1 running, 1 resumable, 0 not started"), "{text}");
+    let pid = std::process::id();
+    assert!(
+        text.contains(&format!("running tiny-cheetah-run-sac-s0 (pid {pid}): step 4000 of 4000 (100 %)")),
+        "{text}"
+    );
+    assert!(eta(&text, "ETA at 2 at a time: ") <= 1.0, "{text}");
+    drop(sac_lock);
+    let (ok, text) = exp(&["status", m]);
+    assert!(ok && text.contains("0 running, 1 resumable, 1 not started"), "{text}");
 
     std::fs::write(&matrix, std::fs::read_to_string(&matrix).unwrap().replace("\"pebble\"", "\"peble\"")).unwrap();
     let (ok, text) = exp(&["status", m]);

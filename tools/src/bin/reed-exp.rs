@@ -46,6 +46,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use reed_common::fmt_duration;
 use reed_common::presets::{METHODS, Method, Preset};
+use reed_common::run_lock;
 use reed_common::runlog::files;
 use serde::Deserialize;
 
@@ -439,31 +440,42 @@ fn report(out: &Path) -> Result<()> {
 fn status(matrix: &Path, jobs: usize) -> Result<()> {
     let m = Matrix::load(matrix)?;
     let all = m.runs()?;
-    // Each run's state once: it is read off the disk.
+    // Each run's state once: it is read off the disk. A run whose directory a learner holds
+    // now is in flight (a `reed-exp run` elsewhere), whatever its checkpoint says.
     let runs: Vec<(&Job, State)> = all.iter().map(|j| (j, state(&m.out, j))).collect();
-    let count = |s| runs.iter().filter(|(_, st)| *st == s).count();
+    let holders: Vec<(&Job, u32)> = runs
+        .iter()
+        .filter(|(_, st)| *st != State::Done)
+        .filter_map(|&(j, _)| run_lock::holder(&m.out.join(&j.name)).map(|pid| (j, pid)))
+        .collect();
+    let running: Vec<&str> = holders.iter().map(|(j, _)| j.name.as_str()).collect();
+    let count = |s| runs.iter().filter(|(j, st)| *st == s && !running.contains(&j.name.as_str())).count();
     println!(
-        "{}: {} runs: {} finished, {} resumable, {} not started",
+        "{}: {} runs: {} finished, {} running, {} resumable, {} not started",
         m.out.display(),
         all.len(),
         count(State::Done),
+        running.len(),
         count(State::Resumable),
         count(State::Fresh)
     );
-    for (j, _) in runs.iter().filter(|(_, st)| *st == State::Resumable) {
-        match progress(&m.out, j) {
-            Some((step, wall)) => println!(
-                "  resumable {}: step {step} of {} ({:.0} %), {} of wall so far",
-                j.name,
-                j.total_steps,
-                100.0 * step as f64 / j.total_steps as f64,
-                fmt_duration(wall)
-            ),
-            None => println!("  resumable {}: no evaluation yet", j.name),
-        }
+    let line = |what: &str, j: &Job| match progress(&m.out, j) {
+        Some((step, wall)) => println!(
+            "  {what}: step {step} of {} ({:.0} %), {} of wall so far",
+            j.total_steps,
+            100.0 * step as f64 / j.total_steps as f64,
+            fmt_duration(wall)
+        ),
+        None => println!("  {what}: no evaluation yet"),
+    };
+    for (j, pid) in &holders {
+        line(&format!("running {} (pid {pid})", j.name), j);
+    }
+    for (j, _) in runs.iter().filter(|(j, st)| *st == State::Resumable && !running.contains(&j.name.as_str())) {
+        line(&format!("resumable {}", j.name), j);
     }
     if count(State::Done) < all.len() {
-        match eta(&m.out, &runs, &[], jobs) {
+        match eta(&m.out, &runs, &running, jobs) {
             Some((t, basis)) => println!("  ETA at {jobs} at a time: {} ({basis})", fmt_duration(t)),
             None => println!("  ETA at {jobs} at a time: ? (no run of this matrix timed yet)"),
         }
