@@ -52,15 +52,21 @@ impl RunLock {
 /// The pid of the process that holds `dir`'s lock now, read without taking it: the pid the
 /// lock file names, if that process is alive and has the lock file open (a [`RunLock`] keeps
 /// it open exactly as long as it holds the lock; a learner that was refused the lock closes
-/// it at once and never writes its pid). `None` for a run no one holds, one whose holder
-/// died, or one held from another pid namespace (a container beside this one), which this
-/// cannot see.
+/// it at once and never writes its pid). The file is matched by device and inode, so a run
+/// directory reached through a symlink or a bind mount is the same. `None` for a run no one
+/// holds, one whose holder died, and one whose holder this process cannot see: in another
+/// pid namespace (a container beside this one), or another user's (`/proc/<pid>/fd` is
+/// closed to it).
 pub fn holder(dir: &Path) -> Option<u32> {
+    use std::os::unix::fs::MetadataExt;
     let path = dir.join(files::LOCK);
     let pid: u32 = std::fs::read_to_string(&path).ok()?.trim().parse().ok()?;
-    let lock = path.canonicalize().ok()?;
+    let lock = std::fs::metadata(&path).ok()?;
     let open = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?;
-    open.flatten().any(|fd| std::fs::read_link(fd.path()).is_ok_and(|target| target == lock)).then_some(pid)
+    // `metadata` follows each fd's link to the file it has open (deleted ones too).
+    open.flatten()
+        .any(|fd| std::fs::metadata(fd.path()).is_ok_and(|f| (f.dev(), f.ino()) == (lock.dev(), lock.ino())))
+        .then_some(pid)
 }
 
 #[cfg(test)]
@@ -96,10 +102,21 @@ mod tests {
         assert_eq!(holder(&d), Some(std::process::id()));
         drop(held);
         assert_eq!(holder(&d), None, "released: the pid is still in the file, the file no longer open");
-        // A process that is alive but does not have the file open (pid 1), and one that is
+        // A process of this user, alive, that does not have the file open, and one that is
         // gone, are not holders.
-        std::fs::write(d.join(files::LOCK), "1\n").unwrap();
+        let mut other = std::process::Command::new("sleep").arg("30").spawn().unwrap();
+        std::fs::write(d.join(files::LOCK), format!("{}\n", other.id())).unwrap();
         assert_eq!(holder(&d), None);
+        other.kill().unwrap();
+        other.wait().unwrap();
+        // Reached through a symlink, the held file is the same file.
+        let held = RunLock::acquire(&d).unwrap();
+        let link = d.with_extension("link");
+        let _ = std::fs::remove_file(&link);
+        std::os::unix::fs::symlink(&d, &link).unwrap();
+        assert_eq!(holder(&link), Some(std::process::id()));
+        drop(held);
+        std::fs::remove_file(&link).unwrap();
         std::fs::write(d.join(files::LOCK), format!("{}\n", u32::MAX)).unwrap();
         assert_eq!(holder(&d), None);
         std::fs::write(d.join(files::LOCK), "not a pid").unwrap();

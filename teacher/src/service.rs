@@ -39,8 +39,11 @@ impl TeacherService {
     /// teacher cannot label (non-finite rewards, unequal segments) is logged and left
     /// unanswered.
     pub fn serve(&self, session: &Session, keys: &RunKeys) -> Result<(), ServiceError> {
-        let _alive = liveliness_token(session, keys.alive("teacher", &self.id)?)?;
         let queries = fifo_subscriber(session, keys.teacher_query(), 64)?;
+        // The token after the subscriber: declarations on one link arrive in order, so a learner
+        // that sees this teacher appear, and sends it the open query at once, finds the
+        // subscriber declared (else only its 30 s resend would reach it).
+        let _alive = liveliness_token(session, keys.alive("teacher", &self.id)?)?;
         let answers = data_publisher(session, keys.teacher_labels())?;
         let drops = DropCounter::default();
         let mut teacher = ScriptedTeacher::new(self.kind, self.seed);

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use reed_common::session::TransportConfig;
-use reed_tests::{Proc, bin, free_port, make_certs, put_until, rewrite, root, scratch};
+use reed_tests::{Proc, bin, free_port, make_certs, put_until, rewrite, root, scratch, wait_until};
 use zenoh::Wait;
 
 #[test]
@@ -72,30 +72,28 @@ fn tls_mtls_and_credentials_let_the_right_clients_in() {
     assert_eq!(got.unwrap().payload().to_bytes().as_ref(), b"weights");
     // The router's access control: an actor may put transitions, not a policy or labels.
     let at_learner = learner.declare_subscriber("reed/mh/**").wait().unwrap();
-    // Each round puts the forgeries before the transitions, so once the transitions arrive the
-    // forgeries of that round (and all before it) had their chance, and none may have come.
-    let mut got = None;
+    // The path up first (the learner's subscription may not have reached the router yet):
+    // transitions put until one arrives. Then one round of forgeries and, after them on the
+    // same link, a sentinel: once the sentinel arrives, the forgeries had their chance.
     put_until(
         "the transitions to arrive through the router",
         Duration::from_secs(20),
         Duration::from_millis(500),
-        || {
-            actor.put("reed/mh/policy", b"forged".to_vec()).wait().unwrap();
-            actor.put("reed/mh/teacher/labels", b"forged".to_vec()).wait().unwrap();
-            actor.put("reed/mh/transitions/a0", b"over tls".to_vec()).wait().unwrap();
-        },
-        || {
-            got = at_learner.try_recv().unwrap();
-            got.is_some()
-        },
+        || actor.put("reed/mh/transitions/a0", b"over tls".to_vec()).wait().unwrap(),
+        || at_learner.try_recv().unwrap().is_some(),
     );
-    let got = got.unwrap();
-    assert_eq!(
-        (got.key_expr().as_str(), got.payload().to_bytes().as_ref()),
-        ("reed/mh/transitions/a0", &b"over tls"[..])
-    );
-    while let Some(more) = at_learner.try_recv().unwrap() {
-        assert_eq!(more.key_expr().as_str(), "reed/mh/transitions/a0", "nothing forged got through");
+    actor.put("reed/mh/policy", b"forged".to_vec()).wait().unwrap();
+    actor.put("reed/mh/teacher/labels", b"forged".to_vec()).wait().unwrap();
+    actor.put("reed/mh/transitions/a0", b"sentinel".to_vec()).wait().unwrap();
+    let mut got = Vec::new();
+    wait_until("the sentinel after the forgeries", Duration::from_secs(20), || {
+        while let Some(s) = at_learner.try_recv().unwrap() {
+            got.push((s.key_expr().as_str().to_string(), s.payload().to_bytes().to_vec()));
+        }
+        got.iter().any(|(_, body)| body == b"sentinel")
+    });
+    for (key, body) in &got {
+        assert_eq!(key, "reed/mh/transitions/a0", "nothing forged got through: {:?}", String::from_utf8_lossy(body));
     }
 
     // The actor's certificate and key with the learner's password: logged in (both are the
@@ -107,11 +105,12 @@ fn tls_mtls_and_credentials_let_the_right_clients_in() {
         &dir.join("mixed.json5"),
         &[(&format!("\"{actor_pw}\""), format!("\"{learner_pw}\"")), ("user: \"actor\"", "user: \"learner\"".into())],
     );
-    if let Ok(mixed) = client(mixed).open() {
+    // Kept open through the window below, so its puts have left when nothing is seen.
+    let _mixed = client(mixed).open().ok().inspect(|mixed| {
         std::thread::sleep(Duration::from_millis(500));
         mixed.put("reed/mh/policy", b"forged by a mixed login".to_vec()).wait().unwrap();
         mixed.put("reed/mh/transitions/a0", b"forged by a mixed login".to_vec()).wait().unwrap();
-    }
+    });
     // Only a late resend of the actor's own transitions may still arrive.
     let end = std::time::Instant::now() + Duration::from_secs(2);
     while let Some(s) = at_learner.recv_timeout(end.saturating_duration_since(std::time::Instant::now())).unwrap() {

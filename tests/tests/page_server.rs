@@ -191,16 +191,30 @@ fn a_costly_query_is_refused_and_connections_past_the_limit_are_shed() {
         budget: 1,
         pairs: vec![(segment.clone(), segment)],
     };
-    // Sent until refused (the teacher says why once per query, so the resends add nothing but
-    // the wait; one a second keeps at most a few of these in flight).
-    let costly = wire::encode(&q);
+    // The link first: a small query the teacher refuses at once (no such task), put until it
+    // is refused. Then the costly one once, on the link that is up now: resent, each copy
+    // would cost the teacher tens of MB while it decodes it, and the RSS bound below is the
+    // point of the test.
+    let tiny = QuerySegment { rewards: vec![0.0], qpos: vec![0.0; 9] };
+    let probe = wire::encode(&TeacherQuery {
+        id: 99,
+        task: "no-such-task".into(),
+        round: 0,
+        margin: 1.0,
+        qpos_dim: 9,
+        asked_before: 0,
+        budget: 1,
+        pairs: vec![(tiny.clone(), tiny)],
+    });
     put_until(
-        "the teacher to refuse the query",
+        "the teacher to refuse a small query (the link is up)",
         Duration::from_secs(60),
-        Duration::from_secs(1),
-        || session.put(keys.teacher_query(), costly.clone()).wait().unwrap(),
-        || t.log_text().contains("poses"),
+        Duration::from_millis(500),
+        || session.put(keys.teacher_query(), probe.clone()).wait().unwrap(),
+        || t.log_text().contains("cannot show this query"),
     );
+    session.put(keys.teacher_query(), wire::encode(&q)).wait().unwrap();
+    wait_until("the teacher to refuse the costly query", Duration::from_secs(60), || t.log_text().contains("poses"));
     let why = t.log_text().lines().find(|l| l.contains("poses")).unwrap().to_string();
     eprintln!("{why}");
     assert!(why.contains("cannot show this query"), "{why}");

@@ -146,7 +146,14 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
         "{text}"
     );
     assert!(eta(&text, "ETA at 2 at a time: ") <= 1.0, "{text}");
-    drop(sac_lock);
+    // A second `run` leaves runs held elsewhere to their holder: the fresh-looking SAC run is
+    // not cleared (its metrics stay), and neither run is started beside its learner.
+    let pebble_lock = RunLock::acquire(&out.join("tiny-cheetah-run-pebble-50-oracle-s0")).unwrap();
+    let (ok, text) = exp(&["run", m]);
+    assert!(!ok && text.contains("held   tiny-cheetah-run-sac-s0: a learner (pid"), "{text}");
+    assert!(text.contains("held   tiny-cheetah-run-pebble-50-oracle-s0") && text.contains("2 runs failed"), "{text}");
+    assert!(out.join("tiny-cheetah-run-sac-s0/metrics.jsonl").exists(), "a held run's directory was cleared");
+    drop((sac_lock, pebble_lock));
     let (ok, text) = exp(&["status", m]);
     assert!(ok && text.contains("0 running, 1 resumable, 1 not started"), "{text}");
 

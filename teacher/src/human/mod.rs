@@ -208,8 +208,11 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
         })
         .map_err(|e| HumanError::Listen(e.to_string()))?;
 
-    let _alive = liveliness_token(session, keys.alive("teacher", &opts.id)?)?;
     let queries = fifo_subscriber(session, keys.teacher_query(), 64)?;
+    // The token after the subscriber: declarations on one link arrive in order, so a learner
+    // that sees this teacher appear, and sends it the open query at once, finds the
+    // subscriber declared (else only its 30 s resend would reach it).
+    let _alive = liveliness_token(session, keys.alive("teacher", &opts.id)?)?;
     let answers = data_publisher(session, keys.teacher_labels())?;
     let drops = DropCounter::default();
     let mut kinematics: HashMap<TaskName, Kinematics> = HashMap::new();

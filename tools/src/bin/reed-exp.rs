@@ -351,6 +351,13 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool, progress_every: Duration) -> R
             && let Some((job, st)) = queue.pop_front()
         {
             let run_dir = out.join(&job.name);
+            // A run a learner holds now is another invocation's, in flight: neither cleared
+            // (a run before its first checkpoint looks fresh) nor started beside it.
+            if let Some(pid) = run_lock::holder(&run_dir) {
+                println!("held   {}: a learner (pid {pid}) has it; another reed-exp run? left to it", job.name);
+                failed.push(job.name.clone());
+                continue;
+            }
             if st == State::Fresh {
                 // A run that stopped before its first checkpoint starts again from nothing.
                 let _ = std::fs::remove_dir_all(&run_dir);
