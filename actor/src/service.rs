@@ -38,8 +38,9 @@ pub enum ActorError {
     Refused(String),
     #[error("no learner of this run said its task within {0} s: pass --task, or start the learner")]
     NoLearner(u64),
-    /// The session lost its router (a link down past the lease): the caller opens a fresh
-    /// session and joins again as a new incarnation.
+    /// The session lost its router (a link down past the lease), or, a client of a router,
+    /// its learner for [`LEARNER_GONE_REOPEN`]: the caller opens a fresh session and joins
+    /// again as a new incarnation.
     #[error("lost the connection to the router")]
     RouterLost,
 }
@@ -65,6 +66,14 @@ pub const MAX_EVAL_EPISODES: u32 = 1000;
 /// Out of credit this long with no pace: the grant may have been lost, join again (at most
 /// once a second).
 const PACE_LOST: Duration = Duration::from_secs(2);
+
+/// A client of a router whose learner left and has not granted credit again this long
+/// leaves its session for a fresh one. A session that lived through a break at the router
+/// (its own link's, or the learner's: zenoh-link-tls drops a TLS link now and then,
+/// deploy/multihost/README.md §5) can be left with routes that no longer reach the learner
+/// — its joins unanswered, the learner's return never announced — while a fresh session
+/// reaches it (measured in tests/tests/netns.rs: an actor paused 70 s, to the run's end).
+const LEARNER_GONE_REOPEN: Duration = Duration::from_secs(10);
 
 /// What the actor did, printed when it stops.
 #[derive(Debug, Clone, Default)]
@@ -278,6 +287,9 @@ struct ActorLoop<'s> {
     last_join: Option<Instant>,
     last_pace: Instant,
     joined: bool,
+    /// When the learner's liveliness went (a client of a router); cleared by the next pace
+    /// ([`LEARNER_GONE_REOPEN`]).
+    learner_left: Option<Instant>,
     destabilise_at: Option<u64>,
     /// Every env's observation, action, noise and (PPO) draw, for one batched forward pass.
     obs_all: Vec<f32>,
@@ -350,6 +362,7 @@ impl<'s> ActorLoop<'s> {
             last_join: None,
             last_pace: Instant::now(),
             joined: false,
+            learner_left: None,
             destabilise_at: cfg.destabilise_at,
             obs_all: Vec::new(),
             act_all: vec![0.0; cfg.envs * act_dim],
@@ -401,12 +414,14 @@ impl<'s> ActorLoop<'s> {
             self.granted = self.granted.max(p.granted);
             self.joined = true;
             self.last_pace = Instant::now();
+            self.learner_left = None;
         }
         Ok(None)
     }
 
     /// The learner leaving: pause until one is back (its credits were the old learner's);
-    /// a client whose router is gone leaves for a fresh session.
+    /// a client whose router is gone, or whose learner has not come back in
+    /// [`LEARNER_GONE_REOPEN`], leaves for a fresh session.
     fn watch_learners(&mut self) -> Result<(), ActorError> {
         while let Ok(Some(s)) = self.learners.try_recv() {
             if s.kind() == zenoh::sample::SampleKind::Delete && self.routed && !has_router(self.session) {
@@ -421,9 +436,24 @@ impl<'s> ActorLoop<'s> {
             if s.kind() == zenoh::sample::SampleKind::Delete {
                 tracing::warn!("the learner left: pausing until one is back");
                 (self.joined, self.granted) = (false, self.sent);
+                if self.routed {
+                    self.learner_left.get_or_insert_with(Instant::now);
+                }
             } else if self.joined {
                 self.joined = false;
             }
+        }
+        if let Some(t) = self.learner_left
+            && t.elapsed() > LEARNER_GONE_REOPEN
+        {
+            // (The router may still be there: the Delete can come while zenoh has this
+            // session's link closing but not closed, or the break was the learner's.)
+            tracing::warn!(
+                after_s = t.elapsed().as_secs(),
+                "no learner since it left: leaving this session for a fresh one, which reaches a learner that is back"
+            );
+            let _ = self.session.close().wait();
+            return Err(ActorError::RouterLost);
         }
         Ok(())
     }

@@ -53,7 +53,9 @@ pub fn scratch(test: &str) -> PathBuf {
     d
 }
 
-/// A child process whose stderr goes to `log`; killed (SIGKILL) when dropped.
+/// A child process whose stderr goes to `log`; killed (SIGKILL) when dropped. Its
+/// `RUST_LOG` is `REED_IT_RUST_LOG` where set (e.g. `info,zenoh_transport=debug` shows each
+/// zenoh link's opening and closing), else `info,zenoh=warn,mujoco=error`.
 pub struct Proc {
     pub name: String,
     pub child: Child,
@@ -66,7 +68,7 @@ impl Proc {
         let out = log_dir.join(format!("{name}.out"));
         let child = Command::new(program)
             .args(args)
-            .env("RUST_LOG", "info,zenoh=warn,mujoco=error")
+            .env("RUST_LOG", std::env::var("REED_IT_RUST_LOG").unwrap_or("info,zenoh=warn,mujoco=error".into()))
             .stdout(Stdio::from(std::fs::File::create(&out).unwrap()))
             .stderr(Stdio::from(std::fs::File::create(&log).unwrap()))
             .spawn()

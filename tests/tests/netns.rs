@@ -126,14 +126,16 @@ impl Deployment {
         p
     }
 
-    /// The learner of a tiny run of `steps` steps (its rounds and budget stay the preset's).
-    fn learner(&self, net: &Net, steps: u64) -> Proc {
+    /// The learner of a tiny run of `steps` steps (its rounds and budget stay the preset's),
+    /// logging to `<name>.log`, with `extra` arguments.
+    fn learner(&self, net: &Net, name: &str, steps: u64, extra: &[&str]) -> Proc {
         let mut args: Vec<String> =
             ["serve", "--preset", PRESET, "--name", RUN, "--progress-every-s", "0.5"].map(String::from).to_vec();
         args.extend(["--set".into(), format!("num_train_steps={steps}")]);
         args.extend(["--runs-dir".into(), self.dir.display().to_string(), "--query-timeout-s".into(), "15".into()]);
         args.extend(self.client("learner"));
-        net.spawn("learner", "learner", &bin("reed-learner"), &args, &self.dir)
+        args.extend(extra.iter().map(|a| a.to_string()));
+        net.spawn("learner", name, &bin("reed-learner"), &args, &self.dir)
     }
 
     fn teacher(&self, net: &Net) -> Proc {
@@ -155,7 +157,7 @@ impl Deployment {
     /// learner (its step watched), the teacher, and actors a1 and a2.
     fn start(&self, net: &Net, steps: u64) -> Run {
         let router = self.router(net, "router");
-        let learner = self.learner(net, steps);
+        let learner = self.learner(net, "learner", steps, &[]);
         let clock = StepClock::watch(learner.log.clone());
         let others = vec![self.teacher(net), self.actor(net, "a1", 100), self.actor(net, "a2", 200)];
         Run { router, learner, clock, _others: others }
@@ -272,6 +274,22 @@ fn finish(d: &Deployment, learner: &mut Proc, steps: u64) -> serde_json::Value {
     s
 }
 
+/// Every batch of `actor` that the learner's log says is missing went with a break of a
+/// session: an `actor left actor=ID` (its liveliness gone, its link's or the learner's)
+/// since the batch before.
+fn assert_losses_only_at_breaks(log: &str, actor: &str) {
+    let (left, missing) = (format!("actor left actor={actor}"), format!("missing actor={actor}"));
+    let mut broken = false;
+    for line in log.lines() {
+        if line.contains(&left) {
+            broken = true;
+        } else if line.contains(&missing) {
+            assert!(broken, "{actor}'s batches went missing with its session up: {line}");
+            broken = false;
+        }
+    }
+}
+
 /// A client logged in as an actor (its certificate, its password) on host `x1` that puts
 /// `n` random payloads on every key of the run, its own and the learner's and teacher's; in
 /// Python (`deploy/setup.sh --python-client`), another zenoh implementation than reed's.
@@ -359,8 +377,10 @@ fn actor_hosts_cut_off_slowed_added_and_removed() {
     let s = finish(&d, &mut learner, run_steps);
     assert_eq!(s["dropped"], 0, "{s}");
     let tally = |id: &str| s["actors"][id].clone();
-    // The slow link's batches arrive whole: none of a2's missing, and it did its share.
-    assert_eq!(tally("a2")["missing"], 0, "{s}");
+    // The slow link's batches arrive whole while its session lives, and it did its share.
+    // (What was in flight when a session broke is lost and counted: zenoh-link-tls drops a
+    // link now and then, deploy/multihost/README.md §5; the learner's link went so in CI.)
+    assert_losses_only_at_breaks(&learner.log_text(), "a2");
     assert!(tally("a2")["steps"].as_u64().unwrap() > 500, "{s}");
     assert!(tally("a3")["steps"].as_u64().unwrap() > 0, "{s}");
     table("actor hosts", &faults, &d);
@@ -436,4 +456,55 @@ fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
         assert!(s["actors"].get("x1").is_none(), "nothing of x1's entered the replay: {s}");
     }
     table("learner host and router", &faults, &d);
+}
+
+#[test]
+fn the_learner_killed_and_resumed_later_gets_its_actors_back_in_fresh_sessions() {
+    let Some(net) = Net::up("res", &["router", "learner", "teacher", "a1", "a2"]) else { return };
+    let dir = scratch("netns_resume");
+    let d = Deployment::new(&dir, &net.addr("router"));
+    let run_steps = 6000;
+    let Run { router: _router, mut learner, clock, _others } = d.start(&net, run_steps);
+
+    // Killed after its labels and a checkpoint (one every 1000 steps, the preset's
+    // evaluations); back after LEARNER_GONE_REOPEN (10 s), as a learner host that reboots.
+    wait_until("every label", RUN_LIMIT, || d.labels().len() >= 50);
+    clock.wait_step(4000);
+    let (t0, at) = (Instant::now(), clock.step());
+    learner.kill9();
+    let reopened = |host: &str| std::fs::read_to_string(dir.join(format!("{host}.log"))).unwrap_or_default();
+    // Each actor sees the learner go and, the router still there, pauses; 10 s on, it
+    // leaves that session for a fresh one (a session kept through a break at the router
+    // may never reach the learner again, deploy/multihost/README.md §5).
+    wait_until("both actors to take a fresh session", Duration::from_secs(40), || {
+        ["a1", "a2"].iter().all(|h| reopened(h).contains("no learner since it left"))
+    });
+    let reopened_s = t0.elapsed().as_secs_f64();
+    let mut resumed = d.learner(&net, "learner-resumed", run_steps, &["--resume"]);
+    let clock = StepClock::watch(resumed.log.clone());
+    wait_until("the resumed learner past the kill's step", RUN_LIMIT, || clock.step() > at);
+    let moving_s = t0.elapsed().as_secs_f64();
+    let status = resumed.wait_exit(RUN_LIMIT);
+    assert!(status.success(), "{}", resumed.log_text());
+    for h in ["a1", "a2"] {
+        let log = reopened(h);
+        assert!(log.contains("a fresh session to the router"), "{h}: {log}");
+        assert!(log.contains("the learner finished the run"), "{h} was there at the end: {log}");
+    }
+    let log = resumed.log_text();
+    assert!(log.contains("resumed from"), "{log}");
+    assert!(log.contains("actor joined actor=a1") && log.contains("actor joined actor=a2"), "{log}");
+    assert_labels_exact(&d.labels(), 5, 10);
+    let s = d.summary();
+    assert_eq!((s["step"].as_u64(), s["labels"].as_u64()), (Some(run_steps), Some(50)), "{s}");
+    let fault = Fault {
+        what: "the learner killed, started again with --resume once its actors had left for fresh sessions".into(),
+        at_step: at,
+        stall_s: moving_s,
+        steps_meanwhile: 0,
+        note: format!(
+            "both actors in fresh sessions {reopened_s:.1} s after the kill; the resumed learner past step {at} {moving_s:.1} s after it"
+        ),
+    };
+    table("learner resumed", &[fault], &d);
 }
