@@ -284,11 +284,16 @@ impl LearnerCore {
         core.begun = (Instant::now(), state.step);
         core.reset_at = state.reset_at;
         (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
-        core.episode_returns = state.episode_returns;
         core.recent_returns = state.recent_returns;
         core.episodes = state.episodes;
         core.rng = state.rng;
         core.replay = state.replay;
+        // The checkpoint's open episodes cannot go on: their steps after it went with the
+        // process, and no stream continues (reed-local begins a fresh episode on a stream of
+        // its own; the learner service numbers its actors' streams from 0 again, so a new
+        // actor's steps would land on an old open episode). Their rows stay for SAC; their
+        // partial returns (`state.episode_returns`, kept in the format) are not taken back.
+        core.replay.abandon_all_open();
         match (core.pebble.as_mut(), state.pebble) {
             (Some(p), Some(ps)) => {
                 e(p.ens.restore(&all))?;

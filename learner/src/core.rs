@@ -1040,4 +1040,45 @@ mod tests {
         assert_eq!((core.replay.episodes().len(), core.recent_returns.len()), (2, 2));
         std::fs::remove_dir_all(&dir).ok();
     }
+
+    #[test]
+    fn a_resumed_core_takes_a_new_episode_on_a_stream_whose_episode_the_checkpoint_left_open() {
+        // The learner service numbers its actors' streams from 0 again after a resume: the
+        // first actor back gets stream 0, which the checkpoint left 4 steps into an episode.
+        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
+        let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
+        let dir = std::env::temp_dir().join(format!("reed-core-resume-open-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let push = |core: &mut LearnerCore, reward: f32, end: bool| {
+            let t = Transition {
+                obs: &[0.0, 0.0],
+                action: &[0.0],
+                next_obs: &[0.0, 0.0],
+                true_reward: reward,
+                terminal: false,
+                episode_end: end,
+                qpos: &[0.0],
+                predicted_reward: None,
+            };
+            core.push(0, &t).unwrap();
+        };
+        {
+            let mut core = LearnerCore::new(&cfg, dims, &dir).unwrap();
+            for t in 0..14 {
+                push(&mut core, 1.0, t == 9);
+            }
+            assert_eq!((core.replay.episodes().len(), core.replay.open_len(0)), (1, 4));
+            core.checkpoint(&dir).unwrap();
+        }
+        let mut core = LearnerCore::resume(&cfg, dims, &dir).unwrap();
+        assert_eq!(core.replay.open_len(0), 0, "the checkpoint's open episode is let go");
+        for t in 0..10 {
+            push(&mut core, 2.0, t == 9);
+        }
+        // Before, the 4 old steps and the new 10 were one 14-step stream: no episode at all.
+        assert_eq!(core.replay.episodes().len(), 2, "the new episode is whole");
+        assert_eq!(core.replay.episodes().last().unwrap().len, 10);
+        assert_eq!(core.recent_returns.last(), Some(&20.0), "its return is its own steps'");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

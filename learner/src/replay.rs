@@ -241,6 +241,11 @@ impl ReplayBuffer {
         self.open.remove(&stream);
     }
 
+    /// [`ReplayBuffer::abandon_open`] for every stream (a resumed run's: none continues).
+    pub fn abandon_all_open(&mut self) {
+        self.open.clear();
+    }
+
     /// Completed episodes entirely in the buffer, oldest first.
     pub fn episodes(&self) -> impl DoubleEndedIterator<Item = &EpisodeSpan> + ExactSizeIterator {
         self.episodes.iter()
