@@ -169,8 +169,9 @@ pub fn evaluate(
 }
 
 /// Ends `slot`'s episode after its env failed (a MuJoCo warning, a non-finite action): the
-/// last step it has buffered ends the episode, and the env starts a new one. If that step has
-/// gone out already, the learner sees the episode run past its length and lets it go.
+/// last step it has buffered ends the episode, and the env starts a new one. The learner lets
+/// the cut-short episode go (it ends before its length), or, if that step had gone out
+/// already, sees the episode run past its length and lets it go then.
 fn restart_episode(
     slot: &mut Slot,
     env_index: usize,

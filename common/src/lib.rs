@@ -30,6 +30,19 @@ pub fn init_logging() {
     let _ = tracing_subscriber::fmt().with_writer(std::io::stderr).with_ansi(ansi).with_env_filter(filter).try_init();
 }
 
+/// For the commands whose whole job is their stdout (`reed-exp status`, `reed-report`,
+/// `reed-learner resolve`): piped into `head`, they end as `cat` does once `head` has read its
+/// fill, killed by SIGPIPE without a word. Rust's runtime ignores SIGPIPE, so without this the
+/// next `println!` panics ("failed printing to stdout: Broken pipe") and the shell shows a
+/// backtrace. Services keep SIGPIPE ignored: a peer closing a socket is an error they handle.
+pub fn end_quietly_when_stdout_closes() {
+    // SAFETY: restores the default disposition of one signal; called first in `main`, before
+    // any thread of ours exists. Children spawned by std get the default anyway.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// Version of the wire protocol; every message carries it and a mismatch is rejected.
 pub const PROTOCOL_VERSION: u16 = 3;
 

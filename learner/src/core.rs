@@ -233,8 +233,10 @@ pub struct LearnerCore {
     alpha: f64,
     /// The running return of each stream's open episode.
     episode_returns: std::collections::BTreeMap<u32, f64>,
-    /// Streams whose open episode was found to be two joined ones (see `push_drawn`); not in
-    /// checkpoints: a resumed stream starts afresh.
+    /// Streams whose open episode is not whole: found to be two joined ones (see
+    /// `push_drawn`), or with steps lost before it ([`LearnerCore::break_stream`]); their
+    /// steps up to the next end make no episode. Not in checkpoints: a resumed stream starts
+    /// afresh.
     spliced: std::collections::BTreeSet<u32>,
     /// Each stream's open episode under the learned reward: Σ r̂ and the steps summed (none
     /// while no reward model exists). Not in checkpoints: an episode resumed mid-way has no
@@ -767,15 +769,34 @@ impl LearnerCore {
         }
         let predicted_reward = t.predicted_reward.or_else(|| self.predicted_reward(t.obs, t.action));
         let spliced = self.spliced.contains(&stream);
-        let stored = Transition { predicted_reward, episode_end: t.episode_end && !spliced, ..t.clone() };
+        // Every episode of every task is `episode_len` steps (a time limit; none terminates
+        // early), so an end after fewer has lost its start: the learner took the stream up
+        // mid-episode (an actor that went on through a learner's restart), or the actor's env
+        // failed and was reset (`actor/src/service.rs::restart_episode`). B-Pref's segments
+        // and returns are of whole episodes only.
+        let open = self.replay.open_len(stream) + 1;
+        let short = t.episode_end && !spliced && open < self.dims.episode_len;
+        let stored = Transition { predicted_reward, episode_end: t.episode_end && !spliced && !short, ..t.clone() };
         self.replay.push_from(stream, &stored)?;
         self.step += 1;
         if let Some(p) = self.pebble.as_mut() {
             p.interact += 1;
         }
-        // Every episode ends at `episode_len` steps, so a stream past it without an end has two
-        // episodes joined: its env failed mid-episode and the actor reset it after the start
-        // had gone out. Those steps, up to the next end, never make an episode or a return.
+        if short {
+            tracing::warn!(
+                stream,
+                step = self.step,
+                "an episode ended after {open} of its {} steps (its start is not here: taken up mid-episode, or its env was reset): its steps are kept for SAC but not as an episode",
+                self.dims.episode_len
+            );
+            self.replay.abandon_open(stream);
+            self.episode_returns.remove(&stream);
+            self.predicted_returns.remove(&stream);
+            return Ok(());
+        }
+        // A stream past `episode_len` without an end has two episodes joined: its env failed
+        // mid-episode and the actor reset it after the start had gone out, or steps were lost
+        // across an end. Those steps, up to the next end, never make an episode or a return.
         if spliced || (!t.episode_end && self.replay.open_len(stream) >= self.dims.episode_len) {
             if self.spliced.insert(stream) {
                 tracing::warn!(
@@ -830,6 +851,19 @@ impl LearnerCore {
             self.episodes += 1;
         }
         Ok(())
+    }
+
+    /// Steps of `stream` were lost in transit (a gap in its actor's batches): its open
+    /// episode has a hole, so its steps up to the next end make no episode and no return. A
+    /// hole of a whole episode's length would pass the length checks of
+    /// [`LearnerCore::push_drawn`]; this does not rely on them.
+    pub fn break_stream(&mut self, stream: u32) {
+        if self.spliced.insert(stream) {
+            tracing::warn!(stream, step = self.step, "steps of this stream were lost: its open episode is let go");
+        }
+        self.replay.abandon_open(stream);
+        self.episode_returns.remove(&stream);
+        self.predicted_returns.remove(&stream);
     }
 
     /// The last finished training episode's return and the recent steps/s.
@@ -1005,39 +1039,86 @@ mod tests {
 
     #[test]
     fn two_episodes_joined_by_a_reset_mid_episode_make_no_episode_and_no_return() {
-        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
-        let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
-        let dir = std::env::temp_dir().join(format!("reed-core-spliced-{}", std::process::id()));
-        let mut core = LearnerCore::new(&cfg, dims, &dir).unwrap();
-        let push = |core: &mut LearnerCore, stream: u32, end: bool| {
-            let t = Transition {
-                obs: &[0.0, 0.0],
-                action: &[0.0],
-                next_obs: &[0.0, 0.0],
-                true_reward: 1.0,
-                terminal: false,
-                episode_end: end,
-                qpos: &[0.0],
-                predicted_reward: None,
-            };
-            core.push(stream, &t).unwrap();
-        };
+        let (mut core, dir) = ten_step_core("spliced");
         // Stream 1: 4 steps of an episode whose env failed, then a whole new one (10 steps).
         for t in 0..14 {
-            push(&mut core, 1, t == 13);
+            push_step(&mut core, 1, 1.0, t == 13);
         }
         // Stream 2: one whole episode.
         for t in 0..10 {
-            push(&mut core, 2, t == 9);
+            push_step(&mut core, 2, 1.0, t == 9);
         }
         assert_eq!(core.replay.episodes().len(), 1, "only stream 2's episode is whole");
         assert_eq!(core.replay.episodes().next().unwrap().len, 10);
         assert_eq!(core.recent_returns, [10.0], "no return is reported for the joined steps");
         // After the end, stream 1 is whole again.
         for t in 0..10 {
-            push(&mut core, 1, t == 9);
+            push_step(&mut core, 1, 1.0, t == 9);
         }
         assert_eq!((core.replay.episodes().len(), core.recent_returns.len()), (2, 2));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A core of 10-step episodes and a pusher of one step of `stream` with reward `r`.
+    fn ten_step_core(dir: &str) -> (LearnerCore, std::path::PathBuf) {
+        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
+        let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
+        let dir = std::env::temp_dir().join(format!("reed-core-{dir}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        (LearnerCore::new(&cfg, dims, &dir).unwrap(), dir)
+    }
+
+    fn push_step(core: &mut LearnerCore, stream: u32, r: f32, end: bool) {
+        let t = Transition {
+            obs: &[0.0, 0.0],
+            action: &[0.0],
+            next_obs: &[0.0, 0.0],
+            true_reward: r,
+            terminal: false,
+            episode_end: end,
+            qpos: &[0.0],
+            predicted_reward: None,
+        };
+        core.push(stream, &t).unwrap();
+    }
+
+    #[test]
+    fn an_episode_that_ends_short_of_its_length_makes_no_episode_and_no_return() {
+        // A learner that takes up an actor's stream 4 steps into an episode (the actor went on
+        // through the learner's restart) sees it end after 6.
+        let (mut core, dir) = ten_step_core("short");
+        for t in 0..6 {
+            push_step(&mut core, 0, 1.0, t == 5);
+        }
+        assert_eq!(core.replay.episodes().len(), 0, "6 steps of a 10-step episode are not an episode");
+        assert!(core.recent_returns.is_empty(), "no return for them: {:?}", core.recent_returns);
+        assert_eq!(core.replay.len(), 6, "their rows stay for SAC");
+        for t in 0..10 {
+            push_step(&mut core, 0, 2.0, t == 9);
+        }
+        assert_eq!(core.replay.episodes().len(), 1);
+        assert_eq!(core.recent_returns, [20.0], "the next episode is whole, with a return of its own");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_stream_that_lost_steps_makes_no_episode_until_its_next_end() {
+        // 4 steps of episode A, then (lost) A's last 6 and B's first 4, then B's last 6: the
+        // stream shows 10 steps and an end, the right length for the wrong steps.
+        let (mut core, dir) = ten_step_core("broken");
+        for _ in 0..4 {
+            push_step(&mut core, 0, 1.0, false);
+        }
+        core.break_stream(0);
+        for t in 0..6 {
+            push_step(&mut core, 0, 3.0, t == 5);
+        }
+        assert_eq!(core.replay.episodes().len(), 0, "A's start and B's end are not an episode");
+        assert!(core.recent_returns.is_empty(), "{:?}", core.recent_returns);
+        for t in 0..10 {
+            push_step(&mut core, 0, 2.0, t == 9);
+        }
+        assert_eq!((core.replay.episodes().len(), &core.recent_returns[..]), (1, &[20.0][..]));
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -1045,35 +1126,18 @@ mod tests {
     fn a_resumed_core_takes_a_new_episode_on_a_stream_whose_episode_the_checkpoint_left_open() {
         // The learner service numbers its actors' streams from 0 again after a resume: the
         // first actor back gets stream 0, which the checkpoint left 4 steps into an episode.
-        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
-        let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
-        let dir = std::env::temp_dir().join(format!("reed-core-resume-open-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let push = |core: &mut LearnerCore, reward: f32, end: bool| {
-            let t = Transition {
-                obs: &[0.0, 0.0],
-                action: &[0.0],
-                next_obs: &[0.0, 0.0],
-                true_reward: reward,
-                terminal: false,
-                episode_end: end,
-                qpos: &[0.0],
-                predicted_reward: None,
-            };
-            core.push(0, &t).unwrap();
-        };
-        {
-            let mut core = LearnerCore::new(&cfg, dims, &dir).unwrap();
-            for t in 0..14 {
-                push(&mut core, 1.0, t == 9);
-            }
-            assert_eq!((core.replay.episodes().len(), core.replay.open_len(0)), (1, 4));
-            core.checkpoint(&dir).unwrap();
+        let (mut core, dir) = ten_step_core("resume-open");
+        for t in 0..14 {
+            push_step(&mut core, 0, 1.0, t == 9);
         }
+        assert_eq!((core.replay.episodes().len(), core.replay.open_len(0)), (1, 4));
+        core.checkpoint(&dir).unwrap();
+        let (cfg, dims) = (core.config().clone(), core.dims());
+        drop(core);
         let mut core = LearnerCore::resume(&cfg, dims, &dir).unwrap();
         assert_eq!(core.replay.open_len(0), 0, "the checkpoint's open episode is let go");
         for t in 0..10 {
-            push(&mut core, 2.0, t == 9);
+            push_step(&mut core, 0, 2.0, t == 9);
         }
         // Before, the 4 old steps and the new 10 were one 14-step stream: no episode at all.
         assert_eq!(core.replay.episodes().len(), 2, "the new episode is whole");

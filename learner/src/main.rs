@@ -177,6 +177,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Resolve { run } => {
+            reed_common::end_quietly_when_stdout_closes();
             let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
             let sizes = task.sizes();

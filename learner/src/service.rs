@@ -513,6 +513,11 @@ impl<'a> LearnerService<'a> {
         let missing = batch.seq.saturating_sub(actor.next_seq);
         if batch.seq != actor.next_seq {
             tracing::warn!(actor = %batch.actor, "batch {} after {}: {missing} missing", batch.seq, actor.next_seq);
+            // Whichever of the actor's envs the lost batches were of, that stream's open
+            // episode now has a hole.
+            for &stream in actor.streams.values() {
+                core.break_stream(stream);
+            }
         }
         if u64::from(batch.env) >= actor.envs {
             // Each env is a replay stream: only the envs the actor joined with.

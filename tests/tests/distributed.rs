@@ -393,3 +393,72 @@ fn a_run_that_waits_for_labels_applies_each_round_at_the_step_that_asked() {
     assert!(waited >= 5.0 * 3.0, "the run stood still for the labels: {summary}");
     assert!(learner.stdout_text().contains("of it waiting for them"), "{}", learner.stdout_text());
 }
+
+/// Batches lost in transit leave a hole in a stream's open episode: the learner lets that
+/// episode go, even when the hole is exactly an episode long and the steps around it add up
+/// to a whole one (A's first 500 steps, then — after 1000 lost — B's last 500 and its end).
+/// The forger is an actor of its own making, with the wire's own messages.
+#[test]
+fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
+    let c = Cluster::new("lost_batches");
+    let learner = c.learner("tiny/cheetah-run/sac", &[]);
+    let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
+    let t = reed_common::session::TransportConfig { connect: vec![c.endpoint.clone()], ..Default::default() };
+    let session = t.open().unwrap();
+    let _alive = session.liveliness().declare_token(keys.alive("actor", "f0").unwrap()).wait().unwrap();
+    let join = wire::encode(&Join {
+        actor: "f0".into(),
+        incarnation: 1,
+        task: "cheetah-run".into(),
+        obs_dim: 17,
+        act_dim: 6,
+        qpos_dim: 9,
+        envs: 1,
+        window: 10_000,
+        sent: 0,
+        next_seq: 0,
+    });
+    wait_until("the learner to take f0's join", Duration::from_secs(60), || {
+        session.put(keys.join(), join.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        learner.log_text().contains("actor joined")
+    });
+    // Batches of 100 steps; the steps of episode A earn 1 each, B's 2, C's 0.5.
+    let batch = |seq: u64, reward: f32, ends: bool| TransitionBatch {
+        actor: "f0".into(),
+        incarnation: 1,
+        seq,
+        env: 0,
+        policy_version: 0,
+        obs_dim: 17,
+        act_dim: 6,
+        qpos_dim: 9,
+        obs: vec![0.0; 100 * 17],
+        action: vec![0.0; 100 * 6],
+        sample: vec![],
+        next_obs: vec![0.0; 100 * 17],
+        reward: vec![reward; 100],
+        terminal: vec![false; 100],
+        episode_end: (0..100).map(|i| ends && i == 99).collect(),
+        qpos: vec![0.0; 100 * 9],
+    };
+    let transitions = keys.transitions("f0").unwrap();
+    let sent = (0..5)
+        .map(|s| batch(s, 1.0, false))
+        .chain((15..20).map(|s| batch(s, 2.0, s == 19)))
+        .chain((20..30).map(|s| batch(s, 0.5, s == 29)));
+    for b in sent {
+        session.put(&transitions, wire::encode(&b)).wait().unwrap();
+    }
+    wait_until("2000 steps in", Duration::from_secs(120), || {
+        learner.log_text().contains("10 missing") && c.metrics().iter().any(|v| v["step"].as_u64() >= Some(2000))
+    });
+    let returns: Vec<f64> = c
+        .metrics()
+        .iter()
+        .filter(|v| v["kind"] == "train_episode")
+        .map(|v| v["episode_return"].as_f64().unwrap())
+        .collect();
+    assert_eq!(returns, [500.0], "only C is an episode: {}", learner.log_text());
+    assert!(learner.log_text().contains("steps of this stream were lost"), "{}", learner.log_text());
+}

@@ -198,3 +198,30 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     assert!(!ok && text.contains("--set pebble.nope=1") && text.contains("unknown field `nope`"), "{text}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `reed-exp status m.toml | head -1`: once `head` has closed the pipe, reed-exp ends as `cat`
+/// would, by SIGPIPE and without a word, not with a panic and its backtrace on the terminal.
+/// The pipe's read end is closed before reed-exp starts, so its first line meets it closed.
+#[test]
+fn a_status_piped_into_a_reader_that_left_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = std::env::temp_dir().join(format!("reed-exp-pipe-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let matrix = dir.join("m.toml");
+    std::fs::write(
+        &matrix,
+        format!(
+            "out = {:?}\nscale = \"tiny\"\ntasks = [\"cheetah-run\"]\nmethods = [\"pebble\"]\nfeedback = [50]\nseeds = 1\n",
+            dir.join("runs").display().to_string()
+        ),
+    )
+    .unwrap();
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_reed-exp")).arg("status").arg(&matrix).stdout(writer).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "reed-exp panicked on the closed pipe: {stderr}");
+    assert_eq!(out.status.signal(), Some(libc::SIGPIPE), "{:?}: {stderr}", out.status);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -491,6 +491,7 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
 }
 
 fn main() -> Result<()> {
+    reed_common::end_quietly_when_stdout_closes();
     match Cli::parse().command {
         Cmd::Run { matrix, jobs, dry_run, progress_every } => {
             run(&matrix, jobs, dry_run, Duration::from_secs(progress_every))

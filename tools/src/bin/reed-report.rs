@@ -53,6 +53,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    reed_common::end_quietly_when_stdout_closes();
     match Cli::parse().command {
         Command::Report { dirs, out, title } => {
             let (c, md) = report::write(&dirs, &out, &title)?;
