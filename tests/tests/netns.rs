@@ -464,7 +464,8 @@ fn the_learner_killed_and_resumed_later_gets_its_actors_back_in_fresh_sessions()
     let dir = scratch("netns_resume");
     let d = Deployment::new(&dir, &net.addr("router"));
     let run_steps = 6000;
-    let Run { router: _router, mut learner, clock, _others } = d.start(&net, run_steps);
+    let Run { router: _router, mut learner, clock, _others: others } = d.start(&net, run_steps);
+    let actor_log = |host: &str| others.iter().find(|p| p.name == host).expect("an actor of the run").log_text();
 
     // Killed after its labels and a checkpoint (one every 1000 steps, the preset's
     // evaluations); back after LEARNER_GONE_REOPEN (10 s), as a learner host that reboots.
@@ -472,12 +473,11 @@ fn the_learner_killed_and_resumed_later_gets_its_actors_back_in_fresh_sessions()
     clock.wait_step(4000);
     let (t0, at) = (Instant::now(), clock.step());
     learner.kill9();
-    let reopened = |host: &str| std::fs::read_to_string(dir.join(format!("{host}.log"))).unwrap_or_default();
     // Each actor sees the learner go and, the router still there, pauses; 10 s on, it
     // leaves that session for a fresh one (a session kept through a break at the router
     // may never reach the learner again, deploy/multihost/README.md §5).
     wait_until("both actors to take a fresh session", Duration::from_secs(40), || {
-        ["a1", "a2"].iter().all(|h| reopened(h).contains("no learner since it left"))
+        ["a1", "a2"].iter().all(|h| actor_log(h).contains("no learner since it left"))
     });
     let reopened_s = t0.elapsed().as_secs_f64();
     let mut resumed = d.learner(&net, "learner-resumed", run_steps, &["--resume"]);
@@ -487,7 +487,7 @@ fn the_learner_killed_and_resumed_later_gets_its_actors_back_in_fresh_sessions()
     let status = resumed.wait_exit(RUN_LIMIT);
     assert!(status.success(), "{}", resumed.log_text());
     for h in ["a1", "a2"] {
-        let log = reopened(h);
+        let log = actor_log(h);
         assert!(log.contains("a fresh session to the router"), "{h}: {log}");
         assert!(log.contains("the learner finished the run"), "{h} was there at the end: {log}");
     }
