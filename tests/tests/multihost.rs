@@ -1,6 +1,7 @@
 //! deploy/multihost/ as its README tells it, on loopback: make_certs.sh's CA, certificates,
 //! credentials and role configs, a `reed-router` with TLS, mTLS, user/password and
-//! access control, clients logging in with their role's config. Data flows between clients
+//! access control, clients logging in with their role's config, over either of the router's
+//! links (TLS over TCP, QUIC: the same certificates and checks). Data flows between clients
 //! that log in, each role publishes only its own keys, and these are refused: a wrong
 //! password, the example password, a certificate of another CA, one role's certificate with
 //! another's password, plain tcp. Keys and the credentials are 0600.
@@ -15,7 +16,16 @@ use zenoh::Wait;
 
 #[test]
 fn tls_mtls_and_credentials_let_the_right_clients_in() {
-    let dir = scratch("multihost");
+    the_right_clients_in("tls");
+}
+
+#[test]
+fn over_quic_the_same_certificates_and_credentials_let_the_same_clients_in() {
+    the_right_clients_in("quic");
+}
+
+fn the_right_clients_in(link: &str) {
+    let dir = scratch(&format!("multihost_{link}"));
     let certs = dir.join("certs");
     make_certs("127.0.0.1", &certs);
     let mode = |f: &str| std::fs::metadata(certs.join(f)).unwrap().permissions().mode() & 0o777;
@@ -36,12 +46,13 @@ fn tls_mtls_and_credentials_let_the_right_clients_in() {
         &dir.join("router.json5"),
         &[
             ("tls/0.0.0.0:7447", format!("tls/127.0.0.1:{port}")),
+            ("quic/0.0.0.0:7447", format!("quic/127.0.0.1:{port}")),
             ("deploy/multihost/certs", certs.display().to_string()),
         ],
     );
     let client = |cfg: PathBuf| TransportConfig {
         zenoh_config: Some(cfg.display().to_string()),
-        connect: vec![format!("tls/127.0.0.1:{port}")],
+        connect: vec![format!("{link}/127.0.0.1:{port}")],
         ..Default::default()
     };
     let mut router =

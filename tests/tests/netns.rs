@@ -95,7 +95,8 @@ struct Deployment {
 }
 
 impl Deployment {
-    fn new(dir: &Path, router_ip: &str) -> Deployment {
+    /// Clients connect over `link`: `tls` (TLS over TCP) or `quic`; the router listens on both.
+    fn new(dir: &Path, router_ip: &str, link: &str) -> Deployment {
         let certs = dir.join("certs");
         make_certs(router_ip, &certs);
         let router_cfg = rewrite(
@@ -103,10 +104,11 @@ impl Deployment {
             &dir.join("router.json5"),
             &[
                 ("tls/0.0.0.0:7447", format!("tls/{router_ip}:{ROUTER_PORT}")),
+                ("quic/0.0.0.0:7447", format!("quic/{router_ip}:{ROUTER_PORT}")),
                 ("deploy/multihost/certs", certs.display().to_string()),
             ],
         );
-        Deployment { dir: dir.to_path_buf(), certs, router_cfg, connect: format!("tls/{router_ip}:{ROUTER_PORT}") }
+        Deployment { dir: dir.to_path_buf(), certs, router_cfg, connect: format!("{link}/{router_ip}:{ROUTER_PORT}") }
     }
 
     /// `--zenoh-config <role>.json5 --connect tls/ROUTER:7447`
@@ -313,9 +315,20 @@ print("intruder: sent", n * len(keys))
 
 #[test]
 fn actor_hosts_cut_off_slowed_added_and_removed() {
-    let Some(net) = Net::up("act", &["router", "learner", "teacher", "a1", "a2"]) else { return };
-    let dir = scratch("netns_actors");
-    let d = Deployment::new(&dir, &net.addr("router"));
+    actor_hosts_faults("act", "tls");
+}
+
+/// The same faults with every client on the router's QUIC link: no TLS-over-TCP link to
+/// break by itself (deploy/multihost/README.md §5), a cut host seen gone by zenoh's lease.
+#[test]
+fn actor_hosts_cut_off_slowed_added_and_removed_over_quic() {
+    actor_hosts_faults("acq", "quic");
+}
+
+fn actor_hosts_faults(net_name: &str, link: &str) {
+    let Some(net) = Net::up(net_name, &["router", "learner", "teacher", "a1", "a2"]) else { return };
+    let dir = scratch(&format!("netns_actors_{link}"));
+    let d = Deployment::new(&dir, &net.addr("router"), link);
     // a2's link is a 2 Mbit/s token bucket from the start, both ways.
     net.sim(&["shape", "a2", "2mbit"]);
     // Long enough to outlast the faults: 30 000 steps (the preset's 4000 pass in ~25 s here).
@@ -383,14 +396,14 @@ fn actor_hosts_cut_off_slowed_added_and_removed() {
     assert_losses_only_at_breaks(&learner.log_text(), "a2");
     assert!(tally("a2")["steps"].as_u64().unwrap() > 500, "{s}");
     assert!(tally("a3")["steps"].as_u64().unwrap() > 0, "{s}");
-    table("actor hosts", &faults, &d);
+    table(&format!("actor hosts ({link})"), &faults, &d);
 }
 
 #[test]
 fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
     let Some(net) = Net::up("lrn", &["router", "learner", "teacher", "a1", "a2"]) else { return };
     let dir = scratch("netns_learner");
-    let d = Deployment::new(&dir, &net.addr("router"));
+    let d = Deployment::new(&dir, &net.addr("router"), "tls");
     let run_steps = 8000;
     let Run { mut router, mut learner, clock, _others } = d.start(&net, run_steps);
     let mut faults = Vec::new();
@@ -462,7 +475,7 @@ fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
 fn the_learner_killed_and_resumed_later_gets_its_actors_back_in_fresh_sessions() {
     let Some(net) = Net::up("res", &["router", "learner", "teacher", "a1", "a2"]) else { return };
     let dir = scratch("netns_resume");
-    let d = Deployment::new(&dir, &net.addr("router"));
+    let d = Deployment::new(&dir, &net.addr("router"), "tls");
     let run_steps = 6000;
     let Run { router: _router, mut learner, clock, _others: others } = d.start(&net, run_steps);
     let actor_log = |host: &str| others.iter().find(|p| p.name == host).expect("an actor of the run").log_text();
