@@ -789,9 +789,7 @@ impl LearnerCore {
                 "an episode ended after {open} of its {} steps (its start is not here: taken up mid-episode, or its env was reset): its steps are kept for SAC but not as an episode",
                 self.dims.episode_len
             );
-            self.replay.abandon_open(stream);
-            self.episode_returns.remove(&stream);
-            self.predicted_returns.remove(&stream);
+            self.let_go_of_open(stream);
             return Ok(());
         }
         // A stream past `episode_len` without an end has two episodes joined: its env failed
@@ -806,9 +804,7 @@ impl LearnerCore {
                     self.dims.episode_len
                 );
             }
-            self.replay.abandon_open(stream);
-            self.episode_returns.remove(&stream);
-            self.predicted_returns.remove(&stream);
+            self.let_go_of_open(stream);
             if t.episode_end {
                 self.spliced.remove(&stream);
             }
@@ -861,6 +857,11 @@ impl LearnerCore {
         if self.spliced.insert(stream) {
             tracing::warn!(stream, step = self.step, "steps of this stream were lost: its open episode is let go");
         }
+        self.let_go_of_open(stream);
+    }
+
+    /// `stream`'s open episode will never be one: its rows stay for SAC, its running returns go.
+    fn let_go_of_open(&mut self, stream: u32) {
         self.replay.abandon_open(stream);
         self.episode_returns.remove(&stream);
         self.predicted_returns.remove(&stream);
@@ -1059,7 +1060,7 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 
-    /// A core of 10-step episodes and a pusher of one step of `stream` with reward `r`.
+    /// A core of 10-step episodes (SAC, tiny preset) in a fresh scratch directory.
     fn ten_step_core(dir: &str) -> (LearnerCore, std::path::PathBuf) {
         let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
         let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
@@ -1068,6 +1069,7 @@ mod tests {
         (LearnerCore::new(&cfg, dims, &dir).unwrap(), dir)
     }
 
+    /// One step of `stream` with reward `r`, ending its episode if `end`.
     fn push_step(core: &mut LearnerCore, stream: u32, r: f32, end: bool) {
         let t = Transition {
             obs: &[0.0, 0.0],

@@ -111,7 +111,7 @@ impl Deployment {
         Deployment { dir: dir.to_path_buf(), certs, router_cfg, connect: format!("{link}/{router_ip}:{ROUTER_PORT}") }
     }
 
-    /// `--zenoh-config <role>.json5 --connect tls/ROUTER:7447`
+    /// `--zenoh-config <role>.json5 --connect LINK/ROUTER:7447`
     fn client(&self, role: &str) -> Vec<String> {
         vec![
             "--zenoh-config".into(),

@@ -17,21 +17,28 @@ fn exp(args: &[&str]) -> (bool, String) {
     (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
 }
 
-#[test]
-fn a_matrix_runs_resumably_and_ends_with_the_report() {
-    let dir = std::env::temp_dir().join(format!("reed-exp-{}", std::process::id()));
+/// A fresh scratch directory `<name>-<pid>` with `m.toml`: one tiny cheetah-run PEBBLE cell
+/// (its SAC baseline joining by itself), one seed, runs in `runs/`.
+fn tiny_matrix(name: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let out = dir.join("runs");
     let matrix = dir.join("m.toml");
     std::fs::write(
         &matrix,
         format!(
             "out = {:?}\nscale = \"tiny\"\ntasks = [\"cheetah-run\"]\nmethods = [\"pebble\"]\nfeedback = [50]\nseeds = 1\n",
-            out.display().to_string()
+            dir.join("runs").display().to_string()
         ),
     )
     .unwrap();
+    (dir, matrix)
+}
+
+#[test]
+fn a_matrix_runs_resumably_and_ends_with_the_report() {
+    let (dir, matrix) = tiny_matrix("reed-exp");
+    let out = dir.join("runs");
     let m = matrix.to_str().unwrap();
     let (ok, text) = exp(&["run", m, "--jobs", "2", "--progress-every", "1"]);
     assert!(ok, "{text}");
@@ -205,18 +212,7 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
 #[test]
 fn a_status_piped_into_a_reader_that_left_ends_quietly() {
     use std::os::unix::process::ExitStatusExt;
-    let dir = std::env::temp_dir().join(format!("reed-exp-pipe-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let matrix = dir.join("m.toml");
-    std::fs::write(
-        &matrix,
-        format!(
-            "out = {:?}\nscale = \"tiny\"\ntasks = [\"cheetah-run\"]\nmethods = [\"pebble\"]\nfeedback = [50]\nseeds = 1\n",
-            dir.join("runs").display().to_string()
-        ),
-    )
-    .unwrap();
+    let (dir, matrix) = tiny_matrix("reed-exp-pipe");
     let (reader, writer) = std::io::pipe().unwrap();
     drop(reader);
     let out = Command::new(env!("CARGO_BIN_EXE_reed-exp")).arg("status").arg(&matrix).stdout(writer).output().unwrap();
