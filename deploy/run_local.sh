@@ -3,8 +3,8 @@
 # a scripted teacher and N actors as separate processes talking over zenoh on loopback.
 #
 #   deploy/run_local.sh [CONFIG.toml] [--preset NAME] [--actors N] [--name NAME] [--seed S]
-#                       [--port P] [--runs-dir DIR] [--human [--page-port P] [--no-wait]] [--force]
-#                       [--set KEY=VALUE ...]
+#                       [--port P] [--runs-dir DIR] [--teacher KIND|human|external]
+#                       [--human [--page-port P] [--no-wait]] [--force] [--set KEY=VALUE ...]
 #
 # `--set KEY=VALUE` (repeatable) overrides one key of the config, checked like the file.
 # A run directory that holds a run already (runs/<name>/metrics.jsonl) is refused: give
@@ -14,8 +14,15 @@
 # 8737 unless `--page-port` says otherwise; labels are kept in runs/<name>/human/. The run
 # stands still while a query is out, so a person's labels land where the schedule asked for
 # them (`--no-wait`: SAC goes on meanwhile, as with a scripted teacher).
+# `--teacher KIND`: the scripted teacher (oracle, mistake, noisy, skip, myopic, equal; the
+# preset's by default); `--teacher human` is `--human`; `--teacher external`: no teacher is
+# started — the learner, the actors and the run's credentials are, and the line to start your
+# own teacher (docs/teacher-protocol.md) is printed; the run stands still while a query is out
+# (unless `--no-wait`), so the labels wait for your teacher.
+# A learned-reward run that ends with no label used exits 3 (docs/teachers.md).
+# REED_BIN=DIR: use the binaries in DIR as they are (no set-up, no build), e.g. target/debug.
 #
-# Default job: preset quick/cheetah-run/reed-contrastive/100/oracle with one actor (about 7
+# Default job: preset quick/cheetah-run/reed-contrastive/100/oracle with one actor (10-14
 # minutes here). `--preset tiny` is tiny/cheetah-run/reed-contrastive/50/oracle (well under 5
 # minutes). `reed-learner presets` lists every preset. The run ends with a table of
 # evaluation returns and a summary; runs/<name>/ keeps metrics.jsonl, labels.log,
@@ -24,7 +31,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 wait=1 page_port=8737 force=() sets=()
+config="" preset="" actors=1 name="" seed="" port="" runs_dir=runs human=0 external=0 wait=1 page_port=8737 force=() sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --preset) preset=$2; shift 2 ;;
@@ -34,11 +41,19 @@ while [ $# -gt 0 ]; do
     --port) port=$2; shift 2 ;;
     --runs-dir) runs_dir=$2; shift 2 ;;
     --human) human=1; shift ;;
+    --teacher)
+      case "${2:-}" in
+        human) human=1 ;;
+        external) external=1 ;;
+        oracle|mistake|noisy|skip|myopic|equal) sets+=(--set "pebble.teacher=$2") ;;
+        *) echo "run_local.sh: --teacher '${2:-}': one of oracle, mistake, noisy, skip, myopic, equal, human, external" >&2; exit 2 ;;
+      esac
+      shift 2 ;;
     --no-wait) wait=0; shift ;;
     --set) sets+=(--set "$2"); shift 2 ;;
     --force) force=(--force); shift ;;
     --page-port) page_port=$2; shift 2 ;;
-    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
     -*) echo "run_local.sh: unknown argument '$1'" >&2; exit 2 ;;
     *) config=$1; shift ;;
   esac
@@ -52,10 +67,20 @@ case "$preset" in
   quick) preset=quick/cheetah-run/reed-contrastive/100/oracle ;;
 esac
 [[ "$actors" =~ ^[1-9][0-9]*$ ]] || { echo "run_local.sh: --actors must be a positive integer" >&2; exit 2; }
+if [ "$human" = 1 ] && [ "$external" = 1 ]; then
+  echo "run_local.sh: --human and --teacher external each name the run's teacher: give one" >&2; exit 2
+fi
 
-deploy/setup.sh
-cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher -p reed-local -p reed-tools
-bin="${CARGO_TARGET_DIR:-target}/release"
+if [ -n "${REED_BIN:-}" ]; then
+  bin=$REED_BIN
+  for b in reed-learner reed-actor reed-teacher reed-report; do
+    [ -x "$bin/$b" ] || { echo "run_local.sh: REED_BIN=$bin has no $b" >&2; exit 2; }
+  done
+else
+  deploy/setup.sh
+  cargo build --release --locked -q -p reed-learner -p reed-actor -p reed-teacher -p reed-local -p reed-tools
+  bin="${CARGO_TARGET_DIR:-target}/release"
+fi
 
 # Resolve the config once (the learner validates it and names any bad field).
 resolved=$(mktemp)
@@ -65,8 +90,9 @@ if [ -n "$preset" ]; then
 else
   cp "$config" "$resolved"
 fi
-# A person labels: the run's config says so (reports file it under "human").
-[ "$human" = 1 ] && sets+=(--set pebble.teacher=human)
+# Who labels is not the config's to say: `pebble.teacher` names the scripted teacher a run
+# would start, and each label's line in labels.log names the teacher that gave it (a
+# person's `human:<labeller>`, your own teacher's id), which is what reports file runs under.
 if [ ${#sets[@]} -gt 0 ]; then
   "$bin/reed-learner" resolve --config "$resolved" "${sets[@]}" >"$resolved.set"
   mv "$resolved.set" "$resolved"
@@ -82,8 +108,8 @@ seed=${seed:-0}
 task=$(field task)
 teacher=$(field teacher)
 reward=$(field reward)
-if [ "$human" = 1 ] && [ "$reward" != learned ]; then
-  echo "run_local.sh: --human needs a run that learns its reward (this one uses the true reward)" >&2; exit 2
+if { [ "$human" = 1 ] || [ "$external" = 1 ]; } && [ "$reward" != learned ]; then
+  echo "run_local.sh: --human and --teacher external need a run that learns its reward (this one uses the true reward)" >&2; exit 2
 fi
 # PPO rounds step `n_envs` envs in all: each actor takes its share.
 "$bin/reed-learner" resolve --config "$resolved" >"$resolved.full"
@@ -117,6 +143,7 @@ stop_all() {
 trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130' INT TERM
 
 [ "$human" = 1 ] && teacher=human
+[ "$external" = 1 ] && teacher=external
 # This run's own zenoh users (docs/trust.md): each role logs in with its own password, the
 # learner accepts only them and lets each publish only its own keys.
 "$bin/reed-learner" credentials --run "$name" --dir "$run_dir/zenoh" >/dev/null
@@ -124,12 +151,19 @@ zc() { echo "--zenoh-config=$run_dir/zenoh/$1.json5"; }
 echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $n_envs env(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
 # A person's labels take minutes: the run stands still while a query is out (unless --no-wait).
 wait_flag=()
-[ "$human" = 1 ] && [ "$wait" = 1 ] && wait_flag=(--wait-for-labels)
+{ [ "$human" = 1 ] || [ "$external" = 1 ]; } && [ "$wait" = 1 ] && wait_flag=(--wait-for-labels)
 "$bin/reed-learner" serve --config "$resolved" --name "$name" --seed "$seed" --runs-dir "$runs_dir" "${force[@]}" "${wait_flag[@]}" \
   --listen "$endpoint" "$(zc learner)" >"$run_dir/logs/learner.out" 2> >(tee "$run_dir/logs/learner.log" | grep --line-buffered '^\[' >&2) &
 learner=$!
 pids+=("$learner")
-if [ "$reward" = learned ] && [ "$human" = 1 ]; then
+if [ "$reward" = learned ] && [ "$external" = 1 ]; then
+  echo "run_local.sh: no teacher started (--teacher external); start yours against this run:"
+  echo "  run:         $name"
+  echo "  connect:     $endpoint"
+  echo "  credentials: $run_dir/zenoh/teacher.json5  (zenoh config with the teacher role's login)"
+  echo "  e.g.: third_party/zenoh-venv/bin/python examples/python_teacher.py --run $name --connect $endpoint --zenoh-config $run_dir/zenoh/teacher.json5"
+  echo "run_local.sh: the learner stands still while a query is out$([ "$wait" = 1 ] || echo ' (no: --no-wait)'); docs/teacher-protocol.md"
+elif [ "$reward" = learned ] && [ "$human" = 1 ]; then
   # teacher.out will hold the page's token: made private before anything is written to it.
   (umask 077 && : >"$run_dir/logs/teacher.out")
   "$bin/reed-teacher" serve --run "$name" --human --page "127.0.0.1:$page_port" --state-dir "$run_dir/human" \
@@ -167,6 +201,12 @@ wait "$learner" || status=$?
 # The learner tells actors to stop; the teacher serves until told.
 sleep 1
 stop_all
+if [ "$status" -eq 3 ]; then
+  # The learner's own loud line says why (no label was used); the run's files are kept.
+  cat "$run_dir/logs/learner.out"
+  echo "run_local.sh: FAILED: the run learned its reward from no preferences; the teacher's answers: $run_dir/logs/learner.log ('bad answer dropped')" >&2
+  exit 3
+fi
 if [ "$status" -ne 0 ]; then
   echo "run_local.sh: the learner failed (exit $status); its log:" >&2
   tail -n 20 "$run_dir/logs/learner.log" >&2

@@ -18,6 +18,7 @@ Put your own judgement in `label()`: a model, a person at a console, a VR rig.
 import argparse
 import json
 import struct
+import sys
 import time
 
 import zenoh
@@ -102,6 +103,8 @@ def main():
     ap.add_argument("--zenoh-config", help="a zenoh JSON5 config (a run's teacher.json5)")
     ap.add_argument("--id", default="py")
     ap.add_argument("--delay-s", type=float, default=0.0, help="wait this long before each answer")
+    ap.add_argument("--learner-wait-s", type=float, default=10.0,
+                    help="say so when no learner is reached in this long")
     args = ap.parse_args()
 
     conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
@@ -117,6 +120,17 @@ def main():
     seen = set()
     print(f"python teacher {args.id} ready on {prefix}/teacher/query", flush=True)
     queries = session.declare_subscriber(f"{prefix}/teacher/query")
+    # A peer that the learner refused (no credentials, a wrong password) is not told: zenoh's
+    # peer mode opens the session anyway and retries in the background. Say so, once.
+    learners = session.liveliness().declare_subscriber(f"{prefix}/alive/learner/*", history=True)
+    waited = time.monotonic()
+    while learners.try_recv() is None:
+        if time.monotonic() - waited > args.learner_wait_s:
+            print(f"no learner reached in {args.learner_wait_s:g} s on {prefix}: check --connect, and --zenoh-config "
+                  "(the run's teacher.json5: a teacher without the run's login is refused in silence); "
+                  "still waiting", file=sys.stderr, flush=True)
+            break
+        time.sleep(0.1)
     for sample in queries:
         try:
             q = decode_query(bytes(sample.payload.to_bytes()))

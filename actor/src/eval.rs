@@ -29,7 +29,7 @@ struct Episode {
 /// its `config.toml`), envs seeded `seed`; prints them, writes the player to `html`.
 pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>) -> Result<()> {
     let cfg = RunConfig::from_file(&run.join("config.toml"))
-        .with_context(|| format!("{}: a run directory", run.display()))?;
+        .with_context(|| format!("--policy {}: not a run directory reed can read", run.display()))?;
     let task: TaskName = cfg.task.parse()?;
     let weights = run.join("actor.safetensors");
     let bytes = std::fs::read(&weights).with_context(|| format!("reading {}", weights.display()))?;

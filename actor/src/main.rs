@@ -218,7 +218,11 @@ fn random(task: TaskName, seed: u32, episodes: usize) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    reed_common::cli::exit(try_main())
+}
+
+fn try_main() -> Result<()> {
     reed_common::init_logging();
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),

@@ -63,6 +63,11 @@ pub struct ActorConfig {
 /// Evaluation episodes one request may ask for (the config allows at most 1000).
 pub const MAX_EVAL_EPISODES: u32 = 1000;
 
+/// The last answers kept, for requests the learner puts again: it does until it has an
+/// answer (a request or its answer may be lost on the way), and the same answer goes back
+/// instead of the episodes being run again.
+const EVAL_ANSWERS_KEPT: usize = 8;
+
 /// Out of credit this long with no pace: the grant may have been lost, join again (at most
 /// once a second).
 const PACE_LOST: Duration = Duration::from_secs(2);
@@ -270,6 +275,9 @@ struct ActorLoop<'s> {
     slots: Vec<Slot>,
     spec: reed_envs::EnvSpec,
     eval_env: Box<dyn Env + Send>,
+    /// The last [`EVAL_ANSWERS_KEPT`] answers, oldest first, each with the hash of the
+    /// weights it evaluated.
+    eval_answers: std::collections::VecDeque<(EvalResult, u64)>,
     join: Join,
     /// The policy acting, the one before it (for when the current one is refused), and the
     /// versions refused.
@@ -347,6 +355,7 @@ impl<'s> ActorLoop<'s> {
             learners: liveliness_subscriber(session, keys.alive_all("learner"), 16)?,
             drops: DropCounter::default(),
             eval_env: reed_envs::make(cfg.task, cfg.seed.wrapping_add(10_000))?,
+            eval_answers: Default::default(),
             slots,
             spec,
             join,
@@ -509,12 +518,25 @@ impl<'s> ActorLoop<'s> {
         }
     }
 
-    /// Evaluation requests for this actor: the requested policy's episodes, the returns back.
+    /// Evaluation requests for this actor: the requested policy's episodes, the returns back
+    /// (a request answered already: the same answer again).
     fn serve_evals(&mut self) -> Result<(), ActorError> {
         let (obs_dim, act_dim) = (self.spec.obs_dim, self.spec.action_dim());
         while let Ok(Some(s)) = self.eval_sub.try_recv() {
             let Some(req) = decode_sample::<EvalRequest>(&s, &self.drops) else { continue };
             if req.actor != self.cfg.id {
+                continue;
+            }
+            // (Ids start again with each learner process: the step, the version and the
+            // weights themselves tell their requests apart.)
+            let weights = weights_hash(&req.policy.weights);
+            if let Some((answer, _)) = self
+                .eval_answers
+                .iter()
+                .find(|(a, w)| (a.id, a.step, a.policy_version, *w) == (req.id, req.step, req.policy.version, weights))
+            {
+                tracing::debug!(step = req.step, "evaluation asked again: the same answer again");
+                put(&self.eval_pub, answer)?;
                 continue;
             }
             if req.episodes > MAX_EVAL_EPISODES {
@@ -528,17 +550,19 @@ impl<'s> ActorLoop<'s> {
             let (returns, successes) =
                 evaluate(&p, self.eval_env.as_mut(), req.episodes, &mut self.summary.env_resets, |_, _, _| {})?;
             self.summary.evals += 1;
-            put(
-                &self.eval_pub,
-                &EvalResult {
-                    id: req.id,
-                    actor: self.cfg.id.clone(),
-                    step: req.step,
-                    policy_version: req.policy.version,
-                    returns,
-                    successes,
-                },
-            )?;
+            let answer = EvalResult {
+                id: req.id,
+                actor: self.cfg.id.clone(),
+                step: req.step,
+                policy_version: req.policy.version,
+                returns,
+                successes,
+            };
+            put(&self.eval_pub, &answer)?;
+            if self.eval_answers.len() == EVAL_ANSWERS_KEPT {
+                self.eval_answers.pop_front();
+            }
+            self.eval_answers.push_back((answer, weights));
         }
         Ok(())
     }
@@ -648,6 +672,14 @@ impl<'s> ActorLoop<'s> {
         self.summary.policy_version = version;
         Ok(())
     }
+}
+
+/// A policy's weights, hashed: which policy an answer kept evaluated.
+fn weights_hash(weights: &[u8]) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    weights.hash(&mut h);
+    h.finish()
 }
 
 fn empty_batch(cfg: &ActorConfig, incarnation: u64, env: u32, spec: &reed_envs::EnvSpec) -> TransitionBatch {

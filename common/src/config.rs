@@ -5,16 +5,25 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("config: {0}")]
-    Parse(#[from] toml::de::Error),
+    /// TOML that is not a config: where (`FILE:LINE:COLUMN`, or `config: line L, column C`
+    /// of a text that came from no file) and what, with the nearest valid name for a
+    /// mistyped key or value (`did you mean`).
+    #[error("{location}: {message}")]
+    Parse { location: String, message: String },
     #[error("config: `{field}`: {reason}")]
     Invalid { field: &'static str, reason: String },
+    /// [`ConfigError::Invalid`] of a config file, naming it.
+    #[error("{path}: `{field}`: {reason}")]
+    InvalidIn { path: String, field: &'static str, reason: String },
     #[error("reading config {path}: {source}")]
     Io { path: String, source: std::io::Error },
     #[error("--set {0}: expected KEY=VALUE with a dotted key, e.g. sac.batch_size=128")]
     Override(String),
     #[error("--set {key}: {reason}")]
     OverrideInvalid { key: String, reason: String },
+    /// A command line flag's value the config refuses (`--name a/b`).
+    #[error("{flag}: {reason}")]
+    Flag { flag: String, reason: String },
 }
 
 /// A command line's duration in seconds (`--query-timeout-s 30`): finite, not negative, at
@@ -396,15 +405,32 @@ impl RunConfig {
     }
 
     pub fn from_toml(text: &str) -> Result<RunConfig, ConfigError> {
-        let cfg: RunConfig = toml::from_str(text)?;
+        let cfg: RunConfig = toml::from_str(text).map_err(|e| {
+            let message = toml_message(&e);
+            match line_column(text, &e) {
+                Some((line, column)) => {
+                    ConfigError::Parse { location: format!("config: line {line}, column {column}"), message }
+                }
+                None => ConfigError::Parse { location: "config".into(), message },
+            }
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
+    /// A config file: an error names the file, and the line and column in it where it is one.
     pub fn from_file(path: &std::path::Path) -> Result<RunConfig, ConfigError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
-        Self::from_toml(&text)
+        let cfg: RunConfig =
+            toml::from_str(&text).map_err(|e| toml_file_error(&path.display().to_string(), &text, &e))?;
+        cfg.validate().map_err(|e| match e {
+            ConfigError::Invalid { field, reason } => {
+                ConfigError::InvalidIn { path: path.display().to_string(), field, reason }
+            }
+            other => other,
+        })?;
+        Ok(cfg)
     }
 
     /// A fresh SAC run on the reward model this finished learned-reward run left in
@@ -443,7 +469,7 @@ impl RunConfig {
         if sets.is_empty() {
             return Ok(self.clone());
         }
-        let mut root: toml::Table = toml::from_str(&self.to_toml())?;
+        let mut root: toml::Table = toml::from_str(&self.to_toml()).expect("a RunConfig's TOML parses");
         for set in sets {
             let Some((key, value)) = set.split_once('=') else { return Err(ConfigError::Override(set.clone())) };
             let key = key.trim();
@@ -466,8 +492,25 @@ impl RunConfig {
             }
             table.insert(path[path.len() - 1].to_string(), value);
         }
+        // The merged TOML is reed's, not the user's: an error names the `--set` it came from
+        // (found by the dotted key of the line it points at), never a line of this text.
         let text = toml::to_string(&root).expect("a TOML table serialises");
-        Self::from_toml(&text).map_err(|e| ConfigError::OverrideInvalid { key: sets.join(" "), reason: e.to_string() })
+        let culprit = |key: Option<&str>| {
+            let key = key.map(|k| k.trim_matches('.'));
+            let named = sets.iter().find(|s| s.split_once('=').map(|(k, _)| k.trim()) == key);
+            named.cloned().unwrap_or_else(|| sets.join(" --set "))
+        };
+        let cfg: RunConfig = toml::from_str(&text).map_err(|e| ConfigError::OverrideInvalid {
+            key: culprit(dotted_key_at(&text, &e).as_deref()),
+            reason: toml_message(&e),
+        })?;
+        cfg.validate().map_err(|e| match e {
+            ConfigError::Invalid { field, reason } => {
+                ConfigError::OverrideInvalid { key: culprit(Some(field)), reason: format!("`{field}`: {reason}") }
+            }
+            other => ConfigError::OverrideInvalid { key: sets.join(" --set "), reason: other.to_string() },
+        })?;
+        Ok(cfg)
     }
 
     pub fn to_toml(&self) -> String {
@@ -641,6 +684,102 @@ impl RunConfig {
     }
 }
 
+/// A TOML file's parse error as `FILE:LINE:COLUMN: message` (the line and column in that
+/// file, 1-based), a mistyped name with the nearest valid one: for every TOML file reed reads.
+pub fn toml_file_error(path: &str, text: &str, e: &toml::de::Error) -> ConfigError {
+    let location = match line_column(text, e) {
+        Some((line, column)) => format!("{path}:{line}:{column}"),
+        None => path.to_string(),
+    };
+    ConfigError::Parse { location, message: toml_message(e) }
+}
+
+/// Where in `text` the error points: 1-based line and column (in characters).
+fn line_column(text: &str, e: &toml::de::Error) -> Option<(usize, usize)> {
+    let mut start = e.span()?.start.min(text.len());
+    while !text.is_char_boundary(start) {
+        start -= 1;
+    }
+    let before = &text[..start];
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    Some((before.matches('\n').count() + 1, before[line_start..].chars().count() + 1))
+}
+
+/// The dotted key of the line an error in reed's own TOML points at (`key = value` under
+/// `[a.b]` is `a.b.key`), the way `toml::to_string` writes a table.
+fn dotted_key_at(text: &str, e: &toml::de::Error) -> Option<String> {
+    let (line, _) = line_column(text, e)?;
+    let lines: Vec<&str> = text.lines().collect();
+    let here = lines.get(line - 1)?.trim();
+    let key = |l: &str| l.trim_start_matches('[').trim_end_matches(']').trim().trim_matches('"').to_string();
+    if here.starts_with('[') {
+        return Some(key(here));
+    }
+    let name = here.split_once('=')?.0.trim().trim_matches('"');
+    let section = lines[..line - 1].iter().rev().map(|l| l.trim()).find(|l| l.starts_with('['));
+    Some(match section {
+        Some(s) => format!("{}.{name}", key(s)),
+        None => name.to_string(),
+    })
+}
+
+/// The parser's message without its excerpt of the text (that names a line, and the caller
+/// says where), and for an unknown field or variant the nearest valid one instead of all of
+/// them: ``unknown field `max_feedbak`, did you mean `max_feedback`?``.
+fn toml_message(e: &toml::de::Error) -> String {
+    let message = e.message().trim();
+    for what in ["unknown field `", "unknown variant `"] {
+        let Some(rest) = message.strip_prefix(what) else { continue };
+        let Some((typed, rest)) = rest.split_once('`') else { continue };
+        let Some(expected) = rest.strip_prefix(", expected ") else { continue };
+        let names: Vec<&str> = expected
+            .trim_start_matches("one of ")
+            .split(", ")
+            .flat_map(|n| n.split(" or "))
+            .map(|n| n.trim().trim_matches('`'))
+            .collect();
+        if let Some(near) = did_you_mean(typed, &names) {
+            return format!("{what}{typed}`, did you mean `{near}`?");
+        }
+    }
+    message.to_string()
+}
+
+/// The name among `names` nearest to `typed` (edit distance, ignoring case), if near enough
+/// to be a typo: at most one edit in three characters, at least one.
+fn did_you_mean<'a>(typed: &str, names: &[&'a str]) -> Option<&'a str> {
+    let typed = typed.to_lowercase();
+    let reach = (typed.chars().count() / 3).max(1);
+    names
+        .iter()
+        .map(|n| (edit_distance(&typed, &n.to_lowercase()), *n))
+        .filter(|&(d, _)| d <= reach)
+        .min_by_key(|&(d, _)| d)
+        .map(|(_, n)| n)
+}
+
+/// Edits from `a` to `b`: insertions, deletions and substitutions of a character, and
+/// swaps of two adjacent ones (`cdua` is one from `cuda`).
+fn edit_distance(a: &str, b: &str) -> usize {
+    let (a, b): (Vec<char>, Vec<char>) = (a.chars().collect(), b.chars().collect());
+    // d[i][j]: from a[..i] to b[..j].
+    let mut d = vec![vec![0; b.len() + 1]; a.len() + 1];
+    for (i, row) in d.iter_mut().enumerate() {
+        row[0] = i;
+    }
+    d[0] = (0..=b.len()).collect();
+    for i in 1..=a.len() {
+        for j in 1..=b.len() {
+            let cost = usize::from(a[i - 1] != b[j - 1]);
+            d[i][j] = (d[i - 1][j - 1] + cost).min(d[i - 1][j] + 1).min(d[i][j - 1] + 1);
+            if i > 1 && j > 1 && a[i - 1] == b[j - 2] && a[i - 2] == b[j - 1] {
+                d[i][j] = d[i][j].min(d[i - 2][j - 2] + 1);
+            }
+        }
+    }
+    d[a.len()][b.len()]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -734,5 +873,76 @@ mod tests {
         let c = RunConfig::from_toml(&format!("{}{pebble}", MINIMAL.replace("\"true\"", "\"learned\""))).unwrap();
         let p = c.pebble.unwrap();
         assert_eq!((p.num_unsup_steps, p.segment, p.reset_update, p.sampler), (9000, 50, 100, Sampler::Entropy));
+    }
+
+    fn learned() -> RunConfig {
+        let pebble = "[pebble]\nnum_interact = 20000\nmax_feedback = 100\nreward_batch = 10\n";
+        RunConfig::from_toml(&format!("{}{pebble}", MINIMAL.replace("\"true\"", "\"learned\""))).unwrap()
+    }
+
+    /// `--set pebble.max_feedbak=30`: the flag as given and a suggestion, not a line of the
+    /// TOML the overrides were merged into (the user never saw it).
+    #[test]
+    fn a_mistyped_set_names_the_flag_and_what_was_meant() {
+        let c = learned();
+        let sets = ["sac.batch_size=64", "pebble.max_feedbak=30"].map(String::from);
+        let e = c.with_overrides(&sets).unwrap_err().to_string();
+        assert_eq!(e, "--set pebble.max_feedbak=30: unknown field `max_feedbak`, did you mean `max_feedback`?");
+        let e = c.with_overrides(&["pebbel.max_feedback=30".into()]).unwrap_err().to_string();
+        assert!(e.starts_with("--set pebbel.max_feedback=30: unknown field `pebbel`, did you mean `pebble`?"), "{e}");
+        let e = c.with_overrides(&["device.kind=cdua".into()]).unwrap_err().to_string();
+        assert!(e.starts_with("--set device.kind=cdua: unknown variant `cdua`, did you mean `cuda`?"), "{e}");
+        // Nothing near: the valid keys, as serde lists them.
+        let e = c.with_overrides(&["sac.nope=1".into()]).unwrap_err().to_string();
+        assert!(e.starts_with("--set sac.nope=1: unknown field `nope`, expected one of `lr`, "), "{e}");
+        // A bad value: which of the sets it was.
+        let sets = ["sac.batch_size=64", "pebble.max_feedback=lots", "sac.lr=0.001"].map(String::from);
+        let e = c.with_overrides(&sets).unwrap_err().to_string();
+        assert!(e.starts_with("--set pebble.max_feedback=lots: invalid type: string \"lots\""), "{e}");
+        for e in [&e, &c.with_overrides(&["pebble.max_feedbak=30".into()]).unwrap_err().to_string()] {
+            assert!(!e.contains("line") && !e.contains("column") && !e.contains('\n'), "{e}");
+        }
+    }
+
+    #[test]
+    fn did_you_mean_is_the_nearest_name_within_reach() {
+        let names = ["num_interact", "max_feedback", "reward_batch"];
+        assert_eq!(did_you_mean("max_feedbak", &names), Some("max_feedback"));
+        assert_eq!(did_you_mean("MAX_FEEDBACK", &names), Some("max_feedback"));
+        assert_eq!(did_you_mean("num_iteract", &names), Some("num_interact"));
+        assert_eq!(did_you_mean("nope", &names), None);
+        assert_eq!(did_you_mean("batch", &names), None);
+        assert_eq!(did_you_mean("cdua", &["cpu", "cuda", "auto"]), Some("cuda"));
+        let d = |a, b| edit_distance(a, b);
+        assert_eq!((d("kitten", "sitting"), d("", "ab"), d("é", "e"), d("ab", "ba"), d("abc", "abc")), (3, 2, 1, 1, 0));
+    }
+
+    /// A config file's error names the file and the line and column in it (once, whatever
+    /// prints its causes), with the same suggestion.
+    #[test]
+    fn a_config_file_error_names_the_file_and_its_line() {
+        let dir = std::env::temp_dir().join(format!("reed-config-error-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.toml");
+        let learned = MINIMAL.replace("\"true\"", "\"learned\"");
+        std::fs::write(
+            &path,
+            format!("{learned}[pebble]\nnum_interact = 20000\n  max_feedbak = 100\nreward_batch = 10\n"),
+        )
+        .unwrap();
+        let err = RunConfig::from_file(&path).unwrap_err();
+        let want = format!("{}:7:3: unknown field `max_feedbak`, did you mean `max_feedback`?", path.display());
+        assert_eq!(err.to_string(), want);
+        assert_eq!(crate::cli::message(&err), want);
+        std::fs::write(&path, format!("{MINIMAL}[sac]\nlr = -1.0\n")).unwrap();
+        let err = RunConfig::from_file(&path).unwrap_err();
+        let want = format!("{}: `sac.lr`: must be a positive, finite number", path.display());
+        assert_eq!((err.to_string(), crate::cli::message(&err)), (want.clone(), want));
+        std::fs::remove_file(&path).unwrap();
+        let err = RunConfig::from_file(&path).unwrap_err();
+        let text = crate::cli::message(&err);
+        assert!(text.starts_with(&format!("reading config {}: ", path.display())), "{text}");
+        assert_eq!(text.matches("No such file").count(), 1, "{text}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -35,9 +35,9 @@ pub enum PresetError {
 pub enum Scale {
     /// The paper's settings (500k steps walker/cheetah, 1M quadruped, SAC 2×1024 batch 512).
     Paper,
-    /// 100k steps, SAC 2×256 batch 256, the paper's schedule shape (ten rounds of M =
-    /// amount / 10, K = 6k from 10k on, so every round is over by 64k, before 2/3 of the
-    /// run): a scale at which walker's SAC baseline learns to walk.
+    /// 100k steps, SAC 2×256 batch 256, ten rounds of M = amount / 10 with K = 6k from 10k on
+    /// (the paper's M, not its K of 20k), so every round is over by 64k, before 2/3 of the
+    /// run: a scale at which walker's SAC baseline learns to walk.
     Long,
     /// 30k steps, SAC 2×256 batch 256, K = 5k, five feedback rounds: one seed of one method in
     /// about 6 (SAC, PEBBLE) to 10–14 (REED) minutes on one core here.
@@ -545,7 +545,13 @@ impl RunSelection {
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
-        RunConfig::from_toml(&cfg.with_overrides(&self.set)?.to_toml())
+        RunConfig::from_toml(&cfg.with_overrides(&self.set)?.to_toml()).map_err(|e| match (e, &self.name) {
+            // The name that was refused is the flag's, not the config's.
+            (crate::config::ConfigError::Invalid { field: "name", reason }, Some(n)) => {
+                crate::config::ConfigError::Flag { flag: format!("--name {n}"), reason }
+            }
+            (e, _) => e,
+        })
     }
 }
 
@@ -645,5 +651,23 @@ mod tests {
         assert!(matches!(err, PresetError::Shape(_)));
         let err = "quick/cheetah-run/pebble/300/oracle".parse::<Preset>().unwrap_err().to_string();
         assert!(err.contains("feedback amount `300`"), "{err}");
+    }
+
+    /// What the flags pick is refused naming the flag: `--name`, `--set` (no line of the TOML
+    /// the overrides were merged into).
+    #[test]
+    fn a_refused_selection_names_its_flag() {
+        let pick = |name: Option<&str>, set: &[&str]| RunSelection {
+            config: None,
+            preset: Some("tiny/walker-walk/reed-contrastive/50/oracle".parse().unwrap()),
+            name: name.map(String::from),
+            seed: None,
+            set: set.iter().map(|s| s.to_string()).collect(),
+        };
+        let e = pick(Some("a/b"), &[]).resolve().unwrap_err().to_string();
+        assert_eq!(e, "--name a/b: 1-64 characters of [A-Za-z0-9_-]");
+        let e = pick(None, &["pebble.max_feedbak=30"]).resolve().unwrap_err().to_string();
+        assert_eq!(e, "--set pebble.max_feedbak=30: unknown field `max_feedbak`, did you mean `max_feedback`?");
+        assert_eq!(pick(None, &["pebble.max_feedback=30"]).resolve().unwrap().pebble.unwrap().max_feedback, 30);
     }
 }

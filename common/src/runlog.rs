@@ -191,10 +191,51 @@ pub enum MetricsLine {
         waited_for_labels_s: f64,
         #[serde(default)]
         actors: BTreeMap<String, ActorTally>,
+        /// The labels the config asked for (`pebble.max_feedback`; 0 for a true-reward run).
+        #[serde(default)]
+        label_budget: Option<usize>,
+        /// Whether the run learned from the preferences it asked for ([`Preferences::of`]).
+        #[serde(default)]
+        preferences: Option<Preferences>,
     },
     /// A kind this version does not know (written by a later one): skipped by readers.
     #[serde(other)]
     Other,
+}
+
+/// How a run's preferences went, decided once when it ends. A run that was to learn its
+/// reward from preferences and used none has learned nothing a person or teacher said: its
+/// policy chases an untrained reward model, and `reed-learner serve` exits 3 on it
+/// ([`Preferences::is_failure`]) so that no script takes it for a result (docs/teachers.md).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preferences {
+    /// The run trains on the true reward: no preferences were asked for.
+    #[default]
+    NotAsked,
+    /// Every label of the budget was used.
+    Complete,
+    /// Some labels were used, fewer than the budget (a run stopped early, a teacher that
+    /// skipped or whose answers were refused or late).
+    Short,
+    /// Labels were asked for and none was used.
+    None,
+}
+
+impl Preferences {
+    pub fn of(learned_reward: bool, used: usize, budget: usize) -> Preferences {
+        match (learned_reward, used) {
+            (false, _) => Preferences::NotAsked,
+            (true, 0) if budget > 0 => Preferences::None,
+            (true, u) if u < budget => Preferences::Short,
+            (true, _) => Preferences::Complete,
+        }
+    }
+
+    /// A preference run that learned from no preferences.
+    pub fn is_failure(self) -> bool {
+        self == Preferences::None
+    }
 }
 
 impl MetricsLine {
@@ -272,6 +313,21 @@ pub fn parse_labels(text: &str) -> (Vec<LabelLine>, Vec<usize>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_preference_run_that_used_no_label_is_a_failure_and_a_short_one_is_not() {
+        use Preferences::*;
+        assert_eq!(Preferences::of(true, 0, 100), None);
+        assert!(Preferences::of(true, 0, 100).is_failure());
+        assert_eq!(Preferences::of(true, 40, 100), Short);
+        assert!(!Short.is_failure());
+        assert_eq!(Preferences::of(true, 100, 100), Complete);
+        assert_eq!(Preferences::of(false, 0, 0), NotAsked);
+        assert!(!NotAsked.is_failure());
+        // The summary line spells it as docs/run-logs.md says.
+        assert_eq!(serde_json::to_string(&None).unwrap(), "\"none\"");
+        assert_eq!(serde_json::to_string(&NotAsked).unwrap(), "\"not_asked\"");
+    }
 
     #[test]
     fn a_metrics_line_is_the_json_object_readers_expect() {

@@ -13,7 +13,6 @@
 //! private state without the core opening its fields to the crate.)
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use rand_chacha::ChaCha8Rng;
 use reed_common::config::RunConfig;
@@ -281,7 +280,6 @@ impl LearnerCore {
             }
         }
         core.step = state.step;
-        core.begun = (Instant::now(), state.step);
         core.reset_at = state.reset_at;
         (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
         core.recent_returns = state.recent_returns;

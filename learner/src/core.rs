@@ -251,7 +251,6 @@ pub struct LearnerCore {
     window: (Instant, u64),
     /// Where the wall time goes, by phase (the driver adds its own: env, act, evaluation).
     pub profile: Profile,
-    begun: (Instant, u64),
     /// No second learner writes this run's directory while this one lives.
     _lock: RunLock,
 }
@@ -364,7 +363,6 @@ impl LearnerCore {
             start: Instant::now(),
             window: (Instant::now(), 0),
             profile: Profile::default(),
-            begun: (Instant::now(), 0),
             _lock: lock,
         })
     }
@@ -870,15 +868,6 @@ impl LearnerCore {
     /// The last finished training episode's return and the recent steps/s.
     pub fn last_episode(&self) -> Option<f64> {
         self.recent_returns.last().copied()
-    }
-
-    /// Seconds until `total` steps at this process's rate so far (from its start, or its
-    /// resume): the last progress window's rate swings tenfold around a REED round, whose SPR
-    /// training is a minute of no steps.
-    pub fn eta_s(&self, total: u64) -> f64 {
-        let (at, from) = self.begun;
-        let rate = (self.step - from) as f64 / at.elapsed().as_secs_f64().max(1e-9);
-        total.saturating_sub(self.step) as f64 / rate.max(1e-9)
     }
 
     /// Writes where the run's time went (`"kind": "profile"`) and returns it as a table.

@@ -5,6 +5,7 @@ pub mod blas;
 pub mod core;
 pub mod diagnostics;
 pub mod error;
+pub mod eta;
 pub mod metrics;
 pub mod nets;
 pub mod optim;

@@ -84,7 +84,11 @@ enum Command {
     },
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    reed_common::cli::exit(try_main())
+}
+
+fn try_main() -> Result<()> {
     match Cli::parse().command {
         Command::Serve {
             run,
@@ -145,6 +149,28 @@ fn main() -> Result<()> {
                 out.join(reed_common::runlog::files::METRICS).display()
             );
             let _ = zenoh::Wait::wait(session.close());
+            use reed_common::runlog::Preferences;
+            let refused = s.dropped.iter().filter(|(k, _)| k.contains("teacher")).map(|(_, n)| n).sum::<u64>();
+            let teacher_said = format!(
+                "{} queries sent, {} answers not used (late, a second teacher's, or wrong-sized), {refused} teacher messages undecodable",
+                s.queries_sent, s.answers_ignored
+            );
+            match s.preferences {
+                // A preference run that learned from no preferences is not a result.
+                Preferences::None => {
+                    eprintln!(
+                        "reed-learner: FAILED: {} learned its reward from no preferences: 0 of {} labels used ({teacher_said}); \
+                         the learner's log says why each answer was refused (`bad answer dropped`), docs/teachers.md what to check",
+                        cfg.name, s.label_budget
+                    );
+                    std::process::exit(3);
+                }
+                Preferences::Short => eprintln!(
+                    "reed-learner: WARNING: {} used {} of its {} labels ({teacher_said})",
+                    cfg.name, s.labels, s.label_budget
+                ),
+                Preferences::Complete | Preferences::NotAsked => {}
+            }
             Ok(())
         }
         Command::ExportPrefs { run, out } => {

@@ -241,7 +241,14 @@ pub struct Feedback {
     pub rounds: usize,
     /// Labels asked for in answered rounds.
     pub asked: usize,
+    /// The dataset sizes and seconds of this process's reward training rounds so far, for the
+    /// next round's announced duration.
+    trained: (f64, f64),
 }
+
+/// Reward training expected to take this long or longer is announced when it starts, and any
+/// that took this long when it ends: the run makes no step meanwhile.
+const ANNOUNCE_AFTER: std::time::Duration = std::time::Duration::from_secs(5);
 
 impl Feedback {
     /// Opens the label log: emptied for a fresh run (a previous run under the same name must
@@ -263,7 +270,7 @@ impl Feedback {
                 std::fs::remove_dir_all(&prefs)?;
             }
         }
-        Ok(Feedback { dataset: Vec::new(), log, prefs, rounds: 0, asked: 0 })
+        Ok(Feedback { dataset: Vec::new(), log, prefs, rounds: 0, asked: 0, trained: (0.0, 0.0) })
     }
 
     /// Picks the round's pairs (`q.sampler`; k-center keeps away from the labelled ones).
@@ -318,6 +325,7 @@ impl Feedback {
         rng: &mut impl Rng,
     ) -> Result<RoundStats, RoundError> {
         let asked = round.check_count(labels)?;
+        let id = round.id;
         // The round's pairs whole, for export (after a resume, unless written before).
         if !crate::prefs::round_path(&self.prefs, round.id).exists() {
             crate::prefs::write_round(&self.prefs, &round, labels, teacher).map_err(RoundError::Prefs)?;
@@ -332,8 +340,36 @@ impl Feedback {
         self.dataset.extend(fresh);
         self.rounds += 1;
         self.asked += asked;
-        let train = ens.train(&self.dataset, rng);
+        let train = self.train(id, ens, rng);
         Ok(RoundStats { asked, labelled, train })
+    }
+
+    /// The ensemble trained on the whole dataset, announced when it may take a while.
+    fn train(&mut self, round: u64, ens: &mut RewardEnsemble, rng: &mut impl Rng) -> RewardTrainStats {
+        let started = std::time::Instant::now();
+        let (labels, max_epochs) = (self.dataset.len(), ens.cfg.max_epochs);
+        // Per label of the dataset, the epochs the earlier rounds needed folded in (each stops
+        // at the train accuracy, mostly well short of `max_epochs`).
+        let expected_s = (self.trained.0 > 0.0).then_some(self.trained.1 / self.trained.0 * labels as f64);
+        let announced = expected_s.is_some_and(|s| s >= ANNOUNCE_AFTER.as_secs_f64());
+        if let Some(s) = expected_s.filter(|_| announced) {
+            tracing::info!(
+                "round {round}: training the reward model on {labels} labels (up to {max_epochs} epochs, ~{})",
+                reed_common::fmt_duration(s)
+            );
+        }
+        let train = ens.train(&self.dataset, rng);
+        let took = started.elapsed();
+        self.trained = (self.trained.0 + labels as f64, self.trained.1 + took.as_secs_f64());
+        if announced || took >= ANNOUNCE_AFTER {
+            tracing::info!(
+                "round {round}: reward model trained in {} ({} epochs, train accuracy {:.3})",
+                reed_common::fmt_duration(took.as_secs_f64()),
+                train.epochs,
+                train.accuracy
+            );
+        }
+        train
     }
 }
 

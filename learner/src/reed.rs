@@ -265,13 +265,20 @@ pub struct Reed {
     pub vs: nn::VarStore,
     pub nets: SprNets,
     device: Device,
+    /// The sample-epochs and seconds of this process's rounds so far, for the next round's
+    /// announced duration.
+    trained: (f64, f64),
 }
+
+/// A round's SPR training expected to take this long or longer (or with no estimate yet, the
+/// first round) is announced when it starts and when it ends: the run makes no step meanwhile.
+const ANNOUNCE_AFTER: std::time::Duration = std::time::Duration::from_secs(5);
 
 impl Reed {
     pub fn new(cfg: ReedConfig, reward: &RewardConfig, device: Device) -> Reed {
         let vs = nn::VarStore::new(device);
         let nets = SprNets::new(&vs.root(), reward, &cfg);
-        Reed { cfg, vs, nets, device }
+        Reed { cfg, vs, nets, device, trained: (0.0, 0.0) }
     }
 
     /// The configured objective between predictions ŷ and targets y, summed over members.
@@ -335,6 +342,7 @@ impl Reed {
     /// member on its own shuffle, their losses summed into one step of a fresh optimiser;
     /// then the objective and the projections' spread on the other 20 %.
     pub fn train(&mut self, replay: &ReplayBuffer, rng: &mut impl Rng) -> ReedStats {
+        let started = std::time::Instant::now();
         let cap = self.cfg.max_steps_per_update.unwrap_or(usize::MAX);
         let mut stats = ReedStats {
             steps: 0,
@@ -347,6 +355,18 @@ impl Reed {
         pairs.shuffle(rng);
         let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
         let (train, valid) = pairs.split_at(n_train);
+        // Every sample of the training share once per epoch (the step cap may stop it short).
+        let sample_epochs = (train.len() * self.cfg.epochs).min(cap.saturating_mul(self.cfg.batch_size)) as f64;
+        let expected_s = (self.trained.0 > 0.0).then_some(self.trained.1 / self.trained.0 * sample_epochs);
+        let announced = expected_s.is_none_or(|s| s >= ANNOUNCE_AFTER.as_secs_f64());
+        if announced {
+            let about = expected_s.map_or(String::new(), |s| format!(", ~{}", reed_common::fmt_duration(s)));
+            tracing::info!(
+                "training REED's SPR task over {} transitions ({} epochs{about})",
+                pairs.len(),
+                self.cfg.epochs
+            );
+        }
         // On the CPU the step runs without libtorch (`reed_cpu`: the same function, ~3× faster
         // at these sizes); on a GPU through it.
         let mut cpu = (self.device == Device::Cpu && self.cfg.engine == Engine::Auto).then(|| CpuSpr::load(self));
@@ -404,6 +424,18 @@ impl Reed {
         if !valid.is_empty() {
             let (valid_loss, spread) = self.evaluate(replay, valid, &mut rows);
             (stats.valid_loss, stats.projection_spread) = (valid_loss, spread);
+        }
+        let took = started.elapsed();
+        self.trained = (self.trained.0 + sample_epochs, self.trained.1 + took.as_secs_f64());
+        if announced || took >= ANNOUNCE_AFTER {
+            tracing::info!(
+                "REED's SPR task trained in {} ({} steps; loss {:.4} -> {:.4}, held-out {:.4})",
+                reed_common::fmt_duration(took.as_secs_f64()),
+                stats.steps,
+                stats.first_loss,
+                stats.last_loss,
+                stats.valid_loss
+            );
         }
         stats
     }

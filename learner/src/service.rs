@@ -6,16 +6,19 @@
 //! on a peer: SAC steps go on while a query is out; an unanswered query is sent again after
 //! `query_timeout` and whenever a teacher appears (liveliness); the first answer to a query
 //! id is used, later ones are ignored. Every received label is on disk (`labels.log`,
-//! fsync) before the reward model sees it. Bad messages are counted and dropped.
+//! fsync) before the reward model sees it. Evaluation requests are idempotent by id too: one
+//! not answered is put again (its actor answers from its cache), and moved to another actor
+//! if its own leaves or goes silent; an answer from any actor it was sent to is taken.
+//! Bad messages are counted and dropped.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use reed_common::config::RunConfig;
 use reed_common::keys::RunKeys;
-use reed_common::runlog::{ActorTally, MetricsLine, files};
+use reed_common::runlog::{ActorTally, MetricsLine, Preferences, files};
 use reed_common::session::{
     DropCounter, Session, SessionError, control_publisher, data_publisher, decode_sample, fifo_subscriber,
     liveliness_subscriber, liveliness_token, put,
@@ -28,6 +31,7 @@ use zenoh::qos::Priority;
 use zenoh::sample::SampleKind;
 
 use crate::core::{CoreError, Due, EnvDims, LearnerCore, Proceed};
+use crate::eta::{Evaluations, RunEta};
 use crate::pebble::RoundError;
 use crate::replay::Transition;
 use reed_common::fmt_duration;
@@ -56,7 +60,8 @@ pub struct ServeOptions {
     pub query_timeout: Duration,
     /// Publish the policy every this many steps (and when the seed steps end).
     pub policy_every: u64,
-    /// Ask another actor when an evaluation has not come back after this long.
+    /// Ask another actor when an evaluation has not come back after this long (its own is
+    /// asked again meanwhile); at the end, how long the run waits for evaluations still out.
     pub eval_timeout: Duration,
     /// Print a progress line this often.
     pub progress_every: Duration,
@@ -114,6 +119,9 @@ pub struct ServeSummary {
     /// What arrived from each actor id (all its incarnations): how a run's data was shared
     /// out, and whether a slow or cut-off link lost any of it.
     pub by_actor: BTreeMap<String, ActorTally>,
+    /// The labels the config asked for, and whether the run learned from them.
+    pub label_budget: usize,
+    pub preferences: Preferences,
 }
 
 struct ActorState {
@@ -124,7 +132,7 @@ struct ActorState {
     next_seq: u64,
     /// Replay stream of each of its envs.
     streams: HashMap<u32, u32>,
-    /// When it joined or last sent a batch.
+    /// When it joined (or joined again) or last sent a batch.
     last_heard: Instant,
     /// Its id's liveliness token went away since: this incarnation is gone.
     gone: bool,
@@ -152,9 +160,166 @@ struct OutQuery {
     sent_at: Instant,
 }
 
+/// An evaluation not answered yet is put again to its actor after this long, then after twice
+/// that, up to [`EVAL_RESEND_MAX`]. A request goes out with `Drop` (session.rs) and carries
+/// the policy's weights, several 64 KB fragments: zenoh drops it, while `put` returns Ok,
+/// when its priority's two batches are not freed within `wait_before_drop` (1 ms; 50 ms over
+/// all the fragments) — a busy host is enough. Only the learner can notice, by the answer
+/// not coming. The actor answers a request it has answered from its cache, so a request put
+/// again costs no episodes.
+const EVAL_RESEND_FIRST: Duration = Duration::from_secs(2);
+const EVAL_RESEND_MAX: Duration = Duration::from_secs(30);
+
+/// An evaluation asked of an actor and not answered yet.
+#[derive(Debug)]
 struct OutEval {
     req: EvalRequest,
-    sent_at: Instant,
+    /// Every actor it was sent to: any of them may answer (one it moved off may have been
+    /// evaluating it, slowed by the learner's SPR on the same cores, and answer after).
+    asked: BTreeSet<String>,
+    /// When it was first asked (the wait at the end says how long), when `req.actor` was
+    /// given it (silence and `eval_timeout` count from then), and when it was last put.
+    first_asked: Instant,
+    addressed_at: Instant,
+    last_put: Instant,
+    /// Puts to `req.actor` since it was given it.
+    puts: u32,
+}
+
+impl OutEval {
+    fn new(req: EvalRequest, now: Instant) -> OutEval {
+        let asked = BTreeSet::from([req.actor.clone()]);
+        OutEval { req, asked, first_asked: now, addressed_at: now, last_put: now, puts: 1 }
+    }
+
+    /// Gives the request to `actor`, put now.
+    fn address(&mut self, actor: &str, now: Instant) {
+        self.req.actor = actor.to_string();
+        self.asked.insert(actor.to_string());
+        (self.addressed_at, self.last_put, self.puts) = (now, now, 1);
+    }
+
+    /// How long after its last put the request is put again to the same actor.
+    fn resend_after(&self) -> Duration {
+        EVAL_RESEND_FIRST.saturating_mul(1 << self.puts.saturating_sub(1).min(8)).min(EVAL_RESEND_MAX)
+    }
+}
+
+/// What an evaluation result is to the evaluations out.
+#[derive(Debug)]
+enum EvalVerdict {
+    /// It answers this evaluation, now no longer out.
+    Taken(OutEval),
+    /// It answers an evaluation taken already (the actor answered a request put again).
+    Repeat,
+    /// A bad message: why (it is counted and dropped; a request it names stays out).
+    Refused(&'static str),
+}
+
+/// The evaluations asked of actors and not answered yet: whom each is asked, when it is asked
+/// again or of another actor, and whether a result answers one. Bookkeeping only — the
+/// caller passes the time and the actors' state in and puts what it is handed — so the
+/// orders of events that lose an evaluation are tested without zenoh.
+#[derive(Default)]
+struct PendingEvals {
+    out: Vec<OutEval>,
+    next_id: u64,
+    /// Ids answered already: an answer to one again is a repeat, not a bad message.
+    taken: BTreeSet<u64>,
+}
+
+impl PendingEvals {
+    fn is_empty(&self) -> bool {
+        self.out.is_empty()
+    }
+
+    /// A request for `step`'s evaluation of `policy`, to a live actor the learner knows (else
+    /// any it knows; none: `None`, no evaluation); the caller puts it.
+    fn ask(
+        &mut self,
+        step: u64,
+        episodes: u32,
+        policy: PolicyUpdate,
+        live: &LiveActors,
+        heard: &BTreeMap<String, Instant>,
+        now: Instant,
+    ) -> Option<EvalRequest> {
+        let actor = live.iter().find(|a| heard.contains_key(*a)).or_else(|| heard.keys().next())?.clone();
+        let req = EvalRequest { id: self.next_id, actor, step, episodes, policy };
+        self.next_id += 1;
+        self.out.push(OutEval::new(req.clone(), now));
+        Some(req)
+    }
+
+    /// The requests to put now. One whose actor left goes to another live actor; one whose
+    /// actor is silent, or has not answered in `eval_timeout`, to another live actor heard
+    /// from recently, if there is one. Otherwise it is put again to its own actor while that
+    /// one is live, backing off ([`EVAL_RESEND_FIRST`]). `heard`: when each actor the learner
+    /// knows last sent.
+    fn resends(
+        &mut self,
+        live: &LiveActors,
+        heard: &BTreeMap<String, Instant>,
+        now: Instant,
+        eval_timeout: Duration,
+    ) -> Vec<EvalRequest> {
+        let recent = |a: &String| heard.get(a).is_some_and(|t| now.saturating_duration_since(*t) <= ACTOR_SILENT);
+        let mut again = Vec::new();
+        for out in &mut self.out {
+            let addressed = now.saturating_duration_since(out.addressed_at);
+            let left = !live.contains(&out.req.actor);
+            // Silent: a host cut off with data in flight keeps its token at the router until
+            // TCP gives up (deploy/multihost/README.md §5). (An actor out of credit, or busy
+            // evaluating, is silent too: it is asked again below if no one else is heard.)
+            let silent = !recent(&out.req.actor) && addressed > ACTOR_SILENT;
+            let heard_other = live.iter().find(|a| recent(a) && **a != out.req.actor);
+            let other = if left {
+                heard_other.or_else(|| live.iter().find(|a| heard.contains_key(*a) && **a != out.req.actor))
+            } else if silent || addressed > eval_timeout {
+                heard_other
+            } else {
+                None
+            };
+            if let Some(other) = other.cloned() {
+                tracing::warn!(step = out.req.step, "evaluation moved from {} to {other}", out.req.actor);
+                out.address(&other, now);
+                again.push(out.req.clone());
+            } else if !left && now.saturating_duration_since(out.last_put) >= out.resend_after() {
+                tracing::debug!(step = out.req.step, actor = %out.req.actor, puts = out.puts, "evaluation not answered: asking again");
+                (out.last_put, out.puts) = (now, out.puts.saturating_add(1));
+                again.push(out.req.clone());
+            }
+        }
+        again
+    }
+
+    /// Whether `r` answers an evaluation out: an answer from an actor it was sent to, for
+    /// the policy and step it was sent with, with one finite return per episode, is the
+    /// evaluation. One to an evaluation taken already is a repeat; anything else is refused.
+    fn take(&mut self, r: &EvalResult) -> EvalVerdict {
+        let Some(i) = self.out.iter().position(|o| o.req.id == r.id) else {
+            return if self.taken.contains(&r.id) {
+                EvalVerdict::Repeat
+            } else {
+                EvalVerdict::Refused("an evaluation result for no request of this learner")
+            };
+        };
+        let out = &self.out[i];
+        let req = &out.req;
+        if !out.asked.contains(&r.actor) || r.policy_version != req.policy.version || r.step != req.step {
+            EvalVerdict::Refused("an evaluation result that does not answer its request")
+        } else if r.returns.len() != req.episodes as usize || r.returns.iter().any(|x| !x.is_finite()) {
+            EvalVerdict::Refused("an evaluation result without one finite return per episode")
+        } else {
+            self.taken.insert(r.id);
+            EvalVerdict::Taken(self.out.remove(i))
+        }
+    }
+
+    /// Each evaluation out: its step, its actor, and how long since it was first asked.
+    fn waiting(&self, now: Instant) -> impl Iterator<Item = (u64, &str, Duration)> {
+        self.out.iter().map(move |o| (o.req.step, o.req.actor.as_str(), now.saturating_duration_since(o.first_asked)))
+    }
 }
 
 /// How actors are paced.
@@ -183,6 +348,10 @@ struct NextBatch {
 struct Progress {
     last: Instant,
     window: (Instant, u64),
+    /// The ETA's model, fed at each progress line.
+    eta: RunEta,
+    /// When the core opened: the time before the first actor joined is a wait, not work.
+    opened: Instant,
 }
 
 type Fifo = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
@@ -276,8 +445,7 @@ pub struct LearnerService<'a> {
     out_query: Option<OutQuery>,
     /// A batch whose steps from the index on wait for the open query's labels, and its stream.
     held: Option<(TransitionBatch, usize, u32)>,
-    out_evals: Vec<OutEval>,
-    next_eval_id: u64,
+    evals: PendingEvals,
     last_eval: Option<(u64, f64)>,
     round: Option<Round>,
     last_success: Option<f64>,
@@ -301,8 +469,7 @@ impl<'a> LearnerService<'a> {
             policy_step: None,
             out_query: None,
             held: None,
-            out_evals: Vec::new(),
-            next_eval_id: 0,
+            evals: PendingEvals::default(),
             last_eval: None,
             round: None,
             last_success: None,
@@ -327,7 +494,13 @@ impl<'a> LearnerService<'a> {
         // (PPO's rounds already wait for their rollouts; a query there is out between them.)
         let wait_for_labels = self.opts.wait_for_labels && pacing == Pacing::CreditWindow;
         let mut live = LiveActors::new();
-        let mut progress = Progress { last: Instant::now(), window: (Instant::now(), 0) };
+        let mut progress = Progress {
+            last: Instant::now(),
+            window: (Instant::now(), 0),
+            // Evaluations run on actors: the learner goes on (or waits) meanwhile.
+            eta: RunEta::new(&core, Evaluations::Elsewhere),
+            opened: Instant::now(),
+        };
         tracing::info!(run = %cfg.name, task = %cfg.task, steps = cfg.num_train_steps, "learner waiting for actors on {}", self.keys.join());
         while !core.done() {
             self.progress(&core, &mut progress, live.len());
@@ -375,11 +548,14 @@ impl<'a> LearnerService<'a> {
         let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1}{success} @{st}"));
         let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
         let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
+        // Waits are no work: the labels held for, and the time before the first actor joined.
+        let before_actors = self.first_join.unwrap_or_else(Instant::now).saturating_duration_since(p.opened);
+        p.eta.observe(core, self.summary.waited_for_labels_s + before_actors.as_secs_f64());
+        let eta = p.eta.remaining_s(core).map_or("-".to_string(), fmt_duration);
         eprintln!(
-            "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {live_actors} actors live | eval {eval}{labels}{waiting} | ETA {}",
+            "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {live_actors} actors live | eval {eval}{labels}{waiting} | ETA {eta}",
             core.config().name,
             100.0 * done as f64 / n as f64,
-            fmt_duration(core.eta_s(n))
         );
     }
 
@@ -644,7 +820,8 @@ impl<'a> LearnerService<'a> {
         let n = core.config().num_train_steps;
         self.request_eval(&core, n, live, &ep.eval)?;
         let deadline = Instant::now() + self.opts.eval_timeout;
-        while !self.out_evals.is_empty() && Instant::now() < deadline {
+        let mut said = Instant::now();
+        while !self.evals.is_empty() && Instant::now() < deadline {
             if let Ok(Some(sample)) = ep.evals.recv_timeout(Duration::from_millis(50))
                 && let Some(r) = self.decode::<EvalResult>(&sample)
             {
@@ -652,6 +829,20 @@ impl<'a> LearnerService<'a> {
             }
             self.membership(ep, live);
             self.retry_evals(live, &ep.eval)?;
+            // The progress lines have stopped: say what the run still waits for.
+            if said.elapsed() >= self.opts.progress_every {
+                said = Instant::now();
+                for (step, actor, waited) in self.evals.waiting(said) {
+                    tracing::info!("waiting for evaluation at step {step} from actor {actor} ({}s)", waited.as_secs());
+                }
+            }
+        }
+        for (step, actor, waited) in self.evals.waiting(Instant::now()) {
+            tracing::warn!(
+                "no evaluation at step {step}: actor {actor} did not answer in {}s (eval_timeout {:?})",
+                waited.as_secs(),
+                self.opts.eval_timeout
+            );
         }
         for (id, a) in &self.actors {
             put(
@@ -672,6 +863,9 @@ impl<'a> LearnerService<'a> {
         self.summary.steps = core.step();
         self.summary.wall_s = core.wall_s();
         self.summary.labels = core.labels().map_or(0, |l| l.0);
+        self.summary.label_budget = core.labels().map_or(0, |l| l.1);
+        self.summary.preferences =
+            Preferences::of(core.labels().is_some(), self.summary.labels, self.summary.label_budget);
         self.summary.dropped = self.drops.summary();
         let s = &self.summary;
         core.metrics().write(&MetricsLine::Summary {
@@ -688,6 +882,8 @@ impl<'a> LearnerService<'a> {
             short_rounds: s.short_rounds,
             waited_for_labels_s: s.waited_for_labels_s,
             actors: s.by_actor.clone(),
+            label_budget: Some(s.label_budget),
+            preferences: Some(s.preferences),
         })?;
         Ok(self.summary)
     }
@@ -775,6 +971,13 @@ impl<'a> LearnerService<'a> {
             return Ok(());
         }
         let known = self.actors.get(&j.actor).is_some_and(|a| a.incarnation == j.incarnation);
+        if let Some(a) = self.actors.get_mut(&j.actor)
+            && known
+        {
+            // A join again (it is out of credit, e.g. while SPR held this loop) is word from
+            // it: it is not silent, and its evaluation does not move off it.
+            a.last_heard = Instant::now();
+        }
         if !known {
             tracing::info!(actor = %j.actor, window = j.window, "actor joined");
             self.actors.insert(
@@ -971,63 +1174,43 @@ impl<'a> LearnerService<'a> {
         live: &LiveActors,
         publisher: &zenoh::pubsub::Publisher<'_>,
     ) -> Result<(), ServeError> {
-        let actor = live.iter().find(|a| self.actors.contains_key(*a)).or_else(|| self.actors.keys().next());
-        let Some(actor) = actor.cloned() else { return Ok(()) };
-        let req = EvalRequest {
-            id: self.next_eval_id,
-            actor,
-            step,
-            episodes: core.config().num_eval_episodes as u32,
-            policy: self.current_policy(core),
-        };
-        self.next_eval_id += 1;
-        put(publisher, &req)?;
-        self.out_evals.push(OutEval { req, sent_at: Instant::now() });
+        let episodes = core.config().num_eval_episodes as u32;
+        let heard = self.last_heard();
+        if let Some(req) = self.evals.ask(step, episodes, self.current_policy(core), live, &heard, Instant::now()) {
+            put(publisher, &req)?;
+        }
         Ok(())
     }
 
-    /// An evaluation whose actor left or has not answered goes to another live actor.
+    /// When each actor the learner knows last sent.
+    fn last_heard(&self) -> BTreeMap<String, Instant> {
+        self.actors.iter().map(|(id, a)| (id.clone(), a.last_heard)).collect()
+    }
+
+    /// Evaluations not answered in time are asked again ([`PendingEvals::resends`]).
     fn retry_evals(&mut self, live: &LiveActors, publisher: &zenoh::pubsub::Publisher<'_>) -> Result<(), ServeError> {
-        for out in &mut self.out_evals {
-            // Gone by its liveliness, or silent: a host cut off with data in flight keeps its
-            // token at the router until TCP gives up (deploy/multihost/README.md §5).
-            let silent = self.actors.get(&out.req.actor).is_none_or(|a| a.last_heard.elapsed() > ACTOR_SILENT)
-                && out.sent_at.elapsed() > ACTOR_SILENT;
-            let gone = !live.contains(&out.req.actor) || silent;
-            if gone || out.sent_at.elapsed() > self.opts.eval_timeout {
-                let heard = |a: &String| self.actors.get(a).is_some_and(|s| s.last_heard.elapsed() <= ACTOR_SILENT);
-                let other = live
-                    .iter()
-                    .find(|a| heard(a) && **a != out.req.actor)
-                    .or_else(|| live.iter().find(|a| self.actors.contains_key(*a) && (**a != out.req.actor || !gone)));
-                if let Some(other) = other {
-                    tracing::warn!(step = out.req.step, "evaluation moved from {} to {other}", out.req.actor);
-                    out.req.actor = other.clone();
-                    put(publisher, &out.req)?;
-                    out.sent_at = Instant::now();
-                }
-            }
+        let heard = self.last_heard();
+        for req in self.evals.resends(live, &heard, Instant::now(), self.opts.eval_timeout) {
+            put(publisher, &req)?;
         }
         Ok(())
     }
 
     fn eval_result(&mut self, core: &mut LearnerCore, r: EvalResult) -> Result<(), ServeError> {
-        // Only the addressed actor's answer, for the policy it was sent, with finite returns,
-        // is an evaluation (anything else is counted and dropped; the request stays out).
-        let Some(i) = self.out_evals.iter().position(|o| o.req.id == r.id) else { return Ok(()) };
-        let req = &self.out_evals[i].req;
-        let why = if r.actor != req.actor || r.policy_version != req.policy.version || r.step != req.step {
-            Some("an evaluation result that does not answer its request")
-        } else if r.returns.len() != req.episodes as usize || r.returns.iter().any(|x| !x.is_finite()) {
-            Some("an evaluation result without one finite return per episode")
-        } else {
-            None
+        let out = match self.evals.take(&r) {
+            EvalVerdict::Taken(out) => out,
+            EvalVerdict::Repeat => {
+                tracing::debug!(step = r.step, actor = %r.actor, "an evaluation answered again: taken already");
+                return Ok(());
+            }
+            EvalVerdict::Refused(why) => {
+                // (Counted per kind and logged once by the counter; each one here at debug:
+                // a forger may send many.)
+                tracing::debug!(step = r.step, actor = %r.actor.chars().take(64).collect::<String>(), "evaluation result dropped: {why}");
+                self.drops.record(&self.keys.eval(), &WireError::Value(why.into()));
+                return Ok(());
+            }
         };
-        if let Some(why) = why {
-            self.drops.record(&self.keys.eval(), &WireError::Value(why.into()));
-            return Ok(());
-        }
-        let out = self.out_evals.remove(i);
         let mean = r.returns.iter().sum::<f64>() / r.returns.len() as f64;
         let success_rate = (!r.successes.is_empty())
             .then(|| r.successes.iter().filter(|&&s| s).count() as f64 / r.successes.len() as f64);
@@ -1036,5 +1219,142 @@ impl<'a> LearnerService<'a> {
         self.summary.evals.push((out.req.step, mean));
         self.last_eval = Some((out.req.step, mean));
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The evaluations' bookkeeping in the orders of events that lost one (issue 34): the
+    //! evaluation due on the last feedback round's step (25000 of `quick`'s 30000), asked
+    //! just before REED's SPR training holds the learner's loop for a while.
+    use super::*;
+
+    const ROUND_STEP: u64 = 25_000;
+    const EPISODES: u32 = 5;
+    const EVAL_TIMEOUT: Duration = Duration::from_secs(120);
+
+    fn policy(version: u64) -> PolicyUpdate {
+        PolicyUpdate { version, step: ROUND_STEP, weights: Vec::new() }
+    }
+
+    fn actors(ids: &[&str]) -> LiveActors {
+        ids.iter().map(|id| id.to_string()).collect()
+    }
+
+    fn heard_at(ids: &[&str], at: Instant) -> BTreeMap<String, Instant> {
+        ids.iter().map(|id| (id.to_string(), at)).collect()
+    }
+
+    /// `actor`'s answer to `req`, as `serve_evals` sends it.
+    fn answer(req: &EvalRequest, actor: &str) -> EvalResult {
+        EvalResult {
+            id: req.id,
+            actor: actor.into(),
+            step: req.step,
+            policy_version: req.policy.version,
+            returns: vec![100.0; req.episodes as usize],
+            successes: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_round_steps_request_lost_on_the_way_is_asked_again_before_the_run_ends() {
+        // One actor, a0, live and sending batches throughout. The request for step 25000
+        // goes out (zenoh's `Drop` may lose it while `put` returns Ok) and nothing answers.
+        let t0 = Instant::now();
+        let mut evals = PendingEvals::default();
+        let live = actors(&["a0"]);
+        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0"], t0), t0).unwrap();
+        assert_eq!(req.actor, "a0");
+        // SPR trains, the round's labels come in, a0's batches keep coming: the run's last 5000
+        // steps take about a minute, well inside `eval_timeout`.
+        let mut asked_again = Vec::new();
+        for s in 1..=60 {
+            let now = t0 + Duration::from_secs(s);
+            asked_again.extend(evals.resends(&live, &heard_at(&["a0"], now), now, EVAL_TIMEOUT));
+        }
+        assert!(
+            asked_again.iter().any(|r| r.id == req.id && r.actor == "a0"),
+            "an unanswered request is put again to its live actor before the run's end"
+        );
+        // The answer to the request put again is the evaluation.
+        assert!(matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Taken(o) if o.req.step == ROUND_STEP));
+        assert!(evals.is_empty());
+    }
+
+    #[test]
+    fn at_the_end_a_lone_actor_out_of_credit_is_asked_again_rather_than_waited_out() {
+        // The run is done: no credit, so a0 sends no batch and looks silent, but its
+        // liveliness is up; the round step's request is still out, and a0 is the only actor.
+        let t0 = Instant::now();
+        let mut evals = PendingEvals::default();
+        let live = actors(&["a0"]);
+        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0"], t0), t0).unwrap();
+        let end = t0 + Duration::from_secs(65);
+        let last_batch = heard_at(&["a0"], end);
+        let mut asked_again = Vec::new();
+        for s in 1..=EVAL_TIMEOUT.as_secs() {
+            let now = end + Duration::from_secs(s);
+            asked_again.extend(evals.resends(&live, &last_batch, now, EVAL_TIMEOUT));
+        }
+        assert!(asked_again.iter().any(|r| r.id == req.id && r.actor == "a0"), "the one live actor is asked again");
+    }
+
+    #[test]
+    fn the_first_actors_answer_is_taken_after_its_request_moved_while_spr_trained() {
+        // Two actors. The request goes to a0, which evaluates it (sending no batch meanwhile);
+        // SPR holds the learner's loop 20 s. After it, a1's batch is read first: a1 is
+        // heard, a0 has been silent past ACTOR_SILENT, and the request moves to a1.
+        let t0 = Instant::now();
+        let mut evals = PendingEvals::default();
+        let live = actors(&["a0", "a1"]);
+        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0", "a1"], t0), t0).unwrap();
+        assert_eq!(req.actor, "a0");
+        let after_spr = t0 + Duration::from_secs(20);
+        let heard = BTreeMap::from([("a0".to_string(), t0), ("a1".to_string(), after_spr)]);
+        let moved = evals.resends(&live, &heard, after_spr, EVAL_TIMEOUT);
+        assert_eq!(moved.iter().map(|r| r.actor.as_str()).collect::<Vec<_>>(), ["a1"]);
+        // a0's answer, slowed by SPR on the same cores, comes a moment later. It is the
+        // evaluation of that policy at that step, whoever the request was last addressed to.
+        assert!(
+            matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Taken(o) if o.req.step == ROUND_STEP),
+            "an answer from an actor the request was sent to is taken"
+        );
+        // a1's answer comes after: a repeat, not a bad message.
+        assert!(matches!(evals.take(&answer(&req, "a1")), EvalVerdict::Repeat));
+    }
+
+    #[test]
+    fn a_repeated_answer_is_no_bad_message_and_one_to_no_request_is() {
+        let t0 = Instant::now();
+        let mut evals = PendingEvals::default();
+        let live = actors(&["a0"]);
+        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0"], t0), t0).unwrap();
+        assert!(matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Taken(_)));
+        // The actor answers a request put again from its cache: the same result twice.
+        assert!(matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Repeat));
+        // An id this learner never gave out: counted and dropped.
+        let stray = EvalResult { id: 7, ..answer(&req, "a0") };
+        assert!(matches!(evals.take(&stray), EvalVerdict::Refused(_)));
+    }
+
+    #[test]
+    fn an_answer_for_another_step_policy_or_actor_or_without_its_returns_is_refused() {
+        let t0 = Instant::now();
+        let mut evals = PendingEvals::default();
+        let live = actors(&["a0", "a1"]);
+        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0", "a1"], t0), t0).unwrap();
+        let good = answer(&req, "a0");
+        for bad in [
+            EvalResult { step: ROUND_STEP + 1, ..good.clone() },
+            EvalResult { policy_version: 1, ..good.clone() },
+            // a1 was never asked.
+            EvalResult { actor: "a1".into(), ..good.clone() },
+            EvalResult { returns: vec![1.0; EPISODES as usize - 1], ..good.clone() },
+            EvalResult { returns: vec![f64::NAN; EPISODES as usize], ..good.clone() },
+        ] {
+            assert!(matches!(evals.take(&bad), EvalVerdict::Refused(_)), "{bad:?}");
+        }
+        assert!(matches!(evals.take(&good), EvalVerdict::Taken(_)), "the request stayed out");
     }
 }

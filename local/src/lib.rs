@@ -19,6 +19,7 @@ use reed_common::runlog::files;
 use reed_common::wire::TeacherQuery;
 use reed_envs::{Env, TaskName};
 use reed_learner::core::{CoreError, Due, EnvDims, LearnerCore, Proceed};
+use reed_learner::eta::{Evaluations, RunEta};
 use reed_learner::profile::Phase;
 use reed_learner::replay::Transition;
 use reed_learner::sac::Sac;
@@ -121,18 +122,23 @@ pub fn resume(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSu
 }
 
 fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -> Result<TrainSummary, LocalError> {
+    if progress {
+        // The core's own lines (a round's long SPR or reward training, warnings) go with the
+        // progress lines.
+        reed_common::init_logging();
+    }
     if cfg.algorithm == Algorithm::Ppo {
         if resuming {
             return Err(LocalError::PpoResume);
         }
         return train_ppo(cfg, out_dir, progress);
     }
-    let mut run = SacRun::open(cfg, out_dir, resuming)?;
+    let mut run = SacRun::open(cfg, out_dir, resuming, progress)?;
     while !run.core.done() {
         // The action first: the update `before_step` runs changes the actor.
         run.act();
         run.before_step()?;
-        run.env_step(progress)?;
+        run.env_step()?;
     }
     let e = run.evaluate()?;
     finish(run.core, out_dir, run.evals, e, true)
@@ -158,12 +164,17 @@ struct SacRun<'a> {
     /// The action as the replay stores it (reused every step).
     action32: Vec<f32>,
     evals: Vec<(u64, f64)>,
+    /// Progress lines on stderr (and long evaluations announced).
+    progress: bool,
     window: (Instant, u64),
+    eta: RunEta,
+    /// The last evaluation's seconds: the next one's expected duration.
+    last_evaluation_s: Option<f64>,
     last_checkpoint: Option<Instant>,
 }
 
 impl<'a> SacRun<'a> {
-    fn open(cfg: &'a RunConfig, out_dir: &'a Path, resuming: bool) -> Result<SacRun<'a>, LocalError> {
+    fn open(cfg: &'a RunConfig, out_dir: &'a Path, resuming: bool, progress: bool) -> Result<SacRun<'a>, LocalError> {
         let task: TaskName = cfg.task.parse()?;
         let dims = EnvDims::from(task.sizes());
         // The scripted teacher answers again: labels after the checkpoint are asked afresh.
@@ -194,7 +205,11 @@ impl<'a> SacRun<'a> {
             action: vec![0.0; dims.act_dim],
             action32: vec![0.0; dims.act_dim],
             evals: Vec::new(),
+            progress,
             window: (Instant::now(), 0),
+            // Evaluations run here, between steps: their time is the run's.
+            eta: RunEta::new(&core, Evaluations::InProcess),
+            last_evaluation_s: None,
             last_checkpoint: None,
             core,
         })
@@ -217,20 +232,27 @@ impl<'a> SacRun<'a> {
 
     /// The current policy's evaluation episodes, timed.
     fn evaluate(&mut self) -> Result<Evaluation, LocalError> {
-        timed_evaluation(&mut self.core, self.eval_env.as_mut(), self.cfg.num_eval_episodes)
+        let announce = self.progress.then_some((self.cfg, &mut self.last_evaluation_s));
+        timed_evaluation(&mut self.core, self.eval_env.as_mut(), self.cfg.num_eval_episodes, announce)
     }
 
     /// The core's order before the step: an evaluation here (then a checkpoint, at most every
     /// [`CHECKPOINT_EVERY`]: a paper-scale replay buffer is hundreds of MB to write), a round
     /// answered by the scripted teacher, the update.
     fn before_step(&mut self) -> Result<(), LocalError> {
-        let (cfg, out_dir) = (self.cfg, self.out_dir);
-        let (eval_env, evals, teacher, last_checkpoint) =
-            (&mut self.eval_env, &mut self.evals, &mut self.teacher, &mut self.last_checkpoint);
+        let (cfg, out_dir, progress) = (self.cfg, self.out_dir, self.progress);
+        let (eval_env, evals, teacher, last_checkpoint, last_evaluation_s) = (
+            &mut self.eval_env,
+            &mut self.evals,
+            &mut self.teacher,
+            &mut self.last_checkpoint,
+            &mut self.last_evaluation_s,
+        );
         self.core.before_step(|core, due| -> Result<Proceed, LocalError> {
             match due {
                 Due::Eval(step) => {
-                    let e = timed_evaluation(core, eval_env.as_mut(), cfg.num_eval_episodes)?;
+                    let announce = progress.then_some((cfg, &mut *last_evaluation_s));
+                    let e = timed_evaluation(core, eval_env.as_mut(), cfg.num_eval_episodes, announce)?;
                     core.record_eval(step, e.mean_return, e.success_rate)?;
                     evals.push((step, e.mean_return));
                     if last_checkpoint.is_none_or(|t| t.elapsed() >= CHECKPOINT_EVERY) {
@@ -249,7 +271,7 @@ impl<'a> SacRun<'a> {
 
     /// The env's step with the chosen action, pushed; at an episode's end a progress line
     /// and a reset.
-    fn env_step(&mut self, progress: bool) -> Result<(), LocalError> {
+    fn env_step(&mut self) -> Result<(), LocalError> {
         let (env, core) = (&mut self.env, &mut self.core);
         let s = core.profile.time(Phase::Env, || env.step(&self.action))?;
         let next_obs = f32s(self.env.obs());
@@ -268,10 +290,14 @@ impl<'a> SacRun<'a> {
             },
         )?;
         self.obs = next_obs;
+        if self.progress && self.eta.model.schedule.phase_begins(self.core.step()) {
+            // (So no measured interval straddles two phases' different step costs.)
+            self.eta.observe(&self.core, 0.0);
+        }
         if s.truncated {
-            if progress {
+            if self.progress {
                 let last_eval = self.evals.last().copied();
-                progress_line(self.cfg, &self.core, self.core.step(), &mut self.window, last_eval);
+                progress_line(self.cfg, &self.core, &mut self.eta, &mut self.window, last_eval);
             }
             let (env, core) = (&mut self.env, &mut self.core);
             self.obs = f32s(core.profile.time(Phase::Env, || env.reset(None))?);
@@ -282,11 +308,36 @@ impl<'a> SacRun<'a> {
     }
 }
 
-/// `episodes` episodes of the core's SAC policy, their time added to the profile.
-fn timed_evaluation(core: &mut LearnerCore, env: &mut dyn Env, episodes: usize) -> Result<Evaluation, LocalError> {
+/// An evaluation expected to take this long (as the last one did) is announced when it
+/// starts, and any that took this long when it ends: the run makes no step meanwhile.
+const ANNOUNCE_AFTER: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// `episodes` episodes of the core's SAC policy, their time added to the profile. With
+/// `announce` (the run's config and the last evaluation's seconds), a long one says so.
+fn timed_evaluation(
+    core: &mut LearnerCore,
+    env: &mut dyn Env,
+    episodes: usize,
+    announce: Option<(&RunConfig, &mut Option<f64>)>,
+) -> Result<Evaluation, LocalError> {
     let t0 = Instant::now();
+    let long = ANNOUNCE_AFTER.as_secs_f64();
+    if let Some((cfg, Some(last_s))) = &announce
+        && *last_s >= long
+    {
+        let step = core.step();
+        eprintln!("[{}] step {step}: evaluating {episodes} episodes (~{})", cfg.name, fmt_duration(*last_s));
+    }
     let e = evaluate(core.sac().expect("a SAC run"), env, episodes)?;
-    core.profile.add(Phase::Evaluation, t0.elapsed());
+    let took = t0.elapsed();
+    core.profile.add(Phase::Evaluation, took);
+    if let Some((cfg, last_s)) = announce {
+        if took.as_secs_f64() >= long || last_s.is_some_and(|s| s >= long) {
+            let (step, took) = (core.step(), fmt_duration(took.as_secs_f64()));
+            eprintln!("[{}] step {step}: evaluated in {took}: return {:.1}", cfg.name, e.mean_return);
+        }
+        *last_s = Some(took.as_secs_f64());
+    }
     Ok(e)
 }
 
@@ -329,26 +380,29 @@ fn finish(
 type Teacher = Option<(reed_teacher::ScriptedTeacher, bool, String)>;
 
 /// One progress line on stderr: steps, steps/s since the last line (`window`), the last
-/// episode's return, the last evaluation, labels used and the ETA.
+/// episode's return, the last evaluation, labels used and the ETA: the time the run's
+/// remaining steps, rounds and evaluations take at the costs measured so far ([`RunEta`]).
 fn progress_line(
     cfg: &RunConfig,
     core: &LearnerCore,
-    done: u64,
+    eta: &mut RunEta,
     window: &mut (std::time::Instant, u64),
     last_eval: Option<(u64, f64)>,
 ) {
+    let done = core.step();
     let rate = (done - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
     *window = (std::time::Instant::now(), done);
-    let eta = core.eta_s(cfg.num_train_steps);
+    // reed-local never waits: everything it does is the run's work.
+    eta.observe(core, 0.0);
+    let eta = eta.remaining_s(core).map_or("-".to_string(), fmt_duration);
     let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
     let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
     eprintln!(
-        "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {:.1} | eval {eval}{labels} | ETA {}",
+        "[{}] step {done}/{} ({:.0}%) | {rate:.0} steps/s | episode return {:.1} | eval {eval}{labels} | ETA {eta}",
         cfg.name,
         cfg.num_train_steps,
         100.0 * done as f64 / cfg.num_train_steps as f64,
         core.last_episode().unwrap_or(f64::NAN),
-        fmt_duration(eta)
     );
 }
 
@@ -410,6 +464,7 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let (mut draw, mut noise, mut action64) = (vec![0.0f32; n_envs * ad], vec![0.0f32; n_envs * ad], vec![0.0f64; ad]);
     let mut evals = Vec::new();
     let mut window = (std::time::Instant::now(), 0u64);
+    let mut eta = RunEta::new(&core, Evaluations::InProcess);
     let mut last_line = std::time::Instant::now();
     let policy_of = |core: &LearnerCore| Policy::from_safetensors(&core.actor_weights()).expect("PPO weights");
 
@@ -466,7 +521,7 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
         core.ppo_update()?;
         if progress && last_line.elapsed().as_secs_f64() >= 5.0 {
             last_line = std::time::Instant::now();
-            progress_line(cfg, &core, core.step(), &mut window, evals.last().copied());
+            progress_line(cfg, &core, &mut eta, &mut window, evals.last().copied());
         }
     }
     // The steps of a cut-short last round still train the policy that is evaluated.

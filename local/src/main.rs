@@ -45,7 +45,11 @@ enum Cli {
     },
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    reed_common::cli::exit(try_main())
+}
+
+fn try_main() -> Result<()> {
     let (cfg, runs_dir, resume, force) = match Cli::parse() {
         Cli::Train { run, runs_dir, resume, force } => (run.resolve()?, runs_dir, resume, force),
         Cli::Reuse { from, seed, name, runs_dir, force } => {

@@ -109,7 +109,11 @@ fn label(kind: TeacherKind, seed: u64, thres_skip: Option<f64>, thres_equal: Opt
     Ok(())
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    reed_common::cli::exit(try_main())
+}
+
+fn try_main() -> Result<()> {
     match Cli::parse().command {
         Command::Label { kind, seed, thres_skip, thres_equal } => label(kind, seed, thres_skip, thres_equal),
         Command::Serve {

@@ -60,24 +60,47 @@ pub struct Proc {
     pub name: String,
     pub child: Child,
     pub log: PathBuf,
+    /// Leads a process group of its own, killed whole (a script's children with it).
+    pub group: bool,
 }
 
 impl Proc {
     pub fn spawn(name: &str, program: &Path, args: &[String], log_dir: &Path) -> Proc {
+        Proc::spawn_with_env(name, program, args, &[], log_dir)
+    }
+
+    /// [`Proc::spawn`] with `env` added to its environment.
+    pub fn spawn_with_env(name: &str, program: &Path, args: &[String], env: &[(&str, String)], log_dir: &Path) -> Proc {
+        Proc::start(name, program, args, env, false, log_dir)
+    }
+
+    fn start(name: &str, program: &Path, args: &[String], env: &[(&str, String)], group: bool, log_dir: &Path) -> Proc {
+        use std::os::unix::process::CommandExt;
         let log = log_dir.join(format!("{name}.log"));
         let out = log_dir.join(format!("{name}.out"));
-        let child = Command::new(program)
+        let mut cmd = Command::new(program);
+        if group {
+            cmd.process_group(0);
+        }
+        let child = cmd
             .args(args)
             .env("RUST_LOG", std::env::var("REED_IT_RUST_LOG").unwrap_or("info,zenoh=warn,mujoco=error".into()))
+            .envs(env.iter().map(|(k, v)| (k, v)))
             .stdout(Stdio::from(std::fs::File::create(&out).unwrap()))
             .stderr(Stdio::from(std::fs::File::create(&log).unwrap()))
             .spawn()
             .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
-        Proc { name: name.to_string(), child, log }
+        Proc { name: name.to_string(), child, log, group }
     }
 
     /// SIGKILL, as a crash would.
     pub fn kill9(&mut self) {
+        if self.group {
+            let _ = Command::new("kill")
+                .args(["-KILL", "--", &format!("-{}", self.child.id())])
+                .stderr(Stdio::null())
+                .status();
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
@@ -112,9 +135,19 @@ impl Proc {
 
 impl Drop for Proc {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.kill9();
     }
+}
+
+/// `deploy/run_local.sh` with `args`, as a user runs it, on the binaries these tests were
+/// built with (`REED_BIN`: no set-up, no build); its stdout in `<name>.out`, stderr in
+/// `<name>.log` under `log_dir`.
+pub fn run_local(name: &str, args: &[&str], log_dir: &Path) -> Proc {
+    let dir = bin("reed-learner").parent().unwrap().display().to_string();
+    let args: Vec<String> = std::iter::once(root().join("deploy/run_local.sh").display().to_string())
+        .chain(args.iter().map(|a| a.to_string()))
+        .collect();
+    Proc::start(name, Path::new("bash"), &args, &[("REED_BIN", dir)], true, log_dir)
 }
 
 /// Polls `f` every 100 ms until it returns true; panics with `what` after `timeout`.

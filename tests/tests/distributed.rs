@@ -462,3 +462,109 @@ fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
     assert_eq!(returns, [500.0], "only C is an episode: {}", learner.log_text());
     assert!(learner.log_text().contains("steps of this stream were lost"), "{}", learner.log_text());
 }
+
+/// Issue 34: the evaluation due on a feedback round's step (the tiny preset's first round is
+/// at 2000) is lost on its way to the only actor — the learner's requests go out with `Drop`,
+/// which zenoh may drop while `put` returns Ok. The learner puts it again, the run has that
+/// step's evaluation, and it does not sit out `eval_timeout` at the end. The actor is one of
+/// the test's making, on the wire's own messages, that loses that request by not reading it.
+#[test]
+fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it() {
+    use reed_common::wire::{EvalRequest, EvalResult};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+
+    const ROUND_STEP: u64 = 2000;
+    let c = Cluster::new("eval_lost");
+    let mut learner = c.learner(PRESET, &[]);
+    let _teacher = c.teacher("teacher", &[]);
+    let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
+    let t = reed_common::session::TransportConfig { connect: vec![c.endpoint.clone()], ..Default::default() };
+    let session = t.open().unwrap();
+    let _alive = session.liveliness().declare_token(keys.alive("actor", "f0").unwrap()).wait().unwrap();
+    // f0's evaluations: every request for it answered at once, but the first for ROUND_STEP.
+    let requests = session.declare_subscriber(keys.eval_request()).wait().unwrap();
+    let asked: Arc<Mutex<Vec<u64>>> = Arc::default();
+    let stop = Arc::new(AtomicBool::new(false));
+    let evaluator = {
+        let (session, keys, asked, stop) = (session.clone(), keys.clone(), asked.clone(), stop.clone());
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                let Ok(Some(s)) = requests.recv_timeout(Duration::from_millis(50)) else { continue };
+                let req: EvalRequest = wire::decode(&s.payload().to_bytes()).unwrap();
+                let first_of_round = req.step == ROUND_STEP && !asked.lock().unwrap().contains(&ROUND_STEP);
+                asked.lock().unwrap().push(req.step);
+                if req.actor != "f0" || first_of_round {
+                    continue;
+                }
+                let answer = EvalResult {
+                    id: req.id,
+                    actor: "f0".into(),
+                    step: req.step,
+                    policy_version: req.policy.version,
+                    returns: vec![7.0; req.episodes as usize],
+                    successes: vec![],
+                };
+                session.put(keys.eval(), wire::encode(&answer)).wait().unwrap();
+            }
+        })
+    };
+    let join = wire::encode(&Join {
+        actor: "f0".into(),
+        incarnation: 1,
+        task: "cheetah-run".into(),
+        obs_dim: 17,
+        act_dim: 6,
+        qpos_dim: 9,
+        envs: 1,
+        window: 10_000,
+        sent: 0,
+        next_seq: 0,
+    });
+    wait_until("the learner to take f0's join", Duration::from_secs(60), || {
+        session.put(keys.join(), join.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        learner.log_text().contains("actor joined")
+    });
+    // The run's 4000 steps: whole 1000-step episodes of random steps, 100 to a batch.
+    let transitions = reed_common::session::data_publisher(&session, keys.transitions("f0").unwrap()).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(34);
+    let mut uniform = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+    for seq in 0..40u64 {
+        let b = TransitionBatch {
+            actor: "f0".into(),
+            incarnation: 1,
+            seq,
+            env: 0,
+            policy_version: 0,
+            obs_dim: 17,
+            act_dim: 6,
+            qpos_dim: 9,
+            obs: uniform(100 * 17),
+            action: uniform(100 * 6),
+            sample: vec![],
+            next_obs: uniform(100 * 17),
+            reward: uniform(100).iter().map(|r| r.abs()).collect(),
+            terminal: vec![false; 100],
+            episode_end: (0..100).map(|i| seq % 10 == 9 && i == 99).collect(),
+            qpos: uniform(100 * 9),
+        };
+        transitions.put(wire::encode(&b)).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    stop.store(true, Ordering::Relaxed);
+    evaluator.join().unwrap();
+    let asked = asked.lock().unwrap().clone();
+    assert!(asked.iter().filter(|&&s| s == ROUND_STEP).count() >= 2, "step {ROUND_STEP} asked again: {asked:?}");
+    assert_eq!(evals(&c), [1000, 2000, 3000, 4000], "{}", learner.log_text());
+    let m = c.metrics();
+    let summary = m.iter().find(|v| v["kind"] == "summary").expect("a summary line");
+    assert_eq!(summary["dropped"], 0, "a repeated answer is no bad message: {summary}");
+    let rounds: Vec<u64> = m.iter().filter(|v| v["kind"] == "query").map(|v| v["step"].as_u64().unwrap()).collect();
+    assert_eq!(rounds.first(), Some(&ROUND_STEP), "the evaluation was due on a round's step");
+    // The report's symptom: the summary 120 s (`eval_timeout`) after the last evaluation.
+    let wall = |v: &serde_json::Value| v["wall_s"].as_f64().unwrap();
+    let last_eval = m.iter().rfind(|v| v["kind"] == "eval").unwrap();
+    assert!(wall(summary) - wall(last_eval) < 30.0, "the run waited out an evaluation: {summary}");
+}

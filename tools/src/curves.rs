@@ -1,14 +1,44 @@
-//! Learning curves from runs' `metrics.jsonl`: a markdown table and an SVG plot.
+//! Learning curves from runs' `metrics.jsonl` (or, in an archived run, `metrics.jsonl.gz`,
+//! read transparently): a markdown table and an SVG plot.
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use reed_common::runlog::{MetricsLine, RunLogError, files, read_metrics};
+use reed_common::runlog::{MetricsLine, RunLogError, files, parse_metrics};
+
+/// What an archived run's metrics are called (`bench/archive/runs/*/*/`): gzip of
+/// [`files::METRICS`].
+pub const METRICS_GZ: &str = "metrics.jsonl.gz";
+
+/// A run's metrics as text, and the file they came from: `metrics.jsonl` where it exists (a
+/// live or finished run), else `metrics.jsonl.gz` decompressed (an archived one). Neither is
+/// an error naming the plain file and saying the gzipped one is missing too.
+pub fn metrics_text(dir: &Path) -> Result<(PathBuf, String), RunLogError> {
+    let plain = dir.join(files::METRICS);
+    let gz = dir.join(METRICS_GZ);
+    if !plain.exists() && gz.exists() {
+        let read = |gz: &Path| -> std::io::Result<String> {
+            let mut text = String::new();
+            flate2::read::MultiGzDecoder::new(std::fs::File::open(gz)?).read_to_string(&mut text)?;
+            Ok(text)
+        };
+        return read(&gz).map(|text| (gz.clone(), text)).map_err(|source| RunLogError::Read { path: gz, source });
+    }
+    match std::fs::read_to_string(&plain) {
+        Ok(text) => Ok((plain, text)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(RunLogError::Read {
+            path: plain,
+            source: std::io::Error::new(e.kind(), format!("{e} (and no {METRICS_GZ} beside it)")),
+        }),
+        Err(source) => Err(RunLogError::Read { path: plain, source }),
+    }
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum CurveError {
     #[error(transparent)]
     Log(#[from] RunLogError),
-    #[error("{0}: no evaluation in metrics.jsonl")]
+    #[error("{0}: no evaluation in it")]
     Empty(PathBuf),
     #[error("drawing {path}: {reason}")]
     Draw { path: PathBuf, reason: String },
@@ -24,11 +54,18 @@ pub struct Curve {
     pub wall_s: f64,
 }
 
+/// A run's evaluation curve, from `metrics.jsonl` or an archived run's `metrics.jsonl.gz`.
 pub fn read_run(dir: &Path) -> Result<Curve, CurveError> {
-    let path = dir.join(files::METRICS);
     let mut points = Vec::new();
     let (mut wall_s, mut wall_offset, mut last_wall) = (0.0, 0.0, 0.0);
-    for line in read_metrics(&path)? {
+    let (path, text) = metrics_text(dir)?;
+    let lines = parse_metrics(&text).map_err(|(line, reason)| RunLogError::Parse {
+        path: path.clone(),
+        line,
+        what: "metrics",
+        reason,
+    })?;
+    for line in lines {
         if let MetricsLine::Eval { step, eval_return, wall_s: w, .. } = line {
             points.push((step, eval_return));
             // A resumed run's clock starts again at 0: add what the stopped attempt had run.
@@ -124,6 +161,30 @@ mod tests {
         );
         std::fs::write(run.join("metrics.jsonl"), "not json\n").unwrap();
         assert!(matches!(read_run(&run), Err(CurveError::Log(RunLogError::Parse { line: 1, .. }))));
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn an_archived_runs_gzipped_metrics_read_like_the_plain_file() {
+        use std::io::Write;
+        let dir = std::env::temp_dir().join(format!("reed-curves-gz-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = "{\"kind\":\"eval\",\"step\":1000,\"eval_return\":5.0,\"wall_s\":1.0}\n";
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        gz.write_all(text.as_bytes()).unwrap();
+        std::fs::write(dir.join(METRICS_GZ), gz.finish().unwrap()).unwrap();
+        assert_eq!(read_run(&dir).unwrap().points, [(1000, 5.0)]);
+        assert_eq!(metrics_text(&dir).unwrap(), (dir.join(METRICS_GZ), text.to_string()));
+        // A plain metrics.jsonl beside it (a run going on) is the one read.
+        std::fs::write(dir.join(files::METRICS), text.replace("5.0", "6.0")).unwrap();
+        assert_eq!(read_run(&dir).unwrap().points, [(1000, 6.0)]);
+        // A bad line in the gzipped file names that file.
+        std::fs::remove_file(dir.join(files::METRICS)).unwrap();
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        gz.write_all(b"not json\n").unwrap();
+        std::fs::write(dir.join(METRICS_GZ), gz.finish().unwrap()).unwrap();
+        let err = read_run(&dir).unwrap_err().to_string();
+        assert!(err.contains("metrics.jsonl.gz:1"), "{err}");
         std::fs::remove_dir_all(dir).ok();
     }
 }

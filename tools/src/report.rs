@@ -1,9 +1,10 @@
 //! A comparison of methods over seeds: normalised returns in a markdown table shaped like the
 //! paper's Table 1 (and, over several teachers, one shaped like its Table 9), each cell with a
-//! 95 % bootstrap interval; REED − PEBBLE per task and feedback amount with its interval and
-//! a verdict the interval supports; learning curves (mean with a ±1 std band, one panel per
-//! task and feedback amount) as SVG and PNG; a CSV of every evaluation; the reward model's
-//! and REED's diagnostics per method.
+//! 95 % bootstrap interval; REED − PEBBLE per task and feedback amount (and each setting of a
+//! method against its default) on three statistics with intervals, permutation p, minimum
+//! detectable effect and the verdict the rule below gives; learning curves (mean with a ±1 std
+//! band, one panel per task and feedback amount) as SVG and PNG; a CSV of every evaluation;
+//! the reward model's and REED's diagnostics per method.
 //!
 //! Two normalised returns, named for what they are. Both divide by the true-reward
 //! baseline's **mean curve over its seeds** (SAC for PEBBLE-family methods, PPO for
@@ -16,16 +17,34 @@
 //!   which early evaluations with R̄_base ≈ 0 dominate (evaluations where it is exactly 0
 //!   are left out).
 //!
+//! The third statistic is the **final return**, the last evaluation's return (unnormalised).
 //! The seed-matched area ratio (seed s ÷ the baseline's seed s) is kept as a secondary column.
 //! Intervals are percentile bootstraps (10 000 resamples, a fixed seed) that resample the
 //! method's seeds and the baseline's seeds independently, rliable-style stratified by run
 //! group; cells of ≥ 5 seeds also give the interquartile mean (IQM). A difference's interval
-//! resamples both methods and the baseline. With 5 seeds a percentile interval is itself
-//! rough: it tends to be too narrow, which makes "no difference shown" the cautious verdict.
+//! resamples both methods and the baseline.
+//!
+//! **The rule, for every comparison** (REED − PEBBLE, one setting − another; on each of the
+//! three statistics): a difference is "ahead" or "behind" only when its 95 % bootstrap interval
+//! excludes 0 **and** an exact permutation test over seeds ([`permutation_p`]: every relabeling
+//! of the two cells' per-seed values when there are at most 10^5, else 10^5 random ones from a
+//! fixed seed) gives a two-sided p < 0.05. Otherwise it is "no difference shown", beside the
+//! minimum detectable effect ([`mde`], 80 % power at 5 % two-sided) that says how large a
+//! difference those seeds could have shown. With 5 seeds a percentile interval tends to be too
+//! narrow; the permutation test is exact under exchangeable seeds, so it is the one that
+//! guards the verdict. A cell of fewer than 3 seeds prints its mean and "n<3: no interval"
+//! (a bootstrap over 1 or 2 seeds has at most 3 distinct resampled means: its "interval" is
+//! the seeds' range, or a point), and a comparison with such a cell gets no verdict beyond
+//! "too few seeds". With 3 + 3 seeds the smallest two-sided permutation p is 2/20 = 0.1, so
+//! no difference can be shown at all; the MDE is then the reading.
 //!
 //! Cells are keyed on everything that differs between runs: runs of one task, method,
 //! feedback amount and teacher whose resolved configs (minus name and seed) differ are never
 //! pooled as seeds; each setting gets its own column, named by the keys that differ.
+//!
+//! Runs are read as they lie: a run's metrics from `metrics.jsonl`, or an archived run's from
+//! `metrics.jsonl.gz` ([`crate::curves::metrics_text`]); a directory named on the command
+//! line is a run when it holds a `config.toml`, and a directory of runs otherwise.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -44,10 +63,15 @@ pub enum ReportError {
     Curve(#[from] CurveError),
     #[error("{path}: {source}")]
     Read { path: PathBuf, source: std::io::Error },
-    #[error("{path}: {source}")]
+    #[error("{source}")]
     Config { path: PathBuf, source: reed_common::config::ConfigError },
     #[error("no finished runs under {0}")]
     Empty(String),
+    #[error(
+        "{}: neither a run directory (no config.toml in it) nor a directory of runs (none of its subdirectories has one)",
+        .0.display()
+    )]
+    NoRuns(PathBuf),
     #[error("run {name} is in both {} and {} with one config and other evaluations: a seed would count twice", first.display(), second.display())]
     Duplicate { name: String, first: PathBuf, second: PathBuf },
     #[error("{task}: no finished {baseline} (true reward) run to normalise by")]
@@ -127,8 +151,9 @@ pub fn flat_config(cfg: &RunConfig) -> BTreeMap<String, String> {
 /// A run's diagnostics, the code that made it, and the teachers that actually answered its
 /// rounds (by kind: `oracle`, `human`, …; none in runs from before provenance was logged).
 fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>, Option<String>) {
-    // A run being written may end in half a line: what reads is what it has so far.
-    let text = std::fs::read_to_string(run.join(files::METRICS)).unwrap_or_default();
+    // A run being written may end in half a line: what reads is what it has so far. An
+    // archived run's metrics are gzipped.
+    let text = crate::curves::metrics_text(run).map(|(_, text)| text).unwrap_or_default();
     let lines: Vec<MetricsLine> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
     // The commit that started it and those that went on with it after a resume.
     let mut commits: Vec<&str> = lines
@@ -187,19 +212,38 @@ fn run_meta(run: &Path) -> (RunDiagnostics, Option<String>, Option<String>) {
     (d, commit, teacher)
 }
 
-/// The runs in the subdirectories of `dirs` (each run a directory with a `config.toml`). A run
+/// The run directories `dirs` name: each one that holds a `config.toml` is a run (reported
+/// as itself), any other a directory of runs (its subdirectories that hold one, in name
+/// order). One that is neither is an error naming it, not a silent skip.
+fn run_dirs(dirs: &[PathBuf]) -> Result<Vec<PathBuf>, ReportError> {
+    let mut paths: Vec<PathBuf> = Vec::new();
+    for dir in dirs {
+        if dir.join(files::CONFIG).is_file() {
+            paths.push(dir.clone());
+            continue;
+        }
+        let entries = std::fs::read_dir(dir).map_err(|source| ReportError::Read { path: dir.to_path_buf(), source })?;
+        let mut here: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir() && p.join(files::CONFIG).is_file())
+            .collect();
+        if here.is_empty() {
+            return Err(ReportError::NoRuns(dir.clone()));
+        }
+        here.sort();
+        paths.extend(here);
+    }
+    Ok(paths)
+}
+
+/// The runs `dirs` name: run directories (each a directory with a `config.toml`, and its
+/// metrics in `metrics.jsonl` or, archived, `metrics.jsonl.gz`) and directories of them. A run
 /// is its name and its config: an ablation's runs share their names with the matrix they
 /// vary (`--set` overrides are not in the name) and are other runs. A run (name and config)
 /// found twice is counted once if both copies have the same evaluations, and is an error
 /// otherwise: the same seed counted twice would narrow every interval.
 pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
-    let mut paths: Vec<PathBuf> = Vec::new();
-    for dir in dirs {
-        let entries = std::fs::read_dir(dir).map_err(|source| ReportError::Read { path: dir.to_path_buf(), source })?;
-        let mut here: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
-        here.sort();
-        paths.extend(here);
-    }
+    let paths = run_dirs(dirs)?;
     let mut out = Collected::default();
     let mut seen: BTreeMap<(String, BTreeMap<String, String>), PathBuf> = BTreeMap::new();
     let same_curve = |a: &Path, b: &Path| {
@@ -208,9 +252,6 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
     };
     for run in paths {
         let config = run.join(files::CONFIG);
-        if !config.exists() {
-            continue;
-        }
         let cfg = RunConfig::from_file(&config).map_err(|source| ReportError::Config { path: config, source })?;
         let config = flat_config(&cfg);
         let identity = (cfg.name.clone(), config.clone());
@@ -384,13 +425,116 @@ pub fn bootstrap(
     (quantile(&stats, 0.025), quantile(&stats, 0.975))
 }
 
-/// A normalised return over a cell's seeds.
+/// The last evaluation's return (the baseline is not used): the third statistic, unnormalised.
+pub fn final_return(curve: &Points, _baseline: &Points) -> f64 {
+    curve.last().map_or(f64::NAN, |p| p.1)
+}
+
+/// Fewest seeds in a cell for an interval, and in both cells of a comparison for a verdict.
+pub const MIN_SEEDS: usize = 3;
+
+/// What a cell of fewer than [`MIN_SEEDS`] seeds prints where its interval would be.
+const NO_INTERVAL: &str = "n<3: no interval";
+
+/// The footnote of a table with such a cell.
+const NO_INTERVAL_NOTE: &str = "n<3: no interval — a bootstrap over 1 or 2 seeds has at most 3 distinct resampled means, \
+     so its \"95 % interval\" would be the seeds' range (or a point), and 2 seeds say next to nothing about the spread: \
+     such a cell gives its mean alone, and a comparison with it no verdict beyond \"too few seeds\".";
+
+/// Relabelings the permutation test enumerates at most (else it draws this many).
+pub const PERMUTATIONS: usize = 100_000;
+
+/// The two-sided p below which (with an interval that excludes 0) a difference is shown.
+pub const ALPHA: f64 = 0.05;
+
+/// z_{0.975} and z_{0.8} of the standard normal: 5 % two-sided and 80 % power.
+pub const Z_975: f64 = 1.959_963_984_540_054;
+pub const Z_80: f64 = 0.841_621_233_572_914_3;
+
+/// C(n, k), or `None` above `cap`.
+fn binomial(n: usize, k: usize, cap: u128) -> Option<u128> {
+    let k = k.min(n - k);
+    let mut c: u128 = 1;
+    for i in 0..k {
+        // Exact at every step: c · (n − i) is divisible by (i + 1) after c = C(n, i).
+        c = c * (n - i) as u128 / (i + 1) as u128;
+        if c > cap {
+            return None;
+        }
+    }
+    Some(c)
+}
+
+/// The two-sided p of a permutation test of mean(a) − mean(b) over seeds: the share of
+/// relabelings of the pooled values into groups of |a| and |b| whose |difference of means| is
+/// at least the observed one (ties to rounding counted as at least). Exact — every
+/// relabeling, the observed one included — when there are at most [`PERMUTATIONS`]
+/// (C(|a|+|b|, |a|) ≤ 10^5: up to 9 + 9 seeds); otherwise [`PERMUTATIONS`] random relabelings
+/// from a fixed seed, p = (1 + extreme draws) / (1 + draws). NaN if a group is empty or a
+/// value is not finite. 5 + 5 seeds with every a above every b: 2/252 ≈ 0.0079, the least a
+/// 5 + 5 design can give.
+pub fn permutation_p(a: &[f64], b: &[f64]) -> f64 {
+    let (k, n) = (a.len(), a.len() + b.len());
+    if a.is_empty() || b.is_empty() || a.iter().chain(b).any(|x| !x.is_finite()) {
+        return f64::NAN;
+    }
+    let pooled: Vec<f64> = a.iter().chain(b).copied().collect();
+    let total: f64 = pooled.iter().sum();
+    let diff = |sum_a: f64| sum_a / k as f64 - (total - sum_a) / (n - k) as f64;
+    let observed = diff(a.iter().sum()).abs();
+    let tol = 1e-9 * pooled.iter().fold(0.0_f64, |m, x| m.max(x.abs())).max(1e-300);
+    let extreme = |sum_a: f64| diff(sum_a).abs() >= observed - tol;
+    if let Some(count) = binomial(n, k, PERMUTATIONS as u128) {
+        // Every k-subset of 0..n as group a, in lexicographic order.
+        let mut idx: Vec<usize> = (0..k).collect();
+        let mut hits = 0u128;
+        loop {
+            if extreme(idx.iter().map(|&i| pooled[i]).sum()) {
+                hits += 1;
+            }
+            let Some(i) = (0..k).rev().find(|&i| idx[i] < n - k + i) else { break };
+            idx[i] += 1;
+            for j in i + 1..k {
+                idx[j] = idx[j - 1] + 1;
+            }
+        }
+        return hits as f64 / count as f64;
+    }
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut hits = 0usize;
+    for _ in 0..PERMUTATIONS {
+        // A partial Fisher–Yates shuffle: the first k of `order` are a uniform k-subset.
+        for i in 0..k {
+            let j = rng.random_range(i..n);
+            order.swap(i, j);
+        }
+        if extreme(order[..k].iter().map(|&i| pooled[i]).sum()) {
+            hits += 1;
+        }
+    }
+    (hits + 1) as f64 / (PERMUTATIONS + 1) as f64
+}
+
+/// The minimum detectable effect of mean(a) − mean(b): the true difference these seeds would
+/// show with 80 % power in a 5 % two-sided test, by the normal approximation from each
+/// group's per-seed sample SD (unpooled, Welch's standard error):
+/// MDE = (z_{0.975} + z_{0.8}) · sqrt(s_a²/n_a + s_b²/n_b) ≈ 2.80 · SE. The normal
+/// approximation understates it at few seeds (with 5 + 5 a t-based one, Welch df ≈ 8, is
+/// about 14 % larger): read it as a lower bound on what the design could show.
+pub fn mde(a: &[f64], b: &[f64]) -> f64 {
+    let ((_, sa), (_, sb)) = (mean_std(a), mean_std(b));
+    (Z_975 + Z_80) * (sa * sa / a.len() as f64 + sb * sb / b.len() as f64).sqrt()
+}
+
+/// A statistic over a cell's seeds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stat {
     pub mean: f64,
     pub std: f64,
-    /// The 95 % bootstrap interval of the mean.
-    pub ci: (f64, f64),
+    /// The 95 % bootstrap interval of the mean; `None` under [`MIN_SEEDS`] seeds.
+    pub ci: Option<(f64, f64)>,
     /// The interquartile mean, where the cell has ≥ 5 seeds.
     pub iqm: Option<f64>,
 }
@@ -400,16 +544,15 @@ impl Stat {
         let base = mean_curve(baseline);
         let values: Vec<f64> = runs.iter().map(|r| ratio(r, &base)).collect();
         let (mean, std) = mean_std(&values);
-        let ci = bootstrap(&[runs], baseline, ratio, &|v| mean_std(&v[0]).0);
+        let ci = (runs.len() >= MIN_SEEDS).then(|| bootstrap(&[runs], baseline, ratio, &|v| mean_std(&v[0]).0));
         Stat { mean, std, ci, iqm: (values.len() >= 5).then(|| iqm(&values)) }
     }
 
-    /// `mean [lo, hi]`, or the mean alone over one seed (no interval to give).
-    fn show(&self, seeds: usize) -> String {
-        if seeds > 1 {
-            format!("{:.2} [{:.2}, {:.2}]", self.mean, self.ci.0, self.ci.1)
-        } else {
-            format!("{:.2}", self.mean)
+    /// `mean [lo, hi]`, or under 3 seeds `mean [n<3: no interval]`.
+    fn show(&self, digits: usize) -> String {
+        match self.ci {
+            Some((lo, hi)) => format!("{:.digits$} [{lo:.digits$}, {hi:.digits$}]", self.mean),
+            None => format!("{:.digits$} [{NO_INTERVAL}]", self.mean),
         }
     }
 }
@@ -483,7 +626,8 @@ pub struct Cell {
     /// that run (mean ± std; a secondary column).
     pub matched: usize,
     pub area_matched: Option<(f64, f64)>,
-    pub final_return: (f64, f64),
+    /// The last evaluation's return.
+    pub final_return: Stat,
     pub wall_s: f64,
     pub diagnostics: RunDiagnostics,
     /// The distinct commits of its runs ("?" for runs from before commits were recorded).
@@ -558,7 +702,6 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
                     base_runs.iter().find(|b| b.seed == r.seed).map(|b| area_ratio(&r.curve.points, &b.curve.points))
                 })
                 .collect();
-            let last: Vec<f64> = rs.iter().map(|r| r.curve.points.last().expect("finished").1).collect();
             let wall: Vec<f64> = rs.iter().map(|r| r.curve.wall_s).collect();
             row.insert(
                 col.clone(),
@@ -568,7 +711,7 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
                     eq3: Stat::of(&curves, &base_curves, eq3_ratio),
                     matched: matched.len(),
                     area_matched: (!matched.is_empty()).then(|| mean_std(&matched)),
-                    final_return: mean_std(&last),
+                    final_return: Stat::of(&curves, &base_curves, final_return),
                     wall_s: mean_std(&wall).0,
                     diagnostics: RunDiagnostics {
                         heldout_accuracy: mean_of(rs.iter().map(|r| r.diagnostics.heldout_accuracy)),
@@ -591,72 +734,118 @@ pub fn summarise(runs: &[RunResult]) -> Result<Table, ReportError> {
     Ok(table)
 }
 
-/// What an interval on a difference supports.
+/// What a difference supports under the report's rule (the module's doc).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
-    /// The interval lies above 0.
+    /// The interval lies above 0 and p < 0.05.
     Ahead,
-    /// The interval holds 0.
+    /// The interval holds 0, or p ≥ 0.05.
     NoDifference,
-    /// The interval lies below 0.
+    /// The interval lies below 0 and p < 0.05.
     Behind,
+    /// Fewer than 3 seeds in either cell.
+    TooFewSeeds,
+}
+
+/// The rule: ahead or behind only where the 95 % interval excludes 0 and the permutation p is
+/// below 0.05.
+pub fn verdict(ci: (f64, f64), p: f64) -> Verdict {
+    if p < ALPHA && ci.0 > 0.0 {
+        Verdict::Ahead
+    } else if p < ALPHA && ci.1 < 0.0 {
+        Verdict::Behind
+    } else {
+        Verdict::NoDifference
+    }
+}
+
+/// One statistic's difference between two cells.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Comparison {
+    /// Mean of `this` minus mean of `against`.
+    pub mean: f64,
+    /// Its 95 % bootstrap interval, the permutation test's two-sided p and the minimum
+    /// detectable effect; `None` under 3 seeds in either cell.
+    pub ci: Option<(f64, f64)>,
+    pub p: Option<f64>,
+    pub mde: Option<f64>,
+    pub verdict: Verdict,
 }
 
 /// One method of a row against another: a REED method against the same family's method
-/// without REED, or one setting of a method against another (an ablation).
+/// without REED, or one setting of a method against another (an ablation); on the area
+/// ratio, eq. 3 literally and the final return.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Difference {
     pub this: Column,
     pub against: Column,
-    /// Mean area ratio of `this` minus that of `against`, and its 95 % interval.
-    pub mean: f64,
-    pub ci: (f64, f64),
-    pub verdict: Verdict,
+    pub area: Comparison,
+    pub eq3: Comparison,
+    pub final_return: Comparison,
 }
 
-/// `this` − `against` on the area ratio, the interval resampling both cells' seeds and the
-/// baseline's; `None` under 2 seeds in either.
-fn difference(this: (&Column, &Cell), against: (&Column, &Cell)) -> Option<Difference> {
-    let ((tc, t), (ac, a)) = (this, against);
-    if t.seeds < 2 || a.seeds < 2 {
-        return None;
+/// `this` − `against` on one statistic: the interval resamples both cells' seeds and the
+/// baseline's; the permutation test and the MDE take each seed's value against the baseline's
+/// mean curve.
+fn compare(t: &Cell, a: &Cell, ratio: Ratio) -> Comparison {
+    fn values(c: &Cell, ratio: Ratio) -> Vec<f64> {
+        let base = mean_curve(&c.baseline.iter().map(Vec::as_slice).collect::<Vec<_>>());
+        c.curves.iter().map(|r| ratio(r, &base)).collect()
     }
     fn curves(c: &Cell) -> Vec<&Points> {
         c.curves.iter().map(Vec::as_slice).collect()
     }
-    let ci = bootstrap(
-        &[&curves(t), &curves(a)],
-        &t.baseline.iter().map(Vec::as_slice).collect::<Vec<_>>(),
-        area_ratio,
-        &|v| mean_std(&v[0]).0 - mean_std(&v[1]).0,
-    );
-    let verdict = if ci.0 > 0.0 {
-        Verdict::Ahead
-    } else if ci.1 < 0.0 {
-        Verdict::Behind
-    } else {
-        Verdict::NoDifference
-    };
-    Some(Difference { this: tc.clone(), against: ac.clone(), mean: t.area.mean - a.area.mean, ci, verdict })
+    let (tv, av) = (values(t, ratio), values(a, ratio));
+    let mean = mean_std(&tv).0 - mean_std(&av).0;
+    if t.seeds < MIN_SEEDS || a.seeds < MIN_SEEDS {
+        return Comparison { mean, ci: None, p: None, mde: None, verdict: Verdict::TooFewSeeds };
+    }
+    let ci =
+        bootstrap(&[&curves(t), &curves(a)], &t.baseline.iter().map(Vec::as_slice).collect::<Vec<_>>(), ratio, &|v| {
+            mean_std(&v[0]).0 - mean_std(&v[1]).0
+        });
+    let p = permutation_p(&tv, &av);
+    Comparison { mean, ci: Some(ci), p: Some(p), mde: Some(mde(&tv, &av)), verdict: verdict(ci, p) }
 }
 
-/// REED − PEBBLE (and PrefPPO+REED − PrefPPO) in every row that has both, on the area ratio.
+/// `this` − `against` on all three statistics.
+fn difference(this: (&Column, &Cell), against: (&Column, &Cell)) -> Difference {
+    let ((tc, t), (ac, a)) = (this, against);
+    Difference {
+        this: tc.clone(),
+        against: ac.clone(),
+        area: compare(t, a, area_ratio),
+        eq3: compare(t, a, eq3_ratio),
+        final_return: compare(t, a, final_return),
+    }
+}
+
+/// REED − PEBBLE (and PrefPPO+REED − PrefPPO) in every row that has both; where the row also
+/// holds PEBBLE with REED's SAF reward net (`pebble-saf`, the architecture ablation), REED −
+/// PEBBLE-SAF (the SPR task's own share: the same net, without SPR) and PEBBLE-SAF − PEBBLE
+/// (the net's share).
 pub fn differences(row: &BTreeMap<Column, Cell>) -> Vec<Difference> {
     let mut out = Vec::new();
+    let against = |method: Method| row.iter().filter(move |(c, _)| c.method == method);
     for reed in row.iter().filter(|(c, _)| c.method.uses_reed()) {
-        let plain = if reed.0.method.algorithm() == reed_common::config::Algorithm::Sac {
-            Method::Pebble
+        let plain: &[Method] = if reed.0.method.algorithm() == reed_common::config::Algorithm::Sac {
+            &[Method::Pebble, Method::PebbleSaf]
         } else {
-            Method::PrefPpo
+            &[Method::PrefPpo]
         };
-        out.extend(row.iter().filter(|(c, _)| c.method == plain).filter_map(|without| difference(reed, without)));
+        for &m in plain {
+            out.extend(against(m).map(|without| difference(reed, without)));
+        }
+    }
+    for saf in against(Method::PebbleSaf) {
+        out.extend(against(Method::Pebble).map(|base| difference(saf, base)));
     }
     out
 }
 
 /// An ablation's comparisons: where a row holds one method in several settings, each setting
 /// against the method's first (columns sort a setting the runs leave unset, the default,
-/// first), on the area ratio.
+/// first).
 pub fn setting_differences(row: &BTreeMap<Column, Cell>) -> Vec<Difference> {
     let mut out = Vec::new();
     for (i, first) in row.iter().enumerate() {
@@ -667,7 +856,7 @@ pub fn setting_differences(row: &BTreeMap<Column, Cell>) -> Vec<Difference> {
             row.iter()
                 .skip(i + 1)
                 .filter(|(c, _)| c.method == first.0.method)
-                .filter_map(|setting| difference(setting, first)),
+                .map(|setting| difference(setting, first)),
         );
     }
     out
@@ -684,7 +873,7 @@ fn opt(x: Option<f64>, digits: usize) -> String {
 
 /// A Table-1-shaped table of one statistic: rows task × feedback × teacher, a column per
 /// learned-reward method (and setting), the best mean of each family in bold.
-fn table_1(table: &Table, learned: &[Column], stat: fn(&Cell) -> Stat) -> String {
+fn table_1(table: &Table, learned: &[Column], stat: fn(&Cell) -> Stat, digits: usize) -> String {
     let mut out = String::from("| task | feedback | teacher |");
     for c in learned {
         out += &format!(" {} |", c.head());
@@ -706,7 +895,7 @@ fn table_1(table: &Table, learned: &[Column], stat: fn(&Cell) -> Stat) -> String
         for col in learned {
             out += &match row.get(col) {
                 Some(c) => {
-                    let text = format!("{} ({})", stat(c).show(c.seeds), c.seeds);
+                    let text = format!("{} ({})", stat(c).show(digits), c.seeds);
                     if stat(c).mean == best(col.method.algorithm()) && row.len() > 1 {
                         format!(" **{text}** |")
                     } else {
@@ -718,12 +907,76 @@ fn table_1(table: &Table, learned: &[Column], stat: fn(&Cell) -> Stat) -> String
         }
         out += "\n";
     }
+    let few = table
+        .iter()
+        .filter(|(k, _)| k.feedback.is_some())
+        .any(|(_, row)| learned.iter().any(|col| row.get(col).is_some_and(|c| c.seeds < MIN_SEEDS)));
+    if few {
+        out += &format!("\n{NO_INTERVAL_NOTE}\n");
+    }
     out
 }
 
-/// The markdown tables: the area ratio shaped like the paper's Table 1, REED − PEBBLE with
-/// verdicts, eq. 3 literally, over several teachers the paper's Table 9 shape, every cell's
-/// details, and the reward model's and REED's diagnostics.
+/// A p value as the tables print it.
+fn show_p(p: f64) -> String {
+    if p < 0.001 { "<0.001".into() } else { format!("{p:.3}") }
+}
+
+/// A comparison's four columns: difference [interval], p, MDE, verdict.
+fn comparison_cells(c: &Comparison, who: &str, digits: usize) -> String {
+    let interval = c.ci.map_or(format!("[{NO_INTERVAL}]"), |(lo, hi)| format!("[{lo:+.digits$}, {hi:+.digits$}]"));
+    let verdict = match c.verdict {
+        Verdict::Ahead => format!("{who} ahead"),
+        Verdict::Behind => format!("{who} behind"),
+        Verdict::NoDifference => "no difference shown".into(),
+        Verdict::TooFewSeeds => "too few seeds".into(),
+    };
+    format!(
+        " {:+.digits$} {interval} | {} | {} | {verdict} |",
+        c.mean,
+        c.p.map_or("–".into(), show_p),
+        c.mde.map_or("–".into(), |m| format!("{m:.digits$}"))
+    )
+}
+
+/// The rule, as the comparison tables state it.
+const RULE: &str = "Each statistic: the difference of means [95 % bootstrap interval]; p, two-sided, of an exact permutation \
+     test over seeds (every relabeling up to 10^5 of them, else 10^5 random ones from a fixed seed); MDE, the minimum \
+     detectable effect at 80 % power and 5 % two-sided (normal approximation, (z_0.975 + z_0.8) · √(s₁²/n₁ + s₂²/n₂) from \
+     the per-seed SDs). A difference is ahead or behind only where the interval excludes 0 **and** p < 0.05; otherwise \
+     no difference shown (a difference smaller than the MDE was unlikely to be seen). Under 3 seeds in either cell: too \
+     few seeds.";
+
+/// REED − PEBBLE (or one setting − another) rows, the three statistics side by side.
+fn comparison_table(diffs: &[(&RowKey, Difference)], who: &str, [this, against]: [&str; 2]) -> String {
+    let mut out = format!(
+        "{RULE}\n\n| task | feedback | teacher | {this} | {against} | area ratio | p | MDE | verdict | eq. 3 | p | MDE | verdict \
+         | final return | p | MDE | verdict |\n|---|---:|---|---|---|{}\n",
+        "---:|---:|---:|---|".repeat(3)
+    );
+    for (key, d) in diffs {
+        out += &format!(
+            "| {} | {} | {} | {} | {} |{}{}{}\n",
+            key.task,
+            key.feedback.unwrap_or(0),
+            key.teacher.as_deref().unwrap_or(""),
+            d.this.head(),
+            d.against.head(),
+            comparison_cells(&d.area, who, 2),
+            comparison_cells(&d.eq3, who, 2),
+            comparison_cells(&d.final_return, who, 0)
+        );
+    }
+    if diffs.iter().any(|(_, d)| d.area.verdict == Verdict::TooFewSeeds) {
+        out += &format!("\n{NO_INTERVAL_NOTE}\n");
+    }
+    out
+}
+
+/// The markdown tables: the area ratio shaped like the paper's Table 1, eq. 3 literally and
+/// the final return the same way, REED − PEBBLE and each setting against its default on all
+/// three with the rule's verdicts, over several teachers the paper's Table 9 shape, every
+/// cell's details, and the reward model's and REED's diagnostics.
 pub fn markdown(table: &Table) -> String {
     let learned: Vec<Column> = {
         let mut cs: Vec<Column> =
@@ -735,47 +988,23 @@ pub fn markdown(table: &Table) -> String {
     let mut out = String::from(
         "### Normalised return: area ratio (÷ the baseline's mean curve), mean [95 % bootstrap interval] (seeds)\n\n",
     );
-    out += &table_1(table, &learned, |c| c.area);
+    out += &table_1(table, &learned, |c| c.area, 2);
+    out += "\n### Eq. 3 literally: the mean of per-evaluation ratios (÷ the baseline's mean curve), mean [95 % bootstrap interval] (seeds)\n\n";
+    out += &table_1(table, &learned, |c| c.eq3, 2);
+    out += "\n### Final return: the last evaluation's return, mean [95 % bootstrap interval] (seeds)\n\n";
+    out += &table_1(table, &learned, |c| c.final_return, 1);
     let diffs: Vec<(&RowKey, Difference)> =
         table.iter().flat_map(|(k, row)| differences(row).into_iter().map(move |d| (k, d))).collect();
-    let rows = |diffs: &[(&RowKey, Difference)], who: &str| {
-        let mut out = String::new();
-        for (key, d) in diffs {
-            let verdict = match d.verdict {
-                Verdict::Ahead => format!("{who} ahead (interval excludes 0)"),
-                Verdict::NoDifference => "no difference shown".to_string(),
-                Verdict::Behind => format!("{who} behind (interval excludes 0)"),
-            };
-            out += &format!(
-                "| {} | {} | {} | {} | {} | {:+.2} | [{:+.2}, {:+.2}] | {verdict} |\n",
-                key.task,
-                key.feedback.unwrap_or(0),
-                key.teacher.as_deref().unwrap_or(""),
-                d.this.head(),
-                d.against.head(),
-                d.mean,
-                d.ci.0,
-                d.ci.1
-            );
-        }
-        out
-    };
     if !diffs.is_empty() {
-        out += "\n### REED − the same method without REED (area ratio), with a 95 % bootstrap interval\n\n\
-                | task | feedback | teacher | REED | without | difference | interval | verdict |\n\
-                |---|---:|---|---|---|---:|---|---|\n";
-        out += &rows(&diffs, "REED");
+        out += "\n### REED − the same method without REED (and, where run, − PEBBLE with the SAF net): area ratio, eq. 3 literally and final return\n\n";
+        out += &comparison_table(&diffs, "REED", ["REED", "without"]);
     }
     let settings: Vec<(&RowKey, Difference)> =
         table.iter().flat_map(|(k, row)| setting_differences(row).into_iter().map(move |d| (k, d))).collect();
     if !settings.is_empty() {
-        out += "\n### One setting of a method − another (area ratio), with a 95 % bootstrap interval\n\n\
-                | task | feedback | teacher | setting | against | difference | interval | verdict |\n\
-                |---|---:|---|---|---|---:|---|---|\n";
-        out += &rows(&settings, "the setting");
+        out += "\n### One setting of a method − another: area ratio, eq. 3 literally and final return\n\n";
+        out += &comparison_table(&settings, "the setting", ["setting", "against"]);
     }
-    out += "\n### Eq. 3 literally: the mean of per-evaluation ratios (÷ the baseline's mean curve), mean [95 % interval]\n\n";
-    out += &table_1(table, &learned, |c| c.eq3);
     out += &by_teacher(table, &learned);
     out += "\n### Every cell\n\nArea ratio ÷ the baseline's mean curve; IQM where ≥ 5 seeds; seed-matched: the area ratio of each seed \
             against the baseline's run of the same seed (a secondary reading: the two share only their random-action steps).\n\n\
@@ -784,21 +1013,23 @@ pub fn markdown(table: &Table) -> String {
     for (key, row) in table {
         for (col, c) in row {
             out += &format!(
-                "| {} | {} | {} | {} | [{:.2}, {:.2}] | {} | {} | {} | {} | {:.1} min | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} min | {} |\n",
                 key.label(),
                 col.label(),
                 c.seeds,
                 pm((c.area.mean, c.area.std), c.seeds, 2),
-                c.area.ci.0,
-                c.area.ci.1,
+                c.area.ci.map_or(NO_INTERVAL.to_string(), |(lo, hi)| format!("[{lo:.2}, {hi:.2}]")),
                 opt(c.area.iqm, 2),
-                c.eq3.show(c.seeds),
+                c.eq3.show(2),
                 c.area_matched.map_or("–".into(), |m| format!("{} ({})", pm(m, c.matched, 2), c.matched)),
-                pm(c.final_return, c.seeds, 1),
+                pm((c.final_return.mean, c.final_return.std), c.seeds, 1),
                 c.wall_s / 60.0,
                 c.commits.join(", ")
             );
         }
+    }
+    if table.values().flat_map(|row| row.values()).any(|c| c.seeds < MIN_SEEDS) {
+        out += &format!("\n{NO_INTERVAL_NOTE}\n");
     }
     out += "\n### Reward model and REED, mean over seeds\n\nHeld-out accuracy: each round's strict labels, before the model trains on them. Correlation: \
             predicted vs true reward over replay after the last round. Update change: mean squared change of predictions on a fixed \
@@ -977,11 +1208,18 @@ pub fn plot(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportErr
         .map_err(|reason| CurveError::Draw { path: out.to_path_buf(), reason }.into())
 }
 
-/// The whole report of the runs under `dirs`: its markdown (returned, with what was
-/// collected), `out` (SVG) and beside it the PNG and the CSV of every evaluation.
-pub fn write(dirs: &[PathBuf], out: &Path, title: &str) -> Result<(Collected, String), ReportError> {
+/// The report's tables of the runs `dirs` name (run directories and directories of them), with
+/// what was collected; no files written.
+pub fn tables(dirs: &[PathBuf]) -> Result<(Collected, String), ReportError> {
     let c = collect(dirs)?;
     let md = markdown(&summarise(&c.runs)?);
+    Ok((c, md))
+}
+
+/// The whole report of the runs `dirs` name: its markdown (returned, with what was
+/// collected), `out` (SVG) and beside it the PNG and the CSV of every evaluation.
+pub fn write(dirs: &[PathBuf], out: &Path, title: &str) -> Result<(Collected, String), ReportError> {
+    let (c, md) = tables(dirs)?;
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| ReportError::Read { path, source }
@@ -1045,10 +1283,11 @@ mod tests {
         let m = p.area_matched.unwrap();
         assert!(close(m.0, (5.0 / 8.0 + 15.0 / 12.0) / 2.0) && p.matched == 2, "{m:?}");
         // The interval holds the mean, is not a point, and is the same every time.
-        let (lo, hi) = p.area.ci;
+        let (lo, hi) = p.area.ci.unwrap();
         // (Resampling SAC too: a draw of SAC seed 0 twice divides by 8, not 10.)
         assert!(lo < 1.0 && 1.0 < hi && lo >= 0.5 && hi <= 15.0 / 8.0, "{lo} {hi}");
-        assert_eq!(summarise(&runs).unwrap()[&key][&Column::plain(Method::Pebble)].area.ci, (lo, hi));
+        assert_eq!(summarise(&runs).unwrap()[&key][&Column::plain(Method::Pebble)].area.ci, Some((lo, hi)));
+        assert_eq!(sac.area.ci, None, "2 seeds: no interval");
         assert!(p.area.iqm.is_none(), "no IQM under 5 seeds");
         assert!((p.diagnostics.heldout_accuracy.unwrap() - 0.6).abs() < 1e-12);
         let md = markdown(&t);
@@ -1081,6 +1320,32 @@ mod tests {
     }
 
     #[test]
+    fn pebble_with_the_saf_net_splits_reeds_gain_into_the_spr_tasks_and_the_nets() {
+        let sac: Vec<RunResult> = (0..5).map(|s| run(Method::Sac, s, &[1.0, 2.0, 3.0 + s as f64 * 0.1])).collect();
+        let pebble: Vec<RunResult> =
+            (0..5).map(|s| run(Method::Pebble, s, &[1.0, 1.0 + s as f64 * 0.1, 2.0])).collect();
+        let saf: Vec<RunResult> =
+            (0..5).map(|s| run(Method::PebbleSaf, s, &[1.5, 2.0 + s as f64 * 0.1, 3.0])).collect();
+        let reed: Vec<RunResult> =
+            (0..5).map(|s| run(Method::ReedContrastive, s, &[2.0, 3.0 + s as f64 * 0.1, 4.0])).collect();
+        let t = summarise(&[sac, pebble, saf, reed].concat()).unwrap();
+        let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
+        let pairs: Vec<(Method, Method)> =
+            differences(&t[&key]).iter().map(|d| (d.this.method, d.against.method)).collect();
+        assert_eq!(
+            pairs,
+            [
+                (Method::ReedContrastive, Method::Pebble),
+                (Method::ReedContrastive, Method::PebbleSaf),
+                (Method::PebbleSaf, Method::Pebble)
+            ],
+            "REED against both PEBBLEs, and the net's own share"
+        );
+        let md = markdown(&t);
+        assert!(md.contains("| PEBBLE +Contrast. | PEBBLE (SAF net) | +"), "{md}");
+    }
+
+    #[test]
     fn a_difference_gets_the_verdict_its_interval_supports() {
         let sac: Vec<RunResult> = (0..5).map(|s| run(Method::Sac, s, &[1.0, 2.0, 3.0 + s as f64 * 0.1])).collect();
         let pebble: Vec<RunResult> =
@@ -1094,13 +1359,17 @@ mod tests {
         let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
         let d = differences(&t[&key]);
         let of = |m| d.iter().find(|d| d.this.method == m).unwrap();
-        assert_eq!(of(Method::ReedContrastive).verdict, Verdict::Ahead);
-        assert!(of(Method::ReedContrastive).ci.0 > 0.0);
-        assert_eq!(of(Method::ReedSimsiam).verdict, Verdict::NoDifference, "{:?}", of(Method::ReedSimsiam));
+        // Every contrastive seed above every PEBBLE seed: p = 2/252, and the interval above 0.
+        let ahead = of(Method::ReedContrastive).area;
+        assert_eq!(ahead.verdict, Verdict::Ahead, "{ahead:?}");
+        assert!(ahead.ci.unwrap().0 > 0.0 && close(ahead.p.unwrap(), 2.0 / 252.0), "{ahead:?}");
+        assert_eq!(of(Method::ReedSimsiam).area.verdict, Verdict::NoDifference, "{:?}", of(Method::ReedSimsiam));
         assert!(t[&key][&Column::plain(Method::Pebble)].area.iqm.is_some(), "5 seeds give an IQM");
         let md = markdown(&t);
         assert!(
-            md.contains("| PEBBLE +Contrast. | PEBBLE | +") && md.contains("REED ahead (interval excludes 0)"),
+            md.contains("| PEBBLE +Contrast. | PEBBLE | +")
+                && md.contains("| 0.008 |")
+                && md.contains("| REED ahead |"),
             "{md}"
         );
         assert!(md.contains("no difference shown"), "{md}");
@@ -1155,8 +1424,8 @@ mod tests {
             (d[0].this.variant.as_str(), d[0].against.variant.as_str()),
             ("reed.heads=paper", "reed.heads=(unset: the default)")
         );
-        assert_eq!(d[0].verdict, Verdict::Ahead, "{:?}", d[0]);
-        assert!(d[0].mean > 0.5 && d[0].ci.0 > 0.0);
+        assert_eq!(d[0].area.verdict, Verdict::Ahead, "{:?}", d[0]);
+        assert!(d[0].area.mean > 0.5 && d[0].area.ci.unwrap().0 > 0.0);
         // Both settings still meet PEBBLE.
         let vs_pebble = differences(&t[&key]);
         assert_eq!(vs_pebble.len(), 2, "{vs_pebble:?}");
@@ -1168,7 +1437,7 @@ mod tests {
             ),
             "{md}"
         );
-        assert!(md.contains("the setting ahead (interval excludes 0)"), "{md}");
+        assert!(md.contains("| the setting ahead |"), "{md}");
     }
 
     #[test]
@@ -1243,7 +1512,7 @@ mod tests {
         ];
         let md = markdown(&summarise(&runs).unwrap());
         // One seed has no interval to print.
-        assert!(md.contains("| 0.50 (1) | **1.00 (1)** |"), "{md}");
+        assert!(md.contains("| 0.50 [n<3: no interval] (1) | **1.00 [n<3: no interval] (1)** |"), "{md}");
     }
 
     #[test]
@@ -1293,5 +1562,100 @@ mod tests {
         assert!(close(t[&key][&Column::plain(Method::PrefPpoContrastive)].area.mean, 0.5));
         let base = RowKey { task: "cheetah-run".into(), feedback: None, teacher: None };
         assert!(close(t[&base][&Column::plain(Method::Ppo)].area.mean, 1.0));
+    }
+
+    #[test]
+    fn the_permutation_p_is_exact_where_it_can_be() {
+        // 5 + 5 seeds, every a above every b: of the C(10, 5) = 252 relabelings only the
+        // observed one and its mirror are as extreme, so p = 2/252 two-sided.
+        let a = [0.64, 0.87, 0.87, 0.86, 0.78];
+        let b = [0.52, 0.39, 0.35, 0.58, 0.54];
+        assert!(close(permutation_p(&a, &b), 2.0 / 252.0), "{}", permutation_p(&a, &b));
+        assert!(close(permutation_p(&b, &a), 2.0 / 252.0));
+        // 3 + 3 completely separated: 2/20, never below 0.05.
+        assert!(close(permutation_p(&[4.0, 5.0, 6.0], &[1.0, 2.0, 3.0]), 0.1));
+        // 2 + 2, a = {3, 4}, b = {1, 2}: |diff| over the 6 splits is 2, 1, 0, 0, 1, 2 → p = 2/6.
+        assert!(close(permutation_p(&[3.0, 4.0], &[1.0, 2.0]), 2.0 / 6.0));
+        // No difference at all: every relabeling is at least as extreme.
+        assert!(close(permutation_p(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]), 1.0));
+        // 10 + 10 (C(20, 10) = 184 756 > 10^5): 10^5 random relabelings from a fixed seed.
+        // The exact p is 2/184 756; the estimate is (1 + hits) / (1 + 10^5), the same each time.
+        let hi: Vec<f64> = (0..10).map(|i| 10.0 + i as f64).collect();
+        let lo: Vec<f64> = (0..10).map(|i| i as f64).collect();
+        let p = permutation_p(&hi, &lo);
+        assert!((1.0 / 100_001.0..1e-4).contains(&p), "{p}");
+        assert_eq!(p, permutation_p(&hi, &lo));
+        assert!(permutation_p(&[1.0, f64::NAN], &[1.0]).is_nan());
+    }
+
+    #[test]
+    fn the_mde_is_the_normal_approximation_from_the_per_seed_sds() {
+        // s_a = 1, s_b = 2, 3 seeds each: (1.959964 + 0.841621) · √(1/3 + 4/3) = 2.801585 · 1.290994.
+        let m = mde(&[1.0, 2.0, 3.0], &[2.0, 4.0, 6.0]);
+        assert!((m - 3.616829).abs() < 1e-5, "{m}");
+        // 5 + 5: s_a = √2.5, s_b = 0: 2.801585 · √(2.5/5) = 1.981015.
+        let m = mde(&[1.0, 2.0, 3.0, 4.0, 5.0], &[1.0; 5]);
+        assert!((m - 1.981015).abs() < 1e-5, "{m}");
+    }
+
+    /// A row of 3 + 3 seeds whose REED seeds all lie above PEBBLE's, on one evaluation each:
+    /// every bootstrap resample keeps them apart, yet 3 + 3 seeds cannot give p < 0.05.
+    #[test]
+    fn an_interval_that_excludes_0_without_the_permutation_test_shows_no_difference() {
+        let runs: Vec<RunResult> = [
+            (0..3).map(|s| run(Method::Sac, s, &[10.0 + s as f64])).collect::<Vec<_>>(),
+            (0..3).map(|s| run(Method::Pebble, s, &[1.0 + s as f64])).collect(),
+            (0..3).map(|s| run(Method::ReedContrastive, s, &[4.0 + s as f64])).collect(),
+        ]
+        .concat();
+        let t = summarise(&runs).unwrap();
+        let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
+        let d = differences(&t[&key]);
+        assert_eq!(d.len(), 1);
+        for c in [d[0].area, d[0].eq3, d[0].final_return] {
+            assert!(c.ci.unwrap().0 > 0.0, "the interval excludes 0: {c:?}");
+            assert!(close(c.p.unwrap(), 0.1), "{c:?}");
+            assert_eq!(c.verdict, Verdict::NoDifference, "{c:?}");
+        }
+        // Final return: 5 − 2 = +3 with an MDE of 2.801585 · √(1/3 + 1/3) = 2.287.
+        assert!(close(d[0].final_return.mean, 3.0));
+        assert!((d[0].final_return.mde.unwrap() - 2.287).abs() < 1e-3, "{:?}", d[0].final_return);
+        let md = markdown(&t);
+        let row =
+            md.lines().find(|l| l.starts_with("| cheetah-run | 100 | oracle | PEBBLE +Contrast. | PEBBLE |")).unwrap();
+        assert!(!row.contains("ahead") && row.matches("| 0.100 |").count() == 3, "{row}");
+        assert_eq!(row.matches("no difference shown").count(), 3, "{row}");
+        assert!(row.contains("| +3 ["), "final return, no decimals: {row}");
+        assert!(md.contains("**and** p < 0.05"), "the rule is stated: {md}");
+    }
+
+    #[test]
+    fn under_3_seeds_a_cell_has_no_interval_and_a_comparison_no_verdict() {
+        let runs: Vec<RunResult> = [
+            // SAC's mean curve sums to 20: PEBBLE 0.10 and 0.20, REED 0.85 and 0.95.
+            (0..2).map(|s| run(Method::Sac, s, &[10.0, 10.0])).collect::<Vec<_>>(),
+            (0..2).map(|s| run(Method::Pebble, s, &[1.0, 1.0 + 2.0 * s as f64])).collect(),
+            (0..2).map(|s| run(Method::ReedContrastive, s, &[8.0, 9.0 + 2.0 * s as f64])).collect(),
+        ]
+        .concat();
+        let t = summarise(&runs).unwrap();
+        let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
+        let cell = &t[&key][&Column::plain(Method::Pebble)];
+        assert_eq!((cell.area.ci, cell.eq3.ci, cell.final_return.ci), (None, None, None));
+        let d = &differences(&t[&key])[0];
+        for c in [d.area, d.eq3, d.final_return] {
+            assert_eq!((c.ci, c.p, c.mde, c.verdict), (None, None, None, Verdict::TooFewSeeds), "{c:?}");
+        }
+        let md = markdown(&t);
+        // The mean, and in place of its interval "n<3: no interval", in every table; why, below.
+        assert!(md.contains("| cheetah-run | 100 | oracle | 0.15 [n<3: no interval] (2) |"), "{md}");
+        assert!(md.contains("| pebble | 2 | 0.15 ± 0.07 | n<3: no interval |"), "{md}");
+        assert!(md.contains("| +0.75 [n<3: no interval] | – | – | too few seeds |"), "{md}");
+        assert!(md.contains(NO_INTERVAL_NOTE), "{md}");
+        let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| cheetah-run")).collect();
+        assert!(rows.iter().all(|l| !l.contains("ahead") && !l.contains("no difference shown")), "{md}");
+        // No bracketed pair of numbers anywhere: no interval is printed.
+        let numbers = |x: &str| x.split(", ").all(|v| v.parse::<f64>().is_ok());
+        assert!(!md.split('[').skip(1).filter_map(|s| s.split(']').next()).any(numbers), "{md}");
     }
 }

@@ -108,7 +108,9 @@ impl Matrix {
 
     fn load(path: &Path) -> Result<Matrix> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let m: Matrix = toml::from_str(&text).with_context(|| format!("{} is not a matrix file", path.display()))?;
+        // `m.toml:3:1: unknown field `seed`, did you mean `seeds`?`, not the TOML and its excerpt.
+        let m: Matrix = toml::from_str(&text)
+            .map_err(|e| reed_common::config::toml_file_error(&path.display().to_string(), &text, &e))?;
         if m.seeds == 0 || m.tasks.is_empty() || m.methods.is_empty() {
             bail!("{}: tasks, methods and seeds must not be empty", path.display());
         }
@@ -490,7 +492,11 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    reed_common::cli::exit(try_main())
+}
+
+fn try_main() -> Result<()> {
     reed_common::end_quietly_when_stdout_closes();
     match Cli::parse().command {
         Cmd::Run { matrix, jobs, dry_run, progress_every } => {

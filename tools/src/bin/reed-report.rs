@@ -1,7 +1,8 @@
 //! `reed-report`: what finished runs show, read from their run directories
-//! (`metrics.jsonl`, `config.toml`; the schema is `reed_common::runlog`'s).
+//! (`metrics.jsonl`, or an archived run's `metrics.jsonl.gz`, and `config.toml`; the schema
+//! is `reed_common::runlog`'s).
 //!
-//!   reed-report report DIR... --out PLOT.svg [--title T]   methods compared over seeds
+//!   reed-report report DIR... [--out PLOT.svg] [--title T] methods compared over seeds
 //!   reed-report plot RUN... [--out PLOT.svg] [--title T]    learning curves, one line per run
 
 use std::path::PathBuf;
@@ -20,27 +21,30 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Compare methods over seeds: normalised returns (the area ratio and eq. 3 literally, each
-    /// divided by the mean curve of SAC, or PPO for PrefPPO, on the true reward) with 95 %
-    /// bootstrap intervals in a Table-1-shaped markdown table on stdout, REED − PEBBLE with an
-    /// interval and a verdict, each setting of a method against its default (ablations) the
-    /// same way, a Table-9-shaped table when the runs span several teachers,
-    /// every cell's details (IQM, seed-matched ratio) and the diagnostics; mean ± std learning
-    /// curves per task and feedback amount as SVG and PNG; every evaluation as CSV. Runs whose
-    /// configs differ (other than name and seed) are never pooled as seeds.
+    /// divided by the mean curve of SAC, or PPO for PrefPPO, on the true reward) and the final
+    /// return, with 95 % bootstrap intervals, in Table-1-shaped markdown tables on stdout;
+    /// REED − PEBBLE, and each setting of a method against its default (ablations), on all
+    /// three with interval, exact permutation p, minimum detectable effect and a verdict
+    /// (ahead/behind only where the interval excludes 0 and p < 0.05; under 3 seeds, none);
+    /// a Table-9-shaped table when the runs span several teachers, every cell's details (IQM,
+    /// seed-matched ratio) and the diagnostics; with --out, mean ± std learning curves per
+    /// task and feedback amount as SVG and PNG, and every evaluation as CSV. Runs whose configs
+    /// differ (other than name and seed) are never pooled as seeds.
     Report {
-        /// Directories of run directories (e.g. runs/pebble_vs_reed), reported as one.
+        /// Run directories (each with a config.toml) and directories of them (e.g.
+        /// runs/pebble_vs_reed), reported as one; a directory that is neither is an error.
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
         /// The SVG plot (its extension made .svg); the PNG and the CSV of every evaluation go
-        /// beside it.
+        /// beside it. Without it, the tables alone (nothing is written).
         #[arg(long)]
-        out: PathBuf,
+        out: Option<PathBuf>,
         #[arg(long, default_value = "PEBBLE vs REED")]
         title: String,
     },
     /// Learning curves of runs (finished or not): a markdown table on stdout and an SVG plot.
     Plot {
-        /// Run directories (each with a metrics.jsonl).
+        /// Run directories (each with a metrics.jsonl, or an archived metrics.jsonl.gz).
         #[arg(required = true)]
         runs: Vec<PathBuf>,
         /// The SVG to write; with one run, RUN/curve.svg when absent.
@@ -52,11 +56,18 @@ enum Command {
     },
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    reed_common::cli::exit(try_main())
+}
+
+fn try_main() -> Result<()> {
     reed_common::end_quietly_when_stdout_closes();
     match Cli::parse().command {
         Command::Report { dirs, out, title } => {
-            let (c, md) = report::write(&dirs, &out, &title)?;
+            let (c, md) = match &out {
+                Some(out) => report::write(&dirs, out, &title)?,
+                None => report::tables(&dirs)?,
+            };
             if !c.unfinished.is_empty() {
                 eprintln!("left out (unfinished): {}", c.unfinished.join(", "));
             }
@@ -64,13 +75,15 @@ fn main() -> Result<()> {
                 eprintln!("left out (on a reused reward model): {}", c.reused.join(", "));
             }
             print!("{md}");
-            let svg = out.with_extension("svg");
-            eprintln!(
-                "plots: {} and {}; every point: {}",
-                svg.display(),
-                svg.with_extension("png").display(),
-                svg.with_extension("csv").display()
-            );
+            match out.map(|out| out.with_extension("svg")) {
+                Some(svg) => eprintln!(
+                    "plots: {} and {}; every point: {}",
+                    svg.display(),
+                    svg.with_extension("png").display(),
+                    svg.with_extension("csv").display()
+                ),
+                None => eprintln!("no --out: tables only (no plots, no CSV)"),
+            }
             Ok(())
         }
         Command::Plot { runs, out, title } => {

@@ -13,7 +13,11 @@ struct Cli {
     transport: reed_common::session::TransportArgs,
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    reed_common::cli::exit(try_main())
+}
+
+fn try_main() -> Result<()> {
     let cli = Cli::parse();
     reed_common::init_logging();
     let mut t = cli.transport.apply(&Default::default())?;

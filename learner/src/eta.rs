@@ -1,0 +1,743 @@
+//! How long a run has left, by what is left of it: the steps of each phase at that phase's
+//! measured cost, each feedback round still to come at its own size (REED's SPR task trains
+//! `epochs` passes over every transition stored by then, so a later round costs more than an
+//! earlier one), and the evaluations still to come.
+//!
+//! `steps_left / steps_per_s` is about 2× optimistic on REED runs: the rate so far mixes the
+//! cheap seed steps and the small early rounds, while most of the SPR work lies ahead.
+//!
+//! [`EtaModel`] is the pure model (a schedule, rates as they are measured, the seconds left);
+//! [`RunEta`] feeds it from a [`LearnerCore`]'s step, round steps and [`Profile`] — what a
+//! driver's progress line calls.
+//!
+//! Rates are cumulative means (seconds over units of work, per kind of work), so an estimate
+//! does not swing with one slow window, and with constant costs it goes down step by step;
+//! the price is that a lasting change of speed (a machine that other work loads or frees,
+//! actors joining) is followed only slowly.
+//! A wait (labels from a person, an evaluation out on an actor) is not work: the driver
+//! reports the seconds it waited, they are left out of every rate, and no wait is predicted.
+
+use reed_common::config::{RewardSource, RunConfig};
+
+use crate::core::LearnerCore;
+use crate::profile::{Phase, Profile};
+use crate::reed::TRAIN_SPLIT;
+
+/// Seconds over units of work: the cumulative mean of everything measured so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MeanRate {
+    seconds: f64,
+    units: f64,
+}
+
+impl MeanRate {
+    pub fn add(&mut self, units: f64, seconds: f64) {
+        self.units += units;
+        self.seconds += seconds;
+    }
+
+    /// Seconds per unit; `None` before any unit was measured.
+    pub fn per_unit(&self) -> Option<f64> {
+        (self.units > 0.0).then_some(self.seconds / self.units)
+    }
+}
+
+/// The phases of the step loop, whose per-step costs differ: no update in the seed steps,
+/// a k-NN state entropy over the replay in every unsupervised update, SAC (or PPO) after.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepPhase {
+    Seed,
+    Unsupervised,
+    Learning,
+}
+
+const STEP_PHASES: [StepPhase; 3] = [StepPhase::Seed, StepPhase::Unsupervised, StepPhase::Learning];
+
+/// REED's SPR training per round: `epochs` passes over the training share of the replay.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SprWork {
+    pub epochs: usize,
+    pub batch_size: usize,
+    /// Gradient steps per round at most (`reed.max_steps_per_update`).
+    pub max_steps: Option<usize>,
+}
+
+impl SprWork {
+    /// Samples a round over `transitions` trains on, epochs counted: the unit its cost is
+    /// measured in (one sample through one SPR step, every member).
+    pub fn sample_epochs(&self, transitions: u64) -> f64 {
+        let train = (transitions as f64 * TRAIN_SPLIT).floor();
+        let all = train * self.epochs as f64;
+        match self.max_steps {
+            Some(cap) => all.min((cap * self.batch_size) as f64),
+            None => all,
+        }
+    }
+}
+
+/// The feedback rounds: B-Pref's schedule (`LearnerCore::due_round`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoundPlan {
+    /// Rounds in the whole run: the label budget over the labels per round.
+    pub count: usize,
+    /// The first round's step: the end of the unsupervised phase.
+    pub first_step: u64,
+    /// Steps from one round's beginning to the next's (`num_interact`).
+    pub interact: u64,
+    /// Labels asked per round (`reward_batch`) and in all (`max_feedback`).
+    pub labels_per_round: usize,
+    pub budget: usize,
+}
+
+impl RoundPlan {
+    /// Labels in the dataset once the `round`-th round (from 0) is in: what its reward
+    /// training goes over, every epoch.
+    pub fn labels_after(&self, round: usize) -> usize {
+        ((round + 1) * self.labels_per_round).min(self.budget)
+    }
+}
+
+/// What the run is made of, as far as its duration goes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    pub total_steps: u64,
+    pub seed_steps: u64,
+    /// The end of PEBBLE's unsupervised phase (`seed_steps` when there is none).
+    pub unsup_end: u64,
+    pub replay_capacity: u64,
+    pub rounds: Option<RoundPlan>,
+    /// REED's SPR task, when REED is on.
+    pub spr: Option<SprWork>,
+    /// Evaluations every `eval_frequency` steps and one at the end.
+    pub eval_frequency: u64,
+    /// Environment steps one evaluation takes in the driver's own process (episodes × episode
+    /// length); 0 where evaluations run elsewhere (actors) and cost the learner nothing.
+    pub evaluation_steps: u64,
+}
+
+impl Schedule {
+    /// `cfg`'s schedule; REED's epochs and batch are the task's unless `[reed]` sets them.
+    pub fn of(cfg: &RunConfig, task: reed_envs::TaskName, evaluation_steps: u64) -> Schedule {
+        let seed_steps = cfg.seed_steps();
+        let pebble = cfg.pebble.as_ref().filter(|_| cfg.reward == RewardSource::Learned);
+        let unsup_end = seed_steps + pebble.map_or(0, |p| p.num_unsup_steps);
+        let rounds = pebble.map(|p| RoundPlan {
+            count: if p.reward_batch == 0 { 0 } else { p.max_feedback.div_ceil(p.reward_batch) },
+            first_step: unsup_end,
+            interact: p.num_interact,
+            labels_per_round: p.reward_batch,
+            budget: p.max_feedback,
+        });
+        let spr = cfg.reed.as_ref().filter(|_| pebble.is_some()).map(|r| {
+            let c = crate::task_defaults::reed_config(r, task);
+            SprWork { epochs: c.epochs, batch_size: c.batch_size, max_steps: c.max_steps_per_update }
+        });
+        Schedule {
+            total_steps: cfg.num_train_steps,
+            seed_steps,
+            unsup_end,
+            replay_capacity: cfg.replay_capacity.map_or(cfg.num_train_steps, |c| c as u64),
+            rounds,
+            spr,
+            eval_frequency: cfg.eval_frequency.max(1),
+            evaluation_steps,
+        }
+    }
+
+    /// The steps `[from, to)` of each phase.
+    fn phase_range(&self, phase: StepPhase) -> (u64, u64) {
+        let seed = self.seed_steps.min(self.total_steps);
+        let unsup = self.unsup_end.clamp(seed, self.total_steps);
+        match phase {
+            StepPhase::Seed => (0, seed),
+            StepPhase::Unsupervised => (seed, unsup),
+            StepPhase::Learning => (unsup, self.total_steps),
+        }
+    }
+
+    /// Whether `step` is the first of the unsupervised or the learning phase: a driver that
+    /// observes there measures each phase's steps apart.
+    pub fn phase_begins(&self, step: u64) -> bool {
+        step > 0 && (step == self.seed_steps || step == self.unsup_end)
+    }
+
+    /// How many of the steps `[from, to)` are in `phase`.
+    fn steps_in(&self, phase: StepPhase, from: u64, to: u64) -> u64 {
+        let (a, b) = self.phase_range(phase);
+        to.min(b).saturating_sub(from.max(a))
+    }
+
+    /// The transitions stored at `step` (the replay drops its oldest past its capacity).
+    pub fn replay_at(&self, step: u64) -> u64 {
+        step.min(self.replay_capacity)
+    }
+
+    /// The steps the rounds not begun yet begin at, seen from `at`: the next one
+    /// `num_interact` after the last begun (the first at the end of the unsupervised phase),
+    /// an overdue one now; none at or past the last step.
+    pub fn rounds_to_come(&self, at: &RunPosition) -> Vec<u64> {
+        let Some(plan) = self.rounds else { return Vec::new() };
+        let mut next = at.last_round_step.map_or(plan.first_step, |s| s + plan.interact);
+        let mut out = Vec::new();
+        for _ in at.rounds_begun..plan.count {
+            let begins = next.max(at.step);
+            if begins >= self.total_steps {
+                break;
+            }
+            out.push(begins);
+            next = begins + plan.interact;
+        }
+        out
+    }
+
+    /// Evaluations not done yet at `step`: those at the multiples of `eval_frequency` from
+    /// `step` on before the last step (the one at `step` itself runs before its update), and
+    /// the final one.
+    pub fn evaluations_to_come(&self, step: u64) -> u64 {
+        let f = self.eval_frequency;
+        // Multiples m·f (m ≥ 1) up to the last step, less those before `step`.
+        let periodic = (self.total_steps.saturating_sub(1) / f).saturating_sub(step.saturating_sub(1) / f);
+        periodic + u64::from(step <= self.total_steps)
+    }
+}
+
+/// Where the run stands, for the estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunPosition {
+    /// Transitions received: the next step.
+    pub step: u64,
+    pub rounds_begun: usize,
+    pub last_round_step: Option<u64>,
+    /// Rounds begun whose labels have not been applied (their reward training is to come).
+    pub rounds_unanswered: usize,
+}
+
+/// The seconds left, by kind of work.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Remaining {
+    pub steps_s: f64,
+    pub spr_s: f64,
+    /// Picking pairs, reward training and relabelling of the rounds to come.
+    pub rounds_s: f64,
+    pub evaluations_s: f64,
+}
+
+impl Remaining {
+    pub fn total_s(&self) -> f64 {
+        self.steps_s + self.spr_s + self.rounds_s + self.evaluations_s
+    }
+}
+
+/// The schedule and the rates measured so far.
+#[derive(Debug, Clone)]
+pub struct EtaModel {
+    pub schedule: Schedule,
+    /// Seconds per step of the step loop, per [`StepPhase`] (environment, acting, the update
+    /// and whatever else the loop does; not rounds, evaluations or waits).
+    steps: [MeanRate; 3],
+    /// Loop seconds that came with no step (carried into the next steps').
+    unassigned_s: f64,
+    /// Seconds per SPR sample-epoch ([`SprWork::sample_epochs`]).
+    spr: MeanRate,
+    /// The rest of a round — its query's pairs, reward training, relabelling — in seconds
+    /// per label of the dataset it trains on ([`RoundPlan::labels_after`]): reward training,
+    /// most of it, goes over every label every epoch.
+    round: MeanRate,
+    /// Seconds per evaluation in the driver's process (with the checkpoint it may write).
+    evaluation: MeanRate,
+}
+
+impl EtaModel {
+    pub fn new(schedule: Schedule) -> EtaModel {
+        EtaModel {
+            schedule,
+            steps: Default::default(),
+            unassigned_s: 0.0,
+            spr: MeanRate::default(),
+            round: MeanRate::default(),
+            evaluation: MeanRate::default(),
+        }
+    }
+
+    /// The step loop took `seconds` over the steps `[from, to)`. An interval across a phase
+    /// boundary is split by its steps in each phase.
+    pub fn observe_steps(&mut self, from: u64, to: u64, seconds: f64) {
+        let seconds = seconds.max(0.0) + std::mem::take(&mut self.unassigned_s);
+        let n = to.saturating_sub(from);
+        if n == 0 {
+            self.unassigned_s = seconds;
+            return;
+        }
+        for (i, phase) in STEP_PHASES.into_iter().enumerate() {
+            let k = self.schedule.steps_in(phase, from, to);
+            if k > 0 {
+                self.steps[i].add(k as f64, seconds * k as f64 / n as f64);
+            }
+        }
+    }
+
+    /// REED's SPR training took `seconds` over rounds on replays of these sizes.
+    pub fn observe_spr(&mut self, replay_sizes: &[u64], seconds: f64) {
+        let Some(spr) = self.schedule.spr else { return };
+        let units: f64 = replay_sizes.iter().map(|&n| spr.sample_epochs(n)).sum();
+        self.spr.add(units, seconds);
+    }
+
+    /// The rounds `answered` (by index) had their labels applied, and rounds' pairs, reward
+    /// training and relabelling took `seconds` (a round's query may be counted before its
+    /// answer: the rate is over answered rounds).
+    pub fn observe_rounds(&mut self, answered: std::ops::Range<usize>, seconds: f64) {
+        let labels: usize = self.schedule.rounds.map_or(0, |plan| answered.map(|k| plan.labels_after(k)).sum());
+        self.round.add(labels as f64, seconds);
+    }
+
+    /// `evaluations` evaluations in the driver's process took `seconds`.
+    pub fn observe_evaluations(&mut self, evaluations: u64, seconds: f64) {
+        self.evaluation.add(evaluations as f64, seconds);
+    }
+
+    /// Seconds per step of `phase`. Before a step of it was measured: for the seed phase
+    /// the overall step rate; for a phase with updates the other one's (the unsupervised
+    /// phase's k-NN makes it the dearer of the two), never the seed steps', which make no
+    /// update and are ten to a hundred times cheaper. `None` with nothing to go on: an ETA
+    /// made of seed steps alone would be minutes short.
+    fn step_cost(&self, phase: StepPhase) -> Option<f64> {
+        let rate = |p: StepPhase| self.steps[p as usize].per_unit();
+        rate(phase).or_else(|| match phase {
+            StepPhase::Seed => {
+                let mut all = MeanRate::default();
+                self.steps.iter().for_each(|r| all.add(r.units, r.seconds));
+                all.per_unit()
+            }
+            StepPhase::Unsupervised => rate(StepPhase::Learning),
+            StepPhase::Learning => rate(StepPhase::Unsupervised),
+        })
+    }
+
+    /// Seconds per SPR sample-epoch. Before the first round measured it: one sample-epoch
+    /// costs what one sample of a learning-phase update does, the step loop's seconds per
+    /// step over the update's batch (`sac_batch`) — the same order of work per sample, an
+    /// under-estimate (a third of the measured SPR rate on the quick cheetah preset on a
+    /// CPU: SPR's minibatches of 12 carry more overhead per sample than SAC's of 256).
+    /// `None` with neither.
+    fn spr_cost(&self, sac_batch: usize) -> Option<f64> {
+        self.spr.per_unit().or_else(|| Some(self.step_cost(StepPhase::Learning)? / sac_batch.max(1) as f64))
+    }
+
+    /// The seconds left from `at`, by kind of work; `None` before a step of the kind left was
+    /// measured.
+    ///
+    /// Fallbacks before a rate is measured: a step phase as in [`EtaModel::step_cost`]
+    /// (`None` while only seed steps are measured and steps with updates remain); SPR as in
+    /// [`EtaModel::spr_cost`]; a round's rest costs nothing (it is small beside SPR and
+    /// the steps; measured from the first answered round on); an evaluation costs its
+    /// environment steps at the seed phase's rate (env stepping with no update), nothing if
+    /// that is unmeasured too.
+    pub fn remaining(&self, at: &RunPosition, sac_batch: usize) -> Option<Remaining> {
+        let s = &self.schedule;
+        let mut steps_s = 0.0;
+        for phase in STEP_PHASES {
+            let left = s.steps_in(phase, at.step, s.total_steps);
+            if left > 0 {
+                steps_s += left as f64 * self.step_cost(phase)?;
+            }
+        }
+        let to_come = s.rounds_to_come(at);
+        let spr_s = match s.spr {
+            Some(spr) if !to_come.is_empty() => {
+                let cost = self.spr_cost(sac_batch).unwrap_or(0.0);
+                to_come.iter().map(|&r| cost * spr.sample_epochs(s.replay_at(r))).sum()
+            }
+            _ => 0.0,
+        };
+        // The rounds whose labels are still to be trained on: those out and those to come.
+        let to_answer = at.rounds_begun.saturating_sub(at.rounds_unanswered)..at.rounds_begun + to_come.len();
+        let labels: usize = s.rounds.map_or(0, |plan| to_answer.map(|k| plan.labels_after(k)).sum());
+        let rounds_s = self.round.per_unit().unwrap_or(0.0) * labels as f64;
+        let evaluation_cost = self.evaluation.per_unit().unwrap_or_else(|| {
+            let seed_rate = self.steps[StepPhase::Seed as usize].per_unit().unwrap_or(0.0);
+            s.evaluation_steps as f64 * seed_rate
+        });
+        let evaluations_s = evaluation_cost * s.evaluations_to_come(at.step) as f64;
+        Some(Remaining { steps_s, spr_s, rounds_s, evaluations_s })
+    }
+
+    /// [`EtaModel::remaining`]'s total.
+    pub fn remaining_s(&self, at: &RunPosition, sac_batch: usize) -> Option<f64> {
+        self.remaining(at, sac_batch).map(|r| r.total_s())
+    }
+}
+
+/// Where a run's evaluations run: in the driver's process (`reed-local`: they take its time)
+/// or on actors (`reed-learner serve`: the learner goes on, or waits, which is not work).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Evaluations {
+    InProcess,
+    Elsewhere,
+}
+
+/// What the core had done at an observation: running totals since the core opened.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Totals {
+    step: u64,
+    /// Wall seconds of the step loop: the profile's wall less rounds, evaluations and waits.
+    loop_s: f64,
+    spr_s: f64,
+    round_s: f64,
+    evaluation_s: f64,
+    rounds_begun: usize,
+    rounds_answered: usize,
+    evaluations: u64,
+}
+
+/// An [`EtaModel`] fed from a [`LearnerCore`]: call [`RunEta::observe`] at each progress
+/// line (or more often), then [`RunEta::remaining_s`].
+#[derive(Debug, Clone)]
+pub struct RunEta {
+    pub model: EtaModel,
+    /// The step the core opened at (a resumed run's evaluation there was done before).
+    start_step: u64,
+    last: Totals,
+    sac_batch: usize,
+}
+
+impl RunEta {
+    pub fn new(core: &LearnerCore, evaluations: Evaluations) -> RunEta {
+        let cfg = core.config();
+        let evaluation_steps = match evaluations {
+            Evaluations::InProcess => cfg.num_eval_episodes as u64 * core.dims().episode_len as u64,
+            Evaluations::Elsewhere => 0,
+        };
+        let model = EtaModel::new(Schedule::of(cfg, core.task(), evaluation_steps));
+        let sac_batch = core.sac().map_or(256, |s| s.cfg.batch_size);
+        let start_step = core.step();
+        let last = Self::totals(core, start_step, 0.0);
+        RunEta { model, start_step, last, sac_batch }
+    }
+
+    /// The core's totals now; `waited_s`: seconds the driver has waited since the core
+    /// opened (labels from a person, an evaluation out), which are no kind of work.
+    fn totals(core: &LearnerCore, start_step: u64, waited_s: f64) -> Totals {
+        let p: &Profile = &core.profile;
+        let secs = |phases: &[Phase]| phases.iter().map(|&ph| p.spent(ph).as_secs_f64()).sum::<f64>();
+        let spr_s = secs(&[Phase::Spr]);
+        let round_s = secs(&[Phase::Query, Phase::Teacher, Phase::RewardTraining, Phase::Relabel]);
+        let evaluation_s = secs(&[Phase::Evaluation, Phase::Checkpoint]);
+        let rounds_begun = core.round_steps().len();
+        let step = core.step();
+        // The evaluation at a multiple of the frequency runs before that step's update: done
+        // once the step is past it (the one at the start step was done before a resume).
+        let f = core.config().eval_frequency.max(1);
+        let evaluations = (step.saturating_sub(1) / f).saturating_sub(start_step / f);
+        Totals {
+            step,
+            loop_s: p.wall().as_secs_f64() - spr_s - round_s - evaluation_s - waited_s,
+            spr_s,
+            round_s,
+            evaluation_s,
+            rounds_begun,
+            rounds_answered: rounds_begun - usize::from(core.pending_query().is_some()).min(rounds_begun),
+            evaluations,
+        }
+    }
+
+    /// Takes in what the core did since the last observation. `waited_s`: the seconds the
+    /// driver has waited in all since the core opened (0 for `reed-local`, which never
+    /// waits; the learner service's time held for labels and before its first actor).
+    pub fn observe(&mut self, core: &LearnerCore, waited_s: f64) {
+        let now = Self::totals(core, self.start_step, waited_s);
+        let last = std::mem::replace(&mut self.last, now);
+        let m = &mut self.model;
+        m.observe_steps(last.step, now.step, now.loop_s - last.loop_s);
+        if now.rounds_begun > last.rounds_begun {
+            let sizes: Vec<u64> = core.round_steps()[last.rounds_begun..now.rounds_begun]
+                .iter()
+                .map(|&s| m.schedule.replay_at(s))
+                .collect();
+            m.observe_spr(&sizes, now.spr_s - last.spr_s);
+        }
+        m.observe_rounds(
+            last.rounds_answered.min(now.rounds_answered)..now.rounds_answered,
+            now.round_s - last.round_s,
+        );
+        m.observe_evaluations(
+            now.evaluations - last.evaluations.min(now.evaluations),
+            now.evaluation_s - last.evaluation_s,
+        );
+    }
+
+    /// The seconds left as of the last observation's rates, from where the core is now.
+    pub fn remaining(&self, core: &LearnerCore) -> Option<Remaining> {
+        let rounds = core.round_steps();
+        let at = RunPosition {
+            step: core.step(),
+            rounds_begun: rounds.len(),
+            last_round_step: rounds.last().copied(),
+            rounds_unanswered: usize::from(core.pending_query().is_some()),
+        };
+        self.model.remaining(&at, self.sac_batch)
+    }
+
+    pub fn remaining_s(&self, core: &LearnerCore) -> Option<f64> {
+        self.remaining(core).map(|r| r.total_s())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The quick REED schedule's shape: 30k steps, 1000 seed, unsupervised to 5000, five
+    /// rounds 5000 steps apart, SPR at cheetah's 20 epochs of batch 12, evaluations run
+    /// elsewhere.
+    fn quick_reed() -> Schedule {
+        Schedule {
+            total_steps: 30_000,
+            seed_steps: 1000,
+            unsup_end: 5000,
+            replay_capacity: 30_000,
+            rounds: Some(RoundPlan { count: 5, first_step: 5000, interact: 5000, labels_per_round: 20, budget: 100 }),
+            spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
+            eval_frequency: 2500,
+            evaluation_steps: 0,
+        }
+    }
+
+    fn after_first_round(step: u64) -> RunPosition {
+        RunPosition { step, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0 }
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0)
+    }
+
+    #[test]
+    fn the_rounds_to_come_grow_with_the_replay_and_dominate_a_reed_run() {
+        let mut m = EtaModel::new(quick_reed());
+        // 4 ms a step in every phase; the first round's SPR took 40 s over 5000 transitions
+        // (4000 train × 20 epochs = 80 000 sample-epochs: 0.5 ms each); its rest 2 s over 20
+        // labels.
+        m.observe_steps(0, 6000, 24.0);
+        m.observe_spr(&[5000], 40.0);
+        m.observe_rounds(0..1, 2.0);
+        let r = m.remaining(&after_first_round(6000), 256).unwrap();
+        // Steps: 24 000 × 4 ms. SPR: rounds at 10k … 25k, 0.8 × 20 × 70 000 = 1 120 000
+        // sample-epochs × 0.5 ms. Rests: 40 + 60 + 80 + 100 labels × 0.1 s.
+        assert!(close(r.steps_s, 96.0), "{r:?}");
+        assert!(close(r.spr_s, 560.0), "{r:?}");
+        assert!(close(r.rounds_s, 28.0), "{r:?}");
+        assert_eq!(r.evaluations_s, 0.0);
+        assert!(close(r.total_s(), 684.0), "{r:?}");
+        // The rate-so-far ETA: 6000 steps in 66 s, 24 000 left → 264 s, 2.5× short.
+        let naive = 24_000.0 / (6000.0 / 66.0);
+        assert!(close(naive, 264.0));
+        assert!(r.total_s() > 2.0 * naive, "{} vs {naive}", r.total_s());
+    }
+
+    #[test]
+    fn a_run_without_reed_is_the_step_rates_eta() {
+        // PEBBLE: rounds of 50 ms (20 labels) beside 4 ms steps.
+        let mut m = EtaModel::new(Schedule { spr: None, ..quick_reed() });
+        m.observe_steps(0, 6000, 24.0);
+        m.observe_rounds(0..1, 0.05);
+        let eta = m.remaining_s(&after_first_round(6000), 256).unwrap();
+        let naive = 24_000.0 / (6000.0 / 24.05);
+        assert!((eta / naive - 1.0).abs() < 0.01, "{eta} vs {naive}");
+        // SAC on the true reward: exactly the steps left at the step rate.
+        let mut m = EtaModel::new(Schedule { rounds: None, spr: None, unsup_end: 1000, ..quick_reed() });
+        m.observe_steps(0, 6000, 24.0);
+        let at = RunPosition { step: 6000, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        assert!(close(m.remaining_s(&at, 256).unwrap(), 96.0));
+    }
+
+    /// Constant costs per unit of work, for a simulated run.
+    struct Costs {
+        seed: f64,
+        unsup: f64,
+        learning: f64,
+        spr_per_sample_epoch: f64,
+        round_rest_per_label: f64,
+        evaluation: f64,
+    }
+
+    /// A run of `s` at `costs`, as `reed-local` makes it (before each step: the evaluation if
+    /// due, the round if due; then the step), observed every `every` steps. Returns
+    /// (step, the model's ETA, the true seconds left) at each observation.
+    fn simulate(s: &Schedule, costs: &Costs, every: u64) -> Vec<(u64, Option<f64>, f64)> {
+        /// What happened since the last observation.
+        #[derive(Default)]
+        struct Since {
+            step: u64,
+            loop_s: f64,
+            replay_sizes: Vec<u64>,
+            spr_s: f64,
+            answered: std::ops::Range<usize>,
+            rest_s: f64,
+            evaluations: u64,
+            evaluation_s: f64,
+        }
+        let mut m = EtaModel::new(s.clone());
+        let (plan, spr) = (s.rounds.unwrap(), s.spr.unwrap());
+        let (mut clock, mut rounds, mut seen) = (0.0, Vec::new(), Vec::new());
+        let mut since = Since::default();
+        for t in 0..s.total_steps {
+            if t > 0 && t % s.eval_frequency == 0 {
+                clock += costs.evaluation;
+                since.evaluations += 1;
+                since.evaluation_s += costs.evaluation;
+            }
+            let due = plan.first_step + rounds.len() as u64 * plan.interact;
+            if rounds.len() < plan.count && t == due {
+                let spr_s = costs.spr_per_sample_epoch * spr.sample_epochs(s.replay_at(t));
+                let rest_s = costs.round_rest_per_label * plan.labels_after(rounds.len()) as f64;
+                clock += spr_s + rest_s;
+                since.replay_sizes.push(s.replay_at(t));
+                since.spr_s += spr_s;
+                since.answered.end = rounds.len() + 1;
+                since.rest_s += rest_s;
+                rounds.push(t);
+            }
+            let step_s = if t < s.seed_steps {
+                costs.seed
+            } else if t < s.unsup_end {
+                costs.unsup
+            } else {
+                costs.learning
+            };
+            clock += step_s;
+            since.loop_s += step_s;
+            if (t + 1) % every == 0 {
+                m.observe_steps(since.step, t + 1, since.loop_s);
+                if !since.replay_sizes.is_empty() {
+                    m.observe_spr(&since.replay_sizes, since.spr_s);
+                }
+                m.observe_rounds(since.answered.clone(), since.rest_s);
+                m.observe_evaluations(since.evaluations, since.evaluation_s);
+                let answered = rounds.len()..rounds.len();
+                since = Since { step: t + 1, answered, ..Since::default() };
+                let at = RunPosition {
+                    step: t + 1,
+                    rounds_begun: rounds.len(),
+                    last_round_step: rounds.last().copied(),
+                    rounds_unanswered: 0,
+                };
+                seen.push((t + 1, m.remaining_s(&at, 256), clock));
+            }
+        }
+        clock += costs.evaluation; // the final one
+        seen.into_iter().map(|(step, eta, at)| (step, eta, clock - at)).collect()
+    }
+
+    #[test]
+    fn at_constant_costs_the_eta_goes_down_step_by_step_and_is_the_time_left() {
+        let s = Schedule { evaluation_steps: 5000, ..quick_reed() };
+        let costs = Costs {
+            seed: 0.0005,
+            unsup: 0.006,
+            learning: 0.004,
+            spr_per_sample_epoch: 0.0005,
+            round_rest_per_label: 0.1,
+            evaluation: 3.0,
+        };
+        let seen = simulate(&s, &costs, 1000);
+        // Every kind of work is measured once by the observation at 6000 (seed steps at
+        // 1000, an evaluation at 3000, unsupervised steps, the first round and learning
+        // steps at 6000); from there the estimate is exact, and falls at each line.
+        let measured: Vec<(u64, f64, f64)> = seen
+            .iter()
+            .filter(|(step, ..)| *step >= 6000)
+            .map(|&(step, eta, left)| (step, eta.unwrap(), left))
+            .collect();
+        assert_eq!(measured.len(), 25);
+        for (step, eta, left) in &measured {
+            assert!((eta - left).abs() < 1e-6, "step {step}: ETA {eta}, {left} left");
+        }
+        for w in measured.windows(2) {
+            assert!(w[1].1 < w[0].1, "the ETA went up: {:?} then {:?}", w[0], w[1]);
+        }
+        // Before, the fallbacks stand in once a step with an update is measured; at 1000,
+        // with seed steps alone, there is no estimate.
+        assert_eq!(seen[0], (1000, None, seen[0].2));
+        assert!(seen[1..].iter().all(|(_, eta, _)| eta.is_some_and(|s| s.is_finite() && s > 0.0)));
+    }
+
+    #[test]
+    fn an_unmeasured_phase_takes_the_other_update_phases_rate_and_spr_the_updates_per_sample_rate() {
+        let mut m = EtaModel::new(quick_reed());
+        let at = |step| RunPosition { step, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        assert_eq!(m.remaining_s(&at(0), 256), None, "nothing measured");
+        // Seed steps say nothing of an update's cost: no estimate while steps with updates
+        // remain; within the seed phase, a SAC run's seed steps alone are estimated.
+        m.observe_steps(0, 500, 0.25);
+        assert_eq!(m.remaining_s(&at(500), 256), None);
+        let seed_only = Schedule { seed_steps: 30_000, unsup_end: 30_000, rounds: None, spr: None, ..quick_reed() };
+        let mut sac = EtaModel::new(seed_only);
+        sac.observe_steps(0, 500, 0.25);
+        assert!(close(sac.remaining_s(&at(500), 256).unwrap(), 29_500.0 * 0.0005));
+        // Unsupervised steps at 8 ms: the learning phase's until its own are measured, and
+        // an SPR sample-epoch 8 ms / 256.
+        m.observe_steps(500, 1000, 0.25);
+        m.observe_steps(1000, 2000, 8.0);
+        let r = m.remaining(&at(2000), 256).unwrap();
+        assert!(close(r.steps_s, 28_000.0 * 0.008), "{r:?}");
+        let sample_epochs = 0.8 * 20.0 * (5000.0 + 10_000.0 + 15_000.0 + 20_000.0 + 25_000.0);
+        assert!(close(r.spr_s, sample_epochs * 0.008 / 256.0), "{r:?}");
+        assert_eq!(r.rounds_s, 0.0, "no round measured: its rest counts nothing");
+    }
+
+    #[test]
+    fn evaluations_in_process_cost_their_env_steps_at_the_seed_rate_until_one_is_measured() {
+        let mut m = EtaModel::new(Schedule { rounds: None, spr: None, evaluation_steps: 5000, ..quick_reed() });
+        m.observe_steps(0, 1000, 0.5);
+        m.observe_steps(1000, 2000, 8.0);
+        let at = |step| RunPosition { step, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        // Evaluations at 2500, 5000 … 27 500 and the final one: 12, each 5000 × the seed
+        // steps' 0.5 ms.
+        assert_eq!(m.schedule.evaluations_to_come(2000), 12);
+        assert!(close(m.remaining(&at(2000), 256).unwrap().evaluations_s, 12.0 * 2.5));
+        m.observe_evaluations(1, 4.0);
+        assert!(close(m.remaining(&at(3000), 256).unwrap().evaluations_s, 11.0 * 4.0));
+        // The one at a step is still to come at that step; after the last, only the final.
+        assert_eq!(m.schedule.evaluations_to_come(2500), 12);
+        assert_eq!(m.schedule.evaluations_to_come(2501), 11);
+        assert_eq!(m.schedule.evaluations_to_come(29_999), 1);
+        assert_eq!(m.schedule.evaluations_to_come(0), 12);
+    }
+
+    #[test]
+    fn steps_with_no_time_of_their_own_take_the_time_that_came_before_them() {
+        // A stretch with no step (the loop idle for its actors) joins the next steps' time.
+        let mut m = EtaModel::new(quick_reed());
+        m.observe_steps(6000, 6000, 3.0);
+        m.observe_steps(6000, 7000, 1.0);
+        let at = RunPosition { step: 7000, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0 };
+        assert!(close(m.remaining(&at, 256).unwrap().steps_s, 23_000.0 * 0.004));
+    }
+
+    #[test]
+    fn an_overdue_round_begins_now_and_later_ones_follow_it() {
+        let s = quick_reed();
+        // The first round waited (a query out blocks the next): at 12 000 the second is due.
+        let at = RunPosition { step: 12_000, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 1 };
+        assert_eq!(s.rounds_to_come(&at), [12_000, 17_000, 22_000, 27_000]);
+        let at = RunPosition { step: 26_000, rounds_begun: 4, last_round_step: Some(25_500), rounds_unanswered: 0 };
+        assert!(s.rounds_to_come(&at).is_empty(), "a round at or past the last step never begins");
+    }
+
+    #[test]
+    fn the_presets_schedules() {
+        let of = |preset: &str| {
+            let cfg = preset.parse::<reed_common::presets::Preset>().unwrap().config();
+            Schedule::of(&cfg, cfg.task.parse().unwrap(), 0)
+        };
+        let start = RunPosition { step: 0, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        let tiny = of("tiny/cheetah-run/reed-contrastive/50/oracle");
+        assert_eq!(tiny.rounds_to_come(&start), [2000, 2300, 2600, 2900, 3200]);
+        assert_eq!(tiny.spr, Some(SprWork { epochs: 1, batch_size: 12, max_steps: None }));
+        let quick = of("quick/cheetah-run/reed-contrastive/100/oracle");
+        assert_eq!(quick.rounds_to_come(&start), [5000, 10_000, 15_000, 20_000, 25_000]);
+        assert_eq!((quick.seed_steps, quick.unsup_end, quick.spr.unwrap().epochs), (1000, 5000, 20));
+        assert_eq!(of("quick/cheetah-run/pebble/100/oracle").spr, None);
+        assert_eq!(of("quick/cheetah-run/sac").rounds, None);
+    }
+}
