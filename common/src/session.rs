@@ -205,23 +205,23 @@ pub struct DropCounter {
 }
 
 impl DropCounter {
-    /// Counts a dropped message under (key, kind), logging the first of each kind. Keys past
-    /// [`DropCounter::MAX_KEYS`] are counted under `"other keys"`: a peer putting garbage on
-    /// ever new keys neither floods the log nor grows the table.
+    /// Counts a dropped message under (key, kind), logging the first of each (key, kind): a
+    /// forged join and a forged evaluation are two problems, and the first logged must not
+    /// hide the second. Keys past [`DropCounter::MAX_KEYS`] are counted under `"other keys"`:
+    /// a peer putting garbage on ever new keys neither floods the log nor grows the table.
     pub fn record(&self, key: &str, err: &WireError) {
         self.total.fetch_add(1, Ordering::Relaxed);
         let mut c = self.counts.lock().expect("no panics while counting");
-        let first_of_kind = !c.keys().any(|(_, kind)| *kind == err.kind());
         let key = if c.len() < Self::MAX_KEYS || c.contains_key(&(key.to_string(), err.kind())) {
             key.to_string()
         } else {
             "other keys".to_string()
         };
-        if first_of_kind {
+        if !c.contains_key(&(key.clone(), err.kind())) {
             tracing::warn!(
                 key,
                 kind = err.kind(),
-                "dropping a bad message: {err} (further drops of this kind are counted, not logged)"
+                "dropping a bad message: {err} (further drops of this kind on this key are counted, not logged)"
             );
         }
         *c.entry((key, err.kind())).or_insert(0) += 1;

@@ -259,7 +259,7 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
         assert!(!out.contains(" 0 bad messages dropped"), "the actor counted garbage too: {out}");
     }
     let log = learner.log_text();
-    assert!(log.contains("dropping a bad message"), "drops are logged (once per kind)");
+    assert!(log.contains("dropping a bad message"), "drops are logged (once per key and kind)");
     assert!(teacher.log_text().contains("dropping a bad message"), "the teacher saw and dropped garbage");
 }
 
