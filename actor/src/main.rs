@@ -233,6 +233,8 @@ fn try_main() -> Result<()> {
         }
         Command::Run { run, task, id, envs, seed, batch, crash_after, destabilise_at, transport } => {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
+            let most = reed_common::wire::MAX_ENVS as usize;
+            anyhow::ensure!(envs <= most, "--envs {envs}: at most {most} (each env is a replay stream on the learner)");
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let transport = transport.apply(&Default::default())?;
             let mut session = transport.open()?;

@@ -518,6 +518,11 @@ impl RunConfig {
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
+        /// Threads a run may ask for.
+        const MAX_THREADS: usize = 1024;
+        /// The widest network (hidden_dim² × hidden_depth): 256 MB of f32 weights, and more
+        /// for its optimiser; bigger than any CPU here steps in reasonable time.
+        const MAX_NET_WEIGHTS: u64 = 1 << 26;
         let bad = |field, reason: &str| Err(ConfigError::Invalid { field, reason: reason.to_string() });
         if crate::keys::RunKeys::new(&self.name).is_err() {
             return bad("name", "1-64 characters of [A-Za-z0-9_-]");
@@ -531,8 +536,9 @@ impl RunConfig {
         if self.eval_frequency == 0 {
             return bad("eval_frequency", "must be positive");
         }
-        if self.device.threads == 0 {
-            return bad("device.threads", "must be positive");
+        // (Each thread is a stack and an OpenMP worker: a hundred thousand abort the process.)
+        if !(1..=MAX_THREADS).contains(&self.device.threads) {
+            return bad("device.threads", "must be in 1..=1024");
         }
         // Every number in range and finite, sizes bounded by what this machine could hold:
         // a NaN rate or a negative temperature otherwise trains on silently, and a huge size
@@ -541,14 +547,15 @@ impl RunConfig {
         let unit = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v <= 1.0);
         let within = |x: Option<usize>, hi: usize| x.is_none_or(|v| (1..=hi).contains(&v));
         let s = &self.sac;
-        for (field, ok) in [
-            ("sac.lr", positive(s.lr)),
-            ("sac.alpha_lr", positive(s.alpha_lr)),
-            ("sac.init_temperature", positive(s.init_temperature)),
-        ] {
+        // A learning rate above 1 (B-Pref's are 1e-4 … 1e-3) diverges at the first update.
+        let rate = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v <= 1.0);
+        for (field, ok) in [("sac.lr", rate(s.lr)), ("sac.alpha_lr", rate(s.alpha_lr))] {
             if !ok {
-                return bad(field, "must be a positive, finite number");
+                return bad(field, "must be a learning rate in (0, 1]");
             }
+        }
+        if !s.init_temperature.is_none_or(|t| t > 0.0 && t <= 1e3) {
+            return bad("sac.init_temperature", "must be in (0, 1000]");
         }
         for (field, ok) in [("sac.discount", unit(s.discount)), ("sac.tau", unit(s.tau))] {
             if !ok {
@@ -563,6 +570,10 @@ impl RunConfig {
         }
         if !within(s.hidden_depth, 16) {
             return bad("sac.hidden_depth", "must be in 1..=16");
+        }
+        let (h, d) = (s.hidden_dim.unwrap_or(1024), s.hidden_depth.unwrap_or(3));
+        if (h.max(0) as u64).pow(2) * d as u64 > MAX_NET_WEIGHTS {
+            return bad("sac.hidden_dim", "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)");
         }
         if s.critic_target_update_frequency == Some(0) || s.actor_update_frequency == Some(0) {
             return bad("sac.critic_target_update_frequency", "update frequencies must be positive");
@@ -586,10 +597,8 @@ impl RunConfig {
                     return bad(field, "must be positive");
                 }
             }
-            if let Some(lr) = p.lr
-                && !(lr > 0.0 && lr.is_finite())
-            {
-                return bad("ppo.lr", "must be a positive number");
+            if !rate(p.lr) {
+                return bad("ppo.lr", "must be a learning rate in (0, 1]");
             }
             if let Some(c) = p.clip
                 && !(c > 0.0 && c < 1.0)
@@ -616,6 +625,13 @@ impl RunConfig {
             }
             if p.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) || !within(p.hidden_depth, 16) {
                 return bad("ppo.hidden_dim", "hidden_dim in 1..=16384, hidden_depth in 1..=16");
+            }
+            let (h, d) = (p.hidden_dim.unwrap_or(1024), p.hidden_depth.unwrap_or(3));
+            if (h.max(0) as u64).pow(2) * d as u64 > MAX_NET_WEIGHTS {
+                return bad(
+                    "ppo.hidden_dim",
+                    "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)",
+                );
             }
         }
         if self.replay_capacity == Some(0) {
@@ -648,14 +664,20 @@ impl RunConfig {
                 if p.num_interact == 0 {
                     return bad("pebble.num_interact", "must be positive");
                 }
-                if p.knn_k == 0 {
-                    return bad("pebble.knn_k", "must be positive");
+                // (Each state-entropy reward sorts k distances per row: B-Pref's k is 5.)
+                if !(1..=1024).contains(&p.knn_k) {
+                    return bad("pebble.knn_k", "must be in 1..=1024");
+                }
+                if let Some((state, action)) = p.embed
+                    && !((1..=16_384).contains(&state) && (1..=16_384).contains(&action))
+                {
+                    return bad("pebble.embed", "[state, action] embedding sizes, each in 1..=16384");
                 }
                 if p.reward_train_batch == Some(0) {
                     return bad("pebble.reward_train_batch", "must be positive");
                 }
-                if !positive(Some(p.reward_lr)) {
-                    return bad("pebble.reward_lr", "must be a positive, finite number");
+                if !rate(Some(p.reward_lr)) {
+                    return bad("pebble.reward_lr", "must be a learning rate in (0, 1]");
                 }
                 if p.segment > 10_000 {
                     return bad("pebble.segment", "must be at most 10000 (and at most an episode)");
@@ -673,8 +695,11 @@ impl RunConfig {
             if r.batch_size == Some(0) || r.epochs == Some(0) || r.k_step == Some(0) {
                 return bad("reed.batch_size", "batch_size, epochs and k_step must be positive");
             }
-            if !positive(r.lr) || !positive(r.temperature) {
-                return bad("reed.lr", "lr and temperature must be positive, finite numbers");
+            if !rate(r.lr) {
+                return bad("reed.lr", "must be a learning rate in (0, 1]");
+            }
+            if !positive(r.temperature) {
+                return bad("reed.temperature", "must be a positive, finite number");
             }
             if r.comparison_dim.is_some_and(|c| !(1..=4096).contains(&c)) {
                 return bad("reed.comparison_dim", "must be in 1..=4096");
@@ -814,11 +839,26 @@ mod tests {
             ("pebble.reward_lr=-0.1", "pebble.reward_lr"),
             ("pebble.segment=100000", "pebble.segment"),
             ("reed.lr=nan", "reed.lr"),
-            ("reed.temperature=0", "reed.lr"),
+            ("reed.temperature=0", "reed.temperature"),
+            // What passed validation and then crashed or misled (the reliability audit's T12).
+            ("sac.lr=1e300", "sac.lr"),
+            ("sac.alpha_lr=2", "sac.alpha_lr"),
+            ("sac.init_temperature=1e300", "sac.init_temperature"),
+            ("device.threads=100000", "device.threads"),
+            ("pebble.embed=[-3, 0]", "pebble.embed"),
+            ("pebble.embed=[20, 0]", "pebble.embed"),
+            ("pebble.knn_k=1000000000", "pebble.knn_k"),
+            ("pebble.reward_lr=10", "pebble.reward_lr"),
+            ("reed.lr=1e300", "reed.lr"),
         ] {
             let e = base.with_overrides(&[set.to_string()]).unwrap_err().to_string();
             assert!(e.contains(&format!("`{field}`")), "{set}: {e}");
         }
+        let wide = ["sac.hidden_dim=16384".to_string(), "sac.hidden_depth=16".to_string()];
+        let e = base.with_overrides(&wide).unwrap_err().to_string();
+        assert!(e.contains("`sac.hidden_dim`") && e.contains("2^26"), "{e}");
+        // The widest networks reed's presets use still pass.
+        base.with_overrides(&["sac.hidden_dim=1024".to_string(), "sac.hidden_depth=3".to_string()]).unwrap();
     }
 
     #[test]
@@ -854,7 +894,7 @@ mod tests {
         let e = RunConfig::from_toml(&format!("{MINIMAL}[sac]\nlearning_rate = 1.0\n")).unwrap_err().to_string();
         assert!(e.contains("learning_rate"), "{e}");
         let e = RunConfig::from_toml(&format!("{MINIMAL}[sac]\nlr = -1.0\n")).unwrap_err().to_string();
-        assert_eq!(e, "config: `sac.lr`: must be a positive, finite number");
+        assert_eq!(e, "config: `sac.lr`: must be a learning rate in (0, 1]");
         let e = RunConfig::from_toml(&MINIMAL.replace("\"true\"", "\"human\"")).unwrap_err().to_string();
         assert!(e.contains("human"), "{e}");
         let e = RunConfig::from_toml(&MINIMAL.replace("r1", "a/b")).unwrap_err().to_string();
@@ -936,7 +976,7 @@ mod tests {
         assert_eq!(crate::cli::message(&err), want);
         std::fs::write(&path, format!("{MINIMAL}[sac]\nlr = -1.0\n")).unwrap();
         let err = RunConfig::from_file(&path).unwrap_err();
-        let want = format!("{}: `sac.lr`: must be a positive, finite number", path.display());
+        let want = format!("{}: `sac.lr`: must be a learning rate in (0, 1]", path.display());
         assert_eq!((err.to_string(), crate::cli::message(&err)), (want.clone(), want));
         std::fs::remove_file(&path).unwrap();
         let err = RunConfig::from_file(&path).unwrap_err();

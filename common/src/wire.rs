@@ -122,11 +122,13 @@ pub struct Join {
     pub sent: u64,
     pub next_seq: u64,
 }
+/// Envs one actor may step (each becomes a replay stream on the learner).
+pub const MAX_ENVS: u32 = 4096;
+
 impl Message for Join {
     fn validate(&self) -> Result<(), WireError> {
-        // Each env becomes a replay stream on the learner.
-        if !(1..=4096).contains(&self.envs) {
-            return Err(WireError::Value(format!("{} envs (1 to 4096)", self.envs)));
+        if !(1..=MAX_ENVS).contains(&self.envs) {
+            return Err(WireError::Value(format!("{} envs (1 to {MAX_ENVS})", self.envs)));
         }
         Ok(())
     }
@@ -167,6 +169,24 @@ impl TransitionBatch {
     }
     pub fn is_empty(&self) -> bool {
         self.reward.is_empty()
+    }
+
+    /// The first value outside a task's bounds (`reed_envs::TaskName::bounds`: what its
+    /// physics can produce), naming it; `None` when every value is inside. Finite but huge
+    /// values (1e30) pass [`Message::validate`] and would turn a learner's losses NaN.
+    pub fn outside_bounds(&self, obs_abs: f32, qpos_abs: f32, reward: (f32, f32)) -> Option<String> {
+        let columns: [(&str, &[f32], f32); 3] =
+            [("obs", &self.obs, obs_abs), ("next_obs", &self.next_obs, obs_abs), ("qpos", &self.qpos, qpos_abs)];
+        for (what, v, bound) in columns {
+            if let Some(i) = v.iter().position(|x| x.abs() > bound) {
+                return Some(format!("{what}[{i}] is {:e}, beyond the task's ±{bound:e}", v[i]));
+            }
+        }
+        let (lo, hi) = reward;
+        self.reward
+            .iter()
+            .position(|r| !(lo..=hi).contains(r))
+            .map(|i| format!("reward[{i}] is {:e}, outside the task's [{lo}, {hi}]", self.reward[i]))
     }
 }
 

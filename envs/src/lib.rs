@@ -80,6 +80,29 @@ impl TaskName {
         TaskSizes { obs_dim, act_dim, nq, episode_len }
     }
 
+    /// What the task's physics can produce, with margin: a transition outside these came
+    /// from no honest actor (a learner refuses it; `tests/task_bounds.rs` holds the most
+    /// violent episodes to a tenth of each).
+    pub const fn bounds(self) -> TaskBounds {
+        // Rewards: dm_control's are products of `rewards.tolerance` terms, in [0, 1]
+        // (suite/walker.py, cheetah.py, quadruped.py `get_reward`); Meta-World v3 scales every
+        // reward to [0, 10] (metaworld/envs/sawyer_*_v3.py `compute_reward`); point-mass-reach
+        // is ours, in [0, 1] like the suite.
+        let (obs_abs, qpos_abs, reward) = match self {
+            // Observations: dm_control's are orientations, heights and velocities (and
+            // quadruped's IMU and contact forces); violent episodes reach 63 (walker), 29
+            // (cheetah) and 321 (quadruped), a trained runner some more. Positions: the root
+            // travels, at most a few m/s over an episode's 10–25 s.
+            TaskName::WalkerWalk | TaskName::CheetahRun => (1e4, 1e4, (0.0, 1.0)),
+            TaskName::QuadrupedWalk => (1e5, 1e4, (0.0, 1.0)),
+            // A bounded arena (|obs| reaches 4).
+            TaskName::PointMassReach => (1e2, 1e2, (0.0, 1.0)),
+            // Positions in metres and quaternions inside the robot's workspace (|obs| ≤ 1).
+            TaskName::ButtonPress | TaskName::SweepInto => (1e2, 1e3, (0.0, 10.0)),
+        };
+        TaskBounds { obs_abs, qpos_abs, reward }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             TaskName::WalkerWalk => "walker-walk",
@@ -112,6 +135,17 @@ pub struct TaskSizes {
     pub act_dim: usize,
     pub nq: usize,
     pub episode_len: usize,
+}
+
+/// The values a task's transitions can hold ([`TaskName::bounds`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskBounds {
+    /// Every observation component's magnitude is at most this.
+    pub obs_abs: f32,
+    /// Every physics position's magnitude (what a page renders) is at most this.
+    pub qpos_abs: f32,
+    /// A step's reward lies in `[reward.0, reward.1]`.
+    pub reward: (f32, f32),
 }
 
 /// Shapes and bounds of a task, fixed for its lifetime.

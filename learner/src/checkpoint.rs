@@ -103,9 +103,12 @@ fn truncate(path: &Path, len: u64) -> Result<(), CoreError> {
     Ok(())
 }
 
-/// Everything of a [`LearnerCore`] that is not a tensor, as it goes into `state.bin`.
+/// Everything of a [`LearnerCore`] that is not a tensor, as it goes into `state.bin`. The
+/// replay buffer is borrowed when written (the largest thing a run holds: no second copy of
+/// it for a checkpoint, which a replay sized to the memory could not afford) and owned when
+/// read.
 #[derive(serde::Serialize, serde::Deserialize)]
-pub(super) struct CoreState {
+pub(super) struct CoreState<'a> {
     config: String,
     step: u64,
     reset_at: Option<u64>,
@@ -115,7 +118,7 @@ pub(super) struct CoreState {
     recent_returns: Vec<f64>,
     episodes: u64,
     rng: ChaCha8Rng,
-    replay: ReplayBuffer,
+    replay: std::borrow::Cow<'a, ReplayBuffer>,
     pebble: Option<PebbleState>,
     /// PPO's observation statistics (the open round's rollout is not kept: a resumed run
     /// starts a fresh round).
@@ -175,6 +178,11 @@ impl LearnerCore {
                 probe: p.probe.clone(),
             }
         });
+        // A diverged network is never written over the last good checkpoint.
+        if let Some((name, _)) = tensors.iter().find(|(_, t)| t.isfinite().all().int64_value(&[]) == 0) {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(self.diverged("checkpointing", format!("parameter `{name}` holds a value that is not finite")));
+        }
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
         let models = tmp.join("models.pt");
         Tensor::save_multi(&named, &models).map_err(|e| ckpt_err(&models, e))?;
@@ -189,7 +197,7 @@ impl LearnerCore {
             recent_returns: self.recent_returns.clone(),
             episodes: self.episodes,
             rng: self.rng.clone(),
-            replay: self.replay.clone(),
+            replay: std::borrow::Cow::Borrowed(&self.replay),
             pebble,
             ppo_obs_norm: match &self.agent {
                 Agent::Sac(_) => None,
@@ -216,6 +224,7 @@ impl LearnerCore {
         std::fs::rename(&tmp, &dir).map_err(io("putting the checkpoint in place"))?;
         sync_out()?;
         let _ = std::fs::remove_dir_all(&old);
+        self.checkpointed.set(Some(self.step));
         Ok(())
     }
 
@@ -280,12 +289,13 @@ impl LearnerCore {
             }
         }
         core.step = state.step;
+        core.checkpointed.set(Some(state.step));
         core.reset_at = state.reset_at;
         (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
         core.recent_returns = state.recent_returns;
         core.episodes = state.episodes;
         core.rng = state.rng;
-        core.replay = state.replay;
+        core.replay = state.replay.into_owned();
         // The checkpoint's open episodes cannot go on: their steps after it went with the
         // process, and no stream continues (reed-local begins a fresh episode on a stream of
         // its own; the learner service numbers its actors' streams from 0 again, so a new

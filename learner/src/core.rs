@@ -47,7 +47,7 @@ use crate::reed::{Reed, ReedConfig};
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
 use crate::reward::{RewardConfig, RewardEnsemble};
 use crate::run_dir::{self, RunLock};
-use crate::sac::{Batch, Sac};
+use crate::sac::{Batch, Sac, UpdateStats};
 use crate::task_defaults::{ppo_config, reed_config, reward_config, sac_config};
 
 pub use crate::error::CoreError;
@@ -251,6 +251,9 @@ pub struct LearnerCore {
     window: (Instant, u64),
     /// Where the wall time goes, by phase (the driver adds its own: env, act, evaluation).
     pub profile: Profile,
+    /// The step of the last checkpoint this process wrote or resumed from (a diverged run
+    /// names it).
+    pub(crate) checkpointed: std::cell::Cell<Option<u64>>,
     /// No second learner writes this run's directory while this one lives.
     _lock: RunLock,
 }
@@ -290,7 +293,9 @@ impl LearnerCore {
         // not by the allocator aborting the process.
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
         let row_bytes = 4 * (2 * dims.obs_dim + dims.act_dim + dims.qpos_dim + 3);
-        let need = capacity.saturating_mul(row_bytes) as u64;
+        // (A resume holds `state.bin`'s bytes while it decodes the buffer from them; a
+        // checkpoint writes the buffer from where it lies.)
+        let need = capacity.saturating_mul(row_bytes).saturating_mul(1 + usize::from(resuming)) as u64;
         if let Some(have) = available_memory()
             && need > have
         {
@@ -303,6 +308,20 @@ impl LearnerCore {
                     have as f64 / 1e9
                 ),
             });
+        }
+        if let Some(p) = &cfg.pebble {
+            // The first round needs its unsupervised phase done and one whole episode.
+            let first = (cfg.seed_steps() + p.num_unsup_steps).max(dims.episode_len as u64);
+            if cfg.num_train_steps <= first {
+                return Err(CoreError::Config {
+                    field: "num_train_steps",
+                    reason: format!(
+                        "{} steps ask for no label: the first feedback round can come only after step {first} \
+                         (num_seed_steps + pebble.num_unsup_steps, and one whole {}-step episode of {task})",
+                        cfg.num_train_steps, dims.episode_len
+                    ),
+                });
+            }
         }
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
@@ -363,6 +382,7 @@ impl LearnerCore {
             start: Instant::now(),
             window: (Instant::now(), 0),
             profile: Profile::default(),
+            checkpointed: std::cell::Cell::new(None),
             _lock: lock,
         })
     }
@@ -459,13 +479,45 @@ impl LearnerCore {
         }
     }
 
-    fn sac_update(&mut self, column: RewardColumn) {
+    fn sac_update(&mut self, column: RewardColumn) -> Result<(), CoreError> {
         let b = self.batch(column);
-        let Agent::Sac(sac) = &mut self.agent else { return };
+        let Agent::Sac(sac) = &mut self.agent else { return Ok(()) };
         let stats = sac.update(&b, self.step);
+        self.sac_stats(&stats, "the SAC update")
+    }
+
+    /// Keeps a SAC update's numbers, or stops the run if one of them is not finite.
+    fn sac_stats(&mut self, stats: &UpdateStats, phase: &'static str) -> Result<(), CoreError> {
         (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
         self.actor_loss = stats.actor_loss.or(self.actor_loss);
         self.entropy = stats.entropy.or(self.entropy);
+        self.finite(
+            phase,
+            &[
+                ("the critic loss", Some(stats.critic_loss)),
+                ("the actor loss", stats.actor_loss),
+                ("the temperature loss", stats.alpha_loss),
+                ("the temperature α", Some(stats.alpha)),
+            ],
+        )
+    }
+
+    /// Stops the run at the first of `values` that is not finite: a NaN spreads through every
+    /// update after it, and a run that goes on from one reports numbers that mean nothing
+    /// (and would checkpoint it over the last good state).
+    pub(crate) fn finite(&self, phase: &'static str, values: &[(&str, Option<f64>)]) -> Result<(), CoreError> {
+        match values.iter().find_map(|(what, v)| v.filter(|v| !v.is_finite()).map(|v| (what, v))) {
+            None => Ok(()),
+            Some((what, v)) => Err(self.diverged(phase, format!("{what} is {v}"))),
+        }
+    }
+
+    pub(crate) fn diverged(&self, phase: &'static str, what: String) -> CoreError {
+        let resume = match self.checkpointed.get() {
+            Some(step) => format!("the last checkpoint (step {step}) is untouched: `--resume` goes on from it"),
+            None => "no checkpoint was written before it".to_string(),
+        };
+        CoreError::Diverged { step: self.step, phase, what, resume }
     }
 
     /// B-Pref's order before environment step [`LearnerCore::step`] (`train_SAC.py`'s and
@@ -497,7 +549,7 @@ impl LearnerCore {
         {
             return Ok(Proceed::Hold);
         }
-        self.update();
+        self.update()?;
         Ok(Proceed::Update)
     }
 
@@ -526,7 +578,7 @@ impl LearnerCore {
 
     /// The agent update B-Pref runs before the `step()`-th environment step (SAC; PPO updates
     /// once per round, [`LearnerCore::ppo_update`]).
-    pub fn update(&mut self) {
+    pub fn update(&mut self) -> Result<(), CoreError> {
         let step = self.step;
         let seed_steps = self.cfg.seed_steps();
         if matches!(self.agent, Agent::Ppo(_))
@@ -535,16 +587,16 @@ impl LearnerCore {
             || self.reset_at == Some(step)
         {
             // (After the first answer the critic reset's updates were this step's.)
-            return;
+            return Ok(());
         }
         let t0 = Instant::now();
         let Some(p) = self.pebble.as_ref() else {
-            self.sac_update(if self.frozen.is_some() { RewardColumn::Predicted } else { RewardColumn::True });
+            self.sac_update(if self.frozen.is_some() { RewardColumn::Predicted } else { RewardColumn::True })?;
             self.profile.add(Phase::Sac, t0.elapsed());
-            return;
+            return Ok(());
         };
         if p.feedback.rounds > 0 {
-            self.sac_update(RewardColumn::Predicted);
+            self.sac_update(RewardColumn::Predicted)?;
             self.profile.add(Phase::Sac, t0.elapsed());
         } else if step > seed_steps {
             // Unsupervised pre-training (and its continuation while the first answer is out):
@@ -553,13 +605,12 @@ impl LearnerCore {
             let p = self.pebble.as_mut().expect("checked");
             let all = all_observations(&self.replay, self.device);
             b.reward = intrinsic_reward(&b.obs, &all, p.cfg.knn_k, self.cfg.device.engine, &mut p.entropy_stats);
-            let Agent::Sac(sac) = &mut self.agent else { return };
+            let Agent::Sac(sac) = &mut self.agent else { return Ok(()) };
             let stats = sac.update(&b, step);
-            (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
-            self.actor_loss = stats.actor_loss.or(self.actor_loss);
-            self.entropy = stats.entropy.or(self.entropy);
+            self.sac_stats(&stats, "the unsupervised SAC update (state entropy)")?;
             self.profile.add(Phase::StateEntropy, t0.elapsed());
         }
+        Ok(())
     }
 
     /// PPO's update at the end of a round, on the rollout pushed since the last one: the
@@ -596,9 +647,14 @@ impl LearnerCore {
         let stats = agent.ppo.update(&flat, &rewards, epochs, &mut self.rng);
         agent.updates += 1;
         self.critic_loss = stats.value_loss;
+        let updates = agent.updates;
+        self.finite(
+            "the PPO update",
+            &[("the policy loss", Some(stats.policy_loss)), ("the value loss", Some(stats.value_loss))],
+        )?;
         self.metrics.write(&MetricsLine::PpoUpdate {
             step: self.step,
-            update: agent.updates,
+            update: updates,
             samples: stats.samples,
             streams: flat.spans.len(),
             reward: source,
@@ -637,6 +693,10 @@ impl LearnerCore {
             self.profile.add(Phase::Spr, t0.elapsed());
             (st, t0.elapsed().as_secs_f64() * 1e3)
         });
+        if let Some((st, _)) = &reed_stats {
+            self.finite("REED's self-supervised training", &[("its last loss", Some(st.last_loss))])?;
+        }
+        let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
         let t0 = Instant::now();
         let round = p.feedback.begin(&q, &p.ens, &self.replay, step, &mut self.rng)?;
         self.profile.add(Phase::Query, t0.elapsed());
@@ -690,6 +750,10 @@ impl LearnerCore {
             p.feedback.apply(round, labels, teacher, &mut p.ens, &mut self.rng)?
         };
         self.profile.add(Phase::RewardTraining, t0.elapsed());
+        if !stats.train.loss.is_finite() {
+            return Err(self.diverged("the reward model's training", format!("its loss is {}", stats.train.loss)));
+        }
+        let p = self.pebble.as_mut().expect("checked");
         let t0 = Instant::now();
         relabel(&mut self.replay, &p.ens);
         let probe = p.probe.get_or_insert_with(|| StabilityProbe::draw(&self.replay, STABILITY_PROBE));
@@ -730,7 +794,7 @@ impl LearnerCore {
                 let mut batches = batches.into_iter();
                 let (last, _) = sac.update_after_reset(reset_update, || batches.next().expect("one batch per update"));
                 if reset_update > 0 {
-                    self.critic_loss = last.critic_loss;
+                    self.sac_stats(&last, "the SAC updates after the critic's reset")?;
                 }
             }
             self.profile.add(Phase::Sac, t0.elapsed());
@@ -1024,6 +1088,58 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("reed-core-memory-{}", std::process::id()));
         let err = LearnerCore::new(&cfg, dims, &dir).err().expect("refused").to_string();
         assert!(err.contains("`replay_capacity`") && err.contains("GB available"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_pebble_run_too_short_for_one_round_is_refused_at_start() {
+        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+        let cfg = "tiny/cheetah-run/pebble/50/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
+        let cfg = cfg.with_overrides(&["num_train_steps=100".into()]).unwrap();
+        let dir = std::env::temp_dir().join(format!("reed-core-short-{}", std::process::id()));
+        let err = LearnerCore::new(&cfg, dims, &dir).err().expect("refused").to_string();
+        assert!(err.contains("`num_train_steps`") && err.contains("ask for no label"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A NaN in the critic (what 1e30 observations or a rate of 1e300 made) stops the run at
+    /// the update that meets it, naming the step, the phase and the checkpoint to go on from;
+    /// no checkpoint is written from the diverged networks, and the last one resumes.
+    #[test]
+    fn a_diverged_update_stops_the_run_and_leaves_the_last_checkpoint_whole() {
+        let (mut core, dir) = ten_step_core("diverged");
+        let seed = core.cfg.seed_steps();
+        for t in 0..seed + 10 {
+            push_step(&mut core, 0, 1.0, t % 10 == 9);
+        }
+        core.update().unwrap();
+        core.checkpoint(&dir).unwrap();
+        let at = core.step();
+        let Agent::Sac(sac) = &mut core.agent else { unreachable!() };
+        tch::no_grad(|| {
+            for (_, mut t) in sac.critic_vs.variables() {
+                let _ = t.fill_(f64::NAN);
+            }
+        });
+        let err = core.update().expect_err("diverged").to_string();
+        assert_eq!(
+            err,
+            format!(
+                "training diverged at step {at}, in the SAC update: the critic loss is NaN; \
+                 the last checkpoint (step {at}) is untouched: `--resume` goes on from it"
+            )
+        );
+        let err = core.checkpoint(&dir).expect_err("not written").to_string();
+        assert!(err.contains("in checkpointing: parameter `") && err.contains("not finite"), "{err}");
+        let cfg = core.cfg.clone();
+        drop(core);
+        let resumed = LearnerCore::resume(&cfg, EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 }, &dir)
+            .expect("the last checkpoint resumes");
+        assert_eq!(resumed.step(), at);
+        let Agent::Sac(sac) = &resumed.agent else { unreachable!() };
+        for (name, t) in sac.critic_vs.variables() {
+            assert_eq!(t.isfinite().all().int64_value(&[]), 1, "{name}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 

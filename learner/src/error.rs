@@ -25,6 +25,10 @@ pub enum CoreError {
     Config { field: &'static str, reason: String },
     #[error("run directory: {0}")]
     Lock(#[from] crate::run_dir::LockError),
+    /// A loss or a parameter left the finite numbers: nothing after it can be trusted, and
+    /// no checkpoint is written from it.
+    #[error("training diverged at step {step}, in {phase}: {what}; {resume}")]
+    Diverged { step: u64, phase: &'static str, what: String, resume: String },
     #[error(
         "{} holds a run already ({what}): `--resume` goes on with it, `--force` starts it over, or give another `--name`",
         dir.display()

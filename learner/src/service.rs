@@ -658,16 +658,38 @@ impl<'a> LearnerService<'a> {
             drops.record(key, &WireError::Shape(why.into()));
             Ok(None)
         };
-        let Some(actor) = self.actors.get_mut(&batch.actor).filter(|a| a.incarnation == batch.incarnation) else {
+        if !self.actors.get(&batch.actor).is_some_and(|a| a.incarnation == batch.incarnation) {
             // A batch of an incarnation that never joined, or one that has been replaced.
             return refuse(&self.drops, "unknown actor incarnation");
-        };
+        }
         let d = core.dims();
         if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize)
             != (d.obs_dim, d.act_dim, d.qpos_dim)
         {
             return refuse(&self.drops, "dimensions differ from the task's");
         }
+        let b = core.task().bounds();
+        if let Some(why) = batch.outside_bounds(b.obs_abs, b.qpos_abs, b.reward) {
+            // No honest actor sends this: the actor is told and forgotten (its later batches
+            // are an unknown incarnation's), the batch counted.
+            self.drops.record(key, &WireError::Value(why.clone()));
+            let why = format!("a batch outside {}'s bounds: {why}", core.task());
+            tracing::error!(actor = %batch.actor, "refusing an actor: {why}");
+            put(
+                &ep.pace,
+                &Pace {
+                    actor: batch.actor.clone(),
+                    incarnation: batch.incarnation,
+                    granted: 0,
+                    policy_version: 0,
+                    finished: true,
+                    refused: Some(why),
+                },
+            )?;
+            self.actors.remove(&batch.actor);
+            return Ok(None);
+        }
+        let Some(actor) = self.actors.get_mut(&batch.actor) else { return Ok(None) };
         if pacing != Pacing::CreditWindow {
             let in_round = self
                 .round

@@ -154,7 +154,8 @@ fn nothing_sent_before_the_token_crashes_stalls_or_fills_the_page() {
     let (s, _) = status(&addr, &token);
     let refused = &s["refused"];
     eprintln!("refused: {refused}");
-    assert!(refused["shed"].as_u64().unwrap() + refused["accept_errors"].as_u64().unwrap() > 0, "{refused}");
+    let closed = ["shed", "reclaimed", "accept_errors"].map(|k| refused[k].as_u64().unwrap());
+    assert!(closed.iter().sum::<u64>() > 0, "{refused}");
     assert!(refused["unauthorised"].as_u64().unwrap() >= 2, "{refused}");
 
     // An idle connection is closed once the head timeout passes.
@@ -166,6 +167,99 @@ fn nothing_sent_before_the_token_crashes_stalls_or_fills_the_page() {
     assert!(waited < Duration::from_secs(20), "an idle connection was held {waited:?}");
     eprintln!("an idle connection closed after {:.1} s ({n} bytes)", waited.as_secs_f64());
     assert!(t.running(), "the teacher is still up: {}", t.log_text());
+}
+
+/// T1 of the turn-3 audit: 260 idle sockets without the token, each reopened as soon as the
+/// server closes it, held for 20 s. Throughout, authorised requests — each on a new
+/// connection, as a page's after a reload — are answered within 1 s, and a page's kept-alive
+/// connection is never the one given up. T13: one `Host` header, and no absolute-form URI
+/// naming another host.
+#[test]
+fn sockets_held_open_without_the_token_do_not_lock_people_out() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    let c = Cluster::new("page_lockout");
+    let port = free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let t = teacher(&c, port, 2048);
+    let token = token(&t);
+    // A page's connection, kept alive from before the siege.
+    let mut page = TcpStream::connect(&addr).unwrap();
+    page.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let ask = |s: &mut TcpStream| -> u16 {
+        write!(s, "GET /api/status HTTP/1.1\r\nHost: {addr}\r\nX-Reed-Token: {token}\r\n\r\n").unwrap();
+        let mut buf = [0u8; 8192];
+        let n = s.read(&mut buf).unwrap_or(0);
+        String::from_utf8_lossy(&buf[..n]).split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0)
+    };
+    assert_eq!(ask(&mut page), 200);
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let reopened = Arc::new(AtomicU64::new(0));
+    let sieges: Vec<_> = (0..4)
+        .map(|_| {
+            let (addr, stop, reopened) = (addr.clone(), stop.clone(), reopened.clone());
+            std::thread::spawn(move || {
+                let mut held: Vec<TcpStream> = Vec::new();
+                while !stop.load(Ordering::Relaxed) {
+                    // Keep 65 open (260 in all): whichever the server closed, open again.
+                    held.retain(|s| {
+                        s.set_nonblocking(true).unwrap();
+                        let mut b = [0u8; 1];
+                        let open = matches!((&*s).read(&mut b), Err(e) if e.kind() == std::io::ErrorKind::WouldBlock);
+                        s.set_nonblocking(false).unwrap();
+                        open
+                    });
+                    while held.len() < 65 {
+                        if let Ok(s) = TcpStream::connect(&addr) {
+                            held.push(s);
+                            reopened.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_secs(1));
+    let end = Instant::now() + Duration::from_secs(20);
+    let (mut asked, mut slowest) = (0, Duration::ZERO);
+    while Instant::now() < end {
+        let t0 = Instant::now();
+        let (code, body) = http("GET", &addr, "/api/status", &[("X-Reed-Token", &token)], None);
+        let took = t0.elapsed();
+        assert_eq!(code, 200, "an authorised request refused during the siege: {body}");
+        assert!(took < Duration::from_secs(1), "an authorised request took {took:?} during the siege");
+        slowest = slowest.max(took);
+        asked += 1;
+        if asked % 10 == 0 {
+            // The page's own connection, idle meanwhile, still answers.
+            assert_eq!(ask(&mut page), 200, "the page's kept-alive connection was given up");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    stop.store(true, Ordering::Relaxed);
+    for s in sieges {
+        s.join().unwrap();
+    }
+    let (s, _) = status(&addr, &token);
+    eprintln!(
+        "{asked} authorised requests, the slowest {slowest:?}; {} sockets opened by the siege; refused: {}",
+        reopened.load(Ordering::Relaxed),
+        s["refused"]
+    );
+    assert!(reopened.load(Ordering::Relaxed) > 260, "the siege reopened what was closed");
+    assert!(s["refused"]["reclaimed"].as_u64().unwrap() > 0, "{}", s["refused"]);
+
+    // T13: two Host headers, or an absolute-form URI for another host, even with the token.
+    let two =
+        format!("GET /api/status HTTP/1.1\r\nHost: {addr}\r\nHost: evil.example\r\nX-Reed-Token: {token}\r\n\r\n");
+    assert_eq!(raw(&addr, two.as_bytes(), Duration::from_secs(5)), Some(421));
+    let absolute =
+        format!("GET http://evil.example/api/status HTTP/1.1\r\nHost: {addr}\r\nX-Reed-Token: {token}\r\n\r\n");
+    assert_eq!(raw(&addr, absolute.as_bytes(), Duration::from_secs(5)), Some(421));
+    let same = format!("GET http://{addr}/api/status HTTP/1.1\r\nHost: {addr}\r\nX-Reed-Token: {token}\r\n\r\n");
+    assert_eq!(raw(&addr, same.as_bytes(), Duration::from_secs(5)), Some(200));
 }
 
 #[test]
@@ -227,8 +321,8 @@ fn a_costly_query_is_refused_and_connections_past_the_limit_are_shed() {
     wait_until("the page to serve again", Duration::from_secs(20), || {
         std::panic::catch_unwind(|| status(&addr, &token)).is_ok()
     });
-    let shed = status(&addr, &token).0["refused"]["shed"].as_u64().unwrap();
-    assert!(shed >= 40, "{shed} of 300 connections shed past the limit of 256");
+    let reclaimed = status(&addr, &token).0["refused"]["reclaimed"].as_u64().unwrap();
+    assert!(reclaimed >= 200, "{reclaimed} of 300 idle connections reclaimed past the 32 unproven slots");
     // A query of the usual size is taken.
     let segment = QuerySegment { rewards: vec![0.0; 50], qpos: vec![0.0; 50 * 9] };
     let q = TeacherQuery { id: 1, pairs: vec![(segment.clone(), segment); 10], budget: 10, ..q };

@@ -9,12 +9,13 @@ use std::time::{Duration, Instant};
 
 use reed_common::keys::RunKeys;
 use reed_common::session::TransportConfig;
-use reed_common::wire::{self, EvalResult, Join, PolicyUpdate, TeacherAnswer};
+use reed_common::wire::{self, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TransitionBatch};
 use reed_common::{Label, trust};
 use reed_tests::{Cluster, assert_labels_exact, bin, wait_until};
 use zenoh::Wait;
 
 const PRESET: &str = "tiny/cheetah-run/reed-contrastive/50/oracle";
+const RUN_LIMIT: Duration = Duration::from_secs(300);
 
 fn credentials(c: &Cluster) -> Vec<PathBuf> {
     let out = std::process::Command::new(bin("reed-learner"))
@@ -143,4 +144,104 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     assert!(!evals.is_empty() && evals.iter().all(|&r| r != 12345.0), "evaluations from a0 only: {evals:?}");
     assert!(a0.wait_exit(Duration::from_secs(20)).success(), "{}", a0.log_text());
     assert!(!a0.log_text().contains("1099511627776"), "the forged policy never reached the actor");
+}
+
+/// A holder of the actor credentials joins under an id of its own (which it may) and sends
+/// finite values no physics makes: observations of 1e30, rewards of 3e38 (the reliability
+/// audit's T3: they made the learner NaN, and the run still exited 0). The learner refuses the
+/// batch, tells that actor why and forgets it; the run goes on with the real actor and ends
+/// with its label budget, every evaluation, and a policy that acts.
+#[test]
+fn values_beyond_the_tasks_physics_are_refused_and_the_run_is_unharmed() {
+    let c = Cluster::new("trust_bounds");
+    let cfg = credentials(&c);
+    let [learner_cfg, teacher_cfg, actor_cfg] = [&cfg[0], &cfg[1], &cfg[2]];
+    let zc = |p: &PathBuf| format!("--zenoh-config={}", p.display());
+    let mut learner = c.learner(PRESET, &[&zc(learner_cfg)]);
+    let _teacher = c.teacher("teacher", &[&zc(teacher_cfg)]);
+    let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &[&zc(actor_cfg)]);
+    wait_until("the run to start", Duration::from_secs(120), || c.step() >= 200);
+
+    let (session, linked) = intruder(&c, Some(actor_cfg), Duration::from_secs(20));
+    let session = session.unwrap();
+    assert!(linked, "the actor's credentials are accepted");
+    let keys = RunKeys::new(&c.run).unwrap();
+    let _alive = session.liveliness().declare_token(keys.alive("actor", "m0").unwrap()).wait().unwrap();
+    let paces = session.declare_subscriber(keys.pace()).wait().unwrap();
+    let join = wire::encode(&Join {
+        actor: "m0".into(),
+        incarnation: 1,
+        task: "cheetah-run".into(),
+        obs_dim: 17,
+        act_dim: 6,
+        qpos_dim: 9,
+        envs: 1,
+        window: 10_000,
+        sent: 0,
+        next_seq: 0,
+    });
+    wait_until("the learner to take m0's join", Duration::from_secs(60), || {
+        session.put(keys.join(), join.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        learner.log_text().contains("actor joined actor=m0")
+    });
+    let transitions = keys.transitions("m0").unwrap();
+    for seq in 0..40 {
+        let b = TransitionBatch {
+            actor: "m0".into(),
+            incarnation: 1,
+            seq,
+            env: 0,
+            policy_version: 0,
+            obs_dim: 17,
+            act_dim: 6,
+            qpos_dim: 9,
+            obs: vec![1e30; 100 * 17],
+            action: vec![0.5; 100 * 6],
+            sample: vec![],
+            next_obs: vec![1e30; 100 * 17],
+            reward: vec![3e38; 100],
+            terminal: vec![false; 100],
+            episode_end: (0..100).map(|i| i == 99).collect(),
+            qpos: vec![0.0; 100 * 9],
+        };
+        session
+            .put(&transitions, wire::encode(&b))
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .unwrap();
+    }
+    let mut told = None;
+    wait_until("m0 to be told", Duration::from_secs(60), || {
+        while let Ok(Some(s)) = paces.try_recv() {
+            let p: Pace = wire::decode(&s.payload().to_bytes()).unwrap();
+            if p.actor == "m0" && p.refused.is_some() {
+                told = p.refused;
+            }
+        }
+        told.is_some()
+    });
+    let told = told.unwrap();
+    assert!(told.contains("outside cheetah-run's bounds") && told.contains("obs[0] is 1e30"), "{told}");
+
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    let evals: Vec<(u64, f64)> = c
+        .metrics()
+        .iter()
+        .filter(|v| v["kind"] == "eval")
+        .map(|v| (v["step"].as_u64().unwrap(), v["eval_return"].as_f64().unwrap()))
+        .collect();
+    assert_eq!(evals.iter().map(|e| e.0).collect::<Vec<_>>(), [1000, 2000, 3000, 4000], "{evals:?}");
+    assert!(evals.iter().all(|e| e.1.is_finite() && e.1 < 1000.0), "{evals:?}");
+    let weights = std::fs::read(c.run_dir().join("actor.safetensors")).unwrap();
+    let policy = reed_common::policy::Policy::from_safetensors(&weights).expect("the final policy loads: finite");
+    let mut action = vec![0.0; 6];
+    policy.act(&[0.1; 17], None, &mut action).unwrap();
+    assert!(action.iter().all(|a| a.is_finite()));
+    let m = c.metrics();
+    let summary = m.iter().find(|v| v["kind"] == "summary").expect("a summary line");
+    assert!(summary["dropped"].as_u64().unwrap() >= 1, "the refused batches are counted: {summary}");
+    assert!(a0.wait_exit(Duration::from_secs(20)).success(), "{}", a0.log_text());
+    assert!(!a0.log_text().contains("unreadable policy"), "{}", a0.log_text());
 }

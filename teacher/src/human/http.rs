@@ -13,11 +13,18 @@
 //!
 //! Everything a client sends is bounded before it is authenticated, while it is read (the
 //! reliability review, H1–H6 and H10, is what this answers):
-//! - at most [`MAX_CONNECTIONS`] connections; one more is closed at once (no thread, no
-//!   buffer is spent on it);
+//! - at most [`MAX_CONNECTIONS`] connections, of which at most [`MAX_UNPROVEN`] have not yet
+//!   carried an authorised request; an unproven one must send its first request head within
+//!   [`UNPROVEN_TIMEOUT`]. A new connection past either limit takes the slot of the idlest
+//!   connection that is not answering a request — an unproven one first, so a page's
+//!   connection (one that has shown the token) is never given up for an idle stranger, and
+//!   sockets held open by anyone without the token cannot lock people out (T1 of the turn-3
+//!   audit: 260 such sockets had left 1 of 76 authorised requests answered). Only when every
+//!   slot is answering a request is the new connection closed at once;
 //! - a request head of at most [`MAX_HEAD`] bytes, read within [`HEAD_TIMEOUT`]; a connection
 //!   lives at most [`MAX_CONNECTION_LIFE`], then finishes its request and closes;
-//! - the `Host` header must name this server (DNS rebinding);
+//! - exactly one `Host` header, naming this server (DNS rebinding), and an absolute-form URI
+//!   only if it names the same host;
 //! - the token: the `X-Reed-Token` header on every API route. `GET /?token=` (the printed
 //!   URL) is the one place it may be in a URL: that visit sets it as an `HttpOnly`,
 //!   `SameSite=Strict` cookie, good for `GET /` only, and the page takes it out of the
@@ -34,7 +41,7 @@
 use std::convert::Infallible;
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use http_body_util::{BodyExt, Full, Limited};
@@ -66,6 +73,13 @@ pub(crate) const MAX_BODY: usize = 1 << 14;
 pub(crate) const MAX_HEAD: usize = 16 << 10;
 /// Open connections at once: a page keeps one or two.
 pub(crate) const MAX_CONNECTIONS: usize = 256;
+/// Connections at once that have not yet carried an authorised request: a browser sends its
+/// request head within milliseconds of connecting, so a new connection is reclaimed only if
+/// this many arrive before its head does.
+pub(crate) const MAX_UNPROVEN: usize = 32;
+/// A connection's first request head must arrive within this (a browser's preconnect that
+/// sends nothing is closed, and the browser opens another when it needs one).
+pub(crate) const UNPROVEN_TIMEOUT: Duration = Duration::from_secs(2);
 /// Authorised requests handled at once; more get 503 (a page makes at most two at a time).
 pub(crate) const MAX_REQUESTS: usize = 64;
 /// A request head must arrive within this of the connection (or the previous request).
@@ -79,7 +93,12 @@ pub(crate) const MAX_CONNECTION_LIFE: Duration = Duration::from_secs(60);
 /// What the server refused or could not do, by why (`/api/status` shows it).
 #[derive(Default, serde::Serialize)]
 pub(crate) struct Refusals {
+    /// New connections closed at once: every slot was answering a request.
     pub shed: AtomicU64,
+    /// Idle connections closed to make room for a new one.
+    pub reclaimed: AtomicU64,
+    /// Connections closed for sending no request head within [`UNPROVEN_TIMEOUT`].
+    pub silent: AtomicU64,
     pub accept_errors: AtomicU64,
     pub unauthorised: AtomicU64,
     pub bad_host: AtomicU64,
@@ -112,6 +131,19 @@ fn allowed_hosts(addr: SocketAddr) -> Vec<String> {
     hosts
 }
 
+/// Connections the kernel queues before the page accepts them: more than a lock-out attempt's
+/// sockets (the audit held 260), so a person's connection is queued behind them, not dropped
+/// (a dropped SYN is retried only after a second; std's `bind` queues 128).
+const BACKLOG: i32 = 1024;
+
+/// The page's listening socket on `addr`.
+pub(crate) fn listen(addr: SocketAddr) -> std::io::Result<std::net::TcpListener> {
+    let listener = std::net::TcpListener::bind(addr)?;
+    // (A second `listen` on a listening socket sets its queue's length.)
+    socket2::SockRef::from(&listener).listen(BACKLOG)?;
+    Ok(listener)
+}
+
 /// Serves the page on `listener` until the process ends; returns only if the server cannot
 /// go on (its runtime could not start).
 pub(crate) fn run(listener: std::net::TcpListener, hub: Arc<Hub>) -> std::io::Error {
@@ -132,6 +164,113 @@ pub(crate) fn run(listener: std::net::TcpListener, hub: Arc<Hub>) -> std::io::Er
     runtime.block_on(accept_loop(listener, server))
 }
 
+/// One open connection, as the accept loop and the connection's task both see it (one
+/// thread runs both: the runtime is single-threaded, so what one reads the other cannot
+/// change meanwhile).
+struct Connection {
+    opened: Instant,
+    /// What it had sent when it was accepted.
+    first: FirstBytes,
+    /// It has carried an authorised request (or its first bytes held the token): a page's.
+    proven: AtomicBool,
+    /// Request heads it has sent.
+    requests: AtomicU64,
+    /// Requests being answered now (a long poll, a label's fsync): never reclaimed meanwhile.
+    busy: AtomicU64,
+    /// When it last finished answering (ms after `opened`): the idlest goes first.
+    idle_since_ms: AtomicU64,
+    /// Its slot is reclaimed: the task closes it.
+    close: tokio::sync::Notify,
+}
+
+impl Connection {
+    fn idle_since(&self) -> Instant {
+        self.opened + Duration::from_millis(self.idle_since_ms.load(Ordering::Relaxed))
+    }
+}
+
+/// The open connections, and the rule for which one gives up its slot to a new one.
+#[derive(Default)]
+struct Connections {
+    open: std::sync::Mutex<Vec<Arc<Connection>>>,
+}
+
+/// What a new connection has sent by the time it is accepted (a browser sends its request
+/// head at once; the idle sockets of a lock-out attempt send nothing).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum FirstBytes {
+    Nothing,
+    Some,
+    /// The bytes hold the token (header, cookie or the printed URL's query): a page's. Only
+    /// the order in which slots are reclaimed depends on it; [`Server::respond`] still
+    /// checks the token as ever.
+    Token,
+}
+
+/// What `stream` has sent already, without reading it (a `peek` into `buf`); the stream
+/// goes back to tokio as it was.
+fn first_bytes(
+    stream: tokio::net::TcpStream,
+    token: &str,
+    buf: &mut [u8],
+) -> std::io::Result<(tokio::net::TcpStream, FirstBytes)> {
+    let std = stream.into_std()?;
+    let first = match std.peek(buf) {
+        Ok(0) | Err(_) => FirstBytes::Nothing,
+        Ok(n) if memchr::memmem::find(&buf[..n], token.as_bytes()).is_some() => FirstBytes::Token,
+        Ok(_) => FirstBytes::Some,
+    };
+    Ok((tokio::net::TcpStream::from_std(std)?, first))
+}
+
+/// What a new connection gets.
+enum Admission {
+    Taken(Arc<Connection>),
+    /// Every slot is answering a request.
+    Shed,
+}
+
+impl Connections {
+    fn admit(&self, first: FirstBytes, refused: &Refusals) -> Admission {
+        let mut open = self.open.lock().expect("no panics holding the connections");
+        let unproven = open.iter().filter(|c| !c.proven.load(Ordering::Relaxed)).count();
+        let only_unproven = first != FirstBytes::Token && unproven >= MAX_UNPROVEN;
+        if only_unproven || open.len() >= MAX_CONNECTIONS {
+            // The idlest connection not answering a request: an unproven one if any (and
+            // when the unproven share is what is full, only an unproven one), one that had
+            // sent nothing before one that had.
+            let victim = open
+                .iter()
+                .filter(|c| c.busy.load(Ordering::Relaxed) == 0)
+                .filter(|c| !only_unproven || !c.proven.load(Ordering::Relaxed))
+                .min_by_key(|c| (c.proven.load(Ordering::Relaxed), c.first, c.idle_since()))
+                .cloned();
+            let Some(victim) = victim else {
+                refused.shed.fetch_add(1, Ordering::Relaxed);
+                return Admission::Shed;
+            };
+            open.retain(|c| !Arc::ptr_eq(c, &victim));
+            victim.close.notify_one();
+            refused.reclaimed.fetch_add(1, Ordering::Relaxed);
+        }
+        let c = Arc::new(Connection {
+            opened: Instant::now(),
+            first,
+            proven: AtomicBool::new(first == FirstBytes::Token),
+            requests: AtomicU64::new(0),
+            busy: AtomicU64::new(0),
+            idle_since_ms: AtomicU64::new(0),
+            close: tokio::sync::Notify::new(),
+        });
+        open.push(c.clone());
+        Admission::Taken(c)
+    }
+
+    fn remove(&self, c: &Arc<Connection>) {
+        self.open.lock().expect("no panics holding the connections").retain(|o| !Arc::ptr_eq(o, c));
+    }
+}
+
 async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> std::io::Error {
     if let Err(e) = listener.set_nonblocking(true) {
         return e;
@@ -140,7 +279,8 @@ async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> st
         Ok(l) => l,
         Err(e) => return e,
     };
-    let connections = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+    let connections = Arc::new(Connections::default());
+    let mut peeked = vec![0u8; MAX_HEAD];
     let mut last_warning: Option<Instant> = None;
     loop {
         let stream = match listener.accept().await {
@@ -156,30 +296,68 @@ async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> st
                 continue;
             }
         };
-        let Ok(permit) = connections.clone().try_acquire_owned() else {
-            server.hub.refused.shed.fetch_add(1, Ordering::Relaxed);
+        let Ok((stream, first)) = first_bytes(stream, &server.hub.token, &mut peeked) else { continue };
+        let Admission::Taken(conn) = connections.admit(first, &server.hub.refused) else {
             drop(stream);
             continue;
         };
-        let server = server.clone();
+        let (server, connections) = (server.clone(), connections.clone());
         tokio::spawn(async move {
-            let _permit = permit;
-            let service = hyper::service::service_fn(move |req| {
-                let server = server.clone();
-                async move { Ok::<_, Infallible>(server.respond(req).await) }
-            });
-            let mut http = hyper::server::conn::http1::Builder::new();
-            http.timer(TokioTimer::new()).header_read_timeout(HEAD_TIMEOUT).max_buf_size(MAX_HEAD);
-            let conn = http.serve_connection(TokioIo::new(stream), service);
-            tokio::pin!(conn);
-            tokio::select! {
-                _ = conn.as_mut() => {}
-                _ = tokio::time::sleep(MAX_CONNECTION_LIFE) => {
-                    conn.as_mut().graceful_shutdown();
-                    let _ = tokio::time::timeout(MAX_CONNECTION_LIFE, conn).await;
-                }
-            }
+            serve_connection(stream, &server, &conn).await;
+            connections.remove(&conn);
         });
+        // The new connection reads the head it has sent (and shows its token) before the
+        // next is accepted: a burst of strangers' connections cannot reclaim its slot first.
+        tokio::task::yield_now().await;
+    }
+}
+
+/// One connection's requests, until the client closes it, its slot is reclaimed, it sends no
+/// request head within [`UNPROVEN_TIMEOUT`], or it has lived [`MAX_CONNECTION_LIFE`].
+async fn serve_connection(stream: tokio::net::TcpStream, server: &Arc<Server>, conn: &Arc<Connection>) {
+    let service = {
+        let (server, conn) = (server.clone(), conn.clone());
+        hyper::service::service_fn(move |req| {
+            let (server, conn) = (server.clone(), conn.clone());
+            async move {
+                conn.requests.fetch_add(1, Ordering::Relaxed);
+                conn.busy.fetch_add(1, Ordering::Relaxed);
+                let response = server.respond(req, &conn).await;
+                conn.busy.fetch_sub(1, Ordering::Relaxed);
+                conn.idle_since_ms.store(conn.opened.elapsed().as_millis() as u64, Ordering::Relaxed);
+                Ok::<_, Infallible>(response)
+            }
+        })
+    };
+    let mut http = hyper::server::conn::http1::Builder::new();
+    http.timer(TokioTimer::new()).header_read_timeout(HEAD_TIMEOUT).max_buf_size(MAX_HEAD);
+    let serving = http.serve_connection(TokioIo::new(stream), service);
+    tokio::pin!(serving);
+    let silent = tokio::time::sleep(UNPROVEN_TIMEOUT);
+    tokio::pin!(silent);
+    let mut spoke = false;
+    let life = tokio::time::sleep(MAX_CONNECTION_LIFE);
+    tokio::pin!(life);
+    loop {
+        tokio::select! {
+            _ = serving.as_mut() => return,
+            // (Dropping the connection closes its socket.)
+            _ = conn.close.notified() => return,
+            _ = silent.as_mut(), if !spoke => {
+                if conn.requests.load(Ordering::Relaxed) == 0 {
+                    server.hub.refused.silent.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                spoke = true;
+            }
+            _ = life.as_mut() => break,
+        }
+    }
+    serving.as_mut().graceful_shutdown();
+    tokio::select! {
+        _ = serving => {}
+        _ = conn.close.notified() => {}
+        _ = tokio::time::sleep(MAX_CONNECTION_LIFE) => {}
     }
 }
 
@@ -220,13 +398,12 @@ impl Reply {
 }
 
 impl Server {
-    async fn respond(&self, req: Request<Incoming>) -> Response<Body> {
+    async fn respond(&self, req: Request<Incoming>, conn: &Connection) -> Response<Body> {
         let path = req.uri().path().to_string();
         let query = req.uri().query().unwrap_or("").to_string();
-        let host = req.headers().get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
-        if !self.hosts.is_empty() && !self.hosts.iter().any(|h| h.eq_ignore_ascii_case(host)) {
+        if let Err(why) = self.check_host(&req) {
             self.hub.refused.bad_host.fetch_add(1, Ordering::Relaxed);
-            return error(421, format!("Host '{host:.64}' does not name this server")).closing();
+            return error(421, why).closing();
         }
         // The token, before anything is spent on the request.
         let page = req.method() == Method::GET && path == "/";
@@ -251,6 +428,8 @@ impl Server {
             };
             return reply.closing();
         }
+        // A page's connection from here on: it keeps its slot before any stranger's.
+        conn.proven.store(true, Ordering::Relaxed);
         let Ok(permit) = self.requests.clone().try_acquire_owned() else {
             self.hub.refused.busy.fetch_add(1, Ordering::Relaxed);
             return error(503, "too many requests at once").closing();
@@ -279,6 +458,25 @@ impl Server {
             }
         }
         response
+    }
+
+    /// One `Host` header naming this server, and an absolute-form URI (`GET http://h/…`) only
+    /// naming the same host: a proxy-style request for another host is not for this page.
+    fn check_host(&self, req: &Request<Incoming>) -> Result<(), String> {
+        let mut given = req.headers().get_all(header::HOST).iter();
+        let (Some(host), None) = (given.next(), given.next()) else {
+            return Err("a request needs exactly one Host header".to_string());
+        };
+        let host = host.to_str().unwrap_or("");
+        if !self.hosts.is_empty() && !self.hosts.iter().any(|h| h.eq_ignore_ascii_case(host)) {
+            return Err(format!("Host '{host:.64}' does not name this server"));
+        }
+        if let Some(authority) = req.uri().authority()
+            && !authority.as_str().eq_ignore_ascii_case(host)
+        {
+            return Err(format!("the URI names '{:.64}', the Host header '{host:.64}'", authority.as_str()));
+        }
+        Ok(())
     }
 
     /// The body of an authorised request: none where the route takes none, else JSON of at

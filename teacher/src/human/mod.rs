@@ -185,8 +185,8 @@ pub fn serve(session: &Session, keys: &RunKeys, opts: &HumanOptions) -> Result<(
         token,
         refused: http::Refusals::default(),
     });
-    let listener = std::net::TcpListener::bind(opts.listen)
-        .map_err(|e| HumanError::Listen(format!("cannot serve on {}: {e}", opts.listen)))?;
+    let listener =
+        http::listen(opts.listen).map_err(|e| HumanError::Listen(format!("cannot serve on {}: {e}", opts.listen)))?;
     let addr = listener.local_addr().unwrap_or(opts.listen);
     let url = format!("http://{addr}/?token={}", hub.token);
     // The one line a person needs, on stdout (logs go to stderr).
