@@ -144,9 +144,10 @@ trap 'echo; echo "run_local.sh: stopping"; stop_all; rm -f "$resolved"; exit 130
 
 [ "$human" = 1 ] && teacher=human
 [ "$external" = 1 ] && teacher=external
-# This run's own zenoh users (docs/trust.md): each role logs in with its own password, the
-# learner accepts only them and lets each publish only its own keys.
-"$bin/reed-learner" credentials --run "$name" --dir "$run_dir/zenoh" >/dev/null
+# This run's own zenoh users (docs/trust.md): the learner, the teacher and each actor id log in
+# with their own password; the learner accepts only them and lets each publish only its own keys.
+actor_ids=$(seq -s, -f 'a%g' 0 $((actors - 1)))
+"$bin/reed-learner" credentials --run "$name" --actors "$actor_ids" --dir "$run_dir/zenoh" >/dev/null
 zc() { echo "--zenoh-config=$run_dir/zenoh/$1.json5"; }
 echo "run_local.sh: $name ($task), learner on $endpoint, $actors actor(s) with $n_envs env(s), teacher ${teacher:-none}; logs in $run_dir/logs/"
 # A person's labels take minutes: the run stands still while a query is out (unless --no-wait).
@@ -192,7 +193,7 @@ fi
 for ((i = 0; i < actors; i++)); do
   envs=$((n_envs / actors + (i < n_envs % actors ? 1 : 0)))
   "$bin/reed-actor" run --run "$name" --task "$task" --id "a$i" --envs "$envs" --seed $((seed * 1000 + 100 * i)) \
-    --connect "$endpoint" "$(zc actor)" 2>"$run_dir/logs/actor-$i.log" &
+    --connect "$endpoint" "$(zc "actor-a$i")" 2>"$run_dir/logs/actor-$i.log" &
   pids+=($!)
 done
 

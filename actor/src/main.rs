@@ -237,6 +237,19 @@ fn try_main() -> Result<()> {
             anyhow::ensure!(envs <= most, "--envs {envs}: at most {most} (each env is a replay stream on the learner)");
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let transport = transport.apply(&Default::default())?;
+            // A run's credentials are per actor id: another id's puts would be dropped by the
+            // learner's access control, silently, and this actor would wait for ever.
+            // (A shared `actor` user, as deploy/multihost/'s router has, names no id.)
+            if let Some(user) = transport.user()?
+                && user.starts_with("actor-")
+                && user != reed_common::trust::actor_user(&id)
+            {
+                anyhow::bail!(
+                    "--zenoh-config logs in as `{user}`, not as `{}`: start this actor with the config of its id \
+                     (actor-{id}.json5 from `reed-learner credentials --actors ...`)",
+                    reed_common::trust::actor_user(&id)
+                );
+            }
             let mut session = transport.open()?;
             let task = match task {
                 Some(t) => t,

@@ -227,7 +227,7 @@ fn has_router(session: &Session) -> bool {
 /// evaluation requests; then, with credit and the round's policy, one step of every env.
 pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<ActorSummary, ActorError> {
     let mut a = ActorLoop::open(session, keys, cfg)?;
-    tracing::info!(id = %cfg.id, envs = cfg.envs, task = cfg.task.as_str(), "actor joining {}", keys.join());
+    tracing::info!(id = %cfg.id, envs = cfg.envs, task = cfg.task.as_str(), "actor joining {}", keys.join(&cfg.id)?);
     loop {
         // (Checked before the paces come in: out of credit, the pace subscription is waited on.)
         let out_of_credit = a.out_of_credit();
@@ -346,12 +346,12 @@ impl<'s> ActorLoop<'s> {
             incarnation,
             routed: has_router(session),
             _alive: liveliness_token(session, keys.alive("actor", &cfg.id)?)?,
-            pace_sub: fifo_subscriber(session, keys.pace(), 1024)?,
+            pace_sub: fifo_subscriber(session, keys.pace(&cfg.id)?, 1024)?,
             policy_sub: latest_subscriber(session, keys.policy())?,
-            eval_sub: fifo_subscriber(session, keys.eval_request(), 16)?,
+            eval_sub: fifo_subscriber(session, keys.eval_request(&cfg.id)?, 16)?,
             tx: data_publisher(session, keys.transitions(&cfg.id)?)?,
-            join_pub: data_publisher(session, keys.join())?,
-            eval_pub: data_publisher(session, keys.eval())?,
+            join_pub: data_publisher(session, keys.join(&cfg.id)?)?,
+            eval_pub: data_publisher(session, keys.eval_result(&cfg.id)?)?,
             learners: liveliness_subscriber(session, keys.alive_all("learner"), 16)?,
             drops: DropCounter::default(),
             eval_env: reed_envs::make(cfg.task, cfg.seed.wrapping_add(10_000))?,

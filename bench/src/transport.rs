@@ -138,9 +138,8 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
     let mut last_policy: Option<Instant> = None;
     let session = TransportConfig { listen: vec![listen.to_string()], ..Default::default() }.open()?;
     let keys = RunKeys::new(run)?;
-    let joins = fifo_subscriber(&session, keys.join(), 64)?;
+    let joins = fifo_subscriber(&session, keys.all_joins(), 64)?;
     let data = fifo_subscriber(&session, keys.all_transitions(), 4096)?;
-    let pace = data_publisher(&session, keys.pace())?;
     let policy = data_publisher(&session, keys.policy())?;
     let drops = DropCounter::default();
     let mut actors: Vec<(String, u64)> = Vec::new();
@@ -150,7 +149,7 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
         while let Ok(Some(s)) = joins.try_recv() {
             if let Some(j) = decode_sample::<Join>(&s, &drops) {
                 put(
-                    &pace,
+                    &data_publisher(&session, keys.pace(&j.actor)?)?,
                     &Pace {
                         actor: j.actor.clone(),
                         incarnation: j.incarnation,
@@ -186,7 +185,7 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
             println!("{} actors: {rate:.0} env steps/s", actors.len());
             for (a, inc) in &actors {
                 put(
-                    &pace,
+                    &data_publisher(&session, keys.pace(a)?)?,
                     &Pace {
                         actor: a.clone(),
                         incarnation: *inc,

@@ -27,16 +27,55 @@ impl RunKeys {
         Ok(RunKeys { prefix: format!("reed/{run}") })
     }
 
-    /// One actor's transition stream.
-    pub fn transitions(&self, actor: &str) -> Result<String, KeyError> {
+    /// `<prefix>/<what>/<actor>`: one actor's key, which only that actor may put on (or, for
+    /// what the learner sends it, read) in a run with credentials (`crate::trust`).
+    fn of_actor(&self, what: &str, actor: &str) -> Result<String, KeyError> {
         if !valid_segment(actor) {
             return Err(KeyError::BadActorId(actor.to_string()));
         }
-        Ok(format!("{}/transitions/{actor}", self.prefix))
+        Ok(format!("{}/{what}/{actor}", self.prefix))
+    }
+    /// The actor a key of [`RunKeys::of_actor`]'s shape names: its last segment. The key a
+    /// message came on says who sent it; a payload naming another actor is refused.
+    pub fn actor_of(key: &str) -> &str {
+        key.rsplit('/').next().unwrap_or("")
+    }
+
+    /// One actor's transition stream.
+    pub fn transitions(&self, actor: &str) -> Result<String, KeyError> {
+        self.of_actor("transitions", actor)
     }
     /// Every actor's transitions (the learner's subscription).
     pub fn all_transitions(&self) -> String {
         format!("{}/transitions/*", self.prefix)
+    }
+    /// An actor announces itself here; the learner answers on its [`RunKeys::pace`].
+    pub fn join(&self, actor: &str) -> Result<String, KeyError> {
+        self.of_actor("join", actor)
+    }
+    pub fn all_joins(&self) -> String {
+        format!("{}/join/*", self.prefix)
+    }
+    /// The learner's credit (and refusal, and end of the run) for one actor.
+    pub fn pace(&self, actor: &str) -> Result<String, KeyError> {
+        self.of_actor("pace", actor)
+    }
+    pub fn all_paces(&self) -> String {
+        format!("{}/pace/*", self.prefix)
+    }
+    /// The learner's evaluation requests to one actor.
+    pub fn eval_request(&self, actor: &str) -> Result<String, KeyError> {
+        self.of_actor("eval/request", actor)
+    }
+    pub fn all_eval_requests(&self) -> String {
+        format!("{}/eval/request/*", self.prefix)
+    }
+    /// One actor's evaluation results.
+    pub fn eval_result(&self, actor: &str) -> Result<String, KeyError> {
+        self.of_actor("eval/result", actor)
+    }
+    pub fn all_eval_results(&self) -> String {
+        format!("{}/eval/result/*", self.prefix)
     }
     pub fn policy(&self) -> String {
         format!("{}/policy", self.prefix)
@@ -45,33 +84,15 @@ impl RunKeys {
     pub fn run_info(&self) -> String {
         format!("{}/run", self.prefix)
     }
-    pub fn pace(&self) -> String {
-        format!("{}/pace", self.prefix)
-    }
     pub fn teacher_query(&self) -> String {
         format!("{}/teacher/query", self.prefix)
-    }
-    /// Evaluation results (actors publish).
-    pub fn eval(&self) -> String {
-        format!("{}/eval", self.prefix)
-    }
-    /// Evaluation requests (the learner publishes, the addressed actor answers on `eval`).
-    pub fn eval_request(&self) -> String {
-        format!("{}/eval/request", self.prefix)
-    }
-    /// Actors announce themselves here; the learner answers on `pace`.
-    pub fn join(&self) -> String {
-        format!("{}/join", self.prefix)
     }
     pub fn teacher_labels(&self) -> String {
         format!("{}/teacher/labels", self.prefix)
     }
     /// A process's liveliness token: `alive/<role>/<id>`.
     pub fn alive(&self, role: &str, id: &str) -> Result<String, KeyError> {
-        if !valid_segment(id) {
-            return Err(KeyError::BadActorId(id.to_string()));
-        }
-        Ok(format!("{}/alive/{role}/{id}", self.prefix))
+        self.of_actor(&format!("alive/{role}"), id)
     }
     /// Every liveliness token of a role.
     pub fn alive_all(&self, role: &str) -> String {
@@ -94,6 +115,11 @@ mod tests {
         assert_eq!(k.all_transitions(), "reed/walker-1/transitions/*");
         assert_eq!(k.policy(), "reed/walker-1/policy");
         assert_eq!(k.teacher_query(), "reed/walker-1/teacher/query");
+        assert_eq!(k.join("a0").unwrap(), "reed/walker-1/join/a0");
+        assert_eq!(k.pace("a0").unwrap(), "reed/walker-1/pace/a0");
+        assert_eq!(k.eval_request("a0").unwrap(), "reed/walker-1/eval/request/a0");
+        assert_eq!(k.eval_result("a0").unwrap(), "reed/walker-1/eval/result/a0");
+        assert_eq!(RunKeys::actor_of(&k.eval_result("a7").unwrap()), "a7");
     }
 
     #[test]
@@ -102,6 +128,8 @@ mod tests {
             assert_eq!(RunKeys::new(bad), Err(KeyError::BadRunName(bad.to_string())));
         }
         let k = RunKeys::new("r").unwrap();
-        assert!(k.transitions("**").is_err());
+        for bad in ["**", "*", "a/b", ""] {
+            assert!(k.transitions(bad).is_err() && k.join(bad).is_err() && k.pace(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -68,6 +68,13 @@ pub struct TransportConfig {
 impl TransportConfig {
     const WAIT_BEFORE_CLOSE_US: u64 = 600_000_000;
 
+    /// The user this transport logs in as (`transport/auth/usrpwd/user` of its zenoh config
+    /// file), if any.
+    pub fn user(&self) -> Result<Option<String>, SessionError> {
+        let c = self.zenoh()?;
+        Ok(c.get_json("transport/auth/usrpwd/user").ok().map(|u| u.trim_matches('"').to_string()).filter(|u| u != "null"))
+    }
+
     pub fn zenoh(&self) -> Result<zenoh::Config, SessionError> {
         let file = self.zenoh_config.is_some();
         let mut c = match &self.zenoh_config {

@@ -1,28 +1,34 @@
 //! Who may say what on a run's zenoh network (the trust model, `docs/trust.md`).
 //!
-//! A run made by `deploy/run_local.sh` gets its own credentials: one zenoh user per role
-//! (`learner`, `teacher`, `actor`), each with a random 128-bit password, in zenoh configs
-//! that only the run's owner can read. The learner is the hub: it alone listens, it accepts
-//! only those users, and its access control lets each role *publish* only its own keys:
+//! A run made by `deploy/run_local.sh` gets its own credentials: one zenoh user for the
+//! learner, one for the teacher and **one per actor id** (`actor-<id>`), each with a random
+//! 128-bit password, in zenoh configs that only the run's owner can read. The learner is the
+//! hub: it alone listens, it accepts only those users, and its access control lets each
+//! *publish* only its own keys, and each actor *read* only what is addressed to it:
 //!
-//! | role | may put | may declare a liveliness token |
-//! |---|---|---|
-//! | actor | `transitions/*`, `join`, `eval` | `alive/actor/*` |
-//! | teacher | `teacher/labels` | `alive/teacher/*` |
+//! | user | may put | may declare a liveliness token | may read |
+//! |---|---|---|---|
+//! | `actor-<id>` | `transitions/<id>`, `join/<id>`, `eval/result/<id>` | `alive/actor/<id>` | `policy`, `run`, `pace/<id>`, `eval/request/<id>`, `alive/learner/*` |
+//! | `teacher` | `teacher/labels` | `alive/teacher/*` | `teacher/query`, `alive/learner/*` |
 //!
-//! Both may subscribe to and query the run's keys; neither may declare a queryable (so no one
-//! but the learner can answer a `policy` query). Everything the learner sends is allowed. The
-//! other processes listen nowhere and connect to no peer they hear of, so they hear only the learner: a forged
-//! policy, pace or evaluation request cannot reach an actor, nor a forged query the teacher.
+//! The learner takes a message's sender from the key it came on (`RunKeys::actor_of`), never
+//! from its payload: one actor's credentials cannot join, stream or evaluate as another, nor
+//! learn another's incarnation. No one but the learner may declare a queryable (so no one
+//! else can answer a `policy` query). The learner sends only what each may read. The other
+//! processes listen nowhere and connect to no peer they hear of, so they hear only the
+//! learner: a forged policy, pace or evaluation request cannot reach an actor, nor a forged
+//! query the teacher.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::keys::RunKeys;
+use crate::keys::{KeyError, RunKeys};
 use crate::wire::MAX_PAYLOAD;
 
-/// The roles with their own zenoh user.
-pub const ROLES: [&str; 3] = ["learner", "teacher", "actor"];
+/// The zenoh user of actor `id`.
+pub fn actor_user(id: &str) -> String {
+    format!("actor-{id}")
+}
 
 /// The password the multi-host example ships with; a config holding it is refused.
 pub const EXAMPLE_PASSWORD: &str = "change-me";
@@ -77,72 +83,122 @@ fn role_config(role: &str, password: &str, users: Option<&Path>, acl: Option<ser
     if let Some(acl) = acl {
         c["access_control"] = acl;
     }
+    if users.is_none() {
+        // Only the learner listens (zenoh's default is every interface, on a random port).
+        c["listen"] = serde_json::json!({ "endpoints": [] });
+    }
     c
 }
 
-/// The learner's access control for run `keys` (the table above).
-pub fn access_control(keys: &RunKeys) -> serde_json::Value {
-    let all = keys.everything();
-    let reads = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"];
+/// The learner's access control for run `keys` with actors `actors` (the table above).
+pub fn access_control(keys: &RunKeys, actors: &[String]) -> Result<serde_json::Value, KeyError> {
+    let reads = ["declare_subscriber", "query"];
+    let watch = ["declare_liveliness_subscriber", "liveliness_query"];
     let rule = |id: &str, messages: &[&str], flows: &[&str], key_exprs: Vec<String>| serde_json::json!({ "id": id, "messages": messages, "flows": flows, "permission": "allow", "key_exprs": key_exprs });
-    let every_message = [
-        "put",
-        "delete",
+    let declarations = [
         "declare_subscriber",
-        "query",
-        "reply",
         "declare_queryable",
         "liveliness_token",
-        "liveliness_query",
         "declare_liveliness_subscriber",
+        "liveliness_query",
+        "query",
+        "reply",
+        "delete",
     ];
-    serde_json::json!({
+    let mut rules = vec![
+        // What the learner sends everyone: its declarations (so puts are routed to it), the
+        // policy and the query; what it puts on one actor's keys goes to that actor only.
+        rule("learner-declares", &declarations, &["egress"], vec!["**".into()]),
+        rule("learner-puts", &["put"], &["egress"], vec![keys.policy(), keys.teacher_query()]),
+        rule("watch-the-learner", &watch, &["ingress"], vec![keys.alive_all("learner")]),
+        rule("teacher-reads", &reads, &["ingress"], vec![keys.teacher_query()]),
+        rule("teacher-puts", &["put"], &["ingress"], vec![keys.teacher_labels()]),
+        rule("teacher-alive", &["liveliness_token"], &["ingress"], vec![keys.alive_all("teacher")]),
+    ];
+    let mut subjects = vec![serde_json::json!({ "id": "everyone" }), serde_json::json!({ "id": "teachers", "usernames": ["teacher"] })];
+    let mut policies = vec![
+        serde_json::json!({ "rules": ["learner-declares", "learner-puts"], "subjects": ["everyone"] }),
+        serde_json::json!({ "rules": ["watch-the-learner", "teacher-reads", "teacher-puts", "teacher-alive"], "subjects": ["teachers"] }),
+    ];
+    for id in actors {
+        let user = actor_user(id);
+        let (sends, puts, alive, reads_id) =
+            (format!("{user}-sends"), format!("{user}-puts"), format!("{user}-alive"), format!("{user}-reads"));
+        rules.push(rule(&sends, &["put"], &["egress"], vec![keys.pace(id)?, keys.eval_request(id)?]));
+        rules.push(rule(
+            &puts,
+            &["put"],
+            &["ingress"],
+            vec![keys.transitions(id)?, keys.join(id)?, keys.eval_result(id)?],
+        ));
+        rules.push(rule(&alive, &["liveliness_token"], &["ingress"], vec![keys.alive("actor", id)?]));
+        rules.push(rule(
+            &reads_id,
+            &reads,
+            &["ingress"],
+            vec![keys.policy(), keys.run_info(), keys.pace(id)?, keys.eval_request(id)?],
+        ));
+        subjects.push(serde_json::json!({ "id": user, "usernames": [user] }));
+        policies.push(serde_json::json!({ "rules": [sends, puts, alive, reads_id, "watch-the-learner"], "subjects": [user] }));
+    }
+    Ok(serde_json::json!({
         "enabled": true,
         "default_permission": "deny",
-        "rules": [
-            rule("learner-sends", &every_message, &["egress"], vec!["**".into()]),
-            rule("read-the-run", &reads, &["ingress"], vec![all]),
-            rule("actor-puts", &["put"], &["ingress"], vec![keys.all_transitions(), keys.join(), keys.eval()]),
-            rule("actor-alive", &["liveliness_token"], &["ingress"], vec![keys.alive_all("actor")]),
-            rule("teacher-puts", &["put"], &["ingress"], vec![keys.teacher_labels()]),
-            rule("teacher-alive", &["liveliness_token"], &["ingress"], vec![keys.alive_all("teacher")]),
-        ],
-        "subjects": [
-            { "id": "everyone" },
-            { "id": "actors", "usernames": ["actor"] },
-            { "id": "teachers", "usernames": ["teacher"] },
-        ],
-        "policies": [
-            { "rules": ["learner-sends"], "subjects": ["everyone"] },
-            { "rules": ["read-the-run", "actor-puts", "actor-alive"], "subjects": ["actors"] },
-            { "rules": ["read-the-run", "teacher-puts", "teacher-alive"], "subjects": ["teachers"] },
-        ],
-    })
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }))
 }
 
-/// Makes `dir` (mode 0700) with a zenoh config per role (`learner.json5`, `teacher.json5`,
-/// `actor.json5`) and the users the learner accepts (`users`), fresh passwords each time.
-/// Returns the paths of the configs, in [`ROLES`] order.
-pub fn write_run_credentials(dir: &Path, keys: &RunKeys) -> Result<Vec<PathBuf>, TrustError> {
+/// A run's credentials, as [`write_run_credentials`] wrote them.
+#[derive(Debug, Clone)]
+pub struct RunCredentials {
+    pub learner: PathBuf,
+    pub teacher: PathBuf,
+    /// Each actor id's config (`actor-<id>.json5`), in the order given.
+    pub actors: Vec<(String, PathBuf)>,
+}
+
+/// Makes `dir` (mode 0700) with a zenoh config for the learner (`learner.json5`), the
+/// teacher (`teacher.json5`) and each of `actors` (`actor-<id>.json5`), and the users the
+/// learner accepts (`users`), fresh passwords each time. An actor id must be a key segment,
+/// and at least one is needed.
+pub fn write_run_credentials(dir: &Path, keys: &RunKeys, actors: &[String]) -> Result<RunCredentials, TrustError> {
     let err = |source| TrustError { path: dir.to_path_buf(), source };
+    let invalid = |why: String| err(std::io::Error::new(std::io::ErrorKind::InvalidInput, why));
+    if actors.is_empty() {
+        return Err(invalid("no actor ids: give at least one (--actors a0,a1)".into()));
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(twice) = actors.iter().find(|a| !seen.insert(a.as_str())) {
+        return Err(invalid(format!("actor id {twice} given twice")));
+    }
+    let acl = access_control(keys, actors).map_err(|e| invalid(e.to_string()))?;
     std::fs::create_dir_all(dir).map_err(err)?;
     #[cfg(unix)]
     std::fs::set_permissions(dir, std::os::unix::fs::PermissionsExt::from_mode(0o700)).map_err(err)?;
-    let passwords: Vec<String> = ROLES.iter().map(|_| password()).collect();
-    let users = dir.join("users");
-    let dictionary: String = ROLES.iter().zip(&passwords).map(|(r, p)| format!("{r}:{p}\n")).collect();
-    private(&users, &dictionary)?;
-    let mut out = Vec::new();
-    for (role, pw) in ROLES.iter().zip(&passwords) {
-        let config = match *role {
-            "learner" => role_config(role, pw, Some(&users), Some(access_control(keys))),
-            _ => role_config(role, pw, None, None),
+    let mut users: Vec<(String, String)> = vec![("learner".into(), password()), ("teacher".into(), password())];
+    users.extend(actors.iter().map(|a| (actor_user(a), password())));
+    let dictionary_path = dir.join("users");
+    let dictionary: String = users.iter().map(|(u, p)| format!("{u}:{p}\n")).collect();
+    private(&dictionary_path, &dictionary)?;
+    let mut paths = Vec::new();
+    for (i, (user, pw)) in users.iter().enumerate() {
+        let config = if i == 0 {
+            role_config(user, pw, Some(&dictionary_path), Some(acl.clone()))
+        } else {
+            role_config(user, pw, None, None)
         };
-        let path = dir.join(format!("{role}.json5"));
+        let path = dir.join(format!("{user}.json5"));
         private(&path, &serde_json::to_string_pretty(&config).expect("a config serialises"))?;
-        out.push(path);
+        paths.push(path);
     }
-    Ok(out)
+    let mut paths = paths.into_iter();
+    Ok(RunCredentials {
+        learner: paths.next().expect("the learner's"),
+        teacher: paths.next().expect("the teacher's"),
+        actors: actors.iter().cloned().zip(paths).collect(),
+    })
 }
 
 #[cfg(test)]
@@ -153,7 +209,13 @@ mod tests {
     fn each_run_gets_private_configs_that_zenoh_reads_with_fresh_passwords() {
         let dir = std::env::temp_dir().join(format!("reed-trust-{}", std::process::id()));
         let keys = RunKeys::new("trust-test").unwrap();
-        let paths = write_run_credentials(&dir, &keys).unwrap();
+        let actors = ["a0".to_string(), "a1".to_string()];
+        let creds = write_run_credentials(&dir, &keys, &actors).unwrap();
+        let paths: Vec<PathBuf> = [creds.learner.clone(), creds.teacher.clone()]
+            .into_iter()
+            .chain(creds.actors.iter().map(|(_, p)| p.clone()))
+            .collect();
+        assert_eq!(creds.actors[1], ("a1".to_string(), dir.join("actor-a1.json5")));
         let first = std::fs::read_to_string(dir.join("users")).unwrap();
         for p in paths.iter().chain([&dir.join("users")]) {
             #[cfg(unix)]
@@ -170,7 +232,11 @@ mod tests {
         }
         let learner = zenoh::Config::from_file(&paths[0]).unwrap();
         assert_eq!(learner.get_json("access_control/enabled").unwrap(), "true");
-        write_run_credentials(&dir, &keys).unwrap();
+        assert!(learner.get_json("access_control/subjects").unwrap().contains("\"actor-a1\""));
+        for bad in [&[][..], &["a0".to_string(), "a0".to_string()][..], &["a/0".to_string()][..]] {
+            assert!(write_run_credentials(&dir, &keys, bad).is_err(), "{bad:?}");
+        }
+        write_run_credentials(&dir, &keys, &actors).unwrap();
         assert_ne!(std::fs::read_to_string(dir.join("users")).unwrap(), first, "new passwords each time");
         std::fs::remove_dir_all(&dir).ok();
     }

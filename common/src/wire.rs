@@ -352,7 +352,23 @@ pub struct TeacherAnswer {
     pub teacher: String,
     pub labels: Vec<Label>,
 }
-impl Message for TeacherAnswer {}
+impl Message for TeacherAnswer {
+    fn validate(&self) -> Result<(), WireError> {
+        // The name goes into the learner's log and every label's line of labels.log: a
+        // newline there would forge a line of its own.
+        let n = self.teacher.chars().count();
+        if !(1..=MAX_TEACHER_NAME).contains(&n) || self.teacher.chars().any(char::is_control) {
+            return Err(WireError::Value(format!(
+                "a teacher name of {n} characters{}: 1-{MAX_TEACHER_NAME}, no control characters",
+                if self.teacher.chars().any(char::is_control) { " with control characters" } else { "" }
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The longest teacher name taken (`human:` and its labellers' ids, or a script's name).
+pub const MAX_TEACHER_NAME: usize = 4096;
 
 #[cfg(test)]
 mod tests {
@@ -376,6 +392,16 @@ mod tests {
             terminal: vec![false, false],
             episode_end: vec![false, true],
             qpos: vec![0.0, 1.0],
+        }
+    }
+
+    #[test]
+    fn a_teacher_name_that_could_forge_a_log_line_is_refused() {
+        let answer = |teacher: &str| TeacherAnswer { id: 0, teacher: teacher.into(), labels: vec![] };
+        assert!(decode::<TeacherAnswer>(&encode(&answer("human:ann,bob"))).is_ok());
+        for bad in ["", "m\n2030-01-01T00:00:00Z INFO forged", "m\r", "\u{1b}[31m", &"x".repeat(MAX_TEACHER_NAME + 1)] {
+            let e = decode::<TeacherAnswer>(&encode(&answer(bad))).unwrap_err();
+            assert!(matches!(e, WireError::Value(_)), "{bad:?}: {e}");
         }
     }
 

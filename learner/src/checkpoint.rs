@@ -103,6 +103,87 @@ fn truncate(path: &Path, len: u64) -> Result<(), CoreError> {
     Ok(())
 }
 
+/// Whether a resume takes a checkpoint that has no MANIFEST to verify it by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Unverified {
+    #[default]
+    Refuse,
+    /// `--accept-unverified`: taken as it is, with a warning.
+    Accept,
+}
+
+/// A checkpoint directory being written: removed if the writing stops before it is renamed
+/// into place (its files would fill a disk that is full already).
+struct Unfinished<'a>(Option<&'a Path>);
+
+impl Drop for Unfinished<'_> {
+    fn drop(&mut self) {
+        if let Some(dir) = self.0 {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+/// A byte buffer libtorch's stream writer can own (it takes a `'static` writer) and the
+/// checkpoint can take back.
+#[derive(Clone, Default)]
+struct SharedBytes(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl SharedBytes {
+    fn take(&self) -> Vec<u8> {
+        std::mem::take(&mut self.0.lock().expect("no panics writing a checkpoint"))
+    }
+}
+
+impl std::io::Write for SharedBytes {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().expect("no panics writing a checkpoint").extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// The open round `id`'s lines of `labels.log` when only some of its `pairs` are there (a
+/// crash between two labels, a torn line): they are cut off the log's end, and the round is
+/// asked again whole — `labels.log` never holds a pair twice. A whole round's lines stay
+/// (the resume uses them). Its lines are the log's last: any other line after the first of
+/// them leaves the log as it is, with a warning.
+fn drop_partial_round(path: &Path, id: u64, pairs: usize) -> Result<(), CoreError> {
+    let bytes = match std::fs::read(path) {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(io(format!("reading {}", path.display()))(e)),
+    };
+    let log = String::from_utf8_lossy(&bytes);
+    if crate::pebble::logged_labels(&log, id, pairs).is_some() {
+        return Ok(());
+    }
+    let of_round = |line: &[u8]| {
+        reed_common::runlog::parse_labels(&String::from_utf8_lossy(line)).0.first().map(|l| l.query == id)
+    };
+    let mut offset = 0;
+    let mut first = None;
+    for line in bytes.split_inclusive(|&b| b == b'\n') {
+        match (first, of_round(line)) {
+            (None, Some(true)) => first = Some(offset),
+            (Some(_), Some(false)) => {
+                tracing::warn!("{}: the open round's labels are not the log's last lines: left as they are", path.display());
+                return Ok(());
+            }
+            _ => {}
+        }
+        offset += line.len();
+    }
+    if let Some(at) = first {
+        let n = bytes[at..].split(|&b| b == b'\n').filter(|l| !l.is_empty()).count();
+        tracing::warn!(query = id, "{}: {n} of the open round's {pairs} labels on disk: asked again whole", path.display());
+        truncate(path, at as u64)?;
+    }
+    Ok(())
+}
+
 /// Everything of a [`LearnerCore`] that is not a tensor, as it goes into `state.bin`. The
 /// replay buffer is borrowed when written (the largest thing a run holds: no second copy of
 /// it for a checkpoint, which a replay sized to the memory could not afford) and owned when
@@ -156,6 +237,8 @@ impl LearnerCore {
         let tmp = out_dir.join("checkpoint.tmp");
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(io(format!("creating {}", tmp.display())))?;
+        // A checkpoint that fails half-way (a full disk) takes its files with it.
+        let mut unfinished = Unfinished(Some(&tmp));
         // Each component names its own tensors.
         let mut tensors = match &self.agent {
             Agent::Sac(sac) => sac.save(),
@@ -180,13 +263,18 @@ impl LearnerCore {
         });
         // A diverged network is never written over the last good checkpoint.
         if let Some((name, _)) = tensors.iter().find(|(_, t)| t.isfinite().all().int64_value(&[]) == 0) {
-            let _ = std::fs::remove_dir_all(&tmp);
             return Err(self.diverged("checkpointing", format!("parameter `{name}` holds a value that is not finite")));
         }
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
         let models = tmp.join("models.pt");
-        Tensor::save_multi(&named, &models).map_err(|e| ckpt_err(&models, e))?;
-        run_dir::sync(&models).map_err(io("syncing models.pt"))?;
+        // Made in memory, written by Rust: libtorch's own file writer throws from a destructor
+        // when the disk fills, and the process aborts (the turn-3 audit's T8); here a full
+        // disk is an error that names the file.
+        let bytes = SharedBytes::default();
+        Tensor::save_multi_to_stream(&named, bytes.clone()).map_err(|e| ckpt_err(&models, e))?;
+        std::fs::write(&models, bytes.take())
+            .and_then(|()| run_dir::sync(&models))
+            .map_err(io(format!("writing {}", models.display())))?;
         let state = CoreState {
             config: self.cfg.to_toml(),
             step: self.step,
@@ -222,6 +310,7 @@ impl LearnerCore {
             sync_out()?;
         }
         std::fs::rename(&tmp, &dir).map_err(io("putting the checkpoint in place"))?;
+        unfinished.0 = None;
         sync_out()?;
         let _ = std::fs::remove_dir_all(&old);
         self.checkpointed.set(Some(self.step));
@@ -234,8 +323,8 @@ impl LearnerCore {
     /// and labels in `labels.log`: if it holds the open query's labels (the process died
     /// between writing them and the next checkpoint), they are used from disk, not asked
     /// again.
-    pub fn resume(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
-        Self::resume_with(cfg, dims, out_dir, false)
+    pub fn resume(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, unverified: Unverified) -> Result<LearnerCore, CoreError> {
+        Self::resume_with(cfg, dims, out_dir, false, unverified)
     }
 
     /// [`LearnerCore::resume`] for a run whose teacher answers the same way again (scripted,
@@ -245,13 +334,20 @@ impl LearnerCore {
         cfg: &RunConfig,
         dims: EnvDims,
         out_dir: &Path,
+        unverified: Unverified,
     ) -> Result<LearnerCore, CoreError> {
-        Self::resume_with(cfg, dims, out_dir, true)
+        Self::resume_with(cfg, dims, out_dir, true, unverified)
     }
 
-    fn resume_with(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, cut_labels: bool) -> Result<LearnerCore, CoreError> {
+    fn resume_with(
+        cfg: &RunConfig,
+        dims: EnvDims,
+        out_dir: &Path,
+        cut_labels: bool,
+        unverified: Unverified,
+    ) -> Result<LearnerCore, CoreError> {
         let lock = RunLock::acquire(out_dir)?;
-        let dir = Self::whole_checkpoint(out_dir)?;
+        let dir = Self::whole_checkpoint(out_dir, unverified)?;
         let path = dir.join("state.bin");
         let bytes = std::fs::read(&path)
             .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
@@ -270,6 +366,9 @@ impl LearnerCore {
             if cut_labels {
                 truncate(&out_dir.join(files::LABELS), labels)?;
             }
+        }
+        if let Some(r) = state.pebble.as_ref().and_then(|p| p.pending.as_ref()) {
+            drop_partial_round(&out_dir.join(files::LABELS), r.id, r.pairs.len())?;
         }
         let mut core = LearnerCore::build(cfg, dims, out_dir, lock, true)?;
         let models = dir.join("models.pt");
@@ -371,9 +470,10 @@ impl LearnerCore {
     }
 
     /// The checkpoint to resume from: `checkpoint/`, else `checkpoint.old/` (a crash between
-    /// the renames, or a `checkpoint/` that fails its manifest). One written before
-    /// manifests is taken as it is, with a warning.
-    fn whole_checkpoint(out_dir: &Path) -> Result<PathBuf, CoreError> {
+    /// the renames, or a `checkpoint/` that fails its manifest). One without a manifest
+    /// (written before checkpoints had one, or with it deleted) is refused, unless told
+    /// [`Unverified::Accept`]: a deleted MANIFEST would otherwise turn every check off.
+    fn whole_checkpoint(out_dir: &Path, unverified: Unverified) -> Result<PathBuf, CoreError> {
         let mut refused = Vec::new();
         for dir in [files::CHECKPOINT, files::CHECKPOINT_OLD].map(|d| out_dir.join(d)) {
             if !dir.join("state.bin").exists() {
@@ -381,12 +481,16 @@ impl LearnerCore {
             }
             match run_dir::verify_manifest(&dir) {
                 Ok(run_dir::Manifest::Verified) => return Ok(dir),
-                Ok(run_dir::Manifest::Absent) => {
-                    tracing::warn!(
-                        "{} has no MANIFEST (written before checkpoints had one): not verified",
-                        dir.display()
-                    );
+                Ok(run_dir::Manifest::Absent) if unverified == Unverified::Accept => {
+                    tracing::warn!("{} has no MANIFEST: resumed unverified (--accept-unverified)", dir.display());
                     return Ok(dir);
+                }
+                Ok(run_dir::Manifest::Absent) => {
+                    return Err(ckpt_err(
+                        &dir,
+                        "no MANIFEST, so nothing in it can be verified (a checkpoint of a reed before manifests, \
+                         or its MANIFEST deleted); `--accept-unverified` resumes from it anyway",
+                    ));
                 }
                 Err(e) => {
                     tracing::warn!("{}: {e}; trying the previous checkpoint", dir.display());

@@ -1133,7 +1133,12 @@ mod tests {
         assert!(err.contains("in checkpointing: parameter `") && err.contains("not finite"), "{err}");
         let cfg = core.cfg.clone();
         drop(core);
-        let resumed = LearnerCore::resume(&cfg, EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 }, &dir)
+        let resumed = LearnerCore::resume(
+            &cfg,
+            EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 },
+            &dir,
+            Default::default(),
+        )
             .expect("the last checkpoint resumes");
         assert_eq!(resumed.step(), at);
         let Agent::Sac(sac) = &resumed.agent else { unreachable!() };
@@ -1241,7 +1246,7 @@ mod tests {
         core.checkpoint(&dir).unwrap();
         let (cfg, dims) = (core.config().clone(), core.dims());
         drop(core);
-        let mut core = LearnerCore::resume(&cfg, dims, &dir).unwrap();
+        let mut core = LearnerCore::resume(&cfg, dims, &dir, Default::default()).unwrap();
         assert_eq!(core.replay.open_len(0), 0, "the checkpoint's open episode is let go");
         for t in 0..10 {
             push_step(&mut core, 0, 2.0, t == 9);

@@ -38,6 +38,9 @@ enum Command {
         /// Continue the run from runs/<name>/checkpoint/ (same config).
         #[arg(long)]
         resume: bool,
+        /// With --resume: take a checkpoint that has no MANIFEST (nothing in it verified).
+        #[arg(long, requires = "resume")]
+        accept_unverified: bool,
         /// Start over in runs/<name>/ though a run is there (its checkpoints, metrics and
         /// labels go); without it a fresh run into an existing run's directory is refused.
         #[arg(long, conflicts_with = "resume")]
@@ -52,17 +55,27 @@ enum Command {
         /// Print a progress line (step, steps/s, actors, eval, labels, ETA) this often.
         #[arg(long, default_value_t = 10.0, value_parser = reed_common::config::parse_seconds)]
         progress_every_s: f64,
+        /// Run without credentials: anyone who reaches the learner can join as an actor,
+        /// label and evaluate (docs/trust.md). Without it, a learner with no
+        /// `--zenoh-config` login refuses to start.
+        #[arg(long)]
+        insecure_open: bool,
         #[command(flatten)]
         transport: reed_common::session::TransportArgs,
     },
-    /// Write fresh per-role zenoh credentials for run RUN into DIR (mode 0700): learner.json5,
-    /// teacher.json5 and actor.json5 for `--zenoh-config`, and the users the learner accepts
-    /// (docs/trust.md). Prints the three paths.
+    /// Write fresh zenoh credentials for run RUN into DIR (mode 0700): learner.json5,
+    /// teacher.json5 and actor-<ID>.json5 for each actor id, for `--zenoh-config`, and the
+    /// users the learner accepts (docs/trust.md). Each actor may publish only as its own id.
+    /// Prints the paths, one a line: the learner's, the teacher's, then the actors' in order.
     Credentials {
         #[arg(long)]
         run: String,
         #[arg(long)]
         dir: std::path::PathBuf,
+        /// The run's actor ids, comma-separated: an actor started with `--id X` logs in
+        /// with actor-X.json5.
+        #[arg(long, value_delimiter = ',', default_value = "a0")]
+        actors: Vec<String>,
     },
     /// Every labelled pair of a run — both segments' observations, actions, qpos and true
     /// rewards, the label, the teacher, the time — as one safetensors file (learner/src/prefs.rs).
@@ -97,10 +110,12 @@ fn try_main() -> Result<()> {
             query_timeout_s,
             checkpoint_every,
             resume,
+            accept_unverified,
             force,
             round_timeout_s,
             progress_every_s,
             wait_for_labels,
+            insecure_open,
             transport,
         } => {
             reed_common::init_logging();
@@ -109,7 +124,20 @@ fn try_main() -> Result<()> {
             // The learner reads the task's sizes (a static table); it never steps an env.
             let dims = reed_learner::core::EnvDims::from(task.sizes());
             let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
-            let session = transport.apply(&cfg.transport)?.open()?;
+            let transport = transport.apply(&cfg.transport)?;
+            let open = transport.user()?.is_none();
+            if open && !insecure_open {
+                anyhow::bail!(
+                    "no credentials: anyone who reaches this learner could join as an actor, label and evaluate. \
+                     Give `--zenoh-config learner.json5` (from `reed-learner credentials --run {} --actors a0,... \
+                     --dir DIR`; deploy/run_local.sh makes them), or `--insecure-open` to run open anyway",
+                    cfg.name
+                );
+            }
+            if open {
+                tracing::warn!("running open (--insecure-open): no credentials, no access control");
+            }
+            let session = transport.open()?;
             let out = runs_dir.join(&cfg.name);
             if force {
                 reed_learner::run_dir::clear_previous_run(&out).context("--force")?;
@@ -122,6 +150,12 @@ fn try_main() -> Result<()> {
                 round_timeout: std::time::Duration::from_secs_f64(round_timeout_s),
                 wait_for_labels,
                 progress_every: std::time::Duration::from_secs_f64(progress_every_s),
+                open,
+                unverified: if accept_unverified {
+                    reed_learner::core::checkpoint::Unverified::Accept
+                } else {
+                    reed_learner::core::checkpoint::Unverified::Refuse
+                },
                 ..Default::default()
             };
             let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;
@@ -178,9 +212,10 @@ fn try_main() -> Result<()> {
             eprintln!("{n} labelled pairs of {} in {}", run.display(), out.display());
             Ok(())
         }
-        Command::Credentials { run, dir } => {
+        Command::Credentials { run, dir, actors } => {
             let keys = reed_common::keys::RunKeys::new(&run)?;
-            for p in reed_common::trust::write_run_credentials(&dir, &keys)? {
+            let c = reed_common::trust::write_run_credentials(&dir, &keys, &actors)?;
+            for p in [&c.learner, &c.teacher].into_iter().chain(c.actors.iter().map(|(_, p)| p)) {
                 println!("{}", p.display());
             }
             Ok(())

@@ -20,7 +20,7 @@ use reed_common::config::RunConfig;
 use reed_common::keys::RunKeys;
 use reed_common::runlog::{ActorTally, MetricsLine, Preferences, files};
 use reed_common::session::{
-    DropCounter, Session, SessionError, control_publisher, data_publisher, decode_sample, fifo_subscriber,
+    DropCounter, Session, SessionError, control_publisher, decode_sample, fifo_subscriber,
     liveliness_subscriber, liveliness_token, put,
 };
 use reed_common::wire::{
@@ -78,6 +78,10 @@ pub struct ServeOptions {
     /// labels are in — for a person, whose labels take minutes: the run keeps the preset's
     /// schedule exactly, labels applied at the step that asked for them.
     pub wait_for_labels: bool,
+    /// The session has no credentials (`--insecure-open`): every progress line says so.
+    pub open: bool,
+    /// `--resume` takes a checkpoint without a MANIFEST (`--accept-unverified`).
+    pub unverified: crate::core::checkpoint::Unverified,
 }
 
 impl Default for ServeOptions {
@@ -93,6 +97,8 @@ impl Default for ServeOptions {
             round_timeout: Duration::from_secs(30),
             join_grace: Duration::from_secs(5),
             wait_for_labels: false,
+            open: false,
+            unverified: Default::default(),
         }
     }
 }
@@ -358,6 +364,45 @@ type Fifo = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh:
 type Publisher = zenoh::pubsub::Publisher<'static>;
 
 /// What the learner listens on and sends to, declared once for the run (dropped with it).
+/// A message for one actor: it goes on that actor's own key.
+trait ForActor: reed_common::wire::Message {
+    fn actor(&self) -> &str;
+}
+impl ForActor for Pace {
+    fn actor(&self) -> &str {
+        &self.actor
+    }
+}
+impl ForActor for EvalRequest {
+    fn actor(&self) -> &str {
+        &self.actor
+    }
+}
+
+/// What the learner sends each actor on that actor's own key (`pace/<id>`,
+/// `eval/request/<id>`), which in a run with credentials only that actor may read
+/// (`reed_common::trust`): no actor learns another's incarnation or answers its evaluations.
+struct ToActors {
+    session: Session,
+    keys: RunKeys,
+    key: fn(&RunKeys, &str) -> Result<String, reed_common::keys::KeyError>,
+    congestion: zenoh::qos::CongestionControl,
+    priority: Priority,
+}
+
+impl ToActors {
+    fn put<M: ForActor>(&self, msg: &M) -> Result<(), ServeError> {
+        let key = (self.key)(&self.keys, msg.actor())?;
+        self.session
+            .put(key, encode(msg))
+            .congestion_control(self.congestion)
+            .priority(self.priority)
+            .wait()
+            .map_err(zerr)?;
+        Ok(())
+    }
+}
+
 struct Endpoints {
     joins: Fifo,
     transitions: Fifo,
@@ -365,12 +410,12 @@ struct Endpoints {
     evals: Fifo,
     teachers: Fifo,
     actors_alive: Fifo,
-    pace: Publisher,
+    pace: ToActors,
     policy: Publisher,
     query: Publisher,
-    eval: Publisher,
+    eval: ToActors,
     /// The run's last paces (`Block`: what ends the run may not be dropped).
-    finish: Publisher,
+    finish: ToActors,
     _alive: zenoh::liveliness::LivelinessToken,
     _policy: zenoh::query::Queryable<()>,
     _run_info: zenoh::query::Queryable<()>,
@@ -410,21 +455,23 @@ impl Endpoints {
             })
             .wait()
             .map_err(zerr)?;
+        use zenoh::qos::CongestionControl::{Block, Drop};
+        let to_actors = |key, congestion, priority| ToActors { session: s.clone(), keys: k.clone(), key, congestion, priority };
         Ok(Endpoints {
             _alive: liveliness_token(s, k.alive("learner", "learner")?)?,
-            joins: fifo_subscriber(s, k.join(), 256)?,
+            joins: fifo_subscriber(s, k.all_joins(), 256)?,
             transitions: fifo_subscriber(s, k.all_transitions(), 1024)?,
             answers: fifo_subscriber(s, k.teacher_labels(), 64)?,
-            evals: fifo_subscriber(s, k.eval(), 64)?,
+            evals: fifo_subscriber(s, k.all_eval_results(), 64)?,
             teachers: liveliness_subscriber(s, k.alive_all("teacher"), 64)?,
             actors_alive: liveliness_subscriber(s, k.alive_all("actor"), 256)?,
             // What goes to actors and teachers may be dropped under congestion (a dead host's
             // link must not stall the router: session.rs); what ends the run may not.
-            pace: control_publisher(s, k.pace(), Priority::InteractiveHigh)?,
+            pace: to_actors(RunKeys::pace, Drop, Priority::InteractiveHigh),
             policy: control_publisher(s, k.policy(), Priority::DataLow)?,
             query: control_publisher(s, k.teacher_query(), Priority::Data)?,
-            eval: control_publisher(s, k.eval_request(), Priority::InteractiveLow)?,
-            finish: data_publisher(s, k.pace())?,
+            eval: to_actors(RunKeys::eval_request, Drop, Priority::InteractiveLow),
+            finish: to_actors(RunKeys::pace, Block, Priority::InteractiveHigh),
             _policy,
             _run_info,
         })
@@ -501,7 +548,7 @@ impl<'a> LearnerService<'a> {
             eta: RunEta::new(&core, Evaluations::Elsewhere),
             opened: Instant::now(),
         };
-        tracing::info!(run = %cfg.name, task = %cfg.task, steps = cfg.num_train_steps, "learner waiting for actors on {}", self.keys.join());
+        tracing::info!(run = %cfg.name, task = %cfg.task, steps = cfg.num_train_steps, "learner waiting for actors on {}", self.keys.all_joins());
         while !core.done() {
             self.progress(&core, &mut progress, live.len());
             self.membership(&ep, &mut live);
@@ -525,7 +572,7 @@ impl<'a> LearnerService<'a> {
     fn open_core(&mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, ServeError> {
         // (`LearnerCore::resume` logs which checkpoint it resumed from.)
         let core = if self.opts.resume {
-            LearnerCore::resume(cfg, dims, out_dir)?
+            LearnerCore::resume(cfg, dims, out_dir, self.opts.unverified)?
         } else {
             LearnerCore::new(cfg, dims, out_dir)?
         };
@@ -548,12 +595,14 @@ impl<'a> LearnerService<'a> {
         let eval = self.last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1}{success} @{st}"));
         let labels = core.labels().map_or(String::new(), |(u, m)| format!(" | labels {u}/{m}"));
         let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
+        // (Anyone who reaches this learner can join, label and evaluate.)
+        let open = if self.opts.open { " | OPEN: no credentials" } else { "" };
         // Waits are no work: the labels held for, and the time before the first actor joined.
         let before_actors = self.first_join.unwrap_or_else(Instant::now).saturating_duration_since(p.opened);
         p.eta.observe(core, self.summary.waited_for_labels_s + before_actors.as_secs_f64());
         let eta = p.eta.remaining_s(core).map_or("-".to_string(), fmt_duration);
         eprintln!(
-            "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {live_actors} actors live | eval {eval}{labels}{waiting} | ETA {eta}",
+            "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {live_actors} actors live | eval {eval}{labels}{waiting} | ETA {eta}{open}",
             core.config().name,
             100.0 * done as f64 / n as f64,
         );
@@ -592,7 +641,9 @@ impl<'a> LearnerService<'a> {
         out_dir: &Path,
     ) -> Result<(), ServeError> {
         while let Ok(Some(sample)) = ep.joins.try_recv() {
-            if let Some(j) = self.decode::<Join>(&sample) {
+            if let Some(j) = self.decode::<Join>(&sample)
+                && self.sent_as_itself(&sample, &j.actor)
+            {
                 self.join(core, j, live, &ep.pace)?;
             }
         }
@@ -624,7 +675,9 @@ impl<'a> LearnerService<'a> {
             out.sent_at = Instant::now();
         }
         while let Ok(Some(sample)) = ep.evals.try_recv() {
-            if let Some(r) = self.decode::<EvalResult>(&sample) {
+            if let Some(r) = self.decode::<EvalResult>(&sample)
+                && self.sent_as_itself(&sample, &r.actor)
+            {
                 self.eval_result(core, r)?;
             }
         }
@@ -654,6 +707,9 @@ impl<'a> LearnerService<'a> {
         let key = sample.key_expr().as_str();
         let bytes = sample.payload().len() as u64;
         let Some(batch) = self.decode::<TransitionBatch>(&sample) else { return Ok(None) };
+        if !self.sent_as_itself(&sample, &batch.actor) {
+            return Ok(None);
+        }
         let refuse = |drops: &DropCounter, why: &str| {
             drops.record(key, &WireError::Shape(why.into()));
             Ok(None)
@@ -675,8 +731,7 @@ impl<'a> LearnerService<'a> {
             self.drops.record(key, &WireError::Value(why.clone()));
             let why = format!("a batch outside {}'s bounds: {why}", core.task());
             tracing::error!(actor = %batch.actor, "refusing an actor: {why}");
-            put(
-                &ep.pace,
+            ep.pace.put(
                 &Pace {
                     actor: batch.actor.clone(),
                     incarnation: batch.incarnation,
@@ -707,6 +762,11 @@ impl<'a> LearnerService<'a> {
             {
                 t.1 = Instant::now();
             }
+        }
+        if batch.seq < actor.next_seq {
+            // A stream never goes back: a replay of old batches, not new steps.
+            self.drops.record(key, &WireError::Shape("a batch older than one taken".into()));
+            return Ok(None);
         }
         let missing = batch.seq.saturating_sub(actor.next_seq);
         if batch.seq != actor.next_seq {
@@ -819,7 +879,7 @@ impl<'a> LearnerService<'a> {
                 refused: None,
             };
             let t0 = Instant::now();
-            put(&ep.pace, &grant)?;
+            ep.pace.put(&grant)?;
             self.summary.transport_s += t0.elapsed().as_secs_f64();
         }
         Ok(())
@@ -867,8 +927,7 @@ impl<'a> LearnerService<'a> {
             );
         }
         for (id, a) in &self.actors {
-            put(
-                &ep.finish,
+            ep.finish.put(
                 &Pace {
                     actor: id.clone(),
                     incarnation: a.incarnation,
@@ -927,18 +986,29 @@ impl<'a> LearnerService<'a> {
         Ok(())
     }
 
+    /// Whether a message's payload names the actor whose key it came on: the key is who sent
+    /// it (with credentials, only that actor may put there); one that claims another actor is
+    /// counted and dropped.
+    fn sent_as_itself(&self, sample: &zenoh::sample::Sample, actor: &str) -> bool {
+        let key = sample.key_expr().as_str();
+        let same = RunKeys::actor_of(key) == actor;
+        if !same {
+            self.drops.record(key, &WireError::Value("a message naming another actor than its key".into()));
+        }
+        same
+    }
+
     fn join(
         &mut self,
         core: &LearnerCore,
         j: Join,
         live: &LiveActors,
-        pace: &zenoh::pubsub::Publisher<'_>,
+        pace: &ToActors,
     ) -> Result<(), ServeError> {
         let d = core.dims();
         let refuse = |why: String| {
             tracing::error!(actor = %j.actor.chars().take(64).collect::<String>(), "refusing an actor: {why}");
-            put(
-                pace,
+            pace.put(
                 &Pace {
                     actor: j.actor.clone(),
                     incarnation: j.incarnation,
@@ -950,7 +1020,7 @@ impl<'a> LearnerService<'a> {
             )
         };
         if self.keys.transitions(&j.actor).is_err() {
-            self.drops.record(&self.keys.join(), &WireError::Value("an actor id that is not a key segment".into()));
+            self.drops.record(&self.keys.all_joins(), &WireError::Value("an actor id that is not a key segment".into()));
             return Ok(());
         }
         if let Some(a) = self.actors.get(&j.actor)
@@ -960,10 +1030,9 @@ impl<'a> LearnerService<'a> {
             && a.last_heard.elapsed() < ACTOR_ID_HELD
         {
             // Counted (and logged once), not logged each time: a forger may send many.
-            self.drops.record(&self.keys.join(), &WireError::Value("a join under the id of a live actor".into()));
+            self.drops.record(&self.keys.all_joins(), &WireError::Value("a join under the id of a live actor".into()));
             let why = format!("actor id {} belongs to a live actor: give this one another --id", j.actor);
-            put(
-                pace,
+            pace.put(
                 &Pace {
                     actor: j.actor,
                     incarnation: j.incarnation,
@@ -1034,8 +1103,7 @@ impl<'a> LearnerService<'a> {
             (None, _) if self.opts.pace => (a.received.saturating_add(a.window), 0),
             (None, _) => (u64::MAX, 0),
         };
-        put(
-            pace,
+        pace.put(
             &Pace {
                 actor: j.actor,
                 incarnation: j.incarnation,
@@ -1058,7 +1126,7 @@ impl<'a> LearnerService<'a> {
         n_envs: u64,
         rollout: u64,
         idle: bool,
-        pace: &zenoh::pubsub::Publisher<'_>,
+        pace: &ToActors,
         policy_pub: &zenoh::pubsub::Publisher<'_>,
     ) -> Result<(), ServeError> {
         if core.done() {
@@ -1121,8 +1189,7 @@ impl<'a> LearnerService<'a> {
         for id in alive {
             let a = &self.actors[&id];
             let target = a.received.saturating_add(a.envs.saturating_mul(rollout));
-            put(
-                pace,
+            pace.put(
                 &Pace {
                     actor: id.clone(),
                     incarnation: a.incarnation,
@@ -1194,12 +1261,12 @@ impl<'a> LearnerService<'a> {
         core: &LearnerCore,
         step: u64,
         live: &LiveActors,
-        publisher: &zenoh::pubsub::Publisher<'_>,
+        requests: &ToActors,
     ) -> Result<(), ServeError> {
         let episodes = core.config().num_eval_episodes as u32;
         let heard = self.last_heard();
         if let Some(req) = self.evals.ask(step, episodes, self.current_policy(core), live, &heard, Instant::now()) {
-            put(publisher, &req)?;
+            requests.put(&req)?;
         }
         Ok(())
     }
@@ -1210,10 +1277,10 @@ impl<'a> LearnerService<'a> {
     }
 
     /// Evaluations not answered in time are asked again ([`PendingEvals::resends`]).
-    fn retry_evals(&mut self, live: &LiveActors, publisher: &zenoh::pubsub::Publisher<'_>) -> Result<(), ServeError> {
+    fn retry_evals(&mut self, live: &LiveActors, requests: &ToActors) -> Result<(), ServeError> {
         let heard = self.last_heard();
         for req in self.evals.resends(live, &heard, Instant::now(), self.opts.eval_timeout) {
-            put(publisher, &req)?;
+            requests.put(&req)?;
         }
         Ok(())
     }
@@ -1229,7 +1296,7 @@ impl<'a> LearnerService<'a> {
                 // (Counted per kind and logged once by the counter; each one here at debug:
                 // a forger may send many.)
                 tracing::debug!(step = r.step, actor = %r.actor.chars().take(64).collect::<String>(), "evaluation result dropped: {why}");
-                self.drops.record(&self.keys.eval(), &WireError::Value(why.into()));
+                self.drops.record(&self.keys.all_eval_results(), &WireError::Value(why.into()));
                 return Ok(());
             }
         };

@@ -18,6 +18,7 @@ use reed_common::policy::Policy;
 use reed_common::runlog::files;
 use reed_common::wire::TeacherQuery;
 use reed_envs::{Env, TaskName};
+use reed_learner::core::checkpoint::Unverified;
 use reed_learner::core::{CoreError, Due, EnvDims, LearnerCore, Proceed};
 use reed_learner::eta::{Evaluations, RunEta};
 use reed_learner::profile::Phase;
@@ -107,7 +108,7 @@ pub struct TrainSummary {
 /// A seed makes one run, step for step (`tests/seeded_runs.rs`), as long as no other run
 /// goes on in the same process at the same time: libtorch's generator is process-global.
 pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
-    train_from(cfg, out_dir, progress, false)
+    train_from(cfg, out_dir, progress, None)
 }
 
 /// How often a SAC run checkpoints (at its next evaluation after this long).
@@ -117,18 +118,24 @@ pub const CHECKPOINT_EVERY: std::time::Duration = std::time::Duration::from_secs
 /// the first evaluation and then at most every [`CHECKPOINT_EVERY`]). The run goes on from the checkpoint's step with a fresh episode
 /// on a stream of its own, so the interrupted episode is never cut into segments; metrics
 /// and labels append to the files the run began.
-pub fn resume(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
-    train_from(cfg, out_dir, progress, true)
+pub fn resume(cfg: &RunConfig, out_dir: &Path, progress: bool, unverified: Unverified) -> Result<TrainSummary, LocalError> {
+    train_from(cfg, out_dir, progress, Some(unverified))
 }
 
-fn train_from(cfg: &RunConfig, out_dir: &Path, progress: bool, resuming: bool) -> Result<TrainSummary, LocalError> {
+/// `resuming`: from the run's checkpoint, taking one without a MANIFEST or not.
+fn train_from(
+    cfg: &RunConfig,
+    out_dir: &Path,
+    progress: bool,
+    resuming: Option<Unverified>,
+) -> Result<TrainSummary, LocalError> {
     if progress {
         // The core's own lines (a round's long SPR or reward training, warnings) go with the
         // progress lines.
         reed_common::init_logging();
     }
     if cfg.algorithm == Algorithm::Ppo {
-        if resuming {
+        if resuming.is_some() {
             return Err(LocalError::PpoResume);
         }
         return train_ppo(cfg, out_dir, progress);
@@ -174,15 +181,20 @@ struct SacRun<'a> {
 }
 
 impl<'a> SacRun<'a> {
-    fn open(cfg: &'a RunConfig, out_dir: &'a Path, resuming: bool, progress: bool) -> Result<SacRun<'a>, LocalError> {
+    fn open(
+        cfg: &'a RunConfig,
+        out_dir: &'a Path,
+        resuming: Option<Unverified>,
+        progress: bool,
+    ) -> Result<SacRun<'a>, LocalError> {
         let task: TaskName = cfg.task.parse()?;
         let dims = EnvDims::from(task.sizes());
         // The scripted teacher answers again: labels after the checkpoint are asked afresh.
-        let mut core = if resuming {
-            LearnerCore::resume_discarding_later_labels(cfg, dims, out_dir)?
-        } else {
-            LearnerCore::new(cfg, dims, out_dir)?
+        let mut core = match resuming {
+            Some(unverified) => LearnerCore::resume_discarding_later_labels(cfg, dims, out_dir, unverified)?,
+            None => LearnerCore::new(cfg, dims, out_dir)?,
         };
+        let resuming = resuming.is_some();
         let start = core.step();
         if resuming {
             // The checkpoint was written right after its step's evaluation.

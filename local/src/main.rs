@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use reed_common::presets::Method;
+use reed_learner::core::checkpoint::Unverified;
 
 #[derive(Parser)]
 #[command(name = "reed-local", version, about)]
@@ -21,6 +22,9 @@ enum Cli {
         /// Go on from the checkpoint a stopped run left in runs/<name>/checkpoint/.
         #[arg(long)]
         resume: bool,
+        /// With --resume: take a checkpoint that has no MANIFEST (nothing in it verified).
+        #[arg(long, requires = "resume")]
+        accept_unverified: bool,
         /// Start over in runs/<name>/ though a run is there (its checkpoints, metrics and
         /// labels go); without it a fresh run into an existing run's directory is refused.
         #[arg(long, conflicts_with = "resume")]
@@ -50,14 +54,17 @@ fn main() -> std::process::ExitCode {
 }
 
 fn try_main() -> Result<()> {
-    let (cfg, runs_dir, resume, force) = match Cli::parse() {
-        Cli::Train { run, runs_dir, resume, force } => (run.resolve()?, runs_dir, resume, force),
+    let (cfg, runs_dir, resume, force, unverified) = match Cli::parse() {
+        Cli::Train { run, runs_dir, resume, accept_unverified, force } => {
+            let unverified = if accept_unverified { Unverified::Accept } else { Unverified::Refuse };
+            (run.resolve()?, runs_dir, resume, force, unverified)
+        }
         Cli::Reuse { from, seed, name, runs_dir, force } => {
             let src_path = from.join(reed_common::runlog::files::CONFIG);
             let src = reed_common::config::RunConfig::from_file(&src_path)
                 .with_context(|| format!("{} is not a run directory", from.display()))?;
             let name = name.unwrap_or_else(|| format!("{}-reuse-s{seed}", src.name));
-            (src.reusing_reward_of(&from, seed, name)?, runs_dir, false, force)
+            (src.reusing_reward_of(&from, seed, name)?, runs_dir, false, force, Unverified::Refuse)
         }
     };
     let out = runs_dir.join(&cfg.name);
@@ -74,7 +81,7 @@ fn try_main() -> Result<()> {
         out.display()
     );
     let summary = if resume {
-        reed_local::resume(&cfg, &out, true).context("resuming")?
+        reed_local::resume(&cfg, &out, true, unverified).context("resuming")?
     } else {
         reed_local::train(&cfg, &out, true).context("training")?
     };

@@ -209,6 +209,10 @@ impl Cluster {
             .map(|s| s.to_string())
             .collect();
         args.extend(["--runs-dir".to_string(), self.dir.display().to_string()]);
+        if !extra.iter().any(|a| a.starts_with("--zenoh-config")) {
+            // (Tests that are not about credentials run open, as they always did.)
+            args.push("--insecure-open".into());
+        }
         args.extend(extra.iter().map(|s| s.to_string()));
         Proc::spawn(log_name, &bin("reed-learner"), &args, &self.dir)
     }

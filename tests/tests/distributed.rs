@@ -168,15 +168,15 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
     std::thread::sleep(Duration::from_secs(1));
     let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
     let targets = [
-        keys.join(),
+        keys.join("x").unwrap(),
         keys.transitions("a0").unwrap(),
         keys.transitions("intruder").unwrap(),
-        keys.pace(),
+        keys.pace("a0").unwrap(),
         keys.policy(),
         keys.teacher_query(),
         keys.teacher_labels(),
-        keys.eval(),
-        keys.eval_request(),
+        keys.eval_result("a0").unwrap(),
+        keys.eval_request("a0").unwrap(),
     ];
     let real = [
         wire::encode(&Join {
@@ -410,7 +410,7 @@ fn join_as_forged_actor(session: &zenoh::Session, keys: &reed_common::keys::RunK
         next_seq: 0,
     });
     wait_until("the learner to take f0's join", Duration::from_secs(60), || {
-        session.put(keys.join(), join.clone()).wait().unwrap();
+        session.put(keys.join("f0").unwrap(), join.clone()).wait().unwrap();
         std::thread::sleep(Duration::from_millis(200));
         learner.log_text().contains("actor joined")
     });
@@ -429,7 +429,8 @@ fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
     let session = t.open().unwrap();
     let _alive = session.liveliness().declare_token(keys.alive("actor", "f0").unwrap()).wait().unwrap();
     join_as_forged_actor(&session, &keys, &learner);
-    // Batches of 100 steps; the steps of episode A earn 1 each, B's 2, C's 0.5.
+    // Batches of 100 steps; the steps of episode A earn 0.2 each, B's 0.8, C's 0.5 (inside
+    // cheetah-run's rewards, [0, 1]).
     let batch = |seq: u64, reward: f32, ends: bool| TransitionBatch {
         actor: "f0".into(),
         incarnation: 1,
@@ -450,8 +451,8 @@ fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
     };
     let transitions = keys.transitions("f0").unwrap();
     let sent = (0..5)
-        .map(|s| batch(s, 1.0, false))
-        .chain((15..20).map(|s| batch(s, 2.0, s == 19)))
+        .map(|s| batch(s, 0.2, false))
+        .chain((15..20).map(|s| batch(s, 0.8, s == 19)))
         .chain((20..30).map(|s| batch(s, 0.5, s == 29)));
     // Block, as actors publish (zenoh's default Drop can lose a burst on a loaded machine,
     // which would be a hole this test did not make).
@@ -495,7 +496,7 @@ fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it
     let session = t.open().unwrap();
     let _alive = session.liveliness().declare_token(keys.alive("actor", "f0").unwrap()).wait().unwrap();
     // f0's evaluations: every request for it answered at once, but the first for ROUND_STEP.
-    let requests = session.declare_subscriber(keys.eval_request()).wait().unwrap();
+    let requests = session.declare_subscriber(keys.eval_request("f0").unwrap()).wait().unwrap();
     let asked: Arc<Mutex<Vec<u64>>> = Arc::default();
     let stop = Arc::new(AtomicBool::new(false));
     let evaluator = {
@@ -517,7 +518,7 @@ fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it
                     returns: vec![7.0; req.episodes as usize],
                     successes: vec![],
                 };
-                session.put(keys.eval(), wire::encode(&answer)).wait().unwrap();
+                session.put(keys.eval_result("f0").unwrap(), wire::encode(&answer)).wait().unwrap();
             }
         })
     };

@@ -17,9 +17,11 @@ use zenoh::Wait;
 const PRESET: &str = "tiny/cheetah-run/reed-contrastive/50/oracle";
 const RUN_LIMIT: Duration = Duration::from_secs(300);
 
-fn credentials(c: &Cluster) -> Vec<PathBuf> {
+/// `reed-learner credentials` for actors `actors` (comma-separated): the learner's config,
+/// the teacher's, then each actor's.
+fn credentials(c: &Cluster, actors: &str) -> Vec<PathBuf> {
     let out = std::process::Command::new(bin("reed-learner"))
-        .args(["credentials", "--run", &c.run, "--dir"])
+        .args(["credentials", "--run", &c.run, "--actors", actors, "--dir"])
         .arg(c.dir.join("zenoh"))
         .output()
         .unwrap();
@@ -57,8 +59,8 @@ fn intruder(c: &Cluster, config: Option<&PathBuf>, wait: Duration) -> (Option<ze
 #[test]
 fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     let c = Cluster::new("trust");
-    let cfg = credentials(&c);
-    let [learner_cfg, teacher_cfg, actor_cfg] = [&cfg[0], &cfg[1], &cfg[2]];
+    let cfg = credentials(&c, "a0,a1");
+    let [learner_cfg, teacher_cfg, actor_cfg, other_actor_cfg] = [&cfg[0], &cfg[1], &cfg[2], &cfg[3]];
     let zc = |p: &PathBuf| format!("--zenoh-config={}", p.display());
     let mut learner = c.learner(PRESET, &[&zc(learner_cfg)]);
     let _teacher = c.teacher("teacher", &[&zc(teacher_cfg)]);
@@ -83,10 +85,14 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
         .expect_err("refused");
     assert!(err.to_string().contains("example"), "{err}");
 
-    // A compromised actor host: it gets in, and tries everything an actor may not do.
-    let (session, linked) = intruder(&c, Some(actor_cfg), Duration::from_secs(20));
+    // A compromised host of another actor of the run (a1): it gets in, and tries everything
+    // an actor may not do — a0's evaluations above all, built the way a forger can: the step
+    // is a multiple of the evaluation period, the id a small counter, the version the newest
+    // policy's (which every actor reads). With one `actor` user for every actor (the turn-3
+    // audit's T2) this forger wrote every evaluation of the run.
+    let (session, linked) = intruder(&c, Some(other_actor_cfg), Duration::from_secs(20));
     let session = session.unwrap();
-    assert!(linked, "the actor's credentials are accepted");
+    assert!(linked, "the other actor's credentials are accepted");
     let keys = RunKeys::new(&c.run).unwrap();
     let forged_policy = PolicyUpdate { version: 1 << 40, step: 0, weights: vec![0; 64] };
     let policy_bytes = wire::encode(&forged_policy);
@@ -97,23 +103,39 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
         })
         .wait()
         .unwrap();
+    let policies = session.declare_subscriber(keys.policy()).wait().unwrap();
+    // What is a0's alone: the attacker's subscriptions to it are refused, so nothing arrives.
+    let a0_paces = session.declare_subscriber(keys.pace("a0").unwrap()).wait().unwrap();
+    let a0_requests = session.declare_subscriber(keys.all_eval_requests()).wait().unwrap();
+    let mut version = 0;
     let end = Instant::now() + Duration::from_secs(240);
     let mut forged = 0;
     while learner.running() && Instant::now() < end {
+        while let Ok(Some(s)) = policies.try_recv() {
+            if let Ok(p) = wire::decode::<PolicyUpdate>(&s.payload().to_bytes()) {
+                version = version.max(p.version);
+            }
+        }
         for id in 0..6 {
             let answer = TeacherAnswer { id, teacher: "mallory".into(), labels: vec![Label::PreferFirst; 10] };
             session.put(keys.teacher_labels(), wire::encode(&answer)).wait().unwrap();
         }
-        for id in 0..8 {
-            let r = EvalResult {
-                id,
-                actor: "a0".into(),
-                step: 1000 * (id + 1),
-                policy_version: 0,
-                returns: vec![12345.0; 2],
-                successes: vec![],
-            };
-            session.put(keys.eval(), wire::encode(&r)).wait().unwrap();
+        for id in 0..6 {
+            for step in [1000, 2000, 3000, 4000] {
+                for policy_version in [version, 0] {
+                    let r = EvalResult {
+                        id,
+                        actor: "a0".into(),
+                        step,
+                        policy_version,
+                        returns: vec![12345.0; 2],
+                        successes: vec![],
+                    };
+                    for key in [keys.eval_result("a0").unwrap(), keys.eval_result("a1").unwrap()] {
+                        session.put(key, wire::encode(&r)).wait().unwrap();
+                    }
+                }
+            }
         }
         session.put(keys.policy(), wire::encode(&forged_policy)).wait().unwrap();
         let join = Join {
@@ -128,17 +150,23 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
             sent: 0,
             next_seq: 0,
         };
-        session.put(keys.join(), wire::encode(&join)).wait().unwrap();
+        for key in [keys.join("a0").unwrap(), keys.join("a1").unwrap()] {
+            session.put(key, wire::encode(&join)).wait().unwrap();
+        }
         forged += 1;
         std::thread::sleep(Duration::from_millis(200));
     }
+    assert!(version > 0, "the attacker read the policy versions");
+    assert!(a0_paces.try_recv().unwrap().is_none(), "another actor read a0's paces");
+    assert!(a0_requests.try_recv().unwrap().is_none(), "another actor read a0's evaluation requests");
     eprintln!("{forged} rounds of forged answers, evaluations, policies and joins");
     assert!(learner.wait_exit(Duration::from_secs(10)).success(), "{}", learner.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
     let log = learner.log_text();
     assert!(!log.contains("teacher=mallory") && log.contains("teacher=oracle"), "labels only from the teacher");
     assert!(c.labels().iter().all(|l| l["teacher"] == "oracle"), "every label is the oracle teacher's");
-    assert!(log.contains("a join under the id of a live actor"), "the forged join was refused: {log}");
+    assert!(log.contains("a message naming another actor than its key"), "a0's name on a1's keys is refused: {log}");
+    assert_eq!(log.matches("actor joined actor=a0").count(), 1, "a0 joined once, as itself: {log}");
     let evals: Vec<f64> =
         c.metrics().iter().filter(|v| v["kind"] == "eval").filter_map(|v| v["eval_return"].as_f64()).collect();
     assert!(!evals.is_empty() && evals.iter().all(|&r| r != 12345.0), "evaluations from a0 only: {evals:?}");
@@ -146,7 +174,7 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     assert!(!a0.log_text().contains("1099511627776"), "the forged policy never reached the actor");
 }
 
-/// A holder of the actor credentials joins under an id of its own (which it may) and sends
+/// A compromised actor host (m0, an actor of the run) sends
 /// finite values no physics makes: observations of 1e30, rewards of 3e38 (the reliability
 /// audit's T3: they made the learner NaN, and the run still exited 0). The learner refuses the
 /// batch, tells that actor why and forgets it; the run goes on with the real actor and ends
@@ -154,20 +182,20 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
 #[test]
 fn values_beyond_the_tasks_physics_are_refused_and_the_run_is_unharmed() {
     let c = Cluster::new("trust_bounds");
-    let cfg = credentials(&c);
-    let [learner_cfg, teacher_cfg, actor_cfg] = [&cfg[0], &cfg[1], &cfg[2]];
+    let cfg = credentials(&c, "a0,m0");
+    let [learner_cfg, teacher_cfg, actor_cfg, m0_cfg] = [&cfg[0], &cfg[1], &cfg[2], &cfg[3]];
     let zc = |p: &PathBuf| format!("--zenoh-config={}", p.display());
     let mut learner = c.learner(PRESET, &[&zc(learner_cfg)]);
     let _teacher = c.teacher("teacher", &[&zc(teacher_cfg)]);
     let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &[&zc(actor_cfg)]);
     wait_until("the run to start", Duration::from_secs(120), || c.step() >= 200);
 
-    let (session, linked) = intruder(&c, Some(actor_cfg), Duration::from_secs(20));
+    let (session, linked) = intruder(&c, Some(m0_cfg), Duration::from_secs(20));
     let session = session.unwrap();
-    assert!(linked, "the actor's credentials are accepted");
+    assert!(linked, "m0's credentials are accepted");
     let keys = RunKeys::new(&c.run).unwrap();
     let _alive = session.liveliness().declare_token(keys.alive("actor", "m0").unwrap()).wait().unwrap();
-    let paces = session.declare_subscriber(keys.pace()).wait().unwrap();
+    let paces = session.declare_subscriber(keys.pace("m0").unwrap()).wait().unwrap();
     let join = wire::encode(&Join {
         actor: "m0".into(),
         incarnation: 1,
@@ -181,7 +209,7 @@ fn values_beyond_the_tasks_physics_are_refused_and_the_run_is_unharmed() {
         next_seq: 0,
     });
     wait_until("the learner to take m0's join", Duration::from_secs(60), || {
-        session.put(keys.join(), join.clone()).wait().unwrap();
+        session.put(keys.join("m0").unwrap(), join.clone()).wait().unwrap();
         std::thread::sleep(Duration::from_millis(200));
         learner.log_text().contains("actor joined actor=m0")
     });
@@ -244,4 +272,52 @@ fn values_beyond_the_tasks_physics_are_refused_and_the_run_is_unharmed() {
     assert!(summary["dropped"].as_u64().unwrap() >= 1, "the refused batches are counted: {summary}");
     assert!(a0.wait_exit(Duration::from_secs(20)).success(), "{}", a0.log_text());
     assert!(!a0.log_text().contains("unreadable policy"), "{}", a0.log_text());
+}
+
+/// The honest mistake of T5 (turn-3 audit): a second `reed-actor --id a0` (with a0's own
+/// credentials) started while the run stands still for labels — when no batch has come from
+/// the first for a while. The second is refused and exits; the first goes on, and the run
+/// ends with its label budget once a teacher answers.
+#[test]
+fn a_second_actor_with_a_live_actors_id_is_refused_even_while_the_run_waits_for_labels() {
+    let c = Cluster::new("trust_same_id");
+    let cfg = credentials(&c, "a0");
+    let [learner_cfg, teacher_cfg, actor_cfg] = [&cfg[0], &cfg[1], &cfg[2]];
+    let zc = |p: &PathBuf| format!("--zenoh-config={}", p.display());
+    let mut learner = c.learner(PRESET, &[&zc(learner_cfg), "--wait-for-labels"]);
+    let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &[&zc(actor_cfg)]);
+    wait_until("the first query to go out", Duration::from_secs(180), || {
+        learner.log_text().contains("feedback round: query out")
+    });
+    // Longer than an id is held for a silent actor (5 s): only its re-joins keep it live.
+    std::thread::sleep(Duration::from_secs(8));
+    let mut second = c.actor_with("cheetah-run", "a0", 300, "a0-second", &[&zc(actor_cfg)]);
+    let status = second.wait_exit(Duration::from_secs(60));
+    assert!(!status.success(), "the second a0 was taken: {}", second.log_text());
+    assert!(second.log_text().contains("give this one another --id"), "{}", second.log_text());
+    assert!(a0.running(), "the first a0 was evicted: {}", a0.log_text());
+    let _teacher = c.teacher("teacher", &[&zc(teacher_cfg)]);
+    assert!(learner.wait_exit(RUN_LIMIT).success(), "{}", learner.log_text());
+    assert_labels_exact(&c.labels(), 5, 10);
+    assert!(a0.wait_exit(Duration::from_secs(20)).success(), "{}", a0.log_text());
+}
+
+/// T6: a learner with no credentials refuses to start unless told `--insecure-open`, and
+/// then every progress line says it is open.
+#[test]
+fn a_learner_without_credentials_refuses_to_run_open_unless_told() {
+    let c = Cluster::new("trust_open");
+    let args: Vec<String> = ["serve", "--preset", PRESET, "--name", &c.run, "--listen", &c.endpoint, "--runs-dir"]
+        .map(String::from)
+        .into_iter()
+        .chain([c.dir.display().to_string()])
+        .collect();
+    let out = std::process::Command::new(bin("reed-learner")).args(&args).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("no credentials") && err.contains("--insecure-open"), "{err}");
+    let mut learner = c.learner(PRESET, &["--progress-every-s", "0.5"]);
+    wait_until("a progress line", Duration::from_secs(60), || learner.log_text().contains("] step "));
+    let line = learner.log_text().lines().find(|l| l.contains("] step ")).unwrap().to_string();
+    assert!(line.contains("OPEN: no credentials"), "{line}");
+    learner.kill9();
 }

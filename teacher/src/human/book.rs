@@ -352,7 +352,10 @@ impl LabelBook {
                 // book's log, each line with its labeller).
                 let who: std::collections::BTreeSet<&str> =
                     r.labels.iter().flatten().map(|g| g.labeller.as_str()).collect();
-                let teacher = format!("human:{}", who.into_iter().collect::<Vec<_>>().join(","));
+                let mut teacher = format!("human:{}", who.iter().copied().collect::<Vec<_>>().join(","));
+                if teacher.chars().count() > reed_common::wire::MAX_TEACHER_NAME {
+                    teacher = format!("human:{} labellers", who.len());
+                }
                 let a = TeacherAnswer { id, teacher, labels };
                 r.answer = Some(a.clone());
                 out.push(a);
