@@ -72,7 +72,10 @@ impl TransportConfig {
     /// file), if any.
     pub fn user(&self) -> Result<Option<String>, SessionError> {
         let c = self.zenoh()?;
-        Ok(c.get_json("transport/auth/usrpwd/user").ok().map(|u| u.trim_matches('"').to_string()).filter(|u| u != "null"))
+        Ok(c.get_json("transport/auth/usrpwd/user")
+            .ok()
+            .map(|u| u.trim_matches('"').to_string())
+            .filter(|u| u != "null"))
     }
 
     pub fn zenoh(&self) -> Result<zenoh::Config, SessionError> {

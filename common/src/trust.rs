@@ -115,7 +115,10 @@ pub fn access_control(keys: &RunKeys, actors: &[String]) -> Result<serde_json::V
         rule("teacher-puts", &["put"], &["ingress"], vec![keys.teacher_labels()]),
         rule("teacher-alive", &["liveliness_token"], &["ingress"], vec![keys.alive_all("teacher")]),
     ];
-    let mut subjects = vec![serde_json::json!({ "id": "everyone" }), serde_json::json!({ "id": "teachers", "usernames": ["teacher"] })];
+    let mut subjects = vec![
+        serde_json::json!({ "id": "everyone" }),
+        serde_json::json!({ "id": "teachers", "usernames": ["teacher"] }),
+    ];
     let mut policies = vec![
         serde_json::json!({ "rules": ["learner-declares", "learner-puts"], "subjects": ["everyone"] }),
         serde_json::json!({ "rules": ["watch-the-learner", "teacher-reads", "teacher-puts", "teacher-alive"], "subjects": ["teachers"] }),
@@ -139,7 +142,9 @@ pub fn access_control(keys: &RunKeys, actors: &[String]) -> Result<serde_json::V
             vec![keys.policy(), keys.run_info(), keys.pace(id)?, keys.eval_request(id)?],
         ));
         subjects.push(serde_json::json!({ "id": user, "usernames": [user] }));
-        policies.push(serde_json::json!({ "rules": [sends, puts, alive, reads_id, "watch-the-learner"], "subjects": [user] }));
+        policies.push(
+            serde_json::json!({ "rules": [sends, puts, alive, reads_id, "watch-the-learner"], "subjects": [user] }),
+        );
     }
     Ok(serde_json::json!({
         "enabled": true,

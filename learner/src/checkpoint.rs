@@ -169,7 +169,10 @@ fn drop_partial_round(path: &Path, id: u64, pairs: usize) -> Result<(), CoreErro
         match (first, of_round(line)) {
             (None, Some(true)) => first = Some(offset),
             (Some(_), Some(false)) => {
-                tracing::warn!("{}: the open round's labels are not the log's last lines: left as they are", path.display());
+                tracing::warn!(
+                    "{}: the open round's labels are not the log's last lines: left as they are",
+                    path.display()
+                );
                 return Ok(());
             }
             _ => {}
@@ -178,7 +181,11 @@ fn drop_partial_round(path: &Path, id: u64, pairs: usize) -> Result<(), CoreErro
     }
     if let Some(at) = first {
         let n = bytes[at..].split(|&b| b == b'\n').filter(|l| !l.is_empty()).count();
-        tracing::warn!(query = id, "{}: {n} of the open round's {pairs} labels on disk: asked again whole", path.display());
+        tracing::warn!(
+            query = id,
+            "{}: {n} of the open round's {pairs} labels on disk: asked again whole",
+            path.display()
+        );
         truncate(path, at as u64)?;
     }
     Ok(())
@@ -323,7 +330,12 @@ impl LearnerCore {
     /// and labels in `labels.log`: if it holds the open query's labels (the process died
     /// between writing them and the next checkpoint), they are used from disk, not asked
     /// again.
-    pub fn resume(cfg: &RunConfig, dims: EnvDims, out_dir: &Path, unverified: Unverified) -> Result<LearnerCore, CoreError> {
+    pub fn resume(
+        cfg: &RunConfig,
+        dims: EnvDims,
+        out_dir: &Path,
+        unverified: Unverified,
+    ) -> Result<LearnerCore, CoreError> {
         Self::resume_with(cfg, dims, out_dir, false, unverified)
     }
 

@@ -1139,12 +1139,32 @@ mod tests {
             &dir,
             Default::default(),
         )
-            .expect("the last checkpoint resumes");
+        .expect("the last checkpoint resumes");
         assert_eq!(resumed.step(), at);
         let Agent::Sac(sac) = &resumed.agent else { unreachable!() };
         for (name, t) in sac.critic_vs.variables() {
             assert_eq!(t.isfinite().all().int64_value(&[]), 1, "{name}");
         }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// T10 of the turn-3 audit: deleting a checkpoint's MANIFEST turned its verification off.
+    #[test]
+    fn a_checkpoint_without_its_manifest_resumes_only_when_told_to() {
+        let (mut core, dir) = ten_step_core("unverified");
+        for t in 0..20 {
+            push_step(&mut core, 0, 1.0, t % 10 == 9);
+        }
+        core.checkpoint(&dir).unwrap();
+        let cfg = core.cfg.clone();
+        drop(core);
+        std::fs::remove_file(dir.join("checkpoint").join("MANIFEST")).unwrap();
+        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
+        let err = LearnerCore::resume(&cfg, dims, &dir, checkpoint::Unverified::Refuse).err().expect("refused");
+        let err = err.to_string();
+        assert!(err.contains("no MANIFEST") && err.contains("--accept-unverified"), "{err}");
+        let core = LearnerCore::resume(&cfg, dims, &dir, checkpoint::Unverified::Accept).expect("told to");
+        assert_eq!(core.step(), 20);
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -20,8 +20,8 @@ use reed_common::config::RunConfig;
 use reed_common::keys::RunKeys;
 use reed_common::runlog::{ActorTally, MetricsLine, Preferences, files};
 use reed_common::session::{
-    DropCounter, Session, SessionError, control_publisher, decode_sample, fifo_subscriber,
-    liveliness_subscriber, liveliness_token, put,
+    DropCounter, Session, SessionError, control_publisher, decode_sample, fifo_subscriber, liveliness_subscriber,
+    liveliness_token, put,
 };
 use reed_common::wire::{
     EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TeacherQuery, TransitionBatch, WireError, encode,
@@ -456,7 +456,8 @@ impl Endpoints {
             .wait()
             .map_err(zerr)?;
         use zenoh::qos::CongestionControl::{Block, Drop};
-        let to_actors = |key, congestion, priority| ToActors { session: s.clone(), keys: k.clone(), key, congestion, priority };
+        let to_actors =
+            |key, congestion, priority| ToActors { session: s.clone(), keys: k.clone(), key, congestion, priority };
         Ok(Endpoints {
             _alive: liveliness_token(s, k.alive("learner", "learner")?)?,
             joins: fifo_subscriber(s, k.all_joins(), 256)?,
@@ -731,16 +732,14 @@ impl<'a> LearnerService<'a> {
             self.drops.record(key, &WireError::Value(why.clone()));
             let why = format!("a batch outside {}'s bounds: {why}", core.task());
             tracing::error!(actor = %batch.actor, "refusing an actor: {why}");
-            ep.pace.put(
-                &Pace {
-                    actor: batch.actor.clone(),
-                    incarnation: batch.incarnation,
-                    granted: 0,
-                    policy_version: 0,
-                    finished: true,
-                    refused: Some(why),
-                },
-            )?;
+            ep.pace.put(&Pace {
+                actor: batch.actor.clone(),
+                incarnation: batch.incarnation,
+                granted: 0,
+                policy_version: 0,
+                finished: true,
+                refused: Some(why),
+            })?;
             self.actors.remove(&batch.actor);
             return Ok(None);
         }
@@ -927,16 +926,14 @@ impl<'a> LearnerService<'a> {
             );
         }
         for (id, a) in &self.actors {
-            ep.finish.put(
-                &Pace {
-                    actor: id.clone(),
-                    incarnation: a.incarnation,
-                    granted: a.received,
-                    policy_version: 0,
-                    finished: true,
-                    refused: None,
-                },
-            )?;
+            ep.finish.put(&Pace {
+                actor: id.clone(),
+                incarnation: a.incarnation,
+                granted: a.received,
+                policy_version: 0,
+                finished: true,
+                refused: None,
+            })?;
         }
         let path = out_dir.join(files::ACTOR_WEIGHTS);
         std::fs::write(&path, core.actor_weights()).map_err(crate::error::io(format!("writing {}", path.display())))?;
@@ -998,29 +995,22 @@ impl<'a> LearnerService<'a> {
         same
     }
 
-    fn join(
-        &mut self,
-        core: &LearnerCore,
-        j: Join,
-        live: &LiveActors,
-        pace: &ToActors,
-    ) -> Result<(), ServeError> {
+    fn join(&mut self, core: &LearnerCore, j: Join, live: &LiveActors, pace: &ToActors) -> Result<(), ServeError> {
         let d = core.dims();
         let refuse = |why: String| {
             tracing::error!(actor = %j.actor.chars().take(64).collect::<String>(), "refusing an actor: {why}");
-            pace.put(
-                &Pace {
-                    actor: j.actor.clone(),
-                    incarnation: j.incarnation,
-                    granted: 0,
-                    policy_version: 0,
-                    finished: true,
-                    refused: Some(why),
-                },
-            )
+            pace.put(&Pace {
+                actor: j.actor.clone(),
+                incarnation: j.incarnation,
+                granted: 0,
+                policy_version: 0,
+                finished: true,
+                refused: Some(why),
+            })
         };
         if self.keys.transitions(&j.actor).is_err() {
-            self.drops.record(&self.keys.all_joins(), &WireError::Value("an actor id that is not a key segment".into()));
+            self.drops
+                .record(&self.keys.all_joins(), &WireError::Value("an actor id that is not a key segment".into()));
             return Ok(());
         }
         if let Some(a) = self.actors.get(&j.actor)
@@ -1032,16 +1022,14 @@ impl<'a> LearnerService<'a> {
             // Counted (and logged once), not logged each time: a forger may send many.
             self.drops.record(&self.keys.all_joins(), &WireError::Value("a join under the id of a live actor".into()));
             let why = format!("actor id {} belongs to a live actor: give this one another --id", j.actor);
-            pace.put(
-                &Pace {
-                    actor: j.actor,
-                    incarnation: j.incarnation,
-                    granted: 0,
-                    policy_version: 0,
-                    finished: true,
-                    refused: Some(why),
-                },
-            )?;
+            pace.put(&Pace {
+                actor: j.actor,
+                incarnation: j.incarnation,
+                granted: 0,
+                policy_version: 0,
+                finished: true,
+                refused: Some(why),
+            })?;
             return Ok(());
         }
         if j.task != core.task().as_str()
@@ -1103,16 +1091,14 @@ impl<'a> LearnerService<'a> {
             (None, _) if self.opts.pace => (a.received.saturating_add(a.window), 0),
             (None, _) => (u64::MAX, 0),
         };
-        pace.put(
-            &Pace {
-                actor: j.actor,
-                incarnation: j.incarnation,
-                granted,
-                policy_version,
-                finished: false,
-                refused: None,
-            },
-        )?;
+        pace.put(&Pace {
+            actor: j.actor,
+            incarnation: j.incarnation,
+            granted,
+            policy_version,
+            finished: false,
+            refused: None,
+        })?;
         Ok(())
     }
 
@@ -1189,16 +1175,14 @@ impl<'a> LearnerService<'a> {
         for id in alive {
             let a = &self.actors[&id];
             let target = a.received.saturating_add(a.envs.saturating_mul(rollout));
-            pace.put(
-                &Pace {
-                    actor: id.clone(),
-                    incarnation: a.incarnation,
-                    granted: target,
-                    policy_version: version,
-                    finished: false,
-                    refused: None,
-                },
-            )?;
+            pace.put(&Pace {
+                actor: id.clone(),
+                incarnation: a.incarnation,
+                granted: target,
+                policy_version: version,
+                finished: false,
+                refused: None,
+            })?;
             targets.insert(id, (target, Instant::now()));
         }
         let actors_at_start = targets.len();

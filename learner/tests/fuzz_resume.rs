@@ -46,8 +46,9 @@ fn a_checkpoint_state_of_any_bytes_resumes_or_is_refused_never_a_panic() {
         let hint = f.replay_hint();
         std::fs::write(ckpt.join("state.bin"), &input).unwrap();
         reed_learner::run_dir::write_manifest(&ckpt, &["models.pt", "state.bin"]).unwrap();
-        let r = std::panic::catch_unwind(|| LearnerCore::resume(&cfg, DIMS, &out, Default::default()).map(|c| c.step()))
-            .unwrap_or_else(|_| panic!("{hint}: resume panicked"));
+        let r =
+            std::panic::catch_unwind(|| LearnerCore::resume(&cfg, DIMS, &out, Default::default()).map(|c| c.step()))
+                .unwrap_or_else(|_| panic!("{hint}: resume panicked"));
         match r {
             Ok(_) => resumed += 1,
             Err(e) => {

@@ -54,7 +54,12 @@ fn an_open_rounds_partial_labels_are_cut_and_the_round_asked_again_whole() {
     let log = out.join("labels.log");
     let text = std::fs::read_to_string(&log).unwrap();
     let lines_of = |text: &str| {
-        reed_common::runlog::parse_labels(text).0.iter().filter(|l| l.query == query.id).map(|l| l.pair).collect::<Vec<_>>()
+        reed_common::runlog::parse_labels(text)
+            .0
+            .iter()
+            .filter(|l| l.query == query.id)
+            .map(|l| l.pair)
+            .collect::<Vec<_>>()
     };
     assert_eq!(lines_of(&text).len(), query.pairs.len());
     std::fs::write(&log, &text[..text.len() - 20]).unwrap();

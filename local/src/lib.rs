@@ -118,7 +118,12 @@ pub const CHECKPOINT_EVERY: std::time::Duration = std::time::Duration::from_secs
 /// the first evaluation and then at most every [`CHECKPOINT_EVERY`]). The run goes on from the checkpoint's step with a fresh episode
 /// on a stream of its own, so the interrupted episode is never cut into segments; metrics
 /// and labels append to the files the run began.
-pub fn resume(cfg: &RunConfig, out_dir: &Path, progress: bool, unverified: Unverified) -> Result<TrainSummary, LocalError> {
+pub fn resume(
+    cfg: &RunConfig,
+    out_dir: &Path,
+    progress: bool,
+    unverified: Unverified,
+) -> Result<TrainSummary, LocalError> {
     train_from(cfg, out_dir, progress, Some(unverified))
 }
 

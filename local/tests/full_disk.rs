@@ -26,10 +26,10 @@ fn a_disk_that_fills_during_a_checkpoint_stops_the_run_with_the_reason() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    let leftover = std::fs::read_dir(dir.join("tiny-cheetah-run-sac")).map(|d| {
-        d.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect::<Vec<_>>()
-    });
+    let leftover = std::fs::read_dir(dir.join("tiny-cheetah-run-sac"))
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect::<Vec<_>>());
     let _ = Command::new("umount").arg(&dir).status();
+    eprintln!("{err}");
     assert_eq!(out.status.code(), Some(1), "not a clean exit: {:?}\n{err}", out.status);
     assert!(err.contains("No space left on device") && err.contains("checkpoint"), "{err}");
     let leftover = leftover.unwrap();

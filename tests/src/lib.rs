@@ -27,10 +27,16 @@ pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-/// deploy/multihost/make_certs.sh for a router at `host`, into `out`.
-pub fn make_certs(host: &str, out: &Path) {
-    let made =
-        Command::new("bash").arg(root().join("deploy/multihost/make_certs.sh")).arg(host).arg(out).output().unwrap();
+/// deploy/multihost/make_certs.sh for a router at `host` and actors `actors` (comma-separated),
+/// into `out`.
+pub fn make_certs(host: &str, out: &Path, actors: &str) {
+    let made = Command::new("bash")
+        .arg(root().join("deploy/multihost/make_certs.sh"))
+        .arg(host)
+        .arg(out)
+        .args(["--actors", actors])
+        .output()
+        .unwrap();
     assert!(made.status.success(), "make_certs.sh: {}", String::from_utf8_lossy(&made.stderr));
 }
 
@@ -306,4 +312,29 @@ pub fn assert_labels_exact(labels: &[serde_json::Value], queries: u64, per_query
     let want: std::collections::BTreeSet<(u64, u64)> =
         (0..queries).flat_map(|q| (0..per_query).map(move |p| (q, p))).collect();
     assert_eq!(seen, want, "every label exactly once");
+}
+
+/// The TCP ports process `pid` listens on (its sockets in `/proc/PID/fd` matched against the
+/// listening entries of `/proc/net/tcp` and `tcp6`).
+pub fn listening_tcp_ports(pid: u32) -> Vec<u16> {
+    let inodes: std::collections::HashSet<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .map(|d| {
+            d.filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+                .filter_map(|l| l.to_string_lossy().strip_prefix("socket:[")?.strip_suffix(']').map(String::from))
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut ports = Vec::new();
+    for table in ["/proc/net/tcp", "/proc/net/tcp6"] {
+        for line in std::fs::read_to_string(table).unwrap_or_default().lines().skip(1) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            // local_address is field 1 (ADDR:PORT in hex), st field 3 (0A: LISTEN), inode field 9.
+            if f.len() > 9 && f[3] == "0A" && inodes.contains(f[9]) {
+                if let Some(port) = f[1].rsplit(':').next().and_then(|p| u16::from_str_radix(p, 16).ok()) {
+                    ports.push(port);
+                }
+            }
+        }
+    }
+    ports
 }

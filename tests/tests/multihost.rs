@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use reed_common::session::TransportConfig;
-use reed_tests::{Proc, bin, free_port, make_certs, put_until, rewrite, root, scratch, wait_until};
+use reed_tests::{Proc, bin, free_port, make_certs, put_until, rewrite, scratch, wait_until};
 use zenoh::Wait;
 
 #[test]
@@ -27,27 +27,28 @@ fn over_quic_the_same_certificates_and_credentials_let_the_same_clients_in() {
 fn the_right_clients_in(link: &str) {
     let dir = scratch(&format!("multihost_{link}"));
     let certs = dir.join("certs");
-    make_certs("127.0.0.1", &certs);
+    make_certs("127.0.0.1", &certs, "a0,a1");
     let mode = |f: &str| std::fs::metadata(certs.join(f)).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode("."), 0o700);
-    for secret in ["ca-key.pem", "router-key.pem", "actor-key.pem", "credentials.txt", "learner.json5", "actor.json5"] {
+    for secret in
+        ["ca-key.pem", "router-key.pem", "actor-a0-key.pem", "credentials.txt", "learner.json5", "actor-a0.json5"]
+    {
         assert_eq!(mode(secret), 0o600, "{secret}");
     }
     let users = std::fs::read_to_string(certs.join("credentials.txt")).unwrap();
     assert_eq!(
         users.lines().map(|l| l.split(':').next().unwrap()).collect::<Vec<_>>(),
-        ["learner", "teacher", "actor"]
+        ["learner", "teacher", "actor-a0", "actor-a1"]
     );
     assert!(users.lines().all(|l| l.split(':').nth(1).is_some_and(|p| p.len() == 32)), "random passwords");
 
     let port = free_port();
     let router_cfg = rewrite(
-        &root().join("deploy/multihost/router.json5"),
+        &certs.join("router.json5"),
         &dir.join("router.json5"),
         &[
             ("tls/0.0.0.0:7447", format!("tls/127.0.0.1:{port}")),
             ("quic/0.0.0.0:7447", format!("quic/127.0.0.1:{port}")),
-            ("deploy/multihost/certs", certs.display().to_string()),
         ],
     );
     let client = |cfg: PathBuf| TransportConfig {
@@ -65,7 +66,7 @@ fn the_right_clients_in(link: &str) {
     // The learner's and an actor's hosts log in with make_certs.sh's configs; data flows both
     // ways through the router.
     let learner = client(certs.join("learner.json5")).open().expect("the learner logs in");
-    let actor = client(certs.join("actor.json5")).open().expect("an actor logs in");
+    let actor = client(certs.join("actor-a0.json5")).open().expect("an actor logs in");
     let at_actor = actor.declare_subscriber("reed/mh/policy").wait().unwrap();
     // Put until it arrives: a put made before the actor's subscription has reached the router
     // (and the learner) goes to no one.
@@ -106,15 +107,47 @@ fn the_right_clients_in(link: &str) {
     for (key, body) in &got {
         assert_eq!(key, "reed/mh/transitions/a0", "nothing forged got through: {:?}", String::from_utf8_lossy(body));
     }
+    // Another actor (a1, its own certificate and password) may put only as itself: its puts
+    // on a0's keys stop at the router, its own arrive.
+    let other_actor = client(certs.join("actor-a1.json5")).open().expect("a1 logs in");
+    put_until(
+        "a1's own transitions to arrive",
+        Duration::from_secs(20),
+        Duration::from_millis(500),
+        || other_actor.put("reed/mh/transitions/a1", b"a1's own".to_vec()).wait().unwrap(),
+        || at_learner.try_recv().unwrap().is_some_and(|s| s.key_expr().as_str() == "reed/mh/transitions/a1"),
+    );
+    for key in ["transitions/a0", "join/a0", "eval/result/a0"] {
+        other_actor.put(format!("reed/mh/{key}"), b"forged by a1".to_vec()).wait().unwrap();
+    }
+    other_actor.put("reed/mh/transitions/a1", b"a1's sentinel".to_vec()).wait().unwrap();
+    let mut got = Vec::new();
+    wait_until("a1's sentinel after its forgeries", Duration::from_secs(20), || {
+        while let Some(s) = at_learner.try_recv().unwrap() {
+            got.push((s.key_expr().as_str().to_string(), s.payload().to_bytes().to_vec()));
+        }
+        got.iter().any(|(_, body)| body == b"a1's sentinel")
+    });
+    for (key, body) in &got {
+        assert!(
+            key == "reed/mh/transitions/a1" || key == "reed/mh/transitions/a0" && body == b"over tls",
+            "a1 put on {key}: {:?}",
+            String::from_utf8_lossy(body)
+        );
+    }
+    drop(other_actor);
 
     // The actor's certificate and key with the learner's password: logged in (both are the
     // run's), but it is no role's subject, so the router lets it publish nothing.
     let learner_pw = users.lines().find_map(|l| l.strip_prefix("learner:")).unwrap().to_string();
-    let actor_pw = users.lines().find_map(|l| l.strip_prefix("actor:")).unwrap().to_string();
+    let actor_pw = users.lines().find_map(|l| l.strip_prefix("actor-a0:")).unwrap().to_string();
     let mixed = rewrite(
-        &certs.join("actor.json5"),
+        &certs.join("actor-a0.json5"),
         &dir.join("mixed.json5"),
-        &[(&format!("\"{actor_pw}\""), format!("\"{learner_pw}\"")), ("user: \"actor\"", "user: \"learner\"".into())],
+        &[
+            (&format!("\"{actor_pw}\""), format!("\"{learner_pw}\"")),
+            ("user: \"actor-a0\"", "user: \"learner\"".into()),
+        ],
     );
     // Kept open through the window below, so its puts have left when nothing is seen.
     let _mixed = client(mixed).open().ok().inspect(|mixed| {
@@ -134,7 +167,7 @@ fn the_right_clients_in(link: &str) {
     }
 
     let refused = |name: &str, replace: &[(&str, String)]| {
-        let cfg = rewrite(&certs.join("actor.json5"), &dir.join(name), replace);
+        let cfg = rewrite(&certs.join("actor-a0.json5"), &dir.join(name), replace);
         client(cfg).open().map(|_| ()).expect_err(name)
     };
     let err = refused("example.json5", &[(&format!("\"{actor_pw}\""), "\"change-me\"".into())]);
@@ -142,12 +175,15 @@ fn the_right_clients_in(link: &str) {
     refused("wrong-password.json5", &[(&format!("\"{actor_pw}\""), "\"wrong\"".into())]);
     // A client certificate of another CA (the router's CA is trusted, the password right).
     let other = dir.join("other-ca");
-    make_certs("127.0.0.1", &other);
+    make_certs("127.0.0.1", &other, "a0");
     refused(
         "other-ca.json5",
         &[
-            (&certs.join("actor.pem").display().to_string(), other.join("actor.pem").display().to_string()),
-            (&certs.join("actor-key.pem").display().to_string(), other.join("actor-key.pem").display().to_string()),
+            (&certs.join("actor-a0.pem").display().to_string(), other.join("actor-a0.pem").display().to_string()),
+            (
+                &certs.join("actor-a0-key.pem").display().to_string(),
+                other.join("actor-a0-key.pem").display().to_string(),
+            ),
         ],
     );
     // A router of another CA is not trusted by the client.

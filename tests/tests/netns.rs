@@ -98,20 +98,21 @@ impl Deployment {
     /// Clients connect over `link`: `tls` (TLS over TCP) or `quic`; the router listens on both.
     fn new(dir: &Path, router_ip: &str, link: &str) -> Deployment {
         let certs = dir.join("certs");
-        make_certs(router_ip, &certs);
+        // The hosts' actors, and x1: a host of the run turned intruder.
+        make_certs(router_ip, &certs, "a1,a2,a3,x1");
         let router_cfg = rewrite(
-            &root().join("deploy/multihost/router.json5"),
+            &certs.join("router.json5"),
             &dir.join("router.json5"),
             &[
                 ("tls/0.0.0.0:7447", format!("tls/{router_ip}:{ROUTER_PORT}")),
                 ("quic/0.0.0.0:7447", format!("quic/{router_ip}:{ROUTER_PORT}")),
-                ("deploy/multihost/certs", certs.display().to_string()),
             ],
         );
         Deployment { dir: dir.to_path_buf(), certs, router_cfg, connect: format!("{link}/{router_ip}:{ROUTER_PORT}") }
     }
 
-    /// `--zenoh-config <role>.json5 --connect LINK/ROUTER:7447`
+    /// `--zenoh-config <name>.json5 --connect LINK/ROUTER:7447` (name: learner, teacher or
+    /// actor-ID)
     fn client(&self, role: &str) -> Vec<String> {
         vec![
             "--zenoh-config".into(),
@@ -151,7 +152,7 @@ impl Deployment {
         let mut args: Vec<String> =
             ["run", "--run", RUN, "--task", "cheetah-run", "--id", host, "--seed"].map(String::from).to_vec();
         args.push(seed.to_string());
-        args.extend(self.client("actor"));
+        args.extend(self.client(&format!("actor-{host}")));
         net.spawn(host, host, &bin("reed-actor"), &args, &self.dir)
     }
 
@@ -302,7 +303,7 @@ cfg.insert_json5("connect/endpoints", '["' + sys.argv[2] + '"]')
 run, n = sys.argv[3], int(sys.argv[4])
 rng = random.Random(7)
 with zenoh.open(cfg) as s:
-    keys = ["transitions/x1", "join", "eval", "teacher/labels", "policy", "pace", "teacher/query"]
+    keys = ["transitions/x1", "join/x1", "eval/result/x1", "transitions/a1", "teacher/labels", "policy", "pace/a1", "teacher/query"]
     for i in range(n):
         for k in keys:
             body = bytes(rng.getrandbits(8) for _ in range(rng.randrange(0, 600)))
@@ -449,7 +450,7 @@ fn learner_host_cut_off_with_a_query_out_and_the_router_restarted() {
         let args: Vec<String> = vec![
             "-c".into(),
             INTRUDER.into(),
-            d.certs.join("actor.json5").display().to_string(),
+            d.certs.join("actor-x1.json5").display().to_string(),
             d.connect.clone(),
             RUN.into(),
             "1500".into(),

@@ -63,9 +63,14 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     let [learner_cfg, teacher_cfg, actor_cfg, other_actor_cfg] = [&cfg[0], &cfg[1], &cfg[2], &cfg[3]];
     let zc = |p: &PathBuf| format!("--zenoh-config={}", p.display());
     let mut learner = c.learner(PRESET, &[&zc(learner_cfg)]);
-    let _teacher = c.teacher("teacher", &[&zc(teacher_cfg)]);
+    let teacher = c.teacher("teacher", &[&zc(teacher_cfg)]);
     let mut a0 = c.actor_with("cheetah-run", "a0", 100, "a0", &[&zc(actor_cfg)]);
     wait_until("the run to start", Duration::from_secs(120), || c.step() >= 200);
+    // T7: only the learner listens (zenoh's default would have the others on every interface).
+    let port: u16 = c.endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    assert_eq!(reed_tests::listening_tcp_ports(learner.child.id()), [port]);
+    assert_eq!(reed_tests::listening_tcp_ports(teacher.child.id()), [] as [u16; 0], "the teacher listens");
+    assert_eq!(reed_tests::listening_tcp_ports(a0.child.id()), [] as [u16; 0], "the actor listens");
 
     // No credentials, and a wrong password: no link at all.
     let (_s, linked) = intruder(&c, None, REFUSAL_WAIT);
