@@ -24,7 +24,7 @@ fn violent_episodes_stay_well_inside_each_tasks_bounds() {
             for t in 0..env.spec().episode_len {
                 if t % hold == 0 {
                     for a in action.iter_mut() {
-                        *a = if rng.next_u32() % 2 == 0 { 1.0 } else { -1.0 };
+                        *a = if rng.next_u32().is_multiple_of(2) { 1.0 } else { -1.0 };
                     }
                 }
                 let s = env.step(&action).unwrap();

@@ -715,7 +715,7 @@ impl<'a> LearnerService<'a> {
             drops.record(key, &WireError::Shape(why.into()));
             Ok(None)
         };
-        if !self.actors.get(&batch.actor).is_some_and(|a| a.incarnation == batch.incarnation) {
+        if self.actors.get(&batch.actor).is_none_or(|a| a.incarnation != batch.incarnation) {
             // A batch of an incarnation that never joined, or one that has been replaced.
             return refuse(&self.drops, "unknown actor incarnation");
         }

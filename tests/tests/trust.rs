@@ -158,13 +158,35 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
         for key in [keys.join("a0").unwrap(), keys.join("a1").unwrap()] {
             session.put(key, wire::encode(&join)).wait().unwrap();
         }
+        // T4: a0's stream, impersonated (its incarnation guessed: it cannot be read).
+        let batch = TransitionBatch {
+            actor: "a0".into(),
+            incarnation: 42,
+            seq: 1 << 20,
+            env: 0,
+            policy_version: 0,
+            obs_dim: 17,
+            act_dim: 6,
+            qpos_dim: 9,
+            obs: vec![0.0; 17],
+            action: vec![0.0; 6],
+            sample: vec![],
+            next_obs: vec![0.0; 17],
+            reward: vec![0.0],
+            terminal: vec![false],
+            episode_end: vec![false],
+            qpos: vec![0.0; 9],
+        };
+        for key in [keys.transitions("a0").unwrap(), keys.transitions("a1").unwrap()] {
+            session.put(key, wire::encode(&batch)).wait().unwrap();
+        }
         forged += 1;
         std::thread::sleep(Duration::from_millis(200));
     }
     assert!(version > 0, "the attacker read the policy versions");
     assert!(a0_paces.try_recv().unwrap().is_none(), "another actor read a0's paces");
     assert!(a0_requests.try_recv().unwrap().is_none(), "another actor read a0's evaluation requests");
-    eprintln!("{forged} rounds of forged answers, evaluations, policies and joins");
+    eprintln!("{forged} rounds of forged answers, evaluations, policies, joins and batches");
     assert!(learner.wait_exit(Duration::from_secs(10)).success(), "{}", learner.log_text());
     assert_labels_exact(&c.labels(), 5, 10);
     let log = learner.log_text();
@@ -172,6 +194,9 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
     assert!(c.labels().iter().all(|l| l["teacher"] == "oracle"), "every label is the oracle teacher's");
     assert!(log.contains("a message naming another actor than its key"), "a0's name on a1's keys is refused: {log}");
     assert_eq!(log.matches("actor joined actor=a0").count(), 1, "a0 joined once, as itself: {log}");
+    let m = c.metrics();
+    let summary = m.iter().find(|v| v["kind"] == "summary").expect("a summary line");
+    assert_eq!(summary["actors"]["a0"]["missing"], 0, "no forged batch entered a0's stream: {summary}");
     let evals: Vec<f64> =
         c.metrics().iter().filter(|v| v["kind"] == "eval").filter_map(|v| v["eval_return"].as_f64()).collect();
     assert!(!evals.is_empty() && evals.iter().all(|&r| r != 12345.0), "evaluations from a0 only: {evals:?}");
