@@ -340,3 +340,26 @@ pub fn listening_tcp_ports(pid: u32) -> Vec<u16> {
     }
     ports
 }
+
+/// A test-made cheetah actor `id` (one env, a wide credit window) joins the run of `keys`
+/// through `session`, resending its Join until the learner logs it.
+pub fn join_as_test_actor(session: &zenoh::Session, keys: &reed_common::keys::RunKeys, learner: &Proc, id: &str) {
+    use zenoh::Wait;
+    let join = reed_common::wire::encode(&reed_common::wire::Join {
+        actor: id.into(),
+        incarnation: 1,
+        task: "cheetah-run".into(),
+        obs_dim: 17,
+        act_dim: 6,
+        qpos_dim: 9,
+        envs: 1,
+        window: 10_000,
+        sent: 0,
+        next_seq: 0,
+    });
+    wait_until(&format!("the learner to take {id}'s join"), Duration::from_secs(60), || {
+        session.put(keys.join(id).unwrap(), join.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        learner.log_text().contains(&format!("actor joined actor={id}"))
+    });
+}

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use reed_common::wire::{self, Join, Pace, TeacherAnswer, TransitionBatch};
-use reed_tests::{Cluster, Proc, assert_labels_exact, wait_until};
+use reed_tests::{Cluster, assert_labels_exact, wait_until};
 use zenoh::Wait;
 
 const PRESET: &str = "tiny/cheetah-run/reed-contrastive/50/oracle";
@@ -394,28 +394,6 @@ fn a_run_that_waits_for_labels_applies_each_round_at_the_step_that_asked() {
     assert!(learner.stdout_text().contains("of it waiting for them"), "{}", learner.stdout_text());
 }
 
-/// A test-made cheetah actor `f0` (one env, a wide credit window) joins, resending its Join
-/// until the learner logs it.
-fn join_as_forged_actor(session: &zenoh::Session, keys: &reed_common::keys::RunKeys, learner: &Proc) {
-    let join = wire::encode(&Join {
-        actor: "f0".into(),
-        incarnation: 1,
-        task: "cheetah-run".into(),
-        obs_dim: 17,
-        act_dim: 6,
-        qpos_dim: 9,
-        envs: 1,
-        window: 10_000,
-        sent: 0,
-        next_seq: 0,
-    });
-    wait_until("the learner to take f0's join", Duration::from_secs(60), || {
-        session.put(keys.join("f0").unwrap(), join.clone()).wait().unwrap();
-        std::thread::sleep(Duration::from_millis(200));
-        learner.log_text().contains("actor joined")
-    });
-}
-
 /// Batches lost in transit leave a hole in a stream's open episode: the learner lets that
 /// episode go, even when the hole is exactly an episode long and the steps around it add up
 /// to a whole one (A's first 500 steps, then — after 1000 lost — B's last 500 and its end).
@@ -428,7 +406,7 @@ fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
     let t = reed_common::session::TransportConfig { connect: vec![c.endpoint.clone()], ..Default::default() };
     let session = t.open().unwrap();
     let _alive = session.liveliness().declare_token(keys.alive("actor", "f0").unwrap()).wait().unwrap();
-    join_as_forged_actor(&session, &keys, &learner);
+    reed_tests::join_as_test_actor(&session, &keys, &learner, "f0");
     // Batches of 100 steps; the steps of episode A earn 0.2 each, B's 0.8, C's 0.5 (inside
     // cheetah-run's rewards, [0, 1]).
     let batch = |seq: u64, reward: f32, ends: bool| TransitionBatch {
@@ -522,7 +500,7 @@ fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it
             }
         })
     };
-    join_as_forged_actor(&session, &keys, &learner);
+    reed_tests::join_as_test_actor(&session, &keys, &learner, "f0");
     // The run's 4000 steps: whole 1000-step episodes of random steps, 100 to a batch.
     let transitions = reed_common::session::data_publisher(&session, keys.transitions("f0").unwrap()).unwrap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(34);

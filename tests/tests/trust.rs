@@ -226,23 +226,7 @@ fn values_beyond_the_tasks_physics_are_refused_and_the_run_is_unharmed() {
     let keys = RunKeys::new(&c.run).unwrap();
     let _alive = session.liveliness().declare_token(keys.alive("actor", "m0").unwrap()).wait().unwrap();
     let paces = session.declare_subscriber(keys.pace("m0").unwrap()).wait().unwrap();
-    let join = wire::encode(&Join {
-        actor: "m0".into(),
-        incarnation: 1,
-        task: "cheetah-run".into(),
-        obs_dim: 17,
-        act_dim: 6,
-        qpos_dim: 9,
-        envs: 1,
-        window: 10_000,
-        sent: 0,
-        next_seq: 0,
-    });
-    wait_until("the learner to take m0's join", Duration::from_secs(60), || {
-        session.put(keys.join("m0").unwrap(), join.clone()).wait().unwrap();
-        std::thread::sleep(Duration::from_millis(200));
-        learner.log_text().contains("actor joined actor=m0")
-    });
+    reed_tests::join_as_test_actor(&session, &keys, &learner, "m0");
     let transitions = keys.transitions("m0").unwrap();
     for seq in 0..40 {
         let b = TransitionBatch {
