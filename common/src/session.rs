@@ -78,6 +78,21 @@ impl TransportConfig {
             .filter(|u| u != "null"))
     }
 
+    /// Whether a session of this transport refuses strangers: in client mode (connecting to
+    /// a router, which does the checking) it logs in with a password or a client
+    /// certificate; otherwise (it listens) it accepts only the users of a dictionary and has
+    /// access control on (`reed-learner credentials` writes such a config).
+    pub fn secured(&self) -> Result<bool, SessionError> {
+        let c = self.zenoh()?;
+        let is = |key: &str, want: &str| c.get_json(key).is_ok_and(|v| v.trim_matches('"') == want);
+        let set = |key: &str| c.get_json(key).is_ok_and(|v| v != "null");
+        Ok(if is("mode", "client") {
+            set("transport/auth/usrpwd/password") || is("transport/link/tls/enable_mtls", "true")
+        } else {
+            set("transport/auth/usrpwd/dictionary_file") && is("access_control/enabled", "true")
+        })
+    }
+
     pub fn zenoh(&self) -> Result<zenoh::Config, SessionError> {
         let file = self.zenoh_config.is_some();
         let mut c = match &self.zenoh_config {

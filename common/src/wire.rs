@@ -175,8 +175,12 @@ impl TransitionBatch {
     /// physics can produce), naming it; `None` when every value is inside. Finite but huge
     /// values (1e30) pass [`Message::validate`] and would turn a learner's losses NaN.
     pub fn outside_bounds(&self, obs_abs: f32, qpos_abs: f32, reward: (f32, f32)) -> Option<String> {
-        let columns: [(&str, &[f32], f32); 3] =
-            [("obs", &self.obs, obs_abs), ("next_obs", &self.next_obs, obs_abs), ("qpos", &self.qpos, qpos_abs)];
+        let columns: [(&str, &[f32], f32); 4] = [
+            ("obs", &self.obs, obs_abs),
+            ("next_obs", &self.next_obs, obs_abs),
+            ("qpos", &self.qpos, qpos_abs),
+            ("sample", &self.sample, MAX_DRAW),
+        ];
         for (what, v, bound) in columns {
             if let Some(i) = v.iter().position(|x| x.abs() > bound) {
                 return Some(format!("{what}[{i}] is {:e}, beyond the task's ±{bound:e}", v[i]));
@@ -223,6 +227,11 @@ impl Message for TransitionBatch {
         Ok(())
     }
 }
+
+/// The largest PPO draw (before clipping) a batch may hold: a Gaussian around a bounded
+/// action with a clamped log-std stays within a few units; 1e30 makes the policy ratio, and
+/// with it the run, non-finite.
+pub const MAX_DRAW: f32 = 1e3;
 
 /// Pacing: the total number of steps `actor`'s incarnation may have sent so far. Cumulative,
 /// so a lost or repeated message changes nothing. `u64::MAX`: unpaced.
@@ -368,7 +377,7 @@ impl Message for TeacherAnswer {
 }
 
 /// The longest teacher name taken (`human:` and its labellers' ids, or a script's name).
-pub const MAX_TEACHER_NAME: usize = 4096;
+pub const MAX_TEACHER_NAME: usize = 256;
 
 #[cfg(test)]
 mod tests {

@@ -124,6 +124,15 @@ impl Drop for Unfinished<'_> {
     }
 }
 
+/// Writes `named` tensors to `path` in libtorch's format. Made in memory, written by Rust:
+/// libtorch's own file writer throws from a destructor when the disk fills, and the process
+/// aborts (the turn-3 audit's T8); here a full disk is an error that names the file.
+pub(crate) fn write_tensors(named: &[(&str, &Tensor)], path: &Path) -> Result<(), CoreError> {
+    let bytes = SharedBytes::default();
+    Tensor::save_multi_to_stream(named, bytes.clone()).map_err(|e| ckpt_err(path, e))?;
+    std::fs::write(path, bytes.take()).map_err(io(format!("writing {}", path.display())))
+}
+
 /// A byte buffer libtorch's stream writer can own (it takes a `'static` writer) and the
 /// checkpoint can take back.
 #[derive(Clone, Default)]
@@ -274,14 +283,8 @@ impl LearnerCore {
         }
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
         let models = tmp.join("models.pt");
-        // Made in memory, written by Rust: libtorch's own file writer throws from a destructor
-        // when the disk fills, and the process aborts (the turn-3 audit's T8); here a full
-        // disk is an error that names the file.
-        let bytes = SharedBytes::default();
-        Tensor::save_multi_to_stream(&named, bytes.clone()).map_err(|e| ckpt_err(&models, e))?;
-        std::fs::write(&models, bytes.take())
-            .and_then(|()| run_dir::sync(&models))
-            .map_err(io(format!("writing {}", models.display())))?;
+        write_tensors(&named, &models)?;
+        run_dir::sync(&models).map_err(io("syncing models.pt"))?;
         let state = CoreState {
             config: self.cfg.to_toml(),
             step: self.step,
@@ -361,12 +364,27 @@ impl LearnerCore {
         let lock = RunLock::acquire(out_dir)?;
         let dir = Self::whole_checkpoint(out_dir, unverified)?;
         let path = dir.join("state.bin");
-        let bytes = std::fs::read(&path)
+        let file = std::fs::File::open(&path)
             .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
-        let (state, used): (CoreState, usize) =
-            bincode::serde::decode_from_slice(&bytes, bincode::config::standard()).map_err(|e| ckpt_err(&path, e))?;
-        if used != bytes.len() {
-            return Err(ckpt_err(&path, format!("{} bytes after the state (corrupted)", bytes.len() - used)));
+        // The replay buffer is most of the file: checked against the memory before it is
+        // decoded (from the file as it is read, not from a copy of its bytes).
+        let len = file.metadata().map_err(io(format!("reading {}", path.display())))?.len();
+        let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+        let need = len.max(crate::core::replay_bytes(capacity, dims));
+        if let Some(have) = crate::core::available_memory()
+            && need > have
+        {
+            return Err(ckpt_err(
+                &path,
+                format!("resuming needs {:.1} GB; this machine has {:.1} GB available", need as f64 / 1e9, have as f64 / 1e9),
+            ));
+        }
+        let mut reader = std::io::BufReader::new(file);
+        let state: CoreState<'static> =
+            bincode::serde::decode_from_std_read(&mut reader, bincode::config::standard()).map_err(|e| ckpt_err(&path, e))?;
+        let rest = std::io::copy(&mut reader, &mut std::io::sink()).map_err(io(format!("reading {}", path.display())))?;
+        if rest > 0 {
+            return Err(ckpt_err(&path, format!("{rest} bytes after the state (corrupted)")));
         }
         state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(&path, e))?;
         let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(&path, e))?;
@@ -378,9 +396,6 @@ impl LearnerCore {
             if cut_labels {
                 truncate(&out_dir.join(files::LABELS), labels)?;
             }
-        }
-        if let Some(r) = state.pebble.as_ref().and_then(|p| p.pending.as_ref()) {
-            drop_partial_round(&out_dir.join(files::LABELS), r.id, r.pairs.len())?;
         }
         let mut core = LearnerCore::build(cfg, dims, out_dir, lock, true)?;
         let models = dir.join("models.pt");
@@ -452,10 +467,12 @@ impl LearnerCore {
             (None, None) => {}
             _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
         }
-        // Labels on disk for the open query are used as they are.
+        // Labels on disk for the open query are used as they are, when they are all there.
         let mut from_log = 0;
         if let Some((id, pairs)) = core.pebble.as_ref().and_then(|p| p.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
         {
+            // (Only now, when nothing of the resume can fail any more, is the log changed.)
+            drop_partial_round(&out_dir.join(files::LABELS), id, pairs)?;
             // Bytes read loudly (a missing log holds nothing); lines that do not parse (a
             // corrupted byte) are skipped by `logged_labels` and asked again.
             let path = out_dir.join(files::LABELS);
@@ -498,10 +515,11 @@ impl LearnerCore {
                     return Ok(dir);
                 }
                 Ok(run_dir::Manifest::Absent) => {
-                    return Err(ckpt_err(
-                        &dir,
-                        "no MANIFEST, so nothing in it can be verified (a checkpoint of a reed before manifests, \
-                         or its MANIFEST deleted); `--accept-unverified` resumes from it anyway",
+                    tracing::warn!("{}: no MANIFEST; trying the previous checkpoint", dir.display());
+                    refused.push(format!(
+                        "{}: no MANIFEST, so nothing in it can be verified (a checkpoint of a reed before \
+                         manifests, or its MANIFEST deleted); `--accept-unverified` resumes from it anyway",
+                        dir.display()
                     ));
                 }
                 Err(e) => {

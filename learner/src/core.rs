@@ -290,13 +290,13 @@ impl LearnerCore {
             });
         }
         // The replay buffer is allocated whole: one that cannot fit is refused by name here,
-        // not by the allocator aborting the process.
+        // not by the allocator aborting the process. (A checkpoint writes the buffer from
+        // where it lies and a resume decodes it from the file as it reads: neither needs a
+        // second copy. A resume has its buffer decoded by now, so it checks nothing here:
+        // `resume_with` checks before reading.)
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
-        let row_bytes = 4 * (2 * dims.obs_dim + dims.act_dim + dims.qpos_dim + 3);
-        // (A resume holds `state.bin`'s bytes while it decodes the buffer from them; a
-        // checkpoint writes the buffer from where it lies.)
-        let need = capacity.saturating_mul(row_bytes).saturating_mul(1 + usize::from(resuming)) as u64;
-        if let Some(have) = available_memory()
+        let need = replay_bytes(capacity, dims);
+        if let Some(have) = available_memory().filter(|_| !resuming)
             && need > have
         {
             let field = if cfg.replay_capacity.is_some() { "replay_capacity" } else { "num_train_steps" };
@@ -693,7 +693,8 @@ impl LearnerCore {
             self.profile.add(Phase::Spr, t0.elapsed());
             (st, t0.elapsed().as_secs_f64() * 1e3)
         });
-        if let Some((st, _)) = &reed_stats {
+        // (A loss is NaN where nothing was trained: no step, no value to check.)
+        if let Some((st, _)) = reed_stats.filter(|(st, _)| st.steps > 0) {
             self.finite("REED's self-supervised training", &[("its last loss", Some(st.last_loss))])?;
         }
         let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
@@ -750,7 +751,7 @@ impl LearnerCore {
             p.feedback.apply(round, labels, teacher, &mut p.ens, &mut self.rng)?
         };
         self.profile.add(Phase::RewardTraining, t0.elapsed());
-        if !stats.train.loss.is_finite() {
+        if stats.train.epochs > 0 && !stats.train.loss.is_finite() {
             return Err(self.diverged("the reward model's training", format!("its loss is {}", stats.train.loss)));
         }
         let p = self.pebble.as_mut().expect("checked");
@@ -963,7 +964,7 @@ impl LearnerCore {
         // The checkpoint's format and names (`ens.*`), so one loader reads both.
         let tensors = checkpoint::vars("ens", &p.ens.vs);
         let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
-        Tensor::save_multi(&named, &path).map_err(|e| model_err(&path, e))?;
+        checkpoint::write_tensors(&named, &path)?;
         // The same weights for PyTorch and other readers (`examples/reward_model.py`).
         let st = out_dir.join(REWARD_MODEL_SAFETENSORS);
         std::fs::write(&st, p.ens.to_safetensors()).map_err(io(format!("writing {}", st.display())))?;
@@ -1035,8 +1036,14 @@ fn rollout_state_entropy(
     out
 }
 
+/// The bytes a replay buffer of `capacity` rows of a task of `dims` takes.
+pub(crate) fn replay_bytes(capacity: usize, dims: EnvDims) -> u64 {
+    let row_bytes = 4 * (2 * dims.obs_dim + dims.act_dim + dims.qpos_dim + 3);
+    capacity.saturating_mul(row_bytes) as u64
+}
+
 /// `MemAvailable` of `/proc/meminfo`, in bytes (None where there is no such file).
-fn available_memory() -> Option<u64> {
+pub(crate) fn available_memory() -> Option<u64> {
     let info = std::fs::read_to_string("/proc/meminfo").ok()?;
     let kb: u64 = info
         .lines()

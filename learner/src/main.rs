@@ -125,12 +125,13 @@ fn try_main() -> Result<()> {
             let dims = reed_learner::core::EnvDims::from(task.sizes());
             let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
             let transport = transport.apply(&cfg.transport)?;
-            let open = transport.user()?.is_none();
+            let open = !transport.secured()?;
             if open && !insecure_open {
                 anyhow::bail!(
                     "no credentials: anyone who reaches this learner could join as an actor, label and evaluate. \
                      Give `--zenoh-config learner.json5` (from `reed-learner credentials --run {} --actors a0,... \
-                     --dir DIR`; deploy/run_local.sh makes them), or `--insecure-open` to run open anyway",
+                     --dir DIR`, which holds its users and access control; deploy/run_local.sh makes them; or a \
+                     client config with a login, to a router), or `--insecure-open` to run open anyway",
                     cfg.name
                 );
             }

@@ -380,9 +380,14 @@ impl Reed {
             for o in &mut orders {
                 o.shuffle(rng);
             }
-            (epoch_sum, epoch_steps) = (0.0, 0);
+            let (mut sum, mut steps) = (0.0, 0);
             for start in (0..train.len()).step_by(self.cfg.batch_size) {
                 if stats.steps >= cap {
+                    // The last epoch is the part of this one that ran, or (the cap met at an
+                    // epoch's start) the one before: never an epoch of no steps (a NaN).
+                    if steps > 0 {
+                        (epoch_sum, epoch_steps) = (sum, steps);
+                    }
                     break 'epochs;
                 }
                 let end = (start + self.cfg.batch_size).min(train.len());
@@ -403,15 +408,15 @@ impl Reed {
                     }
                     (None, None) => unreachable!("one of the two steps is made above"),
                 };
-                epoch_sum += l;
-                epoch_steps += 1;
+                sum += l;
+                steps += 1;
                 stats.steps += 1;
             }
+            (epoch_sum, epoch_steps) = (sum, steps);
             if epoch == 0 {
                 stats.first_loss = epoch_sum / epoch_steps.max(1) as f64;
             }
         }
-        // (A capped round's last epoch is the part it ran.)
         if epoch_steps > 0 {
             stats.last_loss = epoch_sum / epoch_steps as f64;
         }

@@ -142,7 +142,14 @@ struct ActorState {
     last_heard: Instant,
     /// Its id's liveliness token went away since: this incarnation is gone.
     gone: bool,
+    /// Its batches refused for values outside the task's bounds.
+    out_of_bounds: u32,
 }
+
+/// Batches outside the task's bounds an actor may send before it is told to stop: one may be
+/// a physics blow-up MuJoCo did not flag (its stream is broken, the batch dropped); more are
+/// an actor that should not be in this run.
+const OUT_OF_BOUNDS_TOLERATED: u32 = 2;
 
 /// An actor that sent nothing for this long is not asked to evaluate (its request moves on).
 const ACTOR_SILENT: Duration = Duration::from_secs(15);
@@ -727,20 +734,28 @@ impl<'a> LearnerService<'a> {
         }
         let b = core.task().bounds();
         if let Some(why) = batch.outside_bounds(b.obs_abs, b.qpos_abs, b.reward) {
-            // No honest actor sends this: the actor is told and forgotten (its later batches
-            // are an unknown incarnation's), the batch counted.
+            // Dropped and counted, and the actor's open episodes let go (they have a hole
+            // now). Past a few, no honest actor sends this: it is told and forgotten (its
+            // later batches are an unknown incarnation's).
             self.drops.record(key, &WireError::Value(why.clone()));
-            let why = format!("a batch outside {}'s bounds: {why}", core.task());
-            tracing::error!(actor = %batch.actor, "refusing an actor: {why}");
-            ep.pace.put(&Pace {
-                actor: batch.actor.clone(),
-                incarnation: batch.incarnation,
-                granted: 0,
-                policy_version: 0,
-                finished: true,
-                refused: Some(why),
-            })?;
-            self.actors.remove(&batch.actor);
+            let actor = self.actors.get_mut(&batch.actor).expect("checked above");
+            actor.out_of_bounds += 1;
+            for &stream in actor.streams.values() {
+                core.break_stream(stream);
+            }
+            if actor.out_of_bounds > OUT_OF_BOUNDS_TOLERATED {
+                let why = format!("{} batches outside {}'s bounds, the last: {why}", actor.out_of_bounds, core.task());
+                tracing::error!(actor = %batch.actor, "refusing an actor: {why}");
+                ep.pace.put(&Pace {
+                    actor: batch.actor.clone(),
+                    incarnation: batch.incarnation,
+                    granted: 0,
+                    policy_version: 0,
+                    finished: true,
+                    refused: Some(why),
+                })?;
+                self.actors.remove(&batch.actor);
+            }
             return Ok(None);
         }
         let Some(actor) = self.actors.get_mut(&batch.actor) else { return Ok(None) };
@@ -1072,6 +1087,7 @@ impl<'a> LearnerService<'a> {
                     streams: HashMap::new(),
                     last_heard: Instant::now(),
                     gone: false,
+                    out_of_bounds: 0,
                 },
             );
             // A restarted participant's share of the open round was its old incarnation's

@@ -329,6 +329,21 @@ fn a_learner_without_credentials_refuses_to_run_open_unless_told() {
     let out = std::process::Command::new(bin("reed-learner")).args(&args).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("no credentials") && err.contains("--insecure-open"), "{err}");
+    // A login of its own is not credentials for a learner that listens: it needs the users it
+    // accepts and access control.
+    let login_only = c.dir.join("login-only.json5");
+    std::fs::write(
+        &login_only,
+        r#"{ mode: "peer", transport: { auth: { usrpwd: { user: "learner", password: "0123456789abcdef0123456789abcdef" } } } }"#,
+    )
+    .unwrap();
+    let out = std::process::Command::new(bin("reed-learner"))
+        .args(&args)
+        .arg(format!("--zenoh-config={}", login_only.display()))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("no credentials"), "{err}");
     let mut learner = c.learner(PRESET, &["--progress-every-s", "0.5"]);
     wait_until("a progress line", Duration::from_secs(60), || learner.log_text().contains("] step "));
     let line = learner.log_text().lines().find(|l| l.contains("] step ")).unwrap().to_string();

@@ -169,8 +169,6 @@ pub(crate) fn run(listener: std::net::TcpListener, hub: Arc<Hub>) -> std::io::Er
 /// change meanwhile).
 struct Connection {
     opened: Instant,
-    /// What it had sent when it was accepted.
-    first: FirstBytes,
     /// It has carried an authorised request (or its first bytes held the token): a page's.
     proven: AtomicBool,
     /// Request heads it has sent.
@@ -195,32 +193,19 @@ struct Connections {
     open: std::sync::Mutex<Vec<Arc<Connection>>>,
 }
 
-/// What a new connection has sent by the time it is accepted (a browser sends its request
-/// head at once; the idle sockets of a lock-out attempt send nothing).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-enum FirstBytes {
-    Nothing,
-    Some,
-    /// The bytes hold the token (header, cookie or the printed URL's query): a page's. Only
-    /// the order in which slots are reclaimed depends on it; [`Server::respond`] still
-    /// checks the token as ever.
-    Token,
-}
-
-/// What `stream` has sent already, without reading it (a `peek` into `buf`); the stream
-/// goes back to tokio as it was.
-fn first_bytes(
+/// Whether what `stream` has sent already, by the time it is accepted, holds the token
+/// (header, cookie or the printed URL's query): a page's connection (a browser sends its
+/// request head at once). Read with a `peek` into `buf`, so the stream goes back to tokio as
+/// it was. Only the order in which slots are reclaimed depends on it; [`Server::respond`]
+/// still checks the token as ever.
+fn shows_token(
     stream: tokio::net::TcpStream,
     token: &str,
     buf: &mut [u8],
-) -> std::io::Result<(tokio::net::TcpStream, FirstBytes)> {
+) -> std::io::Result<(tokio::net::TcpStream, bool)> {
     let std = stream.into_std()?;
-    let first = match std.peek(buf) {
-        Ok(0) | Err(_) => FirstBytes::Nothing,
-        Ok(n) if memchr::memmem::find(&buf[..n], token.as_bytes()).is_some() => FirstBytes::Token,
-        Ok(_) => FirstBytes::Some,
-    };
-    Ok((tokio::net::TcpStream::from_std(std)?, first))
+    let token = matches!(std.peek(buf), Ok(n) if memchr::memmem::find(&buf[..n], token.as_bytes()).is_some());
+    Ok((tokio::net::TcpStream::from_std(std)?, token))
 }
 
 /// What a new connection gets.
@@ -231,19 +216,19 @@ enum Admission {
 }
 
 impl Connections {
-    fn admit(&self, first: FirstBytes, refused: &Refusals) -> Admission {
+    fn admit(&self, token: bool, refused: &Refusals) -> Admission {
         let mut open = self.open.lock().expect("no panics holding the connections");
         let unproven = open.iter().filter(|c| !c.proven.load(Ordering::Relaxed)).count();
-        let only_unproven = first != FirstBytes::Token && unproven >= MAX_UNPROVEN;
+        let only_unproven = !token && unproven >= MAX_UNPROVEN;
         if only_unproven || open.len() >= MAX_CONNECTIONS {
             // The idlest connection not answering a request: an unproven one if any (and
-            // when the unproven share is what is full, only an unproven one), one that had
-            // sent nothing before one that had.
+            // when the unproven share is what is full, only an unproven one). (By idleness
+            // alone: what a stranger's socket has sent says nothing of it.)
             let victim = open
                 .iter()
                 .filter(|c| c.busy.load(Ordering::Relaxed) == 0)
                 .filter(|c| !only_unproven || !c.proven.load(Ordering::Relaxed))
-                .min_by_key(|c| (c.proven.load(Ordering::Relaxed), c.first, c.idle_since()))
+                .min_by_key(|c| (c.proven.load(Ordering::Relaxed), c.idle_since()))
                 .cloned();
             let Some(victim) = victim else {
                 refused.shed.fetch_add(1, Ordering::Relaxed);
@@ -255,8 +240,7 @@ impl Connections {
         }
         let c = Arc::new(Connection {
             opened: Instant::now(),
-            first,
-            proven: AtomicBool::new(first == FirstBytes::Token),
+            proven: AtomicBool::new(token),
             requests: AtomicU64::new(0),
             busy: AtomicU64::new(0),
             idle_since_ms: AtomicU64::new(0),
@@ -296,8 +280,8 @@ async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> st
                 continue;
             }
         };
-        let Ok((stream, first)) = first_bytes(stream, &server.hub.token, &mut peeked) else { continue };
-        let Admission::Taken(conn) = connections.admit(first, &server.hub.refused) else {
+        let Ok((stream, token)) = shows_token(stream, &server.hub.token, &mut peeked) else { continue };
+        let Admission::Taken(conn) = connections.admit(token, &server.hub.refused) else {
             drop(stream);
             continue;
         };
