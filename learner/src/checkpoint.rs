@@ -376,13 +376,18 @@ impl LearnerCore {
         {
             return Err(ckpt_err(
                 &path,
-                format!("resuming needs {:.1} GB; this machine has {:.1} GB available", need as f64 / 1e9, have as f64 / 1e9),
+                format!(
+                    "resuming needs {:.1} GB; this machine has {:.1} GB available",
+                    need as f64 / 1e9,
+                    have as f64 / 1e9
+                ),
             ));
         }
         let mut reader = std::io::BufReader::new(file);
-        let state: CoreState<'static> =
-            bincode::serde::decode_from_std_read(&mut reader, bincode::config::standard()).map_err(|e| ckpt_err(&path, e))?;
-        let rest = std::io::copy(&mut reader, &mut std::io::sink()).map_err(io(format!("reading {}", path.display())))?;
+        let state: CoreState<'static> = bincode::serde::decode_from_std_read(&mut reader, bincode::config::standard())
+            .map_err(|e| ckpt_err(&path, e))?;
+        let rest =
+            std::io::copy(&mut reader, &mut std::io::sink()).map_err(io(format!("reading {}", path.display())))?;
         if rest > 0 {
             return Err(ckpt_err(&path, format!("{rest} bytes after the state (corrupted)")));
         }
