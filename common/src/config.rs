@@ -547,9 +547,14 @@ impl RunConfig {
         let unit = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v <= 1.0);
         let within = |x: Option<usize>, hi: usize| x.is_none_or(|v| (1..=hi).contains(&v));
         let s = &self.sac;
-        // A learning rate above 1 (B-Pref's are 1e-4 … 1e-3) diverges at the first update.
-        let rate = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v <= 1.0);
-        for (field, ok) in [("sac.lr", rate(s.lr)), ("sac.alpha_lr", rate(s.alpha_lr))] {
+        // A learning rate above 1 (B-Pref's are 1e-4 … 1e-3) diverges at the first update:
+        // rates are in (0, 1], as discounts are (`unit`).
+        // The widest network: hidden_dim² × hidden_depth weights (the task's defaults where
+        // absent), at most MAX_NET_WEIGHTS.
+        let wide = |h: Option<i64>, d: Option<usize>| {
+            (h.unwrap_or(1024).max(0) as u64).pow(2) * d.unwrap_or(3) as u64 > MAX_NET_WEIGHTS
+        };
+        for (field, ok) in [("sac.lr", unit(s.lr)), ("sac.alpha_lr", unit(s.alpha_lr))] {
             if !ok {
                 return bad(field, "must be a learning rate in (0, 1]");
             }
@@ -571,8 +576,7 @@ impl RunConfig {
         if !within(s.hidden_depth, 16) {
             return bad("sac.hidden_depth", "must be in 1..=16");
         }
-        let (h, d) = (s.hidden_dim.unwrap_or(1024), s.hidden_depth.unwrap_or(3));
-        if (h.max(0) as u64).pow(2) * d as u64 > MAX_NET_WEIGHTS {
+        if wide(s.hidden_dim, s.hidden_depth) {
             return bad("sac.hidden_dim", "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)");
         }
         if s.critic_target_update_frequency == Some(0) || s.actor_update_frequency == Some(0) {
@@ -597,7 +601,7 @@ impl RunConfig {
                     return bad(field, "must be positive");
                 }
             }
-            if !rate(p.lr) {
+            if !unit(p.lr) {
                 return bad("ppo.lr", "must be a learning rate in (0, 1]");
             }
             if let Some(c) = p.clip
@@ -626,8 +630,7 @@ impl RunConfig {
             if p.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) || !within(p.hidden_depth, 16) {
                 return bad("ppo.hidden_dim", "hidden_dim in 1..=16384, hidden_depth in 1..=16");
             }
-            let (h, d) = (p.hidden_dim.unwrap_or(1024), p.hidden_depth.unwrap_or(3));
-            if (h.max(0) as u64).pow(2) * d as u64 > MAX_NET_WEIGHTS {
+            if wide(p.hidden_dim, p.hidden_depth) {
                 return bad(
                     "ppo.hidden_dim",
                     "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)",
@@ -676,7 +679,7 @@ impl RunConfig {
                 if p.reward_train_batch == Some(0) {
                     return bad("pebble.reward_train_batch", "must be positive");
                 }
-                if !rate(Some(p.reward_lr)) {
+                if !unit(Some(p.reward_lr)) {
                     return bad("pebble.reward_lr", "must be a learning rate in (0, 1]");
                 }
                 if p.segment > 10_000 {
@@ -695,7 +698,7 @@ impl RunConfig {
             if r.batch_size == Some(0) || r.epochs == Some(0) || r.k_step == Some(0) {
                 return bad("reed.batch_size", "batch_size, epochs and k_step must be positive");
             }
-            if !rate(r.lr) {
+            if !unit(r.lr) {
                 return bad("reed.lr", "must be a learning rate in (0, 1]");
             }
             if !positive(r.temperature) {

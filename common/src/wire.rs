@@ -250,6 +250,20 @@ pub struct Pace {
 }
 impl Message for Pace {}
 
+impl Pace {
+    /// The learner will not take `actor`'s incarnation, and says why: it stops.
+    pub fn refusal(actor: &str, incarnation: u64, why: String) -> Pace {
+        Pace {
+            actor: actor.to_string(),
+            incarnation,
+            granted: 0,
+            policy_version: 0,
+            finished: true,
+            refused: Some(why),
+        }
+    }
+}
+
 /// The learner's newest policy: the actor network as safetensors bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyUpdate {

@@ -15,6 +15,7 @@
 use std::path::{Path, PathBuf};
 
 use rand_chacha::ChaCha8Rng;
+use reed_common::Label;
 use reed_common::config::RunConfig;
 use reed_common::runlog::{MetricsLine, files};
 use reed_common::wire::TeacherQuery;
@@ -154,20 +155,23 @@ impl std::io::Write for SharedBytes {
     }
 }
 
-/// The open round `id`'s lines of `labels.log` when only some of its `pairs` are there (a
-/// crash between two labels, a torn line): they are cut off the log's end, and the round is
-/// asked again whole — `labels.log` never holds a pair twice. A whole round's lines stay
-/// (the resume uses them). Its lines are the log's last: any other line after the first of
-/// them leaves the log as it is, with a warning.
-fn drop_partial_round(path: &Path, id: u64, pairs: usize) -> Result<(), CoreError> {
+/// A round's labels as `labels.log` holds them, and who gave them.
+type LoggedRound = (Vec<Label>, Option<String>);
+
+/// The open round `id`'s labels in `labels.log`, if all its `pairs` are there; when only some
+/// are (a crash between two labels, a torn line), their lines are cut off the log's end and
+/// `None` is returned: the round is asked again whole, and `labels.log` never holds a pair
+/// twice. Its lines are the log's last: any other line after the first of them leaves the log
+/// as it is, with a warning. The bytes are read loudly (a missing log holds nothing); lines
+/// that do not parse (a corrupted byte) are skipped by `logged_labels` and asked again.
+fn logged_round(path: &Path, id: u64, pairs: usize) -> Result<Option<LoggedRound>, CoreError> {
     let bytes = match std::fs::read(path) {
         Ok(bytes) => bytes,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(io(format!("reading {}", path.display()))(e)),
     };
-    let log = String::from_utf8_lossy(&bytes);
-    if crate::pebble::logged_labels(&log, id, pairs).is_some() {
-        return Ok(());
+    if let Some(whole) = crate::pebble::logged_labels(&String::from_utf8_lossy(&bytes), id, pairs) {
+        return Ok(Some(whole));
     }
     let of_round = |line: &[u8]| {
         reed_common::runlog::parse_labels(&String::from_utf8_lossy(line)).0.first().map(|l| l.query == id)
@@ -182,7 +186,7 @@ fn drop_partial_round(path: &Path, id: u64, pairs: usize) -> Result<(), CoreErro
                     "{}: the open round's labels are not the log's last lines: left as they are",
                     path.display()
                 );
-                return Ok(());
+                return Ok(None);
             }
             _ => {}
         }
@@ -197,7 +201,7 @@ fn drop_partial_round(path: &Path, id: u64, pairs: usize) -> Result<(), CoreErro
         );
         truncate(path, at as u64)?;
     }
-    Ok(())
+    Ok(None)
 }
 
 /// Everything of a [`LearnerCore`] that is not a tensor, as it goes into `state.bin`. The
@@ -476,17 +480,8 @@ impl LearnerCore {
         let mut from_log = 0;
         if let Some((id, pairs)) = core.pebble.as_ref().and_then(|p| p.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
         {
-            // (Only now, when nothing of the resume can fail any more, is the log changed.)
-            drop_partial_round(&out_dir.join(files::LABELS), id, pairs)?;
-            // Bytes read loudly (a missing log holds nothing); lines that do not parse (a
-            // corrupted byte) are skipped by `logged_labels` and asked again.
-            let path = out_dir.join(files::LABELS);
-            let log = match std::fs::read(&path) {
-                Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-                Err(e) => return Err(io(format!("reading {}", path.display()))(e)),
-            };
-            if let Some((labels, teacher)) = crate::pebble::logged_labels(&log, id, pairs) {
+            // (Only here, with the checkpoint restored, is the log changed.)
+            if let Some((labels, teacher)) = logged_round(&out_dir.join(files::LABELS), id, pairs)? {
                 core.apply_answer(id, &labels, teacher.as_deref().unwrap_or("unknown"), false)?;
                 from_log = pairs;
             }

@@ -751,9 +751,9 @@ impl LearnerCore {
             p.feedback.apply(round, labels, teacher, &mut p.ens, &mut self.rng)?
         };
         self.profile.add(Phase::RewardTraining, t0.elapsed());
-        if stats.train.epochs > 0 && !stats.train.loss.is_finite() {
-            return Err(self.diverged("the reward model's training", format!("its loss is {}", stats.train.loss)));
-        }
+        // (No epoch, no loss: the NaN of a round whose labels were all skipped.)
+        let loss = (stats.train.epochs > 0).then_some(stats.train.loss);
+        self.finite("the reward model's training", &[("its loss", loss)])?;
         let p = self.pebble.as_mut().expect("checked");
         let t0 = Instant::now();
         relabel(&mut self.replay, &p.ens);

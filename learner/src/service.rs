@@ -746,14 +746,7 @@ impl<'a> LearnerService<'a> {
             if actor.out_of_bounds > OUT_OF_BOUNDS_TOLERATED {
                 let why = format!("{} batches outside {}'s bounds, the last: {why}", actor.out_of_bounds, core.task());
                 tracing::error!(actor = %batch.actor, "refusing an actor: {why}");
-                ep.pace.put(&Pace {
-                    actor: batch.actor.clone(),
-                    incarnation: batch.incarnation,
-                    granted: 0,
-                    policy_version: 0,
-                    finished: true,
-                    refused: Some(why),
-                })?;
+                ep.pace.put(&Pace::refusal(&batch.actor, batch.incarnation, why))?;
                 self.actors.remove(&batch.actor);
             }
             return Ok(None);
@@ -1014,14 +1007,7 @@ impl<'a> LearnerService<'a> {
         let d = core.dims();
         let refuse = |why: String| {
             tracing::error!(actor = %j.actor.chars().take(64).collect::<String>(), "refusing an actor: {why}");
-            pace.put(&Pace {
-                actor: j.actor.clone(),
-                incarnation: j.incarnation,
-                granted: 0,
-                policy_version: 0,
-                finished: true,
-                refused: Some(why),
-            })
+            pace.put(&Pace::refusal(&j.actor, j.incarnation, why))
         };
         if self.keys.transitions(&j.actor).is_err() {
             self.drops
@@ -1037,14 +1023,7 @@ impl<'a> LearnerService<'a> {
             // Counted (and logged once), not logged each time: a forger may send many.
             self.drops.record(&self.keys.all_joins(), &WireError::Value("a join under the id of a live actor".into()));
             let why = format!("actor id {} belongs to a live actor: give this one another --id", j.actor);
-            pace.put(&Pace {
-                actor: j.actor,
-                incarnation: j.incarnation,
-                granted: 0,
-                policy_version: 0,
-                finished: true,
-                refused: Some(why),
-            })?;
+            pace.put(&Pace::refusal(&j.actor, j.incarnation, why))?;
             return Ok(());
         }
         if j.task != core.task().as_str()

@@ -363,3 +363,26 @@ pub fn join_as_test_actor(session: &zenoh::Session, keys: &reed_common::keys::Ru
         learner.log_text().contains(&format!("actor joined actor={id}"))
     });
 }
+
+/// A cheetah-run batch of `steps` steps of `actor`'s incarnation, all zeros and no episode's
+/// end: what a test-made actor sends, its fields set with `..cheetah_batch(...)`.
+pub fn cheetah_batch(actor: &str, incarnation: u64, seq: u64, steps: usize) -> reed_common::wire::TransitionBatch {
+    reed_common::wire::TransitionBatch {
+        actor: actor.into(),
+        incarnation,
+        seq,
+        env: 0,
+        policy_version: 0,
+        obs_dim: 17,
+        act_dim: 6,
+        qpos_dim: 9,
+        obs: vec![0.0; steps * 17],
+        action: vec![0.0; steps * 6],
+        sample: vec![],
+        next_obs: vec![0.0; steps * 17],
+        reward: vec![0.0; steps],
+        terminal: vec![false; steps],
+        episode_end: vec![false; steps],
+        qpos: vec![0.0; steps * 9],
+    }
+}

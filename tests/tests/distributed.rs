@@ -200,24 +200,7 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
             refused: None,
         }),
         wire::encode(&TeacherAnswer { id: 0, teacher: "x".into(), labels: vec![] }),
-        wire::encode(&TransitionBatch {
-            actor: "a0".into(),
-            incarnation: 0,
-            seq: 0,
-            env: 0,
-            policy_version: 0,
-            obs_dim: 17,
-            act_dim: 6,
-            qpos_dim: 9,
-            obs: vec![0.0; 17],
-            action: vec![0.0; 6],
-            sample: vec![],
-            next_obs: vec![0.0; 17],
-            reward: vec![0.0],
-            terminal: vec![false],
-            episode_end: vec![false],
-            qpos: vec![0.0; 9],
-        }),
+        wire::encode(&reed_tests::cheetah_batch("a0", 0, 0, 1)),
     ];
     let mut rng = rand::rngs::StdRng::seed_from_u64(7);
     let mut sent = 0;
@@ -410,22 +393,9 @@ fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
     // Batches of 100 steps; the steps of episode A earn 0.2 each, B's 0.8, C's 0.5 (inside
     // cheetah-run's rewards, [0, 1]).
     let batch = |seq: u64, reward: f32, ends: bool| TransitionBatch {
-        actor: "f0".into(),
-        incarnation: 1,
-        seq,
-        env: 0,
-        policy_version: 0,
-        obs_dim: 17,
-        act_dim: 6,
-        qpos_dim: 9,
-        obs: vec![0.0; 100 * 17],
-        action: vec![0.0; 100 * 6],
-        sample: vec![],
-        next_obs: vec![0.0; 100 * 17],
         reward: vec![reward; 100],
-        terminal: vec![false; 100],
         episode_end: (0..100).map(|i| ends && i == 99).collect(),
-        qpos: vec![0.0; 100 * 9],
+        ..reed_tests::cheetah_batch("f0", 1, seq, 100)
     };
     let transitions = keys.transitions("f0").unwrap();
     let sent = (0..5)
@@ -507,22 +477,13 @@ fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it
     let mut uniform = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
     for seq in 0..40u64 {
         let b = TransitionBatch {
-            actor: "f0".into(),
-            incarnation: 1,
-            seq,
-            env: 0,
-            policy_version: 0,
-            obs_dim: 17,
-            act_dim: 6,
-            qpos_dim: 9,
             obs: uniform(100 * 17),
             action: uniform(100 * 6),
-            sample: vec![],
             next_obs: uniform(100 * 17),
             reward: uniform(100).iter().map(|r| r.abs()).collect(),
-            terminal: vec![false; 100],
             episode_end: (0..100).map(|i| seq % 10 == 9 && i == 99).collect(),
             qpos: uniform(100 * 9),
+            ..reed_tests::cheetah_batch("f0", 1, seq, 100)
         };
         transitions.put(wire::encode(&b)).wait().unwrap();
         std::thread::sleep(Duration::from_millis(20));

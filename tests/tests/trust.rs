@@ -159,24 +159,7 @@ fn only_the_runs_roles_get_in_and_each_publishes_only_its_own_keys() {
             session.put(key, wire::encode(&join)).wait().unwrap();
         }
         // T4: a0's stream, impersonated (its incarnation guessed: it cannot be read).
-        let batch = TransitionBatch {
-            actor: "a0".into(),
-            incarnation: 42,
-            seq: 1 << 20,
-            env: 0,
-            policy_version: 0,
-            obs_dim: 17,
-            act_dim: 6,
-            qpos_dim: 9,
-            obs: vec![0.0; 17],
-            action: vec![0.0; 6],
-            sample: vec![],
-            next_obs: vec![0.0; 17],
-            reward: vec![0.0],
-            terminal: vec![false],
-            episode_end: vec![false],
-            qpos: vec![0.0; 9],
-        };
+        let batch = reed_tests::cheetah_batch("a0", 42, 1 << 20, 1);
         for key in [keys.transitions("a0").unwrap(), keys.transitions("a1").unwrap()] {
             session.put(key, wire::encode(&batch)).wait().unwrap();
         }
@@ -230,22 +213,12 @@ fn values_beyond_the_tasks_physics_are_refused_and_the_run_is_unharmed() {
     let transitions = keys.transitions("m0").unwrap();
     for seq in 0..40 {
         let b = TransitionBatch {
-            actor: "m0".into(),
-            incarnation: 1,
-            seq,
-            env: 0,
-            policy_version: 0,
-            obs_dim: 17,
-            act_dim: 6,
-            qpos_dim: 9,
             obs: vec![1e30; 100 * 17],
             action: vec![0.5; 100 * 6],
-            sample: vec![],
             next_obs: vec![1e30; 100 * 17],
             reward: vec![3e38; 100],
-            terminal: vec![false; 100],
             episode_end: (0..100).map(|i| i == 99).collect(),
-            qpos: vec![0.0; 100 * 9],
+            ..reed_tests::cheetah_batch("m0", 1, seq, 100)
         };
         session
             .put(&transitions, wire::encode(&b))
