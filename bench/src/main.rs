@@ -498,7 +498,7 @@ fn main() -> Result<()> {
                 ratio(ours_ms)
             );
             eprintln!(
-                "(reed's update: `sac_cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`)",
+                "(reed's update: `sac::cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`)",
                 reed_learner::blas::backend()
             );
             Ok(())

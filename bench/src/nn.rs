@@ -40,7 +40,7 @@ pub fn random_batch(n: i64, obs: i64, act: i64) -> Batch {
 }
 
 /// One full SAC update (critic, actor, temperature, target) at the given shapes, in seconds:
-/// through libtorch (`Sac::update_libtorch`) and as a run trains (`Sac::update`: `sac_cpu` on
+/// through libtorch (`Sac::update_libtorch`) and as a run trains (`Sac::update`: `sac::cpu` on
 /// the CPU in f32, libtorch otherwise).
 pub fn sac_update(obs: i64, act: i64, hidden: i64, batch: i64, precision: Precision, iters: usize) -> (f64, f64) {
     let cfg = SacConfig { hidden_dim: hidden, precision, ..SacConfig::dmc(obs, act, 5e-4) };
@@ -150,7 +150,7 @@ pub fn reed_step(
     let flat = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32");
     let rows: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> =
         data.iter().map(|(s, a, s2)| (flat(s), flat(a), flat(s2))).collect();
-    let mut cpu = reed_learner::reed_cpu::CpuSpr::load(&reed);
+    let mut cpu = reed_learner::reed::cpu::CpuSpr::load(&reed);
     let cpu_s = time(20, iters, || {
         let (s, a, s2) = &rows[i % 16];
         i += 1;

@@ -72,7 +72,7 @@ pub enum Precision {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Engine {
-    /// reed's hand-written steps (`learner/src/sac_cpu.rs`, `reed_cpu.rs`, `reward_cpu.rs`:
+    /// reed's hand-written steps (`learner/src/sac/cpu.rs`, `reed/cpu.rs`, `reward/cpu.rs`:
     /// the same functions without libtorch's per-op overhead; the k-NN selection of
     /// `pebble::state_entropy`, the same values) where they apply — a CPU learner in f32 (the
     /// reward ensemble trains in f32 whatever the precision) — and libtorch elsewhere.

@@ -129,7 +129,7 @@ impl Schedule {
             budget: p.max_feedback,
         });
         let spr = cfg.reed.as_ref().filter(|_| pebble.is_some()).map(|r| {
-            let c = crate::task_defaults::reed_config(r, task);
+            let c = crate::reed::reed_config(r, task);
             SprWork { epochs: c.epochs, batch_size: c.batch_size, max_steps: c.max_steps_per_update }
         });
         Schedule {

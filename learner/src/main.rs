@@ -78,7 +78,7 @@ enum Command {
         actors: Vec<String>,
     },
     /// Every labelled pair of a run — both segments' observations, actions, qpos and true
-    /// rewards, the label, the teacher, the time — as one safetensors file (learner/src/prefs.rs).
+    /// rewards, the label, the teacher, the time — as one safetensors file (learner/src/pebble/prefs.rs).
     ExportPrefs {
         /// The run directory, e.g. runs/NAME.
         run: std::path::PathBuf,
@@ -122,7 +122,7 @@ fn try_main() -> Result<()> {
             let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
             // The learner reads the task's sizes (a static table); it never steps an env.
-            let dims = reed_learner::core::EnvDims::from(task.sizes());
+            let dims = task.sizes();
             let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
             let transport = transport.apply(&cfg.transport)?;
             let open = !transport.secured()?;
@@ -209,7 +209,7 @@ fn try_main() -> Result<()> {
             Ok(())
         }
         Command::ExportPrefs { run, out } => {
-            let n = reed_learner::prefs::export(&run, &out).map_err(anyhow::Error::msg)?;
+            let n = reed_learner::pebble::prefs::export(&run, &out).map_err(anyhow::Error::msg)?;
             eprintln!("{n} labelled pairs of {} in {}", run.display(), out.display());
             Ok(())
         }
@@ -243,7 +243,7 @@ fn try_main() -> Result<()> {
             let cfg = run.resolve()?;
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
             let sizes = task.sizes();
-            let full = reed_learner::task_defaults::resolved(&cfg, task, sizes.obs_dim, sizes.act_dim);
+            let full = reed_learner::resolve::resolved(&cfg, task, sizes.obs_dim, sizes.act_dim);
             print!("{}", full.to_toml());
             Ok(())
         }

@@ -26,11 +26,12 @@ use reed_common::session::{
 use reed_common::wire::{
     EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TeacherQuery, TransitionBatch, WireError, encode,
 };
+use reed_envs::TaskSizes;
 use zenoh::Wait;
 use zenoh::qos::Priority;
 use zenoh::sample::SampleKind;
 
-use crate::core::{CoreError, Due, EnvDims, LearnerCore, Proceed};
+use crate::core::{CoreError, Due, LearnerCore, Proceed};
 use crate::eta::{Evaluations, RunEta};
 use crate::pebble::RoundError;
 use crate::replay::Transition;
@@ -452,7 +453,7 @@ impl Endpoints {
             task: core.task().as_str().to_string(),
             obs_dim: d.obs_dim as u32,
             act_dim: d.act_dim as u32,
-            qpos_dim: d.qpos_dim as u32,
+            qpos_dim: d.nq as u32,
         });
         let info_key = k.run_info();
         let _run_info = s
@@ -539,7 +540,7 @@ impl<'a> LearnerService<'a> {
     /// Each turn of the loop: the progress line (so a run that stands still still says where
     /// it is), membership and control messages (small, never waiting), then at most one batch
     /// of data through the core's schedule.
-    pub fn run(mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<ServeSummary, ServeError> {
+    pub fn run(mut self, cfg: &RunConfig, dims: TaskSizes, out_dir: &Path) -> Result<ServeSummary, ServeError> {
         let mut core = self.open_core(cfg, dims, out_dir)?;
         let ep = Endpoints::declare(self.session, &self.keys, &core, self.latest_policy.clone())?;
         let pacing = match core.ppo_config() {
@@ -577,7 +578,7 @@ impl<'a> LearnerService<'a> {
 
     /// A fresh core, or the checkpoint's; a resumed run's open query goes out again (same id:
     /// a teacher that answered it answers the same).
-    fn open_core(&mut self, cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, ServeError> {
+    fn open_core(&mut self, cfg: &RunConfig, dims: TaskSizes, out_dir: &Path) -> Result<LearnerCore, ServeError> {
         // (`LearnerCore::resume` logs which checkpoint it resumed from.)
         let core = if self.opts.resume {
             LearnerCore::resume(cfg, dims, out_dir, self.opts.unverified)?
@@ -727,9 +728,7 @@ impl<'a> LearnerService<'a> {
             return refuse(&self.drops, "unknown actor incarnation");
         }
         let d = core.dims();
-        if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize)
-            != (d.obs_dim, d.act_dim, d.qpos_dim)
-        {
+        if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.nq) {
             return refuse(&self.drops, "dimensions differ from the task's");
         }
         let b = core.task().bounds();
@@ -819,7 +818,7 @@ impl<'a> LearnerService<'a> {
     ) -> Result<(), ServeError> {
         let NextBatch { batch, start, stream } = next;
         let d = core.dims();
-        let (o, a, q) = (d.obs_dim, d.act_dim, d.qpos_dim);
+        let (o, a, q) = (d.obs_dim, d.act_dim, d.nq);
         for i in start..batch.len() {
             if core.done() {
                 break;
@@ -1027,7 +1026,7 @@ impl<'a> LearnerService<'a> {
             return Ok(());
         }
         if j.task != core.task().as_str()
-            || (j.obs_dim as usize, j.act_dim as usize, j.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.qpos_dim)
+            || (j.obs_dim as usize, j.act_dim as usize, j.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.nq)
         {
             let why = format!(
                 "`--task {}` ({}/{}/{} obs/act/qpos) does not fit this run: `task = \"{}\"` ({}/{}/{})",
@@ -1038,7 +1037,7 @@ impl<'a> LearnerService<'a> {
                 core.task().as_str(),
                 d.obs_dim,
                 d.act_dim,
-                d.qpos_dim
+                d.nq
             );
             refuse(why)?;
             return Ok(());

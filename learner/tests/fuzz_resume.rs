@@ -6,10 +6,11 @@
 use reed_common::config::RunConfig;
 use reed_common::fuzz::Fuzzer;
 use reed_common::presets::Preset;
-use reed_learner::core::{EnvDims, LearnerCore};
+use reed_envs::TaskSizes;
+use reed_learner::core::LearnerCore;
 use reed_learner::replay::Transition;
 
-const DIMS: EnvDims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+const DIMS: TaskSizes = TaskSizes { obs_dim: 17, act_dim: 6, nq: 9, episode_len: 1000 };
 
 fn config() -> RunConfig {
     "tiny/cheetah-run/reed-contrastive/50/oracle".parse::<Preset>().unwrap().config()

@@ -150,7 +150,7 @@ fn the_acting_draw_is_samples_action_to_the_bit() {
     }
 }
 
-/// `Sac::act` on reed's CPU path (`sac_cpu::ActingPolicy`) is libtorch's draw and mean action
+/// `Sac::act` on reed's CPU path (`sac::cpu::ActingPolicy`) is libtorch's draw and mean action
 /// to the bit, leaves the generator where libtorch's leaves it, and acts with the weights
 /// the actor holds after in-place writes (an optimiser's, a checkpoint's `copy_`) made after
 /// its binding.

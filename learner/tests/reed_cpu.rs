@@ -2,8 +2,8 @@
 //! and the same weights after SGD and Adam steps, for both heads and both objectives.
 
 use reed_common::config::SprHeads;
+use reed_learner::reed::cpu::CpuSpr;
 use reed_learner::reed::{Reed, ReedConfig, SprObjective, SprOptimizer};
-use reed_learner::reed_cpu::CpuSpr;
 use reed_learner::reward::{RewardArch, RewardConfig};
 use tch::{Device, Kind, Tensor};
 

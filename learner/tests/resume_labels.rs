@@ -4,10 +4,11 @@
 
 use reed_common::Label;
 use reed_common::presets::Preset;
-use reed_learner::core::{EnvDims, LearnerCore};
+use reed_envs::TaskSizes;
+use reed_learner::core::LearnerCore;
 use reed_learner::replay::Transition;
 
-const DIMS: EnvDims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+const DIMS: TaskSizes = TaskSizes { obs_dim: 17, act_dim: 6, nq: 9, episode_len: 1000 };
 
 fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
     std::fs::create_dir_all(to).unwrap();

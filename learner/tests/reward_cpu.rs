@@ -8,8 +8,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use reed_common::Label;
 use reed_common::config::Engine;
+use reed_learner::reward::cpu::{BoundEnsemble, CpuReward};
 use reed_learner::reward::{Preference, RewardArch, RewardConfig, RewardEnsemble, bradley_terry_loss};
-use reed_learner::reward_cpu::{BoundEnsemble, CpuReward};
 use tch::{Device, Kind, Tensor};
 
 const OBS: i64 = 5;

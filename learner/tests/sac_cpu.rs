@@ -1,4 +1,4 @@
-//! SAC's CPU update (`sac_cpu`) against the libtorch update it replaces: the same losses,
+//! SAC's CPU update (`sac::cpu`) against the libtorch update it replaces: the same losses,
 //! temperature and entropy, and after several updates (actor every step, target every
 //! second) the same critic, target, actor, temperature and Adam moments, for the DMC
 //! networks (2 hidden layers) and Meta-World's (3).

@@ -19,7 +19,7 @@ use reed_common::runlog::files;
 use reed_common::wire::TeacherQuery;
 use reed_envs::{Env, TaskName};
 use reed_learner::core::checkpoint::Unverified;
-use reed_learner::core::{CoreError, Due, EnvDims, LearnerCore, Proceed};
+use reed_learner::core::{CoreError, Due, LearnerCore, Proceed};
 use reed_learner::eta::{Evaluations, RunEta};
 use reed_learner::profile::Phase;
 use reed_learner::replay::Transition;
@@ -193,7 +193,7 @@ impl<'a> SacRun<'a> {
         progress: bool,
     ) -> Result<SacRun<'a>, LocalError> {
         let task: TaskName = cfg.task.parse()?;
-        let dims = EnvDims::from(task.sizes());
+        let dims = task.sizes();
         // The scripted teacher answers again: labels after the checkpoint are asked afresh.
         let mut core = match resuming {
             Some(unverified) => LearnerCore::resume_discarding_later_labels(cfg, dims, out_dir, unverified)?,
@@ -460,7 +460,7 @@ pub fn evaluate_policy(policy: &Policy, env: &mut dyn Env, episodes: usize) -> R
 fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
     let task: TaskName = cfg.task.parse()?;
     let mut eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
-    let dims = EnvDims::from(task.sizes());
+    let dims = task.sizes();
     let mut core = LearnerCore::new(cfg, dims, out_dir)?;
     let (n_envs, rollout) = {
         let p = core.ppo_config().expect("a PPO run");
@@ -471,7 +471,7 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
     let (od, ad) = (dims.obs_dim, dims.act_dim);
     let mut envs = Vec::with_capacity(n_envs);
     let mut obs = Vec::with_capacity(n_envs * od);
-    let mut qpos = Vec::with_capacity(n_envs * dims.qpos_dim);
+    let mut qpos = Vec::with_capacity(n_envs * dims.nq);
     for i in 0..n_envs {
         let mut env = reed_envs::make(task, cfg.seed.wrapping_add(i as u32))?;
         obs.extend(env.reset(None)?.iter().map(|&x| x as f32));
@@ -509,7 +509,7 @@ fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSum
                 let s = env.step(&action64)?;
                 let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
                 let o = &mut obs[i * od..][..od];
-                let q = &mut qpos[i * dims.qpos_dim..][..dims.qpos_dim];
+                let q = &mut qpos[i * dims.nq..][..dims.nq];
                 core.push_drawn(
                     i as u32,
                     &Transition {

@@ -17,7 +17,7 @@ fn every_labelled_pair_is_exported_whole_and_python_reads_it() {
     let cfg = "tiny/cheetah-run/pebble/50/oracle".parse::<Preset>().unwrap().config();
     reed_local::train(&cfg, &out, false).unwrap();
     let file = out.join("prefs.safetensors");
-    assert_eq!(reed_learner::prefs::export(&out, &file).unwrap(), 50);
+    assert_eq!(reed_learner::pebble::prefs::export(&out, &file).unwrap(), 50);
     let script = r#"
 import json, sys
 sys.path.insert(0, sys.argv[1])

@@ -64,10 +64,10 @@ fn rounds_come_at_the_schedule_and_spend_exactly_the_budget() {
 /// `reed-local reuse`'s config: the source's task and schedule, its reward model frozen.
 fn reuse_trains_a_fresh_policy_on_the_frozen_model(src: &RunConfig, src_dir: &std::path::Path) {
     use reed_envs::TaskName;
-    use reed_learner::core::{EnvDims, LearnerCore, load_reward_model};
+    use reed_learner::core::{LearnerCore, load_reward_model};
     let cfg = src.reusing_reward_of(src_dir, 3, "reuse".into()).unwrap();
     assert!(cfg.pebble.is_none() && cfg.reward_model.as_deref() == Some(src_dir));
-    let dims = EnvDims::from(TaskName::PointMassReach.sizes());
+    let dims = TaskName::PointMassReach.sizes();
     let dir = src_dir.join("reuse");
     let core = LearnerCore::new(&cfg, dims, &dir).unwrap();
     let model = load_reward_model(src_dir, TaskName::PointMassReach, dims, Device::Cpu).unwrap();

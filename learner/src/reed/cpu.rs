@@ -17,9 +17,9 @@
 
 use reed_common::config::SprHeads;
 
+use super::{Reed, SprObjective, SprOptimizer};
 use crate::blas::{gemm, leaky_relu, leaky_relu_back};
 use crate::optim::{AdamStep, sgd_update};
-use crate::reed::{Reed, SprObjective, SprOptimizer};
 
 const BN_EPS: f32 = 1e-5;
 

@@ -29,11 +29,15 @@ use reed_common::config::{Engine, SprHeads};
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
-use crate::core::checkpoint::{Saveable, StateError, load_vars, vars};
 use crate::optim::Optim;
-use crate::reed_cpu::CpuSpr;
 use crate::replay::{BatchRows, ReplayBuffer, RewardColumn};
 use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
+use crate::saveable::{Saveable, StateError, load_vars, vars};
+use cpu::CpuSpr;
+
+pub mod cpu;
+mod defaults;
+pub use defaults::reed_config;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SprObjective {

@@ -28,50 +28,29 @@ use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use reed_common::Label;
-use reed_common::config::{Algorithm, PebbleSection, RewardSource, RunConfig};
+use reed_common::config::{Algorithm, RewardSource, RunConfig};
 use reed_common::runlog::{MetricsLine, PpoRewardSource, files};
 use reed_common::wire::TeacherQuery;
-use reed_envs::TaskName;
+use reed_envs::{TaskName, TaskSizes};
 use tch::{Device, Tensor};
 
-use crate::diagnostics::{StabilityProbe, preference_accuracy, replay_correlation};
 use crate::metrics::Metrics;
-use crate::pebble::{
-    Feedback, PendingRound, RunningMeanStd, all_observations, intrinsic_reward, relabel, teacher_margin,
-};
-use crate::ppo::{FlatRollout, Ppo, PpoConfig, PpoStats, Rollout, StreamSteps};
+use crate::pebble::{RunningMeanStd, all_observations, intrinsic_reward};
+use crate::ppo::{FlatRollout, Ppo, PpoConfig, PpoStats, Rollout, StreamSteps, ppo_config};
 use crate::profile::{Phase, Profile};
-use crate::query::{QuerySpec, SamplerKind};
-use crate::reed::{Reed, ReedConfig};
 use crate::replay::{BatchRows, ReplayBuffer, ReplayError, RewardColumn, Transition};
-use crate::reward::{RewardConfig, RewardEnsemble};
+use crate::reward::RewardEnsemble;
 use crate::run_dir::{self, RunLock};
-use crate::sac::{Batch, Sac, UpdateStats};
-use crate::task_defaults::{ppo_config, reed_config, reward_config, sac_config};
+use crate::sac::{Batch, Sac, UpdateStats, sac_config};
 
 pub use crate::error::CoreError;
-use crate::error::{io, model_err};
+use crate::error::io;
 
-// The checkpoint of a core, and the `Saveable` trait its components implement; a child of
-// this module (in its own file) so it reads the core's private state.
-#[path = "checkpoint.rs"]
 pub mod checkpoint;
+mod feedback;
 
-/// The sizes of the run's environment, as actors report them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct EnvDims {
-    pub obs_dim: usize,
-    pub act_dim: usize,
-    pub qpos_dim: usize,
-    pub episode_len: usize,
-}
-
-impl From<reed_envs::TaskSizes> for EnvDims {
-    fn from(s: reed_envs::TaskSizes) -> EnvDims {
-        EnvDims { obs_dim: s.obs_dim, act_dim: s.act_dim, qpos_dim: s.nq, episode_len: s.episode_len }
-    }
-}
+use feedback::Pebble;
+pub use feedback::{REWARD_MODEL_FILE, REWARD_MODEL_SAFETENSORS, load_reward_model};
 
 pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
     use reed_common::config::DeviceKind;
@@ -97,77 +76,6 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
 
 /// The commit the learner was built from (`-dirty`: with uncommitted changes).
 pub const BUILD_COMMIT: &str = env!("REED_COMMIT");
-
-/// Replay transitions the reward model's stability is measured on.
-const STABILITY_PROBE: usize = 2000;
-
-/// The preference side of a PEBBLE run.
-struct Pebble {
-    cfg: PebbleSection,
-    ens: RewardEnsemble,
-    reed: Option<Reed>,
-    feedback: Feedback,
-    entropy_stats: RunningMeanStd,
-    /// Steps since the last round began.
-    interact: u64,
-    pending: Option<PendingRound>,
-    /// Its margin, kept so a resent query is byte-identical.
-    pending_query: Option<TeacherQuery>,
-    round_steps: Vec<u64>,
-    /// Drawn when the first round is answered; measures every later update.
-    probe: Option<StabilityProbe>,
-}
-
-impl Pebble {
-    fn new(
-        cfg: &RunConfig,
-        task: TaskName,
-        dims: EnvDims,
-        device: Device,
-        out_dir: &Path,
-        resuming: bool,
-    ) -> Result<Option<Pebble>, CoreError> {
-        let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
-        let rcfg = RewardConfig { engine: cfg.device.engine, ..reward_config(&p, task, dims) };
-        let reed = cfg
-            .reed
-            .as_ref()
-            .map(|r| Reed::new(ReedConfig { engine: cfg.device.engine, ..reed_config(r, task) }, &rcfg, device));
-        let log = out_dir.join(files::LABELS);
-        let mut feedback = Feedback::open(&log, resuming).map_err(io(format!("opening {}", log.display())))?;
-        // Another run's (or a person's) labels to start from; a resumed run has them in its
-        // checkpoint's dataset already.
-        if let Some(path) = p.initial_preferences.as_ref().filter(|_| !resuming) {
-            let (prefs, pairs) = crate::prefs::import(Path::new(path), dims.obs_dim, dims.act_dim, p.segment)
-                .map_err(|reason| CoreError::Config { field: "pebble.initial_preferences", reason })?;
-            tracing::info!(pairs, used = prefs.len(), "preferences from {path} start the dataset");
-            feedback.dataset = prefs;
-        }
-        Ok(Some(Pebble {
-            ens: RewardEnsemble::new(rcfg, device),
-            reed,
-            feedback,
-            entropy_stats: RunningMeanStd::default(),
-            interact: 0,
-            pending: None,
-            pending_query: None,
-            round_steps: Vec::new(),
-            probe: None,
-            cfg: p,
-        }))
-    }
-
-    /// Rounds begun, answered or not.
-    fn begun(&self) -> usize {
-        self.feedback.rounds + usize::from(self.pending.is_some())
-    }
-
-    /// Labels the budget has left once the open query is answered.
-    fn labels_left(&self) -> usize {
-        let asked = self.feedback.asked + self.pending.as_ref().map_or(0, |r| r.pairs.len());
-        self.cfg.max_feedback.saturating_sub(asked)
-    }
-}
 
 /// What [`LearnerCore::before_step`] asks of its driver, in B-Pref's order.
 #[derive(Debug)]
@@ -210,7 +118,7 @@ struct PpoAgent {
 pub struct LearnerCore {
     cfg: RunConfig,
     task: TaskName,
-    dims: EnvDims,
+    dims: TaskSizes,
     device: Device,
     agent: Agent,
     replay: ReplayBuffer,
@@ -262,7 +170,7 @@ impl LearnerCore {
     /// Writes `out_dir/config.toml` and opens `metrics.jsonl` (and `labels.log` for PEBBLE).
     /// A directory that holds a run already (its metrics or a checkpoint) is refused: a fresh
     /// start there would truncate that run's record.
-    pub fn new(cfg: &RunConfig, dims: EnvDims, out_dir: &Path) -> Result<LearnerCore, CoreError> {
+    pub fn new(cfg: &RunConfig, dims: TaskSizes, out_dir: &Path) -> Result<LearnerCore, CoreError> {
         let lock = RunLock::acquire(out_dir)?;
         let found = run_dir::previous_run(out_dir);
         if !found.is_empty() {
@@ -273,7 +181,7 @@ impl LearnerCore {
 
     fn build(
         cfg: &RunConfig,
-        dims: EnvDims,
+        dims: TaskSizes,
         out_dir: &Path,
         lock: RunLock,
         resuming: bool,
@@ -361,7 +269,7 @@ impl LearnerCore {
             alpha: sac_cfg.init_temperature,
             idx: Vec::with_capacity(sac_cfg.batch_size),
             agent,
-            replay: ReplayBuffer::new(capacity, dims.obs_dim, dims.act_dim, dims.qpos_dim),
+            replay: ReplayBuffer::new(capacity, dims.obs_dim, dims.act_dim, dims.nq),
             pebble,
             frozen,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64),
@@ -393,7 +301,7 @@ impl LearnerCore {
     pub fn task(&self) -> TaskName {
         self.task
     }
-    pub fn dims(&self) -> EnvDims {
+    pub fn dims(&self) -> TaskSizes {
         self.dims
     }
     pub fn step(&self) -> u64 {
@@ -559,23 +467,6 @@ impl LearnerCore {
         self.evaluated = Some(self.step);
     }
 
-    /// Whether a feedback round begins at this step: if so its pairs are chosen (after REED)
-    /// and the query to send is returned. Call before [`LearnerCore::update`].
-    pub fn due_round(&mut self) -> Result<Option<TeacherQuery>, CoreError> {
-        let step = self.step;
-        let Some(p) = self.pebble.as_ref() else { return Ok(None) };
-        let due = p.pending.is_none()
-            && p.labels_left() > 0
-            && if p.begun() == 0 { step >= self.unsup_end } else { p.interact >= p.cfg.num_interact };
-        // Segments come from whole episodes: with several actors the first ones may still be
-        // open when the schedule says "now", and the round waits for one.
-        let segment = p.cfg.segment;
-        if !due || !self.replay.last_episodes(100).any(|e| e.len > segment) {
-            return Ok(None);
-        }
-        self.begin_round().map(Some)
-    }
-
     /// The agent update B-Pref runs before the `step()`-th environment step (SAC; PPO updates
     /// once per round, [`LearnerCore::ppo_update`]).
     pub fn update(&mut self) -> Result<(), CoreError> {
@@ -670,137 +561,6 @@ impl LearnerCore {
             update_ms: t0.elapsed().as_secs_f64() * 1e3,
         })?;
         Ok(Some(stats))
-    }
-
-    /// REED (if on), then the round's pairs; the first round samples uniformly.
-    fn begin_round(&mut self) -> Result<TeacherQuery, CoreError> {
-        let step = self.step;
-        let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
-        let sampler = if p.begun() == 0 { SamplerKind::Uniform } else { p.cfg.sampler };
-        let q = QuerySpec {
-            sampler,
-            pairs: p.cfg.reward_batch.min(p.labels_left()),
-            segment_len: p.cfg.segment,
-            episodes: 100,
-            large_batch: 10,
-        };
-        // REED: the SPR task over every transition, then its encoders seed the reward net.
-        let reed_stats = p.reed.as_mut().map(|r| {
-            let t0 = Instant::now();
-            r.copy_from(&p.ens);
-            let st = r.train(&self.replay, &mut self.rng);
-            r.copy_into(&mut p.ens);
-            self.profile.add(Phase::Spr, t0.elapsed());
-            (st, t0.elapsed().as_secs_f64() * 1e3)
-        });
-        // (A loss is NaN where nothing was trained: no step, no value to check.)
-        if let Some((st, _)) = reed_stats.filter(|(st, _)| st.steps > 0) {
-            self.finite("REED's self-supervised training", &[("its last loss", Some(st.last_loss))])?;
-        }
-        let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
-        let t0 = Instant::now();
-        let round = p.feedback.begin(&q, &p.ens, &self.replay, step, &mut self.rng)?;
-        self.profile.add(Phase::Query, t0.elapsed());
-        let margin = teacher_margin(&self.recent_returns, p.cfg.segment, self.dims.episode_len);
-        let query = round.query(self.task.as_str(), margin, self.dims.qpos_dim, p.feedback.asked, p.cfg.max_feedback);
-        p.interact = 0;
-        p.round_steps.push(step);
-        self.metrics.write(&MetricsLine::Query {
-            step,
-            query: round.id,
-            pairs: round.pairs.len(),
-            margin,
-            reed_steps: reed_stats.map(|(s, _)| s.steps),
-            reed_loss_first: reed_stats.map(|(s, _)| s.first_loss),
-            reed_loss_last: reed_stats.map(|(s, _)| s.last_loss),
-            reed_loss_valid: reed_stats.map(|(s, _)| s.valid_loss),
-            reed_ms: reed_stats.map(|(_, ms)| ms),
-            reed_projection_spread: reed_stats.map(|(s, _)| s.projection_spread),
-        })?;
-        p.pending = Some(round);
-        p.pending_query = Some(query.clone());
-        Ok(query)
-    }
-
-    /// The teacher's labels for query `id`. Returns false (and changes nothing) for an answer
-    /// to a query that is not out — a duplicate or a stale one.
-    /// `teacher`: who answered (a scripted kind, or `human:<labellers>`), kept with every
-    /// label in `labels.log` and in the round's metrics.
-    pub fn answer(&mut self, id: u64, labels: &[Label], teacher: &str) -> Result<bool, CoreError> {
-        self.apply_answer(id, labels, teacher, true)
-    }
-
-    fn apply_answer(&mut self, id: u64, labels: &[Label], teacher: &str, write_log: bool) -> Result<bool, CoreError> {
-        let Some(p) = self.pebble.as_mut() else { return Ok(false) };
-        if p.pending.as_ref().is_none_or(|r| r.id != id) {
-            return Ok(false);
-        }
-        // A wrong-sized answer leaves the query open.
-        p.pending.as_ref().expect("checked").check_count(labels)?;
-        let round = p.pending.take().expect("checked");
-        let (round_id, round_step) = (round.id, round.step);
-        p.pending_query = None;
-        let first = p.feedback.rounds == 0;
-        // Before the model sees these labels: how well it already orders them (not in the
-        // first round: the model is its random initialisation then).
-        let heldout = if first { None } else { preference_accuracy(|o, a| p.ens.predict(o, a), &round.pairs, labels) };
-        let t0 = Instant::now();
-        let stats = if write_log {
-            p.feedback.finish(round, labels, teacher, &mut p.ens, &mut self.rng)?
-        } else {
-            p.feedback.apply(round, labels, teacher, &mut p.ens, &mut self.rng)?
-        };
-        self.profile.add(Phase::RewardTraining, t0.elapsed());
-        // (No epoch, no loss: the NaN of a round whose labels were all skipped.)
-        let loss = (stats.train.epochs > 0).then_some(stats.train.loss);
-        self.finite("the reward model's training", &[("its loss", loss)])?;
-        let p = self.pebble.as_mut().expect("checked");
-        let t0 = Instant::now();
-        relabel(&mut self.replay, &p.ens);
-        let probe = p.probe.get_or_insert_with(|| StabilityProbe::draw(&self.replay, STABILITY_PROBE));
-        let change = probe.observe(|o, a| p.ens.predict(o, a));
-        let reset_update = p.cfg.reset_update;
-        let correlation = replay_correlation(&self.replay);
-        self.profile.add(Phase::Relabel, t0.elapsed());
-        self.metrics.write(&MetricsLine::FeedbackRound {
-            step: self.step,
-            query_step: round_step,
-            round: round_id,
-            teacher: Some(teacher.to_string()),
-            asked: stats.asked,
-            labelled: stats.labelled,
-            labels_total: p.feedback.asked,
-            dataset: p.feedback.dataset.len(),
-            reward_epochs: stats.train.epochs,
-            reward_train_accuracy: stats.train.accuracy,
-            reward_loss: stats.train.loss,
-            heldout_accuracy: heldout.map(|h| h.0),
-            heldout_pairs: heldout.map_or(0, |h| h.1),
-            reward_true_corr: correlation,
-            reward_update_mean_sq: change.map(|c| c.mean_sq),
-            reward_update_relative: change.map(|c| c.relative),
-        })?;
-        if first && let Agent::Sac(_) = self.agent {
-            // First feedback: a fresh critic learns the new reward from scratch.
-            if let Agent::Sac(sac) = &mut self.agent {
-                sac.reset_critic();
-            }
-            self.reset_at = Some(self.step);
-            let mut batches = Vec::with_capacity(reset_update as usize);
-            for _ in 0..reset_update {
-                batches.push(self.batch(RewardColumn::Predicted));
-            }
-            let t0 = Instant::now();
-            if let Agent::Sac(sac) = &mut self.agent {
-                let mut batches = batches.into_iter();
-                let (last, _) = sac.update_after_reset(reset_update, || batches.next().expect("one batch per update"));
-                if reset_update > 0 {
-                    self.sac_stats(&last, "the SAC updates after the critic's reset")?;
-                }
-            }
-            self.profile.add(Phase::Sac, t0.elapsed());
-        }
-        Ok(true)
     }
 
     /// Stores the `step()`-th transition, from `stream` (one per env of each actor; episodes
@@ -955,50 +715,6 @@ impl LearnerCore {
             Agent::Ppo(p) => p.ppo.policy_weights(),
         }
     }
-
-    /// Writes the learned reward model to `out_dir/reward_model.pt` (for `reward = "model"`
-    /// runs that reuse it); `None` if this run learns no reward.
-    pub fn save_reward_model(&self, out_dir: &Path) -> Result<Option<std::path::PathBuf>, CoreError> {
-        let Some(p) = &self.pebble else { return Ok(None) };
-        let path = out_dir.join(REWARD_MODEL_FILE);
-        // The checkpoint's format and names (`ens.*`), so one loader reads both.
-        let tensors = checkpoint::vars("ens", &p.ens.vs);
-        let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
-        checkpoint::write_tensors(&named, &path)?;
-        // The same weights for PyTorch and other readers (`examples/reward_model.py`).
-        let st = out_dir.join(REWARD_MODEL_SAFETENSORS);
-        std::fs::write(&st, p.ens.to_safetensors()).map_err(io(format!("writing {}", st.display())))?;
-        Ok(Some(path))
-    }
-}
-
-/// The file a finished learned-reward run leaves its reward model in.
-pub const REWARD_MODEL_FILE: &str = files::REWARD_MODEL;
-/// The reward model as safetensors with PyTorch's names ([`RewardEnsemble::to_safetensors`]).
-pub const REWARD_MODEL_SAFETENSORS: &str = "reward_model.safetensors";
-
-/// A finished run's reward model, as `reward = "model"` trains on it: the net's shape from
-/// the run's `config.toml`, its weights from `reward_model.pt`.
-pub fn load_reward_model(
-    run_dir: &Path,
-    task: TaskName,
-    dims: EnvDims,
-    device: Device,
-) -> Result<RewardEnsemble, CoreError> {
-    let cfg_path = run_dir.join(files::CONFIG);
-    let src = RunConfig::from_file(&cfg_path).map_err(|e| model_err(&cfg_path, e))?;
-    let Some(p) = src.pebble.as_ref().filter(|_| src.reward == RewardSource::Learned) else {
-        return Err(model_err(&cfg_path, "that run learned no reward model (no [pebble] with reward = \"learned\")"));
-    };
-    if src.task != task.as_str() {
-        return Err(model_err(&cfg_path, format!("its reward model is for {}, this run is {task}", src.task)));
-    }
-    let mut ens = RewardEnsemble::new(reward_config(p, task, dims), device);
-    let weights = run_dir.join(REWARD_MODEL_FILE);
-    let all = Tensor::load_multi(&weights).map_err(|e| model_err(&weights, e))?;
-    checkpoint::load_vars("ens", &mut ens.vs, &all).map_err(|e| model_err(&weights, e))?;
-    ens.vs.freeze();
-    Ok(ens)
 }
 
 /// The ensemble's mean r̂(s, a) for every row of a rollout.
@@ -1037,8 +753,8 @@ fn rollout_state_entropy(
 }
 
 /// The bytes a replay buffer of `capacity` rows of a task of `dims` takes.
-pub(crate) fn replay_bytes(capacity: usize, dims: EnvDims) -> u64 {
-    let row_bytes = 4 * (2 * dims.obs_dim + dims.act_dim + dims.qpos_dim + 3);
+pub(crate) fn replay_bytes(capacity: usize, dims: TaskSizes) -> u64 {
+    let row_bytes = 4 * (2 * dims.obs_dim + dims.act_dim + dims.nq + 3);
     capacity.saturating_mul(row_bytes) as u64
 }
 
@@ -1061,24 +777,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_reward_model_trains_at_minibatch_m_for_the_presets_epochs() {
-        // Paper §5.1 and ml-reed: the preference minibatch is M (B-Pref's 128 before).
-        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
-        for (preset, m, epochs) in
-            [("quick/cheetah-run/reed-contrastive/100/oracle", 20, 50), ("paper/cheetah-run/pebble/50/oracle", 5, 50)]
-        {
-            let cfg = preset.parse::<reed_common::presets::Preset>().unwrap().config();
-            let r = reward_config(cfg.pebble.as_ref().unwrap(), TaskName::CheetahRun, dims);
-            assert_eq!((r.batch_size, r.max_epochs), (m, epochs), "{preset}");
-        }
-        let cfg = "quick/cheetah-run/pebble/100/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
-        let cfg = cfg.with_overrides(&["pebble.reward_train_batch=128".into()]).unwrap();
-        assert_eq!(reward_config(cfg.pebble.as_ref().unwrap(), TaskName::CheetahRun, dims).batch_size, 128);
-    }
-
-    #[test]
     fn a_segment_longer_than_an_episode_is_refused() {
-        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+        let dims = TaskSizes { obs_dim: 17, act_dim: 6, nq: 9, episode_len: 1000 };
         let cfg = "tiny/cheetah-run/pebble/50/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
         let cfg = cfg.with_overrides(&["pebble.segment=1001".into()]).unwrap();
         let dir = std::env::temp_dir().join(format!("reed-core-segment-{}", std::process::id()));
@@ -1089,7 +789,7 @@ mod tests {
 
     #[test]
     fn a_replay_buffer_larger_than_the_memory_is_refused_by_name() {
-        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+        let dims = TaskSizes { obs_dim: 17, act_dim: 6, nq: 9, episode_len: 1000 };
         let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
         let cfg = cfg.with_overrides(&["replay_capacity=900000000".into()]).unwrap();
         let dir = std::env::temp_dir().join(format!("reed-core-memory-{}", std::process::id()));
@@ -1100,7 +800,7 @@ mod tests {
 
     #[test]
     fn a_pebble_run_too_short_for_one_round_is_refused_at_start() {
-        let dims = EnvDims { obs_dim: 17, act_dim: 6, qpos_dim: 9, episode_len: 1000 };
+        let dims = TaskSizes { obs_dim: 17, act_dim: 6, nq: 9, episode_len: 1000 };
         let cfg = "tiny/cheetah-run/pebble/50/oracle".parse::<reed_common::presets::Preset>().unwrap().config();
         let cfg = cfg.with_overrides(&["num_train_steps=100".into()]).unwrap();
         let dir = std::env::temp_dir().join(format!("reed-core-short-{}", std::process::id()));
@@ -1142,7 +842,7 @@ mod tests {
         drop(core);
         let resumed = LearnerCore::resume(
             &cfg,
-            EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 },
+            TaskSizes { obs_dim: 2, act_dim: 1, nq: 1, episode_len: 10 },
             &dir,
             Default::default(),
         )
@@ -1166,7 +866,7 @@ mod tests {
         let cfg = core.cfg.clone();
         drop(core);
         std::fs::remove_file(dir.join("checkpoint").join("MANIFEST")).unwrap();
-        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
+        let dims = TaskSizes { obs_dim: 2, act_dim: 1, nq: 1, episode_len: 10 };
         let err = LearnerCore::resume(&cfg, dims, &dir, checkpoint::Unverified::Refuse).err().expect("refused");
         let err = err.to_string();
         assert!(err.contains("no MANIFEST") && err.contains("--accept-unverified"), "{err}");
@@ -1199,7 +899,7 @@ mod tests {
 
     /// A core of 10-step episodes (SAC, tiny preset) in a fresh scratch directory.
     fn ten_step_core(dir: &str) -> (LearnerCore, std::path::PathBuf) {
-        let dims = EnvDims { obs_dim: 2, act_dim: 1, qpos_dim: 1, episode_len: 10 };
+        let dims = TaskSizes { obs_dim: 2, act_dim: 1, nq: 1, episode_len: 10 };
         let cfg = "tiny/cheetah-run/sac".parse::<reed_common::presets::Preset>().unwrap().config();
         let dir = std::env::temp_dir().join(format!("reed-core-{dir}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);

@@ -29,8 +29,8 @@ use tch::{Tensor, nn};
 
 use reed_common::config::Precision;
 
+use super::{Batch, Sac, UpdateStats};
 use crate::blas::{BoundLinear, gemm, gemm_bf16, tensor_f32, to_bf16, view};
-use crate::sac::{Batch, Sac, UpdateStats};
 
 // `view`'s contract holds here: the update is single-threaded and runs no libtorch op on a
 // tensor while a view of it lives; `Optim::step_with` and the soft update write only after

@@ -15,9 +15,13 @@ use tch::{Device, Kind, Tensor};
 
 use reed_common::config::{Engine, Precision};
 
-use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::{Actor, DoubleQ, tensors_to_safetensors};
 use crate::optim::Optim;
+use crate::saveable::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
+
+pub mod cpu;
+mod defaults;
+pub use defaults::sac_config;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SacConfig {
@@ -118,7 +122,7 @@ pub struct Sac {
     target_entropy: f64,
     /// The actor bound for acting on reed's CPU path (`sac_cpu::ActingPolicy`), bound at the
     /// first draw: binding costs more than a draw.
-    acting: std::sync::OnceLock<crate::sac_cpu::ActingPolicy>,
+    acting: std::sync::OnceLock<cpu::ActingPolicy>,
 }
 
 fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> Optim {
@@ -225,7 +229,7 @@ impl Sac {
         // The noise is drawn as `update_libtorch` draws it: a seed draws the same stream.
         let noise = Tensor::randn([b.obs.size()[0], self.cfg.act_dim], (Kind::Float, self.device));
         let noise_actor = step.is_multiple_of(self.cfg.actor_update_frequency).then(|| noise.randn_like());
-        crate::sac_cpu::update(self, b, step, &noise, noise_actor.as_ref())
+        cpu::update(self, b, step, &noise, noise_actor.as_ref())
     }
 
     /// Whether [`Sac::update`] runs `sac_cpu`: a CPU learner with the `auto` engine (CUDA
@@ -294,7 +298,7 @@ impl Sac {
     /// path in f32, `sac_cpu::ActingPolicy`'s draw, libtorch's values to the bit.
     pub fn act(&self, obs: &[f32], sample: bool) -> Vec<f32> {
         if self.cpu_step() && self.cfg.precision == Precision::F32 {
-            return self.acting.get_or_init(|| crate::sac_cpu::ActingPolicy::bind(self)).act(obs, sample);
+            return self.acting.get_or_init(|| cpu::ActingPolicy::bind(self)).act(obs, sample);
         }
         self.act_libtorch(obs, sample)
     }

@@ -27,9 +27,12 @@ use reed_common::policy::{OBS_NORM_CLIP, OBS_NORM_EPS};
 use tch::nn::{self, Init, LinearConfig, Module};
 use tch::{Device, Kind, Tensor};
 
-use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::tensors_to_safetensors;
 use crate::optim::Optim;
+use crate::saveable::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
+
+mod defaults;
+pub use defaults::ppo_config;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct PpoConfig {

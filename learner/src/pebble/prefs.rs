@@ -18,7 +18,7 @@ use reed_common::Label;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
-use crate::pebble::PendingRound;
+use super::PendingRound;
 
 pub const PREFS_DIR: &str = "prefs";
 

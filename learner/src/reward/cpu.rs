@@ -25,8 +25,8 @@ use std::collections::HashMap;
 
 use tch::{Tensor, nn};
 
+use super::{Preference, RewardConfig, RewardEnsemble};
 use crate::blas::{BoundLinear, gemm, leaky_relu, leaky_relu_back, tanh, view};
-use crate::reward::{Preference, RewardConfig, RewardEnsemble};
 
 /// About how many rows a chunk holds (whole pairs): 512 rows × 256 units is 512 KB an
 /// activation, so a chunk's few activations stay in this CPU's cache.

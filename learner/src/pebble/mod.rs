@@ -13,6 +13,8 @@ use crate::query::{QueryError, QuerySpec, select_pairs};
 use crate::replay::{ReplayBuffer, Segment};
 use crate::reward::{Preference, RewardEnsemble, RewardTrainStats};
 
+pub mod prefs;
+
 /// Distance from each row of `obs` (`[B, d]`) to its k-th nearest neighbour among `all`
 /// (`[N, d]`), the row itself included as the 0-th (B-Pref's `compute_state_entropy`:
 /// `kthvalue(k + 1)`): `[B, 1]`.
@@ -261,7 +263,7 @@ impl Feedback {
             reed_common::label_log::cut_torn_tail(path, &bytes)?;
         }
         let log = std::fs::OpenOptions::new().create(true).append(true).truncate(false).open(path)?;
-        let prefs = path.parent().unwrap_or(std::path::Path::new(".")).join(crate::prefs::PREFS_DIR);
+        let prefs = path.parent().unwrap_or(std::path::Path::new(".")).join(prefs::PREFS_DIR);
         if !resuming {
             if log.metadata()?.len() > 0 {
                 log.set_len(0)?;
@@ -327,8 +329,8 @@ impl Feedback {
         let asked = round.check_count(labels)?;
         let id = round.id;
         // The round's pairs whole, for export (after a resume, unless written before).
-        if !crate::prefs::round_path(&self.prefs, round.id).exists() {
-            crate::prefs::write_round(&self.prefs, &round, labels, teacher).map_err(RoundError::Prefs)?;
+        if !prefs::round_path(&self.prefs, round.id).exists() {
+            prefs::write_round(&self.prefs, &round, labels, teacher).map_err(RoundError::Prefs)?;
         }
         let mut fresh = Vec::with_capacity(asked);
         for ((a, b), &label) in round.pairs.into_iter().zip(labels) {

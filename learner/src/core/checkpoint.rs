@@ -1,16 +1,14 @@
 //! Checkpoints: a run's whole learner state in `runs/NAME/checkpoint/`, written whole or not
 //! at all, and a resume from it.
 //!
-//! Each component saves and restores its own tensors through [`Saveable`] (the way Acme's
-//! `Saveable` works): SAC its four networks and three optimisers, PPO its network and
-//! optimiser, the reward ensemble its members and optimiser, REED its SPR networks. Each
-//! names its tensors itself (`sac.actor.*`, `opt.ens.*`, …), and the names are those of every
-//! earlier checkpoint, so older run directories still resume. What is not a tensor — counters,
+//! Each component saves and restores its own tensors through [`Saveable`]
+//! (`crate::saveable`), under names that are those of every earlier checkpoint, so older run
+//! directories still resume. What is not a tensor — counters,
 //! RNGs, the replay buffer, the preference dataset, the open query — is the core's
 //! [`CoreState`], bincode in `state.bin`.
 //!
-//! (This module is `crate::core::checkpoint`, a child of the core, so it reads the core's
-//! private state without the core opening its fields to the crate.)
+//! (A child of the core, so it reads the core's private state without the core opening its
+//! fields to the crate.)
 
 use std::path::{Path, PathBuf};
 
@@ -21,74 +19,16 @@ use reed_common::runlog::{MetricsLine, files};
 use reed_common::wire::TeacherQuery;
 use tch::Tensor;
 
-use super::{Agent, EnvDims, LearnerCore};
+use reed_envs::TaskSizes;
+
+use super::{Agent, LearnerCore};
 use crate::diagnostics::StabilityProbe;
 use crate::error::{CoreError, ckpt_err, io};
 use crate::pebble::{PendingRound, RunningMeanStd};
 use crate::replay::ReplayBuffer;
 use crate::run_dir::{self, RunLock};
 
-/// A component that saves and restores its own tensors.
-pub trait Saveable {
-    /// Every tensor of its state, each under a name unique in the checkpoint.
-    fn save(&self) -> Vec<(String, Tensor)>;
-    /// Its state back from `all` (as [`Saveable::save`] named it), copied into the existing
-    /// networks; a tensor missing or shaped otherwise is refused.
-    fn restore(&mut self, all: &[(String, Tensor)]) -> Result<(), StateError>;
-}
-
-/// Why a component's state could not be restored.
-#[derive(Debug, thiserror::Error)]
-pub enum StateError {
-    #[error("no `{0}`")]
-    Missing(String),
-    #[error("`{key}` is {saved:?}, the network's {network:?}")]
-    Shape { key: String, saved: Vec<i64>, network: Vec<i64> },
-    #[error("optimiser `{prefix}`: {reason}")]
-    Optimiser { prefix: String, reason: String },
-}
-
-/// Variables of a VarStore under `prefix.`.
-pub(crate) fn vars(prefix: &str, vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
-    vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
-}
-
-/// Copies every variable of `vs` from `all`'s `prefix.NAME`: each must be there, shaped as
-/// the network's.
-pub(crate) fn load_vars(prefix: &str, vs: &mut tch::nn::VarStore, all: &[(String, Tensor)]) -> Result<(), StateError> {
-    tch::no_grad(|| {
-        for (name, mut var) in vs.variables() {
-            let key = format!("{prefix}.{name}");
-            let src = all.iter().find(|(n, _)| *n == key).map(|(_, t)| t).ok_or(StateError::Missing(key.clone()))?;
-            if src.size() != var.size() {
-                return Err(StateError::Shape { key, saved: src.size(), network: var.size() });
-            }
-            var.copy_(&src.to_device(var.device()));
-        }
-        Ok(())
-    })
-}
-
-/// `state`'s tensors named `prefix.NAME`.
-pub(crate) fn with_prefix(prefix: &str, state: Vec<(String, Tensor)>) -> Vec<(String, Tensor)> {
-    state.into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)).collect()
-}
-
-/// The tensors of `all` under `prefix.`, the prefix taken off.
-pub(crate) fn strip_prefix(prefix: &str, all: &[(String, Tensor)]) -> Vec<(String, Tensor)> {
-    let p = format!("{prefix}.");
-    all.iter().filter_map(|(n, t)| n.strip_prefix(&p).map(|k| (k.to_string(), t.shallow_clone()))).collect()
-}
-
-/// An optimiser's state under `prefix.`, back from `all`.
-pub(crate) fn load_optimiser(
-    prefix: &str,
-    opt: &mut crate::optim::Optim,
-    all: &[(String, Tensor)],
-) -> Result<(), StateError> {
-    opt.load_state(&strip_prefix(prefix, all))
-        .map_err(|reason| StateError::Optimiser { prefix: prefix.to_string(), reason })
-}
+use crate::saveable::{Saveable, StateError};
 
 fn file_len(path: &Path) -> u64 {
     std::fs::metadata(path).map_or(0, |m| m.len())
@@ -339,7 +279,7 @@ impl LearnerCore {
     /// again.
     pub fn resume(
         cfg: &RunConfig,
-        dims: EnvDims,
+        dims: TaskSizes,
         out_dir: &Path,
         unverified: Unverified,
     ) -> Result<LearnerCore, CoreError> {
@@ -351,7 +291,7 @@ impl LearnerCore {
     /// after it are asked afresh and no query id appears twice.
     pub fn resume_discarding_later_labels(
         cfg: &RunConfig,
-        dims: EnvDims,
+        dims: TaskSizes,
         out_dir: &Path,
         unverified: Unverified,
     ) -> Result<LearnerCore, CoreError> {
@@ -360,7 +300,7 @@ impl LearnerCore {
 
     fn resume_with(
         cfg: &RunConfig,
-        dims: EnvDims,
+        dims: TaskSizes,
         out_dir: &Path,
         cut_labels: bool,
         unverified: Unverified,

@@ -14,10 +14,14 @@ use reed_common::config::Engine;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use crate::core::checkpoint::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
 use crate::nets::{LinearInit, linear};
 use crate::optim::Optim;
-use crate::reward_cpu::{BoundEnsemble, CpuReward};
+use crate::saveable::{Saveable, StateError, load_optimiser, load_vars, vars, with_prefix};
+use cpu::{BoundEnsemble, CpuReward};
+
+pub mod cpu;
+mod defaults;
+pub use defaults::reward_config;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RewardArch {
@@ -42,7 +46,7 @@ pub struct RewardConfig {
     pub max_epochs: usize,
     /// Stop a round once mean train accuracy reaches this.
     pub stop_accuracy: f64,
-    /// Who trains a CPU ensemble: reed's step (`reward_cpu.rs`) or libtorch's ops.
+    /// Who trains a CPU ensemble: reed's step (`reward/cpu.rs`) or libtorch's ops.
     pub engine: Engine,
 }
 
