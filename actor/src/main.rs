@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 use reed_envs::{NumpyRandomState, PhysicsState, TaskName};
 
 mod eval;
+mod ledger;
 mod service;
 
 #[derive(Parser)]

@@ -24,6 +24,8 @@ use reed_common::session::{
 };
 use reed_common::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, RunInfo, TransitionBatch};
 use reed_envs::{Env, TaskName};
+
+use crate::ledger::{EvalAnswers, Ledger, PaceEffect};
 use zenoh::Wait;
 
 #[derive(Debug, thiserror::Error)]
@@ -39,7 +41,7 @@ pub enum ActorError {
     #[error("no learner of this run said its task within {0} s: pass --task, or start the learner")]
     NoLearner(u64),
     /// The session lost its router (a link down past the lease), or, a client of a router,
-    /// its learner for [`LEARNER_GONE_REOPEN`]: the caller opens a fresh session and joins
+    /// its learner for [`crate::ledger::LEARNER_GONE_REOPEN`]: the caller opens a fresh session and joins
     /// again as a new incarnation.
     #[error("lost the connection to the router")]
     RouterLost,
@@ -62,23 +64,6 @@ pub struct ActorConfig {
 
 /// Evaluation episodes one request may ask for (the config allows at most 1000).
 pub const MAX_EVAL_EPISODES: u32 = 1000;
-
-/// The last answers kept, for requests the learner puts again: it does until it has an
-/// answer (a request or its answer may be lost on the way), and the same answer goes back
-/// instead of the episodes being run again.
-const EVAL_ANSWERS_KEPT: usize = 8;
-
-/// Out of credit this long with no pace: the grant may have been lost, join again (at most
-/// once a second).
-const PACE_LOST: Duration = Duration::from_secs(2);
-
-/// A client of a router whose learner left and has not granted credit again this long
-/// leaves its session for a fresh one. A session that lived through a break at the router
-/// (its own link's, or the learner's: zenoh-link-tls drops a TLS link now and then,
-/// deploy/multihost/README.md §5) can be left with routes that no longer reach the learner
-/// — its joins unanswered, the learner's return never announced — while a fresh session
-/// reaches it (measured in tests/tests/netns.rs: an actor paused 70 s, to the run's end).
-const LEARNER_GONE_REOPEN: Duration = Duration::from_secs(10);
 
 /// What the actor did, printed when it stops.
 #[derive(Debug, Clone, Default)]
@@ -235,14 +220,14 @@ pub fn run(session: &Session, keys: &RunKeys, cfg: &ActorConfig) -> Result<Actor
             return Ok(end);
         }
         a.watch_learners()?;
-        a.rejoin(out_of_credit)?;
+        a.rejoin()?;
         a.take_policy_update();
         a.serve_evals()?;
         if a.out_of_credit() {
             a.flush()?;
             continue;
         }
-        if a.policy_version() < a.required_version {
+        if a.policy_version() < a.ledger.required_version {
             a.fetch_required_policy();
             std::thread::sleep(Duration::from_millis(2));
             continue;
@@ -258,7 +243,6 @@ struct ActorLoop<'s> {
     session: &'s Session,
     keys: &'s RunKeys,
     cfg: &'s ActorConfig,
-    incarnation: u64,
     /// A client of a router (deploy/multihost/) starts over with a fresh session when it
     /// loses it; a peer of the learner waits for it to come back.
     routed: bool,
@@ -275,30 +259,18 @@ struct ActorLoop<'s> {
     slots: Vec<Slot>,
     spec: reed_envs::EnvSpec,
     eval_env: Box<dyn Env + Send>,
-    /// The last [`EVAL_ANSWERS_KEPT`] answers, oldest first, each with the hash of the
-    /// weights it evaluated.
-    eval_answers: std::collections::VecDeque<(EvalResult, u64)>,
+    eval_answers: EvalAnswers,
     join: Join,
     /// The policy acting, the one before it (for when the current one is refused), and the
     /// versions refused.
     policy: Option<(u64, Policy)>,
     previous: Option<(u64, Policy)>,
     refused_versions: std::collections::BTreeSet<u64>,
-    /// The policy version the granted steps must act with (PPO rounds), and when it was
-    /// last asked for.
-    required_version: u64,
+    /// When the round's policy was last asked for.
     last_fetch: Option<Instant>,
     rng: ChaCha8Rng,
     summary: ActorSummary,
-    granted: u64,
-    sent: u64,
-    seq: u64,
-    last_join: Option<Instant>,
-    last_pace: Instant,
-    joined: bool,
-    /// When the learner's liveliness went (a client of a router); cleared by the next pace
-    /// ([`LEARNER_GONE_REOPEN`]).
-    learner_left: Option<Instant>,
+    ledger: Ledger,
     destabilise_at: Option<u64>,
     /// Every env's observation, action, noise and (PPO) draw, for one batched forward pass.
     obs_all: Vec<f32>,
@@ -343,7 +315,6 @@ impl<'s> ActorLoop<'s> {
             session,
             keys,
             cfg,
-            incarnation,
             routed: has_router(session),
             _alive: liveliness_token(session, keys.alive("actor", &cfg.id)?)?,
             pace_sub: fifo_subscriber(session, keys.pace(&cfg.id)?, 1024)?,
@@ -362,17 +333,10 @@ impl<'s> ActorLoop<'s> {
             policy: None,
             previous: None,
             refused_versions: Default::default(),
-            required_version: 0,
             last_fetch: None,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ incarnation),
             summary: ActorSummary::default(),
-            granted: 0,
-            sent: 0,
-            seq: 0,
-            last_join: None,
-            last_pace: Instant::now(),
-            joined: false,
-            learner_left: None,
+            ledger: Ledger::new(incarnation, cfg.envs, Instant::now()),
             destabilise_at: cfg.destabilise_at,
             obs_all: Vec::new(),
             act_all: vec![0.0; cfg.envs * act_dim],
@@ -386,7 +350,7 @@ impl<'s> ActorLoop<'s> {
     }
 
     fn out_of_credit(&self) -> bool {
-        self.sent + self.cfg.envs as u64 > self.granted
+        self.ledger.out_of_credit()
     }
 
     fn policy_version(&self) -> u64 {
@@ -405,26 +369,19 @@ impl<'s> ActorLoop<'s> {
         }
         for s in paces {
             let Some(p) = decode_sample::<Pace>(&s, &self.drops) else { continue };
-            if p.actor != self.cfg.id || p.incarnation != self.incarnation {
-                continue;
+            match self.ledger.pace(&self.cfg.id, p, Instant::now()) {
+                PaceEffect::NotOurs | PaceEffect::Granted => {}
+                PaceEffect::Refused(why) => {
+                    let _ = self.session.close().wait();
+                    return Err(ActorError::Refused(why));
+                }
+                PaceEffect::Finished => {
+                    tracing::info!(steps = self.summary.steps, "the learner finished the run");
+                    self.summary.dropped = self.drops.total();
+                    let _ = self.session.close().wait();
+                    return Ok(Some(self.summary.clone()));
+                }
             }
-            if let Some(why) = p.refused {
-                let _ = self.session.close().wait();
-                return Err(ActorError::Refused(why));
-            }
-            if p.finished {
-                tracing::info!(steps = self.summary.steps, "the learner finished the run");
-                self.summary.dropped = self.drops.total();
-                let _ = self.session.close().wait();
-                return Ok(Some(self.summary.clone()));
-            }
-            if p.granted > self.granted {
-                self.required_version = self.required_version.max(p.policy_version);
-            }
-            self.granted = self.granted.max(p.granted);
-            self.joined = true;
-            self.last_pace = Instant::now();
-            self.learner_left = None;
         }
         Ok(None)
     }
@@ -445,21 +402,16 @@ impl<'s> ActorLoop<'s> {
             }
             if s.kind() == zenoh::sample::SampleKind::Delete {
                 tracing::warn!("the learner left: pausing until one is back");
-                (self.joined, self.granted) = (false, self.sent);
-                if self.routed {
-                    self.learner_left.get_or_insert_with(Instant::now);
-                }
-            } else if self.joined {
-                self.joined = false;
+                self.ledger.learner_left(self.routed, Instant::now());
+            } else {
+                self.ledger.learner_appeared();
             }
         }
-        if let Some(t) = self.learner_left
-            && t.elapsed() > LEARNER_GONE_REOPEN
-        {
+        if let Some(gone) = self.ledger.reopen_due(Instant::now()) {
             // (The router may still be there: the Delete can come while zenoh has this
             // session's link closing but not closed, or the break was the learner's.)
             tracing::warn!(
-                after_s = t.elapsed().as_secs(),
+                after_s = gone.as_secs(),
                 "no learner since it left: leaving this session for a fresh one, which reaches a learner that is back"
             );
             let _ = self.session.close().wait();
@@ -468,14 +420,10 @@ impl<'s> ActorLoop<'s> {
         Ok(())
     }
 
-    /// Joins (again at most once a second) while no learner granted credit, or while out of
-    /// credit with no pace for [`PACE_LOST`]: paces may be lost under congestion
-    /// (session.rs), and the learner repeats its grant.
-    fn rejoin(&mut self, out_of_credit: bool) -> Result<(), ActorError> {
-        let stalled = out_of_credit && self.last_pace.elapsed() > PACE_LOST;
-        if (!self.joined || stalled) && self.last_join.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
-            put(&self.join_pub, &Join { sent: self.sent, next_seq: self.seq, ..self.join.clone() })?;
-            self.last_join = Some(Instant::now());
+    /// Joins when [`Ledger::join_due`] says so, with the steps and batches sent so far.
+    fn rejoin(&mut self) -> Result<(), ActorError> {
+        if self.ledger.join_due(Instant::now()) {
+            put(&self.join_pub, &Join { sent: self.ledger.sent, next_seq: self.ledger.seq, ..self.join.clone() })?;
         }
         Ok(())
     }
@@ -514,7 +462,7 @@ impl<'s> ActorLoop<'s> {
     fn fetch_required_policy(&mut self) {
         if self.last_fetch.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
             self.last_fetch = Some(Instant::now());
-            self.fetch_policy(self.required_version, Duration::from_secs(1));
+            self.fetch_policy(self.ledger.required_version, Duration::from_secs(1));
         }
     }
 
@@ -527,14 +475,8 @@ impl<'s> ActorLoop<'s> {
             if req.actor != self.cfg.id {
                 continue;
             }
-            // (Ids start again with each learner process: the step, the version and the
-            // weights themselves tell their requests apart.)
             let weights = weights_hash(&req.policy.weights);
-            if let Some((answer, _)) = self
-                .eval_answers
-                .iter()
-                .find(|(a, w)| (a.id, a.step, a.policy_version, *w) == (req.id, req.step, req.policy.version, weights))
-            {
+            if let Some(answer) = self.eval_answers.answered(&req, weights) {
                 tracing::debug!(step = req.step, "evaluation asked again: the same answer again");
                 put(&self.eval_pub, answer)?;
                 continue;
@@ -559,10 +501,7 @@ impl<'s> ActorLoop<'s> {
                 successes,
             };
             put(&self.eval_pub, &answer)?;
-            if self.eval_answers.len() == EVAL_ANSWERS_KEPT {
-                self.eval_answers.pop_front();
-            }
-            self.eval_answers.push_back((answer, weights));
+            self.eval_answers.keep(answer, weights);
         }
         Ok(())
     }
@@ -571,9 +510,9 @@ impl<'s> ActorLoop<'s> {
     fn flush(&mut self) -> Result<(), ActorError> {
         for slot in self.slots.iter_mut().filter(|s| !s.batch.is_empty()) {
             let env = slot.batch.env;
-            let full = std::mem::replace(&mut slot.batch, empty_batch(self.cfg, self.incarnation, env, &self.spec));
-            put(&self.tx, &TransitionBatch { seq: self.seq, ..full })?;
-            self.seq += 1;
+            let full =
+                std::mem::replace(&mut slot.batch, empty_batch(self.cfg, self.ledger.incarnation, env, &self.spec));
+            put(&self.tx, &TransitionBatch { seq: self.ledger.next_seq(), ..full })?;
             self.summary.batches += 1;
         }
         Ok(())
@@ -657,13 +596,12 @@ impl<'s> ActorLoop<'s> {
             slot.obs = if st.truncated { f32s(slot.env.reset(None)?) } else { next_obs };
             slot.qpos = f32s(&slot.env.physics_state().qpos);
             if b.len() >= self.cfg.batch {
-                let full = std::mem::replace(b, empty_batch(self.cfg, self.incarnation, i as u32, &self.spec));
-                put(&self.tx, &TransitionBatch { seq: self.seq, ..full })?;
-                self.seq += 1;
+                let full = std::mem::replace(b, empty_batch(self.cfg, self.ledger.incarnation, i as u32, &self.spec));
+                put(&self.tx, &TransitionBatch { seq: self.ledger.next_seq(), ..full })?;
                 self.summary.batches += 1;
             }
         }
-        self.sent += stepped;
+        self.ledger.stepped(stepped);
         self.summary.steps += stepped;
         if self.cfg.crash_after.is_some_and(|n| self.summary.steps >= n) {
             tracing::error!(steps = self.summary.steps, "--crash-after reached: aborting");

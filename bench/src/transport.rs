@@ -150,14 +150,7 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
             if let Some(j) = decode_sample::<Join>(&s, &drops) {
                 put(
                     &data_publisher(&session, keys.pace(&j.actor)?)?,
-                    &Pace {
-                        actor: j.actor.clone(),
-                        incarnation: j.incarnation,
-                        granted: u64::MAX,
-                        policy_version: 0,
-                        finished: false,
-                        refused: None,
-                    },
+                    &Pace::grant(&j.actor, j.incarnation, u64::MAX, 0),
                 )?;
                 if !actors.contains(&(j.actor.clone(), j.incarnation)) {
                     actors.push((j.actor, j.incarnation));
@@ -184,17 +177,7 @@ pub fn actor_sink(run: &str, listen: &str, warmup: f64, seconds: f64) -> Result<
             let rate = steps as f64 / c.elapsed().as_secs_f64();
             println!("{} actors: {rate:.0} env steps/s", actors.len());
             for (a, inc) in &actors {
-                put(
-                    &data_publisher(&session, keys.pace(a)?)?,
-                    &Pace {
-                        actor: a.clone(),
-                        incarnation: *inc,
-                        granted: 0,
-                        policy_version: 0,
-                        finished: true,
-                        refused: None,
-                    },
-                )?;
+                put(&data_publisher(&session, keys.pace(a)?)?, &Pace::finish(a, *inc, 0))?;
             }
             std::thread::sleep(Duration::from_millis(300));
             return Ok(());

@@ -85,13 +85,16 @@ pub enum Engine {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceConfig {
+    /// Where the learner's networks run: cpu (default), cuda, or auto (CUDA when present).
     #[serde(default = "DeviceConfig::default_kind")]
     pub kind: DeviceKind,
     /// Threads for libtorch's CPU kernels.
     #[serde(default = "DeviceConfig::default_threads")]
     pub threads: usize,
+    /// f32 (default), or bf16-matmul: matrix products in bfloat16 (fast on AMX CPUs only).
     #[serde(default = "DeviceConfig::default_precision")]
     pub precision: Precision,
+    /// auto (default): reed's hand-written CPU steps where they apply; libtorch: its ops everywhere.
     #[serde(default = "DeviceConfig::default_engine")]
     pub engine: Engine,
 }
@@ -128,14 +131,23 @@ impl Default for DeviceConfig {
 pub struct SacSection {
     /// Actor and critic learning rate (Table 4: walker 5e-4, cheetah 1e-3, quadruped 1e-4).
     pub lr: Option<f64>,
+    /// The temperature α's learning rate (B-Pref's `config/agent/sac.yaml`: 1e-4).
     pub alpha_lr: Option<f64>,
+    /// Replay minibatch (Table 4: 512 DMC; Table 8: 1024 Meta-World).
     pub batch_size: Option<usize>,
+    /// Actor and critic hidden units (Table 8: 1024 DMC, 256 Meta-World).
     pub hidden_dim: Option<i64>,
+    /// Actor and critic hidden layers (Table 8: 2 DMC, 3 Meta-World).
     pub hidden_depth: Option<usize>,
+    /// Discount γ (Table 4: 0.99).
     pub discount: Option<f64>,
+    /// Target critic's soft-update rate τ (Table 4: 0.005).
     pub tau: Option<f64>,
+    /// Initial temperature α (Table 4: 0.1).
     pub init_temperature: Option<f64>,
+    /// Updates between target-critic updates (B-Pref's `sac.yaml`: 2).
     pub critic_target_update_frequency: Option<u64>,
+    /// Updates between actor updates (B-Pref's `sac.yaml`: 1).
     pub actor_update_frequency: Option<u64>,
 }
 
@@ -182,8 +194,11 @@ pub struct PebbleSection {
     /// Segment length (`segment`): 50 DMC, 25 Meta-World.
     #[serde(default = "PebbleSection::default_segment")]
     pub segment: usize,
+    /// Query sampler, one of B-Pref's six (`feed_type`): uniform, disagreement (default),
+    /// entropy, kcenter, kcenter-disagreement, kcenter-entropy.
     #[serde(default = "PebbleSection::default_sampler")]
     pub sampler: Sampler,
+    /// base (PEBBLE's net on concat(s, a), default) or saf (the paper's state-action fusion net).
     #[serde(default = "PebbleSection::default_net")]
     pub reward_net: RewardNet,
     /// SAF state and action embedding sizes; absent: Table 8's for the task (walker 20/10,
@@ -201,6 +216,7 @@ pub struct PebbleSection {
     /// B-Pref's `RewardModel` uses 128.
     #[serde(default)]
     pub reward_train_batch: Option<usize>,
+    /// The reward ensemble's Adam learning rate (B-Pref's `reward_lr`: 3e-4).
     #[serde(default = "PebbleSection::default_reward_lr")]
     pub reward_lr: f64,
     /// k of the k-nearest-neighbour state entropy (`topK`).
@@ -281,12 +297,17 @@ pub enum SprHeads {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReedSection {
+    /// The SPR objective: simsiam or contrastive (NT-Xent).
     pub objective: SprObjective,
     /// NT-Xent temperature (0.5 DMC, 0.1 Meta-World).
     pub temperature: Option<f64>,
+    /// sgd or adam (Table 6: SGD walker and cheetah, Adam the others).
     pub optimizer: Option<SprOptimizer>,
+    /// The SPR learning rate (Table 6: 1e-3 walker and cheetah, 1e-4 quadruped).
     pub lr: Option<f64>,
+    /// Passes over the replay buffer per update (Table 6: 20 DMC).
     pub epochs: Option<usize>,
+    /// SPR minibatch (Table 6: 12 walker and cheetah, 128 quadruped).
     pub batch_size: Option<usize>,
     /// Projection width; absent: Table 8's (walker 5, cheetah 4, quadruped 10) with the
     /// paper's heads, 256 with the official ones.
@@ -332,6 +353,7 @@ pub struct PpoSection {
     pub clip: Option<f64>,
     /// GAE λ (0.92).
     pub gae_lambda: Option<f64>,
+    /// Discount γ (SB3: 0.99).
     pub discount: Option<f64>,
     /// Entropy bonus coefficient (0).
     pub ent_coef: Option<f64>,
@@ -339,8 +361,9 @@ pub struct PpoSection {
     pub vf_coef: Option<f64>,
     /// Gradient-norm clip (SB3: 0.5).
     pub max_grad_norm: Option<f64>,
-    /// Policy and value MLPs: layers × units (Table 8: 3 × 256).
+    /// Policy and value MLPs' hidden units (Table 8: 256).
     pub hidden_dim: Option<i64>,
+    /// Policy and value MLPs' hidden layers (Table 8: 3).
     pub hidden_depth: Option<usize>,
     /// Running mean/std observation normalisation, as B-Pref's `VecNormalize` (on).
     pub normalize_obs: Option<bool>,
@@ -353,8 +376,11 @@ pub struct RunConfig {
     pub name: String,
     /// walker-walk, cheetah-run, quadruped-walk or point-mass-reach.
     pub task: String,
+    /// Seeds the envs, the networks' initialisation and every draw of the run.
     #[serde(default)]
     pub seed: u32,
+    /// What rewards the policy: true (the task's), learned (PEBBLE/REED, from preferences) or
+    /// model (another run's reward model, frozen).
     pub reward: RewardSource,
     /// With `reward = "model"`: the run directory whose `reward_model.pt` (and the `[pebble]`
     /// section of its `config.toml`, for the net's shape) gives the reward.
@@ -363,18 +389,23 @@ pub struct RunConfig {
     /// sac (SAC, PEBBLE) or ppo (PPO, PrefPPO).
     #[serde(default)]
     pub algorithm: Algorithm,
+    /// Environment steps in the run (B-Pref's `num_train_steps`).
     pub num_train_steps: u64,
     /// Uniform random actions before SAC acts (B-Pref's `num_seed_steps`); absent: 5000 for
     /// SAC, and PPO has none (its policy acts from the first step).
     pub num_seed_steps: Option<u64>,
+    /// Steps between evaluations of the policy (B-Pref's `eval_frequency`: 10000).
     #[serde(default = "RunConfig::default_eval_frequency")]
     pub eval_frequency: u64,
+    /// Episodes per evaluation (B-Pref's `num_eval_episodes`: 10).
     #[serde(default = "RunConfig::default_eval_episodes")]
     pub num_eval_episodes: usize,
     /// Replay capacity in transitions; absent: the whole run fits (B-Pref's choice).
     pub replay_capacity: Option<usize>,
+    /// SAC's settings (`algorithm = "sac"`).
     #[serde(default)]
     pub sac: SacSection,
+    /// PPO's settings (`algorithm = "ppo"`).
     #[serde(default)]
     pub ppo: PpoSection,
     /// The preference schedule — PEBBLE's, and PrefPPO's, which is the same (Table 5).
@@ -382,6 +413,7 @@ pub struct RunConfig {
     pub pebble: Option<PebbleSection>,
     /// REED on top of PEBBLE (needs `pebble.reward_net = "saf"`).
     pub reed: Option<ReedSection>,
+    /// Where and how the learner computes.
     #[serde(default)]
     pub device: DeviceConfig,
     /// How the distributed runtime's processes reach each other (unused by `reed-local`).
@@ -515,6 +547,33 @@ impl RunConfig {
 
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a RunConfig always serialises")
+    }
+
+    /// [`RunConfig::to_toml`] with each key's doc comment (from its declaration, the `///`
+    /// lines of this file and of `session.rs`) as TOML comments above it: what
+    /// `reed-learner resolve` prints.
+    pub fn to_documented_toml(&self) -> String {
+        let docs = field_docs();
+        let mut struct_of = "RunConfig";
+        let mut out = String::new();
+        let comment = |out: &mut String, doc: &[&str]| {
+            for d in doc {
+                out.push_str(&format!("# {d}\n").replace("# \n", "#\n"));
+            }
+        };
+        for line in self.to_toml().lines() {
+            if let Some(section) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                struct_of = SECTIONS.iter().find(|(s, _)| *s == section).map_or("", |(_, t)| *t);
+                comment(&mut out, docs.get(&(struct_of, "")).map_or(&[], |d| d.as_slice()));
+            } else if let Some((key, _)) = line.split_once(" = ")
+                && let Some(doc) = docs.get(&(struct_of, key.trim()))
+            {
+                comment(&mut out, doc);
+            }
+            out.push_str(line);
+            out.push('\n');
+        }
+        out
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
@@ -808,9 +867,80 @@ fn edit_distance(a: &str, b: &str) -> usize {
     d[a.len()][b.len()]
 }
 
+/// The TOML sections of a [`RunConfig`] and the structs they are.
+const SECTIONS: [(&str, &str); 6] = [
+    ("sac", "SacSection"),
+    ("ppo", "PpoSection"),
+    ("pebble", "PebbleSection"),
+    ("reed", "ReedSection"),
+    ("device", "DeviceConfig"),
+    ("transport", "TransportConfig"),
+];
+
+/// Each config field's doc comment, by (struct, field), read from the sources that declare
+/// them: the docs live once, beside the fields.
+fn field_docs() -> std::collections::HashMap<(&'static str, &'static str), Vec<&'static str>> {
+    const SOURCES: [&str; 2] = [include_str!("config.rs"), include_str!("session.rs")];
+    let mut docs = std::collections::HashMap::new();
+    for src in SOURCES {
+        let (mut strukt, mut doc) = ("", Vec::new());
+        for line in src.lines() {
+            let t = line.trim();
+            if let Some(name) = line.strip_prefix("pub struct ").and_then(|l| l.split([' ', '{']).next()) {
+                strukt = name;
+                // The struct's own doc, under the empty field name: its section's.
+                docs.insert((strukt, ""), std::mem::take(&mut doc));
+            } else if let Some(d) = t.strip_prefix("///") {
+                doc.push(d.strip_prefix(' ').unwrap_or(d));
+            } else if let Some(field) = line.strip_prefix("    pub ").and_then(|l| l.split_once(':')).map(|(f, _)| f) {
+                if !field.contains(' ') && !doc.is_empty() {
+                    docs.insert((strukt, field), std::mem::take(&mut doc));
+                }
+                doc.clear();
+            } else if !t.starts_with("#[") {
+                doc.clear();
+            }
+        }
+    }
+    docs
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_key_a_resolved_config_prints_has_its_doc_above_it() {
+        for preset in [
+            "quick/walker-walk/sac",
+            "quick/walker-walk/reed-contrastive/100/oracle",
+            "tiny/walker-walk/prefppo/50/oracle",
+        ] {
+            let mut cfg = preset.parse::<crate::presets::Preset>().unwrap().config();
+            // Every optional key present, as `resolve` fills them in.
+            cfg.transport.mode = Some(crate::session::Mode::Peer);
+            cfg.transport.multicast_scouting = Some(false);
+            cfg.transport.zenoh_config = Some("z.json5".into());
+            cfg.transport.wait_before_close_us = Some(1);
+            cfg.num_seed_steps = Some(1000);
+            cfg.replay_capacity = Some(1000);
+            let text = cfg.to_documented_toml();
+            let lines: Vec<&str> = text.lines().collect();
+            let mut keys = 0;
+            for (i, line) in lines.iter().enumerate() {
+                if line.contains(" = ") && !line.starts_with(' ') && !line.starts_with('#') {
+                    keys += 1;
+                    assert!(i > 0 && lines[i - 1].starts_with('#'), "{preset}: `{line}` has no doc above it:\n{text}");
+                }
+            }
+            assert!(keys > 20, "{preset}: {keys} keys");
+            let sac = lines.iter().position(|l| *l == "[sac]").unwrap();
+            assert!(lines[sac - 1].starts_with("# SAC settings"), "a section's doc above its header:\n{text}");
+            assert!(!lines[sac + 1].starts_with("# SAC settings"), "a section's doc is not its first key's:\n{text}");
+            let back: RunConfig = toml::from_str(&text).unwrap();
+            assert_eq!(back, cfg, "the comments change nothing");
+        }
+    }
 
     const MINIMAL: &str = "name = \"r1\"\ntask = \"cheetah-run\"\nreward = \"true\"\nnum_train_steps = 1000\n";
 

@@ -50,6 +50,7 @@ pub enum Mode {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TransportConfig {
+    /// peer (default: sessions reach each other directly) or client (through a zenoh router).
     pub mode: Option<Mode>,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
     #[serde(default)]
@@ -57,6 +58,7 @@ pub struct TransportConfig {
     /// Endpoints to connect to (the learner, or a router).
     #[serde(default)]
     pub connect: Vec<String>,
+    /// Find peers on the LAN by multicast (default: off; endpoints are given).
     pub multicast_scouting: Option<bool>,
     /// A zenoh JSON5 config file applied first (TLS certificates, user/password auth; see
     /// `deploy/multihost/`); the keys above override it.

@@ -37,6 +37,59 @@ pub enum WireError {
     /// the critic and α NaN for the rest of the run.
     #[error("out of range: {0}")]
     Value(String),
+    /// Well formed, but not what the run takes from its sender now.
+    #[error("refused: {0}")]
+    Refused(Refusal),
+}
+
+/// Why the learner does not take a well-formed message: it contradicts what the learner knows
+/// of its sender or of the run. Each is counted under its own kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Refusal {
+    #[error("an actor id that is not a key segment")]
+    IdNotAKeySegment,
+    #[error("a join under the id of a live actor")]
+    IdHeld,
+    #[error("a message naming another actor than its key")]
+    NamesAnotherActor,
+    #[error("a batch of an incarnation that never joined, or one replaced since")]
+    UnknownIncarnation,
+    #[error("a batch whose sizes differ from the task's")]
+    Sizes,
+    #[error("a PPO batch not of the open round")]
+    NotOfOpenRound,
+    #[error("a PPO batch without its draws")]
+    NoDraws,
+    #[error("a batch older than one taken")]
+    OlderThanTaken,
+    #[error("a batch of an env beyond the actor's")]
+    EnvBeyond,
+    #[error("an evaluation result for no request of this learner")]
+    EvalForNoRequest,
+    #[error("an evaluation result that does not answer its request")]
+    EvalNotItsRequest,
+    #[error("an evaluation result without one finite return per episode")]
+    EvalReturns,
+}
+
+impl Refusal {
+    /// A short stable name for counting drops by kind.
+    pub fn kind(self) -> &'static str {
+        match self {
+            Refusal::IdNotAKeySegment => "refused: id",
+            Refusal::IdHeld => "refused: id held",
+            Refusal::NamesAnotherActor => "refused: another actor",
+            Refusal::UnknownIncarnation => "refused: incarnation",
+            Refusal::Sizes => "refused: sizes",
+            Refusal::NotOfOpenRound => "refused: round",
+            Refusal::NoDraws => "refused: draws",
+            Refusal::OlderThanTaken => "refused: old",
+            Refusal::EnvBeyond => "refused: env",
+            Refusal::EvalForNoRequest => "refused: eval unasked",
+            Refusal::EvalNotItsRequest => "refused: eval mismatch",
+            Refusal::EvalReturns => "refused: eval returns",
+        }
+    }
 }
 
 impl WireError {
@@ -51,6 +104,7 @@ impl WireError {
             WireError::Trailing(_) => "trailing",
             WireError::Shape(_) => "shape",
             WireError::Value(_) => "value",
+            WireError::Refused(r) => r.kind(),
         }
     }
 }
@@ -251,16 +305,20 @@ pub struct Pace {
 impl Message for Pace {}
 
 impl Pace {
+    /// `actor`'s incarnation may have sent `granted` steps in all, acting with
+    /// `policy_version` or newer (0: any).
+    pub fn grant(actor: &str, incarnation: u64, granted: u64, policy_version: u64) -> Pace {
+        Pace { actor: actor.to_string(), incarnation, granted, policy_version, finished: false, refused: None }
+    }
+
+    /// The run is over after the `granted` steps taken: `actor` stops.
+    pub fn finish(actor: &str, incarnation: u64, granted: u64) -> Pace {
+        Pace { finished: true, ..Pace::grant(actor, incarnation, granted, 0) }
+    }
+
     /// The learner will not take `actor`'s incarnation, and says why: it stops.
     pub fn refusal(actor: &str, incarnation: u64, why: String) -> Pace {
-        Pace {
-            actor: actor.to_string(),
-            incarnation,
-            granted: 0,
-            policy_version: 0,
-            finished: true,
-            refused: Some(why),
-        }
+        Pace { refused: Some(why), ..Pace::finish(actor, incarnation, 0) }
     }
 }
 

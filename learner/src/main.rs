@@ -244,7 +244,7 @@ fn try_main() -> Result<()> {
             let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
             let sizes = task.sizes();
             let full = reed_learner::resolve::resolved(&cfg, task, sizes.obs_dim, sizes.act_dim);
-            print!("{}", full.to_toml());
+            print!("{}", full.to_documented_toml());
             Ok(())
         }
     }

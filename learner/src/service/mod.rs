@@ -11,7 +11,7 @@
 //! if its own leaves or goes silent; an answer from any actor it was sent to is taken.
 //! Bad messages are counted and dropped.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -24,7 +24,8 @@ use reed_common::session::{
     liveliness_token, put,
 };
 use reed_common::wire::{
-    EvalRequest, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TeacherQuery, TransitionBatch, WireError, encode,
+    EvalRequest, EvalResult, Join, Pace, PolicyUpdate, Refusal, TeacherAnswer, TeacherQuery, TransitionBatch,
+    WireError, encode,
 };
 use reed_envs::TaskSizes;
 use zenoh::Wait;
@@ -35,7 +36,12 @@ use crate::core::{CoreError, Due, LearnerCore, Proceed};
 use crate::eta::{Evaluations, RunEta};
 use crate::pebble::RoundError;
 use crate::replay::Transition;
+use evals::{EvalVerdict, PendingEvals};
 use reed_common::fmt_duration;
+use roster::{Admission, Fit, Outcome, Pacing, Roster, RoundNow};
+
+mod evals;
+mod roster;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -131,220 +137,9 @@ pub struct ServeSummary {
     pub preferences: Preferences,
 }
 
-struct ActorState {
-    incarnation: u64,
-    envs: u64,
-    window: u64,
-    received: u64,
-    next_seq: u64,
-    /// Replay stream of each of its envs.
-    streams: HashMap<u32, u32>,
-    /// When it joined (or joined again) or last sent a batch.
-    last_heard: Instant,
-    /// Its id's liveliness token went away since: this incarnation is gone.
-    gone: bool,
-    /// Its batches refused for values outside the task's bounds.
-    out_of_bounds: u32,
-}
-
-/// Batches outside the task's bounds an actor may send before it is told to stop: one may be
-/// a physics blow-up MuJoCo did not flag (its stream is broken, the batch dropped); more are
-/// an actor that should not be in this run.
-const OUT_OF_BOUNDS_TOLERATED: u32 = 2;
-
-/// An actor that sent nothing for this long is not asked to evaluate (its request moves on).
-const ACTOR_SILENT: Duration = Duration::from_secs(15);
-
-/// An actor id whose incarnation sent data this recently (and whose liveliness is up) is not
-/// given to another incarnation: a second actor started with the same `--id`, or a forged
-/// `Join`, would otherwise evict it.
-const ACTOR_ID_HELD: Duration = Duration::from_secs(5);
-
-/// An open PPO round: every participant runs its envs `rollout` steps with policy `version`.
-struct Round {
-    version: u64,
-    /// Participant → the `received` count at which its share is in, and when it last sent.
-    targets: BTreeMap<String, (u64, Instant)>,
-    started: Instant,
-    actors_at_start: usize,
-}
-
 struct OutQuery {
     query: TeacherQuery,
     sent_at: Instant,
-}
-
-/// An evaluation not answered yet is put again to its actor after this long, then after twice
-/// that, up to [`EVAL_RESEND_MAX`]. A request goes out with `Drop` (session.rs) and carries
-/// the policy's weights, several 64 KB fragments: zenoh drops it, while `put` returns Ok,
-/// when its priority's two batches are not freed within `wait_before_drop` (1 ms; 50 ms over
-/// all the fragments) — a busy host is enough. Only the learner can notice, by the answer
-/// not coming. The actor answers a request it has answered from its cache, so a request put
-/// again costs no episodes.
-const EVAL_RESEND_FIRST: Duration = Duration::from_secs(2);
-const EVAL_RESEND_MAX: Duration = Duration::from_secs(30);
-
-/// An evaluation asked of an actor and not answered yet.
-#[derive(Debug)]
-struct OutEval {
-    req: EvalRequest,
-    /// Every actor it was sent to: any of them may answer (one it moved off may have been
-    /// evaluating it, slowed by the learner's SPR on the same cores, and answer after).
-    asked: BTreeSet<String>,
-    /// When it was first asked (the wait at the end says how long), when `req.actor` was
-    /// given it (silence and `eval_timeout` count from then), and when it was last put.
-    first_asked: Instant,
-    addressed_at: Instant,
-    last_put: Instant,
-    /// Puts to `req.actor` since it was given it.
-    puts: u32,
-}
-
-impl OutEval {
-    fn new(req: EvalRequest, now: Instant) -> OutEval {
-        let asked = BTreeSet::from([req.actor.clone()]);
-        OutEval { req, asked, first_asked: now, addressed_at: now, last_put: now, puts: 1 }
-    }
-
-    /// Gives the request to `actor`, put now.
-    fn address(&mut self, actor: &str, now: Instant) {
-        self.req.actor = actor.to_string();
-        self.asked.insert(actor.to_string());
-        (self.addressed_at, self.last_put, self.puts) = (now, now, 1);
-    }
-
-    /// How long after its last put the request is put again to the same actor.
-    fn resend_after(&self) -> Duration {
-        EVAL_RESEND_FIRST.saturating_mul(1 << self.puts.saturating_sub(1).min(8)).min(EVAL_RESEND_MAX)
-    }
-}
-
-/// What an evaluation result is to the evaluations out.
-#[derive(Debug)]
-enum EvalVerdict {
-    /// It answers this evaluation, now no longer out.
-    Taken(OutEval),
-    /// It answers an evaluation taken already (the actor answered a request put again).
-    Repeat,
-    /// A bad message: why (it is counted and dropped; a request it names stays out).
-    Refused(&'static str),
-}
-
-/// The evaluations asked of actors and not answered yet: whom each is asked, when it is asked
-/// again or of another actor, and whether a result answers one. Bookkeeping only — the
-/// caller passes the time and the actors' state in and puts what it is handed — so the
-/// orders of events that lose an evaluation are tested without zenoh.
-#[derive(Default)]
-struct PendingEvals {
-    out: Vec<OutEval>,
-    next_id: u64,
-    /// Ids answered already: an answer to one again is a repeat, not a bad message.
-    taken: BTreeSet<u64>,
-}
-
-impl PendingEvals {
-    fn is_empty(&self) -> bool {
-        self.out.is_empty()
-    }
-
-    /// A request for `step`'s evaluation of `policy`, to a live actor the learner knows (else
-    /// any it knows; none: `None`, no evaluation); the caller puts it.
-    fn ask(
-        &mut self,
-        step: u64,
-        episodes: u32,
-        policy: PolicyUpdate,
-        live: &LiveActors,
-        heard: &BTreeMap<String, Instant>,
-        now: Instant,
-    ) -> Option<EvalRequest> {
-        let actor = live.iter().find(|a| heard.contains_key(*a)).or_else(|| heard.keys().next())?.clone();
-        let req = EvalRequest { id: self.next_id, actor, step, episodes, policy };
-        self.next_id += 1;
-        self.out.push(OutEval::new(req.clone(), now));
-        Some(req)
-    }
-
-    /// The requests to put now. One whose actor left goes to another live actor; one whose
-    /// actor is silent, or has not answered in `eval_timeout`, to another live actor heard
-    /// from recently, if there is one. Otherwise it is put again to its own actor while that
-    /// one is live, backing off ([`EVAL_RESEND_FIRST`]). `heard`: when each actor the learner
-    /// knows last sent.
-    fn resends(
-        &mut self,
-        live: &LiveActors,
-        heard: &BTreeMap<String, Instant>,
-        now: Instant,
-        eval_timeout: Duration,
-    ) -> Vec<EvalRequest> {
-        let recent = |a: &String| heard.get(a).is_some_and(|t| now.saturating_duration_since(*t) <= ACTOR_SILENT);
-        let mut again = Vec::new();
-        for out in &mut self.out {
-            let addressed = now.saturating_duration_since(out.addressed_at);
-            let left = !live.contains(&out.req.actor);
-            // Silent: a host cut off with data in flight keeps its token at the router until
-            // TCP gives up (deploy/multihost/README.md §5). (An actor out of credit, or busy
-            // evaluating, is silent too: it is asked again below if no one else is heard.)
-            let silent = !recent(&out.req.actor) && addressed > ACTOR_SILENT;
-            let heard_other = live.iter().find(|a| recent(a) && **a != out.req.actor);
-            let other = if left {
-                heard_other.or_else(|| live.iter().find(|a| heard.contains_key(*a) && **a != out.req.actor))
-            } else if silent || addressed > eval_timeout {
-                heard_other
-            } else {
-                None
-            };
-            if let Some(other) = other.cloned() {
-                tracing::warn!(step = out.req.step, "evaluation moved from {} to {other}", out.req.actor);
-                out.address(&other, now);
-                again.push(out.req.clone());
-            } else if !left && now.saturating_duration_since(out.last_put) >= out.resend_after() {
-                tracing::debug!(step = out.req.step, actor = %out.req.actor, puts = out.puts, "evaluation not answered: asking again");
-                (out.last_put, out.puts) = (now, out.puts.saturating_add(1));
-                again.push(out.req.clone());
-            }
-        }
-        again
-    }
-
-    /// Whether `r` answers an evaluation out: an answer from an actor it was sent to, for
-    /// the policy and step it was sent with, with one finite return per episode, is the
-    /// evaluation. One to an evaluation taken already is a repeat; anything else is refused.
-    fn take(&mut self, r: &EvalResult) -> EvalVerdict {
-        let Some(i) = self.out.iter().position(|o| o.req.id == r.id) else {
-            return if self.taken.contains(&r.id) {
-                EvalVerdict::Repeat
-            } else {
-                EvalVerdict::Refused("an evaluation result for no request of this learner")
-            };
-        };
-        let out = &self.out[i];
-        let req = &out.req;
-        if !out.asked.contains(&r.actor) || r.policy_version != req.policy.version || r.step != req.step {
-            EvalVerdict::Refused("an evaluation result that does not answer its request")
-        } else if r.returns.len() != req.episodes as usize || r.returns.iter().any(|x| !x.is_finite()) {
-            EvalVerdict::Refused("an evaluation result without one finite return per episode")
-        } else {
-            self.taken.insert(r.id);
-            EvalVerdict::Taken(self.out.remove(i))
-        }
-    }
-
-    /// Each evaluation out: its step, its actor, and how long since it was first asked.
-    fn waiting(&self, now: Instant) -> impl Iterator<Item = (u64, &str, Duration)> {
-        self.out.iter().map(move |o| (o.req.step, o.req.actor.as_str(), now.saturating_duration_since(o.first_asked)))
-    }
-}
-
-/// How actors are paced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Pacing {
-    /// SAC: each batch in grants its actor `received + window` steps (cumulative, so a lost
-    /// or repeated grant is harmless).
-    CreditWindow,
-    /// PPO: on-policy rounds; each live actor is granted `n_envs × rollout` steps of one
-    /// policy version, and the update waits for them.
-    Rounds { n_envs: u64, rollout: u64 },
 }
 
 /// The actor ids whose liveliness token is up.
@@ -493,8 +288,7 @@ pub struct LearnerService<'a> {
     opts: ServeOptions,
     drops: Arc<DropCounter>,
     summary: ServeSummary,
-    actors: BTreeMap<String, ActorState>,
-    next_stream: u32,
+    roster: Roster,
     latest_policy: Arc<Mutex<Option<Vec<u8>>>>,
     policy_version: u64,
     policy_step: Option<u64>,
@@ -503,11 +297,7 @@ pub struct LearnerService<'a> {
     held: Option<(TransitionBatch, usize, u32)>,
     evals: PendingEvals,
     last_eval: Option<(u64, f64)>,
-    round: Option<Round>,
     last_success: Option<f64>,
-    /// Actors whose liveliness token went away (PPO rounds do not wait for them).
-    departed: std::collections::BTreeSet<String>,
-    first_join: Option<Instant>,
 }
 
 impl<'a> LearnerService<'a> {
@@ -518,8 +308,7 @@ impl<'a> LearnerService<'a> {
             opts,
             drops: Arc::new(DropCounter::default()),
             summary: ServeSummary::default(),
-            actors: BTreeMap::new(),
-            next_stream: 0,
+            roster: Roster::default(),
             latest_policy: Arc::new(Mutex::new(None)),
             policy_version: 0,
             policy_step: None,
@@ -527,10 +316,7 @@ impl<'a> LearnerService<'a> {
             held: None,
             evals: PendingEvals::default(),
             last_eval: None,
-            round: None,
             last_success: None,
-            departed: Default::default(),
-            first_join: None,
         }
     }
 
@@ -545,10 +331,10 @@ impl<'a> LearnerService<'a> {
         let ep = Endpoints::declare(self.session, &self.keys, &core, self.latest_policy.clone())?;
         let pacing = match core.ppo_config() {
             Some(p) => Pacing::Rounds { n_envs: p.n_envs as u64, rollout: p.rollout as u64 },
-            None => Pacing::CreditWindow,
+            None => Pacing::CreditWindow { paced: self.opts.pace },
         };
         // (PPO's rounds already wait for their rollouts; a query there is out between them.)
-        let wait_for_labels = self.opts.wait_for_labels && pacing == Pacing::CreditWindow;
+        let wait_for_labels = self.opts.wait_for_labels && matches!(pacing, Pacing::CreditWindow { .. });
         let mut live = LiveActors::new();
         let mut progress = Progress {
             last: Instant::now(),
@@ -607,7 +393,7 @@ impl<'a> LearnerService<'a> {
         // (Anyone who reaches this learner can join, label and evaluate.)
         let open = if self.opts.open { " | OPEN: no credentials" } else { "" };
         // Waits are no work: the labels held for, and the time before the first actor joined.
-        let before_actors = self.first_join.unwrap_or_else(Instant::now).saturating_duration_since(p.opened);
+        let before_actors = self.roster.first_join().unwrap_or_else(Instant::now).saturating_duration_since(p.opened);
         p.eta.observe(core, self.summary.waited_for_labels_s + before_actors.as_secs_f64());
         let eta = p.eta.remaining_s(core).map_or("-".to_string(), fmt_duration);
         eprintln!(
@@ -623,16 +409,13 @@ impl<'a> LearnerService<'a> {
             let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
             match sample.kind() {
                 SampleKind::Put => {
-                    self.departed.remove(&id);
+                    self.roster.arrived(&id);
                     live.insert(id);
                 }
                 SampleKind::Delete => {
                     live.remove(&id);
-                    if let Some(a) = self.actors.get_mut(&id) {
-                        a.gone = true;
-                    }
                     tracing::warn!(actor = %id, "actor left");
-                    self.departed.insert(id);
+                    self.roster.left(&id);
                 }
             }
         }
@@ -653,7 +436,7 @@ impl<'a> LearnerService<'a> {
             if let Some(j) = self.decode::<Join>(&sample)
                 && self.sent_as_itself(&sample, &j.actor)
             {
-                self.join(core, j, live, &ep.pace)?;
+                self.join(core, j, live, &ep.pace, pacing)?;
             }
         }
         if let Pacing::Rounds { n_envs, rollout } = pacing {
@@ -719,80 +502,26 @@ impl<'a> LearnerService<'a> {
         if !self.sent_as_itself(&sample, &batch.actor) {
             return Ok(None);
         }
-        let refuse = |drops: &DropCounter, why: &str| {
-            drops.record(key, &WireError::Shape(why.into()));
-            Ok(None)
+        let fit = self.fit(core);
+        let verdict = self.roster.take(&batch, fit, pacing, Instant::now());
+        for &stream in &verdict.broken {
+            core.break_stream(stream);
+        }
+        let (stream, missing) = match verdict.outcome {
+            Outcome::Taken { stream, missing } => (stream, missing),
+            Outcome::Refused(why) => {
+                self.drops.record(key, &WireError::Refused(why));
+                return Ok(None);
+            }
+            Outcome::OutOfBounds { why, expel } => {
+                self.drops.record(key, &WireError::Value(why));
+                if let Some(refusal) = expel {
+                    tracing::error!(actor = %batch.actor, "refusing an actor: {}", refusal.refused.as_deref().unwrap_or(""));
+                    ep.pace.put(&refusal)?;
+                }
+                return Ok(None);
+            }
         };
-        if self.actors.get(&batch.actor).is_none_or(|a| a.incarnation != batch.incarnation) {
-            // A batch of an incarnation that never joined, or one that has been replaced.
-            return refuse(&self.drops, "unknown actor incarnation");
-        }
-        let d = core.dims();
-        if (batch.obs_dim as usize, batch.act_dim as usize, batch.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.nq) {
-            return refuse(&self.drops, "dimensions differ from the task's");
-        }
-        let b = core.task().bounds();
-        if let Some(why) = batch.outside_bounds(b.obs_abs, b.qpos_abs, b.reward) {
-            // Dropped and counted, and the actor's open episodes let go (they have a hole
-            // now). Past a few, no honest actor sends this: it is told and forgotten (its
-            // later batches are an unknown incarnation's).
-            self.drops.record(key, &WireError::Value(why.clone()));
-            let actor = self.actors.get_mut(&batch.actor).expect("checked above");
-            actor.out_of_bounds += 1;
-            for &stream in actor.streams.values() {
-                core.break_stream(stream);
-            }
-            if actor.out_of_bounds > OUT_OF_BOUNDS_TOLERATED {
-                let why = format!("{} batches outside {}'s bounds, the last: {why}", actor.out_of_bounds, core.task());
-                tracing::error!(actor = %batch.actor, "refusing an actor: {why}");
-                ep.pace.put(&Pace::refusal(&batch.actor, batch.incarnation, why))?;
-                self.actors.remove(&batch.actor);
-            }
-            return Ok(None);
-        }
-        let Some(actor) = self.actors.get_mut(&batch.actor) else { return Ok(None) };
-        if pacing != Pacing::CreditWindow {
-            let in_round = self
-                .round
-                .as_ref()
-                .is_some_and(|r| r.version == batch.policy_version && r.targets.contains_key(&batch.actor));
-            if !in_round || batch.sample.len() != batch.action.len() {
-                // A late batch of a round given up on, or one without PPO's draws.
-                return refuse(
-                    &self.drops,
-                    if in_round { "a PPO batch without its draws" } else { "not of the open round" },
-                );
-            }
-            if let Some(r) = self.round.as_mut()
-                && let Some(t) = r.targets.get_mut(&batch.actor)
-            {
-                t.1 = Instant::now();
-            }
-        }
-        if batch.seq < actor.next_seq {
-            // A stream never goes back: a replay of old batches, not new steps.
-            self.drops.record(key, &WireError::Shape("a batch older than one taken".into()));
-            return Ok(None);
-        }
-        let missing = batch.seq.saturating_sub(actor.next_seq);
-        if batch.seq != actor.next_seq {
-            tracing::warn!(actor = %batch.actor, "batch {} after {}: {missing} missing", batch.seq, actor.next_seq);
-            // Whichever of the actor's envs the lost batches were of, that stream's open
-            // episode now has a hole.
-            for &stream in actor.streams.values() {
-                core.break_stream(stream);
-            }
-        }
-        if u64::from(batch.env) >= actor.envs {
-            // Each env is a replay stream: only the envs the actor joined with.
-            return refuse(&self.drops, "an env beyond the actor's");
-        }
-        actor.next_seq = batch.seq.saturating_add(1);
-        actor.last_heard = Instant::now();
-        let stream = *actor.streams.entry(batch.env).or_insert_with(|| {
-            self.next_stream += 1;
-            self.next_stream - 1
-        });
         self.summary.batches += 1;
         self.summary.bytes_in += bytes;
         let tally = self.summary.by_actor.entry(batch.actor.clone()).or_default();
@@ -862,7 +591,7 @@ impl<'a> LearnerService<'a> {
                 },
                 draw,
             )?;
-            if pacing == Pacing::CreditWindow
+            if matches!(pacing, Pacing::CreditWindow { .. })
                 && core.policy_acts()
                 && self.policy_step.is_none_or(|p| core.step() >= p + self.opts.policy_every)
             {
@@ -872,18 +601,8 @@ impl<'a> LearnerService<'a> {
                 core.checkpoint(out_dir)?;
             }
         }
-        // (The actor may have been replaced while its batch was held.)
-        let Some(actor) = self.actors.get_mut(&batch.actor) else { return Ok(()) };
-        actor.received = actor.received.saturating_add(batch.len() as u64);
-        if pacing == Pacing::CreditWindow {
-            let grant = Pace {
-                actor: batch.actor.clone(),
-                incarnation: actor.incarnation,
-                granted: if self.opts.pace { actor.received.saturating_add(actor.window) } else { u64::MAX },
-                policy_version: 0,
-                finished: false,
-                refused: None,
-            };
+        // (The actor may have been replaced while its batch was held: no credit then.)
+        if let Some(grant) = self.roster.credit(&batch.actor, batch.len() as u64, pacing) {
             let t0 = Instant::now();
             ep.pace.put(&grant)?;
             self.summary.transport_s += t0.elapsed().as_secs_f64();
@@ -901,7 +620,7 @@ impl<'a> LearnerService<'a> {
         pacing: Pacing,
         out_dir: &Path,
     ) -> Result<ServeSummary, ServeError> {
-        if pacing != Pacing::CreditWindow && core.ppo_update()?.is_some() {
+        if matches!(pacing, Pacing::Rounds { .. }) && core.ppo_update()?.is_some() {
             self.summary.rounds += 1;
         }
         self.publish_policy(&core, &ep.policy)?;
@@ -932,15 +651,8 @@ impl<'a> LearnerService<'a> {
                 self.opts.eval_timeout
             );
         }
-        for (id, a) in &self.actors {
-            ep.finish.put(&Pace {
-                actor: id.clone(),
-                incarnation: a.incarnation,
-                granted: a.received,
-                policy_version: 0,
-                finished: true,
-                refused: None,
-            })?;
+        for pace in self.roster.finish() {
+            ep.finish.put(&pace)?;
         }
         let path = out_dir.join(files::ACTOR_WEIGHTS);
         std::fs::write(&path, core.actor_weights()).map_err(crate::error::io(format!("writing {}", path.display())))?;
@@ -997,103 +709,46 @@ impl<'a> LearnerService<'a> {
         let key = sample.key_expr().as_str();
         let same = RunKeys::actor_of(key) == actor;
         if !same {
-            self.drops.record(key, &WireError::Value("a message naming another actor than its key".into()));
+            self.drops.record(key, &WireError::Refused(Refusal::NamesAnotherActor));
         }
         same
     }
 
-    fn join(&mut self, core: &LearnerCore, j: Join, live: &LiveActors, pace: &ToActors) -> Result<(), ServeError> {
-        let d = core.dims();
-        let refuse = |why: String| {
-            tracing::error!(actor = %j.actor.chars().take(64).collect::<String>(), "refusing an actor: {why}");
-            pace.put(&Pace::refusal(&j.actor, j.incarnation, why))
-        };
-        if self.keys.transitions(&j.actor).is_err() {
-            self.drops
-                .record(&self.keys.all_joins(), &WireError::Value("an actor id that is not a key segment".into()));
-            return Ok(());
-        }
-        if let Some(a) = self.actors.get(&j.actor)
-            && a.incarnation != j.incarnation
-            && !a.gone
-            && live.contains(&j.actor)
-            && a.last_heard.elapsed() < ACTOR_ID_HELD
-        {
-            // Counted (and logged once), not logged each time: a forger may send many.
-            self.drops.record(&self.keys.all_joins(), &WireError::Value("a join under the id of a live actor".into()));
-            let why = format!("actor id {} belongs to a live actor: give this one another --id", j.actor);
-            pace.put(&Pace::refusal(&j.actor, j.incarnation, why))?;
-            return Ok(());
-        }
-        if j.task != core.task().as_str()
-            || (j.obs_dim as usize, j.act_dim as usize, j.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.nq)
-        {
-            let why = format!(
-                "`--task {}` ({}/{}/{} obs/act/qpos) does not fit this run: `task = \"{}\"` ({}/{}/{})",
-                j.task,
-                j.obs_dim,
-                j.act_dim,
-                j.qpos_dim,
-                core.task().as_str(),
-                d.obs_dim,
-                d.act_dim,
-                d.nq
-            );
-            refuse(why)?;
-            return Ok(());
-        }
-        let known = self.actors.get(&j.actor).is_some_and(|a| a.incarnation == j.incarnation);
-        if let Some(a) = self.actors.get_mut(&j.actor)
-            && known
-        {
-            // A join again (it is out of credit, e.g. while SPR held this loop) is word from
-            // it: it is not silent, and its evaluation does not move off it.
-            a.last_heard = Instant::now();
-        }
-        if !known {
-            tracing::info!(actor = %j.actor, window = j.window, "actor joined");
-            self.actors.insert(
-                j.actor.clone(),
-                ActorState {
-                    incarnation: j.incarnation,
-                    envs: j.envs.max(1) as u64,
-                    window: j.window,
-                    // Credits count in the actor's own steps (it may have joined an earlier
-                    // learner process of this run).
-                    received: j.sent,
-                    next_seq: j.next_seq,
-                    streams: HashMap::new(),
-                    last_heard: Instant::now(),
-                    gone: false,
-                    out_of_bounds: 0,
-                },
-            );
-            // A restarted participant's share of the open round was its old incarnation's
-            // (whose steps are gone with it): the new one waits for the next round.
-            if let Some(r) = self.round.as_mut()
-                && r.targets.remove(&j.actor).is_some()
-            {
-                tracing::warn!(actor = %j.actor, round = r.version, "actor restarted mid-round: going on without it");
+    /// A join, by [`Roster::admit`]: the actor is told its credit, or why it is refused.
+    fn join(
+        &mut self,
+        core: &LearnerCore,
+        j: Join,
+        live: &LiveActors,
+        pace: &ToActors,
+        pacing: Pacing,
+    ) -> Result<(), ServeError> {
+        let id_is_key = self.keys.transitions(&j.actor).is_ok();
+        match self.roster.admit(&j, self.fit(core), id_is_key, live, pacing, Instant::now()) {
+            Admission::Refused(why) => self.drops.record(&self.keys.all_joins(), &WireError::Refused(why)),
+            Admission::Held(refusal) => {
+                // Counted (and logged once), not logged each time: a forger may send many.
+                self.drops.record(&self.keys.all_joins(), &WireError::Refused(Refusal::IdHeld));
+                pace.put(&refusal)?;
+            }
+            Admission::Misfit(refusal) => {
+                let why = refusal.refused.as_deref().unwrap_or("");
+                tracing::error!(actor = %j.actor.chars().take(64).collect::<String>(), "refusing an actor: {why}");
+                pace.put(&refusal)?;
+            }
+            Admission::Admitted { grant, new } => {
+                if new {
+                    tracing::info!(actor = %j.actor, window = j.window, "actor joined");
+                }
+                pace.put(&grant)?;
             }
         }
-        self.first_join.get_or_insert_with(Instant::now);
-        let a = &self.actors[&j.actor];
-        let (granted, policy_version) = match (core.ppo_config(), &self.round) {
-            // PPO: credit comes with a round; a re-sent join of a participant gets its share again.
-            (Some(_), Some(r)) if r.targets.contains_key(&j.actor) => (r.targets[&j.actor].0, r.version),
-            (Some(_), _) => (a.received, 0),
-            (None, _) if self.opts.pace => (a.received.saturating_add(a.window), 0),
-            (None, _) => (u64::MAX, 0),
-        };
-        pace.put(&Pace {
-            actor: j.actor,
-            incarnation: j.incarnation,
-            granted,
-            policy_version,
-            finished: false,
-            refused: None,
-        })?;
         Ok(())
+    }
+
+    /// The task and sizes a join or a batch must fit.
+    fn fit(&self, core: &LearnerCore) -> Fit {
+        Fit { task: core.task(), sizes: core.dims() }
     }
 
     /// PPO's rounds: opens the first once the actors joined bring `n_envs` envs (or the join
@@ -1112,75 +767,38 @@ impl<'a> LearnerService<'a> {
         if core.done() {
             return Ok(());
         }
-        if let Some(r) = &mut self.round {
-            let departed = &self.departed;
-            let timeout = self.opts.round_timeout;
-            let actors = &self.actors;
-            r.targets.retain(|id, (target, heard)| {
-                let have = actors.get(id).map_or(0, |a| a.received);
-                if have >= *target {
-                    return true;
+        match self.roster.settle_round(idle, self.opts.round_timeout, Instant::now()) {
+            RoundNow::Waiting => return Ok(()),
+            RoundNow::None => {}
+            RoundNow::Complete(r) => {
+                self.summary.rounds += 1;
+                if r.short() {
+                    self.summary.short_rounds += 1;
                 }
-                let gone = departed.contains(id);
-                let silent = idle && heard.elapsed() > timeout;
-                if gone || silent {
-                    let why = if gone { "left" } else { "went silent" };
-                    tracing::warn!(actor = %id, round = r.version, "actor {why} mid-round: going on without its remaining {} steps", *target - have);
+                let steps = core.rollout_len();
+                if let Some(st) = core.ppo_update()? {
+                    tracing::debug!(
+                        version = r.version,
+                        steps,
+                        actors = r.participants(),
+                        kl = st.approx_kl,
+                        "PPO round done in {:.2?}",
+                        r.started.elapsed()
+                    );
                 }
-                !(gone || silent)
-            });
-            let complete =
-                r.targets.iter().all(|(id, (target, _))| actors.get(id).is_some_and(|a| a.received >= *target));
-            if !complete {
-                return Ok(());
-            }
-            let r = self.round.take().expect("checked");
-            self.summary.rounds += 1;
-            if r.targets.len() < r.actors_at_start {
-                self.summary.short_rounds += 1;
-            }
-            let steps = core.rollout_len();
-            if let Some(st) = core.ppo_update()? {
-                tracing::debug!(
-                    version = r.version,
-                    steps,
-                    actors = r.targets.len(),
-                    kl = st.approx_kl,
-                    "PPO round done in {:.2?}",
-                    r.started.elapsed()
-                );
-            }
-            if core.done() {
-                return Ok(());
+                if core.done() {
+                    return Ok(());
+                }
             }
         }
-        let alive: Vec<String> = self.actors.keys().filter(|id| !self.departed.contains(*id)).cloned().collect();
-        let envs: u64 = alive.iter().map(|id| self.actors[id].envs).sum();
-        let grace_over = self.first_join.is_some_and(|t| t.elapsed() > self.opts.join_grace);
-        if alive.is_empty() || (self.summary.rounds == 0 && envs < n_envs && !grace_over) {
+        let grace_over = self.roster.first_join().is_some_and(|t| t.elapsed() > self.opts.join_grace);
+        if !self.roster.round_ready(n_envs, self.summary.rounds == 0, grace_over) {
             return Ok(());
         }
-        if self.summary.rounds == 0 && envs != n_envs {
-            tracing::warn!("PPO rounds with {envs} envs over {} actors; the config asks for {n_envs}", alive.len());
-        }
         self.publish_policy(core, policy_pub)?;
-        let version = self.policy_version;
-        let mut targets = BTreeMap::new();
-        for id in alive {
-            let a = &self.actors[&id];
-            let target = a.received.saturating_add(a.envs.saturating_mul(rollout));
-            pace.put(&Pace {
-                actor: id.clone(),
-                incarnation: a.incarnation,
-                granted: target,
-                policy_version: version,
-                finished: false,
-                refused: None,
-            })?;
-            targets.insert(id, (target, Instant::now()));
+        for grant in self.roster.open_round(self.policy_version, rollout, Instant::now()) {
+            pace.put(&grant)?;
         }
-        let actors_at_start = targets.len();
-        self.round = Some(Round { version, targets, started: Instant::now(), actors_at_start });
         Ok(())
     }
 
@@ -1251,7 +869,7 @@ impl<'a> LearnerService<'a> {
 
     /// When each actor the learner knows last sent.
     fn last_heard(&self) -> BTreeMap<String, Instant> {
-        self.actors.iter().map(|(id, a)| (id.clone(), a.last_heard)).collect()
+        self.roster.last_heard()
     }
 
     /// Evaluations not answered in time are asked again ([`PendingEvals::resends`]).
@@ -1274,7 +892,7 @@ impl<'a> LearnerService<'a> {
                 // (Counted per kind and logged once by the counter; each one here at debug:
                 // a forger may send many.)
                 tracing::debug!(step = r.step, actor = %r.actor.chars().take(64).collect::<String>(), "evaluation result dropped: {why}");
-                self.drops.record(&self.keys.all_eval_results(), &WireError::Value(why.into()));
+                self.drops.record(&self.keys.all_eval_results(), &WireError::Refused(why));
                 return Ok(());
             }
         };
@@ -1286,142 +904,5 @@ impl<'a> LearnerService<'a> {
         self.summary.evals.push((out.req.step, mean));
         self.last_eval = Some((out.req.step, mean));
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    //! The evaluations' bookkeeping in the orders of events that lost one (issue 34): the
-    //! evaluation due on the last feedback round's step (25000 of `quick`'s 30000), asked
-    //! just before REED's SPR training holds the learner's loop for a while.
-    use super::*;
-
-    const ROUND_STEP: u64 = 25_000;
-    const EPISODES: u32 = 5;
-    const EVAL_TIMEOUT: Duration = Duration::from_secs(120);
-
-    fn policy(version: u64) -> PolicyUpdate {
-        PolicyUpdate { version, step: ROUND_STEP, weights: Vec::new() }
-    }
-
-    fn actors(ids: &[&str]) -> LiveActors {
-        ids.iter().map(|id| id.to_string()).collect()
-    }
-
-    fn heard_at(ids: &[&str], at: Instant) -> BTreeMap<String, Instant> {
-        ids.iter().map(|id| (id.to_string(), at)).collect()
-    }
-
-    /// `actor`'s answer to `req`, as `serve_evals` sends it.
-    fn answer(req: &EvalRequest, actor: &str) -> EvalResult {
-        EvalResult {
-            id: req.id,
-            actor: actor.into(),
-            step: req.step,
-            policy_version: req.policy.version,
-            returns: vec![100.0; req.episodes as usize],
-            successes: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn a_round_steps_request_lost_on_the_way_is_asked_again_before_the_run_ends() {
-        // One actor, a0, live and sending batches throughout. The request for step 25000
-        // goes out (zenoh's `Drop` may lose it while `put` returns Ok) and nothing answers.
-        let t0 = Instant::now();
-        let mut evals = PendingEvals::default();
-        let live = actors(&["a0"]);
-        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0"], t0), t0).unwrap();
-        assert_eq!(req.actor, "a0");
-        // SPR trains, the round's labels come in, a0's batches keep coming: the run's last 5000
-        // steps take about a minute, well inside `eval_timeout`.
-        let mut asked_again = Vec::new();
-        for s in 1..=60 {
-            let now = t0 + Duration::from_secs(s);
-            asked_again.extend(evals.resends(&live, &heard_at(&["a0"], now), now, EVAL_TIMEOUT));
-        }
-        assert!(
-            asked_again.iter().any(|r| r.id == req.id && r.actor == "a0"),
-            "an unanswered request is put again to its live actor before the run's end"
-        );
-        // The answer to the request put again is the evaluation.
-        assert!(matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Taken(o) if o.req.step == ROUND_STEP));
-        assert!(evals.is_empty());
-    }
-
-    #[test]
-    fn at_the_end_a_lone_actor_out_of_credit_is_asked_again_rather_than_waited_out() {
-        // The run is done: no credit, so a0 sends no batch and looks silent, but its
-        // liveliness is up; the round step's request is still out, and a0 is the only actor.
-        let t0 = Instant::now();
-        let mut evals = PendingEvals::default();
-        let live = actors(&["a0"]);
-        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0"], t0), t0).unwrap();
-        let end = t0 + Duration::from_secs(65);
-        let last_batch = heard_at(&["a0"], end);
-        let mut asked_again = Vec::new();
-        for s in 1..=EVAL_TIMEOUT.as_secs() {
-            let now = end + Duration::from_secs(s);
-            asked_again.extend(evals.resends(&live, &last_batch, now, EVAL_TIMEOUT));
-        }
-        assert!(asked_again.iter().any(|r| r.id == req.id && r.actor == "a0"), "the one live actor is asked again");
-    }
-
-    #[test]
-    fn the_first_actors_answer_is_taken_after_its_request_moved_while_spr_trained() {
-        // Two actors. The request goes to a0, which evaluates it (sending no batch meanwhile);
-        // SPR holds the learner's loop 20 s. After it, a1's batch is read first: a1 is
-        // heard, a0 has been silent past ACTOR_SILENT, and the request moves to a1.
-        let t0 = Instant::now();
-        let mut evals = PendingEvals::default();
-        let live = actors(&["a0", "a1"]);
-        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0", "a1"], t0), t0).unwrap();
-        assert_eq!(req.actor, "a0");
-        let after_spr = t0 + Duration::from_secs(20);
-        let heard = BTreeMap::from([("a0".to_string(), t0), ("a1".to_string(), after_spr)]);
-        let moved = evals.resends(&live, &heard, after_spr, EVAL_TIMEOUT);
-        assert_eq!(moved.iter().map(|r| r.actor.as_str()).collect::<Vec<_>>(), ["a1"]);
-        // a0's answer, slowed by SPR on the same cores, comes a moment later. It is the
-        // evaluation of that policy at that step, whoever the request was last addressed to.
-        assert!(
-            matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Taken(o) if o.req.step == ROUND_STEP),
-            "an answer from an actor the request was sent to is taken"
-        );
-        // a1's answer comes after: a repeat, not a bad message.
-        assert!(matches!(evals.take(&answer(&req, "a1")), EvalVerdict::Repeat));
-    }
-
-    #[test]
-    fn a_repeated_answer_is_no_bad_message_and_one_to_no_request_is() {
-        let t0 = Instant::now();
-        let mut evals = PendingEvals::default();
-        let live = actors(&["a0"]);
-        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0"], t0), t0).unwrap();
-        assert!(matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Taken(_)));
-        // The actor answers a request put again from its cache: the same result twice.
-        assert!(matches!(evals.take(&answer(&req, "a0")), EvalVerdict::Repeat));
-        // An id this learner never gave out: counted and dropped.
-        let stray = EvalResult { id: 7, ..answer(&req, "a0") };
-        assert!(matches!(evals.take(&stray), EvalVerdict::Refused(_)));
-    }
-
-    #[test]
-    fn an_answer_for_another_step_policy_or_actor_or_without_its_returns_is_refused() {
-        let t0 = Instant::now();
-        let mut evals = PendingEvals::default();
-        let live = actors(&["a0", "a1"]);
-        let req = evals.ask(ROUND_STEP, EPISODES, policy(25_001), &live, &heard_at(&["a0", "a1"], t0), t0).unwrap();
-        let good = answer(&req, "a0");
-        for bad in [
-            EvalResult { step: ROUND_STEP + 1, ..good.clone() },
-            EvalResult { policy_version: 1, ..good.clone() },
-            // a1 was never asked.
-            EvalResult { actor: "a1".into(), ..good.clone() },
-            EvalResult { returns: vec![1.0; EPISODES as usize - 1], ..good.clone() },
-            EvalResult { returns: vec![f64::NAN; EPISODES as usize], ..good.clone() },
-        ] {
-            assert!(matches!(evals.take(&bad), EvalVerdict::Refused(_)), "{bad:?}");
-        }
-        assert!(matches!(evals.take(&good), EvalVerdict::Taken(_)), "the request stayed out");
     }
 }
