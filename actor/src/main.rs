@@ -2,6 +2,8 @@
 //! learner's newest policy; `eval` watches a trained policy; `rollout` and `random` step a
 //! task alone (parity checks, a host's smoke test). Links MuJoCo, not libtorch.
 
+#![forbid(unsafe_code)]
+
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 

@@ -1,6 +1,8 @@
 //! `reed-bench`: benchmarks that run reed and its Python anchor in the same invocation and
 //! print ratios. Timings live here, never in tests.
 
+#![forbid(unsafe_code)]
+
 mod nn;
 mod transport;
 

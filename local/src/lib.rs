@@ -7,6 +7,8 @@
 //! seed steps, else the stochastic policy); a feedback round if due (answered on the spot);
 //! one agent update; the environment step; the transition into the core.
 
+#![forbid(unsafe_code)]
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -458,91 +460,167 @@ pub fn evaluate_policy(policy: &Policy, env: &mut dyn Env, episodes: usize) -> R
 /// policy (the same pure-Rust forward pass actors run), then one PPO update; feedback rounds
 /// answered on the spot; evaluation every `eval_frequency` steps.
 fn train_ppo(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
-    let task: TaskName = cfg.task.parse()?;
-    let mut eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
-    let dims = task.sizes();
-    let mut core = LearnerCore::new(cfg, dims, out_dir)?;
-    let (n_envs, rollout) = {
-        let p = core.ppo_config().expect("a PPO run");
-        (p.n_envs, p.rollout)
-    };
-    let mut teacher = scripted_teacher(cfg)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x9907);
-    let (od, ad) = (dims.obs_dim, dims.act_dim);
-    let mut envs = Vec::with_capacity(n_envs);
-    let mut obs = Vec::with_capacity(n_envs * od);
-    let mut qpos = Vec::with_capacity(n_envs * dims.nq);
-    for i in 0..n_envs {
-        let mut env = reed_envs::make(task, cfg.seed.wrapping_add(i as u32))?;
-        obs.extend(env.reset(None)?.iter().map(|&x| x as f32));
-        qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
-        envs.push(env);
+    let mut run = PpoRun::open(cfg, out_dir, progress)?;
+    while !run.core.done() {
+        run.round()?;
+        if run.core.done() {
+            break;
+        }
+        run.core.ppo_update()?;
+        run.progress();
     }
-    let (mut draw, mut noise, mut action64) = (vec![0.0f32; n_envs * ad], vec![0.0f32; n_envs * ad], vec![0.0f64; ad]);
-    let mut evals = Vec::new();
-    let mut window = (std::time::Instant::now(), 0u64);
-    let mut eta = RunEta::new(&core, Evaluations::InProcess);
-    let mut last_line = std::time::Instant::now();
-    let policy_of = |core: &LearnerCore| Policy::from_safetensors(&core.actor_weights()).expect("PPO weights");
+    // The steps of a cut-short last round still train the policy that is evaluated.
+    run.core.ppo_update()?;
+    let e = evaluate_policy(&run.policy(), run.eval_env.as_mut(), cfg.num_eval_episodes)?;
+    finish(run.core, out_dir, run.evals, e, false)
+}
 
-    'run: while !core.done() {
-        let policy = policy_of(&core);
+/// A PPO (PrefPPO) run in one process: its envs and their open episodes, the evaluation env,
+/// the core, the scripted teacher and what has been evaluated — [`SacRun`]'s shape, stepping
+/// every env once per step of a round.
+struct PpoRun<'a> {
+    cfg: &'a RunConfig,
+    core: LearnerCore,
+    envs: Vec<Box<dyn Env + Send>>,
+    eval_env: Box<dyn Env + Send>,
+    sizes: reed_envs::TaskSizes,
+    teacher: Teacher,
+    /// The policy's Gaussian noise.
+    rng: ChaCha8Rng,
+    /// Every env's observation and `qpos`, and the round's policy's draw and noise for each.
+    obs: Vec<f32>,
+    qpos: Vec<f32>,
+    draw: Vec<f32>,
+    noise: Vec<f32>,
+    /// One env's action as the env takes it.
+    action64: Vec<f64>,
+    evals: Vec<(u64, f64)>,
+    progress: bool,
+    window: (Instant, u64),
+    eta: RunEta,
+    last_line: Instant,
+}
+
+impl<'a> PpoRun<'a> {
+    fn open(cfg: &'a RunConfig, out_dir: &Path, progress: bool) -> Result<PpoRun<'a>, LocalError> {
+        let task: TaskName = cfg.task.parse()?;
+        let eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
+        let sizes = task.sizes();
+        let core = LearnerCore::new(cfg, sizes, out_dir)?;
+        let n_envs = core.ppo_config().expect("a PPO run").n_envs;
+        let mut envs = Vec::with_capacity(n_envs);
+        let mut obs = Vec::with_capacity(n_envs * sizes.obs_dim);
+        let mut qpos = Vec::with_capacity(n_envs * sizes.nq);
+        for i in 0..n_envs {
+            let mut env = reed_envs::make(task, cfg.seed.wrapping_add(i as u32))?;
+            obs.extend(env.reset(None)?.iter().map(|&x| x as f32));
+            qpos.extend(env.physics_state().qpos.iter().map(|&x| x as f32));
+            envs.push(env);
+        }
+        let ad = sizes.act_dim;
+        Ok(PpoRun {
+            cfg,
+            teacher: scripted_teacher(cfg)?,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64 ^ 0x9907),
+            draw: vec![0.0; n_envs * ad],
+            noise: vec![0.0; n_envs * ad],
+            action64: vec![0.0; ad],
+            evals: Vec::new(),
+            progress,
+            window: (Instant::now(), 0),
+            eta: RunEta::new(&core, Evaluations::InProcess),
+            last_line: Instant::now(),
+            envs,
+            eval_env,
+            sizes,
+            obs,
+            qpos,
+            core,
+        })
+    }
+
+    /// The policy the core's weights make (the actors' forward pass).
+    fn policy(&self) -> Policy {
+        Policy::from_safetensors(&self.core.actor_weights()).expect("PPO weights")
+    }
+
+    /// One round's rollout: every env `rollout` steps with the round's policy, each step in
+    /// the core's order; it stops where the run ends.
+    fn round(&mut self) -> Result<(), LocalError> {
+        let policy = self.policy();
+        let rollout = self.core.ppo_config().expect("a PPO run").rollout;
         for _ in 0..rollout {
-            noise.iter_mut().for_each(|e| *e = reed_common::policy::standard_normal(&mut rng));
-            policy.draw(&obs, Some(&noise), &mut draw).expect("the policy fits the task");
-            for (i, env) in envs.iter_mut().enumerate() {
-                // (PPO's update is `ppo_update`, once a round: `before_step` runs none.)
-                core.before_step(|core, due| -> Result<Proceed, LocalError> {
-                    match due {
-                        Due::Eval(step) => {
-                            let e = evaluate_policy(&policy, eval_env.as_mut(), cfg.num_eval_episodes)?;
-                            core.record_eval(step, e.mean_return, e.success_rate)?;
-                            evals.push((step, e.mean_return));
-                        }
-                        Due::Query(query) => answer(core, &mut teacher, query)?,
-                    }
-                    Ok(Proceed::Update)
-                })?;
-                let sample = &draw[i * ad..][..ad];
-                let action32: Vec<f32> = sample.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
-                action64.iter_mut().zip(&action32).for_each(|(d, &a)| *d = a as f64);
-                let s = env.step(&action64)?;
-                let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
-                let o = &mut obs[i * od..][..od];
-                let q = &mut qpos[i * dims.nq..][..dims.nq];
-                core.push_drawn(
-                    i as u32,
-                    &Transition {
-                        obs: o,
-                        action: &action32,
-                        next_obs: &next_obs,
-                        true_reward: s.reward as f32,
-                        terminal: false, // DMC tasks never terminate; time limits bootstrap
-                        episode_end: s.truncated,
-                        qpos: q,
-                        predicted_reward: None,
-                    },
-                    Some(sample),
-                )?;
-                if s.truncated {
-                    o.iter_mut().zip(env.reset(None)?).for_each(|(d, &x)| *d = x as f32);
-                } else {
-                    o.copy_from_slice(&next_obs);
-                }
-                q.iter_mut().zip(&env.physics_state().qpos).for_each(|(d, &x)| *d = x as f32);
-                if core.done() {
-                    break 'run;
+            self.noise.iter_mut().for_each(|e| *e = reed_common::policy::standard_normal(&mut self.rng));
+            policy.draw(&self.obs, Some(&self.noise), &mut self.draw).expect("the policy fits the task");
+            for i in 0..self.envs.len() {
+                self.before_step(&policy)?;
+                self.env_step(i)?;
+                if self.core.done() {
+                    return Ok(());
                 }
             }
         }
-        core.ppo_update()?;
-        if progress && last_line.elapsed().as_secs_f64() >= 5.0 {
-            last_line = std::time::Instant::now();
-            progress_line(cfg, &core, &mut eta, &mut window, evals.last().copied());
+        Ok(())
+    }
+
+    /// The core's order before the step: an evaluation of the round's policy here, a round
+    /// answered by the scripted teacher. (PPO's update is `ppo_update`, once a round:
+    /// `before_step` runs none.)
+    fn before_step(&mut self, policy: &Policy) -> Result<(), LocalError> {
+        let (cfg, eval_env, evals, teacher) = (self.cfg, &mut self.eval_env, &mut self.evals, &mut self.teacher);
+        self.core.before_step(|core, due| -> Result<Proceed, LocalError> {
+            match due {
+                Due::Eval(step) => {
+                    let e = evaluate_policy(policy, eval_env.as_mut(), cfg.num_eval_episodes)?;
+                    core.record_eval(step, e.mean_return, e.success_rate)?;
+                    evals.push((step, e.mean_return));
+                }
+                Due::Query(query) => answer(core, teacher, query)?,
+            }
+            Ok(Proceed::Update)
+        })?;
+        Ok(())
+    }
+
+    /// Env `i`'s step with its draw (clipped), pushed with the draw; at an episode's end a reset.
+    fn env_step(&mut self, i: usize) -> Result<(), LocalError> {
+        let (od, ad, nq) = (self.sizes.obs_dim, self.sizes.act_dim, self.sizes.nq);
+        let env = &mut self.envs[i];
+        let sample = &self.draw[i * ad..][..ad];
+        let action32: Vec<f32> = sample.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+        self.action64.iter_mut().zip(&action32).for_each(|(d, &a)| *d = a as f64);
+        let s = env.step(&self.action64)?;
+        let next_obs: Vec<f32> = env.obs().iter().map(|&x| x as f32).collect();
+        let o = &mut self.obs[i * od..][..od];
+        let q = &mut self.qpos[i * nq..][..nq];
+        self.core.push_drawn(
+            i as u32,
+            &Transition {
+                obs: o,
+                action: &action32,
+                next_obs: &next_obs,
+                true_reward: s.reward as f32,
+                terminal: false, // DMC tasks never terminate; time limits bootstrap
+                episode_end: s.truncated,
+                qpos: q,
+                predicted_reward: None,
+            },
+            Some(sample),
+        )?;
+        if s.truncated {
+            o.iter_mut().zip(env.reset(None)?).for_each(|(d, &x)| *d = x as f32);
+        } else {
+            o.copy_from_slice(&next_obs);
+        }
+        q.iter_mut().zip(&env.physics_state().qpos).for_each(|(d, &x)| *d = x as f32);
+        Ok(())
+    }
+
+    /// A progress line at most every 5 s (after a round's update).
+    fn progress(&mut self) {
+        if self.progress && self.last_line.elapsed().as_secs_f64() >= 5.0 {
+            self.last_line = Instant::now();
+            progress_line(self.cfg, &self.core, &mut self.eta, &mut self.window, self.evals.last().copied());
         }
     }
-    // The steps of a cut-short last round still train the policy that is evaluated.
-    core.ppo_update()?;
-    let e = evaluate_policy(&policy_of(&core), eval_env.as_mut(), cfg.num_eval_episodes)?;
-    finish(core, out_dir, evals, e, false)
 }

@@ -2,6 +2,8 @@
 //! transport); writes runs/<name>/ with metrics, labels, the actor's weights, the reward
 //! model and a plot. `reed-local reuse` trains a fresh policy on a finished run's reward.
 
+#![forbid(unsafe_code)]
+
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};

@@ -5,6 +5,8 @@
 //! `reward_model.get_label`): oracle, mistake, noisy, skip, myopic and equal. [`human`]
 //! serves a labelling page and answers with the labels people give.
 
+#![forbid(unsafe_code)]
+
 pub mod human;
 mod scripted;
 pub mod service;

@@ -1,5 +1,7 @@
 //! `reed-teacher`: answers segment-pair queries. `label` tries a scripted teacher offline.
 
+#![forbid(unsafe_code)]
+
 use std::io::Read;
 
 use anyhow::{Context, Result, bail};

@@ -2,6 +2,8 @@
 //! processes. This is their harness: where the binaries are, a free loopback port, processes
 //! that are killed when a test ends however it ends, and polling with a deadline.
 
+#![forbid(unsafe_code)]
+
 pub mod browser;
 
 use reed_common::runlog::{MetricsLine, files, parse_labels};

@@ -3,6 +3,8 @@
 //! module both draw with (`plot`). The binaries: `reed-report` (report, plot), `reed-exp`
 //! (experiment matrices of `reed-local` runs) and `reed-router` (multi-host runs' router).
 
+#![forbid(unsafe_code)]
+
 pub mod curves;
 pub mod plot;
 pub mod report;

@@ -37,6 +37,8 @@
 //! `out` — the report keys cells on every config key in which runs differ, so runs of two
 //! settings are never pooled as seeds either way.
 
+#![forbid(unsafe_code)]
+
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

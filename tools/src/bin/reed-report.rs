@@ -5,6 +5,8 @@
 //!   reed-report report DIR... [--out PLOT.svg] [--title T] methods compared over seeds
 //!   reed-report plot RUN... [--out PLOT.svg] [--title T]    learning curves, one line per run
 
+#![forbid(unsafe_code)]
+
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};

@@ -2,6 +2,8 @@
 //! neither libtorch nor MuJoCo, so a router host needs no set-up but a build of this crate
 //! (`cargo build --release -p reed-tools`).
 
+#![forbid(unsafe_code)]
+
 use anyhow::Result;
 use clap::Parser;
 
