@@ -129,7 +129,7 @@ mod tests {
         let run = dir.join("run-a");
         std::fs::create_dir_all(&run).unwrap();
         std::fs::write(
-            run.join("metrics.jsonl"),
+            run.join(reed_common::runlog::files::METRICS),
             "{\"kind\":\"eval\",\"step\":1000,\"eval_return\":5.0,\"wall_s\":1.0}\n\
              {\"kind\":\"profile\",\"wall_s\":1.0,\"phase_s\":{\"sac\":0.5}}\n\
              {\"kind\":\"eval\",\"step\":2000,\"eval_return\":50.5,\"wall_s\":2.5}\n",
@@ -142,7 +142,7 @@ mod tests {
         let resumed = dir.join("run-b");
         std::fs::create_dir_all(&resumed).unwrap();
         std::fs::write(
-            resumed.join("metrics.jsonl"),
+            resumed.join(reed_common::runlog::files::METRICS),
             "{\"kind\":\"eval\",\"step\":1000,\"eval_return\":5.0,\"wall_s\":100.0}\n\
              {\"kind\":\"resume\",\"step\":1000,\"labels_from_log\":0}\n\
              {\"kind\":\"eval\",\"step\":2000,\"eval_return\":6.0,\"wall_s\":30.0}\n",
@@ -159,7 +159,7 @@ mod tests {
             "{}",
             &text[..200.min(text.len())]
         );
-        std::fs::write(run.join("metrics.jsonl"), "not json\n").unwrap();
+        std::fs::write(run.join(reed_common::runlog::files::METRICS), "not json\n").unwrap();
         assert!(matches!(read_run(&run), Err(CurveError::Log(RunLogError::Parse { line: 1, .. }))));
         std::fs::remove_dir_all(dir).ok();
     }

@@ -1496,9 +1496,9 @@ mod tests {
             .to_json()
         };
         let rounds = [round(0, Some("human:tab-a,tab-b")), round(1, Some("human:tab-a"))];
-        std::fs::write(dir.join("metrics.jsonl"), rounds.join("\n")).unwrap();
+        std::fs::write(dir.join(reed_common::runlog::files::METRICS), rounds.join("\n")).unwrap();
         assert_eq!(run_meta(&dir).2.as_deref(), Some("human"));
-        std::fs::write(dir.join("metrics.jsonl"), round(0, None)).unwrap();
+        std::fs::write(dir.join(reed_common::runlog::files::METRICS), round(0, None)).unwrap();
         assert_eq!(run_meta(&dir).2, None, "a run from before provenance: the config's teacher");
         std::fs::remove_dir_all(&dir).ok();
     }
