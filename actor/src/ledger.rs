@@ -6,7 +6,7 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use reed_common::wire::{EvalRequest, EvalResult, Pace};
+use reed_net::wire::{EvalRequest, EvalResult, Pace};
 
 /// Out of credit this long with no pace: the grant may have been lost, join again (at most
 /// once a second).
@@ -173,7 +173,7 @@ impl EvalAnswers {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use reed_common::wire::PolicyUpdate;
+    use reed_net::wire::PolicyUpdate;
 
     fn ledger(t0: Instant) -> Ledger {
         Ledger::new(7, 2, t0)

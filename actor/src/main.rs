@@ -4,6 +4,7 @@
 
 #![forbid(unsafe_code)]
 
+use reed_net::session::Zenoh as _;
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 
@@ -83,7 +84,7 @@ enum Command {
         #[arg(long, hide = true)]
         destabilise_at: Option<u64>,
         #[command(flatten)]
-        transport: reed_common::session::TransportArgs,
+        transport: reed_net::session::TransportArgs,
     },
 }
 
@@ -108,7 +109,7 @@ struct RolloutArgs {
 }
 
 /// A fresh session after the router was lost: tried every 2 s for up to 10 minutes.
-fn reopen(transport: &reed_common::session::TransportConfig) -> Result<reed_common::session::Session> {
+fn reopen(transport: &reed_common::transport::TransportConfig) -> Result<reed_net::session::Session> {
     let start = std::time::Instant::now();
     let mut last_said = None::<std::time::Instant>;
     loop {
@@ -236,7 +237,7 @@ fn try_main() -> Result<()> {
         }
         Command::Run { run, task, id, envs, seed, batch, crash_after, destabilise_at, transport } => {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");
-            let most = reed_common::wire::MAX_ENVS as usize;
+            let most = reed_net::wire::MAX_ENVS as usize;
             anyhow::ensure!(envs <= most, "--envs {envs}: at most {most} (each env is a replay stream on the learner)");
             let keys = reed_common::keys::RunKeys::new(&run)?;
             let transport = transport.apply(&Default::default())?;
@@ -245,12 +246,12 @@ fn try_main() -> Result<()> {
             // (A shared `actor` user, as deploy/multihost/'s router has, names no id.)
             if let Some(user) = transport.user()?
                 && user.starts_with("actor-")
-                && user != reed_common::trust::actor_user(&id)
+                && user != reed_net::trust::actor_user(&id)
             {
                 anyhow::bail!(
                     "--zenoh-config logs in as `{user}`, not as `{}`: start this actor with the config of its id \
                      (actor-{id}.json5 from `reed-learner credentials --actors ...`)",
-                    reed_common::trust::actor_user(&id)
+                    reed_net::trust::actor_user(&id)
                 );
             }
             let mut session = transport.open()?;

@@ -18,12 +18,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reed_common::keys::RunKeys;
 use reed_common::policy::{Policy, standard_normal};
-use reed_common::session::{
+use reed_envs::{Env, TaskName};
+use reed_net::session::{
     DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, latest_subscriber,
     liveliness_subscriber, liveliness_token, put,
 };
-use reed_common::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, RunInfo, TransitionBatch};
-use reed_envs::{Env, TaskName};
+use reed_net::wire::{EvalRequest, EvalResult, Join, Pace, PolicyUpdate, RunInfo, TransitionBatch};
 
 use crate::ledger::{EvalAnswers, Ledger, PaceEffect};
 use zenoh::Wait;

@@ -37,7 +37,7 @@ fn too_many_envs_is_refused_before_anything_is_allocated() {
 fn another_actors_credentials_are_refused_naming_both() {
     let dir = std::env::temp_dir().join(format!("reed-actor-creds-{}", std::process::id()));
     let keys = reed_common::keys::RunKeys::new("r").unwrap();
-    let creds = reed_common::trust::write_run_credentials(&dir, &keys, &["a0".to_string()]).unwrap();
+    let creds = reed_net::trust::write_run_credentials(&dir, &keys, &["a0".to_string()]).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_reed-actor"))
         .args(["run", "--run", "r", "--task", "cheetah-run", "--id", "a1", "--zenoh-config"])
         .arg(&creds.actors[0].1)

@@ -13,10 +13,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, ensure};
 use reed_common::keys::RunKeys;
-use reed_common::session::{
-    DropCounter, TransportConfig, data_publisher, decode_sample, fifo_subscriber, latest_subscriber, put,
+use reed_common::transport::TransportConfig;
+use reed_net::session::{
+    DropCounter, Zenoh as _, data_publisher, decode_sample, fifo_subscriber, latest_subscriber, put,
 };
-use reed_common::wire::{Join, Pace, PolicyUpdate, TransitionBatch, decode, encode};
+use reed_net::wire::{Join, Pace, PolicyUpdate, TransitionBatch, decode, encode};
 
 fn batch(n: usize, seq: u64) -> TransitionBatch {
     let (o, a, q) = (17usize, 6usize, 9usize);

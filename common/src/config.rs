@@ -418,7 +418,7 @@ pub struct RunConfig {
     pub device: DeviceConfig,
     /// How the distributed runtime's processes reach each other (unused by `reed-local`).
     #[serde(default)]
-    pub transport: crate::session::TransportConfig,
+    pub transport: crate::transport::TransportConfig,
 }
 
 impl RunConfig {
@@ -550,7 +550,7 @@ impl RunConfig {
     }
 
     /// [`RunConfig::to_toml`] with each key's doc comment (from its declaration, the `///`
-    /// lines of this file and of `session.rs`) as TOML comments above it: what
+    /// lines of this file and of `transport.rs`) as TOML comments above it: what
     /// `reed-learner resolve` prints.
     pub fn to_documented_toml(&self) -> String {
         let docs = field_docs();
@@ -880,7 +880,7 @@ const SECTIONS: [(&str, &str); 6] = [
 /// Each config field's doc comment, by (struct, field), read from the sources that declare
 /// them: the docs live once, beside the fields.
 fn field_docs() -> std::collections::HashMap<(&'static str, &'static str), Vec<&'static str>> {
-    const SOURCES: [&str; 2] = [include_str!("config.rs"), include_str!("session.rs")];
+    const SOURCES: [&str; 2] = [include_str!("config.rs"), include_str!("transport.rs")];
     let mut docs = std::collections::HashMap::new();
     for src in SOURCES {
         let (mut strukt, mut doc) = ("", Vec::new());
@@ -918,7 +918,7 @@ mod tests {
         ] {
             let mut cfg = preset.parse::<crate::presets::Preset>().unwrap().config();
             // Every optional key present, as `resolve` fills them in.
-            cfg.transport.mode = Some(crate::session::Mode::Peer);
+            cfg.transport.mode = Some(crate::transport::Mode::Peer);
             cfg.transport.multicast_scouting = Some(false);
             cfg.transport.zenoh_config = Some("z.json5".into());
             cfg.transport.wait_before_close_us = Some(1);

@@ -1,8 +1,7 @@
-//! What every reed process shares: wire types, key expressions, run configuration.
-//!
-//! The key layout, the wire messages and their encoding, the one way to open a zenoh session,
-//! run configs and presets, the preference label, and the policy forward pass actors use.
-//! Everything that crosses a process boundary is defined in this crate.
+//! What every reed process shares: the key layout, run configs and presets, the preference
+//! label, the run directory's files and logs, and the policy forward pass actors use. No
+//! networking: the wire messages and the zenoh session are `reed-net`'s, so a crate that reads
+//! configs and run logs builds no zenoh.
 
 pub mod cli;
 pub mod config;
@@ -15,9 +14,7 @@ pub mod policy;
 pub mod presets;
 pub mod run_lock;
 pub mod runlog;
-pub mod session;
-pub mod trust;
-pub mod wire;
+pub mod transport;
 
 pub use label::{Label, TeacherKind, UnknownTeacher};
 
@@ -106,9 +103,6 @@ pub fn end_quietly_when_stdout_closes() {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
-
-/// Version of the wire protocol; every message carries it and a mismatch is rejected.
-pub const PROTOCOL_VERSION: u16 = 3;
 
 /// `4m05s` / `1h07m`, for ETAs and wall times in progress lines.
 pub fn fmt_duration(secs: f64) -> String {

@@ -1,8 +1,9 @@
 //! `reed-learner`: the learning role — `serve` runs a run's learner over zenoh (SAC/PEBBLE or
 //! PPO/PrefPPO, REED) — plus per-run `credentials`, `presets`, `resolve` and the export of a
-//! finished run's labelled pairs. (Reports and plots are `reed-report`'s and the router of
-//! multi-host runs is `reed-router`'s: tools/, neither links libtorch.)
+//! finished run's labelled pairs. (Reports and plots are `reed-report`'s, in tools/; the router
+//! of multi-host runs is `reed-router`'s, in net/: neither links libtorch.)
 
+use reed_net::session::Zenoh as _;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -61,7 +62,7 @@ enum Command {
         #[arg(long)]
         insecure_open: bool,
         #[command(flatten)]
-        transport: reed_common::session::TransportArgs,
+        transport: reed_net::session::TransportArgs,
     },
     /// Write fresh zenoh credentials for run RUN into DIR (mode 0700): learner.json5,
     /// teacher.json5 and actor-<ID>.json5 for each actor id, for `--zenoh-config`, and the
@@ -215,7 +216,7 @@ fn try_main() -> Result<()> {
         }
         Command::Credentials { run, dir, actors } => {
             let keys = reed_common::keys::RunKeys::new(&run)?;
-            let c = reed_common::trust::write_run_credentials(&dir, &keys, &actors)?;
+            let c = reed_net::trust::write_run_credentials(&dir, &keys, &actors)?;
             for p in [&c.learner, &c.teacher].into_iter().chain(c.actors.iter().map(|(_, p)| p)) {
                 println!("{}", p.display());
             }

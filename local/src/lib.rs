@@ -18,7 +18,6 @@ use reed_common::config::{Algorithm, RewardSource, RunConfig};
 use reed_common::fmt_duration;
 use reed_common::policy::Policy;
 use reed_common::runlog::files;
-use reed_common::wire::TeacherQuery;
 use reed_envs::{Env, TaskName};
 use reed_learner::core::checkpoint::Unverified;
 use reed_learner::core::{CoreError, Due, LearnerCore, Proceed};
@@ -26,6 +25,7 @@ use reed_learner::eta::{Evaluations, RunEta};
 use reed_learner::profile::Phase;
 use reed_learner::replay::Transition;
 use reed_learner::sac::Sac;
+use reed_net::wire::TeacherQuery;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LocalError {

@@ -2,6 +2,7 @@
 
 #![forbid(unsafe_code)]
 
+use reed_net::session::Zenoh as _;
 use std::io::Read;
 
 use anyhow::{Context, Result, bail};
@@ -72,7 +73,7 @@ enum Command {
         #[arg(long, default_value_t = 0.0, value_parser = reed_common::config::parse_seconds)]
         delay_s: f64,
         #[command(flatten)]
-        transport: reed_common::session::TransportArgs,
+        transport: reed_net::session::TransportArgs,
     },
 }
 

@@ -104,11 +104,11 @@ impl ScriptedTeacher {
     /// one label per pair. The single-process driver and the teacher service both call this.
     pub fn answer(
         &mut self,
-        q: &reed_common::wire::TeacherQuery,
+        q: &reed_net::wire::TeacherQuery,
         bpref_eps_squared: bool,
     ) -> Result<Vec<Label>, TeacherError> {
         self.thresholds = Thresholds::from_margin(&self.params, q.margin, q.round as usize, bpref_eps_squared);
-        let r = |s: &reed_common::wire::QuerySegment| s.rewards.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+        let r = |s: &reed_net::wire::QuerySegment| s.rewards.iter().map(|&x| x as f64).collect::<Vec<f64>>();
         q.pairs.iter().enumerate().map(|(i, (a, b))| self.label(i, &r(a), &r(b))).collect()
     }
 

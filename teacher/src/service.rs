@@ -7,10 +7,10 @@
 use std::collections::HashMap;
 
 use reed_common::keys::RunKeys;
-use reed_common::session::{
+use reed_net::session::{
     DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, liveliness_token, put,
 };
-use reed_common::wire::{TeacherAnswer, TeacherQuery};
+use reed_net::wire::{TeacherAnswer, TeacherQuery};
 use zenoh::Wait;
 
 use crate::human::fingerprint;

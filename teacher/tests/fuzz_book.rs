@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use reed_common::Label;
 use reed_common::fuzz::Fuzzer;
-use reed_common::wire::{QuerySegment, TeacherQuery};
+use reed_net::wire::{QuerySegment, TeacherQuery};
 use reed_teacher::human::{LabelBook, fingerprint};
 
 fn query(id: u64) -> TeacherQuery {

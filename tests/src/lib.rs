@@ -347,7 +347,7 @@ pub fn listening_tcp_ports(pid: u32) -> Vec<u16> {
 /// through `session`, resending its Join until the learner logs it.
 pub fn join_as_test_actor(session: &zenoh::Session, keys: &reed_common::keys::RunKeys, learner: &Proc, id: &str) {
     use zenoh::Wait;
-    let join = reed_common::wire::encode(&reed_common::wire::Join {
+    let join = reed_net::wire::encode(&reed_net::wire::Join {
         actor: id.into(),
         incarnation: 1,
         task: "cheetah-run".into(),
@@ -368,8 +368,8 @@ pub fn join_as_test_actor(session: &zenoh::Session, keys: &reed_common::keys::Ru
 
 /// A cheetah-run batch of `steps` steps of `actor`'s incarnation, all zeros and no episode's
 /// end: what a test-made actor sends, its fields set with `..cheetah_batch(...)`.
-pub fn cheetah_batch(actor: &str, incarnation: u64, seq: u64, steps: usize) -> reed_common::wire::TransitionBatch {
-    reed_common::wire::TransitionBatch {
+pub fn cheetah_batch(actor: &str, incarnation: u64, seq: u64, steps: usize) -> reed_net::wire::TransitionBatch {
+    reed_net::wire::TransitionBatch {
         actor: actor.into(),
         incarnation,
         seq,

@@ -2,10 +2,11 @@
 //! a whole tiny run, an actor and a teacher killed with SIGKILL mid-run, and garbage on
 //! every key.
 
+use reed_net::session::Zenoh as _;
 use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
-use reed_common::wire::{self, Join, Pace, TeacherAnswer, TransitionBatch};
+use reed_net::wire::{self, Join, Pace, TeacherAnswer, TransitionBatch};
 use reed_tests::{Cluster, assert_labels_exact, wait_until};
 use zenoh::Wait;
 
@@ -221,7 +222,7 @@ fn garbage_on_every_key_is_counted_and_dropped_and_the_run_finishes() {
                 3 => real[rng.random_range(0..real.len())].clone(), // well-formed, wrong here
                 _ => {
                     let mut r = b"RD".to_vec();
-                    r.extend_from_slice(&reed_common::PROTOCOL_VERSION.to_le_bytes());
+                    r.extend_from_slice(&reed_net::PROTOCOL_VERSION.to_le_bytes());
                     r.extend((0..rng.random_range(0..64)).map(|_| rng.random::<u8>()));
                     r
                 }
@@ -282,7 +283,7 @@ fn a_label_log_that_cannot_be_written_stops_the_learner_with_the_reason() {
 /// told to connect to it hear whatever it publishes.
 fn intruder(c: &Cluster) -> (zenoh::Session, String) {
     let endpoint = format!("tcp/127.0.0.1:{}", reed_tests::free_port());
-    let t = reed_common::session::TransportConfig {
+    let t = reed_common::transport::TransportConfig {
         connect: vec![c.endpoint.clone()],
         listen: vec![endpoint.clone()],
         ..Default::default()
@@ -386,7 +387,7 @@ fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
     let c = Cluster::new("lost_batches");
     let learner = c.learner("tiny/cheetah-run/sac", &[]);
     let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
-    let t = reed_common::session::TransportConfig { connect: vec![c.endpoint.clone()], ..Default::default() };
+    let t = reed_common::transport::TransportConfig { connect: vec![c.endpoint.clone()], ..Default::default() };
     let session = t.open().unwrap();
     let _alive = session.liveliness().declare_token(keys.alive("actor", "f0").unwrap()).wait().unwrap();
     reed_tests::join_as_test_actor(&session, &keys, &learner, "f0");
@@ -431,7 +432,7 @@ fn steps_lost_in_transit_make_no_episode_of_the_steps_around_them() {
 /// the test's making, on the wire's own messages, that loses that request by not reading it.
 #[test]
 fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it() {
-    use reed_common::wire::{EvalRequest, EvalResult};
+    use reed_net::wire::{EvalRequest, EvalResult};
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Mutex};
 
@@ -440,7 +441,7 @@ fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it
     let mut learner = c.learner(PRESET, &[]);
     let _teacher = c.teacher("teacher", &[]);
     let keys = reed_common::keys::RunKeys::new(&c.run).unwrap();
-    let t = reed_common::session::TransportConfig { connect: vec![c.endpoint.clone()], ..Default::default() };
+    let t = reed_common::transport::TransportConfig { connect: vec![c.endpoint.clone()], ..Default::default() };
     let session = t.open().unwrap();
     let _alive = session.liveliness().declare_token(keys.alive("actor", "f0").unwrap()).wait().unwrap();
     // f0's evaluations: every request for it answered at once, but the first for ROUND_STEP.
@@ -472,7 +473,7 @@ fn an_evaluation_request_lost_at_a_rounds_step_is_asked_again_and_the_run_has_it
     };
     reed_tests::join_as_test_actor(&session, &keys, &learner, "f0");
     // The run's 4000 steps: whole 1000-step episodes of random steps, 100 to a batch.
-    let transitions = reed_common::session::data_publisher(&session, keys.transitions("f0").unwrap()).unwrap();
+    let transitions = reed_net::session::data_publisher(&session, keys.transitions("f0").unwrap()).unwrap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(34);
     let mut uniform = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
     for seq in 0..40u64 {

@@ -6,11 +6,12 @@
 //!
 //! Set `REED_SCREENSHOTS=docs` to write the page's screenshots into `docs/`.
 
+use reed_net::session::Zenoh as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use reed_common::wire::{self, QuerySegment, TeacherAnswer, TeacherQuery};
-use reed_common::{Label, keys::RunKeys, session::TransportConfig};
+use reed_common::{Label, keys::RunKeys, transport::TransportConfig};
+use reed_net::wire::{self, QuerySegment, TeacherAnswer, TeacherQuery};
 use reed_tests::browser::{Browser, http, keys};
 use reed_tests::{Cluster, Proc, bin, free_port, put_until, root, wait_until};
 use serde_json::{Value, json};

@@ -6,11 +6,12 @@
 //! password, the example password, a certificate of another CA, one role's certificate with
 //! another's password, plain tcp. Keys and the credentials are 0600.
 
+use reed_net::session::Zenoh as _;
 use std::os::unix::fs::PermissionsExt;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use reed_common::session::TransportConfig;
+use reed_common::transport::TransportConfig;
 use reed_tests::{Proc, bin, free_port, make_certs, put_until, rewrite, scratch, wait_until};
 use zenoh::Wait;
 
@@ -193,7 +194,7 @@ fn the_right_clients_in(link: &str) {
     );
     let plain = TransportConfig {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
-        mode: Some(reed_common::session::Mode::Client),
+        mode: Some(reed_common::transport::Mode::Client),
         ..Default::default()
     };
     assert!(plain.open().is_err(), "plain tcp to the TLS port is refused");

@@ -3,13 +3,14 @@
 //! token can crash, stall or fill it, running out of file descriptors passes, and one query
 //! cannot make the teacher pose more than it may hold.
 
+use reed_net::session::Zenoh as _;
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use reed_common::keys::RunKeys;
-use reed_common::session::TransportConfig;
-use reed_common::wire::{self, QuerySegment, TeacherQuery};
+use reed_common::transport::TransportConfig;
+use reed_net::wire::{self, QuerySegment, TeacherQuery};
 use reed_tests::browser::http;
 use reed_tests::{Cluster, Proc, bin, free_port, put_until, wait_until};
 use serde_json::Value;

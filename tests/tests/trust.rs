@@ -4,13 +4,15 @@
 //! (a compromised actor host) cannot answer queries, evaluate, serve policies or evict a live
 //! actor; the run finishes with its exact label budget from the real teacher.
 
+use reed_net::session::Zenoh as _;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use reed_common::Label;
 use reed_common::keys::RunKeys;
-use reed_common::session::TransportConfig;
-use reed_common::wire::{self, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TransitionBatch};
-use reed_common::{Label, trust};
+use reed_common::transport::TransportConfig;
+use reed_net::trust;
+use reed_net::wire::{self, EvalResult, Join, Pace, PolicyUpdate, TeacherAnswer, TransitionBatch};
 use reed_tests::{Cluster, assert_labels_exact, bin, wait_until};
 use zenoh::Wait;
 

@@ -1,7 +1,7 @@
-//! What reads finished runs and drives many of them, without libtorch or MuJoCo: learning
-//! curves (`curves`), the comparison of methods over seeds (`report`), and the one plotting
-//! module both draw with (`plot`). The binaries: `reed-report` (report, plot), `reed-exp`
-//! (experiment matrices of `reed-local` runs) and `reed-router` (multi-host runs' router).
+//! What reads finished runs and drives many of them, without libtorch, MuJoCo or zenoh:
+//! learning curves (`curves`), the comparison of methods over seeds (`report`), and the one
+//! plotting module both draw with (`plot`). The binaries: `reed-report` (report, plot) and
+//! `reed-exp` (experiment matrices of `reed-local` runs).
 
 #![forbid(unsafe_code)]
 

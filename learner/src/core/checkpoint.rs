@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use reed_common::Label;
 use reed_common::config::RunConfig;
 use reed_common::runlog::{MetricsLine, files};
-use reed_common::wire::TeacherQuery;
+use reed_net::wire::TeacherQuery;
 use tch::Tensor;
 
 use reed_envs::TaskSizes;

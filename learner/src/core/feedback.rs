@@ -9,8 +9,8 @@ use std::time::Instant;
 use reed_common::Label;
 use reed_common::config::{PebbleSection, RewardSource, RunConfig};
 use reed_common::runlog::{MetricsLine, files};
-use reed_common::wire::TeacherQuery;
 use reed_envs::{TaskName, TaskSizes};
+use reed_net::wire::TeacherQuery;
 use tch::{Device, Tensor};
 
 use super::{Agent, LearnerCore, checkpoint};

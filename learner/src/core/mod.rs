@@ -30,8 +30,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reed_common::config::{Algorithm, RewardSource, RunConfig};
 use reed_common::runlog::{MetricsLine, PpoRewardSource, files};
-use reed_common::wire::TeacherQuery;
 use reed_envs::{TaskName, TaskSizes};
+use reed_net::wire::TeacherQuery;
 use tch::{Device, Tensor};
 
 use crate::metrics::Metrics;

@@ -6,7 +6,7 @@ use rand::Rng;
 use reed_common::Label;
 use reed_common::config::Engine;
 use reed_common::runlog::LabelLine;
-use reed_common::wire::{QuerySegment, TeacherQuery};
+use reed_net::wire::{QuerySegment, TeacherQuery};
 use tch::{Device, Kind, Tensor};
 
 use crate::query::{QueryError, QuerySpec, select_pairs};

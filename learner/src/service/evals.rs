@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
-use reed_common::wire::{EvalRequest, EvalResult, PolicyUpdate, Refusal};
+use reed_net::wire::{EvalRequest, EvalResult, PolicyUpdate, Refusal};
 
 use super::LiveActors;
 

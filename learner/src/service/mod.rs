@@ -19,15 +19,15 @@ use std::time::{Duration, Instant};
 use reed_common::config::RunConfig;
 use reed_common::keys::RunKeys;
 use reed_common::runlog::{ActorTally, MetricsLine, Preferences, files};
-use reed_common::session::{
+use reed_envs::TaskSizes;
+use reed_net::session::{
     DropCounter, Session, SessionError, control_publisher, decode_sample, fifo_subscriber, liveliness_subscriber,
     liveliness_token, put,
 };
-use reed_common::wire::{
+use reed_net::wire::{
     EvalRequest, EvalResult, Join, Pace, PolicyUpdate, Refusal, TeacherAnswer, TeacherQuery, TransitionBatch,
     WireError, encode,
 };
-use reed_envs::TaskSizes;
 use zenoh::Wait;
 use zenoh::qos::Priority;
 use zenoh::sample::SampleKind;
@@ -168,7 +168,7 @@ type Publisher = zenoh::pubsub::Publisher<'static>;
 
 /// What the learner listens on and sends to, declared once for the run (dropped with it).
 /// A message for one actor: it goes on that actor's own key.
-trait ForActor: reed_common::wire::Message {
+trait ForActor: reed_net::wire::Message {
     fn actor(&self) -> &str;
 }
 impl ForActor for Pace {
@@ -184,7 +184,7 @@ impl ForActor for EvalRequest {
 
 /// What the learner sends each actor on that actor's own key (`pace/<id>`,
 /// `eval/request/<id>`), which in a run with credentials only that actor may read
-/// (`reed_common::trust`): no actor learns another's incarnation or answers its evaluations.
+/// (`reed_net::trust`): no actor learns another's incarnation or answers its evaluations.
 struct ToActors {
     session: Session,
     keys: RunKeys,
@@ -244,7 +244,7 @@ impl Endpoints {
             .map_err(zerr)?;
         // What the run is, for actors started without `--task`.
         let d = core.dims();
-        let info = reed_common::wire::encode(&reed_common::wire::RunInfo {
+        let info = reed_net::wire::encode(&reed_net::wire::RunInfo {
             task: core.task().as_str().to_string(),
             obs_dim: d.obs_dim as u32,
             act_dim: d.act_dim as u32,
@@ -685,7 +685,7 @@ impl<'a> LearnerService<'a> {
         Ok(self.summary)
     }
 
-    fn decode<M: reed_common::wire::Message>(&mut self, sample: &zenoh::sample::Sample) -> Option<M> {
+    fn decode<M: reed_net::wire::Message>(&mut self, sample: &zenoh::sample::Sample) -> Option<M> {
         let t0 = Instant::now();
         let m = decode_sample::<M>(sample, &self.drops);
         self.summary.transport_s += t0.elapsed().as_secs_f64();

@@ -6,8 +6,8 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::{Duration, Instant};
 
-use reed_common::wire::{Join, Pace, Refusal, TransitionBatch};
 use reed_envs::{TaskName, TaskSizes};
+use reed_net::wire::{Join, Pace, Refusal, TransitionBatch};
 
 use super::LiveActors;
 

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use reed_common::Label;
-use reed_common::wire::{TeacherAnswer, TeacherQuery, encode};
+use reed_net::wire::{TeacherAnswer, TeacherQuery, encode};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, thiserror::Error)]
@@ -353,7 +353,7 @@ impl LabelBook {
                 let who: std::collections::BTreeSet<&str> =
                     r.labels.iter().flatten().map(|g| g.labeller.as_str()).collect();
                 let mut teacher = format!("human:{}", who.iter().copied().collect::<Vec<_>>().join(","));
-                if teacher.chars().count() > reed_common::wire::MAX_TEACHER_NAME {
+                if teacher.chars().count() > reed_net::wire::MAX_TEACHER_NAME {
                     teacher = format!("human:{} labellers", who.len());
                 }
                 let a = TeacherAnswer { id, teacher, labels };
@@ -414,7 +414,7 @@ fn unix_ms() -> u128 {
 
 #[cfg(test)]
 mod tests {
-    use reed_common::wire::QuerySegment;
+    use reed_net::wire::QuerySegment;
 
     use super::*;
 

@@ -17,11 +17,11 @@ use std::time::{Duration, Instant};
 
 pub use book::{BookError, LabelBook, Progress, fingerprint};
 use reed_common::keys::RunKeys;
-use reed_common::session::{
+use reed_envs::{Kinematics, TaskName};
+use reed_net::session::{
     DropCounter, Session, SessionError, data_publisher, decode_sample, fifo_subscriber, liveliness_token, put,
 };
-use reed_common::wire::TeacherQuery;
-use reed_envs::{Kinematics, TaskName};
+use reed_net::wire::TeacherQuery;
 use zenoh::Wait;
 
 #[derive(Debug, thiserror::Error)]
@@ -137,7 +137,7 @@ fn pair_payloads(q: &TeacherQuery, fp: &str, kin: &mut Kinematics) -> Result<Vec
     let nq = q.qpos_dim as usize;
     let round4 = |x: f64| (x * 1e4).round() / 1e4;
     let segment =
-        |s: &reed_common::wire::QuerySegment, kin: &mut Kinematics| -> Result<SegmentFrames, reed_envs::EnvError> {
+        |s: &reed_net::wire::QuerySegment, kin: &mut Kinematics| -> Result<SegmentFrames, reed_envs::EnvError> {
             let mut out = SegmentFrames { frames: Vec::with_capacity(s.rewards.len()), follow: Vec::new() };
             let mut qpos = vec![0.0; nq];
             for row in s.qpos.chunks_exact(nq) {

@@ -22,8 +22,8 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::keys::{KeyError, RunKeys};
 use crate::wire::MAX_PAYLOAD;
+use reed_common::keys::{KeyError, RunKeys};
 
 /// The zenoh user of actor `id`.
 pub fn actor_user(id: &str) -> String {

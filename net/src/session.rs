@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use serde::{Deserialize, Serialize};
+use reed_common::transport::{Mode, TransportConfig};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
@@ -34,45 +34,27 @@ fn zerr(e: impl std::fmt::Display) -> SessionError {
     SessionError::Zenoh(e.to_string())
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    #[default]
-    Peer,
-    Client,
-    Router,
-}
+/// `wait_before_close` when neither the config nor its zenoh file sets it: ten minutes.
+const WAIT_BEFORE_CLOSE_US: u64 = 600_000_000;
 
-/// How a process joins the zenoh network (`[transport]` in a run config; each binary can
-/// override it with `--listen`, `--connect`, `--mode` and `--zenoh-config`). What is absent
-/// here comes from the `zenoh_config` file if one is given, else from reed's defaults: peer
-/// mode, no multicast scouting, `wait_before_close` of ten minutes.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TransportConfig {
-    /// peer (default: sessions reach each other directly) or client (through a zenoh router).
-    pub mode: Option<Mode>,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
-    #[serde(default)]
-    pub listen: Vec<String>,
-    /// Endpoints to connect to (the learner, or a router).
-    #[serde(default)]
-    pub connect: Vec<String>,
-    /// Find peers on the LAN by multicast (default: off; endpoints are given).
-    pub multicast_scouting: Option<bool>,
-    /// A zenoh JSON5 config file applied first (TLS certificates, user/password auth; see
-    /// `deploy/multihost/`); the keys above override it.
-    pub zenoh_config: Option<String>,
-    /// Microseconds a `Block` publisher waits on a stalled link before zenoh closes it.
-    pub wait_before_close_us: Option<u64>,
-}
-
-impl TransportConfig {
-    const WAIT_BEFORE_CLOSE_US: u64 = 600_000_000;
-
+/// A [`TransportConfig`] as zenoh takes it: its config, the user it logs in as, whether it
+/// refuses strangers, and the session it opens.
+pub trait Zenoh {
     /// The user this transport logs in as (`transport/auth/usrpwd/user` of its zenoh config
     /// file), if any.
-    pub fn user(&self) -> Result<Option<String>, SessionError> {
+    fn user(&self) -> Result<Option<String>, SessionError>;
+    /// Whether a session of this transport refuses strangers: in client mode (connecting to
+    /// a router, which does the checking) it logs in with a password or a client
+    /// certificate; otherwise (it listens) it accepts only the users of a dictionary and has
+    /// access control on (`reed-learner credentials` writes such a config).
+    fn secured(&self) -> Result<bool, SessionError>;
+    /// The zenoh config: its file's (if any), with this transport's keys and reed's rules over it.
+    fn zenoh(&self) -> Result<zenoh::Config, SessionError>;
+    fn open(&self) -> Result<Session, SessionError>;
+}
+
+impl Zenoh for TransportConfig {
+    fn user(&self) -> Result<Option<String>, SessionError> {
         let c = self.zenoh()?;
         Ok(c.get_json("transport/auth/usrpwd/user")
             .ok()
@@ -80,11 +62,7 @@ impl TransportConfig {
             .filter(|u| u != "null"))
     }
 
-    /// Whether a session of this transport refuses strangers: in client mode (connecting to
-    /// a router, which does the checking) it logs in with a password or a client
-    /// certificate; otherwise (it listens) it accepts only the users of a dictionary and has
-    /// access control on (`reed-learner credentials` writes such a config).
-    pub fn secured(&self) -> Result<bool, SessionError> {
+    fn secured(&self) -> Result<bool, SessionError> {
         let c = self.zenoh()?;
         let is = |key: &str, want: &str| c.get_json(key).is_ok_and(|v| v.trim_matches('"') == want);
         let set = |key: &str| c.get_json(key).is_ok_and(|v| v != "null");
@@ -95,7 +73,7 @@ impl TransportConfig {
         })
     }
 
-    pub fn zenoh(&self) -> Result<zenoh::Config, SessionError> {
+    fn zenoh(&self) -> Result<zenoh::Config, SessionError> {
         let file = self.zenoh_config.is_some();
         let mut c = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path)
@@ -162,7 +140,7 @@ impl TransportConfig {
                 }
             }
         }
-        if let Some(w) = self.wait_before_close_us.or((!file).then_some(Self::WAIT_BEFORE_CLOSE_US)) {
+        if let Some(w) = self.wait_before_close_us.or((!file).then_some(WAIT_BEFORE_CLOSE_US)) {
             set(
                 &mut c,
                 "wait_before_close_us",
@@ -173,7 +151,7 @@ impl TransportConfig {
         Ok(c)
     }
 
-    pub fn open(&self) -> Result<Session, SessionError> {
+    fn open(&self) -> Result<Session, SessionError> {
         zenoh::open(self.zenoh()?).wait().map_err(|e| SessionError::Open(e.to_string()))
     }
 }

@@ -10,7 +10,9 @@
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::{Label, PROTOCOL_VERSION};
+use reed_common::Label;
+
+use crate::PROTOCOL_VERSION;
 
 const MAGIC: [u8; 2] = *b"RD";
 /// The largest payload accepted: a policy of 2×1024 units is ~8 MB of f32s; 64 MiB leaves room
