@@ -9,7 +9,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use reed_common::config::RunConfig;
 use reed_common::policy::Policy;
-use reed_envs::{Kinematics, TaskName};
+use reed_envs::Kinematics;
 
 use crate::service::evaluate;
 
@@ -30,7 +30,7 @@ struct Episode {
 pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>) -> Result<()> {
     let cfg = RunConfig::from_file(&run.join("config.toml"))
         .with_context(|| format!("--policy {}: not a run directory reed can read", run.display()))?;
-    let task: TaskName = cfg.task.parse()?;
+    let task = cfg.task;
     let weights = run.join("actor.safetensors");
     let bytes = std::fs::read(&weights).with_context(|| format!("reading {}", weights.display()))?;
     let policy = Policy::from_safetensors(&bytes).with_context(|| weights.display().to_string())?;

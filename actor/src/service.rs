@@ -189,7 +189,7 @@ pub fn ask_task(session: &Session, keys: &RunKeys, wait: Duration) -> Result<Tas
                 if let Ok(sample) = reply.result()
                     && let Some(info) = decode_sample::<RunInfo>(sample, &drops)
                 {
-                    let task = info.task.parse::<TaskName>()?;
+                    let task = info.task.parse::<TaskName>().map_err(reed_envs::EnvError::from)?;
                     tracing::info!(task = task.as_str(), "the learner's task");
                     return Ok(task);
                 }

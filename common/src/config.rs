@@ -1,6 +1,7 @@
 //! The run configuration: one TOML file per run, every key known (an unknown or misspelt key
 //! fails at start, naming it), defaults from the paper's tables.
 
+use reed_task::TaskName;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, thiserror::Error)]
@@ -374,8 +375,8 @@ pub struct PpoSection {
 pub struct RunConfig {
     /// The run directory's name: `runs/<name>/`.
     pub name: String,
-    /// walker-walk, cheetah-run, quadruped-walk or point-mass-reach.
-    pub task: String,
+    /// walker-walk, cheetah-run, quadruped-walk, point-mass-reach, button-press or sweep-into.
+    pub task: TaskName,
     /// Seeds the envs, the networks' initialisation and every draw of the run.
     #[serde(default)]
     pub seed: u32,

@@ -13,6 +13,8 @@
 use std::fmt;
 use std::str::FromStr;
 
+use reed_task::TaskName;
+
 use crate::config::{
     Algorithm, DeviceConfig, DeviceKind, PebbleSection, PpoSection, ReedSection, RewardNet, RewardSource, RunConfig,
     SacSection, Sampler, SprObjective,
@@ -72,9 +74,9 @@ pub enum Method {
 
 pub const SCALES: [(&str, Scale); 4] =
     [("paper", Scale::Paper), ("long", Scale::Long), ("quick", Scale::Quick), ("tiny", Scale::Tiny)];
-pub const TASKS: [&str; 5] = ["walker-walk", "cheetah-run", "quadruped-walk", "button-press", "sweep-into"];
-/// The Meta-World tasks among them.
-pub const METAWORLD_TASKS: [&str; 2] = ["button-press", "sweep-into"];
+/// The tasks with presets: DeepMind Control's three and Meta-World's two.
+pub const TASKS: [TaskName; 5] =
+    [TaskName::WalkerWalk, TaskName::CheetahRun, TaskName::QuadrupedWalk, TaskName::ButtonPress, TaskName::SweepInto];
 pub const METHODS: [(&str, Method); 9] = [
     ("sac", Method::Sac),
     ("pebble", Method::Pebble),
@@ -92,8 +94,8 @@ pub const FEEDBACK: [usize; 5] = [1000, 500, 200, 100, 50];
 pub const FEEDBACK_METAWORLD: [usize; 4] = [20_000, 10_000, 5000, 2500];
 
 /// The feedback amounts a task's presets offer.
-pub fn feedback_amounts(task: &str) -> &'static [usize] {
-    if METAWORLD_TASKS.contains(&task) { &FEEDBACK_METAWORLD } else { &FEEDBACK }
+pub fn feedback_amounts(task: TaskName) -> &'static [usize] {
+    if task.is_metaworld() { &FEEDBACK_METAWORLD } else { &FEEDBACK }
 }
 /// B-Pref's six scripted teachers.
 pub const TEACHERS: [&str; 6] = {
@@ -163,7 +165,7 @@ impl fmt::Display for Method {
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct Preset {
     pub scale: Scale,
-    pub task: &'static str,
+    pub task: TaskName,
     pub method: Method,
     /// `(feedback amount, teacher)`; `None` for SAC.
     pub feedback: Option<(usize, &'static str)>,
@@ -186,7 +188,7 @@ impl FromStr for Preset {
             return Err(PresetError::Shape(name.to_string()));
         }
         let scale = pick(name, "scale", parts[0], &SCALES)?;
-        let task = pick(name, "task", parts[1], &TASKS.map(|t| (t, t)))?;
+        let task = pick(name, "task", parts[1], &TASKS.map(|t| (t.as_str(), t)))?;
         let method = pick(name, "method", parts[2], &METHODS)?;
         let feedback = match (&parts[3..], method.is_baseline()) {
             ([], true) => None,
@@ -308,7 +310,7 @@ impl Preset {
         let pebble = self.pebble(num_unsup_steps, num_interact, rounds, 3e-4);
         RunConfig {
             name: self.run_name(),
-            task: self.task.to_string(),
+            task: self.task,
             seed: 0,
             reward: if self.feedback.is_some() { RewardSource::Learned } else { RewardSource::True },
             reward_model: None,
@@ -377,19 +379,19 @@ impl Preset {
     }
 
     fn metaworld(&self) -> bool {
-        METAWORLD_TASKS.contains(&self.task)
+        self.task.is_metaworld()
     }
 
     /// Table 4's total steps: 1M for quadruped and sweep-into, 500k the others.
     fn paper_steps(&self) -> u64 {
-        if matches!(self.task, "quadruped-walk" | "sweep-into") { 1_000_000 } else { 500_000 }
+        if matches!(self.task, TaskName::QuadrupedWalk | TaskName::SweepInto) { 1_000_000 } else { 500_000 }
     }
 
     /// Table 5's K: 30k quadruped, 5k Meta-World, 20k walker and cheetah.
     fn paper_interact(&self) -> u64 {
         match self.task {
-            "quadruped-walk" => 30_000,
-            t if METAWORLD_TASKS.contains(&t) => 5000,
+            TaskName::QuadrupedWalk => 30_000,
+            t if t.is_metaworld() => 5000,
             _ => 20_000,
         }
     }
@@ -479,7 +481,7 @@ impl Preset {
         let pebble = self.pebble(num_unsup_steps, num_interact, rounds, if mw { 3e-4 } else { 5e-4 });
         RunConfig {
             name: self.run_name(),
-            task: self.task.to_string(),
+            task: self.task,
             seed: 0,
             reward: if self.feedback.is_some() { RewardSource::Learned } else { RewardSource::True },
             reward_model: None,

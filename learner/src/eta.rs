@@ -728,7 +728,7 @@ mod tests {
     fn the_presets_schedules() {
         let of = |preset: &str| {
             let cfg = preset.parse::<reed_common::presets::Preset>().unwrap().config();
-            Schedule::of(&cfg, cfg.task.parse().unwrap(), 0)
+            Schedule::of(&cfg, cfg.task, 0)
         };
         let start = RunPosition { step: 0, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
         let tiny = of("tiny/cheetah-run/reed-contrastive/50/oracle");

@@ -121,7 +121,7 @@ fn try_main() -> Result<()> {
         } => {
             reed_common::init_logging();
             let cfg = run.resolve()?;
-            let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
+            let task = cfg.task;
             // The learner reads the task's sizes (a static table); it never steps an env.
             let dims = task.sizes();
             let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
@@ -242,7 +242,7 @@ fn try_main() -> Result<()> {
         Command::Resolve { run } => {
             reed_common::end_quietly_when_stdout_closes();
             let cfg = run.resolve()?;
-            let task: reed_envs::TaskName = cfg.task.parse().context("config `task`")?;
+            let task = cfg.task;
             let sizes = task.sizes();
             let full = reed_learner::resolve::resolved(&cfg, task, sizes.obs_dim, sizes.act_dim);
             print!("{}", full.to_documented_toml());

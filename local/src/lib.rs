@@ -18,7 +18,7 @@ use reed_common::config::{Algorithm, RewardSource, RunConfig};
 use reed_common::fmt_duration;
 use reed_common::policy::Policy;
 use reed_common::runlog::files;
-use reed_envs::{Env, TaskName};
+use reed_envs::Env;
 use reed_learner::core::checkpoint::Unverified;
 use reed_learner::core::{CoreError, Due, LearnerCore, Proceed};
 use reed_learner::eta::{Evaluations, RunEta};
@@ -194,7 +194,7 @@ impl<'a> SacRun<'a> {
         resuming: Option<Unverified>,
         progress: bool,
     ) -> Result<SacRun<'a>, LocalError> {
-        let task: TaskName = cfg.task.parse()?;
+        let task = cfg.task;
         let dims = task.sizes();
         // The scripted teacher answers again: labels after the checkpoint are asked afresh.
         let mut core = match resuming {
@@ -503,7 +503,7 @@ struct PpoRun<'a> {
 
 impl<'a> PpoRun<'a> {
     fn open(cfg: &'a RunConfig, out_dir: &Path, progress: bool) -> Result<PpoRun<'a>, LocalError> {
-        let task: TaskName = cfg.task.parse()?;
+        let task = cfg.task;
         let eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
         let sizes = task.sizes();
         let core = LearnerCore::new(cfg, sizes, out_dir)?;

@@ -285,7 +285,7 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Collected, ReportError> {
         let (diagnostics, commit, answered_by) = run_meta(&run);
         out.runs.push(RunResult {
             name: cfg.name.clone(),
-            task: cfg.task.clone(),
+            task: cfg.task.to_string(),
             method: Method::of(&cfg),
             feedback: pebble.map(|p| p.max_feedback),
             // Who answered, where the run says (a `--human` run of an oracle preset is a

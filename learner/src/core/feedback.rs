@@ -284,7 +284,7 @@ pub fn load_reward_model(
     let Some(p) = src.pebble.as_ref().filter(|_| src.reward == RewardSource::Learned) else {
         return Err(model_err(&cfg_path, "that run learned no reward model (no [pebble] with reward = \"learned\")"));
     };
-    if src.task != task.as_str() {
+    if src.task != task {
         return Err(model_err(&cfg_path, format!("its reward model is for {}, this run is {task}", src.task)));
     }
     let mut ens = RewardEnsemble::new(reward_config(p, task, dims.obs_dim, dims.act_dim), device);

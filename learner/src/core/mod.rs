@@ -186,7 +186,7 @@ impl LearnerCore {
         lock: RunLock,
         resuming: bool,
     ) -> Result<LearnerCore, CoreError> {
-        let task: TaskName = cfg.task.parse()?;
+        let task = cfg.task;
         if let Some(p) = &cfg.pebble
             && p.segment > dims.episode_len
         {
