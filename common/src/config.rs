@@ -30,12 +30,21 @@ pub enum ConfigError {
 /// A command line's duration in seconds (`--query-timeout-s 30`): finite, not negative, at
 /// most a week — as a clap `value_parser`, so a bad value is refused naming the flag instead
 /// of panicking in `Duration::from_secs_f64`.
-pub fn parse_seconds(text: &str) -> Result<f64, String> {
-    let s: f64 = text.trim().parse().map_err(|_| format!("`{text}` is not a number of seconds"))?;
+pub fn parse_seconds(text: &str) -> Result<f64, SecondsError> {
+    let s: f64 = text.trim().parse().map_err(|_| SecondsError::NotANumber(text.to_string()))?;
     if !(s.is_finite() && (0.0..=604_800.0).contains(&s)) {
-        return Err(format!("{text} s: must be a finite number of seconds in [0, 604800]"));
+        return Err(SecondsError::OutOfRange(text.to_string()));
     }
     Ok(s)
+}
+
+/// Why a command line's duration is refused ([`parse_seconds`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SecondsError {
+    #[error("`{0}` is not a number of seconds")]
+    NotANumber(String),
+    #[error("{0} s: must be a finite number of seconds in [0, 604800]")]
+    OutOfRange(String),
 }
 
 /// Which reward SAC trains on.

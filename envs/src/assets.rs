@@ -24,21 +24,38 @@ struct Edit {
     with: String,
 }
 
-fn find<'a, 'i>(doc: &'a roxmltree::Document<'i>, tag: &str, name: &str) -> Result<roxmltree::Node<'a, 'i>, String> {
+/// Why dm_control's quadruped model could not be made from the suite's XML.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelEditError {
+    #[error("quadruped.xml is not UTF-8: {0}")]
+    Utf8(#[from] std::str::Utf8Error),
+    #[error("quadruped.xml: {0}")]
+    Xml(#[from] roxmltree::Error),
+    #[error("quadruped.xml has no <{tag} name=\"{name}\">")]
+    Missing { tag: &'static str, name: &'static str },
+    #[error("quadruped.xml: the floor geom has no size")]
+    FloorSize,
+}
+
+fn find<'a, 'i>(
+    doc: &'a roxmltree::Document<'i>,
+    tag: &'static str,
+    name: &'static str,
+) -> Result<roxmltree::Node<'a, 'i>, ModelEditError> {
     doc.descendants()
         .find(|n| n.has_tag_name(tag) && n.attribute("name") == Some(name))
-        .ok_or_else(|| format!("quadruped.xml has no <{tag} name=\"{name}\">"))
+        .ok_or(ModelEditError::Missing { tag, name })
 }
 
 /// dm_control's `quadruped.make_model(floor_size, terrain=False, rangefinders=False,
 /// walls_and_ball=False)`: set the floor size; remove the walls, the ball body (with its joint,
 /// geom and light), the target site, the terrain geom and every rangefinder sensor.
-pub fn quadruped_model(floor_size: f64) -> Result<String, String> {
-    let text = std::str::from_utf8(QUADRUPED_XML).map_err(|e| e.to_string())?;
-    let doc = roxmltree::Document::parse(text).map_err(|e| format!("quadruped.xml: {e}"))?;
+pub fn quadruped_model(floor_size: f64) -> Result<String, ModelEditError> {
+    let text = std::str::from_utf8(QUADRUPED_XML)?;
+    let doc = roxmltree::Document::parse(text)?;
     let mut edits = Vec::new();
     let floor = find(&doc, "geom", "floor")?;
-    let size = floor.attributes().find(|a| a.name() == "size").ok_or("quadruped.xml: floor geom has no size")?;
+    let size = floor.attributes().find(|a| a.name() == "size").ok_or(ModelEditError::FloorSize)?;
     // Python formats the float with repr, e.g. 10.0 -> "10.0".
     edits.push(Edit { range: size.range_value(), with: format!("{floor_size:?} {floor_size:?} .5") });
     let mut remove = |n: roxmltree::Node| edits.push(Edit { range: n.range(), with: String::new() });

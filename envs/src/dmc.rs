@@ -292,7 +292,7 @@ impl DmcTask for Quadruped {
 
     fn load(&self) -> Result<Physics, PhysicsError> {
         let xml = assets::quadruped_model(Self::FLOOR_SIZE)
-            .map_err(|reason| PhysicsError::Load { name: "quadruped.xml".into(), reason })?;
+            .map_err(|reason| PhysicsError::Load { name: "quadruped.xml".into(), reason: reason.to_string() })?;
         Physics::from_xml_files("quadruped.xml", &suite_files(("quadruped.xml", xml.as_bytes())))
     }
 

@@ -27,7 +27,8 @@ fn main() {
     let _ = std::fs::remove_dir_all(&dir);
     let cfg = "paper/walker-walk/sac".parse::<Preset>().expect("a preset").config();
     let sizes = TaskName::WalkerWalk.sizes();
-    let mut core = LearnerCore::new(&cfg, sizes.into(), &dir).expect("a core");
+    // (Before `EnvDims` went, at b4decb2 for the "before" figure: `sizes.into()`.)
+    let mut core = LearnerCore::new(&cfg, sizes, &dir).expect("a core");
     let (o, a, q) = (sizes.obs_dim, sizes.act_dim, sizes.nq);
     let (obs, action, qpos) = (vec![0.25f32; o], vec![0.5f32; a], vec![0.1f32; q]);
     let steps = cfg.num_train_steps;

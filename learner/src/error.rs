@@ -23,6 +23,8 @@ pub enum CoreError {
     RewardModel { path: PathBuf, reason: String },
     #[error("config: `{field}`: {reason}")]
     Config { field: &'static str, reason: String },
+    #[error("config: `pebble.initial_preferences`: {0}")]
+    InitialPreferences(#[source] crate::pebble::prefs::PrefsError),
     #[error("run directory: {0}")]
     Lock(#[from] crate::run_dir::LockError),
     /// A loss or a parameter left the finite numbers: nothing after it can be trusted, and

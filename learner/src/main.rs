@@ -210,7 +210,7 @@ fn try_main() -> Result<()> {
             Ok(())
         }
         Command::ExportPrefs { run, out } => {
-            let n = reed_learner::pebble::prefs::export(&run, &out).map_err(anyhow::Error::msg)?;
+            let n = reed_learner::pebble::prefs::export(&run, &out)?;
             eprintln!("{n} labelled pairs of {} in {}", run.display(), out.display());
             Ok(())
         }

@@ -231,19 +231,33 @@ pub fn tensors_to_safetensors(
     safetensors::serialize(views, metadata)
 }
 
+/// Why safetensors bytes do not load into a network.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error("not safetensors: {0}")]
+    Format(#[from] safetensors::SafeTensorError),
+    #[error("{given} tensors given, the network has {network}")]
+    Count { given: usize, network: usize },
+    #[error("missing tensor '{0}'")]
+    Missing(String),
+    #[error("'{name}': {dtype:?} {shape:?}, want F32 {want:?}")]
+    Shape { name: String, dtype: safetensors::Dtype, shape: Vec<usize>, want: Vec<usize> },
+}
+
 /// Loads safetensors bytes written by [`to_safetensors`] (or by PyTorch) into `vs`.
-pub fn load_safetensors(vs: &mut nn::VarStore, bytes: &[u8]) -> Result<(), String> {
-    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+pub fn load_safetensors(vs: &mut nn::VarStore, bytes: &[u8]) -> Result<(), WeightsError> {
+    let st = safetensors::SafeTensors::deserialize(bytes)?;
     let vars = vs.variables();
     if st.len() != vars.len() {
-        return Err(format!("{} tensors given, the network has {}", st.len(), vars.len()));
+        return Err(WeightsError::Count { given: st.len(), network: vars.len() });
     }
     tch::no_grad(|| {
         for (name, mut var) in vars {
-            let view = st.tensor(&name).map_err(|_| format!("missing tensor '{name}'"))?;
+            let view = st.tensor(&name).map_err(|_| WeightsError::Missing(name.clone()))?;
             let want: Vec<usize> = var.size().iter().map(|&d| d as usize).collect();
             if view.shape() != want.as_slice() || view.dtype() != safetensors::Dtype::F32 {
-                return Err(format!("'{name}': {:?} {:?}, want F32 {:?}", view.dtype(), view.shape(), want));
+                let (dtype, shape) = (view.dtype(), view.shape().to_vec());
+                return Err(WeightsError::Shape { name, dtype, shape, want });
             }
             let values: Vec<f32> =
                 view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();

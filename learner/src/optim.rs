@@ -153,15 +153,18 @@ impl Optim {
     }
 
     /// Restores what [`Optim::state`] produced; a missing or misshapen entry is an error.
-    pub fn load_state(&mut self, state: &[(String, Tensor)]) -> Result<(), String> {
-        let get = |k: &str| state.iter().find(|(n, _)| n == k).map(|(_, t)| t).ok_or_else(|| format!("no `{k}`"));
+    pub fn load_state(&mut self, state: &[(String, Tensor)]) -> Result<(), OptimStateError> {
+        let get = |k: &str| {
+            state.iter().find(|(n, _)| n == k).map(|(_, t)| t).ok_or_else(|| OptimStateError::Missing(k.into()))
+        };
         self.t = get("t")?.to_kind(Kind::Int64).int64_value(&[0]);
         if let Rule::Adam { .. } = self.rule {
             for (i, (name, p)) in self.params.iter().enumerate() {
                 for (store, prefix) in [(&mut self.m, "m"), (&mut self.v, "v")] {
                     let src = get(&format!("{prefix}.{name}"))?;
                     if src.size() != p.size() {
-                        return Err(format!("`{prefix}.{name}` is {:?}, the parameter {:?}", src.size(), p.size()));
+                        let key = format!("{prefix}.{name}");
+                        return Err(OptimStateError::Shape { key, saved: src.size(), param: p.size() });
                     }
                     tch::no_grad(|| store[i].copy_(&src.to_device(p.device()).to_kind(p.kind())));
                 }
@@ -169,6 +172,15 @@ impl Optim {
         }
         Ok(())
     }
+}
+
+/// Why an optimiser's saved state does not fit it.
+#[derive(Debug, thiserror::Error)]
+pub enum OptimStateError {
+    #[error("no `{0}`")]
+    Missing(String),
+    #[error("`{key}` is {saved:?}, the parameter {param:?}")]
+    Shape { key: String, saved: Vec<i64>, param: Vec<i64> },
 }
 
 /// `p ← p − lr·g` in place: [`Optim`]'s SGD element by element in f32.

@@ -17,6 +17,21 @@ pub enum ReplayError {
     Segment { episode: u64, start: usize, len: usize, episode_len: usize },
     #[error("episode {0} is no longer (or not yet entirely) in the buffer")]
     EpisodeGone(u64),
+    /// A decoded buffer (a checkpoint's) that contradicts itself ([`ReplayBuffer::validate`]).
+    #[error("the replay buffer's capacity is 0")]
+    NoCapacity,
+    #[error("the replay buffer holds {obs}-dim observations and {act}-dim actions, the task {task_obs} and {task_act}")]
+    TaskSizes { obs: usize, act: usize, task_obs: usize, task_act: usize },
+    #[error("replay column `{name}` has {len} values, not {capacity} × {width}")]
+    ColumnLength { name: &'static str, len: usize, capacity: usize, width: usize },
+    #[error("replay column `{name}` holds {value} at {index}")]
+    NonFinite { name: &'static str, value: f32, index: usize },
+    #[error("replay episode {0} is malformed")]
+    MalformedEpisode(u64),
+    #[error("replay episode {0} reaches outside the stored transitions")]
+    EpisodeOutside(u64),
+    #[error("an open replay episode reaches past the transitions added")]
+    OpenEpisodeOutside,
 }
 
 /// One transition as an actor reports it.
@@ -128,16 +143,14 @@ impl ReplayBuffer {
     /// dimensions: every column `capacity` rows long, every kept episode's steps inside the
     /// stored window. A corrupted file that still decodes fails here, not as an index panic
     /// or a `% 0` later.
-    pub fn validate(&self, obs_dim: usize, act_dim: usize) -> Result<(), String> {
+    pub fn validate(&self, obs_dim: usize, act_dim: usize) -> Result<(), ReplayError> {
         let c = self.capacity;
         if c == 0 {
-            return Err("the replay buffer's capacity is 0".into());
+            return Err(ReplayError::NoCapacity);
         }
         if (self.obs_dim, self.act_dim) != (obs_dim, act_dim) {
-            return Err(format!(
-                "the replay buffer holds {}-dim observations and {}-dim actions, the task {obs_dim} and {act_dim}",
-                self.obs_dim, self.act_dim
-            ));
+            let (obs, act) = (self.obs_dim, self.act_dim);
+            return Err(ReplayError::TaskSizes { obs, act, task_obs: obs_dim, task_act: act_dim });
         }
         let columns = [
             ("obs", self.obs.len(), obs_dim),
@@ -150,7 +163,7 @@ impl ReplayBuffer {
         ];
         for (name, len, width) in columns {
             if c.checked_mul(width) != Some(len) {
-                return Err(format!("replay column `{name}` has {len} values, not {c} × {width}"));
+                return Err(ReplayError::ColumnLength { name, len, capacity: c, width });
             }
         }
         let values: [(&str, &[f32]); 7] = [
@@ -163,21 +176,21 @@ impl ReplayBuffer {
             ("qpos", &self.qpos),
         ];
         for (name, v) in values {
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return Err(format!("replay column `{name}` holds {} at {i}", v[i]));
+            if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+                return Err(ReplayError::NonFinite { name, value: v[index], index });
             }
         }
         let oldest = self.added.saturating_sub(c as u64);
         for e in &self.episodes {
             if e.len == 0 || e.steps.as_ref().is_some_and(|s| s.len() != e.len) {
-                return Err(format!("replay episode {} is malformed", e.id));
+                return Err(ReplayError::MalformedEpisode(e.id));
             }
             if (0..e.len).map(|k| e.global(k)).any(|g| g < oldest || g >= self.added) {
-                return Err(format!("replay episode {} reaches outside the stored transitions", e.id));
+                return Err(ReplayError::EpisodeOutside(e.id));
             }
         }
         if self.open.values().flatten().any(|&g| g >= self.added) {
-            return Err("an open replay episode reaches past the transitions added".into());
+            return Err(ReplayError::OpenEpisodeOutside);
         }
         Ok(())
     }

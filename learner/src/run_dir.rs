@@ -83,34 +83,54 @@ pub enum Manifest {
     Absent,
 }
 
+/// Why a checkpoint's files are not what its manifest vouches for.
+#[derive(Debug, thiserror::Error)]
+pub enum ManifestError {
+    #[error("reading {MANIFEST}: {0}")]
+    Read(#[source] std::io::Error),
+    #[error("{MANIFEST}: malformed line {0:?}")]
+    Malformed(String),
+    #[error("{MANIFEST}: names a file outside the checkpoint: {0:?}")]
+    Outside(String),
+    #[error("{name}: {source}")]
+    File { name: String, source: std::io::Error },
+    #[error("{name} is {got} bytes, the manifest says {want}")]
+    Length { name: String, got: u64, want: u64 },
+    #[error("{0} does not match its SHA-256 in the manifest (corrupted)")]
+    Digest(String),
+    #[error("{MANIFEST} lists no file")]
+    Empty,
+}
+
 /// Checks every file `dir/MANIFEST` lists; the first mismatch, naming the file, is the error.
-pub fn verify_manifest(dir: &Path) -> Result<Manifest, String> {
+pub fn verify_manifest(dir: &Path) -> Result<Manifest, ManifestError> {
     let text = match std::fs::read_to_string(dir.join(MANIFEST)) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Manifest::Absent),
-        Err(e) => return Err(format!("reading {MANIFEST}: {e}")),
+        Err(e) => return Err(ManifestError::Read(e)),
     };
     let mut listed = 0;
     for line in text.lines() {
         let mut parts = line.splitn(3, ' ');
         let (Some(hex), Some(len), Some(name)) = (parts.next(), parts.next(), parts.next()) else {
-            return Err(format!("{MANIFEST}: malformed line {line:?}"));
+            return Err(ManifestError::Malformed(line.to_string()));
         };
-        let len: u64 = len.parse().map_err(|_| format!("{MANIFEST}: malformed length in {line:?}"))?;
+        let want: u64 = len.parse().map_err(|_| ManifestError::Malformed(line.to_string()))?;
         if name.contains('/') || name.contains("..") {
-            return Err(format!("{MANIFEST}: names a file outside the checkpoint: {name:?}"));
+            return Err(ManifestError::Outside(name.to_string()));
         }
-        let (got_hex, got_len) = digest(&dir.join(name)).map_err(|e| format!("{name}: {e}"))?;
-        if got_len != len {
-            return Err(format!("{name} is {got_len} bytes, the manifest says {len}"));
+        let (got_hex, got) =
+            digest(&dir.join(name)).map_err(|source| ManifestError::File { name: name.to_string(), source })?;
+        if got != want {
+            return Err(ManifestError::Length { name: name.to_string(), got, want });
         }
         if got_hex != hex {
-            return Err(format!("{name} does not match its SHA-256 in the manifest (corrupted)"));
+            return Err(ManifestError::Digest(name.to_string()));
         }
         listed += 1;
     }
     if listed == 0 {
-        return Err(format!("{MANIFEST} lists no file"));
+        return Err(ManifestError::Empty);
     }
     Ok(Manifest::Verified)
 }
@@ -132,20 +152,20 @@ mod tests {
         let d = scratch("manifest");
         std::fs::write(d.join("a.bin"), vec![7u8; 5000]).unwrap();
         std::fs::write(d.join("b.bin"), b"state").unwrap();
-        assert_eq!(verify_manifest(&d), Ok(Manifest::Absent));
+        assert_eq!(verify_manifest(&d).unwrap(), Manifest::Absent);
         write_manifest(&d, &["a.bin", "b.bin"]).unwrap();
-        assert_eq!(verify_manifest(&d), Ok(Manifest::Verified));
+        assert_eq!(verify_manifest(&d).unwrap(), Manifest::Verified);
         let mut bytes = std::fs::read(d.join("a.bin")).unwrap();
         bytes[2500] ^= 0x10;
         std::fs::write(d.join("a.bin"), &bytes).unwrap();
         let e = verify_manifest(&d).unwrap_err();
-        assert!(e.contains("a.bin") && e.contains("SHA-256"), "{e}");
+        assert!(matches!(&e, ManifestError::Digest(n) if n == "a.bin"), "{e}");
         bytes[2500] ^= 0x10;
         std::fs::write(d.join("a.bin"), &bytes[..4000]).unwrap();
-        assert!(verify_manifest(&d).unwrap_err().contains("4000 bytes"));
+        assert!(matches!(verify_manifest(&d).unwrap_err(), ManifestError::Length { got: 4000, want: 5000, .. }));
         std::fs::write(d.join("a.bin"), &bytes).unwrap();
         std::fs::write(d.join("b.bin"), b"state+junk").unwrap();
-        assert!(verify_manifest(&d).unwrap_err().contains("b.bin"));
+        assert!(matches!(verify_manifest(&d).unwrap_err(), ManifestError::Length { name, .. } if name == "b.bin"));
         std::fs::remove_dir_all(&d).ok();
     }
 }

@@ -22,8 +22,12 @@ pub enum StateError {
     Missing(String),
     #[error("`{key}` is {saved:?}, the network's {network:?}")]
     Shape { key: String, saved: Vec<i64>, network: Vec<i64> },
-    #[error("optimiser `{prefix}`: {reason}")]
-    Optimiser { prefix: String, reason: String },
+    #[error("optimiser `{prefix}`: {source}")]
+    Optimiser {
+        prefix: String,
+        #[source]
+        source: crate::optim::OptimStateError,
+    },
 }
 
 /// Variables of a VarStore under `prefix.`.
@@ -65,5 +69,5 @@ pub(crate) fn load_optimiser(
     all: &[(String, Tensor)],
 ) -> Result<(), StateError> {
     opt.load_state(&strip_prefix(prefix, all))
-        .map_err(|reason| StateError::Optimiser { prefix: prefix.to_string(), reason })
+        .map_err(|source| StateError::Optimiser { prefix: prefix.to_string(), source })
 }

@@ -156,7 +156,7 @@ fn actor_weights_round_trip_through_safetensors() {
         safetensors::SafeTensors::deserialize(&bytes).unwrap().names().into_iter().map(String::from).collect();
     assert!(names.contains(&"trunk.0.weight".to_string()) && names.contains(&"trunk.4.bias".to_string()), "{names:?}");
     let wrong = Sac::new(SacConfig { hidden_dim: 8, ..SacConfig::dmc(5, 3, 1e-3) }, Device::Cpu).actor_weights();
-    assert!(load_safetensors(&mut vs, &wrong).unwrap_err().contains("want F32"));
+    assert!(load_safetensors(&mut vs, &wrong).unwrap_err().to_string().contains("want F32"));
 }
 
 #[test]

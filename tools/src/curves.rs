@@ -40,8 +40,8 @@ pub enum CurveError {
     Log(#[from] RunLogError),
     #[error("{0}: no evaluation in it")]
     Empty(PathBuf),
-    #[error("drawing {path}: {reason}")]
-    Draw { path: PathBuf, reason: String },
+    #[error("drawing {path}: {source}")]
+    Draw { path: PathBuf, source: crate::plot::PlotError },
 }
 
 /// One run's evaluation curve.
@@ -116,7 +116,7 @@ pub fn plot_svg(curves: &[Curve], title: &str, out: &Path) -> Result<(), CurveEr
         })
         .collect();
     crate::plot::write(&[(String::new(), series)], title, out)
-        .map_err(|reason| CurveError::Draw { path: out.to_path_buf(), reason })
+        .map_err(|source| CurveError::Draw { path: out.to_path_buf(), source })
 }
 
 #[cfg(test)]

@@ -18,10 +18,25 @@ static FONT: Option<&[u8]> = None;
 const NO_FONT: &str = "this reed-tools was built without its plot font (third_party/fonts/DejaVuSans.ttf): \
      run deploy/setup.sh, then build again";
 
+/// Why a plot was not drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("{NO_FONT}")]
+    NoFont,
+    /// The drawing backend's error (plotters' own type is generic over the backend).
+    #[error("{0}")]
+    Backend(String),
+}
+
+/// The backend's error as a [`PlotError`].
+fn backend<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> PlotError {
+    PlotError::Backend(e.to_string())
+}
+
 /// Makes the font plotters' "sans-serif"; every plot calls it first.
-fn use_plot_font() -> Result<(), String> {
+fn use_plot_font() -> Result<(), PlotError> {
     static ONCE: std::sync::Once = std::sync::Once::new();
-    let font = FONT.ok_or_else(|| NO_FONT.to_string())?;
+    let font = FONT.ok_or(PlotError::NoFont)?;
     ONCE.call_once(|| {
         plotters::style::register_font("sans-serif", FontStyle::Normal, font)
             .unwrap_or_else(|_| panic!("the embedded plot font is not a TrueType font"));
@@ -43,8 +58,7 @@ fn chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     caption: (&str, u32),
     series: &[Series],
-) -> Result<(), String> {
-    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+) -> Result<(), PlotError> {
     let max_step = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
     let max_r = series.iter().flat_map(|s| s.points.iter().map(|p| p.1 + p.2)).fold(1.0f64, f64::max) * 1.05;
     let mut chart = ChartBuilder::on(area)
@@ -53,22 +67,27 @@ fn chart<DB: DrawingBackend>(
         .x_label_area_size(40)
         .y_label_area_size(56)
         .build_cartesian_2d(0u64..max_step, 0f64..max_r)
-        .map_err(e)?;
-    chart.configure_mesh().x_desc("environment steps").y_desc("evaluation return (true reward)").draw().map_err(e)?;
+        .map_err(backend)?;
+    chart
+        .configure_mesh()
+        .x_desc("environment steps")
+        .y_desc("evaluation return (true reward)")
+        .draw()
+        .map_err(backend)?;
     for s in series {
         let color = s.color;
         if s.points.iter().any(|p| p.2 > 0.0) {
             let mut outline: Vec<(u64, f64)> = s.points.iter().map(|p| (p.0, p.1 + p.2)).collect();
             outline.extend(s.points.iter().rev().map(|p| (p.0, (p.1 - p.2).max(0.0))));
-            chart.draw_series(std::iter::once(Polygon::new(outline, color.mix(0.15)))).map_err(e)?;
+            chart.draw_series(std::iter::once(Polygon::new(outline, color.mix(0.15)))).map_err(backend)?;
         }
         chart
             .draw_series(LineSeries::new(s.points.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))
-            .map_err(e)?
+            .map_err(backend)?
             .label(s.label.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
         if s.markers {
-            chart.draw_series(s.points.iter().map(|p| Circle::new((p.0, p.1), 3, color.filled()))).map_err(e)?;
+            chart.draw_series(s.points.iter().map(|p| Circle::new((p.0, p.1), 3, color.filled()))).map_err(backend)?;
         }
     }
     chart
@@ -77,7 +96,7 @@ fn chart<DB: DrawingBackend>(
         .background_style(WHITE.mix(0.9))
         .position(SeriesLabelPosition::UpperLeft)
         .draw()
-        .map_err(e)?;
+        .map_err(backend)?;
     Ok(())
 }
 
@@ -86,23 +105,22 @@ fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     panels: &[(String, Vec<Series>)],
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     use_plot_font()?;
-    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    root.fill(&WHITE).map_err(e)?;
+    root.fill(&WHITE).map_err(backend)?;
     if let [(caption, series)] = panels
         && caption.is_empty()
     {
         chart(&root, (title, 24), series)?;
     } else {
-        let root = root.titled(title, ("sans-serif", 24)).map_err(e)?;
+        let root = root.titled(title, ("sans-serif", 24)).map_err(backend)?;
         let (cols, _, _) = grid(panels.len());
         let rows = panels.len().div_ceil(cols);
         for (area, (caption, series)) in root.split_evenly((rows, cols)).iter().zip(panels) {
             chart(area, (caption, 18), series)?;
         }
     }
-    root.present().map_err(e)
+    root.present().map_err(backend)
 }
 
 /// Columns, width and height for `n` panels.
@@ -114,7 +132,7 @@ fn grid(n: usize) -> (usize, u32, u32) {
 
 /// Writes `panels` to `out` as SVG, or as PNG when `out` ends in `.png`. One panel with an
 /// empty caption is drawn as a single chart, 900 × 540.
-pub fn write(panels: &[(String, Vec<Series>)], title: &str, out: &Path) -> Result<(), String> {
+pub fn write(panels: &[(String, Vec<Series>)], title: &str, out: &Path) -> Result<(), PlotError> {
     let single = matches!(panels, [(c, _)] if c.is_empty());
     let (_, w, h) = if single { (1, 900, 540) } else { grid(panels.len()) };
     if out.extension().is_some_and(|e| e == "png") {

@@ -1205,7 +1205,7 @@ fn series(panels: &[(String, BTreeMap<Column, Vec<&Curve>>)]) -> Vec<(String, Ve
 /// The learning curves as SVG.
 pub fn plot(runs: &[RunResult], title: &str, out: &Path) -> Result<(), ReportError> {
     crate::plot::write(&series(&panels(runs)), title, out)
-        .map_err(|reason| CurveError::Draw { path: out.to_path_buf(), reason }.into())
+        .map_err(|source| CurveError::Draw { path: out.to_path_buf(), source }.into())
 }
 
 /// The report's tables of the runs `dirs` name (run directories and directories of them), with

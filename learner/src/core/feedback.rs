@@ -64,7 +64,7 @@ impl Pebble {
         // checkpoint's dataset already.
         if let Some(path) = p.initial_preferences.as_ref().filter(|_| !resuming) {
             let (prefs, pairs) = crate::pebble::prefs::import(Path::new(path), dims.obs_dim, dims.act_dim, p.segment)
-                .map_err(|reason| CoreError::Config { field: "pebble.initial_preferences", reason })?;
+                .map_err(CoreError::InitialPreferences)?;
             tracing::info!(pairs, used = prefs.len(), "preferences from {path} start the dataset");
             feedback.dataset = prefs;
         }

@@ -94,43 +94,63 @@ pub fn write_round(dir: &Path, round: &PendingRound, labels: &[Label], teacher: 
     crate::run_dir::sync(dir)
 }
 
+/// Why a preferences file (a round's, or an export) could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum PrefsError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {source} (a run that learned its reward from preferences has one)", dir.display())]
+    NoRounds { dir: PathBuf, source: std::io::Error },
+    #[error("{}: {source}", path.display())]
+    Format { path: PathBuf, source: safetensors::SafeTensorError },
+    /// Read whole, but not what a preferences file holds: what is wrong with it.
+    #[error("{}: {what}", path.display())]
+    Content { path: PathBuf, what: String },
+}
+
+fn io_at(path: &Path) -> impl FnOnce(std::io::Error) -> PrefsError + '_ {
+    move |source| PrefsError::Io { path: path.to_path_buf(), source }
+}
+fn format_at(path: &Path) -> impl FnOnce(safetensors::SafeTensorError) -> PrefsError + '_ {
+    move |source| PrefsError::Format { path: path.to_path_buf(), source }
+}
+fn content(path: &Path, what: impl Into<String>) -> PrefsError {
+    PrefsError::Content { path: path.to_path_buf(), what: what.into() }
+}
+
 /// Joins every round of `run_dir/prefs/` into one file at `out`; returns the pairs written.
-pub fn export(run_dir: &Path, out: &Path) -> Result<usize, String> {
+pub fn export(run_dir: &Path, out: &Path) -> Result<usize, PrefsError> {
     let dir = run_dir.join(PREFS_DIR);
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .map_err(|e| format!("{}: {e} (a run that learned its reward from preferences has one)", dir.display()))?
+        .map_err(|source| PrefsError::NoRounds { dir: dir.clone(), source })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("round-")))
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(format!("{}: no labelled rounds", dir.display()));
+        return Err(content(&dir, "no labelled rounds"));
     }
     let names = ["obs", "actions", "qpos", "true_rewards", "labels"];
     let mut joined: Vec<Vec<u8>> = vec![Vec::new(); names.len()];
     let mut shapes: Vec<Vec<usize>> = Vec::new();
     let mut pairs: Vec<serde_json::Value> = Vec::new();
     for f in &files {
-        let bytes = std::fs::read(f).map_err(|e| format!("{}: {e}", f.display()))?;
-        let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| format!("{}: {e}", f.display()))?;
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| format!("{}: {e}", f.display()))?;
+        let bytes = std::fs::read(f).map_err(io_at(f))?;
+        let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(format_at(f))?;
+        let st = SafeTensors::deserialize(&bytes).map_err(format_at(f))?;
         for (k, name) in names.iter().enumerate() {
-            let t = st.tensor(name).map_err(|e| format!("{}: {name}: {e}", f.display()))?;
+            let t = st.tensor(name).map_err(format_at(f))?;
             match shapes.get_mut(k) {
                 None => shapes.push(t.shape().to_vec()),
                 Some(s) if s[1..] == t.shape()[1..] => s[0] += t.shape()[0],
-                Some(s) => return Err(format!("{}: {name} is {:?}, earlier rounds' {:?}", f.display(), t.shape(), s)),
+                Some(s) => return Err(content(f, format!("{name} is {:?}, earlier rounds' {s:?}", t.shape()))),
             }
             joined[k].extend_from_slice(t.data());
         }
-        let p = meta
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get("pairs"))
-            .ok_or(format!("{}: no pairs metadata", f.display()))?;
+        let p = meta.metadata().as_ref().and_then(|m| m.get("pairs")).ok_or_else(|| content(f, "no pairs metadata"))?;
         match serde_json::from_str::<serde_json::Value>(p) {
             Ok(serde_json::Value::Array(a)) => pairs.extend(a),
-            _ => return Err(format!("{}: unreadable pairs metadata", f.display())),
+            _ => return Err(content(f, "unreadable pairs metadata")),
         }
     }
     let views: Vec<(String, TensorView)> = names
@@ -146,8 +166,8 @@ pub fn export(run_dir: &Path, out: &Path) -> Result<usize, String> {
         ("pairs".to_string(), serde_json::Value::from(pairs).to_string()),
         ("format".to_string(), "reed preferences".to_string()),
     ]);
-    let file = safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())?;
-    std::fs::write(out, file).map_err(|e| format!("{}: {e}", out.display()))?;
+    let file = safetensors::serialize(views, Some(meta)).map_err(format_at(out))?;
+    std::fs::write(out, file).map_err(io_at(out))?;
     Ok(n)
 }
 
@@ -158,20 +178,20 @@ pub fn import(
     obs_dim: usize,
     act_dim: usize,
     segment: usize,
-) -> Result<(Vec<crate::reward::Preference>, usize), String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
-    let tensor = |name: &str, dtype: Dtype, width: Option<usize>| -> Result<(Vec<usize>, &[u8]), String> {
-        let t = st.tensor(name).map_err(|e| format!("{}: {name}: {e}", path.display()))?;
+) -> Result<(Vec<crate::reward::Preference>, usize), PrefsError> {
+    let bytes = std::fs::read(path).map_err(io_at(path))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(format_at(path))?;
+    let tensor = |name: &str, dtype: Dtype, width: Option<usize>| -> Result<(Vec<usize>, &[u8]), PrefsError> {
+        let t = st.tensor(name).map_err(format_at(path))?;
         let shape = t.shape().to_vec();
         let want_rank = if width.is_some() { 4 } else { 1 };
         if t.dtype() != dtype || shape.len() != want_rank || width.is_some_and(|w| shape[1..] != [2, segment, w]) {
-            return Err(format!(
-                "{}: `{name}` is {:?} {shape:?}; this run takes [N, 2, {segment}, {}] ({segment}-step segments)",
-                path.display(),
+            let what = format!(
+                "`{name}` is {:?} {shape:?}; this run takes [N, 2, {segment}, {}] ({segment}-step segments)",
                 t.dtype(),
                 width.unwrap_or(0)
-            ));
+            );
+            return Err(content(path, what));
         }
         Ok((shape, t.data()))
     };
@@ -180,18 +200,16 @@ pub fn import(
     let (label_shape, labels) = tensor("labels", Dtype::U8, None)?;
     let n = obs_shape[0];
     if act_shape[0] != n || label_shape[0] != n {
-        return Err(format!(
-            "{}: {n} observation pairs, {} action pairs, {} labels",
-            path.display(),
-            act_shape[0],
-            label_shape[0]
+        return Err(content(
+            path,
+            format!("{n} observation pairs, {} action pairs, {} labels", act_shape[0], label_shape[0]),
         ));
     }
     let floats =
         |b: &[u8]| -> Vec<f32> { b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect() };
     let (obs, act) = (floats(obs), floats(act));
     if let Some(x) = obs.iter().chain(&act).find(|x| !x.is_finite()) {
-        return Err(format!("{}: holds {x}: every value must be finite", path.display()));
+        return Err(content(path, format!("holds {x}: every value must be finite")));
     }
     let (os, as_) = (segment * obs_dim, segment * act_dim);
     let mut out = Vec::new();
@@ -201,7 +219,7 @@ pub fn import(
             1 => Label::PreferSecond,
             2 => Label::Equal,
             3 => continue,
-            other => return Err(format!("{}: pair {i} has label {other} (0 to 3)", path.display())),
+            other => return Err(content(path, format!("pair {i} has label {other} (0 to 3)"))),
         };
         let o = |k: usize| obs[(2 * i + k) * os..][..os].to_vec();
         let a = |k: usize| act[(2 * i + k) * as_..][..as_].to_vec();

@@ -381,6 +381,17 @@ impl Reply {
     }
 }
 
+/// Why a request is not for this page (421).
+#[derive(Debug, thiserror::Error)]
+enum HostRefusal {
+    #[error("a request needs exactly one Host header")]
+    NotOne,
+    #[error("Host '{0}' does not name this server")]
+    NotThisServer(String),
+    #[error("the URI names '{uri}', the Host header '{host}'")]
+    OtherUri { uri: String, host: String },
+}
+
 impl Server {
     async fn respond(&self, req: Request<Incoming>, conn: &Connection) -> Response<Body> {
         let path = req.uri().path().to_string();
@@ -446,19 +457,21 @@ impl Server {
 
     /// One `Host` header naming this server, and an absolute-form URI (`GET http://h/…`) only
     /// naming the same host: a proxy-style request for another host is not for this page.
-    fn check_host(&self, req: &Request<Incoming>) -> Result<(), String> {
+    fn check_host(&self, req: &Request<Incoming>) -> Result<(), HostRefusal> {
         let mut given = req.headers().get_all(header::HOST).iter();
         let (Some(host), None) = (given.next(), given.next()) else {
-            return Err("a request needs exactly one Host header".to_string());
+            return Err(HostRefusal::NotOne);
         };
         let host = host.to_str().unwrap_or("");
+        // (A peer's text: at most 64 characters of it go into the reply.)
+        let shown = |s: &str| s.chars().take(64).collect::<String>();
         if !self.hosts.is_empty() && !self.hosts.iter().any(|h| h.eq_ignore_ascii_case(host)) {
-            return Err(format!("Host '{host:.64}' does not name this server"));
+            return Err(HostRefusal::NotThisServer(shown(host)));
         }
         if let Some(authority) = req.uri().authority()
             && !authority.as_str().eq_ignore_ascii_case(host)
         {
-            return Err(format!("the URI names '{:.64}', the Host header '{host:.64}'", authority.as_str()));
+            return Err(HostRefusal::OtherUri { uri: shown(authority.as_str()), host: shown(host) });
         }
         Ok(())
     }
