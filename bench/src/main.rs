@@ -74,130 +74,145 @@ enum Cmd {
     },
     /// One REED SPR step and one REED update of `round-steps` steps, tch vs PyTorch, at a
     /// task's Table 6 settings (default: cheetah — SGD 1e-3, batch 12, contrastive).
-    ReedUpdate {
-        #[arg(long, default_value_t = 17)]
-        obs: i64,
-        #[arg(long, default_value_t = 6)]
-        act: i64,
-        #[arg(long, default_value_t = 12)]
-        batch: i64,
-        /// SAF state and action embedding sizes (Table 8; cheetah's).
-        #[arg(long, default_value_t = 17)]
-        state_embed: i64,
-        #[arg(long, default_value_t = 6)]
-        action_embed: i64,
-        /// paper (a linear bottleneck and head) or official (ml-reed's heads).
-        #[arg(long, default_value = "official")]
-        heads: String,
-        /// Comparison units; default: 4 (Table 8, cheetah) with the paper's heads, 256 with
-        /// the official.
-        #[arg(long)]
-        comparison: Option<i64>,
-        /// simsiam or contrastive.
-        #[arg(long, default_value = "contrastive")]
-        objective: String,
-        /// sgd or adam.
-        #[arg(long, default_value = "sgd")]
-        optimizer: String,
-        #[arg(long, default_value_t = 1e-3)]
-        lr: f64,
-        #[arg(long, default_value_t = 300)]
-        iters: usize,
-        /// Steps in one REED update, for the per-round figure (the quick preset's fifth round:
-        /// 20 epochs over 80 % of 25k transitions at batch 12).
-        #[arg(long, default_value_t = 33_334)]
-        round_steps: usize,
-        #[arg(long, default_value_t = 1)]
-        threads: i32,
-        #[arg(long, default_value = "third_party/torch/bin/python")]
-        python: String,
-    },
+    ReedUpdate(ReedUpdateArgs),
     /// Milliseconds of one full SAC update (critic + actor + temperature + target).
-    SacUpdate {
-        #[arg(long, default_value_t = 24)]
-        obs: i64,
-        #[arg(long, default_value_t = 6)]
-        act: i64,
-        #[arg(long, default_value_t = 1024)]
-        hidden: i64,
-        #[arg(long, default_value_t = 512)]
-        batch: i64,
-        #[arg(long, default_value_t = 20)]
-        iters: usize,
-        #[arg(long, default_value_t = 2)]
-        threads: i32,
-        /// f32 or bf16-matmul.
-        #[arg(long, default_value = "f32")]
-        precision: String,
-        /// Python with torch==2.13.0; empty to skip PyTorch.
-        #[arg(long, default_value = "third_party/torch/bin/python")]
-        python: String,
-    },
+    SacUpdate(SacUpdateArgs),
     /// Milliseconds of one epoch of reward-ensemble training (3 members, every member its own
     /// shuffle, one Adam step a minibatch), beside B-Pref's `train_reward` in PyTorch.
-    RewardEpoch {
-        #[arg(long, default_value_t = 17)]
-        obs: i64,
-        #[arg(long, default_value_t = 6)]
-        act: i64,
-        /// base (B-Pref's net on [s, a]) or saf (encoders first, as REED runs).
-        #[arg(long, default_value = "base")]
-        arch: String,
-        #[arg(long, default_value_t = 17)]
-        state_embed: i64,
-        #[arg(long, default_value_t = 6)]
-        action_embed: i64,
-        /// Labelled pairs in the dataset.
-        #[arg(long, default_value_t = 100)]
-        pairs: usize,
-        #[arg(long, default_value_t = 50)]
-        segment: usize,
-        /// Pairs per minibatch (M, the round's query count, unless `reward_train_batch` says).
-        #[arg(long, default_value_t = 20)]
-        batch: usize,
-        #[arg(long, default_value_t = 10)]
-        epochs: usize,
-        #[arg(long, default_value_t = 1)]
-        threads: i32,
-        /// Python with torch==2.13.0; empty to skip PyTorch.
-        #[arg(long, default_value = "third_party/torch/bin/python")]
-        python: String,
-    },
+    RewardEpoch(RewardEpochArgs),
     /// Microseconds of the forward passes of every env step — the sampled action and the
     /// reward ensemble's r̂ of one row — beside B-Pref's `act` and `r_hat` in PyTorch
-    PerStep {
-        #[arg(long, default_value_t = 17)]
-        obs: i64,
-        #[arg(long, default_value_t = 6)]
-        act: i64,
-        #[arg(long, default_value_t = 256)]
-        hidden: i64,
-        #[arg(long, default_value_t = 3000)]
-        iters: usize,
-        /// Python with torch==2.13.0; empty to skip PyTorch.
-        #[arg(long, default_value = "third_party/torch/bin/python")]
-        python: String,
-    },
+    PerStep(PerStepArgs),
     /// Milliseconds of one unsupervised-phase intrinsic reward (the k-NN state entropy of a
     /// batch against every stored state), beside B-Pref's `compute_state_entropy` in PyTorch
-    StateEntropy {
-        #[arg(long, default_value_t = 256)]
-        batch: i64,
-        /// Stored states (the quick preset's unsupervised phase ends at 5000).
-        #[arg(long, default_value_t = 5000)]
-        n: i64,
-        #[arg(long, default_value_t = 17)]
-        obs: i64,
-        #[arg(long, default_value_t = 5)]
-        k: usize,
-        #[arg(long, default_value_t = 200)]
-        iters: usize,
-        #[arg(long, default_value_t = 1)]
-        threads: i32,
-        /// Python with torch==2.13.0; empty to skip PyTorch.
-        #[arg(long, default_value = "third_party/torch/bin/python")]
-        python: String,
-    },
+    StateEntropy(StateEntropyArgs),
+}
+
+#[derive(clap::Args)]
+struct ReedUpdateArgs {
+    #[arg(long, default_value_t = 17)]
+    obs: i64,
+    #[arg(long, default_value_t = 6)]
+    act: i64,
+    #[arg(long, default_value_t = 12)]
+    batch: i64,
+    /// SAF state and action embedding sizes (Table 8; cheetah's).
+    #[arg(long, default_value_t = 17)]
+    state_embed: i64,
+    #[arg(long, default_value_t = 6)]
+    action_embed: i64,
+    /// paper (a linear bottleneck and head) or official (ml-reed's heads).
+    #[arg(long, default_value = "official")]
+    heads: String,
+    /// Comparison units; default: 4 (Table 8, cheetah) with the paper's heads, 256 with
+    /// the official.
+    #[arg(long)]
+    comparison: Option<i64>,
+    /// simsiam or contrastive.
+    #[arg(long, default_value = "contrastive")]
+    objective: String,
+    /// sgd or adam.
+    #[arg(long, default_value = "sgd")]
+    optimizer: String,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 300)]
+    iters: usize,
+    /// Steps in one REED update, for the per-round figure (the quick preset's fifth round:
+    /// 20 epochs over 80 % of 25k transitions at batch 12).
+    #[arg(long, default_value_t = 33_334)]
+    round_steps: usize,
+    #[arg(long, default_value_t = 1)]
+    threads: i32,
+    #[arg(long, default_value = "third_party/torch/bin/python")]
+    python: String,
+}
+
+#[derive(clap::Args)]
+struct SacUpdateArgs {
+    #[arg(long, default_value_t = 24)]
+    obs: i64,
+    #[arg(long, default_value_t = 6)]
+    act: i64,
+    #[arg(long, default_value_t = 1024)]
+    hidden: i64,
+    #[arg(long, default_value_t = 512)]
+    batch: i64,
+    #[arg(long, default_value_t = 20)]
+    iters: usize,
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+    /// f32 or bf16-matmul.
+    #[arg(long, default_value = "f32")]
+    precision: String,
+    /// Python with torch==2.13.0; empty to skip PyTorch.
+    #[arg(long, default_value = "third_party/torch/bin/python")]
+    python: String,
+}
+
+#[derive(clap::Args)]
+struct RewardEpochArgs {
+    #[arg(long, default_value_t = 17)]
+    obs: i64,
+    #[arg(long, default_value_t = 6)]
+    act: i64,
+    /// base (B-Pref's net on [s, a]) or saf (encoders first, as REED runs).
+    #[arg(long, default_value = "base")]
+    arch: String,
+    #[arg(long, default_value_t = 17)]
+    state_embed: i64,
+    #[arg(long, default_value_t = 6)]
+    action_embed: i64,
+    /// Labelled pairs in the dataset.
+    #[arg(long, default_value_t = 100)]
+    pairs: usize,
+    #[arg(long, default_value_t = 50)]
+    segment: usize,
+    /// Pairs per minibatch (M, the round's query count, unless `reward_train_batch` says).
+    #[arg(long, default_value_t = 20)]
+    batch: usize,
+    #[arg(long, default_value_t = 10)]
+    epochs: usize,
+    #[arg(long, default_value_t = 1)]
+    threads: i32,
+    /// Python with torch==2.13.0; empty to skip PyTorch.
+    #[arg(long, default_value = "third_party/torch/bin/python")]
+    python: String,
+}
+
+#[derive(clap::Args)]
+struct PerStepArgs {
+    #[arg(long, default_value_t = 17)]
+    obs: i64,
+    #[arg(long, default_value_t = 6)]
+    act: i64,
+    #[arg(long, default_value_t = 256)]
+    hidden: i64,
+    #[arg(long, default_value_t = 3000)]
+    iters: usize,
+    /// Python with torch==2.13.0; empty to skip PyTorch.
+    #[arg(long, default_value = "third_party/torch/bin/python")]
+    python: String,
+}
+
+#[derive(clap::Args)]
+struct StateEntropyArgs {
+    #[arg(long, default_value_t = 256)]
+    batch: i64,
+    /// Stored states (the quick preset's unsupervised phase ends at 5000).
+    #[arg(long, default_value_t = 5000)]
+    n: i64,
+    #[arg(long, default_value_t = 17)]
+    obs: i64,
+    #[arg(long, default_value_t = 5)]
+    k: usize,
+    #[arg(long, default_value_t = 200)]
+    iters: usize,
+    #[arg(long, default_value_t = 1)]
+    threads: i32,
+    /// Python with torch==2.13.0; empty to skip PyTorch.
+    #[arg(long, default_value = "third_party/torch/bin/python")]
+    python: String,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -389,239 +404,236 @@ fn main() -> Result<()> {
         Cmd::ActorSink { run, listen, warmup_s, seconds } => transport::actor_sink(&run, &listen, warmup_s, seconds),
         Cmd::EnvThroughput { steps, repeats, python, tasks } => env_throughput(steps, repeats, &python, &tasks),
         Cmd::Nn { iters, threads, python } => nn_bench(iters, threads, &python),
-        Cmd::ReedUpdate {
-            obs,
-            act,
-            batch,
-            state_embed,
-            action_embed,
-            heads,
-            comparison,
-            objective,
-            optimizer,
-            lr,
-            iters,
-            round_steps,
-            threads,
-            python,
-        } => {
-            use reed_learner::reed::{ReedConfig, SprObjective, SprOptimizer};
-            tch::set_num_threads(threads);
-            let obj = match objective.as_str() {
-                "simsiam" => SprObjective::SimSiam,
-                "contrastive" => SprObjective::Contrastive { temperature: 0.5 },
-                o => bail!("--objective {o}: expected simsiam or contrastive"),
-            };
-            let spr_heads = match heads.as_str() {
-                "paper" => reed_common::config::SprHeads::Paper,
-                "official" => reed_common::config::SprHeads::Official,
-                h => bail!("--heads {h}: expected paper or official"),
-            };
-            let comparison =
-                comparison.unwrap_or(if spr_heads == reed_common::config::SprHeads::Paper { 4 } else { 256 });
-            let opt = match optimizer.as_str() {
-                "sgd" => SprOptimizer::Sgd,
-                "adam" => SprOptimizer::Adam,
-                o => bail!("--optimizer {o}: expected sgd or adam"),
-            };
-            let embed = (state_embed, action_embed);
-            eprintln!(
-                "reed_update: 3 SPR members, SAF embed {embed:?}, trunk 3×256, {heads} heads ({comparison} units), {objective}, {optimizer} lr {lr}, batch {batch}, {threads} thread(s), median of {iters}"
-            );
-            let torch_ms = if python.is_empty() {
-                None
-            } else {
-                let args: Vec<String> = [obs, act, embed.0, embed.1, 256, 3, batch, iters as i64, comparison]
-                    .iter()
-                    .map(|v| v.to_string())
-                    .chain([objective.clone(), optimizer.clone(), lr.to_string(), threads.to_string(), heads.clone()])
-                    .collect();
-                Some(python_ms(&python, "reed_update.py", &args)?)
-            };
-            let cfg = ReedConfig {
-                objective: obj,
-                optimizer: opt,
-                lr,
-                epochs: 1,
-                batch_size: batch as usize,
-                comparison_dim: comparison,
-                heads: spr_heads,
-                max_steps_per_update: None,
-                k_step: 1,
-                engine: reed_common::config::Engine::Auto,
-            };
-            let (tch_s, cpu_s) = nn::reed_step(obs, act, embed, batch, cfg, iters);
-            let (tch_ms, cpu_ms) = (tch_s * 1e3, cpu_s * 1e3);
-            println!();
-            println!("| | PyTorch | tch | reed CPU step | tch / PyTorch | reed CPU / PyTorch |");
-            println!("|---|---:|---:|---:|---:|---:|");
-            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
-            let py = |f: f64| torch_ms.map_or("-".into(), |t| format!("{:.3}", t * f));
-            println!(
-                "| one SPR step | {} ms | {tch_ms:.3} ms | {cpu_ms:.3} ms | {} | {} |",
-                py(1.0),
-                ratio(tch_ms),
-                ratio(cpu_ms)
-            );
-            println!(
-                "| one REED update ({round_steps} steps) | {} s | {:.2} s | {:.2} s | | |",
-                py(round_steps as f64 / 1e3),
-                tch_ms * round_steps as f64 / 1e3,
-                cpu_ms * round_steps as f64 / 1e3
-            );
-            Ok(())
-        }
-        Cmd::SacUpdate { obs, act, hidden, batch, iters, threads, precision, python } => {
-            tch::set_num_threads(threads);
-            let p = match precision.as_str() {
-                "f32" => reed_common::config::Precision::F32,
-                "bf16-matmul" => reed_common::config::Precision::Bf16Matmul,
-                p => bail!("--precision {p}: expected f32 or bf16-matmul"),
-            };
-            eprintln!(
-                "sac_update: one full SAC update (critic + actor + temperature + target), {obs}→{hidden}×2→{act}, batch {batch}, {threads} threads, median of {iters}"
-            );
-            let torch_ms = if python.is_empty() {
-                None
-            } else {
-                let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string()).to_vec();
-                Some(python_ms(&python, "sac_update.py", &args)?)
-            };
-            let (tch_s, ours_s) = nn::sac_update(obs, act, hidden, batch, p, iters);
-            let (ms, ours_ms) = (tch_s * 1e3, ours_s * 1e3);
-            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
-            println!();
-            println!("| shapes | PyTorch (f32) | tch ({precision}) | reed's update | tch / PyTorch | reed / PyTorch |");
-            println!("|---|---:|---:|---:|---:|---:|");
-            println!(
-                "| {obs}→{hidden}×2→{act}, batch {batch} | {} | {ms:.2} ms | {ours_ms:.2} ms | {} | {} |",
-                torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
-                ratio(ms),
-                ratio(ours_ms)
-            );
-            eprintln!(
-                "(reed's update: `sac::cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`)",
-                reed_learner::blas::backend()
-            );
-            Ok(())
-        }
-        Cmd::RewardEpoch {
-            obs,
-            act,
-            arch,
-            state_embed,
-            action_embed,
-            pairs,
-            segment,
-            batch,
-            epochs,
-            threads,
-            python,
-        } => {
-            use reed_learner::reward::RewardArch;
-            tch::set_num_threads(threads);
-            let reward_arch = match arch.as_str() {
-                "base" => RewardArch::Base,
-                "saf" => RewardArch::Saf { state_embed, action_embed },
-                a => bail!("--arch {a}: expected base or saf"),
-            };
-            eprintln!(
-                "reward_epoch: 3 members, {arch} net ({obs}+{act} → 3×256 → 1), {pairs} pairs of {segment} steps, minibatch {batch}, {threads} thread(s), median of {epochs} epochs"
-            );
-            let torch_ms = if python.is_empty() {
-                None
-            } else {
-                let args: Vec<String> = [obs, act]
-                    .iter()
-                    .map(|v| v.to_string())
-                    .chain([arch.clone()])
-                    .chain([state_embed, action_embed].iter().map(|v| v.to_string()))
-                    .chain([pairs, segment, batch, epochs].iter().map(|v| v.to_string()))
-                    .chain([threads.to_string()])
-                    .collect();
-                Some(python_ms(&python, "reward_epoch.py", &args)?)
-            };
-            let (tch_s, ours_s) = nn::reward_epoch(obs, act, reward_arch, pairs, segment, batch, epochs);
-            let (ms, ours_ms) = (tch_s * 1e3, ours_s * 1e3);
-            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
-            println!();
-            println!("| epoch | PyTorch (B-Pref) | tch | reed's step | tch / PyTorch | reed / PyTorch |");
-            println!("|---|---:|---:|---:|---:|---:|");
-            println!(
-                "| {arch}, {pairs} pairs, minibatch {batch} | {} | {ms:.2} ms | {ours_ms:.2} ms | {} | {} |",
-                torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
-                ratio(ms),
-                ratio(ours_ms)
-            );
-            Ok(())
-        }
-        Cmd::PerStep { obs, act, hidden, iters, python } => {
-            tch::set_num_threads(1);
-            eprintln!(
-                "per-step: obs {obs}, act {act}, actor {hidden} × 2, reward 3 × 256 × 3, 1 thread, median of {iters}"
-            );
-            let torch: std::collections::HashMap<String, f64> = if python.is_empty() {
-                Default::default()
-            } else {
-                let args: Vec<String> = [obs, act, hidden, iters as i64, 1].iter().map(|v| v.to_string()).collect();
-                python_json_lines(&python, "per_step.py", &args)?
-                    .into_iter()
-                    .map(|v| (v["workload"].as_str().unwrap_or("").to_string(), v["ms"].as_f64().unwrap_or(f64::NAN)))
-                    .collect()
-            };
-            let [act_s, base_s, saf_s] = nn::per_step(obs, act, hidden, iters);
-            println!();
-            println!(
-                "| per env step | PyTorch (B-Pref) | libtorch ops | reed's | libtorch / PyTorch | reed / PyTorch |"
-            );
-            println!("|---|---:|---:|---:|---:|---:|");
-            for (name, key, (before, now)) in [
-                ("sampled action", "act", act_s),
-                ("r̂ of one row, base net", "r_hat", base_s),
-                ("r̂ of one row, SAF net", "r_hat", saf_s),
-            ] {
-                let t = torch.get(key).copied();
-                let us = |s: f64| format!("{:.1} µs", s * 1e6);
-                let ratio = |s: f64| t.map_or("-".into(), |t| format!("{:.2}", s * 1e3 / t));
-                println!(
-                    "| {name} | {} | {} | {} | {} | {} |",
-                    t.map_or("-".into(), |t| us(t / 1e3)),
-                    us(before),
-                    us(now),
-                    ratio(before),
-                    ratio(now)
-                );
-            }
-            println!("(PyTorch's r̂ is B-Pref's base net; the SAF row's ratio is over it too)");
-            Ok(())
-        }
-        Cmd::StateEntropy { batch, n, obs, k, iters, threads, python } => {
-            tch::set_num_threads(threads);
-            eprintln!(
-                "state_entropy: batch {batch} against {n} states of {obs}, k = {k}, {threads} thread(s), median of {iters}"
-            );
-            let torch_ms = if python.is_empty() {
-                None
-            } else {
-                let args: Vec<String> =
-                    [batch, n, obs, k as i64, iters as i64, threads as i64].iter().map(|v| v.to_string()).collect();
-                Some(python_ms(&python, "state_entropy.py", &args)?)
-            };
-            let (topk_s, ours_s) = nn::state_entropy(batch, n, obs, k, iters);
-            let (topk_ms, ours_ms) = (topk_s * 1e3, ours_s * 1e3);
-            let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
-            println!();
-            println!(
-                "| call | PyTorch (B-Pref) | cdist + topk (tch) | reed's | cdist + topk / PyTorch | reed / PyTorch |"
-            );
-            println!("|---|---:|---:|---:|---:|---:|");
-            println!(
-                "| {batch} × {n} states, k = {k} | {} | {topk_ms:.3} ms | {ours_ms:.3} ms | {} | {} |",
-                torch_ms.map_or("-".into(), |t| format!("{t:.3} ms")),
-                ratio(topk_ms),
-                ratio(ours_ms)
-            );
-            Ok(())
-        }
+        Cmd::ReedUpdate(args) => reed_update(args),
+        Cmd::SacUpdate(args) => sac_update(args),
+        Cmd::RewardEpoch(args) => reward_epoch(args),
+        Cmd::PerStep(args) => per_step(args),
+        Cmd::StateEntropy(args) => state_entropy_bench(args),
     }
+}
+
+fn reed_update(args: ReedUpdateArgs) -> Result<()> {
+    let ReedUpdateArgs {
+        obs,
+        act,
+        batch,
+        state_embed,
+        action_embed,
+        heads,
+        comparison,
+        objective,
+        optimizer,
+        lr,
+        iters,
+        round_steps,
+        threads,
+        python,
+    } = args;
+    use reed_learner::reed::{ReedConfig, SprObjective, SprOptimizer};
+    tch::set_num_threads(threads);
+    let obj = match objective.as_str() {
+        "simsiam" => SprObjective::SimSiam,
+        "contrastive" => SprObjective::Contrastive { temperature: 0.5 },
+        o => bail!("--objective {o}: expected simsiam or contrastive"),
+    };
+    let spr_heads = match heads.as_str() {
+        "paper" => reed_common::config::SprHeads::Paper,
+        "official" => reed_common::config::SprHeads::Official,
+        h => bail!("--heads {h}: expected paper or official"),
+    };
+    let comparison = comparison.unwrap_or(if spr_heads == reed_common::config::SprHeads::Paper { 4 } else { 256 });
+    let opt = match optimizer.as_str() {
+        "sgd" => SprOptimizer::Sgd,
+        "adam" => SprOptimizer::Adam,
+        o => bail!("--optimizer {o}: expected sgd or adam"),
+    };
+    let embed = (state_embed, action_embed);
+    eprintln!(
+        "reed_update: 3 SPR members, SAF embed {embed:?}, trunk 3×256, {heads} heads ({comparison} units), {objective}, {optimizer} lr {lr}, batch {batch}, {threads} thread(s), median of {iters}"
+    );
+    let torch_ms = if python.is_empty() {
+        None
+    } else {
+        let args: Vec<String> = [obs, act, embed.0, embed.1, 256, 3, batch, iters as i64, comparison]
+            .iter()
+            .map(|v| v.to_string())
+            .chain([objective.clone(), optimizer.clone(), lr.to_string(), threads.to_string(), heads.clone()])
+            .collect();
+        Some(python_ms(&python, "reed_update.py", &args)?)
+    };
+    let cfg = ReedConfig {
+        objective: obj,
+        optimizer: opt,
+        lr,
+        epochs: 1,
+        batch_size: batch as usize,
+        comparison_dim: comparison,
+        heads: spr_heads,
+        max_steps_per_update: None,
+        k_step: 1,
+        engine: reed_common::config::Engine::Auto,
+    };
+    let (tch_s, cpu_s) = nn::reed_step(obs, act, embed, batch, cfg, iters);
+    let (tch_ms, cpu_ms) = (tch_s * 1e3, cpu_s * 1e3);
+    println!();
+    println!("| | PyTorch | tch | reed CPU step | tch / PyTorch | reed CPU / PyTorch |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
+    let py = |f: f64| torch_ms.map_or("-".into(), |t| format!("{:.3}", t * f));
+    println!(
+        "| one SPR step | {} ms | {tch_ms:.3} ms | {cpu_ms:.3} ms | {} | {} |",
+        py(1.0),
+        ratio(tch_ms),
+        ratio(cpu_ms)
+    );
+    println!(
+        "| one REED update ({round_steps} steps) | {} s | {:.2} s | {:.2} s | | |",
+        py(round_steps as f64 / 1e3),
+        tch_ms * round_steps as f64 / 1e3,
+        cpu_ms * round_steps as f64 / 1e3
+    );
+    Ok(())
+}
+
+fn sac_update(args: SacUpdateArgs) -> Result<()> {
+    let SacUpdateArgs { obs, act, hidden, batch, iters, threads, precision, python } = args;
+    tch::set_num_threads(threads);
+    let p = match precision.as_str() {
+        "f32" => reed_common::config::Precision::F32,
+        "bf16-matmul" => reed_common::config::Precision::Bf16Matmul,
+        p => bail!("--precision {p}: expected f32 or bf16-matmul"),
+    };
+    eprintln!(
+        "sac_update: one full SAC update (critic + actor + temperature + target), {obs}→{hidden}×2→{act}, batch {batch}, {threads} threads, median of {iters}"
+    );
+    let torch_ms = if python.is_empty() {
+        None
+    } else {
+        let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string()).to_vec();
+        Some(python_ms(&python, "sac_update.py", &args)?)
+    };
+    let (tch_s, ours_s) = nn::sac_update(obs, act, hidden, batch, p, iters);
+    let (ms, ours_ms) = (tch_s * 1e3, ours_s * 1e3);
+    let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
+    println!();
+    println!("| shapes | PyTorch (f32) | tch ({precision}) | reed's update | tch / PyTorch | reed / PyTorch |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    println!(
+        "| {obs}→{hidden}×2→{act}, batch {batch} | {} | {ms:.2} ms | {ours_ms:.2} ms | {} | {} |",
+        torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
+        ratio(ms),
+        ratio(ours_ms)
+    );
+    eprintln!(
+        "(reed's update: `sac::cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`)",
+        reed_learner::blas::backend()
+    );
+    Ok(())
+}
+
+fn reward_epoch(args: RewardEpochArgs) -> Result<()> {
+    let RewardEpochArgs { obs, act, arch, state_embed, action_embed, pairs, segment, batch, epochs, threads, python } =
+        args;
+    use reed_learner::reward::RewardArch;
+    tch::set_num_threads(threads);
+    let reward_arch = match arch.as_str() {
+        "base" => RewardArch::Base,
+        "saf" => RewardArch::Saf { state_embed, action_embed },
+        a => bail!("--arch {a}: expected base or saf"),
+    };
+    eprintln!(
+        "reward_epoch: 3 members, {arch} net ({obs}+{act} → 3×256 → 1), {pairs} pairs of {segment} steps, minibatch {batch}, {threads} thread(s), median of {epochs} epochs"
+    );
+    let torch_ms = if python.is_empty() {
+        None
+    } else {
+        let args: Vec<String> = [obs, act]
+            .iter()
+            .map(|v| v.to_string())
+            .chain([arch.clone()])
+            .chain([state_embed, action_embed].iter().map(|v| v.to_string()))
+            .chain([pairs, segment, batch, epochs].iter().map(|v| v.to_string()))
+            .chain([threads.to_string()])
+            .collect();
+        Some(python_ms(&python, "reward_epoch.py", &args)?)
+    };
+    let (tch_s, ours_s) = nn::reward_epoch(obs, act, reward_arch, pairs, segment, batch, epochs);
+    let (ms, ours_ms) = (tch_s * 1e3, ours_s * 1e3);
+    let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
+    println!();
+    println!("| epoch | PyTorch (B-Pref) | tch | reed's step | tch / PyTorch | reed / PyTorch |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    println!(
+        "| {arch}, {pairs} pairs, minibatch {batch} | {} | {ms:.2} ms | {ours_ms:.2} ms | {} | {} |",
+        torch_ms.map_or("-".into(), |t| format!("{t:.2} ms")),
+        ratio(ms),
+        ratio(ours_ms)
+    );
+    Ok(())
+}
+
+fn per_step(args: PerStepArgs) -> Result<()> {
+    let PerStepArgs { obs, act, hidden, iters, python } = args;
+    tch::set_num_threads(1);
+    eprintln!("per-step: obs {obs}, act {act}, actor {hidden} × 2, reward 3 × 256 × 3, 1 thread, median of {iters}");
+    let torch: std::collections::HashMap<String, f64> = if python.is_empty() {
+        Default::default()
+    } else {
+        let args: Vec<String> = [obs, act, hidden, iters as i64, 1].iter().map(|v| v.to_string()).collect();
+        python_json_lines(&python, "per_step.py", &args)?
+            .into_iter()
+            .map(|v| (v["workload"].as_str().unwrap_or("").to_string(), v["ms"].as_f64().unwrap_or(f64::NAN)))
+            .collect()
+    };
+    let [act_s, base_s, saf_s] = nn::per_step(obs, act, hidden, iters);
+    println!();
+    println!("| per env step | PyTorch (B-Pref) | libtorch ops | reed's | libtorch / PyTorch | reed / PyTorch |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    for (name, key, (before, now)) in [
+        ("sampled action", "act", act_s),
+        ("r̂ of one row, base net", "r_hat", base_s),
+        ("r̂ of one row, SAF net", "r_hat", saf_s),
+    ] {
+        let t = torch.get(key).copied();
+        let us = |s: f64| format!("{:.1} µs", s * 1e6);
+        let ratio = |s: f64| t.map_or("-".into(), |t| format!("{:.2}", s * 1e3 / t));
+        println!(
+            "| {name} | {} | {} | {} | {} | {} |",
+            t.map_or("-".into(), |t| us(t / 1e3)),
+            us(before),
+            us(now),
+            ratio(before),
+            ratio(now)
+        );
+    }
+    println!("(PyTorch's r̂ is B-Pref's base net; the SAF row's ratio is over it too)");
+    Ok(())
+}
+
+fn state_entropy_bench(args: StateEntropyArgs) -> Result<()> {
+    let StateEntropyArgs { batch, n, obs, k, iters, threads, python } = args;
+    tch::set_num_threads(threads);
+    eprintln!(
+        "state_entropy: batch {batch} against {n} states of {obs}, k = {k}, {threads} thread(s), median of {iters}"
+    );
+    let torch_ms = if python.is_empty() {
+        None
+    } else {
+        let args: Vec<String> =
+            [batch, n, obs, k as i64, iters as i64, threads as i64].iter().map(|v| v.to_string()).collect();
+        Some(python_ms(&python, "state_entropy.py", &args)?)
+    };
+    let (topk_s, ours_s) = nn::state_entropy(batch, n, obs, k, iters);
+    let (topk_ms, ours_ms) = (topk_s * 1e3, ours_s * 1e3);
+    let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
+    println!();
+    println!("| call | PyTorch (B-Pref) | cdist + topk (tch) | reed's | cdist + topk / PyTorch | reed / PyTorch |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    println!(
+        "| {batch} × {n} states, k = {k} | {} | {topk_ms:.3} ms | {ours_ms:.3} ms | {} | {} |",
+        torch_ms.map_or("-".into(), |t| format!("{t:.3} ms")),
+        ratio(topk_ms),
+        ratio(ours_ms)
+    );
+    Ok(())
 }

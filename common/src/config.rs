@@ -589,10 +589,6 @@ impl RunConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         /// Threads a run may ask for.
         const MAX_THREADS: usize = 1024;
-        /// The widest network (hidden_dim² × hidden_depth): 256 MB of f32 weights, and more
-        /// for its optimiser; bigger than any CPU here steps in reasonable time.
-        const MAX_NET_WEIGHTS: u64 = 1 << 26;
-        let bad = |field, reason: &str| Err(ConfigError::Invalid { field, reason: reason.to_string() });
         if crate::keys::RunKeys::new(&self.name).is_err() {
             return bad("name", "1-64 characters of [A-Za-z0-9_-]");
         }
@@ -609,48 +605,7 @@ impl RunConfig {
         if !(1..=MAX_THREADS).contains(&self.device.threads) {
             return bad("device.threads", "must be in 1..=1024");
         }
-        // Every number in range and finite, sizes bounded by what this machine could hold:
-        // a NaN rate or a negative temperature otherwise trains on silently, and a huge size
-        // aborts on allocation mid-run.
-        let positive = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v.is_finite());
-        let unit = |x: Option<f64>| x.is_none_or(|v| v > 0.0 && v <= 1.0);
-        let within = |x: Option<usize>, hi: usize| x.is_none_or(|v| (1..=hi).contains(&v));
-        let s = &self.sac;
-        // A learning rate above 1 (B-Pref's are 1e-4 … 1e-3) diverges at the first update:
-        // rates are in (0, 1], as discounts are (`unit`).
-        // The widest network: hidden_dim² × hidden_depth weights (the task's defaults where
-        // absent), at most MAX_NET_WEIGHTS.
-        let wide = |h: Option<i64>, d: Option<usize>| {
-            (h.unwrap_or(1024).max(0) as u64).pow(2) * d.unwrap_or(3) as u64 > MAX_NET_WEIGHTS
-        };
-        for (field, ok) in [("sac.lr", unit(s.lr)), ("sac.alpha_lr", unit(s.alpha_lr))] {
-            if !ok {
-                return bad(field, "must be a learning rate in (0, 1]");
-            }
-        }
-        if !s.init_temperature.is_none_or(|t| t > 0.0 && t <= 1e3) {
-            return bad("sac.init_temperature", "must be in (0, 1000]");
-        }
-        for (field, ok) in [("sac.discount", unit(s.discount)), ("sac.tau", unit(s.tau))] {
-            if !ok {
-                return bad(field, "must be in (0, 1]");
-            }
-        }
-        if !within(s.batch_size, 1 << 16) {
-            return bad("sac.batch_size", "must be in 1..=65536");
-        }
-        if s.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) {
-            return bad("sac.hidden_dim", "must be in 1..=16384");
-        }
-        if !within(s.hidden_depth, 16) {
-            return bad("sac.hidden_depth", "must be in 1..=16");
-        }
-        if wide(s.hidden_dim, s.hidden_depth) {
-            return bad("sac.hidden_dim", "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)");
-        }
-        if s.critic_target_update_frequency == Some(0) || s.actor_update_frequency == Some(0) {
-            return bad("sac.critic_target_update_frequency", "update frequencies must be positive");
-        }
+        self.sac.validate()?;
         if self.num_eval_episodes > 1000 {
             return bad("num_eval_episodes", "must be at most 1000");
         }
@@ -658,53 +613,7 @@ impl RunConfig {
             if self.num_seed_steps.is_some_and(|n| n > 0) {
                 return bad("num_seed_steps", "PPO acts with its policy from the first step: leave it out or set 0");
             }
-            let p = &self.ppo;
-            for (field, v) in [
-                ("ppo.batch_size", p.batch_size),
-                ("ppo.n_envs", p.n_envs),
-                ("ppo.rollout", p.rollout),
-                ("ppo.epochs", p.epochs),
-                ("ppo.unsup_epochs", p.unsup_epochs),
-            ] {
-                if v == Some(0) {
-                    return bad(field, "must be positive");
-                }
-            }
-            if !unit(p.lr) {
-                return bad("ppo.lr", "must be a learning rate in (0, 1]");
-            }
-            if let Some(c) = p.clip
-                && !(c > 0.0 && c < 1.0)
-            {
-                return bad("ppo.clip", "must be in (0, 1)");
-            }
-            if let Some(l) = p.gae_lambda
-                && !(0.0..=1.0).contains(&l)
-            {
-                return bad("ppo.gae_lambda", "must be in [0, 1]");
-            }
-            let non_negative = |x: Option<f64>| x.is_none_or(|v| v >= 0.0 && v.is_finite());
-            if !non_negative(p.ent_coef) || !non_negative(p.vf_coef) {
-                return bad("ppo.ent_coef", "ent_coef and vf_coef must be finite and not negative");
-            }
-            if !positive(p.max_grad_norm) {
-                return bad("ppo.max_grad_norm", "must be a positive, finite number");
-            }
-            if !unit(p.discount) {
-                return bad("ppo.discount", "must be in (0, 1]");
-            }
-            if !within(p.n_envs, 1024) || !within(p.rollout, 1 << 20) || !within(p.batch_size, 1 << 20) {
-                return bad("ppo.n_envs", "n_envs at most 1024, rollout and batch_size at most 2^20");
-            }
-            if p.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) || !within(p.hidden_depth, 16) {
-                return bad("ppo.hidden_dim", "hidden_dim in 1..=16384, hidden_depth in 1..=16");
-            }
-            if wide(p.hidden_dim, p.hidden_depth) {
-                return bad(
-                    "ppo.hidden_dim",
-                    "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)",
-                );
-            }
+            self.ppo.validate()?;
         }
         if self.replay_capacity == Some(0) {
             return bad("replay_capacity", "must be positive");
@@ -726,56 +635,14 @@ impl RunConfig {
         }
         match (&self.reward, &self.pebble) {
             (RewardSource::Learned, None) => return bad("pebble", "reward = \"learned\" needs a [pebble] section"),
-            (_, Some(p)) => {
-                if p.reward_batch == 0 || p.max_feedback == 0 {
-                    return bad("pebble.reward_batch", "reward_batch and max_feedback must be positive");
-                }
-                if p.segment < 2 {
-                    return bad("pebble.segment", "must be at least 2");
-                }
-                if p.num_interact == 0 {
-                    return bad("pebble.num_interact", "must be positive");
-                }
-                // (Each state-entropy reward sorts k distances per row: B-Pref's k is 5.)
-                if !(1..=1024).contains(&p.knn_k) {
-                    return bad("pebble.knn_k", "must be in 1..=1024");
-                }
-                if let Some((state, action)) = p.embed
-                    && !((1..=16_384).contains(&state) && (1..=16_384).contains(&action))
-                {
-                    return bad("pebble.embed", "[state, action] embedding sizes, each in 1..=16384");
-                }
-                if p.reward_train_batch == Some(0) {
-                    return bad("pebble.reward_train_batch", "must be positive");
-                }
-                if !unit(Some(p.reward_lr)) {
-                    return bad("pebble.reward_lr", "must be a learning rate in (0, 1]");
-                }
-                if p.segment > 10_000 {
-                    return bad("pebble.segment", "must be at most 10000 (and at most an episode)");
-                }
-                if p.reward_update == 0 {
-                    return bad("pebble.reward_update", "must be positive");
-                }
-            }
+            (_, Some(p)) => p.validate()?,
             _ => {}
         }
         if self.reed.is_some() && self.pebble.as_ref().is_none_or(|p| p.reward_net != RewardNet::Saf) {
             return bad("reed", "REED shares the SAF reward net's encoders: set pebble.reward_net = \"saf\"");
         }
         if let Some(r) = &self.reed {
-            if r.batch_size == Some(0) || r.epochs == Some(0) || r.k_step == Some(0) {
-                return bad("reed.batch_size", "batch_size, epochs and k_step must be positive");
-            }
-            if !unit(r.lr) {
-                return bad("reed.lr", "must be a learning rate in (0, 1]");
-            }
-            if !positive(r.temperature) {
-                return bad("reed.temperature", "must be a positive, finite number");
-            }
-            if r.comparison_dim.is_some_and(|c| !(1..=4096).contains(&c)) {
-                return bad("reed.comparison_dim", "must be in 1..=4096");
-            }
+            r.validate()?;
         }
         Ok(())
     }
@@ -875,6 +742,182 @@ fn edit_distance(a: &str, b: &str) -> usize {
         }
     }
     d[a.len()][b.len()]
+}
+
+/// A config's field refused, and why.
+fn bad(field: &'static str, reason: &str) -> Result<(), ConfigError> {
+    Err(ConfigError::Invalid { field, reason: reason.to_string() })
+}
+
+// Every number in range and finite, sizes bounded by what this machine could hold: a NaN rate
+// or a negative temperature otherwise trains on silently, and a huge size aborts on allocation
+// mid-run.
+
+/// Absent, or positive and finite.
+fn positive(x: Option<f64>) -> bool {
+    x.is_none_or(|v| v > 0.0 && v.is_finite())
+}
+
+/// Absent, or in (0, 1]: a learning rate above 1 (B-Pref's are 1e-4 … 1e-3) diverges at the
+/// first update, and so rates are in (0, 1] as discounts are.
+fn unit(x: Option<f64>) -> bool {
+    x.is_none_or(|v| v > 0.0 && v <= 1.0)
+}
+
+/// Absent, or in 1..=hi.
+fn within(x: Option<usize>, hi: usize) -> bool {
+    x.is_none_or(|v| (1..=hi).contains(&v))
+}
+
+/// The widest network (hidden_dim² × hidden_depth): 256 MB of f32 weights, and more for its
+/// optimiser; bigger than any CPU here steps in reasonable time.
+const MAX_NET_WEIGHTS: u64 = 1 << 26;
+
+/// Whether a network of `h` units × `d` layers (the task's defaults where absent) is wider than
+/// [`MAX_NET_WEIGHTS`].
+fn wide(h: Option<i64>, d: Option<usize>) -> bool {
+    (h.unwrap_or(1024).max(0) as u64).pow(2) * d.unwrap_or(3) as u64 > MAX_NET_WEIGHTS
+}
+
+impl SacSection {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let s = self;
+        for (field, ok) in [("sac.lr", unit(s.lr)), ("sac.alpha_lr", unit(s.alpha_lr))] {
+            if !ok {
+                return bad(field, "must be a learning rate in (0, 1]");
+            }
+        }
+        if !s.init_temperature.is_none_or(|t| t > 0.0 && t <= 1e3) {
+            return bad("sac.init_temperature", "must be in (0, 1000]");
+        }
+        for (field, ok) in [("sac.discount", unit(s.discount)), ("sac.tau", unit(s.tau))] {
+            if !ok {
+                return bad(field, "must be in (0, 1]");
+            }
+        }
+        if !within(s.batch_size, 1 << 16) {
+            return bad("sac.batch_size", "must be in 1..=65536");
+        }
+        if s.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) {
+            return bad("sac.hidden_dim", "must be in 1..=16384");
+        }
+        if !within(s.hidden_depth, 16) {
+            return bad("sac.hidden_depth", "must be in 1..=16");
+        }
+        if wide(s.hidden_dim, s.hidden_depth) {
+            return bad("sac.hidden_dim", "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)");
+        }
+        if s.critic_target_update_frequency == Some(0) || s.actor_update_frequency == Some(0) {
+            return bad("sac.critic_target_update_frequency", "update frequencies must be positive");
+        }
+        Ok(())
+    }
+}
+
+impl PpoSection {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let p = self;
+        for (field, v) in [
+            ("ppo.batch_size", p.batch_size),
+            ("ppo.n_envs", p.n_envs),
+            ("ppo.rollout", p.rollout),
+            ("ppo.epochs", p.epochs),
+            ("ppo.unsup_epochs", p.unsup_epochs),
+        ] {
+            if v == Some(0) {
+                return bad(field, "must be positive");
+            }
+        }
+        if !unit(p.lr) {
+            return bad("ppo.lr", "must be a learning rate in (0, 1]");
+        }
+        if let Some(c) = p.clip
+            && !(c > 0.0 && c < 1.0)
+        {
+            return bad("ppo.clip", "must be in (0, 1)");
+        }
+        if let Some(l) = p.gae_lambda
+            && !(0.0..=1.0).contains(&l)
+        {
+            return bad("ppo.gae_lambda", "must be in [0, 1]");
+        }
+        let non_negative = |x: Option<f64>| x.is_none_or(|v| v >= 0.0 && v.is_finite());
+        if !non_negative(p.ent_coef) || !non_negative(p.vf_coef) {
+            return bad("ppo.ent_coef", "ent_coef and vf_coef must be finite and not negative");
+        }
+        if !positive(p.max_grad_norm) {
+            return bad("ppo.max_grad_norm", "must be a positive, finite number");
+        }
+        if !unit(p.discount) {
+            return bad("ppo.discount", "must be in (0, 1]");
+        }
+        if !within(p.n_envs, 1024) || !within(p.rollout, 1 << 20) || !within(p.batch_size, 1 << 20) {
+            return bad("ppo.n_envs", "n_envs at most 1024, rollout and batch_size at most 2^20");
+        }
+        if p.hidden_dim.is_some_and(|h| !(1..=16_384).contains(&h)) || !within(p.hidden_depth, 16) {
+            return bad("ppo.hidden_dim", "hidden_dim in 1..=16384, hidden_depth in 1..=16");
+        }
+        if wide(p.hidden_dim, p.hidden_depth) {
+            return bad("ppo.hidden_dim", "hidden_dim² × hidden_depth must be at most 2^26 (64M weights a network)");
+        }
+        Ok(())
+    }
+}
+
+impl PebbleSection {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let p = self;
+        if p.reward_batch == 0 || p.max_feedback == 0 {
+            return bad("pebble.reward_batch", "reward_batch and max_feedback must be positive");
+        }
+        if p.segment < 2 {
+            return bad("pebble.segment", "must be at least 2");
+        }
+        if p.num_interact == 0 {
+            return bad("pebble.num_interact", "must be positive");
+        }
+        // (Each state-entropy reward sorts k distances per row: B-Pref's k is 5.)
+        if !(1..=1024).contains(&p.knn_k) {
+            return bad("pebble.knn_k", "must be in 1..=1024");
+        }
+        if let Some((state, action)) = p.embed
+            && !((1..=16_384).contains(&state) && (1..=16_384).contains(&action))
+        {
+            return bad("pebble.embed", "[state, action] embedding sizes, each in 1..=16384");
+        }
+        if p.reward_train_batch == Some(0) {
+            return bad("pebble.reward_train_batch", "must be positive");
+        }
+        if !unit(Some(p.reward_lr)) {
+            return bad("pebble.reward_lr", "must be a learning rate in (0, 1]");
+        }
+        if p.segment > 10_000 {
+            return bad("pebble.segment", "must be at most 10000 (and at most an episode)");
+        }
+        if p.reward_update == 0 {
+            return bad("pebble.reward_update", "must be positive");
+        }
+        Ok(())
+    }
+}
+
+impl ReedSection {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let r = self;
+        if r.batch_size == Some(0) || r.epochs == Some(0) || r.k_step == Some(0) {
+            return bad("reed.batch_size", "batch_size, epochs and k_step must be positive");
+        }
+        if !unit(r.lr) {
+            return bad("reed.lr", "must be a learning rate in (0, 1]");
+        }
+        if !positive(r.temperature) {
+            return bad("reed.temperature", "must be a positive, finite number");
+        }
+        if r.comparison_dim.is_some_and(|c| !(1..=4096).contains(&c)) {
+            return bad("reed.comparison_dim", "must be in 1..=4096");
+        }
+        Ok(())
+    }
 }
 
 /// The TOML sections of a [`RunConfig`] and the structs they are.

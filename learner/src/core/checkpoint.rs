@@ -308,38 +308,7 @@ impl LearnerCore {
         let lock = RunLock::acquire(out_dir)?;
         let dir = Self::whole_checkpoint(out_dir, unverified)?;
         let path = dir.join("state.bin");
-        let file = std::fs::File::open(&path)
-            .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
-        // The replay buffer is most of the file: checked against the memory before it is
-        // decoded (from the file as it is read, not from a copy of its bytes).
-        let len = file.metadata().map_err(io(format!("reading {}", path.display())))?.len();
-        let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
-        let need = len.max(crate::core::replay_bytes(capacity, dims));
-        if let Some(have) = crate::core::available_memory()
-            && need > have
-        {
-            return Err(ckpt_err(
-                &path,
-                format!(
-                    "resuming needs {:.1} GB; this machine has {:.1} GB available",
-                    need as f64 / 1e9,
-                    have as f64 / 1e9
-                ),
-            ));
-        }
-        let mut reader = std::io::BufReader::new(file);
-        let state: CoreState<'static> = bincode::serde::decode_from_std_read(&mut reader, bincode::config::standard())
-            .map_err(|e| ckpt_err(&path, e))?;
-        let rest =
-            std::io::copy(&mut reader, &mut std::io::sink()).map_err(io(format!("reading {}", path.display())))?;
-        if rest > 0 {
-            return Err(ckpt_err(&path, format!("{rest} bytes after the state (corrupted)")));
-        }
-        state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(&path, e))?;
-        let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(&path, e))?;
-        if saved != *cfg {
-            return Err(ckpt_err(&path, "the checkpoint was written by another config; resume with the same one"));
-        }
+        let state = read_state(&path, cfg, dims)?;
         if let Some((metrics, labels)) = state.log_lens {
             truncate(&out_dir.join(files::METRICS), metrics)?;
             if cut_labels {
@@ -378,41 +347,7 @@ impl LearnerCore {
         // partial returns (`state.episode_returns`, kept in the format) are not taken back.
         core.replay.abandon_all_open();
         match (core.pebble.as_mut(), state.pebble) {
-            (Some(p), Some(ps)) => {
-                e(p.ens.restore(&all))?;
-                if let Some(r) = p.reed.as_mut() {
-                    e(r.restore(&all))?;
-                }
-                // A dataset or an open round that does not fit the run's segments would fail
-                // (or panic) at its first batch: refused here, naming the file.
-                let (seg, od, ad) = (p.cfg.segment, dims.obs_dim, dims.act_dim);
-                let fits = |obs: &[f32], act: &[f32]| {
-                    obs.len() == seg * od && act.len() == seg * ad && obs.iter().chain(act).all(|x| x.is_finite())
-                };
-                if let Some(i) = ps.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
-                    return Err(ckpt_err(
-                        &path,
-                        format!("preference {i} does not fit {seg}-step segments (corrupted)"),
-                    ));
-                }
-                if let Some(r) = &ps.pending
-                    && r.pairs.iter().flat_map(|(a, b)| [a, b]).any(|s| !fits(&s.obs, &s.actions))
-                {
-                    return Err(ckpt_err(
-                        &path,
-                        format!("the open round does not fit {seg}-step segments (corrupted)"),
-                    ));
-                }
-                p.feedback.dataset = ps.dataset;
-                p.feedback.rounds = ps.rounds;
-                p.feedback.asked = ps.answered_labels;
-                p.entropy_stats = ps.entropy_stats;
-                p.interact = ps.interact;
-                p.pending = ps.pending;
-                p.pending_query = ps.pending_query;
-                p.round_steps = ps.round_steps;
-                p.probe = ps.probe;
-            }
+            (Some(p), Some(ps)) => restore_feedback(p, ps, &all, dims, &path, &models)?,
             (None, None) => {}
             _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
         }
@@ -474,4 +409,87 @@ impl LearnerCore {
         }
         Err(ckpt_err(out_dir, format!("no checkpoint passes its manifest: {}", refused.join("; "))))
     }
+}
+
+/// `state.bin` decoded as it is read, after a check that its replay buffer fits the memory;
+/// refused with trailing bytes, a replay buffer that contradicts itself, or another config's.
+fn read_state(path: &Path, cfg: &RunConfig, dims: TaskSizes) -> Result<CoreState<'static>, CoreError> {
+    let file = std::fs::File::open(path)
+        .map_err(io(format!("reading {} (is there a checkpoint to resume?)", path.display())))?;
+    // The replay buffer is most of the file: checked against the memory before it is
+    // decoded (from the file as it is read, not from a copy of its bytes).
+    let len = file.metadata().map_err(io(format!("reading {}", path.display())))?.len();
+    let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+    let need = len.max(crate::core::replay_bytes(capacity, dims));
+    if let Some(have) = crate::core::available_memory()
+        && need > have
+    {
+        return Err(ckpt_err(
+            path,
+            format!(
+                "resuming needs {:.1} GB; this machine has {:.1} GB available",
+                need as f64 / 1e9,
+                have as f64 / 1e9
+            ),
+        ));
+    }
+    let mut reader = std::io::BufReader::new(file);
+    let state: CoreState<'static> = bincode::serde::decode_from_std_read(&mut reader, bincode::config::standard())
+        .map_err(|e| ckpt_err(path, e))?;
+    let rest = std::io::copy(&mut reader, &mut std::io::sink()).map_err(io(format!("reading {}", path.display())))?;
+    if rest > 0 {
+        return Err(ckpt_err(path, format!("{rest} bytes after the state (corrupted)")));
+    }
+    state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(path, e))?;
+    let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(path, e))?;
+    if saved != *cfg {
+        return Err(ckpt_err(path, "the checkpoint was written by another config; resume with the same one"));
+    }
+    state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(path, e))?;
+    let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(path, e))?;
+    if saved != *cfg {
+        return Err(ckpt_err(path, "the checkpoint was written by another config; resume with the same one"));
+    }
+    Ok(state)
+}
+
+/// PEBBLE's side from the checkpoint: the reward ensemble's and REED's tensors, the dataset
+/// and the open round (each refused if it does not fit the run's segments), the counters.
+fn restore_feedback(
+    p: &mut super::Pebble,
+    ps: PebbleState,
+    all: &[(String, Tensor)],
+    dims: TaskSizes,
+    path: &Path,
+    models: &Path,
+) -> Result<(), CoreError> {
+    let e = |r: Result<(), StateError>| r.map_err(|e| ckpt_err(models, e));
+    e(p.ens.restore(all))?;
+    if let Some(r) = p.reed.as_mut() {
+        e(r.restore(all))?;
+    }
+    // A dataset or an open round that does not fit the run's segments would fail
+    // (or panic) at its first batch: refused here, naming the file.
+    let (seg, od, ad) = (p.cfg.segment, dims.obs_dim, dims.act_dim);
+    let fits = |obs: &[f32], act: &[f32]| {
+        obs.len() == seg * od && act.len() == seg * ad && obs.iter().chain(act).all(|x| x.is_finite())
+    };
+    if let Some(i) = ps.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
+        return Err(ckpt_err(path, format!("preference {i} does not fit {seg}-step segments (corrupted)")));
+    }
+    if let Some(r) = &ps.pending
+        && r.pairs.iter().flat_map(|(a, b)| [a, b]).any(|s| !fits(&s.obs, &s.actions))
+    {
+        return Err(ckpt_err(path, format!("the open round does not fit {seg}-step segments (corrupted)")));
+    }
+    p.feedback.dataset = ps.dataset;
+    p.feedback.rounds = ps.rounds;
+    p.feedback.asked = ps.answered_labels;
+    p.entropy_stats = ps.entropy_stats;
+    p.interact = ps.interact;
+    p.pending = ps.pending;
+    p.pending_query = ps.pending_query;
+    p.round_steps = ps.round_steps;
+    p.probe = ps.probe;
+    Ok(())
 }

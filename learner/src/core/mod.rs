@@ -187,50 +187,8 @@ impl LearnerCore {
         resuming: bool,
     ) -> Result<LearnerCore, CoreError> {
         let task = cfg.task;
-        if let Some(p) = &cfg.pebble
-            && p.segment > dims.episode_len
-        {
-            // Segments come from whole episodes: a longer one could never be cut, and the
-            // run would end with no label asked.
-            return Err(CoreError::Config {
-                field: "pebble.segment",
-                reason: format!("{} steps, longer than {task}'s {}-step episodes", p.segment, dims.episode_len),
-            });
-        }
-        // The replay buffer is allocated whole: one that cannot fit is refused by name here,
-        // not by the allocator aborting the process. (A checkpoint writes the buffer from
-        // where it lies and a resume decodes it from the file as it reads: neither needs a
-        // second copy. A resume has its buffer decoded by now, so it checks nothing here:
-        // `resume_with` checks before reading.)
+        refuse_unrunnable(cfg, dims, resuming)?;
         let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
-        let need = replay_bytes(capacity, dims);
-        if let Some(have) = available_memory().filter(|_| !resuming)
-            && need > have
-        {
-            let field = if cfg.replay_capacity.is_some() { "replay_capacity" } else { "num_train_steps" };
-            return Err(CoreError::Config {
-                field,
-                reason: format!(
-                    "a replay buffer of {capacity} transitions needs {:.1} GB; this machine has {:.1} GB available",
-                    need as f64 / 1e9,
-                    have as f64 / 1e9
-                ),
-            });
-        }
-        if let Some(p) = &cfg.pebble {
-            // The first round needs its unsupervised phase done and one whole episode.
-            let first = (cfg.seed_steps() + p.num_unsup_steps).max(dims.episode_len as u64);
-            if cfg.num_train_steps <= first {
-                return Err(CoreError::Config {
-                    field: "num_train_steps",
-                    reason: format!(
-                        "{} steps ask for no label: the first feedback round can come only after step {first} \
-                         (num_seed_steps + pebble.num_unsup_steps, and one whole {}-step episode of {task})",
-                        cfg.num_train_steps, dims.episode_len
-                    ),
-                });
-            }
-        }
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
         let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
@@ -750,6 +708,59 @@ fn rollout_state_entropy(
         out.extend(Vec::<f32>::try_from(ent.to_kind(tch::Kind::Float).view([-1]).to_device(Device::Cpu)).expect("f32"));
     }
     out
+}
+
+/// A run that cannot run is refused at its start, by the field to change: segments longer than
+/// an episode (none could be cut), a replay buffer larger than the memory (refused by name, not
+/// by the allocator aborting; a resume checks before it decodes, `resume_with`), a PEBBLE run
+/// that ends before its first round.
+fn refuse_unrunnable(cfg: &RunConfig, dims: TaskSizes, resuming: bool) -> Result<(), CoreError> {
+    let task = cfg.task;
+    if let Some(p) = &cfg.pebble
+        && p.segment > dims.episode_len
+    {
+        // Segments come from whole episodes: a longer one could never be cut, and the
+        // run would end with no label asked.
+        return Err(CoreError::Config {
+            field: "pebble.segment",
+            reason: format!("{} steps, longer than {task}'s {}-step episodes", p.segment, dims.episode_len),
+        });
+    }
+    // The replay buffer is allocated whole: one that cannot fit is refused by name here,
+    // not by the allocator aborting the process. (A checkpoint writes the buffer from
+    // where it lies and a resume decodes it from the file as it reads: neither needs a
+    // second copy. A resume has its buffer decoded by now, so it checks nothing here:
+    // `resume_with` checks before reading.)
+    let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+    let need = replay_bytes(capacity, dims);
+    if let Some(have) = available_memory().filter(|_| !resuming)
+        && need > have
+    {
+        let field = if cfg.replay_capacity.is_some() { "replay_capacity" } else { "num_train_steps" };
+        return Err(CoreError::Config {
+            field,
+            reason: format!(
+                "a replay buffer of {capacity} transitions needs {:.1} GB; this machine has {:.1} GB available",
+                need as f64 / 1e9,
+                have as f64 / 1e9
+            ),
+        });
+    }
+    if let Some(p) = &cfg.pebble {
+        // The first round needs its unsupervised phase done and one whole episode.
+        let first = (cfg.seed_steps() + p.num_unsup_steps).max(dims.episode_len as u64);
+        if cfg.num_train_steps <= first {
+            return Err(CoreError::Config {
+                field: "num_train_steps",
+                reason: format!(
+                    "{} steps ask for no label: the first feedback round can come only after step {first} \
+                     (num_seed_steps + pebble.num_unsup_steps, and one whole {}-step episode of {task})",
+                    cfg.num_train_steps, dims.episode_len
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The bytes a replay buffer of `capacity` rows of a task of `dims` takes.
