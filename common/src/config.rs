@@ -655,7 +655,14 @@ pub fn toml_file_error(path: &str, text: &str, e: &toml::de::Error) -> ConfigErr
         Some((line, column)) => format!("{path}:{line}:{column}"),
         None => path.to_string(),
     };
-    ConfigError::Parse { location, message: toml_message(e) }
+    let mut message = toml_message(e);
+    // A value refused (an unknown variant, a wrong type) names its key, as a field does.
+    if !message.starts_with("unknown field")
+        && let Some(key) = dotted_key_at(text, e).filter(|k| !message.contains(&format!("`{k}`")))
+    {
+        message = format!("`{key}`: {message}");
+    }
+    ConfigError::Parse { location, message }
 }
 
 /// Where in `text` the error points: 1-based line and column (in characters).

@@ -12,20 +12,17 @@
 
 use std::path::{Path, PathBuf};
 
-use rand_chacha::ChaCha8Rng;
 use reed_common::Label;
 use reed_common::config::RunConfig;
 use reed_common::runlog::{MetricsLine, files};
-use reed_net::wire::TeacherQuery;
 use tch::Tensor;
 
 use reed_envs::TaskSizes;
 
-use super::{Agent, LearnerCore};
-use crate::diagnostics::StabilityProbe;
+use super::feedback::RoundState;
+use super::{Agent, LearnerCore, RunState};
 use crate::error::{CoreError, ckpt_err, io};
-use crate::pebble::{PendingRound, RunningMeanStd};
-use crate::replay::ReplayBuffer;
+use crate::pebble::Labelled;
 use crate::run_dir::{self, RunLock};
 
 use crate::saveable::{Saveable, StateError};
@@ -151,16 +148,10 @@ fn logged_round(path: &Path, id: u64, pairs: usize) -> Result<Option<LoggedRound
 #[derive(serde::Serialize, serde::Deserialize)]
 pub(super) struct CoreState<'a> {
     config: String,
-    step: u64,
-    reset_at: Option<u64>,
-    critic_loss: f64,
-    alpha: f64,
-    episode_returns: std::collections::BTreeMap<u32, f64>,
-    recent_returns: Vec<f64>,
-    episodes: u64,
-    rng: ChaCha8Rng,
-    replay: std::borrow::Cow<'a, ReplayBuffer>,
-    pebble: Option<PebbleState>,
+    /// (bincode writes a struct's fields in order with no framing, so this nested value is
+    /// the same bytes as the flat fields of the checkpoints before it: older ones resume.)
+    run: std::borrow::Cow<'a, RunState>,
+    pebble: Option<PebbleState<'a>>,
     /// PPO's observation statistics (the open round's rollout is not kept: a resumed run
     /// starts a fresh round).
     ppo_obs_norm: Option<crate::ppo::ObsNormalizer>,
@@ -171,17 +162,10 @@ pub(super) struct CoreState<'a> {
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
-struct PebbleState {
-    dataset: Vec<crate::reward::Preference>,
-    rounds: usize,
-    answered_labels: usize,
-    entropy_stats: RunningMeanStd,
-    interact: u64,
-    pending: Option<PendingRound>,
-    pending_query: Option<TeacherQuery>,
-    round_steps: Vec<u64>,
-    #[serde(default)]
-    probe: Option<StabilityProbe>,
+struct PebbleState<'a> {
+    /// The dataset, rounds and labels answered (in that order, as before: the same bytes).
+    labels: std::borrow::Cow<'a, Labelled>,
+    round: std::borrow::Cow<'a, RoundState>,
 }
 
 impl LearnerCore {
@@ -210,15 +194,8 @@ impl LearnerCore {
                 tensors.extend(r.save());
             }
             PebbleState {
-                dataset: p.feedback.dataset.clone(),
-                rounds: p.feedback.rounds,
-                answered_labels: p.feedback.asked,
-                entropy_stats: p.entropy_stats.clone(),
-                interact: p.interact,
-                pending: p.pending.clone(),
-                pending_query: p.pending_query.clone(),
-                round_steps: p.round_steps.clone(),
-                probe: p.probe.clone(),
+                labels: std::borrow::Cow::Borrowed(&p.feedback.labels),
+                round: std::borrow::Cow::Borrowed(&p.round),
             }
         });
         // A diverged network is never written over the last good checkpoint.
@@ -231,15 +208,7 @@ impl LearnerCore {
         run_dir::sync(&models).map_err(io("syncing models.pt"))?;
         let state = CoreState {
             config: self.cfg.to_toml(),
-            step: self.step,
-            reset_at: self.reset_at,
-            critic_loss: self.critic_loss,
-            alpha: self.alpha,
-            episode_returns: self.episode_returns.clone(),
-            recent_returns: self.recent_returns.clone(),
-            episodes: self.episodes,
-            rng: self.rng.clone(),
-            replay: std::borrow::Cow::Borrowed(&self.replay),
+            run: std::borrow::Cow::Borrowed(&self.state),
             pebble,
             ppo_obs_norm: match &self.agent {
                 Agent::Sac(_) => None,
@@ -267,7 +236,7 @@ impl LearnerCore {
         unfinished.0 = None;
         sync_out()?;
         let _ = std::fs::remove_dir_all(&old);
-        self.checkpointed.set(Some(self.step));
+        self.checkpointed.set(Some(self.state.step));
         Ok(())
     }
 
@@ -321,7 +290,7 @@ impl LearnerCore {
         let e = |r: Result<(), StateError>| r.map_err(|e| ckpt_err(&models, e));
         match &mut core.agent {
             Agent::Sac(sac) => {
-                if state.reset_at.is_some() {
+                if state.run.reset_at.is_some() {
                     // The critic was reset once; its optimiser is the one made then.
                     sac.reset_critic();
                 }
@@ -332,20 +301,15 @@ impl LearnerCore {
                 p.ppo.obs_norm = state.ppo_obs_norm.ok_or_else(|| ckpt_err(&path, "no PPO observation statistics"))?;
             }
         }
-        core.step = state.step;
-        core.checkpointed.set(Some(state.step));
-        core.reset_at = state.reset_at;
-        (core.critic_loss, core.alpha) = (state.critic_loss, state.alpha);
-        core.recent_returns = state.recent_returns;
-        core.episodes = state.episodes;
-        core.rng = state.rng;
-        core.replay = state.replay.into_owned();
+        core.state = state.run.into_owned();
+        core.checkpointed.set(Some(core.state.step));
         // The checkpoint's open episodes cannot go on: their steps after it went with the
         // process, and no stream continues (reed-local begins a fresh episode on a stream of
         // its own; the learner service numbers its actors' streams from 0 again, so a new
         // actor's steps would land on an old open episode). Their rows stay for SAC; their
-        // partial returns (`state.episode_returns`, kept in the format) are not taken back.
-        core.replay.abandon_all_open();
+        // partial returns (`episode_returns`, kept in the format) are not taken back.
+        core.state.replay.abandon_all_open();
+        core.state.episode_returns.clear();
         match (core.pebble.as_mut(), state.pebble) {
             (Some(p), Some(ps)) => restore_feedback(p, ps, &all, dims, &path, &models)?,
             (None, None) => {}
@@ -353,7 +317,8 @@ impl LearnerCore {
         }
         // Labels on disk for the open query are used as they are, when they are all there.
         let mut from_log = 0;
-        if let Some((id, pairs)) = core.pebble.as_ref().and_then(|p| p.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
+        if let Some((id, pairs)) =
+            core.pebble.as_ref().and_then(|p| p.round.pending.as_ref()).map(|r| (r.id, r.pairs.len()))
         {
             // (Only here, with the checkpoint restored, is the log changed.)
             if let Some((labels, teacher)) = logged_round(&out_dir.join(files::LABELS), id, pairs)? {
@@ -361,7 +326,7 @@ impl LearnerCore {
                 from_log = pairs;
             }
         }
-        let step = core.step;
+        let step = core.state.step;
         let labels = core.labels().map(|l| l.0);
         core.metrics.write(&MetricsLine::Resume {
             step,
@@ -440,12 +405,7 @@ fn read_state(path: &Path, cfg: &RunConfig, dims: TaskSizes) -> Result<CoreState
     if rest > 0 {
         return Err(ckpt_err(path, format!("{rest} bytes after the state (corrupted)")));
     }
-    state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(path, e))?;
-    let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(path, e))?;
-    if saved != *cfg {
-        return Err(ckpt_err(path, "the checkpoint was written by another config; resume with the same one"));
-    }
-    state.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(path, e))?;
+    state.run.replay.validate(dims.obs_dim, dims.act_dim).map_err(|e| ckpt_err(path, e))?;
     let saved = RunConfig::from_toml(&state.config).map_err(|e| ckpt_err(path, e))?;
     if saved != *cfg {
         return Err(ckpt_err(path, "the checkpoint was written by another config; resume with the same one"));
@@ -457,7 +417,7 @@ fn read_state(path: &Path, cfg: &RunConfig, dims: TaskSizes) -> Result<CoreState
 /// and the open round (each refused if it does not fit the run's segments), the counters.
 fn restore_feedback(
     p: &mut super::Pebble,
-    ps: PebbleState,
+    ps: PebbleState<'static>,
     all: &[(String, Tensor)],
     dims: TaskSizes,
     path: &Path,
@@ -474,22 +434,15 @@ fn restore_feedback(
     let fits = |obs: &[f32], act: &[f32]| {
         obs.len() == seg * od && act.len() == seg * ad && obs.iter().chain(act).all(|x| x.is_finite())
     };
-    if let Some(i) = ps.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
+    if let Some(i) = ps.labels.dataset.iter().position(|q| !(0..2).all(|k| fits(&q.obs[k], &q.act[k]))) {
         return Err(ckpt_err(path, format!("preference {i} does not fit {seg}-step segments (corrupted)")));
     }
-    if let Some(r) = &ps.pending
+    if let Some(r) = &ps.round.pending
         && r.pairs.iter().flat_map(|(a, b)| [a, b]).any(|s| !fits(&s.obs, &s.actions))
     {
         return Err(ckpt_err(path, format!("the open round does not fit {seg}-step segments (corrupted)")));
     }
-    p.feedback.dataset = ps.dataset;
-    p.feedback.rounds = ps.rounds;
-    p.feedback.asked = ps.answered_labels;
-    p.entropy_stats = ps.entropy_stats;
-    p.interact = ps.interact;
-    p.pending = ps.pending;
-    p.pending_query = ps.pending_query;
-    p.round_steps = ps.round_steps;
-    p.probe = ps.probe;
+    p.feedback.labels = ps.labels.into_owned();
+    p.round = ps.round.into_owned();
     Ok(())
 }

@@ -32,6 +32,14 @@ pub(super) struct Pebble {
     pub(super) ens: RewardEnsemble,
     pub(super) reed: Option<Reed>,
     pub(super) feedback: Feedback,
+    /// The schedule's side: a checkpoint writes it where it lies, beside `feedback.labels`.
+    pub(super) round: RoundState,
+}
+
+/// Where PEBBLE's schedule stands between rounds: the state-entropy reward's statistics, the
+/// steps since the last round, the open round and its query, when each round began, the probe.
+#[derive(Clone, Default, serde::Serialize, serde::Deserialize)]
+pub(super) struct RoundState {
     pub(super) entropy_stats: RunningMeanStd,
     /// Steps since the last round began.
     pub(super) interact: u64,
@@ -40,6 +48,7 @@ pub(super) struct Pebble {
     pub(super) pending_query: Option<TeacherQuery>,
     pub(super) round_steps: Vec<u64>,
     /// Drawn when the first round is answered; measures every later update.
+    #[serde(default)]
     pub(super) probe: Option<StabilityProbe>,
 }
 
@@ -66,30 +75,25 @@ impl Pebble {
             let (prefs, pairs) = crate::pebble::prefs::import(Path::new(path), dims.obs_dim, dims.act_dim, p.segment)
                 .map_err(CoreError::InitialPreferences)?;
             tracing::info!(pairs, used = prefs.len(), "preferences from {path} start the dataset");
-            feedback.dataset = prefs;
+            feedback.labels.dataset = prefs;
         }
         Ok(Some(Pebble {
             ens: RewardEnsemble::new(rcfg, device),
             reed,
             feedback,
-            entropy_stats: RunningMeanStd::default(),
-            interact: 0,
-            pending: None,
-            pending_query: None,
-            round_steps: Vec::new(),
-            probe: None,
+            round: RoundState::default(),
             cfg: p,
         }))
     }
 
     /// Rounds begun, answered or not.
     pub(super) fn begun(&self) -> usize {
-        self.feedback.rounds + usize::from(self.pending.is_some())
+        self.feedback.labels.rounds + usize::from(self.round.pending.is_some())
     }
 
     /// Labels the budget has left once the open query is answered.
     pub(super) fn labels_left(&self) -> usize {
-        let asked = self.feedback.asked + self.pending.as_ref().map_or(0, |r| r.pairs.len());
+        let asked = self.feedback.labels.asked + self.round.pending.as_ref().map_or(0, |r| r.pairs.len());
         self.cfg.max_feedback.saturating_sub(asked)
     }
 }
@@ -98,15 +102,15 @@ impl LearnerCore {
     /// Whether a feedback round begins at this step: if so its pairs are chosen (after REED)
     /// and the query to send is returned. Call before [`LearnerCore::update`].
     pub fn due_round(&mut self) -> Result<Option<TeacherQuery>, CoreError> {
-        let step = self.step;
+        let step = self.state.step;
         let Some(p) = self.pebble.as_ref() else { return Ok(None) };
-        let due = p.pending.is_none()
+        let due = p.round.pending.is_none()
             && p.labels_left() > 0
-            && if p.begun() == 0 { step >= self.unsup_end } else { p.interact >= p.cfg.num_interact };
+            && if p.begun() == 0 { step >= self.unsup_end } else { p.round.interact >= p.cfg.num_interact };
         // Segments come from whole episodes: with several actors the first ones may still be
         // open when the schedule says "now", and the round waits for one.
         let segment = p.cfg.segment;
-        if !due || !self.replay.last_episodes(100).any(|e| e.len > segment) {
+        if !due || !self.state.replay.last_episodes(100).any(|e| e.len > segment) {
             return Ok(None);
         }
         self.begin_round().map(Some)
@@ -114,7 +118,7 @@ impl LearnerCore {
 
     /// REED (if on), then the round's pairs; the first round samples uniformly.
     pub(super) fn begin_round(&mut self) -> Result<TeacherQuery, CoreError> {
-        let step = self.step;
+        let step = self.state.step;
         let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
         let sampler = if p.begun() == 0 { SamplerKind::Uniform } else { p.cfg.sampler };
         let q = QuerySpec {
@@ -128,7 +132,7 @@ impl LearnerCore {
         let reed_stats = p.reed.as_mut().map(|r| {
             let t0 = Instant::now();
             r.copy_from(&p.ens);
-            let st = r.train(&self.replay, &mut self.rng);
+            let st = r.train(&self.state.replay, &mut self.state.rng);
             r.copy_into(&mut p.ens);
             self.profile.add(Phase::Spr, t0.elapsed());
             (st, t0.elapsed().as_secs_f64() * 1e3)
@@ -139,12 +143,12 @@ impl LearnerCore {
         }
         let p = self.pebble.as_mut().expect("only PEBBLE runs have rounds");
         let t0 = Instant::now();
-        let round = p.feedback.begin(&q, &p.ens, &self.replay, step, &mut self.rng)?;
+        let round = p.feedback.begin(&q, &p.ens, &self.state.replay, step, &mut self.state.rng)?;
         self.profile.add(Phase::Query, t0.elapsed());
-        let margin = teacher_margin(&self.recent_returns, p.cfg.segment, self.dims.episode_len);
-        let query = round.query(self.task.as_str(), margin, self.dims.nq, p.feedback.asked, p.cfg.max_feedback);
-        p.interact = 0;
-        p.round_steps.push(step);
+        let margin = teacher_margin(&self.state.recent_returns, p.cfg.segment, self.dims.episode_len);
+        let query = round.query(self.task.as_str(), margin, self.dims.nq, p.feedback.labels.asked, p.cfg.max_feedback);
+        p.round.interact = 0;
+        p.round.round_steps.push(step);
         self.metrics.write(&MetricsLine::Query {
             step,
             query: round.id,
@@ -157,8 +161,8 @@ impl LearnerCore {
             reed_ms: reed_stats.map(|(_, ms)| ms),
             reed_projection_spread: reed_stats.map(|(s, _)| s.projection_spread),
         })?;
-        p.pending = Some(round);
-        p.pending_query = Some(query.clone());
+        p.round.pending = Some(round);
+        p.round.pending_query = Some(query.clone());
         Ok(query)
     }
 
@@ -178,23 +182,23 @@ impl LearnerCore {
         write_log: bool,
     ) -> Result<bool, CoreError> {
         let Some(p) = self.pebble.as_mut() else { return Ok(false) };
-        if p.pending.as_ref().is_none_or(|r| r.id != id) {
+        if p.round.pending.as_ref().is_none_or(|r| r.id != id) {
             return Ok(false);
         }
         // A wrong-sized answer leaves the query open.
-        p.pending.as_ref().expect("checked").check_count(labels)?;
-        let round = p.pending.take().expect("checked");
+        p.round.pending.as_ref().expect("checked").check_count(labels)?;
+        let round = p.round.pending.take().expect("checked");
         let (round_id, round_step) = (round.id, round.step);
-        p.pending_query = None;
-        let first = p.feedback.rounds == 0;
+        p.round.pending_query = None;
+        let first = p.feedback.labels.rounds == 0;
         // Before the model sees these labels: how well it already orders them (not in the
         // first round: the model is its random initialisation then).
         let heldout = if first { None } else { preference_accuracy(|o, a| p.ens.predict(o, a), &round.pairs, labels) };
         let t0 = Instant::now();
         let stats = if write_log {
-            p.feedback.finish(round, labels, teacher, &mut p.ens, &mut self.rng)?
+            p.feedback.finish(round, labels, teacher, &mut p.ens, &mut self.state.rng)?
         } else {
-            p.feedback.apply(round, labels, teacher, &mut p.ens, &mut self.rng)?
+            p.feedback.apply(round, labels, teacher, &mut p.ens, &mut self.state.rng)?
         };
         self.profile.add(Phase::RewardTraining, t0.elapsed());
         // (No epoch, no loss: the NaN of a round whose labels were all skipped.)
@@ -202,21 +206,21 @@ impl LearnerCore {
         self.finite("the reward model's training", &[("its loss", loss)])?;
         let p = self.pebble.as_mut().expect("checked");
         let t0 = Instant::now();
-        relabel(&mut self.replay, &p.ens);
-        let probe = p.probe.get_or_insert_with(|| StabilityProbe::draw(&self.replay, STABILITY_PROBE));
+        relabel(&mut self.state.replay, &p.ens);
+        let probe = p.round.probe.get_or_insert_with(|| StabilityProbe::draw(&self.state.replay, STABILITY_PROBE));
         let change = probe.observe(|o, a| p.ens.predict(o, a));
         let reset_update = p.cfg.reset_update;
-        let correlation = replay_correlation(&self.replay);
+        let correlation = replay_correlation(&self.state.replay);
         self.profile.add(Phase::Relabel, t0.elapsed());
         self.metrics.write(&MetricsLine::FeedbackRound {
-            step: self.step,
+            step: self.state.step,
             query_step: round_step,
             round: round_id,
             teacher: Some(teacher.to_string()),
             asked: stats.asked,
             labelled: stats.labelled,
-            labels_total: p.feedback.asked,
-            dataset: p.feedback.dataset.len(),
+            labels_total: p.feedback.labels.asked,
+            dataset: p.feedback.labels.dataset.len(),
             reward_epochs: stats.train.epochs,
             reward_train_accuracy: stats.train.accuracy,
             reward_loss: stats.train.loss,
@@ -231,7 +235,7 @@ impl LearnerCore {
             if let Agent::Sac(sac) = &mut self.agent {
                 sac.reset_critic();
             }
-            self.reset_at = Some(self.step);
+            self.state.reset_at = Some(self.state.step);
             let mut batches = Vec::with_capacity(reset_update as usize);
             for _ in 0..reset_update {
                 batches.push(self.batch(RewardColumn::Predicted));

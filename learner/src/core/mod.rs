@@ -115,32 +115,42 @@ struct PpoAgent {
     updates: u64,
 }
 
+/// The core's own state (the components hold theirs): one value, so a checkpoint writes
+/// `&self.state` where it lies and a resume moves the decoded value in.
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
+pub(super) struct RunState {
+    /// Transitions received: the index of the next environment step.
+    step: u64,
+    /// The step at which the first answer reset the critic.
+    reset_at: Option<u64>,
+    critic_loss: f64,
+    alpha: f64,
+    /// The running return of each stream's open episode.
+    episode_returns: std::collections::BTreeMap<u32, f64>,
+    recent_returns: Vec<f64>,
+    episodes: u64,
+    rng: ChaCha8Rng,
+    replay: ReplayBuffer,
+}
+
 pub struct LearnerCore {
     cfg: RunConfig,
     task: TaskName,
     dims: TaskSizes,
     device: Device,
     agent: Agent,
-    replay: ReplayBuffer,
+    /// The counters, draws and data a checkpoint writes whole and a resume moves back in.
+    state: RunState,
     pebble: Option<Pebble>,
     /// `reward = "model"`: another run's reward model, frozen.
     frozen: Option<RewardEnsemble>,
-    rng: ChaCha8Rng,
     metrics: Metrics,
-    /// Transitions received: the index of the next environment step.
-    step: u64,
     unsup_end: u64,
-    /// The step at which the first answer reset the critic.
-    reset_at: Option<u64>,
     /// The step whose evaluation [`LearnerCore::before_step`] last asked for (or that was
     /// done before a resume): asked once per step, however often the step is begun.
     evaluated: Option<u64>,
     rows: BatchRows,
     idx: Vec<usize>,
-    critic_loss: f64,
-    alpha: f64,
-    /// The running return of each stream's open episode.
-    episode_returns: std::collections::BTreeMap<u32, f64>,
     /// Streams whose open episode is not whole: found to be two joined ones (see
     /// `push_drawn`), or with steps lost before it ([`LearnerCore::break_stream`]); their
     /// steps up to the next end make no episode. Not in checkpoints: a resumed stream starts
@@ -153,8 +163,6 @@ pub struct LearnerCore {
     /// The last actor update's loss and policy entropy (B-Pref logs both).
     actor_loss: Option<f64>,
     entropy: Option<f64>,
-    recent_returns: Vec<f64>,
-    episodes: u64,
     start: Instant,
     window: (Instant, u64),
     /// Where the wall time goes, by phase (the driver adds its own: env, act, evaluation).
@@ -224,27 +232,29 @@ impl LearnerCore {
             task,
             dims,
             device,
-            alpha: sac_cfg.init_temperature,
             idx: Vec::with_capacity(sac_cfg.batch_size),
             agent,
-            replay: ReplayBuffer::new(capacity, dims.obs_dim, dims.act_dim, dims.nq),
+            state: RunState {
+                step: 0,
+                reset_at: None,
+                critic_loss: f64::NAN,
+                alpha: sac_cfg.init_temperature,
+                episode_returns: Default::default(),
+                recent_returns: Vec::new(),
+                episodes: 0,
+                rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64),
+                replay: ReplayBuffer::new(capacity, dims.obs_dim, dims.act_dim, dims.nq),
+            },
             pebble,
             frozen,
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed as u64),
             metrics,
-            step: 0,
             unsup_end,
-            reset_at: None,
             evaluated: None,
             rows: BatchRows::default(),
-            critic_loss: f64::NAN,
-            episode_returns: Default::default(),
             spliced: Default::default(),
             predicted_returns: Default::default(),
             actor_loss: None,
             entropy: None,
-            recent_returns: Vec::new(),
-            episodes: 0,
             start: Instant::now(),
             window: (Instant::now(), 0),
             profile: Profile::default(),
@@ -263,10 +273,10 @@ impl LearnerCore {
         self.dims
     }
     pub fn step(&self) -> u64 {
-        self.step
+        self.state.step
     }
     pub fn done(&self) -> bool {
-        self.step >= self.cfg.num_train_steps
+        self.state.step >= self.cfg.num_train_steps
     }
     /// The SAC agent (`None` in a PPO run).
     pub fn sac(&self) -> Option<&Sac> {
@@ -294,19 +304,20 @@ impl LearnerCore {
     }
     /// The next step's action comes from the policy (not uniform random).
     pub fn policy_acts(&self) -> bool {
-        self.step >= self.cfg.seed_steps()
+        self.state.step >= self.cfg.seed_steps()
     }
     /// The reward model's r̂(s, a) once it has been trained.
     pub fn predicted_reward(&self, obs: &[f32], action: &[f32]) -> Option<f32> {
-        let ens = self.pebble.as_ref().filter(|p| p.feedback.rounds > 0).map(|p| &p.ens).or(self.frozen.as_ref());
+        let ens =
+            self.pebble.as_ref().filter(|p| p.feedback.labels.rounds > 0).map(|p| &p.ens).or(self.frozen.as_ref());
         ens.map(|e| e.predict(obs, action)[0])
     }
     pub fn progress(&self) -> Progress {
         Progress {
-            step: self.step,
-            labels: self.pebble.as_ref().map(|p| (p.feedback.asked, p.cfg.max_feedback)),
-            critic_loss: self.critic_loss,
-            alpha: self.alpha,
+            step: self.state.step,
+            labels: self.pebble.as_ref().map(|p| (p.feedback.labels.asked, p.cfg.max_feedback)),
+            critic_loss: self.state.critic_loss,
+            alpha: self.state.alpha,
         }
     }
     /// Labels answered so far and the budget.
@@ -315,11 +326,11 @@ impl LearnerCore {
     }
     /// Steps at which feedback rounds began.
     pub fn round_steps(&self) -> &[u64] {
-        self.pebble.as_ref().map_or(&[], |p| &p.round_steps)
+        self.pebble.as_ref().map_or(&[], |p| &p.round.round_steps)
     }
     /// The query out with the teacher, if any (to resend it).
     pub fn pending_query(&self) -> Option<&TeacherQuery> {
-        self.pebble.as_ref().and_then(|p| p.pending_query.as_ref())
+        self.pebble.as_ref().and_then(|p| p.round.pending_query.as_ref())
     }
     pub fn metrics(&mut self) -> &mut Metrics {
         &mut self.metrics
@@ -327,12 +338,12 @@ impl LearnerCore {
 
     fn batch(&mut self, column: RewardColumn) -> Batch {
         self.idx.clear();
-        let n = self.replay.len();
+        let n = self.state.replay.len();
         let bs = self.idx.capacity();
         for _ in 0..bs {
-            self.idx.push(self.rng.random_range(0..n));
+            self.idx.push(self.state.rng.random_range(0..n));
         }
-        self.replay.gather(&self.idx, column, &mut self.rows);
+        self.state.replay.gather(&self.idx, column, &mut self.rows);
         let rows = &self.rows;
         let m = rows.reward.len() as i64;
         let t = |v: &[f32], d: usize| Tensor::from_slice(v).view([m, d as i64]).to_device(self.device);
@@ -348,13 +359,13 @@ impl LearnerCore {
     fn sac_update(&mut self, column: RewardColumn) -> Result<(), CoreError> {
         let b = self.batch(column);
         let Agent::Sac(sac) = &mut self.agent else { return Ok(()) };
-        let stats = sac.update(&b, self.step);
+        let stats = sac.update(&b, self.state.step);
         self.sac_stats(&stats, "the SAC update")
     }
 
     /// Keeps a SAC update's numbers, or stops the run if one of them is not finite.
     fn sac_stats(&mut self, stats: &UpdateStats, phase: &'static str) -> Result<(), CoreError> {
-        (self.critic_loss, self.alpha) = (stats.critic_loss, stats.alpha);
+        (self.state.critic_loss, self.state.alpha) = (stats.critic_loss, stats.alpha);
         self.actor_loss = stats.actor_loss.or(self.actor_loss);
         self.entropy = stats.entropy.or(self.entropy);
         self.finite(
@@ -383,7 +394,7 @@ impl LearnerCore {
             Some(step) => format!("the last checkpoint (step {step}) is untouched: `--resume` goes on from it"),
             None => "no checkpoint was written before it".to_string(),
         };
-        CoreError::Diverged { step: self.step, phase, what, resume }
+        CoreError::Diverged { step: self.state.step, phase, what, resume }
     }
 
     /// B-Pref's order before environment step [`LearnerCore::step`] (`train_SAC.py`'s and
@@ -403,7 +414,7 @@ impl LearnerCore {
         &mut self,
         mut driver: impl FnMut(&mut LearnerCore, Due) -> Result<Proceed, E>,
     ) -> Result<Proceed, E> {
-        let step = self.step;
+        let step = self.state.step;
         if step > 0 && step.is_multiple_of(self.cfg.eval_frequency) && self.evaluated != Some(step) {
             self.evaluated = Some(step);
             if driver(self, Due::Eval(step))? == Proceed::Hold {
@@ -422,18 +433,18 @@ impl LearnerCore {
     /// The evaluation at the current step is done already (`reed-local` evaluates, then
     /// checkpoints: a run resumed from that checkpoint does not evaluate the step again).
     pub fn evaluated_here(&mut self) {
-        self.evaluated = Some(self.step);
+        self.evaluated = Some(self.state.step);
     }
 
     /// The agent update B-Pref runs before the `step()`-th environment step (SAC; PPO updates
     /// once per round, [`LearnerCore::ppo_update`]).
     pub fn update(&mut self) -> Result<(), CoreError> {
-        let step = self.step;
+        let step = self.state.step;
         let seed_steps = self.cfg.seed_steps();
         if matches!(self.agent, Agent::Ppo(_))
             || step < seed_steps
-            || self.replay.is_empty()
-            || self.reset_at == Some(step)
+            || self.state.replay.is_empty()
+            || self.state.reset_at == Some(step)
         {
             // (After the first answer the critic reset's updates were this step's.)
             return Ok(());
@@ -444,7 +455,7 @@ impl LearnerCore {
             self.profile.add(Phase::Sac, t0.elapsed());
             return Ok(());
         };
-        if p.feedback.rounds > 0 {
+        if p.feedback.labels.rounds > 0 {
             self.sac_update(RewardColumn::Predicted)?;
             self.profile.add(Phase::Sac, t0.elapsed());
         } else if step > seed_steps {
@@ -452,8 +463,8 @@ impl LearnerCore {
             // the reward is the state entropy of the batch.
             let mut b = self.batch(RewardColumn::True);
             let p = self.pebble.as_mut().expect("checked");
-            let all = all_observations(&self.replay, self.device);
-            b.reward = intrinsic_reward(&b.obs, &all, p.cfg.knn_k, self.cfg.device.engine, &mut p.entropy_stats);
+            let all = all_observations(&self.state.replay, self.device);
+            b.reward = intrinsic_reward(&b.obs, &all, p.cfg.knn_k, self.cfg.device.engine, &mut p.round.entropy_stats);
             let Agent::Sac(sac) = &mut self.agent else { return Ok(()) };
             let stats = sac.update(&b, step);
             self.sac_stats(&stats, "the unsupervised SAC update (state entropy)")?;
@@ -477,32 +488,32 @@ impl LearnerCore {
         let cfg = &agent.ppo.cfg;
         let (rewards, source, epochs) = match self.pebble.as_mut() {
             None => (flat.steps.true_reward.clone(), PpoRewardSource::True, cfg.epochs),
-            Some(p) if p.feedback.rounds > 0 => {
+            Some(p) if p.feedback.labels.rounds > 0 => {
                 (predicted_rewards(&p.ens, &flat), PpoRewardSource::Predicted, cfg.epochs)
             }
             Some(p) => {
-                let all = all_observations(&self.replay, self.device);
+                let all = all_observations(&self.state.replay, self.device);
                 let ent = rollout_state_entropy(
                     &flat,
                     &all,
                     p.cfg.knn_k,
                     self.cfg.device.engine,
-                    &mut p.entropy_stats,
+                    &mut p.round.entropy_stats,
                     self.device,
                 );
                 (ent, PpoRewardSource::StateEntropy, cfg.unsup_epochs)
             }
         };
-        let stats = agent.ppo.update(&flat, &rewards, epochs, &mut self.rng);
+        let stats = agent.ppo.update(&flat, &rewards, epochs, &mut self.state.rng);
         agent.updates += 1;
-        self.critic_loss = stats.value_loss;
+        self.state.critic_loss = stats.value_loss;
         let updates = agent.updates;
         self.finite(
             "the PPO update",
             &[("the policy loss", Some(stats.policy_loss)), ("the value loss", Some(stats.value_loss))],
         )?;
         self.metrics.write(&MetricsLine::PpoUpdate {
-            step: self.step,
+            step: self.state.step,
             update: updates,
             samples: stats.samples,
             streams: flat.spans.len(),
@@ -555,18 +566,18 @@ impl LearnerCore {
         // mid-episode (an actor that went on through a learner's restart), or the actor's env
         // failed and was reset (`actor/src/service.rs::restart_episode`). B-Pref's segments
         // and returns are of whole episodes only.
-        let open = self.replay.open_len(stream) + 1;
+        let open = self.state.replay.open_len(stream) + 1;
         let short = t.episode_end && !spliced && open < self.dims.episode_len;
         let stored = Transition { predicted_reward, episode_end: t.episode_end && !spliced && !short, ..t.clone() };
-        self.replay.push_from(stream, &stored)?;
-        self.step += 1;
+        self.state.replay.push_from(stream, &stored)?;
+        self.state.step += 1;
         if let Some(p) = self.pebble.as_mut() {
-            p.interact += 1;
+            p.round.interact += 1;
         }
         if short {
             tracing::warn!(
                 stream,
-                step = self.step,
+                step = self.state.step,
                 "an episode ended after {open} of its {} steps (its start is not here: taken up mid-episode, or its env was reset): its steps are kept for SAC but not as an episode",
                 self.dims.episode_len
             );
@@ -576,11 +587,11 @@ impl LearnerCore {
         // A stream past `episode_len` without an end has two episodes joined: its env failed
         // mid-episode and the actor reset it after the start had gone out, or steps were lost
         // across an end. Those steps, up to the next end, never make an episode or a return.
-        if spliced || (!t.episode_end && self.replay.open_len(stream) >= self.dims.episode_len) {
+        if spliced || (!t.episode_end && self.state.replay.open_len(stream) >= self.dims.episode_len) {
             if self.spliced.insert(stream) {
                 tracing::warn!(
                     stream,
-                    step = self.step,
+                    step = self.state.step,
                     "an episode past {} steps without an end (its env was reset mid-episode): its steps are kept for SAC but not as an episode",
                     self.dims.episode_len
                 );
@@ -591,7 +602,7 @@ impl LearnerCore {
             }
             return Ok(());
         }
-        let episode_return = self.episode_returns.entry(stream).or_insert(0.0);
+        let episode_return = self.state.episode_returns.entry(stream).or_insert(0.0);
         *episode_return += t.true_reward as f64;
         match predicted_reward {
             Some(r) => {
@@ -603,29 +614,29 @@ impl LearnerCore {
             }
         }
         if t.episode_end {
-            let episode_return = self.episode_returns.remove(&stream).unwrap_or(0.0);
+            let episode_return = self.state.episode_returns.remove(&stream).unwrap_or(0.0);
             // Only an episode the model scored from its first step to its last.
             let predicted =
                 self.predicted_returns.remove(&stream).filter(|&(_, n)| n == self.dims.episode_len).map(|(r, _)| r);
-            let done = self.step;
+            let done = self.state.step;
             let rate = (done - self.window.1) as f64 / self.window.0.elapsed().as_secs_f64().max(1e-9);
             self.window = (Instant::now(), done);
             let labels = self.labels().map(|l| l.0);
             self.metrics.write(&MetricsLine::TrainEpisode {
                 step: done,
-                episode: self.episodes,
+                episode: self.state.episodes,
                 episode_return,
                 episode_predicted_return: predicted,
                 steps_per_s: rate,
-                critic_loss: self.critic_loss,
-                alpha: self.alpha,
+                critic_loss: self.state.critic_loss,
+                alpha: self.state.alpha,
                 actor_loss: self.actor_loss,
                 entropy: self.entropy,
                 labels,
                 wall_s: self.wall_s(),
             })?;
-            self.recent_returns.push(episode_return);
-            self.episodes += 1;
+            self.state.recent_returns.push(episode_return);
+            self.state.episodes += 1;
         }
         Ok(())
     }
@@ -636,21 +647,25 @@ impl LearnerCore {
     /// [`LearnerCore::push_drawn`]; this does not rely on them.
     pub fn break_stream(&mut self, stream: u32) {
         if self.spliced.insert(stream) {
-            tracing::warn!(stream, step = self.step, "steps of this stream were lost: its open episode is let go");
+            tracing::warn!(
+                stream,
+                step = self.state.step,
+                "steps of this stream were lost: its open episode is let go"
+            );
         }
         self.let_go_of_open(stream);
     }
 
     /// `stream`'s open episode will never be one: its rows stay for SAC, its running returns go.
     fn let_go_of_open(&mut self, stream: u32) {
-        self.replay.abandon_open(stream);
-        self.episode_returns.remove(&stream);
+        self.state.replay.abandon_open(stream);
+        self.state.episode_returns.remove(&stream);
         self.predicted_returns.remove(&stream);
     }
 
     /// The last finished training episode's return and the recent steps/s.
     pub fn last_episode(&self) -> Option<f64> {
-        self.recent_returns.last().copied()
+        self.state.recent_returns.last().copied()
     }
 
     /// Writes where the run's time went (`"kind": "profile"`) and returns it as a table.
@@ -897,14 +912,14 @@ mod tests {
         for t in 0..10 {
             push_step(&mut core, 2, 1.0, t == 9);
         }
-        assert_eq!(core.replay.episodes().len(), 1, "only stream 2's episode is whole");
-        assert_eq!(core.replay.episodes().next().unwrap().len, 10);
-        assert_eq!(core.recent_returns, [10.0], "no return is reported for the joined steps");
+        assert_eq!(core.state.replay.episodes().len(), 1, "only stream 2's episode is whole");
+        assert_eq!(core.state.replay.episodes().next().unwrap().len, 10);
+        assert_eq!(core.state.recent_returns, [10.0], "no return is reported for the joined steps");
         // After the end, stream 1 is whole again.
         for t in 0..10 {
             push_step(&mut core, 1, 1.0, t == 9);
         }
-        assert_eq!((core.replay.episodes().len(), core.recent_returns.len()), (2, 2));
+        assert_eq!((core.state.replay.episodes().len(), core.state.recent_returns.len()), (2, 2));
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -940,14 +955,14 @@ mod tests {
         for t in 0..6 {
             push_step(&mut core, 0, 1.0, t == 5);
         }
-        assert_eq!(core.replay.episodes().len(), 0, "6 steps of a 10-step episode are not an episode");
-        assert!(core.recent_returns.is_empty(), "no return for them: {:?}", core.recent_returns);
-        assert_eq!(core.replay.len(), 6, "their rows stay for SAC");
+        assert_eq!(core.state.replay.episodes().len(), 0, "6 steps of a 10-step episode are not an episode");
+        assert!(core.state.recent_returns.is_empty(), "no return for them: {:?}", core.state.recent_returns);
+        assert_eq!(core.state.replay.len(), 6, "their rows stay for SAC");
         for t in 0..10 {
             push_step(&mut core, 0, 2.0, t == 9);
         }
-        assert_eq!(core.replay.episodes().len(), 1);
-        assert_eq!(core.recent_returns, [20.0], "the next episode is whole, with a return of its own");
+        assert_eq!(core.state.replay.episodes().len(), 1);
+        assert_eq!(core.state.recent_returns, [20.0], "the next episode is whole, with a return of its own");
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -963,12 +978,12 @@ mod tests {
         for t in 0..6 {
             push_step(&mut core, 0, 3.0, t == 5);
         }
-        assert_eq!(core.replay.episodes().len(), 0, "A's start and B's end are not an episode");
-        assert!(core.recent_returns.is_empty(), "{:?}", core.recent_returns);
+        assert_eq!(core.state.replay.episodes().len(), 0, "A's start and B's end are not an episode");
+        assert!(core.state.recent_returns.is_empty(), "{:?}", core.state.recent_returns);
         for t in 0..10 {
             push_step(&mut core, 0, 2.0, t == 9);
         }
-        assert_eq!((core.replay.episodes().len(), &core.recent_returns[..]), (1, &[20.0][..]));
+        assert_eq!((core.state.replay.episodes().len(), &core.state.recent_returns[..]), (1, &[20.0][..]));
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -980,19 +995,19 @@ mod tests {
         for t in 0..14 {
             push_step(&mut core, 0, 1.0, t == 9);
         }
-        assert_eq!((core.replay.episodes().len(), core.replay.open_len(0)), (1, 4));
+        assert_eq!((core.state.replay.episodes().len(), core.state.replay.open_len(0)), (1, 4));
         core.checkpoint(&dir).unwrap();
         let (cfg, dims) = (core.config().clone(), core.dims());
         drop(core);
         let mut core = LearnerCore::resume(&cfg, dims, &dir, Default::default()).unwrap();
-        assert_eq!(core.replay.open_len(0), 0, "the checkpoint's open episode is let go");
+        assert_eq!(core.state.replay.open_len(0), 0, "the checkpoint's open episode is let go");
         for t in 0..10 {
             push_step(&mut core, 0, 2.0, t == 9);
         }
         // Before, the 4 old steps and the new 10 were one 14-step stream: no episode at all.
-        assert_eq!(core.replay.episodes().len(), 2, "the new episode is whole");
-        assert_eq!(core.replay.episodes().last().unwrap().len, 10);
-        assert_eq!(core.recent_returns.last(), Some(&20.0), "its return is its own steps'");
+        assert_eq!(core.state.replay.episodes().len(), 2, "the new episode is whole");
+        assert_eq!(core.state.replay.episodes().last().unwrap().len, 10);
+        assert_eq!(core.state.recent_returns.last(), Some(&20.0), "its return is its own steps'");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -233,16 +233,23 @@ impl PendingRound {
     }
 }
 
-/// The preference dataset and the append-only label log it is rebuilt from.
-pub struct Feedback {
+/// The preference dataset and the answered rounds and labels behind it.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct Labelled {
     pub dataset: Vec<Preference>,
-    log: std::fs::File,
-    /// Where each answered round's pairs go whole (`prefs.rs`).
-    prefs: std::path::PathBuf,
     /// Rounds answered.
     pub rounds: usize,
     /// Labels asked for in answered rounds.
     pub asked: usize,
+}
+
+/// The preference dataset and the append-only label log it is rebuilt from.
+pub struct Feedback {
+    /// What the run has learned from: a checkpoint writes it where it lies.
+    pub labels: Labelled,
+    log: std::fs::File,
+    /// Where each answered round's pairs go whole (`prefs.rs`).
+    prefs: std::path::PathBuf,
     /// The dataset sizes and seconds of this process's reward training rounds so far, for the
     /// next round's announced duration.
     trained: (f64, f64),
@@ -272,7 +279,7 @@ impl Feedback {
                 std::fs::remove_dir_all(&prefs)?;
             }
         }
-        Ok(Feedback { dataset: Vec::new(), log, prefs, rounds: 0, asked: 0, trained: (0.0, 0.0) })
+        Ok(Feedback { labels: Labelled::default(), log, prefs, trained: (0.0, 0.0) })
     }
 
     /// Picks the round's pairs (`q.sampler`; k-center keeps away from the labelled ones).
@@ -284,8 +291,8 @@ impl Feedback {
         step: u64,
         rng: &mut impl Rng,
     ) -> Result<PendingRound, RoundError> {
-        let pairs = select_pairs(q, ens, replay, &self.dataset, rng)?;
-        Ok(PendingRound { id: self.rounds as u64, step, pairs })
+        let pairs = select_pairs(q, ens, replay, &self.labels.dataset, rng)?;
+        Ok(PendingRound { id: self.labels.rounds as u64, step, pairs })
     }
 
     /// The teacher's answer: every label goes to the log (fsync) before it is used, then the
@@ -339,9 +346,9 @@ impl Feedback {
             }
         }
         let labelled = fresh.len();
-        self.dataset.extend(fresh);
-        self.rounds += 1;
-        self.asked += asked;
+        self.labels.dataset.extend(fresh);
+        self.labels.rounds += 1;
+        self.labels.asked += asked;
         let train = self.train(id, ens, rng);
         Ok(RoundStats { asked, labelled, train })
     }
@@ -349,7 +356,7 @@ impl Feedback {
     /// The ensemble trained on the whole dataset, announced when it may take a while.
     fn train(&mut self, round: u64, ens: &mut RewardEnsemble, rng: &mut impl Rng) -> RewardTrainStats {
         let started = std::time::Instant::now();
-        let (labels, max_epochs) = (self.dataset.len(), ens.cfg.max_epochs);
+        let (labels, max_epochs) = (self.labels.dataset.len(), ens.cfg.max_epochs);
         // Per label of the dataset, the epochs the earlier rounds needed folded in (each stops
         // at the train accuracy, mostly well short of `max_epochs`).
         let expected_s = (self.trained.0 > 0.0).then_some(self.trained.1 / self.trained.0 * labels as f64);
@@ -360,7 +367,7 @@ impl Feedback {
                 reed_common::fmt_duration(s)
             );
         }
-        let train = ens.train(&self.dataset, rng);
+        let train = ens.train(&self.labels.dataset, rng);
         let took = started.elapsed();
         self.trained = (self.trained.0 + labels as f64, self.trained.1 + took.as_secs_f64());
         if announced || took >= ANNOUNCE_AFTER {

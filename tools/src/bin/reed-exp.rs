@@ -311,23 +311,9 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool, progress_every: Duration) -> R
     let all = m.runs()?;
     let out = &m.out;
     std::fs::create_dir_all(out.join("logs")).with_context(|| format!("creating {}", out.display()))?;
-    // Each run uses its own copy of reed-local, so rebuilding the tree mid-matrix changes
-    // nothing of a running experiment.
-    let here = std::env::current_exe()?.parent().context("reed-exp's directory")?.join("reed-local");
     let bin = out.join("bin/reed-local");
     if !dry_run {
-        std::fs::create_dir_all(out.join("bin"))?;
-        // Copied beside and renamed over: a reed-local still running from an earlier
-        // invocation keeps its own file.
-        let tmp = out.join("bin/reed-local.new");
-        std::fs::copy(&here, &tmp).with_context(|| format!("copying {} (build it first)", here.display()))?;
-        std::fs::rename(&tmp, &bin)?;
-        for (j, s) in all.iter().map(|j| (j, state(out, j))) {
-            // Finished while no reed-exp watched: mark it.
-            if s == State::Done && !out.join(format!("{}.done", j.name)).exists() {
-                std::fs::write(out.join(format!("{}.done", j.name)), "")?;
-            }
-        }
+        prepare(out, &all)?;
     }
     let mut queue: VecDeque<(&Job, State)> =
         all.iter().map(|j| (j, state(out, j))).filter(|(_, s)| *s != State::Done).collect();
@@ -354,35 +340,10 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool, progress_every: Duration) -> R
         while running.len() < jobs.max(1)
             && let Some((job, st)) = queue.pop_front()
         {
-            let run_dir = out.join(&job.name);
-            // A run a learner holds now is another invocation's, in flight: neither cleared
-            // (a run before its first checkpoint looks fresh) nor started beside it.
-            if let Some(pid) = run_lock::holder(&run_dir) {
-                println!("held   {}: a learner (pid {pid}) has it; another reed-exp run? left to it", job.name);
-                failed.push(job.name.clone());
-                continue;
+            match start_job(out, &bin, job, st)? {
+                Some(child) => running.push((child, job, st, Instant::now())),
+                None => failed.push(job.name.clone()),
             }
-            if st == State::Fresh {
-                // A run that stopped before its first checkpoint starts again from nothing.
-                let _ = std::fs::remove_dir_all(&run_dir);
-            }
-            // Appended: a resumed run's log keeps the stopped attempt's.
-            let log = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(out.join("logs").join(format!("{}.log", job.name)))?;
-            let mut cmd = Command::new("nice");
-            cmd.args(["-n", "10"]).arg(&bin).args(["train", "--preset", &job.preset, "--seed"]);
-            cmd.arg(job.seed.to_string()).args(["--name", &job.name]).arg("--runs-dir").arg(out);
-            for set in &job.sets {
-                cmd.args(["--set", set]);
-            }
-            if st == State::Resumable {
-                cmd.arg("--resume");
-            }
-            let child = cmd.stdout(Stdio::null()).stderr(log).spawn().context("starting reed-local")?;
-            println!("start  {}{}", job.name, if st == State::Resumable { " (resuming)" } else { "" });
-            running.push((child, job, st, Instant::now()));
         }
         std::thread::sleep(Duration::from_millis(500));
         if last_progress.elapsed() >= progress_every {
@@ -433,6 +394,57 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool, progress_every: Duration) -> R
         bail!("{} runs failed (logs in {}): {}", failed.len(), out.join("logs").display(), failed.join(", "));
     }
     report(out)
+}
+
+/// The matrix's own copy of the `reed-local` beside this binary (each run uses it, so
+/// rebuilding the tree mid-matrix changes nothing of a running experiment), and a `.done`
+/// marker for every run that finished while no reed-exp watched.
+fn prepare(out: &Path, all: &[Job]) -> Result<()> {
+    let here = std::env::current_exe()?.parent().context("reed-exp's directory")?.join("reed-local");
+    std::fs::create_dir_all(out.join("bin"))?;
+    // Copied beside and renamed over: a reed-local still running from an earlier invocation
+    // keeps its own file.
+    let tmp = out.join("bin/reed-local.new");
+    std::fs::copy(&here, &tmp).with_context(|| format!("copying {} (build it first)", here.display()))?;
+    std::fs::rename(&tmp, out.join("bin/reed-local"))?;
+    for (j, s) in all.iter().map(|j| (j, state(out, j))) {
+        if s == State::Done && !out.join(format!("{}.done", j.name)).exists() {
+            std::fs::write(out.join(format!("{}.done", j.name)), "")?;
+        }
+    }
+    Ok(())
+}
+
+/// Starts `job` (niced, its log appended to), fresh or resuming as `st` says; `None` when a
+/// learner holds its run directory now: another invocation's run in flight, neither cleared
+/// (a run before its first checkpoint looks fresh) nor started beside it.
+fn start_job(out: &Path, bin: &Path, job: &Job, st: State) -> Result<Option<Child>> {
+    let run_dir = out.join(&job.name);
+    if let Some(pid) = run_lock::holder(&run_dir) {
+        println!("held   {}: a learner (pid {pid}) has it; another reed-exp run? left to it", job.name);
+        return Ok(None);
+    }
+    if st == State::Fresh {
+        // A run that stopped before its first checkpoint starts again from nothing.
+        let _ = std::fs::remove_dir_all(&run_dir);
+    }
+    // Appended: a resumed run's log keeps the stopped attempt's.
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(out.join("logs").join(format!("{}.log", job.name)))?;
+    let mut cmd = Command::new("nice");
+    cmd.args(["-n", "10"]).arg(bin).args(["train", "--preset", &job.preset, "--seed"]);
+    cmd.arg(job.seed.to_string()).args(["--name", &job.name]).arg("--runs-dir").arg(out);
+    for set in &job.sets {
+        cmd.args(["--set", set]);
+    }
+    if st == State::Resumable {
+        cmd.arg("--resume");
+    }
+    let child = cmd.stdout(Stdio::null()).stderr(log).spawn().context("starting reed-local")?;
+    println!("start  {}{}", job.name, if st == State::Resumable { " (resuming)" } else { "" });
+    Ok(Some(child))
 }
 
 /// `<out>/report.md` (the tables), `report.svg`/`.png` (the curves), `report.csv`.
