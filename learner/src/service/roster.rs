@@ -512,8 +512,10 @@ mod tests {
         let first = r.take(&batch("a0", 1, 0), FIT, SAC, t0);
         assert_eq!(first, Verdict { broken: vec![], outcome: Outcome::Taken { stream: 0, missing: 0 } });
         assert_eq!(refused(r.take(&batch("a0", 1, 0), FIT, SAC, t0)), Refusal::OlderThanTaken, "a replay");
-        // Two batches lost: taken, and the stream's open episode has a hole.
-        let gap = r.take(&batch("a0", 1, 3), FIT, SAC, t0);
+        // One batch lost, then two: taken, and each time the stream's open episode has a hole.
+        let gap = r.take(&batch("a0", 1, 2), FIT, SAC, t0);
+        assert_eq!(gap, Verdict { broken: vec![0], outcome: Outcome::Taken { stream: 0, missing: 1 } });
+        let gap = r.take(&batch("a0", 1, 5), FIT, SAC, t0);
         assert_eq!(gap, Verdict { broken: vec![0], outcome: Outcome::Taken { stream: 0, missing: 2 } });
         // Another actor's env is another stream.
         admitted(&mut r, "a1", 1, t0);
