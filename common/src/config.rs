@@ -432,6 +432,11 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
+    /// The replay buffer's rows: `replay_capacity`, else the whole run (B-Pref's choice).
+    pub fn replay_rows(&self) -> usize {
+        self.replay_capacity.unwrap_or(self.num_train_steps as usize)
+    }
+
     /// Uniform random steps before the policy acts.
     pub fn seed_steps(&self) -> u64 {
         self.num_seed_steps.unwrap_or(match self.algorithm {

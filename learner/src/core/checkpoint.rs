@@ -384,7 +384,7 @@ fn read_state(path: &Path, cfg: &RunConfig, dims: TaskSizes) -> Result<CoreState
     // The replay buffer is most of the file: checked against the memory before it is
     // decoded (from the file as it is read, not from a copy of its bytes).
     let len = file.metadata().map_err(io(format!("reading {}", path.display())))?.len();
-    let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+    let capacity = cfg.replay_rows();
     let need = len.max(crate::core::replay_bytes(capacity, dims));
     if let Some(have) = crate::core::available_memory()
         && need > have

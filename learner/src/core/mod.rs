@@ -196,7 +196,7 @@ impl LearnerCore {
     ) -> Result<LearnerCore, CoreError> {
         let task = cfg.task;
         refuse_unrunnable(cfg, dims, resuming)?;
-        let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+        let capacity = cfg.replay_rows();
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
         let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
@@ -746,7 +746,7 @@ fn refuse_unrunnable(cfg: &RunConfig, dims: TaskSizes, resuming: bool) -> Result
     // where it lies and a resume decodes it from the file as it reads: neither needs a
     // second copy. A resume has its buffer decoded by now, so it checks nothing here:
     // `resume_with` checks before reading.)
-    let capacity = cfg.replay_capacity.unwrap_or(cfg.num_train_steps as usize);
+    let capacity = cfg.replay_rows();
     let need = replay_bytes(capacity, dims);
     if let Some(have) = available_memory().filter(|_| !resuming)
         && need > have

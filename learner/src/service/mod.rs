@@ -860,21 +860,16 @@ impl<'a> LearnerService<'a> {
         requests: &ToActors,
     ) -> Result<(), ServeError> {
         let episodes = core.config().num_eval_episodes as u32;
-        let heard = self.last_heard();
+        let heard = self.roster.last_heard();
         if let Some(req) = self.evals.ask(step, episodes, self.current_policy(core), live, &heard, Instant::now()) {
             requests.put(&req)?;
         }
         Ok(())
     }
 
-    /// When each actor the learner knows last sent.
-    fn last_heard(&self) -> BTreeMap<String, Instant> {
-        self.roster.last_heard()
-    }
-
     /// Evaluations not answered in time are asked again ([`PendingEvals::resends`]).
     fn retry_evals(&mut self, live: &LiveActors, requests: &ToActors) -> Result<(), ServeError> {
-        let heard = self.last_heard();
+        let heard = self.roster.last_heard();
         for req in self.evals.resends(live, &heard, Instant::now(), self.opts.eval_timeout) {
             requests.put(&req)?;
         }
