@@ -302,7 +302,9 @@ impl<'s> ActorLoop<'s> {
         let join = Join {
             actor: cfg.id.clone(),
             incarnation,
-            task: cfg.task.as_str().to_string(),
+            // The task's name, or a task file's name and digest: an actor with its own copy
+            // of the learner's files fits wherever they lie.
+            task: reed_envs::TaskInfo::of(cfg.task)?.identity,
             obs_dim: spec.obs_dim as u32,
             act_dim: act_dim as u32,
             qpos_dim: spec.nq as u32,

@@ -261,6 +261,7 @@ fn rust_rates(task: TaskName, steps: usize, repeats: usize, raw: bool) -> Result
         TaskName::ButtonPress => rates(MetaWorldEnv::new(MetaWorldTask::ButtonPress, 0)?, steps, repeats, raw),
         TaskName::SweepInto => rates(MetaWorldEnv::new(MetaWorldTask::SweepInto, 0)?, steps, repeats, raw),
         TaskName::PointMassReach => bail!("point-mass-reach has no MuJoCo physics and no Python counterpart"),
+        TaskName::File(_) => rates(reed_envs::FileEnv::load(task, 0)?, steps, repeats, raw),
     }
 }
 

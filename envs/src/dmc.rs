@@ -53,8 +53,14 @@ fn normalize<const K: usize>(mut x: [f64; K]) -> [f64; K] {
 /// range, unlimited hinges uniform in [-π, π], balls uniform on the (limited) sphere, free joints'
 /// orientation from `rand(4)` normalised (dm_control's own, deliberate, non-uniform choice).
 fn randomize_limited_and_rotational_joints(physics: &mut Physics, rng: &mut NumpyRandomState) {
+    randomize_joints(physics, rng, None)
+}
+
+/// [`randomize_limited_and_rotational_joints`] over `only` the given joints (all when `None`),
+/// in joint-id order either way (the order draws are taken in).
+pub(crate) fn randomize_joints(physics: &mut Physics, rng: &mut NumpyRandomState, only: Option<&[usize]>) {
     use std::f64::consts::PI;
-    for j in 0..physics.njnt() {
+    for j in (0..physics.njnt()).filter(|j| only.is_none_or(|o| o.contains(j))) {
         let kind = physics.jnt_type()[j];
         let limited = physics.jnt_limited()[j];
         let (lo, hi) = physics.jnt_range(j);

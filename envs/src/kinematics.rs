@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::dmc::{Cheetah, DmcEnv, Quadruped, Walker};
 use crate::metaworld::{MetaWorldEnv, MetaWorldTask};
-use crate::{Env, EnvError, Physics, TaskName};
+use crate::{Env, EnvError, FileEnv, Physics, TaskName};
 
 /// A geom's shape, as the page draws it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -61,6 +61,10 @@ pub struct Camera {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Scene {
     pub task: String,
+    /// What a person sees the task called: a built-in task's name, a task file's `name`.
+    pub name: String,
+    /// What a person labelling it is asked to prefer (shown above every pair).
+    pub instruction: String,
     /// Frames per second of a segment (one frame per control step).
     pub fps: f64,
     pub geoms: Vec<SceneGeom>,
@@ -93,6 +97,9 @@ impl Kinematics {
             let substeps = env.spec().substeps;
             (into(env), substeps)
         }
+        let mut follow = None;
+        let (mut name, mut instruction) =
+            (task.as_str().to_string(), task.instruction().unwrap_or_default().to_string());
         let ((physics, substeps), camera) = match task {
             TaskName::WalkerWalk => (parts(DmcEnv::new(Walker::walk(), 0)?, DmcEnv::into_physics), side_camera(3.0)),
             TaskName::CheetahRun => (parts(DmcEnv::new(Cheetah::run(), 0)?, DmcEnv::into_physics), side_camera(3.5)),
@@ -120,12 +127,22 @@ impl Kinematics {
                 };
                 (parts(MetaWorldEnv::new(t, 0)?, MetaWorldEnv::into_physics), camera)
             }
+            TaskName::File(_) => {
+                // The spec's camera, following its body (or looking at its fixed target).
+                let env = FileEnv::load(task, 0)?;
+                let spec = env.task_spec();
+                let camera = spec.camera.clone();
+                follow = Some(spec.follow_body.unwrap_or(0));
+                (name, instruction) = (spec.name.clone(), spec.instruction.clone());
+                (parts(env, FileEnv::into_physics), camera)
+            }
             TaskName::PointMassReach => {
                 return Err(EnvError::Reset("point-mass-reach has no MuJoCo model to render".into()));
             }
         };
         let fps = 1.0 / (physics.model().opt.timestep * substeps as f64);
-        let follow_body = physics.name_to_id(mjtObj::mjOBJ_BODY, "torso").unwrap_or(0);
+        let follow_body =
+            follow.unwrap_or_else(|| physics.name_to_id(mjtObj::mjOBJ_BODY, "torso").unwrap_or(0));
         let m = physics.model();
         let ngeom = m.ngeom as usize;
         // SAFETY: every array below has `ngeom` rows of the stated width (MuJoCo's layout).
@@ -170,7 +187,7 @@ impl Kinematics {
                 rgba,
             });
         }
-        let scene = Scene { task: task.as_str().to_string(), fps, geoms, camera };
+        let scene = Scene { task: task.as_str().to_string(), name, instruction, fps, geoms, camera };
         Ok(Kinematics { physics, visible, follow_body, scene })
     }
 

@@ -17,6 +17,7 @@ mod physics;
 mod point_mass;
 pub mod rewards;
 mod rng;
+mod task_file;
 
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +29,7 @@ pub use metaworld::{MetaWorldEnv, MetaWorldTask};
 pub use physics::{Physics, PhysicsError};
 pub use point_mass::PointMassReach;
 pub use rng::{NumpyRandomState, Pcg64};
+pub use task_file::{FileEnv, TaskFileError, TaskInfo, TaskSpec};
 
 /// Shapes and bounds of a task, fixed for its lifetime.
 #[derive(Debug, Clone, PartialEq)]
@@ -104,6 +106,10 @@ pub enum EnvError {
     Physics(#[from] PhysicsError),
     #[error("{0}")]
     Reset(String),
+    #[error(transparent)]
+    TaskFile(#[from] TaskFileError),
+    #[error("{0} is not a task file")]
+    NotATaskFile(TaskName),
 }
 
 /// Refuses an action of the wrong size or with a non-finite value, naming what is wrong.
@@ -176,5 +182,6 @@ pub fn make(task: TaskName, seed: u32) -> Result<Box<dyn Env + Send>, EnvError> 
         TaskName::PointMassReach => Box::new(PointMassReach::new(seed)),
         TaskName::ButtonPress => Box::new(MetaWorldEnv::new(MetaWorldTask::ButtonPress, seed)?),
         TaskName::SweepInto => Box::new(MetaWorldEnv::new(MetaWorldTask::SweepInto, seed)?),
+        TaskName::File(_) => Box::new(FileEnv::load(task, seed)?),
     })
 }

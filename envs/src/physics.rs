@@ -80,6 +80,20 @@ impl Physics {
         Ok(Physics { model, data })
     }
 
+    /// Compiles the MJCF file at `path`, whose includes, meshes and textures MuJoCo resolves
+    /// against the file's own directory (a task file's model).
+    pub fn from_xml_path(path: &std::path::Path) -> Result<Physics, PhysicsError> {
+        route_mujoco_log_to_tracing();
+        let load_err = |reason: String| PhysicsError::Load { name: path.display().to_string(), reason };
+        let model = MjModel::from_xml(path).map_err(|e| load_err(e.to_string()))?;
+        // SAFETY: the model is valid; a null return is checked.
+        let data = unsafe { mj::mj_makeData(model.ffi()) };
+        if data.is_null() {
+            return Err(load_err("mj_makeData failed".into()));
+        }
+        Ok(Physics { model, data })
+    }
+
     pub fn model(&self) -> &mjModel {
         self.model.ffi()
     }
@@ -287,6 +301,53 @@ impl Physics {
         let adr = self.slice(self.model().sensor_adr, self.nsensor())[sensor] as usize;
         let dim = self.slice(self.model().sensor_dim, self.nsensor())[sensor] as usize;
         adr..adr + dim
+    }
+
+    pub fn nsite(&self) -> usize {
+        self.model().nsite as usize
+    }
+    /// Site positions, `nsite × 3`.
+    pub fn site_xpos(&self, site: usize) -> &[f64; 3] {
+        self.row_of(self.data().site_xpos, site, self.nsite())
+    }
+    pub fn nkey(&self) -> usize {
+        self.model().nkey as usize
+    }
+    /// Keyframe `key`'s `qpos` (`nkey × nq`).
+    pub fn key_qpos(&self, key: usize) -> &[f64] {
+        assert!(key < self.nkey());
+        &self.slice(self.model().key_qpos, self.nkey() * self.nq())[key * self.nq()..(key + 1) * self.nq()]
+    }
+    /// The model's timestep, in seconds.
+    pub fn timestep(&self) -> f64 {
+        self.model().opt.timestep
+    }
+    /// Whether each actuator's control is clamped to its `ctrlrange`.
+    pub fn ctrl_limited(&self) -> &[bool] {
+        self.slice(self.model().actuator_ctrllimited, self.nu())
+    }
+
+    /// The names of every object of `kind` that has one, in id order (for a message that says
+    /// what a model does have).
+    pub fn names(&self, kind: mj::mjtObj) -> Vec<String> {
+        let count = match kind {
+            mj::mjtObj::mjOBJ_BODY => self.nbody(),
+            mj::mjtObj::mjOBJ_JOINT => self.njnt(),
+            mj::mjtObj::mjOBJ_SENSOR => self.nsensor(),
+            mj::mjtObj::mjOBJ_SITE => self.nsite(),
+            mj::mjtObj::mjOBJ_GEOM => self.ngeom(),
+            mj::mjtObj::mjOBJ_ACTUATOR => self.nu(),
+            mj::mjtObj::mjOBJ_KEY => self.nkey(),
+            _ => 0,
+        };
+        (0..count)
+            .filter_map(|i| {
+                // SAFETY: valid model; `i` is below the kind's count; the name is NUL-terminated.
+                let p = unsafe { mj::mj_id2name(self.m(), kind as i32, i as i32) };
+                (!p.is_null()).then(|| unsafe { std::ffi::CStr::from_ptr(p) }.to_string_lossy().into_owned())
+            })
+            .filter(|n| !n.is_empty())
+            .collect()
     }
 
     pub fn name_to_id(&self, kind: mj::mjtObj, name: &str) -> Option<usize> {

@@ -10,7 +10,7 @@ const MARGIN: f64 = 10.0;
 #[test]
 fn violent_episodes_stay_well_inside_each_tasks_bounds() {
     for task in TaskName::ALL {
-        let b = task.bounds();
+        let b = task.bounds().expect("a built-in task");
         let mut env = reed_envs::make(task, 11).unwrap();
         let n = env.spec().action_dim();
         let mut rng = Pcg64::new(7);

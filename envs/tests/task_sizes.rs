@@ -8,6 +8,6 @@ fn the_static_sizes_are_the_models() {
         let env = reed_envs::make(task, 0).unwrap();
         let s = env.spec();
         let loaded = TaskSizes { obs_dim: s.obs_dim, act_dim: s.action_dim(), nq: s.nq, episode_len: s.episode_len };
-        assert_eq!(task.sizes(), loaded, "{task}");
+        assert_eq!(task.sizes(), Some(loaded), "{task}");
     }
 }

@@ -26,7 +26,7 @@ fn main() {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "/tmp/reed-checkpoint-rss".into()));
     let _ = std::fs::remove_dir_all(&dir);
     let cfg = "paper/walker-walk/sac".parse::<Preset>().expect("a preset").config();
-    let sizes = TaskName::WalkerWalk.sizes();
+    let sizes = TaskName::WalkerWalk.sizes().expect("a built-in task");
     // (Before `EnvDims` went, at b4decb2 for the "before" figure: `sizes.into()`.)
     let mut core = LearnerCore::new(&cfg, sizes, &dir).expect("a core");
     let (o, a, q) = (sizes.obs_dim, sizes.act_dim, sizes.nq);

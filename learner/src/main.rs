@@ -142,7 +142,7 @@ fn try_main() -> Result<()> {
             reed_common::end_quietly_when_stdout_closes();
             let cfg = run.resolve()?;
             let task = cfg.task;
-            let sizes = task.sizes();
+            let sizes = reed_envs::TaskInfo::of(task)?.sizes;
             let full = reed_learner::resolve::resolved(&cfg, task, sizes.obs_dim, sizes.act_dim);
             print!("{}", full.to_documented_toml());
             Ok(())
@@ -170,9 +170,9 @@ fn serve(args: ServeArgs) -> Result<()> {
     } = args;
     reed_common::init_logging();
     let cfg = run.resolve()?;
-    let task = cfg.task;
-    // The learner reads the task's sizes (a static table); it never steps an env.
-    let dims = task.sizes();
+    // The learner reads the task's sizes (a static table, or the task file); it never steps
+    // an env.
+    let task = reed_envs::TaskInfo::of(cfg.task)?;
     let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
     let transport = transport.apply(&cfg.transport)?;
     let open = !transport.secured()?;
@@ -209,7 +209,7 @@ fn serve(args: ServeArgs) -> Result<()> {
         },
         ..Default::default()
     };
-    let s = reed_learner::service::LearnerService::new(&session, keys, opts).run(&cfg, dims, &out)?;
+    let s = reed_learner::service::LearnerService::new(&session, keys, opts, &task).run(&cfg, &out)?;
     print_summary(&cfg, &s, wait_for_labels, &out);
     let _ = zenoh::Wait::wait(session.close());
     end_on_preferences(&cfg, &s);

@@ -195,7 +195,7 @@ impl<'a> SacRun<'a> {
         progress: bool,
     ) -> Result<SacRun<'a>, LocalError> {
         let task = cfg.task;
-        let dims = task.sizes();
+        let dims = reed_envs::TaskInfo::of(task)?.sizes;
         // The scripted teacher answers again: labels after the checkpoint are asked afresh.
         let mut core = match resuming {
             Some(unverified) => LearnerCore::resume_discarding_later_labels(cfg, dims, out_dir, unverified)?,
@@ -428,6 +428,7 @@ fn progress_line(
 fn scripted_teacher(cfg: &RunConfig) -> Result<Teacher, LocalError> {
     Ok(match (&cfg.reward, &cfg.pebble) {
         (RewardSource::Learned, Some(p)) => {
+            reed_teacher::ScriptedTeacher::can_label(cfg.task)?;
             let kind = p.teacher;
             Some((
                 reed_teacher::ScriptedTeacher::new(kind, cfg.seed as u64 + 7),
@@ -505,7 +506,7 @@ impl<'a> PpoRun<'a> {
     fn open(cfg: &'a RunConfig, out_dir: &Path, progress: bool) -> Result<PpoRun<'a>, LocalError> {
         let task = cfg.task;
         let eval_env = reed_envs::make(task, cfg.seed.wrapping_add(10_000))?;
-        let sizes = task.sizes();
+        let sizes = reed_envs::TaskInfo::of(task)?.sizes;
         let core = LearnerCore::new(cfg, sizes, out_dir)?;
         let n_envs = core.ppo_config().expect("a PPO run").n_envs;
         let mut envs = Vec::with_capacity(n_envs);

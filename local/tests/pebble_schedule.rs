@@ -67,7 +67,7 @@ fn reuse_trains_a_fresh_policy_on_the_frozen_model(src: &RunConfig, src_dir: &st
     use reed_learner::core::{LearnerCore, load_reward_model};
     let cfg = src.reusing_reward_of(src_dir, 3, "reuse".into()).unwrap();
     assert!(cfg.pebble.is_none() && cfg.reward_model.as_deref() == Some(src_dir));
-    let dims = TaskName::PointMassReach.sizes();
+    let dims = TaskName::PointMassReach.sizes().expect("a built-in task");
     let dir = src_dir.join("reuse");
     let core = LearnerCore::new(&cfg, dims, &dir).unwrap();
     let model = load_reward_model(src_dir, TaskName::PointMassReach, dims, Device::Cpu).unwrap();

@@ -165,6 +165,8 @@ pub struct Join {
     pub actor: String,
     /// Random per actor process: a restarted actor is a new incarnation of the same id.
     pub incarnation: u64,
+    /// The task's identity (`reed_envs::TaskInfo::identity`): a built-in task's name, or a
+    /// task file's name and digest.
     pub task: String,
     pub obs_dim: u32,
     pub act_dim: u32,

@@ -1,29 +1,68 @@
 //! The tasks reed knows, as names and static facts: their sizes (what a learner reads instead
 //! of loading a model) and the bounds their transitions keep. The vocabulary both the
 //! environments (`reed-envs`) and the run configs (`reed-common`) speak; no physics here.
+//!
+//! A task is built in (`walker-walk`, …) or a **task file** (`file:path/to/spec.toml`: an MJCF
+//! model and a TOML spec of its observation, reward and camera, `docs/your-own-task.md`). A
+//! task file's name is only a reference here: reading it (sizes, bounds) needs MuJoCo and is
+//! `reed_envs::TaskInfo::of`'s, so a config naming one parses on a host without the file (a
+//! report of an archived run).
 
 #![forbid(unsafe_code)]
 
-use serde::{Deserialize, Serialize};
+use std::sync::Mutex;
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// The tasks reed knows, by their command-line names.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum TaskName {
-    #[serde(rename = "walker-walk")]
     WalkerWalk,
-    #[serde(rename = "cheetah-run")]
     CheetahRun,
-    #[serde(rename = "quadruped-walk")]
     QuadrupedWalk,
     /// reed's own 2-D reaching task, for learning tests that must run in seconds.
-    #[serde(rename = "point-mass-reach")]
     PointMassReach,
     /// Meta-World's button-press (v3, metaworld 3.1.1).
-    #[serde(rename = "button-press")]
     ButtonPress,
     /// Meta-World's sweep-into (v3, metaworld 3.1.1).
-    #[serde(rename = "sweep-into")]
     SweepInto,
+    /// A task file: `file:PATH` (a TOML spec naming its MJCF model).
+    File(TaskFile),
+}
+
+/// The path of a task file, as the config gives it (relative paths resolve against the
+/// working directory of the process that reads it). Interned, so a [`TaskName`] stays `Copy`:
+/// a process names a handful of task files in its life, each is kept once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TaskFile {
+    /// `file:PATH`, the whole name.
+    name: &'static str,
+}
+
+/// Every task-file name this process has seen, each leaked once (see [`TaskFile`]).
+static TASK_FILES: Mutex<Vec<&'static str>> = Mutex::new(Vec::new());
+
+/// The longest task-file path a name may carry (a config value is hostile until checked).
+const MAX_PATH: usize = 4096;
+
+impl TaskFile {
+    pub const PREFIX: &'static str = "file:";
+
+    fn intern(path: &str) -> TaskFile {
+        let name = format!("{}{path}", Self::PREFIX);
+        let mut seen = TASK_FILES.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(&n) = seen.iter().find(|n| **n == name) {
+            return TaskFile { name: n };
+        }
+        let n: &'static str = Box::leak(name.into_boxed_str());
+        seen.push(n);
+        TaskFile { name: n }
+    }
+
+    /// The spec's path, as given.
+    pub fn path(self) -> &'static str {
+        &self.name[Self::PREFIX.len()..]
+    }
 }
 
 impl TaskName {
@@ -44,10 +83,19 @@ impl TaskName {
         Self::METAWORLD.contains(&self)
     }
 
-    /// The task's sizes without loading its model: what a learner needs to build its
+    /// A task file's path; `None` for a built-in task.
+    pub fn file(self) -> Option<TaskFile> {
+        match self {
+            TaskName::File(f) => Some(f),
+            _ => None,
+        }
+    }
+
+    /// A built-in task's sizes without loading its model: what a learner needs to build its
     /// networks and replay (it never steps an env). `tests/task_sizes.rs` holds every entry to
-    /// the loaded model's [`EnvSpec`].
-    pub const fn sizes(self) -> TaskSizes {
+    /// the loaded model's `EnvSpec`. `None` for a task file, whose sizes come from reading it
+    /// (`reed_envs::TaskInfo::of`).
+    pub const fn sizes(self) -> Option<TaskSizes> {
         let (obs_dim, act_dim, nq, episode_len) = match self {
             TaskName::WalkerWalk => (24, 6, 9, 1000),
             TaskName::CheetahRun => (17, 6, 9, 1000),
@@ -55,14 +103,15 @@ impl TaskName {
             TaskName::PointMassReach => (4, 2, 2, 100),
             TaskName::ButtonPress => (39, 4, 10, 500),
             TaskName::SweepInto => (39, 4, 16, 500),
+            TaskName::File(_) => return None,
         };
-        TaskSizes { obs_dim, act_dim, nq, episode_len }
+        Some(TaskSizes { obs_dim, act_dim, nq, episode_len })
     }
 
     /// What the task's physics can produce, with margin: a transition outside these came
     /// from no honest actor (a learner refuses it; `tests/task_bounds.rs` holds the most
-    /// violent episodes to a tenth of each).
-    pub const fn bounds(self) -> TaskBounds {
+    /// violent episodes to a tenth of each). `None` for a task file (its spec states them).
+    pub const fn bounds(self) -> Option<TaskBounds> {
         // Rewards: dm_control's are products of `rewards.tolerance` terms, in [0, 1]
         // (suite/walker.py, cheetah.py, quadruped.py `get_reward`); Meta-World v3 scales every
         // reward to [0, 10] (metaworld/envs/sawyer_*_v3.py `compute_reward`); point-mass-reach
@@ -78,8 +127,26 @@ impl TaskName {
             TaskName::PointMassReach => (1e2, 1e2, (0.0, 1.0)),
             // Positions in metres and quaternions inside the robot's workspace (|obs| ≤ 1).
             TaskName::ButtonPress | TaskName::SweepInto => (1e2, 1e3, (0.0, 10.0)),
+            TaskName::File(_) => return None,
         };
-        TaskBounds { obs_abs, qpos_abs, reward }
+        Some(TaskBounds { obs_abs, qpos_abs, reward })
+    }
+
+    /// What a person labelling a built-in task is asked to prefer (the labelling page shows
+    /// it above every pair). The words follow each task's reward in dm_control
+    /// (suite/walker.py, cheetah.py, quadruped.py) and metaworld (sawyer_*_v3.py): what the
+    /// scripted teacher prefers is what the person is told to. `None` for a task file (its
+    /// spec's `instruction`).
+    pub const fn instruction(self) -> Option<&'static str> {
+        Some(match self {
+            TaskName::WalkerWalk => "Which walker moves forward (to the right) faster while staying upright?",
+            TaskName::CheetahRun => "Which cheetah runs forward (to the right) faster?",
+            TaskName::QuadrupedWalk => "Which quadruped walks forward faster while staying upright?",
+            TaskName::PointMassReach => "Which point gets to the centre sooner and stays there?",
+            TaskName::ButtonPress => "Which arm presses the button in further, sooner?",
+            TaskName::SweepInto => "Which arm sweeps the puck closer to the hole, sooner?",
+            TaskName::File(_) => return None,
+        })
     }
 
     pub fn as_str(self) -> &'static str {
@@ -90,7 +157,21 @@ impl TaskName {
             TaskName::PointMassReach => "point-mass-reach",
             TaskName::ButtonPress => "button-press",
             TaskName::SweepInto => "sweep-into",
+            TaskName::File(f) => f.name,
         }
+    }
+}
+
+impl Serialize for TaskName {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for TaskName {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<TaskName, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
     }
 }
 
@@ -103,14 +184,22 @@ impl std::fmt::Display for TaskName {
 /// A name that is no task's.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error(
-    "unknown task '{0}' (known: walker-walk, cheetah-run, quadruped-walk, point-mass-reach, button-press, sweep-into)"
+    "unknown task '{0}' (known: walker-walk, cheetah-run, quadruped-walk, point-mass-reach, button-press, \
+     sweep-into, or file:PATH for a task file)"
 )]
 pub struct UnknownTask(pub String);
 
 impl std::str::FromStr for TaskName {
     type Err = UnknownTask;
     fn from_str(s: &str) -> Result<Self, UnknownTask> {
-        TaskName::ALL.into_iter().find(|t| t.as_str() == s).ok_or_else(|| UnknownTask(s.to_string()))
+        if let Some(path) = s.strip_prefix(TaskFile::PREFIX) {
+            // A path a file system could hold: not empty, bounded, one line.
+            if path.is_empty() || path.len() > MAX_PATH || path.chars().any(char::is_control) {
+                return Err(UnknownTask(s.chars().take(80).collect()));
+            }
+            return Ok(TaskName::File(TaskFile::intern(path)));
+        }
+        TaskName::ALL.into_iter().find(|t| t.as_str() == s).ok_or_else(|| UnknownTask(s.chars().take(80).collect()))
     }
 }
 
@@ -132,4 +221,25 @@ pub struct TaskBounds {
     pub qpos_abs: f32,
     /// A step's reward lies in `[reward.0, reward.1]`.
     pub reward: (f32, f32),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_through_text() {
+        for t in TaskName::ALL {
+            assert_eq!(t.as_str().parse::<TaskName>(), Ok(t));
+            assert!(t.sizes().is_some() && t.bounds().is_some() && t.instruction().is_some());
+        }
+        let f: TaskName = "file:tasks/reacher.toml".parse().unwrap();
+        assert_eq!(f.as_str(), "file:tasks/reacher.toml");
+        assert_eq!(f.file().unwrap().path(), "tasks/reacher.toml");
+        assert_eq!(f, "file:tasks/reacher.toml".parse().unwrap(), "interned once, equal by name");
+        assert_eq!((f.sizes(), f.bounds(), f.instruction()), (None, None, None));
+        for bad in ["file:", "file:a\nb", "walker", "File:x.toml"] {
+            assert!(bad.parse::<TaskName>().is_err(), "{bad:?}");
+        }
+    }
 }

@@ -69,6 +69,26 @@ pub enum TeacherError {
     SegmentLength { pair: usize, len1: usize, len2: usize },
     #[error("pair {pair}: reward {value} is not a finite number")]
     NotFinite { pair: usize, value: f64 },
+    #[error(
+        "{0} has no [reward]: a scripted teacher labels by the task's reward, and its steps' rewards \
+         are 0. Label it in the browser (`reed-teacher serve --human`, or `deploy/run_local.sh --human`), \
+         or give its task file a [reward]"
+    )]
+    NoReward(reed_envs::TaskName),
+    /// The task could not be read (a task file's error, kept as its message).
+    #[error("{0}")]
+    Task(String),
+}
+
+impl ScriptedTeacher {
+    /// Refuses a task a scripted teacher cannot label: a task file without a `[reward]`.
+    pub fn can_label(task: reed_envs::TaskName) -> Result<(), TeacherError> {
+        let info = reed_envs::TaskInfo::of(task).map_err(|e| TeacherError::Task(e.to_string()))?;
+        if !info.has_reward {
+            return Err(TeacherError::NoReward(task));
+        }
+        Ok(())
+    }
 }
 
 /// A seeded B-Pref teacher.

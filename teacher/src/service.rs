@@ -22,6 +22,8 @@ pub enum ServiceError {
     Session(#[from] SessionError),
     #[error("run name: {0}")]
     Keys(#[from] reed_common::keys::KeyError),
+    #[error(transparent)]
+    Teacher(#[from] crate::TeacherError),
 }
 
 pub struct TeacherService {
@@ -59,6 +61,13 @@ impl TeacherService {
                 }
                 None => {
                     tracing::info!(query = q.id, pairs = q.pairs.len(), "query received");
+                    // A task this teacher can never label ends it, loudly (a forged query's
+                    // unknown task is a bad query, dropped below).
+                    if let Ok(task) = q.task.parse::<reed_envs::TaskName>()
+                        && let Err(e @ crate::TeacherError::NoReward(_)) = ScriptedTeacher::can_label(task)
+                    {
+                        return Err(e.into());
+                    }
                     std::thread::sleep(self.delay);
                     match teacher.answer(&q, self.bpref_eps_squared) {
                         Ok(labels) => {

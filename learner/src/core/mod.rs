@@ -200,7 +200,7 @@ impl LearnerCore {
         let device = device(cfg)?;
         tch::manual_seed(cfg.seed as i64);
         let sac_cfg = sac_config(cfg, task, dims.obs_dim, dims.act_dim);
-        let agent = match cfg.algorithm {
+        let mut agent = match cfg.algorithm {
             Algorithm::Sac => Agent::Sac(Box::new(Sac::new(sac_cfg.clone(), device))),
             Algorithm::Ppo => Agent::Ppo(Box::new(PpoAgent {
                 ppo: Ppo::new(ppo_config(cfg, task, dims.obs_dim, dims.act_dim), device),
@@ -208,6 +208,11 @@ impl LearnerCore {
                 updates: 0,
             })),
         };
+        // The actor file names its task (`reed_common::policy::ActorHeader`).
+        match &mut agent {
+            Agent::Sac(sac) => sac.set_task(task.as_str()),
+            Agent::Ppo(p) => p.ppo.set_task(task.as_str()),
+        }
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
         std::fs::write(out_dir.join(files::CONFIG), cfg.to_toml()).map_err(io("writing config.toml"))?;
         let path = out_dir.join(files::METRICS);
@@ -219,6 +224,10 @@ impl LearnerCore {
         } else {
             MetricsLine::Start { commit, name, device: device_name }
         })?;
+        if !resuming {
+            // TensorBoard's text and HParams views of the run: every default filled in.
+            metrics.run_config(&crate::resolve::resolved(cfg, task, dims.obs_dim, dims.act_dim).to_toml())?;
+        }
         let pebble = Pebble::new(cfg, task, dims, device, out_dir, resuming)?;
         let frozen = match (&cfg.reward, &cfg.reward_model) {
             (RewardSource::Model, Some(dir)) => Some(load_reward_model(dir, task, dims, device)?),
@@ -368,6 +377,7 @@ impl LearnerCore {
         (self.state.critic_loss, self.state.alpha) = (stats.critic_loss, stats.alpha);
         self.actor_loss = stats.actor_loss.or(self.actor_loss);
         self.entropy = stats.entropy.or(self.entropy);
+        self.metrics.sac_update(stats);
         self.finite(
             phase,
             &[
@@ -731,6 +741,18 @@ fn rollout_state_entropy(
 /// that ends before its first round.
 fn refuse_unrunnable(cfg: &RunConfig, dims: TaskSizes, resuming: bool) -> Result<(), CoreError> {
     let task = cfg.task;
+    if cfg.reward == reed_common::config::RewardSource::True
+        && task.file().is_some()
+        && !reed_envs::TaskInfo::of(task)?.has_reward
+    {
+        return Err(CoreError::Config {
+            field: "reward",
+            reason: format!(
+                "{task} has no [reward]: a run on the task's own reward would learn from zeros (give the \
+                 task file a [reward], or learn one from people: a [pebble] section)"
+            ),
+        });
+    }
     if let Some(p) = &cfg.pebble
         && p.segment > dims.episode_len
     {

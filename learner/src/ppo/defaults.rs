@@ -14,7 +14,7 @@ pub fn ppo_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usiz
     let (batch, envs) = match task {
         TaskName::CheetahRun => (512, 16),
         TaskName::WalkerWalk => (128, 32),
-        TaskName::QuadrupedWalk | TaskName::PointMassReach => (128, 16),
+        TaskName::QuadrupedWalk | TaskName::PointMassReach | TaskName::File(_) => (128, 16),
         // Table 4 lists sweep-into under both 8 and 32 envs and button-press under neither: we
         // take 8 for sweep-into and the common 16 for button-press.
         TaskName::SweepInto => (128, 8),

@@ -10,7 +10,8 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
     use reed_common::config::{SprObjective as O, SprOptimizer as Opt};
     // (optimizer, lr, epochs, batch)
     let (opt, lr, epochs, batch) = match task {
-        TaskName::WalkerWalk | TaskName::CheetahRun => (Opt::Sgd, 1e-3, 20, 12),
+        // A task file takes the DMC locomotion settings (walker's and cheetah's).
+        TaskName::WalkerWalk | TaskName::CheetahRun | TaskName::File(_) => (Opt::Sgd, 1e-3, 20, 12),
         TaskName::QuadrupedWalk | TaskName::PointMassReach => (Opt::Adam, 1e-4, 20, 128),
         TaskName::ButtonPress => (Opt::Adam, 1e-4, 10, 128),
         TaskName::SweepInto => (Opt::Adam, 5e-5, 5, 256),
@@ -20,7 +21,7 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
     // (`self_future_consistency_comparison_hidden_size`, `train_REED.yaml`) with the official.
     let comparison = match task {
         _ if heads == reed_common::config::SprHeads::Official => 256,
-        TaskName::WalkerWalk => 5,
+        TaskName::WalkerWalk | TaskName::File(_) => 5,
         TaskName::CheetahRun | TaskName::PointMassReach => 4,
         TaskName::QuadrupedWalk => 10,
         TaskName::ButtonPress | TaskName::SweepInto => 5,

@@ -18,6 +18,9 @@ pub fn reward_config(p: &PebbleSection, task: TaskName, obs_dim: usize, act_dim:
                 TaskName::QuadrupedWalk => (78, 12),
                 TaskName::PointMassReach => (4, 2),
                 TaskName::ButtonPress | TaskName::SweepInto => (30, 4),
+                // A task file: an embedding as wide as the inputs (Table 8's rule for cheetah
+                // and quadruped).
+                TaskName::File(_) => (obs_dim as i64, act_dim as i64),
             });
             RewardArch::Saf { state_embed, action_embed }
         }

@@ -9,7 +9,8 @@ use super::SacConfig;
 /// Table 4's SAC for `task`, with the config's overrides applied.
 pub fn sac_config(cfg: &RunConfig, task: TaskName, obs_dim: usize, act_dim: usize) -> SacConfig {
     let lr = match task {
-        TaskName::WalkerWalk => 5e-4,
+        // A task file: walker's (the paper's first DMC task).
+        TaskName::WalkerWalk | TaskName::File(_) => 5e-4,
         TaskName::CheetahRun => 1e-3,
         TaskName::QuadrupedWalk => 1e-4,
         TaskName::PointMassReach => 1e-3,

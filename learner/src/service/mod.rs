@@ -298,11 +298,14 @@ pub struct LearnerService<'a> {
     evals: PendingEvals,
     last_eval: Option<(u64, f64)>,
     last_success: Option<f64>,
+    /// The run's task, as joins and batches must fit it.
+    fit: Fit,
 }
 
 impl<'a> LearnerService<'a> {
-    pub fn new(session: &'a Session, keys: RunKeys, opts: ServeOptions) -> Self {
+    pub fn new(session: &'a Session, keys: RunKeys, opts: ServeOptions, task: &reed_envs::TaskInfo) -> Self {
         LearnerService {
+            fit: Fit::of(task),
             session,
             keys,
             opts,
@@ -321,13 +324,14 @@ impl<'a> LearnerService<'a> {
     }
 
     /// Runs `cfg` to its last step with whatever actors and teacher join, then tells the
-    /// actors to stop. `dims` are the task's (the learner reads them; it steps no env).
+    /// actors to stop. The task's sizes are the service's (the learner reads them; it steps no
+    /// env).
     ///
     /// Each turn of the loop: the progress line (so a run that stands still still says where
     /// it is), membership and control messages (small, never waiting), then at most one batch
     /// of data through the core's schedule.
-    pub fn run(mut self, cfg: &RunConfig, dims: TaskSizes, out_dir: &Path) -> Result<ServeSummary, ServeError> {
-        let mut core = self.open_core(cfg, dims, out_dir)?;
+    pub fn run(mut self, cfg: &RunConfig, out_dir: &Path) -> Result<ServeSummary, ServeError> {
+        let mut core = self.open_core(cfg, self.fit.sizes, out_dir)?;
         let ep = Endpoints::declare(self.session, &self.keys, &core, self.latest_policy.clone())?;
         let pacing = match core.ppo_config() {
             Some(p) => Pacing::Rounds { n_envs: p.n_envs as u64, rollout: p.rollout as u64 },
@@ -436,7 +440,7 @@ impl<'a> LearnerService<'a> {
             if let Some(j) = self.decode::<Join>(&sample)
                 && self.sent_as_itself(&sample, &j.actor)
             {
-                self.join(core, j, live, &ep.pace, pacing)?;
+                self.join(j, live, &ep.pace, pacing)?;
             }
         }
         if let Pacing::Rounds { n_envs, rollout } = pacing {
@@ -502,8 +506,7 @@ impl<'a> LearnerService<'a> {
         if !self.sent_as_itself(&sample, &batch.actor) {
             return Ok(None);
         }
-        let fit = self.fit(core);
-        let verdict = self.roster.take(&batch, fit, pacing, Instant::now());
+        let verdict = self.roster.take(&batch, &self.fit, pacing, Instant::now());
         for &stream in &verdict.broken {
             core.break_stream(stream);
         }
@@ -717,14 +720,13 @@ impl<'a> LearnerService<'a> {
     /// A join, by [`Roster::admit`]: the actor is told its credit, or why it is refused.
     fn join(
         &mut self,
-        core: &LearnerCore,
         j: Join,
         live: &LiveActors,
         pace: &ToActors,
         pacing: Pacing,
     ) -> Result<(), ServeError> {
         let id_is_key = self.keys.transitions(&j.actor).is_ok();
-        match self.roster.admit(&j, self.fit(core), id_is_key, live, pacing, Instant::now()) {
+        match self.roster.admit(&j, &self.fit, id_is_key, live, pacing, Instant::now()) {
             Admission::Refused(why) => self.drops.record(&self.keys.all_joins(), &WireError::Refused(why)),
             Admission::Held(refusal) => {
                 // Counted (and logged once), not logged each time: a forger may send many.
@@ -744,11 +746,6 @@ impl<'a> LearnerService<'a> {
             }
         }
         Ok(())
-    }
-
-    /// The task and sizes a join or a batch must fit.
-    fn fit(&self, core: &LearnerCore) -> Fit {
-        Fit { task: core.task(), sizes: core.dims() }
     }
 
     /// PPO's rounds: opens the first once the actors joined bring `n_envs` envs (or the join

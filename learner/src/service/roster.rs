@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::{Duration, Instant};
 
-use reed_envs::{TaskName, TaskSizes};
+use reed_envs::{TaskBounds, TaskName, TaskSizes};
 use reed_net::wire::{Join, Pace, Refusal, TransitionBatch};
 
 use super::LiveActors;
@@ -33,10 +33,20 @@ pub(super) enum Pacing {
 }
 
 /// What the run is, as a join or a batch must fit it.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub(super) struct Fit {
     pub task: TaskName,
     pub sizes: TaskSizes,
+    pub bounds: TaskBounds,
+    /// What an actor's join names (`reed_envs::TaskInfo::identity`): a built-in task's name,
+    /// or a task file's name and digest, so an actor with its own copy of the files fits.
+    pub identity: String,
+}
+
+impl Fit {
+    pub fn of(info: &reed_envs::TaskInfo) -> Fit {
+        Fit { task: info.task, sizes: info.sizes, bounds: info.bounds, identity: info.identity.clone() }
+    }
 }
 
 pub(super) struct ActorState {
@@ -169,7 +179,7 @@ impl Roster {
     pub fn admit(
         &mut self,
         j: &Join,
-        fit: Fit,
+        fit: &Fit,
         id_is_key: bool,
         live: &LiveActors,
         pacing: Pacing,
@@ -188,7 +198,7 @@ impl Roster {
             return Admission::Held(Pace::refusal(&j.actor, j.incarnation, why));
         }
         let d = fit.sizes;
-        if j.task != fit.task.as_str()
+        if j.task != fit.identity
             || (j.obs_dim as usize, j.act_dim as usize, j.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.nq)
         {
             let why = format!(
@@ -197,7 +207,7 @@ impl Roster {
                 j.obs_dim,
                 j.act_dim,
                 j.qpos_dim,
-                fit.task.as_str(),
+                fit.identity,
                 d.obs_dim,
                 d.act_dim,
                 d.nq
@@ -250,7 +260,7 @@ impl Roster {
     /// the task's sizes and bounds, PPO's open round with its draws, a sequence that never goes
     /// back, one of the actor's envs. A gap in the sequence breaks every stream of the actor
     /// (whichever env the lost batches were of).
-    pub fn take(&mut self, b: &TransitionBatch, fit: Fit, pacing: Pacing, now: Instant) -> Verdict {
+    pub fn take(&mut self, b: &TransitionBatch, fit: &Fit, pacing: Pacing, now: Instant) -> Verdict {
         let refused = |r| Verdict { broken: Vec::new(), outcome: Outcome::Refused(r) };
         let Some(actor) = self.actors.get_mut(&b.actor).filter(|a| a.incarnation == b.incarnation) else {
             return refused(Refusal::UnknownIncarnation);
@@ -259,7 +269,7 @@ impl Roster {
         if (b.obs_dim as usize, b.act_dim as usize, b.qpos_dim as usize) != (d.obs_dim, d.act_dim, d.nq) {
             return refused(Refusal::Sizes);
         }
-        let bounds = fit.task.bounds();
+        let bounds = fit.bounds;
         if let Some(why) = b.outside_bounds(bounds.obs_abs, bounds.qpos_abs, bounds.reward) {
             // Its open episodes have a hole now. Past a few, no honest actor sends this: it is
             // told and forgotten (its later batches are an unknown incarnation's).
@@ -383,8 +393,9 @@ mod tests {
     //! Each rule against the message that would break it.
     use super::*;
 
-    const FIT: Fit =
-        Fit { task: TaskName::CheetahRun, sizes: TaskSizes { obs_dim: 17, act_dim: 6, nq: 9, episode_len: 1000 } };
+    fn fit() -> Fit {
+        Fit::of(&reed_envs::TaskInfo::of(TaskName::CheetahRun).unwrap())
+    }
     const SAC: Pacing = Pacing::CreditWindow { paced: true };
     const PPO: Pacing = Pacing::Rounds { n_envs: 2, rollout: 10 };
 
@@ -434,7 +445,7 @@ mod tests {
     }
 
     fn admitted(r: &mut Roster, actor: &str, incarnation: u64, now: Instant) -> Pace {
-        match r.admit(&join(actor, incarnation), FIT, true, &live(&[actor]), SAC, now) {
+        match r.admit(&join(actor, incarnation), &fit(), true, &live(&[actor]), SAC, now) {
             Admission::Admitted { grant, .. } => grant,
             other => panic!("{other:?}"),
         }
@@ -444,16 +455,16 @@ mod tests {
     fn a_join_is_granted_its_window_and_a_join_again_the_same_credit() {
         let (mut r, t0) = (Roster::default(), Instant::now());
         let j = Join { sent: 40, ..join("a0", 1) };
-        let Admission::Admitted { grant, new: true } = r.admit(&j, FIT, true, &live(&["a0"]), SAC, t0) else {
+        let Admission::Admitted { grant, new: true } = r.admit(&j, &fit(), true, &live(&["a0"]), SAC, t0) else {
             panic!()
         };
         assert_eq!(grant, Pace::grant("a0", 1, 140, 0), "credit counts in the actor's own steps");
-        let Admission::Admitted { grant: again, new: false } = r.admit(&j, FIT, true, &live(&["a0"]), SAC, t0) else {
+        let Admission::Admitted { grant: again, new: false } = r.admit(&j, &fit(), true, &live(&["a0"]), SAC, t0) else {
             panic!()
         };
         assert_eq!(again, grant);
         let unpaced = Pacing::CreditWindow { paced: false };
-        let Admission::Admitted { grant, .. } = r.admit(&join("a1", 1), FIT, true, &live(&[]), unpaced, t0) else {
+        let Admission::Admitted { grant, .. } = r.admit(&join("a1", 1), &fit(), true, &live(&[]), unpaced, t0) else {
             panic!()
         };
         assert_eq!(grant.granted, u64::MAX);
@@ -464,31 +475,31 @@ mod tests {
     fn an_id_that_is_no_key_or_a_live_actors_is_refused_and_a_quiet_ones_is_taken_over() {
         let (mut r, t0) = (Roster::default(), Instant::now());
         assert_eq!(
-            r.admit(&join("a/b", 1), FIT, false, &live(&[]), SAC, t0),
+            r.admit(&join("a/b", 1), &fit(), false, &live(&[]), SAC, t0),
             Admission::Refused(Refusal::IdNotAKeySegment)
         );
         admitted(&mut r, "a0", 1, t0);
         // A second incarnation under a0's id while a0 is live and heard: refused, a0 kept.
-        let held = r.admit(&join("a0", 2), FIT, true, &live(&["a0"]), SAC, t0 + Duration::from_secs(1));
+        let held = r.admit(&join("a0", 2), &fit(), true, &live(&["a0"]), SAC, t0 + Duration::from_secs(1));
         assert!(matches!(&held, Admission::Held(p) if p.refused.is_some() && p.incarnation == 2), "{held:?}");
         assert_eq!(r.get("a0").unwrap().incarnation, 1);
         // a0 quiet past ACTOR_ID_HELD (a restart whose token lingers): the new one takes the id.
         let later = t0 + ACTOR_ID_HELD + Duration::from_millis(1);
         assert!(matches!(
-            r.admit(&join("a0", 2), FIT, true, &live(&["a0"]), SAC, later),
+            r.admit(&join("a0", 2), &fit(), true, &live(&["a0"]), SAC, later),
             Admission::Admitted { new: true, .. }
         ));
         assert_eq!(r.get("a0").unwrap().incarnation, 2);
         // Gone (its token went away): taken over at once.
         r.left("a0");
-        assert!(matches!(r.admit(&join("a0", 3), FIT, true, &live(&["a0"]), SAC, later), Admission::Admitted { .. }));
+        assert!(matches!(r.admit(&join("a0", 3), &fit(), true, &live(&["a0"]), SAC, later), Admission::Admitted { .. }));
     }
 
     #[test]
     fn a_join_of_another_task_or_sizes_is_told_why() {
         let (mut r, t0) = (Roster::default(), Instant::now());
         for j in [Join { task: "walker-walk".into(), ..join("a0", 1) }, Join { qpos_dim: 8, ..join("a0", 1) }] {
-            let Admission::Misfit(p) = r.admit(&j, FIT, true, &live(&[]), SAC, t0) else { panic!("{j:?}") };
+            let Admission::Misfit(p) = r.admit(&j, &fit(), true, &live(&[]), SAC, t0) else { panic!("{j:?}") };
             assert!(p.finished && p.refused.as_deref().is_some_and(|w| w.contains("does not fit this run")), "{p:?}");
         }
         assert!(r.get("a0").is_none());
@@ -502,40 +513,40 @@ mod tests {
             Outcome::Refused(why) => why,
             other => panic!("{other:?}"),
         };
-        assert_eq!(refused(r.take(&batch("a0", 2, 0), FIT, SAC, t0)), Refusal::UnknownIncarnation);
-        assert_eq!(refused(r.take(&batch("a9", 1, 0), FIT, SAC, t0)), Refusal::UnknownIncarnation);
+        assert_eq!(refused(r.take(&batch("a0", 2, 0), &fit(), SAC, t0)), Refusal::UnknownIncarnation);
+        assert_eq!(refused(r.take(&batch("a9", 1, 0), &fit(), SAC, t0)), Refusal::UnknownIncarnation);
         assert_eq!(
-            refused(r.take(&TransitionBatch { obs_dim: 16, ..batch("a0", 1, 0) }, FIT, SAC, t0)),
+            refused(r.take(&TransitionBatch { obs_dim: 16, ..batch("a0", 1, 0) }, &fit(), SAC, t0)),
             Refusal::Sizes
         );
-        assert_eq!(refused(r.take(&TransitionBatch { env: 1, ..batch("a0", 1, 0) }, FIT, SAC, t0)), Refusal::EnvBeyond);
-        let first = r.take(&batch("a0", 1, 0), FIT, SAC, t0);
+        assert_eq!(refused(r.take(&TransitionBatch { env: 1, ..batch("a0", 1, 0) }, &fit(), SAC, t0)), Refusal::EnvBeyond);
+        let first = r.take(&batch("a0", 1, 0), &fit(), SAC, t0);
         assert_eq!(first, Verdict { broken: vec![], outcome: Outcome::Taken { stream: 0, missing: 0 } });
-        assert_eq!(refused(r.take(&batch("a0", 1, 0), FIT, SAC, t0)), Refusal::OlderThanTaken, "a replay");
+        assert_eq!(refused(r.take(&batch("a0", 1, 0), &fit(), SAC, t0)), Refusal::OlderThanTaken, "a replay");
         // One batch lost, then two: taken, and each time the stream's open episode has a hole.
-        let gap = r.take(&batch("a0", 1, 2), FIT, SAC, t0);
+        let gap = r.take(&batch("a0", 1, 2), &fit(), SAC, t0);
         assert_eq!(gap, Verdict { broken: vec![0], outcome: Outcome::Taken { stream: 0, missing: 1 } });
-        let gap = r.take(&batch("a0", 1, 5), FIT, SAC, t0);
+        let gap = r.take(&batch("a0", 1, 5), &fit(), SAC, t0);
         assert_eq!(gap, Verdict { broken: vec![0], outcome: Outcome::Taken { stream: 0, missing: 2 } });
         // Another actor's env is another stream.
         admitted(&mut r, "a1", 1, t0);
-        assert_eq!(r.take(&batch("a1", 1, 0), FIT, SAC, t0).outcome, Outcome::Taken { stream: 1, missing: 0 });
+        assert_eq!(r.take(&batch("a1", 1, 0), &fit(), SAC, t0).outcome, Outcome::Taken { stream: 1, missing: 0 });
     }
 
     #[test]
     fn an_actor_past_the_tolerated_out_of_bounds_batches_is_told_and_forgotten() {
         let (mut r, t0) = (Roster::default(), Instant::now());
         admitted(&mut r, "a0", 1, t0);
-        r.take(&batch("a0", 1, 0), FIT, SAC, t0);
+        r.take(&batch("a0", 1, 0), &fit(), SAC, t0);
         let wild = TransitionBatch { reward: vec![1e30], ..batch("a0", 1, 1) };
         for n in 1..=OUT_OF_BOUNDS_TOLERATED + 1 {
-            let v = r.take(&wild, FIT, SAC, t0);
+            let v = r.take(&wild, &fit(), SAC, t0);
             assert_eq!(v.broken, vec![0], "its open episode has a hole");
             let Outcome::OutOfBounds { expel, .. } = v.outcome else { panic!("{v:?}") };
             assert_eq!(expel.is_some(), n > OUT_OF_BOUNDS_TOLERATED, "batch {n}");
         }
         assert!(r.get("a0").is_none());
-        assert_eq!(r.take(&batch("a0", 1, 1), FIT, SAC, t0).outcome, Outcome::Refused(Refusal::UnknownIncarnation));
+        assert_eq!(r.take(&batch("a0", 1, 1), &fit(), SAC, t0).outcome, Outcome::Refused(Refusal::UnknownIncarnation));
     }
 
     #[test]
@@ -553,7 +564,7 @@ mod tests {
     fn a_ppo_round_waits_for_every_share_goes_on_without_who_left_and_refuses_late_batches() {
         let (mut r, t0) = (Roster::default(), Instant::now());
         for id in ["a0", "a1"] {
-            r.admit(&join(id, 1), FIT, true, &live(&[id]), PPO, t0);
+            r.admit(&join(id, 1), &fit(), true, &live(&[id]), PPO, t0);
         }
         assert!(matches!(r.settle_round(false, Duration::from_secs(5), t0), RoundNow::None));
         assert!(!r.round_ready(3, true, false), "the first round waits for the config's envs");
@@ -563,14 +574,14 @@ mod tests {
         // A batch of another policy version, or without PPO's draws, is not the round's.
         let ppo_batch = |seq| TransitionBatch { policy_version: 7, sample: vec![0.0; 6], ..batch("a0", 1, seq) };
         let stale = TransitionBatch { policy_version: 6, ..ppo_batch(0) };
-        assert_eq!(r.take(&stale, FIT, PPO, t0).outcome, Outcome::Refused(Refusal::NotOfOpenRound));
+        assert_eq!(r.take(&stale, &fit(), PPO, t0).outcome, Outcome::Refused(Refusal::NotOfOpenRound));
         let drawless = TransitionBatch { sample: vec![], ..ppo_batch(0) };
-        assert_eq!(r.take(&drawless, FIT, PPO, t0).outcome, Outcome::Refused(Refusal::NoDraws));
-        assert!(matches!(r.take(&ppo_batch(0), FIT, PPO, t0).outcome, Outcome::Taken { .. }));
+        assert_eq!(r.take(&drawless, &fit(), PPO, t0).outcome, Outcome::Refused(Refusal::NoDraws));
+        assert!(matches!(r.take(&ppo_batch(0), &fit(), PPO, t0).outcome, Outcome::Taken { .. }));
         r.credit("a0", 10, PPO);
         assert!(matches!(r.settle_round(false, Duration::from_secs(5), t0), RoundNow::Waiting), "a1's share is out");
         // a1 restarts mid-round: its share was its old incarnation's, the round goes on without it.
-        r.admit(&join("a1", 2), FIT, true, &live(&[]), PPO, t0);
+        r.admit(&join("a1", 2), &fit(), true, &live(&[]), PPO, t0);
         let RoundNow::Complete(done) = r.settle_round(false, Duration::from_secs(5), t0) else {
             panic!("a1 restarted")
         };

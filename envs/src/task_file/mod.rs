@@ -1,0 +1,57 @@
+//! Tasks from files (`task = "file:path/spec.toml"`): a person's own MJCF model with a TOML
+//! spec of its observation, reward, reset and camera ([`spec`]), stepped like a suite task
+//! ([`env`]). [`TaskInfo`] is what the rest of a run needs to know of any task, built in or
+//! from a file: its sizes, bounds, the instruction people label by, and whether a scripted
+//! teacher can label it.
+
+mod env;
+pub(crate) mod spec;
+
+pub use env::FileEnv;
+pub use spec::{TaskFileError, TaskSpec};
+
+use crate::{EnvError, TaskBounds, TaskName, TaskSizes};
+
+/// What a learner, a teacher or a page needs of a task, without stepping it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskInfo {
+    pub task: TaskName,
+    pub sizes: TaskSizes,
+    pub bounds: TaskBounds,
+    /// What a person labelling it is asked to prefer (shown above every pair).
+    pub instruction: String,
+    /// Whether steps carry a reward a scripted teacher can label by (a task file without
+    /// `[reward]` is for people only; its steps' rewards are 0).
+    pub has_reward: bool,
+    /// What two hosts compare to know they step the same task: a built-in task's name, or a
+    /// task file's `name@` and the first 16 hex digits of its spec-and-model digest.
+    pub identity: String,
+}
+
+impl TaskInfo {
+    /// A built-in task's facts (static), or a task file's (read and checked, its model
+    /// compiled: milliseconds).
+    pub fn of(task: TaskName) -> Result<TaskInfo, EnvError> {
+        if let (Some(sizes), Some(bounds), Some(instruction)) = (task.sizes(), task.bounds(), task.instruction()) {
+            return Ok(TaskInfo {
+                task,
+                sizes,
+                bounds,
+                instruction: instruction.to_string(),
+                has_reward: true,
+                identity: task.as_str().to_string(),
+            });
+        }
+        let file = task.file().ok_or(EnvError::NotATaskFile(task))?;
+        let (spec, physics) = TaskSpec::load(std::path::Path::new(file.path()))?;
+        let reward = spec.reward.as_ref().map_or((0.0, 0.0), |r| r.range());
+        Ok(TaskInfo {
+            task,
+            sizes: TaskSizes { obs_dim: spec.obs_dim, act_dim: physics.nu(), nq: physics.nq(), episode_len: spec.episode_len },
+            bounds: TaskBounds { obs_abs: spec.obs_abs as f32, qpos_abs: spec.qpos_abs as f32, reward: (reward.0 as f32, reward.1 as f32) },
+            has_reward: spec.reward.is_some(),
+            identity: format!("{}@{}", spec.name, &spec.digest[..16]),
+            instruction: spec.instruction,
+        })
+    }
+}
