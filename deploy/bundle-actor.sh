@@ -4,9 +4,11 @@
 # with glibc (the version it needs is printed and written in the bundle's README). Nothing
 # else is needed there: the environments' models are compiled into the binary.
 #
-#   deploy/bundle-actor.sh [--binary PATH] [--out FILE.tar.gz]
+#   deploy/bundle-actor.sh [--binary PATH] [--out FILE.tar.gz] [--task SPEC.toml ...]
 #     --binary  an already built reed-actor (default: cargo build --release -p reed-actor)
 #     --out     default: target/reed-actor-VERSION-x86_64-linux.tar.gz
+#     --task    a task file (docs/your-own-task.md) to carry: its spec's whole directory goes
+#               into the bundle's tasks/DIR/ (repeatable)
 #
 # On the actor host: tar xzf reed-actor-*.tar.gz && reed-actor-*/bin/reed-actor run ...
 set -euo pipefail
@@ -14,12 +16,13 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 PATCHELF_VERSION=0.19.3.0
 MUJOCO_VERSION=3.17.0
-binary="" out=""
+binary="" out="" tasks=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --binary) binary=${2:?--binary needs a path}; shift 2 ;;
     --out) out=${2:?--out needs a path}; shift 2 ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    --task) tasks+=("${2:?--task needs a task file}"); shift 2 ;;
+    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
     *) echo "bundle-actor.sh: unknown argument '$1'" >&2; exit 2 ;;
   esac
 done
@@ -73,6 +76,22 @@ rpath=$(readelf -d "$b/bin/reed-actor" | sed -n 's/.*(RUNPATH).*\[\(.*\)\]/\1/p'
 glibc=$(objdump -T "$b/bin/reed-actor" "$b/lib/libmujoco.so.$MUJOCO_VERSION" | grep -o 'GLIBC_[0-9.]*' |
   sed 's/GLIBC_//' | sort -t. -k1,1n -k2,2n -k3,3n -u | tail -n 1)
 cp deploy/multihost/client.json5 "$b/client.json5"
+# Task files: each spec's directory (its model, includes and meshes beside it), checked first
+# by the binary itself, so a bundle never carries a task its actor cannot load.
+task_lines=""
+for spec in "${tasks[@]}"; do
+  spec=${spec#file:}
+  [ -f "$spec" ] || { echo "bundle-actor.sh: --task $spec: no such file" >&2; exit 1; }
+  "$binary" random --task "file:$spec" --episodes 1 >/dev/null ||
+    { echo "bundle-actor.sh: --task $spec: reed-actor cannot step it (above)" >&2; exit 1; }
+  dir=$(basename "$(cd "$(dirname "$spec")" && pwd)")
+  mkdir -p "$b/tasks"
+  [ -e "$b/tasks/$dir" ] && { echo "bundle-actor.sh: two task files in directories named $dir" >&2; exit 1; }
+  cp -r "$(dirname "$spec")" "$b/tasks/$dir"
+  task_lines="$task_lines  bin/reed-actor run --task file:tasks/$dir/$(basename "$spec") --run RUN ...
+"
+  say "task: $spec -> tasks/$dir/"
+done
 cat >"$b/README.txt" <<EOF
 reed-actor $version for Linux x86_64 (glibc $glibc or newer), with MuJoCo $MUJOCO_VERSION.
 
@@ -84,6 +103,15 @@ credentials.txt, and keep it readable by you only (chmod 600). Without --task th
 the learner which task the run is. \`bin/reed-actor random --task walker-walk --episodes 1\`
 checks the host without a network.
 EOF
+if [ -n "$task_lines" ]; then
+  cat >>"$b/README.txt" <<EOF
+
+Task files carried (tasks/): give the actor its copy with --task, since the learner's path
+to it is its own host's (the learner takes any copy with the same contents):
+
+$task_lines
+EOF
+fi
 mkdir -p "$(dirname "$out")"
 tar -C "$stage" -czf "$out.part" "$name"
 mv "$out.part" "$out"

@@ -15,6 +15,10 @@
 #                                     event files in the tests; `tensorboard --logdir runs`)
 #   deploy/setup.sh --python-client   also a venv with eclipse-zenoh, for Python clients of a
 #                                     run (examples/python_teacher.py and its test)
+#   deploy/setup.sh --onnx            also a venv with numpy and onnxruntime: examples/policy.py
+#                                     and `reed-actor export --onnx` models (their tests)
+#   deploy/setup.sh --gym             also a venv with eclipse-zenoh, numpy and Gymnasium with
+#                                     MuJoCo: examples/gym_actor.py and its test
 set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
@@ -24,11 +28,14 @@ MATPLOTLIB_VERSION=3.9.2
 TORCH_VERSION=2.13.0
 TENSORBOARD_VERSION=2.19.0
 ZENOH_VERSION=1.10.2
+ONNXRUNTIME_VERSION=1.32.0
+NUMPY_VERSION=2.4.6
+GYMNASIUM_VERSION=1.4.0
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tp="$root/third_party"
 python=${PYTHON:-python3}
-want_anchors=0 want_browser=0 want_tensorboard=0 want_python_client=0 actor_only=0
+want_anchors=0 want_browser=0 want_tensorboard=0 want_python_client=0 want_onnx=0 want_gym=0 actor_only=0
 for arg in "$@"; do
   case "$arg" in
     --actor) actor_only=1 ;;
@@ -36,7 +43,9 @@ for arg in "$@"; do
     --browser) want_browser=1 ;;
     --tensorboard) want_tensorboard=1 ;;
     --python-client) want_python_client=1 ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    --onnx) want_onnx=1 ;;
+    --gym) want_gym=1 ;;
+    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
     *) echo "setup.sh: unknown argument '$arg'" >&2; exit 2 ;;
   esac
 done
@@ -174,6 +183,21 @@ if [ "$want_tensorboard" = 1 ]; then venv "$tp/tb-venv" "$TENSORBOARD_VERSION" "
 
 # 6. Optional: zenoh for Python clients (the version reed links).
 if [ "$want_python_client" = 1 ]; then venv "$tp/zenoh-venv" "$ZENOH_VERSION" "eclipse-zenoh==$ZENOH_VERSION"; fi
+
+# 6b. Optional: numpy and onnxruntime, which run an actor's policy outside reed
+#     (examples/policy.py, and the ONNX model `reed-actor export` writes).
+if [ "$want_onnx" = 1 ]; then
+  venv "$tp/onnx-venv" "ort$ONNXRUNTIME_VERSION-np$NUMPY_VERSION" \
+    "onnxruntime==$ONNXRUNTIME_VERSION" "numpy==$NUMPY_VERSION"
+fi
+
+# 6c. Optional: a Gymnasium actor's venv (examples/gym_actor.py): zenoh as reed links it, and
+#     Gymnasium's MuJoCo envs on the MuJoCo reed links (their models compile alike in both).
+if [ "$want_gym" = 1 ]; then
+  venv "$tp/gym-venv" "gym$GYMNASIUM_VERSION-mj$MUJOCO_VERSION-z$ZENOH_VERSION-np$NUMPY_VERSION" \
+    "eclipse-zenoh==$ZENOH_VERSION" "numpy==$NUMPY_VERSION" "gymnasium[mujoco]==$GYMNASIUM_VERSION" \
+    "mujoco==$MUJOCO_VERSION"
+fi
 
 # 7. Optional: a headless browser for the labelling page's tests (Debian's packages).
 if [ "$want_browser" = 1 ] && ! { [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; }; then

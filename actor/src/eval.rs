@@ -2,15 +2,17 @@
 //! success on Meta-World) printed, and with `--html` a self-contained player that replays
 //! them with the labelling page's renderer (MuJoCo kinematics of each step's `qpos`, drawn
 //! on a canvas). For a human-taught run, where the true reward means little, the player is
-//! how its teacher sees what the policy learned.
+//! how its teacher sees what the policy learned. `--gif` draws the same pictures without a
+//! browser into an animated GIF (`raster.rs`), from the same steps: no episode is run twice.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use reed_common::config::RunConfig;
 use reed_common::policy::Policy;
 use reed_envs::Kinematics;
 
+use crate::raster::{GifOptions, write_gif};
 use crate::service::evaluate;
 
 const PLAYER: &str = include_str!("player.html");
@@ -25,9 +27,23 @@ struct Episode {
     follow: Vec<[f64; 3]>,
 }
 
+/// `--gif`: where, which episodes (1-based), and how it is drawn.
+pub struct GifRequest {
+    pub path: PathBuf,
+    pub episodes: Vec<u32>,
+    pub options: GifOptions,
+}
+
 /// Runs `episodes` episodes of the policy in `run` (its `actor.safetensors`, the task from
-/// its `config.toml`), envs seeded `seed`; prints them, writes the player to `html`.
-pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>) -> Result<()> {
+/// its `config.toml`), envs seeded `seed`; prints them, writes the player to `html` and the
+/// chosen episodes to `gif`.
+pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>, gif: Option<&GifRequest>) -> Result<()> {
+    if let Some(g) = gif {
+        anyhow::ensure!(!g.episodes.is_empty(), "--gif-episodes: name at least one episode");
+        if let Some(e) = g.episodes.iter().find(|&&e| e == 0 || e > episodes) {
+            anyhow::bail!("--gif-episodes {e}: the episodes are 1..={episodes} (--episodes {episodes})");
+        }
+    }
     let cfg = RunConfig::from_file(&run.join("config.toml"))
         .with_context(|| format!("--policy {}: not a run directory reed can read", run.display()))?;
     let task = cfg.task;
@@ -48,7 +64,7 @@ pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>) -> Result
     let mut qpos: Vec<Vec<Vec<f64>>> = Vec::new();
     let mut resets = 0;
     let (returns, successes) = evaluate(&policy, env.as_mut(), episodes, &mut resets, |ep, t, env| {
-        if html.is_some() {
+        if html.is_some() || gif.is_some() {
             if t == 0 {
                 qpos.truncate(ep);
                 qpos.push(Vec::new());
@@ -73,16 +89,23 @@ pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>) -> Result
         rate.unwrap_or_default(),
         if resets > 0 { format!(" ({resets} failed episodes run again)") } else { String::new() }
     );
+    if html.is_none() && gif.is_none() {
+        return Ok(());
+    }
+    // Each kept step posed once, for the player and the GIF alike.
+    let mut kin = Kinematics::new(task)?;
+    let frames: Vec<Vec<reed_envs::Frame>> = qpos
+        .iter()
+        .map(|steps| steps.iter().map(|q| kin.frame(q)).collect::<Result<_, _>>())
+        .collect::<Result<_, _>>()?;
     if let Some(out) = html {
-        let mut kin = Kinematics::new(task)?;
         let round4 = |x: f64| (x * 1e4).round() / 1e4;
         let mut eps = Vec::new();
-        for (i, steps) in qpos.iter().enumerate() {
+        for (i, steps) in frames.iter().enumerate() {
             let mut e =
                 Episode { ret: returns[i], success: successes.get(i).copied(), frames: Vec::new(), follow: Vec::new() };
-            for q in steps {
-                let f = kin.frame(q)?;
-                e.frames.push(f.poses.into_iter().map(round4).collect());
+            for f in steps {
+                e.frames.push(f.poses.iter().copied().map(round4).collect());
                 e.follow.push(f.follow.map(round4));
             }
             eps.push(e);
@@ -95,6 +118,24 @@ pub fn eval(run: &Path, episodes: u32, seed: u32, html: Option<&Path>) -> Result
         let page = PLAYER.replace("/*RENDER_JS*/", reed_envs::RENDER_JS).replace("/*DATA*/", &data);
         std::fs::write(out, page).with_context(|| format!("writing {}", out.display()))?;
         eprintln!("player: {} ({:.1} MB)", out.display(), std::fs::metadata(out)?.len() as f64 / 1e6);
+    }
+    if let Some(g) = gif {
+        let chosen: Vec<&[reed_envs::Frame]> = g.episodes.iter().map(|&e| frames[e as usize - 1].as_slice()).collect();
+        let r = write_gif(&g.path, kin.scene(), &chosen, &g.options)?;
+        let list = g.episodes.iter().map(u32::to_string).collect::<Vec<_>>().join(",");
+        eprintln!(
+            "gif: {} ({}x{}, {} frames of episode{} {list}, every {} steps at {:.0} frames/s, {:.1} s; {:.2} MB; drawn in {:.1} s)",
+            g.path.display(),
+            g.options.size.width,
+            g.options.size.height,
+            r.frames,
+            if g.episodes.len() > 1 { "s" } else { "" },
+            r.stride,
+            r.fps,
+            r.seconds,
+            r.bytes as f64 / 1e6,
+            r.render_s
+        );
     }
     Ok(())
 }

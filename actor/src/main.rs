@@ -13,7 +13,9 @@ use clap::{Parser, Subcommand};
 use reed_envs::{NumpyRandomState, PhysicsState, TaskName};
 
 mod eval;
+mod export;
 mod ledger;
+mod raster;
 mod service;
 
 #[derive(Parser)]
@@ -40,7 +42,8 @@ enum Command {
         episodes: usize,
     },
     /// Watch and evaluate a trained policy: deterministic episodes of RUN_DIR's
-    /// actor.safetensors, their true returns printed, and with --html a player of them.
+    /// actor.safetensors, their true returns printed, with --html a player of them and with
+    /// --gif an animated GIF.
     Eval {
         /// A run directory (with config.toml and actor.safetensors), e.g. runs/NAME.
         #[arg(long)]
@@ -53,6 +56,32 @@ enum Command {
         /// Write a self-contained HTML player of the episodes here.
         #[arg(long)]
         html: Option<PathBuf>,
+        /// Write an animated GIF of the episodes here (drawn as the player draws them).
+        #[arg(long)]
+        gif: Option<PathBuf>,
+        /// Which episodes the GIF shows, one after another (1-based, comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "1", requires = "gif")]
+        gif_episodes: Vec<u32>,
+        /// The GIF's size in pixels.
+        #[arg(long, default_value = "320x240", value_name = "WIDTHxHEIGHT", requires = "gif")]
+        gif_size: raster::Size,
+        /// A frame every this many control steps [default: the fewest for at most 25 frames/s,
+        /// 2 for the DMC tasks' 40 steps/s].
+        #[arg(long, requires = "gif")]
+        gif_stride: Option<usize>,
+        /// Only the first this many seconds of each episode [default: all of it].
+        #[arg(long, requires = "gif")]
+        gif_seconds: Option<f64>,
+    },
+    /// Export a trained policy for runtimes outside reed: an ONNX model taking observations
+    /// `obs` [N, obs_dim] (float32) to the deterministic action `action` [N, act_dim].
+    Export {
+        /// A run directory (with actor.safetensors), e.g. runs/NAME, or an actor file.
+        #[arg(long)]
+        policy: PathBuf,
+        /// Where to write the ONNX model.
+        #[arg(long)]
+        onnx: PathBuf,
     },
     /// Join a run over zenoh: step envs with the learner's newest policy, publish transitions,
     /// answer evaluation requests, until the learner finishes the run.
@@ -231,9 +260,18 @@ fn try_main() -> Result<()> {
     match Cli::parse().command {
         Command::Rollout(args) => rollout(args),
         Command::Random { task, seed, episodes } => random(task, seed, episodes),
-        Command::Eval { policy, episodes, seed, html } => {
+        Command::Eval { policy, episodes, seed, html, gif, gif_episodes, gif_size, gif_stride, gif_seconds } => {
             anyhow::ensure!((1..=service::MAX_EVAL_EPISODES).contains(&episodes), "--episodes must be in 1..=1000");
-            eval::eval(&policy, episodes, seed, html.as_deref())
+            let gif = gif.map(|path| eval::GifRequest {
+                path,
+                episodes: gif_episodes,
+                options: raster::GifOptions { size: gif_size, stride: gif_stride, seconds: gif_seconds },
+            });
+            eval::eval(&policy, episodes, seed, html.as_deref(), gif.as_ref())
+        }
+        Command::Export { policy, onnx } => {
+            println!("{}", export::export(&policy, &onnx)?);
+            Ok(())
         }
         Command::Run { run, task, id, envs, seed, batch, crash_after, destabilise_at, transport } => {
             anyhow::ensure!(envs > 0 && batch > 0, "--envs and --batch must be positive");

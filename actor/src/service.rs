@@ -36,6 +36,11 @@ pub enum ActorError {
     Keys(#[from] reed_common::keys::KeyError),
     #[error("environment: {0}")]
     Env(#[from] reed_envs::EnvError),
+    #[error(
+        "the run's task is the task file {0} on the learner's host, which this host does not have: \
+         give --task file:PATH of your copy (the learner takes any copy with the same contents)"
+    )]
+    TaskFileElsewhere(String),
     #[error("the learner refused this actor: {0}")]
     Refused(String),
     #[error("no learner of this run said its task within {0} s: pass --task, or start the learner")]
@@ -190,6 +195,11 @@ pub fn ask_task(session: &Session, keys: &RunKeys, wait: Duration) -> Result<Tas
                     && let Some(info) = decode_sample::<RunInfo>(sample, &drops)
                 {
                     let task = info.task.parse::<TaskName>().map_err(reed_envs::EnvError::from)?;
+                    if let Some(f) = task.file()
+                        && !std::path::Path::new(f.path()).exists()
+                    {
+                        return Err(ActorError::TaskFileElsewhere(f.path().to_string()));
+                    }
                     tracing::info!(task = task.as_str(), "the learner's task");
                     return Ok(task);
                 }

@@ -7,6 +7,13 @@
 //! PPO's is stable-baselines3's `MlpPolicy` actor: observations normalised by the learner's
 //! running statistics, an MLP `pi.0, pi.2, ...` with tanh between layers giving μ, a
 //! state-independent `log_std`; the env gets `clip(μ + σ·ε, −1, 1)`.
+//!
+//! An actor file describes itself in its header's `__metadata__` ([`ActorHeader`], format
+//! [`ACTOR_FORMAT_VERSION`]): enough for a reader outside reed (`examples/policy.py`, or the
+//! ONNX model `reed-actor export` writes) to compute the same actions. Files from before the
+//! header was written carry at most [`LOG_STD_BOUNDS_KEY`]; they load as before.
+
+use std::collections::{BTreeMap, HashMap};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PolicyError {
@@ -22,6 +29,8 @@ pub enum PolicyError {
     Len { what: &'static str, want: usize, got: usize },
     #[error("'{name}'[{index}] is {value}: policy weights must be finite")]
     NotFinite { name: String, index: usize, value: f32 },
+    #[error("the header's `{key}` = {value:?}, but {why}")]
+    Header { key: &'static str, value: String, why: String },
 }
 
 /// Up to this many rows, the forward pass uses dot products instead of a GEMM.
@@ -89,6 +98,7 @@ enum Head {
 struct ObsNorm {
     mean: Vec<f32>,
     inv_std: Vec<f32>,
+    clip: f32,
 }
 
 /// Stable-baselines3's `VecNormalize` constants.
@@ -102,6 +112,43 @@ pub struct Policy {
     tanh_hidden: bool,
     head: Head,
     obs_norm: Option<ObsNorm>,
+    /// The header's `__metadata__`, as written (empty for a file without one).
+    metadata: BTreeMap<String, String>,
+}
+
+/// One linear layer of a [`Policy`], `y = W·x + b`, for writers of other formats.
+#[derive(Debug, Clone, Copy)]
+pub struct LayerView<'a> {
+    /// `[output, input]`, row-major (PyTorch's `nn.Linear.weight`).
+    pub weight: &'a [f32],
+    pub bias: &'a [f32],
+    pub input: usize,
+    pub output: usize,
+}
+
+/// A [`Policy`]'s observation normaliser: `clip((obs − mean) · inv_std, −clip, clip)`, with
+/// `inv_std = 1 / √(var + ε)` as the forward pass computes it.
+#[derive(Debug, Clone, Copy)]
+pub struct ObsNormView<'a> {
+    pub mean: &'a [f32],
+    pub inv_std: &'a [f32],
+    pub clip: f32,
+}
+
+/// What sits between a [`Policy`]'s hidden layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    Relu,
+    Tanh,
+}
+
+impl Activation {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Activation::Relu => "relu",
+            Activation::Tanh => "tanh",
+        }
+    }
 }
 
 fn f32s(view: &safetensors::tensor::TensorView, name: &str) -> Result<Vec<f32>, PolicyError> {
@@ -162,9 +209,8 @@ pub const LOG_STD_BOUNDS_KEY: &str = "log_std_bounds";
 pub const DEFAULT_LOG_STD_BOUNDS: (f32, f32) = (-5.0, 2.0);
 
 /// The clamp in a header, checked: two finite numbers, the first below the second.
-fn log_std_bounds(bytes: &[u8]) -> Result<(f32, f32), PolicyError> {
-    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
-    let Some(text) = meta.metadata().as_ref().and_then(|m| m.get(LOG_STD_BOUNDS_KEY)) else {
+fn log_std_bounds(meta: &BTreeMap<String, String>) -> Result<(f32, f32), PolicyError> {
+    let Some(text) = meta.get(LOG_STD_BOUNDS_KEY) else {
         return Ok(DEFAULT_LOG_STD_BOUNDS);
     };
     let bad = || PolicyError::Format(format!("`{LOG_STD_BOUNDS_KEY}` = {text:?}: want \"lo,hi\", finite, lo < hi"));
@@ -176,13 +222,182 @@ fn log_std_bounds(bytes: &[u8]) -> Result<(f32, f32), PolicyError> {
     Ok((lo, hi))
 }
 
+/// The value of the header's `format`: the file is a reed actor.
+pub const ACTOR_FORMAT: &str = "reed actor";
+
+/// The header's layout, `format_version`: a reader refuses a file of a later one.
+pub const ACTOR_FORMAT_VERSION: u32 = 1;
+
+/// The header's `architecture` for SAC's tanh-Gaussian MLP and PPO's Gaussian MLP.
+pub const SAC_ARCHITECTURE: &str = "sac_tanh_gaussian_mlp";
+pub const PPO_ARCHITECTURE: &str = "ppo_gaussian_mlp";
+
+/// Which network an [`ActorHeader`] describes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ActorKind {
+    /// SAC: `trunk.*` with ReLU; the last layer gives `[μ, raw log-std]`, the log-std
+    /// squashed into these bounds (`sac.log_std_bounds`).
+    Sac { log_std_bounds: (f64, f64) },
+    /// PPO: `pi.*` with tanh giving μ, a state-independent `log_std`, and `obs_norm.mean` and
+    /// `obs_norm.var` when `obs_norm`.
+    Ppo { obs_norm: bool },
+}
+
+/// What an actor file says about itself: the learner writes [`ActorHeader::to_metadata`] into
+/// the safetensors header's `__metadata__` (string to string), every key below.
+///
+/// | key | value |
+/// | --- | --- |
+/// | `format`, `format_version` | `reed actor`, `1` |
+/// | `architecture` | `sac_tanh_gaussian_mlp` or `ppo_gaussian_mlp` |
+/// | `layers` | the linear layers in order, `trunk.0,trunk.2,...` or `pi.0,pi.2,...` (`NAME.weight` `[out, in]`, `NAME.bias` `[out]`) |
+/// | `obs_dim`, `act_dim`, `hidden`, `depth` | sizes: `depth` hidden layers of `hidden` units |
+/// | `activation` | between layers: `relu` (SAC) or `tanh` (PPO) |
+/// | `output` | the last layer's outputs: `mean,log_std` (SAC, `2·act_dim`) or `mean` (PPO) |
+/// | `log_std` | how σ is formed |
+/// | `log_std_bounds` | SAC: `lo,hi` |
+/// | `action` | the deterministic action: `tanh(mean)` or `clip(mean, -1, 1)` |
+/// | `action_sampled` | a draw, with ε ~ N(0, I) |
+/// | `obs_norm` | `none`, or the formula; then `obs_norm_eps` and `obs_norm_clip` |
+/// | `task` | the run's task, e.g. `walker-walk` (when known) |
+/// | `reed_version`, `reed_commit` | the learner that wrote it (the commit when known) |
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorHeader {
+    pub kind: ActorKind,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub hidden: usize,
+    pub depth: usize,
+    pub task: Option<String>,
+    pub reed_commit: Option<String>,
+}
+
+impl ActorHeader {
+    /// The `__metadata__` map (about 1 KB): build it once per run, it goes with every policy
+    /// update.
+    pub fn to_metadata(&self) -> HashMap<String, String> {
+        let (prefix, activation) = match self.kind {
+            ActorKind::Sac { .. } => ("trunk", Activation::Relu),
+            ActorKind::Ppo { .. } => ("pi", Activation::Tanh),
+        };
+        let layers: Vec<String> = (0..=self.depth).map(|k| format!("{prefix}.{}", 2 * k)).collect();
+        let mut m: Vec<(&str, String)> = vec![
+            ("format", ACTOR_FORMAT.into()),
+            ("format_version", ACTOR_FORMAT_VERSION.to_string()),
+            ("layers", layers.join(",")),
+            ("obs_dim", self.obs_dim.to_string()),
+            ("act_dim", self.act_dim.to_string()),
+            ("hidden", self.hidden.to_string()),
+            ("depth", self.depth.to_string()),
+            ("activation", activation.as_str().into()),
+            ("reed_version", env!("CARGO_PKG_VERSION").into()),
+        ];
+        match self.kind {
+            ActorKind::Sac { log_std_bounds: (lo, hi) } => m.extend([
+                ("architecture", SAC_ARCHITECTURE.into()),
+                ("output", "mean,log_std".into()),
+                ("log_std", "lo + (hi - lo) * (tanh(log_std) + 1) / 2, (lo, hi) = log_std_bounds".into()),
+                (LOG_STD_BOUNDS_KEY, format!("{lo},{hi}")),
+                ("action", "tanh(mean)".into()),
+                ("action_sampled", "tanh(mean + exp(log_std) * eps)".into()),
+                ("obs_norm", "none".into()),
+            ]),
+            ActorKind::Ppo { obs_norm } => {
+                m.extend([
+                    ("architecture", PPO_ARCHITECTURE.into()),
+                    ("output", "mean".into()),
+                    ("log_std", "the tensor log_std (state-independent)".into()),
+                    ("action", "clip(mean, -1, 1)".into()),
+                    ("action_sampled", "clip(mean + exp(log_std) * eps, -1, 1)".into()),
+                ]);
+                if obs_norm {
+                    m.extend([
+                        (
+                            "obs_norm",
+                            "clip((obs - obs_norm.mean) / sqrt(obs_norm.var + obs_norm_eps), -obs_norm_clip, obs_norm_clip)"
+                                .into(),
+                        ),
+                        ("obs_norm_eps", format!("{OBS_NORM_EPS:e}")),
+                        ("obs_norm_clip", OBS_NORM_CLIP.to_string()),
+                    ]);
+                } else {
+                    m.push(("obs_norm", "none".into()));
+                }
+            }
+        }
+        if let Some(t) = &self.task {
+            m.push(("task", t.clone()));
+        }
+        if let Some(c) = &self.reed_commit {
+            m.push(("reed_commit", c.clone()));
+        }
+        m.into_iter().map(|(k, v)| (k.to_string(), v)).collect()
+    }
+}
+
+/// A header number that must be finite and positive.
+fn positive(meta: &BTreeMap<String, String>, key: &'static str) -> Result<Option<f32>, PolicyError> {
+    let Some(text) = meta.get(key) else { return Ok(None) };
+    match text.trim().parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(Some(v)),
+        _ => Err(PolicyError::Header { key, value: text.clone(), why: "it must be a finite number above 0".into() }),
+    }
+}
+
+/// A format-1 header checked against the tensors it came with: a file whose description and
+/// weights disagree is refused, not half-believed.
+fn check_header(meta: &BTreeMap<String, String>, p: &Policy) -> Result<(), PolicyError> {
+    let Some(version) = meta.get("format_version") else { return Ok(()) };
+    let header = |key: &'static str, why: String| PolicyError::Header {
+        key,
+        value: meta.get(key).cloned().unwrap_or_default(),
+        why,
+    };
+    match version.trim().parse::<u32>() {
+        Ok(v) if (1..=ACTOR_FORMAT_VERSION).contains(&v) => {}
+        Ok(v) if v > ACTOR_FORMAT_VERSION => {
+            return Err(header(
+                "format_version",
+                format!("this reed reads format {ACTOR_FORMAT_VERSION} and older: the file is from a later reed"),
+            ));
+        }
+        _ => return Err(header("format_version", "it must be a whole number from 1".into())),
+    }
+    if meta.get("format").map(String::as_str) != Some(ACTOR_FORMAT) {
+        return Err(header("format", format!("a reed actor's is {ACTOR_FORMAT:?}")));
+    }
+    let arch = if p.is_ppo() { PPO_ARCHITECTURE } else { SAC_ARCHITECTURE };
+    if meta.get("architecture").map(String::as_str) != Some(arch) {
+        return Err(header("architecture", format!("the tensors are a {arch}")));
+    }
+    let depth = p.layers.len() - 1;
+    let mut sizes = vec![("obs_dim", p.obs_dim()), ("act_dim", p.act_dim()), ("depth", depth)];
+    if depth > 0 {
+        sizes.push(("hidden", p.layers[0].output));
+    }
+    for (key, want) in sizes {
+        if meta.get(key).and_then(|v| v.trim().parse::<usize>().ok()) != Some(want) {
+            return Err(header(key, format!("the tensors have {want}")));
+        }
+    }
+    let normalises = meta.get("obs_norm").is_some_and(|v| v != "none");
+    if normalises != p.obs_norm.is_some() {
+        let has = if p.obs_norm.is_some() { "have" } else { "have no" };
+        return Err(header("obs_norm", format!("the tensors {has} obs_norm.mean and obs_norm.var")));
+    }
+    Ok(())
+}
+
 impl Policy {
     /// Reads a SAC actor (`trunk.{0,2,4,...}`, its log-std clamp from the header) or a PPO
     /// policy (`pi.{0,2,...}`, `log_std`, and `obs_norm.mean`/`obs_norm.var` when it
     /// normalises observations) from safetensors bytes.
     pub fn from_safetensors(bytes: &[u8]) -> Result<Policy, PolicyError> {
+        let (_, header) =
+            safetensors::SafeTensors::read_metadata(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
+        let metadata: BTreeMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
         let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
-        if st.tensor("pi.0.weight").is_ok() {
+        let policy = if st.tensor("pi.0.weight").is_ok() {
             let layers = read_layers(&st, "pi")?;
             let (od, ad) = (layers[0].input, layers.last().expect("non-empty").output);
             let log_std = vector(&st, "log_std", ad)?;
@@ -191,22 +406,48 @@ impl Policy {
                 Ok(_) => {
                     let mean = vector(&st, "obs_norm.mean", od)?;
                     let var = vector(&st, "obs_norm.var", od)?;
-                    Some(ObsNorm { mean, inv_std: var.iter().map(|v| 1.0 / (v + OBS_NORM_EPS).sqrt()).collect() })
+                    let eps = positive(&metadata, "obs_norm_eps")?.unwrap_or(OBS_NORM_EPS);
+                    let clip = positive(&metadata, "obs_norm_clip")?.unwrap_or(OBS_NORM_CLIP);
+                    let inv_std = var.iter().map(|v| 1.0 / (v + eps).sqrt()).collect();
+                    Some(ObsNorm { mean, inv_std, clip })
                 }
             };
-            return Ok(Policy { layers, tanh_hidden: true, head: Head::ClippedGaussian { log_std }, obs_norm });
-        }
-        let layers = read_layers(&st, "trunk")?;
-        let l = layers.last().expect("non-empty");
-        if l.output % 2 != 0 {
-            return Err(PolicyError::Shape {
-                name: format!("trunk.{}.weight", 2 * (layers.len() - 1)),
-                got: vec![l.output, l.input],
-                want: "an even output (mean and log-std)".into(),
-            });
-        }
-        let log_std_bounds = log_std_bounds(bytes)?;
-        Ok(Policy { layers, tanh_hidden: false, head: Head::TanhGaussian { log_std_bounds }, obs_norm: None })
+            Policy { layers, tanh_hidden: true, head: Head::ClippedGaussian { log_std }, obs_norm, metadata }
+        } else {
+            let layers = read_layers(&st, "trunk")?;
+            let l = layers.last().expect("non-empty");
+            if l.output % 2 != 0 {
+                return Err(PolicyError::Shape {
+                    name: format!("trunk.{}.weight", 2 * (layers.len() - 1)),
+                    got: vec![l.output, l.input],
+                    want: "an even output (mean and log-std)".into(),
+                });
+            }
+            let log_std_bounds = log_std_bounds(&metadata)?;
+            Policy { layers, tanh_hidden: false, head: Head::TanhGaussian { log_std_bounds }, obs_norm: None, metadata }
+        };
+        check_header(&policy.metadata, &policy)?;
+        Ok(policy)
+    }
+
+    /// The header's `__metadata__` (see [`ActorHeader`]; empty for a file without one).
+    pub fn metadata(&self) -> &BTreeMap<String, String> {
+        &self.metadata
+    }
+
+    /// The linear layers in order, input first.
+    pub fn layers(&self) -> impl ExactSizeIterator<Item = LayerView<'_>> {
+        self.layers.iter().map(|l| LayerView { weight: &l.w, bias: &l.b, input: l.input, output: l.output })
+    }
+
+    /// Between hidden layers.
+    pub fn hidden_activation(&self) -> Activation {
+        if self.tanh_hidden { Activation::Tanh } else { Activation::Relu }
+    }
+
+    /// The observation normaliser, where the policy has one (PPO's `normalize_obs`).
+    pub fn obs_norm(&self) -> Option<ObsNormView<'_>> {
+        self.obs_norm.as_ref().map(|n| ObsNormView { mean: &n.mean, inv_std: &n.inv_std, clip: n.clip })
     }
 
     /// A PPO policy: its actions are clipped Gaussian draws, and the learner needs the draws.
@@ -253,7 +494,7 @@ impl Policy {
         if let Some(norm) = &self.obs_norm {
             for row in h.chunks_exact_mut(od) {
                 for ((x, m), s) in row.iter_mut().zip(&norm.mean).zip(&norm.inv_std) {
-                    *x = ((*x - m) * s).clamp(-OBS_NORM_CLIP, OBS_NORM_CLIP);
+                    *x = ((*x - m) * s).clamp(-norm.clip, norm.clip);
                 }
             }
         }
@@ -323,4 +564,87 @@ pub fn standard_normal(rng: &mut impl rand::Rng) -> f32 {
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random();
     ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A SAC actor `obs → hidden → 2·act` (depth 1) as safetensors, with `meta`.
+    fn sac_file(obs: usize, hidden: usize, act: usize, meta: Option<HashMap<String, String>>) -> Vec<u8> {
+        let shapes = [
+            ("trunk.0.weight", vec![hidden, obs]),
+            ("trunk.0.bias", vec![hidden]),
+            ("trunk.2.weight", vec![2 * act, hidden]),
+            ("trunk.2.bias", vec![2 * act]),
+        ];
+        let data: Vec<(String, Vec<usize>, Vec<u8>)> = shapes
+            .iter()
+            .map(|(n, s)| {
+                let len: usize = s.iter().product();
+                let bytes = (0..len).flat_map(|i| ((i as f32 * 0.37).sin() * 0.5).to_le_bytes()).collect();
+                (n.to_string(), s.clone(), bytes)
+            })
+            .collect();
+        let views: Vec<(String, safetensors::tensor::TensorView)> = data
+            .iter()
+            .map(|(n, s, b)| {
+                (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap())
+            })
+            .collect();
+        safetensors::serialize(views, meta).unwrap()
+    }
+
+    fn header(obs: usize, hidden: usize, act: usize) -> ActorHeader {
+        ActorHeader {
+            kind: ActorKind::Sac { log_std_bounds: (-4.0, 1.5) },
+            obs_dim: obs,
+            act_dim: act,
+            hidden,
+            depth: 1,
+            task: Some("walker-walk".into()),
+            reed_commit: Some("abc".into()),
+        }
+    }
+
+    #[test]
+    fn a_described_actor_loads_and_keeps_its_header() {
+        let meta = header(5, 7, 2).to_metadata();
+        assert_eq!(meta["layers"], "trunk.0,trunk.2");
+        assert_eq!(meta["action"], "tanh(mean)");
+        let p = Policy::from_safetensors(&sac_file(5, 7, 2, Some(meta.clone()))).unwrap();
+        assert_eq!((p.obs_dim(), p.act_dim(), p.layers().len()), (5, 2, 2));
+        assert_eq!(p.hidden_activation(), Activation::Relu);
+        assert_eq!(p.metadata().get("task").map(String::as_str), Some("walker-walk"));
+        assert_eq!(p.metadata().len(), meta.len());
+        let Head::TanhGaussian { log_std_bounds } = p.head else { panic!("a SAC head") };
+        assert_eq!(log_std_bounds, (-4.0, 1.5), "the bounds from the header, not the default");
+    }
+
+    #[test]
+    fn an_old_actor_without_a_header_still_loads() {
+        let p = Policy::from_safetensors(&sac_file(5, 7, 2, None)).unwrap();
+        assert!(p.metadata().is_empty());
+        let mut a = [0.0; 2];
+        p.act(&[0.1; 5], None, &mut a).unwrap();
+        assert!(a.iter().all(|x| x.is_finite() && x.abs() <= 1.0));
+    }
+
+    #[test]
+    fn a_header_that_disagrees_with_the_tensors_is_refused() {
+        let cases: [(&str, &str, &str); 5] = [
+            ("obs_dim", "6", "the tensors have 5"),
+            ("hidden", "8", "the tensors have 7"),
+            ("architecture", PPO_ARCHITECTURE, "sac_tanh_gaussian_mlp"),
+            ("format_version", "2", "a later reed"),
+            ("format", "something else", "reed actor"),
+        ];
+        for (key, value, says) in cases {
+            let mut meta = header(5, 7, 2).to_metadata();
+            meta.insert(key.into(), value.into());
+            let e = Policy::from_safetensors(&sac_file(5, 7, 2, Some(meta))).unwrap_err();
+            assert!(matches!(&e, PolicyError::Header { key: k, .. } if *k == key), "{key}: {e}");
+            assert!(e.to_string().contains(says), "{key}: {e}");
+        }
+    }
 }

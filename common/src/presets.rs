@@ -547,7 +547,18 @@ impl RunSelection {
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
-        RunConfig::from_toml(&cfg.with_overrides(&self.set)?.to_toml()).map_err(|e| match (e, &self.name) {
+        let mut cfg = cfg.with_overrides(&self.set)?;
+        // A task file named relative to where the command ran is recorded absolute, so the
+        // run's config.toml means the same file to a resume, an actor that asks the learner
+        // and a report started elsewhere on this host. (One that does not exist is left as
+        // given: reading it fails with its own message.)
+        if let Some(f) = cfg.task.file()
+            && let Ok(abs) = std::fs::canonicalize(f.path())
+            && let Some(abs) = abs.to_str()
+        {
+            cfg.task = format!("{}{abs}", reed_task::TaskFile::PREFIX).parse().unwrap_or(cfg.task);
+        }
+        RunConfig::from_toml(&cfg.to_toml()).map_err(|e| match (e, &self.name) {
             // The name that was refused is the flag's, not the config's.
             (crate::config::ConfigError::Invalid { field: "name", reason }, Some(n)) => {
                 crate::config::ConfigError::Flag { flag: format!("--name {n}"), reason }

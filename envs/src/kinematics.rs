@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::dmc::{Cheetah, DmcEnv, Quadruped, Walker};
 use crate::metaworld::{MetaWorldEnv, MetaWorldTask};
-use crate::{Env, EnvError, FileEnv, Physics, TaskName};
+use crate::{Env, EnvError, Physics, TaskName, TaskSpec};
 
 /// A geom's shape, as the page draws it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -127,22 +127,22 @@ impl Kinematics {
                 };
                 (parts(MetaWorldEnv::new(t, 0)?, MetaWorldEnv::into_physics), camera)
             }
-            TaskName::File(_) => {
+            TaskName::File(f) => {
                 // The spec's camera, following its body (or looking at its fixed target).
-                let env = FileEnv::load(task, 0)?;
-                let spec = env.task_spec();
-                let camera = spec.camera.clone();
+                let (spec, physics) = TaskSpec::load(std::path::Path::new(f.path()))?;
+                let physics = physics.ok_or_else(|| {
+                    EnvError::Reset(format!("{task} has no model to draw (its [external] section names none)"))
+                })?;
                 follow = Some(spec.follow_body.unwrap_or(0));
-                (name, instruction) = (spec.name.clone(), spec.instruction.clone());
-                (parts(env, FileEnv::into_physics), camera)
+                (name, instruction) = (spec.name, spec.instruction);
+                ((physics, spec.substeps), spec.camera)
             }
             TaskName::PointMassReach => {
                 return Err(EnvError::Reset("point-mass-reach has no MuJoCo model to render".into()));
             }
         };
         let fps = 1.0 / (physics.model().opt.timestep * substeps as f64);
-        let follow_body =
-            follow.unwrap_or_else(|| physics.name_to_id(mjtObj::mjOBJ_BODY, "torso").unwrap_or(0));
+        let follow_body = follow.unwrap_or_else(|| physics.name_to_id(mjtObj::mjOBJ_BODY, "torso").unwrap_or(0));
         let m = physics.model();
         let ngeom = m.ngeom as usize;
         // SAFETY: every array below has `ngeom` rows of the stated width (MuJoCo's layout).

@@ -110,6 +110,11 @@ pub enum EnvError {
     TaskFile(#[from] TaskFileError),
     #[error("{0} is not a task file")]
     NotATaskFile(TaskName),
+    #[error(
+        "{task} is stepped by another program ({env}, its [external] section): reed-actor cannot step it; \
+         run its own actor (examples/gym_actor.py for a Gymnasium env)"
+    )]
+    External { task: TaskName, env: String },
 }
 
 /// Refuses an action of the wrong size or with a non-finite value, naming what is wrong.

@@ -98,10 +98,15 @@ fn the_example_reacher_is_what_its_spec_says() {
 fn actions_in_minus_one_to_one_are_scaled_to_each_actuators_ctrlrange() {
     // Make the elbow's motor range [0, 2]: an action of -1 is no torque at all, so the elbow
     // stays where the reset put it (no gravity; damping only slows it).
-    let task = variant("ctrlrange", |s| s.replace("[reset]\nrandomize = [\"shoulder\", \"elbow\", \"target_x\", \"target_y\"]", "[reset]"));
+    let task = variant("ctrlrange", |s| {
+        s.replace("[reset]\nrandomize = [\"shoulder\", \"elbow\", \"target_x\", \"target_y\"]", "[reset]")
+    });
     let dir = Path::new(task.file().unwrap().path()).parent().unwrap().to_path_buf();
     let xml = std::fs::read_to_string(dir.join("reacher.xml")).unwrap();
-    let xml = xml.replace(r#"<motor name="elbow" joint="elbow" gear="0.05" ctrlrange="-1 1""#, r#"<motor name="elbow" joint="elbow" gear="0.05" ctrlrange="0 2""#);
+    let xml = xml.replace(
+        r#"<motor name="elbow" joint="elbow" gear="0.05" ctrlrange="-1 1""#,
+        r#"<motor name="elbow" joint="elbow" gear="0.05" ctrlrange="0 2""#,
+    );
     std::fs::write(dir.join("reacher.xml"), xml).unwrap();
     let mut env = FileEnv::load(task, 0).unwrap();
     env.reset(None).unwrap();
@@ -123,7 +128,8 @@ fn each_kind_of_mistake_is_refused_with_its_line_and_what_the_model_has() {
     assert_eq!(spec_line(&e), Some(line_of("qpos = ")), "{e}");
     let e = refused("sensor", |s| s.replace(r#"sensor = ["to_target"]"#, r#"sensor = ["touch"]"#));
     assert!(e.contains("no sensor named 'touch'") && e.contains("'to_target'"), "{e}");
-    let e = refused("site", |s| s.replace(r#"distance = ["fingertip", "target"]"#, r#"distance = ["fingertip", "goal"]"#));
+    let e =
+        refused("site", |s| s.replace(r#"distance = ["fingertip", "target"]"#, r#"distance = ["fingertip", "goal"]"#));
     assert!(e.contains("no site or body named 'goal'") && e.contains("'fingertip'"), "{e}");
     assert_eq!(spec_line(&e), Some(line_of("distance = [")), "{e}");
     let e = refused("keyframe", |s| s.replace("[reset]\n", "[reset]\nkeyframe = \"home\"\n"));
@@ -150,7 +156,8 @@ fn each_kind_of_mistake_is_refused_with_its_line_and_what_the_model_has() {
     assert!(e.contains("sensor 'to_target' has 3 values: give index = i, or norm = true"), "{e}");
     let e = refused("weight", |s| s.replace("margin = 0.2", "margin = 0.2\nweight = 2.0"));
     assert!(e.contains("a weight needs combine = \"sum\""), "{e}");
-    let e = refused("two", |s| s.replace(r#"sensor = ["to_target"]"#, "sensor = [\"to_target\"]\nsite_pos = [\"target\"]"));
+    let e =
+        refused("two", |s| s.replace(r#"sensor = ["to_target"]"#, "sensor = [\"to_target\"]\nsite_pos = [\"target\"]"));
     assert!(e.contains("exactly one of qpos, qvel, sensor, body_pos, site_pos (this one names 2)"), "{e}");
     // TOML the spec does not know, or lacks: toml's own message, with the line.
     let e = refused("unknown-key", |s| s.replace("substeps = 2", "substeps = 2\nframe_skip = 2"));
@@ -165,9 +172,16 @@ fn each_kind_of_mistake_is_refused_with_its_line_and_what_the_model_has() {
     let task = variant("no-ctrlrange", |s| s);
     let dir = Path::new(task.file().unwrap().path()).parent().unwrap().to_path_buf();
     let xml = std::fs::read_to_string(dir.join("reacher.xml")).unwrap();
-    std::fs::write(dir.join("reacher.xml"), xml.replace(r#" ctrlrange="-1 1" ctrllimited="true"/>
-    <motor name="elbow""#, r#"/>
-    <motor name="elbow""#)).unwrap();
+    std::fs::write(
+        dir.join("reacher.xml"),
+        xml.replace(
+            r#" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor name="elbow""#,
+            r#"/>
+    <motor name="elbow""#,
+        ),
+    )
+    .unwrap();
     let e = TaskInfo::of(task).unwrap_err().to_string();
     assert!(e.contains("actuator 'shoulder' has no ctrlrange"), "{e}");
 }
@@ -186,4 +200,37 @@ fn a_task_without_a_reward_is_for_people_and_says_so() {
             + "[[reward.terms]]\nqvel = \"elbow\"\nbounds = [0.0, 0.0]\nmargin = 1.0\nweight = -0.5\n"
     });
     assert_eq!(TaskInfo::of(task).unwrap().bounds.reward, (-0.5, 2.5));
+}
+
+#[test]
+fn an_external_task_declares_its_sizes_and_reed_actor_will_not_step_it() {
+    let dir = std::env::temp_dir().join(format!("reed-task-file-{}-external", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let spec = "name = \"pendulum\"\ninstruction = \"Which pendulum swings up and stays up?\"\nepisode_len = 200\n\n\
+                [external]\nenv = \"Pendulum-v1\"\nobs_dim = 3\nact_dim = 1\nreward = [-16.3, 0.0]\n";
+    std::fs::write(dir.join("pendulum.toml"), spec).unwrap();
+    let task: TaskName = format!("file:{}", dir.join("pendulum.toml").display()).parse().unwrap();
+    let info = TaskInfo::of(task).unwrap();
+    assert_eq!((info.sizes.obs_dim, info.sizes.act_dim, info.sizes.nq, info.sizes.episode_len), (3, 1, 0, 200));
+    assert_eq!(info.bounds.reward, (-16.3, 0.0));
+    assert!(info.has_reward && !info.renderable);
+    assert_eq!(info.external.as_deref(), Some("Pendulum-v1"));
+    // The identity is the name and the spec's sha256 (no model): what the outside actor joins with.
+    assert!(info.identity.starts_with("pendulum@"), "{}", info.identity);
+    let e = reed_envs::make(task, 0).err().expect("refused").to_string();
+    assert!(e.contains("stepped by another program (Pendulum-v1") && e.contains("gym_actor.py"), "{e}");
+    assert!(Kinematics::new(task).err().expect("nothing to draw").to_string().contains("no model to draw"));
+
+    for (edit, want) in [
+        ("[[observation]]\nqpos = [\"x\"]\n", "leave out [[observation]]"),
+        ("[reward]\nterms = []\n", "leave out [reward]"),
+    ] {
+        std::fs::write(dir.join("bad.toml"), spec.replace("[external]", &format!("{edit}[external]"))).unwrap();
+        let bad: TaskName = format!("file:{}", dir.join("bad.toml").display()).parse().unwrap();
+        let e = TaskInfo::of(bad).unwrap_err().to_string();
+        assert!(e.contains(want), "{e}");
+    }
+    std::fs::write(dir.join("bad.toml"), spec.replace("reward = [-16.3, 0.0]", "reward = [0.0, -16.3]")).unwrap();
+    let bad: TaskName = format!("file:{}", dir.join("bad.toml").display()).parse().unwrap();
+    assert!(TaskInfo::of(bad).unwrap_err().to_string().contains(":9: reward [0, -16.3]"));
 }

@@ -173,6 +173,12 @@ fn serve(args: ServeArgs) -> Result<()> {
     // The learner reads the task's sizes (a static table, or the task file); it never steps
     // an env.
     let task = reed_envs::TaskInfo::of(cfg.task)?;
+    if !task.renderable && cfg.pebble.is_some() {
+        tracing::warn!(task = %cfg.task, "this task has no model to draw: the labelling page cannot show it, only a scripted teacher can label it");
+    }
+    if let Some(env) = &task.external {
+        tracing::info!(task = %cfg.task, env = %env, "an external task: its actors are another program's (docs/actor-protocol.md)");
+    }
     let keys = reed_common::keys::RunKeys::new(&cfg.name)?;
     let transport = transport.apply(&cfg.transport)?;
     let open = !transport.secured()?;

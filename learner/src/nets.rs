@@ -208,27 +208,41 @@ pub fn to_safetensors(vs: &nn::VarStore) -> Result<Vec<u8>, safetensors::SafeTen
 }
 
 /// Named tensors as safetensors bytes (f32, names sorted), with the header's `__metadata__`.
+///
+/// The header is written here rather than by `safetensors::serialize`, which writes the
+/// metadata in its `HashMap`'s order — random per map — so two runs of one seed would write
+/// different bytes. Here every key is sorted: the same tensors and metadata, the same file.
 pub fn tensors_to_safetensors(
     mut vars: Vec<(String, Tensor)>,
     metadata: Option<std::collections::HashMap<String, String>>,
 ) -> Result<Vec<u8>, safetensors::SafeTensorError> {
+    use std::collections::BTreeMap;
     vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let data: Vec<(String, Vec<usize>, Vec<u8>)> = vars
-        .iter()
-        .map(|(name, t)| {
-            let t = t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous();
-            let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
-            let values: Vec<f32> = Vec::try_from(t.flatten(0, -1)).expect("f32 tensor");
-            (name.clone(), shape, values.iter().flat_map(|v| v.to_le_bytes()).collect())
-        })
-        .collect();
-    let views: Vec<(String, safetensors::tensor::TensorView)> = data
-        .iter()
-        .map(|(n, shape, bytes)| {
-            (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes).unwrap())
-        })
-        .collect();
-    safetensors::serialize(views, metadata)
+    let mut header: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+    let mut body: Vec<u8> = Vec::new();
+    for (name, t) in &vars {
+        let t = t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous();
+        let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
+        let values: Vec<f32> = Vec::try_from(t.flatten(0, -1)).expect("f32 tensor");
+        let start = body.len();
+        body.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+        let info = serde_json::json!({ "dtype": "F32", "shape": shape, "data_offsets": [start, body.len()] });
+        if header.insert(name.clone(), info).is_some() {
+            return Err(safetensors::SafeTensorError::InvalidOffset(format!("{name}: named twice")));
+        }
+    }
+    if let Some(m) = metadata {
+        let sorted: BTreeMap<String, String> = m.into_iter().collect();
+        header.insert("__metadata__".into(), serde_json::to_value(sorted).map_err(safetensors::SafeTensorError::from)?);
+    }
+    let mut head = serde_json::to_vec(&header).map_err(safetensors::SafeTensorError::from)?;
+    // safetensors pads the header with spaces to a multiple of 8, so the data stays aligned.
+    head.resize(head.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + head.len() + body.len());
+    out.extend_from_slice(&(head.len() as u64).to_le_bytes());
+    out.extend_from_slice(&head);
+    out.extend_from_slice(&body);
+    Ok(out)
 }
 
 /// Why safetensors bytes do not load into a network.

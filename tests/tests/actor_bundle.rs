@@ -13,6 +13,7 @@ fn the_bundle_runs_from_anywhere_without_the_build_tree() {
     let tarball = dir.join("reed-actor.tar.gz");
     let made = Command::new(root().join("deploy/bundle-actor.sh"))
         .args(["--binary", bin("reed-actor").to_str().unwrap(), "--out", tarball.to_str().unwrap()])
+        .args(["--task", root().join("examples/tasks/reacher/reacher.toml").to_str().unwrap()])
         .output()
         .unwrap();
     assert!(made.status.success(), "bundle-actor.sh: {}", String::from_utf8_lossy(&made.stderr));
@@ -50,5 +51,20 @@ fn the_bundle_runs_from_anywhere_without_the_build_tree() {
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "the bundled actor: {text}");
     assert!(text.contains("return"), "an episode's return: {text}");
+
+    // The task file it carries steps from the bundle's own copy, with the build tree's
+    // examples/ out of sight, and the README says how to name it.
+    let readme = std::fs::read_to_string(unpacked.join("README.txt")).unwrap();
+    assert!(readme.contains("--task file:tasks/reacher/reacher.toml"), "{readme}");
+    let script = format!(
+        "mount -t tmpfs none '{}' && cd '{}' && exec bin/reed-actor random --task file:tasks/reacher/reacher.toml --episodes 1",
+        root().join("examples").display(),
+        unpacked.display()
+    );
+    let out = Command::new("unshare").args(["--mount", "sh", "-c", &script]).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    if !text.contains("unshare failed") {
+        assert!(out.status.success() && text.contains("return"), "the bundled task: {text}");
+    }
     println!("bundle {} bytes; {}", size, text.lines().next().unwrap_or(""));
 }

@@ -131,6 +131,9 @@ fn a_browser_labels_with_the_keys_and_the_learner_gets_exactly_those_labels() {
     let first = shown(&browser);
     eprintln!("first pair {first} shown {:.1} s after the page opened", t_query.elapsed().as_secs_f64());
     assert_both_canvases_draw(&browser);
+    // What to prefer, above the pair: the task's instruction.
+    let said = browser.eval("return document.getElementById('instruction').textContent;", json!([]));
+    assert_eq!(said.as_str(), reed_envs::TaskName::WalkerWalk.instruction(), "the page says what to prefer");
     let shot = screenshot(&browser, "labelling-walker-walk.png", &c.dir);
     eprintln!("screenshot: {}", shot.display());
 

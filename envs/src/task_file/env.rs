@@ -29,7 +29,12 @@ impl FileEnv {
     pub fn load(task: TaskName, seed: u32) -> Result<FileEnv, EnvError> {
         let file = task.file().ok_or(EnvError::NotATaskFile(task))?;
         let (spec_file, physics) = TaskSpec::load(std::path::Path::new(file.path()))?;
-        Ok(FileEnv::new(task, spec_file, physics, seed))
+        match (&spec_file.external, physics) {
+            (None, Some(physics)) => Ok(FileEnv::new(task, spec_file, physics, seed)),
+            (external, _) => {
+                Err(EnvError::External { task, env: external.as_ref().map_or_else(String::new, |e| e.env.clone()) })
+            }
+        }
     }
 
     pub(crate) fn new(task: TaskName, spec_file: TaskSpec, physics: Physics, seed: u32) -> FileEnv {
@@ -63,10 +68,6 @@ impl FileEnv {
 
     pub fn task_spec(&self) -> &TaskSpec {
         &self.task
-    }
-
-    pub(crate) fn into_physics(self) -> Physics {
-        self.physics
     }
 
     fn refresh_obs(&mut self) {

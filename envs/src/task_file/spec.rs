@@ -39,12 +39,17 @@ const MAX_SUBSTEPS: i64 = 1000;
 #[serde(deny_unknown_fields)]
 struct SpecToml {
     name: Spanned<String>,
-    model: Spanned<String>,
+    /// Required, but for an `[external]` task (where it is only what the page draws).
+    #[serde(default)]
+    model: Option<Spanned<String>>,
     instruction: Spanned<String>,
     episode_len: Spanned<i64>,
     #[serde(default)]
     substeps: Option<Spanned<i64>>,
-    observation: Spanned<Vec<Spanned<ObsToml>>>,
+    #[serde(default)]
+    observation: Option<Spanned<Vec<Spanned<ObsToml>>>>,
+    #[serde(default)]
+    external: Option<Spanned<ExternalToml>>,
     #[serde(default)]
     reset: Option<ResetToml>,
     #[serde(default)]
@@ -130,6 +135,17 @@ struct TermToml {
     value_at_margin: Option<Spanned<f64>>,
     #[serde(default)]
     weight: Option<Spanned<f64>>,
+}
+
+/// A task another program steps (a Gymnasium env through `examples/gym_actor.py`): its sizes
+/// and reward range as the learner must know them before any actor joins.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExternalToml {
+    env: Spanned<String>,
+    obs_dim: Spanned<i64>,
+    act_dim: Spanned<i64>,
+    reward: Spanned<[f64; 2]>,
 }
 
 #[derive(Deserialize)]
@@ -218,7 +234,9 @@ impl Reward {
     pub fn range(&self) -> (f64, f64) {
         match self.combine {
             Combine::Product => (0.0, 1.0),
-            Combine::Sum => self.terms.iter().fold((0.0, 0.0), |(lo, hi), t| (lo + t.weight.min(0.0), hi + t.weight.max(0.0))),
+            Combine::Sum => {
+                self.terms.iter().fold((0.0, 0.0), |(lo, hi), t| (lo + t.weight.min(0.0), hi + t.weight.max(0.0)))
+            }
         }
     }
 }
@@ -234,12 +252,23 @@ pub struct Reset {
     pub qvel_noise: f64,
 }
 
+/// A task stepped by another program (`[external]`): what reed cannot read off a model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct External {
+    /// The outside actor's name for it (a Gymnasium id).
+    pub env: String,
+    pub act_dim: usize,
+    /// The range of a step's reward (the env's own).
+    pub reward: (f64, f64),
+}
+
 /// A task file, checked against its compiled model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskSpec {
-    /// The spec's own path, and its model's (resolved against the spec's directory).
+    /// The spec's own path, and its model's (resolved against the spec's directory; `None`
+    /// for an external task without one).
     pub path: PathBuf,
-    pub model_path: PathBuf,
+    pub model_path: Option<PathBuf>,
     pub name: String,
     pub instruction: String,
     pub episode_len: usize,
@@ -251,6 +280,9 @@ pub struct TaskSpec {
     /// The body the camera follows (`None`: `camera.fixed_target`).
     pub follow_body: Option<usize>,
     pub reward: Option<Reward>,
+    /// Stepped by another program: its sizes and reward range (the observation above is
+    /// empty, and `obs_dim` is the external one).
+    pub external: Option<External>,
     pub obs_abs: f64,
     pub qpos_abs: f64,
     /// sha256 of the spec's bytes then the model's, hex: two hosts with the same digest step
@@ -327,7 +359,10 @@ impl Checker<'_> {
     }
 
     /// A joint's `qpos` and `qvel` ranges.
-    fn joint(&self, name: &Spanned<String>) -> Result<(usize, std::ops::Range<usize>, std::ops::Range<usize>), TaskFileError> {
+    fn joint(
+        &self,
+        name: &Spanned<String>,
+    ) -> Result<(usize, std::ops::Range<usize>, std::ops::Range<usize>), TaskFileError> {
         let j = self.id(mjtObj::mjOBJ_JOINT, "joint", name)?;
         let (nq, nv) = match self.physics.jnt_type()[j] {
             0 => (7, 6),
@@ -343,7 +378,10 @@ impl Checker<'_> {
         if q.len() != 1 {
             return Err(self.err(
                 name.span(),
-                format!("joint '{}' is a free or ball joint: a reward term reads one value (a hinge or a slide)", name.get_ref()),
+                format!(
+                    "joint '{}' is a free or ball joint: a reward term reads one value (a hinge or a slide)",
+                    name.get_ref()
+                ),
             ));
         }
         Ok((q.start, v.start))
@@ -385,7 +423,11 @@ impl Checker<'_> {
             }
             if let Some(sensors) = &o.sensor {
                 for s in sensors {
-                    out.push(ObsSource::Sensor(self.physics.sensor_span(self.id(mjtObj::mjOBJ_SENSOR, "sensor", s)?)));
+                    out.push(ObsSource::Sensor(self.physics.sensor_span(self.id(
+                        mjtObj::mjOBJ_SENSOR,
+                        "sensor",
+                        s,
+                    )?)));
                 }
             }
             if let Some(bodies) = &o.body_pos {
@@ -417,23 +459,16 @@ impl Checker<'_> {
             }
             Ok(x)
         };
-        Ok(Reset { keyframe, randomize, qpos_noise: noise(&r.qpos_noise, "qpos_noise")?, qvel_noise: noise(&r.qvel_noise, "qvel_noise")? })
+        Ok(Reset {
+            keyframe,
+            randomize,
+            qpos_noise: noise(&r.qpos_noise, "qpos_noise")?,
+            qvel_noise: noise(&r.qvel_noise, "qvel_noise")?,
+        })
     }
 
     fn camera(&self, c: Option<&Spanned<CameraToml>>) -> Result<(Camera, Option<usize>), TaskFileError> {
-        let Some(c) = c else {
-            // No camera given: look at the world's origin from the side, as the suite's planar
-            // tasks are seen.
-            let camera = Camera {
-                distance: 2.0,
-                azimuth: 90.0,
-                elevation: -20.0,
-                fovy: 45.0,
-                planar: false,
-                fixed_target: Some([0.0; 3]),
-            };
-            return Ok((camera, None));
-        };
+        let Some(c) = c else { return Ok((default_camera(), None)) };
         let ct = c.get_ref();
         let distance = self.finite(&ct.distance, "camera distance")?;
         if distance <= 0.0 {
@@ -444,7 +479,9 @@ impl Checker<'_> {
             return Err(self.err(ct.fovy.span(), format!("camera fovy is {fovy}°: give 1–170")));
         }
         let (follow, fixed_target) = match (&ct.follow, &ct.target) {
-            (Some(_), Some(_)) => return Err(self.err(c.span(), "the camera follows a body or looks at a fixed target, not both")),
+            (Some(_), Some(_)) => {
+                return Err(self.err(c.span(), "the camera follows a body or looks at a fixed target, not both"));
+            }
             (Some(b), None) => (Some(self.id(mjtObj::mjOBJ_BODY, "body", b)?), None),
             (None, Some(t)) => {
                 if t.get_ref().iter().any(|x| !x.is_finite()) {
@@ -467,10 +504,11 @@ impl Checker<'_> {
 
     fn term(&self, t: &Spanned<TermToml>, combine: Combine) -> Result<Term, TaskFileError> {
         let tt = t.get_ref();
-        let given = [tt.sensor.is_some(), tt.distance.is_some(), tt.qpos.is_some(), tt.qvel.is_some(), tt.position.is_some()]
-            .iter()
-            .filter(|x| **x)
-            .count();
+        let given =
+            [tt.sensor.is_some(), tt.distance.is_some(), tt.qpos.is_some(), tt.qvel.is_some(), tt.position.is_some()]
+                .iter()
+                .filter(|x| **x)
+                .count();
         if given != 1 {
             return Err(self.err(
                 t.span(),
@@ -484,7 +522,8 @@ impl Checker<'_> {
                 (Some(i), false) => {
                     let k = *i.get_ref();
                     if k < 0 || k as usize >= span.len() {
-                        return Err(self.err(i.span(), format!("index {k}: sensor '{}' has {} values", s.get_ref(), span.len())));
+                        return Err(self
+                            .err(i.span(), format!("index {k}: sensor '{}' has {} values", s.get_ref(), span.len())));
                     }
                     Quantity::Sensor(span.start + k as usize)
                 }
@@ -519,7 +558,9 @@ impl Checker<'_> {
         }
         let [lo, hi] = *tt.bounds.get_ref();
         if lo.is_nan() || hi.is_nan() || lo > hi || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
-            return Err(self.err(tt.bounds.span(), format!("bounds [{lo}, {hi}]: want lower ≤ upper, numbers (±inf allowed)")));
+            return Err(
+                self.err(tt.bounds.span(), format!("bounds [{lo}, {hi}]: want lower ≤ upper, numbers (±inf allowed)"))
+            );
         }
         let margin = match &tt.margin {
             None => 0.0,
@@ -551,14 +592,19 @@ impl Checker<'_> {
                 // finite support (cosine, linear, quadratic).
                 let finite_support = matches!(sigmoid, Sigmoid::Cosine | Sigmoid::Linear | Sigmoid::Quadratic);
                 if !(x < 1.0 && (x > 0.0 || (finite_support && x == 0.0))) {
-                    return Err(self.err(v.span(), format!("value_at_margin is {x}: want 0 < value < 1 (0 allowed for cosine, linear, quadratic)")));
+                    return Err(self.err(
+                        v.span(),
+                        format!("value_at_margin is {x}: want 0 < value < 1 (0 allowed for cosine, linear, quadratic)"),
+                    ));
                 }
                 x
             }
         };
         let weight = match (&tt.weight, combine) {
             (None, _) => 1.0,
-            (Some(w), Combine::Product) => return Err(self.err(w.span(), "a weight needs combine = \"sum\" (a product's terms have none)")),
+            (Some(w), Combine::Product) => {
+                return Err(self.err(w.span(), "a weight needs combine = \"sum\" (a product's terms have none)"));
+            }
             (Some(w), Combine::Sum) => self.finite(w, "weight")?,
         };
         Ok(Term { quantity, bounds: (lo, hi), margin, sigmoid, value_at_margin, weight })
@@ -571,15 +617,27 @@ impl Checker<'_> {
             None | Some("product") => Combine::Product,
             Some("sum") => Combine::Sum,
             Some(other) => {
-                return Err(self.err(rt.combine.as_ref().expect("given").span(), format!("combine = \"{other}\": give \"product\" or \"sum\"")));
+                return Err(self.err(
+                    rt.combine.as_ref().expect("given").span(),
+                    format!("combine = \"{other}\": give \"product\" or \"sum\""),
+                ));
             }
         };
         if rt.terms.is_empty() {
-            return Err(self.err(r.span(), "a [reward] has at least one [[reward.terms]] (leave [reward] out for a task only people label)"));
+            return Err(self.err(
+                r.span(),
+                "a [reward] has at least one [[reward.terms]] (leave [reward] out for a task only people label)",
+            ));
         }
         let terms = rt.terms.iter().map(|t| self.term(t, combine)).collect::<Result<Vec<_>, _>>()?;
         Ok(Some(Reward { combine, terms }))
     }
+}
+
+/// No camera given: look at the world's origin from the side, as the suite's planar tasks are
+/// seen.
+fn default_camera() -> Camera {
+    Camera { distance: 2.0, azimuth: 90.0, elevation: -20.0, fovy: 45.0, planar: false, fixed_target: Some([0.0; 3]) }
 }
 
 fn sigmoid_named(s: &str) -> Option<Sigmoid> {
@@ -601,8 +659,9 @@ fn hex(bytes: &[u8]) -> String {
 }
 
 impl TaskSpec {
-    /// Reads and checks the task file at `path` and compiles its model; returns both.
-    pub fn load(path: &Path) -> Result<(TaskSpec, Physics), TaskFileError> {
+    /// Reads and checks the task file at `path` and compiles its model; returns both (no
+    /// physics for an external task without a model).
+    pub fn load(path: &Path) -> Result<(TaskSpec, Option<Physics>), TaskFileError> {
         use sha2::Digest;
         let whole = |message: String| TaskFileError { path: path.to_path_buf(), line: None, message };
         let bytes = read_bounded(path).map_err(whole)?;
@@ -611,58 +670,68 @@ impl TaskSpec {
             let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
             TaskFileError { path: path.to_path_buf(), line, message: e.message().to_string() }
         })?;
+        let at = |span: std::ops::Range<usize>, message: String| TaskFileError {
+            path: path.to_path_buf(),
+            line: Some(text[..span.start.min(text.len())].matches('\n').count() + 1),
+            message,
+        };
+        let mut h = sha2::Sha256::new();
+        h.update(&bytes);
         let dir = path.parent().unwrap_or(Path::new("."));
-        let model_path = dir.join(raw.model.get_ref());
-        let model_bytes = read_bounded(&model_path).map_err(|m| {
-            let line = text[..raw.model.span().start].matches('\n').count() + 1;
-            TaskFileError { path: path.to_path_buf(), line: Some(line), message: format!("model: {m}") }
-        })?;
-        let physics = Physics::from_xml_path(&model_path).map_err(|e| {
-            let line = text[..raw.model.span().start].matches('\n').count() + 1;
-            TaskFileError { path: path.to_path_buf(), line: Some(line), message: e.to_string() }
-        })?;
-        let c = Checker { path, text, physics: &physics };
+        let (model_path, physics) = match (&raw.model, &raw.external) {
+            (None, None) => return Err(whole("missing field `model` (the MJCF file, relative to this spec)".into())),
+            (None, Some(_)) => (None, None),
+            (Some(m), _) => {
+                let model_path = dir.join(m.get_ref());
+                let model_bytes = read_bounded(&model_path).map_err(|e| at(m.span(), format!("model: {e}")))?;
+                h.update(&model_bytes);
+                let physics = Physics::from_xml_path(&model_path).map_err(|e| at(m.span(), e.to_string()))?;
+                (Some(model_path), Some(physics))
+            }
+        };
+        let digest = hex(&h.finalize());
+        // An external task's checks need no model; a stepped one's are all against it.
+        let fail = |span: std::ops::Range<usize>, message: String| -> TaskFileError {
+            if span == (0..0) { whole(message) } else { at(span, message) }
+        };
 
         let name = raw.name.get_ref().trim().to_string();
-        if name.is_empty() || name.len() > 64 || !name.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_".contains(ch)) {
-            return Err(c.err(raw.name.span(), format!("name {:?}: give 1–64 letters, digits, '-' or '_'", raw.name.get_ref())));
+        if name.is_empty() || name.len() > 64 || !name.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_".contains(ch))
+        {
+            return Err(fail(
+                raw.name.span(),
+                format!("name {:?}: give 1–64 letters, digits, '-' or '_'", raw.name.get_ref()),
+            ));
         }
         let instruction = raw.instruction.get_ref().trim().to_string();
         if instruction.is_empty() || instruction.len() > 500 || instruction.chars().any(char::is_control) {
-            return Err(c.err(raw.instruction.span(), "instruction: give one line (1–500 characters) that says what to prefer"));
+            return Err(fail(
+                raw.instruction.span(),
+                "instruction: give one line (1–500 characters) that says what to prefer".into(),
+            ));
         }
         let episode_len = *raw.episode_len.get_ref();
         if !(1..=MAX_EPISODE_LEN).contains(&episode_len) {
-            return Err(c.err(raw.episode_len.span(), format!("episode_len is {episode_len}: give 1–{MAX_EPISODE_LEN} control steps")));
+            return Err(fail(
+                raw.episode_len.span(),
+                format!("episode_len is {episode_len}: give 1–{MAX_EPISODE_LEN} control steps"),
+            ));
         }
         let substeps = match &raw.substeps {
             None => 1,
             Some(s) if (1..=MAX_SUBSTEPS).contains(s.get_ref()) => *s.get_ref(),
-            Some(s) => return Err(c.err(s.span(), format!("substeps is {}: give 1–{MAX_SUBSTEPS} physics steps per action", s.get_ref()))),
-        };
-        if physics.nu() == 0 {
-            return Err(c.err(raw.model.span(), "the model has no actuators: a policy has nothing to act on"));
-        }
-        let (lo, hi) = physics.ctrl_range();
-        for u in 0..physics.nu() {
-            if !physics.ctrl_limited()[u] || !(lo[u] < hi[u]) {
-                let names = physics.names(mjtObj::mjOBJ_ACTUATOR);
-                let name = names.get(u).cloned().unwrap_or_else(|| format!("#{u}"));
-                return Err(c.err(
-                    raw.model.span(),
-                    format!("actuator '{name}' has no ctrlrange (or an empty one): give it ctrlrange=\"lo hi\", which actions in [-1, 1] are scaled to"),
+            Some(s) => {
+                return Err(fail(
+                    s.span(),
+                    format!("substeps is {}: give 1–{MAX_SUBSTEPS} physics steps per action", s.get_ref()),
                 ));
             }
-        }
-        let observation = c.observation(&raw.observation)?;
-        let reset = c.reset(raw.reset.as_ref())?;
-        let (camera, follow_body) = c.camera(raw.camera.as_ref())?;
-        let reward = c.reward(raw.reward.as_ref())?;
+        };
         let bound = |v: &Option<Spanned<f64>>, what: &str| -> Result<f64, TaskFileError> {
             let Some(v) = v else { return Ok(1e4) };
-            let x = c.finite(v, what)?;
-            if x <= 0.0 {
-                return Err(c.err(v.span(), format!("{what} is {x}: it must be above 0")));
+            let x = *v.get_ref();
+            if !(x.is_finite() && x > 0.0) {
+                return Err(fail(v.span(), format!("{what} is {x}: give a finite number above 0")));
             }
             Ok(x)
         };
@@ -670,26 +739,106 @@ impl TaskSpec {
             None => (1e4, 1e4),
             Some(b) => (bound(&b.obs_abs, "obs_abs")?, bound(&b.qpos_abs, "qpos_abs")?),
         };
-        let mut h = sha2::Sha256::new();
-        h.update(&bytes);
-        h.update(&model_bytes);
-        let spec = TaskSpec {
+        let common = |observation, obs_dim, reset, camera, follow_body, reward, external| TaskSpec {
             path: path.to_path_buf(),
-            model_path,
-            name,
-            instruction,
+            model_path: model_path.clone(),
+            name: name.clone(),
+            instruction: instruction.clone(),
             episode_len: episode_len as usize,
             substeps: substeps as usize,
-            obs_dim: observation.iter().map(ObsSource::len).sum(),
             observation,
+            obs_dim,
             reset,
             camera,
             follow_body,
             reward,
+            external,
             obs_abs,
             qpos_abs,
-            digest: hex(&h.finalize()),
+            digest: digest.clone(),
         };
-        Ok((spec, physics))
+        let no_reset = Reset { keyframe: None, randomize: Vec::new(), qpos_noise: 0.0, qvel_noise: 0.0 };
+
+        if let Some(ext) = &raw.external {
+            let e = ext.get_ref();
+            for (given, key) in [
+                (raw.observation.is_some(), "[[observation]]"),
+                (raw.reward.is_some(), "[reward]"),
+                (raw.reset.is_some(), "[reset]"),
+            ] {
+                if given {
+                    return Err(fail(
+                        ext.span(),
+                        format!(
+                            "an [external] task is stepped by its own actor: leave out {key} (its env has its own)"
+                        ),
+                    ));
+                }
+            }
+            let dim = |v: &Spanned<i64>, what: &str| -> Result<usize, TaskFileError> {
+                match *v.get_ref() {
+                    d @ 1..=65536 => Ok(d as usize),
+                    d => Err(fail(v.span(), format!("{what} is {d}: give 1–65536"))),
+                }
+            };
+            let (obs_dim, act_dim) = (dim(&e.obs_dim, "obs_dim")?, dim(&e.act_dim, "act_dim")?);
+            let [lo, hi] = *e.reward.get_ref();
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(fail(
+                    e.reward.span(),
+                    format!("reward [{lo}, {hi}]: give the range of a step's reward, finite, low ≤ high"),
+                ));
+            }
+            let env = e.env.get_ref().trim().to_string();
+            if env.is_empty() || env.len() > 200 || env.chars().any(char::is_control) {
+                return Err(fail(
+                    e.env.span(),
+                    "env: give the outside actor's name for the env (e.g. a Gymnasium id)".into(),
+                ));
+            }
+            let (camera, follow_body) = match &physics {
+                Some(p) => {
+                    if p.nu() != act_dim {
+                        let m = raw.model.as_ref().expect("a model when there is physics");
+                        return Err(at(
+                            m.span(),
+                            format!("the model has {} actuators, [external] act_dim is {act_dim}", p.nu()),
+                        ));
+                    }
+                    Checker { path, text, physics: p }.camera(raw.camera.as_ref())?
+                }
+                None => (default_camera(), None),
+            };
+            let external = External { env, act_dim, reward: (lo, hi) };
+            return Ok((common(Vec::new(), obs_dim, no_reset, camera, follow_body, None, Some(external)), physics));
+        }
+
+        let physics = physics.expect("a stepped task has a model");
+        let model_span = raw.model.as_ref().expect("a stepped task has a model").span();
+        let c = Checker { path, text, physics: &physics };
+        if physics.nu() == 0 {
+            return Err(c.err(model_span, "the model has no actuators: a policy has nothing to act on"));
+        }
+        let (lo, hi) = physics.ctrl_range();
+        for u in 0..physics.nu() {
+            if !physics.ctrl_limited()[u] || lo[u] >= hi[u] || lo[u].is_nan() || hi[u].is_nan() {
+                let names = physics.names(mjtObj::mjOBJ_ACTUATOR);
+                let name = names.get(u).cloned().unwrap_or_else(|| format!("#{u}"));
+                return Err(c.err(
+                    model_span.clone(),
+                    format!("actuator '{name}' has no ctrlrange (or an empty one): give it ctrlrange=\"lo hi\", which actions in [-1, 1] are scaled to"),
+                ));
+            }
+        }
+        let Some(pieces) = &raw.observation else {
+            return Err(whole("the observation has no pieces: give at least one [[observation]]".into()));
+        };
+        let observation = c.observation(pieces)?;
+        let reset = c.reset(raw.reset.as_ref())?;
+        let (camera, follow_body) = c.camera(raw.camera.as_ref())?;
+        let reward = c.reward(raw.reward.as_ref())?;
+        let obs_dim = observation.iter().map(ObsSource::len).sum();
+        let spec = common(observation, obs_dim, reset, camera, follow_body, reward, None);
+        Ok((spec, Some(physics)))
     }
 }

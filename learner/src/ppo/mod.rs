@@ -302,6 +302,9 @@ pub struct Ppo {
     pub opt: Optim,
     pub obs_norm: ObsNormalizer,
     device: Device,
+    /// The policy file's self-description (`reed_common::policy::ActorHeader`), built once:
+    /// it goes with every policy update.
+    actor_header: std::collections::HashMap<String, String>,
 }
 
 impl Ppo {
@@ -314,7 +317,26 @@ impl Ppo {
         let log_std = root.var("log_std", &[cfg.act_dim], Init::Const(0.0));
         let opt = Optim::adam_eps(&vs, cfg.lr, (0.9, 0.999), 1e-5);
         let obs_norm = ObsNormalizer::new(cfg.obs_dim as usize);
-        Ppo { cfg, vs, pi, vf, log_std, opt, obs_norm, device }
+        let actor_header = Self::actor_header(&cfg, None);
+        Ppo { cfg, vs, pi, vf, log_std, opt, obs_norm, device, actor_header }
+    }
+
+    fn actor_header(cfg: &PpoConfig, task: Option<String>) -> std::collections::HashMap<String, String> {
+        reed_common::policy::ActorHeader {
+            kind: reed_common::policy::ActorKind::Ppo { obs_norm: cfg.normalize_obs },
+            obs_dim: cfg.obs_dim as usize,
+            act_dim: cfg.act_dim as usize,
+            hidden: cfg.hidden_dim as usize,
+            depth: cfg.hidden_depth,
+            task,
+            reed_commit: Some(crate::core::BUILD_COMMIT.to_string()),
+        }
+        .to_metadata()
+    }
+
+    /// Names the run's task in the policy file's header (`task`).
+    pub fn set_task(&mut self, task: &str) {
+        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()));
     }
 
     fn rows(&self, v: &[f32], width: i64) -> Tensor {
@@ -329,7 +351,8 @@ impl Ppo {
         }
     }
 
-    /// The policy actors act with: `pi.*`, `log_std`, and the observation statistics.
+    /// The policy actors act with: `pi.*`, `log_std`, and the observation statistics, with its
+    /// description in the header.
     pub fn policy_weights(&self) -> Vec<u8> {
         let mut named: Vec<(String, Tensor)> =
             self.vs.variables().into_iter().filter(|(n, _)| n.starts_with("pi.") || n == "log_std").collect();
@@ -338,7 +361,7 @@ impl Ppo {
             named.push(("obs_norm.mean".into(), Tensor::from_slice(&mean)));
             named.push(("obs_norm.var".into(), Tensor::from_slice(&var)));
         }
-        tensors_to_safetensors(named, None).expect("serialising f32 tensors")
+        tensors_to_safetensors(named, Some(self.actor_header.clone())).expect("serialising f32 tensors")
     }
 
     /// The policy's mean μ(s) of raw observations (before clipping), without gradient.

@@ -123,6 +123,9 @@ pub struct Sac {
     /// The actor bound for acting on reed's CPU path (`sac_cpu::ActingPolicy`), bound at the
     /// first draw: binding costs more than a draw.
     acting: std::sync::OnceLock<cpu::ActingPolicy>,
+    /// The actor file's self-description (`reed_common::policy::ActorHeader`), built once:
+    /// it goes with every policy update.
+    actor_header: std::collections::HashMap<String, String>,
 }
 
 fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> Optim {
@@ -148,6 +151,7 @@ impl Sac {
         let critic_opt = adam(&critic_vs, cfg.critic_lr, cfg.betas);
         let alpha_opt = adam(&alpha_vs, cfg.alpha_lr, cfg.betas);
         let target_entropy = -(cfg.act_dim as f64);
+        let actor_header = Self::actor_header(&cfg, None);
         Sac {
             cfg,
             device,
@@ -164,7 +168,26 @@ impl Sac {
             alpha_opt,
             target_entropy,
             acting: std::sync::OnceLock::new(),
+            actor_header,
         }
+    }
+
+    fn actor_header(cfg: &SacConfig, task: Option<String>) -> std::collections::HashMap<String, String> {
+        reed_common::policy::ActorHeader {
+            kind: reed_common::policy::ActorKind::Sac { log_std_bounds: cfg.log_std_bounds },
+            obs_dim: cfg.obs_dim as usize,
+            act_dim: cfg.act_dim as usize,
+            hidden: cfg.hidden_dim as usize,
+            depth: cfg.hidden_depth,
+            task,
+            reed_commit: Some(crate::core::BUILD_COMMIT.to_string()),
+        }
+        .to_metadata()
+    }
+
+    /// Names the run's task in the actor file's header (`task`).
+    pub fn set_task(&mut self, task: &str) {
+        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()));
     }
 
     fn fresh_critics(cfg: &SacConfig, device: Device) -> (nn::VarStore, DoubleQ, nn::VarStore, DoubleQ) {
@@ -283,14 +306,12 @@ impl Sac {
         (last, target_updates)
     }
 
-    /// The actor's weights as safetensors bytes, for actors' pure-Rust inference.
-    /// The actor's weights as safetensors, with the log-std clamp it was trained with in the
-    /// header (`reed_common::policy::LOG_STD_BOUNDS_KEY`), so whatever acts with them clamps
-    /// the same.
+    /// The actor's weights as safetensors, for actors' pure-Rust inference, with the actor's
+    /// description in the header (`reed_common::policy::ActorHeader`): among it the log-std
+    /// clamp it was trained with (`LOG_STD_BOUNDS_KEY`), so whatever acts with them clamps the
+    /// same.
     pub fn actor_weights(&self) -> Vec<u8> {
-        let (lo, hi) = self.cfg.log_std_bounds;
-        let meta = [(reed_common::policy::LOG_STD_BOUNDS_KEY.to_string(), format!("{lo},{hi}"))].into();
-        tensors_to_safetensors(self.actor_vs.variables().into_iter().collect(), Some(meta))
+        tensors_to_safetensors(self.actor_vs.variables().into_iter().collect(), Some(self.actor_header.clone()))
             .expect("serialising f32 tensors")
     }
 

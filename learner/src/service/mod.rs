@@ -718,13 +718,7 @@ impl<'a> LearnerService<'a> {
     }
 
     /// A join, by [`Roster::admit`]: the actor is told its credit, or why it is refused.
-    fn join(
-        &mut self,
-        j: Join,
-        live: &LiveActors,
-        pace: &ToActors,
-        pacing: Pacing,
-    ) -> Result<(), ServeError> {
+    fn join(&mut self, j: Join, live: &LiveActors, pace: &ToActors, pacing: Pacing) -> Result<(), ServeError> {
         let id_is_key = self.keys.transitions(&j.actor).is_ok();
         match self.roster.admit(&j, &self.fit, id_is_key, live, pacing, Instant::now()) {
             Admission::Refused(why) => self.drops.record(&self.keys.all_joins(), &WireError::Refused(why)),

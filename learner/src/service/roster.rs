@@ -203,14 +203,7 @@ impl Roster {
         {
             let why = format!(
                 "`--task {}` ({}/{}/{} obs/act/qpos) does not fit this run: `task = \"{}\"` ({}/{}/{})",
-                j.task,
-                j.obs_dim,
-                j.act_dim,
-                j.qpos_dim,
-                fit.identity,
-                d.obs_dim,
-                d.act_dim,
-                d.nq
+                j.task, j.obs_dim, j.act_dim, j.qpos_dim, fit.identity, d.obs_dim, d.act_dim, d.nq
             );
             return Admission::Misfit(Pace::refusal(&j.actor, j.incarnation, why));
         }
@@ -459,7 +452,8 @@ mod tests {
             panic!()
         };
         assert_eq!(grant, Pace::grant("a0", 1, 140, 0), "credit counts in the actor's own steps");
-        let Admission::Admitted { grant: again, new: false } = r.admit(&j, &fit(), true, &live(&["a0"]), SAC, t0) else {
+        let Admission::Admitted { grant: again, new: false } = r.admit(&j, &fit(), true, &live(&["a0"]), SAC, t0)
+        else {
             panic!()
         };
         assert_eq!(again, grant);
@@ -492,7 +486,10 @@ mod tests {
         assert_eq!(r.get("a0").unwrap().incarnation, 2);
         // Gone (its token went away): taken over at once.
         r.left("a0");
-        assert!(matches!(r.admit(&join("a0", 3), &fit(), true, &live(&["a0"]), SAC, later), Admission::Admitted { .. }));
+        assert!(matches!(
+            r.admit(&join("a0", 3), &fit(), true, &live(&["a0"]), SAC, later),
+            Admission::Admitted { .. }
+        ));
     }
 
     #[test]
@@ -519,7 +516,10 @@ mod tests {
             refused(r.take(&TransitionBatch { obs_dim: 16, ..batch("a0", 1, 0) }, &fit(), SAC, t0)),
             Refusal::Sizes
         );
-        assert_eq!(refused(r.take(&TransitionBatch { env: 1, ..batch("a0", 1, 0) }, &fit(), SAC, t0)), Refusal::EnvBeyond);
+        assert_eq!(
+            refused(r.take(&TransitionBatch { env: 1, ..batch("a0", 1, 0) }, &fit(), SAC, t0)),
+            Refusal::EnvBeyond
+        );
         let first = r.take(&batch("a0", 1, 0), &fit(), SAC, t0);
         assert_eq!(first, Verdict { broken: vec![], outcome: Outcome::Taken { stream: 0, missing: 0 } });
         assert_eq!(refused(r.take(&batch("a0", 1, 0), &fit(), SAC, t0)), Refusal::OlderThanTaken, "a replay");
