@@ -162,7 +162,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("reed-metrics-window-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let mut m = Metrics::create(&dir.join("metrics.jsonl")).unwrap();
+        let mut m = Metrics::create(&dir.join(reed_common::runlog::files::METRICS)).unwrap();
         m.write(&episode(10)).unwrap(); // no update yet: no window
         for (c, a) in [(1.0, Some(4.0)), (2.0, None), (6.0, Some(8.0))] {
             m.sac_update(&stats(c, a));
@@ -198,7 +198,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("reed-metrics-config-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let mut m = Metrics::create(&dir.join("metrics.jsonl")).unwrap();
+        let mut m = Metrics::create(&dir.join(reed_common::runlog::files::METRICS)).unwrap();
         assert!(matches!(m.run_config("seed = = 1"), Err(CoreError::Config { .. })));
         m.run_config("seed = 1\n[sac]\nlr = 0.001\n").unwrap();
         std::fs::remove_dir_all(&dir).ok();

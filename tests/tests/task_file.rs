@@ -172,3 +172,31 @@ fn the_labelling_page_draws_the_model_and_says_what_to_prefer() {
     assert_eq!(&png[1..4], b"PNG");
     std::fs::write(dir.join("labelling-two-link-reacher.png"), png).unwrap();
 }
+
+/// docs/your-own-task.md's first two commands, as written (from the repository; the run in
+/// this test's directory and on a free port).
+#[test]
+fn the_guides_commands_check_and_train_the_example() {
+    let out = Command::new(bin("reed-actor"))
+        .current_dir(root())
+        .args(["random", "--task", &format!("file:{SPEC}"), "--episodes", "2"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("episode 2/2: return"), "{text}");
+
+    let c = Cluster::new("task_file_run_local");
+    let port = c.endpoint.rsplit(':').next().unwrap().to_string();
+    let set = format!("task=file:{SPEC}");
+    let args =
+        ["--preset", PRESET, "--set", &set, "--name", &c.run, "--runs-dir", c.dir.to_str().unwrap(), "--port", &port];
+    let mut run = reed_tests::run_local("run_local", &args, &c.dir);
+    let status = run.wait_exit(LIMIT);
+    let (out, err) = (run.stdout_text(), run.log_text());
+    assert!(status.success(), "run_local.sh: {status}\n{out}\n{err}");
+    assert!(out.contains("done; labels on disk: 50"), "{out}");
+    assert!(err.contains("two-link-reacher") || out.contains("reacher.toml"), "the run names its task:\n{out}\n{err}");
+    let summary = c.metrics().into_iter().rev().find(|m| m["kind"] == "summary").expect("a summary line");
+    assert_eq!(summary["preferences"], "complete");
+}

@@ -290,14 +290,15 @@ pub struct TaskSpec {
     pub digest: String,
 }
 
-/// Reads a whole file, bounded.
-fn read_bounded(path: &Path) -> Result<Vec<u8>, String> {
+/// Reads a whole file, bounded; the error says which file and why.
+fn read_bounded(path: &Path) -> std::io::Result<Vec<u8>> {
     use std::io::Read;
-    let f = std::fs::File::open(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let named = |e: std::io::Error| std::io::Error::new(e.kind(), format!("cannot read {}: {e}", path.display()));
+    let f = std::fs::File::open(path).map_err(named)?;
     let mut bytes = Vec::new();
-    f.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    f.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes).map_err(named)?;
     if bytes.len() as u64 > MAX_FILE_BYTES {
-        return Err(format!("{} is larger than {} MB", path.display(), MAX_FILE_BYTES >> 20));
+        return Err(std::io::Error::other(format!("{} is larger than {} MB", path.display(), MAX_FILE_BYTES >> 20)));
     }
     Ok(bytes)
 }
@@ -664,7 +665,7 @@ impl TaskSpec {
     pub fn load(path: &Path) -> Result<(TaskSpec, Option<Physics>), TaskFileError> {
         use sha2::Digest;
         let whole = |message: String| TaskFileError { path: path.to_path_buf(), line: None, message };
-        let bytes = read_bounded(path).map_err(whole)?;
+        let bytes = read_bounded(path).map_err(|e| whole(e.to_string()))?;
         let text = std::str::from_utf8(&bytes).map_err(|e| whole(format!("not UTF-8: {e}")))?;
         let raw: SpecToml = toml::from_str(text).map_err(|e| {
             let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);

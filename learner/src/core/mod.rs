@@ -210,8 +210,8 @@ impl LearnerCore {
         };
         // The actor file names its task (`reed_common::policy::ActorHeader`).
         match &mut agent {
-            Agent::Sac(sac) => sac.set_task(task.as_str()),
-            Agent::Ppo(p) => p.ppo.set_task(task.as_str()),
+            Agent::Sac(sac) => sac.set_task(task.as_str(), BUILD_COMMIT),
+            Agent::Ppo(p) => p.ppo.set_task(task.as_str(), BUILD_COMMIT),
         }
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
         std::fs::write(out_dir.join(files::CONFIG), cfg.to_toml()).map_err(io("writing config.toml"))?;

@@ -317,11 +317,15 @@ impl Ppo {
         let log_std = root.var("log_std", &[cfg.act_dim], Init::Const(0.0));
         let opt = Optim::adam_eps(&vs, cfg.lr, (0.9, 0.999), 1e-5);
         let obs_norm = ObsNormalizer::new(cfg.obs_dim as usize);
-        let actor_header = Self::actor_header(&cfg, None);
+        let actor_header = Self::actor_header(&cfg, None, None);
         Ppo { cfg, vs, pi, vf, log_std, opt, obs_norm, device, actor_header }
     }
 
-    fn actor_header(cfg: &PpoConfig, task: Option<String>) -> std::collections::HashMap<String, String> {
+    fn actor_header(
+        cfg: &PpoConfig,
+        task: Option<String>,
+        commit: Option<&str>,
+    ) -> std::collections::HashMap<String, String> {
         reed_common::policy::ActorHeader {
             kind: reed_common::policy::ActorKind::Ppo { obs_norm: cfg.normalize_obs },
             obs_dim: cfg.obs_dim as usize,
@@ -329,14 +333,15 @@ impl Ppo {
             hidden: cfg.hidden_dim as usize,
             depth: cfg.hidden_depth,
             task,
-            reed_commit: Some(crate::core::BUILD_COMMIT.to_string()),
+            reed_commit: commit.map(str::to_string),
         }
         .to_metadata()
     }
 
-    /// Names the run's task in the policy file's header (`task`).
-    pub fn set_task(&mut self, task: &str) {
-        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()));
+    /// Names the run's task and the build's commit in the policy file's header (`task`,
+    /// `reed_commit`).
+    pub fn set_task(&mut self, task: &str, commit: &str) {
+        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()), Some(commit));
     }
 
     fn rows(&self, v: &[f32], width: i64) -> Tensor {

@@ -151,7 +151,7 @@ impl Sac {
         let critic_opt = adam(&critic_vs, cfg.critic_lr, cfg.betas);
         let alpha_opt = adam(&alpha_vs, cfg.alpha_lr, cfg.betas);
         let target_entropy = -(cfg.act_dim as f64);
-        let actor_header = Self::actor_header(&cfg, None);
+        let actor_header = Self::actor_header(&cfg, None, None);
         Sac {
             cfg,
             device,
@@ -172,7 +172,11 @@ impl Sac {
         }
     }
 
-    fn actor_header(cfg: &SacConfig, task: Option<String>) -> std::collections::HashMap<String, String> {
+    fn actor_header(
+        cfg: &SacConfig,
+        task: Option<String>,
+        commit: Option<&str>,
+    ) -> std::collections::HashMap<String, String> {
         reed_common::policy::ActorHeader {
             kind: reed_common::policy::ActorKind::Sac { log_std_bounds: cfg.log_std_bounds },
             obs_dim: cfg.obs_dim as usize,
@@ -180,14 +184,15 @@ impl Sac {
             hidden: cfg.hidden_dim as usize,
             depth: cfg.hidden_depth,
             task,
-            reed_commit: Some(crate::core::BUILD_COMMIT.to_string()),
+            reed_commit: commit.map(str::to_string),
         }
         .to_metadata()
     }
 
-    /// Names the run's task in the actor file's header (`task`).
-    pub fn set_task(&mut self, task: &str) {
-        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()));
+    /// Names the run's task and the build's commit in the actor file's header (`task`,
+    /// `reed_commit`).
+    pub fn set_task(&mut self, task: &str, commit: &str) {
+        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()), Some(commit));
     }
 
     fn fresh_critics(cfg: &SacConfig, device: Device) -> (nn::VarStore, DoubleQ, nn::VarStore, DoubleQ) {
