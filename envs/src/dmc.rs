@@ -14,13 +14,16 @@ const JNT_BALL: i32 = 1;
 const JNT_SLIDE: i32 = 2;
 const JNT_HINGE: i32 = 3;
 
-/// What differs between suite tasks; [`DmcEnv`] supplies `control.Environment`'s loop.
+/// What differs between suite tasks (and task files, `task_file/env.rs`); [`DmcEnv`] supplies
+/// `control.Environment`'s loop.
 pub trait DmcTask: Send {
-    const TASK: TaskName;
+    fn task(&self) -> TaskName;
     /// Physics substeps per control step (`control_timestep / timestep`).
-    const SUBSTEPS: usize;
+    fn substeps(&self) -> usize;
     /// Control steps per episode (`time_limit / control_timestep`).
-    const EPISODE_LEN: usize = 1000;
+    fn episode_len(&self) -> usize {
+        1000
+    }
 
     fn load(&self) -> Result<Physics, PhysicsError>;
     /// Resolves names to ids once the model exists.
@@ -30,6 +33,17 @@ pub trait DmcTask: Send {
     /// The flattened observation dict, in dm_control's key order.
     fn observation(&self, physics: &Physics, out: &mut Vec<f64>);
     fn reward(&self, physics: &Physics) -> f64;
+
+    /// The bounds a policy's actions lie in: the suite's are the actuators' `ctrlrange`.
+    fn action_bounds(&self, physics: &Physics) -> (Vec<f64>, Vec<f64>) {
+        physics.ctrl_range()
+    }
+    /// An action as the actuators' controls: the suite clips it to the bounds.
+    fn write_ctrl(&self, action: &[f64], spec: &EnvSpec, ctrl: &mut [f64]) {
+        for (i, c) in ctrl.iter_mut().enumerate() {
+            *c = action[i].clamp(spec.action_low[i], spec.action_high[i]);
+        }
+    }
 }
 
 fn suite_files<'a>(main: (&'a str, &'a [u8])) -> Vec<(&'a str, &'a [u8])> {
@@ -109,8 +123,12 @@ impl Walker {
 }
 
 impl DmcTask for Walker {
-    const TASK: TaskName = TaskName::WalkerWalk;
-    const SUBSTEPS: usize = 10; // .025 / .0025
+    fn task(&self) -> TaskName {
+        TaskName::WalkerWalk
+    }
+    fn substeps(&self) -> usize {
+        10 // .025 / .0025
+    }
 
     fn load(&self) -> Result<Physics, PhysicsError> {
         Physics::from_xml_files("walker.xml", &suite_files(("walker.xml", assets::WALKER_XML)))
@@ -179,8 +197,12 @@ impl Cheetah {
 }
 
 impl DmcTask for Cheetah {
-    const TASK: TaskName = TaskName::CheetahRun;
-    const SUBSTEPS: usize = 1; // control_timestep defaults to timestep (.01)
+    fn task(&self) -> TaskName {
+        TaskName::CheetahRun
+    }
+    fn substeps(&self) -> usize {
+        1 // control_timestep defaults to timestep (.01)
+    }
 
     fn load(&self) -> Result<Physics, PhysicsError> {
         Physics::from_xml_files("cheetah.xml", &suite_files(("cheetah.xml", assets::CHEETAH_XML)))
@@ -293,8 +315,12 @@ impl Quadruped {
 }
 
 impl DmcTask for Quadruped {
-    const TASK: TaskName = TaskName::QuadrupedWalk;
-    const SUBSTEPS: usize = 4; // .02 / .005
+    fn task(&self) -> TaskName {
+        TaskName::QuadrupedWalk
+    }
+    fn substeps(&self) -> usize {
+        4 // .02 / .005
+    }
 
     fn load(&self) -> Result<Physics, PhysicsError> {
         let xml = assets::quadruped_model(Self::FLOOR_SIZE)
@@ -367,16 +393,16 @@ impl<T: DmcTask> DmcEnv<T> {
     pub fn new(mut task: T, seed: u32) -> Result<Self, EnvError> {
         let physics = task.load()?;
         task.bind(&physics)?;
-        let (action_low, action_high) = physics.ctrl_range();
+        let (action_low, action_high) = task.action_bounds(&physics);
         let mut obs = Vec::new();
         task.observation(&physics, &mut obs);
         let spec = EnvSpec {
-            task: T::TASK,
+            task: task.task(),
             obs_dim: obs.len(),
             action_low,
             action_high,
-            episode_len: T::EPISODE_LEN,
-            substeps: T::SUBSTEPS,
+            episode_len: task.episode_len(),
+            substeps: task.substeps(),
             nq: physics.nq(),
             nv: physics.nv(),
             na: physics.na(),
@@ -394,6 +420,11 @@ impl<T: DmcTask> DmcEnv<T> {
 
     pub(crate) fn into_physics(self) -> Physics {
         self.physics
+    }
+
+    /// The task the loop runs.
+    pub fn task(&self) -> &T {
+        &self.task
     }
 
     fn refresh_obs(&mut self) {
@@ -424,12 +455,9 @@ impl<T: DmcTask> Env for DmcEnv<T> {
         if !self.running {
             return Err(EnvError::NeedsReset(self.steps));
         }
-        crate::check_action(T::TASK, self.spec.action_dim(), action)?;
-        let ctrl = self.physics.ctrl_mut();
-        for (i, c) in ctrl.iter_mut().enumerate() {
-            *c = action[i].clamp(self.spec.action_low[i], self.spec.action_high[i]);
-        }
-        if let Err(e) = self.physics.step(T::SUBSTEPS) {
+        crate::check_action(self.spec.task, self.spec.action_dim(), action)?;
+        self.task.write_ctrl(action, &self.spec, self.physics.ctrl_mut());
+        if let Err(e) = self.physics.step(self.spec.substeps) {
             self.running = false;
             return Err(e.into());
         }

@@ -29,7 +29,7 @@ pub use metaworld::{MetaWorldEnv, MetaWorldTask};
 pub use physics::{Physics, PhysicsError};
 pub use point_mass::PointMassReach;
 pub use rng::{NumpyRandomState, Pcg64};
-pub use task_file::{FileEnv, TaskFileError, TaskInfo, TaskSpec};
+pub use task_file::{FileEnv, FileTask, TaskFileError, TaskInfo, TaskSpec};
 
 /// Shapes and bounds of a task, fixed for its lifetime.
 #[derive(Debug, Clone, PartialEq)]

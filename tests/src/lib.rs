@@ -147,6 +147,18 @@ impl Drop for Proc {
     }
 }
 
+/// A finished `reed-local train` of `preset` in `dir/name` (its log in `dir/name.log`).
+pub fn train(dir: &Path, preset: &str, name: &str) -> PathBuf {
+    let args: Vec<String> = ["train", "--preset", preset, "--name", name, "--runs-dir"]
+        .map(String::from)
+        .into_iter()
+        .chain([dir.display().to_string()])
+        .collect();
+    let mut p = Proc::spawn(name, &bin("reed-local"), &args, dir);
+    assert!(p.wait_exit(Duration::from_secs(600)).success(), "{}", p.log_text());
+    dir.join(name)
+}
+
 /// `deploy/run_local.sh` with `args`, as a user runs it, on the binaries these tests were
 /// built with (`REED_BIN`: no set-up, no build); its stdout in `<name>.out`, stderr in
 /// `<name>.log` under `log_dir`.

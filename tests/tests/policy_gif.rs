@@ -2,9 +2,7 @@
 //! an animated GIF, read back here with the `gif` crate's decoder — its size, its frame
 //! count and delays (real time), a walker that moves, drawn over the sky and the floor.
 
-use std::time::Duration;
-
-use reed_tests::{Proc, bin, scratch};
+use reed_tests::{bin, scratch};
 
 /// The composited frames (RGBA, each the whole canvas as a viewer shows it) and their delays.
 fn decode(path: &std::path::Path) -> (u16, u16, gif::Repeat, Vec<Vec<u8>>, Vec<u16>) {
@@ -42,18 +40,8 @@ fn body(frame: &[u8]) -> Vec<usize> {
 #[test]
 fn a_trained_policy_is_drawn_into_an_animated_gif() {
     let dir = scratch("policy_gif");
-    let mut train = Proc::spawn(
-        "train",
-        &bin("reed-local"),
-        &["train", "--preset", "tiny/walker-walk/sac", "--name", "watch", "--runs-dir"]
-            .map(String::from)
-            .into_iter()
-            .chain([dir.display().to_string()])
-            .collect::<Vec<_>>(),
-        &dir,
-    );
-    assert!(train.wait_exit(Duration::from_secs(300)).success(), "{}", train.log_text());
-    let run = dir.join("watch");
+    // A finished tiny run to watch.
+    let run = reed_tests::train(&dir, "tiny/walker-walk/sac", "watch");
     let eval = |extra: &[&str]| {
         std::process::Command::new(bin("reed-actor"))
             .args(["eval", "--episodes", "2", "--seed", "4", "--policy"])

@@ -6,25 +6,14 @@
 use std::time::Duration;
 
 use reed_tests::browser::{Browser, keys};
-use reed_tests::{Proc, bin, root, scratch, wait_until};
+use reed_tests::{bin, root, scratch, wait_until};
 use serde_json::json;
 
 #[test]
 fn a_trained_policy_is_evaluated_and_replayed_in_the_browser() {
     let dir = scratch("policy_player");
     // A finished tiny run to watch.
-    let mut train = Proc::spawn(
-        "train",
-        &bin("reed-local"),
-        &["train", "--preset", "tiny/walker-walk/sac", "--name", "watch", "--runs-dir"]
-            .map(String::from)
-            .into_iter()
-            .chain([dir.display().to_string()])
-            .collect::<Vec<_>>(),
-        &dir,
-    );
-    assert!(train.wait_exit(Duration::from_secs(300)).success(), "{}", train.log_text());
-    let run = dir.join("watch");
+    let run = reed_tests::train(&dir, "tiny/walker-walk/sac", "watch");
     let html = dir.join("player.html");
     let out = std::process::Command::new(bin("reed-actor"))
         .args(["eval", "--episodes", "3", "--seed", "4", "--policy"])

@@ -75,18 +75,6 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
-/// A finished tiny run of `preset` in `dir/name`.
-fn train(dir: &Path, preset: &str, name: &str) -> PathBuf {
-    let args: Vec<String> = ["train", "--preset", preset, "--name", name, "--runs-dir"]
-        .map(String::from)
-        .into_iter()
-        .chain([dir.display().to_string()])
-        .collect();
-    let mut p = Proc::spawn(name, &bin("reed-local"), &args, dir);
-    assert!(p.wait_exit(Duration::from_secs(600)).success(), "{}", p.log_text());
-    dir.join(name)
-}
-
 /// Observations of walker-walk, as JSON lines and their values: one episode's lines from
 /// `reed-actor rollout` (random actions; objects with "obs") as it prints them, then random
 /// rows as arrays, some far out of range (PPO's normaliser clips them to ±10).
@@ -123,7 +111,7 @@ fn a_trained_policy_acts_the_same_in_numpy_and_onnxruntime() {
     for (preset, name, arch) in
         [("tiny/walker-walk/sac", "sac", "sac_tanh_gaussian_mlp"), ("tiny/walker-walk/ppo", "ppo", "ppo_gaussian_mlp")]
     {
-        let run = train(&dir, preset, name);
+        let run = reed_tests::train(&dir, preset, name);
         let bytes = std::fs::read(run.join("actor.safetensors")).unwrap();
         let policy = Policy::from_safetensors(&bytes).unwrap();
         let ad = policy.act_dim();

@@ -7,7 +7,7 @@
 mod env;
 pub(crate) mod spec;
 
-pub use env::FileEnv;
+pub use env::{FileEnv, FileTask};
 pub use spec::{TaskFileError, TaskSpec};
 
 use crate::{EnvError, TaskBounds, TaskName, TaskSizes};
