@@ -10,11 +10,10 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use reed_common::policy::Policy;
-use reed_tests::{Proc, bin, root, scratch};
+use reed_tests::{bin, root, scratch};
 
 fn python() -> PathBuf {
     let python = root().join("third_party/onnx-venv/bin/python");
