@@ -315,17 +315,35 @@ fn listing(names: &[String]) -> String {
     s
 }
 
-/// Checks a spec against its model; `fail` makes the error for a byte span of the spec.
-struct Checker<'a> {
+/// The spec's text, to name the line of a byte span in an error.
+#[derive(Clone, Copy)]
+struct Source<'a> {
     path: &'a Path,
     text: &'a str,
+}
+
+impl Source<'_> {
+    /// The error for a span of the spec (a default's empty span names no line).
+    fn err(&self, span: std::ops::Range<usize>, message: impl Into<String>) -> TaskFileError {
+        let line = (span != (0..0)).then(|| self.text[..span.start.min(self.text.len())].matches('\n').count() + 1);
+        TaskFileError { path: self.path.to_path_buf(), line, message: message.into() }
+    }
+
+    /// An error of the whole file.
+    fn whole(&self, message: impl Into<String>) -> TaskFileError {
+        TaskFileError { path: self.path.to_path_buf(), line: None, message: message.into() }
+    }
+}
+
+/// Checks a spec against its model.
+struct Checker<'a> {
+    src: Source<'a>,
     physics: &'a Physics,
 }
 
 impl Checker<'_> {
     fn err(&self, span: std::ops::Range<usize>, message: impl Into<String>) -> TaskFileError {
-        let line = (span != (0..0)).then(|| self.text[..span.start.min(self.text.len())].matches('\n').count() + 1);
-        TaskFileError { path: self.path.to_path_buf(), line, message: message.into() }
+        self.src.err(span, message)
     }
 
     fn id(&self, kind: mjtObj, what: &str, name: &Spanned<String>) -> Result<usize, TaskFileError> {
@@ -659,61 +677,36 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-impl TaskSpec {
-    /// Reads and checks the task file at `path` and compiles its model; returns both (no
-    /// physics for an external task without a model).
-    pub fn load(path: &Path) -> Result<(TaskSpec, Option<Physics>), TaskFileError> {
-        use sha2::Digest;
-        let whole = |message: String| TaskFileError { path: path.to_path_buf(), line: None, message };
-        let bytes = read_bounded(path).map_err(|e| whole(e.to_string()))?;
-        let text = std::str::from_utf8(&bytes).map_err(|e| whole(format!("not UTF-8: {e}")))?;
-        let raw: SpecToml = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-            TaskFileError { path: path.to_path_buf(), line, message: e.message().to_string() }
-        })?;
-        let at = |span: std::ops::Range<usize>, message: String| TaskFileError {
-            path: path.to_path_buf(),
-            line: Some(text[..span.start.min(text.len())].matches('\n').count() + 1),
-            message,
-        };
-        let mut h = sha2::Sha256::new();
-        h.update(&bytes);
-        let dir = path.parent().unwrap_or(Path::new("."));
-        let (model_path, physics) = match (&raw.model, &raw.external) {
-            (None, None) => return Err(whole("missing field `model` (the MJCF file, relative to this spec)".into())),
-            (None, Some(_)) => (None, None),
-            (Some(m), _) => {
-                let model_path = dir.join(m.get_ref());
-                let model_bytes = read_bounded(&model_path).map_err(|e| at(m.span(), format!("model: {e}")))?;
-                h.update(&model_bytes);
-                let physics = Physics::from_xml_path(&model_path).map_err(|e| at(m.span(), e.to_string()))?;
-                (Some(model_path), Some(physics))
-            }
-        };
-        let digest = hex(&h.finalize());
-        // An external task's checks need no model; a stepped one's are all against it.
-        let fail = |span: std::ops::Range<usize>, message: String| -> TaskFileError {
-            if span == (0..0) { whole(message) } else { at(span, message) }
-        };
+/// What every task file says, checked: the keys that need no model.
+struct Header {
+    name: String,
+    instruction: String,
+    episode_len: usize,
+    substeps: usize,
+    obs_abs: f64,
+    qpos_abs: f64,
+}
 
+impl Header {
+    fn check(src: Source, raw: &SpecToml) -> Result<Header, TaskFileError> {
         let name = raw.name.get_ref().trim().to_string();
         if name.is_empty() || name.len() > 64 || !name.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_".contains(ch))
         {
-            return Err(fail(
+            return Err(src.err(
                 raw.name.span(),
                 format!("name {:?}: give 1–64 letters, digits, '-' or '_'", raw.name.get_ref()),
             ));
         }
         let instruction = raw.instruction.get_ref().trim().to_string();
         if instruction.is_empty() || instruction.len() > 500 || instruction.chars().any(char::is_control) {
-            return Err(fail(
+            return Err(src.err(
                 raw.instruction.span(),
-                "instruction: give one line (1–500 characters) that says what to prefer".into(),
+                "instruction: give one line (1–500 characters) that says what to prefer",
             ));
         }
         let episode_len = *raw.episode_len.get_ref();
         if !(1..=MAX_EPISODE_LEN).contains(&episode_len) {
-            return Err(fail(
+            return Err(src.err(
                 raw.episode_len.span(),
                 format!("episode_len is {episode_len}: give 1–{MAX_EPISODE_LEN} control steps"),
             ));
@@ -722,7 +715,7 @@ impl TaskSpec {
             None => 1,
             Some(s) if (1..=MAX_SUBSTEPS).contains(s.get_ref()) => *s.get_ref(),
             Some(s) => {
-                return Err(fail(
+                return Err(src.err(
                     s.span(),
                     format!("substeps is {}: give 1–{MAX_SUBSTEPS} physics steps per action", s.get_ref()),
                 ));
@@ -732,7 +725,7 @@ impl TaskSpec {
             let Some(v) = v else { return Ok(1e4) };
             let x = *v.get_ref();
             if !(x.is_finite() && x > 0.0) {
-                return Err(fail(v.span(), format!("{what} is {x}: give a finite number above 0")));
+                return Err(src.err(v.span(), format!("{what} is {x}: give a finite number above 0")));
             }
             Ok(x)
         };
@@ -740,83 +733,86 @@ impl TaskSpec {
             None => (1e4, 1e4),
             Some(b) => (bound(&b.obs_abs, "obs_abs")?, bound(&b.qpos_abs, "qpos_abs")?),
         };
-        let common = |observation, obs_dim, reset, camera, follow_body, reward, external| TaskSpec {
-            path: path.to_path_buf(),
-            model_path: model_path.clone(),
-            name: name.clone(),
-            instruction: instruction.clone(),
+        Ok(Header {
+            name,
+            instruction,
             episode_len: episode_len as usize,
             substeps: substeps as usize,
-            observation,
-            obs_dim,
-            reset,
-            camera,
-            follow_body,
-            reward,
-            external,
             obs_abs,
             qpos_abs,
-            digest: digest.clone(),
+        })
+    }
+}
+
+/// What a spec says beyond its header: how the task is stepped and seen.
+struct Body {
+    observation: Vec<ObsSource>,
+    obs_dim: usize,
+    reset: Reset,
+    camera: Camera,
+    follow_body: Option<usize>,
+    reward: Option<Reward>,
+    external: Option<External>,
+}
+
+impl Body {
+    /// An `[external]` task: its declared sizes and reward range; a model, if named, is only
+    /// what the page draws (it must have the declared actuators).
+    fn external(
+        src: Source,
+        raw: &SpecToml,
+        ext: &Spanned<ExternalToml>,
+        physics: Option<&Physics>,
+    ) -> Result<Body, TaskFileError> {
+        let e = ext.get_ref();
+        for (given, key) in [
+            (raw.observation.is_some(), "[[observation]]"),
+            (raw.reward.is_some(), "[reward]"),
+            (raw.reset.is_some(), "[reset]"),
+        ] {
+            if given {
+                return Err(src.err(
+                    ext.span(),
+                    format!("an [external] task is stepped by its own actor: leave out {key} (its env has its own)"),
+                ));
+            }
+        }
+        let dim = |v: &Spanned<i64>, what: &str| -> Result<usize, TaskFileError> {
+            match *v.get_ref() {
+                d @ 1..=65536 => Ok(d as usize),
+                d => Err(src.err(v.span(), format!("{what} is {d}: give 1–65536"))),
+            }
+        };
+        let (obs_dim, act_dim) = (dim(&e.obs_dim, "obs_dim")?, dim(&e.act_dim, "act_dim")?);
+        let [lo, hi] = *e.reward.get_ref();
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err(src.err(
+                e.reward.span(),
+                format!("reward [{lo}, {hi}]: give the range of a step's reward, finite, low ≤ high"),
+            ));
+        }
+        let env = e.env.get_ref().trim().to_string();
+        if env.is_empty() || env.len() > 200 || env.chars().any(char::is_control) {
+            return Err(src.err(e.env.span(), "env: give the outside actor's name for the env (e.g. a Gymnasium id)"));
+        }
+        let (camera, follow_body) = match physics {
+            Some(p) if p.nu() != act_dim => {
+                let span = raw.model.as_ref().map_or(0..0, |m| m.span());
+                return Err(
+                    src.err(span, format!("the model has {} actuators, [external] act_dim is {act_dim}", p.nu()))
+                );
+            }
+            Some(p) => Checker { src, physics: p }.camera(raw.camera.as_ref())?,
+            None => (default_camera(), None),
         };
         let no_reset = Reset { keyframe: None, randomize: Vec::new(), qpos_noise: 0.0, qvel_noise: 0.0 };
+        let external = Some(External { env, act_dim, reward: (lo, hi) });
+        Ok(Body { observation: Vec::new(), obs_dim, reset: no_reset, camera, follow_body, reward: None, external })
+    }
 
-        if let Some(ext) = &raw.external {
-            let e = ext.get_ref();
-            for (given, key) in [
-                (raw.observation.is_some(), "[[observation]]"),
-                (raw.reward.is_some(), "[reward]"),
-                (raw.reset.is_some(), "[reset]"),
-            ] {
-                if given {
-                    return Err(fail(
-                        ext.span(),
-                        format!(
-                            "an [external] task is stepped by its own actor: leave out {key} (its env has its own)"
-                        ),
-                    ));
-                }
-            }
-            let dim = |v: &Spanned<i64>, what: &str| -> Result<usize, TaskFileError> {
-                match *v.get_ref() {
-                    d @ 1..=65536 => Ok(d as usize),
-                    d => Err(fail(v.span(), format!("{what} is {d}: give 1–65536"))),
-                }
-            };
-            let (obs_dim, act_dim) = (dim(&e.obs_dim, "obs_dim")?, dim(&e.act_dim, "act_dim")?);
-            let [lo, hi] = *e.reward.get_ref();
-            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-                return Err(fail(
-                    e.reward.span(),
-                    format!("reward [{lo}, {hi}]: give the range of a step's reward, finite, low ≤ high"),
-                ));
-            }
-            let env = e.env.get_ref().trim().to_string();
-            if env.is_empty() || env.len() > 200 || env.chars().any(char::is_control) {
-                return Err(fail(
-                    e.env.span(),
-                    "env: give the outside actor's name for the env (e.g. a Gymnasium id)".into(),
-                ));
-            }
-            let (camera, follow_body) = match &physics {
-                Some(p) => {
-                    if p.nu() != act_dim {
-                        let m = raw.model.as_ref().expect("a model when there is physics");
-                        return Err(at(
-                            m.span(),
-                            format!("the model has {} actuators, [external] act_dim is {act_dim}", p.nu()),
-                        ));
-                    }
-                    Checker { path, text, physics: p }.camera(raw.camera.as_ref())?
-                }
-                None => (default_camera(), None),
-            };
-            let external = External { env, act_dim, reward: (lo, hi) };
-            return Ok((common(Vec::new(), obs_dim, no_reset, camera, follow_body, None, Some(external)), physics));
-        }
-
-        let physics = physics.expect("a stepped task has a model");
-        let model_span = raw.model.as_ref().expect("a stepped task has a model").span();
-        let c = Checker { path, text, physics: &physics };
+    /// A task reed steps: every name checked against the model, every actuator ranged.
+    fn stepped(c: &Checker, raw: &SpecToml, model_span: std::ops::Range<usize>) -> Result<Body, TaskFileError> {
+        let physics = c.physics;
         if physics.nu() == 0 {
             return Err(c.err(model_span, "the model has no actuators: a policy has nothing to act on"));
         }
@@ -832,14 +828,70 @@ impl TaskSpec {
             }
         }
         let Some(pieces) = &raw.observation else {
-            return Err(whole("the observation has no pieces: give at least one [[observation]]".into()));
+            return Err(c.src.whole("the observation has no pieces: give at least one [[observation]]"));
         };
         let observation = c.observation(pieces)?;
-        let reset = c.reset(raw.reset.as_ref())?;
         let (camera, follow_body) = c.camera(raw.camera.as_ref())?;
-        let reward = c.reward(raw.reward.as_ref())?;
-        let obs_dim = observation.iter().map(ObsSource::len).sum();
-        let spec = common(observation, obs_dim, reset, camera, follow_body, reward, None);
-        Ok((spec, Some(physics)))
+        Ok(Body {
+            obs_dim: observation.iter().map(ObsSource::len).sum(),
+            observation,
+            reset: c.reset(raw.reset.as_ref())?,
+            camera,
+            follow_body,
+            reward: c.reward(raw.reward.as_ref())?,
+            external: None,
+        })
+    }
+}
+
+impl TaskSpec {
+    /// Reads and checks the task file at `path` and compiles its model; returns both (no
+    /// physics for an external task without a model).
+    pub fn load(path: &Path) -> Result<(TaskSpec, Option<Physics>), TaskFileError> {
+        use sha2::Digest;
+        let whole = |message: String| TaskFileError { path: path.to_path_buf(), line: None, message };
+        let bytes = read_bounded(path).map_err(|e| whole(e.to_string()))?;
+        let text = std::str::from_utf8(&bytes).map_err(|e| whole(format!("not UTF-8: {e}")))?;
+        let src = Source { path, text };
+        let raw: SpecToml = toml::from_str(text).map_err(|e| src.err(e.span().unwrap_or(0..0), e.message()))?;
+        // The digest covers the spec and its model: what two hosts compare.
+        let mut digest = sha2::Sha256::new();
+        digest.update(&bytes);
+        let (model_path, physics) = match (&raw.model, &raw.external) {
+            (None, None) => return Err(whole("missing field `model` (the MJCF file, relative to this spec)".into())),
+            (None, Some(_)) => (None, None),
+            (Some(m), _) => {
+                let model_path = path.parent().unwrap_or(Path::new(".")).join(m.get_ref());
+                let model_bytes = read_bounded(&model_path).map_err(|e| src.err(m.span(), format!("model: {e}")))?;
+                digest.update(&model_bytes);
+                let physics = Physics::from_xml_path(&model_path).map_err(|e| src.err(m.span(), e.to_string()))?;
+                (Some(model_path), Some(physics))
+            }
+        };
+        let header = Header::check(src, &raw)?;
+        let body = match (&raw.external, &physics, &raw.model) {
+            (Some(ext), _, _) => Body::external(src, &raw, ext, physics.as_ref())?,
+            (None, Some(p), Some(m)) => Body::stepped(&Checker { src, physics: p }, &raw, m.span())?,
+            (None, _, _) => unreachable!("a stepped task's model was compiled above"),
+        };
+        let spec = TaskSpec {
+            path: path.to_path_buf(),
+            model_path,
+            name: header.name,
+            instruction: header.instruction,
+            episode_len: header.episode_len,
+            substeps: header.substeps,
+            observation: body.observation,
+            obs_dim: body.obs_dim,
+            reset: body.reset,
+            camera: body.camera,
+            follow_body: body.follow_body,
+            reward: body.reward,
+            external: body.external,
+            obs_abs: header.obs_abs,
+            qpos_abs: header.qpos_abs,
+            digest: hex(&digest.finalize()),
+        };
+        Ok((spec, physics))
     }
 }
