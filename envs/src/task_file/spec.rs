@@ -521,7 +521,8 @@ impl Checker<'_> {
         Ok((camera, follow))
     }
 
-    fn term(&self, t: &Spanned<TermToml>, combine: Combine) -> Result<Term, TaskFileError> {
+    /// What a reward term measures: exactly one quantity, resolved in the model.
+    fn quantity(&self, t: &Spanned<TermToml>) -> Result<Quantity, TaskFileError> {
         let tt = t.get_ref();
         let given =
             [tt.sensor.is_some(), tt.distance.is_some(), tt.qpos.is_some(), tt.qvel.is_some(), tt.position.is_some()]
@@ -575,6 +576,13 @@ impl Checker<'_> {
         if tt.axis.is_some() && tt.position.is_none() {
             return Err(self.err(t.span(), "axis goes with position only"));
         }
+        Ok(quantity)
+    }
+
+    /// A reward term: its quantity, then dm_control's `tolerance` parameters, checked.
+    fn term(&self, t: &Spanned<TermToml>, combine: Combine) -> Result<Term, TaskFileError> {
+        let quantity = self.quantity(t)?;
+        let tt = t.get_ref();
         let [lo, hi] = *tt.bounds.get_ref();
         if lo.is_nan() || hi.is_nan() || lo > hi || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
             return Err(
