@@ -37,6 +37,11 @@ pub mod files {
     pub const CHECKPOINT_OLD: &str = "checkpoint.old";
     /// The directory's [`crate::run_lock::RunLock`]: the holder's pid.
     pub const LOCK: &str = "lock";
+    /// A task-file run's task as it began: copies of the spec and its model, and
+    /// [`TASK_IDENTITY`] (a resume on an edited task file is refused by it).
+    pub const TASK_COPY: &str = "task";
+    /// In [`TASK_COPY`]: the task's identity (`reed_envs::TaskInfo::identity`), one line.
+    pub const TASK_IDENTITY: &str = "identity";
 }
 
 /// Reads a JSON `null` as NaN: how a non-finite float written by serde_json comes back.

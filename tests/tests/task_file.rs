@@ -200,3 +200,42 @@ fn the_guides_commands_check_and_train_the_example() {
     let summary = c.metrics().into_iter().rev().find(|m| m["kind"] == "summary").expect("a summary line");
     assert_eq!(summary["preferences"], "complete");
 }
+
+/// The run keeps its task as it began (`runs/NAME/task/`), and a resume on a task file edited
+/// since is refused, naming both identities: it would be another task under the same name.
+#[test]
+fn a_resume_on_an_edited_task_file_is_refused() {
+    let dir = scratch("task_file_resume");
+    let task = dir.join("reacher");
+    std::fs::create_dir_all(&task).unwrap();
+    for f in ["reacher.toml", "reacher.xml"] {
+        std::fs::copy(root().join("examples/tasks/reacher").join(f), task.join(f)).unwrap();
+    }
+    let spec = task.join("reacher.toml");
+    let args: Vec<String> = ["train", "--preset", PRESET, "--name", "r", "--runs-dir", dir.to_str().unwrap(), "--set"]
+        .map(String::from)
+        .into_iter()
+        .chain([format!("task=file:{}", spec.display())])
+        .collect();
+    let mut run = Proc::spawn("train", &bin("reed-local"), &args, &dir);
+    let state = dir.join("r/checkpoint/state.bin");
+    wait_until("a checkpoint", LIMIT, || state.exists());
+    run.kill9();
+    let identity = std::fs::read_to_string(dir.join("r/task/identity")).unwrap();
+    assert!(identity.starts_with("two-link-reacher@"), "{identity}");
+    assert!(
+        dir.join("r/task/reacher.toml").exists() && dir.join("r/task/reacher.xml").exists(),
+        "the files it began with"
+    );
+
+    let text = std::fs::read_to_string(&spec).unwrap();
+    std::fs::write(&spec, text.replace("margin = 0.2", "margin = 0.3")).unwrap();
+    let resumed = Command::new(bin("reed-local")).args(&args).arg("--resume").output().unwrap();
+    let err = String::from_utf8_lossy(&resumed.stderr);
+    assert!(!resumed.status.success());
+    assert!(err.contains("changed since this run began") && err.contains(identity.trim()), "{err}");
+    // Put back, it resumes and finishes.
+    std::fs::write(&spec, text).unwrap();
+    let resumed = Command::new(bin("reed-local")).args(&args).arg("--resume").output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+}

@@ -214,6 +214,7 @@ impl LearnerCore {
             Agent::Ppo(p) => p.ppo.set_task(task.as_str(), BUILD_COMMIT),
         }
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;
+        pin_task_file(cfg, out_dir, resuming)?;
         std::fs::write(out_dir.join(files::CONFIG), cfg.to_toml()).map_err(io("writing config.toml"))?;
         let path = out_dir.join(files::METRICS);
         let mut metrics = if resuming { Metrics::append(&path)? } else { Metrics::create(&path)? };
@@ -739,6 +740,41 @@ fn rollout_state_entropy(
 /// an episode (none could be cut), a replay buffer larger than the memory (refused by name, not
 /// by the allocator aborting; a resume checks before it decodes, `resume_with`), a PEBBLE run
 /// that ends before its first round.
+/// A task-file run keeps its task as it began in `runs/NAME/task/` (the spec, its model and
+/// their identity): the run directory says what it learned, and a resume on a task file
+/// edited since is refused (it would step another task under the same name).
+fn pin_task_file(cfg: &RunConfig, out_dir: &Path, resuming: bool) -> Result<(), CoreError> {
+    let Some(file) = cfg.task.file() else { return Ok(()) };
+    let info = reed_envs::TaskInfo::of(cfg.task)?;
+    let dir = out_dir.join(files::TASK_COPY);
+    let pinned = dir.join(files::TASK_IDENTITY);
+    if resuming && pinned.exists() {
+        let was = std::fs::read_to_string(&pinned).map_err(io(format!("reading {}", pinned.display())))?;
+        if was.trim() != info.identity {
+            return Err(CoreError::Config {
+                field: "task",
+                reason: format!(
+                    "{} changed since this run began (it was {}, it is {}): put back the files in {} to resume, \
+                     or start a new run on the new task",
+                    file.path(),
+                    was.trim(),
+                    info.identity,
+                    dir.display()
+                ),
+            });
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
+    let (spec, _) = reed_envs::TaskSpec::load(Path::new(file.path())).map_err(reed_envs::EnvError::from)?;
+    for from in std::iter::once(spec.path.clone()).chain(spec.model_path.clone()) {
+        let name = from.file_name().map(|n| dir.join(n)).unwrap_or_else(|| dir.join("model"));
+        std::fs::copy(&from, &name).map_err(io(format!("copying {} into {}", from.display(), dir.display())))?;
+    }
+    std::fs::write(&pinned, format!("{}\n", info.identity)).map_err(io(format!("writing {}", pinned.display())))?;
+    Ok(())
+}
+
 fn refuse_unrunnable(cfg: &RunConfig, dims: TaskSizes, resuming: bool) -> Result<(), CoreError> {
     let task = cfg.task;
     if cfg.reward == reed_common::config::RewardSource::True
