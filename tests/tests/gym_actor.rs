@@ -25,16 +25,7 @@ fn script() -> String {
 /// `gym_actor.py spec ARGS --out DIR` writes the committed task file `example` (and its model)
 /// byte for byte.
 fn spec_writes(args: &[&str], example: &Path, dir: &Path) {
-    let out = dir.join("spec");
-    let made = std::process::Command::new(python())
-        .arg(script())
-        .arg("spec")
-        .args(args)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(made.status.success(), "gym_actor.py spec: {}", String::from_utf8_lossy(&made.stderr));
+    let out = spec_into(args, dir);
     for entry in std::fs::read_dir(example.parent().unwrap()).unwrap() {
         let committed = entry.unwrap().path();
         let written = out.join(committed.file_name().unwrap());
@@ -45,6 +36,21 @@ fn spec_writes(args: &[&str], example: &Path, dir: &Path) {
             committed.display()
         );
     }
+}
+
+/// `gym_actor.py spec ARGS --out DIR/spec`: the directory it wrote.
+fn spec_into(args: &[&str], dir: &Path) -> std::path::PathBuf {
+    let out = dir.join("spec");
+    let made = std::process::Command::new(python())
+        .arg(script())
+        .arg("spec")
+        .args(args)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "gym_actor.py spec: {}", String::from_utf8_lossy(&made.stderr));
+    out
 }
 
 /// `reed-learner credentials --run RUN --actors a0`: the learner's, the teacher's and a0's
@@ -140,8 +146,9 @@ fn a_gymnasium_pendulum_trains_to_its_label_budget() {
 
 #[test]
 fn a_gymnasium_hopper_trains_to_its_label_budget_with_its_qpos() {
-    let spec = root().join("examples/tasks/hopper/hopper.toml");
-    spec_writes(
+    // Its spec and model are written where the guide writes them (the model is gymnasium's,
+    // copied from the installed package: nothing a registry ships is committed).
+    let dir = spec_into(
         &[
             "Hopper-v5(terminate_when_unhealthy=False)",
             "--name",
@@ -150,9 +157,14 @@ fn a_gymnasium_hopper_trains_to_its_label_budget_with_its_qpos() {
             "Which hopper hops forward faster without falling over?",
             "--reward=-20,20",
         ],
-        &spec,
         &reed_tests::scratch("gym_spec_hopper"),
     );
+    let spec = dir.join("hopper.toml");
+    let text = std::fs::read_to_string(&spec).unwrap();
+    for line in ["model = \"hopper.xml\"", "obs_dim = 11", "act_dim = 3", "reward = [-20.0, 20.0]", "follow = \"torso\""] {
+        assert!(text.contains(line), "{line} in:\n{text}");
+    }
+    assert!(dir.join("hopper.xml").exists(), "gymnasium's model beside it");
     let (_, log) = pebble_run("gym_hopper", &spec, false);
     // Its model gives the page the hopper's 6 joint positions per step.
     assert!(log.contains("3 actions, 6 qpos") && !log.contains("label it with a scripted teacher"), "{log}");
