@@ -161,7 +161,9 @@ fn a_gymnasium_hopper_trains_to_its_label_budget_with_its_qpos() {
     );
     let spec = dir.join("hopper.toml");
     let text = std::fs::read_to_string(&spec).unwrap();
-    for line in ["model = \"hopper.xml\"", "obs_dim = 11", "act_dim = 3", "reward = [-20.0, 20.0]", "follow = \"torso\""] {
+    for line in
+        ["model = \"hopper.xml\"", "obs_dim = 11", "act_dim = 3", "reward = [-20.0, 20.0]", "follow = \"torso\""]
+    {
         assert!(text.contains(line), "{line} in:\n{text}");
     }
     assert!(dir.join("hopper.xml").exists(), "gymnasium's model beside it");
