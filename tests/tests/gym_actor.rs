@@ -293,6 +293,9 @@ fn a_policy_that_does_not_fit_is_refused_and_the_last_good_one_acts() {
         Duration::from_secs(2),
         || session.put(keys.eval_request("a0").unwrap(), wire::encode(&req)).wait().unwrap(),
         || {
+            // The actor goes on stepping on its credit: its batches are drained too, or their
+            // full channel would stall this session's delivery of everything, answers included.
+            while let Ok(Some(_)) = batches.try_recv() {}
             while let Ok(Some(s)) = results.try_recv() {
                 answers.push(wire::decode(&s.payload().to_bytes()).unwrap());
             }
