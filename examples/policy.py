@@ -69,6 +69,17 @@ def read_safetensors(path):
     return tensors, meta
 
 
+def as_batch(obs, obs_dim, what):
+    """Observations as float32 [N, obs_dim] (one observation is a batch of one), and whether
+    it was one."""
+    x = np.asarray(obs, dtype=np.float32)
+    single = x.ndim == 1
+    x = x.reshape(1, -1) if single else x
+    if x.ndim != 2 or x.shape[1] != obs_dim:
+        raise ValueError(f"observations of shape {np.shape(obs)}: this {what} takes [N, {obs_dim}]")
+    return x, single
+
+
 class Policy:
     """The deterministic action of a reed actor: `act(obs)`."""
 
@@ -129,11 +140,7 @@ class Policy:
 
     def act(self, obs):
         """The deterministic action of each observation: [N, obs_dim] -> [N, act_dim] float32."""
-        x = np.asarray(obs, dtype=np.float32)
-        single = x.ndim == 1
-        x = x.reshape(1, -1) if single else x
-        if x.ndim != 2 or x.shape[1] != self.obs_dim:
-            raise ValueError(f"observations of shape {np.shape(obs)}: this policy takes [N, {self.obs_dim}]")
+        x, single = as_batch(obs, self.obs_dim, "policy")
         if not np.all(np.isfinite(x)):
             raise ValueError("observations must be finite")
         h = x
@@ -167,11 +174,7 @@ class OnnxPolicy:
         self.obs_dim = self.session.get_inputs()[0].shape[1]
 
     def act(self, obs):
-        x = np.asarray(obs, dtype=np.float32)
-        single = x.ndim == 1
-        x = x.reshape(1, -1) if single else x
-        if x.ndim != 2 or x.shape[1] != self.obs_dim:
-            raise ValueError(f"observations of shape {np.shape(obs)}: this model takes [N, {self.obs_dim}]")
+        x, single = as_batch(obs, self.obs_dim, "model")
         (a,) = self.session.run(["action"], {"obs": x})
         return a[0] if single else a
 

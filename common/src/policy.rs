@@ -273,8 +273,7 @@ pub struct ActorHeader {
 }
 
 impl ActorHeader {
-    /// The `__metadata__` map (about 1 KB): build it once per run, it goes with every policy
-    /// update.
+    /// The `__metadata__` map (about 1 KB, beside the weights it describes).
     pub fn to_metadata(&self) -> HashMap<String, String> {
         let (prefix, activation) = match self.kind {
             ActorKind::Sac { .. } => ("trunk", Activation::Relu),

@@ -44,19 +44,26 @@ static TASK_FILES: Mutex<Vec<&'static str>> = Mutex::new(Vec::new());
 
 /// The longest task-file path a name may carry (a config value is hostile until checked).
 const MAX_PATH: usize = 4096;
+/// The most task-file names a process interns: a run names one, a report a few dozen; names
+/// past this (ever new ones from a peer's messages) are refused rather than kept forever.
+const MAX_TASK_FILES: usize = 256;
 
 impl TaskFile {
     pub const PREFIX: &'static str = "file:";
 
-    fn intern(path: &str) -> TaskFile {
+    /// The interned name; `None` past [`MAX_TASK_FILES`] distinct ones.
+    fn intern(path: &str) -> Option<TaskFile> {
         let name = format!("{}{path}", Self::PREFIX);
         let mut seen = TASK_FILES.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(&n) = seen.iter().find(|n| **n == name) {
-            return TaskFile { name: n };
+            return Some(TaskFile { name: n });
+        }
+        if seen.len() >= MAX_TASK_FILES {
+            return None;
         }
         let n: &'static str = Box::leak(name.into_boxed_str());
         seen.push(n);
-        TaskFile { name: n }
+        Some(TaskFile { name: n })
     }
 
     /// The spec's path, as given.
@@ -197,7 +204,7 @@ impl std::str::FromStr for TaskName {
             if path.is_empty() || path.len() > MAX_PATH || path.chars().any(char::is_control) {
                 return Err(UnknownTask(s.chars().take(80).collect()));
             }
-            return Ok(TaskName::File(TaskFile::intern(path)));
+            return TaskFile::intern(path).map(TaskName::File).ok_or_else(|| UnknownTask(s.chars().take(80).collect()));
         }
         TaskName::ALL.into_iter().find(|t| t.as_str() == s).ok_or_else(|| UnknownTask(s.chars().take(80).collect()))
     }
@@ -241,5 +248,11 @@ mod tests {
         for bad in ["file:", "file:a\nb", "walker", "File:x.toml"] {
             assert!(bad.parse::<TaskName>().is_err(), "{bad:?}");
         }
+        // Ever new task-file names (a peer's messages) are refused past a bound, and a name
+        // seen before still parses. (In this one test: the table is the process's.)
+        let kept: TaskName = "file:kept.toml".parse().unwrap();
+        let refused = (0..2 * MAX_TASK_FILES).position(|i| format!("file:peer-{i}.toml").parse::<TaskName>().is_err());
+        assert!(refused.is_some_and(|i| i < MAX_TASK_FILES), "{refused:?}");
+        assert_eq!("file:kept.toml".parse::<TaskName>(), Ok(kept), "a name seen before still parses");
     }
 }

@@ -50,6 +50,7 @@ impl TeacherService {
         let drops = DropCounter::default();
         let mut teacher = ScriptedTeacher::new(self.kind, self.seed);
         let mut answered = AnswerCache::default();
+        let mut checked = std::collections::HashSet::new();
         tracing::info!(kind = ?self.kind, id = %self.id, "teacher ready on {}", keys.teacher_query());
         while let Ok(sample) = queries.recv() {
             let Some(q) = decode_sample::<TeacherQuery>(&sample, &drops) else { continue };
@@ -62,8 +63,9 @@ impl TeacherService {
                 None => {
                     tracing::info!(query = q.id, pairs = q.pairs.len(), "query received");
                     // A task this teacher can never label ends it, loudly (a forged query's
-                    // unknown task is a bad query, dropped below).
+                    // unknown task is a bad query, dropped below). Each task is read once.
                     if let Ok(task) = q.task.parse::<reed_envs::TaskName>()
+                        && checked.insert(task)
                         && let Err(e @ crate::TeacherError::NoReward(_)) = ScriptedTeacher::can_label(task)
                     {
                         return Err(e.into());

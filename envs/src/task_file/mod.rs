@@ -31,6 +31,9 @@ pub struct TaskInfo {
     /// What two hosts compare to know they step the same task: a built-in task's name, or a
     /// task file's `name@` and the first 16 hex digits of its spec-and-model digest.
     pub identity: String,
+    /// A task file's spec and model paths (what its identity digests); none for a built-in
+    /// task.
+    pub files: Vec<std::path::PathBuf>,
 }
 
 impl TaskInfo {
@@ -47,6 +50,7 @@ impl TaskInfo {
                 renderable: task != TaskName::PointMassReach,
                 external: None,
                 identity: task.as_str().to_string(),
+                files: Vec::new(),
             });
         }
         let file = task.file().ok_or(EnvError::NotATaskFile(task))?;
@@ -72,6 +76,7 @@ impl TaskInfo {
             renderable: physics.is_some(),
             external: spec.external.as_ref().map(|e| e.env.clone()),
             identity: format!("{}@{}", spec.name, &spec.digest[..16]),
+            files: std::iter::once(spec.path.clone()).chain(spec.model_path.clone()).collect(),
             instruction: spec.instruction,
         })
     }

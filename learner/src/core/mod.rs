@@ -766,10 +766,9 @@ fn pin_task_file(cfg: &RunConfig, out_dir: &Path, resuming: bool) -> Result<(), 
         return Ok(());
     }
     std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
-    let (spec, _) = reed_envs::TaskSpec::load(Path::new(file.path())).map_err(reed_envs::EnvError::from)?;
-    for from in std::iter::once(spec.path.clone()).chain(spec.model_path.clone()) {
+    for from in &info.files {
         let name = from.file_name().map(|n| dir.join(n)).unwrap_or_else(|| dir.join("model"));
-        std::fs::copy(&from, &name).map_err(io(format!("copying {} into {}", from.display(), dir.display())))?;
+        std::fs::copy(from, &name).map_err(io(format!("copying {} into {}", from.display(), dir.display())))?;
     }
     std::fs::write(&pinned, format!("{}\n", info.identity)).map_err(io(format!("writing {}", pinned.display())))?;
     Ok(())

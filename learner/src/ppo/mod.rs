@@ -304,7 +304,8 @@ pub struct Ppo {
     device: Device,
     /// The policy file's self-description (`reed_common::policy::ActorHeader`), built once:
     /// it goes with every policy update.
-    actor_header: std::collections::HashMap<String, String>,
+    /// What the policy file says of itself (`reed_common::policy::ActorHeader`).
+    actor_header: reed_common::policy::ActorHeader,
 }
 
 impl Ppo {
@@ -317,31 +318,22 @@ impl Ppo {
         let log_std = root.var("log_std", &[cfg.act_dim], Init::Const(0.0));
         let opt = Optim::adam_eps(&vs, cfg.lr, (0.9, 0.999), 1e-5);
         let obs_norm = ObsNormalizer::new(cfg.obs_dim as usize);
-        let actor_header = Self::actor_header(&cfg, None, None);
-        Ppo { cfg, vs, pi, vf, log_std, opt, obs_norm, device, actor_header }
-    }
-
-    fn actor_header(
-        cfg: &PpoConfig,
-        task: Option<String>,
-        commit: Option<&str>,
-    ) -> std::collections::HashMap<String, String> {
-        reed_common::policy::ActorHeader {
+        let actor_header = reed_common::policy::ActorHeader {
             kind: reed_common::policy::ActorKind::Ppo { obs_norm: cfg.normalize_obs },
             obs_dim: cfg.obs_dim as usize,
             act_dim: cfg.act_dim as usize,
             hidden: cfg.hidden_dim as usize,
             depth: cfg.hidden_depth,
-            task,
-            reed_commit: commit.map(str::to_string),
-        }
-        .to_metadata()
+            task: None,
+            reed_commit: None,
+        };
+        Ppo { cfg, vs, pi, vf, log_std, opt, obs_norm, device, actor_header }
     }
 
     /// Names the run's task and the build's commit in the policy file's header (`task`,
     /// `reed_commit`).
     pub fn set_task(&mut self, task: &str, commit: &str) {
-        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()), Some(commit));
+        (self.actor_header.task, self.actor_header.reed_commit) = (Some(task.to_string()), Some(commit.to_string()));
     }
 
     fn rows(&self, v: &[f32], width: i64) -> Tensor {
@@ -366,7 +358,7 @@ impl Ppo {
             named.push(("obs_norm.mean".into(), Tensor::from_slice(&mean)));
             named.push(("obs_norm.var".into(), Tensor::from_slice(&var)));
         }
-        tensors_to_safetensors(named, Some(self.actor_header.clone())).expect("serialising f32 tensors")
+        tensors_to_safetensors(named, Some(self.actor_header.to_metadata())).expect("serialising f32 tensors")
     }
 
     /// The policy's mean μ(s) of raw observations (before clipping), without gradient.

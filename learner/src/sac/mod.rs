@@ -125,7 +125,8 @@ pub struct Sac {
     acting: std::sync::OnceLock<cpu::ActingPolicy>,
     /// The actor file's self-description (`reed_common::policy::ActorHeader`), built once:
     /// it goes with every policy update.
-    actor_header: std::collections::HashMap<String, String>,
+    /// What the policy file says of itself (`reed_common::policy::ActorHeader`).
+    actor_header: reed_common::policy::ActorHeader,
 }
 
 fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> Optim {
@@ -151,7 +152,15 @@ impl Sac {
         let critic_opt = adam(&critic_vs, cfg.critic_lr, cfg.betas);
         let alpha_opt = adam(&alpha_vs, cfg.alpha_lr, cfg.betas);
         let target_entropy = -(cfg.act_dim as f64);
-        let actor_header = Self::actor_header(&cfg, None, None);
+        let actor_header = reed_common::policy::ActorHeader {
+            kind: reed_common::policy::ActorKind::Sac { log_std_bounds: cfg.log_std_bounds },
+            obs_dim: cfg.obs_dim as usize,
+            act_dim: cfg.act_dim as usize,
+            hidden: cfg.hidden_dim as usize,
+            depth: cfg.hidden_depth,
+            task: None,
+            reed_commit: None,
+        };
         Sac {
             cfg,
             device,
@@ -172,27 +181,10 @@ impl Sac {
         }
     }
 
-    fn actor_header(
-        cfg: &SacConfig,
-        task: Option<String>,
-        commit: Option<&str>,
-    ) -> std::collections::HashMap<String, String> {
-        reed_common::policy::ActorHeader {
-            kind: reed_common::policy::ActorKind::Sac { log_std_bounds: cfg.log_std_bounds },
-            obs_dim: cfg.obs_dim as usize,
-            act_dim: cfg.act_dim as usize,
-            hidden: cfg.hidden_dim as usize,
-            depth: cfg.hidden_depth,
-            task,
-            reed_commit: commit.map(str::to_string),
-        }
-        .to_metadata()
-    }
-
     /// Names the run's task and the build's commit in the actor file's header (`task`,
     /// `reed_commit`).
     pub fn set_task(&mut self, task: &str, commit: &str) {
-        self.actor_header = Self::actor_header(&self.cfg, Some(task.to_string()), Some(commit));
+        (self.actor_header.task, self.actor_header.reed_commit) = (Some(task.to_string()), Some(commit.to_string()));
     }
 
     fn fresh_critics(cfg: &SacConfig, device: Device) -> (nn::VarStore, DoubleQ, nn::VarStore, DoubleQ) {
@@ -316,7 +308,7 @@ impl Sac {
     /// clamp it was trained with (`LOG_STD_BOUNDS_KEY`), so whatever acts with them clamps the
     /// same.
     pub fn actor_weights(&self) -> Vec<u8> {
-        tensors_to_safetensors(self.actor_vs.variables().into_iter().collect(), Some(self.actor_header.clone()))
+        tensors_to_safetensors(self.actor_vs.variables().into_iter().collect(), Some(self.actor_header.to_metadata()))
             .expect("serialising f32 tensors")
     }
 
