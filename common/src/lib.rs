@@ -14,6 +14,7 @@ pub mod policy;
 pub mod presets;
 pub mod run_lock;
 pub mod runlog;
+pub mod stop;
 pub mod transport;
 
 pub use label::{Label, TeacherKind, UnknownTeacher};

@@ -39,6 +39,39 @@ pub enum LocalError {
     Write { path: PathBuf, source: std::io::Error },
     #[error("resuming a PPO run is not supported yet: start it again")]
     PpoResume,
+    /// Not a failure: the run stopped where it was asked to, checkpoint written.
+    #[error("stopped at step {step} ({why}): its checkpoint is written; `--resume` goes on from it")]
+    Stopped { step: u64, why: &'static str },
+}
+
+/// When a SAC run stops before its end, resumably: at a step (`reed-local train --stop-at`),
+/// or when a signal asks (SIGTERM from Slurm before a time limit or at a requeue). It stops
+/// at the first step that is not an evaluation's still to run, there writes its checkpoint,
+/// and returns [`LocalError::Stopped`]. (A checkpoint at an evaluation step follows that
+/// evaluation: [`LearnerCore::evaluated_here`] on resume relies on it.)
+#[derive(Debug, Clone)]
+pub struct Stop {
+    pub at_step: Option<u64>,
+    pub signal: reed_common::stop::StopSignal,
+}
+
+impl Default for Stop {
+    fn default() -> Stop {
+        Stop { at_step: None, signal: reed_common::stop::StopSignal::never() }
+    }
+}
+
+impl Stop {
+    /// Why the run stops before `step`, if it does.
+    fn due(&self, step: u64) -> Option<&'static str> {
+        if self.signal.raised() {
+            Some("a signal asked")
+        } else if self.at_step.is_some_and(|s| step >= s) {
+            Some("--stop-at")
+        } else {
+            None
+        }
+    }
 }
 
 /// An evaluation: the mean true return over its episodes, and for tasks with a success
@@ -110,7 +143,7 @@ pub struct TrainSummary {
 /// A seed makes one run, step for step (`tests/seeded_runs.rs`), as long as no other run
 /// goes on in the same process at the same time: libtorch's generator is process-global.
 pub fn train(cfg: &RunConfig, out_dir: &Path, progress: bool) -> Result<TrainSummary, LocalError> {
-    train_from(cfg, out_dir, progress, None)
+    train_from(cfg, out_dir, progress, None, &Stop::default())
 }
 
 /// How often a SAC run checkpoints (at its next evaluation after this long).
@@ -126,15 +159,17 @@ pub fn resume(
     progress: bool,
     unverified: Unverified,
 ) -> Result<TrainSummary, LocalError> {
-    train_from(cfg, out_dir, progress, Some(unverified))
+    train_from(cfg, out_dir, progress, Some(unverified), &Stop::default())
 }
 
-/// `resuming`: from the run's checkpoint, taking one without a MANIFEST or not.
-fn train_from(
+/// [`train`] (`resuming: None`) or [`resume`], stopping early, resumably, as `stop` says (a
+/// PPO run cannot resume: it runs to its end).
+pub fn train_from(
     cfg: &RunConfig,
     out_dir: &Path,
     progress: bool,
     resuming: Option<Unverified>,
+    stop: &Stop,
 ) -> Result<TrainSummary, LocalError> {
     if progress {
         // The core's own lines (a round's long SPR or reward training, warnings) go with the
@@ -149,6 +184,13 @@ fn train_from(
     }
     let mut run = SacRun::open(cfg, out_dir, resuming, progress)?;
     while !run.core.done() {
+        if let Some(why) = stop.due(run.core.step()).filter(|_| !run.core.evaluation_due()) {
+            // Between steps, before this step's round and update: a resume makes them.
+            let t0 = Instant::now();
+            run.core.checkpoint(out_dir)?;
+            run.core.profile.add(Phase::Checkpoint, t0.elapsed());
+            return Err(LocalError::Stopped { step: run.core.step(), why });
+        }
         // The action first: the update `before_step` runs changes the actor.
         run.act();
         run.before_step()?;

@@ -31,6 +31,11 @@ enum Cli {
         /// labels go); without it a fresh run into an existing run's directory is refused.
         #[arg(long, conflicts_with = "resume")]
         force: bool,
+        /// Stop at this step (the first after it that is not an evaluation's), with a
+        /// checkpoint that `--resume` goes on from; exit code 3. SIGTERM and Ctrl-C stop a
+        /// SAC run the same way wherever it is (a second one ends it at once).
+        #[arg(long, value_name = "STEP")]
+        stop_at: Option<u64>,
     },
     /// Train a fresh SAC policy on a finished run's reward model (frozen, no feedback):
     /// does the learned reward teach a new policy as well as it taught its own?
@@ -51,14 +56,26 @@ enum Cli {
     },
 }
 
+/// The exit code of a run that stopped resumably (`--stop-at`, SIGTERM): not finished, not
+/// failed.
+const STOPPED: u8 = 3;
+
 fn main() -> std::process::ExitCode {
-    reed_common::cli::exit(try_main())
+    match try_main() {
+        Err(e) if e.chain().any(|c| matches!(c.downcast_ref(), Some(reed_local::LocalError::Stopped { .. }))) => {
+            eprintln!("{}", reed_common::cli::message(e.as_ref()));
+            std::process::ExitCode::from(STOPPED)
+        }
+        r => reed_common::cli::exit(r),
+    }
 }
 
 fn try_main() -> Result<()> {
+    let mut stop_at = None;
     let (cfg, runs_dir, resume, force, unverified) = match Cli::parse() {
-        Cli::Train { run, runs_dir, resume, accept_unverified, force } => {
+        Cli::Train { run, runs_dir, resume, accept_unverified, force, stop_at: at } => {
             let unverified = if accept_unverified { Unverified::Accept } else { Unverified::Refuse };
+            stop_at = at;
             (run.resolve()?, runs_dir, resume, force, unverified)
         }
         Cli::Reuse { from, seed, name, runs_dir, force } => {
@@ -82,11 +99,20 @@ fn try_main() -> Result<()> {
         cfg.num_train_steps,
         out.display()
     );
-    let summary = if resume {
-        reed_local::resume(&cfg, &out, true, unverified).context("resuming")?
+    // A SAC run checkpoints and stops on SIGTERM; a PPO run cannot resume, so the signal
+    // ends it as it would any process.
+    let signal = if cfg.algorithm == reed_common::config::Algorithm::Sac {
+        reed_common::stop::StopSignal::install().context("installing the SIGTERM handler")?
     } else {
-        reed_local::train(&cfg, &out, true).context("training")?
+        reed_common::stop::StopSignal::never()
     };
+    let stop = reed_local::Stop { at_step: stop_at, signal };
+    let resuming = resume.then_some(unverified);
+    let summary = reed_local::train_from(&cfg, &out, true, resuming, &stop).context(if resume {
+        "resuming"
+    } else {
+        "training"
+    })?;
     println!("| step | eval return |\n|---:|---:|");
     for (step, r) in &summary.evals {
         println!("| {step} | {r:.1} |");

@@ -6,5 +6,7 @@
 #![forbid(unsafe_code)]
 
 pub mod curves;
+pub mod matrix;
 pub mod plot;
 pub mod report;
+pub mod slurm;

@@ -426,7 +426,7 @@ impl LearnerCore {
         mut driver: impl FnMut(&mut LearnerCore, Due) -> Result<Proceed, E>,
     ) -> Result<Proceed, E> {
         let step = self.state.step;
-        if step > 0 && step.is_multiple_of(self.cfg.eval_frequency) && self.evaluated != Some(step) {
+        if self.evaluation_due() {
             self.evaluated = Some(step);
             if driver(self, Due::Eval(step))? == Proceed::Hold {
                 return Ok(Proceed::Hold);
@@ -445,6 +445,12 @@ impl LearnerCore {
     /// checkpoints: a run resumed from that checkpoint does not evaluate the step again).
     pub fn evaluated_here(&mut self) {
         self.evaluated = Some(self.state.step);
+    }
+
+    /// Whether [`LearnerCore::before_step`] evaluates at this step (one not yet done).
+    pub fn evaluation_due(&self) -> bool {
+        let step = self.state.step;
+        step > 0 && step.is_multiple_of(self.cfg.eval_frequency) && self.evaluated != Some(step)
     }
 
     /// The agent update B-Pref runs before the `step()`-th environment step (SAC; PPO updates

@@ -2,7 +2,11 @@
 //! seeds) as `reed-local train` processes, a few at a time, then the report.
 //!
 //!   reed-exp run MATRIX.toml [--jobs 2] [--dry-run]
-//!   reed-exp status MATRIX.toml [--jobs 2]   (how far, each resumable run's step, the time left)
+//!   reed-exp run MATRIX.toml --slurm [--partition P --time T --cpus-per-task C --mem M ...]
+//!   reed-exp status MATRIX.toml [--jobs 2]   (how far, each resumable run's step, the time left;
+//!                                             with --slurm submissions, the queue's view too)
+//!   reed-exp cancel MATRIX.toml               (the matrix's Slurm jobs)
+//!   reed-exp report MATRIX.toml|RUNS_DIR
 //!
 //! Each run lives in `<out>/<preset>-s<seed>/` and logs to `<out>/logs/`. A run that finished
 //! (its `.done` marker) is skipped; one that stopped with a checkpoint goes on from it
@@ -32,6 +36,11 @@
 //! run once per variant (named `…-<variant>-s<seed>`; the variant `default`, or one with
 //! no sets, keeps the plain name), on top of `overrides`.
 //!
+//! `[slurm]` says how `--slurm` submits the matrix (`reed_tools::slurm`, docs/cluster.md):
+//! `partition`, `time`, `cpus_per_task`, `mem`, `account`, `qos`, `max_running`,
+//! `warning_s`, `sbatch = ["--constraint=avx2"]` (extra `#SBATCH` lines) and `preamble`
+//! (shell lines before each run: `module load …`); each has its flag, which wins.
+//!
 //! `overrides` make an ablation: they apply to the learned-reward runs only (the true-reward
 //! baselines are the divisor and stay as the preset has them), so give an ablation its own
 //! `out` — the report keys cells on every config key in which runs differ, so runs of two
@@ -47,10 +56,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use reed_common::fmt_duration;
-use reed_common::presets::{METHODS, Method, Preset};
 use reed_common::run_lock;
-use reed_common::runlog::files;
-use serde::Deserialize;
+use reed_tools::matrix::{Job, Matrix, State, eta, progress, state};
+use reed_tools::slurm::{self, SlurmOptions};
 
 #[derive(Parser)]
 #[command(name = "reed-exp", version, about = "Runs a matrix of reed experiments, resumably, then the report")]
@@ -61,234 +69,44 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Run what is not finished, `--jobs` at a time (one thread each), then the report.
+    /// Run what is not finished, `--jobs` at a time (one thread each), then the report; or,
+    /// with `--slurm`, submit it to a Slurm cluster as one job array and a report job.
     Run {
         matrix: PathBuf,
         #[arg(long, default_value_t = 2)]
         jobs: usize,
-        /// List the runs and what would happen to each; run nothing.
+        /// List the runs and what would happen to each (with --slurm: show the batch
+        /// scripts); run and submit nothing.
         #[arg(long)]
         dry_run: bool,
         /// Seconds between progress lines (each running run's step, the time left).
         #[arg(long, default_value_t = 600, value_parser = clap::value_parser!(u64).range(1..=86_400))]
         progress_every: u64,
+        /// Submit to Slurm (`sbatch`) instead of running here; `reed-exp status` follows it.
+        #[arg(long)]
+        slurm: bool,
+        #[command(flatten)]
+        slurm_options: SlurmOptions,
+        /// With --slurm: a file of shell lines run before each task (modules, env).
+        #[arg(long, value_name = "FILE")]
+        preamble: Option<PathBuf>,
     },
     /// How far the matrix is: finished, resumable (each run's step), not started, and the
-    /// time left.
+    /// time left; for a matrix submitted to Slurm, each run's place in the queue (pending,
+    /// running on which node, finished, failed with its exit code and its log's tail).
     Status {
         matrix: PathBuf,
         /// Runs at a time, for the time left.
         #[arg(long, default_value_t = 2)]
         jobs: usize,
     },
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Matrix {
-    out: PathBuf,
-    scale: String,
-    tasks: Vec<String>,
-    methods: Vec<String>,
-    #[serde(default)]
-    feedback: Vec<usize>,
-    #[serde(default = "Matrix::default_teachers")]
-    teachers: Vec<String>,
-    seeds: u32,
-    #[serde(default)]
-    overrides: Vec<String>,
-    #[serde(default)]
-    variants: std::collections::BTreeMap<String, Vec<String>>,
-    #[serde(default)]
-    cells: std::collections::BTreeMap<String, Vec<String>>,
-}
-
-impl Matrix {
-    fn default_teachers() -> Vec<String> {
-        vec!["oracle".into()]
-    }
-
-    fn load(path: &Path) -> Result<Matrix> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        // `m.toml:3:1: unknown field `seed`, did you mean `seeds`?`, not the TOML and its excerpt.
-        let m: Matrix = toml::from_str(&text)
-            .map_err(|e| reed_common::config::toml_file_error(&path.display().to_string(), &text, &e))?;
-        if m.seeds == 0 || m.tasks.is_empty() || m.methods.is_empty() {
-            bail!("{}: tasks, methods and seeds must not be empty", path.display());
-        }
-        if let Some(v) = m
-            .variants
-            .keys()
-            .find(|v| v.is_empty() || !v.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
-        {
-            bail!("{}: variant {v:?}: a name of letters, digits, '-' and '_'", path.display());
-        }
-        Ok(m)
-    }
-
-    /// Every run, seed-major: after the first pass every cell has one seed.
-    fn runs(&self) -> Result<Vec<Job>> {
-        let mut methods: Vec<Method> = Vec::new();
-        for name in &self.methods {
-            let Some(&(_, m)) = METHODS.iter().find(|(n, _)| n == name) else {
-                let choices: Vec<&str> = METHODS.iter().map(|(n, _)| *n).collect();
-                bail!("method {name}: not one of {}", choices.join(", "));
-            };
-            for m in [m.baseline(), m] {
-                if !methods.contains(&m) {
-                    methods.push(m);
-                }
-            }
-        }
-        let mut out = Vec::new();
-        for seed in 0..self.seeds {
-            for task in &self.tasks {
-                for &m in &methods {
-                    let presets: Vec<String> = if m.is_baseline() {
-                        vec![format!("{}/{task}/{m}", self.scale)]
-                    } else {
-                        if self.feedback.is_empty() {
-                            bail!("method {m} learns its reward: give `feedback` amounts");
-                        }
-                        self.feedback
-                            .iter()
-                            .flat_map(|f| {
-                                self.teachers.iter().map(move |t| format!("{}/{task}/{m}/{f}/{t}", self.scale))
-                            })
-                            .collect()
-                    };
-                    // The variants axis (learned-reward runs only: the baselines are the divisor).
-                    let plain = [(String::new(), Vec::new())];
-                    let variants: Vec<(String, Vec<String>)> = if m.is_baseline() || self.variants.is_empty() {
-                        plain.to_vec()
-                    } else {
-                        self.variants.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
-                    };
-                    for p in presets {
-                        // Parsing names any bad scale, task, amount or teacher now, not mid-run.
-                        let preset: Preset = p.parse().map_err(|e| anyhow::anyhow!("preset {p}: {e}"))?;
-                        // This cell's own settings: by task, method, or both.
-                        let cell: Vec<String> = [task.clone(), m.to_string(), format!("{task}/{m}")]
-                            .iter()
-                            .filter_map(|k| self.cells.get(k))
-                            .flatten()
-                            .cloned()
-                            .collect();
-                        for (variant, extra) in &variants {
-                            let mut sets = if m.is_baseline() { Vec::new() } else { self.overrides.clone() };
-                            sets.extend(cell.iter().cloned());
-                            sets.extend(extra.iter().cloned());
-                            // A bad override fails now, naming the key, not in every run.
-                            let total_steps = preset
-                                .config()
-                                .with_overrides(&sets)
-                                .map_err(|e| anyhow::anyhow!("preset {p} {variant}: {e}"))?
-                                .num_train_steps;
-                            let tag = if variant.is_empty() || variant == "default" || extra.is_empty() {
-                                String::new()
-                            } else {
-                                format!("-{variant}")
-                            };
-                            out.push(Job {
-                                name: format!("{}{tag}-s{seed}", p.replace('/', "-")),
-                                preset: preset.to_string(),
-                                seed,
-                                sets,
-                                total_steps,
-                            });
-                        }
-                    }
-                }
-            }
-        }
-        Ok(out)
-    }
-}
-
-struct Job {
-    name: String,
-    preset: String,
-    seed: u32,
-    sets: Vec<String>,
-    /// Environment steps the run trains for (its preset's, after the sets).
-    total_steps: u64,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum State {
-    Done,
-    Resumable,
-    Fresh,
-}
-
-fn state(out: &Path, job: &Job) -> State {
-    let run = out.join(&job.name);
-    // `actor.safetensors` is written when a run ends: a run that finished while reed-exp was
-    // gone (before it wrote the marker) is finished all the same.
-    if out.join(format!("{}.done", job.name)).exists() || run.join(files::ACTOR_WEIGHTS).exists() {
-        State::Done
-    } else if [files::CHECKPOINT, files::CHECKPOINT_OLD].iter().any(|c| run.join(c).join("state.bin").exists()) {
-        State::Resumable
-    } else {
-        State::Fresh
-    }
-}
-
-/// How far a run that goes on from its checkpoint got, by its metrics: the last evaluation's
-/// step and the wall to it (summed over its attempts). `None` before its first evaluation.
-fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
-    let curve = reed_tools::curves::read_run(&out.join(&job.name)).ok()?;
-    curve.points.last().map(|&(step, _)| (step, curve.wall_s))
-}
-
-/// Time left for the matrix at `jobs` at a time: each unfinished run's whole wall (the mean
-/// of this matrix's finished runs of its preset and settings, else of all its finished runs,
-/// else what the runs part-way through extrapolate to) times the share of it left, laid on
-/// `jobs` slots as `run` starts them. The walls are the runs' own, read from their metrics,
-/// so the estimate holds across sittings and does not move with whichever run happened to
-/// finish last. `runs` are the runs counted, each with its [`state`]. `None` before any run
-/// is timed; with it, what it rests on, in words.
-fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) -> Option<(f64, String)> {
-    let key = |j: &Job| (j.preset.clone(), j.sets.clone());
-    let mut finished: std::collections::BTreeMap<(String, Vec<String>), Vec<f64>> = Default::default();
-    let mut left: Vec<(&Job, f64)> = Vec::new(); // (run, share of it done)
-    let mut extrapolated = Vec::new();
-    for &(j, st) in runs {
-        match st {
-            State::Done => {
-                if let Some((_, wall)) = progress(out, j) {
-                    finished.entry(key(j)).or_default().push(wall);
-                }
-            }
-            // A run with no checkpoint starts again from nothing, unless it is running now.
-            s if s == State::Resumable || running.contains(&j.name.as_str()) => {
-                let (step, wall) = progress(out, j).unwrap_or((0, 0.0));
-                let done = (step as f64 / j.total_steps as f64).min(1.0);
-                if done >= 0.1 {
-                    extrapolated.push(wall / done);
-                }
-                left.push((j, done));
-            }
-            _ => left.push((j, 0.0)),
-        }
-    }
-    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
-    let every: Vec<f64> = finished.values().flatten().copied().collect();
-    let (fallback, basis) = match (mean(&every), mean(&extrapolated)) {
-        (Some(m), _) => (m, format!("as this matrix's {} finished runs took", every.len())),
-        (None, Some(m)) => (m, format!("extrapolated from {} runs part-way, none finished", extrapolated.len())),
-        (None, None) => return None,
-    };
-    // The runs in flight go on where they are; the rest start, in the matrix's order, as a
-    // slot frees: the time left is when the last slot is done.
-    left.sort_by_key(|(j, _)| !running.contains(&j.name.as_str()));
-    let mut slots = vec![0.0f64; jobs.max(1)];
-    for (j, done) in &left {
-        let whole = finished.get(&key(j)).and_then(|w| mean(w)).unwrap_or(fallback);
-        let first_free = slots.iter_mut().min_by(|a, b| a.total_cmp(b)).expect("one slot at least");
-        *first_free += whole * (1.0 - done);
-    }
-    Some((slots.into_iter().fold(0.0, f64::max), basis))
+    /// Cancel the matrix's Slurm jobs (each running run writes its checkpoint first).
+    Cancel { matrix: PathBuf },
+    /// The report of a matrix (its file, or its runs directory): report.md, .svg, .png, .csv.
+    Report { matrix: PathBuf },
+    /// One array task of a Slurm submission (what the batch script runs).
+    #[command(hide = true)]
+    SlurmTask { submission: PathBuf, index: usize },
 }
 
 /// [`eta`] as `run` prints it: the runs in flight count as part-way, the failed ones are
@@ -364,7 +182,7 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool, progress_every: Duration) -> R
                 let (_, job, st, t0) = running.swap_remove(i);
                 let wall = t0.elapsed().as_secs_f64();
                 if status.success() {
-                    std::fs::write(out.join(format!("{}.done", job.name)), "")?;
+                    std::fs::write(job.done_marker(out), "")?;
                     finished += 1;
                 } else {
                     failed.push(job.name.clone());
@@ -400,16 +218,20 @@ fn run(matrix: &Path, jobs: usize, dry_run: bool, progress_every: Duration) -> R
 /// rebuilding the tree mid-matrix changes nothing of a running experiment), and a `.done`
 /// marker for every run that finished while no reed-exp watched.
 fn prepare(out: &Path, all: &[Job]) -> Result<()> {
-    let here = std::env::current_exe()?.parent().context("reed-exp's directory")?.join("reed-local");
+    let exe = std::env::current_exe()?;
+    let here = exe.parent().context("reed-exp's directory")?;
     std::fs::create_dir_all(out.join("bin"))?;
-    // Copied beside and renamed over: a reed-local still running from an earlier invocation
-    // keeps its own file.
-    let tmp = out.join("bin/reed-local.new");
-    std::fs::copy(&here, &tmp).with_context(|| format!("copying {} (build it first)", here.display()))?;
-    std::fs::rename(&tmp, out.join("bin/reed-local"))?;
+    // reed-exp too: a Slurm task runs `bin/reed-exp slurm-task`, the report job `report`.
+    for (from, name) in [(here.join("reed-local"), "reed-local"), (exe.clone(), "reed-exp")] {
+        // Copied beside and renamed over: a binary still running from an earlier invocation
+        // keeps its own file.
+        let tmp = out.join(format!("bin/{name}.new"));
+        std::fs::copy(&from, &tmp).with_context(|| format!("copying {} (build it first)", from.display()))?;
+        std::fs::rename(&tmp, out.join("bin").join(name))?;
+    }
     for (j, s) in all.iter().map(|j| (j, state(out, j))) {
-        if s == State::Done && !out.join(format!("{}.done", j.name)).exists() {
-            std::fs::write(out.join(format!("{}.done", j.name)), "")?;
+        if s == State::Done && !j.done_marker(out).exists() {
+            std::fs::write(j.done_marker(out), "")?;
         }
     }
     Ok(())
@@ -420,8 +242,8 @@ fn prepare(out: &Path, all: &[Job]) -> Result<()> {
 /// (a run before its first checkpoint looks fresh) nor started beside it.
 fn start_job(out: &Path, bin: &Path, job: &Job, st: State) -> Result<Option<Child>> {
     let run_dir = out.join(&job.name);
-    if let Some(pid) = run_lock::holder(&run_dir) {
-        println!("held   {}: a learner (pid {pid}) has it; another reed-exp run? left to it", job.name);
+    if let Some(h) = run_lock::holder(&run_dir) {
+        println!("held   {}: a learner ({h}) has it; another reed-exp run? left to it", job.name);
         return Ok(None);
     }
     if st == State::Fresh {
@@ -429,19 +251,11 @@ fn start_job(out: &Path, bin: &Path, job: &Job, st: State) -> Result<Option<Chil
         let _ = std::fs::remove_dir_all(&run_dir);
     }
     // Appended: a resumed run's log keeps the stopped attempt's.
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(out.join("logs").join(format!("{}.log", job.name)))?;
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(job.log(out))?;
+    // Niced: a matrix shares this host with whoever works on it.
+    let train = job.train_command(out, bin, st);
     let mut cmd = Command::new("nice");
-    cmd.args(["-n", "10"]).arg(bin).args(["train", "--preset", &job.preset, "--seed"]);
-    cmd.arg(job.seed.to_string()).args(["--name", &job.name]).arg("--runs-dir").arg(out);
-    for set in &job.sets {
-        cmd.args(["--set", set]);
-    }
-    if st == State::Resumable {
-        cmd.arg("--resume");
-    }
+    cmd.args(["-n", "10"]).arg(train.get_program()).args(train.get_args());
     let child = cmd.stdout(Stdio::null()).stderr(log).spawn().context("starting reed-local")?;
     println!("start  {}{}", job.name, if st == State::Resumable { " (resuming)" } else { "" });
     Ok(Some(child))
@@ -466,10 +280,10 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
     // Each run's state once: it is read off the disk. A run whose directory a learner holds
     // now is in flight (a `reed-exp run` elsewhere), whatever its checkpoint says.
     let runs: Vec<(&Job, State)> = all.iter().map(|j| (j, state(&m.out, j))).collect();
-    let holders: Vec<(&Job, u32)> = runs
+    let holders: Vec<(&Job, run_lock::Holder)> = runs
         .iter()
         .filter(|(_, st)| *st != State::Done)
-        .filter_map(|&(j, _)| run_lock::holder(&m.out.join(&j.name)).map(|pid| (j, pid)))
+        .filter_map(|&(j, _)| run_lock::holder(&m.out.join(&j.name)).map(|h| (j, h)))
         .collect();
     let running: Vec<&str> = holders.iter().map(|(j, _)| j.name.as_str()).collect();
     let count = |s| runs.iter().filter(|(j, st)| *st == s && !running.contains(&j.name.as_str())).count();
@@ -491,8 +305,8 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
         ),
         None => println!("  {what}: no evaluation yet"),
     };
-    for (j, pid) in &holders {
-        line(&format!("running {} (pid {pid})", j.name), j);
+    for (j, h) in &holders {
+        line(&format!("running {} ({h})", j.name), j);
     }
     for (j, _) in runs.iter().filter(|(j, st)| *st == State::Resumable && !running.contains(&j.name.as_str())) {
         line(&format!("resumable {}", j.name), j);
@@ -503,7 +317,50 @@ fn status(matrix: &Path, jobs: usize) -> Result<()> {
             None => println!("  ETA at {jobs} at a time: ? (no run of this matrix timed yet)"),
         }
     }
+    slurm::print_status(&m.out)?;
     Ok(())
+}
+
+/// `run --slurm`: the matrix's binaries copied into `<out>/bin`, its unfinished runs
+/// submitted (none while an earlier submission of it is in the queue).
+fn submit(matrix: &Path, options: SlurmOptions, preamble: Option<&Path>, dry_run: bool) -> Result<()> {
+    let m = Matrix::load(matrix)?;
+    let options = m.slurm.clone().with_flags(options, preamble)?;
+    let all = m.runs()?;
+    let out = &m.out;
+    let queued = slurm::in_queue(out)?;
+    if !queued.is_empty() {
+        bail!(
+            "{} is in the queue already ({}): `reed-exp status {}` follows it, `reed-exp cancel` stops it",
+            out.display(),
+            queued.join(", "),
+            matrix.display()
+        );
+    }
+    std::fs::create_dir_all(out.join("logs")).with_context(|| format!("creating {}", out.display()))?;
+    prepare(out, &all)?;
+    let left: Vec<&Job> = all.iter().filter(|j| state(out, j) != State::Done).collect();
+    if left.is_empty() {
+        println!("reed-exp: all {} runs in {} finished; nothing to submit", all.len(), out.display());
+        return report(out);
+    }
+    let Some(sub) = slurm::submit(out, &left, &options, dry_run)? else { return Ok(()) };
+    println!(
+        "reed-exp: submitted {} of {} runs in {} as array job {} (tasks 0-{}), the report as job {} after it",
+        left.len(),
+        all.len(),
+        out.display(),
+        sub.jobs.array,
+        left.len() - 1,
+        sub.jobs.report
+    );
+    println!("  follow it: reed-exp status {0}; stop it: reed-exp cancel {0}", matrix.display());
+    Ok(())
+}
+
+/// The runs directory a `report` argument names: a matrix file's `out`, or a directory.
+fn runs_dir(target: &Path) -> Result<PathBuf> {
+    if target.is_dir() { Ok(target.to_path_buf()) } else { Ok(Matrix::load(target)?.out) }
 }
 
 fn main() -> std::process::ExitCode {
@@ -513,9 +370,44 @@ fn main() -> std::process::ExitCode {
 fn try_main() -> Result<()> {
     reed_common::end_quietly_when_stdout_closes();
     match Cli::parse().command {
-        Cmd::Run { matrix, jobs, dry_run, progress_every } => {
-            run(&matrix, jobs, dry_run, Duration::from_secs(progress_every))
+        Cmd::Run { matrix, jobs, dry_run, progress_every, slurm, slurm_options, preamble } => {
+            if slurm {
+                submit(&matrix, slurm_options, preamble.as_deref(), dry_run)
+            } else {
+                let o = &slurm_options;
+                let set = [&o.partition, &o.time, &o.mem, &o.account, &o.qos].iter().any(|v| v.is_some())
+                    || o.cpus_per_task.is_some()
+                    || o.max_running.is_some()
+                    || o.warning_s.is_some()
+                    || !o.sbatch.is_empty()
+                    || preamble.is_some();
+                if set {
+                    bail!("the Slurm options (--partition, --time, ...) go with --slurm");
+                }
+                run(&matrix, jobs, dry_run, Duration::from_secs(progress_every))
+            }
         }
         Cmd::Status { matrix, jobs } => status(&matrix, jobs),
+        Cmd::Cancel { matrix } => {
+            let out = Matrix::load(&matrix)?.out;
+            let ids = slurm::cancel(&out)?;
+            if ids.is_empty() {
+                println!("reed-exp: nothing of {} is in the queue", out.display());
+            } else {
+                println!(
+                    "reed-exp: cancelled {} (running runs write their checkpoint on Slurm's SIGTERM; `reed-exp run --slurm` goes on from them)",
+                    ids.join(", ")
+                );
+            }
+            Ok(())
+        }
+        Cmd::Report { matrix } => report(&runs_dir(&matrix)?),
+        Cmd::SlurmTask { submission, index } => {
+            let code = slurm::task(&submission, index)?;
+            if code != 0 {
+                std::process::exit(code);
+            }
+            Ok(())
+        }
     }
 }
