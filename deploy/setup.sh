@@ -19,6 +19,8 @@
 #                                     and `reed-actor export --onnx` models (their tests)
 #   deploy/setup.sh --gym             also a venv with eclipse-zenoh, numpy and Gymnasium with
 #                                     MuJoCo: examples/gym_actor.py and its test
+#   deploy/setup.sh --slurm           also Debian's slurm-wlm and munge (22.05): the tests'
+#                                     one-node Slurm cluster (apt-get, needs root)
 set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
@@ -35,7 +37,7 @@ GYMNASIUM_VERSION=1.4.0
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tp="$root/third_party"
 python=${PYTHON:-python3}
-want_anchors=0 want_browser=0 want_tensorboard=0 want_python_client=0 want_onnx=0 want_gym=0 actor_only=0
+want_anchors=0 want_browser=0 want_tensorboard=0 want_python_client=0 want_onnx=0 want_gym=0 want_slurm=0 actor_only=0
 for arg in "$@"; do
   case "$arg" in
     --actor) actor_only=1 ;;
@@ -45,7 +47,8 @@ for arg in "$@"; do
     --python-client) want_python_client=1 ;;
     --onnx) want_onnx=1 ;;
     --gym) want_gym=1 ;;
-    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+    --slurm) want_slurm=1 ;;
+    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
     *) echo "setup.sh: unknown argument '$arg'" >&2; exit 2 ;;
   esac
 done
@@ -197,6 +200,16 @@ if [ "$want_gym" = 1 ]; then
   venv "$tp/gym-venv" "gym$GYMNASIUM_VERSION-mj$MUJOCO_VERSION-z$ZENOH_VERSION-np$NUMPY_VERSION" \
     "eclipse-zenoh==$ZENOH_VERSION" "numpy==$NUMPY_VERSION" "gymnasium[mujoco]==$GYMNASIUM_VERSION" \
     "mujoco==$MUJOCO_VERSION"
+fi
+
+# 6b. Optional: Slurm's daemons and commands, and munge, for tests/tests/slurm.rs (which
+#     configures and starts a one-node cluster of its own; nothing here starts a daemon).
+if [ "$want_slurm" = 1 ] && ! { [ -x /usr/sbin/slurmctld ] && [ -x /usr/sbin/slurmd ] && [ -x /usr/sbin/munged ]; }; then
+  say "installing Debian's slurm-wlm and munge (the Slurm tests' one-node cluster)"
+  sudo=""
+  [ "$(id -u)" = 0 ] || sudo="sudo"
+  $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq >&2
+  $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends slurm-wlm munge >&2
 fi
 
 # 7. Optional: a headless browser for the labelling page's tests (Debian's packages).

@@ -4,7 +4,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
-deploy/setup.sh --browser --tensorboard --python-client --onnx --gym
+deploy/setup.sh --browser --tensorboard --python-client --onnx --gym --slurm
 cargo build --workspace --all-targets --locked
 # Every fuzz target (wire messages, configs, label logs, checkpoints, the page's JSON) runs
 # this many seconds; a failure prints the REED_FUZZ_SEED that replays it.

@@ -5,6 +5,7 @@
 #![forbid(unsafe_code)]
 
 pub mod browser;
+pub mod slurm;
 
 use reed_common::runlog::{MetricsLine, files, parse_labels};
 use std::path::{Path, PathBuf};
