@@ -31,8 +31,19 @@ pub const STALE: Duration = Duration::from_secs(60);
 #[derive(Debug)]
 pub struct RunLock {
     _file: File,
-    /// Dropped with the lock: the heartbeat thread ends.
-    _heartbeat: mpsc::Sender<()>,
+    /// The heartbeat thread, and the sender whose drop ends it.
+    heartbeat: Option<(mpsc::Sender<()>, std::thread::JoinHandle<()>)>,
+}
+
+impl Drop for RunLock {
+    /// The heartbeat ends before the lock is let go: a lock taken again at once by this
+    /// process (`--force` clears a run, then trains in it) never sees it beating.
+    fn drop(&mut self) {
+        if let Some((stop, thread)) = self.heartbeat.take() {
+            drop(stop);
+            let _ = thread.join();
+        }
+    }
 }
 
 /// Who holds a run directory: a process on this host or on another.
@@ -137,9 +148,11 @@ impl RunLock {
         file.seek(std::io::SeekFrom::Start(0)).map_err(err)?;
         file.write_all(format!("{} {me}\n", std::process::id()).as_bytes()).map_err(err)?;
         file.sync_all().map_err(err)?;
-        let beat = file.try_clone().map_err(err)?;
+        // Its own open of the file, not a duplicate of the locked descriptor: a `flock` is
+        // let go only when every descriptor of its open file is closed.
+        let beat = std::fs::OpenOptions::new().write(true).open(&path).map_err(err)?;
         let (stop, stopped) = mpsc::channel::<()>();
-        std::thread::Builder::new()
+        let thread = std::thread::Builder::new()
             .name("run-lock-heartbeat".into())
             .spawn(move || {
                 // Until the lock is dropped (the sender goes: `Disconnected`).
@@ -150,7 +163,7 @@ impl RunLock {
                 }
             })
             .map_err(err)?;
-        Ok(RunLock { _file: file, _heartbeat: stop })
+        Ok(RunLock { _file: file, heartbeat: Some((stop, thread)) })
     }
 }
 

@@ -138,3 +138,53 @@ fn a_fresh_run_over_a_finished_one_is_refused_unless_forced() {
     assert_eq!(starts, 1, "one run's metrics");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// SIGTERM (Slurm's, at a requeue or before a time limit) stops a run where it is, resumably:
+/// it writes its checkpoint at that step and exits 3; `--resume` finishes it with every
+/// evaluation once and exactly its label budget, and it is the same run as one told
+/// `--stop-at` that step (`scripts/same_run.py`).
+#[test]
+fn sigterm_checkpoints_where_the_run_is_and_it_resumes_as_a_stop_at_that_step_does() {
+    let (dir, run, args) = point_mass_run("sigterm");
+    let mut child = Command::new(BIN).args(&args).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let end = Instant::now() + Duration::from_secs(120);
+    while !run.join("checkpoint/state.bin").exists() {
+        assert!(Instant::now() < end && child.try_wait().unwrap().is_none(), "the run ended before SIGTERM");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    let line = stderr.lines().find(|l| l.contains("stopped at step")).unwrap_or_else(|| panic!("{stderr}"));
+    assert!(line.contains("(a signal asked): its checkpoint is written"), "{line}");
+    let step: u64 = line.split("stopped at step ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+    assert!((1000..3000).contains(&step), "stopped mid-run: {line}");
+    let resumed = Command::new(BIN).args(&args).arg("--resume").output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let metrics = lines(&run.join("metrics.jsonl"));
+    let evals: Vec<u64> = metrics.iter().filter(|v| v["kind"] == "eval").map(|v| v["step"].as_u64().unwrap()).collect();
+    assert_eq!(evals, [1000, 2000, 3000], "every evaluation once");
+    let resume: Vec<u64> =
+        metrics.iter().filter(|v| v["kind"] == "resume").map(|v| v["step"].as_u64().unwrap()).collect();
+    assert_eq!(resume, [step], "resumed at the step it stopped");
+    assert_eq!(labelled(&run), 25, "exactly the budget");
+
+    // The same run, stopped at that step by --stop-at.
+    let twin_dir = dir.join("twin");
+    let mut twin_args = args.clone();
+    let at = twin_args.iter().position(|a| a == "--runs-dir").unwrap() + 1;
+    twin_args[at] = twin_dir.display().to_string();
+    let stopped = Command::new(BIN).args(&twin_args).args(["--stop-at", &step.to_string()]).output().unwrap();
+    assert_eq!(stopped.status.code(), Some(3), "{}", String::from_utf8_lossy(&stopped.stderr));
+    let resumed = Command::new(BIN).args(&twin_args).arg("--resume").output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let same = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/same_run.py"))
+        .arg(&run)
+        .arg(twin_dir.join("r"))
+        .output()
+        .unwrap();
+    assert!(same.status.success(), "{}", String::from_utf8_lossy(&same.stdout));
+    std::fs::remove_dir_all(&dir).ok();
+}

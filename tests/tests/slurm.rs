@@ -65,6 +65,10 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
         let o = c.command(&exp_str).args(args).output().unwrap();
         (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
     };
+    // A dry run shows the scripts and submits nothing.
+    let (ok, text) = run(&["run", &ms, "--slurm", "--dry-run"]);
+    assert!(ok && text.contains("#SBATCH --array=0-3%2") && text.contains("task 3: tiny-cheetah-run-pebble"), "{text}");
+    assert!(c.queue().is_empty() && !out.join("slurm/sub-1").exists(), "a dry run submitted: {text}");
     let (ok, text) = run(&["run", &ms, "--slurm", "--cpus-per-task", "1"]);
     transcript(&format!("reed-exp run {ms} --slurm --cpus-per-task 1"), &text);
     assert!(ok && text.contains("submitted 4 of 4 runs"), "{text}");
@@ -141,6 +145,10 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
         assert!(attempts.contains("\"code\":3,\"stopped\":true"), "{attempts}");
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let (ok, text) = run(&["report", &ms]);
+    assert!(ok && text.contains("| cheetah-run | 50 | oracle |"), "{text}");
+    let (ok, text) = run(&["cancel", &ms]);
+    assert!(ok && text.contains("is in the queue"), "nothing left to cancel: {text}");
     transcript("report.md (the report job's)", &report.lines().take(6).collect::<Vec<_>>().join("\n"));
 
     // The same matrix on this host, the same two runs stopped at the same steps.

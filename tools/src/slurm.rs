@@ -102,13 +102,7 @@ impl SlurmOptions {
             }
             Ok(())
         };
-        for (what, v) in [
-            ("partition", &self.partition),
-            ("time", &self.time),
-            ("mem", &self.mem),
-            ("account", &self.account),
-            ("qos", &self.qos),
-        ] {
+        for (what, v) in self.named() {
             if let Some(v) = v {
                 plain(what, v)?;
             }
@@ -127,17 +121,31 @@ impl SlurmOptions {
         Ok(())
     }
 
-    /// The `#SBATCH` options every job of a submission shares.
-    fn directives(&self) -> Vec<String> {
-        let mut d = vec![format!("--cpus-per-task={}", self.cpus_per_task.unwrap_or(1))];
-        let named = [
+    /// The options that are `sbatch`'s own of the same name, with their values.
+    fn named(&self) -> [(&'static str, &Option<String>); 5] {
+        [
             ("partition", &self.partition),
             ("time", &self.time),
             ("mem", &self.mem),
             ("account", &self.account),
             ("qos", &self.qos),
-        ];
-        d.extend(named.iter().filter_map(|(k, v)| v.as_ref().map(|v| format!("--{k}={v}"))));
+        ]
+    }
+
+    /// Whether no option is set (a local `run` refuses Slurm's flags).
+    pub fn is_empty(&self) -> bool {
+        self.named().iter().all(|(_, v)| v.is_none())
+            && self.cpus_per_task.is_none()
+            && self.max_running.is_none()
+            && self.warning_s.is_none()
+            && self.sbatch.is_empty()
+            && self.preamble.is_none()
+    }
+
+    /// The `#SBATCH` options every job of a submission shares.
+    fn directives(&self) -> Vec<String> {
+        let mut d = vec![format!("--cpus-per-task={}", self.cpus_per_task.unwrap_or(1))];
+        d.extend(self.named().iter().filter_map(|(k, v)| v.as_ref().map(|v| format!("--{k}={v}"))));
         d.extend(self.sbatch.iter().cloned());
         d
     }

@@ -86,7 +86,7 @@ enum Cmd {
         #[arg(long)]
         slurm: bool,
         #[command(flatten)]
-        slurm_options: SlurmOptions,
+        slurm_options: Box<SlurmOptions>,
         /// With --slurm: a file of shell lines run before each task (modules, env).
         #[arg(long, value_name = "FILE")]
         preamble: Option<PathBuf>,
@@ -372,16 +372,9 @@ fn try_main() -> Result<()> {
     match Cli::parse().command {
         Cmd::Run { matrix, jobs, dry_run, progress_every, slurm, slurm_options, preamble } => {
             if slurm {
-                submit(&matrix, slurm_options, preamble.as_deref(), dry_run)
+                submit(&matrix, *slurm_options, preamble.as_deref(), dry_run)
             } else {
-                let o = &slurm_options;
-                let set = [&o.partition, &o.time, &o.mem, &o.account, &o.qos].iter().any(|v| v.is_some())
-                    || o.cpus_per_task.is_some()
-                    || o.max_running.is_some()
-                    || o.warning_s.is_some()
-                    || !o.sbatch.is_empty()
-                    || preamble.is_some();
-                if set {
+                if !slurm_options.is_empty() || preamble.is_some() {
                     bail!("the Slurm options (--partition, --time, ...) go with --slurm");
                 }
                 run(&matrix, jobs, dry_run, Duration::from_secs(progress_every))
