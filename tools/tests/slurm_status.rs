@@ -68,7 +68,9 @@ fn status_names_each_runs_end_from_its_attempt_records() {
     record(names[3], &[start("41_3"), "{\"event\":\"end\",\"jo".into()]);
     let o = Command::new(env!("CARGO_BIN_EXE_reed-exp"))
         .args(["status", matrix.to_str().unwrap()])
-        .env("SLURM_CONF", dir.join("no-such-slurm.conf"))
+        // No cluster's configuration (a SLURM_CONF naming a missing file would make squeue
+        // retry for 60 s before it fails).
+        .env_remove("SLURM_CONF")
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
