@@ -45,10 +45,11 @@ pub enum LocalError {
 }
 
 /// When a SAC run stops before its end, resumably: at a step (`reed-local train --stop-at`),
-/// or when a signal asks (SIGTERM from Slurm before a time limit or at a requeue). It stops
-/// at the first step that is not an evaluation's still to run, there writes its checkpoint,
-/// and returns [`LocalError::Stopped`]. (A checkpoint at an evaluation step follows that
-/// evaluation: [`LearnerCore::evaluated_here`] on resume relies on it.)
+/// or when a signal asks (SIGTERM from Slurm before a time limit or at a requeue). It writes
+/// its checkpoint where a run's checkpoints always are, before the step's round and update,
+/// and returns [`LocalError::Stopped`]; at an evaluation step, after that evaluation, as the
+/// periodic checkpoints are ([`LearnerCore::evaluated_here`] on resume relies on it). So a
+/// run stopped at step S and resumed is the run resumed from a periodic checkpoint at S.
 #[derive(Debug, Clone)]
 pub struct Stop {
     pub at_step: Option<u64>,
@@ -184,16 +185,13 @@ pub fn train_from(
     }
     let mut run = SacRun::open(cfg, out_dir, resuming, progress)?;
     while !run.core.done() {
+        // (At an evaluation step, `before_step` stops after the evaluation.)
         if let Some(why) = stop.due(run.core.step()).filter(|_| !run.core.evaluation_due()) {
-            // Between steps, before this step's round and update: a resume makes them.
-            let t0 = Instant::now();
-            run.core.checkpoint(out_dir)?;
-            run.core.profile.add(Phase::Checkpoint, t0.elapsed());
-            return Err(LocalError::Stopped { step: run.core.step(), why });
+            return Err(stop_here(&mut run.core, out_dir, why));
         }
         // The action first: the update `before_step` runs changes the actor.
         run.act();
-        run.before_step()?;
+        run.before_step(stop)?;
         run.env_step()?;
     }
     let e = run.evaluate()?;
@@ -300,7 +298,7 @@ impl<'a> SacRun<'a> {
     /// The core's order before the step: an evaluation here (then a checkpoint, at most every
     /// [`CHECKPOINT_EVERY`]: a paper-scale replay buffer is hundreds of MB to write), a round
     /// answered by the scripted teacher, the update.
-    fn before_step(&mut self) -> Result<(), LocalError> {
+    fn before_step(&mut self, stop: &Stop) -> Result<(), LocalError> {
         let (cfg, out_dir, progress) = (self.cfg, self.out_dir, self.progress);
         let (eval_env, evals, teacher, last_checkpoint, last_evaluation_s) = (
             &mut self.eval_env,
@@ -316,6 +314,9 @@ impl<'a> SacRun<'a> {
                     let e = timed_evaluation(core, eval_env.as_mut(), cfg.num_eval_episodes, announce)?;
                     core.record_eval(step, e.mean_return, e.success_rate)?;
                     evals.push((step, e.mean_return));
+                    if let Some(why) = stop.due(step) {
+                        return Err(stop_here(core, out_dir, why));
+                    }
                     if last_checkpoint.is_none_or(|t| t.elapsed() >= CHECKPOINT_EVERY) {
                         let t0 = Instant::now();
                         core.checkpoint(out_dir)?;
@@ -367,6 +368,17 @@ impl<'a> SacRun<'a> {
         self.qpos.extend(self.env.physics_state().qpos.iter().map(|&x| x as f32));
         Ok(())
     }
+}
+
+/// [`Stop`]'s end of a run: its checkpoint, timed; the error that says so (or the
+/// checkpoint's own).
+fn stop_here(core: &mut LearnerCore, out_dir: &Path, why: &'static str) -> LocalError {
+    let t0 = Instant::now();
+    if let Err(e) = core.checkpoint(out_dir) {
+        return e.into();
+    }
+    core.profile.add(Phase::Checkpoint, t0.elapsed());
+    LocalError::Stopped { step: core.step(), why }
 }
 
 /// An evaluation expected to take this long (as the last one did) is announced when it

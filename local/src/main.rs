@@ -31,8 +31,8 @@ enum Cli {
         /// labels go); without it a fresh run into an existing run's directory is refused.
         #[arg(long, conflicts_with = "resume")]
         force: bool,
-        /// Stop at this step (the first after it that is not an evaluation's), with a
-        /// checkpoint that `--resume` goes on from; exit code 3. SIGTERM and Ctrl-C stop a
+        /// Stop at this step (after its evaluation, if it has one), with a checkpoint that
+        /// `--resume` goes on from; exit code 3. SIGTERM and Ctrl-C stop a
         /// SAC run the same way wherever it is (a second one ends it at once).
         #[arg(long, value_name = "STEP")]
         stop_at: Option<u64>,

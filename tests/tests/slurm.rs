@@ -22,9 +22,9 @@ use reed_tests::{bin, root, wait_until};
 const SAC: [&str; 2] = ["tiny-cheetah-run-sac-s0", "tiny-cheetah-run-sac-s1"];
 const PEBBLE: [&str; 2] = ["tiny-cheetah-run-pebble-50-oracle-s0", "tiny-cheetah-run-pebble-50-oracle-s1"];
 
-fn matrix(path: &Path, out: &Path) {
+fn matrix(path: &Path, out: &Path, seeds: u32) {
     let text = format!(
-        "out = {:?}\nscale = \"tiny\"\ntasks = [\"cheetah-run\"]\nmethods = [\"pebble\"]\nfeedback = [50]\nseeds = 2\n\n\
+        "out = {:?}\nscale = \"tiny\"\ntasks = [\"cheetah-run\"]\nmethods = [\"pebble\"]\nfeedback = [50]\nseeds = {seeds}\n\n\
          [slurm]\ntime = \"30\"\nmax_running = 2\nsbatch = [\"--comment=reed-test\"]\n\
          preamble = \"echo \\\"preamble on $(hostname)\\\"\"\n",
         out.display().to_string()
@@ -57,7 +57,7 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
     let _one = ONE_CLUSTER.lock().unwrap_or_else(|e| e.into_inner());
     let c = SlurmCluster::start("slurm-matrix");
     let (out, m) = (c.dir.join("runs"), c.dir.join("m.toml"));
-    matrix(&m, &out);
+    matrix(&m, &out, 2);
     let exp = bin("reed-exp");
     let exp_str = exp.display().to_string();
     let ms = m.display().to_string();
@@ -100,7 +100,7 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
         if !requeued && ckpt(PEBBLE[0]) {
             let (ok, text) = run(&["status", &ms]);
             transcript("reed-exp status (PEBBLE s0 past its first checkpoint)", &text);
-            assert!(ok && text.contains(&format!("{}: running on {}", PEBBLE[0], c.node)), "{text}");
+            assert!(ok && text.contains(&format!("{}: running on {}", PEBBLE[0], c.nodes[0])), "{text}");
             c.run("scontrol", &["requeue", &format!("{array}_2")]);
             transcript(&format!("scontrol requeue {array}_2"), "");
             requeued = true;
@@ -136,8 +136,8 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
         let task = std::fs::read_to_string(out.join("logs").join(format!("slurm-{array}_{}.out", i + 2))).unwrap();
         transcript(&format!("{r}: its task's output"), &task);
         transcript(&format!("{r}: its log's stop"), stop);
-        assert!(task.contains(&format!("preamble on {}", c.node)), "{task}");
-        assert!(task.contains(&format!("{r}: resuming on {} ({array}_{}, restart 1)", c.node, i + 2)), "{task}");
+        assert!(task.contains(&format!("preamble on {}", c.nodes[0])), "{task}");
+        assert!(task.contains(&format!("{r}: resuming on {} ({array}_{}, restart 1)", c.nodes[0], i + 2)), "{task}");
         let self_requeued = task.contains("checkpointed before the time limit; requeued");
         assert_eq!(self_requeued, i == 1, "only the time-limited task requeues itself: {task}");
         let attempts = std::fs::read_to_string(out.join("slurm/runs").join(format!("{r}.jsonl"))).unwrap();
@@ -152,10 +152,17 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
     transcript("report.md (the report job's)", &report.lines().take(6).collect::<Vec<_>>().join("\n"));
 
     // The same matrix on this host, the same two runs stopped at the same steps.
+    same_as_local(&c, &out, &report, 2, &PEBBLE);
+}
+
+/// The matrix of `seeds` run on this host into `<cluster>/local`, each of `stopped` stopped
+/// (`--stop-at`) where the cluster's run resumed: every run is the cluster's
+/// (`scripts/same_run.py`), and the report is the cluster's `report`.
+fn same_as_local(c: &SlurmCluster, out: &Path, report: &str, seeds: u32, stopped: &[&str]) {
     let local = c.dir.join("local");
     let lm = c.dir.join("local.toml");
-    matrix(&lm, &local);
-    for r in PEBBLE {
+    matrix(&lm, &local, seeds);
+    for r in stopped {
         let at = resumed_at(&out.join(r));
         let seed = &r[r.len() - 1..];
         let o = Command::new(bin("reed-local"))
@@ -167,10 +174,13 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
             .unwrap();
         assert_eq!(o.status.code(), Some(3), "stopped resumably: {}", String::from_utf8_lossy(&o.stderr));
     }
-    let o = Command::new(&exp).args(["run", &lm.display().to_string(), "--jobs", "2"]).output().unwrap();
+    let o = Command::new(bin("reed-exp")).args(["run", &lm.display().to_string(), "--jobs", "2"]).output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success() && text.contains("4 runs in") && text.contains("2 to resume, 2 to start"), "{text}");
-    for r in SAC.iter().chain(&PEBBLE) {
+    let runs = 2 * seeds as usize;
+    let plan = format!("{runs} runs in");
+    let resumed = format!("{} to resume, {} to start", stopped.len(), runs - stopped.len());
+    assert!(o.status.success() && text.contains(&plan) && text.contains(&resumed), "{text}");
+    for r in SAC[..seeds as usize].iter().chain(&PEBBLE[..seeds as usize]) {
         let same = Command::new("python3")
             .arg(root().join("scripts/same_run.py"))
             .arg(out.join(r))
@@ -191,8 +201,60 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
         };
         t.lines().skip(1).map(untimed).collect::<Vec<_>>().join("\n")
     };
-    assert_eq!(body(&report), body(&local_report), "the Slurm matrix's report and the local one's");
+    assert_eq!(body(report), body(&local_report), "the Slurm matrix's report and the local one's");
     transcript("the report", "the Slurm matrix's report.md and the local matrix's are the same");
+}
+
+/// Two nodes (network and UTS namespaces, `sim.sh`). The node running PEBBLE dies with
+/// everything on it: Slurm requeues the task onto the other node, whose task finds the run
+/// locked by the dead node (its lock file names it and was touched seconds ago), waits for
+/// that lock to go stale, and resumes from the run's last checkpoint, taking the lock over.
+#[test]
+fn a_run_whose_node_dies_resumes_on_another_node_taking_its_lock_over() {
+    let _one = ONE_CLUSTER.lock().unwrap_or_else(|e| e.into_inner());
+    let c = SlurmCluster::start_nodes("slurm-nodes", 2);
+    let (out, m) = (c.dir.join("runs"), c.dir.join("m.toml"));
+    matrix(&m, &out, 1);
+    let ms = m.display().to_string();
+    let exp = bin("reed-exp").display().to_string();
+    let run = |args: &[&str]| {
+        let o = c.command(&exp).args(args).output().unwrap();
+        (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
+    };
+    let (ok, text) = run(&["run", &ms, "--slurm"]);
+    transcript(&format!("reed-exp run {ms} --slurm (nodes {})", c.nodes.join(", ")), &text);
+    assert!(ok && text.contains("submitted 2 of 2 runs"), "{text}");
+    let jobs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("slurm/sub-1/jobs.json")).unwrap()).unwrap();
+    let task = format!("{}_1", jobs["array"].as_str().unwrap());
+    let pebble = out.join(PEBBLE[0]);
+    wait_until("PEBBLE's first checkpoint", Duration::from_secs(300), || pebble.join("checkpoint/state.bin").exists());
+    let line = c.queue().into_iter().find(|l| l.starts_with(&format!("{task}|RUNNING|"))).expect("PEBBLE running");
+    let dead = line.split('|').nth(2).unwrap().to_string();
+    let other = c.nodes.iter().find(|n| **n != dead).unwrap().clone();
+    c.kill_node(&dead);
+    transcript(&format!("{dead} dies (every process on it SIGKILLed), PEBBLE's task {task} on it"), "");
+    let lock = std::fs::read_to_string(pebble.join("lock")).unwrap();
+    assert!(lock.trim().ends_with(&format!(" {dead}")), "the lock names the dead node: {lock}");
+    c.release(&task);
+    wait_until("the matrix and its report job done", Duration::from_secs(600), || {
+        out.join("report.md").exists() && c.queue().is_empty()
+    });
+    let (ok, text) = run(&["status", &ms]);
+    transcript("reed-exp status (the end)", &text);
+    assert!(ok && text.contains(&format!("  {}: finished, attempt 2\n", PEBBLE[0])), "{text}");
+    let task_out = std::fs::read_to_string(out.join("logs").join(format!("slurm-{task}.out"))).unwrap();
+    transcript(&format!("{task}'s output"), &task_out);
+    assert!(task_out.contains(&format!("starting on {dead}")), "{task_out}");
+    assert!(task_out.contains(&format!(" on {dead}; waiting for its lock to go stale")), "{task_out}");
+    assert!(task_out.contains(&format!("resuming on {other} ({task}, restart 1)")), "{task_out}");
+    let log = std::fs::read_to_string(out.join("logs").join(format!("{}.log", PEBBLE[0]))).unwrap();
+    let took = log.lines().find(|l| l.contains("taking over")).unwrap_or_else(|| panic!("no takeover: {log}"));
+    transcript("the run's log", took);
+    assert!(took.contains(&format!("on {dead}, has not touched it for")), "{took}");
+    assert_eq!(resumed_at(&pebble), 1000, "from its last checkpoint, the first evaluation's");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    same_as_local(&c, &out, &report, 1, &[PEBBLE[0]]);
 }
 
 #[test]
@@ -225,4 +287,49 @@ fn a_distributed_run_has_its_actors_placed_by_srun() {
     }
     let labels = std::fs::read_to_string(run.join("labels.log")).unwrap();
     assert_eq!(labels.lines().count(), 50, "the label budget, from the teacher the job started");
+}
+
+/// `reed-exp cancel` mid-run: the running PEBBLE run takes Slurm's SIGTERM, writes its
+/// checkpoint and stops resumably (status says so); `run --slurm` again submits what is left,
+/// as a second submission, and the run goes on from its checkpoint.
+#[test]
+fn a_cancelled_matrix_is_submitted_again_and_goes_on_from_its_checkpoints() {
+    let _one = ONE_CLUSTER.lock().unwrap_or_else(|e| e.into_inner());
+    let c = SlurmCluster::start("slurm-cancel");
+    let (out, m) = (c.dir.join("runs"), c.dir.join("m.toml"));
+    matrix(&m, &out, 1);
+    let ms = m.display().to_string();
+    let exp = bin("reed-exp").display().to_string();
+    let run = |args: &[&str]| {
+        let o = c.command(&exp).args(args).output().unwrap();
+        (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
+    };
+    let (ok, text) = run(&["run", &ms, "--slurm"]);
+    assert!(ok && text.contains("submitted 2 of 2 runs"), "{text}");
+    let pebble = out.join(PEBBLE[0]);
+    wait_until("PEBBLE's first checkpoint", Duration::from_secs(300), || pebble.join("checkpoint/state.bin").exists());
+    let (ok, text) = run(&["cancel", &ms]);
+    transcript(&format!("reed-exp cancel {ms}"), &text);
+    assert!(ok && text.contains("reed-exp: cancelled 1, 2"), "{text}");
+    wait_until("the queue empty", Duration::from_secs(120), || c.queue().is_empty());
+    let (ok, text) = run(&["status", &ms]);
+    transcript("reed-exp status (cancelled)", &text);
+    assert!(ok && text.contains(&format!("  {}: stopped resumably (its checkpoint written) on", PEBBLE[0])), "{text}");
+    assert!(text.contains("report job 2: not in the queue, no report written"), "{text}");
+    // What is left goes in a second submission (the baseline too, unless it had finished).
+    let left = [SAC[0], PEBBLE[0]].iter().filter(|r| !out.join(format!("{r}.done")).exists()).count();
+    let (ok, text) = run(&["run", &ms, "--slurm"]);
+    transcript(&format!("reed-exp run {ms} --slurm (again)"), &text);
+    let submitted = format!("submitted {left} of 2 runs");
+    assert!(ok && text.contains(&submitted) && out.join("slurm/sub-2/jobs.json").exists(), "{text}");
+    wait_until("the second submission done", Duration::from_secs(300), || {
+        out.join("report.md").exists() && c.queue().is_empty()
+    });
+    let (ok, text) = run(&["status", &ms]);
+    transcript("reed-exp status (the end)", &text);
+    assert!(ok && text.contains("2 runs: 2 finished"), "{text}");
+    assert!(text.contains(&format!("  {}: resubmitted later", PEBBLE[0])), "the first submission's view: {text}");
+    assert!(text.contains("report job 2: ended; a later submission reports"), "{text}");
+    assert!(text.contains(&format!("  {}: finished, attempt 2", PEBBLE[0])), "{text}");
+    assert!(resumed_at(&pebble) >= 1000, "went on from its checkpoint");
 }

@@ -378,7 +378,8 @@ pub fn task(sub: &Path, index: usize) -> Result<i32> {
     let job = tasks.get(index).with_context(|| format!("{}: no task {index} (of {})", sub.display(), tasks.len()))?;
     let env = |k: &str| std::env::var(k).unwrap_or_default();
     let job_id = format!("{}_{}", env("SLURM_ARRAY_JOB_ID"), env("SLURM_ARRAY_TASK_ID"));
-    let node = run_lock::this_host();
+    // Slurm's name for the node (a run lock names the kernel's hostname, which is usually it).
+    let node = std::env::var("SLURMD_NODENAME").unwrap_or_else(|_| run_lock::this_host());
     let restart: u32 = env("SLURM_RESTART_COUNT").parse().unwrap_or(0);
     // Installed before anything takes time: a signal from now on is seen.
     let (term, warned) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
@@ -504,7 +505,7 @@ pub fn print_status(out: &Path) -> Result<bool> {
         }
     };
     let mut live = false;
-    for s in &subs {
+    for (k, s) in subs.iter().enumerate() {
         println!(
             "slurm submission {} (array {}, {} runs; report job {}):",
             s.dir.display(),
@@ -556,6 +557,7 @@ pub fn print_status(out: &Path) -> Result<bool> {
                 live = true;
                 println!("  report job {}: {} ({})", s.jobs.report, e.state.to_lowercase(), e.reason);
             }
+            None if k + 1 < subs.len() => println!("  report job {}: ended; a later submission reports", s.jobs.report),
             None if out.join("report.md").exists() => {
                 println!("  report job {}: done ({})", s.jobs.report, out.join("report.md").display())
             }
