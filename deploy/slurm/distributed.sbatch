@@ -12,6 +12,8 @@
 #   REED_RUNS   the runs directory (default: $SLURM_SUBMIT_DIR/runs)
 #   REED_PORT   the learner's TCP port (default: 20000 + the job id mod 20000, so two jobs on
 #               one node do not collide)
+#   REED_LEARNER_HOST  the name or address the actors reach the learner's node by (default: its
+#               hostname; give an address where node names do not resolve)
 #   REED_ENVS   environments each actor steps (default: its task's CPUs, else 1)
 #   REED_SEED   the run's seed (default 0)
 #SBATCH --job-name=reed-distributed
@@ -27,7 +29,7 @@ seed=${REED_SEED:-0}
 port=${REED_PORT:-$((20000 + ${SLURM_JOB_ID:-0} % 20000))}
 envs=${REED_ENVS:-${SLURM_CPUS_PER_TASK:-1}}
 ntasks=${SLURM_NTASKS:?run this under sbatch (or salloc): SLURM_NTASKS is not set}
-host=$(hostname)
+host=${REED_LEARNER_HOST:-$(hostname)}
 for b in reed-learner reed-teacher reed-actor; do
   [ -x "$bin/$b" ] || { echo "distributed.sbatch: $bin/$b is missing (cargo build --release; or set REED_BIN)" >&2; exit 1; }
 done
@@ -59,6 +61,7 @@ fi
 # One actor a task, wherever Slurm places it; the task's rank is its id. `--overlap`: the
 # batch step's learner keeps running on the first node's share.
 srun --overlap --kill-on-bad-exit=0 --ntasks="$ntasks" bash -c '
+  echo "distributed.sbatch: actor a$SLURM_PROCID on $(hostname)"
   exec "$0" run --run "$1" --id "a$SLURM_PROCID" --envs "$2" --seed $(( $3 * 1000 + 100 * SLURM_PROCID )) \
     --connect "$4" "--zenoh-config=$5/zenoh/actor-a$SLURM_PROCID.json5" 2>"$5/logs/actor-$SLURM_PROCID.log"
 ' "$bin/reed-actor" "$name" "$envs" "$seed" "$endpoint" "$run_dir" &

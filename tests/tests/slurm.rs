@@ -9,8 +9,9 @@
 //! runs stopped at the same steps (`reed-local --stop-at`), and every run is the same run
 //! (`scripts/same_run.py`). The transcript prints (`--nocapture`).
 //!
-//! And a distributed run placed by Slurm: `deploy/slurm/distributed.sbatch`, the learner and
-//! teacher in the batch step, two actors by `srun`, as docs/cluster.md shows it.
+//! And a distributed run placed by Slurm on two nodes: `deploy/slurm/distributed.sbatch`, the
+//! learner and teacher in the batch step, an actor on each node by `srun`, as
+//! docs/cluster.md shows it.
 
 use std::path::Path;
 use std::process::Command;
@@ -258,27 +259,33 @@ fn a_run_whose_node_dies_resumes_on_another_node_taking_its_lock_over() {
 }
 
 #[test]
-fn a_distributed_run_has_its_actors_placed_by_srun() {
+fn a_distributed_run_has_its_actors_placed_by_srun_on_two_nodes() {
     let _one = ONE_CLUSTER.lock().unwrap_or_else(|e| e.into_inner());
-    let c = SlurmCluster::start("slurm-distributed");
+    let c = SlurmCluster::start_nodes("slurm-distributed", 2);
     let runs = c.dir.join("runs");
     let bins = bin("reed-learner").parent().unwrap().to_path_buf();
     // As docs/cluster.md has it, from the repository's root.
     let o = c
         .command("sbatch")
         .current_dir(root())
-        .args(["--parsable", "--ntasks=2", "--cpus-per-task=1"])
+        .args(["--parsable", "--nodes=2", "--ntasks=2", "--cpus-per-task=1"])
         .arg(format!("--output={}", c.dir.join("distributed-%j.out").display()))
         .args(["deploy/slurm/distributed.sbatch", "tiny/cheetah-run/pebble/50/oracle"])
         .env("REED_BIN", &bins)
         .env("REED_RUNS", &runs)
+        // The batch step runs on the allocation's first node, n1; the namespaces' node names
+        // do not resolve, so the actors reach it by its address.
+        .env("REED_LEARNER_HOST", "10.77.0.2")
         .output()
         .unwrap();
     assert!(o.status.success(), "sbatch: {}", String::from_utf8_lossy(&o.stderr));
     let job = String::from_utf8_lossy(&o.stdout).trim().to_string();
     wait_until("the distributed job done", Duration::from_secs(600), || c.queue().is_empty());
     let out = std::fs::read_to_string(c.dir.join(format!("distributed-{job}.out"))).unwrap_or_default();
-    transcript(&format!("sbatch --ntasks=2 deploy/slurm/distributed.sbatch (job {job})"), &out);
+    transcript(&format!("sbatch --nodes=2 --ntasks=2 deploy/slurm/distributed.sbatch (job {job})"), &out);
+    for (a, node) in [("a0", "n1"), ("a1", "n2")] {
+        assert!(out.contains(&format!("distributed.sbatch: actor {a} on {node}")), "{a} on {node}: {out}");
+    }
     let run = runs.join("tiny-cheetah-run-pebble-50-oracle-s0");
     assert!(out.contains("finished:") && run.join("actor.safetensors").exists(), "{out}");
     let learner = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
