@@ -244,5 +244,10 @@ impl Drop for SlurmCluster {
         if let Some(net) = &self.net {
             let _ = Command::new("bash").arg(root().join("deploy/multihost/sim.sh")).args(["down", net]).output();
         }
+        // A passed test leaves nothing (its matrices' binary copies are ~100 MB); a failed
+        // one keeps its directory, logs and runs, to be read.
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
