@@ -135,15 +135,36 @@ if [ "$actor_only" = 0 ] && [ ! -f "$font" ]; then
 fi
 
 # 3. libtorch for the learner (tch 0.26.0 needs exactly 2.13.0): the PyPI wheel in a venv
-#    (~4.7 GB with the CUDA libraries it ships; libtorch_cpu loads without a GPU).
+#    (4.1 GB with the CUDA libraries it ships; libtorch_cpu loads without a GPU).
 tv="$tp/torch"
 if [ "$actor_only" = 0 ] && [ ! -f "$tv/.ready-$TORCH_VERSION" ]; then
+  # One `pip install torch` downloads every wheel before it unpacks any: 7.5 GB of disk at
+  # its peak for 4.1 GB installed. Torch alone first, then each of its requirements in turn,
+  # peaks at what is installed (measured 4.2 GB), and leaves triton out: it serves
+  # torch.compile in Python only (~0.7 GB), and libtorch never loads it.
+  need_kb=$((4500 * 1024))
+  free_kb=$(df -Pk "$tp" | awk 'NR == 2 {print $4}')
+  if [ "$free_kb" -lt "$need_kb" ]; then
+    echo "deploy/setup.sh: libtorch needs about 4.5 GB under $tp (and the build about 3 GB more);" \
+      "only $((free_kb / 1024)) MB are free there. Free some disk and run it again." >&2
+    exit 1
+  fi
   say "installing torch==$TORCH_VERSION into $tv (about 1-2 minutes)"
   rm -rf "$tv"
   "$python" -m venv "$tv"
-  "$tv/bin/pip" install --quiet --no-cache-dir "torch==$TORCH_VERSION" numpy >&2
-  # triton (~0.7 GB) serves torch.compile in Python only; libtorch never loads it.
-  "$tv/bin/pip" uninstall --quiet --yes triton >&2
+  "$tv/bin/pip" install --quiet --no-cache-dir --no-deps "torch==$TORCH_VERSION" >&2
+  "$tv/bin/python" - >"$tmp/torch-requires.txt" <<'PY'
+import importlib.metadata
+for req in importlib.metadata.requires("torch"):
+    if "extra ==" not in req and not req.startswith("triton"):
+        print(req)
+PY
+  # (Until the last is in, pip warns at each install of the requirements still missing.)
+  while IFS= read -r req; do
+    "$tv/bin/pip" install --quiet --no-cache-dir "$req" >>"$tmp/torch-pip.log" 2>&1 ||
+      { cat "$tmp/torch-pip.log" >&2; echo "deploy/setup.sh: pip install '$req' failed" >&2; exit 1; }
+  done <"$tmp/torch-requires.txt"
+  "$tv/bin/pip" install --quiet --no-cache-dir numpy >&2
   touch "$tv/.ready-$TORCH_VERSION"
 fi
 if [ "$actor_only" = 0 ] && [ ! -e "$tp/libtorch/lib/libtorch_cpu.so" ]; then

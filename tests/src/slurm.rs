@@ -202,6 +202,12 @@ impl SlurmCluster {
         String::from_utf8_lossy(&out.stdout).into_owned()
     }
 
+    /// `reed-exp ARGS` against this cluster: whether it succeeded, and its stdout then stderr.
+    pub fn reed_exp(&self, args: &[&str]) -> (bool, String) {
+        let o = self.command(&crate::bin("reed-exp").display().to_string()).args(args).output().unwrap();
+        (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
+    }
+
     /// `squeue`'s lines (`%i|%T|%N|%r`: id, state, node, reason), one per array task.
     pub fn queue(&self) -> Vec<String> {
         self.run("squeue", &["-h", "-r", "-o", "%i|%T|%N|%r"]).lines().map(str::to_string).collect()

@@ -59,18 +59,12 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
     let c = SlurmCluster::start("slurm-matrix");
     let (out, m) = (c.dir.join("runs"), c.dir.join("m.toml"));
     matrix(&m, &out, 2);
-    let exp = bin("reed-exp");
-    let exp_str = exp.display().to_string();
     let ms = m.display().to_string();
-    let run = |args: &[&str]| {
-        let o = c.command(&exp_str).args(args).output().unwrap();
-        (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
-    };
     // A dry run shows the scripts and submits nothing.
-    let (ok, text) = run(&["run", &ms, "--slurm", "--dry-run"]);
+    let (ok, text) = c.reed_exp(&["run", &ms, "--slurm", "--dry-run"]);
     assert!(ok && text.contains("#SBATCH --array=0-3%2") && text.contains("task 3: tiny-cheetah-run-pebble"), "{text}");
     assert!(c.queue().is_empty() && !out.join("slurm/sub-1").exists(), "a dry run submitted: {text}");
-    let (ok, text) = run(&["run", &ms, "--slurm", "--cpus-per-task", "1"]);
+    let (ok, text) = c.reed_exp(&["run", &ms, "--slurm", "--cpus-per-task", "1"]);
     transcript(&format!("reed-exp run {ms} --slurm --cpus-per-task 1"), &text);
     assert!(ok && text.contains("submitted 4 of 4 runs"), "{text}");
     let jobs: serde_json::Value =
@@ -90,7 +84,7 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
         assert!(script.contains(&format!("#SBATCH {line}\n")), "{line}: {script}");
     }
     // A second submission while the first is queued would run the runs twice.
-    let (ok, text) = run(&["run", &ms, "--slurm"]);
+    let (ok, text) = c.reed_exp(&["run", &ms, "--slurm"]);
     assert!(!ok && text.contains("is in the queue already"), "{text}");
 
     // Each PEBBLE run interrupted once its first checkpoint (step 1000) is on disk: task 2
@@ -99,7 +93,7 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
     wait_until("both PEBBLE runs interrupted", Duration::from_secs(300), || {
         let ckpt = |r: &str| out.join(r).join("checkpoint/state.bin").exists();
         if !requeued && ckpt(PEBBLE[0]) {
-            let (ok, text) = run(&["status", &ms]);
+            let (ok, text) = c.reed_exp(&["status", &ms]);
             transcript("reed-exp status (PEBBLE s0 past its first checkpoint)", &text);
             assert!(ok && text.contains(&format!("{}: running on {}", PEBBLE[0], c.nodes[0])), "{text}");
             c.run("scontrol", &["requeue", &format!("{array}_2")]);
@@ -119,7 +113,7 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
     wait_until("the matrix and its report job done", Duration::from_secs(600), || {
         out.join("report.md").exists() && c.queue().is_empty()
     });
-    let (ok, text) = run(&["status", &ms]);
+    let (ok, text) = c.reed_exp(&["status", &ms]);
     transcript("reed-exp status (the end)", &text);
     assert!(ok && text.contains("4 runs: 4 finished"), "{text}");
     for r in SAC {
@@ -146,9 +140,9 @@ fn a_matrix_on_slurm_is_requeued_and_time_limited_and_reports_as_it_does_locally
         assert!(attempts.contains("\"code\":3,\"stopped\":true"), "{attempts}");
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
-    let (ok, text) = run(&["report", &ms]);
+    let (ok, text) = c.reed_exp(&["report", &ms]);
     assert!(ok && text.contains("| cheetah-run | 50 | oracle |"), "{text}");
-    let (ok, text) = run(&["cancel", &ms]);
+    let (ok, text) = c.reed_exp(&["cancel", &ms]);
     assert!(ok && text.contains("is in the queue"), "nothing left to cancel: {text}");
     transcript("report.md (the report job's)", &report.lines().take(6).collect::<Vec<_>>().join("\n"));
 
@@ -217,12 +211,7 @@ fn a_run_whose_node_dies_resumes_on_another_node_taking_its_lock_over() {
     let (out, m) = (c.dir.join("runs"), c.dir.join("m.toml"));
     matrix(&m, &out, 1);
     let ms = m.display().to_string();
-    let exp = bin("reed-exp").display().to_string();
-    let run = |args: &[&str]| {
-        let o = c.command(&exp).args(args).output().unwrap();
-        (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
-    };
-    let (ok, text) = run(&["run", &ms, "--slurm"]);
+    let (ok, text) = c.reed_exp(&["run", &ms, "--slurm"]);
     transcript(&format!("reed-exp run {ms} --slurm (nodes {})", c.nodes.join(", ")), &text);
     assert!(ok && text.contains("submitted 2 of 2 runs"), "{text}");
     let jobs: serde_json::Value =
@@ -241,7 +230,7 @@ fn a_run_whose_node_dies_resumes_on_another_node_taking_its_lock_over() {
     wait_until("the matrix and its report job done", Duration::from_secs(600), || {
         out.join("report.md").exists() && c.queue().is_empty()
     });
-    let (ok, text) = run(&["status", &ms]);
+    let (ok, text) = c.reed_exp(&["status", &ms]);
     transcript("reed-exp status (the end)", &text);
     assert!(ok && text.contains(&format!("  {}: finished, attempt 2\n", PEBBLE[0])), "{text}");
     let task_out = std::fs::read_to_string(out.join("logs").join(format!("slurm-{task}.out"))).unwrap();
@@ -306,33 +295,28 @@ fn a_cancelled_matrix_is_submitted_again_and_goes_on_from_its_checkpoints() {
     let (out, m) = (c.dir.join("runs"), c.dir.join("m.toml"));
     matrix(&m, &out, 1);
     let ms = m.display().to_string();
-    let exp = bin("reed-exp").display().to_string();
-    let run = |args: &[&str]| {
-        let o = c.command(&exp).args(args).output().unwrap();
-        (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
-    };
-    let (ok, text) = run(&["run", &ms, "--slurm"]);
+    let (ok, text) = c.reed_exp(&["run", &ms, "--slurm"]);
     assert!(ok && text.contains("submitted 2 of 2 runs"), "{text}");
     let pebble = out.join(PEBBLE[0]);
     wait_until("PEBBLE's first checkpoint", Duration::from_secs(300), || pebble.join("checkpoint/state.bin").exists());
-    let (ok, text) = run(&["cancel", &ms]);
+    let (ok, text) = c.reed_exp(&["cancel", &ms]);
     transcript(&format!("reed-exp cancel {ms}"), &text);
     assert!(ok && text.contains("reed-exp: cancelled 1, 2"), "{text}");
     wait_until("the queue empty", Duration::from_secs(120), || c.queue().is_empty());
-    let (ok, text) = run(&["status", &ms]);
+    let (ok, text) = c.reed_exp(&["status", &ms]);
     transcript("reed-exp status (cancelled)", &text);
     assert!(ok && text.contains(&format!("  {}: stopped resumably (its checkpoint written) on", PEBBLE[0])), "{text}");
     assert!(text.contains("report job 2: not in the queue, no report written"), "{text}");
     // What is left goes in a second submission (the baseline too, unless it had finished).
     let left = [SAC[0], PEBBLE[0]].iter().filter(|r| !out.join(format!("{r}.done")).exists()).count();
-    let (ok, text) = run(&["run", &ms, "--slurm"]);
+    let (ok, text) = c.reed_exp(&["run", &ms, "--slurm"]);
     transcript(&format!("reed-exp run {ms} --slurm (again)"), &text);
     let submitted = format!("submitted {left} of 2 runs");
     assert!(ok && text.contains(&submitted) && out.join("slurm/sub-2/jobs.json").exists(), "{text}");
     wait_until("the second submission done", Duration::from_secs(300), || {
         out.join("report.md").exists() && c.queue().is_empty()
     });
-    let (ok, text) = run(&["status", &ms]);
+    let (ok, text) = c.reed_exp(&["status", &ms]);
     transcript("reed-exp status (the end)", &text);
     assert!(ok && text.contains("2 runs: 2 finished"), "{text}");
     assert!(text.contains(&format!("  {}: resubmitted later", PEBBLE[0])), "the first submission's view: {text}");
