@@ -3,6 +3,7 @@
 
 #![forbid(unsafe_code)]
 
+mod floor;
 mod nn;
 mod transport;
 
@@ -86,6 +87,13 @@ enum Cmd {
     /// Milliseconds of one unsupervised-phase intrinsic reward (the k-NN state entropy of a
     /// batch against every stored state), beside B-Pref's `compute_state_entropy` in PyTorch
     StateEntropy(StateEntropyArgs),
+    /// Each of the learner's CPU workloads (SAC update, SPR step, reward epoch) against its
+    /// GEMM floor: the step's own products timed alone on this CPU in the same run.
+    Floor {
+        /// Measurements of every workload; min / median / max are printed.
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
 }
 
 #[derive(clap::Args)]
@@ -410,6 +418,7 @@ fn main() -> Result<()> {
         Cmd::RewardEpoch(args) => reward_epoch(args),
         Cmd::PerStep(args) => per_step(args),
         Cmd::StateEntropy(args) => state_entropy_bench(args),
+        Cmd::Floor { repeats } => floor::floor(repeats),
     }
 }
 

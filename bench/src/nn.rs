@@ -112,6 +112,41 @@ pub fn policy_forward(iters: usize) -> (f64, f64) {
     (tch_s, rust_s)
 }
 
+/// 16 random (s, a, s′) batches for `members` SPR members, every member on its own rows, as
+/// REED trains: `[members, batch, ·]` each.
+pub fn spr_batches(members: i64, batch: i64, obs: i64, act: i64) -> Vec<(Tensor, Tensor, Tensor)> {
+    let d = (Kind::Float, Device::Cpu);
+    (0..16)
+        .map(|_| {
+            (
+                Tensor::randn([members, batch, obs], d),
+                Tensor::rand([members, batch, act], d) * 2.0 - 1.0,
+                Tensor::randn([members, batch, obs], d),
+            )
+        })
+        .collect()
+}
+
+/// The same batches as flat rows, what `CpuSpr::step` reads.
+pub fn flat_batches(data: &[(Tensor, Tensor, Tensor)]) -> Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+    let flat = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32");
+    data.iter().map(|(s, a, s2)| (flat(s), flat(a), flat(s2))).collect()
+}
+
+/// `pairs` random labelled segment pairs of `segment` steps, the labels alternating.
+pub fn preferences(obs: i64, act: i64, pairs: usize, segment: usize) -> Vec<reed_learner::reward::Preference> {
+    use reed_common::Label;
+    let seg =
+        |dim: i64| Vec::<f32>::try_from(Tensor::randn([segment as i64 * dim], (Kind::Float, Device::Cpu))).unwrap();
+    (0..pairs)
+        .map(|i| reed_learner::reward::Preference {
+            obs: [seg(obs), seg(obs)],
+            act: [seg(act), seg(act)],
+            label: if i % 2 == 0 { Label::PreferFirst } else { Label::PreferSecond },
+        })
+        .collect()
+}
+
 /// Median seconds of one REED SPR step (3 members, losses summed, one optimiser step) on a
 /// random batch of (s, a, s′).
 /// Seconds per SPR step: through libtorch (`Reed::step`, what a GPU runs) and through the
@@ -129,27 +164,14 @@ pub fn reed_step(
     let rcfg = RewardConfig::pebble(obs, act, RewardArch::Saf { state_embed: embed.0, action_embed: embed.1 });
     let reed = reed_learner::reed::Reed::new(cfg, &rcfg, Device::Cpu);
     let mut opt = reed.optimizer();
-    let d = (Kind::Float, Device::Cpu);
-    let e = rcfg.members as i64;
-    // Every member on its own batch, as REED trains.
-    let data: Vec<(Tensor, Tensor, Tensor)> = (0..16)
-        .map(|_| {
-            (
-                Tensor::randn([e, batch, obs], d),
-                Tensor::rand([e, batch, act], d) * 2.0 - 1.0,
-                Tensor::randn([e, batch, obs], d),
-            )
-        })
-        .collect();
+    let data = spr_batches(rcfg.members as i64, batch, obs, act);
     let mut i = 0;
     let tch_s = time(20, iters, || {
         let (s, a, s2) = &data[i % 16];
         i += 1;
         reed.step(&mut opt, s, a, s2);
     });
-    let flat = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32");
-    let rows: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> =
-        data.iter().map(|(s, a, s2)| (flat(s), flat(a), flat(s2))).collect();
+    let rows = flat_batches(&data);
     let mut cpu = reed_learner::reed::cpu::CpuSpr::load(&reed);
     let cpu_s = time(20, iters, || {
         let (s, a, s2) = &rows[i % 16];
@@ -171,19 +193,10 @@ pub fn reward_epoch(
     epochs: usize,
 ) -> (f64, f64) {
     use rand::SeedableRng;
-    use reed_common::Label;
     use reed_common::config::Engine;
-    use reed_learner::reward::{Preference, RewardConfig, RewardEnsemble};
+    use reed_learner::reward::{RewardConfig, RewardEnsemble};
     tch::manual_seed(0);
-    let seg =
-        |dim: i64| Vec::<f32>::try_from(Tensor::randn([segment as i64 * dim], (Kind::Float, Device::Cpu))).unwrap();
-    let data: Vec<Preference> = (0..pairs)
-        .map(|i| Preference {
-            obs: [seg(obs), seg(obs)],
-            act: [seg(act), seg(act)],
-            label: if i % 2 == 0 { Label::PreferFirst } else { Label::PreferSecond },
-        })
-        .collect();
+    let data = preferences(obs, act, pairs, segment);
     let run = |engine| {
         tch::manual_seed(0);
         let cfg = RewardConfig { batch_size: batch, engine, ..RewardConfig::pebble(obs, act, arch) };

@@ -7,7 +7,9 @@
 //! back to `matrixmultiply` (one thread). MKL runs on the threads libtorch was given
 //! (`tch::set_num_threads` sets its count) and is deterministic for a fixed count.
 
+use std::cell::RefCell;
 use std::sync::OnceLock;
+use std::time::Instant;
 
 /// MKL's LP64 `sgemm_`: column-major `C = α·op(A)·op(B) + β·C`.
 type FortranSgemm = unsafe extern "C" fn(
@@ -137,10 +139,64 @@ pub fn backend() -> &'static str {
     if mkl_sgemm().is_some() { "mkl" } else { "matrixmultiply" }
 }
 
+/// One call of [`gemm`] as it was made: its shape and layout (what its time depends on).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct GemmShape {
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+    pub a_t: bool,
+    pub b_t: bool,
+    /// β ≠ 0: the product is added to C.
+    pub accumulate: bool,
+}
+
+impl GemmShape {
+    /// Floating-point operations of the product: a multiply and an add per term.
+    pub fn flops(&self) -> f64 {
+        2.0 * self.m as f64 * self.k as f64 * self.n as f64
+    }
+}
+
+/// The [`gemm`] calls a piece of work made on this thread, and the seconds spent inside them.
+#[derive(Clone, Debug, Default)]
+pub struct GemmTrace {
+    pub calls: Vec<GemmShape>,
+    pub seconds: f64,
+}
+
+thread_local! {
+    static TRACE: RefCell<Option<GemmTrace>> = const { RefCell::new(None) };
+}
+
+/// Runs `f` recording every [`gemm`] it calls on this thread (`reed-bench floor` counts a
+/// workload's FLOPs from it and times each shape alone: the workload's GEMM floor). Not for a
+/// run: each call then reads the clock twice.
+pub fn trace<R>(f: impl FnOnce() -> R) -> (R, GemmTrace) {
+    TRACE.with(|t| *t.borrow_mut() = Some(GemmTrace::default()));
+    let out = f();
+    (out, TRACE.with(|t| t.borrow_mut().take().unwrap_or_default()))
+}
+
 /// C (m × n) = op(A) (m × k) · op(B) (k × n) + β·C, all row-major and dense; `a_t`: A is stored
 /// k × m; `b_t`: B is stored n × k.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], a_t: bool, b: &[f32], b_t: bool, beta: f32, c: &mut [f32]) {
+    let traced = TRACE.with(|t| t.borrow().is_some()).then(Instant::now);
+    gemm_untraced(m, k, n, a, a_t, b, b_t, beta, c);
+    if let Some(start) = traced {
+        let took = start.elapsed().as_secs_f64();
+        TRACE.with(|t| {
+            if let Some(t) = t.borrow_mut().as_mut() {
+                t.calls.push(GemmShape { m, k, n, a_t, b_t, accumulate: beta != 0.0 });
+                t.seconds += took;
+            }
+        });
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gemm_untraced(m: usize, k: usize, n: usize, a: &[f32], a_t: bool, b: &[f32], b_t: bool, beta: f32, c: &mut [f32]) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
     if m == 0 || n == 0 {
         return;
@@ -330,6 +386,30 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_trace_records_each_product_on_its_thread_and_nothing_outside_it() {
+        let (a, b) = (vec![1.0f32; 6 * 4], vec![1.0f32; 4 * 3]);
+        let mut c = vec![0.0f32; 6 * 3];
+        gemm(6, 4, 3, &a, false, &b, false, 0.0, &mut c); // before the trace: not recorded
+        let ((), t) = trace(|| {
+            gemm(6, 4, 3, &a, false, &b, true, 0.0, &mut c);
+            gemm(4, 3, 2, &a, true, &b, false, 1.0, &mut c[..8]);
+            // Another thread's products are its own.
+            std::thread::scope(|s| {
+                s.spawn(|| {
+                    let mut c2 = vec![0.0f32; 18];
+                    gemm(6, 4, 3, &a, false, &b, false, 0.0, &mut c2);
+                });
+            });
+        });
+        let shape = |m, k, n, a_t, b_t, accumulate| GemmShape { m, k, n, a_t, b_t, accumulate };
+        assert_eq!(t.calls, [shape(6, 4, 3, false, true, false), shape(4, 3, 2, true, false, true)]);
+        assert_eq!(t.calls.iter().map(GemmShape::flops).sum::<f64>(), 2.0 * 72.0 + 2.0 * 24.0);
+        assert!(t.seconds > 0.0);
+        gemm(6, 4, 3, &a, false, &b, false, 0.0, &mut c);
+        assert!(trace(|| ()).1.calls.is_empty(), "a finished trace keeps nothing");
     }
 
     #[test]
