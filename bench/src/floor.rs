@@ -179,17 +179,23 @@ fn spread(v: &[f64], f: impl Fn(f64) -> String) -> String {
     format!("{} / **{}** / {}", f(s[0]), f(s[s.len() / 2]), f(s[s.len() - 1]))
 }
 
-pub fn floor(repeats: usize) -> anyhow::Result<()> {
+pub fn floor(repeats: usize, only: &str) -> anyhow::Result<()> {
     anyhow::ensure!(repeats >= 1, "--repeats {repeats}: at least 1");
+    let workloads: Vec<&Workload> = WORKLOADS.iter().filter(|w| w.name.contains(only)).collect();
+    anyhow::ensure!(
+        !workloads.is_empty(),
+        "--only {only:?} names no workload; they are: {}",
+        WORKLOADS.iter().map(|w| w.name).collect::<Vec<_>>().join("; ")
+    );
     eprintln!(
         "floor: {} workloads × {repeats} repeats on {}; each step against its products timed alone",
-        WORKLOADS.len(),
+        workloads.len(),
         blas::backend()
     );
-    let mut rows: Vec<Vec<Measurement>> = WORKLOADS.iter().map(|_| Vec::new()).collect();
+    let mut rows: Vec<Vec<Measurement>> = workloads.iter().map(|_| Vec::new()).collect();
     // Repeats outermost, so a slow minute of the machine touches every workload alike.
     for r in 0..repeats {
-        for (w, out) in WORKLOADS.iter().zip(&mut rows) {
+        for (w, out) in workloads.iter().zip(&mut rows) {
             let m = measure(w);
             eprintln!(
                 "  repeat {}: {}: {:.3} ms, floor {:.3} ms ({:.2}×)",
@@ -207,7 +213,7 @@ pub fn floor(repeats: usize) -> anyhow::Result<()> {
         "| workload | threads | products a step | GFLOP a step | step ms (min / median / max) | GEMM floor ms | step / floor | GEMM GFLOP/s alone | products in the step / alone | outside the products |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
-    for (w, ms) in WORKLOADS.iter().zip(&rows) {
+    for (w, ms) in workloads.iter().zip(&rows) {
         let col = |f: fn(&Measurement) -> f64| ms.iter().map(f).collect::<Vec<f64>>();
         let median = |f: fn(&Measurement) -> f64| nn::median(col(f));
         let outside = median(|m| (m.step_s - m.gemm_in_step_s) / m.step_s);

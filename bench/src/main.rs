@@ -93,6 +93,9 @@ enum Cmd {
         /// Measurements of every workload; min / median / max are printed.
         #[arg(long, default_value_t = 5)]
         repeats: usize,
+        /// Only the workloads whose name contains this (e.g. "SAC update").
+        #[arg(long, default_value = "")]
+        only: String,
     },
 }
 
@@ -418,7 +421,7 @@ fn main() -> Result<()> {
         Cmd::RewardEpoch(args) => reward_epoch(args),
         Cmd::PerStep(args) => per_step(args),
         Cmd::StateEntropy(args) => state_entropy_bench(args),
-        Cmd::Floor { repeats } => floor::floor(repeats),
+        Cmd::Floor { repeats, only } => floor::floor(repeats, &only),
     }
 }
 

@@ -42,6 +42,46 @@ pub mod files {
     pub const TASK_COPY: &str = "task";
     /// In [`TASK_COPY`]: the task's identity (`reed_envs::TaskInfo::identity`), one line.
     pub const TASK_IDENTITY: &str = "identity";
+    /// [`super::EtaRecord`]: the run's estimate of the time it has left, as its progress line
+    /// last printed it (rewritten whole at each line).
+    pub const ETA: &str = "eta.json";
+}
+
+/// What a run's driver estimated it had left at its last progress line (`reed_learner::eta`'s
+/// model), for `reed-exp status` to read of a run in flight.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EtaRecord {
+    pub step: u64,
+    pub total_steps: u64,
+    /// Seconds left as of `written_unix_s`.
+    pub remaining_s: f64,
+    /// The model's pace: > 1 when the run has gone slower of late than its means.
+    pub pace: f64,
+    /// When it was written, in seconds since the Unix epoch.
+    pub written_unix_s: f64,
+}
+
+impl EtaRecord {
+    /// Writes `dir/eta.json` whole (a temporary file renamed over it: a reader never sees half).
+    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+        let tmp = dir.join(".eta.json.tmp");
+        std::fs::write(&tmp, serde_json::to_string(self).expect("an ETA record serialises"))?;
+        std::fs::rename(tmp, dir.join(files::ETA))
+    }
+
+    /// `dir/eta.json`, if there is one that reads as a record with finite, non-negative
+    /// values and a step within the run; anything else is no record (the file is a hint, not
+    /// a result: a status shows its own estimate without it).
+    pub fn read(dir: &Path) -> Option<EtaRecord> {
+        let r: EtaRecord = serde_json::from_str(&std::fs::read_to_string(dir.join(files::ETA)).ok()?).ok()?;
+        let fine = |v: f64| v.is_finite() && v >= 0.0;
+        (fine(r.remaining_s) && fine(r.pace) && fine(r.written_unix_s) && r.step <= r.total_steps).then_some(r)
+    }
+
+    /// Seconds left at `now_unix_s`: the record's, less the time since it was written.
+    pub fn remaining_at(&self, now_unix_s: f64) -> f64 {
+        (self.remaining_s - (now_unix_s - self.written_unix_s).max(0.0)).max(0.0)
+    }
 }
 
 /// Reads a JSON `null` as NaN: how a non-finite float written by serde_json comes back.
@@ -317,6 +357,27 @@ pub fn parse_labels(text: &str) -> (Vec<LabelLine>, Vec<usize>) {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn an_eta_record_reads_back_and_a_hostile_one_is_none() {
+        let dir = std::env::temp_dir().join(format!("reed-eta-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let r = super::EtaRecord { step: 500, total_steps: 1000, remaining_s: 90.0, pace: 1.2, written_unix_s: 1e9 };
+        r.write(&dir).unwrap();
+        assert_eq!(super::EtaRecord::read(&dir), Some(r));
+        assert_eq!(r.remaining_at(1e9 + 30.0), 60.0);
+        assert_eq!(r.remaining_at(1e9 + 300.0), 0.0);
+        for bad in [
+            r#"{"step":500,"total_steps":1000,"remaining_s":-1,"pace":1,"written_unix_s":1}"#,
+            r#"{"step":5000,"total_steps":1000,"remaining_s":1,"pace":1,"written_unix_s":1}"#,
+            r#"{"step":500,"total_steps":1000,"remaining_s":1e999,"pace":1,"written_unix_s":1}"#,
+            r#"{"step":500"#,
+        ] {
+            std::fs::write(dir.join(super::files::ETA), bad).unwrap();
+            assert_eq!(super::EtaRecord::read(&dir), None, "{bad}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     use super::*;
 
     #[test]

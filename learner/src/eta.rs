@@ -11,13 +11,20 @@
 //! driver's progress line calls.
 //!
 //! Rates are cumulative means (seconds over units of work, per kind of work), so an estimate
-//! does not swing with one slow window, and with constant costs it goes down step by step;
-//! the price is that a lasting change of speed (a machine that other work loads or frees,
-//! actors joining) is followed only slowly.
+//! does not swing with one slow window, and with constant costs it goes down step by step.
+//! A mean alone follows a lasting change of speed (a machine that other work loads or
+//! frees: a matrix's neighbour run, a build; actors joining) only slowly: on issue 33's long
+//! runs, two to a 2-core machine, 1000 steps took 12 s alone and 30–70 s beside a
+//! neighbour's SPR rounds, and the ETA missed by up to 2× (docs/benchmarks.md). So the sum
+//! is scaled by the run's [`Pace`]: the last quarter of the observed seconds (at least five
+//! minutes) over what the means priced the same work at.
 //! A wait (labels from a person, an evaluation out on an actor) is not work: the driver
 //! reports the seconds it waited, they are left out of every rate, and no wait is predicted.
 
+use std::collections::VecDeque;
+
 use reed_common::config::{RewardSource, RunConfig};
+use reed_common::runlog::{EtaRecord, files};
 
 use crate::core::LearnerCore;
 use crate::profile::{Phase, Profile};
@@ -39,6 +46,48 @@ impl MeanRate {
     /// Seconds per unit; `None` before any unit was measured.
     pub fn per_unit(&self) -> Option<f64> {
         (self.units > 0.0).then_some(self.seconds / self.units)
+    }
+}
+
+/// The share of the seconds observed that [`Pace`] looks back over, and its least window:
+/// long enough that one slow minute does not swing the estimate, short enough that a change
+/// which lasts is followed within a quarter of the time the run has taken.
+const PACE_SHARE: f64 = 0.25;
+const PACE_MIN_WINDOW_S: f64 = 300.0;
+/// The pace's bounds: a factor outside them says more about a stalled window than the run.
+const PACE_BOUNDS: (f64, f64) = (0.25, 4.0);
+
+/// How fast the run goes now against its rates' means: over its most recent work (the last
+/// [`PACE_SHARE`] of the seconds observed, at least [`PACE_MIN_WINDOW_S`]), the seconds it
+/// took over the seconds the means, as they stood before it, priced it at. 1 at constant
+/// speed; 2 when the machine has lately run at half the speed its means remember.
+#[derive(Debug, Clone, Default)]
+pub struct Pace {
+    /// (seconds taken, seconds priced), oldest first.
+    recent: VecDeque<(f64, f64)>,
+    observed_s: f64,
+}
+
+impl Pace {
+    /// Work that took `seconds` and that the means priced at `priced` seconds (work the means
+    /// could not price yet, or a non-finite value, says nothing of the pace and is left out).
+    pub fn add(&mut self, seconds: f64, priced: f64) {
+        if !(seconds.is_finite() && priced.is_finite() && seconds >= 0.0 && priced > 0.0) {
+            return;
+        }
+        self.observed_s += seconds;
+        self.recent.push_back((seconds, priced));
+        let window = (self.observed_s * PACE_SHARE).max(PACE_MIN_WINDOW_S);
+        let mut held: f64 = self.recent.iter().map(|r| r.0).sum();
+        while self.recent.len() > 1 && held - self.recent[0].0 >= window {
+            held -= self.recent.pop_front().map_or(0.0, |r| r.0);
+        }
+    }
+
+    /// Seconds taken over seconds priced in the window; 1 before anything was priced.
+    pub fn factor(&self) -> f64 {
+        let (taken, priced) = self.recent.iter().fold((0.0, 0.0), |(t, p), r| (t + r.0, p + r.1));
+        if priced > 0.0 { (taken / priced).clamp(PACE_BOUNDS.0, PACE_BOUNDS.1) } else { 1.0 }
     }
 }
 
@@ -245,6 +294,8 @@ pub struct EtaModel {
     round: MeanRate,
     /// Seconds per evaluation in the driver's process (with the checkpoint it may write).
     evaluation: MeanRate,
+    /// The speed of late against the means above.
+    pace: Pace,
 }
 
 impl EtaModel {
@@ -256,7 +307,21 @@ impl EtaModel {
             spr: MeanRate::default(),
             round: MeanRate::default(),
             evaluation: MeanRate::default(),
+            pace: Pace::default(),
         }
+    }
+
+    /// The run's pace: how much slower (> 1) or faster than its means it has gone of late.
+    pub fn pace(&self) -> f64 {
+        self.pace.factor()
+    }
+
+    /// `rate` takes `units` of work that took `seconds`, and the pace their price by it before.
+    fn measure(rate: &mut MeanRate, pace: &mut Pace, units: f64, seconds: f64) {
+        if let Some(per_unit) = rate.per_unit() {
+            pace.add(seconds, per_unit * units);
+        }
+        rate.add(units, seconds);
     }
 
     /// The step loop took `seconds` over the steps `[from, to)`. An interval across a phase
@@ -271,7 +336,7 @@ impl EtaModel {
         for (i, phase) in STEP_PHASES.into_iter().enumerate() {
             let k = self.schedule.steps_in(phase, from, to);
             if k > 0 {
-                self.steps[i].add(k as f64, seconds * k as f64 / n as f64);
+                Self::measure(&mut self.steps[i], &mut self.pace, k as f64, seconds * k as f64 / n as f64);
             }
         }
     }
@@ -280,7 +345,7 @@ impl EtaModel {
     pub fn observe_spr(&mut self, replay_sizes: &[u64], seconds: f64) {
         let Some(spr) = self.schedule.spr else { return };
         let units: f64 = replay_sizes.iter().map(|&n| spr.sample_epochs(n)).sum();
-        self.spr.add(units, seconds);
+        Self::measure(&mut self.spr, &mut self.pace, units, seconds);
     }
 
     /// The rounds `answered` (by index) had their labels applied, and rounds' pairs, reward
@@ -288,12 +353,12 @@ impl EtaModel {
     /// answer: the rate is over answered rounds).
     pub fn observe_rounds(&mut self, answered: std::ops::Range<usize>, seconds: f64) {
         let labels: usize = self.schedule.rounds.map_or(0, |plan| answered.map(|k| plan.labels_after(k)).sum());
-        self.round.add(labels as f64, seconds);
+        Self::measure(&mut self.round, &mut self.pace, labels as f64, seconds);
     }
 
     /// `evaluations` evaluations in the driver's process took `seconds`.
     pub fn observe_evaluations(&mut self, evaluations: u64, seconds: f64) {
-        self.evaluation.add(evaluations as f64, seconds);
+        Self::measure(&mut self.evaluation, &mut self.pace, evaluations as f64, seconds);
     }
 
     /// Seconds per step of `phase`. Before a step of it was measured: for the seed phase
@@ -332,7 +397,7 @@ impl EtaModel {
     /// [`EtaModel::spr_cost`]; a round's rest costs nothing (it is small beside SPR and
     /// the steps; measured from the first answered round on); an evaluation costs its
     /// environment steps at the seed phase's rate (env stepping with no update), nothing if
-    /// that is unmeasured too.
+    /// that is unmeasured too. Every part is scaled by the run's [`Pace`].
     pub fn remaining(&self, at: &RunPosition, sac_batch: usize) -> Option<Remaining> {
         let s = &self.schedule;
         let mut steps_s = 0.0;
@@ -359,7 +424,13 @@ impl EtaModel {
             s.evaluation_steps as f64 * seed_rate
         });
         let evaluations_s = evaluation_cost * s.evaluations_to_come(at.step) as f64;
-        Some(Remaining { steps_s, spr_s, rounds_s, evaluations_s })
+        let pace = self.pace.factor();
+        Some(Remaining {
+            steps_s: steps_s * pace,
+            spr_s: spr_s * pace,
+            rounds_s: rounds_s * pace,
+            evaluations_s: evaluations_s * pace,
+        })
     }
 
     /// [`EtaModel::remaining`]'s total.
@@ -399,6 +470,10 @@ pub struct RunEta {
     start_step: u64,
     last: Totals,
     sac_batch: usize,
+    /// The run directory [`RunEta::estimate`] writes `eta.json` to, if any.
+    record_to: Option<std::path::PathBuf>,
+    /// Whether writing it failed once (said once on stderr; the run goes on without it).
+    record_failed: bool,
 }
 
 impl RunEta {
@@ -412,7 +487,14 @@ impl RunEta {
         let sac_batch = core.sac().map_or(256, |s| s.cfg.batch_size);
         let start_step = core.step();
         let last = Self::totals(core, start_step, 0.0);
-        RunEta { model, start_step, last, sac_batch }
+        RunEta { model, start_step, last, sac_batch, record_to: None, record_failed: false }
+    }
+
+    /// Each [`RunEta::estimate`] also written to `run_dir/eta.json` ([`EtaRecord`]), where
+    /// `reed-exp status` reads a run in flight's own estimate.
+    pub fn recording(mut self, run_dir: &std::path::Path) -> RunEta {
+        self.record_to = Some(run_dir.to_path_buf());
+        self
     }
 
     /// The core's totals now; `waited_s`: seconds the driver has waited since the core
@@ -480,6 +562,31 @@ impl RunEta {
 
     pub fn remaining_s(&self, core: &LearnerCore) -> Option<f64> {
         self.remaining(core).map(|r| r.total_s())
+    }
+
+    /// [`RunEta::remaining_s`], what a progress line prints; with [`RunEta::recording`], also
+    /// written to the run's `eta.json`. A write that fails is said once on stderr and the run
+    /// goes on: the file is a hint for `status`, the log has every estimate.
+    pub fn estimate(&mut self, core: &LearnerCore) -> Option<f64> {
+        let remaining_s = self.remaining_s(core)?;
+        if let Some(dir) = &self.record_to {
+            let written_unix_s =
+                std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+            let record = EtaRecord {
+                step: core.step(),
+                total_steps: core.config().num_train_steps,
+                remaining_s,
+                pace: self.model.pace(),
+                written_unix_s,
+            };
+            if let Err(e) = record.write(dir)
+                && !std::mem::replace(&mut self.record_failed, true)
+            {
+                let path = dir.join(files::ETA);
+                tracing::warn!("writing {}: {e} (the ETA stays in the log; status goes without it)", path.display());
+            }
+        }
+        Some(remaining_s)
     }
 }
 
@@ -564,6 +671,17 @@ mod tests {
     /// due, the round if due; then the step), observed every `every` steps. Returns
     /// (step, the model's ETA, the true seconds left) at each observation.
     fn simulate(s: &Schedule, costs: &Costs, every: u64) -> Vec<(u64, Option<f64>, f64)> {
+        simulate_at(s, costs, every, &|_| 1.0).into_iter().map(|(step, eta, left, _)| (step, eta, left)).collect()
+    }
+
+    /// [`simulate`] on a machine whose speed changes: every cost at step t times `slowdown(t)`;
+    /// each observation with the model's pace too.
+    fn simulate_at(
+        s: &Schedule,
+        costs: &Costs,
+        every: u64,
+        slowdown: &dyn Fn(u64) -> f64,
+    ) -> Vec<(u64, Option<f64>, f64, f64)> {
         /// What happened since the last observation.
         #[derive(Default)]
         struct Since {
@@ -581,15 +699,16 @@ mod tests {
         let (mut clock, mut rounds, mut seen) = (0.0, Vec::new(), Vec::new());
         let mut since = Since::default();
         for t in 0..s.total_steps {
+            let x = slowdown(t);
             if t > 0 && t % s.eval_frequency == 0 {
-                clock += costs.evaluation;
+                clock += costs.evaluation * x;
                 since.evaluations += 1;
-                since.evaluation_s += costs.evaluation;
+                since.evaluation_s += costs.evaluation * x;
             }
             let due = plan.first_step + rounds.len() as u64 * plan.interact;
             if rounds.len() < plan.count && t == due {
-                let spr_s = costs.spr_per_sample_epoch * spr.sample_epochs(s.replay_at(t));
-                let rest_s = costs.round_rest_per_label * plan.labels_after(rounds.len()) as f64;
+                let spr_s = costs.spr_per_sample_epoch * spr.sample_epochs(s.replay_at(t)) * x;
+                let rest_s = costs.round_rest_per_label * plan.labels_after(rounds.len()) as f64 * x;
                 clock += spr_s + rest_s;
                 since.replay_sizes.push(s.replay_at(t));
                 since.spr_s += spr_s;
@@ -603,7 +722,7 @@ mod tests {
                 costs.unsup
             } else {
                 costs.learning
-            };
+            } * x;
             clock += step_s;
             since.loop_s += step_s;
             if (t + 1) % every == 0 {
@@ -621,11 +740,11 @@ mod tests {
                     last_round_step: rounds.last().copied(),
                     rounds_unanswered: 0,
                 };
-                seen.push((t + 1, m.remaining_s(&at, 256), clock));
+                seen.push((t + 1, m.remaining_s(&at, 256), clock, m.pace()));
             }
         }
-        clock += costs.evaluation; // the final one
-        seen.into_iter().map(|(step, eta, at)| (step, eta, clock - at)).collect()
+        clock += costs.evaluation * slowdown(s.total_steps); // the final one
+        seen.into_iter().map(|(step, eta, at, pace)| (step, eta, clock - at, pace)).collect()
     }
 
     #[test]
@@ -659,6 +778,61 @@ mod tests {
         // with seed steps alone, there is no estimate.
         assert_eq!(seen[0], (1000, None, seen[0].2));
         assert!(seen[1..].iter().all(|(_, eta, _)| eta.is_some_and(|s| s.is_finite() && s > 0.0)));
+    }
+
+    #[test]
+    fn a_lasting_change_of_speed_is_followed_within_a_quarter_of_the_run() {
+        // A long REED run's shape at a long run's costs (~70 minutes): 100k steps, SPR at
+        // cheetah's 20 epochs, rounds every 6000 steps from 10 000; the machine at half speed
+        // from 30 % to 60 % of the steps (a neighbour's SPR rounds, a build), then alone.
+        let s = Schedule {
+            total_steps: 100_000,
+            seed_steps: 1000,
+            unsup_end: 10_000,
+            replay_capacity: 100_000,
+            rounds: Some(RoundPlan {
+                count: 10,
+                first_step: 10_000,
+                interact: 6000,
+                labels_per_round: 10,
+                budget: 100,
+            }),
+            spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
+            eval_frequency: 5000,
+            evaluation_steps: 10_000,
+        };
+        let costs = Costs {
+            seed: 0.001,
+            unsup: 0.02,
+            learning: 0.013,
+            spr_per_sample_epoch: 0.00002,
+            round_rest_per_label: 0.02,
+            evaluation: 2.0,
+        };
+        let slow = |t: u64| if (30_000..60_000).contains(&t) { 2.0 } else { 1.0 };
+        let seen = simulate_at(&s, &costs, 1000, &slow);
+        let at = |step: u64| *seen.iter().find(|(t, ..)| *t == step).unwrap();
+        // (ETA with the pace, and the means' alone) over the time left, less 1.
+        let err = |step: u64| {
+            let (_, eta, left, pace) = at(step);
+            (eta.unwrap() / left - 1.0, eta.unwrap() / pace / left - 1.0)
+        };
+        // Half speed since 30 000: by 45 000 the pace says so (against means that hold some of
+        // the slow stretch already, so less than 2).
+        assert!(at(45_000).3 > 1.3, "pace at 45 000: {}", at(45_000).3);
+        // (Before 60 000 the time left holds a change no model foresees.) 20 000 steps after
+        // the machine is free again (a quarter of the run's seconds) and on, the ETA is within
+        // 15 % of the time left; the means alone, the slow stretch in them, 37–43 % long.
+        for step in [80_000, 85_000, 90_000] {
+            let (with, without) = err(step);
+            assert!(with.abs() < 0.15, "step {step}: ETA {:+.0} % off", with * 100.0);
+            assert!(without > with.abs() + 0.1, "step {step}: the means alone {:+.0} % off", without * 100.0);
+        }
+        // At constant speed the pace is 1 throughout.
+        let steady = simulate(&s, &costs, 1000);
+        for (step, eta, left) in steady.iter().filter(|(t, ..)| *t >= 16_000) {
+            assert!((eta.unwrap() / left - 1.0).abs() < 1e-6, "step {step}: {eta:?} against {left}");
+        }
     }
 
     #[test]

@@ -267,7 +267,7 @@ impl<'a> SacRun<'a> {
             progress,
             window: (Instant::now(), 0),
             // Evaluations run here, between steps: their time is the run's.
-            eta: RunEta::new(&core, Evaluations::InProcess),
+            eta: RunEta::new(&core, Evaluations::InProcess).recording(out_dir),
             last_evaluation_s: None,
             last_checkpoint: None,
             core,
@@ -434,8 +434,10 @@ fn finish(
     let path = out_dir.join(files::ACTOR_WEIGHTS);
     std::fs::write(&path, core.actor_weights()).map_err(|source| LocalError::Write { path, source })?;
     core.save_reward_model(out_dir)?;
-    // Finished: what a resume would need is not needed any more.
+    // Finished: what a resume would need is not needed any more, nor the estimate of the
+    // time left.
     let _ = std::fs::remove_dir_all(out_dir.join(files::CHECKPOINT));
+    let _ = std::fs::remove_file(out_dir.join(files::ETA));
     let profile = if profile { Some(core.record_profile()?) } else { None };
     Ok(TrainSummary {
         steps,
@@ -467,7 +469,7 @@ fn progress_line(
     *window = (std::time::Instant::now(), done);
     // reed-local never waits: everything it does is the run's work.
     eta.observe(core, 0.0);
-    let eta = eta.remaining_s(core).map_or("-".to_string(), fmt_duration);
+    let eta = eta.estimate(core).map_or("-".to_string(), fmt_duration);
     let eval = last_eval.map_or("-".to_string(), |(st, r)| format!("{r:.1} @{st}"));
     let labels = core.labels().map_or(String::new(), |(used, max)| format!(" | labels {used}/{max}"));
     eprintln!(
@@ -583,7 +585,7 @@ impl<'a> PpoRun<'a> {
             evals: Vec::new(),
             progress,
             window: (Instant::now(), 0),
-            eta: RunEta::new(&core, Evaluations::InProcess),
+            eta: RunEta::new(&core, Evaluations::InProcess).recording(out_dir),
             last_line: Instant::now(),
             envs,
             eval_env,

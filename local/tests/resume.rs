@@ -177,8 +177,15 @@ fn sigterm_checkpoints_where_the_run_is_and_it_resumes_as_a_stop_at_that_step_do
     twin_args[at] = twin_dir.display().to_string();
     let stopped = Command::new(BIN).args(&twin_args).args(["--stop-at", &step.to_string()]).output().unwrap();
     assert_eq!(stopped.status.code(), Some(3), "{}", String::from_utf8_lossy(&stopped.stderr));
+    // A stopped run keeps its last progress line's estimate (`eta.json`, what `reed-exp
+    // status` reads of a run in flight); a finished run has none.
+    let eta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(twin_dir.join("r/eta.json")).unwrap()).unwrap();
+    assert!(eta["step"].as_u64().unwrap() <= step && eta["total_steps"] == 3000, "{eta}");
+    assert!(eta["remaining_s"].as_f64().unwrap() > 0.0 && eta["pace"].as_f64().unwrap() > 0.0, "{eta}");
     let resumed = Command::new(BIN).args(&twin_args).arg("--resume").output().unwrap();
     assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    assert!(!twin_dir.join("r/eta.json").exists() && !run.join("eta.json").exists());
     let same = Command::new("python3")
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/same_run.py"))
         .arg(&run)

@@ -205,7 +205,9 @@ pub fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
     curve.points.last().map(|&(step, _)| (step, curve.wall_s))
 }
 
-/// Time left for the matrix at `jobs` at a time: each unfinished run's whole wall (the mean
+/// Time left for the matrix at `jobs` at a time: a run in flight by its own estimate (the
+/// `eta.json` its progress line last wrote: the learner's model by phase and pace, less the
+/// time since), any other unfinished run by its whole wall (the mean
 /// of this matrix's finished runs of its preset and settings, else of all its finished runs,
 /// else what the runs part-way through extrapolate to) times the share of it left, laid on
 /// `jobs` slots as `run` starts them. The walls are the runs' own, read from their metrics,
@@ -215,7 +217,11 @@ pub fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
 pub fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) -> Option<(f64, String)> {
     let key = |j: &Job| (j.preset.clone(), j.sets.clone());
     let mut finished: std::collections::BTreeMap<(String, Vec<String>), Vec<f64>> = Default::default();
-    let mut left: Vec<(&Job, f64)> = Vec::new(); // (run, share of it done)
+    // (run, share of it done, its own estimate of the seconds it has left)
+    let mut left: Vec<(&Job, f64, Option<f64>)> = Vec::new();
+    let now_unix_s =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+    let mut own = 0;
     let mut extrapolated = Vec::new();
     for &(j, st) in runs {
         match st {
@@ -231,26 +237,35 @@ pub fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) ->
                 if done >= 0.1 {
                     extrapolated.push(wall / done);
                 }
-                left.push((j, done));
+                let estimate = running
+                    .contains(&j.name.as_str())
+                    .then(|| reed_common::runlog::EtaRecord::read(&out.join(&j.name)))
+                    .flatten()
+                    .map(|r| r.remaining_at(now_unix_s));
+                own += usize::from(estimate.is_some());
+                left.push((j, done, estimate));
             }
-            _ => left.push((j, 0.0)),
+            _ => left.push((j, 0.0, None)),
         }
     }
     let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
     let every: Vec<f64> = finished.values().flatten().copied().collect();
-    let (fallback, basis) = match (mean(&every), mean(&extrapolated)) {
+    let (fallback, mut basis) = match (mean(&every), mean(&extrapolated)) {
         (Some(m), _) => (m, format!("as this matrix's {} finished runs took", every.len())),
         (None, Some(m)) => (m, format!("extrapolated from {} runs part-way, none finished", extrapolated.len())),
         (None, None) => return None,
     };
+    if own > 0 {
+        basis = format!("{own} in flight by their own estimate, the rest {basis}");
+    }
     // The runs in flight go on where they are; the rest start, in the matrix's order, as a
     // slot frees: the time left is when the last slot is done.
-    left.sort_by_key(|(j, _)| !running.contains(&j.name.as_str()));
+    left.sort_by_key(|(j, ..)| !running.contains(&j.name.as_str()));
     let mut slots = vec![0.0f64; jobs.max(1)];
-    for (j, done) in &left {
+    for (j, done, estimate) in &left {
         let whole = finished.get(&key(j)).and_then(|w| mean(w)).unwrap_or(fallback);
         let first_free = slots.iter_mut().min_by(|a, b| a.total_cmp(b)).expect("one slot at least");
-        *first_free += whole * (1.0 - done);
+        *first_free += estimate.unwrap_or(whole * (1.0 - done));
     }
     Some((slots.into_iter().fold(0.0, f64::max), basis))
 }

@@ -153,6 +153,23 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
         "{text}"
     );
     assert!(eta(&text, "ETA at 2 at a time: ") <= 1.0, "{text}");
+    // Where its progress line wrote its own estimate (`eta.json`), that is what it has left,
+    // less the time since it was written.
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs_f64();
+    let record = reed_common::runlog::EtaRecord {
+        step: 2000,
+        total_steps: 4000,
+        remaining_s: 600.0,
+        pace: 1.3,
+        written_unix_s: now - 5.0,
+    };
+    let sac_dir = out.join("tiny-cheetah-run-sac-s0");
+    record.write(&sac_dir).unwrap();
+    let (ok, text) = exp(&["status", m]);
+    let own = eta(&text, "ETA at 2 at a time: ");
+    assert!(ok && (590.0..=595.0).contains(&own), "{own} s: {text}");
+    assert!(text.contains("(1 in flight by their own estimate, the rest extrapolated from"), "{text}");
+    std::fs::remove_file(sac_dir.join(reed_common::runlog::files::ETA)).unwrap();
     // A second `run` leaves runs held elsewhere to their holder: the fresh-looking SAC run is
     // not cleared (its metrics stay), and neither run is started beside its learner.
     let pebble_lock = RunLock::acquire(&out.join("tiny-cheetah-run-pebble-50-oracle-s0")).unwrap();

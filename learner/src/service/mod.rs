@@ -344,7 +344,7 @@ impl<'a> LearnerService<'a> {
             last: Instant::now(),
             window: (Instant::now(), 0),
             // Evaluations run on actors: the learner goes on (or waits) meanwhile.
-            eta: RunEta::new(&core, Evaluations::Elsewhere),
+            eta: RunEta::new(&core, Evaluations::Elsewhere).recording(out_dir),
             opened: Instant::now(),
         };
         tracing::info!(run = %cfg.name, task = %cfg.task, steps = cfg.num_train_steps, "learner waiting for actors on {}", self.keys.all_joins());
@@ -399,7 +399,7 @@ impl<'a> LearnerService<'a> {
         // Waits are no work: the labels held for, and the time before the first actor joined.
         let before_actors = self.roster.first_join().unwrap_or_else(Instant::now).saturating_duration_since(p.opened);
         p.eta.observe(core, self.summary.waited_for_labels_s + before_actors.as_secs_f64());
-        let eta = p.eta.remaining_s(core).map_or("-".to_string(), fmt_duration);
+        let eta = p.eta.estimate(core).map_or("-".to_string(), fmt_duration);
         eprintln!(
             "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {live_actors} actors live | eval {eval}{labels}{waiting} | ETA {eta}{open}",
             core.config().name,
@@ -660,6 +660,8 @@ impl<'a> LearnerService<'a> {
         let path = out_dir.join(files::ACTOR_WEIGHTS);
         std::fs::write(&path, core.actor_weights()).map_err(crate::error::io(format!("writing {}", path.display())))?;
         core.save_reward_model(out_dir)?;
+        // Finished: nothing is left to estimate.
+        let _ = std::fs::remove_file(out_dir.join(files::ETA));
         self.summary.steps = core.step();
         self.summary.wall_s = core.wall_s();
         self.summary.labels = core.labels().map_or(0, |l| l.0);
