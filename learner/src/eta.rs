@@ -316,7 +316,8 @@ impl EtaModel {
         self.pace.factor()
     }
 
-    /// `rate` takes `units` of work that took `seconds`, and the pace their price by it before.
+    /// Adds `units` of work that took `seconds` to `rate`. First the pace compares those
+    /// seconds with what `rate` priced the work at before it was added.
     fn measure(rate: &mut MeanRate, pace: &mut Pace, units: f64, seconds: f64) {
         if let Some(per_unit) = rate.per_unit() {
             pace.add(seconds, per_unit * units);
