@@ -17,8 +17,9 @@ pub fn previous_run(dir: &Path) -> Vec<&'static str> {
     [files::METRICS, files::CHECKPOINT, files::CHECKPOINT_OLD].into_iter().filter(|f| dir.join(f).exists()).collect()
 }
 
-/// Clears what a previous run left in `dir` (`--force`): its checkpoints, metrics and label
-/// log, so a fresh run may start there. Refused while a learner holds the directory.
+/// Clears what a previous run left in `dir` (`--force`): its checkpoints, metrics, label
+/// log and last ETA, so a fresh run may start there. Refused while a learner holds the
+/// directory.
 pub fn clear_previous_run(dir: &Path) -> Result<(), LockError> {
     let _lock = RunLock::acquire(dir)?;
     let err = |source| LockError::Io { dir: dir.to_path_buf(), source };
@@ -28,7 +29,7 @@ pub fn clear_previous_run(dir: &Path) -> Result<(), LockError> {
             _ => {}
         }
     }
-    for f in [files::METRICS, files::LABELS] {
+    for f in [files::METRICS, files::LABELS, files::ETA] {
         match std::fs::remove_file(dir.join(f)) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(err(e)),
             _ => {}
@@ -145,6 +146,24 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
+    }
+
+    #[test]
+    fn a_cleared_directory_keeps_nothing_of_the_previous_run_but_what_is_not_its_state() {
+        let d = scratch("clear");
+        for f in [files::METRICS, files::LABELS, files::ETA, files::CONFIG] {
+            std::fs::write(d.join(f), "x").unwrap();
+        }
+        std::fs::create_dir_all(d.join(files::CHECKPOINT)).unwrap();
+        assert_eq!(previous_run(&d), [files::METRICS, files::CHECKPOINT]);
+        clear_previous_run(&d).unwrap();
+        assert!(previous_run(&d).is_empty());
+        for f in [files::LABELS, files::ETA] {
+            assert!(!d.join(f).exists(), "{f} left");
+        }
+        // The config is written again by the fresh run; it is not cleared.
+        assert!(d.join(files::CONFIG).exists());
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]
