@@ -78,6 +78,12 @@ impl EtaRecord {
         (fine(r.remaining_s) && fine(r.pace) && fine(r.written_unix_s) && r.step <= r.total_steps).then_some(r)
     }
 
+    /// Now, in seconds since the Unix epoch: what `written_unix_s` and
+    /// [`EtaRecord::remaining_at`] count in.
+    pub fn now_unix_s() -> f64 {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+    }
+
     /// Seconds left at `now_unix_s`: the record's, less the time since it was written.
     pub fn remaining_at(&self, now_unix_s: f64) -> f64 {
         (self.remaining_s - (now_unix_s - self.written_unix_s).max(0.0)).max(0.0)

@@ -65,6 +65,9 @@ const PACE_BOUNDS: (f64, f64) = (0.25, 4.0);
 pub struct Pace {
     /// (seconds taken, seconds priced), oldest first.
     recent: VecDeque<(f64, f64)>,
+    /// Their sums, kept as entries come and go.
+    taken_s: f64,
+    priced_s: f64,
     observed_s: f64,
 }
 
@@ -77,17 +80,18 @@ impl Pace {
         }
         self.observed_s += seconds;
         self.recent.push_back((seconds, priced));
+        (self.taken_s, self.priced_s) = (self.taken_s + seconds, self.priced_s + priced);
         let window = (self.observed_s * PACE_SHARE).max(PACE_MIN_WINDOW_S);
-        let mut held: f64 = self.recent.iter().map(|r| r.0).sum();
-        while self.recent.len() > 1 && held - self.recent[0].0 >= window {
-            held -= self.recent.pop_front().map_or(0.0, |r| r.0);
+        while self.recent.len() > 1 && self.taken_s - self.recent[0].0 >= window {
+            if let Some((t, p)) = self.recent.pop_front() {
+                (self.taken_s, self.priced_s) = (self.taken_s - t, self.priced_s - p);
+            }
         }
     }
 
     /// Seconds taken over seconds priced in the window; 1 before anything was priced.
     pub fn factor(&self) -> f64 {
-        let (taken, priced) = self.recent.iter().fold((0.0, 0.0), |(t, p), r| (t + r.0, p + r.1));
-        if priced > 0.0 { (taken / priced).clamp(PACE_BOUNDS.0, PACE_BOUNDS.1) } else { 1.0 }
+        if self.priced_s > 0.0 { (self.taken_s / self.priced_s).clamp(PACE_BOUNDS.0, PACE_BOUNDS.1) } else { 1.0 }
     }
 }
 
@@ -571,14 +575,12 @@ impl RunEta {
     pub fn estimate(&mut self, core: &LearnerCore) -> Option<f64> {
         let remaining_s = self.remaining_s(core)?;
         if let Some(dir) = &self.record_to {
-            let written_unix_s =
-                std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
             let record = EtaRecord {
                 step: core.step(),
                 total_steps: core.config().num_train_steps,
                 remaining_s,
                 pace: self.model.pace(),
-                written_unix_s,
+                written_unix_s: EtaRecord::now_unix_s(),
             };
             if let Err(e) = record.write(dir)
                 && !std::mem::replace(&mut self.record_failed, true)

@@ -219,8 +219,7 @@ pub fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) ->
     let mut finished: std::collections::BTreeMap<(String, Vec<String>), Vec<f64>> = Default::default();
     // (run, share of it done, its own estimate of the seconds it has left)
     let mut left: Vec<(&Job, f64, Option<f64>)> = Vec::new();
-    let now_unix_s =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+    let now_unix_s = reed_common::runlog::EtaRecord::now_unix_s();
     let mut own = 0;
     let mut extrapolated = Vec::new();
     for &(j, st) in runs {

@@ -155,7 +155,7 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     assert!(eta(&text, "ETA at 2 at a time: ") <= 1.0, "{text}");
     // Where its progress line wrote its own estimate (`eta.json`), that is what it has left,
     // less the time since it was written.
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs_f64();
+    let now = reed_common::runlog::EtaRecord::now_unix_s();
     let record = reed_common::runlog::EtaRecord {
         step: 2000,
         total_steps: 4000,
