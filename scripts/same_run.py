@@ -2,7 +2,7 @@
 """Whether two run directories are the same run: every metrics line but its timings
 (wall_s, steps_per_s, *_ms, the profile's seconds; the commit and device of `start`), every
 labels.log line as JSON (a writer may order the keys otherwise), and actor.safetensors byte
-for byte. For a refactor that must change no number:
+for byte but the commit in its header. For a refactor that must change no number:
 the same preset and seed from the old binary and the new one.
 
     scripts/same_run.py runs/old/NAME runs/new/NAME
@@ -32,8 +32,19 @@ def labels(run):
 
 if labels(a) != labels(b):
     print("labels.log differs"); ok = False
-pa, pb = a / "actor.safetensors", b / "actor.safetensors"
-if pa.exists() != pb.exists() or (pa.exists() and pa.read_bytes() != pb.read_bytes()):
+def actor(run):
+    """The policy file as (header without the commit that wrote it, tensor bytes): two
+    binaries' runs name two commits."""
+    p = run / "actor.safetensors"
+    if not p.exists():
+        return None
+    b = p.read_bytes()
+    n = int.from_bytes(b[:8], "little")
+    header = json.loads(b[8:8 + n])
+    header.get("__metadata__", {}).pop("reed_commit", None)
+    return header, b[8 + n:]
+
+if actor(a) != actor(b):
     print("actor.safetensors differs"); ok = False
 print(f"{len(la)} metrics lines, labels.log and actor.safetensors: " + ("the same run" if ok else "NOT the same run"))
 sys.exit(0 if ok else 1)

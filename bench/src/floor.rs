@@ -85,6 +85,7 @@ fn spr(obs: i64, act: i64, embed: (i64, i64), batch: i64, optimizer: SprOptimize
         max_steps_per_update: None,
         k_step: 1,
         engine: Engine::Auto,
+        ahead: false,
     };
     let rcfg = RewardConfig::pebble(obs, act, RewardArch::Saf { state_embed: embed.0, action_embed: embed.1 });
     let reed = reed_learner::reed::Reed::new(cfg, &rcfg, Device::Cpu);

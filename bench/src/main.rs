@@ -485,6 +485,7 @@ fn reed_update(args: ReedUpdateArgs) -> Result<()> {
         max_steps_per_update: None,
         k_step: 1,
         engine: reed_common::config::Engine::Auto,
+        ahead: false,
     };
     let (tch_s, cpu_s) = nn::reed_step(obs, act, embed, batch, cfg, iters);
     let (tch_ms, cpu_ms) = (tch_s * 1e3, cpu_s * 1e3);

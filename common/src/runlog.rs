@@ -174,6 +174,12 @@ pub enum MetricsLine {
         /// The std of the normalised SPR projections across a held-out batch: about 1 when
         /// spread out, 0 when collapsed.
         reed_projection_spread: Option<f64>,
+        /// REED's task trained beside SAC (`device.threads ≥ 2`): how long the round waited
+        /// for it, and the step it began at (it saw the transitions stored then).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reed_waited_ms: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reed_snapshot_step: Option<u64>,
     },
     /// A feedback round's labels were used: the reward ensemble trained on them.
     FeedbackRound {

@@ -62,6 +62,26 @@ fn mkl_sgemm() -> Option<FortranSgemm> {
     *SGEMM.get_or_init(|| symbol(c"sgemm_").map(|f| unsafe { std::mem::transmute::<_, FortranSgemm>(f) }))
 }
 
+/// Makes MKL's products on the calling thread use `n` threads (MKL's
+/// `mkl_set_num_threads_local`, which overrides the process's count for this thread only);
+/// nothing without MKL (`matrixmultiply` is single-threaded). REED's SPR thread
+/// (`reed::ahead`) runs on one, beside the learner's thread.
+pub fn set_thread_local_threads(n: i32) {
+    // (libtorch's MKL exports only the Fortran entry, under every spelling at one address:
+    // the count by reference.)
+    type SetLocal = unsafe extern "C" fn(n: *const i32) -> i32;
+    static SET: OnceLock<Option<SetLocal>> = OnceLock::new();
+    // SAFETY: MKL's `mkl_set_num_threads_local_` takes a pointer to a C int, returns one.
+    let set = *SET.get_or_init(|| {
+        symbol(c"mkl_set_num_threads_local_").map(|f| unsafe { std::mem::transmute::<_, SetLocal>(f) })
+    });
+    if let Some(set) = set {
+        let n = n.max(1);
+        // SAFETY: a pointer to a live int; the previous count it returns is unused.
+        unsafe { set(&n) };
+    }
+}
+
 fn mkl_gemm_bf16() -> Option<FortranGemmBf16> {
     static GEMM: OnceLock<Option<FortranGemmBf16>> = OnceLock::new();
     // SAFETY: MKL's `gemm_bf16bf16f32_` has the C signature `FortranGemmBf16` (LP64).

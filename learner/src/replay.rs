@@ -269,21 +269,37 @@ impl ReplayBuffer {
     /// next observation is `s_{t+k}` for `row`'s `s_t`. `k = 1` pairs every stored row with
     /// itself (open episodes included).
     pub fn k_step_pairs(&self, k: usize) -> Vec<(usize, usize)> {
+        self.k_step_pairs_as_of(k, self.added)
+    }
+
+    /// [`ReplayBuffer::k_step_pairs`] as they were when `added` transitions had been pushed (as
+    /// rows of the buffer now): the rows stored then and still stored, the episodes complete
+    /// by then. REED's SPR task trained beside SAC (`reed::ahead`) uses it to find again the
+    /// transitions a job began on.
+    pub fn k_step_pairs_as_of(&self, k: usize, added: u64) -> Vec<(usize, usize)> {
         assert!(k >= 1, "k-step pairs need k ≥ 1");
+        assert!(added <= self.added, "pairs as of {added} transitions; {} were added", self.added);
         let oldest = self.added - self.len() as u64;
+        let from = oldest.max(added - (added as usize).min(self.capacity) as u64);
         if k == 1 {
-            return (0..self.len()).map(|r| (r, r)).collect();
+            return (from..added).map(|g| ((g - oldest) as usize, (g - oldest) as usize)).collect();
         }
         let mut out = Vec::new();
-        for e in &self.episodes {
+        // (Episodes are kept in the order they ended: those ended by then come first.)
+        for e in self.episodes.iter().take_while(|e| e.len == 0 || e.global(e.len - 1) < added) {
             for j in 0..e.len.saturating_sub(k - 1) {
                 let (a, b) = (e.global(j), e.global(j + k - 1));
-                if a >= oldest {
+                if a >= from {
                     out.push(((a - oldest) as usize, (b - oldest) as usize));
                 }
             }
         }
         out
+    }
+
+    /// The rows it holds at most.
+    pub fn capacity(&self) -> usize {
+        self.capacity
     }
 
     /// The last `n` completed episodes (fewer if fewer exist), oldest first.
@@ -443,6 +459,49 @@ mod tests {
             assert_eq!(o[0] + 2.0, n[0], "row {r} → {later}");
         }
         assert_eq!(b.k_step_pairs(1).len(), 12);
+    }
+
+    /// REED's task beside SAC finds its transitions again from `total_added` alone: the pairs
+    /// as of an earlier moment are exactly those there were then, as rows of the buffer now,
+    /// for k = 1 (every row) and k > 1 (episodes ended by then; one open then is left out).
+    #[test]
+    fn pairs_as_of_an_earlier_moment_are_the_pairs_there_were_then() {
+        let mut buf = ReplayBuffer::new(100, 2, 1, 1);
+        fill(&mut buf, 0, 2, 10);
+        // Half of episode 2: open at the snapshot.
+        fill_part(&mut buf, 2, 5);
+        let added = buf.total_added();
+        let then: Vec<_> = [1, 3].iter().map(|&k| buf.k_step_pairs(k)).collect();
+        assert_eq!(then[1].len(), 2 * 8, "episode 2 is open: no k-step pairs of it yet");
+        fill_part_from(&mut buf, 2, 5, 10);
+        fill(&mut buf, 3, 2, 10);
+        for (k, want) in [1, 3].iter().zip(&then) {
+            assert_eq!(&buf.k_step_pairs_as_of(*k, added), want, "k = {k}");
+            assert_ne!(&buf.k_step_pairs(*k), want, "k = {k}: more now");
+        }
+    }
+
+    /// Steps `from..to` of episode `e` (as [`fill`] makes them), the last ending it if it is
+    /// step 9.
+    fn fill_part_from(buf: &mut ReplayBuffer, e: usize, from: usize, to: usize) {
+        for t in from..to {
+            let (o, n) = ([e as f32, t as f32], [e as f32, t as f32 + 1.0]);
+            buf.push(&Transition {
+                obs: &o,
+                action: &[0.0],
+                next_obs: &n,
+                true_reward: 0.0,
+                terminal: false,
+                episode_end: t == 9,
+                qpos: &[0.0],
+                predicted_reward: None,
+            })
+            .unwrap();
+        }
+    }
+
+    fn fill_part(buf: &mut ReplayBuffer, e: usize, to: usize) {
+        fill_part_from(buf, e, 0, to);
     }
 
     /// Pushes `episodes` episodes of `len` steps; step t of episode e has obs [e, t] and reward e·100 + t.

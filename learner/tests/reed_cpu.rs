@@ -21,6 +21,7 @@ fn reed(objective: SprObjective, heads: SprHeads, optimizer: SprOptimizer) -> Re
         max_steps_per_update: None,
         k_step: 1,
         engine: reed_common::config::Engine::Auto,
+        ahead: false,
     };
     Reed::new(cfg, &reward, Device::Cpu)
 }

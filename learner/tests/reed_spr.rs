@@ -61,6 +61,7 @@ fn reed_with(objective: SprObjective, heads: SprHeads, comparison_dim: i64) -> R
         max_steps_per_update: None,
         k_step: 1,
         engine: reed_common::config::Engine::Auto,
+        ahead: false,
     };
     Reed::new(cfg, &reward_cfg(), Device::Cpu)
 }

@@ -90,3 +90,63 @@ fn seed_zero_random_action_episodes_are_pinned() {
     }
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// `device.threads = 2`: REED's SPR task for each round after the first trains on a thread
+/// of its own beside SAC, begun at the previous answer on the transitions stored then
+/// (`learner/src/reed/ahead.rs`). Such a run is as repeatable as one thread's; each round's
+/// task trains on as many transitions as the in-line run's round before it; and a run
+/// stopped with a task in flight resumes it exactly: the next round's SPR figures are the
+/// uninterrupted run's.
+#[test]
+fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
+    let _turn = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let root = std::env::temp_dir().join(format!("reed-ahead-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let one = config("tiny/walker-walk/reed-contrastive/50/oracle", 3);
+    let two =
+        RunConfig { device: reed_common::config::DeviceConfig { threads: 2, ..one.device.clone() }, ..one.clone() };
+    let (a, b, inline) = (root.join("a"), root.join("b"), root.join("inline"));
+    reed_local::train(&two, &a, false).unwrap();
+    reed_local::train(&two, &b, false).unwrap();
+    reed_local::train(&one, &inline, false).unwrap();
+    let (ma, mb) = (metrics_without_timings(&a), metrics_without_timings(&b));
+    assert_eq!(ma.len(), mb.len());
+    for (x, y) in ma.iter().zip(&mb) {
+        assert_eq!(x, y, "metrics line");
+    }
+    let queries = |m: &[Value]| -> Vec<Value> { m.iter().filter(|v| v["kind"] == "query").cloned().collect() };
+    let (qa, qi) = (queries(&ma), queries(&metrics_without_timings(&inline)));
+    assert!(qa.len() >= 3, "{qa:?}");
+    assert!(qa[0].get("reed_snapshot_step").is_none(), "the first round trains in line: {}", qa[0]);
+    for i in 1..qa.len() {
+        // (reed-local answers at the query's step: the task began there.)
+        assert_eq!(qa[i]["reed_snapshot_step"], qa[i - 1]["step"], "round {i}: {}", qa[i]);
+        assert_eq!(qa[i]["reed_steps"], qi[i - 1]["reed_steps"], "round {i} saw round {}'s transitions", i - 1);
+        assert!(qa[i]["reed_steps"].as_u64() < qi[i]["reed_steps"].as_u64(), "round {i}: fewer than in line");
+    }
+    let raw: Vec<Value> = std::fs::read_to_string(a.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|v: &Value| v["kind"] == "query")
+        .collect();
+    assert!(raw[1]["reed_waited_ms"].as_f64().is_some_and(|w| w >= 0.0), "{}", raw[1]);
+
+    // Stopped between the second answer and the third round: the task is in flight.
+    let (stop_at, third) = (qa[1]["step"].as_u64().unwrap() + 100, qa[2]["step"].as_u64().unwrap());
+    assert!(stop_at < third);
+    let d = root.join("d");
+    let stop = reed_local::Stop { at_step: Some(stop_at), ..Default::default() };
+    assert!(reed_local::train_from(&two, &d, false, None, &stop).is_err(), "stopped");
+    reed_local::resume(&two, &d, false, Default::default()).unwrap();
+    let qd = queries(&metrics_without_timings(&d));
+    let spr = |q: &Value| -> Vec<Value> {
+        ["step", "reed_snapshot_step", "reed_steps", "reed_loss_first", "reed_loss_last", "reed_loss_valid"]
+            .iter()
+            .map(|k| q[*k].clone())
+            .chain([q["reed_projection_spread"].clone()])
+            .collect()
+    };
+    assert_eq!(spr(&qd[2]), spr(&qa[2]), "the resumed task is the uninterrupted one");
+    std::fs::remove_dir_all(&root).ok();
+}

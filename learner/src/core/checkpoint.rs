@@ -159,6 +159,9 @@ pub(super) struct CoreState<'a> {
     /// after is the future a resume makes again.
     #[serde(default)]
     log_lens: Option<(u64, u64)>,
+    /// REED's task in flight beside SAC (`reed::ahead`): a resumed run begins it again.
+    #[serde(default)]
+    spr_ahead: Option<crate::reed::ahead::AheadState>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -215,6 +218,7 @@ impl LearnerCore {
                 Agent::Ppo(p) => Some(p.ppo.obs_norm.clone()),
             },
             log_lens: Some((file_len(&out_dir.join(files::METRICS)), file_len(&out_dir.join(files::LABELS)))),
+            spr_ahead: self.pebble.as_ref().and_then(|p| p.reed.as_ref()).and_then(|r| r.ahead_state()),
         };
         let path = tmp.join("state.bin");
         let mut f =
@@ -314,6 +318,16 @@ impl LearnerCore {
             (Some(p), Some(ps)) => restore_feedback(p, ps, &all, dims, &path, &models)?,
             (None, None) => {}
             _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
+        }
+        if let Some(ahead) = state.spr_ahead {
+            let reed = core.pebble.as_mut().and_then(|p| p.reed.as_mut()).filter(|r| r.cfg.ahead);
+            let Some(reed) = reed else {
+                return Err(ckpt_err(
+                    &path,
+                    "a REED task in flight beside SAC, in a run whose config trains it in line",
+                ));
+            };
+            reed.resume_ahead(ahead, &core.state.replay).map_err(|e| ckpt_err(&path, e))?;
         }
         // Labels on disk for the open query are used as they are, when they are all there.
         let mut from_log = 0;

@@ -19,6 +19,7 @@ use crate::error::{CoreError, io, model_err};
 use crate::pebble::{Feedback, PendingRound, RunningMeanStd, relabel, teacher_margin};
 use crate::profile::Phase;
 use crate::query::{QuerySpec, SamplerKind};
+use crate::reed::ahead::AheadRound;
 use crate::reed::{Reed, ReedConfig, reed_config};
 use crate::replay::RewardColumn;
 use crate::reward::{RewardConfig, RewardEnsemble, reward_config};
@@ -52,6 +53,19 @@ pub(super) struct RoundState {
     pub(super) probe: Option<StabilityProbe>,
 }
 
+/// Whether REED's rounds after the first train their SPR task beside SAC (`reed::ahead`):
+/// with two threads or more, on the CPU's own step (`engine = "auto"`), and a replay that
+/// holds the whole run (a job resumed from a checkpoint finds its transitions again).
+pub(super) fn spr_runs_ahead(cfg: &RunConfig, device: Device) -> bool {
+    cfg.device.threads >= 2
+        && device == Device::Cpu
+        && cfg.device.engine == reed_common::config::Engine::Auto
+        && cfg.reed.is_some()
+        && cfg.pebble.is_some()
+        && cfg.reward == RewardSource::Learned
+        && cfg.replay_rows() as u64 >= cfg.num_train_steps
+}
+
 impl Pebble {
     pub(super) fn new(
         cfg: &RunConfig,
@@ -63,10 +77,10 @@ impl Pebble {
     ) -> Result<Option<Pebble>, CoreError> {
         let Some(p) = cfg.pebble.clone().filter(|_| cfg.reward == RewardSource::Learned) else { return Ok(None) };
         let rcfg = RewardConfig { engine: cfg.device.engine, ..reward_config(&p, task, dims.obs_dim, dims.act_dim) };
-        let reed = cfg
-            .reed
-            .as_ref()
-            .map(|r| Reed::new(ReedConfig { engine: cfg.device.engine, ..reed_config(r, task) }, &rcfg, device));
+        let reed = cfg.reed.as_ref().map(|r| {
+            let ahead = spr_runs_ahead(cfg, device);
+            Reed::new(ReedConfig { engine: cfg.device.engine, ahead, ..reed_config(r, task) }, &rcfg, device)
+        });
         let log = out_dir.join(files::LABELS);
         let mut feedback = Feedback::open(&log, resuming).map_err(io(format!("opening {}", log.display())))?;
         // Another run's (or a person's) labels to start from; a resumed run has them in its
@@ -129,14 +143,22 @@ impl LearnerCore {
             large_batch: 10,
         };
         // REED: the SPR task over every transition, then its encoders seed the reward net.
-        let reed_stats = p.reed.as_mut().map(|r| {
+        // (Or the task begun beside SAC at the last answer, joined: `reed::ahead`.)
+        let reed_round = p.reed.as_mut().map(|r| {
             let t0 = Instant::now();
-            r.copy_from(&p.ens);
-            let st = r.train(&self.state.replay, &mut self.state.rng);
+            let joined = r.join_ahead();
+            let round = joined.unwrap_or_else(|| {
+                r.copy_from(&p.ens);
+                let stats = r.train(&self.state.replay, &mut self.state.rng);
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                AheadRound { stats, trained_ms: ms, waited_ms: ms, snapshot_step: step }
+            });
             r.copy_into(&mut p.ens);
             self.profile.add(Phase::Spr, t0.elapsed());
-            (st, t0.elapsed().as_secs_f64() * 1e3)
+            (round, joined.is_some())
         });
+        let reed_stats = reed_round.map(|(r, _)| (r.stats, r.trained_ms));
+        let beside = reed_round.filter(|(_, joined)| *joined).map(|(r, _)| r);
         // (A loss is NaN where nothing was trained: no step, no value to check.)
         if let Some((st, _)) = reed_stats.filter(|(st, _)| st.steps > 0) {
             self.finite("REED's self-supervised training", &[("its last loss", Some(st.last_loss))])?;
@@ -160,6 +182,8 @@ impl LearnerCore {
             reed_loss_valid: reed_stats.map(|(s, _)| s.valid_loss),
             reed_ms: reed_stats.map(|(_, ms)| ms),
             reed_projection_spread: reed_stats.map(|(s, _)| s.projection_spread),
+            reed_waited_ms: beside.map(|r| r.waited_ms),
+            reed_snapshot_step: beside.map(|r| r.snapshot_step),
         })?;
         p.round.pending = Some(round);
         p.round.pending_query = Some(query.clone());
@@ -249,6 +273,13 @@ impl LearnerCore {
                 }
             }
             self.profile.add(Phase::Sac, t0.elapsed());
+        }
+        // The next round's SPR task begins now, beside SAC, if that round comes before the end.
+        let p = self.pebble.as_mut().expect("checked");
+        let next_round = round_step + p.cfg.num_interact;
+        let more = p.labels_left() > 0 && next_round < self.cfg.num_train_steps;
+        if let Some(r) = p.reed.as_mut().filter(|r| r.cfg.ahead && more) {
+            r.launch_ahead(&p.ens, &self.state.replay, self.state.step, &mut self.state.rng);
         }
         Ok(true)
     }

@@ -54,13 +54,15 @@ pub use feedback::{REWARD_MODEL_FILE, REWARD_MODEL_SAFETENSORS, load_reward_mode
 
 pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
     use reed_common::config::DeviceKind;
-    tch::set_num_threads(cfg.device.threads as i32);
     let device = match cfg.device.kind {
         DeviceKind::Cpu => Device::Cpu,
         DeviceKind::Cuda if tch::Cuda::is_available() => Device::Cuda(0),
         DeviceKind::Cuda => return Err(CoreError::NoCuda),
         DeviceKind::Auto => Device::cuda_if_available(),
     };
+    // With REED's SPR task on a thread of its own, the learner's thread keeps the other cores.
+    let threads = cfg.device.threads - usize::from(feedback::spr_runs_ahead(cfg, device));
+    tch::set_num_threads(threads as i32);
     if device == Device::Cpu
         && cfg.device.precision == reed_common::config::Precision::Bf16Matmul
         && !crate::blas::native_bf16()

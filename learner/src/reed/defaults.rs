@@ -48,5 +48,6 @@ pub fn reed_config(r: &reed_common::config::ReedSection, task: TaskName) -> Reed
         k_step: r.k_step.unwrap_or(if task == TaskName::SweepInto { 10 } else { 1 }),
         // (`[device]`'s, which the caller sets: `reed_config` sees only `[reed]`.)
         engine: reed_common::config::Engine::Auto,
+        ahead: false,
     }
 }

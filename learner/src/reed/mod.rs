@@ -35,6 +35,7 @@ use crate::reward::{RewardArch, RewardConfig, RewardEnsemble};
 use crate::saveable::{Saveable, StateError, load_vars, vars};
 use cpu::CpuSpr;
 
+pub mod ahead;
 pub mod cpu;
 mod defaults;
 pub use defaults::reed_config;
@@ -70,6 +71,9 @@ pub struct ReedConfig {
     pub k_step: usize,
     /// `Auto`: on the CPU the SPR step is `reed_cpu`'s.
     pub engine: Engine,
+    /// Each round's SPR task after the first trains beside SAC on its own thread, begun at the
+    /// previous answer (`ahead.rs`); the caller sets it (`device.threads ≥ 2` on the CPU).
+    pub ahead: bool,
 }
 
 /// The share of a round's transitions SPR trains on; the rest is only evaluated.
@@ -272,6 +276,8 @@ pub struct Reed {
     /// The sample-epochs and seconds of this process's rounds so far, for the next round's
     /// announced duration.
     trained: (f64, f64),
+    /// The coming round's SPR task in flight beside SAC (`ahead.rs`).
+    ahead: Option<ahead::SprJob>,
 }
 
 /// A round's SPR training expected to take this long or longer (or with no estimate yet, the
@@ -282,7 +288,7 @@ impl Reed {
     pub fn new(cfg: ReedConfig, reward: &RewardConfig, device: Device) -> Reed {
         let vs = nn::VarStore::new(device);
         let nets = SprNets::new(&vs.root(), reward, &cfg);
-        Reed { cfg, vs, nets, device, trained: (0.0, 0.0) }
+        Reed { cfg, vs, nets, device, trained: (0.0, 0.0), ahead: None }
     }
 
     /// The configured objective between predictions ŷ and targets y, summed over members.
@@ -314,30 +320,11 @@ impl Reed {
         loss.double_value(&[]) / self.nets.members as f64
     }
 
-    /// The rows `idx` (member-major: E × B indices) of the buffer into `rows[0]`, and the
-    /// targets: the next observations of the rows `later` (k − 1 rows on; `idx` itself for
-    /// k = 1, read from `rows[0]`).
-    fn gather_rows<'r>(
-        &self,
-        replay: &ReplayBuffer,
-        idx: &[usize],
-        later: &[usize],
-        rows: &'r mut [BatchRows; 2],
-    ) -> (&'r BatchRows, &'r [f32]) {
-        let [first, later_rows] = rows;
-        replay.gather(idx, RewardColumn::True, first);
-        if self.cfg.k_step == 1 {
-            return (first, &first.next_obs);
-        }
-        replay.gather(later, RewardColumn::True, later_rows);
-        (first, &later_rows.next_obs)
-    }
-
-    /// [`Reed::gather_rows`] as `[E, B, d]` tensors on the nets' device: s, a and the targets.
+    /// [`gather_rows`] as `[E, B, d]` tensors on the nets' device: s, a and the targets.
     fn gather(&self, replay: &ReplayBuffer, idx: &[usize], later: &[usize], rows: &mut [BatchRows; 2]) -> [Tensor; 3] {
         let (od, ad) = (replay.obs_dim() as i64, replay.act_dim() as i64);
         let (e, b) = (self.nets.members, (idx.len() as i64) / self.nets.members);
-        let (r, targets) = self.gather_rows(replay, idx, later, rows);
+        let (r, targets) = gather_rows(self.cfg.k_step, replay, idx, later, rows);
         let t = |v: &[f32], d: i64| Tensor::from_slice(v).view([e, b, d]).to_device(self.device);
         [t(&r.obs, od), t(&r.action, ad), t(targets, od)]
     }
@@ -347,20 +334,11 @@ impl Reed {
     /// then the objective and the projections' spread on the other 20 %.
     pub fn train(&mut self, replay: &ReplayBuffer, rng: &mut impl Rng) -> ReedStats {
         let started = std::time::Instant::now();
-        let cap = self.cfg.max_steps_per_update.unwrap_or(usize::MAX);
-        let mut stats = ReedStats {
-            steps: 0,
-            first_loss: f64::NAN,
-            last_loss: f64::NAN,
-            valid_loss: f64::NAN,
-            projection_spread: f64::NAN,
-        };
         let mut pairs = replay.k_step_pairs(self.cfg.k_step);
         pairs.shuffle(rng);
         let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
         let (train, valid) = pairs.split_at(n_train);
-        // Every sample of the training share once per epoch (the step cap may stop it short).
-        let sample_epochs = (train.len() * self.cfg.epochs).min(cap.saturating_mul(self.cfg.batch_size)) as f64;
+        let sample_epochs = self.sample_epochs(train.len());
         let expected_s = (self.trained.0 > 0.0).then_some(self.trained.1 / self.trained.0 * sample_epochs);
         let announced = expected_s.is_none_or(|s| s >= ANNOUNCE_AFTER.as_secs_f64());
         if announced {
@@ -375,66 +353,52 @@ impl Reed {
         // at these sizes); on a GPU through it.
         let mut cpu = (self.device == Device::Cpu && self.cfg.engine == Engine::Auto).then(|| CpuSpr::load(self));
         let mut opt = cpu.is_none().then(|| self.optimizer());
-        let e = self.nets.members as usize;
-        let mut orders: Vec<Vec<(usize, usize)>> = vec![train.to_vec(); e];
         let mut rows = [BatchRows::default(), BatchRows::default()];
-        let (mut idx, mut later) = (Vec::new(), Vec::new());
-        let (mut epoch_sum, mut epoch_steps) = (0.0, 0);
-        'epochs: for epoch in 0..self.cfg.epochs {
-            for o in &mut orders {
-                o.shuffle(rng);
-            }
-            let (mut sum, mut steps) = (0.0, 0);
-            for start in (0..train.len()).step_by(self.cfg.batch_size) {
-                if stats.steps >= cap {
-                    // The last epoch is the part of this one that ran, or (the cap met at an
-                    // epoch's start) the one before: never an epoch of no steps (a NaN).
-                    if steps > 0 {
-                        (epoch_sum, epoch_steps) = (sum, steps);
-                    }
-                    break 'epochs;
+        let k_step = self.cfg.k_step;
+        let mut stats = run_epochs(&self.cfg, self.nets.members as usize, train, rng, |idx, later, b| {
+            match (cpu.as_mut(), opt.as_mut()) {
+                (Some(cpu), _) => {
+                    let (r, targets) = gather_rows(k_step, replay, idx, later, &mut rows);
+                    cpu.step(&r.obs, &r.action, targets, b)
                 }
-                let end = (start + self.cfg.batch_size).min(train.len());
-                idx.clear();
-                later.clear();
-                for o in &orders {
-                    idx.extend(o[start..end].iter().map(|p| p.0));
-                    later.extend(o[start..end].iter().map(|p| p.1));
+                (None, Some(opt)) => {
+                    let [s, a, s2] = self.gather(replay, idx, later, &mut rows);
+                    self.step(opt, &s, &a, &s2)
                 }
-                let l = match (cpu.as_mut(), opt.as_mut()) {
-                    (Some(cpu), _) => {
-                        let (r, targets) = self.gather_rows(replay, &idx, &later, &mut rows);
-                        cpu.step(&r.obs, &r.action, targets, end - start)
-                    }
-                    (None, Some(opt)) => {
-                        let [s, a, s2] = self.gather(replay, &idx, &later, &mut rows);
-                        self.step(opt, &s, &a, &s2)
-                    }
-                    (None, None) => unreachable!("one of the two steps is made above"),
-                };
-                sum += l;
-                steps += 1;
-                stats.steps += 1;
+                (None, None) => unreachable!("one of the two steps is made above"),
             }
-            (epoch_sum, epoch_steps) = (sum, steps);
-            if epoch == 0 {
-                stats.first_loss = epoch_sum / epoch_steps.max(1) as f64;
-            }
-        }
-        if epoch_steps > 0 {
-            stats.last_loss = epoch_sum / epoch_steps as f64;
-        }
-        if stats.first_loss.is_nan() {
-            stats.first_loss = stats.last_loss;
-        }
+        });
         if let Some(cpu) = cpu {
             cpu.store(self);
         }
+        self.finish_round(&mut stats, replay, valid, sample_epochs, started.elapsed(), announced, &mut rows);
+        stats
+    }
+
+    /// The sample-epochs a round over `train` pairs makes (every sample of the training share
+    /// once an epoch; the step cap may stop it short): the unit of its expected duration.
+    fn sample_epochs(&self, train: usize) -> f64 {
+        let cap = self.cfg.max_steps_per_update.unwrap_or(usize::MAX);
+        (train * self.cfg.epochs).min(cap.saturating_mul(self.cfg.batch_size)) as f64
+    }
+
+    /// A round's end, wherever its epochs ran: the objective and the spread on the held-out
+    /// pairs `valid` (of `replay`), the duration kept for the next round's estimate, the log.
+    #[allow(clippy::too_many_arguments)]
+    fn finish_round(
+        &mut self,
+        stats: &mut ReedStats,
+        replay: &ReplayBuffer,
+        valid: &[(usize, usize)],
+        sample_epochs: f64,
+        took: std::time::Duration,
+        announced: bool,
+        rows: &mut [BatchRows; 2],
+    ) {
         if !valid.is_empty() {
-            let (valid_loss, spread) = self.evaluate(replay, valid, &mut rows);
+            let (valid_loss, spread) = self.evaluate(replay, valid, rows);
             (stats.valid_loss, stats.projection_spread) = (valid_loss, spread);
         }
-        let took = started.elapsed();
         self.trained = (self.trained.0 + sample_epochs, self.trained.1 + took.as_secs_f64());
         if announced || took >= ANNOUNCE_AFTER {
             tracing::info!(
@@ -446,7 +410,6 @@ impl Reed {
                 stats.valid_loss
             );
         }
-        stats
     }
 
     /// The objective on `pairs` in minibatches of the training size (every member on the
@@ -499,6 +462,86 @@ impl Reed {
         });
         copied
     }
+}
+
+/// The rows `idx` (member-major: E × B indices) of the buffer into `rows[0]`, and the
+/// targets: the next observations of the rows `later` (k − 1 rows on; `idx` itself for k = 1,
+/// read from `rows[0]`).
+fn gather_rows<'r>(
+    k_step: usize,
+    replay: &ReplayBuffer,
+    idx: &[usize],
+    later: &[usize],
+    rows: &'r mut [BatchRows; 2],
+) -> (&'r BatchRows, &'r [f32]) {
+    let [first, later_rows] = rows;
+    replay.gather(idx, RewardColumn::True, first);
+    if k_step == 1 {
+        return (first, &first.next_obs);
+    }
+    replay.gather(later, RewardColumn::True, later_rows);
+    (first, &later_rows.next_obs)
+}
+
+/// A round's epochs over the `train` pairs: each epoch every member its own shuffle of them,
+/// in minibatches of `batch_size` pairs a member, until `max_steps_per_update` steps if set.
+/// `step(idx, later, b)` makes one optimiser step on the pairs' rows (member-major, `b` a
+/// member) and returns its loss per member. The held-out fields are left NaN.
+fn run_epochs(
+    cfg: &ReedConfig,
+    members: usize,
+    train: &[(usize, usize)],
+    rng: &mut impl Rng,
+    mut step: impl FnMut(&[usize], &[usize], usize) -> f64,
+) -> ReedStats {
+    let cap = cfg.max_steps_per_update.unwrap_or(usize::MAX);
+    let mut stats = ReedStats {
+        steps: 0,
+        first_loss: f64::NAN,
+        last_loss: f64::NAN,
+        valid_loss: f64::NAN,
+        projection_spread: f64::NAN,
+    };
+    let mut orders: Vec<Vec<(usize, usize)>> = vec![train.to_vec(); members];
+    let (mut idx, mut later) = (Vec::new(), Vec::new());
+    let (mut epoch_sum, mut epoch_steps) = (0.0, 0);
+    'epochs: for epoch in 0..cfg.epochs {
+        for o in &mut orders {
+            o.shuffle(rng);
+        }
+        let (mut sum, mut steps) = (0.0, 0);
+        for start in (0..train.len()).step_by(cfg.batch_size) {
+            if stats.steps >= cap {
+                // The last epoch is the part of this one that ran, or (the cap met at an
+                // epoch's start) the one before: never an epoch of no steps (a NaN).
+                if steps > 0 {
+                    (epoch_sum, epoch_steps) = (sum, steps);
+                }
+                break 'epochs;
+            }
+            let end = (start + cfg.batch_size).min(train.len());
+            idx.clear();
+            later.clear();
+            for o in &orders {
+                idx.extend(o[start..end].iter().map(|p| p.0));
+                later.extend(o[start..end].iter().map(|p| p.1));
+            }
+            sum += step(&idx, &later, end - start);
+            steps += 1;
+            stats.steps += 1;
+        }
+        (epoch_sum, epoch_steps) = (sum, steps);
+        if epoch == 0 {
+            stats.first_loss = epoch_sum / epoch_steps.max(1) as f64;
+        }
+    }
+    if epoch_steps > 0 {
+        stats.last_loss = epoch_sum / epoch_steps as f64;
+    }
+    if stats.first_loss.is_nan() {
+        stats.first_loss = stats.last_loss;
+    }
+    stats
 }
 
 /// √d · mean over dimensions of the std across the batch of the L2-normalised rows of

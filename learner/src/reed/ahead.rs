@@ -1,0 +1,155 @@
+//! REED's SPR training for the coming round on a thread of its own, beside SAC's updates
+//! (`device.threads ≥ 2` on the CPU; [`ReedConfig::ahead`]).
+//!
+//! In line (one thread, B-Pref's and ml-reed's order) a round's SPR task trains when the round
+//! begins, on every stored transition, and the run makes no step meanwhile. Ahead, it begins
+//! when the previous round's answer has retrained the reward model, on the replay as it stands
+//! then (a copy), while SAC goes on; the next round joins it (waiting if it is not done) and
+//! copies its encoders into the reward members as the in-line round would.
+//!
+//! Why then: between an answer and the next round nothing changes the shared encoders (the
+//! reward model trains only on answers), so the task starts from the very weights the in-line
+//! round starts from. It sees fewer transitions: those of the steps between the answer and the
+//! round (`num_interact` with a scripted teacher) are left to the round after. The first
+//! round, which follows no answer, trains in line.
+//!
+//! Deterministic, and resumable exactly: the job's inputs are the SPR nets' weights at launch
+//! (unchanged in the checkpoint until it is joined), the transitions there were (`total_added`
+//! then: the replay only grows, [`ReedConfig::ahead`] needs one that never wraps) and a seed
+//! drawn from the run's RNG. A checkpoint keeps the last two ([`AheadState`]); a resumed run
+//! starts the same job again.
+
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+
+use super::cpu::CpuSpr;
+use super::{Reed, ReedStats, TRAIN_SPLIT, gather_rows, run_epochs};
+use crate::replay::{BatchRows, ReplayBuffer};
+
+/// What a checkpoint keeps of a job in flight: enough to start it again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct AheadState {
+    /// The replay's `total_added` when the job began: it trains on those transitions.
+    pub snapshot_added: u64,
+    /// Its shuffles' seed.
+    pub seed: u64,
+    /// The run's step then (for the round's metrics).
+    pub step: u64,
+}
+
+/// A round's SPR task in flight on its thread.
+pub(super) struct SprJob {
+    pub(super) state: AheadState,
+    handle: JoinHandle<Outcome>,
+}
+
+/// What the thread gives back: the trained weights, the copy of the replay and the held-out
+/// pairs (the round's end is evaluated on the caller's thread), the epochs' figures.
+struct Outcome {
+    cpu: CpuSpr,
+    replay: ReplayBuffer,
+    valid: Vec<(usize, usize)>,
+    stats: ReedStats,
+    sample_epochs: f64,
+    took: Duration,
+}
+
+/// A joined job's round, as the query's metrics report it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AheadRound {
+    pub stats: ReedStats,
+    /// The job's own duration on its thread.
+    pub trained_ms: f64,
+    /// How long the round waited for it to finish (0 when it was done).
+    pub waited_ms: f64,
+    /// The step the job began at: it trained on the transitions stored then.
+    pub snapshot_step: u64,
+}
+
+impl Reed {
+    /// Begins the coming round's SPR task on its own thread, from the reward members' shared
+    /// layers (copied in first, as the in-line round does) and on the transitions stored now.
+    pub fn launch_ahead(
+        &mut self,
+        ens: &crate::reward::RewardEnsemble,
+        replay: &ReplayBuffer,
+        step: u64,
+        rng: &mut impl rand::Rng,
+    ) {
+        debug_assert!(self.ahead.is_none(), "one job at a time: the round joins it first");
+        self.copy_from(ens);
+        let state = AheadState { snapshot_added: replay.total_added(), seed: rng.random::<u64>(), step };
+        self.spawn(state, replay);
+    }
+
+    /// The job a checkpoint had in flight, begun again on the resumed replay (which holds every
+    /// transition the job saw, and more: it trains on the first `snapshot_added` only).
+    pub fn resume_ahead(&mut self, state: AheadState, replay: &ReplayBuffer) -> Result<(), String> {
+        if state.snapshot_added > replay.total_added() || replay.total_added() as usize > replay.capacity() {
+            return Err(format!(
+                "REED's job in flight trained on the first {} transitions; the replay holds {} of {} added",
+                state.snapshot_added,
+                replay.len(),
+                replay.total_added()
+            ));
+        }
+        self.spawn(state, replay);
+        Ok(())
+    }
+
+    /// What a checkpoint writes of the job in flight, if any.
+    pub fn ahead_state(&self) -> Option<AheadState> {
+        self.ahead.as_ref().map(|j| j.state)
+    }
+
+    fn spawn(&mut self, state: AheadState, replay: &ReplayBuffer) {
+        let cfg = self.cfg.clone();
+        let members = self.nets.members as usize;
+        let mut cpu = CpuSpr::load(self);
+        let mut pairs = replay.k_step_pairs_as_of(cfg.k_step, state.snapshot_added);
+        // (The copy is the replay's memory again for the round's length: a run that cannot
+        // afford it runs with one thread.)
+        let replay = replay.clone();
+        let sample_epochs = self.sample_epochs(((pairs.len() as f64) * TRAIN_SPLIT) as usize);
+        let handle = std::thread::Builder::new()
+            .name("reed-spr".into())
+            .spawn(move || {
+                let started = Instant::now();
+                // One core's GEMMs here; the caller's thread keeps the others.
+                crate::blas::set_thread_local_threads(1);
+                let mut rng = ChaCha8Rng::seed_from_u64(state.seed);
+                pairs.shuffle(&mut rng);
+                let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
+                let valid = pairs.split_off(n_train);
+                let mut rows = [BatchRows::default(), BatchRows::default()];
+                let stats = run_epochs(&cfg, members, &pairs, &mut rng, |idx, later, b| {
+                    let (r, targets) = gather_rows(cfg.k_step, &replay, idx, later, &mut rows);
+                    cpu.step(&r.obs, &r.action, targets, b)
+                });
+                Outcome { cpu, replay, valid, stats, sample_epochs, took: started.elapsed() }
+            })
+            .expect("spawning REED's SPR thread");
+        self.ahead = Some(SprJob { state, handle });
+    }
+
+    /// The job in flight, joined (waiting for it if need be) and put into the SPR nets: the
+    /// round's figures. `None` when no job is in flight (the round trains in line).
+    pub fn join_ahead(&mut self) -> Option<AheadRound> {
+        let job = self.ahead.take()?;
+        let t0 = Instant::now();
+        let out = match job.handle.join() {
+            Ok(out) => out,
+            Err(panic) => std::panic::resume_unwind(panic),
+        };
+        let waited_ms = t0.elapsed().as_secs_f64() * 1e3;
+        out.cpu.store(self);
+        let mut stats = out.stats;
+        let mut rows = [BatchRows::default(), BatchRows::default()];
+        self.finish_round(&mut stats, &out.replay, &out.valid, out.sample_epochs, out.took, false, &mut rows);
+        Some(AheadRound { stats, trained_ms: out.took.as_secs_f64() * 1e3, waited_ms, snapshot_step: job.state.step })
+    }
+}
