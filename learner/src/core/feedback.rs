@@ -66,6 +66,14 @@ pub(super) fn spr_runs_ahead(cfg: &RunConfig, device: Device) -> bool {
         && cfg.replay_rows() as u64 >= cfg.num_train_steps
 }
 
+/// The learner thread's threads: every one of `device.threads`, but one while REED's SPR task
+/// trains beside it on the last (`reed::ahead`; that thread's products run on one). The
+/// switches come at the answer and at the next round, steps the run's seed fixes, so a run
+/// stays repeatable (MKL's results depend on its thread count).
+pub(super) fn share_cores(cfg: &RunConfig, task_in_flight: bool) {
+    tch::set_num_threads((cfg.device.threads - usize::from(task_in_flight)) as i32);
+}
+
 impl Pebble {
     pub(super) fn new(
         cfg: &RunConfig,
@@ -147,6 +155,9 @@ impl LearnerCore {
         let reed_round = p.reed.as_mut().map(|r| {
             let t0 = Instant::now();
             let joined = r.join_ahead();
+            if joined.is_some() {
+                share_cores(&self.cfg, false);
+            }
             let round = joined.unwrap_or_else(|| {
                 r.copy_from(&p.ens);
                 let stats = r.train(&self.state.replay, &mut self.state.rng);
@@ -280,6 +291,7 @@ impl LearnerCore {
         let more = p.labels_left() > 0 && next_round < self.cfg.num_train_steps;
         if let Some(r) = p.reed.as_mut().filter(|r| r.cfg.ahead && more) {
             r.launch_ahead(&p.ens, &self.state.replay, self.state.step, &mut self.state.rng);
+            share_cores(&self.cfg, true);
         }
         Ok(true)
     }

@@ -60,9 +60,8 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
         DeviceKind::Cuda => return Err(CoreError::NoCuda),
         DeviceKind::Auto => Device::cuda_if_available(),
     };
-    // With REED's SPR task on a thread of its own, the learner's thread keeps the other cores.
-    let threads = cfg.device.threads - usize::from(feedback::spr_runs_ahead(cfg, device));
-    tch::set_num_threads(threads as i32);
+    // (One fewer while REED's SPR task trains beside the learner: `feedback::share_cores`.)
+    tch::set_num_threads(cfg.device.threads as i32);
     if device == Device::Cpu
         && cfg.device.precision == reed_common::config::Precision::Bf16Matmul
         && !crate::blas::native_bf16()
