@@ -7,13 +7,16 @@ the same preset and seed from the old binary and the new one.
 
     scripts/same_run.py runs/old/NAME runs/new/NAME
 """
-import json, pathlib, sys
+import gzip, json, pathlib, sys
 
 TIMING = ("wall_s", "steps_per_s", "phase_s", "commit", "device")
 
 def lines(run):
     out = []
-    for l in (run / "metrics.jsonl").read_text().splitlines():
+    p = run / "metrics.jsonl"
+    # (An archived run keeps it compressed: bench/archive.sh.)
+    text = p.read_text() if p.exists() else gzip.open(run / "metrics.jsonl.gz", "rt").read()
+    for l in text.splitlines():
         v = json.loads(l)
         out.append({k: x for k, x in v.items() if k not in TIMING and not k.endswith("_ms")})
     return out

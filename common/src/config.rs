@@ -98,7 +98,9 @@ pub struct DeviceConfig {
     /// Where the learner's networks run: cpu (default), cuda, or auto (CUDA when present).
     #[serde(default = "DeviceConfig::default_kind")]
     pub kind: DeviceKind,
-    /// Threads for libtorch's CPU kernels.
+    /// Threads for the learner's CPU work (libtorch's and MKL's kernels). With REED on the CPU
+    /// and 2 or more, each round's SPR task after the first trains on one of them beside
+    /// SAC, begun at the previous answer (docs/fidelity.md); 1, every preset's: in line.
     #[serde(default = "DeviceConfig::default_threads")]
     pub threads: usize,
     /// f32 (default), or bf16-matmul: matrix products in bfloat16 (fast on AMX CPUs only).

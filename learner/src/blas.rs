@@ -63,10 +63,11 @@ fn mkl_sgemm() -> Option<FortranSgemm> {
 }
 
 /// Makes MKL's products on the calling thread use `n` threads (MKL's
-/// `mkl_set_num_threads_local`, which overrides the process's count for this thread only);
-/// nothing without MKL (`matrixmultiply` is single-threaded). REED's SPR thread
-/// (`reed::ahead`) runs on one, beside the learner's thread.
-pub fn set_thread_local_threads(n: i32) {
+/// `mkl_set_num_threads_local`, which overrides the process's count for this thread only; 0
+/// goes back to the process's) and returns the thread's setting before (0: none). Nothing
+/// without MKL (`matrixmultiply` is single-threaded). REED's SPR step runs on one: its
+/// products are a few rows a member, which a second thread only slows.
+pub fn set_thread_local_threads(n: i32) -> i32 {
     // (libtorch's MKL exports only the Fortran entry, under every spelling at one address:
     // the count by reference.)
     type SetLocal = unsafe extern "C" fn(n: *const i32) -> i32;
@@ -75,11 +76,9 @@ pub fn set_thread_local_threads(n: i32) {
     let set = *SET.get_or_init(|| {
         symbol(c"mkl_set_num_threads_local_").map(|f| unsafe { std::mem::transmute::<_, SetLocal>(f) })
     });
-    if let Some(set) = set {
-        let n = n.max(1);
-        // SAFETY: a pointer to a live int; the previous count it returns is unused.
-        unsafe { set(&n) };
-    }
+    let n = n.max(0);
+    // SAFETY: a pointer to a live int.
+    set.map_or(0, |set| unsafe { set(&n) })
 }
 
 fn mkl_gemm_bf16() -> Option<FortranGemmBf16> {

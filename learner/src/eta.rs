@@ -96,15 +96,18 @@ impl Pace {
 }
 
 /// The phases of the step loop, whose per-step costs differ: no update in the seed steps,
-/// a k-NN state entropy over the replay in every unsupervised update, SAC (or PPO) after.
+/// a k-NN state entropy over the replay in every unsupervised update, SAC (or PPO) after —
+/// on one core fewer while REED's SPR task trains beside it (`reed::ahead`, `device.threads
+/// ≥ 2`: from the first round to the last), on all of them after.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StepPhase {
     Seed,
     Unsupervised,
+    Beside,
     Learning,
 }
 
-const STEP_PHASES: [StepPhase; 3] = [StepPhase::Seed, StepPhase::Unsupervised, StepPhase::Learning];
+const STEP_PHASES: [StepPhase; 4] = [StepPhase::Seed, StepPhase::Unsupervised, StepPhase::Beside, StepPhase::Learning];
 
 /// REED's SPR training per round: `epochs` passes over the training share of the replay.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -161,6 +164,9 @@ pub struct Schedule {
     pub rounds: Option<RoundPlan>,
     /// REED's SPR task, when REED is on.
     pub spr: Option<SprWork>,
+    /// Its rounds after the first train beside SAC (`reed::ahead`): the steps from the first
+    /// round to the last are [`StepPhase::Beside`].
+    pub spr_beside: bool,
     /// Evaluations every `eval_frequency` steps and one at the end.
     pub eval_frequency: u64,
     /// Environment steps one evaluation takes in the driver's own process (episodes × episode
@@ -192,6 +198,7 @@ impl Schedule {
             replay_capacity: cfg.replay_capacity.map_or(cfg.num_train_steps, |c| c as u64),
             rounds,
             spr,
+            spr_beside: crate::core::spr_runs_ahead(cfg),
             eval_frequency: cfg.eval_frequency.max(1),
             evaluation_steps,
         }
@@ -201,17 +208,28 @@ impl Schedule {
     fn phase_range(&self, phase: StepPhase) -> (u64, u64) {
         let seed = self.seed_steps.min(self.total_steps);
         let unsup = self.unsup_end.clamp(seed, self.total_steps);
+        let beside = self.beside_end().clamp(unsup, self.total_steps);
         match phase {
             StepPhase::Seed => (0, seed),
             StepPhase::Unsupervised => (seed, unsup),
-            StepPhase::Learning => (unsup, self.total_steps),
+            StepPhase::Beside => (unsup, beside),
+            StepPhase::Learning => (beside, self.total_steps),
         }
     }
 
-    /// Whether `step` is the first of the unsupervised or the learning phase: a driver that
-    /// observes there measures each phase's steps apart.
+    /// The end of [`StepPhase::Beside`]: the last round's step on the schedule (the end of the
+    /// unsupervised phase when nothing trains beside SAC).
+    fn beside_end(&self) -> u64 {
+        match self.rounds {
+            Some(plan) if self.spr_beside => plan.first_step + plan.interact * plan.count.saturating_sub(1) as u64,
+            _ => self.unsup_end,
+        }
+    }
+
+    /// Whether `step` is the first of a phase past the seed steps: a driver that observes
+    /// there measures each phase's steps apart.
     pub fn phase_begins(&self, step: u64) -> bool {
-        step > 0 && (step == self.seed_steps || step == self.unsup_end)
+        step > 0 && (step == self.seed_steps || step == self.unsup_end || step == self.beside_end())
     }
 
     /// How many of the steps `[from, to)` are in `phase`.
@@ -287,7 +305,7 @@ pub struct EtaModel {
     pub schedule: Schedule,
     /// Seconds per step of the step loop, per [`StepPhase`] (environment, acting, the update
     /// and whatever else the loop does; not rounds, evaluations or waits).
-    steps: [MeanRate; 3],
+    steps: [MeanRate; 4],
     /// Loop seconds that came with no step (carried into the next steps').
     unassigned_s: f64,
     /// Seconds per SPR sample-epoch ([`SprWork::sample_epochs`]).
@@ -379,8 +397,10 @@ impl EtaModel {
                 self.steps.iter().for_each(|r| all.add(r.units, r.seconds));
                 all.per_unit()
             }
-            StepPhase::Unsupervised => rate(StepPhase::Learning),
-            StepPhase::Learning => rate(StepPhase::Unsupervised),
+            // (Learning beside REED's task or not: the same update on fewer cores or more.)
+            StepPhase::Unsupervised => rate(StepPhase::Learning).or_else(|| rate(StepPhase::Beside)),
+            StepPhase::Beside => rate(StepPhase::Learning).or_else(|| rate(StepPhase::Unsupervised)),
+            StepPhase::Learning => rate(StepPhase::Beside).or_else(|| rate(StepPhase::Unsupervised)),
         })
     }
 
@@ -608,9 +628,34 @@ mod tests {
             replay_capacity: 30_000,
             rounds: Some(RoundPlan { count: 5, first_step: 5000, interact: 5000, labels_per_round: 20, budget: 100 }),
             spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
+            spr_beside: false,
             eval_frequency: 2500,
             evaluation_steps: 0,
         }
+    }
+
+    /// With REED's task beside SAC (`device.threads ≥ 2`), the steps from the first round to
+    /// the last run on a core fewer than those after: each is priced at its own rate, and
+    /// steps after the last round at the rate beside until one of them is measured.
+    #[test]
+    fn steps_on_every_core_after_reeds_last_round_are_priced_apart_from_those_beside_it() {
+        let s = Schedule { spr_beside: true, ..quick_reed() };
+        assert!(s.phase_begins(25_000), "the last round (5000 + 4 × 5000) begins the phase on every core");
+        assert_eq!(s.steps_in(StepPhase::Beside, 0, 30_000), 20_000);
+        assert_eq!(s.steps_in(StepPhase::Learning, 0, 30_000), 5_000);
+        let mut m = EtaModel::new(s);
+        m.observe_steps(0, 1000, 1.0);
+        m.observe_steps(1000, 5000, 16.0);
+        m.observe_steps(5000, 25_000, 200.0);
+        let mut at = RunPosition { step: 25_000, rounds_begun: 5, last_round_step: Some(25_000), rounds_unanswered: 0 };
+        assert!(close(m.remaining(&at, 256).unwrap().steps_s, 5000.0 * 0.010), "at the rate beside, 10 ms");
+        m.observe_steps(25_000, 26_000, 5.0);
+        at.step = 26_000;
+        assert!(close(m.remaining(&at, 256).unwrap().steps_s, 4000.0 * 0.005), "at its own, 5 ms");
+        // Without the task beside, the same steps are one phase.
+        let one = Schedule { spr_beside: false, ..quick_reed() };
+        assert_eq!(one.steps_in(StepPhase::Beside, 0, 30_000), 0);
+        assert!(!one.phase_begins(25_000));
     }
 
     fn after_first_round(step: u64) -> RunPosition {
@@ -801,6 +846,7 @@ mod tests {
                 budget: 100,
             }),
             spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
+            spr_beside: false,
             eval_frequency: 5000,
             evaluation_steps: 10_000,
         };

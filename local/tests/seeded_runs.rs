@@ -138,6 +138,8 @@ fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
     let d = root.join("d");
     let stop = reed_local::Stop { at_step: Some(stop_at), ..Default::default() };
     assert!(reed_local::train_from(&two, &d, false, None, &stop).is_err(), "stopped");
+    let ahead: Value = serde_json::from_slice(&std::fs::read(d.join("checkpoint/spr_ahead.json")).unwrap()).unwrap();
+    assert_eq!(ahead["step"], qa[1]["step"], "the checkpoint keeps the task in flight: {ahead}");
     reed_local::resume(&two, &d, false, Default::default()).unwrap();
     let qd = queries(&metrics_without_timings(&d));
     let spr = |q: &Value| -> Vec<Value> {

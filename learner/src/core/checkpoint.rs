@@ -159,10 +159,12 @@ pub(super) struct CoreState<'a> {
     /// after is the future a resume makes again.
     #[serde(default)]
     log_lens: Option<(u64, u64)>,
-    /// REED's task in flight beside SAC (`reed::ahead`): a resumed run begins it again.
-    #[serde(default)]
-    spr_ahead: Option<crate::reed::ahead::AheadState>,
 }
+
+/// REED's task in flight beside SAC (`reed::ahead`), which a resumed run begins again: a file
+/// of its own beside `state.bin` (whose bytes stay those older checkpoints have), written
+/// only while a task is in flight.
+const SPR_AHEAD: &str = "spr_ahead.json";
 
 #[derive(serde::Serialize, serde::Deserialize)]
 struct PebbleState<'a> {
@@ -218,7 +220,6 @@ impl LearnerCore {
                 Agent::Ppo(p) => Some(p.ppo.obs_norm.clone()),
             },
             log_lens: Some((file_len(&out_dir.join(files::METRICS)), file_len(&out_dir.join(files::LABELS)))),
-            spr_ahead: self.pebble.as_ref().and_then(|p| p.reed.as_ref()).and_then(|r| r.ahead_state()),
         };
         let path = tmp.join("state.bin");
         let mut f =
@@ -227,7 +228,15 @@ impl LearnerCore {
             .map_err(|e| ckpt_err(&path, e))?;
         let f = f.into_inner().map_err(|e| ckpt_err(&path, e))?;
         f.sync_all().map_err(io("syncing state.bin"))?;
-        run_dir::write_manifest(&tmp, &["models.pt", "state.bin"]).map_err(io("writing the checkpoint's MANIFEST"))?;
+        let mut listed = vec!["models.pt", "state.bin"];
+        if let Some(ahead) = self.pebble.as_ref().and_then(|p| p.reed.as_ref()).and_then(|r| r.ahead_state()) {
+            let path = tmp.join(SPR_AHEAD);
+            let json = serde_json::to_vec(&ahead).expect("plain numbers");
+            std::fs::write(&path, json).map_err(io(format!("writing {}", path.display())))?;
+            run_dir::sync(&path).map_err(io(format!("syncing {SPR_AHEAD}")))?;
+            listed.push(SPR_AHEAD);
+        }
+        run_dir::write_manifest(&tmp, &listed).map_err(io("writing the checkpoint's MANIFEST"))?;
         run_dir::sync(&tmp).map_err(io("syncing checkpoint.tmp/"))?;
         let old = out_dir.join(files::CHECKPOINT_OLD);
         let _ = std::fs::remove_dir_all(&old);
@@ -319,15 +328,24 @@ impl LearnerCore {
             (None, None) => {}
             _ => return Err(ckpt_err(&path, "PEBBLE state and config disagree")),
         }
-        if let Some(ahead) = state.spr_ahead {
+        let ahead_path = dir.join(SPR_AHEAD);
+        let ahead = match std::fs::read(&ahead_path) {
+            Ok(bytes) => Some(
+                serde_json::from_slice::<crate::reed::ahead::AheadState>(&bytes)
+                    .map_err(|e| ckpt_err(&ahead_path, e))?,
+            ),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => return Err(io(format!("reading {}", ahead_path.display()))(e)),
+        };
+        if let Some(ahead) = ahead {
             let reed = core.pebble.as_mut().and_then(|p| p.reed.as_mut()).filter(|r| r.cfg.ahead);
             let Some(reed) = reed else {
                 return Err(ckpt_err(
-                    &path,
+                    &ahead_path,
                     "a REED task in flight beside SAC, in a run whose config trains it in line",
                 ));
             };
-            reed.resume_ahead(ahead, &core.state.replay).map_err(|e| ckpt_err(&path, e))?;
+            reed.resume_ahead(ahead, &core.state.replay).map_err(|e| ckpt_err(&ahead_path, e))?;
             super::feedback::share_cores(cfg, true);
         }
         // Labels on disk for the open query are used as they are, when they are all there.

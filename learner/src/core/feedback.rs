@@ -56,7 +56,7 @@ pub(super) struct RoundState {
 /// Whether REED's rounds after the first train their SPR task beside SAC (`reed::ahead`):
 /// with two threads or more, on the CPU's own step (`engine = "auto"`), and a replay that
 /// holds the whole run (a job resumed from a checkpoint finds its transitions again).
-pub(super) fn spr_runs_ahead(cfg: &RunConfig, device: Device) -> bool {
+pub(crate) fn spr_runs_ahead(cfg: &RunConfig, device: Device) -> bool {
     cfg.device.threads >= 2
         && device == Device::Cpu
         && cfg.device.engine == reed_common::config::Engine::Auto

@@ -75,6 +75,18 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
     Ok(device)
 }
 
+/// Whether `cfg`'s REED rounds after the first train beside SAC (`reed::ahead`): its device
+/// as [`device`] resolves it, without setting anything.
+pub(crate) fn spr_runs_ahead(cfg: &RunConfig) -> bool {
+    use reed_common::config::DeviceKind;
+    let cpu = match cfg.device.kind {
+        DeviceKind::Cpu => true,
+        DeviceKind::Cuda => false,
+        DeviceKind::Auto => !tch::Cuda::is_available(),
+    };
+    cpu && feedback::spr_runs_ahead(cfg, Device::Cpu)
+}
+
 /// The commit the learner was built from (`-dirty`: with uncommitted changes).
 pub const BUILD_COMMIT: &str = env!("REED_COMMIT");
 
