@@ -41,6 +41,17 @@ pub struct AheadState {
     pub step: u64,
 }
 
+/// A checkpoint's task in flight whose transitions the resumed replay no longer holds whole.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "REED's task in flight trained on the first {snapshot} transitions; the replay holds {held} of the {added} added"
+)]
+pub struct AheadGone {
+    snapshot: u64,
+    held: usize,
+    added: u64,
+}
+
 /// A round's SPR task in flight on its thread.
 pub(super) struct SprJob {
     pub(super) state: AheadState,
@@ -88,14 +99,9 @@ impl Reed {
 
     /// The job a checkpoint had in flight, begun again on the resumed replay (which holds every
     /// transition the job saw, and more: it trains on the first `snapshot_added` only).
-    pub fn resume_ahead(&mut self, state: AheadState, replay: &ReplayBuffer) -> Result<(), String> {
+    pub fn resume_ahead(&mut self, state: AheadState, replay: &ReplayBuffer) -> Result<(), AheadGone> {
         if state.snapshot_added > replay.total_added() || replay.total_added() as usize > replay.capacity() {
-            return Err(format!(
-                "REED's job in flight trained on the first {} transitions; the replay holds {} of {} added",
-                state.snapshot_added,
-                replay.len(),
-                replay.total_added()
-            ));
+            return Err(AheadGone { snapshot: state.snapshot_added, held: replay.len(), added: replay.total_added() });
         }
         self.spawn(state, replay);
         Ok(())
