@@ -152,24 +152,24 @@ impl LearnerCore {
         };
         // REED: the SPR task over every transition, then its encoders seed the reward net.
         // (Or the task begun beside SAC at the last answer, joined: `reed::ahead`.)
-        let reed_round = p.reed.as_mut().map(|r| {
+        let mut beside: Option<AheadRound> = None;
+        let reed_stats = p.reed.as_mut().map(|r| {
             let t0 = Instant::now();
-            let joined = r.join_ahead();
-            if joined.is_some() {
-                share_cores(&self.cfg, false);
-            }
-            let round = joined.unwrap_or_else(|| {
-                r.copy_from(&p.ens);
-                let stats = r.train(&self.state.replay, &mut self.state.rng);
-                let ms = t0.elapsed().as_secs_f64() * 1e3;
-                AheadRound { stats, trained_ms: ms, waited_ms: ms, snapshot_step: step }
-            });
+            beside = r.join_ahead();
+            let stats = match beside {
+                Some(joined) => {
+                    share_cores(&self.cfg, false);
+                    (joined.stats, joined.trained_ms)
+                }
+                None => {
+                    r.copy_from(&p.ens);
+                    (r.train(&self.state.replay, &mut self.state.rng), t0.elapsed().as_secs_f64() * 1e3)
+                }
+            };
             r.copy_into(&mut p.ens);
             self.profile.add(Phase::Spr, t0.elapsed());
-            (round, joined.is_some())
+            stats
         });
-        let reed_stats = reed_round.map(|(r, _)| (r.stats, r.trained_ms));
-        let beside = reed_round.filter(|(_, joined)| *joined).map(|(r, _)| r);
         // (A loss is NaN where nothing was trained: no step, no value to check.)
         if let Some((st, _)) = reed_stats.filter(|(st, _)| st.steps > 0) {
             self.finite("REED's self-supervised training", &[("its last loss", Some(st.last_loss))])?;

@@ -52,14 +52,19 @@ mod feedback;
 use feedback::Pebble;
 pub use feedback::{REWARD_MODEL_FILE, REWARD_MODEL_SAFETENSORS, load_reward_model};
 
-pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
+/// `device.kind` as this machine resolves it; `None`: CUDA asked for and not there.
+fn resolved_device(cfg: &RunConfig) -> Option<Device> {
     use reed_common::config::DeviceKind;
-    let device = match cfg.device.kind {
-        DeviceKind::Cpu => Device::Cpu,
-        DeviceKind::Cuda if tch::Cuda::is_available() => Device::Cuda(0),
-        DeviceKind::Cuda => return Err(CoreError::NoCuda),
-        DeviceKind::Auto => Device::cuda_if_available(),
-    };
+    match cfg.device.kind {
+        DeviceKind::Cpu => Some(Device::Cpu),
+        DeviceKind::Cuda if tch::Cuda::is_available() => Some(Device::Cuda(0)),
+        DeviceKind::Cuda => None,
+        DeviceKind::Auto => Some(Device::cuda_if_available()),
+    }
+}
+
+pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
+    let device = resolved_device(cfg).ok_or(CoreError::NoCuda)?;
     // (One fewer while REED's SPR task trains beside the learner: `feedback::share_cores`.)
     tch::set_num_threads(cfg.device.threads as i32);
     if device == Device::Cpu
@@ -78,13 +83,7 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
 /// Whether `cfg`'s REED rounds after the first train beside SAC (`reed::ahead`): its device
 /// as [`device`] resolves it, without setting anything.
 pub(crate) fn spr_runs_ahead(cfg: &RunConfig) -> bool {
-    use reed_common::config::DeviceKind;
-    let cpu = match cfg.device.kind {
-        DeviceKind::Cpu => true,
-        DeviceKind::Cuda => false,
-        DeviceKind::Auto => !tch::Cuda::is_available(),
-    };
-    cpu && feedback::spr_runs_ahead(cfg, Device::Cpu)
+    resolved_device(cfg).is_some_and(|d| feedback::spr_runs_ahead(cfg, d))
 }
 
 /// The commit the learner was built from (`-dirty`: with uncommitted changes).

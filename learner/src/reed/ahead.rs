@@ -23,11 +23,10 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use rand::SeedableRng;
-use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
 use super::cpu::CpuSpr;
-use super::{Reed, ReedStats, TRAIN_SPLIT, gather_rows, run_epochs};
+use super::{Reed, ReedStats, gather_rows, run_epochs, split_at_random};
 use crate::replay::{BatchRows, ReplayBuffer};
 
 /// What a checkpoint keeps of a job in flight: enough to start it again.
@@ -63,9 +62,10 @@ pub(super) struct SprJob {
 struct Outcome {
     cpu: CpuSpr,
     replay: ReplayBuffer,
+    /// The pairs it trained on, and those held out.
+    train: usize,
     valid: Vec<(usize, usize)>,
     stats: ReedStats,
-    sample_epochs: f64,
     took: Duration,
 }
 
@@ -116,11 +116,10 @@ impl Reed {
         let cfg = self.cfg.clone();
         let members = self.nets.members as usize;
         let mut cpu = CpuSpr::load(self);
-        let mut pairs = replay.k_step_pairs_as_of(cfg.k_step, state.snapshot_added);
+        let pairs = replay.k_step_pairs_as_of(cfg.k_step, state.snapshot_added);
         // (The copy is the replay's memory again for the round's length: a run that cannot
         // afford it runs with one thread.)
         let replay = replay.clone();
-        let sample_epochs = self.sample_epochs(((pairs.len() as f64) * TRAIN_SPLIT) as usize);
         let handle = std::thread::Builder::new()
             .name("reed-spr".into())
             .spawn(move || {
@@ -128,15 +127,13 @@ impl Reed {
                 // One core's GEMMs here; the caller's thread keeps the others.
                 crate::blas::set_thread_local_threads(1);
                 let mut rng = ChaCha8Rng::seed_from_u64(state.seed);
-                pairs.shuffle(&mut rng);
-                let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
-                let valid = pairs.split_off(n_train);
+                let (train, valid) = split_at_random(pairs, &mut rng);
                 let mut rows = [BatchRows::default(), BatchRows::default()];
-                let stats = run_epochs(&cfg, members, &pairs, &mut rng, |idx, later, b| {
+                let stats = run_epochs(&cfg, members, &train, &mut rng, |idx, later, b| {
                     let (r, targets) = gather_rows(cfg.k_step, &replay, idx, later, &mut rows);
                     cpu.step(&r.obs, &r.action, targets, b)
                 });
-                Outcome { cpu, replay, valid, stats, sample_epochs, took: started.elapsed() }
+                Outcome { cpu, replay, train: train.len(), valid, stats, took: started.elapsed() }
             })
             .expect("spawning REED's SPR thread");
         self.ahead = Some(SprJob { state, handle });
@@ -155,7 +152,8 @@ impl Reed {
         out.cpu.store(self);
         let mut stats = out.stats;
         let mut rows = [BatchRows::default(), BatchRows::default()];
-        self.finish_round(&mut stats, &out.replay, &out.valid, out.sample_epochs, out.took, false, &mut rows);
+        let sample_epochs = self.sample_epochs(out.train);
+        self.finish_round(&mut stats, &out.replay, &out.valid, sample_epochs, out.took, false, &mut rows);
         Some(AheadRound { stats, trained_ms: out.took.as_secs_f64() * 1e3, waited_ms, snapshot_step: job.state.step })
     }
 }

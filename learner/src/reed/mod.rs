@@ -334,10 +334,7 @@ impl Reed {
     /// then the objective and the projections' spread on the other 20 %.
     pub fn train(&mut self, replay: &ReplayBuffer, rng: &mut impl Rng) -> ReedStats {
         let started = std::time::Instant::now();
-        let mut pairs = replay.k_step_pairs(self.cfg.k_step);
-        pairs.shuffle(rng);
-        let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
-        let (train, valid) = pairs.split_at(n_train);
+        let (train, valid) = split_at_random(replay.k_step_pairs(self.cfg.k_step), rng);
         let sample_epochs = self.sample_epochs(train.len());
         let expected_s = (self.trained.0 > 0.0).then_some(self.trained.1 / self.trained.0 * sample_epochs);
         let announced = expected_s.is_none_or(|s| s >= ANNOUNCE_AFTER.as_secs_f64());
@@ -345,7 +342,7 @@ impl Reed {
             let about = expected_s.map_or(String::new(), |s| format!(", ~{}", reed_common::fmt_duration(s)));
             tracing::info!(
                 "training REED's SPR task over {} transitions ({} epochs{about})",
-                pairs.len(),
+                train.len() + valid.len(),
                 self.cfg.epochs
             );
         }
@@ -357,7 +354,7 @@ impl Reed {
         let threads_before = cpu.as_ref().map(|_| crate::blas::set_thread_local_threads(1));
         let mut rows = [BatchRows::default(), BatchRows::default()];
         let k_step = self.cfg.k_step;
-        let mut stats = run_epochs(&self.cfg, self.nets.members as usize, train, rng, |idx, later, b| {
+        let mut stats = run_epochs(&self.cfg, self.nets.members as usize, &train, rng, |idx, later, b| {
             match (cpu.as_mut(), opt.as_mut()) {
                 (Some(cpu), _) => {
                     let (r, targets) = gather_rows(k_step, replay, idx, later, &mut rows);
@@ -376,7 +373,7 @@ impl Reed {
         if let Some(before) = threads_before {
             crate::blas::set_thread_local_threads(before);
         }
-        self.finish_round(&mut stats, replay, valid, sample_epochs, started.elapsed(), announced, &mut rows);
+        self.finish_round(&mut stats, replay, &valid, sample_epochs, started.elapsed(), announced, &mut rows);
         stats
     }
 
@@ -467,6 +464,17 @@ impl Reed {
         });
         copied
     }
+}
+
+/// (s_t row, s_{t+k} row) pairs of the replay: what SPR trains on.
+type Pairs = Vec<(usize, usize)>;
+
+/// A round's pairs shuffled and split: [`TRAIN_SPLIT`] of them to train on, the rest held out.
+fn split_at_random(mut pairs: Pairs, rng: &mut impl Rng) -> (Pairs, Pairs) {
+    pairs.shuffle(rng);
+    let n_train = ((pairs.len() as f64) * TRAIN_SPLIT) as usize;
+    let valid = pairs.split_off(n_train);
+    (pairs, valid)
 }
 
 /// The rows `idx` (member-major: E × B indices) of the buffer into `rows[0]`, and the
