@@ -156,6 +156,10 @@ struct SacUpdateArgs {
     /// f32 or bf16-matmul.
     #[arg(long, default_value = "f32")]
     precision: String,
+    /// reed's update with its twin critics on two threads, each product on one MKL thread
+    /// (what a run with `device.threads` ≥ 2 trains with), rather than on MKL's `--threads`.
+    #[arg(long)]
+    apart: bool,
     /// Python with torch==2.13.0; empty to skip PyTorch.
     #[arg(long, default_value = "third_party/torch/bin/python")]
     python: String,
@@ -510,7 +514,7 @@ fn reed_update(args: ReedUpdateArgs) -> Result<()> {
 }
 
 fn sac_update(args: SacUpdateArgs) -> Result<()> {
-    let SacUpdateArgs { obs, act, hidden, batch, iters, threads, precision, python } = args;
+    let SacUpdateArgs { obs, act, hidden, batch, iters, threads, precision, apart, python } = args;
     tch::set_num_threads(threads);
     let p = match precision.as_str() {
         "f32" => reed_common::config::Precision::F32,
@@ -526,7 +530,7 @@ fn sac_update(args: SacUpdateArgs) -> Result<()> {
         let args = [obs, act, hidden, batch, iters as i64, threads as i64].map(|v| v.to_string()).to_vec();
         Some(python_ms(&python, "sac_update.py", &args)?)
     };
-    let (tch_s, ours_s) = nn::sac_update(obs, act, hidden, batch, p, iters);
+    let (tch_s, ours_s) = nn::sac_update(obs, act, hidden, batch, p, apart, iters);
     let (ms, ours_ms) = (tch_s * 1e3, ours_s * 1e3);
     let ratio = |ms: f64| torch_ms.map_or("-".into(), |t| format!("{:.2}", ms / t));
     println!();
@@ -539,8 +543,9 @@ fn sac_update(args: SacUpdateArgs) -> Result<()> {
         ratio(ours_ms)
     );
     eprintln!(
-        "(reed's update: `sac::cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`)",
-        reed_learner::blas::backend()
+        "(reed's update: `sac::cpu` over {}, what a CPU learner runs with `device.engine = \"auto\"`{})",
+        reed_learner::blas::backend(),
+        if apart { "; its twin critics on two threads, one MKL thread each" } else { "" }
     );
     Ok(())
 }

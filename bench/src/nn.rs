@@ -41,8 +41,17 @@ pub fn random_batch(n: i64, obs: i64, act: i64) -> Batch {
 
 /// One full SAC update (critic, actor, temperature, target) at the given shapes, in seconds:
 /// through libtorch (`Sac::update_libtorch`) and as a run trains (`Sac::update`: `sac::cpu` on
-/// the CPU in f32, libtorch otherwise).
-pub fn sac_update(obs: i64, act: i64, hidden: i64, batch: i64, precision: Precision, iters: usize) -> (f64, f64) {
+/// the CPU in f32, libtorch otherwise), its twin critics on two threads with `apart`
+/// (`Sac::run_critics_apart`).
+pub fn sac_update(
+    obs: i64,
+    act: i64,
+    hidden: i64,
+    batch: i64,
+    precision: Precision,
+    apart: bool,
+    iters: usize,
+) -> (f64, f64) {
     let cfg = SacConfig { hidden_dim: hidden, precision, ..SacConfig::dmc(obs, act, 5e-4) };
     tch::manual_seed(0);
     let mut sac = Sac::new(cfg.clone(), Device::Cpu);
@@ -54,6 +63,7 @@ pub fn sac_update(obs: i64, act: i64, hidden: i64, batch: i64, precision: Precis
     });
     tch::manual_seed(0);
     let mut sac = Sac::new(cfg, Device::Cpu);
+    sac.run_critics_apart(apart);
     let ours = time(3, iters, || {
         step += 1;
         sac.update(&b, step);

@@ -174,3 +174,51 @@ fn bf16_products_stay_near_the_f32_update() {
         }
     }
 }
+
+/// The twin critics on two threads (`Sac::run_critics_apart`, what `device.threads ≥ 2` runs)
+/// are the one-thread update to the bit: at the quick preset's shapes, where MKL would split a
+/// product between two threads, against the serial update on one.
+#[test]
+fn the_critics_on_two_threads_are_the_one_thread_update_bit_for_bit() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (obs, act, rows) = (17, 6, 256);
+    let make = |apart: bool| {
+        tch::manual_seed(21);
+        let mut s =
+            Sac::new(SacConfig { hidden_dim: 256, batch_size: rows, ..SacConfig::dmc(obs, act, 1e-3) }, Device::Cpu);
+        s.run_critics_apart(apart);
+        s
+    };
+    let run = |sac: &mut Sac, threads: i32| {
+        tch::set_num_threads(threads);
+        let mut stats = Vec::new();
+        for step in 0..5u64 {
+            tch::manual_seed(300 + step as i64);
+            let opts = (Kind::Float, Device::Cpu);
+            let b = Batch {
+                obs: Tensor::randn([rows as i64, obs], opts),
+                action: Tensor::rand([rows as i64, act], opts) * 2.0 - 1.0,
+                reward: Tensor::randn([rows as i64, 1], opts),
+                next_obs: Tensor::randn([rows as i64, obs], opts),
+                not_done: Tensor::ones([rows as i64, 1], opts),
+            };
+            let u = sac.update(&b, step);
+            stats.push((u.critic_loss, u.actor_loss, u.alpha_loss, u.entropy, u.alpha, u.target_updated));
+        }
+        stats
+    };
+    let (mut one, mut two) = (make(false), make(true));
+    let threads_before = tch::get_num_threads();
+    let (serial, apart) = (run(&mut one, 1), run(&mut two, 2));
+    tch::set_num_threads(threads_before);
+    assert_eq!(serial, apart, "the losses, temperature, entropy and target steps");
+    for ((name, x), (_, y)) in state(&one).iter().zip(state(&two)) {
+        assert!(x.equal(&y), "`{name}` differs between the serial update and the critics apart");
+    }
+    // Five updates moved the critic (two untouched nets would be equal too).
+    let fresh = make(false);
+    assert!(
+        state(&one).iter().zip(state(&fresh)).any(|((n, x), (_, y))| n.starts_with("critic.") && !x.equal(&y)),
+        "the critic did not move"
+    );
+}

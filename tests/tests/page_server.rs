@@ -237,6 +237,15 @@ fn sockets_held_open_without_the_token_do_not_lock_people_out() {
             // The page's own connection, idle meanwhile, still answers.
             assert_eq!(ask(&mut page), 200, "the page's kept-alive connection was given up");
         }
+        if asked % 10 == 5 {
+            // A client slow to write after its connect (a busy machine): the server cannot
+            // tell it from the siege's silent sockets until its head arrives. Unpaced, the
+            // siege's churn reclaimed it within a millisecond or so.
+            let mut late = TcpStream::connect(&addr).unwrap();
+            late.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            std::thread::sleep(Duration::from_millis(30));
+            assert_eq!(ask(&mut late), 200, "a connection that wrote 30 ms after its connect was given up");
+        }
         std::thread::sleep(Duration::from_millis(100));
     }
     stop.store(true, Ordering::Relaxed);

@@ -69,7 +69,9 @@ pub(crate) fn spr_runs_ahead(cfg: &RunConfig, device: Device) -> bool {
 /// The learner thread's threads: every one of `device.threads`, but one while REED's SPR task
 /// trains beside it on the last (`reed::ahead`; that thread's products run on one). The
 /// switches come at the answer and at the next round, steps the run's seed fixes, so a run
-/// stays repeatable (MKL's results depend on its thread count).
+/// stays repeatable (MKL's results may depend on its thread count). SAC's CPU update takes
+/// none of these: at two threads or more it runs its twin critics on two threads of one MKL
+/// thread each (`Sac::run_critics_apart`), so a core the task leaves idle is SAC's again.
 pub(super) fn share_cores(cfg: &RunConfig, task_in_flight: bool) {
     tch::set_num_threads((cfg.device.threads - usize::from(task_in_flight)) as i32);
 }

@@ -222,7 +222,11 @@ impl LearnerCore {
         };
         // The actor file names its task (`reed_common::policy::ActorHeader`).
         match &mut agent {
-            Agent::Sac(sac) => sac.set_task(task.as_str(), BUILD_COMMIT),
+            Agent::Sac(sac) => {
+                sac.set_task(task.as_str(), BUILD_COMMIT);
+                // Two cores or more: the twin critics on two threads (the same bits as one).
+                sac.run_critics_apart(cfg.device.threads >= 2);
+            }
             Agent::Ppo(p) => p.ppo.set_task(task.as_str(), BUILD_COMMIT),
         }
         std::fs::create_dir_all(out_dir).map_err(io(format!("creating {}", out_dir.display())))?;

@@ -32,9 +32,10 @@ use reed_common::config::Precision;
 use super::{Batch, Sac, UpdateStats};
 use crate::blas::{BoundLinear, gemm, gemm_bf16, tensor_f32, to_bf16, view};
 
-// `view`'s contract holds here: the update is single-threaded and runs no libtorch op on a
-// tensor while a view of it lives; `Optim::step_with` and the soft update write only after
-// the views of the step they follow are dropped.
+// `view`'s contract holds here: the update runs no libtorch op on a tensor while a view of it
+// lives (the critics' threads only read their weights' slices and write their own buffers);
+// `Optim::step_with` and the soft update write only after the views of the step they follow
+// (each net's `Layers`) are dropped.
 
 /// Layer k's weight and bias gradients, in their layout.
 struct LayerGrad {
@@ -48,6 +49,23 @@ struct Mlp {
     /// `bf16-matmul`: each weight rounded to bfloat16 once at binding (the products' inputs),
     /// the weights themselves staying f32.
     w_bf16: Option<Vec<Vec<u16>>>,
+}
+
+/// A net's layers as slices of its tensors: what a forward or a backward pass reads. The two
+/// critics' passes may run on two threads, and a `Tensor` is not `Sync`; its data is. Taken
+/// after the last write to the tensors and dropped before the next (`view`'s contract).
+struct Layers<'t> {
+    layers: Vec<LayerView<'t>>,
+    bf16: bool,
+}
+
+struct LayerView<'t> {
+    w: &'t [f32],
+    b: &'t [f32],
+    /// The weight rounded to bfloat16 (`bf16-matmul`).
+    w16: Option<&'t [u16]>,
+    inp: usize,
+    out: usize,
 }
 
 /// C = op(A)·op(B) + β·C in the run's precision: f32, or A and B rounded to bfloat16 with f32
@@ -114,11 +132,39 @@ impl Mlp {
         Mlp { layers, w_bf16 }
     }
 
-    fn w16(&self, k: usize) -> Option<&[u16]> {
-        self.w_bf16.as_ref().map(|w| w[k].as_slice())
+    /// The layers' weights as they stand, for passes.
+    fn layers(&self) -> Layers<'_> {
+        let layers = self
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(k, l)| LayerView {
+                w: view(&l.w),
+                b: view(&l.b),
+                w16: self.w_bf16.as_ref().map(|w| w[k].as_slice()),
+                inp: l.inp,
+                out: l.out,
+            })
+            .collect();
+        Layers { layers, bf16: self.w_bf16.is_some() }
     }
 
-    /// y (b × out) for x (b × in); with `keep`, the tape for [`Mlp::backward`].
+    /// The gradient of parameter `name` in `grads` (from [`Layers::backward`]), if it is this net's.
+    fn grad_of<'g>(&self, grads: &'g [LayerGrad], name: &str) -> Option<&'g [f32]> {
+        self.layers.iter().zip(grads).find_map(|(l, g)| {
+            if l.w_name == name {
+                Some(g.w.as_slice())
+            } else if l.b_name == name {
+                Some(g.b.as_slice())
+            } else {
+                None
+            }
+        })
+    }
+}
+
+impl Layers<'_> {
+    /// y (b × out) for x (b × in); with `keep`, the tape for [`Layers::backward`].
     fn forward(&self, x: Vec<f32>, b: usize, keep: bool) -> (Vec<f32>, Tape) {
         let mut tape = Tape { inputs: Vec::with_capacity(if keep { self.layers.len() } else { 0 }) };
         let mut h = x;
@@ -126,11 +172,10 @@ impl Mlp {
             // addmm as libtorch's linear runs it: the bias broadcast into the output, then
             // y ← x·Wᵀ + y.
             let mut y = Vec::with_capacity(b * l.out);
-            let bias = view(&l.b);
             for _ in 0..b {
-                y.extend_from_slice(bias);
+                y.extend_from_slice(l.b);
             }
-            product(self.w_bf16.is_some(), b, l.inp, l.out, &h, false, view(&l.w), self.w16(k), true, 1.0, &mut y);
+            product(self.bf16, b, l.inp, l.out, &h, false, l.w, l.w16, true, 1.0, &mut y);
             if k + 1 < self.layers.len() {
                 y.iter_mut().for_each(|v| *v = v.max(0.0));
             }
@@ -156,7 +201,7 @@ impl Mlp {
             let x = &tape.inputs[k];
             if grads {
                 let mut w = vec![0.0; l.out * l.inp];
-                product(self.w_bf16.is_some(), l.out, b, l.inp, &dh, true, x, None, false, 0.0, &mut w);
+                product(self.bf16, l.out, b, l.inp, &dh, true, x, None, false, 0.0, &mut w);
                 let mut bg = vec![0.0; l.out];
                 for row in dh.chunks_exact(l.out) {
                     bg.iter_mut().zip(row).for_each(|(g, d)| *g += d);
@@ -167,7 +212,7 @@ impl Mlp {
                 return (reversed(out), Vec::new());
             }
             let mut dx = vec![0.0; b * l.inp];
-            product(self.w_bf16.is_some(), b, l.out, l.inp, &dh, false, view(&l.w), self.w16(k), false, 0.0, &mut dx);
+            product(self.bf16, b, l.out, l.inp, &dh, false, l.w, l.w16, false, 0.0, &mut dx);
             if k > 0 {
                 // Through the ReLU that made this layer's input: zero where it was zero.
                 // (A select, not a branch: it vectorises.)
@@ -177,19 +222,24 @@ impl Mlp {
         }
         (reversed(out), dh)
     }
+}
 
-    /// The gradient of parameter `name` in `grads` (from [`Mlp::backward`]), if it is this net's.
-    fn grad_of<'g>(&self, grads: &'g [LayerGrad], name: &str) -> Option<&'g [f32]> {
-        self.layers.iter().zip(grads).find_map(|(l, g)| {
-            if l.w_name == name {
-                Some(g.w.as_slice())
-            } else if l.b_name == name {
-                Some(g.b.as_slice())
-            } else {
-                None
-            }
-        })
+/// `a` and `b`, on two threads when `apart`, else one after the other. Either way each runs
+/// its products on one MKL thread, so the two give the same bits: the twin critics' passes,
+/// which read only their own weights and write only their own buffers, are the same update
+/// whether `device.threads` gives them one core or two, and whatever else holds the cores.
+fn both<A: Send, B: Send>(apart: bool, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+    if !apart {
+        return (a(), b());
     }
+    std::thread::scope(|scope| {
+        let second = scope.spawn(|| {
+            crate::blas::set_thread_local_threads(1);
+            b()
+        });
+        let first = a();
+        (first, second.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+    })
 }
 
 /// `nets::DoubleQ`'s two critics, `Q1` and `Q2`, bound to `vs`.
@@ -296,9 +346,11 @@ fn sample_backward(
 }
 
 /// One SAC update on the CPU (`Sac::update` dispatches here); `noise_actor` is `Some` at the
-/// steps the actor updates.
+/// steps the actor updates. With `sac.critics_apart` the twin critics' passes (and the actor's
+/// two forward passes) run on two threads ([`both`]): the same update, bit for bit.
 pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_actor: Option<&Tensor>) -> UpdateStats {
     let cfg = sac.cfg.clone();
+    let apart = sac.critics_apart;
     let (od, ad) = (cfg.obs_dim as usize, cfg.act_dim as usize);
     let b = batch.obs.size()[0] as usize;
     let (s, a, r, s2, not_done) =
@@ -308,57 +360,79 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
     let critic = double_q(&sac.critic_vs, p);
     let target = double_q(&sac.target_vs, p);
     let alpha = view(&sac.log_alpha)[0].exp();
+    // Apart, this thread's products run on one MKL thread too, as the other's do ([`both`]).
+    let threads_before = apart.then(|| crate::blas::set_thread_local_threads(1));
+    let (eps, eps_actor) = (view(noise), noise_actor.map(view));
 
-    // y = r + γ·d·(min(Q̄₁, Q̄₂)(s', a') − α·log π(a'|s')), a' ~ π(·|s')
-    let eps = view(noise);
-    let (out2, _) = actor.forward(s2.to_vec(), b, false);
+    // a' ~ π(·|s') for the target and, at the actor's steps, ã ~ π(·|s) for L_π: nothing
+    // steps the actor before its backward pass, so both forward passes can come first.
+    let actor_w = actor.layers();
+    let ((out2, _), actor_pass) = both(
+        apart,
+        || actor_w.forward(s2.to_vec(), b, false),
+        || eps_actor.map(|_| actor_w.forward(s.to_vec(), b, true)),
+    );
+
+    // y = r + γ·d·(min(Q̄₁, Q̄₂)(s', a') − α·log π(a'|s'))
     let next = sample(&out2, eps, b, ad, cfg.log_std_bounds);
-    let x2 = concat(s2, od, &next.action, ad, b);
-    let (q1t, _) = target[0].forward(x2.clone(), b, false);
-    let (q2t, _) = target[1].forward(x2, b, false);
+    let (q1t, q2t) = {
+        let x2 = concat(s2, od, &next.action, ad, b);
+        let target_w = [target[0].layers(), target[1].layers()];
+        let pass = |q: &Layers| q.forward(x2.clone(), b, false).0;
+        both(apart, || pass(&target_w[0]), || pass(&target_w[1]))
+    };
     let gamma = cfg.discount as f32;
     let y: Vec<f32> =
         (0..b).map(|i| r[i] + not_done[i] * gamma * (q1t[i].min(q2t[i]) - alpha * next.log_prob[i])).collect();
 
     // L_Q = mean((Q₁(s, a) − y)²) + mean((Q₂(s, a) − y)²)
-    let x = concat(s, od, a, ad, b);
-    let mut critic_loss = 0.0f64;
-    let mut critic_grads = Vec::new();
-    for q in &critic {
-        let (qv, tape) = q.forward(x.clone(), b, true);
-        critic_loss += qv.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
-        let dq: Vec<f32> = qv.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
-        critic_grads.push(q.backward(&tape, dq, b, true, false).0);
-    }
+    let ((loss1, grads1), (loss2, grads2)) = {
+        let x = concat(s, od, a, ad, b);
+        let critic_w = [critic[0].layers(), critic[1].layers()];
+        let pass = |q: &Layers| {
+            let (qv, tape) = q.forward(x.clone(), b, true);
+            let loss = qv.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
+            let dq: Vec<f32> = qv.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
+            (loss, q.backward(&tape, dq, b, true, false).0)
+        };
+        both(apart, || pass(&critic_w[0]), || pass(&critic_w[1]))
+    };
+    let critic_grads = [grads1, grads2];
     sac.critic_opt.step_with(|name| {
         critic.iter().zip(&critic_grads).find_map(|(q, g)| q.grad_of(g, name)).expect("a critic parameter")
     });
-    let mut stats = UpdateStats { critic_loss, ..Default::default() };
+    let mut stats = UpdateStats { critic_loss: loss1 + loss2, ..Default::default() };
 
     // The critic just stepped (in bf16 its cached roundings are stale).
     let critic = if p == Precision::Bf16Matmul { double_q(&sac.critic_vs, p) } else { critic };
-    if let Some(noise_actor) = noise_actor {
+    if let (Some(eps), Some((out, actor_tape))) = (eps_actor, actor_pass) {
         // L_π = mean(α·log π(ã|s) − min(Q₁, Q₂)(s, ã)), through the critic just stepped.
-        let eps = view(noise_actor);
-        let (out, actor_tape) = actor.forward(s.to_vec(), b, true);
         let smp = sample(&out, eps, b, ad, cfg.log_std_bounds);
-        let x = concat(s, od, &smp.action, ad, b);
-        let (q1, tape1) = critic[0].forward(x.clone(), b, true);
-        let (q2, tape2) = critic[1].forward(x, b, true);
         let bf = b as f32;
-        let actor_loss = (0..b).map(|i| f64::from(alpha * smp.log_prob[i] - q1[i].min(q2[i]))).sum::<f64>() / b as f64;
-        // torch.minimum's gradient: to the smaller input, halved between equal ones.
-        let (mut dq1, mut dq2) = (vec![0.0; b], vec![0.0; b]);
-        for i in 0..b {
-            let g = -1.0 / bf;
-            match q1[i].partial_cmp(&q2[i]) {
-                Some(std::cmp::Ordering::Less) => dq1[i] = g,
-                Some(std::cmp::Ordering::Greater) => dq2[i] = g,
-                _ => (dq1[i], dq2[i]) = (g / 2.0, g / 2.0),
+        let (actor_loss, dx1, dx2) = {
+            let x = concat(s, od, &smp.action, ad, b);
+            let critic_w = [critic[0].layers(), critic[1].layers()];
+            let forward = |q: &Layers| q.forward(x.clone(), b, true);
+            let ((q1, tape1), (q2, tape2)) = both(apart, || forward(&critic_w[0]), || forward(&critic_w[1]));
+            let actor_loss =
+                (0..b).map(|i| f64::from(alpha * smp.log_prob[i] - q1[i].min(q2[i]))).sum::<f64>() / b as f64;
+            // torch.minimum's gradient: to the smaller input, halved between equal ones.
+            let (mut dq1, mut dq2) = (vec![0.0; b], vec![0.0; b]);
+            for i in 0..b {
+                let g = -1.0 / bf;
+                match q1[i].partial_cmp(&q2[i]) {
+                    Some(std::cmp::Ordering::Less) => dq1[i] = g,
+                    Some(std::cmp::Ordering::Greater) => dq2[i] = g,
+                    _ => (dq1[i], dq2[i]) = (g / 2.0, g / 2.0),
+                }
             }
-        }
-        let (_, dx1) = critic[0].backward(&tape1, dq1, b, false, true);
-        let (_, dx2) = critic[1].backward(&tape2, dq2, b, false, true);
+            let ((_, dx1), (_, dx2)) = both(
+                apart,
+                || critic_w[0].backward(&tape1, dq1, b, false, true),
+                || critic_w[1].backward(&tape2, dq2, b, false, true),
+            );
+            (actor_loss, dx1, dx2)
+        };
         let d_action: Vec<f32> = (0..b)
             .flat_map(|i| (od..od + ad).map(move |j| (i, j)))
             .map(|(i, j)| {
@@ -368,7 +442,8 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
             .collect();
         let d_log_prob = vec![alpha / bf; b];
         let d_out = sample_backward(&smp, eps, &d_action, &d_log_prob, b, ad, cfg.log_std_bounds);
-        let (actor_grads, _) = actor.backward(&actor_tape, d_out, b, true, false);
+        let (actor_grads, _) = actor_w.backward(&actor_tape, d_out, b, true, false);
+        drop(actor_w);
         sac.actor_opt.step_with(|name| actor.grad_of(&actor_grads, name).expect("an actor parameter"));
         stats.actor_loss = Some(actor_loss);
         let mean_log_prob = smp.log_prob.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
@@ -381,6 +456,9 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
             sac.alpha_opt.step_with(|_| &grad);
             stats.alpha_loss = Some(alpha_loss);
         }
+    }
+    if let Some(before) = threads_before {
+        crate::blas::set_thread_local_threads(before);
     }
     if step.is_multiple_of(cfg.critic_target_update_frequency) {
         soft_update(&critic, &target, cfg.tau);
@@ -437,7 +515,7 @@ impl ActingPolicy {
     pub fn act(&self, obs: &[f32], sample: bool) -> Vec<f32> {
         assert_eq!(obs.len(), self.obs_dim, "one observation");
         let ad = self.act_dim;
-        let (out, _) = self.trunk.forward(obs.to_vec(), 1, false);
+        let (out, _) = self.trunk.layers().forward(obs.to_vec(), 1, false);
         let (mu, raw) = out.split_at(ad);
         let mut x = mu.to_vec();
         if sample {

@@ -125,8 +125,9 @@ pub struct Sac {
     acting: std::sync::OnceLock<cpu::ActingPolicy>,
     /// The actor file's self-description (`reed_common::policy::ActorHeader`), built once:
     /// it goes with every policy update.
-    /// What the policy file says of itself (`reed_common::policy::ActorHeader`).
     actor_header: reed_common::policy::ActorHeader,
+    /// `sac_cpu` runs the twin critics' passes on two threads ([`Sac::run_critics_apart`]).
+    critics_apart: bool,
 }
 
 fn adam(vs: &nn::VarStore, lr: f64, betas: (f64, f64)) -> Optim {
@@ -178,7 +179,17 @@ impl Sac {
             target_entropy,
             acting: std::sync::OnceLock::new(),
             actor_header,
+            critics_apart: false,
         }
+    }
+
+    /// With `apart`, the CPU update (`sac_cpu`) runs Q₁'s and Q₂'s passes, and the actor's two
+    /// forward passes, on two threads, each product on one MKL thread: the update one thread
+    /// makes, bit for bit, whatever holds the cores (`device.threads ≥ 2`, `core::device`).
+    /// Unlike MKL's own threads, it needs no fixed count of free cores to stay repeatable, so
+    /// it soaks up a core that REED's SPR task beside SAC leaves idle.
+    pub fn run_critics_apart(&mut self, apart: bool) {
+        self.critics_apart = apart;
     }
 
     /// Names the run's task and the build's commit in the actor file's header (`task`,

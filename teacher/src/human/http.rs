@@ -20,7 +20,9 @@
 //!   connection (one that has shown the token) is never given up for an idle stranger, and
 //!   sockets held open by anyone without the token cannot lock people out (T1 of the turn-3
 //!   audit: 260 such sockets had left 1 of 76 authorised requests answered). Only when every
-//!   slot is answering a request is the new connection closed at once;
+//!   slot is answering a request is the new connection closed at once. While slots are being
+//!   reclaimed the accept loop paces itself ([`SIEGE_PACE`]), so a page's connection that is
+//!   slow to send its head (a busy client) is not reclaimed by the siege's churn first;
 //! - a request head of at most [`MAX_HEAD`] bytes, read within [`HEAD_TIMEOUT`]; a connection
 //!   lives at most [`MAX_CONNECTION_LIFE`], then finishes its request and closes;
 //! - exactly one `Host` header, naming this server (DNS rebinding), and an absolute-form URI
@@ -77,6 +79,12 @@ pub(crate) const MAX_CONNECTIONS: usize = 256;
 /// request head within milliseconds of connecting, so a new connection is reclaimed only if
 /// this many arrive before its head does.
 pub(crate) const MAX_UNPROVEN: usize = 32;
+/// Under a siege (new connections taking reclaimed slots, or shed) the accept loop waits this
+/// long after every [`SIEGE_BURST`]-th: strangers' sockets then turn over at most ~2000 a
+/// second (tokio's timer rounds a millisecond up to about two), and a page's connection queued
+/// among theirs has ~0.1 s from its connect to its first write before its slot can be reclaimed.
+pub(crate) const SIEGE_PACE: Duration = Duration::from_millis(1);
+pub(crate) const SIEGE_BURST: u32 = 4;
 /// A connection's first request head must arrive within this (a browser's preconnect that
 /// sends nothing is closed, and the browser opens another when it needs one).
 pub(crate) const UNPROVEN_TIMEOUT: Duration = Duration::from_secs(2);
@@ -210,7 +218,8 @@ fn shows_token(
 
 /// What a new connection gets.
 enum Admission {
-    Taken(Arc<Connection>),
+    /// A slot; `by_reclaiming` when another connection's was given up for it.
+    Taken { conn: Arc<Connection>, by_reclaiming: bool },
     /// Every slot is answering a request.
     Shed,
 }
@@ -218,6 +227,7 @@ enum Admission {
 impl Connections {
     fn admit(&self, token: bool, refused: &Refusals) -> Admission {
         let mut open = self.open.lock().expect("no panics holding the connections");
+        let mut by_reclaiming = false;
         let unproven = open.iter().filter(|c| !c.proven.load(Ordering::Relaxed)).count();
         let only_unproven = !token && unproven >= MAX_UNPROVEN;
         if only_unproven || open.len() >= MAX_CONNECTIONS {
@@ -237,6 +247,7 @@ impl Connections {
             open.retain(|c| !Arc::ptr_eq(c, &victim));
             victim.close.notify_one();
             refused.reclaimed.fetch_add(1, Ordering::Relaxed);
+            by_reclaiming = true;
         }
         let c = Arc::new(Connection {
             opened: Instant::now(),
@@ -247,7 +258,7 @@ impl Connections {
             close: tokio::sync::Notify::new(),
         });
         open.push(c.clone());
-        Admission::Taken(c)
+        Admission::Taken { conn: c, by_reclaiming }
     }
 
     fn remove(&self, c: &Arc<Connection>) {
@@ -266,6 +277,8 @@ async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> st
     let connections = Arc::new(Connections::default());
     let mut peeked = vec![0u8; MAX_HEAD];
     let mut last_warning: Option<Instant> = None;
+    // New connections in a row that took a reclaimed slot or were shed.
+    let mut siege_run = 0u32;
     loop {
         let stream = match listener.accept().await {
             Ok((stream, _)) => stream,
@@ -281,18 +294,31 @@ async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> st
             }
         };
         let Ok((stream, token)) = shows_token(stream, &server.hub.token, &mut peeked) else { continue };
-        let Admission::Taken(conn) = connections.admit(token, &server.hub.refused) else {
-            drop(stream);
-            continue;
+        let under_siege = match connections.admit(token, &server.hub.refused) {
+            Admission::Taken { conn, by_reclaiming } => {
+                let (server, connections) = (server.clone(), connections.clone());
+                tokio::spawn(async move {
+                    serve_connection(stream, &server, &conn).await;
+                    connections.remove(&conn);
+                });
+                by_reclaiming
+            }
+            Admission::Shed => true,
         };
-        let (server, connections) = (server.clone(), connections.clone());
-        tokio::spawn(async move {
-            serve_connection(stream, &server, &conn).await;
-            connections.remove(&conn);
-        });
         // The new connection reads the head it has sent (and shows its token) before the
         // next is accepted: a burst of strangers' connections cannot reclaim its slot first.
-        tokio::task::yield_now().await;
+        // When slots have to be reclaimed (or none can be), the loop also waits [`SIEGE_PACE`]
+        // after every [`SIEGE_BURST`]-th: a client can take milliseconds between its connect
+        // and its first write on a busy machine, and an unpaced siege's churn (~38 000
+        // sockets a second here) reclaimed such a connection, still silent, within one. Paced,
+        // a page's connection queues among the siege's, and has sent its head by the time it
+        // is accepted, or soon after.
+        siege_run = if under_siege { siege_run + 1 } else { 0 };
+        if siege_run > 0 && siege_run.is_multiple_of(SIEGE_BURST) {
+            tokio::time::sleep(SIEGE_PACE).await;
+        } else {
+            tokio::task::yield_now().await;
+        }
     }
 }
 
