@@ -81,6 +81,23 @@ pub fn set_thread_local_threads(n: i32) -> i32 {
     set.map_or(0, |set| unsafe { set(&n) })
 }
 
+/// MKL's products on the calling thread on one thread ([`set_thread_local_threads`]) until
+/// the guard drops, then the thread's setting before again.
+#[must_use = "the setting goes back when the guard drops"]
+pub struct OneThreadHere {
+    before: i32,
+}
+
+pub fn one_thread_here() -> OneThreadHere {
+    OneThreadHere { before: set_thread_local_threads(1) }
+}
+
+impl Drop for OneThreadHere {
+    fn drop(&mut self) {
+        set_thread_local_threads(self.before);
+    }
+}
+
 fn mkl_gemm_bf16() -> Option<FortranGemmBf16> {
     static GEMM: OnceLock<Option<FortranGemmBf16>> = OnceLock::new();
     // SAFETY: MKL's `gemm_bf16bf16f32_` has the C signature `FortranGemmBf16` (LP64).

@@ -351,7 +351,7 @@ impl Reed {
         let mut cpu = (self.device == Device::Cpu && self.cfg.engine == Engine::Auto).then(|| CpuSpr::load(self));
         let mut opt = cpu.is_none().then(|| self.optimizer());
         // (Its products on one thread whatever `device.threads` is: a second only slows them.)
-        let threads_before = cpu.as_ref().map(|_| crate::blas::set_thread_local_threads(1));
+        let one_thread = cpu.as_ref().map(|_| crate::blas::one_thread_here());
         let mut rows = [BatchRows::default(), BatchRows::default()];
         let k_step = self.cfg.k_step;
         let mut stats = run_epochs(&self.cfg, self.nets.members as usize, &train, rng, |idx, later, b| {
@@ -370,9 +370,7 @@ impl Reed {
         if let Some(cpu) = cpu {
             cpu.store(self);
         }
-        if let Some(before) = threads_before {
-            crate::blas::set_thread_local_threads(before);
-        }
+        drop(one_thread);
         self.finish_round(&mut stats, replay, &valid, sample_epochs, started.elapsed(), announced, &mut rows);
         stats
     }

@@ -224,10 +224,11 @@ impl Layers<'_> {
     }
 }
 
-/// `a` and `b`, on two threads when `apart`, else one after the other. Either way each runs
-/// its products on one MKL thread, so the two give the same bits: the twin critics' passes,
-/// which read only their own weights and write only their own buffers, are the same update
-/// whether `device.threads` gives them one core or two, and whatever else holds the cores.
+/// `a` and `b`, on two threads when `apart` (each with its products on one MKL thread, as the
+/// caller's are then), else one after the other. On one thread and apart the two give the
+/// same bits: the twin critics' passes, which read only their own weights and write only
+/// their own buffers, are the same update whether they have one core or two, and whatever
+/// else holds the cores.
 fn both<A: Send, B: Send>(apart: bool, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
     if !apart {
         return (a(), b());
@@ -361,7 +362,7 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
     let target = double_q(&sac.target_vs, p);
     let alpha = view(&sac.log_alpha)[0].exp();
     // Apart, this thread's products run on one MKL thread too, as the other's do ([`both`]).
-    let threads_before = apart.then(|| crate::blas::set_thread_local_threads(1));
+    let one_thread = apart.then(crate::blas::one_thread_here);
     let (eps, eps_actor) = (view(noise), noise_actor.map(view));
 
     // a' ~ π(·|s') for the target and, at the actor's steps, ã ~ π(·|s) for L_π: nothing
@@ -457,9 +458,7 @@ pub fn update(sac: &mut Sac, batch: &Batch, step: u64, noise: &Tensor, noise_act
             stats.alpha_loss = Some(alpha_loss);
         }
     }
-    if let Some(before) = threads_before {
-        crate::blas::set_thread_local_threads(before);
-    }
+    drop(one_thread);
     if step.is_multiple_of(cfg.critic_target_update_frequency) {
         soft_update(&critic, &target, cfg.tau);
         stats.target_updated = true;

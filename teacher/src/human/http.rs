@@ -277,7 +277,7 @@ async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> st
     let connections = Arc::new(Connections::default());
     let mut peeked = vec![0u8; MAX_HEAD];
     let mut last_warning: Option<Instant> = None;
-    // New connections in a row that took a reclaimed slot or were shed.
+    // New connections in a row that took a reclaimed slot or were shed, modulo SIEGE_BURST.
     let mut siege_run = 0u32;
     loop {
         let stream = match listener.accept().await {
@@ -313,8 +313,8 @@ async fn accept_loop(listener: std::net::TcpListener, server: Arc<Server>) -> st
         // sockets a second here) reclaimed such a connection, still silent, within one. Paced,
         // a page's connection queues among the siege's, and has sent its head by the time it
         // is accepted, or soon after.
-        siege_run = if under_siege { siege_run + 1 } else { 0 };
-        if siege_run > 0 && siege_run.is_multiple_of(SIEGE_BURST) {
+        siege_run = if under_siege { (siege_run + 1) % SIEGE_BURST } else { 0 };
+        if under_siege && siege_run == 0 {
             tokio::time::sleep(SIEGE_PACE).await;
         } else {
             tokio::task::yield_now().await;
