@@ -207,7 +207,10 @@ pub fn progress(out: &Path, job: &Job) -> Option<(u64, f64)> {
 
 /// Time left for the matrix at `jobs` at a time: a run in flight by its own estimate (the
 /// `eta.json` its progress line last wrote: the learner's model by phase and pace, less the
-/// time since), any other unfinished run by its whole wall (the mean
+/// time since); a run stopped part-way by the estimate it wrote last, as it stood when the run
+/// stopped (nothing has run since; the steps between its checkpoint and that line, which it
+/// runs again, are not counted: a few minutes at the checkpoint cadence of a long run); any
+/// other unfinished run by its whole wall (the mean
 /// of this matrix's finished runs of its preset and settings, else of all its finished runs,
 /// else what the runs part-way through extrapolate to) times the share of it left, laid on
 /// `jobs` slots as `run` starts them. The walls are the runs' own, read from their metrics,
@@ -220,7 +223,7 @@ pub fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) ->
     // (run, share of it done, its own estimate of the seconds it has left)
     let mut left: Vec<(&Job, f64, Option<f64>)> = Vec::new();
     let now_unix_s = reed_common::runlog::EtaRecord::now_unix_s();
-    let mut own = 0;
+    let (mut own, mut stopped) = (0, 0);
     let mut extrapolated = Vec::new();
     for &(j, st) in runs {
         match st {
@@ -236,12 +239,12 @@ pub fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) ->
                 if done >= 0.1 {
                     extrapolated.push(wall / done);
                 }
-                let estimate = running
-                    .contains(&j.name.as_str())
-                    .then(|| reed_common::runlog::EtaRecord::read(&out.join(&j.name)))
-                    .flatten()
-                    .map(|r| r.remaining_at(now_unix_s));
-                own += usize::from(estimate.is_some());
+                let in_flight = running.contains(&j.name.as_str());
+                let estimate = reed_common::runlog::EtaRecord::read(&out.join(&j.name))
+                    .map(|r| if in_flight { r.remaining_at(now_unix_s) } else { r.remaining_s });
+                if estimate.is_some() {
+                    if in_flight { own += 1 } else { stopped += 1 }
+                }
                 left.push((j, done, estimate));
             }
             _ => left.push((j, 0.0, None)),
@@ -254,8 +257,14 @@ pub fn eta(out: &Path, runs: &[(&Job, State)], running: &[&str], jobs: usize) ->
         (None, Some(m)) => (m, format!("extrapolated from {} runs part-way, none finished", extrapolated.len())),
         (None, None) => return None,
     };
-    if own > 0 {
-        basis = format!("{own} in flight by their own estimate, the rest {basis}");
+    let by_own = match (own, stopped) {
+        (0, 0) => None,
+        (o, 0) => Some(format!("{o} in flight by their own estimate")),
+        (0, s) => Some(format!("{s} stopped part-way by the estimate they last wrote")),
+        (o, s) => Some(format!("{o} in flight by their own estimate, {s} stopped part-way by the one they last wrote")),
+    };
+    if let Some(by_own) = by_own {
+        basis = format!("{by_own}, the rest {basis}");
     }
     // The runs in flight go on where they are; the rest start, in the matrix's order, as a
     // slot frees: the time left is when the last slot is done.

@@ -180,6 +180,16 @@ fn a_matrix_runs_resumably_and_ends_with_the_report() {
     drop((sac_lock, pebble_lock));
     let (ok, text) = exp(&["status", m]);
     assert!(ok && text.contains("0 running, 1 resumable, 1 not started"), "{text}");
+    // A run stopped part-way with an estimate of its own has what it said it had left when it
+    // stopped: nothing has run since, so the time since is not taken off.
+    let pebble_dir = out.join("tiny-cheetah-run-pebble-50-oracle-s0");
+    let stopped = reed_common::runlog::EtaRecord { remaining_s: 300.0, written_unix_s: now - 1000.0, ..record };
+    stopped.write(&pebble_dir).unwrap();
+    let (ok, text) = exp(&["status", m, "--jobs", "1"]);
+    let at1 = eta(&text, "ETA at 1 at a time: ");
+    assert!(ok && (at1 - 300.0 - pebble_wall).abs() <= 1.0, "{at1} s: {text}");
+    assert!(text.contains("(1 stopped part-way by the estimate they last wrote, the rest extrapolated from"), "{text}");
+    std::fs::remove_file(pebble_dir.join(reed_common::runlog::files::ETA)).unwrap();
 
     std::fs::write(&matrix, std::fs::read_to_string(&matrix).unwrap().replace("\"pebble\"", "\"peble\"")).unwrap();
     let (ok, text) = exp(&["status", m]);
