@@ -175,11 +175,14 @@ pub enum MetricsLine {
         /// spread out, 0 when collapsed.
         reed_projection_spread: Option<f64>,
         /// REED's task trained beside SAC (`device.threads ≥ 2`): how long the round waited
-        /// for it, and the step it began at (it saw the transitions stored then).
+        /// for it, the step it began at (it saw the transitions stored then), and of
+        /// `reed_steps` those of the top-up in line over the transitions stored since.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         reed_waited_ms: Option<f64>,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         reed_snapshot_step: Option<u64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reed_topup_steps: Option<usize>,
     },
     /// A feedback round's labels were used: the reward ensemble trained on them.
     FeedbackRound {

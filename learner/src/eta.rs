@@ -243,6 +243,17 @@ impl Schedule {
         step.min(self.replay_capacity)
     }
 
+    /// The transitions the learner's own thread trains REED's task on at the round at `step`
+    /// (`previous`: the round before's step, `None` for the first): every stored one in line;
+    /// beside SAC, after the first round, only those stored since the round before (the
+    /// top-up, `reed::ahead`: the job on the rest ran beside the steps).
+    pub fn spr_inline_transitions(&self, step: u64, previous: Option<u64>) -> u64 {
+        match previous.filter(|_| self.spr_beside) {
+            Some(before) => self.replay_at(step).saturating_sub(self.replay_at(before)),
+            None => self.replay_at(step),
+        }
+    }
+
     /// The steps the rounds not begun yet begin at, seen from `at`: the next one
     /// `num_interact` after the last begun (the first at the end of the unsupervised phase),
     /// an overdue one now; none at or past the last step.
@@ -436,7 +447,8 @@ impl EtaModel {
         let spr_s = match s.spr {
             Some(spr) if !to_come.is_empty() => {
                 let cost = self.spr_cost(sac_batch).unwrap_or(0.0);
-                to_come.iter().map(|&r| cost * spr.sample_epochs(s.replay_at(r))).sum()
+                let before = std::iter::once(at.last_round_step).chain(to_come.iter().map(|&r| Some(r)));
+                to_come.iter().zip(before).map(|(&r, b)| cost * spr.sample_epochs(s.spr_inline_transitions(r, b))).sum()
             }
             _ => 0.0,
         };
@@ -557,9 +569,9 @@ impl RunEta {
         let m = &mut self.model;
         m.observe_steps(last.step, now.step, now.loop_s - last.loop_s);
         if now.rounds_begun > last.rounds_begun {
-            let sizes: Vec<u64> = core.round_steps()[last.rounds_begun..now.rounds_begun]
-                .iter()
-                .map(|&s| m.schedule.replay_at(s))
+            let steps = core.round_steps();
+            let sizes: Vec<u64> = (last.rounds_begun..now.rounds_begun)
+                .map(|i| m.schedule.spr_inline_transitions(steps[i], i.checked_sub(1).map(|j| steps[j])))
                 .collect();
             m.observe_spr(&sizes, now.spr_s - last.spr_s);
         }
@@ -640,6 +652,8 @@ mod tests {
     #[test]
     fn steps_on_every_core_after_reeds_last_round_are_priced_apart_from_those_beside_it() {
         let s = Schedule { spr_beside: true, ..quick_reed() };
+        assert_eq!(s.spr_inline_transitions(5000, None), 5000);
+        assert_eq!(s.spr_inline_transitions(15_000, Some(10_000)), 5000);
         assert!(s.phase_begins(25_000), "the last round (5000 + 4 × 5000) begins the phase on every core");
         assert_eq!(s.steps_in(StepPhase::Beside, 0, 30_000), 20_000);
         assert_eq!(s.steps_in(StepPhase::Learning, 0, 30_000), 5_000);
@@ -652,10 +666,16 @@ mod tests {
         m.observe_steps(25_000, 26_000, 5.0);
         at.step = 26_000;
         assert!(close(m.remaining(&at, 256).unwrap().steps_s, 4000.0 * 0.005), "at its own, 5 ms");
+        // Its rounds after the first train in line on the transitions since the round before.
+        m.observe_spr(&[5000], 40.0);
+        let at = RunPosition { step: 6000, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0 };
+        let left = m.remaining(&at, 256).unwrap();
+        assert!(close(left.spr_s, 4.0 * 40.0), "four top-ups of 5000 transitions each, 40 s: {left:?}");
         // Without the task beside, the same steps are one phase.
         let one = Schedule { spr_beside: false, ..quick_reed() };
         assert_eq!(one.steps_in(StepPhase::Beside, 0, 30_000), 0);
         assert!(!one.phase_begins(25_000));
+        assert_eq!(one.spr_inline_transitions(15_000, Some(10_000)), 15_000, "in line: every stored one");
     }
 
     fn after_first_round(step: u64) -> RunPosition {

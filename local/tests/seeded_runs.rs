@@ -92,10 +92,11 @@ fn seed_zero_random_action_episodes_are_pinned() {
 }
 
 /// `device.threads = 2`: REED's SPR task for each round after the first trains on a thread
-/// of its own beside SAC, begun at the previous answer on the transitions stored then
-/// (`learner/src/reed/ahead.rs`). Such a run is as repeatable as one thread's; each round's
-/// task trains on as many transitions as the in-line run's round before it; and a run
-/// stopped with a task in flight resumes it exactly: the next round's SPR figures are the
+/// of its own beside SAC, begun at the previous answer on the transitions stored then, and
+/// is topped up in line over those stored since (`learner/src/reed/ahead.rs`). Such a run is
+/// as repeatable as one thread's; each round's job trains on as many transitions as the
+/// in-line run's round before it, and with its top-up on as many as the in-line round; and a run
+/// stopped with a task in flight resumes it exactly: the next round's job is the
 /// uninterrupted run's.
 #[test]
 fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
@@ -118,11 +119,19 @@ fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
     let (qa, qi) = (queries(&ma), queries(&metrics_without_timings(&inline)));
     assert!(qa.len() >= 3, "{qa:?}");
     assert!(qa[0].get("reed_snapshot_step").is_none(), "the first round trains in line: {}", qa[0]);
+    let int = |v: &Value, k: &str| v[k].as_i64().unwrap_or_else(|| panic!("{k} in {v}"));
     for i in 1..qa.len() {
         // (reed-local answers at the query's step: the task began there.)
         assert_eq!(qa[i]["reed_snapshot_step"], qa[i - 1]["step"], "round {i}: {}", qa[i]);
-        assert_eq!(qa[i]["reed_steps"], qi[i - 1]["reed_steps"], "round {i} saw round {}'s transitions", i - 1);
-        assert!(qa[i]["reed_steps"].as_u64() < qi[i]["reed_steps"].as_u64(), "round {i}: fewer than in line");
+        let (beside, topup) =
+            (int(&qa[i], "reed_steps") - int(&qa[i], "reed_topup_steps"), int(&qa[i], "reed_topup_steps"));
+        assert_eq!(beside, int(&qi[i - 1], "reed_steps"), "round {i}'s job saw round {}'s transitions", i - 1);
+        // The top-up covers those since: with it the round makes the in-line round's steps
+        // (one epoch at this scale; the two parts' last minibatches and 80/20 splits round
+        // apart, by a step at most), where the job alone fell short by many.
+        let gap = int(&qi[i], "reed_steps") - int(&qi[i - 1], "reed_steps");
+        assert!(gap > 2, "round {i}: the transitions since the last round make {gap} steps");
+        assert!((beside + topup - int(&qi[i], "reed_steps")).abs() <= 1, "round {i}: {} against {}", qa[i], qi[i]);
     }
     let raw: Vec<Value> = std::fs::read_to_string(a.join("metrics.jsonl"))
         .unwrap()
@@ -142,13 +151,16 @@ fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
     assert_eq!(ahead["step"], qa[1]["step"], "the checkpoint keeps the task in flight: {ahead}");
     reed_local::resume(&two, &d, false, Default::default()).unwrap();
     let qd = queries(&metrics_without_timings(&d));
-    let spr = |q: &Value| -> Vec<Value> {
-        ["step", "reed_snapshot_step", "reed_steps", "reed_loss_first", "reed_loss_last", "reed_loss_valid"]
+    // The job (its steps and its one epoch's mean loss) is the uninterrupted run's; its
+    // top-up trains on the steps after the resume, which are a resumed run's own
+    // (`tests/resume.rs`: a resumed run is the run stopped at that step, not the one never
+    // stopped), so only its size is compared.
+    let job = |q: &Value| -> Vec<Value> {
+        ["step", "reed_snapshot_step", "reed_steps", "reed_topup_steps", "reed_loss_first"]
             .iter()
             .map(|k| q[*k].clone())
-            .chain([q["reed_projection_spread"].clone()])
             .collect()
     };
-    assert_eq!(spr(&qd[2]), spr(&qa[2]), "the resumed task is the uninterrupted one");
+    assert_eq!(job(&qd[2]), job(&qa[2]), "the resumed task is the uninterrupted one");
     std::fs::remove_dir_all(&root).ok();
 }

@@ -157,7 +157,7 @@ impl LearnerCore {
         let mut beside: Option<AheadRound> = None;
         let reed_stats = p.reed.as_mut().map(|r| {
             let t0 = Instant::now();
-            beside = r.join_ahead();
+            beside = r.join_ahead(&self.state.replay);
             let stats = match beside {
                 Some(joined) => {
                     share_cores(&self.cfg, false);
@@ -197,6 +197,7 @@ impl LearnerCore {
             reed_projection_spread: reed_stats.map(|(s, _)| s.projection_spread),
             reed_waited_ms: beside.map(|r| r.waited_ms),
             reed_snapshot_step: beside.map(|r| r.snapshot_step),
+            reed_topup_steps: beside.map(|r| r.topup_steps),
         })?;
         p.round.pending = Some(round);
         p.round.pending_query = Some(query.clone());

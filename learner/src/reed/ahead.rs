@@ -4,20 +4,27 @@
 //! In line (one thread, B-Pref's and ml-reed's order) a round's SPR task trains when the round
 //! begins, on every stored transition, and the run makes no step meanwhile. Ahead, it begins
 //! when the previous round's answer has retrained the reward model, on the replay as it stands
-//! then (a copy), while SAC goes on; the next round joins it (waiting if it is not done) and
-//! copies its encoders into the reward members as the in-line round would.
+//! then (a copy), while SAC goes on; the next round joins it (waiting if it is not done), and
+//! then, in line, the same optimiser goes on over the transitions stored since the job began
+//! (the top-up: `epochs` passes over them, split 80/20 as the rest), before the encoders are
+//! copied into the reward members as the in-line round would.
 //!
 //! Why then: between an answer and the next round nothing changes the shared encoders (the
 //! reward model trains only on answers), so the task starts from the very weights the in-line
-//! round starts from. It sees fewer transitions: those of the steps between the answer and the
-//! round (`num_interact` with a scripted teacher) are left to the round after. The first
-//! round, which follows no answer, trains in line.
+//! round starts from. Why the top-up: without it the transitions of the steps between the
+//! answer and the round (`num_interact` with a scripted teacher) reached the encoders a round
+//! late, and over 3 seeds of the long walker run REED-contrastive learned worse at two threads
+//! than at one (`0b70c9e`, docs/results/one_vs_two_threads.md). With it every transition is
+//! trained on `epochs` times by the round that first samples it, as in line; what still
+//! differs is the order: the older transitions' epochs first, the newer ones' after, where in
+//! line one shuffle mixes them. The first round, which follows no answer, trains in line.
 //!
 //! Deterministic, and resumable exactly: the job's inputs are the SPR nets' weights at launch
 //! (unchanged in the checkpoint until it is joined), the transitions there were (`total_added`
 //! then: the replay only grows, [`ReedConfig::ahead`] needs one that never wraps) and a seed
-//! drawn from the run's RNG. A checkpoint keeps the last two ([`AheadState`]); a resumed run
-//! starts the same job again.
+//! drawn from the run's RNG; the top-up's are the job's result, the replay at the round and
+//! the job's RNG where it left off. A checkpoint keeps the last two ([`AheadState`]); a
+//! resumed run starts the same job again.
 
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -26,7 +33,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::cpu::CpuSpr;
-use super::{Reed, ReedStats, gather_rows, run_epochs, split_at_random};
+use super::{Reed, ReedConfig, ReedStats, gather_rows, run_epochs, split_at_random};
 use crate::replay::{BatchRows, ReplayBuffer};
 
 /// What a checkpoint keeps of a job in flight: enough to start it again.
@@ -61,11 +68,12 @@ pub(super) struct SprJob {
 /// pairs (the round's end is evaluated on the caller's thread), the epochs' figures.
 struct Outcome {
     cpu: CpuSpr,
-    replay: ReplayBuffer,
-    /// The pairs it trained on, and those held out.
-    train: usize,
+    /// The pairs there were at the snapshot: those the job trained on and held out.
+    pairs: usize,
     valid: Vec<(usize, usize)>,
     stats: ReedStats,
+    /// Its shuffles' RNG where the job left it: the top-up's.
+    rng: ChaCha8Rng,
     took: Duration,
 }
 
@@ -73,8 +81,10 @@ struct Outcome {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AheadRound {
     pub stats: ReedStats,
-    /// The job's own duration on its thread.
+    /// The job's own duration on its thread, and the top-up's on the caller's.
     pub trained_ms: f64,
+    /// Of the round's SPR steps, the top-up's (over the transitions stored since the job began).
+    pub topup_steps: usize,
     /// How long the round waited for it to finish (0 when it was done).
     pub waited_ms: f64,
     /// The step the job began at: it trained on the transitions stored then.
@@ -120,6 +130,7 @@ impl Reed {
         // (The copy is the replay's memory again for the round's length: a run that cannot
         // afford it runs with one thread.)
         let replay = replay.clone();
+        let n_pairs = pairs.len();
         let handle = std::thread::Builder::new()
             .name("reed-spr".into())
             .spawn(move || {
@@ -133,15 +144,16 @@ impl Reed {
                     let (r, targets) = gather_rows(cfg.k_step, &replay, idx, later, &mut rows);
                     cpu.step(&r.obs, &r.action, targets, b)
                 });
-                Outcome { cpu, replay, train: train.len(), valid, stats, took: started.elapsed() }
+                Outcome { cpu, pairs: n_pairs, valid, stats, rng, took: started.elapsed() }
             })
             .expect("spawning REED's SPR thread");
         self.ahead = Some(SprJob { state, handle });
     }
 
-    /// The job in flight, joined (waiting for it if need be) and put into the SPR nets: the
-    /// round's figures. `None` when no job is in flight (the round trains in line).
-    pub fn join_ahead(&mut self) -> Option<AheadRound> {
+    /// The job in flight, joined (waiting for it if need be), topped up over the transitions
+    /// `replay` (the run's, at the round) has stored since the job began, and put into the
+    /// SPR nets: the round's figures. `None` when no job is in flight (the round trains in line).
+    pub fn join_ahead(&mut self, replay: &ReplayBuffer) -> Option<AheadRound> {
         let job = self.ahead.take()?;
         let t0 = Instant::now();
         let out = match job.handle.join() {
@@ -149,11 +161,41 @@ impl Reed {
             Err(panic) => std::panic::resume_unwind(panic),
         };
         let waited_ms = t0.elapsed().as_secs_f64() * 1e3;
-        out.cpu.store(self);
-        let mut stats = out.stats;
+        let Outcome { mut cpu, pairs, mut valid, mut stats, mut rng, took } = out;
+        // The top-up: the pairs of the transitions stored since (the replay only grows, and
+        // keeps its episodes in the order they ended: those of the snapshot come first).
+        let started = Instant::now();
+        let mut all = replay.k_step_pairs(self.cfg.k_step);
+        debug_assert_eq!(all[..pairs], replay.k_step_pairs_as_of(self.cfg.k_step, job.state.snapshot_added)[..]);
+        let (new_train, new_valid) = split_at_random(all.split_off(pairs), &mut rng);
+        // One round's step cap over both parts, as over the in-line round's one shuffle.
+        let cap = self.cfg.max_steps_per_update.map(|c| c.saturating_sub(stats.steps));
+        let cfg = ReedConfig { max_steps_per_update: cap, ..self.cfg.clone() };
+        let members = self.nets.members as usize;
         let mut rows = [BatchRows::default(), BatchRows::default()];
-        let sample_epochs = self.sample_epochs(out.train);
-        self.finish_round(&mut stats, &out.replay, &out.valid, sample_epochs, out.took, false, &mut rows);
-        Some(AheadRound { stats, trained_ms: out.took.as_secs_f64() * 1e3, waited_ms, snapshot_step: job.state.step })
+        let topup = {
+            let _one_thread = crate::blas::one_thread_here();
+            run_epochs(&cfg, members, &new_train, &mut rng, |idx, later, b| {
+                let (r, targets) = gather_rows(cfg.k_step, replay, idx, later, &mut rows);
+                cpu.step(&r.obs, &r.action, targets, b)
+            })
+        };
+        if topup.steps > 0 {
+            stats.steps += topup.steps;
+            stats.last_loss = topup.last_loss;
+        }
+        cpu.store(self);
+        let topup_took = started.elapsed();
+        let train = pairs - valid.len() + new_train.len();
+        valid.extend(new_valid);
+        let sample_epochs = self.sample_epochs(train);
+        self.finish_round(&mut stats, replay, &valid, sample_epochs, took + topup_took, false, &mut rows);
+        Some(AheadRound {
+            stats,
+            trained_ms: (took + topup_took).as_secs_f64() * 1e3,
+            topup_steps: topup.steps,
+            waited_ms,
+            snapshot_step: job.state.step,
+        })
     }
 }
