@@ -100,11 +100,13 @@ pub struct DeviceConfig {
     pub kind: DeviceKind,
     /// Threads for the learner's CPU work (libtorch's and MKL's kernels). With REED on the CPU
     /// and 2 or more, each round's SPR task after the first trains on one of them beside
-    /// SAC, begun at the previous answer (docs/fidelity.md), and SAC's hand-written update
-    /// runs its twin critics (and the target's and the actor's forward passes) on two threads,
-    /// each product on one MKL thread: the same bits as its update at 1 (`sac/cpu.rs` `both`);
-    /// 1, every preset's: all in line. Not for results: over 3 seeds of the long walker REED
-    /// run, 2 learned worse than 1 (docs/benchmarks.md, "one run on two cores").
+    /// SAC, begun at the previous answer and topped up in line at the round over the
+    /// transitions since (docs/fidelity.md), and SAC's hand-written update runs its twin
+    /// critics (and the target's and the actor's forward passes) on two threads, each product
+    /// on one MKL thread: the same bits as its update at 1 (`sac/cpu.rs` `both`); 1, every
+    /// preset's: all in line. Not for results until its 3-seed check is decided: without the
+    /// top-up, 2 learned worse than 1 over 3 seeds of the long walker REED run
+    /// (docs/benchmarks.md, "one run on two cores").
     #[serde(default = "DeviceConfig::default_threads")]
     pub threads: usize,
     /// f32 (default), or bf16-matmul: matrix products in bfloat16 (fast on AMX CPUs only).
