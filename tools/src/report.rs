@@ -1110,13 +1110,19 @@ fn by_teacher(table: &Table, learned: &[Column]) -> String {
     out
 }
 
-/// Every evaluation of every run: `run,task,method,feedback,teacher,seed,step,eval_return`.
+/// Every evaluation of every run:
+/// `run,task,method,feedback,teacher,seed,step,eval_return,setting`. `setting` is the
+/// column's (`key=value, …` over the config keys in which the runs of its row and method
+/// differ, quoted; empty where they agree), so two settings of one method are told apart
+/// even where their runs share names (one matrix's seeds against another's).
 pub fn csv(runs: &[RunResult]) -> String {
-    let mut out = String::from("run,task,method,feedback,teacher,seed,step,eval_return\n");
-    for r in runs {
+    let mut out = String::from("run,task,method,feedback,teacher,seed,step,eval_return,setting\n");
+    for (r, col) in runs.iter().zip(columns(runs)) {
+        let setting =
+            if col.variant.is_empty() { String::new() } else { format!("\"{}\"", col.variant.replace('"', "\"\"")) };
         for &(step, ret) in &r.curve.points {
             out += &format!(
-                "{},{},{},{},{},{},{step},{ret}\n",
+                "{},{},{},{},{},{},{step},{ret},{setting}\n",
                 r.name,
                 r.task,
                 r.method,
@@ -1296,7 +1302,7 @@ mod tests {
         assert!(md.contains("| cheetah-run · 100 oracle labels | pebble | 3 | 1.00 ± 0.50 |"), "{md}");
         let c = csv(&runs);
         assert_eq!(c.lines().count(), 1 + 5 * 3);
-        assert!(c.contains("\npebble-s2,cheetah-run,pebble,100,oracle,2,3000,5\n"), "{c}");
+        assert!(c.contains("\npebble-s2,cheetah-run,pebble,100,oracle,2,3000,5,\n"), "{c}");
         let dir = std::env::temp_dir().join(format!("reed-report-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         plot(&runs, "test", &dir.join("r.svg")).unwrap();
@@ -1416,7 +1422,7 @@ mod tests {
                 r
             })
             .collect();
-        let t = summarise(&[sac, pebble, official, paper].concat()).unwrap();
+        let t = summarise(&[sac.clone(), pebble.clone(), official.clone(), paper.clone()].concat()).unwrap();
         let key = RowKey { task: "cheetah-run".into(), feedback: Some(100), teacher: Some("oracle".into()) };
         let d = setting_differences(&t[&key]);
         assert_eq!(d.len(), 1, "one method in two settings: {d:?}");
@@ -1431,6 +1437,20 @@ mod tests {
         assert_eq!(vs_pebble.len(), 2, "{vs_pebble:?}");
         let md = markdown(&t);
         assert!(md.contains("### One setting of a method − another"), "{md}");
+        // The CSV tells the two settings' runs apart, though their names are the same.
+        let all = [sac, pebble, official, paper].concat();
+        let c = csv(&all);
+        let of = |name: &str| c.lines().filter(|l| l.starts_with(name)).map(|l| l.to_string()).collect::<Vec<_>>();
+        assert_eq!(c.lines().next(), Some("run,task,method,feedback,teacher,seed,step,eval_return,setting"));
+        let both = of("reed-contrastive-s0,");
+        assert_eq!(both.len(), 6, "{c}");
+        assert!(both[..3].iter().all(|l| l.ends_with(",\"reed.heads=(unset: the default)\"")), "{both:?}");
+        assert!(both[3..].iter().all(|l| l.ends_with(",\"reed.heads=paper\"")), "{both:?}");
+        let pebble_s0 = of("pebble-s0,");
+        assert!(
+            pebble_s0.len() == 3 && pebble_s0.iter().all(|l| l.ends_with(',') && !l.contains('"')),
+            "{pebble_s0:?}"
+        );
         assert!(
             md.contains(
                 "| PEBBLE +Contrast. [reed.heads=paper] | PEBBLE +Contrast. [reed.heads=(unset: the default)] | +"
