@@ -7,15 +7,23 @@ fn main() {
             println!("cargo::rustc-link-arg=-Wl,-rpath,{dir}");
         }
     }
-    println!("cargo::rustc-env=REED_COMMIT={}", commit());
+    // The clone the stamp was taken in: the library checks it is its own (`core::BUILD_COMMIT`).
+    // Two clones sharing one target directory share this script's build and, until a file it
+    // watches changes, its output: a binary of one clone's code once carried the other's
+    // commit (edbb75a's code stamped 0b70c9e, issue 33's long-cheetah s4 runs).
+    let dir = std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR");
+    println!("cargo::rustc-env=REED_COMMIT_DIR={dir}");
+    println!("cargo::rustc-env=REED_COMMIT={}", commit(std::path::Path::new(&dir)));
 }
 
 /// The commit this build is from (`-dirty-<hash>` with uncommitted changes, the hash a
 /// fingerprint of `git diff HEAD`, so two dirty builds of one commit can be told apart and a
 /// later commit of the same tree matched), for every run's metrics: results name the code
 /// that made them.
-fn commit() -> String {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+fn commit(manifest_dir: &std::path::Path) -> String {
+    // (The directory cargo runs this for, not the one it was compiled in: one build of this
+    // script serves every clone that shares the target directory.)
+    let root = manifest_dir.join("..");
     // A commit or `git add` moves HEAD or the index; an edit not yet added moves only the
     // sources: any of them makes the stamp be taken again.
     for f in [".git/HEAD", ".git/index", "common/src", "envs/src", "learner/src", "local/src", "teacher/src"] {

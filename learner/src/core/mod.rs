@@ -89,6 +89,28 @@ pub(crate) fn spr_runs_ahead(cfg: &RunConfig) -> bool {
 /// The commit the learner was built from (`-dirty`: with uncommitted changes).
 pub const BUILD_COMMIT: &str = env!("REED_COMMIT");
 
+// The stamp was taken in this crate's own clone: a build script run for another clone that
+// shares the target directory (`build.rs`) would name that clone's commit for this code.
+const _: () = assert!(
+    same_str(env!("REED_COMMIT_DIR"), env!("CARGO_MANIFEST_DIR")),
+    "REED_COMMIT was taken in another clone sharing this target directory: run `cargo clean -p reed-learner` (or give each clone its own target directory) and build again"
+);
+
+const fn same_str(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
 /// What [`LearnerCore::before_step`] asks of its driver, in B-Pref's order.
 #[derive(Debug)]
 pub enum Due {
