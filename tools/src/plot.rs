@@ -100,6 +100,19 @@ fn chart<DB: DrawingBackend>(
     Ok(())
 }
 
+/// The largest font size up to `size` (down to 10) at which `text` fits `area`'s width with a
+/// margin: a long title shrinks rather than being cut at both edges.
+fn fitted<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, text: &str, size: u32) -> u32 {
+    let room = area.dim_in_pixel().0.saturating_sub(24);
+    (10..=size)
+        .rev()
+        .find(|&s| {
+            let style = TextStyle::from(("sans-serif", s).into_font());
+            area.estimate_text_size(text, &style).is_ok_and(|(w, _)| w <= room)
+        })
+        .unwrap_or(10)
+}
+
 /// Panels of charts under one title, `cols` to a row.
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
@@ -111,13 +124,14 @@ fn draw<DB: DrawingBackend>(
     if let [(caption, series)] = panels
         && caption.is_empty()
     {
-        chart(&root, (title, 24), series)?;
+        chart(&root, (title, fitted(&root, title, 24)), series)?;
     } else {
-        let root = root.titled(title, ("sans-serif", 24)).map_err(backend)?;
+        let size = fitted(&root, title, 24);
+        let root = root.titled(title, ("sans-serif", size)).map_err(backend)?;
         let (cols, _, _) = grid(panels.len());
         let rows = panels.len().div_ceil(cols);
         for (area, (caption, series)) in root.split_evenly((rows, cols)).iter().zip(panels) {
-            chart(area, (caption, 18), series)?;
+            chart(area, (caption, fitted(area, caption, 18)), series)?;
         }
     }
     root.present().map_err(backend)

@@ -1315,6 +1315,19 @@ mod tests {
         plot(&runs, "test", &dir.join("r.png")).unwrap();
         let png = std::fs::read(dir.join("r.png")).unwrap();
         assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000, "{} bytes", png.len());
+        // A title wider than the plot is drawn smaller, not cut at both edges.
+        let font_size = |title: &str| -> f64 {
+            plot(&runs, title, &dir.join("t.svg")).unwrap();
+            let svg = std::fs::read_to_string(dir.join("t.svg")).unwrap();
+            let end = svg.find(&format!("\n{title}\n</text>")).unwrap_or_else(|| panic!("no title in {svg}"));
+            let tag = &svg[svg[..end].rfind("<text").unwrap()..end];
+            tag.split("font-size=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap()
+        };
+        // (plotters writes a size-24 font as its pixel height, 24 / 1.24.)
+        let (short, long) =
+            ("short", "cheetah-run at the long preset with 100 oracle labels over five seeds, every method");
+        assert!((font_size(short) - 24.0 / 1.24).abs() < 0.01, "{}", font_size(short));
+        assert!(font_size(long) < 0.8 * font_size(short), "{} against {}", font_size(long), font_size(short));
         std::fs::remove_dir_all(dir).ok();
     }
 
