@@ -8,9 +8,10 @@ fn main() {
         }
     }
     // The clone the stamp was taken in: the library checks it is its own (`core::BUILD_COMMIT`).
-    // Two clones sharing one target directory share this script's build and, until a file it
-    // watches changes, its output: a binary of one clone's code once carried the other's
-    // commit (edbb75a's code stamped 0b70c9e, issue 33's long-cheetah s4 runs).
+    // Clones sharing one target directory share this script's executable: the directory it
+    // was compiled in, read with `env!` as before, named the first clone for every later one,
+    // whose builds all stamped that clone's commit (0b70c9e on edbb75a's and 36fd442's code,
+    // 2026-12-24, docs/results/provenance.md). The variable cargo sets for each run is read.
     let dir = std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR");
     println!("cargo::rustc-env=REED_COMMIT_DIR={dir}");
     println!("cargo::rustc-env=REED_COMMIT={}", commit(std::path::Path::new(&dir)));
