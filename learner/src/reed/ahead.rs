@@ -33,7 +33,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::cpu::CpuSpr;
-use super::{Reed, ReedConfig, ReedStats, gather_rows, run_epochs, split_at_random};
+use super::{Reed, ReedConfig, ReedStats, cpu_epochs, split_at_random};
 use crate::replay::{BatchRows, ReplayBuffer};
 
 /// What a checkpoint keeps of a job in flight: enough to start it again.
@@ -139,11 +139,7 @@ impl Reed {
                 crate::blas::set_thread_local_threads(1);
                 let mut rng = ChaCha8Rng::seed_from_u64(state.seed);
                 let (train, valid) = split_at_random(pairs, &mut rng);
-                let mut rows = [BatchRows::default(), BatchRows::default()];
-                let stats = run_epochs(&cfg, members, &train, &mut rng, |idx, later, b| {
-                    let (r, targets) = gather_rows(cfg.k_step, &replay, idx, later, &mut rows);
-                    cpu.step(&r.obs, &r.action, targets, b)
-                });
+                let stats = cpu_epochs(&cfg, members, &mut cpu, &replay, &train, &mut rng);
                 Outcome { cpu, pairs: n_pairs, valid, stats, rng, took: started.elapsed() }
             })
             .expect("spawning REED's SPR thread");
@@ -172,13 +168,9 @@ impl Reed {
         let cap = self.cfg.max_steps_per_update.map(|c| c.saturating_sub(stats.steps));
         let cfg = ReedConfig { max_steps_per_update: cap, ..self.cfg.clone() };
         let members = self.nets.members as usize;
-        let mut rows = [BatchRows::default(), BatchRows::default()];
         let topup = {
             let _one_thread = crate::blas::one_thread_here();
-            run_epochs(&cfg, members, &new_train, &mut rng, |idx, later, b| {
-                let (r, targets) = gather_rows(cfg.k_step, replay, idx, later, &mut rows);
-                cpu.step(&r.obs, &r.action, targets, b)
-            })
+            cpu_epochs(&cfg, members, &mut cpu, replay, &new_train, &mut rng)
         };
         if topup.steps > 0 {
             stats.steps += topup.steps;
@@ -189,6 +181,7 @@ impl Reed {
         let train = pairs - valid.len() + new_train.len();
         valid.extend(new_valid);
         let sample_epochs = self.sample_epochs(train);
+        let mut rows = [BatchRows::default(), BatchRows::default()];
         self.finish_round(&mut stats, replay, &valid, sample_epochs, took + topup_took, false, &mut rows);
         Some(AheadRound {
             stats,

@@ -348,29 +348,24 @@ impl Reed {
         }
         // On the CPU the step runs without libtorch (`reed_cpu`: the same function, ~3× faster
         // at these sizes); on a GPU through it.
-        let mut cpu = (self.device == Device::Cpu && self.cfg.engine == Engine::Auto).then(|| CpuSpr::load(self));
-        let mut opt = cpu.is_none().then(|| self.optimizer());
-        // (Its products on one thread whatever `device.threads` is: a second only slows them.)
-        let one_thread = cpu.as_ref().map(|_| crate::blas::one_thread_here());
+        let members = self.nets.members as usize;
         let mut rows = [BatchRows::default(), BatchRows::default()];
-        let k_step = self.cfg.k_step;
-        let mut stats = run_epochs(&self.cfg, self.nets.members as usize, &train, rng, |idx, later, b| {
-            match (cpu.as_mut(), opt.as_mut()) {
-                (Some(cpu), _) => {
-                    let (r, targets) = gather_rows(k_step, replay, idx, later, &mut rows);
-                    cpu.step(&r.obs, &r.action, targets, b)
-                }
-                (None, Some(opt)) => {
-                    let [s, a, s2] = self.gather(replay, idx, later, &mut rows);
-                    self.step(opt, &s, &a, &s2)
-                }
-                (None, None) => unreachable!("one of the two steps is made above"),
-            }
-        });
-        if let Some(cpu) = cpu {
+        let mut stats = if self.device == Device::Cpu && self.cfg.engine == Engine::Auto {
+            let mut cpu = CpuSpr::load(self);
+            // (Its products on one thread whatever `device.threads` is: a second only slows them.)
+            let stats = {
+                let _one_thread = crate::blas::one_thread_here();
+                cpu_epochs(&self.cfg, members, &mut cpu, replay, &train, rng)
+            };
             cpu.store(self);
-        }
-        drop(one_thread);
+            stats
+        } else {
+            let mut opt = self.optimizer();
+            run_epochs(&self.cfg, members, &train, rng, |idx, later, b| {
+                let [s, a, s2] = self.gather(replay, idx, later, &mut rows);
+                self.step(&mut opt, &s, &a, &s2)
+            })
+        };
         self.finish_round(&mut stats, replay, &valid, sample_epochs, started.elapsed(), announced, &mut rows);
         stats
     }
@@ -492,6 +487,22 @@ fn gather_rows<'r>(
     }
     replay.gather(later, RewardColumn::True, later_rows);
     (first, &later_rows.next_obs)
+}
+
+/// [`run_epochs`] over the `train` pairs of `replay`, each step reed's hand-written CPU one.
+fn cpu_epochs(
+    cfg: &ReedConfig,
+    members: usize,
+    cpu: &mut CpuSpr,
+    replay: &ReplayBuffer,
+    train: &[(usize, usize)],
+    rng: &mut impl Rng,
+) -> ReedStats {
+    let mut rows = [BatchRows::default(), BatchRows::default()];
+    run_epochs(cfg, members, train, rng, |idx, later, b| {
+        let (r, targets) = gather_rows(cfg.k_step, replay, idx, later, &mut rows);
+        cpu.step(&r.obs, &r.action, targets, b)
+    })
 }
 
 /// A round's epochs over the `train` pairs: each epoch every member its own shuffle of them,
