@@ -361,7 +361,7 @@ impl Reed {
             stats
         } else {
             let mut opt = self.optimizer();
-            run_epochs(&self.cfg, members, &train, rng, |idx, later, b| {
+            run_epochs(&self.cfg, members, &train, rng, |idx, later, _b| {
                 let [s, a, s2] = self.gather(replay, idx, later, &mut rows);
                 self.step(&mut opt, &s, &a, &s2)
             })
