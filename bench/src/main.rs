@@ -516,6 +516,10 @@ fn reed_update(args: ReedUpdateArgs) -> Result<()> {
 fn sac_update(args: SacUpdateArgs) -> Result<()> {
     let SacUpdateArgs { obs, act, hidden, batch, iters, threads, precision, apart, python } = args;
     tch::set_num_threads(threads);
+    if threads >= 2 || apart {
+        // What a run on two threads or more keeps (`core::device`).
+        reed_learner::blas::keep_freed_memory();
+    }
     let p = match precision.as_str() {
         "f32" => reed_common::config::Precision::F32,
         "bf16-matmul" => reed_common::config::Precision::Bf16Matmul,

@@ -81,6 +81,40 @@ pub fn set_thread_local_threads(n: i32) -> i32 {
     set.map_or(0, |set| unsafe { set(&n) })
 }
 
+/// Keeps the buffers a run frees in the process's heap rather than giving them back to the
+/// kernel (glibc's `M_MMAP_THRESHOLD` at its 32 MiB maximum, `M_TRIM_THRESHOLD` at 512 MiB),
+/// once per process. For runs on two threads or more (`core::device`, and `reed-bench` where it
+/// measures them).
+///
+/// Why: a SAC update's activations and gradients are buffers of 256 KiB and more (a 256 × 256
+/// layer at batch 256), above glibc's first mmap threshold, so each came from a fresh mmap and
+/// went back with munmap, every update. With the twin critics on two threads
+/// (`sac::cpu::both`) each munmap also stops the other core to flush its TLB, and on this VM
+/// that made the update often slower apart than on one thread. `reed-bench sac-update
+/// --hidden 256 --batch 256 --apart`, 150 updates, alternated five times, the machine alone,
+/// 2026-12-24: 8.4–11.2 ms and ~150 000 page faults as glibc comes, 5.5–7.5 ms and ~20 000
+/// with both settings (given as `MALLOC_*_` variables; either alone does not do it: the trim
+/// threshold alone turns off the mmap threshold's own growth, 1.2 M faults); from this
+/// function, 5.9–7.0 ms (once 11.0) against 9.3–11.0 ms on one thread. A run's numbers do
+/// not change (a tiny two-thread REED run is the same run with it and without). One thread
+/// keeps glibc's defaults: it made no difference there, and that path stays what it was.
+/// What is kept is at most the run's own peak, never handed back.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            // SAFETY: `mallopt` only sets the allocator's parameters (under its own lock).
+            let set = unsafe {
+                [libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20), libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20)]
+            };
+            if set.contains(&0) {
+                tracing::warn!("glibc refused the heap settings for two threads (mallopt): the update may run slower");
+            }
+        });
+    }
+}
+
 /// MKL's products on the calling thread on one thread ([`set_thread_local_threads`]) until
 /// the guard drops, then the thread's setting before again.
 #[must_use = "the setting goes back when the guard drops"]

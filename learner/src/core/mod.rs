@@ -67,6 +67,9 @@ pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
     let device = resolved_device(cfg).ok_or(CoreError::NoCuda)?;
     // (One fewer while REED's SPR task trains beside the learner: `feedback::share_cores`.)
     tch::set_num_threads(cfg.device.threads as i32);
+    if device == Device::Cpu && cfg.device.threads >= 2 {
+        crate::blas::keep_freed_memory();
+    }
     if device == Device::Cpu
         && cfg.device.precision == reed_common::config::Precision::Bf16Matmul
         && !crate::blas::native_bf16()
