@@ -94,7 +94,8 @@ fn seed_zero_random_action_episodes_are_pinned() {
 /// `device.threads = 2`: REED's SPR task for each round after the first trains on a thread
 /// of its own beside SAC, begun at the previous answer on the transitions stored then, and
 /// is topped up in line over those stored since (`learner/src/reed/ahead.rs`). Such a run is
-/// as repeatable as one thread's; each round's job trains on as many transitions as the
+/// as repeatable as one thread's and is the one-thread run until the second round; each
+/// round's job trains on as many transitions as the
 /// in-line run's round before it, and with its top-up on as many as the in-line round; and a run
 /// stopped with a task in flight resumes it exactly: the next round's job is the
 /// uninterrupted run's.
@@ -116,8 +117,18 @@ fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
         assert_eq!(x, y, "metrics line");
     }
     let queries = |m: &[Value]| -> Vec<Value> { m.iter().filter(|v| v["kind"] == "query").cloned().collect() };
-    let (qa, qi) = (queries(&ma), queries(&metrics_without_timings(&inline)));
+    let mi = metrics_without_timings(&inline);
+    let (qa, qi) = (queries(&ma), queries(&mi));
     assert!(qa.len() >= 3, "{qa:?}");
+    // Until the first task beside SAC is joined, at the second round, the two-thread run is
+    // the one-thread run line for line (SAC's twin critics give the one thread's bits and
+    // libtorch stays on one thread: `core::libtorch_threads`), so a check of the mode compares
+    // each seed with itself.
+    let second = ma.iter().position(|v| v["kind"] == "query" && v["step"] == qa[1]["step"]).unwrap();
+    assert!(second > 4, "{second}");
+    for (i, (x, y)) in ma[..second].iter().zip(&mi[..second]).enumerate() {
+        assert_eq!(x, y, "line {i} before the second round");
+    }
     assert!(qa[0].get("reed_snapshot_step").is_none(), "the first round trains in line: {}", qa[0]);
     let int = |v: &Value, k: &str| v[k].as_i64().unwrap_or_else(|| panic!("{k} in {v}"));
     for i in 1..qa.len() {

@@ -346,7 +346,6 @@ impl LearnerCore {
                 ));
             };
             reed.resume_ahead(ahead, &core.state.replay).map_err(|e| ckpt_err(&ahead_path, e))?;
-            super::feedback::share_cores(cfg, true);
         }
         // Labels on disk for the open query are used as they are, when they are all there.
         let mut from_log = 0;

@@ -66,16 +66,6 @@ pub(crate) fn spr_runs_ahead(cfg: &RunConfig, device: Device) -> bool {
         && cfg.replay_rows() as u64 >= cfg.num_train_steps
 }
 
-/// The learner thread's threads: every one of `device.threads`, but one while REED's SPR task
-/// trains beside it on the last (`reed::ahead`; that thread's products run on one). The
-/// switches come at the answer and at the next round, steps the run's seed fixes, so a run
-/// stays repeatable (MKL's results may depend on its thread count). SAC's CPU update takes
-/// none of these: at two threads or more it runs its twin critics on two threads of one MKL
-/// thread each (`Sac::run_critics_apart`), so a core the task leaves idle is SAC's again.
-pub(super) fn share_cores(cfg: &RunConfig, task_in_flight: bool) {
-    tch::set_num_threads((cfg.device.threads - usize::from(task_in_flight)) as i32);
-}
-
 impl Pebble {
     pub(super) fn new(
         cfg: &RunConfig,
@@ -159,10 +149,7 @@ impl LearnerCore {
             let t0 = Instant::now();
             beside = r.join_ahead(&self.state.replay);
             let stats = match beside {
-                Some(joined) => {
-                    share_cores(&self.cfg, false);
-                    (joined.stats, joined.trained_ms)
-                }
+                Some(joined) => (joined.stats, joined.trained_ms),
                 None => {
                     r.copy_from(&p.ens);
                     (r.train(&self.state.replay, &mut self.state.rng), t0.elapsed().as_secs_f64() * 1e3)
@@ -294,7 +281,6 @@ impl LearnerCore {
         let more = p.labels_left() > 0 && next_round < self.cfg.num_train_steps;
         if let Some(r) = p.reed.as_mut().filter(|r| r.cfg.ahead && more) {
             r.launch_ahead(&p.ens, &self.state.replay, self.state.step, &mut self.state.rng);
-            share_cores(&self.cfg, true);
         }
         Ok(true)
     }

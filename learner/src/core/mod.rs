@@ -63,10 +63,26 @@ fn resolved_device(cfg: &RunConfig) -> Option<Device> {
     }
 }
 
+/// libtorch's threads (and MKL's, process-wide). A SAC run on the CPU's own steps
+/// (`engine = "auto"`) keeps them at one whatever `device.threads` is: its other cores go to
+/// SAC's twin critics (`Sac::run_critics_apart`) and REED's task beside SAC (`reed::ahead`),
+/// each product there on one MKL thread, so the run is its one-thread run to the bit until
+/// the first task beside SAC is joined, at the second round (without REED: to the end), and
+/// a two-thread check compares seed with seed. What is left on libtorch (the reward
+/// ensemble, the state entropy, relabelling) was no faster on two threads here: 147 s
+/// against 144 s, 13 s against 15 s, 4 s against 7 s over a long walker REED run
+/// (docs/benchmarks.md, "one run on two cores"). PPO, libtorch's engine and CUDA take all
+/// of `device.threads`.
+pub(crate) fn libtorch_threads(cfg: &RunConfig, device: Device) -> i32 {
+    let own_steps = device == Device::Cpu
+        && cfg.device.engine == reed_common::config::Engine::Auto
+        && cfg.algorithm == Algorithm::Sac;
+    if own_steps { 1 } else { cfg.device.threads as i32 }
+}
+
 pub fn device(cfg: &RunConfig) -> Result<Device, CoreError> {
     let device = resolved_device(cfg).ok_or(CoreError::NoCuda)?;
-    // (One fewer while REED's SPR task trains beside the learner: `feedback::share_cores`.)
-    tch::set_num_threads(cfg.device.threads as i32);
+    tch::set_num_threads(libtorch_threads(cfg, device));
     if device == Device::Cpu && cfg.device.threads >= 2 {
         crate::blas::keep_freed_memory();
     }
