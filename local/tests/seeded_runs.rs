@@ -104,7 +104,10 @@ fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
     let _turn = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let root = std::env::temp_dir().join(format!("reed-ahead-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
-    let one = config("tiny/walker-walk/reed-contrastive/50/oracle", 3);
+    let tiny = config("tiny/walker-walk/reed-contrastive/50/oracle", 3);
+    // Rounds 1100 steps apart, so that an episode (1000 steps) ends between the first two.
+    let pebble = reed_common::config::PebbleSection { num_interact: 1100, ..tiny.pebble.clone().unwrap() };
+    let one = RunConfig { num_train_steps: 5500, pebble: Some(pebble), ..tiny };
     let two =
         RunConfig { device: reed_common::config::DeviceConfig { threads: 2, ..one.device.clone() }, ..one.clone() };
     let (a, b, inline) = (root.join("a"), root.join("b"), root.join("inline"));
@@ -125,7 +128,8 @@ fn two_threads_train_reeds_task_beside_sac_repeatably_and_resume_it_exactly() {
     // libtorch stays on one thread: `core::libtorch_threads`), so a check of the mode compares
     // each seed with itself.
     let second = ma.iter().position(|v| v["kind"] == "query" && v["step"] == qa[1]["step"]).unwrap();
-    assert!(second > 4, "{second}");
+    let first = ma.iter().position(|v| v["kind"] == "query").unwrap();
+    assert!(ma[first..second].iter().any(|v| v["kind"] == "train_episode"), "an episode between the rounds");
     for (i, (x, y)) in ma[..second].iter().zip(&mi[..second]).enumerate() {
         assert_eq!(x, y, "line {i} before the second round");
     }

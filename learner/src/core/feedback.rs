@@ -280,7 +280,7 @@ impl LearnerCore {
         let next_round = round_step + p.cfg.num_interact;
         let more = p.labels_left() > 0 && next_round < self.cfg.num_train_steps;
         if let Some(r) = p.reed.as_mut().filter(|r| r.cfg.ahead && more) {
-            r.launch_ahead(&p.ens, &self.state.replay, self.state.step, &mut self.state.rng);
+            r.launch_ahead(&p.ens, &self.state.replay, self.state.step, u64::from(self.cfg.seed));
         }
         Ok(true)
     }

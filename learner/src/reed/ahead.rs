@@ -94,16 +94,19 @@ pub struct AheadRound {
 impl Reed {
     /// Begins the coming round's SPR task on its own thread, from the reward members' shared
     /// layers (copied in first, as the in-line round does) and on the transitions stored now.
+    /// Its random stream comes from the run's seed and the step, not from the run's stream,
+    /// which the one-thread run does not draw from here: until the round joins the task, the
+    /// run's draws (SAC's batches among them) are the one-thread run's.
     pub fn launch_ahead(
         &mut self,
         ens: &crate::reward::RewardEnsemble,
         replay: &ReplayBuffer,
         step: u64,
-        rng: &mut impl rand::Rng,
+        run_seed: u64,
     ) {
         debug_assert!(self.ahead.is_none(), "one job at a time: the round joins it first");
         self.copy_from(ens);
-        let state = AheadState { snapshot_added: replay.total_added(), seed: rng.random::<u64>(), step };
+        let state = AheadState { snapshot_added: replay.total_added(), seed: run_seed ^ 0x59b ^ (step << 32), step };
         self.spawn(state, replay);
     }
 
