@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Issue 38's check that one run on two cores learns as one on one core does: a matrix of
 # REED-contrastive at device.threads = 2 (walker-walk, 100 oracle labels, seeds 0-2; by default
-# long-threads-topup.toml, today's two-thread order) beside long.toml's one-thread runs
+# long-threads-paired.toml, the two-thread mode from 642e959) beside long.toml's one-thread runs
 # (bench/archive.sh keeps them), resumably (run it again after a stop and it goes on); then the
 # report of both, whose ablation row is the two-thread runs against the one-thread ones. The
 # runs are deterministic whatever shares the machine.
 #   bench/threads_check.sh [MATRIX]   (REED_BIN=a directory of release binaries, else built here)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
-matrix=${1:-bench/matrices/long-threads-topup.toml}
+matrix=${1:-bench/matrices/long-threads-paired.toml}
 out=$(sed -n 's/^out = "\(.*\)"$/\1/p' "$matrix")
 [ -n "$out" ] || { echo "bench/threads_check.sh: no out = \"...\" line in $matrix" >&2; exit 2; }
 [ -n "${REED_BIN:-}" ] || cargo build --release --locked -q -p reed-local -p reed-tools

@@ -98,15 +98,16 @@ pub struct DeviceConfig {
     /// Where the learner's networks run: cpu (default), cuda, or auto (CUDA when present).
     #[serde(default = "DeviceConfig::default_kind")]
     pub kind: DeviceKind,
-    /// Threads for the learner's CPU work (libtorch's and MKL's kernels). With REED on the CPU
-    /// and 2 or more, each round's SPR task after the first trains on one of them beside
-    /// SAC, begun at the previous answer and topped up in line at the round over the
-    /// transitions since (docs/fidelity.md), and SAC's hand-written update runs its twin
-    /// critics (and the target's and the actor's forward passes) on two threads, each product
-    /// on one MKL thread: the same bits as its update at 1 (`sac/cpu.rs` `both`); 1, every
-    /// preset's: all in line. Not for results until its 3-seed check is decided: without the
-    /// top-up, 2 learned worse than 1 over 3 seeds of the long walker REED run
-    /// (docs/benchmarks.md, "one run on two cores").
+    /// Threads for the learner's CPU work. With 2 or more, SAC's hand-written update runs its
+    /// twin critics (and the target's and the actor's forward passes) on two threads, each
+    /// product on one MKL thread: the same bits as its update at 1 (`sac/cpu.rs` `both`); and
+    /// with REED on the CPU each round's SPR task after the first trains beside SAC, begun at
+    /// the previous answer and topped up in line at the round over the transitions since
+    /// (docs/fidelity.md). libtorch stays on one thread in such a SAC run, so it is the
+    /// one-thread run to the bit until the second round (PPO, `engine = "libtorch"` and CUDA
+    /// give libtorch all of them). 1, every preset's: all in line. Not for results: over 3
+    /// seeds of the long walker REED run, 2 learned worse than 1 without the top-up, and with
+    /// it the check could not decide (docs/benchmarks.md, "one run on two cores").
     #[serde(default = "DeviceConfig::default_threads")]
     pub threads: usize,
     /// f32 (default), or bf16-matmul: matrix products in bfloat16 (fast on AMX CPUs only).
