@@ -20,6 +20,17 @@
 //! minutes) over what the means priced the same work at.
 //! A wait (labels from a person, an evaluation out on an actor) is not work: the driver
 //! reports the seconds it waited, they are left out of every rate, and no wait is predicted.
+//!
+//! With REED's task beside SAC (`reed::ahead`, `device.threads ≥ 2`) a step costs more while
+//! the task runs on the other core than when SAC has every core: on the long walker run at
+//! two threads, 11–12 ms against 7.5–8.5 ms. The task begins at each answer and runs for a
+//! time that grows with the replay: a third of the steps to the next round early on, all of
+//! them (and a wait at the round) late. So steps are measured apart by whether a task ran
+//! (the driver observes whenever one begins or ends: [`RunEta::at_step`]), the task's own
+//! seconds per sample-epoch too, and each task to come is priced at its replay's size:
+//! the steps it keeps company at the rate beside, the rest at the rate alone, and what it has
+//! left at its round as a wait. One mean rate over both, as before, was 18 % long at a
+//! quarter of that run and 9 % at half (docs/benchmarks.md).
 
 use std::collections::VecDeque;
 
@@ -29,6 +40,7 @@ use reed_common::runlog::{EtaRecord, files};
 use crate::core::LearnerCore;
 use crate::profile::{Phase, Profile};
 use crate::reed::TRAIN_SPLIT;
+use crate::reed::ahead::TaskView;
 
 /// Seconds over units of work: the cumulative mean of everything measured so far.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -96,18 +108,16 @@ impl Pace {
 }
 
 /// The phases of the step loop, whose per-step costs differ: no update in the seed steps,
-/// a k-NN state entropy over the replay in every unsupervised update, SAC (or PPO) after —
-/// on one core fewer while REED's SPR task trains beside it (`reed::ahead`, `device.threads
-/// ≥ 2`: from the first round to the last), on all of them after.
+/// a k-NN state entropy over the replay in every unsupervised update, SAC (or PPO) after.
+/// (A learning step while REED's task runs beside it is measured apart: [`EtaModel`].)
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StepPhase {
     Seed,
     Unsupervised,
-    Beside,
     Learning,
 }
 
-const STEP_PHASES: [StepPhase; 4] = [StepPhase::Seed, StepPhase::Unsupervised, StepPhase::Beside, StepPhase::Learning];
+const STEP_PHASES: [StepPhase; 3] = [StepPhase::Seed, StepPhase::Unsupervised, StepPhase::Learning];
 
 /// REED's SPR training per round: `epochs` passes over the training share of the replay.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -164,8 +174,8 @@ pub struct Schedule {
     pub rounds: Option<RoundPlan>,
     /// REED's SPR task, when REED is on.
     pub spr: Option<SprWork>,
-    /// Its rounds after the first train beside SAC (`reed::ahead`): the steps from the first
-    /// round to the last are [`StepPhase::Beside`].
+    /// Its rounds after the first train beside SAC (`reed::ahead`): a task begins at each
+    /// round's answer that has a round after it, on the replay then, and that round joins it.
     pub spr_beside: bool,
     /// Evaluations every `eval_frequency` steps and one at the end.
     pub eval_frequency: u64,
@@ -208,28 +218,16 @@ impl Schedule {
     fn phase_range(&self, phase: StepPhase) -> (u64, u64) {
         let seed = self.seed_steps.min(self.total_steps);
         let unsup = self.unsup_end.clamp(seed, self.total_steps);
-        let beside = self.beside_end().clamp(unsup, self.total_steps);
         match phase {
             StepPhase::Seed => (0, seed),
             StepPhase::Unsupervised => (seed, unsup),
-            StepPhase::Beside => (unsup, beside),
-            StepPhase::Learning => (beside, self.total_steps),
+            StepPhase::Learning => (unsup, self.total_steps),
         }
     }
 
-    /// The end of [`StepPhase::Beside`]: the last round's step on the schedule (the end of the
-    /// unsupervised phase when nothing trains beside SAC).
-    fn beside_end(&self) -> u64 {
-        match self.rounds {
-            Some(plan) if self.spr_beside => plan.first_step + plan.interact * plan.count.saturating_sub(1) as u64,
-            _ => self.unsup_end,
-        }
-    }
-
-    /// Whether `step` is the first of a phase past the seed steps: a driver that observes
-    /// there measures each phase's steps apart.
-    pub fn phase_begins(&self, step: u64) -> bool {
-        step > 0 && (step == self.seed_steps || step == self.unsup_end || step == self.beside_end())
+    /// The phase of the step `step` (the next one the loop makes).
+    pub fn phase_at(&self, step: u64) -> StepPhase {
+        STEP_PHASES.into_iter().find(|&p| step < self.phase_range(p).1).unwrap_or(StepPhase::Learning)
     }
 
     /// How many of the steps `[from, to)` are in `phase`.
@@ -272,6 +270,19 @@ impl Schedule {
         out
     }
 
+    /// The tasks beside SAC still to run, seen from `at`: the one running now (its remaining
+    /// share is the model's to judge) and one from each round to come that has a round after
+    /// it. Each as (the transitions it trains on, the seconds it has run, the steps from now or
+    /// its beginning to the round that joins it). None without [`Schedule::spr_beside`].
+    pub fn tasks_to_come(&self, at: &RunPosition) -> Vec<(u64, f64, u64)> {
+        if !self.spr_beside || self.spr.is_none() {
+            return Vec::new();
+        }
+        let rounds = self.rounds_to_come(at);
+        let now = at.task.zip(rounds.first()).map(|(t, &next)| (t.snapshot, t.elapsed_s, next.saturating_sub(at.step)));
+        now.into_iter().chain(rounds.windows(2).map(|w| (self.replay_at(w[0]), 0.0, w[1] - w[0]))).collect()
+    }
+
     /// Evaluations not done yet at `step`: those at the multiples of `eval_frequency` from
     /// `step` on before the last step (the one at `step` itself runs before its update), and
     /// the final one.
@@ -284,7 +295,7 @@ impl Schedule {
 }
 
 /// Where the run stands, for the estimate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunPosition {
     /// Transitions received: the next step.
     pub step: u64,
@@ -292,6 +303,17 @@ pub struct RunPosition {
     pub last_round_step: Option<u64>,
     /// Rounds begun whose labels have not been applied (their reward training is to come).
     pub rounds_unanswered: usize,
+    /// REED's task beside SAC, if one runs now.
+    pub task: Option<TaskInFlight>,
+}
+
+/// REED's task beside SAC, running.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskInFlight {
+    /// The transitions it trains on (the replay when it began).
+    pub snapshot: u64,
+    /// Wall seconds since it began.
+    pub elapsed_s: f64,
 }
 
 /// The seconds left, by kind of work.
@@ -315,8 +337,12 @@ impl Remaining {
 pub struct EtaModel {
     pub schedule: Schedule,
     /// Seconds per step of the step loop, per [`StepPhase`] (environment, acting, the update
-    /// and whatever else the loop does; not rounds, evaluations or waits).
-    steps: [MeanRate; 4],
+    /// and whatever else the loop does; not rounds, evaluations or waits); a learning step
+    /// while REED's task ran beside it is not here but in `beside`.
+    steps: [MeanRate; 3],
+    beside: MeanRate,
+    /// REED's task beside SAC: wall seconds per sample-epoch of the replay it trains on.
+    task: MeanRate,
     /// Loop seconds that came with no step (carried into the next steps').
     unassigned_s: f64,
     /// Seconds per SPR sample-epoch ([`SprWork::sample_epochs`]).
@@ -336,6 +362,8 @@ impl EtaModel {
         EtaModel {
             schedule,
             steps: Default::default(),
+            beside: MeanRate::default(),
+            task: MeanRate::default(),
             unassigned_s: 0.0,
             spr: MeanRate::default(),
             round: MeanRate::default(),
@@ -358,9 +386,9 @@ impl EtaModel {
         rate.add(units, seconds);
     }
 
-    /// The step loop took `seconds` over the steps `[from, to)`. An interval across a phase
-    /// boundary is split by its steps in each phase.
-    pub fn observe_steps(&mut self, from: u64, to: u64, seconds: f64) {
+    /// The step loop took `seconds` over the steps `[from, to)`, `beside` REED's task or not.
+    /// An interval across a phase boundary is split by its steps in each phase.
+    pub fn observe_steps(&mut self, from: u64, to: u64, seconds: f64, beside: bool) {
         let seconds = seconds.max(0.0) + std::mem::take(&mut self.unassigned_s);
         let n = to.saturating_sub(from);
         if n == 0 {
@@ -370,8 +398,20 @@ impl EtaModel {
         for (i, phase) in STEP_PHASES.into_iter().enumerate() {
             let k = self.schedule.steps_in(phase, from, to);
             if k > 0 {
-                Self::measure(&mut self.steps[i], &mut self.pace, k as f64, seconds * k as f64 / n as f64);
+                let rate = if beside && phase == StepPhase::Learning { &mut self.beside } else { &mut self.steps[i] };
+                Self::measure(rate, &mut self.pace, k as f64, seconds * k as f64 / n as f64);
             }
+        }
+    }
+
+    /// REED's task beside SAC, on a replay of `snapshot` transitions, ran for `seconds`.
+    /// (Not in the pace: its seconds are the steps' it ran beside, measured already.)
+    pub fn observe_task(&mut self, snapshot: u64, seconds: f64) {
+        if let Some(spr) = self.schedule.spr
+            && seconds.is_finite()
+            && seconds >= 0.0
+        {
+            self.task.add(spr.sample_epochs(snapshot), seconds);
         }
     }
 
@@ -409,10 +449,20 @@ impl EtaModel {
                 all.per_unit()
             }
             // (Learning beside REED's task or not: the same update on fewer cores or more.)
-            StepPhase::Unsupervised => rate(StepPhase::Learning).or_else(|| rate(StepPhase::Beside)),
-            StepPhase::Beside => rate(StepPhase::Learning).or_else(|| rate(StepPhase::Unsupervised)),
-            StepPhase::Learning => rate(StepPhase::Beside).or_else(|| rate(StepPhase::Unsupervised)),
+            StepPhase::Unsupervised => rate(StepPhase::Learning).or_else(|| self.beside.per_unit()),
+            StepPhase::Learning => self.beside.per_unit().or_else(|| rate(StepPhase::Unsupervised)),
         })
+    }
+
+    /// Seconds per learning step beside REED's task: the alone rate until one is measured.
+    fn beside_cost(&self) -> Option<f64> {
+        self.beside.per_unit().or_else(|| self.step_cost(StepPhase::Learning))
+    }
+
+    /// The task's wall seconds per sample-epoch: until one is measured, the in-line SPR
+    /// rate's (the same training on the learner's thread).
+    fn task_cost(&self, sac_batch: usize) -> Option<f64> {
+        self.task.per_unit().or_else(|| self.spr_cost(sac_batch))
     }
 
     /// Seconds per SPR sample-epoch. Before the first round measured it: one sample-epoch
@@ -461,10 +511,24 @@ impl EtaModel {
             s.evaluation_steps as f64 * seed_rate
         });
         let evaluations_s = evaluation_cost * s.evaluations_to_come(at.step) as f64;
+        // The tasks beside SAC: the steps each keeps company cost the rate beside (the steps
+        // above are at the rate alone), and what one has left at its round, the round waits.
+        let (mut beside_s, mut wait_s) = (0.0, 0.0);
+        if let (Some(spr), Some(alone), Some(with), Some(per)) =
+            (s.spr, self.step_cost(StepPhase::Learning), self.beside_cost(), self.task_cost(sac_batch))
+            && with > 0.0
+        {
+            for (snapshot, elapsed_s, steps) in s.tasks_to_come(at) {
+                let left_s = (per * spr.sample_epochs(snapshot) - elapsed_s).max(0.0);
+                let company = (left_s / with).min(steps as f64);
+                beside_s += company * (with - alone);
+                wait_s += left_s - company * with;
+            }
+        }
         let pace = self.pace.factor();
         Some(Remaining {
-            steps_s: steps_s * pace,
-            spr_s: spr_s * pace,
+            steps_s: (steps_s + beside_s) * pace,
+            spr_s: (spr_s + wait_s) * pace,
             rounds_s: rounds_s * pace,
             evaluations_s: evaluations_s * pace,
         })
@@ -488,9 +552,14 @@ pub enum Evaluations {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Totals {
     step: u64,
+    wall_s: f64,
     /// Wall seconds of the step loop: the profile's wall less rounds, evaluations and waits.
     loop_s: f64,
+    /// REED's SPR training in line, and (within it) rounds' waits for the task beside SAC.
     spr_s: f64,
+    spr_waited_s: f64,
+    /// That task, if one is in flight.
+    task: Option<TaskView>,
     round_s: f64,
     evaluation_s: f64,
     rounds_begun: usize,
@@ -506,6 +575,9 @@ pub struct RunEta {
     /// The step the core opened at (a resumed run's evaluation there was done before).
     start_step: u64,
     last: Totals,
+    /// The task beside SAC being timed: its replay's transitions and the wall it was first
+    /// seen running at.
+    task_began: Option<(u64, f64)>,
     sac_batch: usize,
     /// The run directory [`RunEta::estimate`] writes `eta.json` to, if any.
     record_to: Option<std::path::PathBuf>,
@@ -524,7 +596,9 @@ impl RunEta {
         let sac_batch = core.sac().map_or(256, |s| s.cfg.batch_size);
         let start_step = core.step();
         let last = Self::totals(core, start_step, 0.0);
-        RunEta { model, start_step, last, sac_batch, record_to: None, record_failed: false }
+        // (A resumed run's task in flight began again as the core opened.)
+        let task_began = last.task.filter(|t| t.running).map(|t| (t.snapshot_added, last.wall_s));
+        RunEta { model, start_step, last, task_began, sac_batch, record_to: None, record_failed: false }
     }
 
     /// Each [`RunEta::estimate`] also written to `run_dir/eta.json` ([`EtaRecord`]), where
@@ -548,10 +622,14 @@ impl RunEta {
         // once the step is past it (the one at the start step was done before a resume).
         let f = core.config().eval_frequency.max(1);
         let evaluations = (step.saturating_sub(1) / f).saturating_sub(start_step / f);
+        let wall_s = p.wall().as_secs_f64();
         Totals {
             step,
-            loop_s: p.wall().as_secs_f64() - spr_s - round_s - evaluation_s - waited_s,
+            wall_s,
+            loop_s: wall_s - spr_s - round_s - evaluation_s - waited_s,
             spr_s,
+            spr_waited_s: core.spr_waited_s(),
+            task: core.spr_beside(),
             round_s,
             evaluation_s,
             rounds_begun,
@@ -567,13 +645,28 @@ impl RunEta {
         let now = Self::totals(core, self.start_step, waited_s);
         let last = std::mem::replace(&mut self.last, now);
         let m = &mut self.model;
-        m.observe_steps(last.step, now.step, now.loop_s - last.loop_s);
+        // (The steps since the last observation ran beside a task if one ran then: a driver
+        // that calls `at_step` observes each change.)
+        let beside = last.task.is_some_and(|t| t.running);
+        m.observe_steps(last.step, now.step, now.loop_s - last.loop_s, beside);
+        let running = now.task.filter(|t| t.running).map(|t| t.snapshot_added);
+        if let Some((snapshot, began_s)) = self.task_began
+            && running != Some(snapshot)
+        {
+            // Its thread is done, or the round joined it (after a wait, if it ran late).
+            m.observe_task(snapshot, now.wall_s - began_s);
+            self.task_began = None;
+        }
+        if let (None, Some(snapshot)) = (self.task_began, running) {
+            self.task_began = Some((snapshot, now.wall_s));
+        }
         if now.rounds_begun > last.rounds_begun {
             let steps = core.round_steps();
             let sizes: Vec<u64> = (last.rounds_begun..now.rounds_begun)
                 .map(|i| m.schedule.spr_inline_transitions(steps[i], i.checked_sub(1).map(|j| steps[j])))
                 .collect();
-            m.observe_spr(&sizes, now.spr_s - last.spr_s);
+            // (A wait for the task beside is the task's time, not the top-up's.)
+            m.observe_spr(&sizes, (now.spr_s - last.spr_s) - (now.spr_waited_s - last.spr_waited_s));
         }
         m.observe_rounds(
             last.rounds_answered.min(now.rounds_answered)..now.rounds_answered,
@@ -585,14 +678,30 @@ impl RunEta {
         );
     }
 
+    /// Observes where a step's cost changes — a phase begins; REED's task beside SAC begins
+    /// or ends — so that no interval the model measures mixes two costs. A driver calls it
+    /// after each step (or batch of steps); `waited_s` as for [`RunEta::observe`].
+    pub fn at_step(&mut self, core: &LearnerCore, waited_s: f64) {
+        let s = &self.model.schedule;
+        // (By its replay: a round that waited for one task may begin the next before a step.)
+        let running = |t: Option<TaskView>| t.filter(|t| t.running).map(|t| t.snapshot_added);
+        if s.phase_at(core.step()) != s.phase_at(self.last.step)
+            || running(core.spr_beside()) != running(self.last.task)
+        {
+            self.observe(core, waited_s);
+        }
+    }
+
     /// The seconds left as of the last observation's rates, from where the core is now.
     pub fn remaining(&self, core: &LearnerCore) -> Option<Remaining> {
         let rounds = core.round_steps();
+        let wall_s = core.profile.wall().as_secs_f64();
         let at = RunPosition {
             step: core.step(),
             rounds_begun: rounds.len(),
             last_round_step: rounds.last().copied(),
             rounds_unanswered: usize::from(core.pending_query().is_some()),
+            task: self.task_began.map(|(snapshot, began_s)| TaskInFlight { snapshot, elapsed_s: wall_s - began_s }),
         };
         self.model.remaining(&at, self.sac_batch)
     }
@@ -646,40 +755,111 @@ mod tests {
         }
     }
 
-    /// With REED's task beside SAC (`device.threads ≥ 2`), the steps from the first round to
-    /// the last run on a core fewer than those after: each is priced at its own rate, and
-    /// steps after the last round at the rate beside until one of them is measured.
+    /// With REED's task beside SAC (`device.threads ≥ 2`) a learning step costs more while
+    /// a task runs than when SAC has every core. Each task to come is priced at its replay:
+    /// the steps it keeps company at the rate beside, the others at the rate alone, and what
+    /// it has left at its round as that round's wait.
     #[test]
-    fn steps_on_every_core_after_reeds_last_round_are_priced_apart_from_those_beside_it() {
+    fn steps_beside_reeds_task_are_priced_by_the_tasks_to_come() {
         let s = Schedule { spr_beside: true, ..quick_reed() };
+        assert_eq!(
+            (s.phase_at(999), s.phase_at(1000), s.phase_at(5000)),
+            (StepPhase::Seed, StepPhase::Unsupervised, StepPhase::Learning)
+        );
+        // Its rounds after the first train in line on the transitions since the round before.
         assert_eq!(s.spr_inline_transitions(5000, None), 5000);
         assert_eq!(s.spr_inline_transitions(15_000, Some(10_000)), 5000);
-        assert!(s.phase_begins(25_000), "the last round (5000 + 4 × 5000) begins the phase on every core");
-        assert_eq!(s.steps_in(StepPhase::Beside, 0, 30_000), 20_000);
-        assert_eq!(s.steps_in(StepPhase::Learning, 0, 30_000), 5_000);
-        let mut m = EtaModel::new(s);
-        m.observe_steps(0, 1000, 1.0);
-        m.observe_steps(1000, 5000, 16.0);
-        m.observe_steps(5000, 25_000, 200.0);
-        let mut at = RunPosition { step: 25_000, rounds_begun: 5, last_round_step: Some(25_000), rounds_unanswered: 0 };
-        assert!(close(m.remaining(&at, 256).unwrap().steps_s, 5000.0 * 0.010), "at the rate beside, 10 ms");
-        m.observe_steps(25_000, 26_000, 5.0);
-        at.step = 26_000;
-        assert!(close(m.remaining(&at, 256).unwrap().steps_s, 4000.0 * 0.005), "at its own, 5 ms");
-        // Its rounds after the first train in line on the transitions since the round before.
+        let mut m = EtaModel::new(s.clone());
+        m.observe_steps(0, 1000, 1.0, false);
+        m.observe_steps(1000, 5000, 16.0, false);
+        // The first round in line: 5000 transitions (80 000 sample-epochs) in 40 s. Its task
+        // on them ran 2000 steps, 10 ms each beside it (0.25 ms a sample-epoch); then 5 ms
+        // a step alone.
         m.observe_spr(&[5000], 40.0);
-        let at = RunPosition { step: 6000, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0 };
+        m.observe_steps(5000, 7000, 20.0, true);
+        m.observe_task(5000, 20.0);
+        m.observe_steps(7000, 8000, 5.0, false);
+        let at = RunPosition { step: 8000, ..after_first_round(8000) };
+        // Tasks from the answers at 10 000, 15 000 and 20 000 (none after the last round, at
+        // 25 000): 40 s (4000 steps beside), 60 s and 80 s (5000 steps beside, the whole
+        // interval, then waits of 10 s and 30 s at their rounds).
+        assert_eq!(s.tasks_to_come(&at), [(10_000, 0.0, 5000), (15_000, 0.0, 5000), (20_000, 0.0, 5000)]);
         let left = m.remaining(&at, 256).unwrap();
-        assert!(close(left.spr_s, 4.0 * 40.0), "four top-ups of 5000 transitions each, 40 s: {left:?}");
-        // Without the task beside, the same steps are one phase.
+        assert!(close(left.steps_s, 22_000.0 * 0.005 + (4000.0 + 5000.0 + 5000.0) * 0.005), "{left:?}");
+        assert!(
+            close(left.spr_s, 4.0 * 40.0 + 10.0 + 30.0),
+            "four top-ups of 5000 transitions, and the waits: {left:?}"
+        );
+        // A task running since 10 s: 30 s left, 3000 of its 4000 steps to the round beside it.
+        let task = Some(TaskInFlight { snapshot: 10_000, elapsed_s: 10.0 });
+        let at = RunPosition { step: 11_000, rounds_begun: 2, last_round_step: Some(10_000), task, ..at };
+        assert_eq!(s.tasks_to_come(&at), [(10_000, 10.0, 4000), (15_000, 0.0, 5000), (20_000, 0.0, 5000)]);
+        let left = m.remaining(&at, 256).unwrap();
+        assert!(close(left.steps_s, 19_000.0 * 0.005 + (3000.0 + 5000.0 + 5000.0) * 0.005), "{left:?}");
+        // Before a step alone is measured, those steps cost the rate beside; without the task
+        // beside there is no task to price, and a round trains on every stored transition.
+        let mut early = EtaModel::new(s);
+        early.observe_steps(1000, 5000, 16.0, false);
+        early.observe_steps(5000, 6000, 10.0, true);
+        let at = RunPosition { step: 6000, ..after_first_round(6000) };
+        assert!(close(early.remaining(&at, 256).unwrap().steps_s, 24_000.0 * 0.010));
         let one = Schedule { spr_beside: false, ..quick_reed() };
-        assert_eq!(one.steps_in(StepPhase::Beside, 0, 30_000), 0);
-        assert!(!one.phase_begins(25_000));
+        assert!(one.tasks_to_come(&at).is_empty());
         assert_eq!(one.spr_inline_transitions(15_000, Some(10_000)), 15_000, "in line: every stored one");
     }
 
+    /// A long REED run at two threads, simulated at constant costs shaped like the long walker
+    /// run's (docs/benchmarks.md): 8 ms a step alone, 12 ms beside the task, which runs a
+    /// third of the interval at the first answer and the whole of it (and a wait) by the last.
+    /// Once a task has been timed the ETA is the time left (within 0.1 %: a task's last step
+    /// is whole in the simulation, and the model prices its share).
+    #[test]
+    fn on_a_run_with_reeds_task_beside_sac_the_eta_holds() {
+        let s = Schedule {
+            total_steps: 100_000,
+            seed_steps: 1000,
+            unsup_end: 10_000,
+            replay_capacity: 100_000,
+            rounds: Some(RoundPlan {
+                count: 10,
+                first_step: 10_000,
+                interact: 6000,
+                labels_per_round: 10,
+                budget: 100,
+            }),
+            spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
+            spr_beside: true,
+            eval_frequency: 5000,
+            evaluation_steps: 0,
+        };
+        let costs = Costs {
+            seed: 0.001,
+            unsup: 0.015,
+            learning: 0.008,
+            spr_per_sample_epoch: 0.00004,
+            round_rest_per_label: 0.01,
+            evaluation: 2.0,
+            beside: 0.012,
+            task_per_sample_epoch: 0.00012,
+        };
+        let (plan, spr) = (s.rounds.unwrap(), s.spr.unwrap());
+        let task_s = |n: u64| costs.task_per_sample_epoch * spr.sample_epochs(n);
+        let interval_s = plan.interact as f64 * costs.beside;
+        assert!(task_s(10_000) < interval_s / 2.0 && task_s(58_000) > interval_s, "the shape above");
+        let seen = simulate(&s, &costs, 1000);
+        for &(step, eta, left) in seen.iter().filter(|(t, ..)| *t >= 17_000) {
+            let err = eta.unwrap() / left - 1.0;
+            assert!(
+                err.abs() < 1e-3,
+                "step {step}: ETA {:.0} s, {left:.0} s left ({:+.1} %)",
+                eta.unwrap(),
+                err * 100.0
+            );
+        }
+    }
+
     fn after_first_round(step: u64) -> RunPosition {
-        RunPosition { step, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0 }
+        RunPosition { step, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0, task: None }
     }
 
     fn close(a: f64, b: f64) -> bool {
@@ -692,7 +872,7 @@ mod tests {
         // 4 ms a step in every phase; the first round's SPR took 40 s over 5000 transitions
         // (4000 train × 20 epochs = 80 000 sample-epochs: 0.5 ms each); its rest 2 s over 20
         // labels.
-        m.observe_steps(0, 6000, 24.0);
+        m.observe_steps(0, 6000, 24.0, false);
         m.observe_spr(&[5000], 40.0);
         m.observe_rounds(0..1, 2.0);
         let r = m.remaining(&after_first_round(6000), 256).unwrap();
@@ -713,15 +893,15 @@ mod tests {
     fn a_run_without_reed_is_the_step_rates_eta() {
         // PEBBLE: rounds of 50 ms (20 labels) beside 4 ms steps.
         let mut m = EtaModel::new(Schedule { spr: None, ..quick_reed() });
-        m.observe_steps(0, 6000, 24.0);
+        m.observe_steps(0, 6000, 24.0, false);
         m.observe_rounds(0..1, 0.05);
         let eta = m.remaining_s(&after_first_round(6000), 256).unwrap();
         let naive = 24_000.0 / (6000.0 / 24.05);
         assert!((eta / naive - 1.0).abs() < 0.01, "{eta} vs {naive}");
         // SAC on the true reward: exactly the steps left at the step rate.
         let mut m = EtaModel::new(Schedule { rounds: None, spr: None, unsup_end: 1000, ..quick_reed() });
-        m.observe_steps(0, 6000, 24.0);
-        let at = RunPosition { step: 6000, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        m.observe_steps(0, 6000, 24.0, false);
+        let at = RunPosition { step: 6000, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0, task: None };
         assert!(close(m.remaining_s(&at, 256).unwrap(), 96.0));
     }
 
@@ -733,13 +913,50 @@ mod tests {
         spr_per_sample_epoch: f64,
         round_rest_per_label: f64,
         evaluation: f64,
+        /// With [`Schedule::spr_beside`]: a learning step while REED's task runs beside it,
+        /// and the task's wall seconds per sample-epoch of its replay.
+        beside: f64,
+        task_per_sample_epoch: f64,
     }
 
     /// A run of `s` at `costs`, as `reed-local` makes it (before each step: the evaluation if
-    /// due, the round if due; then the step), observed every `every` steps. Returns
-    /// (step, the model's ETA, the true seconds left) at each observation.
+    /// due, the round if due — joining the task beside, waiting for what it has left, and
+    /// beginning the next; then the step), observed every `every` steps and wherever a task
+    /// begins or ends ([`RunEta::at_step`]). Returns (step, the model's ETA, the true seconds
+    /// left) at each observation every `every` steps.
     fn simulate(s: &Schedule, costs: &Costs, every: u64) -> Vec<(u64, Option<f64>, f64)> {
         simulate_at(s, costs, every, &|_| 1.0).into_iter().map(|(step, eta, left, _)| (step, eta, left)).collect()
+    }
+
+    /// What a simulated run did since the model's last observation.
+    #[derive(Default)]
+    struct Since {
+        step: u64,
+        loop_s: f64,
+        /// Whether a task ran beside those steps.
+        beside: bool,
+        replay_sizes: Vec<u64>,
+        spr_s: f64,
+        answered: std::ops::Range<usize>,
+        rest_s: f64,
+        evaluations: u64,
+        evaluation_s: f64,
+        /// Tasks that ended: (their replay, their wall seconds).
+        tasks: Vec<(u64, f64)>,
+    }
+
+    impl Since {
+        /// Into the model, as [`RunEta::observe`] puts it; then a fresh interval from `step`.
+        fn observe(&mut self, m: &mut EtaModel, step: u64, rounds: usize, beside: bool) {
+            m.observe_steps(self.step, step, self.loop_s, self.beside);
+            if !self.replay_sizes.is_empty() {
+                m.observe_spr(&self.replay_sizes, self.spr_s);
+            }
+            m.observe_rounds(self.answered.clone(), self.rest_s);
+            m.observe_evaluations(self.evaluations, self.evaluation_s);
+            self.tasks.iter().for_each(|&(snapshot, wall_s)| m.observe_task(snapshot, wall_s));
+            *self = Since { step, beside, answered: rounds..rounds, ..Since::default() };
+        }
     }
 
     /// [`simulate`] on a machine whose speed changes: every cost at step t times `slowdown(t)`;
@@ -750,22 +967,12 @@ mod tests {
         every: u64,
         slowdown: &dyn Fn(u64) -> f64,
     ) -> Vec<(u64, Option<f64>, f64, f64)> {
-        /// What happened since the last observation.
-        #[derive(Default)]
-        struct Since {
-            step: u64,
-            loop_s: f64,
-            replay_sizes: Vec<u64>,
-            spr_s: f64,
-            answered: std::ops::Range<usize>,
-            rest_s: f64,
-            evaluations: u64,
-            evaluation_s: f64,
-        }
         let mut m = EtaModel::new(s.clone());
         let (plan, spr) = (s.rounds.unwrap(), s.spr.unwrap());
-        let (mut clock, mut rounds, mut seen) = (0.0, Vec::new(), Vec::new());
+        let (mut clock, mut rounds, mut seen) = (0.0, Vec::<u64>::new(), Vec::new());
         let mut since = Since::default();
+        // The task beside SAC: its replay, the seconds it has left and those it has run.
+        let mut task: Option<(u64, f64, f64)> = None;
         for t in 0..s.total_steps {
             let x = slowdown(t);
             if t > 0 && t % s.eval_frequency == 0 {
@@ -774,39 +981,59 @@ mod tests {
                 since.evaluation_s += costs.evaluation * x;
             }
             let due = plan.first_step + rounds.len() as u64 * plan.interact;
+            let was = task.map(|(snapshot, ..)| snapshot);
             if rounds.len() < plan.count && t == due {
-                let spr_s = costs.spr_per_sample_epoch * spr.sample_epochs(s.replay_at(t)) * x;
+                if let Some((snapshot, left_s, ran_s)) = task.take() {
+                    // The round waits for it (the wait is the task's time, not the top-up's).
+                    clock += left_s;
+                    since.tasks.push((snapshot, ran_s + left_s));
+                }
+                let inline = s.spr_inline_transitions(t, rounds.last().copied());
+                let spr_s = costs.spr_per_sample_epoch * spr.sample_epochs(inline) * x;
                 let rest_s = costs.round_rest_per_label * plan.labels_after(rounds.len()) as f64 * x;
                 clock += spr_s + rest_s;
-                since.replay_sizes.push(s.replay_at(t));
+                since.replay_sizes.push(inline);
                 since.spr_s += spr_s;
                 since.answered.end = rounds.len() + 1;
                 since.rest_s += rest_s;
                 rounds.push(t);
+                if s.spr_beside && rounds.len() < plan.count && t + plan.interact < s.total_steps {
+                    let n = s.replay_at(t);
+                    task = Some((n, costs.task_per_sample_epoch * spr.sample_epochs(n) * x, 0.0));
+                }
+            }
+            if task.map(|(snapshot, ..)| snapshot) != was {
+                since.observe(&mut m, t, rounds.len(), task.is_some());
             }
             let step_s = if t < s.seed_steps {
                 costs.seed
             } else if t < s.unsup_end {
                 costs.unsup
+            } else if task.is_some() {
+                costs.beside
             } else {
                 costs.learning
             } * x;
             clock += step_s;
             since.loop_s += step_s;
-            if (t + 1) % every == 0 {
-                m.observe_steps(since.step, t + 1, since.loop_s);
-                if !since.replay_sizes.is_empty() {
-                    m.observe_spr(&since.replay_sizes, since.spr_s);
+            let mut changed = false;
+            if let Some((snapshot, left_s, ran_s)) = &mut task {
+                (*left_s, *ran_s) = (*left_s - step_s, *ran_s + step_s);
+                if *left_s <= 0.0 {
+                    since.tasks.push((*snapshot, *ran_s));
+                    (task, changed) = (None, true);
                 }
-                m.observe_rounds(since.answered.clone(), since.rest_s);
-                m.observe_evaluations(since.evaluations, since.evaluation_s);
-                let answered = rounds.len()..rounds.len();
-                since = Since { step: t + 1, answered, ..Since::default() };
+            }
+            if changed || (t + 1) % every == 0 {
+                since.observe(&mut m, t + 1, rounds.len(), task.is_some());
+            }
+            if (t + 1) % every == 0 {
                 let at = RunPosition {
                     step: t + 1,
                     rounds_begun: rounds.len(),
                     last_round_step: rounds.last().copied(),
                     rounds_unanswered: 0,
+                    task: task.map(|(snapshot, _, ran_s)| TaskInFlight { snapshot, elapsed_s: ran_s }),
                 };
                 seen.push((t + 1, m.remaining_s(&at, 256), clock, m.pace()));
             }
@@ -825,6 +1052,8 @@ mod tests {
             spr_per_sample_epoch: 0.0005,
             round_rest_per_label: 0.1,
             evaluation: 3.0,
+            beside: 0.0,
+            task_per_sample_epoch: 0.0,
         };
         let seen = simulate(&s, &costs, 1000);
         // Every kind of work is measured once by the observation at 6000 (seed steps at
@@ -877,6 +1106,8 @@ mod tests {
             spr_per_sample_epoch: 0.00002,
             round_rest_per_label: 0.02,
             evaluation: 2.0,
+            beside: 0.0,
+            task_per_sample_epoch: 0.0,
         };
         let slow = |t: u64| if (30_000..60_000).contains(&t) { 2.0 } else { 1.0 };
         let seen = simulate_at(&s, &costs, 1000, &slow);
@@ -907,20 +1138,20 @@ mod tests {
     #[test]
     fn an_unmeasured_phase_takes_the_other_update_phases_rate_and_spr_the_updates_per_sample_rate() {
         let mut m = EtaModel::new(quick_reed());
-        let at = |step| RunPosition { step, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        let at = |step| RunPosition { step, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0, task: None };
         assert_eq!(m.remaining_s(&at(0), 256), None, "nothing measured");
         // Seed steps say nothing of an update's cost: no estimate while steps with updates
         // remain; within the seed phase, a SAC run's seed steps alone are estimated.
-        m.observe_steps(0, 500, 0.25);
+        m.observe_steps(0, 500, 0.25, false);
         assert_eq!(m.remaining_s(&at(500), 256), None);
         let seed_only = Schedule { seed_steps: 30_000, unsup_end: 30_000, rounds: None, spr: None, ..quick_reed() };
         let mut sac = EtaModel::new(seed_only);
-        sac.observe_steps(0, 500, 0.25);
+        sac.observe_steps(0, 500, 0.25, false);
         assert!(close(sac.remaining_s(&at(500), 256).unwrap(), 29_500.0 * 0.0005));
         // Unsupervised steps at 8 ms: the learning phase's until its own are measured, and
         // an SPR sample-epoch 8 ms / 256.
-        m.observe_steps(500, 1000, 0.25);
-        m.observe_steps(1000, 2000, 8.0);
+        m.observe_steps(500, 1000, 0.25, false);
+        m.observe_steps(1000, 2000, 8.0, false);
         let r = m.remaining(&at(2000), 256).unwrap();
         assert!(close(r.steps_s, 28_000.0 * 0.008), "{r:?}");
         let sample_epochs = 0.8 * 20.0 * (5000.0 + 10_000.0 + 15_000.0 + 20_000.0 + 25_000.0);
@@ -931,9 +1162,9 @@ mod tests {
     #[test]
     fn evaluations_in_process_cost_their_env_steps_at_the_seed_rate_until_one_is_measured() {
         let mut m = EtaModel::new(Schedule { rounds: None, spr: None, evaluation_steps: 5000, ..quick_reed() });
-        m.observe_steps(0, 1000, 0.5);
-        m.observe_steps(1000, 2000, 8.0);
-        let at = |step| RunPosition { step, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        m.observe_steps(0, 1000, 0.5, false);
+        m.observe_steps(1000, 2000, 8.0, false);
+        let at = |step| RunPosition { step, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0, task: None };
         // Evaluations at 2500, 5000 … 27 500 and the final one: 12, each 5000 × the seed
         // steps' 0.5 ms.
         assert_eq!(m.schedule.evaluations_to_come(2000), 12);
@@ -951,9 +1182,10 @@ mod tests {
     fn steps_with_no_time_of_their_own_take_the_time_that_came_before_them() {
         // A stretch with no step (the loop idle for its actors) joins the next steps' time.
         let mut m = EtaModel::new(quick_reed());
-        m.observe_steps(6000, 6000, 3.0);
-        m.observe_steps(6000, 7000, 1.0);
-        let at = RunPosition { step: 7000, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0 };
+        m.observe_steps(6000, 6000, 3.0, false);
+        m.observe_steps(6000, 7000, 1.0, false);
+        let at =
+            RunPosition { step: 7000, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 0, task: None };
         assert!(close(m.remaining(&at, 256).unwrap().steps_s, 23_000.0 * 0.004));
     }
 
@@ -961,9 +1193,21 @@ mod tests {
     fn an_overdue_round_begins_now_and_later_ones_follow_it() {
         let s = quick_reed();
         // The first round waited (a query out blocks the next): at 12 000 the second is due.
-        let at = RunPosition { step: 12_000, rounds_begun: 1, last_round_step: Some(5000), rounds_unanswered: 1 };
+        let at = RunPosition {
+            step: 12_000,
+            rounds_begun: 1,
+            last_round_step: Some(5000),
+            rounds_unanswered: 1,
+            task: None,
+        };
         assert_eq!(s.rounds_to_come(&at), [12_000, 17_000, 22_000, 27_000]);
-        let at = RunPosition { step: 26_000, rounds_begun: 4, last_round_step: Some(25_500), rounds_unanswered: 0 };
+        let at = RunPosition {
+            step: 26_000,
+            rounds_begun: 4,
+            last_round_step: Some(25_500),
+            rounds_unanswered: 0,
+            task: None,
+        };
         assert!(s.rounds_to_come(&at).is_empty(), "a round at or past the last step never begins");
     }
 
@@ -973,7 +1217,7 @@ mod tests {
             let cfg = preset.parse::<reed_common::presets::Preset>().unwrap().config();
             Schedule::of(&cfg, cfg.task, 0)
         };
-        let start = RunPosition { step: 0, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0 };
+        let start = RunPosition { step: 0, rounds_begun: 0, last_round_step: None, rounds_unanswered: 0, task: None };
         let tiny = of("tiny/cheetah-run/reed-contrastive/50/oracle");
         assert_eq!(tiny.rounds_to_come(&start), [2000, 2300, 2600, 2900, 3200]);
         assert_eq!(tiny.spr, Some(SprWork { epochs: 1, batch_size: 12, max_steps: None }));

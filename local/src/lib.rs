@@ -352,9 +352,9 @@ impl<'a> SacRun<'a> {
             },
         )?;
         self.obs = next_obs;
-        if self.progress && self.eta.model.schedule.phase_begins(self.core.step()) {
-            // (So no measured interval straddles two phases' different step costs.)
-            self.eta.observe(&self.core, 0.0);
+        if self.progress {
+            // (So no measured interval mixes two kinds of steps' costs.)
+            self.eta.at_step(&self.core, 0.0);
         }
         if s.truncated {
             if self.progress {

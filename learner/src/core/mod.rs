@@ -395,6 +395,18 @@ impl LearnerCore {
     pub fn round_steps(&self) -> &[u64] {
         self.pebble.as_ref().map_or(&[], |p| &p.round.round_steps)
     }
+    /// REED's task for the coming round beside SAC (`reed::ahead`), if one is in flight.
+    pub fn spr_beside(&self) -> Option<crate::reed::ahead::TaskView> {
+        self.reed().and_then(|r| r.ahead_view())
+    }
+    /// Seconds this process's rounds have waited for that task to finish (inside their SPR
+    /// time).
+    pub fn spr_waited_s(&self) -> f64 {
+        self.reed().map_or(0.0, |r| r.ahead_waited().as_secs_f64())
+    }
+    fn reed(&self) -> Option<&crate::reed::Reed> {
+        self.pebble.as_ref().and_then(|p| p.reed.as_ref())
+    }
     /// The query out with the teacher, if any (to resend it).
     pub fn pending_query(&self) -> Option<&TeacherQuery> {
         self.pebble.as_ref().and_then(|p| p.round.pending_query.as_ref())

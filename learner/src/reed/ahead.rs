@@ -77,6 +77,15 @@ struct Outcome {
     took: Duration,
 }
 
+/// The task in flight as the ETA sees it (`eta.rs`): what it trains on, whether it still runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TaskView {
+    /// The transitions it trains on: the replay's `total_added` when it began.
+    pub snapshot_added: u64,
+    /// False once its thread is done (the next round joins it without waiting).
+    pub running: bool,
+}
+
 /// A joined job's round, as the query's metrics report it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AheadRound {
@@ -125,6 +134,18 @@ impl Reed {
         self.ahead.as_ref().map(|j| j.state)
     }
 
+    /// The job not joined yet, if any, its thread done or not.
+    pub fn ahead_view(&self) -> Option<TaskView> {
+        self.ahead
+            .as_ref()
+            .map(|j| TaskView { snapshot_added: j.state.snapshot_added, running: !j.handle.is_finished() })
+    }
+
+    /// How long this process's rounds have waited in all for a job to finish.
+    pub fn ahead_waited(&self) -> Duration {
+        self.ahead_waited
+    }
+
     fn spawn(&mut self, state: AheadState, replay: &ReplayBuffer) {
         let cfg = self.cfg.clone();
         let members = self.nets.members as usize;
@@ -159,7 +180,9 @@ impl Reed {
             Ok(out) => out,
             Err(panic) => std::panic::resume_unwind(panic),
         };
-        let waited_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let waited = t0.elapsed();
+        self.ahead_waited += waited;
+        let waited_ms = waited.as_secs_f64() * 1e3;
         let Outcome { mut cpu, pairs, mut valid, mut stats, mut rng, took } = out;
         // The top-up: the pairs of the transitions stored since (the replay only grows, and
         // keeps its episodes in the order they ended: those of the snapshot come first).

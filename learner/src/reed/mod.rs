@@ -278,6 +278,8 @@ pub struct Reed {
     trained: (f64, f64),
     /// The coming round's SPR task in flight beside SAC (`ahead.rs`).
     ahead: Option<ahead::SprJob>,
+    /// How long this process's rounds have waited for that task to finish.
+    ahead_waited: std::time::Duration,
 }
 
 /// A round's SPR training expected to take this long or longer (or with no estimate yet, the
@@ -288,7 +290,7 @@ impl Reed {
     pub fn new(cfg: ReedConfig, reward: &RewardConfig, device: Device) -> Reed {
         let vs = nn::VarStore::new(device);
         let nets = SprNets::new(&vs.root(), reward, &cfg);
-        Reed { cfg, vs, nets, device, trained: (0.0, 0.0), ahead: None }
+        Reed { cfg, vs, nets, device, trained: (0.0, 0.0), ahead: None, ahead_waited: std::time::Duration::ZERO }
     }
 
     /// The configured objective between predictions ŷ and targets y, summed over members.

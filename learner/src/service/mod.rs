@@ -361,6 +361,7 @@ impl<'a> LearnerService<'a> {
             }
             if let Some(next) = self.next_batch(&mut core, &ep, pacing)? {
                 self.feed(&mut core, next, &ep, &live, pacing, wait_for_labels, out_dir)?;
+                progress.eta.at_step(&core, self.waited_s(&progress));
             }
         }
         self.finish(core, &ep, &mut live, pacing, out_dir)
@@ -381,6 +382,13 @@ impl<'a> LearnerService<'a> {
         Ok(core)
     }
 
+    /// Seconds this learner has waited, which are no work: the labels held for, and the time
+    /// before the first actor joined.
+    fn waited_s(&self, p: &Progress) -> f64 {
+        let before_actors = self.roster.first_join().unwrap_or_else(Instant::now).saturating_duration_since(p.opened);
+        self.summary.waited_for_labels_s + before_actors.as_secs_f64()
+    }
+
     /// Every `progress_every`: step, steps/s, live actors, the last evaluation, labels, ETA.
     fn progress(&self, core: &LearnerCore, p: &mut Progress, live_actors: usize) {
         if p.last.elapsed() < self.opts.progress_every {
@@ -396,9 +404,7 @@ impl<'a> LearnerService<'a> {
         let waiting = if self.out_query.is_some() { " (query out)" } else { "" };
         // (Anyone who reaches this learner can join, label and evaluate.)
         let open = if self.opts.open { " | OPEN: no credentials" } else { "" };
-        // Waits are no work: the labels held for, and the time before the first actor joined.
-        let before_actors = self.roster.first_join().unwrap_or_else(Instant::now).saturating_duration_since(p.opened);
-        p.eta.observe(core, self.summary.waited_for_labels_s + before_actors.as_secs_f64());
+        p.eta.observe(core, self.waited_s(p));
         let eta = p.eta.estimate(core).map_or("-".to_string(), fmt_duration);
         eprintln!(
             "[{}] step {done}/{n} ({:.0}%) | {rate:.0} steps/s | {live_actors} actors live | eval {eval}{labels}{waiting} | ETA {eta}{open}",
