@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Issue 38's check that one run on two cores learns as one on one core does: a matrix of
-# REED-contrastive at device.threads = 2 (walker-walk, 100 oracle labels, seeds 0-2; by default
+# REED-contrastive at device.threads = 2 (walker-walk, 100 oracle labels, seeds 0-4; by default
 # long-threads-paired.toml, the two-thread mode from 642e959) beside long.toml's one-thread runs
 # (bench/archive.sh keeps them), resumably (run it again after a stop and it goes on); then the
 # report of both, whose ablation row is the two-thread runs against the one-thread ones. The
@@ -16,7 +16,7 @@ bin=${REED_BIN:-target/release}
 bench/archive.sh restore
 # The divisor is long.toml's SAC runs of the same seeds: one config and seed make one run.
 mkdir -p "$out"
-for s in 0 1 2; do
+for s in 0 1 2 3 4; do
   name=long-walker-walk-sac-s$s
   [ -e "$out/$name" ] || cp -r "runs/long/$name" "$out/$name"
   [ -e "$out/$name.done" ] || cp "runs/long/$name.done" "$out/$name.done"
