@@ -68,6 +68,11 @@ const PACE_SHARE: f64 = 0.25;
 const PACE_MIN_WINDOW_S: f64 = 300.0;
 /// The pace's bounds: a factor outside them says more about a stalled window than the run.
 const PACE_BOUNDS: (f64, f64) = (0.25, 4.0);
+/// The least seconds of work a rate must have measured before the pace compares new work with
+/// it: a mean of a moment's work (the first steps after a round, a single evaluation) says
+/// little of how fast the machine runs, and one such comparison held the pace at its lower
+/// bound for minutes (the two-thread long run at `3136609`: −41 % at a quarter).
+const PACE_MIN_BASIS_S: f64 = 30.0;
 
 /// How fast the run goes now against its rates' means: over its most recent work (the last
 /// [`PACE_SHARE`] of the seconds observed, at least [`PACE_MIN_WINDOW_S`]), the seconds it
@@ -380,7 +385,7 @@ impl EtaModel {
     /// Adds `units` of work that took `seconds` to `rate`. First the pace compares those
     /// seconds with what `rate` priced the work at before it was added.
     fn measure(rate: &mut MeanRate, pace: &mut Pace, units: f64, seconds: f64) {
-        if let Some(per_unit) = rate.per_unit() {
+        if let Some(per_unit) = rate.per_unit().filter(|_| rate.seconds >= PACE_MIN_BASIS_S) {
             pace.add(seconds, per_unit * units);
         }
         rate.add(units, seconds);
@@ -626,7 +631,8 @@ impl RunEta {
         Totals {
             step,
             wall_s,
-            loop_s: wall_s - spr_s - round_s - evaluation_s - waited_s,
+            // (Less what no step costs: the critic's reset, a task's launch.)
+            loop_s: wall_s - spr_s - round_s - evaluation_s - waited_s - p.once().as_secs_f64(),
             spr_s,
             spr_waited_s: core.spr_waited_s(),
             task: core.spr_beside(),
@@ -856,6 +862,20 @@ mod tests {
                 err * 100.0
             );
         }
+    }
+
+    /// Work that a rate of a moment's work priced (a step that carried a one-off second) does
+    /// not set the pace; once the rate has measured `PACE_MIN_BASIS_S` of work, it does.
+    #[test]
+    fn a_rate_of_a_moments_work_does_not_set_the_pace() {
+        let mut m = EtaModel::new(quick_reed());
+        m.observe_steps(5000, 5001, 1.0, false);
+        m.observe_steps(5001, 6000, 999.0 * 0.004, false);
+        assert_eq!(m.pace(), 1.0, "4 ms steps against a mean of 1 s: not compared");
+        m.observe_steps(6000, 16_000, 40.0, false);
+        assert_eq!(m.pace(), 1.0);
+        m.observe_steps(16_000, 17_000, 8.0, false);
+        assert!(m.pace() > 1.9, "twice the mean of 45 s of work: {}", m.pace());
     }
 
     fn after_first_round(step: u64) -> RunPosition {

@@ -69,15 +69,28 @@ impl Phase {
 pub struct Profile {
     start: Instant,
     spent: [Duration; PHASES.len()],
+    /// Of the step loop's time (within the phases above or not), what a run spends once and
+    /// no step costs: the SAC updates after the critic's reset at the first answer, the copies
+    /// that begin REED's task beside SAC. The ETA leaves it out of its per-step rates.
+    once: Duration,
 }
 
 impl Default for Profile {
     fn default() -> Profile {
-        Profile { start: Instant::now(), spent: [Duration::ZERO; PHASES.len()] }
+        Profile { start: Instant::now(), spent: [Duration::ZERO; PHASES.len()], once: Duration::ZERO }
     }
 }
 
 impl Profile {
+    /// Adds `d` of the step loop's time to what no step costs ([`Profile::once`]).
+    pub fn add_once(&mut self, d: Duration) {
+        self.once += d;
+    }
+
+    pub fn once(&self) -> Duration {
+        self.once
+    }
+
     pub fn add(&mut self, phase: Phase, d: Duration) {
         self.spent[phase as usize] += d;
     }

@@ -261,6 +261,7 @@ impl LearnerCore {
                 sac.reset_critic();
             }
             self.state.reset_at = Some(self.state.step);
+            let once = Instant::now();
             let mut batches = Vec::with_capacity(reset_update as usize);
             for _ in 0..reset_update {
                 batches.push(self.batch(RewardColumn::Predicted));
@@ -274,13 +275,16 @@ impl LearnerCore {
                 }
             }
             self.profile.add(Phase::Sac, t0.elapsed());
+            self.profile.add_once(once.elapsed());
         }
         // The next round's SPR task begins now, beside SAC, if that round comes before the end.
         let p = self.pebble.as_mut().expect("checked");
         let next_round = round_step + p.cfg.num_interact;
         let more = p.labels_left() > 0 && next_round < self.cfg.num_train_steps;
         if let Some(r) = p.reed.as_mut().filter(|r| r.cfg.ahead && more) {
+            let t0 = Instant::now();
             r.launch_ahead(&p.ens, &self.state.replay, self.state.step, u64::from(self.cfg.seed));
+            self.profile.add_once(t0.elapsed());
         }
         Ok(true)
     }
