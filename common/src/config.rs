@@ -106,8 +106,9 @@ pub struct DeviceConfig {
     /// (docs/fidelity.md). libtorch stays on one thread in such a SAC run, so it is the
     /// one-thread run to the bit until the second round (PPO, `engine = "libtorch"` and CUDA
     /// give libtorch all of them). 1, every preset's: all in line. Not for results: over 3
-    /// seeds of the long walker REED run, 2 learned worse than 1 without the top-up, and with
-    /// it the check could not decide (docs/benchmarks.md, "one run on two cores").
+    /// seeds of the long walker REED run, 2 learned worse than 1 without the top-up; with it,
+    /// over 5 seeds, no difference was shown and none under 0.36 of SAC's area ruled out
+    /// (docs/benchmarks.md, "one run on two cores").
     #[serde(default = "DeviceConfig::default_threads")]
     pub threads: usize,
     /// f32 (default), or bf16-matmul: matrix products in bfloat16 (fast on AMX CPUs only).
