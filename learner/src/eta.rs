@@ -403,8 +403,17 @@ impl EtaModel {
         for (i, phase) in STEP_PHASES.into_iter().enumerate() {
             let k = self.schedule.steps_in(phase, from, to);
             if k > 0 {
-                let rate = if beside && phase == StepPhase::Learning { &mut self.beside } else { &mut self.steps[i] };
-                Self::measure(rate, &mut self.pace, k as f64, seconds * k as f64 / n as f64);
+                let (k, secs) = (k as f64, seconds * k as f64 / n as f64);
+                match phase {
+                    // An unsupervised step's k-NN runs over every state stored, so each costs
+                    // more than the last: against their mean, later ones say "slower" of a
+                    // machine that is not (the pace at 1.2 by the phase's end on the long
+                    // walker run, and the ETA 30 % long until a quarter of the run's seconds
+                    // had passed). Its rate is measured; the pace does not hear it.
+                    StepPhase::Unsupervised => self.steps[i].add(k, secs),
+                    StepPhase::Learning if beside => Self::measure(&mut self.beside, &mut self.pace, k, secs),
+                    _ => Self::measure(&mut self.steps[i], &mut self.pace, k, secs),
+                }
             }
         }
     }
@@ -720,7 +729,23 @@ impl RunEta {
     /// written to the run's `eta.json`. A write that fails is said once on stderr and the run
     /// goes on: the file is a hint for `status`, the log has every estimate.
     pub fn estimate(&mut self, core: &LearnerCore) -> Option<f64> {
-        let remaining_s = self.remaining_s(core)?;
+        let parts = self.remaining(core)?;
+        let remaining_s = parts.total_s();
+        // (`RUST_LOG=reed_learner::eta=debug`: what the estimate is made of, per line.)
+        let m = &self.model;
+        tracing::debug!(
+            step = core.step(),
+            steps_s = parts.steps_s,
+            spr_s = parts.spr_s,
+            rounds_s = parts.rounds_s,
+            evaluations_s = parts.evaluations_s,
+            pace = m.pace(),
+            learning_ms = m.steps[StepPhase::Learning as usize].per_unit().map(|s| s * 1e3),
+            beside_ms = m.beside.per_unit().map(|s| s * 1e3),
+            task_us_per_sample_epoch = m.task.per_unit().map(|s| s * 1e6),
+            spr_us_per_sample_epoch = m.spr.per_unit().map(|s| s * 1e6),
+            "ETA"
+        );
         if let Some(dir) = &self.record_to {
             let record = EtaRecord {
                 step: core.step(),
