@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Whether two run directories are the same run: every metrics line but its timings
-(wall_s, steps_per_s, *_ms, the profile's seconds; the commit and device of `start`), every
+(wall_s, steps_per_s, *_ms, the profile's seconds; the commit, device and name of `start`:
+one seed run under two names is one run), every
 labels.log line as JSON (a writer may order the keys otherwise), and actor.safetensors byte
 for byte but the commit in its header. For a refactor that must change no number:
 the same preset and seed from the old binary and the new one.
@@ -9,7 +10,7 @@ the same preset and seed from the old binary and the new one.
 """
 import gzip, json, pathlib, sys
 
-TIMING = ("wall_s", "steps_per_s", "phase_s", "commit", "device")
+TIMING = ("wall_s", "steps_per_s", "phase_s", "commit", "device", "name")
 
 def lines(run):
     out = []
