@@ -846,23 +846,7 @@ mod tests {
     /// is whole in the simulation, and the model prices its share).
     #[test]
     fn on_a_run_with_reeds_task_beside_sac_the_eta_holds() {
-        let s = Schedule {
-            total_steps: 100_000,
-            seed_steps: 1000,
-            unsup_end: 10_000,
-            replay_capacity: 100_000,
-            rounds: Some(RoundPlan {
-                count: 10,
-                first_step: 10_000,
-                interact: 6000,
-                labels_per_round: 10,
-                budget: 100,
-            }),
-            spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
-            spr_beside: true,
-            eval_frequency: 5000,
-            evaluation_steps: 0,
-        };
+        let s = Schedule { spr_beside: true, evaluation_steps: 0, ..long_reed() };
         let costs = Costs {
             seed: 0.001,
             unsup: 0.015,
@@ -901,6 +885,29 @@ mod tests {
         assert_eq!(m.pace(), 1.0);
         m.observe_steps(16_000, 17_000, 8.0, false);
         assert!(m.pace() > 1.9, "twice the mean of 45 s of work: {}", m.pace());
+    }
+
+    /// The long REED schedule's shape: 100k steps, 1000 seed, unsupervised to 10 000, ten
+    /// rounds 6000 steps apart, SPR at 20 epochs of batch 12, evaluations every 5000 steps of
+    /// 10 000 env steps in process.
+    fn long_reed() -> Schedule {
+        Schedule {
+            total_steps: 100_000,
+            seed_steps: 1000,
+            unsup_end: 10_000,
+            replay_capacity: 100_000,
+            rounds: Some(RoundPlan {
+                count: 10,
+                first_step: 10_000,
+                interact: 6000,
+                labels_per_round: 10,
+                budget: 100,
+            }),
+            spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
+            spr_beside: false,
+            eval_frequency: 5000,
+            evaluation_steps: 10_000,
+        }
     }
 
     fn after_first_round(step: u64) -> RunPosition {
@@ -1127,23 +1134,7 @@ mod tests {
         // A long REED run's shape at a long run's costs (~70 minutes): 100k steps, SPR at
         // cheetah's 20 epochs, rounds every 6000 steps from 10 000; the machine at half speed
         // from 30 % to 60 % of the steps (a neighbour's SPR rounds, a build), then alone.
-        let s = Schedule {
-            total_steps: 100_000,
-            seed_steps: 1000,
-            unsup_end: 10_000,
-            replay_capacity: 100_000,
-            rounds: Some(RoundPlan {
-                count: 10,
-                first_step: 10_000,
-                interact: 6000,
-                labels_per_round: 10,
-                budget: 100,
-            }),
-            spr: Some(SprWork { epochs: 20, batch_size: 12, max_steps: None }),
-            spr_beside: false,
-            eval_frequency: 5000,
-            evaluation_steps: 10_000,
-        };
+        let s = long_reed();
         let costs = Costs {
             seed: 0.001,
             unsup: 0.02,
