@@ -10,7 +10,7 @@ the same preset and seed from the old binary and the new one.
 """
 import gzip, json, pathlib, sys
 
-TIMING = ("wall_s", "steps_per_s", "phase_s", "commit", "device", "name")
+NOT_THE_RUNS_NUMBERS = ("wall_s", "steps_per_s", "phase_s", "commit", "device", "name")
 
 def lines(run):
     out = []
@@ -19,7 +19,7 @@ def lines(run):
     text = p.read_text() if p.exists() else gzip.open(run / "metrics.jsonl.gz", "rt").read()
     for l in text.splitlines():
         v = json.loads(l)
-        out.append({k: x for k, x in v.items() if k not in TIMING and not k.endswith("_ms")})
+        out.append({k: x for k, x in v.items() if k not in NOT_THE_RUNS_NUMBERS and not k.endswith("_ms")})
     return out
 
 a, b = map(pathlib.Path, sys.argv[1:3])
